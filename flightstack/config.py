@@ -1,0 +1,384 @@
+"""Mission configuration: one TOML schema shared by the simulator, training and the flight stack.
+
+Why one schema: the policy is trained for a tether length and a weight, the bridge simulates a
+vehicle, and the flight stack flies it; if each read its own file format they would drift apart.
+Every value is SI (degrees only where a key ends in ``_deg``), every key has a range, and a bad
+value is reported with the file, the ``[section] key`` and the allowed range before anything
+connects or simulates.
+
+The schema is a set of frozen dataclasses; each field's metadata carries its range and unit.
+``load_config(path)`` validates a file; ``MissionConfig.replace(...)`` derives variants (for
+sweeps and randomisation) and re-validates them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+from flightstack.errors import ConfigError
+from flightstack.px4_params import validate_overrides
+
+__all__ = [
+    "ConfigError",
+    "MissionConfig",
+    "load_config",
+    "config_from_dict",
+    "CONFIG_DIR",
+]
+
+#: The repository's bundled mission configs (``mission_configs/`` beside the packages).
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "mission_configs"
+
+
+def _f(default: Any, lo: float | None = None, hi: float | None = None, unit: str = "", doc: str = "",
+       length: int | None = None, choices: tuple[str, ...] | None = None) -> Any:
+    """A schema field: default, inclusive range, unit and (for vectors) the element count."""
+    meta = {"lo": lo, "hi": hi, "unit": unit, "doc": doc, "length": length, "choices": choices}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda d=default: type(d)(d), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+# --------------------------------------------------------------------------------------------
+# Sections
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """The quadrotor's rigid body and propulsion (X configuration)."""
+
+    name: str = _f("racing-3inch-px4", doc="free text")
+    mass_kg: float = _f(0.230, 0.005, 5.0, "kg")
+    inertia_kg_m2: list[float] = _f([3.0e-4, 3.0e-4, 5.5e-4], 1e-7, 1.0, "kg m^2", "diagonal Ixx Iyy Izz", 3)
+    arm_length_m: float = _f(0.065, 0.01, 1.0, "m", "centre to motor")
+    max_thrust_n: float = _f(9.0, 0.05, 200.0, "N", "all four motors at full throttle")
+    motor_time_constant_s: float = _f(0.02, 0.0, 0.2, "s", "first-order motor lag")
+    yaw_moment_coeff_m: float = _f(0.006, 0.0, 0.1, "m", "rotor drag torque per newton of thrust")
+    body_half_extents_m: list[float] = _f([0.065, 0.065, 0.02], 0.001, 1.0, "m", "collision box", 3)
+    tether_attach_m: list[float] = _f([0.0, 0.0, -0.025], -1.0, 1.0, "m", "body-frame attach point", 3)
+
+
+@dataclass(frozen=True)
+class TetherConfig:
+    """The tether, simulated as a chain of rigid segments on spherical joints."""
+
+    length_m: float = _f(1.0, 0.05, 5.0, "m")
+    mass_kg: float = _f(0.003, 1e-5, 0.1, "kg", "whole tether")
+    segments: int = _f(20, 2, 200, "", "segment count")
+    radius_m: float = _f(0.0015, 0.0002, 0.02, "m", "collision radius")
+
+
+@dataclass(frozen=True)
+class WeightConfig:
+    """The perching weight at the tether's end."""
+
+    mass_kg: float = _f(0.010, 1e-5, 0.5, "kg")
+    radius_m: float = _f(0.01, 0.001, 0.1, "m")
+
+
+@dataclass(frozen=True)
+class BranchConfig:
+    """The branch: a static cylinder (the lab's round bar)."""
+
+    position_m: list[float] = _f([0.0, 0.0, 2.7], -50.0, 50.0, "m", "centre, world ENU", 3)
+    axis: list[float] = _f([0.0, 1.0, 0.0], -1.0, 1.0, "", "unit vector along the branch", 3)
+    radius_m: float = _f(0.01, 0.002, 0.3, "m")
+    length_m: float = _f(2.0, 0.1, 20.0, "m")
+    friction: float = _f(0.8, 0.0, 5.0, "", "Coulomb coefficient")
+
+
+@dataclass(frozen=True)
+class StartConfig:
+    """Where the mission starts (the hold point before the approach)."""
+
+    position_m: list[float] = _f([2.0, 0.0, 3.15], -50.0, 50.0, "m", "world ENU", 3)
+    yaw_deg: float = _f(180.0, -180.0, 180.0, "deg", "heading, ENU (0 = +x)")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Physics settings of the simulated world (chosen by the convergence test)."""
+
+    physics_hz: float = _f(240.0, 60.0, 4000.0, "Hz", "control and stepSimulation rate")
+    substeps: int = _f(2, 1, 16, "", "Bullet substeps per step")
+    solver_iterations: int = _f(30, 1, 500, "")
+    gravity_mps2: float = _f(9.81, 0.0, 20.0, "m/s^2")
+    seed: int = _f(0, 0, 2**31 - 1, "")
+
+
+@dataclass(frozen=True)
+class FlightVolumeConfig:
+    """The box the vehicle may fly in (world ENU); a setpoint outside it is refused."""
+
+    min_m: list[float] = _f([-3.5, -2.5, 0.2], -100.0, 100.0, "m", "", 3)
+    max_m: list[float] = _f([3.5, 2.5, 5.0], -100.0, 100.0, "m", "", 3)
+
+
+@dataclass(frozen=True)
+class MocapConfig:
+    """The Vicon-like mocap stream (published by the bridge, read by the flight stack)."""
+
+    rate_hz: float = _f(100.0, 1.0, 1000.0, "Hz")
+    noise_std_m: float = _f(0.0005, 0.0, 0.1, "m")
+    latency_s: float = _f(0.0, 0.0, 1.0, "s")
+    dropout_prob: float = _f(0.0, 0.0, 1.0, "", "per sample")
+    drone_key: str = _f("mocap/drone/pose")
+    weight_key: str = _f("mocap/weight/pose")
+    branch_key: str = _f("mocap/branch/pose")
+    clock_key: str = _f("sim/clock")
+    zenoh_endpoint: str = _f("tcp/127.0.0.1:7447", doc="the bridge listens, the flight stack connects")
+
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    """Where the PX4 link is (PX4 SITL's offboard-API ports by default)."""
+
+    bridge_listen_port: int = _f(14580, 1024, 65535, "", "the bridge receives here")
+    bridge_send_port: int = _f(14540, 1024, 65535, "", "the bridge sends here (MAVSDK listens)")
+    connect_url: str = _f("udpin://127.0.0.1:14540", doc="what the flight stack hands MAVSDK")
+
+
+@dataclass(frozen=True)
+class ApproachConfig:
+    """Phase I: the policy's path and its timing."""
+
+    waypoints: int = _f(20, 2, 200, "", "planned waypoints")
+    mean_speed_min_mps: float = _f(1.90, 0.1, 10.0, "m/s")
+    mean_speed_max_mps: float = _f(2.07, 0.1, 10.0, "m/s")
+    max_speed_mps: float = _f(3.5, 0.1, 20.0, "m/s")
+    max_accel_mps2: float = _f(20.0, 0.1, 100.0, "m/s^2")
+    setpoint_hz: float = _f(50.0, 5.0, 500.0, "Hz")
+    tracking_error_max_m: float = _f(0.6, 0.01, 5.0, "m")
+    settle_tolerance_m: float = _f(0.10, 0.005, 2.0, "m", "at the start point")
+    settle_time_s: float = _f(1.0, 0.0, 30.0, "s")
+
+
+@dataclass(frozen=True)
+class WrappingConfig:
+    """Phase II: wraps counted from the weight's track."""
+
+    target_wraps: float = _f(1.0, 0.1, 10.0, "turns")
+    timeout_s: float = _f(3.0, 0.1, 60.0, "s")
+    contact_margin_m: float = _f(0.02, 0.0, 0.5, "m", "tether-line to branch distance taken as contact")
+
+
+@dataclass(frozen=True)
+class DescentConfig:
+    """Phase III: the attitude-tension descent (paper's numbers)."""
+
+    thrust_hold_fraction: float = _f(0.70, 0.05, 1.5, "x T_hover")
+    hold_s: float = _f(3.0, 0.0, 60.0, "s")
+    thrust_end_fraction: float = _f(0.30, 0.0, 1.5, "x T_hover")
+    ramp_s: float = _f(4.0, 0.0, 60.0, "s")
+    tension_ref_n: float = _f(0.5, 0.0, 50.0, "N", "tether tension to hold")
+    tilt_max_deg: float = _f(25.0, 0.0, 60.0, "deg")
+    clearance_min_m: float = _f(0.3, 0.0, 5.0, "m", "drone-below-branch clearance that ends the descent")
+    low_thrust_fraction: float = _f(0.18, 0.0, 1.0, "x T_hover")
+    low_thrust_s: float = _f(0.5, 0.0, 10.0, "s")
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """The gymnasium env: action box, timing, reward constants and randomisation."""
+
+    action_min_m: list[float] = _f([-2.5, -0.5, 1.5], -50.0, 50.0, "m", "waypoint box, relative to the branch", 3)
+    action_max_m: list[float] = _f([2.5, 0.5, 4.0], -50.0, 50.0, "m", "", 3)
+    waypoint_interval_s: float = _f(0.05, 0.005, 2.0, "s", "time each waypoint is tracked")
+    max_steps: int = _f(60, 5, 10000, "", "waypoints per episode")
+    early_stop_distance_m: float = _f(5.0, 0.5, 100.0, "m")
+    c_threshold_m: float = _f(1.0, 0.01, 10.0, "m", "r_proximity threshold (paper)")
+    zone_upper_center_height_m: float = _f(1.8, 0.0, 10.0, "m", "p_zone upper arc centre above the branch")
+    zone_upper_radius_m: float = _f(1.5, 0.0, 10.0, "m", "chosen: not given by the paper")
+    zone_lower_radius_m: float = _f(0.5, 0.0, 10.0, "m", "chosen: not given by the paper")
+    zone_penalty: float = _f(-1.0, -100.0, 0.0, "")
+    collision_penalty: float = _f(-5.0, -1000.0, 0.0, "")
+    tether_streak_steps: int = _f(3, 1, 100, "", "contact streak for r_tether (chosen)")
+    hang_box_half_m: list[float] = _f([0.3, 0.5, 0.5], 0.0, 10.0, "m", "R_hang box below the branch", 3)
+    randomise_start: bool = _f(False)
+    start_arc_deg: float = _f(20.0, 0.0, 180.0, "deg", "start elevation spread")
+    randomise_tether: bool = _f(False)
+    tether_scale_range: list[float] = _f([0.8, 1.2], 0.05, 5.0, "", "", 2)
+    randomise_mass: bool = _f(False)
+    mass_scale_range: list[float] = _f([0.5, 2.0], 0.0, 10.0, "", "", 2)
+    randomise_branch_radius: bool = _f(False)
+    branch_radius_range_m: list[float] = _f([0.008, 0.02], 0.002, 0.3, "m", "", 2)
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """A whole mission. ``px4`` holds PX4 parameter overrides by their PX4 names."""
+
+    name: str = "nominal"
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    tether: TetherConfig = field(default_factory=TetherConfig)
+    weight: WeightConfig = field(default_factory=WeightConfig)
+    branch: BranchConfig = field(default_factory=BranchConfig)
+    start: StartConfig = field(default_factory=StartConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    flight_volume: FlightVolumeConfig = field(default_factory=FlightVolumeConfig)
+    mocap: MocapConfig = field(default_factory=MocapConfig)
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
+    approach: ApproachConfig = field(default_factory=ApproachConfig)
+    wrapping: WrappingConfig = field(default_factory=WrappingConfig)
+    descent: DescentConfig = field(default_factory=DescentConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
+    px4: dict[str, float] = field(default_factory=dict)
+    source: str = "<defaults>"
+
+    # ---- derived quantities (one place, so nobody recomputes them differently) ----
+    @property
+    def total_mass_kg(self) -> float:
+        """Everything the propellers lift at hover: vehicle, tether and weight."""
+        return self.vehicle.mass_kg + self.tether.mass_kg + self.weight.mass_kg
+
+    @property
+    def hover_thrust_fraction(self) -> float:
+        """Normalised collective thrust that holds the whole system (PX4's MPC_THR_HOVER)."""
+        if "MPC_THR_HOVER" in self.px4:
+            return float(self.px4["MPC_THR_HOVER"])
+        return self.total_mass_kg * self.sim.gravity_mps2 / self.vehicle.max_thrust_n
+
+    def replace(self, **sections: Any) -> "MissionConfig":
+        """A validated copy with whole sections or ``section={"key": value}`` dicts replaced."""
+        data = to_dict(self)
+        for name, value in sections.items():
+            if isinstance(value, dict) and isinstance(data.get(name), dict) and name != "px4":
+                data[name].update(value)
+            elif dataclasses.is_dataclass(value):
+                data[name] = to_dict(value)
+            else:
+                data[name] = value
+        return config_from_dict(data, source=f"{self.source} (modified)")
+
+
+# --------------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------------
+
+_SECTIONS: dict[str, type] = {
+    f.name: f.default_factory  # type: ignore[misc]
+    for f in fields(MissionConfig)
+    if f.name not in ("name", "px4", "source")
+}
+
+
+def _check_number(value: Any, kind: type, where: str, meta: dict[str, Any]) -> float | int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where} = {value!r}: expected a number")
+    if kind is int and not float(value).is_integer():
+        raise ConfigError(f"{where} = {value!r}: expected an integer")
+    if not math.isfinite(value):
+        raise ConfigError(f"{where} = {value!r}: must be finite")
+    lo, hi, unit = meta.get("lo"), meta.get("hi"), meta.get("unit") or ""
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ConfigError(f"{where} = {value!r}: allowed range is [{lo}, {hi}] {unit}".rstrip())
+    return int(value) if kind is int else float(value)
+
+
+def _check_value(value: Any, hint: Any, where: str, meta: dict[str, Any]) -> Any:
+    if get_origin(hint) is list:
+        (elem,) = get_args(hint)
+        n = meta.get("length")
+        if not isinstance(value, list) or (n is not None and len(value) != n):
+            raise ConfigError(f"{where} = {value!r}: expected a list of {n} numbers")
+        return [_check_number(v, elem, f"{where}[{i}]", meta) for i, v in enumerate(value)]
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} = {value!r}: expected true or false")
+        return value
+    if hint is str:
+        if not isinstance(value, str) or not value:
+            raise ConfigError(f"{where} = {value!r}: expected a non-empty string")
+        choices = meta.get("choices")
+        if choices and value not in choices:
+            raise ConfigError(f"{where} = {value!r}: allowed values are {', '.join(choices)}")
+        return value
+    return _check_number(value, hint, where, meta)
+
+
+def _build_section(cls: type, raw: Any, src: str, section: str) -> Any:
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{src}: [{section}] must be a table")
+    hints = get_type_hints(cls)
+    known = {f.name: f for f in fields(cls)}
+    for key in raw:
+        if key not in known:
+            raise ConfigError(f"{src}: [{section}] {key}: unknown key (known: {', '.join(known)})")
+    values = {}
+    for name, f in known.items():
+        if name in raw:
+            values[name] = _check_value(raw[name], hints[name], f"{src}: [{section}] {name}", dict(f.metadata))
+    return cls(**values)
+
+
+def _cross_checks(cfg: MissionConfig, src: str) -> None:
+    """Relations between keys that no single range can express."""
+    axis = cfg.branch.axis
+    if abs(math.sqrt(sum(a * a for a in axis)) - 1.0) > 1e-6:
+        raise ConfigError(f"{src}: [branch] axis = {axis}: must be a unit vector")
+    for i, (lo, hi) in enumerate(zip(cfg.flight_volume.min_m, cfg.flight_volume.max_m)):
+        if lo >= hi:
+            raise ConfigError(f"{src}: [flight_volume] min_m[{i}] = {lo} must be below max_m[{i}] = {hi}")
+    for i, (lo, hi) in enumerate(zip(cfg.training.action_min_m, cfg.training.action_max_m)):
+        if lo >= hi:
+            raise ConfigError(f"{src}: [training] action_min_m[{i}] = {lo} must be below action_max_m[{i}] = {hi}")
+    if cfg.approach.mean_speed_min_mps > cfg.approach.mean_speed_max_mps:
+        raise ConfigError(f"{src}: [approach] mean_speed_min_mps must not exceed mean_speed_max_mps")
+    hover = cfg.hover_thrust_fraction
+    if not 0.05 <= hover <= 0.9:
+        raise ConfigError(
+            f"{src}: [vehicle] max_thrust_n = {cfg.vehicle.max_thrust_n}: hover thrust fraction "
+            f"{hover:.3f} of the whole system ({cfg.total_mass_kg:.4f} kg) must be in [0.05, 0.9]"
+        )
+    seg_len = cfg.tether.length_m / cfg.tether.segments
+    if seg_len < 2.0 * cfg.tether.radius_m:
+        raise ConfigError(
+            f"{src}: [tether] segments = {cfg.tether.segments}: segments of {seg_len:.4f} m are shorter "
+            f"than the tether's diameter {2 * cfg.tether.radius_m:.4f} m"
+        )
+    validate_overrides(cfg.px4, src)
+
+
+def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> MissionConfig:
+    """Validate a parsed TOML document (or an equivalent dict) into a ``MissionConfig``."""
+    known = set(_SECTIONS) | {"name", "px4"}
+    for key in data:
+        if key not in known:
+            raise ConfigError(f"{source}: {key}: unknown section or key (known: {', '.join(sorted(known))})")
+    sections = {name: _build_section(cls, data.get(name, {}), source, name) for name, cls in _SECTIONS.items()}
+    px4 = data.get("px4", {})
+    if not isinstance(px4, dict):
+        raise ConfigError(f"{source}: [px4] must be a table of PX4 parameter names")
+    name = data.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{source}: name = {name!r}: expected a non-empty string")
+    cfg = MissionConfig(name=name, px4=dict(px4), source=source, **sections)
+    _cross_checks(cfg, source)
+    return cfg
+
+
+def load_config(path: str | Path) -> MissionConfig:
+    """Read and validate a mission TOML file; errors name the file, the key and the range."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read mission config: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    return config_from_dict(data, source=str(p))
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """A plain dict of a config (for metadata, logs and ``replace``)."""
+    out = dataclasses.asdict(cfg)
+    out.pop("source", None)
+    return out

@@ -1,0 +1,340 @@
+"""The simulated perching world: a PX4-controlled quadrotor with a tether, a weight and a branch.
+
+Why it is built this way:
+
+* The tether is one articulated multibody with the drone as its base: segments are links on
+  spherical joints (motors off), the weight is the last link. Reduced coordinates keep the
+  tether's length exact under the 40 m/s^2 manoeuvres of the real flights, where a chain of
+  separate bodies joined by point-to-point constraints (the paper's way) stretched 6 % to 50 %,
+  and the tether's pull reaches the drone through the joints: no invented spring forces.
+* One world per PyBullet physics client (``bullet_client``-style, every call passes its client
+  id), so several worlds live in one process without seeing each other.
+* Fixed step, no wall clock, no global random state: the same seed and the same commands give
+  the same states bit for bit. ``reset`` rebuilds the bodies and every controller state.
+* The controller is ``Px4Controller``, the same code the PX4 bridge runs, so training and
+  hardware-in-the-loop tests fly the same vehicle.
+
+Quick use::
+
+    from flightstack.config import load_config
+    from sim_px4_bridge.world import PerchingWorld
+    from sim_px4_bridge.px4_control import PositionTarget
+
+    world = PerchingWorld(load_config("mission_configs/nominal.toml"), seed=0)
+    world.reset()
+    world.set_target(PositionTarget(position=(0.0, 0.0, 3.3)))
+    for _ in range(240):
+        s = world.step()
+    print(s.drone_pos, s.wraps)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import pybullet as pb
+
+from flightstack.config import MissionConfig
+from flightstack.frames import Quat, Vec3, quat_conj, quat_from_xyzw, quat_to_xyzw, rotate, euler_to_quat
+from flightstack.px4_params import params_for
+from flightstack.wraps import BranchAxis, WrapCounter
+from sim_px4_bridge.px4_control import AttitudeTarget, MotorModel, PositionTarget, Px4Controller
+
+__all__ = ["PerchingWorld", "WorldState"]
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """A snapshot of the world after a step (world ENU, SI, quaternions w-x-y-z)."""
+
+    t: float
+    drone_pos: Vec3
+    drone_vel: Vec3
+    drone_quat: Quat
+    drone_rate: Vec3  # body FLU, rad/s
+    weight_pos: Vec3
+    wraps: float
+    tether_contact: bool  # any tether segment or the weight touches the branch now
+    drone_contact: bool  # the drone's body touches the branch or the ground
+    armed: bool
+    thrust: float  # normalised collective command of the controller, 0..1
+
+
+class PerchingWorld:
+    """One tethered-perching world in its own PyBullet client. See the module docstring."""
+
+    def __init__(self, config: MissionConfig, seed: int = 0, gui: bool = False,
+                 measure_tension: bool = False) -> None:
+        self.config = config
+        self.measure_tension = measure_tension  # Bullet's joint force sensor costs ~40 % of a step
+        self.seed = seed
+        self.gui = gui
+        self._cid = pb.connect(pb.GUI if gui else pb.DIRECT)
+        self.dt = 1.0 / config.sim.physics_hz  # control step; Bullet integrates at dt / substeps
+        self.params = params_for(config.hover_thrust_fraction, config.px4)
+        self.controller = Px4Controller(self.params, config.sim.gravity_mps2)
+        v = config.vehicle
+        self.motors = MotorModel(v.max_thrust_n, v.arm_length_m, v.motor_time_constant_s, v.yaw_moment_coeff_m)
+        b = config.branch
+        self.branch_axis = BranchAxis.from_point_axis(b.position_m, b.axis)
+        self.wrap_counter = WrapCounter(self.branch_axis)
+        self.rng = np.random.default_rng(seed)
+        self._body = self._branch = self._ground = -1
+        self.t = 0.0
+        self.steps = 0
+        self.armed = False
+        self.external_force: Vec3 = (0.0, 0.0, 0.0)  # a disturbance the caller may set (world frame)
+
+    # ---- lifecycle ----------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, drone_pos: Sequence[float] | None = None,
+              yaw: float | None = None, armed: bool = True, hold: bool = True) -> WorldState:
+        """Rebuild the world: drone at ``drone_pos`` (default: the config's start) with the tether
+        hanging straight down, motors at hover, every controller state cleared.
+
+        ``armed`` and ``hold`` start it flying and holding its position (training's default);
+        the bridge resets with ``armed=False, hold=False`` and lets PX4's arming rules decide.
+        """
+        if seed is not None:
+            self.seed = seed
+        self.rng = np.random.default_rng(self.seed)
+        cfg = self.config
+        cid = self._cid
+        pb.resetSimulation(physicsClientId=cid)
+        pb.setGravity(0.0, 0.0, -cfg.sim.gravity_mps2, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=self.dt, numSubSteps=cfg.sim.substeps, numSolverIterations=cfg.sim.solver_iterations,
+            deterministicOverlappingPairs=1, physicsClientId=cid)
+        start = tuple(float(x) for x in (drone_pos if drone_pos is not None else cfg.start.position_m))
+        yaw = math.radians(cfg.start.yaw_deg) if yaw is None else yaw
+        self._ground = self._build_ground()
+        self._branch = self._build_branch()
+        self._body = self._build_vehicle(start, euler_to_quat(0.0, 0.0, yaw))
+        self.n_links = cfg.tether.segments + 1
+        self.weight_link = cfg.tether.segments
+        self.t, self.steps = 0.0, 0
+        self.controller.reset()
+        self.wrap_counter.reset()
+        self.external_force = (0.0, 0.0, 0.0)
+        self.armed = armed
+        self.motors.reset(self.params["MPC_THR_HOVER"] if armed else 0.0)
+        if hold:
+            self.controller.target = PositionTarget(position=start, yaw=yaw)
+        self._tether_contact = self._drone_branch_contact = False
+        self._refresh()
+        return self.state()
+
+    def close(self) -> None:
+        """Disconnect this world's physics client."""
+        if self._cid >= 0:
+            pb.disconnect(physicsClientId=self._cid)
+            self._cid = -1
+
+    def __enter__(self) -> "PerchingWorld":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- commands -----------------------------------------------------------------------------
+    def set_target(self, target: PositionTarget | AttitudeTarget | None) -> None:
+        """The setpoint the PX4-like controller tracks from the next step on (None: motors idle)."""
+        self.controller.target = target
+
+    def arm(self) -> None:
+        self.armed = True
+
+    def disarm(self) -> None:
+        """Stop the motors (as PX4's disarm: outputs to zero at once)."""
+        self.armed = False
+        self.motors.reset(0.0)
+
+    def set_params(self, params: dict[str, float]) -> None:
+        """Change PX4 parameters of the running controller (the bridge's PARAM_SET)."""
+        self.params.update(params)
+        self.controller.set_params(self.params)
+
+    # ---- stepping -----------------------------------------------------------------------------
+    def step(self, n: int = 1) -> WorldState:
+        """Advance n control steps of ``dt``: control, motors, physics, wrap counting."""
+        for _ in range(n):
+            self._step_once()
+        return self.state()
+
+    def _step_once(self) -> None:
+        cid, body, dt = self._cid, self._body, self.dt
+        pos, q, vel, rate_w = self._pos, self._quat, self._vel, self._rate_w
+        if self.armed:
+            rate_b = rotate(quat_conj(q), rate_w)
+            cmd = self.controller.update(pos, vel, q, rate_b, dt)
+        else:
+            cmd = (0.0, 0.0, 0.0, 0.0)
+        fz, tau_b = self.motors.step(cmd, dt)
+        f = rotate(q, (0.0, 0.0, fz))
+        e = self.external_force
+        pb.applyExternalForce(body, -1, (f[0] + e[0], f[1] + e[1], f[2] + e[2]), pos, pb.WORLD_FRAME,
+                              physicsClientId=cid)
+        # LINK_FRAME torques are applied in the world frame by PyBullet: rotate them ourselves.
+        pb.applyExternalTorque(body, -1, rotate(q, tau_b), pb.WORLD_FRAME, physicsClientId=cid)
+        pb.stepSimulation(physicsClientId=cid)
+        self.steps += 1
+        self.t = self.steps * dt
+        self._refresh()
+        pts = pb.getContactPoints(body, self._branch, physicsClientId=cid)
+        self._tether_contact = any(c[3] >= 0 for c in pts) if pts else False
+        self._drone_branch_contact = any(c[3] == -1 for c in pts) if pts else False
+        self.wrap_counter.update(self._weight_pos, self._tether_contact, self._pos, self._vel, self.t)
+
+    def _refresh(self) -> None:
+        cid, body = self._cid, self._body
+        p, o = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
+        v, w = pb.getBaseVelocity(body, physicsClientId=cid)
+        self._pos, self._quat, self._vel, self._rate_w = p, quat_from_xyzw(o), v, w
+        self._weight_pos = pb.getLinkState(body, self.weight_link, physicsClientId=cid)[0]
+
+    # ---- reading ------------------------------------------------------------------------------
+    def state(self) -> WorldState:
+        """The current snapshot."""
+        rate_b = rotate(quat_conj(self._quat), self._rate_w)
+        return WorldState(
+            t=self.t, drone_pos=tuple(self._pos), drone_vel=tuple(self._vel), drone_quat=self._quat,
+            drone_rate=rate_b, weight_pos=tuple(self._weight_pos), wraps=self.wrap_counter.wraps,
+            tether_contact=self._tether_contact, drone_contact=self.drone_in_contact(),
+            armed=self.armed, thrust=self.controller.last_thrust if self.armed else 0.0,
+        )
+
+    def drone_in_contact(self) -> bool:
+        """The drone's own body touches the branch (this step) or the ground (a collision)."""
+        if self._drone_branch_contact:
+            return True
+        pts = pb.getContactPoints(self._body, self._ground, physicsClientId=self._cid)
+        return any(c[3] == -1 for c in pts)
+
+    def weight_velocity(self) -> Vec3:
+        ls = pb.getLinkState(self._body, self.weight_link, computeLinkVelocity=1, physicsClientId=self._cid)
+        return tuple(ls[6])  # type: ignore[return-value]
+
+    def tether_points(self) -> list[Vec3]:
+        """Joint positions along the tether, drone attach point first, weight last (world frame)."""
+        cid, body = self._cid, self._body
+        states = pb.getLinkStates(body, list(range(self.n_links)), physicsClientId=cid)
+        return [tuple(s[4]) for s in states]  # link frame origins are the joints
+
+    def tether_tension(self) -> float:
+        """Tension at the drone's attach point (N), from the first joint's reaction force.
+
+        Needs ``measure_tension=True`` at construction (the sensor slows every step)."""
+        if not self.measure_tension:
+            raise RuntimeError("tether_tension() needs PerchingWorld(..., measure_tension=True)")
+        f = pb.getJointState(self._body, 0, physicsClientId=self._cid)[2]
+        return math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
+
+    @property
+    def body_id(self) -> int:
+        return self._body
+
+    @property
+    def client_id(self) -> int:
+        return self._cid
+
+    def bare_step(self) -> None:
+        """One stepSimulation with nothing else (the benchmark's baseline)."""
+        pb.stepSimulation(physicsClientId=self._cid)
+
+    # ---- building -----------------------------------------------------------------------------
+    def _build_ground(self) -> int:
+        cid = self._cid
+        shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
+        ground = pb.createMultiBody(0.0, shape, -1, (0.0, 0.0, 0.0), physicsClientId=cid)
+        pb.setCollisionFilterGroupMask(ground, -1, 4, 1, physicsClientId=cid)
+        return ground
+
+    def _build_branch(self) -> int:
+        cid, b = self._cid, self.config.branch
+        shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=b.radius_m, height=b.length_m, physicsClientId=cid)
+        vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=b.radius_m, length=b.length_m,
+                                   rgbaColor=(0.45, 0.3, 0.15, 1.0), physicsClientId=cid) if self.gui else -1
+        # cylinder along z rotated onto the branch axis
+        q = _quat_z_to(b.axis)
+        body = pb.createMultiBody(0.0, shape, vis, b.position_m, quat_to_xyzw(q), physicsClientId=cid)
+        pb.changeDynamics(body, -1, lateralFriction=b.friction, physicsClientId=cid)
+        pb.setCollisionFilterGroupMask(body, -1, 8, 1 | 2, physicsClientId=cid)
+        return body
+
+    def _build_vehicle(self, pos: Vec3, q: Quat) -> int:
+        cfg, cid = self.config, self._cid
+        v, tt, w = cfg.vehicle, cfg.tether, cfg.weight
+        n = tt.segments
+        seg = tt.length_m / n
+        box = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=v.body_half_extents_m, physicsClientId=cid)
+        cap = pb.createCollisionShape(pb.GEOM_CAPSULE, radius=tt.radius_m, height=max(seg - 2 * tt.radius_m, 1e-4),
+                                      physicsClientId=cid)
+        sph = pb.createCollisionShape(pb.GEOM_SPHERE, radius=w.radius_m, physicsClientId=cid)
+        vis_box = vis_cap = vis_sph = -1
+        if self.gui:
+            vis_box = pb.createVisualShape(pb.GEOM_BOX, halfExtents=v.body_half_extents_m, rgbaColor=(0.2, 0.2, 0.8, 1),
+                                           physicsClientId=cid)
+            vis_cap = pb.createVisualShape(pb.GEOM_CAPSULE, radius=tt.radius_m, length=seg, rgbaColor=(0.9, 0.9, 0.1, 1),
+                                           physicsClientId=cid)
+            vis_sph = pb.createVisualShape(pb.GEOM_SPHERE, radius=w.radius_m, rgbaColor=(0.8, 0.1, 0.1, 1),
+                                           physicsClientId=cid)
+        # Link frames sit at the joints, each segment's centre of mass half a segment below its joint.
+        ident = (0.0, 0.0, 0.0, 1.0)
+        link_pos = [list(v.tether_attach_m)] + [[0.0, 0.0, -seg]] * (n - 1) + [[0.0, 0.0, -seg]]
+        body = pb.createMultiBody(
+            baseMass=v.mass_kg, baseCollisionShapeIndex=box, baseVisualShapeIndex=vis_box,
+            basePosition=pos, baseOrientation=ident,
+            linkMasses=[tt.mass_kg / n] * n + [w.mass_kg],
+            linkCollisionShapeIndices=[cap] * n + [sph],
+            linkVisualShapeIndices=[vis_cap] * n + [vis_sph],
+            linkPositions=link_pos,
+            linkOrientations=[ident] * (n + 1),
+            linkInertialFramePositions=[[0.0, 0.0, -seg / 2.0]] * n + [[0.0, 0.0, 0.0]],
+            linkInertialFrameOrientations=[ident] * (n + 1),
+            linkParentIndices=list(range(n + 1)),
+            linkJointTypes=[pb.JOINT_SPHERICAL] * n + [pb.JOINT_FIXED],
+            linkJointAxis=[[0.0, 0.0, 1.0]] * (n + 1),
+            physicsClientId=cid,
+        )
+        # the base is built level and yawed afterwards with the chain kept hanging in the world frame
+        pb.changeDynamics(body, -1, localInertiaDiagonal=v.inertia_kg_m2, linearDamping=0.0, angularDamping=0.0,
+                          physicsClientId=cid)
+        # No joint damping: Bullet's jointDamping on spherical joints of this light chain made it
+        # explode (measured), and the real tether's internal damping is negligible at these speeds.
+        for j in range(n + 1):
+            pb.changeDynamics(body, j, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
+        for j in range(n):
+            # spherical joints get a motor by default: switch it off so the tether swings freely
+            pb.setJointMotorControlMultiDof(body, j, pb.POSITION_CONTROL, targetPosition=(0, 0, 0, 1),
+                                            targetVelocity=(0, 0, 0), positionGain=0.0, velocityGain=0.0,
+                                            force=(0.0, 0.0, 0.0), physicsClientId=cid)
+        if self.measure_tension:
+            pb.enableJointForceTorqueSensor(body, 0, 1, physicsClientId=cid)
+        # Collision groups: 1 drone and weight, 2 tether segments, 4 ground, 8 branch. The ground
+        # meets only the drone and the weight: pairs of the infinite plane with every segment cost
+        # a third of a step, and a tether lying on the floor changes nothing in a perch. Links of
+        # one multibody never collide with each other (Bullet's default), so the weight does not
+        # hit its own tether here.
+        pb.setCollisionFilterGroupMask(body, -1, 1, 4 | 8, physicsClientId=cid)
+        for j in range(n):
+            pb.setCollisionFilterGroupMask(body, j, 2, 8, physicsClientId=cid)
+        pb.setCollisionFilterGroupMask(body, n, 1, 4 | 8, physicsClientId=cid)
+        if q != (1.0, 0.0, 0.0, 0.0):
+            pb.resetBasePositionAndOrientation(body, pos, quat_to_xyzw(q), physicsClientId=cid)
+            # keep the tether hanging: the first joint undoes the base's yaw
+            pb.resetJointStateMultiDof(body, 0, quat_to_xyzw(quat_conj(q)), physicsClientId=cid)
+        return body
+
+
+def _quat_z_to(axis: Sequence[float]) -> Quat:
+    """The rotation taking +z onto ``axis`` (unit)."""
+    ax, ay, az = axis
+    c = az
+    if c < -0.999999:
+        return (0.0, 1.0, 0.0, 0.0)
+    w = 1.0 + c
+    x, y = -ay, ax  # z x axis
+    n = math.sqrt(w * w + x * x + y * y)
+    return (w / n, x / n, y / n, 0.0)
