@@ -1,0 +1,147 @@
+"""The client side of the sim bridge's lockstep clock (pure: no zenoh, no asyncio).
+
+In simulation the bridge owns time. It publishes a tick on ``MocapConfig.clock_key``
+(``sim/clock``) every mocap frame (100 Hz of simulated time by default), *after* the mocap
+samples of that frame, on the same Zenoh session. A flight stack that wants lockstep answers each
+tick on ``<clock_key>/ack`` (``sim/clock/ack``) once it has done all the work that tick calls
+for, *including sending the MAVLink setpoints it decided on* (send first, ack after: UDP on
+loopback is delivered at once, so the bridge finds the setpoint in its socket when it sees the
+ack and applies it at the same simulated time in every run; that is what makes a seed
+reproducible with a CPU hog beside it).
+
+The protocol (bridge side in ``sim_px4_bridge/lockstep.py``):
+
+1. The bridge runs free (paced by ``--speed``) until the first ack arrives: lockstep is then
+   *engaged*. A flight stack needs no other handshake; a bare MAVSDK test never acks and the
+   bridge never waits for it.
+2. Engaged, the bridge publishes tick N and does not step physics past tick N's time until an
+   ack with ``step >= N`` arrives. MAVLink (commands, params, heartbeats on the wall clock) is
+   served while it waits, so a flight stack may await ``action.arm()`` before acking.
+3. If no ack comes within the bridge's ``--lockstep-timeout`` (wall seconds, default 5), the
+   bridge logs it (``lockstep: no ack for tick N ...``), counts it in its 1 Hz summary and
+   disengages (runs free) until the next ack re-engages it.
+4. A flight stack leaving (shutdown) sends an ack with ``FLAG_ACK_LEAVING``: the bridge
+   disengages at once without waiting for the timeout.
+
+Payloads (little-endian):
+
+* tick (``sim/clock``), 28 bytes ``<2sBBQdd``: ``b"CK"``, version 1, flags (bit 0
+  ``FLAG_TICK_LOCKSTEP``: the bridge is waiting for acks; bit 1 ``FLAG_TICK_FINAL``: the bridge
+  is shutting down), step (u64, physics steps since start), t (f64, sim seconds), speed (f64,
+  the ``--speed`` target, 0 = as fast as possible).
+* ack (``sim/clock/ack``), 20 bytes ``<2sBBQd``: ``b"CA"``, version 1, flags (bit 0
+  ``FLAG_ACK_LEAVING``), step (u64, the tick's step), t (f64, the tick's time).
+
+Use in the flight stack (a Zenoh callback runs on a Zenoh thread: hand ticks to the loop)::
+
+    clock = SimClock()
+    def on_tick(sample):                      # Zenoh thread
+        loop.call_soon_threadsafe(handle, sample.payload.to_bytes())
+    async def handle(raw):                    # asyncio loop
+        tick = clock.on_tick(raw)             # clock.now() is tick.t from here on
+        await control_step(tick.t)            # mocap of this frame was delivered before the tick
+        ack_pub.put(encode_ack(tick))         # after the setpoints were sent
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+from dataclasses import dataclass
+
+__all__ = ["CLOCK_VERSION", "ClockTick", "ClockAck", "encode_tick", "decode_tick", "encode_ack",
+           "decode_ack", "ack_key", "SimClock", "FLAG_TICK_LOCKSTEP", "FLAG_TICK_FINAL",
+           "FLAG_ACK_LEAVING", "ClockDecodeError"]
+
+CLOCK_VERSION = 1
+FLAG_TICK_LOCKSTEP = 0x01
+FLAG_TICK_FINAL = 0x02
+FLAG_ACK_LEAVING = 0x01
+_TICK = struct.Struct("<2sBBQdd")
+_ACK = struct.Struct("<2sBBQd")
+
+
+class ClockDecodeError(ValueError):
+    """Not a clock payload of this version."""
+
+
+@dataclass(frozen=True)
+class ClockTick:
+    step: int
+    t: float
+    speed: float = 1.0
+    lockstep: bool = False
+    final: bool = False
+
+
+@dataclass(frozen=True)
+class ClockAck:
+    step: int
+    t: float
+    leaving: bool = False
+
+
+def ack_key(clock_key: str) -> str:
+    """Where acks go: ``<clock_key>/ack``."""
+    return clock_key.rstrip("/") + "/ack"
+
+
+def encode_tick(tick: ClockTick) -> bytes:
+    flags = (FLAG_TICK_LOCKSTEP if tick.lockstep else 0) | (FLAG_TICK_FINAL if tick.final else 0)
+    return _TICK.pack(b"CK", CLOCK_VERSION, flags, tick.step, tick.t, tick.speed)
+
+
+def decode_tick(data: bytes | bytearray | memoryview) -> ClockTick:
+    b = bytes(data)
+    if len(b) != _TICK.size:
+        raise ClockDecodeError(f"clock tick of {len(b)} bytes, expected {_TICK.size}")
+    magic, ver, flags, step, t, speed = _TICK.unpack(b)
+    if magic != b"CK" or ver != CLOCK_VERSION:
+        raise ClockDecodeError(f"clock tick magic {magic!r} version {ver}, expected b'CK' {CLOCK_VERSION}")
+    return ClockTick(step=step, t=t, speed=speed, lockstep=bool(flags & FLAG_TICK_LOCKSTEP),
+                     final=bool(flags & FLAG_TICK_FINAL))
+
+
+def encode_ack(tick: ClockTick | ClockAck, leaving: bool = False) -> bytes:
+    """The ack of a tick (or a ``ClockAck``); ``leaving`` tells the bridge to stop waiting."""
+    leaving = leaving or (isinstance(tick, ClockAck) and tick.leaving)
+    return _ACK.pack(b"CA", CLOCK_VERSION, FLAG_ACK_LEAVING if leaving else 0, tick.step, tick.t)
+
+
+def decode_ack(data: bytes | bytearray | memoryview) -> ClockAck:
+    b = bytes(data)
+    if len(b) != _ACK.size:
+        raise ClockDecodeError(f"clock ack of {len(b)} bytes, expected {_ACK.size}")
+    magic, ver, flags, step, t = _ACK.unpack(b)
+    if magic != b"CA" or ver != CLOCK_VERSION:
+        raise ClockDecodeError(f"clock ack magic {magic!r} version {ver}, expected b'CA' {CLOCK_VERSION}")
+    return ClockAck(step=step, t=t, leaving=bool(flags & FLAG_ACK_LEAVING))
+
+
+class SimClock:
+    """The flight stack's injected clock in simulation: the time of the latest tick.
+
+    Thread-safe (``on_tick`` may be called from a Zenoh thread); ``now()`` never goes back.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._t = 0.0
+        self._tick: ClockTick | None = None
+
+    def on_tick(self, data: bytes | bytearray | memoryview | ClockTick) -> ClockTick:
+        tick = data if isinstance(data, ClockTick) else decode_tick(data)
+        with self._lock:
+            if tick.t >= self._t:
+                self._t = tick.t
+                self._tick = tick
+        return tick
+
+    def now(self) -> float:
+        with self._lock:
+            return self._t
+
+    @property
+    def last_tick(self) -> ClockTick | None:
+        with self._lock:
+            return self._tick

@@ -1,0 +1,73 @@
+"""Loopback-only Zenoh configurations built from the mission's ``[mocap]`` section.
+
+Why: Zenoh's default config scouts by UDP multicast and listens on every interface, so two
+people's simulations on one network would see each other's mocap, and a lab Vicon stream could
+leak into a test. The bridge (and on the rig, the mocap relay) *listens* on
+``MocapConfig.zenoh_endpoint`` (``tcp/127.0.0.1:7447`` by default); every consumer (the flight
+stack) *connects* to it. Both sides are peers with multicast and gossip scouting off, so the
+only link is the explicit one. ``connect/timeout_ms`` makes a consumer fail instead of hanging
+when nobody listens (measured: with ``exit_on_failure`` and no timeout, ``zenoh.open`` hung).
+
+``listen_config``/``connect_config`` return plain dicts (pure, testable); ``to_zenoh`` builds a
+``zenoh.Config`` from one (zenoh is imported only there).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+__all__ = ["listen_config", "connect_config", "to_zenoh", "open_session", "check_loopback"]
+
+
+def check_loopback(endpoint: str) -> str:
+    """Refuse an endpoint that is not on loopback (``tcp/127.0.0.1:PORT`` or ``tcp/[::1]:PORT``)."""
+    proto, _, addr = endpoint.partition("/")
+    host = addr.rsplit(":", 1)[0]
+    if proto not in ("tcp", "udp") or host not in ("127.0.0.1", "[::1]", "localhost"):
+        raise ValueError(f"zenoh endpoint {endpoint!r} is not a loopback tcp/udp endpoint "
+                         "(expected e.g. tcp/127.0.0.1:7447)")
+    return endpoint
+
+
+def _base() -> dict[str, Any]:
+    return {
+        "mode": "peer",
+        "scouting/multicast/enabled": False,
+        "scouting/gossip/enabled": False,
+    }
+
+
+def listen_config(endpoint: str) -> dict[str, Any]:
+    """The publisher side (the bridge): listen on the one loopback endpoint, connect nowhere."""
+    cfg = _base()
+    cfg["listen/endpoints"] = [check_loopback(endpoint)]
+    cfg["connect/endpoints"] = []
+    return cfg
+
+
+def connect_config(endpoint: str, timeout_ms: int = 5000) -> dict[str, Any]:
+    """The consumer side (the flight stack): connect to the endpoint, listen nowhere."""
+    cfg = _base()
+    cfg["listen/endpoints"] = []
+    cfg["connect/endpoints"] = [check_loopback(endpoint)]
+    cfg["connect/timeout_ms"] = int(timeout_ms)
+    cfg["connect/exit_on_failure"] = True
+    return cfg
+
+
+def to_zenoh(cfg: dict[str, Any]) -> Any:
+    """A ``zenoh.Config`` with each key inserted as JSON5 (imports zenoh)."""
+    import zenoh
+
+    conf = zenoh.Config()
+    for key, value in cfg.items():
+        conf.insert_json5(key, json.dumps(value))
+    return conf
+
+
+def open_session(cfg: dict[str, Any]) -> Any:
+    """``zenoh.open`` of a dict from ``listen_config``/``connect_config``."""
+    import zenoh
+
+    return zenoh.open(to_zenoh(cfg))
