@@ -181,6 +181,10 @@ class DescentConfig:
     clearance_min_m: float = _f(0.3, 0.0, 5.0, "m", "drone-below-branch clearance that ends the descent")
     low_thrust_fraction: float = _f(0.18, 0.0, 1.0, "x T_hover")
     low_thrust_s: float = _f(0.5, 0.0, 10.0, "s")
+    extend_ramp: bool = _f(True, doc="after ramp_s keep lowering thrust at the ramp's slope (else hold thrust_end)")
+    hull_radius_m: float = _f(0.09, 0.0, 2.0, "m", "vehicle radius taken off the branch clearance (arm + prop)")
+    sink_rate_max_mps: float = _f(0.6, 0.01, 10.0, "m/s", "descending faster than this: the tether is not holding")
+    timeout_s: float = _f(15.0, 0.5, 120.0, "s", "no end criterion by then: abort to hold")
 
 
 @dataclass(frozen=True)

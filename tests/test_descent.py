@@ -1,0 +1,119 @@
+"""The attitude-tension descent: thrust profile, tilt law, direction, tension, end criteria."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from flightstack.config import load_config, CONFIG_DIR
+from flightstack.descent import (
+    DescentController,
+    attitude_for,
+    branch_clearance,
+    pull_direction,
+    tension_estimate,
+    tether_holds,
+    thrust_fraction_at,
+    tilt_for_tension,
+)
+from flightstack.frames import rotate
+from flightstack.wraps import BranchAxis
+
+CFG = load_config(CONFIG_DIR / "nominal.toml")
+BRANCH = BranchAxis.from_point_axis((0.0, 0.0, 2.7), (0.0, 1.0, 0.0))
+
+
+def test_thrust_profile_hold_then_ramp_paper_numbers():
+    f = lambda t, ext=True: thrust_fraction_at(t, 0.70, 0.30, 3.0, 4.0, ext)
+    assert f(0.0) == f(2.99) == 0.70
+    assert f(5.0) == pytest.approx(0.50)
+    assert f(7.0) == pytest.approx(0.30)
+    assert f(8.2) == pytest.approx(0.18)  # the extended ramp reaches the low-thrust level
+    assert f(9.0, ext=False) == 0.30
+    assert f(100.0) == 0.0
+
+
+def test_tilt_law_arccos_and_limit():
+    m, g = 0.233, 9.81
+    T = 0.7 * 0.243 * g
+    # F_ref below the deficit: no tilt needed, tether already carries more than F_ref
+    assert tilt_for_tension(m, g, 0.5, T, math.radians(25)) == 0.0
+    # arg inside (0,1): exact arccos
+    fref = m * g - T * math.cos(math.radians(10))
+    assert tilt_for_tension(m, g, fref, T, math.radians(25)) == pytest.approx(math.radians(10))
+    # large F_ref: limited to 25 deg
+    assert tilt_for_tension(m, g, 2.0, T, math.radians(25)) == pytest.approx(math.radians(25))
+    assert tilt_for_tension(m, g, 1.0, 0.0, 1.0) == 0.0
+
+
+def test_tension_estimate_matches_balance():
+    m, g, T, phi = 0.233, 9.81, 1.5, math.radians(20)
+    F = tension_estimate(m, g, T, phi)
+    assert F == pytest.approx(m * g - T * math.cos(phi))
+    # consistency: the tilt for F as reference gives phi back
+    assert tilt_for_tension(m, g, F, T, math.radians(25)) == pytest.approx(phi)
+
+
+def test_pull_direction_points_away_from_branch_and_fallback():
+    d = pull_direction(BRANCH, (-0.6, 0.3, 2.2), (-1.0, 0.0, 0.0))
+    assert d == pytest.approx((-1.0, 0.0, 0.0))
+    d = pull_direction(BRANCH, (0.4, 0.0, 3.0), (-1.0, 0.0, 0.0))
+    assert d == pytest.approx((1.0, 0.0, 0.0))
+    # straight below the bar: the approach direction
+    assert pull_direction(BRANCH, (0.0, 0.0, 2.0), (-1.0, 0.0, 0.0)) == pytest.approx((-1.0, 0.0, 0.0))
+
+
+def test_attitude_leans_thrust_axis_along_direction_with_heading_kept():
+    tilt, yaw = math.radians(25), math.pi
+    q = attitude_for((-1.0, 0.0, 0.0), tilt, yaw)
+    z_b = rotate(q, (0.0, 0.0, 1.0))
+    assert z_b == pytest.approx((-math.sin(tilt), 0.0, math.cos(tilt)), abs=1e-9)
+    x_b = rotate(q, (1.0, 0.0, 0.0))
+    assert math.atan2(x_b[1], x_b[0]) == pytest.approx(math.pi, abs=1e-9) or abs(math.atan2(x_b[1], x_b[0])) == pytest.approx(math.pi)
+    z_b = rotate(attitude_for((0.0, 1.0, 0.0), tilt, 0.3), (0.0, 0.0, 1.0))
+    assert z_b == pytest.approx((0.0, math.sin(tilt), math.cos(tilt)), abs=1e-9)
+
+
+def test_clearance_definition():
+    c = branch_clearance(BRANCH, (-0.5, 7.0, 2.7), 0.01, 0.09)  # position along the axis is ignored
+    assert c == pytest.approx(0.5 - 0.01 - 0.09)
+    assert branch_clearance(BRANCH, (0.0, 0.0, 2.4), 0.01, 0.09) == pytest.approx(0.2)
+
+
+def test_controller_ends_on_low_thrust_with_paper_profile():
+    dc = DescentController(CFG, hover_thrust=0.26, yaw=math.pi)
+    dc.start(10.0)
+    out = None
+    t = 10.0
+    while t < 30.0:
+        out = dc.update(t, (-0.8, 0.0, 2.2))
+        if out.done:
+            break
+        t += 0.02
+    assert out.done and "thrust" in out.done_reason
+    assert out.t == pytest.approx(8.7, abs=0.06)  # 3 s + 4 s + 1.2 s + 0.5 s
+    assert out.thrust == pytest.approx(out.thrust_fraction * 0.26)
+    assert not out.timed_out
+
+
+def test_controller_ends_on_clearance_first():
+    dc = DescentController(CFG, hover_thrust=0.26, yaw=math.pi)
+    out = dc.update(0.0, (-0.8, 0.0, 2.2))
+    assert not out.done and out.thrust_fraction == 0.70
+    out = dc.update(1.0, (-0.2, 0.0, 2.65))
+    assert out.done and "clearance" in out.done_reason
+
+
+def test_controller_timeout_without_extension():
+    cfg = CFG.replace(descent={"extend_ramp": False, "timeout_s": 9.0})
+    dc = DescentController(cfg, hover_thrust=0.26, yaw=math.pi)
+    dc.start(0.0)
+    out = dc.update(9.5, (-0.8, 0.0, 2.2))
+    assert out.timed_out and not out.done
+
+
+def test_tether_holds_rule():
+    assert tether_holds(1.2, 1.0, -0.1, 0.6)
+    assert not tether_holds(0.8, 1.0, 0.0, 0.6)
+    assert not tether_holds(1.5, 1.0, -2.0, 0.6)  # falling: the wrap slipped
