@@ -142,6 +142,9 @@ class MavlinkConfig:
     bridge_listen_port: int = _f(14580, 1024, 65535, "", "the bridge receives here")
     bridge_send_port: int = _f(14540, 1024, 65535, "", "the bridge sends here (MAVSDK listens)")
     connect_url: str = _f("udpin://127.0.0.1:14540", doc="what the flight stack hands MAVSDK")
+    origin_lat_deg: float = _f(51.4988, -90.0, 90.0, "deg", "global origin of the local frame (world 0, 0, 0)")
+    origin_lon_deg: float = _f(-0.1749, -180.0, 180.0, "deg", "global origin of the local frame")
+    origin_alt_m: float = _f(30.0, -500.0, 9000.0, "m", "AMSL altitude of the local origin (the floor)")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,214 @@
+"""``PerchingEnv``: the gymnasium env over the simulated perching world and its PX4-like control.
+
+Why this shape (paper Sec. III, and issue 3):
+
+* Observation ``[x, y, z, w, eta]``: the drone's world position (from mocap: optionally noisy and
+  late), the wrap count w(t) and the task progress eta = step / max_steps in [0, 1].
+* Action: the next waypoint, ``[-1, 1]^3`` scaled to the config's box (``action_min_m`` ..
+  ``action_max_m``, world ENU, around the branch). The waypoint is tracked for
+  ``waypoint_interval_s`` (12 world steps at 240 Hz for 0.05 s) by the same ``Px4Controller`` the
+  PX4 bridge runs, as an offboard position setpoint with a velocity feed-forward (the waypoint's
+  difference over the interval, clipped to ``waypoint_velocity_ff_max_mps``), the way an
+  offboard path is streamed to PX4. Without the feed-forward PX4's 0.95/s position gain lags a
+  2 m/s path by 2 m and no agile path can be flown.
+* Reward: ``rewards.total_reward`` (pure, tested), phases by w.
+* Episode: at most ``max_steps`` waypoints (60, i.e. 3 s; truncation); terminated early on a
+  collision of the drone's body, when the drone is ``early_stop_distance_m`` from the branch,
+  or on a physics fault (non-finite or > ``blowup_speed_mps`` state).
+* Randomisation (each switch in ``[training]``): start on an arc about the branch, tether
+  length, weight mass, branch radius, mocap noise and latency. Draws use the env's own
+  ``np_random``, so ``reset(seed=s)`` gives the same episode bit for bit.
+
+Work-around (reported to the lead): replaying the real flights, the world's tether whips when it
+wraps and Bullet's multibody integration explodes (the weight reaches km/s within a few steps).
+Clamping the tether links' joint rate (``tether_max_joint_velocity_radps``, 60 rad/s) after each
+reset keeps it stable and still lets the weight wrap; the env sets it, ``world.py`` is untouched.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pybullet as pb
+from gymnasium import spaces
+
+from flightstack.config import CONFIG_DIR, MissionConfig, load_config
+from sim_px4_bridge.px4_control import PositionTarget
+from sim_px4_bridge.training.rewards import RewardInputs, total_reward
+from sim_px4_bridge.world import PerchingWorld
+
+__all__ = ["PerchingEnv", "ENV_ID", "register_envs", "default_config"]
+
+ENV_ID = "TetheredPerching-v0"
+DEFAULT_CONFIG = CONFIG_DIR / "nominal.toml"
+
+
+def default_config(path: str | Path | None = None) -> MissionConfig:
+    """The mission config the env uses (nominal unless a path is given)."""
+    return load_config(path if path is not None else DEFAULT_CONFIG)
+
+
+class PerchingEnv(gym.Env):
+    """Waypoint-level tethered perching. See the module docstring."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: MissionConfig | str | Path | None = None, seed: int | None = None,
+                 training_overrides: dict[str, Any] | None = None) -> None:
+        super().__init__()
+        cfg = config if isinstance(config, MissionConfig) else default_config(config)
+        if training_overrides:
+            cfg = cfg.replace(training=dict(training_overrides))
+        self.config = cfg
+        self.tcfg = tc = cfg.training
+        self.world = PerchingWorld(cfg, seed=0 if seed is None else seed)
+        self.branch = np.asarray(cfg.branch.position_m, dtype=np.float64)
+        self.act_lo = np.asarray(tc.action_min_m, dtype=np.float64)
+        self.act_hi = np.asarray(tc.action_max_m, dtype=np.float64)
+        self.n_sub = max(1, int(round(tc.waypoint_interval_s / self.world.dt)))
+        self.interval = self.n_sub * self.world.dt
+        self.max_steps = int(tc.max_steps)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+        fv_lo = np.minimum(np.asarray(cfg.flight_volume.min_m), self.branch - tc.early_stop_distance_m) - 1.0
+        fv_hi = np.maximum(np.asarray(cfg.flight_volume.max_m), self.branch + tc.early_stop_distance_m) + 1.0
+        self.obs_lo = np.concatenate([fv_lo, [-10.0, 0.0]]).astype(np.float32)
+        self.obs_hi = np.concatenate([fv_hi, [10.0, 1.0]]).astype(np.float32)
+        self.observation_space = spaces.Box(self.obs_lo, self.obs_hi, dtype=np.float32)
+        self.yaw = math.radians(cfg.start.yaw_deg)
+        self._nominal_start = np.asarray(cfg.start.position_m, dtype=np.float64)
+        self._steps = 0
+        self._streak = 0
+        self._prev_wp = self._nominal_start.copy()
+        self._pos_hist: deque[np.ndarray] = deque(maxlen=1)
+        self._latency_steps = 0
+        self._state = None
+        if seed is not None:
+            self.reset(seed=seed)
+
+    # ---- helpers --------------------------------------------------------------------------
+    def action_to_waypoint(self, action: np.ndarray) -> np.ndarray:
+        """[-1, 1]^3 -> world waypoint in the config's box."""
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        return self.act_lo + (a + 1.0) * 0.5 * (self.act_hi - self.act_lo)
+
+    def waypoint_to_action(self, wp: np.ndarray) -> np.ndarray:
+        """World waypoint -> [-1, 1]^3 (clipped to the box), for demonstrations."""
+        a = 2.0 * (np.asarray(wp, dtype=np.float64) - self.act_lo) / (self.act_hi - self.act_lo) - 1.0
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+    def sample_start(self) -> np.ndarray:
+        """The start position: nominal, or on an arc about the branch (randomise_start)."""
+        tc = self.tcfg
+        if not tc.randomise_start:
+            return self._nominal_start.copy()
+        rel = self._nominal_start - self.branch
+        r = math.hypot(rel[0], rel[2])
+        el0 = math.atan2(rel[2], rel[0])
+        half = math.radians(tc.start_arc_deg) / 2.0
+        el = el0 + float(self.np_random.uniform(-half, half))
+        return self.branch + np.array([r * math.cos(el), rel[1], r * math.sin(el)])
+
+    def _episode_config(self) -> MissionConfig:
+        tc, cfg = self.tcfg, self.config
+        changes: dict[str, dict[str, float]] = {}
+        rng = self.np_random
+        if tc.randomise_tether:
+            changes["tether"] = {"length_m": cfg.tether.length_m * float(rng.uniform(*tc.tether_scale_range))}
+        if tc.randomise_mass:
+            changes["weight"] = {"mass_kg": cfg.weight.mass_kg * float(rng.uniform(*tc.mass_scale_range))}
+        if tc.randomise_branch_radius:
+            changes["branch"] = {"radius_m": float(rng.uniform(*tc.branch_radius_range_m))}
+        return cfg.replace(**changes) if changes else cfg
+
+    def _obs(self) -> np.ndarray:
+        pos = self._pos_hist[0] if self._latency_steps > 0 else self._pos_hist[-1]
+        if self.tcfg.mocap_noise and self.config.mocap.noise_std_m > 0.0:
+            pos = pos + self.np_random.normal(0.0, self.config.mocap.noise_std_m, 3)
+        s = self._state
+        obs = np.array([pos[0], pos[1], pos[2], s.wraps, self._steps / self.max_steps], dtype=np.float32)
+        return np.clip(obs, self.obs_lo, self.obs_hi)
+
+    def _contact_fraction(self) -> float | None:
+        pts = self.world.tether_points()
+        ba = self.world.branch_axis
+        d = [ba.distance_to(p) for p in pts]
+        i = int(np.argmin(d))
+        return i / max(1, len(pts) - 1)
+
+    # ---- gymnasium API --------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        start = np.asarray(options["start"], dtype=np.float64) if "start" in options else self.sample_start()
+        ep_cfg = self._episode_config()
+        self.world.config = ep_cfg  # bodies are rebuilt from it; PX4 keeps its nominal tuning
+        s = self.world.reset(drone_pos=tuple(start), yaw=self.yaw)
+        vmax = self.tcfg.tether_max_joint_velocity_radps
+        if vmax > 0.0:
+            for j in range(self.world.n_links):
+                pb.changeDynamics(self.world.body_id, j, maxJointVelocity=vmax, physicsClientId=self.world.client_id)
+        self._state = s
+        self._steps = 0
+        self._streak = 0
+        self._prev_wp = start.copy()
+        lat = 0.0
+        if self.tcfg.mocap_noise:
+            lat = self.config.mocap.latency_s + float(self.np_random.uniform(*self.tcfg.mocap_latency_range_s))
+        self._latency_steps = int(round(lat / self.world.dt))
+        self._pos_hist = deque([np.asarray(s.drone_pos)] * (self._latency_steps + 1), maxlen=self._latency_steps + 1)
+        self._peak = 0.0
+        return self._obs(), {"wraps": 0.0, "start": start.tolist()}
+
+    def step(self, action):
+        tc = self.tcfg
+        wp = self.action_to_waypoint(action)
+        vff = (wp - self._prev_wp) / self.interval
+        n = float(np.linalg.norm(vff))
+        if n > tc.waypoint_velocity_ff_max_mps:
+            vff *= tc.waypoint_velocity_ff_max_mps / n
+        self._prev_wp = wp
+        self.world.set_target(PositionTarget(position=tuple(wp), velocity=tuple(vff), yaw=self.yaw))
+        contact = collision = fault = False
+        s = self._state
+        for _ in range(self.n_sub):
+            s = self.world.step(1)
+            contact |= s.tether_contact
+            collision |= s.drone_contact
+            self._pos_hist.append(np.asarray(s.drone_pos))
+            v = s.drone_vel
+            if not (math.isfinite(v[0]) and math.isfinite(s.drone_pos[0])) or \
+                    math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) > tc.blowup_speed_mps:
+                fault = True
+                break
+        self._state = s
+        self._steps += 1
+        self._streak = self._streak + 1 if contact else 0
+        self._peak = max(self._peak, s.wraps)
+        rel = np.asarray(s.drone_pos) - self.branch
+        frac = self._contact_fraction() if contact and not fault else None
+        inp = RewardInputs(rel_x=float(rel[0]), rel_y=float(rel[1]), rel_z=float(rel[2]), wraps=float(s.wraps),
+                           contact_streak=self._streak, contact_fraction=frac, collision=collision or fault)
+        reward, terms = total_reward(inp, tc)
+        far = math.hypot(rel[0], rel[2]) > tc.early_stop_distance_m
+        terminated = bool(collision or fault or far)
+        truncated = bool(not terminated and self._steps >= self.max_steps)
+        info: dict[str, Any] = {"wraps": float(s.wraps), "peak_wraps": self._peak, "tether_contact": contact,
+                                "collision": collision, "physics_fault": fault, "waypoint": wp.tolist(), **terms}
+        if terminated or truncated:
+            info["success"] = bool(s.wraps >= 1.0 and not collision and not fault)
+            info["two_wraps"] = bool(s.wraps >= 2.0 and not collision and not fault)
+        return self._obs(), float(reward), terminated, truncated, info
+
+    def close(self) -> None:
+        self.world.close()
+
+
+def register_envs() -> None:
+    """Register ``TetheredPerching-v0`` (idempotent)."""
+    if ENV_ID not in gym.registry:
+        gym.register(id=ENV_ID, entry_point="sim_px4_bridge.training.env:PerchingEnv")
