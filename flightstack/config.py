@@ -167,6 +167,9 @@ class ApproachConfig:
     prestream_s: float = _f(1.2, 0.5, 10.0, "s", "setpoints streamed before the switch to offboard")
     mocap_timeout_s: float = _f(0.1, 0.01, 5.0, "s", "drone or weight sample older than this: health fails")
     vision_hz: float = _f(40.0, 30.0, 50.0, "Hz", "vision estimate rate forwarded to PX4")
+    mocap_max_speed_mps: float = _f(15.0, 0.5, 100.0, "m/s", "a sample implying a faster jump is rejected")
+    mocap_rate_tolerance: float = _f(0.2, 0.01, 0.9, "", "warn when a body's rate leaves rate_hz x (1 +- this)")
+    kf_accel_std_mps2: float = _f(8.0, 0.1, 500.0, "m/s^2", "Kalman process noise (white acceleration)")
 
 
 @dataclass(frozen=True)
