@@ -46,13 +46,34 @@ class ManualClock:
 
 
 class BridgeClock:
-    """The simulation's clock: the time of the bridge's latest ``sim/clock`` tick."""
+    """The simulation's clock: the time of the bridge's latest ``sim/clock`` tick.
 
-    def __init__(self, sim: SimClock | None = None) -> None:
+    If ticks stop (the bridge died or hangs) the clock goes on with wall time after a grace of
+    ``grace_s``, so mocap ages grow and the health checks see the loss instead of a frozen
+    world. Within the grace (always, in lockstep) it is exactly the tick's time.
+    """
+
+    def __init__(self, sim: SimClock | None = None, grace_s: float = 0.05) -> None:
         self.sim = sim or SimClock()
+        self.grace_s = grace_s
+        self._wall: float | None = None
 
     def now(self) -> float:
-        return self.sim.now()
+        t = self.sim.now()
+        if self._wall is None:
+            return t
+        late = time.monotonic() - self._wall - self.grace_s
+        return t + late if late > 0.0 else t
 
     def on_tick(self, data):
-        return self.sim.on_tick(data)
+        tick = self.sim.on_tick(data)
+        self._wall = time.monotonic()
+        return tick
+
+    @property
+    def last_tick(self):
+        return self.sim.last_tick
+
+    @property
+    def ticking(self) -> bool:
+        return self._wall is not None

@@ -60,6 +60,8 @@ class VehicleConfig:
     max_thrust_n: float = _f(9.0, 0.05, 200.0, "N", "all four motors at full throttle")
     motor_time_constant_s: float = _f(0.02, 0.0, 0.2, "s", "first-order motor lag")
     yaw_moment_coeff_m: float = _f(0.006, 0.0, 0.1, "m", "rotor drag torque per newton of thrust")
+    rotor_drag_per_s: float = _f(0.15, 0.0, 2.0, "1/s", "rotor momentum drag: in-plane specific force per m/s "
+                                 "(PX4's EKF2_MCOEF default)")
     body_half_extents_m: list[float] = _f([0.065, 0.065, 0.02], 0.001, 1.0, "m", "collision box", 3)
     tether_attach_m: list[float] = _f([0.0, 0.0, -0.025], -1.0, 1.0, "m", "body-frame attach point", 3)
 
@@ -169,6 +171,8 @@ class ApproachConfig:
     vision_hz: float = _f(40.0, 30.0, 50.0, "Hz", "vision estimate rate forwarded to PX4")
     mocap_max_speed_mps: float = _f(15.0, 0.5, 100.0, "m/s", "a sample implying a faster jump is rejected")
     mocap_rate_tolerance: float = _f(0.2, 0.01, 0.9, "", "warn when a body's rate leaves rate_hz x (1 +- this)")
+    takeoff_speed_mps: float = _f(0.8, 0.05, 5.0, "m/s", "setpoint speed towards the start point")
+    abort_hold_s: float = _f(2.0, 0.0, 600.0, "s", "offboard hold streamed after an abort before handing PX4 its HOLD mode")
     kf_accel_std_mps2: float = _f(8.0, 0.1, 500.0, "m/s^2", "Kalman process noise (white acceleration)")
 
 

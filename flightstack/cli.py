@@ -1,0 +1,290 @@
+"""``flightstack``: run | check | plan | monitor.
+
+Exit codes: 0 success (``run``: only when the vehicle ended disarmed and hanging); 1 the mission
+aborted or a check failed; 2 bad input (config, policy file, arguments).
+The last line of ``run``, ``check`` and ``plan`` is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from flightstack.errors import ConfigError, PolicyError
+
+EXIT_OK, EXIT_FAIL, EXIT_INPUT = 0, 1, 2
+
+
+def _load_cfg(args):
+    from flightstack.config import load_config
+
+    cfg = load_config(args.config)
+    if getattr(args, "zenoh", None):
+        cfg = cfg.replace(mocap={"zenoh_endpoint": args.zenoh})
+    return cfg
+
+
+def _add_common(p: argparse.ArgumentParser, policy: bool = True, vehicle: bool = True) -> None:
+    p.add_argument("--config", required=True, help="mission TOML (mission_configs/nominal.toml)")
+    if policy:
+        p.add_argument("--policy", help="exported ONNX policy")
+        p.add_argument("--scripted", action="store_true", help="use the scripted stand-in instead of an ONNX policy")
+    p.add_argument("--zenoh", help="override [mocap] zenoh_endpoint (loopback only)")
+    if vehicle:
+        p.add_argument("--connect", help="MAVSDK connection URL (default: [mavlink] connect_url)")
+        p.add_argument("--vehicle-timeout", type=float, default=5.0, help="seconds to wait for the autopilot")
+    p.add_argument("--clock", choices=("auto", "sim", "monotonic"), default="auto",
+                   help="time base: the bridge's sim/clock or the monotonic clock (auto: sim if it ticks)")
+
+
+async def _open_ingest(cfg, which: str):
+    from flightstack.clock import BridgeClock, MonotonicClock
+    from flightstack.mocap_ingest import MocapIngest
+
+    bridge = BridgeClock() if which in ("auto", "sim") else None
+    ingest = MocapIngest(cfg, bridge or MonotonicClock(), sim_clock=bridge)
+    await ingest.start()
+    if bridge is not None:
+        t0 = time.monotonic()
+        while not bridge.ticking and time.monotonic() - t0 < 1.0:
+            await asyncio.sleep(0.02)
+        if not bridge.ticking:
+            if which == "sim":
+                raise ConnectionError(f"no tick on {cfg.mocap.clock_key} within 1 s (is the bridge running?)")
+            ingest.clock = MonotonicClock()  # no simulation clock: onboard time base
+    return ingest
+
+
+async def _preflight(args, cfg, log=None):
+    """Shared by ``check`` and ``run``: returns (PreflightResult, ingest, vehicle, forwarder task)."""
+    from flightstack.mocap_ingest import VisionForwarder
+    from flightstack.preflight import PreflightResult, check_arming, check_mocap, check_plan, check_policy, check_vehicle
+    from flightstack.vehicle import Vehicle
+
+    res = PreflightResult()
+    res.add("config", True, f"{cfg.source} valid")
+    check_policy(cfg, args.policy, args.scripted, res)
+    ingest = vehicle = fwd_task = None
+    try:
+        ingest = await _open_ingest(cfg, args.clock)
+    except ConnectionError as exc:
+        res.add("mocap", False, str(exc))
+        return res, ingest, vehicle, fwd_task
+    mocap_ok = await check_mocap(cfg, ingest, res, wait_s=1.2)
+    url = args.connect or cfg.mavlink.connect_url
+
+    def on_tel(key, values):
+        if log is not None:
+            log.log("/telemetry", ingest.clock.now(), {"key": key, **values})
+
+    vehicle = Vehicle(url, ingest.clock, on_telemetry=on_tel)
+    if await check_vehicle(cfg, vehicle, res, args.vehicle_timeout):
+        fwd = VisionForwarder(ingest, vehicle, cfg.approach.vision_hz)
+        fwd_task = asyncio.create_task(fwd.run())
+        if mocap_ok:
+            await check_arming(cfg, vehicle, ingest, res, wait_s=2.5)
+        else:
+            res.add("arming state", False, "skipped: mocap not healthy")
+    check_plan(cfg, res)
+    return res, ingest, vehicle, fwd_task
+
+
+async def _cleanup(ingest, vehicle, fwd_task) -> None:
+    if fwd_task is not None:
+        fwd_task.cancel()
+        try:
+            await fwd_task
+        except (asyncio.CancelledError, Exception):
+            pass
+    if vehicle is not None:
+        await vehicle.close()
+    if ingest is not None:
+        await ingest.close()
+
+
+# ------------------------------------------------------------------------------------ check
+async def _check(args) -> int:
+    cfg = _load_cfg(args)
+    res, ingest, vehicle, fwd = await _preflight(args, cfg)
+    try:
+        for item in res.items:
+            print(item.line(), flush=True)
+        failed = [i.name for i in res.items if not i.ok]
+        print(json.dumps({"ok": res.ok, "failed": failed,
+                          "reasons": {i.name: i.detail for i in res.items if not i.ok}}), flush=True)
+        return EXIT_OK if res.ok else EXIT_FAIL
+    finally:
+        await _cleanup(ingest, vehicle, fwd)
+
+
+# ------------------------------------------------------------------------------------ run
+async def _run(args) -> int:
+    from flightstack.flightlog import FlightLog
+    from flightstack.mission import LockstepTicker, Mission
+
+    cfg = _load_cfg(args)
+    log_dir = Path(args.log_dir)
+    log_path = log_dir / f"flight_{time.strftime('%Y%m%d_%H%M%S')}.mcap"
+    log = FlightLog(log_path)
+    res, ingest, vehicle, fwd = await _preflight(args, cfg, log)
+    for item in res.items:
+        print(item.line(), flush=True)
+        log.log("/preflight", ingest.clock.now() if ingest else 0.0, {"name": item.name, "ok": item.ok, "detail": item.detail})
+    mission = None
+    try:
+        if ingest is None or vehicle is None or res.plan is None or not res.ok:
+            failed = [f"{i.name}: {i.detail}" for i in res.items if not i.ok]
+            out = {"outcome": "preflight failed: " + "; ".join(failed), "disarmed": True, "exit_code": EXIT_FAIL,
+                   "log": str(log_path)}
+            print(json.dumps(out), flush=True)
+            return EXIT_FAIL
+        ticker = LockstepTicker(ingest, cfg.approach.setpoint_hz) if args.lockstep else None
+        mission = Mission(cfg, vehicle, ingest, ingest.clock, res.plan, log, res.hover_thrust, ticker=ticker)
+        mission.install_signal_handlers()
+        result = await mission.run(res.items)
+        out = result.as_dict()
+        out["log"] = str(log_path)
+        print(json.dumps(out, default=float), flush=True)
+        return result.exit_code
+    finally:
+        await _cleanup(ingest, vehicle, fwd)
+        log.close()
+
+
+# ------------------------------------------------------------------------------------ plan
+def _plan(args) -> int:
+    from flightstack.planner import PlanError, make_plan, scripted_policy
+
+    cfg = _load_cfg(args)
+    if args.scripted:
+        policy = scripted_policy(cfg)
+    elif args.policy:
+        from flightstack.policy import load_policy
+
+        policy = load_policy(args.policy, cfg)
+    else:
+        print("plan: give --policy FILE.onnx or --scripted", file=sys.stderr)
+        return EXIT_INPUT
+    try:
+        t0 = time.perf_counter()
+        plan = make_plan(policy, cfg)
+        ms = (time.perf_counter() - t0) * 1e3
+    except PlanError as exc:
+        print(f"plan failed: {exc}", file=sys.stderr)
+        print(json.dumps({"ok": False, "error": str(exc)}))
+        return EXIT_FAIL
+    s = plan.summary()
+    print(f"{'i':>3} {'x':>8} {'y':>8} {'z':>8} {'vx':>7} {'vy':>7} {'vz':>7} {'|v|':>6} {'t':>7}")
+    for i, (p, v, t) in enumerate(zip(s["waypoints"], s["velocities"], s["times"])):
+        print(f"{i:3d} {p[0]:8.3f} {p[1]:8.3f} {p[2]:8.3f} {v[0]:7.3f} {v[1]:7.3f} {v[2]:7.3f} "
+              f"{math.sqrt(sum(c * c for c in v)):6.3f} {t:7.3f}")
+    print(f"length {s['length_m']} m, duration {s['duration_s']} s, mean speed {s['mean_speed']} m/s, "
+          f"peak speed {s['peak_speed']} m/s, peak accel {s['peak_accel']} m/s^2")
+    print(f"crosses over the branch at {s['crossing_point']} at {s['crossing_speed']} m/s, t = {s['crossing_time_s']} s")
+    print(f"rollout + optimiser: {ms:.2f} ms")
+    if args.plot:
+        _plot(plan, cfg, args.plot)
+        print(f"plot written to {args.plot}")
+    s["solve_ms"] = round(ms, 3)
+    print(json.dumps(s))
+    return EXIT_OK
+
+
+def _plot(plan, cfg, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    tr = plan.trajectory
+    sp = np.linalg.norm(tr.grid_vel, axis=1)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    sc = ax1.scatter(tr.grid_pos[:, 0], tr.grid_pos[:, 2], c=sp, cmap="viridis", s=8)
+    ax1.plot(tr.waypoints[:, 0], tr.waypoints[:, 2], "k.", ms=5, label="waypoints")
+    b = cfg.branch.position_m
+    ax1.add_patch(plt.Circle((b[0], b[2]), max(cfg.branch.radius_m, 0.02), color="brown", label="branch"))
+    ax1.set_xlabel("x [m]"); ax1.set_ylabel("z [m]"); ax1.set_aspect("equal"); ax1.legend()
+    fig.colorbar(sc, ax=ax1, label="speed [m/s]")
+    ax2.plot(tr.grid_t, sp, label="|v|")
+    ax2.plot(tr.grid_t, np.linalg.norm(tr.grid_acc, axis=1) / 10, label="|a| / 10")
+    ax2.axhspan(cfg.approach.mean_speed_min_mps, cfg.approach.mean_speed_max_mps, alpha=0.2, label="mean-speed window")
+    ax2.set_xlabel("t [s]"); ax2.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+# ------------------------------------------------------------------------------------ monitor
+async def _monitor(args) -> int:
+    cfg = _load_cfg(args)
+    try:
+        ingest = await _open_ingest(cfg, args.clock)
+    except ConnectionError as exc:
+        print(f"monitor: {exc}", file=sys.stderr)
+        return EXIT_FAIL
+    try:
+        t_end = time.monotonic() + args.duration if args.duration else math.inf
+        n = 0
+        while time.monotonic() < t_end and (not args.count or n < args.count):
+            await asyncio.sleep(1.0 / args.hz)
+            now = ingest.clock.now()
+            for body, est in ingest.est.items():
+                e = est.estimate(now)
+                if e is None:
+                    rec = {"body": body, "t": now, "ready": False, "rejected": est.rejected}
+                else:
+                    rec = e.as_dict()
+                    rec["now"] = round(now, 6)
+                    rec["rejected"] = est.rejected
+                print(json.dumps(rec), flush=True)
+            n += 1
+        return EXIT_OK
+    finally:
+        await ingest.close()
+
+
+# ------------------------------------------------------------------------------------ main
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="flightstack", description="Onboard flight stack for tethered perching")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("run", help="fly one perching mission")
+    _add_common(p)
+    p.add_argument("--log-dir", default="logs")
+    p.add_argument("--lockstep", action="store_true", help="step on the bridge's sim/clock and ack each tick")
+    p = sub.add_parser("check", help="the preflight checks alone")
+    _add_common(p)
+    p = sub.add_parser("plan", help="roll out the policy and time the path, without flying")
+    p.add_argument("--config", required=True)
+    p.add_argument("--policy")
+    p.add_argument("--scripted", action="store_true")
+    p.add_argument("--plot", metavar="FILE.png")
+    p = sub.add_parser("monitor", help="print each body's estimated state as JSON lines")
+    _add_common(p, policy=False, vehicle=False)
+    p.add_argument("--hz", type=float, default=10.0)
+    p.add_argument("--duration", type=float, default=0.0, help="seconds (0 = until Ctrl-C)")
+    p.add_argument("--count", type=int, default=0, help="stop after this many rounds")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.cmd == "plan":
+            return _plan(args)
+        fn = {"check": _check, "run": _run, "monitor": _monitor}[args.cmd]
+        return asyncio.run(fn(args))
+    except (ConfigError, PolicyError) as exc:
+        print(f"flightstack: {exc}", file=sys.stderr)
+        print(json.dumps({"ok": False, "error": str(exc)}))
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        return EXIT_FAIL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,102 @@
+"""Flight logs as MCAP with JSON-schema channels (Foxglove opens them as they are).
+
+Why a writer thread: file writes must not stall the 50 Hz setpoint loop; ``log`` only puts a
+small tuple on a queue, the thread serialises and writes. Every message carries the injected
+clock's time (``t``, s) as its log time, so a simulated mission's log is on sim time.
+
+Topics: ``/mocap/<body>`` (raw samples), ``/estimate/<body>``, ``/setpoint`` (every setpoint
+sent: kind position/attitude), ``/telemetry`` (PX4 state updates), ``/phase`` (transitions with
+their reasons), ``/descent`` (thrust, tilt, tension, clearance), ``/health``, ``/event``.
+``read_log`` reads one back (tests, ``flightstack log``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+from pathlib import Path
+from typing import Any, Iterator
+
+__all__ = ["FlightLog", "read_log", "NullLog"]
+
+_SCHEMA = json.dumps({"type": "object", "properties": {"t": {"type": "number"}}, "additionalProperties": True}).encode()
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if hasattr(v, "tolist"):
+        return _clean(v.tolist())
+    if hasattr(v, "value") and hasattr(v, "name"):  # enums
+        return v.value
+    return v
+
+
+class FlightLog:
+    def __init__(self, path: str | Path) -> None:
+        from mcap.writer import Writer
+
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "wb")
+        self._w = Writer(self._f)
+        self._w.start(profile="", library="flightstack")
+        self._schema = self._w.register_schema(name="flightstack.Record", encoding="jsonschema", data=_SCHEMA)
+        self._channels: dict[str, int] = {}
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="fs-log", daemon=True)
+        self._thread.start()
+        self.count = 0
+        self._closed = False
+
+    def log(self, topic: str, t: float, data: dict[str, Any]) -> None:
+        if not self._closed:
+            self._q.put((topic, t, data))
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            topic, t, data = item
+            ch = self._channels.get(topic)
+            if ch is None:
+                ch = self._w.register_channel(topic=topic, message_encoding="json", schema_id=self._schema)
+                self._channels[topic] = ch
+            rec = {"t": t, **data}
+            ns = max(0, int(t * 1e9)) if math.isfinite(t) else 0
+            self._w.add_message(ch, log_time=ns, publish_time=ns, data=json.dumps(_clean(rec)).encode())
+            self.count += 1
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._q.put(None)
+        self._thread.join(timeout=10)
+        self._w.finish()
+        self._f.close()
+
+
+class NullLog:
+    def log(self, topic: str, t: float, data: dict[str, Any]) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def read_log(path: str | Path) -> Iterator[tuple[str, dict[str, Any]]]:
+    """(topic, record) for every message of a flight log, in log order."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            yield channel.topic, json.loads(message.data)

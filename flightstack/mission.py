@@ -1,0 +1,544 @@
+"""The IO loop around the state machine: preflight, takeoff/hold, approach, wrapping, descent, hanging.
+
+How it is put together:
+
+* ``StateMachine`` (pure) decides; this module measures (``Context``), fires events and carries
+  out the commands the table returns. It never arms, disarms or changes the stream on its own.
+* One control step per tick. The default ticker is **mocap-triggered**: a step runs right after
+  a drone sample arrives, decimated to ``approach.setpoint_hz``, with a watchdog that runs the
+  step anyway when mocap stops (so the hold keeps streaming and the health check sees the
+  staleness). A setpoint therefore leaves a few hundred microseconds after the sample it used,
+  not up to a period later. ``LockstepTicker`` runs a step on the bridge's ``sim/clock`` ticks and
+  acks each tick after the setpoints of that tick were sent.
+* Every step sends the setpoint of the machine's stream: POSITION (hold point, zero velocity),
+  PATH (tau sampled at the step's time: position + velocity), ATTITUDE (the descent law) or
+  nothing. MAVSDK's own 20 Hz re-send is not relied on: health is the mission's own check of
+  mocap age, the flight mode by telemetry and the tracking error.
+* ``in_air`` for the guards is conservative: once the vehicle has left the launch stand (PX4
+  said in-air, or mocap saw it move), it counts as in the air until the end, whatever PX4's land
+  detector says of a vehicle hanging on a tether.
+* SIGINT/SIGTERM set a flag; the next step fires STOP, whose table row is the current phase's
+  safe state (position hold in the air, never a disarm).
+* After an abort in the air the hold streams for ``approach.abort_hold_s``, then offboard is
+  stopped, which hands PX4 its own HOLD mode (verified by telemetry), and the mission ends.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import signal
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from flightstack.clock import Clock
+from flightstack.descent import DescentController, tether_holds
+from flightstack.frames import quat_to_euler, rotate
+from flightstack.planner import Plan
+from flightstack.state_machine import Command, Context, Event, Phase, StateMachine, Stream
+from flightstack.wraps import BranchAxis, WrapCounter, tether_line_contact
+
+__all__ = ["Mission", "MissionResult", "MocapTicker", "LockstepTicker", "CheckItem"]
+
+
+@dataclass(frozen=True)
+class CheckItem:
+    name: str
+    ok: bool
+    detail: str
+
+    def line(self) -> str:
+        return f"[{'PASS' if self.ok else 'FAIL'}] {self.name}: {self.detail}"
+
+
+@dataclass
+class MissionResult:
+    outcome: str  # "perched" or the abort reason
+    phase: str
+    disarmed: bool
+    exit_code: int
+    wraps_end_of_wrapping: float | None = None
+    wraps_final: float = 0.0
+    phase_times: dict[str, float] = field(default_factory=dict)
+    approach_mean_speed: float | None = None
+    hang_position: list[float] | None = None
+    detail: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"outcome": self.outcome, "phase": self.phase, "disarmed": self.disarmed,
+                "exit_code": self.exit_code, "wraps_end_of_wrapping": self.wraps_end_of_wrapping,
+                "wraps_final": self.wraps_final, "phase_times": self.phase_times,
+                "approach_mean_speed": self.approach_mean_speed, "hang_position": self.hang_position,
+                **self.detail}
+
+
+class MocapTicker:
+    """Steps right after a drone sample, at most ``hz``; a watchdog steps anyway after 1.5 periods."""
+
+    def __init__(self, ingest, hz: float) -> None:
+        self.period = 1.0 / hz
+        self._event = asyncio.Event()
+        self._last_step = -math.inf
+        self.trigger_perf: float | None = None
+        self._pending_perf: float | None = None
+        ingest.listeners.append(self._on_sample)
+
+    def _on_sample(self, body: str, est, ok: bool, perf: float) -> None:
+        if body == "drone" and ok:
+            self._pending_perf = perf
+            self._event.set()
+
+    async def wait(self) -> None:
+        while True:
+            remaining = self._last_step + 1.5 * self.period - time.perf_counter()
+            try:
+                await asyncio.wait_for(self._event.wait(), timeout=max(0.0, remaining))
+            except asyncio.TimeoutError:
+                self.trigger_perf = None  # watchdog: no fresh sample
+                break
+            self._event.clear()
+            if time.perf_counter() - self._last_step >= 0.75 * self.period:
+                self.trigger_perf = self._pending_perf
+                break
+        self._last_step = time.perf_counter()
+
+    def done(self) -> None:
+        pass
+
+
+class LockstepTicker:
+    """Steps on the bridge's clock ticks (every ``k``-th tick for the setpoint rate), acks each tick."""
+
+    def __init__(self, ingest, hz: float) -> None:
+        self.ingest = ingest
+        self.hz = hz
+        self._q: asyncio.Queue = asyncio.Queue()
+        self.trigger_perf: float | None = None
+        self._last_t = -math.inf
+        self._pending: list = []
+        ingest.tick_listeners.append(self._q.put_nowait)
+
+    async def wait(self) -> None:
+        while True:
+            try:
+                tick = await asyncio.wait_for(self._q.get(), timeout=2.0)
+            except asyncio.TimeoutError:
+                self.trigger_perf = None
+                return  # the bridge stopped ticking: step on wall time so health sees it
+            self._pending.append(tick)
+            if tick.t - self._last_t >= 1.0 / self.hz - 1e-6:
+                self._last_t = tick.t
+                self.trigger_perf = self.ingest.last_arrival_perf.get("drone")
+                return
+            self.done()
+
+    def done(self) -> None:
+        for tick in self._pending:
+            self.ingest.ack(tick)
+        self._pending.clear()
+
+
+class Mission:
+    def __init__(self, cfg, vehicle, ingest, clock: Clock, plan: Plan, log, hover_thrust: float,
+                 ticker=None, on_step: Callable[["Mission"], None] | None = None) -> None:
+        self.cfg = cfg
+        self.vehicle = vehicle
+        self.ingest = ingest
+        self.clock = clock
+        self.plan = plan
+        self.log = log
+        self.hover_thrust = float(hover_thrust)
+        self.ticker = ticker or MocapTicker(ingest, cfg.approach.setpoint_hz)
+        self.on_step = on_step
+        self.sm = StateMachine()
+        self.branch = BranchAxis.from_point_axis(cfg.branch.position_m, cfg.branch.axis)
+        self.wraps = WrapCounter(self.branch)
+        self.yaw = math.radians(cfg.start.yaw_deg)
+        self.hold_pos = np.asarray(cfg.start.position_m, float)
+        self.goto_from: np.ndarray | None = None
+        self.goto_t0 = 0.0
+        self.t_phase = 0.0
+        self.t_path0 = 0.0
+        self.descent: DescentController | None = None
+        self.last_descent = None
+        self._stop_requested = False
+        self._took_off = False
+        self._takeoff_task: asyncio.Task | None = None
+        self._takeoff_stage = "idle"
+        self._settle_since: float | None = None
+        self._offboard_started = False
+        self._count_wraps = False
+        self._stand_pos: np.ndarray | None = None
+        self.phase_times: dict[str, float] = {}
+        self.wraps_end_of_wrapping: float | None = None
+        self.latencies_ms: list[float] = []
+        self.max_tracking_error = 0.0
+        self.disarmed = False
+        ingest.listeners.append(self._on_mocap)
+
+    # ---------------------------------------------------------------- measurements
+    def _drone(self):
+        return self.ingest.est["drone"].estimate(self.clock.now())
+
+    def _weight(self):
+        return self.ingest.est["weight"].estimate(self.clock.now())
+
+    def _on_mocap(self, body: str, est, ok: bool, perf: float) -> None:
+        now = self.clock.now()
+        s = est.last_sample
+        if s is not None:
+            self.log.log(f"/mocap/{body}", now, {"accepted": ok, "seq": s.seq, "t_capture": s.t_capture,
+                                                   "position": s.position, "quat": s.quat,
+                                                   "reject": None if ok else est.last_reject})
+        if ok:
+            e = est.estimate(now)
+            self.log.log(f"/estimate/{body}", now, e.as_dict())
+            if body == "weight" and self._count_wraps:
+                d = self._drone()
+                if d is not None:
+                    contact = tether_line_contact(self.branch, d.position, e.position, self.cfg.branch.radius_m,
+                                                  self.cfg.wrapping.contact_margin_m)
+                    before = self.wraps.started
+                    self.wraps.update(e.position, contact, d.position, d.velocity, now)
+                    if self.wraps.started and not before:
+                        self.log.log("/event", now, {"event": "tether_contact", "drone": d.position, "weight": e.position})
+            if body == "drone" and self._stand_pos is not None and not self._took_off:
+                if np.linalg.norm(np.asarray(e.position) - self._stand_pos) > 0.05:
+                    self._took_off = True
+
+    def context(self) -> Context:
+        st = self.vehicle.state
+        in_air = self._took_off or bool(st.in_air)
+        if self._took_off is False and st.in_air:
+            self._took_off = True
+        holds = False
+        d = self._drone()
+        if d is not None:
+            holds = tether_holds(self.wraps.wraps, self.cfg.wrapping.target_wraps, d.velocity[2],
+                                 self.cfg.descent.sink_rate_max_mps)
+        return Context(armed=bool(st.armed), in_air=in_air, offboard=st.flight_mode == "OFFBOARD",
+                       wraps=self.wraps.wraps, target_wraps=self.cfg.wrapping.target_wraps, tether_holds=holds)
+
+    # ---------------------------------------------------------------- events and commands
+    async def fire(self, event: Event, detail: str = "") -> None:
+        ctx = self.context()
+        prev = self.sm.phase
+        step = self.sm.handle(event, ctx, detail)
+        now = self.clock.now()
+        self.log.log("/phase", now, {"event": event.value, "from": prev.value, "to": step.next.value,
+                                     "ignored": step.ignored, "reason": step.reason,
+                                     "commands": [c.value for c in step.commands],
+                                     "context": ctx.__dict__, "stream": self.sm.stream.value})
+        if step.ignored:
+            return
+        if step.next is not prev:
+            self.phase_times[step.next.value] = now
+            self.t_phase = now
+            print(f"[{now:9.3f}] {prev.value} -> {step.next.value}: {step.reason}", flush=True)
+        for cmd in step.commands:
+            await self._execute(cmd, event)
+
+    async def _execute(self, cmd: Command, event: Event) -> None:
+        now = self.clock.now()
+        d = self._drone()
+        here = np.asarray(d.position) if d is not None else self.hold_pos
+        if cmd is Command.BEGIN_TAKEOFF:
+            self.hold_pos = here.copy()
+            self._stand_pos = here.copy()
+            self._takeoff_task = asyncio.create_task(self._takeoff())
+        elif cmd is Command.FOLLOW_PATH:
+            self.t_path0 = now
+            self._count_wraps = True
+        elif cmd is Command.HOLD_POSITION:
+            if event is Event.PATH_DONE:
+                self.hold_pos = self.plan.trajectory.grid_pos[-1].copy()
+            else:
+                self.hold_pos = here.copy()
+            if self._takeoff_task is not None and not self._takeoff_task.done():
+                self._takeoff_task.cancel()
+            self.goto_from = None
+        elif cmd is Command.START_DESCENT:
+            approach_dir = self.plan.trajectory.grid_pos[-1] - self.plan.trajectory.grid_pos[0]
+            self.descent = DescentController(self.cfg, self.hover_thrust, self.yaw, tuple(approach_dir))
+            self.descent.start(now)
+        elif cmd is Command.KILL:
+            try:
+                await self.vehicle.kill()
+            except Exception as exc:
+                self.log.log("/event", now, {"event": "kill_failed", "error": str(exc)})
+        elif cmd is Command.DISARM:
+            try:
+                await self.vehicle.disarm()
+            except Exception as exc:
+                self.log.log("/event", now, {"event": "disarm_failed", "error": str(exc)})
+        elif cmd is Command.STOP_STREAM:
+            if self._offboard_started:
+                try:
+                    await self.vehicle.offboard_stop()  # stops MAVSDK's 20 Hz re-send too
+                except Exception as exc:
+                    self.log.log("/event", now, {"event": "offboard_stop_failed", "error": str(exc)})
+        self.log.log("/event", now, {"event": "command", "command": cmd.value})
+
+    # ---------------------------------------------------------------- takeoff (sequenced)
+    async def _takeoff(self) -> None:
+        """Pre-stream the hold > 1 s, arm, switch to offboard (checked by telemetry), then climb/settle."""
+        a = self.cfg.approach
+        try:
+            self._takeoff_stage = "prestream"
+            t0 = self.clock.now()
+            while self.clock.now() - t0 < a.prestream_s:
+                await asyncio.sleep(0.02)
+            self._takeoff_stage = "arming"
+            if not self.vehicle.state.armed:
+                try:
+                    await self.vehicle.arm()
+                except Exception as exc:
+                    await self.fire(Event.ARM_DENIED, str(exc))
+                    return
+            self._takeoff_stage = "offboard"
+            try:
+                await self.vehicle.offboard_start()
+                self._offboard_started = True
+            except Exception as exc:
+                self._offboard_started = True  # MAVSDK may still stream: stop it on the way out
+                await self.fire(Event.OFFBOARD_DENIED, str(exc))
+                return
+            t1 = self.clock.now()
+            while self.vehicle.state.flight_mode != "OFFBOARD":
+                if self.clock.now() - t1 > 2.0:
+                    await self.fire(Event.OFFBOARD_DENIED, f"flight mode {self.vehicle.state.flight_mode} "
+                                                           f"2 s after the offboard switch")
+                    return
+                await asyncio.sleep(0.02)
+            self.goto_from = self.hold_pos.copy()
+            self.goto_t0 = self.clock.now()
+            self._takeoff_stage = "goto"
+        except asyncio.CancelledError:
+            pass
+
+    def _takeoff_setpoint(self, now: float) -> np.ndarray:
+        if self.goto_from is None:
+            return self.hold_pos
+        start = np.asarray(self.plan.trajectory.grid_pos[0])
+        d = start - self.goto_from
+        dist = float(np.linalg.norm(d))
+        if dist < 1e-6:
+            return start
+        s = min(1.0, (now - self.goto_t0) * self.cfg.approach.takeoff_speed_mps / dist)
+        return self.goto_from + d * s
+
+    # ---------------------------------------------------------------- the control step
+    def _health(self, now: float, bodies: tuple[str, ...], offboard: bool, sp: np.ndarray | None) -> str | None:
+        lim = self.cfg.approach.mocap_timeout_s
+        for b in bodies:
+            e = self.ingest.est[b]
+            age = e.age(now)
+            if age > lim:
+                return f"mocap {b} stale: last sample {age:.3f} s old (limit {lim} s)"
+        if offboard and self.vehicle.state.flight_mode != "OFFBOARD":
+            return f"vehicle not in offboard by telemetry (flight mode {self.vehicle.state.flight_mode})"
+        if sp is not None:
+            d = self._drone()
+            if d is not None:
+                err = float(np.linalg.norm(np.asarray(d.position) - sp))
+                self.max_tracking_error = max(self.max_tracking_error, err) if self.sm.phase in (
+                    Phase.APPROACH, Phase.WRAPPING) else self.max_tracking_error
+                if err > self.cfg.approach.tracking_error_max_m:
+                    return f"tracking error {err:.3f} m > {self.cfg.approach.tracking_error_max_m} m"
+        return None
+
+    async def step(self) -> None:
+        now = self.clock.now()
+        ph = self.sm.phase
+        a = self.cfg.approach
+        if self._stop_requested and not self.sm.terminal:
+            self._stop_requested = False
+            await self.fire(Event.STOP, "signal received")
+            ph = self.sm.phase
+        if ph in (Phase.TAKEOFF, Phase.APPROACH, Phase.WRAPPING, Phase.DESCENT) and self.vehicle._system is not None:
+            if not self.vehicle._system.is_connected():
+                await self.fire(Event.LINK_LOST, "no heartbeat from the vehicle for 3 s")
+                ph = self.sm.phase
+
+        sp_pos = sp_vel = None
+        if ph is Phase.TAKEOFF:
+            sp_pos = self._takeoff_setpoint(now)
+            flying_offboard = self._takeoff_stage == "goto"
+            why = self._health(now, ("drone",), flying_offboard, sp_pos if flying_offboard else None)
+            if why:
+                await self.fire(Event.HEALTH_FAILED, why)
+            elif flying_offboard:
+                d = self._drone()
+                start = np.asarray(self.plan.trajectory.grid_pos[0])
+                close = d is not None and np.linalg.norm(np.asarray(d.position) - start) <= a.settle_tolerance_m \
+                    and np.linalg.norm(d.velocity) < 0.2
+                if close:
+                    self._settle_since = now if self._settle_since is None else self._settle_since
+                    if now - self._settle_since >= a.settle_time_s:
+                        await self.fire(Event.AT_START, f"within {a.settle_tolerance_m} m for {a.settle_time_s} s")
+                else:
+                    self._settle_since = None
+            if self.sm.phase is Phase.TAKEOFF and now - self.t_phase > a.takeoff_timeout_s:
+                await self.fire(Event.TAKEOFF_TIMEOUT, f"{a.takeoff_timeout_s} s")
+        elif ph is Phase.APPROACH:
+            t = now - self.t_path0
+            p, v = self.plan.trajectory.sample(t)
+            sp_pos, sp_vel = p, v
+            why = self._health(now, ("drone", "weight"), True, p)
+            if why:
+                await self.fire(Event.HEALTH_FAILED, why)
+            elif t >= self.plan.trajectory.duration:
+                await self.fire(Event.PATH_DONE, f"{self.plan.trajectory.duration:.3f} s")
+        elif ph is Phase.WRAPPING:
+            why = self._health(now, ("drone", "weight"), True, self.hold_pos)
+            if why:
+                await self.fire(Event.HEALTH_FAILED, why)
+            elif self.wraps.wraps >= self.cfg.wrapping.target_wraps:
+                self.wraps_end_of_wrapping = self.wraps.wraps
+                await self.fire(Event.WRAPS_REACHED, f"{self.wraps.wraps:.2f} turns")
+            elif now - self.t_phase > self.cfg.wrapping.timeout_s:
+                await self.fire(Event.WRAP_TIMEOUT, f"{self.wraps.wraps:.2f} turns after {self.cfg.wrapping.timeout_s} s")
+        elif ph is Phase.DESCENT:
+            d = self._drone()
+            why = self._health(now, ("drone", "weight"), True, None)
+            if why:
+                await self.fire(Event.HEALTH_FAILED, why)
+            elif d is not None:
+                tilt = None
+                if d.quat is not None:
+                    zb = rotate(d.quat, (0.0, 0.0, 1.0))
+                    tilt = math.acos(max(-1.0, min(1.0, zb[2])))
+                out = self.descent.update(now, d.position, tilt)
+                self.last_descent = out
+                self.log.log("/descent", now, {"thrust": out.thrust, "thrust_fraction": out.thrust_fraction,
+                                               "tilt_cmd": out.tilt, "tilt_meas": tilt, "tension_n": out.tension_n,
+                                               "clearance_m": out.clearance_m, "direction": out.direction,
+                                               "wraps": self.wraps.wraps})
+                if out.done:
+                    await self.fire(Event.DESCENT_DONE, out.done_reason)
+                elif out.timed_out:
+                    await self.fire(Event.HEALTH_FAILED, f"descent: no end criterion after {self.cfg.descent.timeout_s} s")
+        # ---- send the setpoint of the (possibly new) stream
+        stream = self.sm.stream
+        if stream is Stream.POSITION and self.sm.phase is not Phase.TAKEOFF:
+            sp_pos, sp_vel = self.hold_pos, np.zeros(3)
+        elif stream is Stream.POSITION:
+            sp_pos = self._takeoff_setpoint(now)
+            sp_vel = np.zeros(3)
+        elif stream is Stream.PATH and (sp_pos is None or self.sm.phase is not Phase.APPROACH):
+            sp_pos, sp_vel = self.plan.trajectory.sample(now - self.t_path0)
+        if stream in (Stream.POSITION, Stream.PATH):
+            await self._send_position(now, sp_pos, sp_vel)
+        elif stream is Stream.ATTITUDE and self.last_descent is not None:
+            await self._send_attitude(now, self.last_descent)
+        elif stream is Stream.ATTITUDE and self.descent is not None:
+            d = self._drone()
+            out = self.descent.update(now, d.position if d else self.hold_pos)
+            self.last_descent = out
+            await self._send_attitude(now, out)
+        if self.on_step is not None:
+            self.on_step(self)
+
+    def _record_latency(self) -> None:
+        trig = getattr(self.ticker, "trigger_perf", None)
+        if trig is not None:
+            self.latencies_ms.append((time.perf_counter() - trig) * 1e3)
+
+    async def _send_position(self, now: float, p, v) -> None:
+        try:
+            await self.vehicle.set_position_velocity(p, v, self.yaw)
+        except Exception as exc:
+            self.log.log("/event", now, {"event": "setpoint_failed", "error": str(exc)})
+            return
+        self._record_latency()
+        self.log.log("/setpoint", now, {"kind": "position_velocity", "position": p, "velocity": v, "yaw": self.yaw,
+                                        "phase": self.sm.phase.value})
+
+    async def _send_attitude(self, now: float, out) -> None:
+        try:
+            await self.vehicle.set_attitude(out.attitude, out.thrust)
+        except Exception as exc:
+            self.log.log("/event", now, {"event": "setpoint_failed", "error": str(exc)})
+            return
+        self._record_latency()
+        self.log.log("/setpoint", now, {"kind": "attitude", "attitude": out.attitude, "thrust": out.thrust,
+                                        "phase": self.sm.phase.value})
+
+    # ---------------------------------------------------------------- the whole mission
+    def request_stop(self) -> None:
+        self._stop_requested = True
+
+    def install_signal_handlers(self) -> None:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self.request_stop)
+            except (NotImplementedError, RuntimeError):
+                pass
+
+    async def run(self, preflight: list[CheckItem] | None = None) -> MissionResult:
+        self.phase_times[Phase.PREFLIGHT.value] = self.clock.now()
+        failed = [c for c in (preflight or []) if not c.ok]
+        if failed:
+            await self.fire(Event.PREFLIGHT_FAILED, "; ".join(f"{c.name}: {c.detail}" for c in failed))
+        else:
+            await self.fire(Event.PREFLIGHT_OK)
+        abort_t: float | None = None
+        try:
+            while True:
+                if self.sm.phase is Phase.HANGING:
+                    await self._confirm_disarm()
+                    break
+                if self.sm.phase is Phase.ABORT:
+                    if self.sm.stream is Stream.NONE:
+                        break
+                    abort_t = self.clock.now() if abort_t is None else abort_t
+                    if self.clock.now() - abort_t >= self.cfg.approach.abort_hold_s:
+                        await self._hand_over_to_px4_hold()
+                        break
+                await self.ticker.wait()
+                await self.step()
+                self.ticker.done()
+        finally:
+            if self._takeoff_task is not None and not self._takeoff_task.done():
+                self._takeoff_task.cancel()
+        return self._result()
+
+    async def _confirm_disarm(self) -> None:
+        t0 = self.clock.now()
+        w0 = time.monotonic()
+        while self.vehicle.state.armed is not False:
+            if self.clock.now() - t0 > 3.0 or time.monotonic() - w0 > 10.0:
+                break
+            await asyncio.sleep(0.02)
+        self.disarmed = self.vehicle.state.armed is False
+        self.log.log("/event", self.clock.now(), {"event": "disarm_confirmed" if self.disarmed else "disarm_unconfirmed"})
+
+    async def _hand_over_to_px4_hold(self) -> None:
+        now = self.clock.now()
+        if self._offboard_started:
+            try:
+                await self.vehicle.offboard_stop()
+            except Exception as exc:
+                self.log.log("/event", now, {"event": "offboard_stop_failed", "error": str(exc)})
+            w0 = time.monotonic()
+            while self.vehicle.state.flight_mode == "OFFBOARD" and time.monotonic() - w0 < 3.0:
+                await asyncio.sleep(0.05)
+        self.log.log("/event", self.clock.now(), {"event": "handed_to_px4", "flight_mode": self.vehicle.state.flight_mode,
+                                                  "armed": self.vehicle.state.armed})
+
+    def _result(self) -> MissionResult:
+        d = self._drone()
+        perched = self.sm.phase is Phase.HANGING and self.disarmed
+        outcome = "perched" if perched else (self.sm.abort_reason or f"ended in {self.sm.phase.value} without disarm")
+        return MissionResult(
+            outcome=outcome, phase=self.sm.phase.value, disarmed=self.vehicle.state.armed is False,
+            exit_code=0 if perched else 1, wraps_end_of_wrapping=self.wraps_end_of_wrapping,
+            wraps_final=self.wraps.wraps, phase_times=self.phase_times,
+            approach_mean_speed=self.plan.trajectory.mean_speed,
+            hang_position=list(d.position) if d is not None else None,
+            detail={"max_tracking_error_m": self.max_tracking_error,
+                    "setpoints_sent": self.vehicle.setpoints_sent})

@@ -1,0 +1,91 @@
+"""The approach plan: roll the policy out to a waypoint path, then time it (the paper's way).
+
+Why open loop: the paper's policy plans the position path and the velocity optimiser times it;
+the 20 waypoints of the approach are flown in about a second, faster than a closed loop on live
+mocap could replan without fighting the tracking controller. The rollout feeds the policy the
+observation of its contract, ``[x, y, z, wraps, progress]``: the previous waypoint as the
+position (the optimiser's path passes through it), ``wraps = 0`` (nothing is wrapped before the
+tether meets the branch) and ``progress = k / max_steps`` (the contract's horizon).
+
+The policy is any ``Callable[[obs], waypoint]`` (``flightstack.policy.OnnxPolicy`` is one), so
+tests and ``plan`` work without an ONNX file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from flightstack.optimiser import Limits, OptimiserError, Trajectory, optimise
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]
+
+
+class PlanError(ValueError):
+    """The policy's rollout or its timing failed; the message says which waypoint and why."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    waypoints: np.ndarray  # (N, 3), the first is the start
+    trajectory: Trajectory
+
+    def summary(self) -> dict:
+        return self.trajectory.summary()
+
+
+def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
+            volume: tuple[Sequence[float], Sequence[float]]) -> np.ndarray:
+    """Start point plus ``n - 1`` policy waypoints; refuses non-finite or out-of-volume outputs."""
+    lo, hi = np.asarray(volume[0], float), np.asarray(volume[1], float)
+    p = np.asarray(start, dtype=float)
+    path = [p.copy()]
+    for k in range(n - 1):
+        obs = np.array([p[0], p[1], p[2], 0.0, min(1.0, k / max(1, max_steps))])
+        wp = np.asarray(policy(obs), dtype=float).reshape(-1)
+        if wp.shape != (3,):
+            raise PlanError(f"policy waypoint {k + 1}: {wp.shape[0]} numbers, expected 3")
+        if not np.all(np.isfinite(wp)):
+            raise PlanError(f"policy waypoint {k + 1} is not finite: {wp.tolist()}")
+        if np.any(wp < lo) or np.any(wp > hi):
+            raise PlanError(f"policy waypoint {k + 1} {np.round(wp, 3).tolist()} is outside the flight volume "
+                            f"{lo.tolist()} .. {hi.tolist()}")
+        path.append(wp)
+        p = wp
+    return np.array(path)
+
+
+def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_steps: int | None = None,
+              px4_params: dict[str, float] | None = None) -> Plan:
+    start = cfg.start.position_m if start is None else start
+    volume = (cfg.flight_volume.min_m, cfg.flight_volume.max_m)
+    n = cfg.approach.waypoints
+    wps = rollout(policy, start, n, max_steps or cfg.training.max_steps, volume)
+    try:
+        tr = optimise(wps, Limits.from_config(cfg, px4_params), volume, cfg.branch.position_m, cfg.branch.axis)
+    except OptimiserError as exc:
+        raise PlanError(f"velocity optimiser: {exc}") from None
+    return Plan(wps, tr)
+
+
+def scripted_policy(cfg) -> PolicyFn:
+    """A stand-in for an ONNX policy: a swoop from the start over the branch (tests, ``plan --scripted``).
+
+    The path dips towards the branch and ends 0.5 m past it, like the demonstrations.
+    """
+    start = np.asarray(cfg.start.position_m, float)
+    b = np.asarray(cfg.branch.position_m, float)
+    end = np.array([b[0] - 0.5, start[1], start[2] - 0.1])
+    n = cfg.approach.waypoints
+
+    def f(obs: np.ndarray) -> np.ndarray:
+        # progress along the path from where this waypoint is
+        k = int(round(obs[4] * cfg.training.max_steps)) + 1
+        s = min(1.0, k / (n - 1))
+        p = start + (end - start) * s
+        p[2] -= 0.25 * np.sin(np.pi * s)
+        return p
+
+    return f
