@@ -1,0 +1,93 @@
+"""``perch-eval``: evaluate a policy in ``PerchingEnv`` from random starts; last line one JSON record.
+
+    perch-eval --policy models/sacfd_AA-.zip [--episodes 10] [--seed 0] [--config FILE] [--nominal-start]
+
+Success (issue 3): w >= 1 and the weight still wrapped at the episode's end (the final w, not its
+peak, is >= 1, with no collision). ``two_wrap_rate``: final w >= 2. Episode k is reset with seed
+``seed + k`` and actions are deterministic, so the same seed gives the same episodes.
+
+Policies: an SB3 zip (SAC/SACfD), or an ONNX file through ``load_policy`` below, the one hook the
+policy-export work plugs into (``flightstack.policy.load_policy`` returns an object with SB3's
+``predict``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+Predict = Callable[[np.ndarray], np.ndarray]
+
+
+def load_policy(path: str | Path, config: Any = None) -> Predict:
+    """``obs -> action in [-1, 1]^3`` for an SB3 ``.zip`` or an ``.onnx`` policy."""
+    path = Path(path)
+    if path.suffix == ".onnx":
+        from flightstack.policy import load_policy as load_onnx  # the policy-export worker's loader
+
+        pol = load_onnx(path, config)
+        return lambda obs: np.asarray(pol.predict(obs, deterministic=True)[0], dtype=np.float32)
+    import torch
+    from stable_baselines3 import SAC
+
+    torch.set_num_threads(1)
+    model = SAC.load(str(path), device="cpu")
+    return lambda obs: model.predict(obs, deterministic=True)[0]
+
+
+def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: str | None = None,
+             random_start: bool = True, env: Any = None) -> dict[str, Any]:
+    """Run ``episodes`` deterministic episodes; per-episode results and the rates."""
+    from sim_px4_bridge.training.env import PerchingEnv
+
+    own = env is None
+    if own:
+        env = PerchingEnv(config, training_overrides={"randomise_start": random_start})
+    rows = []
+    for k in range(episodes):
+        obs, info0 = env.reset(seed=seed + k)
+        total, done, info = 0.0, False, {}
+        steps = 0
+        while not done:
+            obs, r, te, tr, info = env.step(predict(obs))
+            total += r
+            steps += 1
+            done = te or tr
+        rows.append({"seed": seed + k, "start": [round(x, 3) for x in info0["start"]], "return": total, "steps": steps,
+                     "wraps": info["wraps"], "peak_wraps": info["peak_wraps"], "success": bool(info["success"]),
+                     "two_wraps": bool(info["two_wraps"]), "collision": bool(info["collision"])})
+    if own:
+        env.close()
+    n = len(rows)
+    return {"success_rate": sum(r["success"] for r in rows) / n, "two_wrap_rate": sum(r["two_wraps"] for r in rows) / n,
+            "mean_wraps": float(np.mean([r["wraps"] for r in rows])), "mean_reward": float(np.mean([r["return"] for r in rows])),
+            "episodes": n, "seed": seed, "random_start": random_start, "per_episode": rows}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="perch-eval", description="Evaluate a perching policy (SB3 zip or ONNX).")
+    ap.add_argument("--policy", required=True)
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--nominal-start", action="store_true", help="every episode from the nominal start")
+    a = ap.parse_args(argv)
+    from sim_px4_bridge.training.env import default_config
+
+    res = evaluate(load_policy(a.policy, default_config(a.config)), a.episodes, a.seed, a.config, not a.nominal_start)
+    for r in res["per_episode"]:
+        print(f"episode seed={r['seed']} start={r['start']} return={r['return']:.1f} wraps={r['wraps']:.2f} "
+              f"peak={r['peak_wraps']:.2f} success={r['success']} collision={r['collision']}")
+    summary = {k: v for k, v in res.items() if k != "per_episode"}
+    summary["policy"] = str(a.policy)
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

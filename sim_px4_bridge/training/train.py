@@ -1,0 +1,219 @@
+"""``perch-train``: SAC and the paper's three SACfD agents on ``PerchingEnv``, one command.
+
+Agents (paper): ``sac`` (no demonstrations), ``sacfd_A`` (the two optimal flights),
+``sacfd_AA-`` (optimal + the three sub-optimal), ``sacfd_AA-F`` (all six). Labels: ``demos.py``.
+
+Every run writes into ``--out`` (default ``runs/<agent>_s<seed>``):
+``run.json`` (exact command, seed, hyper-parameters, the whole mission config, versions, git
+commit), ``monitor.csv`` (SB3 Monitor of the training env), ``tb/`` (TensorBoard),
+``evaluations.npz`` and ``best_model.zip`` (SB3 EvalCallback on a separate, separately seeded env,
+deterministic actions, keeps the best policy), ``checkpoints/`` and ``final_model.zip``.
+
+Training uses random starts on the arc (``randomise_start``) unless ``--nominal-start``; the
+evaluation env draws its own starts the same way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+AGENTS = {"sac": (), "sacfd_A": ("A",), "sacfd_AA-": ("A", "A-"), "sacfd_AA-F": ("A", "A-", "F")}
+
+
+@dataclass
+class Hyper:
+    """SAC / SACfD hyper-parameters (recorded in run.json)."""
+
+    learning_rate: float = 3e-4
+    buffer_size: int = 300_000
+    batch_size: int = 256
+    gamma: float = 0.98
+    tau: float = 0.005
+    learning_starts: int = 1000
+    train_freq: int = 1
+    gradient_steps: int = 1
+    net_arch: tuple[int, ...] = (256, 256)
+    lam: float = 2.0  # SACfD: N_o = floor(N / lambda) online per batch
+    pretrain_steps: int = 3000  # SACfD: gradient steps on the demonstrations before interacting
+    demo_copies: int = 1  # demonstrations replayed this many times (identical: 1 is enough)
+
+
+def versions() -> dict[str, str]:
+    import gymnasium
+    import numpy
+    import pybullet  # noqa: F401
+    import stable_baselines3
+    import torch
+
+    out = {"python": platform.python_version(), "platform": platform.platform(), "torch": torch.__version__,
+           "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
+           "numpy": numpy.__version__}
+    try:
+        out["pybullet"] = str(pybullet.getAPIVersion())
+    except Exception:  # pragma: no cover
+        pass
+    try:
+        out["git_commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                           cwd=Path(__file__).resolve().parent, timeout=5).stdout.strip()
+        out["git_dirty"] = bool(subprocess.run(["git", "status", "--porcelain", "--", "sim_px4_bridge", "flightstack"],
+                                               capture_output=True, text=True, cwd=Path(__file__).resolve().parent,
+                                               timeout=5).stdout.strip())
+    except Exception:  # pragma: no cover
+        pass
+    return out
+
+
+def make_env_fn(config: str | None, overrides: dict[str, Any], seed: int, monitor_file: str | None = None):
+    """A picklable env factory (SubprocVecEnv needs one)."""
+
+    def _make():
+        from stable_baselines3.common.monitor import Monitor
+
+        from sim_px4_bridge.training.env import PerchingEnv
+
+        env = PerchingEnv(config, training_overrides=overrides)
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+        return Monitor(env, filename=monitor_file, info_keywords=("success", "wraps"))
+
+    return _make
+
+
+def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | None, config: str | None,
+                overrides: dict[str, Any], verbose: int = 0):
+    """The SB3 model for an agent: plain SAC, or SACfD with a dual buffer of its demonstration sets."""
+    import torch
+
+    from sim_px4_bridge.training.sacfd import SACfD, DualReplayBuffer, demos_to_buffer_dict
+
+    torch.set_num_threads(1)
+    kw = dict(learning_rate=hyper.learning_rate, buffer_size=hyper.buffer_size, batch_size=hyper.batch_size,
+              gamma=hyper.gamma, tau=hyper.tau, learning_starts=hyper.learning_starts, train_freq=hyper.train_freq,
+              gradient_steps=hyper.gradient_steps, policy_kwargs={"net_arch": list(hyper.net_arch)},
+              tensorboard_log=tb_dir, seed=seed, verbose=verbose, device="cpu")
+    sets = AGENTS[agent]
+    info: dict[str, Any] = {"demo_sets": list(sets)}
+    if sets:
+        from sim_px4_bridge.training.demos import build_demos
+        from sim_px4_bridge.training.env import PerchingEnv
+
+        denv = PerchingEnv(config, training_overrides=overrides)
+        demo = build_demos(sets, env=denv)
+        denv.close()
+        off = demos_to_buffer_dict(demo)
+        if hyper.demo_copies > 1:
+            import numpy as np
+
+            off = {k: np.concatenate([v] * hyper.demo_copies) for k, v in off.items()}
+        info["demo_flights"] = demo.flights
+        info["demo_transitions"] = len(demo)
+        model = SACfD("MlpPolicy", env, replay_buffer_class=DualReplayBuffer,
+                      replay_buffer_kwargs={"offline": off, "lam": hyper.lam}, **kw)
+    else:
+        model = SACfD("MlpPolicy", env, **kw)  # SACfD without demonstrations is SB3's SAC
+    return model, info
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    ap = argparse.ArgumentParser(prog="perch-train", description=__doc__.split("\n")[0])
+    ap.add_argument("--agent", choices=sorted(AGENTS), default="sacfd_AA-")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--config", default=None, help="mission TOML (default mission_configs/nominal.toml)")
+    ap.add_argument("--timesteps", type=int, default=100_000)
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--n-envs", type=int, default=1, help=">1: SubprocVecEnv")
+    ap.add_argument("--eval-freq", type=int, default=5000, help="timesteps between evaluations")
+    ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--checkpoint-freq", type=int, default=25_000)
+    ap.add_argument("--nominal-start", action="store_true", help="train from the nominal start only")
+    ap.add_argument("--no-progress", action="store_true")
+    for f, v in asdict(Hyper()).items():
+        if isinstance(v, tuple):
+            ap.add_argument("--" + f.replace("_", "-"), type=int, nargs="+", default=list(v))
+        else:
+            ap.add_argument("--" + f.replace("_", "-"), type=type(v), default=v)
+    a = ap.parse_args(argv)
+    hyper = Hyper(**{f: (tuple(getattr(a, f)) if isinstance(v, tuple) else getattr(a, f)) for f, v in asdict(Hyper()).items()})
+
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from flightstack.config import to_dict
+    from sim_px4_bridge.training.env import PerchingEnv, default_config
+
+    out = Path(a.out or f"runs/{a.agent}_s{a.seed}")
+    out.mkdir(parents=True, exist_ok=True)
+    overrides: dict[str, Any] = {"randomise_start": not a.nominal_start}
+    cfg = default_config(a.config).replace(training=overrides)
+    run = {"command": "perch-train " + " ".join(shlex.quote(x) for x in argv), "argv": argv, "cwd": os.getcwd(),
+           "agent": a.agent, "seed": a.seed, "timesteps": a.timesteps, "config_path": a.config or "mission_configs/nominal.toml",
+           "training_overrides": overrides, "hyper": asdict(hyper), "n_envs": a.n_envs, "eval_freq": a.eval_freq,
+           "eval_episodes": a.eval_episodes, "versions": versions(), "config": to_dict(cfg),
+           "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+    fns = [make_env_fn(a.config, overrides, a.seed * 1000 + i, str(out / f"monitor_{i}" if a.n_envs > 1 else out / "monitor"))
+           for i in range(a.n_envs)]
+    venv = SubprocVecEnv(fns) if a.n_envs > 1 else DummyVecEnv(fns)
+    eval_env = Monitor(_SuccessEnv(PerchingEnv(a.config, training_overrides=overrides)))
+    eval_env.reset(seed=10_000 + a.seed)
+    model, info = build_model(a.agent, venv, hyper, a.seed, str(out / "tb"), a.config, overrides)
+    run.update(info)
+    (out / "run.json").write_text(json.dumps(run, indent=2, default=str))
+
+    t0 = time.time()
+    if AGENTS[a.agent] and hyper.pretrain_steps > 0:
+        from stable_baselines3.common.logger import configure
+
+        model.pretrain(hyper.pretrain_steps, logger=configure(None, [""]))
+    run["pretrain_s"] = time.time() - t0
+    eval_cb = EvalCallback(eval_env, best_model_save_path=str(out), log_path=str(out),
+                           eval_freq=max(1, a.eval_freq // a.n_envs), n_eval_episodes=a.eval_episodes,
+                           deterministic=True, verbose=1)
+    ckpt = CheckpointCallback(save_freq=max(1, a.checkpoint_freq // a.n_envs), save_path=str(out / "checkpoints"),
+                              name_prefix="model")
+    # evaluate the pre-trained policy at step 0 too (the learning curve's first point)
+    eval_cb.init_callback(model)
+    model.learn(total_timesteps=a.timesteps, callback=CallbackList([eval_cb, ckpt]), progress_bar=not a.no_progress,
+                tb_log_name=a.agent, reset_num_timesteps=True)
+    model.save(out / "final_model")
+    run["train_s"] = time.time() - t0
+    run["best_mean_reward"] = float(eval_cb.best_mean_reward)
+    run["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    (out / "run.json").write_text(json.dumps(run, indent=2, default=str))
+    venv.close()
+    eval_env.close()
+    print(json.dumps({"out": str(out), "train_s": round(run["train_s"], 1), "best_mean_reward": run["best_mean_reward"]}))
+    return 0
+
+
+def _make_success_wrapper():
+    import gymnasium as gym
+
+    class SuccessEnv(gym.Wrapper):
+        """Copies the env's ``success`` into ``is_success`` (what EvalCallback records)."""
+
+        def step(self, action):
+            obs, r, te, tr, info = self.env.step(action)
+            if "success" in info:
+                info["is_success"] = info["success"]
+            return obs, r, te, tr, info
+
+    return SuccessEnv
+
+
+_SuccessEnv = _make_success_wrapper()  # type: ignore[misc]
+
+if __name__ == "__main__":
+    raise SystemExit(main())
