@@ -1,0 +1,358 @@
+"""``sim-px4-bridge``: the simulated vehicle, as PX4 over MAVLink and a Vicon over Zenoh.
+
+Usage::
+
+    sim-px4-bridge --config mission_configs/nominal.toml [--speed X] [--seed N] [--gui]
+                   [--faults FILE] [--exit-on-disarm] [--duration S]
+                   [--mavlink-listen-port 14580] [--mavlink-send-port 14540]
+                   [--zenoh-endpoint tcp/127.0.0.1:7447] [--lockstep-timeout 5] [--no-lockstep]
+                   [--stats-out FILE] [--quiet]
+
+It starts the PyBullet world (``sim_px4_bridge.world``), the PX4 emulation
+(``px4_emulation``), the MAVLink endpoint (``mavlink_endpoint``), the mocap publisher
+(``mocap_publisher``) and the lockstep clock (``lockstep``), prints where it listens, then a
+one-line state summary at 1 Hz of wall time, and runs until Ctrl-C / SIGTERM, until
+``--duration`` simulated seconds have passed, or (``--exit-on-disarm``) ``--exit-delay``
+simulated seconds (default 2) after the vehicle disarms having been armed, so the final line
+shows where it came to rest. The last line is always
+``sim-px4-bridge: exit t=<s> pos=(x, y, z) wraps=<w> ...``.
+
+Where things are (defaults from the mission config, overridable on the command line):
+
+* MAVLink: listens on UDP ``127.0.0.1:14580`` and sends to ``127.0.0.1:14540`` (PX4 SITL's
+  offboard-API link); connect MAVSDK with ``udpin://127.0.0.1:14540`` (``[mavlink]
+  connect_url``); a pymavlink ground station can use ``udpout:127.0.0.1:14580``. System 1,
+  component 1.
+* Zenoh: the bridge *listens* on ``[mocap] zenoh_endpoint`` (``tcp/127.0.0.1:7447``), peer
+  mode, multicast and gossip scouting off (``flightstack.zenoh_config``); consumers connect.
+  Keys: ``mocap/drone/pose``, ``mocap/weight/pose`` (``rate_hz``), ``mocap/branch/pose``
+  (1 Hz), payload ``flightstack.mocap_codec``; ``sim/clock`` ticks and ``sim/clock/ack`` acks
+  (``flightstack.sim_clock``; protocol in ``sim_px4_bridge.lockstep``).
+* Time: ``--speed 1`` (default) paces to the wall clock, ``--speed 4`` runs 4x, ``--speed 0``
+  as fast as possible; a flight stack that acks ticks holds the bridge in lockstep.
+
+Start state: the vehicle rests on a *launch stand* at ``[start] position_m`` with its tether
+hanging, disarmed, in HOLD, landed (EXTENDED_SYS_STATE ON_GROUND). Physics is frozen while it
+stands (the stand holds it); arming and switching to OFFBOARD (or NAV_TAKEOFF) releases it with
+the motors at hover thrust and the world's controller cleared. The stand is HOME.
+
+The seed (``--seed``, default ``[sim] seed``) seeds the world, the mocap noise and dropouts,
+and the MAVLink drop faults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import select
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from flightstack.config import MissionConfig, load_config
+from flightstack.errors import ConfigError
+from flightstack.frames import quat_to_euler
+from flightstack.zenoh_config import listen_config, open_session
+from sim_px4_bridge.faults import FaultError, FaultSchedule, load_faults
+from sim_px4_bridge.lockstep import LockstepServer, Pacer, subscribe_acks
+from sim_px4_bridge.mavlink_endpoint import Px4MavlinkServer, UdpLink
+from sim_px4_bridge.mocap_publisher import BodyPoses, MocapStream, ZenohMocapPublisher
+from sim_px4_bridge.px4_emulation import Px4Emulation, VehicleState
+
+__all__ = ["Bridge", "main", "build_parser"]
+
+
+def _log(msg: str) -> None:
+    print(f"sim-px4-bridge: {msg}", flush=True)
+
+
+class Bridge:
+    """One running bridge: world, emulation, MAVLink, mocap and clock, stepped together."""
+
+    def __init__(self, cfg: MissionConfig, speed: float = 1.0, seed: int | None = None, gui: bool = False,
+                 faults: FaultSchedule | None = None, listen_port: int | None = None, send_port: int | None = None,
+                 zenoh_endpoint: str | None = None, lockstep_timeout: float = 5.0, lockstep: bool = True,
+                 quiet: bool = False, record_setpoints: bool = False) -> None:
+        from sim_px4_bridge.world import PerchingWorld  # pybullet only here
+
+        self.faults = faults or FaultSchedule()
+        off = self.faults.branch_offset()
+        if any(off):
+            cfg = cfg.replace(branch={"position_m": [a + b for a, b in zip(cfg.branch.position_m, off)]})
+        self.cfg = cfg
+        self.speed = speed
+        self.seed = cfg.sim.seed if seed is None else seed
+        self.quiet = quiet
+        self.world = PerchingWorld(cfg, seed=self.seed, gui=gui)
+        self.stand = tuple(float(v) for v in cfg.start.position_m)
+        self.stand_yaw = math.radians(cfg.start.yaw_deg)
+        self.ws = self.world.reset(seed=self.seed, drone_pos=self.stand, yaw=self.stand_yaw, armed=False, hold=False)
+        self.dt = self.world.dt
+        self.emu = Px4Emulation(self.world.params, home=self.stand, home_yaw=self.stand_yaw, log=_log)
+        mc = cfg.mavlink
+        self.listen_port = listen_port or mc.bridge_listen_port
+        self.send_port = send_port or mc.bridge_send_port
+        self.link = UdpLink(self.listen_port, self.send_port, seed=self.seed)
+        self.record_setpoints = record_setpoints
+        self.setpoint_log: list[tuple[float, float, tuple]] = []  # (wall received, wall applied, key)
+        self._sp_received: dict[tuple, float] = {}
+        self.server = Px4MavlinkServer(self.link, self.emu, self.world.params, self.world.set_params,
+                                       (mc.origin_lat_deg, mc.origin_lon_deg, mc.origin_alt_m), log=_log,
+                                       on_setpoint=self._on_setpoint if record_setpoints else None)
+        m = cfg.mocap
+        self.zenoh_endpoint = zenoh_endpoint or m.zenoh_endpoint
+        self.session = open_session(listen_config(self.zenoh_endpoint))
+        self.mocap = MocapStream(m, cfg.branch.position_m, cfg.branch.axis, seed=self.seed, faults=self.faults)
+        self.publisher = ZenohMocapPublisher(self.session, [m.drone_key, m.weight_key, m.branch_key])
+        self.clock_pub = self.session.declare_publisher(m.clock_key)
+        self.lockstep = LockstepServer(timeout_s=lockstep_timeout, enabled=lockstep, log=_log)
+        self.ack_sub = subscribe_acks(self.session, m.clock_key, self.lockstep)
+        self.pacer = Pacer(speed)
+        self.step_n = 0
+        self.t = 0.0
+        self.pending_tick: int | None = None
+        self.stop = False
+        self._target: Any = None
+        self._was_armed = False
+        self._disarmed_at: float | None = None
+        self._wall0 = time.monotonic()
+        self._next_summary = self._wall0 + 1.0
+        self._summary_t = (self._wall0, 0.0)
+        self.stats: dict[str, Any] = {}
+        self._update_telemetry()
+
+    # ---- setpoint latency instrumentation (benchmark) ------------------------------------------
+    @staticmethod
+    def _key(target: Any) -> tuple:
+        return tuple(round(v, 5) for v in _flatten(target))
+
+    def _on_setpoint(self, target: Any) -> None:
+        k = self._key(target)
+        if k not in self._sp_received:
+            self._sp_received[k] = time.monotonic()
+
+    # ---- one physics step ----------------------------------------------------------------------
+    def _update_telemetry(self) -> None:
+        tel, ws = self.server.tel, self.ws
+        tel.t, tel.pos, tel.vel, tel.quat, tel.rate = self.t, ws.drone_pos, ws.drone_vel, ws.drone_quat, ws.drone_rate
+
+    def physics_step(self) -> None:
+        ws, emu, world = self.ws, self.emu, self.world
+        self.link.drop_rate = self.faults.mavlink_drop_rate(self.t)
+        emu.arming_block = self.faults.arming_denied(self.t)
+        emu.offboard_block = self.faults.offboard_denied(self.t)
+        thrust = world.controller.last_thrust if (world.armed and self._target is not None) else 0.0
+        vs = VehicleState(ws.drone_pos, ws.drone_vel, quat_to_euler(ws.drone_quat)[2], thrust)
+        on_stand = emu.on_stand
+        target = emu.update(self.t, vs, self.dt)
+        if on_stand and not emu.on_stand:  # released from the stand: hand over at hover
+            self.ws = ws = world.reset(seed=self.seed, drone_pos=self.stand, yaw=self.stand_yaw, armed=True, hold=False)
+            self._target = None
+        if emu.armed and not world.armed:
+            world.arm()
+        elif not emu.armed and world.armed:
+            world.disarm()
+        if emu.armed:
+            self._was_armed = True
+            self._disarmed_at = None
+        elif self._was_armed and self._disarmed_at is None:
+            self._disarmed_at = self.t
+        if target is not self._target:
+            world.set_target(target)
+            self._target = target
+            if self.record_setpoints and target is not None:
+                k = self._key(target)
+                t_rx = self._sp_received.pop(k, None)
+                if t_rx is not None and len(self.setpoint_log) < 200000:
+                    self.setpoint_log.append((t_rx, time.monotonic(), k))
+        if not emu.on_stand:
+            self.ws = ws = world.step()
+        self.step_n += 1
+        self.t = self.step_n * self.dt
+        self._update_telemetry()
+        self.server.sim_tick(self.t)
+        payloads, frame = self.mocap.step(BodyPoses(self.t, ws.drone_pos, ws.drone_quat, ws.weight_pos))
+        if payloads:
+            self.publisher.put(payloads)
+        if frame:
+            self.clock_pub.put(self.lockstep.tick_payload(self.step_n, self.t, self.speed))
+            self.pending_tick = self.step_n
+
+    # ---- the loop ------------------------------------------------------------------------------
+    def banner(self) -> None:
+        m = self.cfg.mocap
+        _log(f"MAVLink udp listen 127.0.0.1:{self.listen_port}, send 127.0.0.1:{self.send_port} "
+             f"(MAVSDK: udpin://127.0.0.1:{self.send_port}), sysid 1 compid 1")
+        _log(f"Zenoh listen {self.zenoh_endpoint} (peer, no scouting); mocap {m.drone_key} {m.weight_key} "
+             f"@ {m.rate_hz:g} Hz, {m.branch_key} @ 1 Hz; clock {m.clock_key}, acks {m.clock_key}/ack")
+        _log(f"config {self.cfg.source}, seed {self.seed}, speed {self.speed:g}"
+             f"{' (as fast as possible)' if self.speed <= 0 else ''}, physics {1 / self.dt:g} Hz, "
+             f"faults: {self.faults.describe()}")
+        _log(f"vehicle on the launch stand at {tuple(round(v, 3) for v in self.stand)}, disarmed, HOLD")
+
+    def _wait(self, timeout: float) -> None:
+        try:
+            r, _, _ = select.select([self.link.fileno(), self.lockstep.wake_fd], [], [], max(0.0, timeout))
+        except (InterruptedError, ValueError):
+            return
+        if self.lockstep.wake_fd in r:
+            self.lockstep.drain_wake()
+
+    def summary_line(self, now: float) -> str:
+        w0, t0 = self._summary_t
+        rtf = (self.t - t0) / (now - w0) if now > w0 else 0.0
+        self._summary_t = (now, self.t)
+        p = self.ws.drone_pos
+        ls = self.lockstep
+        return (f"t={self.t:8.2f} rtf={rtf:5.2f} mode={self.emu.mode.value:<9} armed={int(self.emu.armed)} "
+                f"landed={int(self.emu.landed)} pos=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) wraps={self.ws.wraps:+.2f} "
+                f"vision={'ok' if self.emu.pos_valid() else 'stale'} lockstep={'on' if ls.engaged else 'off'} "
+                f"timeouts={ls.timeouts}")
+
+    def run(self, duration: float | None = None, exit_on_disarm: bool = False, exit_delay: float = 2.0) -> int:
+        self.banner()
+        while not self.stop:
+            now = time.monotonic()
+            self.server.poll(self.t)
+            self.server.wall_tick(now)
+            if now >= self._next_summary:
+                self._next_summary = now + 1.0
+                if not self.quiet:
+                    _log(self.summary_line(now))
+            if duration is not None and self.t >= duration - 1e-9:
+                break
+            if exit_on_disarm and self._disarmed_at is not None and self.t - self._disarmed_at >= exit_delay:
+                _log(f"mission end: disarmed at t={self._disarmed_at:.2f} s")
+                break
+            if self.pending_tick is not None and self.lockstep.must_wait(self.pending_tick, now):
+                self._wait(0.05)
+                continue
+            w = self.pacer.wait_s(self.t + self.dt)
+            if w > 0.0:
+                self._wait(min(w, 0.05))
+                continue
+            self.physics_step()
+        return 0
+
+    def final_line(self) -> str:
+        p = self.ws.drone_pos
+        wall = time.monotonic() - self._wall0
+        return (f"exit t={self.t:.3f} pos=({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) wraps={self.ws.wraps:.3f} "
+                f"armed={int(self.emu.armed)} mode={self.emu.mode.value} rtf={self.t / wall if wall > 0 else 0:.2f} "
+                f"lockstep_timeouts={self.lockstep.timeouts}")
+
+    def collect_stats(self) -> dict[str, Any]:
+        wall = time.monotonic() - self._wall0
+        ls, link = self.lockstep, self.link
+        p = self.ws.drone_pos
+        return {
+            "t_sim": self.t, "wall_s": wall, "rtf": self.t / wall if wall > 0 else 0.0, "steps": self.step_n,
+            "final_pos": list(p), "wraps": self.ws.wraps, "armed": self.emu.armed, "mode": self.emu.mode.value,
+            "events": self.emu.events,
+            "lockstep": {"acks": ls.acks, "timeouts": ls.timeouts, "waits": ls.waits, "wait_wall_s": ls.wait_wall_s},
+            "mavlink": {"rx_packets": link.rx_packets, "rx_messages": link.rx_messages, "rx_bad": link.rx_bad,
+                        "tx_messages": link.tx_messages, "dropped": link.dropped,
+                        "unhandled": self.server.unhandled, "setpoints": self.server.setpoints_received,
+                        "commands": self.server.commands},
+            "mocap": {"published": self.mocap.published, "suppressed": self.mocap.suppressed},
+            "setpoint_log": self.setpoint_log,
+        }
+
+    def close(self) -> None:
+        for obj in (self.ack_sub, self.clock_pub):
+            try:
+                obj.undeclare()
+            except Exception:
+                pass
+        self.publisher.close()
+        try:
+            self.session.close()
+        except Exception:
+            pass
+        self.lockstep.close()
+        self.link.close()
+        self.world.close()
+
+
+def _flatten(target: Any) -> list[float]:
+    out: list[float] = []
+    for name in ("position", "velocity", "acceleration", "attitude"):
+        v = getattr(target, name, None)
+        if v is not None:
+            out.extend(float(x) for x in v)
+    for name in ("yaw", "thrust"):
+        v = getattr(target, name, None)
+        if v is not None:
+            out.append(float(v))
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="sim-px4-bridge", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", required=True, help="mission TOML (e.g. mission_configs/nominal.toml)")
+    ap.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (0: unpaced)")
+    ap.add_argument("--seed", type=int, default=None, help="seed of world, mocap noise and faults ([sim] seed)")
+    ap.add_argument("--gui", action="store_true", help="PyBullet GUI")
+    ap.add_argument("--faults", default=None, help="fault scenario TOML (sim_px4_bridge.faults)")
+    ap.add_argument("--exit-on-disarm", action="store_true", help="exit after the vehicle disarms having armed")
+    ap.add_argument("--exit-delay", type=float, default=2.0, help="simulated s to run on after that disarm")
+    ap.add_argument("--duration", type=float, default=None, help="exit after this many simulated seconds")
+    ap.add_argument("--mavlink-listen-port", type=int, default=None, help="UDP port the bridge receives on")
+    ap.add_argument("--mavlink-send-port", type=int, default=None, help="UDP port the bridge sends to")
+    ap.add_argument("--zenoh-endpoint", default=None, help="loopback endpoint the bridge listens on")
+    ap.add_argument("--lockstep-timeout", type=float, default=5.0, help="wall s to wait for an ack")
+    ap.add_argument("--no-lockstep", action="store_true", help="never wait for acks")
+    ap.add_argument("--stats-out", default=None, help="write run statistics (JSON) here at exit")
+    ap.add_argument("--quiet", action="store_true", help="no 1 Hz summary lines")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = load_config(args.config)
+        faults = load_faults(args.faults)
+    except (ConfigError, FaultError) as exc:
+        print(f"sim-px4-bridge: {exc}", file=sys.stderr)
+        return 2
+    if args.speed < 0 or not math.isfinite(args.speed):
+        print("sim-px4-bridge: --speed must be >= 0 (0 = as fast as possible)", file=sys.stderr)
+        return 2
+    try:
+        bridge = Bridge(cfg, speed=args.speed, seed=args.seed, gui=args.gui, faults=faults,
+                        listen_port=args.mavlink_listen_port, send_port=args.mavlink_send_port,
+                        zenoh_endpoint=args.zenoh_endpoint, lockstep_timeout=args.lockstep_timeout,
+                        lockstep=not args.no_lockstep, quiet=args.quiet, record_setpoints=bool(args.stats_out))
+    except (OSError, ValueError) as exc:
+        print(f"sim-px4-bridge: cannot start: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # zenoh raises its own ZError when the endpoint is taken
+        print(f"sim-px4-bridge: cannot start: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
+
+    def _stop(signum: int, frame: object) -> None:
+        bridge.stop = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    rc = 1
+    try:
+        rc = bridge.run(duration=args.duration, exit_on_disarm=args.exit_on_disarm, exit_delay=args.exit_delay)
+    finally:
+        try:
+            bridge.clock_pub.put(bridge.lockstep.tick_payload(bridge.step_n, bridge.t, bridge.speed, final=True))
+        except Exception:
+            pass
+        if args.stats_out:
+            Path(args.stats_out).write_text(json.dumps(bridge.collect_stats()))
+        _log(bridge.final_line())
+        bridge.close()
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
