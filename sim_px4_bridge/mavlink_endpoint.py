@@ -226,27 +226,29 @@ class Px4MavlinkServer:
     # ---- housekeeping on the wall clock --------------------------------------------------------
     def _status_key(self) -> tuple:
         e = self.emu
-        return (e.armed, e.mode, e.failsafe is not None, e.terminated)
+        return (e.armed, e.mode, e.failsafe is not None, e.terminated, e.pos_valid(), e.landed)
 
     def wall_tick(self, now: float) -> None:
         """Heartbeat and SYS_STATUS at 1 Hz of wall time, and a heartbeat on any state change."""
-        key = self._status_key()
-        if now >= self._next_heartbeat or key != self._last_status:
-            if now >= self._next_heartbeat:
-                self._next_heartbeat = now + 1.0 if now - self._next_heartbeat > 1.0 else self._next_heartbeat + 1.0
-                self.send_sys_status()
-            self._last_status = key
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + 1.0 if now - self._next_heartbeat > 1.0 else self._next_heartbeat + 1.0
+            self._last_status = self._status_key()
             self.send_heartbeat()
+            self.send_sys_status()
+        else:
+            self.heartbeat_if_changed()
         while self.emu.status_texts:
             sev, text = self.emu.status_texts.pop(0)
             self.link.send(self.mav.statustext_encode(sev, text.encode()[:50]))
 
     def heartbeat_if_changed(self) -> None:
-        """A heartbeat now if mode, arming or status changed (MAVSDK reads them from heartbeats only)."""
+        """HEARTBEAT and SYS_STATUS now if mode, arming, landing or the estimate changed (MAVSDK
+        reads armed and mode from heartbeats only, and armability from SYS_STATUS)."""
         key = self._status_key()
         if key != self._last_status:
             self._last_status = key
             self.send_heartbeat()
+            self.send_sys_status()
 
     def send_heartbeat(self) -> None:
         e = self.emu
@@ -279,9 +281,7 @@ class Px4MavlinkServer:
         health = _SENSORS_ALWAYS
         if self.emu.pos_valid():
             health |= _SENSOR_VISION
-        can_arm = (not self.emu.armed and self.emu.landed and not self.emu.terminated and self.emu.arming_block is None
-                   and (self.emu.pos_valid() or not self.emu.mode_needs_position()))
-        if can_arm or self.emu.armed:
+        if self.emu.preflight_ok():
             health |= _SENSOR_PREARM
         self.link.send(self.mav.sys_status_encode(present, enabled, health, 250, 16800, 500, 90, 0, 0, 0, 0, 0, 0))
 

@@ -112,8 +112,8 @@ class MocapStream:
         self._prev = now
         frame = False
         eps = 1e-9
-        while self._k * self.period <= now.t + eps:
-            tk = self._k * self.period
+        while self._k / self.cfg.rate_hz <= now.t + eps:
+            tk = self._k / self.cfg.rate_hz
             span = now.t - prev.t
             u = 1.0 if span <= 0.0 else min(1.0, max(0.0, (tk - prev.t) / span))
             self._capture("drone", tk, _lerp(prev.drone_pos, now.drone_pos, u),
@@ -129,7 +129,8 @@ class MocapStream:
         q = self._queue
         while q and q[0][0] <= now.t + eps:
             _, _, body, s = heapq.heappop(q)
-            s = MocapSample(t_capture=s.t_capture, position=s.position, quat=s.quat, seq=s.seq, t_publish=now.t)
+            s = MocapSample(t_capture=s.t_capture, position=s.position, quat=s.quat, seq=s.seq,
+                            t_publish=max(now.t, s.t_capture))
             out.append((keys[body], encode(s)))
             self.published[body] += 1
         return out, frame

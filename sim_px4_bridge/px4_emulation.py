@@ -201,6 +201,11 @@ class Px4Emulation:
         t = self._t if t is None else t
         return t - self._ev_last <= EV_TIMEOUT_S
 
+    def preflight_ok(self, t: float | None = None) -> bool:
+        """PX4's prearm checks pass (SYS_STATUS PREARM_CHECK health; MAVSDK's ``is_armable``)."""
+        return (not self.terminated and self.arming_block is None
+                and (self.pos_valid(t) or not self.mode_needs_position()))
+
     def offboard_ready(self, t: float) -> bool:
         """Setpoints have streamed long and often enough for OFFBOARD."""
         return (t - self._sp_last <= OFFBOARD_MAX_GAP_S) and (t - self._sp_first > OFFBOARD_STREAM_MIN_S)

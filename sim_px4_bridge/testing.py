@@ -200,3 +200,51 @@ class VisionForwarder:
                 pass
         self.sub.undeclare()
         self.session.close()
+
+
+class PymavlinkVision:
+    """A vision sender that does not depend on MAVSDK: Zenoh mocap in, pymavlink
+    VISION_POSITION_ESTIMATE out (to the bridge's listen port), on its own thread.
+
+    Tests use it where a MAVSDK instance is shut down on purpose (offboard loss) and the
+    estimate must stay valid.
+    """
+
+    def __init__(self, ports: BridgePorts, key: str = "mocap/drone/pose", rate_hz: float = 50.0) -> None:
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink import mavutil
+
+        from flightstack.mocap_codec import decode
+        from flightstack.zenoh_config import connect_config, open_session
+
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ports.listen}", source_system=255,
+                                               source_component=197)
+        self._decode = decode
+        self.session = open_session(connect_config(ports.zenoh_endpoint))
+        self.latest = None
+        self.enabled = True
+        self.sent = 0
+        self.rate_hz = rate_hz
+        self.sub = self.session.declare_subscriber(key, lambda s: setattr(self, "latest", self._decode(s.payload.to_bytes())))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        last = -1
+        while not self._stop.wait(1.0 / self.rate_hz):
+            s = self.latest
+            if not self.enabled or s is None or s.seq == last or not s.is_finite:
+                continue
+            last = s.seq
+            n, e, d = enu_to_ned(s.position)
+            r, p, y = quat_to_euler(quat_enu_flu_to_ned_frd(s.quat))
+            self.conn.mav.vision_position_estimate_send(int(s.t_capture * 1e6), n, e, d, r, p, y)
+            self.sent += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.sub.undeclare()
+        self.session.close()
+        self.conn.close()
