@@ -171,6 +171,7 @@ class ApproachConfig:
     vision_hz: float = _f(40.0, 30.0, 50.0, "Hz", "vision estimate rate forwarded to PX4")
     mocap_max_speed_mps: float = _f(15.0, 0.5, 100.0, "m/s", "a sample implying a faster jump is rejected")
     mocap_rate_tolerance: float = _f(0.2, 0.01, 0.9, "", "warn when a body's rate leaves rate_hz x (1 +- this)")
+    tilt_accel_margin: float = _f(0.7, 0.1, 1.0, "", "path acceleration <= this x g tan(MPC_TILTMAX_AIR): the rest is for tracking")
     takeoff_speed_mps: float = _f(0.8, 0.05, 5.0, "m/s", "setpoint speed towards the start point")
     abort_hold_s: float = _f(2.0, 0.0, 600.0, "s", "offboard hold streamed after an abort before handing PX4 its HOLD mode")
     kf_accel_std_mps2: float = _f(8.0, 0.1, 500.0, "m/s^2", "Kalman process noise (white acceleration)")

@@ -26,6 +26,7 @@ How it is put together:
 from __future__ import annotations
 
 import asyncio
+import inspect
 import math
 import signal
 import time
@@ -40,6 +41,10 @@ from flightstack.frames import quat_to_euler, rotate
 from flightstack.planner import Plan
 from flightstack.state_machine import Command, Context, Event, Phase, StateMachine, Stream
 from flightstack.wraps import BranchAxis, WrapCounter, tether_line_contact
+
+# flightstack.wraps is changing its update() signature (weight_vel instead of drone_pos/vel):
+# follow whichever is installed.
+_WRAP_API_WEIGHT_VEL = "weight_vel" in inspect.signature(WrapCounter.update).parameters
 
 __all__ = ["Mission", "MissionResult", "MocapTicker", "LockstepTicker", "CheckItem"]
 
@@ -202,7 +207,10 @@ class Mission:
                     contact = tether_line_contact(self.branch, d.position, e.position, self.cfg.branch.radius_m,
                                                   self.cfg.wrapping.contact_margin_m)
                     before = self.wraps.started
-                    self.wraps.update(e.position, contact, d.position, d.velocity, now)
+                    if _WRAP_API_WEIGHT_VEL:  # the sense from the weight's own motion at contact
+                        self.wraps.update(e.position, contact, t=now, weight_vel=e.velocity)
+                    else:
+                        self.wraps.update(e.position, contact, d.position, d.velocity, now)
                     if self.wraps.started and not before:
                         self.log.log("/event", now, {"event": "tether_contact", "drone": d.position, "weight": e.position})
             if body == "drone" and self._stand_pos is not None and not self._took_off:
@@ -234,6 +242,9 @@ class Mission:
                                      "context": ctx.__dict__, "stream": self.sm.stream.value})
         if step.ignored:
             return
+        if step.next is Phase.ABORT and self._takeoff_task is not None and not self._takeoff_task.done() \
+                and self._takeoff_task is not asyncio.current_task():
+            self._takeoff_task.cancel()  # no arm or offboard switch after an abort
         if step.next is not prev:
             self.phase_times[step.next.value] = now
             self.t_phase = now
@@ -431,7 +442,8 @@ class Mission:
         elif stream is Stream.PATH and (sp_pos is None or self.sm.phase is not Phase.APPROACH):
             sp_pos, sp_vel = self.plan.trajectory.sample(now - self.t_path0)
         if stream in (Stream.POSITION, Stream.PATH):
-            await self._send_position(now, sp_pos, sp_vel)
+            acc = self.plan.trajectory.acceleration(now - self.t_path0) if stream is Stream.PATH else None
+            await self._send_position(now, sp_pos, sp_vel, acc)
         elif stream is Stream.ATTITUDE and self.last_descent is not None:
             await self._send_attitude(now, self.last_descent)
         elif stream is Stream.ATTITUDE and self.descent is not None:
@@ -447,14 +459,14 @@ class Mission:
         if trig is not None:
             self.latencies_ms.append((time.perf_counter() - trig) * 1e3)
 
-    async def _send_position(self, now: float, p, v) -> None:
+    async def _send_position(self, now: float, p, v, acc=None) -> None:
         try:
-            await self.vehicle.set_position_velocity(p, v, self.yaw)
+            await self.vehicle.set_position_velocity(p, v, self.yaw, acc)
         except Exception as exc:
             self.log.log("/event", now, {"event": "setpoint_failed", "error": str(exc)})
             return
         self._record_latency()
-        self.log.log("/setpoint", now, {"kind": "position_velocity", "position": p, "velocity": v, "yaw": self.yaw,
+        self.log.log("/setpoint", now, {"kind": "position_velocity", "position": p, "velocity": v, "acceleration": acc, "yaw": self.yaw,
                                         "phase": self.sm.phase.value})
 
     async def _send_attitude(self, now: float, out) -> None:
@@ -519,6 +531,13 @@ class Mission:
 
     async def _hand_over_to_px4_hold(self) -> None:
         now = self.clock.now()
+        st = self.vehicle.state
+        if st.armed and not self._took_off and not st.in_air:
+            # an arm that completed after the abort (its command was in flight): disarm on the ground
+            try:
+                await self.vehicle.disarm()
+            except Exception as exc:
+                self.log.log("/event", now, {"event": "disarm_failed", "error": str(exc)})
         if self._offboard_started:
             try:
                 await self.vehicle.offboard_stop()

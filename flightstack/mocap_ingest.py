@@ -147,6 +147,8 @@ class MocapIngest:
         for b, e in self.est.items():
             if not e.ready:
                 out.append(f"mocap {b}: no valid samples (rejected: {e.rejected})")
+            elif b == "branch":
+                continue  # static, published slowly: presence is enough
             elif e.age(now) > max_age:
                 out.append(f"mocap {b}: stale, last sample {e.age(now):.3f} s old (limit {max_age} s)")
             elif not e.rate_ok(now):

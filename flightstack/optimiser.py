@@ -49,12 +49,25 @@ class Limits:
 
     @staticmethod
     def from_config(cfg, px4_params: dict[str, float] | None = None) -> "Limits":
-        """Config limits, tightened by PX4's horizontal speed limit when the vehicle's is known."""
+        """Config limits, tightened by the vehicle's PX4 limits.
+
+        Speed: ``MPC_XY_VEL_MAX``. Acceleration: PX4's position controller cannot tilt past
+        ``MPC_TILTMAX_AIR``, so it can produce at most ``g tan(tilt)`` horizontally; the path uses
+        ``approach.tilt_accel_margin`` of that and leaves the rest to correct tracking errors
+        (measured in the PX4-like controller: a path at the full 20 m/s^2 of the config lagged
+        0.6 m within 0.4 s). Parameters read from the vehicle win over the config's PX4 table.
+        """
+        from flightstack.px4_params import params_for
+
+        params = params_for(cfg.hover_thrust_fraction, cfg.px4)
+        params.update(px4_params or {})
         a = cfg.approach
-        vmax = a.max_speed_mps
-        if px4_params and "MPC_XY_VEL_MAX" in px4_params:
-            vmax = min(vmax, float(px4_params["MPC_XY_VEL_MAX"]))
-        return Limits(vmax, a.max_accel_mps2, a.mean_speed_min_mps, a.mean_speed_max_mps,
+        vmax = min(a.max_speed_mps, float(params.get("MPC_XY_VEL_MAX", math.inf)))
+        amax = a.max_accel_mps2
+        if "MPC_TILTMAX_AIR" in params:
+            tilt = math.radians(float(params["MPC_TILTMAX_AIR"]))
+            amax = min(amax, a.tilt_accel_margin * cfg.sim.gravity_mps2 * math.tan(tilt))
+        return Limits(vmax, amax, a.mean_speed_min_mps, a.mean_speed_max_mps,
                       a.mean_speed_target_mps, a.crossing_speed_min_mps, a.path_samples)
 
 
@@ -102,6 +115,15 @@ class Trajectory:
         p = self.grid_pos[i] * (1 - w) + self.grid_pos[i + 1] * w
         v = self.grid_vel[i] * (1 - w) + self.grid_vel[i + 1] * w
         return p, v
+
+    def acceleration(self, t: float) -> np.ndarray:
+        """Acceleration at time ``t`` (PX4's feed-forward), zero outside the path."""
+        g = self.grid_t
+        if t <= 0.0 or t >= g[-1]:
+            return np.zeros(3)
+        i = int(np.searchsorted(g, t)) - 1
+        w = (t - g[i]) / (g[i + 1] - g[i])
+        return self.grid_acc[i] * (1 - w) + self.grid_acc[i + 1] * w
 
     def summary(self) -> dict:
         return {

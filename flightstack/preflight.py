@@ -82,9 +82,11 @@ async def check_mocap(cfg, ingest, res: PreflightResult, wait_s: float) -> bool:
             continue
         age, rate = e.age(now), e.rate(now)
         problems = []
-        if age > lim:
-            problems.append(f"stale: last sample {age:.3f} s old (limit {lim} s)")
-        if not e.rate_ok(now):
+        static = body == "branch"  # a static body: published slowly (the bridge: 1 Hz), no rate check
+        blim = 3.0 if static else lim
+        if age > blim:
+            problems.append(f"stale: last sample {age:.3f} s old (limit {blim} s)")
+        if not static and not e.rate_ok(now):
             s = e.settings
             problems.append(f"rate {rate:.1f} Hz outside {s.rate_hz * (1 - s.rate_tolerance):.0f}-{s.rate_hz * (1 + s.rate_tolerance):.0f} Hz")
         detail = f"{rate:.1f} Hz, age {age * 1e3:.1f} ms, rejected {sum(e.rejected.values())}"

@@ -142,6 +142,10 @@ def disarmed(ctx: Context) -> bool:
     return not ctx.armed
 
 
+def grounded_disarmed(ctx: Context) -> bool:
+    return not ctx.armed and not ctx.in_air
+
+
 def may_disarm(ctx: Context) -> bool:
     """The safety rule: a disarm is allowed on the ground or with the tether holding."""
     return (not ctx.in_air) or tether_holds(ctx)
@@ -167,8 +171,10 @@ def _abort_rows(state: Phase, event: Event, why: str) -> list[Transition]:
         Transition(state, event, flying, Phase.ABORT, (Command.HOLD_POSITION,), f"{why}: hold position in the air"),
         Transition(state, event, armed_on_ground, Phase.ABORT, (Command.DISARM, Command.STOP_STREAM),
                    f"{why}: armed on the ground, disarm"),
-        # Armed state unknown or not armed: keep a position hold streaming if we were streaming
-        # anything (it is harmless on a disarmed vehicle and safe on a flying one).
+        Transition(state, event, grounded_disarmed, Phase.ABORT, (Command.STOP_STREAM,),
+                   f"{why}: not armed, on the ground: stop streaming"),
+        # Anything else (e.g. disarmed by telemetry yet in the air): keep a position hold
+        # streaming; it is harmless on a disarmed vehicle and safe on a flying one.
         Transition(state, event, always, Phase.ABORT, (Command.HOLD_POSITION,), f"{why}: hold position"),
     ]
 

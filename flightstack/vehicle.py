@@ -207,8 +207,10 @@ class Vehicle:
         await self._command("offboard stop", lambda: self._plugins["offboard"].stop())
 
     # ---------------------------------------------------------------- setpoints
-    async def set_position_velocity(self, pos_enu: Sequence[float], vel_enu: Sequence[float], yaw_enu: float) -> None:
-        from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
+    async def set_position_velocity(self, pos_enu: Sequence[float], vel_enu: Sequence[float], yaw_enu: float,
+                                    acc_enu: Sequence[float] | None = None) -> None:
+        """Position + velocity (+ acceleration feed-forward when given) setpoint, world ENU in."""
+        from mavsdk.plugins.offboard import AccelerationNed, PositionNedYaw, VelocityNedYaw
 
         n, e, d = enu_to_ned(pos_enu)
         vn, ve, vd = enu_to_ned(vel_enu)
@@ -216,7 +218,11 @@ class Vehicle:
         p = PositionNedYaw(n, e, d, yaw_deg)
         v = VelocityNedYaw(vn, ve, vd, yaw_deg)
         off = self._plugins["offboard"]
-        await self._setpoint(lambda: off.set_position_velocity_ned(p, v))
+        if acc_enu is None:
+            await self._setpoint(lambda: off.set_position_velocity_ned(p, v))
+        else:
+            a = AccelerationNed(*enu_to_ned(acc_enu))
+            await self._setpoint(lambda: off.set_position_velocity_acceleration_ned(p, v, a))
 
     async def set_attitude(self, quat_enu_flu: Sequence[float], thrust: float) -> None:
         from mavsdk.plugins.offboard import Attitude

@@ -60,9 +60,11 @@ def test_real_demo_path_is_timed_into_the_window(i):
     first = int(np.argmax(P[:, 0] < P[0, 0] - 0.2))  # the drone starts moving
     end = int(np.argmax(P[:, 0] < -0.4))  # 0.4 m past the bar
     idx = np.linspace(first, end, 20).astype(int)
-    tr = optimise(P[idx], LIM, VOL, **BR)
+    # the lab's racing quad (40 m/s^2 in the recordings), not the PX4 tilt-limited default
+    lim = dataclasses.replace(LIM, max_accel=CFG.approach.max_accel_mps2)
+    tr = optimise(P[idx], lim, VOL, **BR)
     assert 1.90 <= tr.mean_speed <= 2.07 and tr.crossing_speed > 1.5
-    check_tau(tr, LIM, tol=0.08)  # real paths double back by centimetres: a cusp on the grid
+    check_tau(tr, lim, tol=0.08)  # real paths double back by centimetres: a cusp on the grid
 
 
 def test_sample_interpolates_and_clamps():
@@ -106,11 +108,13 @@ def test_invalid_inputs():
         optimise(swoop(), dataclasses.replace(LIM, mean_speed_min=2.5, mean_speed_max=2.0))
 
 
-def test_px4_speed_limit_tightens():
-    lim = Limits.from_config(CFG, {"MPC_XY_VEL_MAX": 2.2})
-    assert lim.max_speed == 2.2
+def test_px4_limits_tighten():
+    assert LIM.max_accel == pytest.approx(0.7 * 9.81 * 1.0)  # MPC_TILTMAX_AIR 45 deg, margin 0.7
+    assert Limits.from_config(CFG, {"MPC_TILTMAX_AIR": 60.0}).max_accel == pytest.approx(0.7 * 9.81 * 3 ** 0.5)
+    lim = Limits.from_config(CFG, {"MPC_XY_VEL_MAX": 3.0})
+    assert lim.max_speed == 3.0
     tr = optimise(swoop(), lim, VOL, **BR)
-    assert tr.peak_speed <= 2.2 + 1e-9
+    assert tr.peak_speed <= 3.0 + 1e-9
 
 
 def test_solve_time_20_waypoints():

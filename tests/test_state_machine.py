@@ -97,12 +97,18 @@ def test_takeoff_abort_on_the_ground_disarms(event):
     assert sm.phase is Phase.ABORT and sm.stream is Stream.NONE
 
 
-@pytest.mark.parametrize("event", [Event.ARM_DENIED, Event.OFFBOARD_DENIED])
-def test_takeoff_denial_when_not_armed_keeps_a_hold_stream(event):
+@pytest.mark.parametrize("event", [Event.ARM_DENIED, Event.OFFBOARD_DENIED, Event.STOP])
+def test_takeoff_abort_when_not_armed_on_the_ground_stops_the_stream(event):
     sm = machine_in(Phase.TAKEOFF)
     step = sm.handle(event, DISARMED)
-    assert step.commands == (Command.HOLD_POSITION,)
+    assert step.commands == (Command.STOP_STREAM,) and sm.stream is Stream.NONE
     assert Command.DISARM not in step.commands and Command.KILL not in step.commands
+
+
+def test_abort_disarmed_but_in_air_keeps_a_hold():
+    sm = machine_in(Phase.APPROACH)
+    step = sm.handle(Event.HEALTH_FAILED, Context(armed=False, in_air=True))
+    assert step.commands == (Command.HOLD_POSITION,) and sm.stream is Stream.POSITION
 
 
 def test_wrap_timeout_holds():

@@ -1,0 +1,90 @@
+"""The real Mission loop against an in-process PerchingWorld (no sockets): phases, aborts, signals."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from flightstack.config import CONFIG_DIR, load_config
+from flightstack.planner import make_plan, scripted_policy
+from flightstack.state_machine import Phase, Stream
+
+pytest.importorskip("pybullet")
+from flightstack_harness import make_mission  # noqa: E402
+
+CFG = load_config(CONFIG_DIR / "nominal.toml")
+PLAN = make_plan(scripted_policy(CFG), CFG)
+
+
+def run(mission):
+    return asyncio.run(mission.run([]))
+
+
+def test_nominal_mission_flies_every_phase_in_order():
+    mission, world, vehicle, ingest, ticker = make_mission(CFG, PLAN)
+    res = run(mission)
+    phases = [s.next.value for s in mission.sm.history if not s.ignored]
+    print(res.as_dict(), phases, vehicle.commands)
+    world.close()
+    assert phases[:3] == ["takeoff", "approach", "wrapping"]
+    assert "arm" in vehicle.commands and "offboard_start" in vehicle.commands
+    if res.outcome == "perched":
+        assert phases == ["takeoff", "approach", "wrapping", "descent", "hanging"]
+        assert vehicle.commands.count("kill") == 1 and res.exit_code == 0 and res.disarmed
+        assert vehicle.killed_at_z < CFG.branch.position_m[2]
+    else:  # the scripted path need not wrap: then it must have held, never killed
+        assert "kill" not in vehicle.commands and res.exit_code == 1
+        assert mission.sm.stream is Stream.POSITION or mission.sm.phase is Phase.ABORT
+
+
+@pytest.mark.parametrize("stop_in", ["takeoff", "approach", "wrapping"])
+def test_signal_in_each_phase_holds_and_never_disarms(stop_in):
+    mission, world, vehicle, ingest, ticker = make_mission(CFG, PLAN)
+
+    def on_tick(t):
+        if mission.sm.phase.value == stop_in and mission.clock.now() - mission.t_phase > 0.1:
+            mission.request_stop()
+
+    ticker.on_tick = on_tick
+    res = run(mission)
+    world.close()
+    assert res.exit_code == 1 and mission.sm.phase is Phase.ABORT
+    assert "stopped by signal" in res.outcome and stop_in in res.outcome
+    assert "kill" not in vehicle.commands and "disarm" not in vehicle.commands
+    if "offboard_start" in vehicle.commands:  # flying: held, then handed to PX4's HOLD
+        assert vehicle.commands[-1] == "offboard_stop" and vehicle.state.armed
+        assert mission.sm.stream is Stream.POSITION
+    else:  # stopped before the switch: nothing armed, nothing streamed
+        assert "arm" not in vehicle.commands and mission.sm.stream is Stream.NONE
+
+
+def test_mocap_loss_mid_approach_holds():
+    mission, world, vehicle, ingest, ticker = make_mission(CFG, PLAN)
+
+    def on_tick(t):
+        if mission.sm.phase is Phase.APPROACH and mission.clock.now() - mission.t_phase > 0.3:
+            ingest.mocap_enabled = False
+
+    ticker.on_tick = on_tick
+    res = run(mission)
+    world.close()
+    assert "health check failed in approach" in res.outcome and "mocap drone stale" in res.outcome
+    assert "kill" not in vehicle.commands
+
+
+def test_arming_denied_aborts_without_flying():
+    mission, world, vehicle, ingest, ticker = make_mission(CFG, PLAN, deny_arm=True)
+    res = run(mission)
+    world.close()
+    assert res.exit_code == 1 and "arming denied" in res.outcome
+    assert "offboard_start" not in vehicle.commands
+
+
+def test_offboard_denied_on_the_ground_disarms():
+    mission, world, vehicle, ingest, ticker = make_mission(CFG, PLAN, deny_offboard=True)
+    res = run(mission)
+    world.close()
+    assert "offboard denied" in res.outcome and res.exit_code == 1
+    assert "disarm" in vehicle.commands and "kill" not in vehicle.commands
