@@ -157,6 +157,10 @@ class UdpLink:
                 parser.buf = bytearray()
                 parser.buf_index = 0
                 continue
+            if parser.buf_len() > 0:  # a datagram carries whole frames: a left-over is a truncated one
+                self.rx_bad += 1
+                parser.buf = bytearray()
+                parser.buf_index = 0
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
                     self.rx_bad += 1
