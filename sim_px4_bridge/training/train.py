@@ -42,7 +42,7 @@ class Hyper:
     learning_starts: int = 1000
     train_freq: int = 1
     gradient_steps: int = 1
-    net_arch: tuple[int, ...] = (256, 256)
+    net_arch: tuple[int, ...] = (128, 128)  # 256x256 trains at half the speed on this machine
     lam: float = 2.0  # SACfD: N_o = floor(N / lambda) online per batch
     pretrain_steps: int = 3000  # SACfD: gradient steps on the demonstrations before interacting
     demo_copies: int = 1  # demonstrations replayed this many times (identical: 1 is enough)
@@ -70,6 +70,15 @@ def versions() -> dict[str, str]:
                                                timeout=5).stdout.strip())
     except Exception:  # pragma: no cover
         pass
+    # the world is shared code that changes: record exactly which physics this run trained on
+    import hashlib
+
+    root = Path(__file__).resolve().parents[2]
+    for rel in ("sim_px4_bridge/world.py", "sim_px4_bridge/px4_control.py", "flightstack/wraps.py",
+                "flightstack/config.py", "sim_px4_bridge/training/env.py", "sim_px4_bridge/training/rewards.py"):
+        f = root / rel
+        if f.exists():
+            out["sha256:" + rel] = hashlib.sha256(f.read_bytes()).hexdigest()[:16]
     return out
 
 

@@ -1,0 +1,61 @@
+"""The demonstration converter on the real recordings copied into the package."""
+
+import numpy as np
+import pytest
+
+from sim_px4_bridge.training import demos
+
+
+@pytest.fixture(scope="module")
+def recs():
+    return demos.load_all()
+
+
+def test_recordings_load_and_bars(recs):
+    assert len(recs) == 6
+    # recordings 1 and 2 have no bar columns: they get the others' mean bar (about (-0.705, 0.052, 1.576) m)
+    for r in recs:
+        assert r.bar is not None
+        assert np.allclose(r.bar, [-0.705, 0.052, 1.576], atol=0.005)
+    # interleaved rows: each body keeps about half the rows, ~300 Hz
+    r = recs[5]
+    rate = len(r.t_drone) / (r.t_drone[-1] - r.t_drone[0])
+    assert 250 < rate < 350
+
+
+def test_wrap_counts_and_labels(recs):
+    ms = [demos.measure_flight(r) for r in recs]
+    by = {m.name: m for m in ms}
+    assert by["2024_05_22-18_16_45"].net_wraps == pytest.approx(2.0, abs=0.15)
+    for n in ("2024_05_22-17_20_43", "2024_05_22-17_26_15", "2024_05_22-18_10_51"):
+        assert 1.0 <= by[n].net_wraps <= 1.35
+    for n in ("2024_05_22-17_00_56", "2024_05_22-17_03_00"):
+        assert by[n].net_wraps < 0.5 and by[n].contact
+    labels = demos.label_flights(ms)
+    assert sorted(labels.values()) == ["A", "A", "A-", "A-", "A-", "F"]
+    assert labels["2024_05_22-18_16_45"] == "A"
+    assert labels["2024_05_22-18_10_51"] == "F"  # the flight with tracking jumps
+
+
+def test_rdp_keeps_corners():
+    pts = np.array([[0, 0, 0], [1, 0.001, 0], [2, 0, 0], [2, 1, 0], [2, 2, 0]], float)
+    assert list(demos.rdp(pts, 0.01)) == [0, 2, 4]
+
+
+def test_converter_transitions_on_a_real_recording(recs):
+    from sim_px4_bridge.training.env import PerchingEnv
+
+    env = PerchingEnv()
+    r = recs[5]
+    wps = demos.demo_waypoints(r, env.config.branch.position_m, env.interval)
+    assert wps.shape == (60, 3)  # 1.0 s before + 1.95 s after the crossing at 0.05 s, start included
+    # aligned: the crossing waypoint is over the env's branch at the real ~0.57 m height
+    k = int(np.argmin(np.abs(wps[:, 0])))
+    assert wps[k, 2] - 2.7 == pytest.approx(0.57, abs=0.05)
+    tr, summary = demos.replay_waypoints(env, wps)
+    assert summary["transitions"] == len(tr) == env.max_steps  # 60 waypoints, truncated
+    obs, act, rew, nobs, term, trunc = tr[0]
+    assert obs.shape == (5,) and act.shape == (3,)
+    assert np.all(np.abs(act) <= 1.0)
+    assert tr[-1][5] and not tr[-1][4]  # the last one is the time limit, not a termination
+    env.close()

@@ -1,0 +1,76 @@
+"""SACfD's dual replay buffer: the paper's online/offline split, and sampling from both."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sim_px4_bridge.training.sacfd import MAX_ONLINE, DualReplayBuffer, split_batch
+
+gym = pytest.importorskip("gymnasium")
+
+
+@pytest.mark.parametrize("n,lam", [(256, 1.0), (256, 2.0), (256, 3.0), (100, 4.0), (7, 2.0), (1, 2.0), (64, 0.5)])
+def test_split_batch(n, lam):
+    n_on, n_off = split_batch(n, lam)
+    assert n_on == min(math.floor(n / lam), MAX_ONLINE, n)
+    assert n_on + n_off == n
+    assert n_off >= 0
+
+
+def test_split_batch_values():
+    assert split_batch(256, 2.0) == (128, 128)
+    assert split_batch(256, 3.0) == (85, 171)
+    assert split_batch(256, 1.0) == (256, 0)
+    with pytest.raises(ValueError):
+        split_batch(10, 0.0)
+
+
+def _spaces():
+    obs = gym.spaces.Box(-10, 10, (5,), np.float32)
+    act = gym.spaces.Box(-1, 1, (3,), np.float32)
+    return obs, act
+
+
+def _offline(n):
+    return {"obs": np.full((n, 5), 7.0, np.float32), "next_obs": np.full((n, 5), 7.0, np.float32),
+            "actions": np.full((n, 3), 0.5, np.float32), "rewards": np.full(n, 9.0, np.float32),
+            "dones": np.zeros(n, np.float32), "timeouts": np.zeros(n, np.float32)}
+
+
+def test_dual_buffer_mixes_online_and_offline():
+    obs_s, act_s = _spaces()
+    buf = DualReplayBuffer(100, obs_s, act_s, device="cpu", offline=_offline(20), lam=4.0)
+    # online empty: the whole batch is offline (pre-training)
+    s = buf.sample(32)
+    assert buf.last_split == (0, 32)
+    assert np.all(s.rewards.numpy() == 9.0)
+    for _ in range(10):
+        o = np.zeros((1, 5), np.float32)
+        buf.add(o, o, np.zeros((1, 3), np.float32), np.array([1.0]), np.array([False]), [{}])
+    s = buf.sample(32)
+    assert buf.last_split == (8, 24)
+    r = s.rewards.numpy().ravel()
+    assert (r == 1.0).sum() == 8 and (r == 9.0).sum() == 24
+    assert s.observations.shape == (32, 5)
+
+
+def test_dual_buffer_without_demos_is_plain():
+    obs_s, act_s = _spaces()
+    buf = DualReplayBuffer(100, obs_s, act_s, device="cpu", offline=None, lam=2.0)
+    o = np.zeros((1, 5), np.float32)
+    buf.add(o, o, np.zeros((1, 3), np.float32), np.array([1.0]), np.array([False]), [{}])
+    buf.sample(16)
+    assert buf.last_split == (16, 0)
+
+
+def test_offline_truncation_is_not_termination():
+    obs_s, act_s = _spaces()
+    off = _offline(4)
+    off["timeouts"][:] = 1.0  # truncated: must bootstrap (done mask 0)
+    buf = DualReplayBuffer(10, obs_s, act_s, device="cpu", offline=off, lam=2.0)
+    assert np.all(buf.sample(8).dones.numpy() == 0.0)
+    off = _offline(4)
+    off["dones"][:] = 1.0
+    buf = DualReplayBuffer(10, obs_s, act_s, device="cpu", offline=off, lam=2.0)
+    assert np.all(buf.sample(8).dones.numpy() == 1.0)
