@@ -1,0 +1,94 @@
+"""Training speed: env steps/s (one process), vectorised over the cores, and SAC training steps/s.
+
+    python benchmarks/training_speed.py [--steps 600] [--train-steps 1500]
+
+Env steps are waypoints (12 world steps each at 240 Hz), random actions, resets included.
+``train_steps_per_s`` is SAC.learn with one gradient step per env step (train_freq 1; perch-train
+defaults to train_freq 2) on the project's default network (128x128, batch 256), after 200
+warm-up steps. The machine is shared: the numbers are what it gave at the time, with its
+load average printed beside them. The paper's code measured on this machine: 470 env steps/s,
+266 with resets, 62 SAC training steps/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+
+def env_speed(steps: int) -> float:
+    from sim_px4_bridge.training.env import PerchingEnv
+
+    env = PerchingEnv()
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, te, tr, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        if te or tr:
+            env.reset()
+    dt = time.perf_counter() - t0
+    env.close()
+    return steps / dt
+
+
+def _make(i: int):
+    def f():
+        from sim_px4_bridge.training.env import PerchingEnv
+
+        e = PerchingEnv()
+        e.reset(seed=i)
+        return e
+    return f
+
+
+def vec_speed(steps: int, n_envs: int) -> float:
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    venv = SubprocVecEnv([_make(i) for i in range(n_envs)])
+    venv.reset()
+    rng = np.random.default_rng(0)
+    per = max(1, steps // n_envs)
+    t0 = time.perf_counter()
+    for _ in range(per):
+        venv.step(rng.uniform(-1, 1, (n_envs, 3)).astype(np.float32))  # auto-reset inside
+    dt = time.perf_counter() - t0
+    venv.close()
+    return per * n_envs / dt
+
+
+def train_speed(steps: int) -> float:
+    import torch
+    from stable_baselines3 import SAC
+
+    from sim_px4_bridge.training.env import PerchingEnv
+
+    torch.set_num_threads(1)
+    env = PerchingEnv()
+    model = SAC("MlpPolicy", env, learning_starts=100, policy_kwargs={"net_arch": [128, 128]}, seed=0, device="cpu")
+    model.learn(200)
+    t0 = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    dt = time.perf_counter() - t0
+    env.close()
+    return steps / dt
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=600)
+    ap.add_argument("--train-steps", type=int, default=1500)
+    ap.add_argument("--n-envs", type=int, default=os.cpu_count() or 2)
+    a = ap.parse_args()
+    e = env_speed(a.steps)
+    v = vec_speed(a.steps, a.n_envs)
+    t = train_speed(a.train_steps)
+    print(f"load_average={os.getloadavg()[0]:.2f} cores={os.cpu_count()} n_envs={a.n_envs}")
+    print(f"env_steps_per_s={e:.1f} vec_env_steps_per_s={v:.1f} train_steps_per_s={t:.1f}")
+
+
+if __name__ == "__main__":
+    main()
