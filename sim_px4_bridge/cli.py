@@ -6,7 +6,7 @@ Usage::
                    [--faults FILE] [--exit-on-disarm] [--duration S]
                    [--mavlink-listen-port 14580] [--mavlink-send-port 14540]
                    [--zenoh-endpoint tcp/127.0.0.1:7447] [--lockstep-timeout 5] [--no-lockstep]
-                   [--stats-out FILE] [--quiet]
+                   [--wait-for-ack S] [--stats-out FILE] [--quiet]
 
 It starts the PyBullet world (``sim_px4_bridge.world``), the PX4 emulation
 (``px4_emulation``), the MAVLink endpoint (``mavlink_endpoint``), the mocap publisher
@@ -29,7 +29,10 @@ Where things are (defaults from the mission config, overridable on the command l
   (1 Hz), payload ``flightstack.mocap_codec``; ``sim/clock`` ticks and ``sim/clock/ack`` acks
   (``flightstack.sim_clock``; protocol in ``sim_px4_bridge.lockstep``).
 * Time: ``--speed 1`` (default) paces to the wall clock, ``--speed 4`` runs 4x, ``--speed 0``
-  as fast as possible; a flight stack that acks ticks holds the bridge in lockstep.
+  as fast as possible; a flight stack that acks ticks holds the bridge in lockstep. With
+  ``--wait-for-ack S`` simulated time stays at 0 (tick 0 re-announced every 0.25 s) until the
+  flight stack's first ack, so a mission starts at the same simulated instant in every run:
+  use it for reproducible runs.
 
 Start state: the vehicle rests on a *launch stand* at ``[start] position_m`` with its tether
 hanging, disarmed, in HOLD, landed (EXTENDED_SYS_STATE ON_GROUND). Physics is frozen while it
@@ -123,6 +126,14 @@ class Bridge:
         self._summary_t = (self._wall0, 0.0)
         self.stats: dict[str, Any] = {}
         self._update_telemetry()
+        # frame 0: the mocap at t = 0 and tick 0, so a flight stack can ack before anything moves
+        payloads, _ = self.mocap.step(BodyPoses(0.0, self.ws.drone_pos, self.ws.drone_quat, self.ws.weight_pos))
+        self.publisher.put(payloads)
+        self._publish_tick()
+
+    def _publish_tick(self) -> None:
+        self.clock_pub.put(self.lockstep.tick_payload(self.step_n, self.t, self.speed))
+        self.pending_tick = self.step_n
 
     # ---- setpoint latency instrumentation (benchmark) ------------------------------------------
     @staticmethod
@@ -178,8 +189,7 @@ class Bridge:
         if payloads:
             self.publisher.put(payloads)
         if frame:
-            self.clock_pub.put(self.lockstep.tick_payload(self.step_n, self.t, self.speed))
-            self.pending_tick = self.step_n
+            self._publish_tick()
 
     # ---- the loop ------------------------------------------------------------------------------
     def banner(self) -> None:
@@ -212,8 +222,27 @@ class Bridge:
                 f"vision={'ok' if self.emu.pos_valid() else 'stale'} lockstep={'on' if ls.engaged else 'off'} "
                 f"timeouts={ls.timeouts}")
 
-    def run(self, duration: float | None = None, exit_on_disarm: bool = False, exit_delay: float = 2.0) -> int:
+    def run(self, duration: float | None = None, exit_on_disarm: bool = False, exit_delay: float = 2.0,
+            wait_for_ack_s: float = 0.0) -> int:
+        """The loop; ``wait_for_ack_s`` > 0 holds simulated time at 0 until a flight stack acks
+        tick 0 (re-announced every 0.25 s), at most that many wall seconds."""
         self.banner()
+        if wait_for_ack_s > 0.0:
+            _log(f"waiting up to {wait_for_ack_s:g} s for a flight stack to ack tick 0 on "
+                 f"{self.cfg.mocap.clock_key}/ack")
+            end = time.monotonic() + wait_for_ack_s
+            next_announce = 0.0
+            while not self.stop and not self.lockstep.engaged and time.monotonic() < end:
+                now = time.monotonic()
+                if now >= next_announce:
+                    next_announce = now + 0.25
+                    self._publish_tick()
+                self.server.poll(self.t)
+                self.server.wall_tick(now)
+                self._wait(0.05)
+            if not self.lockstep.engaged:
+                _log(f"no flight stack acked within {wait_for_ack_s:g} s; running free")
+            self.pacer.anchor(self.t)
         while not self.stop:
             now = time.monotonic()
             self.server.poll(self.t)
@@ -306,6 +335,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--zenoh-endpoint", default=None, help="loopback endpoint the bridge listens on")
     ap.add_argument("--lockstep-timeout", type=float, default=5.0, help="wall s to wait for an ack")
     ap.add_argument("--no-lockstep", action="store_true", help="never wait for acks")
+    ap.add_argument("--wait-for-ack", type=float, default=0.0, metavar="S",
+                    help="hold simulated time at 0 until a flight stack acks tick 0 (at most S wall s); "
+                         "use it for reproducible missions")
     ap.add_argument("--stats-out", default=None, help="write run statistics (JSON) here at exit")
     ap.add_argument("--quiet", action="store_true", help="no 1 Hz summary lines")
     return ap
@@ -341,7 +373,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _stop)
     rc = 1
     try:
-        rc = bridge.run(duration=args.duration, exit_on_disarm=args.exit_on_disarm, exit_delay=args.exit_delay)
+        rc = bridge.run(duration=args.duration, exit_on_disarm=args.exit_on_disarm, exit_delay=args.exit_delay,
+                        wait_for_ack_s=args.wait_for_ack)
     finally:
         try:
             bridge.clock_pub.put(bridge.lockstep.tick_payload(bridge.step_n, bridge.t, bridge.speed, final=True))

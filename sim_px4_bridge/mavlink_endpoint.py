@@ -107,6 +107,14 @@ def _int(v: float) -> int:
     return int(round(v)) if math.isfinite(v) else 0
 
 
+def _i16(v: float) -> int:
+    return int(min(max(round(v), -32768), 32767)) if math.isfinite(v) else 0
+
+
+def _i32(v: float) -> int:
+    return int(min(max(round(v), -2**31), 2**31 - 1)) if math.isfinite(v) else 0
+
+
 class UdpLink:
     """A UDP socket on loopback that parses MAVLink per peer and sends to the target and peers."""
 
@@ -300,7 +308,10 @@ class Px4MavlinkServer:
                 self._next_due[name] = due + interval if t - due < interval else t + interval
                 if name in _NEEDS_ESTIMATE and not self.emu.pos_valid():
                     continue  # PX4 streams a position only while the estimator says it is valid
-                self.send_message(name)
+                try:
+                    self.send_message(name)
+                except (struct.error, ValueError, OverflowError) as exc:  # a value out of its field's range
+                    self._once(f"tx:{name}", f"mavlink: could not send {name}: {exc}")
 
     def _boot_ms(self) -> int:
         return int(self.tel.t * 1000.0)
@@ -326,8 +337,8 @@ class Px4MavlinkServer:
             hdg = int(round(math.degrees(yaw) % 360.0 * 100.0)) % 36000
             rel = (tel.pos[2] - self.emu.home[2]) * 1000.0
             msg = mav.global_position_int_encode(ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                                 int(round(alt * 1000.0)), int(round(rel)),
-                                                 int(round(vn * 100)), int(round(ve * 100)), int(round(vd * 100)), hdg)
+                                                 _i32(alt * 1000.0), _i32(rel), _i16(vn * 100), _i16(ve * 100),
+                                                 _i16(vd * 100), hdg)
         elif name == "ODOMETRY":
             q = quat_enu_flu_to_ned_frd(tel.quat)
             v_body = flu_to_frd(rotate(quat_conj(tel.quat), tel.vel))

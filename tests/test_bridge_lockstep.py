@@ -1,0 +1,213 @@
+"""Mocap over Zenoh, the lockstep handshake, and a seed's reproducibility with a CPU hog beside."""
+
+import math
+import os
+import queue
+import re
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+pytest.importorskip("pybullet")
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mav2  # noqa: E402
+
+from flightstack.frames import enu_to_ned, yaw_enu_to_ned  # noqa: E402
+from flightstack.mocap_codec import branch_axis_of, decode  # noqa: E402
+from flightstack.sim_clock import ack_key, decode_tick, encode_ack  # noqa: E402
+from flightstack.zenoh_config import connect_config, open_session  # noqa: E402
+from sim_px4_bridge.testing import BridgeProcess  # noqa: E402
+
+pytestmark = pytest.mark.integration
+
+
+class ZenohClient:
+    """Ticks and mocap samples in arrival order, and an ack publisher."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = open_session(connect_config(endpoint))
+        self.events: "queue.Queue[tuple[str, object]]" = queue.Queue()
+        self.subs = [
+            self.session.declare_subscriber("sim/clock", lambda s: self.events.put(("tick", decode_tick(s.payload.to_bytes())))),
+            self.session.declare_subscriber("mocap/*/pose", lambda s: self.events.put((str(s.key_expr), decode(s.payload.to_bytes())))),
+        ]
+        self.ack_pub = self.session.declare_publisher(ack_key("sim/clock"))
+
+    def next_tick(self, timeout: float = 5.0, on_sample=None):
+        end = time.monotonic() + timeout
+        while True:
+            kind, v = self.events.get(timeout=max(0.001, end - time.monotonic()))
+            if kind == "tick":
+                return v
+            if on_sample is not None:
+                on_sample(kind, v)
+
+    def ack(self, tick, leaving=False) -> None:
+        self.ack_pub.put(encode_ack(tick, leaving=leaving))
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+        self.ack_pub.undeclare()
+        self.session.close()
+
+
+def test_mocap_stream_and_lockstep_handshake():
+    with BridgeProcess(speed=0, extra=["--lockstep-timeout", "1.0"]) as bridge:
+        z = ZenohClient(bridge.ports.zenoh_endpoint)
+        try:
+            samples: dict[str, list] = {}
+            first = z.next_tick(on_sample=lambda k, v: samples.setdefault(k, []).append(v))
+            assert not first.lockstep  # free running until someone acks
+            z.ack(first)
+            bridge.wait_for(r"lockstep: engaged")
+            # engaged, the bridge holds at its latest tick: drain what it sent while free running
+            time.sleep(0.3)
+            tick = first
+            while True:
+                try:
+                    kind, v = z.events.get(timeout=0.2)
+                except queue.Empty:
+                    break
+                if kind == "tick":
+                    tick = v
+            samples.clear()
+            # exactly one tick per ack, none ahead of it
+            ticks = []
+            for _ in range(60):
+                z.ack(tick)
+                nxt = z.next_tick(on_sample=lambda k, v: samples.setdefault(k, []).append(v))
+                ticks.append(nxt)
+                tick = nxt
+            deltas = {b.step - a.step for a, b in zip(ticks, ticks[1:])}
+            assert deltas <= {2, 3}  # 240 Hz physics, 100 Hz frames
+            assert all(t.lockstep for t in ticks)
+            with pytest.raises(queue.Empty):  # no ack: the bridge holds
+                while True:
+                    kind, v = z.events.get(timeout=0.3)
+                    assert kind != "tick", f"tick {v} ran ahead of the ack"
+            held_at = tick
+            # the mocap of each frame arrived before its tick; captures every 10 ms
+            drone = samples["mocap/drone/pose"]
+            caps = [round(s.t_capture * 100) for s in drone]
+            assert caps == list(range(caps[0], caps[0] + len(caps))) and len(caps) == 60
+            assert all(s.t_capture <= held_at.t + 1e-9 for s in drone)
+            assert drone[-1].t_capture > held_at.t - 0.0101
+            assert drone[-1].position == pytest.approx((2.0, 0.0, 3.15), abs=0.005)  # on the stand, 0.5 mm noise
+            weight = samples["mocap/weight/pose"][-1]
+            assert weight.position[2] < 2.2 and abs(weight.position[0] - 2.0) < 0.01  # hanging below
+            # timeout: reported, then free running; an ack re-engages; leaving disengages
+            bridge.wait_for(r"lockstep: no ack for tick %d within 1 s" % held_at.step, 3.0)
+            later = z.next_tick(on_sample=lambda k, v: samples.setdefault(k, []).append(v))
+            while later.t <= held_at.t + 1.5:  # free running again: the 1 Hz branch comes by
+                later = z.next_tick(on_sample=lambda k, v: samples.setdefault(k, []).append(v))
+            branch = samples["mocap/branch/pose"]
+            assert branch[0].position == pytest.approx((0.0, 0.0, 2.7), abs=0.005)
+            assert branch_axis_of(branch[0].quat) == pytest.approx((0.0, 1.0, 0.0), abs=1e-9)
+            assert all(abs(b.t_capture - round(b.t_capture)) < 1e-9 for b in branch)
+            z.ack(later)
+            bridge.wait_for(r"lockstep: engaged.*", 3.0)
+            time.sleep(0.2)
+            assert bridge.count(r"lockstep: engaged") == 2
+            z.ack(later, leaving=True)
+            bridge.wait_for(r"lockstep: flight stack left", 3.0)
+        finally:
+            z.close()
+
+
+def _lockstep_flight(seed: int, hog: bool) -> str:
+    """A scripted lockstep client: vision, arm, setpoints, OFFBOARD, a diagonal move, hold.
+
+    Everything it sends depends only on the tick's simulated time, and it acks each tick after
+    sending, so the outcome must not depend on the machine's load. (The move stays clear of the
+    branch and the floor: see the report on the world's contact stability.)"""
+    hog_proc = None
+    if hog:
+        hog_proc = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        with BridgeProcess(speed=0, seed=seed, extra=["--wait-for-ack", "10", "--duration", "5", "--quiet"]) as bridge:
+            z = ZenohClient(bridge.ports.zenoh_endpoint)
+            c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{bridge.ports.listen}", source_system=255,
+                                           source_component=191)
+            armed = offboard = False
+            try:
+                latest = {}
+                k = 0
+                while bridge.proc.poll() is None:
+                    try:
+                        tick = z.next_tick(timeout=2.0, on_sample=lambda key, v: latest.__setitem__(key, v))
+                    except queue.Empty:
+                        continue
+                    if tick.final:
+                        break
+                    t = tick.t
+                    d = latest.get("mocap/drone/pose")
+                    if d is not None and d.is_finite:
+                        n, e, dn = enu_to_ned(d.position)
+                        c.mav.vision_position_estimate_send(int(d.t_capture * 1e6), n, e, dn, 0.0, 0.0, 0.0)
+                    if t >= 0.2 and not armed:
+                        c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+                        armed = True
+                    if t >= 0.2 and k % 2 == 0:
+                        # hold the stand, then move 0.7 m diagonally away from the branch and up
+                        s = min(max(t - 2.0, 0.0) * 1.0, 0.7)
+                        mv = 1.0 if 0.0 < s < 0.7 else 0.0
+                        pos = (2.0 + 0.7 * s, 0.7 * s, 3.15 + 0.3 * s)
+                        vel = (0.7 * mv, 0.7 * mv, 0.3 * mv)
+                        c.mav.set_position_target_local_ned_send(
+                            int(t * 1000), 1, 1, mav2.MAV_FRAME_LOCAL_NED, 0x9C0, *enu_to_ned(pos), *enu_to_ned(vel),
+                            0, 0, 0, yaw_enu_to_ned(math.pi), 0)
+                    if t >= 1.5 and not offboard:
+                        c.mav.command_long_send(1, 1, mav2.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+                        offboard = True
+                    k += 1
+                    z.ack(tick)
+                bridge.proc.wait(20)
+            finally:
+                z.close()
+                c.close()
+            assert bridge.count(r"Mode OFFBOARD") == 1, "\n".join(bridge.lines)
+            assert bridge.count(r"lockstep: engaged \(first ack for step 0,") == 1, "\n".join(bridge.lines)
+            return bridge.lines[-1]
+    finally:
+        if hog_proc is not None:
+            hog_proc.kill()
+            hog_proc.wait()
+
+
+def _parse(line: str) -> tuple[float, tuple[float, float, float], float]:
+    m = re.search(r"exit t=([\d.]+) pos=\(([-\d.]+), ([-\d.]+), ([-\d.]+)\) wraps=([-\d.]+)", line)
+    assert m, line
+    return float(m[1]), (float(m[2]), float(m[3]), float(m[4])), float(m[5])
+
+
+def test_same_seed_same_outcome_with_a_cpu_hog():
+    t1, p1, w1 = _parse(_lockstep_flight(seed=3, hog=False))
+    t2, p2, w2 = _parse(_lockstep_flight(seed=3, hog=True))
+    assert t1 == pytest.approx(5.0, abs=0.01) and t2 == t1
+    assert p1[0] > 2.3 and p1[2] > 3.25  # it did fly
+    assert math.dist(p1, p2) < 0.01 and abs(w1 - w2) < 0.01, (p1, p2, w1, w2)
+    assert p1 == p2  # in fact bit for bit: same setpoints at the same simulated instants
+
+
+def test_exit_on_disarm_after_a_landed_disarm():
+    with BridgeProcess(speed=1, extra=["--exit-on-disarm", "--exit-delay", "0.5", "--duration", "30"]) as bridge:
+        c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{bridge.ports.listen}", source_system=255,
+                                       source_component=190)
+        try:
+            for _ in range(20):  # vision for the arming check
+                c.mav.vision_position_estimate_send(0, 0.0, 2.0, -3.15, 0.0, 0.0, 0.0)
+                time.sleep(0.005)
+            c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+            bridge.wait_for(r"Armed", 5.0)
+            c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+            bridge.wait_for(r"Disarmed by command", 5.0)
+            bridge.wait_for(r"mission end: disarmed", 10.0)
+            assert bridge.proc.wait(10) == 0
+        finally:
+            c.close()
