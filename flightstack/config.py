@@ -160,6 +160,7 @@ class ApproachConfig:
     max_accel_mps2: float = _f(20.0, 0.1, 100.0, "m/s^2")
     setpoint_hz: float = _f(50.0, 5.0, 500.0, "Hz")
     tracking_error_max_m: float = _f(0.6, 0.01, 5.0, "m")
+    tracking_lag_s: float = _f(0.3, 0.0, 2.0, "s", "tracking error: distance to the path's last this-many seconds")
     settle_tolerance_m: float = _f(0.10, 0.005, 2.0, "m", "at the start point")
     settle_time_s: float = _f(1.0, 0.0, 30.0, "s")
     mean_speed_target_mps: float = _f(1.985, 0.1, 10.0, "m/s", "optimiser's mean speed, clipped to the window")

@@ -354,12 +354,28 @@ class Mission:
         if sp is not None:
             d = self._drone()
             if d is not None:
-                err = float(np.linalg.norm(np.asarray(d.position) - sp))
+                err = self._tracking_error(now, np.asarray(d.position), sp)
                 self.max_tracking_error = max(self.max_tracking_error, err) if self.sm.phase in (
                     Phase.APPROACH, Phase.WRAPPING) else self.max_tracking_error
                 if err > self.cfg.approach.tracking_error_max_m:
                     return f"tracking error {err:.3f} m > {self.cfg.approach.tracking_error_max_m} m"
         return None
+
+    def _tracking_error(self, now: float, pos: np.ndarray, sp: np.ndarray) -> float:
+        """Distance to the setpoint, or on the path to its last ``tracking_lag_s`` (lag allowed).
+
+        PX4 tracks a 2 m/s path a few tenths of a second behind; what the check must catch is a
+        vehicle off the path or further behind than that, not the controller's normal lag.
+        """
+        err = float(np.linalg.norm(pos - sp))
+        if self.sm.phase is Phase.APPROACH and self.cfg.approach.tracking_lag_s > 0:
+            tr = self.plan.trajectory
+            t = now - self.t_path0
+            lo = max(0.0, t - self.cfg.approach.tracking_lag_s)
+            for s in np.linspace(lo, max(lo, t), 16):
+                p, _ = tr.sample(s)
+                err = min(err, float(np.linalg.norm(pos - p)))
+        return err
 
     async def step(self) -> None:
         now = self.clock.now()
