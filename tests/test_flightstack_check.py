@@ -73,6 +73,7 @@ def test_check_fails_when_no_vehicle_answers(bridge):
     assert "no vehicle answered" in verdict["reasons"]["vehicle"] and str(port) in verdict["reasons"]["vehicle"]
 
 
+@pytest.mark.slow  # trains and exports a stand-in policy (torch): about a minute here
 def test_check_fails_when_the_policy_does_not_match_the_config(bridge, standin_policy, tmp_path):
     # the same mission with a 1.3 m tether: the policy was trained for 1.0 m
     text = (REPO_ROOT / NOMINAL).read_text().replace("length_m = 1.0", "length_m = 1.3")
