@@ -8,7 +8,10 @@ in fixed steps of ``1 / physics_hz`` simulated seconds. Each mocap frame (every 
 Protocol (the client side, payload formats and a helper are in ``flightstack/sim_clock.py``):
 
 1. *Free running.* Until a flight stack acks, the bridge runs paced by ``--speed`` and ticks
-   carry ``lockstep = False``. A MAVSDK script that never acks is never waited for.
+   carry ``lockstep = False``. A MAVSDK script that never acks is never waited for. Tick 0
+   (t = 0, with the mocap of t = 0) is published before the first step; with
+   ``--wait-for-ack S`` the bridge holds at t = 0, re-announcing tick 0 every 0.25 s, until
+   the first ack (or S wall seconds): then every run starts at the same simulated instant.
 2. *Engaged.* The first ack on ``<clock_key>/ack`` (``sim/clock/ack``) engages lockstep. From
    then on, after publishing tick N the bridge does not step physics until it holds an ack with
    ``step >= N``. The flight stack acks a tick only after it has sent the MAVLink setpoints that
@@ -21,6 +24,12 @@ Protocol (the client side, payload formats and a helper are in ``flightstack/sim
    ``lockstep: no ack for tick N within T s; running free``, counts it (``timeouts`` in the
    1 Hz summary and the stats) and disengages until the next ack re-engages it.
 5. *Leaving.* An ack with ``FLAG_ACK_LEAVING`` disengages at once.
+
+For a reproducible mission the flight stack must make everything it sends a function of the
+ticks it has seen, and must not ack a tick while a MAVLink command it decided on at that tick
+is still unsent (awaiting a MAVSDK command's result before acking is the simple rule: the
+bridge answers commands while it waits). Acks may be batched: an ack of step N covers every
+tick up to N.
 
 Pacing: with ``--speed S > 0`` simulated time never runs ahead of ``S x`` the wall time since
 the run (re)anchored; when the bridge falls more than ``REANCHOR_S`` behind (a slow machine, a

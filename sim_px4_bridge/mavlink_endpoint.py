@@ -18,7 +18,10 @@ ground station use (measured facts in ``../shared/notes/mavsdk-pymavlink-zenoh.m
   SYS_STATUS (sensor present/enabled/health bits, vision position health from the estimator) at
   1 Hz wall. Every other stream runs on *simulated* time: ATTITUDE and ATTITUDE_QUATERNION
   50 Hz, LOCAL_POSITION_NED, GLOBAL_POSITION_INT and ODOMETRY 30 Hz, EXTENDED_SYS_STATE 5 Hz,
-  HOME_POSITION 0.5 Hz, SYSTEM_TIME and TIMESYNC 1 Hz. MAV_CMD_SET_MESSAGE_INTERVAL changes
+  HOME_POSITION 0.5 Hz, SYSTEM_TIME and TIMESYNC 1 Hz. LOCAL_POSITION_NED, GLOBAL_POSITION_INT
+  and ODOMETRY are sent only while the emulated estimator's position is valid (fresh external
+  vision), as PX4 does; MAVSDK's ``health.is_local_position_ok`` follows them (measured), and
+  its ``is_armable`` follows SYS_STATUS's PREARM_CHECK bit. MAV_CMD_SET_MESSAGE_INTERVAL changes
   any of them (0 = default, -1 = off) and MAV_CMD_REQUEST_MESSAGE sends one now (also
   AUTOPILOT_VERSION, HOME_POSITION, GPS_GLOBAL_ORIGIN).
 * COMMAND_LONG and COMMAND_INT: a COMMAND_ACK for every command addressed to system 1 (or 0).
