@@ -467,6 +467,27 @@ def _b(v: float | None) -> str:
     return "-inf/inf" if v is None else f"{v:.6g}"
 
 
+def _format_parity(pa: Mapping[str, Any]) -> list[str]:
+    def g(key: str) -> str:
+        v = pa.get(key)
+        return f"{v:.3g}" if isinstance(v, (int, float)) else "?"
+
+    out = [f"  parity at export (tolerance {g('tolerance')}): {pa.get('n_observations')} observations "
+           f"({pa.get('n_random')} random in bounds + {pa.get('n_rollout')} from rollouts): max |action| error "
+           f"{g('max_abs_action_error')}, max |waypoint| error {g('max_abs_waypoint_error_m')} m"]
+    for e in pa.get("episodes", []) or []:
+        if not isinstance(e, Mapping):
+            continue
+        if e.get("identical"):
+            out.append(f"    episode seed {e.get('seed')}: ONNX and SB3 fly the same {e.get('steps_sb3')} waypoints")
+        else:
+            out.append(f"    episode seed {e.get('seed')}: same waypoints for {e.get('closed_loop_identical_steps')} of "
+                       f"{e.get('steps_sb3')} until the simulation parted (step {e.get('observations_diverge_step')}; "
+                       f"SB3 with 1-ulp nudged actions parts at {e.get('control_1ulp_diverge_step')}); on SB3's "
+                       f"observations max error {e.get('teacher_forced_max_waypoint_error_m', float('nan')):.3g} m")
+    return out
+
+
 def format_contract(c: PolicyContract, where: str = "") -> str:
     """A readable summary (what ``policy-export inspect`` prints)."""
     lines = [
@@ -504,8 +525,7 @@ def format_contract(c: PolicyContract, where: str = "") -> str:
     if p.get("versions"):
         lines.append(f"            versions: {json.dumps(p['versions'], sort_keys=True)}")
     if c.parity:
-        lines.append("  parity (ONNX vs torch actor at export): "
-                     + ", ".join(f"{k} {v}" for k, v in sorted(c.parity.items())))
+        lines.extend(_format_parity(c.parity))
     if c.export:
         lines.append("  export: " + ", ".join(f"{k} {v}" for k, v in sorted(c.export.items())))
     lines.append(f"  probes: {len(c.probes)} reference pairs checked at load")

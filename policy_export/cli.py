@@ -87,6 +87,9 @@ def _export(argv: Sequence[str]) -> int:
 
     try:
         cfg = load_config(args.config) if args.config is not None else None
+        import torch
+
+        torch.set_num_threads(1)  # a small MLP gains nothing from threads; the machine is shared
         from policy_export.export import export_policy
 
         factory = None

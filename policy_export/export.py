@@ -216,6 +216,10 @@ def _check_spaces(model: Any, env: Any, where: str) -> tuple[np.ndarray, np.ndar
     return np.asarray(os_.low, np.float64), np.asarray(os_.high, np.float64)
 
 
+#: perch-train's agent ids -> the paper's names.
+_PAPER_NAMES = {"sac": "SAC", "sacfd_A": "SACfD [A]", "sacfd_AA-": "SACfD [A, A-]", "sacfd_AA-F": "SACfD [A, A-, F]"}
+
+
 def _resolve_run(info: ModelInfo, run: RunInfo, config: MissionConfig | None, command: str | None,
                  seed: int | None, agent: str | None) -> tuple[MissionConfig, dict[str, Any], str]:
     p = info.path
@@ -230,7 +234,7 @@ def _resolve_run(info: ModelInfo, run: RunInfo, config: MissionConfig | None, co
     sd = seed if seed is not None else run.seed if run.seed is not None else info.seed
     if sd is None:
         raise ExportError(f"{p}: the training seed is unknown (not in the run record nor the model); pass --seed N")
-    name = agent or run.agent
+    name = agent or _PAPER_NAMES.get(run.agent or "", run.agent)
     if name is None:
         name = "SAC" if not info.replay_buffer_module or info.replay_buffer_module.startswith(
             "stable_baselines3") else f"SAC (replay buffer {info.replay_buffer_module})"
@@ -246,7 +250,8 @@ def _resolve_run(info: ModelInfo, run: RunInfo, config: MissionConfig | None, co
         "model_sha256": info.sha256,
         "num_timesteps": info.num_timesteps,
         "sb3_version_of_model": info.sb3_version,
-        **{f"run.{k}": v for k, v in run.extra.items() if k not in ("command", "seed", "agent", "algorithm")},
+        "run_agent": run.agent,
+        "run": run.extra,
     }
     return cfg, prov, name
 

@@ -146,6 +146,16 @@ class RunInfo:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+_NOT_EXTRA = ("config", "versions", "command", "seed", "agent", "algorithm", "demo_flights")
+
+
+def _small_json(v: Any) -> bool:
+    try:
+        return len(json.dumps(v)) <= 2000
+    except (TypeError, ValueError):
+        return False
+
+
 _RUN_JSON = ("run.json", "run_info.json", "metadata.json", "provenance.json")
 _RUN_TOML = ("config.toml", "mission.toml")
 
@@ -199,7 +209,7 @@ def read_run_info(model_path: Path, run_json: Path | None = None) -> RunInfo:
                 cfg = str(rel) if rel.exists() else cfg
             info.config = _as_config(cfg, str(c))
             info.config_source = cfg if isinstance(cfg, str) else f"{c} [config]"
-        info.extra = {k: v for k, v in rec.items() if k not in ("config",) and isinstance(v, (str, int, float, bool))}
+        info.extra = {k: v for k, v in rec.items() if k not in _NOT_EXTRA and _small_json(v)}
         break
     if info.config is None:
         for n in (model_path.with_suffix(".toml").name, *_RUN_TOML):

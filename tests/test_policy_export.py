@@ -330,3 +330,20 @@ def test_flightstack_policy_imports_no_torch_sb3_or_pybullet():
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+@pytest.mark.slow
+def test_a_perch_train_sacfd_run_exports_from_its_run_record(tmp_path, capsys):
+    """The real pipeline: a (tiny) `perch-train` SACfD [A, A-] run, exported from its run.json."""
+    train = pytest.importorskip("sim_px4_bridge.training.train")
+    out = tmp_path / "run"
+    assert train.main(["--agent", "sacfd_AA-", "--timesteps", "200", "--eval-freq", "200", "--eval-episodes", "1",
+                       "--pretrain-steps", "20", "--learning-starts", "100", "--net-arch", "32", "32",
+                       "--out", str(out), "--no-progress"]) == 0
+    capsys.readouterr()
+    onnx_path = tmp_path / "sacfd.onnx"
+    assert cli_main([str(out / "best_model.zip"), "-o", str(onnx_path), "--rollout-episodes", "1", "-q"]) == 0
+    c = load_policy(onnx_path, load_config(NOMINAL)).contract
+    assert c.algorithm == "SACfD [A, A-]"
+    assert c.provenance["command"].startswith("perch-train --agent sacfd_AA-")
+    assert c.trained["training"]["randomise_start"] is True
