@@ -13,7 +13,9 @@ The protocol (bridge side in ``sim_px4_bridge/lockstep.py``):
 
 1. The bridge runs free (paced by ``--speed``) until the first ack arrives: lockstep is then
    *engaged*. A flight stack needs no other handshake; a bare MAVSDK test never acks and the
-   bridge never waits for it.
+   bridge never waits for it. Tick 0 (t = 0) comes before the first physics step; started with
+   ``--wait-for-ack S`` the bridge holds at t = 0 (re-sending tick 0 every 0.25 s) until the
+   first ack, so a reproducible mission starts at the same simulated instant every run.
 2. Engaged, the bridge publishes tick N and does not step physics past tick N's time until an
    ack with ``step >= N`` arrives. MAVLink (commands, params, heartbeats on the wall clock) is
    served while it waits, so a flight stack may await ``action.arm()`` before acking.
@@ -22,6 +24,9 @@ The protocol (bridge side in ``sim_px4_bridge/lockstep.py``):
    disengages (runs free) until the next ack re-engages it.
 4. A flight stack leaving (shutdown) sends an ack with ``FLAG_ACK_LEAVING``: the bridge
    disengages at once without waiting for the timeout.
+5. Acks may be batched (an ack of step N covers all ticks up to N). For reproducibility, do
+   not ack a tick while a MAVLink command decided at that tick is still unsent (await the
+   MAVSDK call, e.g. ``action.arm()``, then ack: the bridge answers commands while waiting).
 
 Payloads (little-endian):
 
