@@ -336,3 +336,14 @@ def test_lockstep_server_waits_times_out_and_leaves():
     ls.on_ack(b"junk")
     assert ls.bad_acks == 1
     ls.close()
+
+
+def test_offboard_denied_by_fault_scenario():
+    emu = make()
+    sp = PositionTarget(position=HOME)
+    t, _ = run(emu, 0.0, 1.2, hover(thrust=0.0), setpoint=sp)
+    emu.offboard_block = "denied by fault scenario"
+    assert emu.set_mode(t, NavMode.OFFBOARD) is Result.DENIED
+    assert any("OFFBOARD denied: denied by fault scenario" in e for e in emu.events)
+    emu.offboard_block = None
+    assert emu.set_mode(t, NavMode.OFFBOARD) is Result.ACCEPTED
