@@ -4,8 +4,9 @@ The paper defines w(t) as the cumulative signed angle of the weight about the br
 2 pi, counted from first contact. Its counter only counted while the weight was within 0.5 m of
 the branch, so a weight that swung out and back lost turns; this one integrates the unwrapped
 angle at every sample whatever the distance, so a swing away and back cancels exactly and turns
-are never lost. Sense: positive in the sense the drone was sweeping about the branch at first
-contact (the weight follows the drone over the branch), so a perch counts up whichever side it
+are never lost. Sense: positive in the sense the weight itself was turning about the branch at
+first contact (the weight passes under the branch while the drone passes over it, so their
+senses are opposite; the weight's is the one that wraps), so a perch counts up whichever side it
 came from. Both the simulator (with Bullet's contacts) and the flight stack (with mocap, where
 contact is inferred from the tether line passing the branch) use this same code.
 """
@@ -82,17 +83,19 @@ class WrapCounter:
         self.started, self.sense, self._angle, self._total = False, 1.0, 0.0, 0.0
         self.contact_time, self.peak = None, 0.0
 
-    def update(self, weight_pos: Vec, contact: bool, drone_pos: Vec | None = None,
-               drone_vel: Vec | None = None, t: float = 0.0) -> float:
-        """Feed one sample; ``contact`` says whether the tether touches the branch now."""
+    def update(self, weight_pos: Vec, contact: bool, t: float = 0.0, weight_vel: Vec | None = None) -> float:
+        """Feed one sample; ``contact`` says whether the tether touches the branch now.
+
+        ``weight_vel`` is needed only at the first contact (it fixes the sense); without it the
+        sense stays +1 (right-handed about the branch axis)."""
         angle = self.branch.angle_of(weight_pos)
         if not self.started:
             if not contact:
                 return 0.0
             self.started = True
             self.contact_time = t
-            if drone_pos is not None and drone_vel is not None:
-                self.sense = self.branch.sweep_sense(drone_pos, drone_vel)
+            if weight_vel is not None:
+                self.sense = self.branch.sweep_sense(weight_pos, weight_vel)
             self._angle = angle
             return 0.0
         d = angle - self._angle
@@ -106,7 +109,7 @@ class WrapCounter:
 
     @property
     def wraps(self) -> float:
-        """Turns about the branch since first contact, positive in the drone's sweep sense."""
+        """Turns about the branch since first contact, positive in the weight's sense at contact."""
         return self.sense * self._total / (2.0 * math.pi)
 
 

@@ -61,10 +61,13 @@ class WorldState:
     drone_contact: bool  # the drone's body touches the branch or the ground
     armed: bool
     thrust: float  # normalised collective command of the controller, 0..1
+    diverged: bool  # the tether's integration blew up (see PerchingWorld.diverged); the state is not physical
 
 
 class PerchingWorld:
     """One tethered-perching world in its own PyBullet client. See the module docstring."""
+
+    MAX_WEIGHT_SPEED_MPS = 30.0
 
     def __init__(self, config: MissionConfig, seed: int = 0, gui: bool = False,
                  measure_tension: bool = False) -> None:
@@ -77,6 +80,7 @@ class PerchingWorld:
         self.params = params_for(config.hover_thrust_fraction, config.px4)
         self.controller = Px4Controller(self.params, config.sim.gravity_mps2)
         v = config.vehicle
+        self._drag_per_s_kg = config.vehicle.rotor_drag_per_s * config.vehicle.mass_kg
         self.motors = MotorModel(v.max_thrust_n, v.arm_length_m, v.motor_time_constant_s, v.yaw_moment_coeff_m)
         b = config.branch
         self.branch_axis = BranchAxis.from_point_axis(b.position_m, b.axis)
@@ -87,6 +91,12 @@ class PerchingWorld:
         self.steps = 0
         self.armed = False
         self.external_force: Vec3 = (0.0, 0.0, 0.0)  # a disturbance the caller may set (world frame)
+        # Divergence guard: a tightly wound rigid-segment tether can wedge on the branch and Bullet's
+        # contact solver then blows it up (measured: a few per cent of tight wraps). A weight moving
+        # faster than MAX_WEIGHT_SPEED (far above anything a 3 m/s fly-past can give it) is flagged
+        # so callers end the episode instead of learning from, or reporting, a non-physical state.
+        self._max_step_sq = (self.MAX_WEIGHT_SPEED_MPS * self.dt) ** 2
+        self.diverged = False
 
     # ---- lifecycle ----------------------------------------------------------------------------
     def reset(self, seed: int | None = None, drone_pos: Sequence[float] | None = None,
@@ -118,6 +128,7 @@ class PerchingWorld:
         self.controller.reset()
         self.wrap_counter.reset()
         self.external_force = (0.0, 0.0, 0.0)
+        self.diverged = False
         self.armed = armed
         self.motors.reset(self.params["MPC_THR_HOVER"] if armed else 0.0)
         if hold:
@@ -172,20 +183,31 @@ class PerchingWorld:
         else:
             cmd = (0.0, 0.0, 0.0, 0.0)
         fz, tau_b = self.motors.step(cmd, dt)
-        f = rotate(q, (0.0, 0.0, fz))
+        zb = rotate(q, (0.0, 0.0, 1.0))
+        # rotor momentum drag: opposes the velocity in the rotor plane, proportional to it
+        vz = vel[0] * zb[0] + vel[1] * zb[1] + vel[2] * zb[2]
+        kd = self._drag_per_s_kg
         e = self.external_force
-        pb.applyExternalForce(body, -1, (f[0] + e[0], f[1] + e[1], f[2] + e[2]), pos, pb.WORLD_FRAME,
-                              physicsClientId=cid)
+        f = tuple(fz * zb[i] - kd * (vel[i] - vz * zb[i]) + e[i] for i in range(3))
+        pb.applyExternalForce(body, -1, f, pos, pb.WORLD_FRAME, physicsClientId=cid)
         # LINK_FRAME torques are applied in the world frame by PyBullet: rotate them ourselves.
         pb.applyExternalTorque(body, -1, rotate(q, tau_b), pb.WORLD_FRAME, physicsClientId=cid)
         pb.stepSimulation(physicsClientId=cid)
         self.steps += 1
         self.t = self.steps * dt
+        prev_weight = self._weight_pos
         self._refresh()
+        w = self._weight_pos
+        if (w[0] - prev_weight[0]) ** 2 + (w[1] - prev_weight[1]) ** 2 + (w[2] - prev_weight[2]) ** 2 > self._max_step_sq:
+            self.diverged = True
         pts = pb.getContactPoints(body, self._branch, physicsClientId=cid)
         self._tether_contact = any(c[3] >= 0 for c in pts) if pts else False
         self._drone_branch_contact = any(c[3] == -1 for c in pts) if pts else False
-        self.wrap_counter.update(self._weight_pos, self._tether_contact, self._pos, self._vel, self.t)
+        wc = self.wrap_counter
+        if wc.started:
+            wc.update(self._weight_pos, self._tether_contact, self.t)
+        elif self._tether_contact:
+            wc.update(self._weight_pos, True, self.t, self.weight_velocity())
 
     def _refresh(self) -> None:
         cid, body = self._cid, self._body
@@ -202,7 +224,7 @@ class PerchingWorld:
             t=self.t, drone_pos=tuple(self._pos), drone_vel=tuple(self._vel), drone_quat=self._quat,
             drone_rate=rate_b, weight_pos=tuple(self._weight_pos), wraps=self.wrap_counter.wraps,
             tether_contact=self._tether_contact, drone_contact=self.drone_in_contact(),
-            armed=self.armed, thrust=self.controller.last_thrust if self.armed else 0.0,
+            armed=self.armed, thrust=self.controller.last_thrust if self.armed else 0.0, diverged=self.diverged,
         )
 
     def drone_in_contact(self) -> bool:
@@ -253,7 +275,7 @@ class PerchingWorld:
 
     def _build_branch(self) -> int:
         cid, b = self._cid, self.config.branch
-        shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=b.radius_m, height=b.length_m, physicsClientId=cid)
+        shape = pb.createCollisionShape(pb.GEOM_CAPSULE, radius=b.radius_m, height=b.length_m, physicsClientId=cid)
         vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=b.radius_m, length=b.length_m,
                                    rgbaColor=(0.45, 0.3, 0.15, 1.0), physicsClientId=cid) if self.gui else -1
         # cylinder along z rotated onto the branch axis
@@ -269,15 +291,17 @@ class PerchingWorld:
         n = tt.segments
         seg = tt.length_m / n
         box = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=v.body_half_extents_m, physicsClientId=cid)
+        # Shapes of createMultiBody links sit at the link frame (the joint), not at the centre of
+        # mass: the capsule is moved half a segment down so it spans joint to joint.
         cap = pb.createCollisionShape(pb.GEOM_CAPSULE, radius=tt.radius_m, height=max(seg - 2 * tt.radius_m, 1e-4),
-                                      physicsClientId=cid)
+                                      collisionFramePosition=(0.0, 0.0, -seg / 2.0), physicsClientId=cid)
         sph = pb.createCollisionShape(pb.GEOM_SPHERE, radius=w.radius_m, physicsClientId=cid)
         vis_box = vis_cap = vis_sph = -1
         if self.gui:
             vis_box = pb.createVisualShape(pb.GEOM_BOX, halfExtents=v.body_half_extents_m, rgbaColor=(0.2, 0.2, 0.8, 1),
                                            physicsClientId=cid)
             vis_cap = pb.createVisualShape(pb.GEOM_CAPSULE, radius=tt.radius_m, length=seg, rgbaColor=(0.9, 0.9, 0.1, 1),
-                                           physicsClientId=cid)
+                                           visualFramePosition=(0.0, 0.0, -seg / 2.0), physicsClientId=cid)
             vis_sph = pb.createVisualShape(pb.GEOM_SPHERE, radius=w.radius_m, rgbaColor=(0.8, 0.1, 0.1, 1),
                                            physicsClientId=cid)
         # Link frames sit at the joints, each segment's centre of mass half a segment below its joint.
@@ -303,8 +327,11 @@ class PerchingWorld:
                           physicsClientId=cid)
         # No joint damping: Bullet's jointDamping on spherical joints of this light chain made it
         # explode (measured), and the real tether's internal damping is negligible at these speeds.
+        # Bullet clamps multibody joint rates at 100 rad/s by default; a whipping tether's joints
+        # exceed that, and the clamp silently destroys momentum, so it is lifted.
         for j in range(n + 1):
-            pb.changeDynamics(body, j, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
+            pb.changeDynamics(body, j, linearDamping=0.0, angularDamping=0.0, maxJointVelocity=1e4,
+                              physicsClientId=cid)
         for j in range(n):
             # spherical joints get a motor by default: switch it off so the tether swings freely
             pb.setJointMotorControlMultiDof(body, j, pb.POSITION_CONTROL, targetPosition=(0, 0, 0, 1),

@@ -1,0 +1,152 @@
+"""The simulated world: hover, tether, control, wrapping, determinism (issue 2's fidelity tests)."""
+
+from __future__ import annotations
+
+import math
+
+import pybullet as pb
+import pytest
+
+from flightstack.config import CONFIG_DIR, load_config
+from flightstack.frames import euler_to_quat, quat_to_euler
+from sim_px4_bridge.px4_control import AttitudeTarget, PositionTarget
+from sim_px4_bridge.scripted import FLY_PAST_SPEED_MPS, fly_past_path, fly_path
+from sim_px4_bridge.world import PerchingWorld
+
+NOMINAL = load_config(CONFIG_DIR / "nominal.toml")
+G = NOMINAL.sim.gravity_mps2
+
+
+@pytest.fixture()
+def world():
+    w = PerchingWorld(NOMINAL, seed=0)
+    yield w
+    w.close()
+
+
+def _tether_span(cfg) -> float:
+    """Attach point to the weight's centre when hanging straight."""
+    return cfg.tether.length_m - cfg.vehicle.tether_attach_m[2]
+
+
+def test_hover_holds_position_and_thrust_matches_total_weight(world):
+    start = (1.0, 0.0, 3.0)
+    world.reset(drone_pos=start, yaw=0.3)
+    world.step(int(4.0 / world.dt))  # settle
+    worst = 0.0
+    thrusts = []
+    for _ in range(int(2.0 / world.dt)):
+        s = world.step()
+        worst = max(worst, math.dist(s.drone_pos, start))
+        thrusts.append(s.thrust)
+    assert worst < 0.02
+    thrust_n = sum(thrusts) / len(thrusts) * NOMINAL.vehicle.max_thrust_n
+    assert thrust_n == pytest.approx(NOMINAL.total_mass_kg * G, rel=0.02)
+
+
+def test_weight_hangs_at_tether_length(world):
+    world.reset(drone_pos=(0.5, 0.0, 3.0))
+    s = world.step(int(1.0 / world.dt))
+    attach = (s.drone_pos[0], s.drone_pos[1], s.drone_pos[2] + NOMINAL.vehicle.tether_attach_m[2])
+    assert math.dist(attach, s.weight_pos) == pytest.approx(NOMINAL.tether.length_m, rel=0.01)
+    assert abs(s.weight_pos[0] - s.drone_pos[0]) < 0.01  # straight below
+
+
+def test_small_swing_has_the_compound_pendulum_period(world):
+    cfg = NOMINAL
+    world.reset(drone_pos=(0.5, 0.0, 3.0))
+    # tilt the first joint 4 degrees about y: the whole tether swings as one pendulum
+    q = euler_to_quat(0.0, math.radians(4.0), 0.0)
+    pb.resetJointStateMultiDof(world.body_id, 0, (q[1], q[2], q[3], q[0]), physicsClientId=world.client_id)
+    xs, ts = [], []
+    for _ in range(int(6.0 / world.dt)):
+        s = world.step()
+        xs.append(s.weight_pos[0] - s.drone_pos[0])
+        ts.append(s.t)
+    crossings = [ts[i] for i in range(1, len(xs)) if xs[i - 1] < 0.0 <= xs[i]]
+    period = (crossings[-1] - crossings[0]) / (len(crossings) - 1)
+    m_w, m_t, L = cfg.weight.mass_kg, cfg.tether.mass_kg, cfg.tether.length_m
+    inertia = m_w * L ** 2 + m_t * L ** 2 / 3.0
+    expected = 2 * math.pi * math.sqrt(inertia / ((m_w * L + m_t * L / 2.0) * G))
+    assert period == pytest.approx(expected, rel=0.05)
+
+
+def test_tether_never_stretches_in_an_aggressive_manoeuvre(world):
+    """The fastest the real flights went: 3 m/s with a hard stop, away from the branch."""
+    cfg = NOMINAL
+    path = fly_past_path(cfg, offset_m=1.5)
+    max_len = 0.0
+    speeds, accels, prev_v = [], [], None
+    world.reset(drone_pos=path[0], yaw=math.pi)
+    for a, b in zip(path[:-1], path[1:]):
+        n = int(math.dist(a, b) / 3.0 / world.dt)
+        vel = tuple((b[i] - a[i]) / (n * world.dt) for i in range(3))
+        for k in range(1, n + 1):
+            p = tuple(a[i] + (b[i] - a[i]) * k / n for i in range(3))
+            world.set_target(PositionTarget(position=p, velocity=vel, yaw=math.pi))
+            s = world.step()
+            attach = (s.drone_pos[0], s.drone_pos[1], s.drone_pos[2] + cfg.vehicle.tether_attach_m[2])
+            max_len = max(max_len, math.dist(attach, s.weight_pos))
+            speeds.append(math.hypot(*s.drone_vel))
+            if prev_v is not None:
+                accels.append(math.dist(prev_v, s.drone_vel) / world.dt)
+            prev_v = s.drone_vel
+    assert max(speeds) > 2.8
+    assert max_len <= cfg.tether.length_m * 1.01
+
+
+def test_position_step_settles_like_px4(world):
+    """1 m step with the nominal vehicle's PX4 parameters: overshoot <= 10 %, no oscillation."""
+    world.reset(drone_pos=(1.0, 0.0, 3.0), yaw=0.0)
+    world.step(int(2.0 / world.dt))
+    world.set_target(PositionTarget(position=(2.0, 0.0, 3.0), yaw=0.0))
+    xs = [world.step().drone_pos[0] for _ in range(int(8.0 / world.dt))]
+    overshoot = max(xs) - 2.0
+    assert overshoot <= 0.10
+    # no oscillation: after the peak, the error never swings back past 2 % of the step
+    peak = xs.index(max(xs))
+    assert min(xs[peak:]) > 2.0 - 0.02
+    assert abs(xs[-1] - 2.0) < 0.02
+
+
+def test_attitude_setpoint_gives_commanded_tilt(world):
+    world.reset(drone_pos=(0.0, 0.0, 3.0), yaw=0.0)
+    world.step(int(0.5 / world.dt))
+    q_sp = euler_to_quat(math.radians(15.0), 0.0, 0.0)
+    world.set_target(AttitudeTarget(attitude=q_sp, thrust=NOMINAL.hover_thrust_fraction))
+    s = world.step(int(1.0 / world.dt))
+    roll, pitch, _ = quat_to_euler(s.drone_quat)
+    assert math.degrees(roll) == pytest.approx(15.0, abs=1.0)
+    assert abs(math.degrees(pitch)) < 1.0
+
+
+def test_scripted_fly_past_wraps_and_shifted_path_does_not():
+    with PerchingWorld(NOMINAL) as world:
+        hit = fly_path(world, fly_past_path(NOMINAL), FLY_PAST_SPEED_MPS)
+        miss = fly_path(world, fly_past_path(NOMINAL, offset_m=0.5), FLY_PAST_SPEED_MPS)
+    assert not hit.final.diverged
+    assert hit.wraps_final >= 1.0
+    assert miss.wraps_final == 0.0 and not miss.final.tether_contact
+
+
+def test_same_seed_same_flight_and_worlds_do_not_interact():
+    path = fly_past_path(NOMINAL)
+    with PerchingWorld(NOMINAL, seed=3) as a, PerchingWorld(NOMINAL, seed=3) as b:
+        ra = fly_path(a, path, FLY_PAST_SPEED_MPS, hold_s=0.5)
+        # a second world stepped in between must not change the first's result
+        b.reset()
+        for _ in range(100):
+            b.step()
+        rb = fly_path(a, path, FLY_PAST_SPEED_MPS, hold_s=0.5)
+        rc = fly_path(b, path, FLY_PAST_SPEED_MPS, hold_s=0.5)
+    assert ra.final == rb.final == rc.final  # bit for bit: floats compared exactly
+
+
+def test_reset_clears_controller_state(world):
+    world.reset(drone_pos=(0.0, 0.0, 3.0))
+    world.set_target(PositionTarget(position=(1.0, 0.0, 3.5)))
+    world.step(200)
+    assert any(abs(v) > 0 for v in world.controller.vel_int)
+    s0 = world.reset(drone_pos=(0.0, 0.0, 3.0))
+    assert world.controller.vel_int == [0.0, 0.0, 0.0] and world.controller.rate_int == [0.0, 0.0, 0.0]
+    assert s0.wraps == 0.0 and not world.wrap_counter.started and not s0.diverged
