@@ -33,6 +33,7 @@ Use::
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -80,7 +81,10 @@ def _session(path: Path, threads: int) -> ort.InferenceSession:
     try:
         return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own C-extension classes
-        raise PolicyError(f"{path}: not a loadable ONNX model ({_short(exc)})") from None
+        hint = ""
+        if zipfile.is_zipfile(path):
+            hint = "; it is a zip archive, perhaps an SB3 model: export it with `policy-export MODEL.zip -o POLICY.onnx`"
+        raise PolicyError(f"{path}: not a loadable ONNX model ({_short(exc)}){hint}") from None
 
 
 def _dims(shape: Sequence[Any]) -> list[Any]:

@@ -83,7 +83,7 @@ OBSERVATION_LAYOUT: tuple[FieldSpec, ...] = (
     FieldSpec("drone_y", "m", doc="drone position y, world ENU"),
     FieldSpec("drone_z", "m", doc="drone position z, world ENU (up)"),
     FieldSpec("wraps", "turns", doc="wrap count w(t) of the weight about the branch (flightstack.wraps)"),
-    FieldSpec("progress", "1", doc="task progress eta(t) in [0, 1]"),
+    FieldSpec("progress", "1", doc="task progress eta = waypoints flown so far / max_steps, in [0, 1]"),
 )
 
 #: What ``waypoint_m`` holds, in this order.

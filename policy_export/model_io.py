@@ -66,7 +66,13 @@ def read_model_info(path: str | Path) -> ModelInfo:
     if not p.is_file():
         raise ExportError(f"{p}: not a file")
     if not zipfile.is_zipfile(p):
-        raise ExportError(f"{p}: not a stable-baselines3 model (an SB3 model is a .zip archive; this is not a zip file)")
+        hint = ""
+        with open(p, "rb") as f:
+            head = f.read(64)
+        if p.suffix == ".onnx" or b"pytorch" in head or b"onnx" in head.lower():
+            hint = "; it looks like an ONNX file: `policy-export inspect` reads those"
+        raise ExportError(f"{p}: not a stable-baselines3 model (an SB3 model is a .zip archive; this is not a zip "
+                          f"file){hint}")
     try:
         with zipfile.ZipFile(p) as z:
             names = set(z.namelist())
