@@ -85,8 +85,12 @@ class MocapTicker:
 
     def __init__(self, ingest, hz: float) -> None:
         self.period = 1.0 / hz
+        # every k-th drone sample (2 at 100 Hz mocap, 50 Hz setpoints): robust to samples that
+        # arrive in bursts on a loaded machine, where a time-only rule skips steps
+        self.k = max(1, round(ingest.cfg.mocap.rate_hz / hz))
         self._event = asyncio.Event()
         self._last_step = -math.inf
+        self._since = 0
         self.trigger_perf: float | None = None
         self._pending_perf: float | None = None
         ingest.listeners.append(self._on_sample)
@@ -94,6 +98,7 @@ class MocapTicker:
     def _on_sample(self, body: str, est, ok: bool, perf: float) -> None:
         if body == "drone" and ok:
             self._pending_perf = perf
+            self._since += 1
             self._event.set()
 
     async def wait(self) -> None:
@@ -105,9 +110,10 @@ class MocapTicker:
                 self.trigger_perf = None  # watchdog: no fresh sample
                 break
             self._event.clear()
-            if time.perf_counter() - self._last_step >= 0.75 * self.period:
+            if self._since >= self.k or time.perf_counter() - self._last_step >= 0.75 * self.period:
                 self.trigger_perf = self._pending_perf
                 break
+        self._since = 0
         self._last_step = time.perf_counter()
 
     def done(self) -> None:
