@@ -88,3 +88,29 @@ def test_offboard_denied_on_the_ground_disarms():
     world.close()
     assert "offboard denied" in res.outcome and res.exit_code == 1
     assert "disarm" in vehicle.commands and "kill" not in vehicle.commands
+
+
+def test_flight_log_holds_mocap_estimates_setpoints_and_phase_reasons(tmp_path):
+    from flightstack.flightlog import FlightLog, read_log
+
+    mission, world, vehicle, ingest, ticker = make_mission(CFG, PLAN)
+    mission.log = FlightLog(tmp_path / "f.mcap")
+
+    def on_tick(t):
+        if mission.sm.phase is Phase.APPROACH and mission.clock.now() - mission.t_phase > 0.2:
+            mission.request_stop()
+
+    ticker.on_tick = on_tick
+    run(mission)
+    mission.log.close()
+    world.close()
+    recs = list(read_log(tmp_path / "f.mcap"))
+    topics = {t for t, _ in recs}
+    assert {"/mocap/drone", "/mocap/weight", "/estimate/drone", "/setpoint", "/phase", "/event"} <= topics
+    phases = [r for t, r in recs if t == "/phase" and not r["ignored"]]
+    assert [p["to"] for p in phases] == ["takeoff", "approach", "abort"]
+    assert "stopped by signal in approach" in phases[-1]["reason"]
+    sps = [r for t, r in recs if t == "/setpoint"]
+    assert len(sps) == vehicle.setpoints_sent and any(r["phase"] == "approach" for r in sps)
+    ts = [r["t"] for t, r in recs]
+    assert all(b >= a - 1e-6 for a, b in zip(ts, ts[1:]))  # log-time order (estimates round t to 1 us)

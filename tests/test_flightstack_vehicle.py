@@ -1,0 +1,113 @@
+"""The MAVSDK adapter's conversions and threading, with fake native plugins (no MAVLink)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+
+import pytest
+
+from flightstack.clock import ManualClock
+from flightstack.descent import attitude_for
+from flightstack.vehicle import Vehicle, VehicleError
+
+
+class FakeOffboard:
+    def __init__(self):
+        self.calls = []
+
+    def set_position_velocity_ned(self, p, v):
+        self.calls.append(("pv", p, v, threading.current_thread().name))
+
+    def set_position_velocity_acceleration_ned(self, p, v, a):
+        self.calls.append(("pva", p, v, a, threading.current_thread().name))
+
+    def set_attitude(self, a):
+        self.calls.append(("att", a, threading.current_thread().name))
+
+    def start(self):
+        raise RuntimeError("COMMAND_DENIED; origin: start()")
+
+
+class FakeAction:
+    def __init__(self):
+        self.calls = []
+
+    def kill(self):
+        self.calls.append(("kill", threading.current_thread().name))
+
+    def arm_force(self):  # must never be called: in 4.1.0 it sends a kill
+        raise AssertionError("arm_force used")
+
+
+def make():
+    v = Vehicle("udpin://127.0.0.1:1", ManualClock())
+    v._plugins = {"offboard": FakeOffboard(), "action": FakeAction()}
+    return v
+
+
+def test_position_setpoint_is_ned_with_ned_yaw_on_its_own_thread():
+    v = make()
+
+    async def go():
+        await v.set_position_velocity((2.0, 0.5, 3.15), (-2.0, 0.1, -0.3), math.pi, (1.0, 2.0, 3.0))
+        await v.set_position_velocity((2.0, 0.5, 3.15), (0, 0, 0), math.pi / 2)
+        await v.close()
+
+    asyncio.run(go())
+    kind, p, vel, a, thread = v._plugins["offboard"].calls[0]
+    assert kind == "pva" and thread.startswith("fs-setpoint")
+    assert (p.north_m, p.east_m, p.down_m) == (0.5, 2.0, -3.15)
+    assert (vel.north_m_s, vel.east_m_s, vel.down_m_s) == (0.1, -2.0, 0.3)
+    assert (a.north_m_s2, a.east_m_s2, a.down_m_s2) == (2.0, 1.0, -3.0)
+    assert p.yaw_deg == pytest.approx(-90.0)  # ENU yaw 180 (facing -x, west) is NED -90
+    assert v._plugins["offboard"].calls[1][1].yaw_deg == pytest.approx(0.0)  # facing +y (north)
+    assert v.setpoints_sent == 2
+
+
+def test_attitude_setpoint_tilt_towards_minus_x_is_pitch_forward_when_facing_minus_x():
+    v = make()
+    q = attitude_for((-1.0, 0.0, 0.0), math.radians(20), math.pi)
+
+    async def go():
+        await v.set_attitude(q, 0.3)
+        await v.set_attitude(q, 1.7)  # clamped
+        await v.close()
+
+    asyncio.run(go())
+    (_, a, thread), (_, a2, _) = v._plugins["offboard"].calls
+    assert thread.startswith("fs-setpoint")
+    # facing west, thrust leaning west = nose down: PX4 pitch negative, no roll, yaw -90 (NED)
+    assert a.pitch_deg == pytest.approx(-20.0, abs=1e-6) and a.roll_deg == pytest.approx(0.0, abs=1e-6)
+    assert a.yaw_deg == pytest.approx(-90.0, abs=1e-6) and a.thrust_value == pytest.approx(0.3)
+    assert a2.thrust_value == 1.0
+
+
+def test_commands_run_on_the_command_pool_and_errors_name_the_operation():
+    v = make()
+
+    async def go():
+        await v.kill()
+        with pytest.raises(VehicleError, match="offboard start failed: COMMAND_DENIED"):
+            await v.offboard_start()
+        await v.close()
+
+    asyncio.run(go())
+    assert v._plugins["action"].calls[0][1].startswith("fs-command")
+
+
+def test_no_vehicle_is_a_named_error():
+    from sim_px4_bridge.testing import free_ports
+
+    (port,) = free_ports(1)
+    v = Vehicle(f"udpin://127.0.0.1:{port}", ManualClock())
+
+    async def go():
+        try:
+            with pytest.raises(VehicleError, match=f"no vehicle answered on udpin://127.0.0.1:{port} within 0.5 s"):
+                await v.connect(0.5)
+        finally:
+            await v.close()
+
+    asyncio.run(go())
