@@ -6,7 +6,9 @@ What is timed, per call, from a numpy observation (5,) to a numpy waypoint (3,) 
   (copy into the bound input, one onnxruntime run writing the bound output, copy out); the
   clip, the actor and the rescaling to the waypoint box are all inside the graph.
 * torch: the same computation in torch (1 thread, ``inference_mode``): clip, SB3's
-  ``policy(obs, deterministic=True)``, rescale; tensor from numpy and back.
+  ``policy(obs, deterministic=True)`` (the actor as SB3 runs it, building its distribution
+  object), rescale; tensor from numpy and back. A lean torch path (the MLP and tanh only) is
+  timed too and printed for reference; the summary line compares the SB3 actor.
 
 Both over the same 10,000 observations (random inside the bounds), after a warm-up, in the same
 process. Model: ``--model MODEL.zip --policy POLICY.onnx`` (the pair exported from it), else the
@@ -100,18 +102,32 @@ def main(argv: list[str] | None = None) -> int:
             wp, _ = actor(th.from_numpy(o).unsqueeze(0))
         return wp[0].numpy().astype(np.float64)
 
+    # the lean torch path (no SB3 distribution object): clip, latent_pi, mu, tanh, rescale
+    pa = model.policy.actor
+    lo_t, hi_t = th.as_tensor(policy.obs_low, dtype=th.float32), th.as_tensor(policy.obs_high, dtype=th.float32)
+    scale_t = th.as_tensor((policy.box_max_m - policy.box_min_m) / 2, dtype=th.float32)
+    off_t = th.as_tensor(policy.box_min_m, dtype=th.float32) + scale_t
+
+    def lean_torch_call(o: np.ndarray) -> np.ndarray:
+        with th.inference_mode():
+            x = th.minimum(th.maximum(th.from_numpy(o).unsqueeze(0), lo_t), hi_t)
+            wp = th.tanh(pa.mu(pa.latent_pi(pa.extract_features(x, pa.features_extractor)))) * scale_t + off_t
+        return wp[0].numpy().astype(np.float64)
+
     onnx_call = policy.waypoint
     # same answers before timing them
     for o in obs[:200]:
         assert np.max(np.abs(onnx_call(o) - torch_call(o))) <= 1e-5
+        assert np.max(np.abs(onnx_call(o) - lean_torch_call(o))) <= 1e-5
     # interleave the two in blocks so load changes on this shared machine hit both alike
-    t_onnx, t_torch = [], []
+    t_onnx, t_torch, t_lean = [], [], []
     blocks = 10
     for b in range(blocks):
         part = obs[b::blocks]
         t_onnx.append(_time(onnx_call, part, args.warmup // blocks))
         t_torch.append(_time(torch_call, part, args.warmup // blocks))
-    on, to = np.concatenate(t_onnx), np.concatenate(t_torch)
+        t_lean.append(_time(lean_torch_call, part, args.warmup // blocks))
+    on, to, le = np.concatenate(t_onnx), np.concatenate(t_torch), np.concatenate(t_lean)
     onnx_med, onnx_p99 = float(np.median(on)), float(np.percentile(on, 99))
     torch_med, torch_p99 = float(np.median(to)), float(np.percentile(to, 99))
     arch = [m.out_features for m in model.policy.actor.latent_pi if hasattr(m, "out_features")]
@@ -121,6 +137,11 @@ def main(argv: list[str] | None = None) -> int:
           f"mean {on.mean():.2f} us (clip + actor + rescale in the graph, numpy in/out)")
     print(f"torch {th.__version__}: median {torch_med:.2f} us, p99 {torch_p99:.2f} us, mean {to.mean():.2f} us "
           f"(same computation, inference_mode)")
+    print(f"torch, lean (no SB3 distribution object: latent_pi, mu, tanh): median {np.median(le):.2f} us, "
+          f"p99 {np.percentile(le, 99):.2f} us (for reference; the summary compares the SB3 actor)")
+    import os
+
+    print(f"machine load average (1, 5, 15 min): {os.getloadavg()}; {os.cpu_count()} CPUs")
     if args.json:
         print(json.dumps({"onnx_median_us": onnx_med, "onnx_p99_us": onnx_p99, "torch_median_us": torch_med,
                           "torch_p99_us": torch_p99, "calls": int(len(on)), "policy": str(policy_path)}))
