@@ -114,6 +114,28 @@ def test_ground_station_heartbeat_params_commands_and_bad_input(tmp_path):
         assert recv(c, "EXTENDED_SYS_STATE").landed_state == mav2.MAV_LANDED_STATE_ON_GROUND
         assert recv(c, "HOME_POSITION", timeout=3.0).z == pytest.approx(-3.15, abs=1e-3)
 
+        # external vision as PX4's EKF2 takes it: MOCAP odometry and ATT_POS_MOCAP are not fused
+        nan21 = [float("nan")] + [0.0] * 20
+        for _ in range(3):
+            c.mav.odometry_send(0, mav2.MAV_FRAME_LOCAL_NED, mav2.MAV_FRAME_BODY_FRD, 0.0, 2.0, -3.15,
+                                [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, nan21, nan21, 0, mav2.MAV_ESTIMATOR_TYPE_MOCAP)
+            c.mav.att_pos_mocap_send(0, [1, 0, 0, 0], 0.0, 2.0, -3.15)
+        bridge.wait_for(r"ODOMETRY\(estimator MOCAP\) is not fused")
+        bridge.wait_for(r"ATT_POS_MOCAP is not fused")
+        c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        ack = recv(c, "COMMAND_ACK", cond=lambda m: m.command == mav2.MAV_CMD_COMPONENT_ARM_DISARM)
+        assert ack.result == mav2.MAV_RESULT_DENIED  # still no position estimate
+        for _ in range(3):
+            c.mav.odometry_send(0, mav2.MAV_FRAME_LOCAL_NED, mav2.MAV_FRAME_BODY_FRD, 0.0, 2.0, -3.15,
+                                [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, nan21, nan21, 0, mav2.MAV_ESTIMATOR_TYPE_VISION)
+        c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        ack = recv(c, "COMMAND_ACK", cond=lambda m: m.command == mav2.MAV_CMD_COMPONENT_ARM_DISARM)
+        assert ack.result == mav2.MAV_RESULT_ACCEPTED  # VISION odometry is fused
+        c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+        ack = recv(c, "COMMAND_ACK", cond=lambda m: m.command == mav2.MAV_CMD_COMPONENT_ARM_DISARM)
+        assert ack.result == mav2.MAV_RESULT_ACCEPTED  # landed on the stand: a plain disarm is fine
+        assert bridge.count(r"is not fused") == 2
+
         # a message the bridge does not handle: logged once, no crash
         for _ in range(3):
             c.mav.manual_control_send(1, 0, 0, 500, 0, 0)
