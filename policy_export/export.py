@@ -29,7 +29,6 @@ import io
 import logging
 import os
 import platform
-import sys
 import tempfile
 import time
 import warnings

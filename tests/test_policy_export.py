@@ -110,9 +110,9 @@ def test_onnx_matches_torch_on_10000_random_and_rollout_observations(exported, t
     # SB3-style predict gives the env action; the single call equals the batch call
     a, state = policy.predict(obs[:7])
     assert state is None and np.array_equal(a, act[:7])
-    for o, w in zip(obs[:50], wp[:50]):
+    for o, w, x in zip(obs[:50], wp[:50], act[:50]):
         assert np.array_equal(policy.waypoint(o), w.astype(np.float64))
-        assert np.array_equal(policy.action(o), act[list(obs[:50].tolist()).index(o.tolist())].astype(np.float64))
+        assert np.array_equal(policy.action(o), x.astype(np.float64))
 
 
 def test_an_episode_with_the_onnx_policy_flies_the_same_waypoints(exported, trained):
