@@ -15,7 +15,9 @@ one-line state summary at 1 Hz of wall time, and runs until Ctrl-C / SIGTERM, un
 ``--duration`` simulated seconds have passed, or (``--exit-on-disarm``) ``--exit-delay``
 simulated seconds (default 2) after the vehicle disarms having been armed, so the final line
 shows where it came to rest. The last line is always
-``sim-px4-bridge: exit t=<s> pos=(x, y, z) wraps=<w> ...``.
+``sim-px4-bridge: exit t=<s> pos=(x, y, z) wraps=<w> ... diverged=<0|1>`` (``diverged=1``: the
+world's tether integration blew up during the run, ``PerchingWorld.diverged``, and the outcome
+is not physical).
 
 Where things are (defaults from the mission config, overridable on the command line):
 
@@ -121,6 +123,7 @@ class Bridge:
         self._target: Any = None
         self._was_armed = False
         self._disarmed_at: float | None = None
+        self._diverged_at: float | None = None
         self._wall0 = time.monotonic()
         self._next_summary = self._wall0 + 1.0
         self._summary_t = (self._wall0, 0.0)
@@ -181,6 +184,10 @@ class Bridge:
                     self.setpoint_log.append((t_rx, time.monotonic(), k))
         if not emu.on_stand:
             self.ws = ws = world.step()
+            if getattr(ws, "diverged", False) and self._diverged_at is None:
+                self._diverged_at = self.t
+                _log(f"world: the tether's integration diverged at t={self.t:.3f} s (PerchingWorld.diverged): "
+                     "from here on the state is not physical")
         self.step_n += 1
         self.t = self.step_n * self.dt
         self._update_telemetry()
@@ -271,7 +278,7 @@ class Bridge:
         wall = time.monotonic() - self._wall0
         return (f"exit t={self.t:.3f} pos=({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) wraps={self.ws.wraps:.3f} "
                 f"armed={int(self.emu.armed)} mode={self.emu.mode.value} rtf={self.t / wall if wall > 0 else 0:.2f} "
-                f"lockstep_timeouts={self.lockstep.timeouts}")
+                f"lockstep_timeouts={self.lockstep.timeouts} diverged={int(self._diverged_at is not None)}")
 
     def collect_stats(self) -> dict[str, Any]:
         wall = time.monotonic() - self._wall0
@@ -279,7 +286,7 @@ class Bridge:
         p = self.ws.drone_pos
         return {
             "t_sim": self.t, "wall_s": wall, "rtf": self.t / wall if wall > 0 else 0.0, "steps": self.step_n,
-            "final_pos": list(p), "wraps": self.ws.wraps, "armed": self.emu.armed, "mode": self.emu.mode.value,
+            "final_pos": list(p), "wraps": self.ws.wraps, "diverged_at": self._diverged_at, "armed": self.emu.armed, "mode": self.emu.mode.value,
             "events": self.emu.events,
             "lockstep": {"acks": ls.acks, "timeouts": ls.timeouts, "waits": ls.waits, "wait_wall_s": ls.wait_wall_s},
             "mavlink": {"rx_packets": link.rx_packets, "rx_messages": link.rx_messages, "rx_bad": link.rx_bad,
