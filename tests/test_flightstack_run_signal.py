@@ -1,0 +1,53 @@
+"""``flightstack run`` against the bridge, SIGTERM mid-flight: safe state, non-zero exit, no disarm in the air."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from sim_px4_bridge.testing import REPO_ROOT, BridgeProcess
+
+pytestmark = pytest.mark.integration
+
+
+def test_sigterm_during_takeoff_holds_and_exits_nonzero(tmp_path):
+    with BridgeProcess(config="mission_configs/nominal.toml", extra=["--quiet"]) as br:
+        p = subprocess.Popen([sys.executable, "-u", "-m", "flightstack.cli", "run", "--config",
+                              "mission_configs/nominal.toml", "--scripted", "--connect", br.ports.mavsdk_url,
+                              "--zenoh", br.ports.zenoh_endpoint, "--log-dir", str(tmp_path)],
+                             cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        lines: list[str] = []
+        th = threading.Thread(target=lambda: lines.extend(ln.rstrip() for ln in p.stdout), daemon=True)
+        th.start()
+        t_end = time.monotonic() + 90
+        while not any("-> takeoff" in ln for ln in lines) and time.monotonic() < t_end and p.poll() is None:
+            time.sleep(0.05)
+        assert any("-> takeoff" in ln for ln in lines), "\n".join(lines[-30:])
+        try:
+            br.wait_for(r"Released from the launch stand", 60)  # armed, offboard, flying
+        except TimeoutError:
+            p.kill()
+            raise AssertionError("flightstack:\n" + "\n".join(lines[-30:])) from None
+        time.sleep(0.3)
+        p.send_signal(signal.SIGTERM)
+        rc = p.wait(60)
+        th.join(5)
+        time.sleep(0.5)
+        bridge_out = list(br.lines)
+    assert rc == 1, "\n".join(lines[-30:])
+    out = json.loads(lines[-1])
+    assert "stopped by signal in takeoff" in out["outcome"] and out["disarmed"] is False
+    assert not any("Disarmed" in ln for ln in bridge_out), "\n".join(bridge_out[-20:])
+    assert any("Mode HOLD" in ln for ln in bridge_out[-10:] + bridge_out)  # handed to PX4's HOLD
+    logs = list(tmp_path.glob("*.mcap"))
+    assert len(logs) == 1
+    from flightstack.flightlog import read_log
+
+    topics = {t for t, _ in read_log(logs[0])}
+    assert {"/phase", "/setpoint", "/telemetry", "/mocap/drone", "/preflight"} <= topics
