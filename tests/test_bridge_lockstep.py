@@ -87,11 +87,18 @@ def test_mocap_stream_and_lockstep_handshake():
             deltas = {b.step - a.step for a, b in zip(ticks, ticks[1:])}
             assert deltas <= {2, 3}  # 240 Hz physics, 100 Hz frames
             assert all(t.lockstep for t in ticks)
+            gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{bridge.ports.listen}", source_system=255)
+            gcs.mav.heartbeat_send(mav2.MAV_TYPE_GCS, mav2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             with pytest.raises(queue.Empty):  # no ack: the bridge holds
                 while True:
-                    kind, v = z.events.get(timeout=0.3)
+                    kind, v = z.events.get(timeout=0.6)
                     assert kind != "tick", f"tick {v} ran ahead of the ack"
             held_at = tick
+            # held in lockstep, it still serves MAVLink on the wall clock (heartbeats, params)
+            gcs.mav.param_request_read_send(1, 1, b"MPC_Z_P", -1)
+            assert gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0) is not None
+            assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1.2) is not None
+            gcs.close()
             # the mocap of each frame arrived before its tick; captures every 10 ms
             drone = samples["mocap/drone/pose"]
             caps = [round(s.t_capture * 100) for s in drone]

@@ -98,6 +98,13 @@ def test_mavsdk_discovers_reads_telemetry_arms_and_flies_offboard():
                     assert not await tel.armed()
                     assert await tel.landed_state() == LandedState.ON_GROUND
                     assert (await tel.health()).is_armable
+                    gp = await tel.position()  # GLOBAL_POSITION_INT from the fixed origin
+                    assert gp.relative_altitude_m == pytest.approx(0.0, abs=0.01)  # home is the stand
+                    assert gp.absolute_altitude_m == pytest.approx(CFG.mavlink.origin_alt_m + 3.15, abs=0.01)
+                    assert gp.latitude_deg == pytest.approx(CFG.mavlink.origin_lat_deg, abs=1e-6)  # north 0
+                    assert gp.longitude_deg > CFG.mavlink.origin_lon_deg  # 2 m east
+                    home = await tel.home()
+                    assert home.relative_altitude_m == pytest.approx(0.0, abs=0.01)
 
                     await act.arm()
                     await until(tel.armed, 2.0, "armed")
