@@ -241,7 +241,7 @@ class Px4MavlinkServer:
     # ---- housekeeping on the wall clock --------------------------------------------------------
     def _status_key(self) -> tuple:
         e = self.emu
-        return (e.armed, e.mode, e.failsafe is not None, e.terminated, e.pos_valid(), e.landed)
+        return (e.armed, e.mode, e.failsafe is not None, e.terminated, e.pos_valid(), e.landed_state)
 
     def wall_tick(self, now: float) -> None:
         """Heartbeat and SYS_STATUS at 1 Hz of wall time, and a heartbeat on any state change."""
@@ -261,9 +261,12 @@ class Px4MavlinkServer:
         reads armed and mode from heartbeats only, and armability from SYS_STATUS)."""
         key = self._status_key()
         if key != self._last_status:
+            landed_changed = self._last_status is None or key[-1] != self._last_status[-1]
             self._last_status = key
             self.send_heartbeat()
             self.send_sys_status()
+            if landed_changed:
+                self.send_message("EXTENDED_SYS_STATE")
 
     def send_heartbeat(self) -> None:
         e = self.emu
