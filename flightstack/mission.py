@@ -461,7 +461,7 @@ class Mission:
         elif stream is Stream.POSITION:
             sp_pos = self._takeoff_setpoint(now)
             sp_vel = np.zeros(3)
-        elif stream is Stream.PATH and (sp_pos is None or self.sm.phase is not Phase.APPROACH):
+        elif stream is Stream.PATH:
             sp_pos, sp_vel = self.plan.trajectory.sample(now - self.t_path0)
         if stream in (Stream.POSITION, Stream.PATH):
             acc = self.plan.trajectory.acceleration(now - self.t_path0) if stream is Stream.PATH else None

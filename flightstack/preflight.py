@@ -112,10 +112,11 @@ async def check_vehicle(cfg, vehicle, res: PreflightResult, timeout_s: float) ->
     try:
         hover = await vehicle.get_param_float("MPC_THR_HOVER")
         res.px4_params["MPC_THR_HOVER"] = hover
-        try:
-            res.px4_params["MPC_XY_VEL_MAX"] = await vehicle.get_param_float("MPC_XY_VEL_MAX")
-        except VehicleError:
-            pass
+        for name in ("MPC_XY_VEL_MAX", "MPC_TILTMAX_AIR"):  # the optimiser's limits, when PX4 has them
+            try:
+                res.px4_params[name] = await vehicle.get_param_float(name)
+            except VehicleError:
+                pass
     except VehicleError as exc:
         res.add("params", False, str(exc))
         return False

@@ -174,3 +174,99 @@ def make_mission(cfg, plan, **vehicle_kw):
     ticker = WorldTicker(world, ingest, clock, cfg.approach.setpoint_hz)
     mission = Mission(cfg, vehicle, ingest, clock, plan, NullLog(), cfg.hover_thrust_fraction, ticker=ticker)
     return mission, world, vehicle, ingest, ticker
+
+
+class KinematicWorld:
+    """A scripted world for the later phases: the drone goes where the setpoints say, the weight
+    follows a script (hanging, then wrapping the branch ``turns`` times), and under attitude
+    setpoints the drone sinks at ``sink_mps`` (the tether holding it)."""
+
+    def __init__(self, cfg, plan, turns: float = 1.3, sink_mps: float = 0.1, wrap_rate_hz: float = 0.6) -> None:
+        from flightstack.wraps import BranchAxis
+
+        self.cfg, self.plan = cfg, plan
+        self.branch = BranchAxis.from_point_axis(cfg.branch.position_m, cfg.branch.axis)
+        self.b = np.asarray(cfg.branch.position_m, float)
+        self.t = 0.0
+        self.dt = 1.0 / 400.0
+        self.drone = np.asarray(cfg.start.position_m, float)
+        self.vel = np.zeros(3)
+        self.target = None
+        self.armed = True
+        self.turns, self.sink, self.rate = turns, sink_mps, wrap_rate_hz
+        self.t_wrap: float | None = None
+        self.mode = "pos"
+        d_end = np.asarray(plan.trajectory.grid_pos[-1])
+        w0 = d_end + np.array([0.0, 0.0, -cfg.tether.length_m])  # hanging below the path's end
+        u = w0 - self.b
+        u[1] = 0.0
+        self.radius = float(np.linalg.norm(u))
+        self.u0 = u / self.radius  # the circle starts where the weight hangs: no jump
+        # the weight passes under the branch while the drone passes over it: opposite senses
+        mid = len(plan.trajectory.grid_vel) // 2
+        self.sense = -self.branch.sweep_sense(plan.trajectory.grid_pos[mid], plan.trajectory.grid_vel[mid])
+
+    def set_target(self, target) -> None:
+        self.target = target
+
+    def arm(self) -> None:
+        self.armed = True
+
+    def disarm(self) -> None:
+        self.armed = False
+
+    def weight(self) -> np.ndarray:
+        if self.t_wrap is None:
+            return self.drone + np.array([0.0, 0.0, -self.cfg.tether.length_m])
+        ang = min(self.turns, (self.t - self.t_wrap) * self.rate) * 2 * np.pi
+        # rotate u0 about the axis (y) by sense * ang: right-handed about +y maps z->x
+        c, s = np.cos(self.sense * ang), np.sin(self.sense * ang)
+        ux, uz = self.u0[0], self.u0[2]
+        # rotation about +y: x' = c x + s z, z' = -s x + c z
+        r = np.array([c * ux + s * uz, 0.0, -s * ux + c * uz])
+        return self.b + self.radius * r
+
+    def step(self):
+        from types import SimpleNamespace
+
+        self.t += self.dt
+        tg = self.target
+        if not self.armed:
+            pass  # hanging: stays
+        elif tg is not None and hasattr(tg, "position") and tg.position is not None:
+            new = np.asarray(tg.position, float)
+            self.vel = (new - self.drone) / self.dt if self.t > self.dt else np.zeros(3)
+            self.vel = np.asarray(tg.velocity, float) if tg.velocity is not None else self.vel
+            self.drone = new
+        elif tg is not None and hasattr(tg, "thrust"):
+            self.vel = np.array([0.0, 0.0, -self.sink])
+            self.drone = self.drone + self.vel * self.dt
+        return SimpleNamespace(t=self.t, drone_pos=tuple(self.drone), drone_quat=(1.0, 0.0, 0.0, 0.0),
+                               weight_pos=tuple(self.weight()), wraps=0.0)
+
+    def state(self):
+        from types import SimpleNamespace
+
+        return SimpleNamespace(t=self.t, drone_pos=tuple(self.drone))
+
+    def close(self) -> None:
+        pass
+
+
+def make_kinematic_mission(cfg, plan, **world_kw):
+    from flightstack.flightlog import NullLog
+    from flightstack.mission import Mission
+
+    clock = ManualClock()
+    world = KinematicWorld(cfg, plan, **world_kw)
+    vehicle = SimVehicle(world, clock)
+    ingest = SimIngest(cfg, clock)
+    ticker = WorldTicker(world, ingest, clock, cfg.approach.setpoint_hz)
+    mission = Mission(cfg, vehicle, ingest, clock, plan, NullLog(), cfg.hover_thrust_fraction, ticker=ticker)
+
+    def on_tick(t):  # the weight starts wrapping when the path is done
+        if mission.sm.phase.value == "wrapping" and world.t_wrap is None:
+            world.t_wrap = world.t
+
+    ticker.on_tick = on_tick
+    return mission, world, vehicle, ingest, ticker

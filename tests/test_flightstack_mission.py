@@ -114,3 +114,39 @@ def test_flight_log_holds_mocap_estimates_setpoints_and_phase_reasons(tmp_path):
     assert len(sps) == vehicle.setpoints_sent and any(r["phase"] == "approach" for r in sps)
     ts = [r["t"] for t, r in recs]
     assert all(b >= a - 1e-6 for a, b in zip(ts, ts[1:]))  # log-time order (estimates round t to 1 us)
+
+
+def test_wraps_from_the_weight_track_lead_to_descent_kill_and_hanging():
+    """Scripted weight circling the branch 2 turns (counted from contact): descent, forced disarm, exit 0."""
+    from flightstack_harness import make_kinematic_mission
+
+    mission, world, vehicle, ingest, ticker = make_kinematic_mission(CFG, PLAN, turns=2.0, sink_mps=0.05)
+    res = run(mission)
+    phases = [s.next.value for s in mission.sm.history if not s.ignored]
+    assert phases == ["takeoff", "approach", "wrapping", "descent", "hanging"], (phases, res.outcome)
+    assert res.exit_code == 0 and res.outcome == "perched" and res.disarmed
+    assert vehicle.commands.count("kill") == 1 and "disarm" not in vehicle.commands
+    assert res.wraps_end_of_wrapping >= CFG.wrapping.target_wraps
+    # the descent ran its attitude law until an end criterion, then kill and stop streaming
+    d = mission.last_descent
+    assert d.done and ("thrust" in d.done_reason or "clearance" in d.done_reason)
+    assert vehicle.commands[-1] == "offboard_stop"
+
+
+def test_weight_that_never_wraps_times_out_into_hold():
+    from flightstack_harness import make_kinematic_mission
+
+    mission, world, vehicle, ingest, ticker = make_kinematic_mission(CFG, PLAN, turns=0.4)
+    res = run(mission)
+    assert "wrap timeout" in res.outcome and res.exit_code == 1
+    assert "kill" not in vehicle.commands and mission.sm.stream is Stream.POSITION
+
+
+def test_wrap_slipping_during_descent_refuses_the_kill():
+    """The drone falls (sink faster than the limit): the tether is not holding: hold, no kill."""
+    from flightstack_harness import make_kinematic_mission
+
+    mission, world, vehicle, ingest, ticker = make_kinematic_mission(CFG, PLAN, turns=2.0, sink_mps=1.5)
+    res = run(mission)
+    assert "kill" not in vehicle.commands
+    assert mission.sm.phase is Phase.ABORT
