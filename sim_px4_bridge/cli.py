@@ -131,6 +131,7 @@ class Bridge:
         self._update_telemetry()
         # frame 0: the mocap at t = 0 and tick 0, so a flight stack can ack before anything moves
         payloads, _ = self.mocap.step(BodyPoses(0.0, self.ws.drone_pos, self.ws.drone_quat, self.ws.weight_pos))
+        self._frame0 = payloads
         self.publisher.put(payloads)
         self._publish_tick()
 
@@ -232,7 +233,8 @@ class Bridge:
     def run(self, duration: float | None = None, exit_on_disarm: bool = False, exit_delay: float = 2.0,
             wait_for_ack_s: float = 0.0) -> int:
         """The loop; ``wait_for_ack_s`` > 0 holds simulated time at 0 until a flight stack acks
-        tick 0 (re-announced every 0.25 s), at most that many wall seconds."""
+        tick 0 (re-announced every 0.25 s with the mocap of t = 0, the same samples and sequence
+        numbers), at most that many wall seconds."""
         self.banner()
         if wait_for_ack_s > 0.0:
             _log(f"waiting up to {wait_for_ack_s:g} s for a flight stack to ack tick 0 on "
@@ -241,8 +243,9 @@ class Bridge:
             next_announce = 0.0
             while not self.stop and not self.lockstep.engaged and time.monotonic() < end:
                 now = time.monotonic()
-                if now >= next_announce:
+                if now >= next_announce:  # late subscribers: frame 0 again (same samples, same seq)
                     next_announce = now + 0.25
+                    self.publisher.put(self._frame0)
                     self._publish_tick()
                 self.server.poll(self.t)
                 self.server.wall_tick(now)
