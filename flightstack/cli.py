@@ -57,6 +57,7 @@ async def _open_ingest(cfg, which: str):
             if which == "sim":
                 raise ConnectionError(f"no tick on {cfg.mocap.clock_key} within 1 s (is the bridge running?)")
             ingest.clock = MonotonicClock()  # no simulation clock: onboard time base
+        ingest.reset_estimators()  # arrivals so far were stamped before the time base was known
     return ingest
 
 

@@ -84,6 +84,7 @@ class BodyEstimator:
         self.t_last: float | None = None
         self.quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
         self._arrivals: deque[float] = deque()
+        self._first_arrival: float | None = None
         self._jumps = 0
         self.last_sample: MocapSample | None = None
 
@@ -128,17 +129,24 @@ class BodyEstimator:
         return self.kf is not None
 
     def rate(self, now: float) -> float:
+        """Samples per second over the last ``rate_window_s`` (or since the first, if sooner)."""
         w = self.settings.rate_window_s
         while self._arrivals and self._arrivals[0] < now - w:
             self._arrivals.popleft()
-        return len(self._arrivals) / w
+        if self._first_arrival is None:
+            return 0.0
+        span = min(w, now - self._first_arrival)
+        if span < 0.1 * w:
+            return len(self._arrivals) / w  # too short to say: conservative
+        return len(self._arrivals) / span
 
     def rate_ok(self, now: float) -> bool:
         r, s = self.rate(now), self.settings
         return s.rate_hz * (1 - s.rate_tolerance) <= r <= s.rate_hz * (1 + s.rate_tolerance)
 
     def age(self, now: float) -> float:
-        return math.inf if self.t_last is None else now - self.t_last
+        # a sample may be stamped a little after the clock's last tick (sim): age 0, not negative
+        return math.inf if self.t_last is None else max(0.0, now - self.t_last)
 
     def estimate(self, now: float, predict_to_now: bool = False) -> Estimate | None:
         """The latest estimate; optionally extrapolated (constant velocity) to ``now``."""
@@ -184,6 +192,8 @@ class BodyEstimator:
         self.quat = s.quat
         self.last_sample = s
         self._arrivals.append(now)
+        if self._first_arrival is None:
+            self._first_arrival = now
         return True
 
     def _reject(self, kind: str, why: str) -> bool:

@@ -135,6 +135,11 @@ class MocapIngest:
             sess, self._session = self._session, None
             await asyncio.get_running_loop().run_in_executor(None, sess.close)
 
+    def reset_estimators(self) -> None:
+        """Fresh estimators (after the time base was chosen: samples stamped on another are void)."""
+        for b, e in list(self.est.items()):
+            self.est[b] = BodyEstimator(b, e.settings)
+
     # ---------------------------------------------------------------- health
     def fresh(self, body: str, max_age: float) -> bool:
         e = self.est.get(body)
