@@ -52,7 +52,8 @@ def bare_rtf(cfg_path: Path, sim_s: float) -> float:
     return n * world.dt / wall
 
 
-async def fly(cfg_path: Path, window_s: float, stats_path: Path) -> tuple[float, list[tuple[float, tuple]]]:
+async def fly(cfg_path: Path, window_s: float, stats_path: Path,
+              speed: float = 0.0) -> tuple[float, list[tuple[float, tuple]]]:
     from mavsdk.asyncio import Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.offboard import OffboardAsync
@@ -64,7 +65,7 @@ async def fly(cfg_path: Path, window_s: float, stats_path: Path) -> tuple[float,
     from flightstack.sim_clock import decode_tick
     from sim_px4_bridge.testing import BridgeProcess, VisionForwarder
 
-    bridge = BridgeProcess(config=str(cfg_path.relative_to(ROOT)), speed=0.0,
+    bridge = BridgeProcess(config=str(cfg_path.relative_to(ROOT)), speed=speed,
                            extra=["--stats-out", str(stats_path), "--quiet", "--lockstep-timeout", "5"])
     bridge.start()
     sent: list[tuple[float, tuple]] = []
@@ -135,6 +136,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default=str(ROOT / "mission_configs/nominal.toml"))
     ap.add_argument("--bare-s", type=float, default=10.0, help="simulated seconds of the bare world")
     ap.add_argument("--window-s", type=float, default=10.0, help="wall seconds of 50 Hz setpoints")
+    ap.add_argument("--speed", type=float, default=0.0,
+                    help="bridge --speed (0: as fast as it can, which the real-time factor needs; 1: paced, "
+                         "where a setpoint waits for the next 4.2 ms physics step)")
     args = ap.parse_args(argv)
     cfg_path = Path(args.config).resolve()
 
@@ -142,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"bare world: realtime_factor={rtf_bare:.2f} over {args.bare_s:g} simulated s", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         stats_path = Path(tmp) / "stats.json"
-        rtf_bridge, sent = asyncio.run(fly(cfg_path, args.window_s, stats_path))
+        rtf_bridge, sent = asyncio.run(fly(cfg_path, args.window_s, stats_path, args.speed))
         stats = json.loads(stats_path.read_text())
     applied: dict[tuple, float] = {}
     for _t_rx, t_apply, key in stats["setpoint_log"]:
@@ -154,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     med = statistics.median(lat)
     p99 = lat[min(len(lat) - 1, int(math.ceil(0.99 * len(lat))) - 1)]
-    print(f"bridge + MAVSDK (50 Hz setpoints, 100 Hz mocap, vision at 50 Hz): realtime_factor={rtf_bridge:.2f}; "
+    print(f"bridge --speed {args.speed:g} + MAVSDK (50 Hz setpoints, 100 Hz mocap, vision at 50 Hz): "
+          f"realtime_factor={rtf_bridge:.2f}; "
           f"{len(lat)}/{len(sent)} setpoints matched; MAVLink rx bad={stats['mavlink']['rx_bad']}", flush=True)
     print(f"realtime_factor={rtf_bridge:.2f} ratio_to_bare_world={rtf_bridge / rtf_bare:.2f} "
           f"setpoint_median_ms={med:.2f} setpoint_p99_ms={p99:.2f}")
