@@ -57,7 +57,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from flightstack.frames import (enu_to_ned, flu_to_frd, ned_to_enu, quat_enu_flu_to_ned_frd,
                                 quat_ned_frd_to_enu_flu, quat_to_euler, rotate, quat_conj,
-                                yaw_enu_to_ned, yaw_ned_to_enu)
+                                yaw_ned_to_enu)
 from flightstack.px4_params import PX4_PARAMS
 from sim_px4_bridge.px4_control import AttitudeTarget, PositionTarget
 from sim_px4_bridge.px4_emulation import NavMode, Px4Emulation, Result, VisionSource, custom_mode, mode_from_custom

@@ -83,8 +83,6 @@ class NavMode(enum.Enum):
 
 
 # PX4 custom modes: main (bits 16..23) and sub (bits 24..31) of HEARTBEAT.custom_mode
-_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7}
-_AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
 _CUSTOM: dict[NavMode, tuple[int, int]] = {
     NavMode.MANUAL: (1, 0), NavMode.ALTCTL: (2, 0), NavMode.POSCTL: (3, 0),
     NavMode.TAKEOFF: (4, 2), NavMode.HOLD: (4, 3), NavMode.LAND: (4, 6), NavMode.RTL: (4, 5),
