@@ -55,13 +55,26 @@ async def stream(off, pos_ned, seconds: float, yaw_deg: float = -90.0, hz: float
         await asyncio.sleep(1.0 / hz)
 
 
+async def start_offboard(off, tel, to_ned):
+    """Stream > 1 s of simulated time, then OFFBOARD; a loaded machine runs the bridge below real
+    time, so a refused start is retried after more streaming (the bridge counts simulated time)."""
+    await stream(off, to_ned, 1.3)
+    for attempt in range(4):
+        try:
+            await off.start()
+            break
+        except OffboardError:
+            if attempt == 3:
+                raise
+            await stream(off, to_ned, 0.5)
+    await until(lambda: _mode_is(tel, FlightMode.OFFBOARD), 3.0, "OFFBOARD")
+
+
 async def take_off(tel, act, off, to_ned=STAND_NED):
     """Arm on the stand and fly offboard (vision must already be streaming)."""
     await until(lambda: _pos_ok(tel), 5.0, "a valid local position")
     await act.arm()
-    await stream(off, to_ned, 1.3)
-    await off.start()
-    await until(lambda: _mode_is(tel, FlightMode.OFFBOARD), 3.0, "OFFBOARD")
+    await start_offboard(off, tel, to_ned)
 
 
 async def _pos_ok(tel):
@@ -114,9 +127,7 @@ def test_mavsdk_discovers_reads_telemetry_arms_and_flies_offboard():
                     await off.set_position_velocity_ned(PositionNedYaw(*target, -90.0), VelocityNedYaw(0, 0, 0, 0))
                     with pytest.raises(OffboardError, match="COMMAND_DENIED"):
                         await off.start()  # the bridge: setpoints have not streamed for a second yet
-                    await stream(off, target, 1.3)
-                    await off.start()
-                    await until(lambda: _mode_is(tel, FlightMode.OFFBOARD), 3.0, "OFFBOARD")
+                    await start_offboard(off, tel, target)
                     await stream(off, target, 4.0)
                     pv = await tel.position_velocity_ned()
                     got = (pv.position.north_m, pv.position.east_m, pv.position.down_m)

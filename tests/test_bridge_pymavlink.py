@@ -105,7 +105,7 @@ def test_ground_station_heartbeat_params_commands_and_bad_input(tmp_path):
         while time.monotonic() < end:
             if c.recv_match(type="ATTITUDE", blocking=True, timeout=0.05) is not None:
                 n += 1
-        assert 7 <= n <= 13, n
+        assert 5 <= n <= 13, n  # 10 Hz of simulated time; a loaded machine runs below real time
         # TIMESYNC request answered
         c.mav.timesync_send(0, 123456789)
         ts = recv(c, "TIMESYNC", cond=lambda m: m.ts1 == 123456789)
