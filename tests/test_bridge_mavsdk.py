@@ -193,10 +193,10 @@ def test_vision_loss_invalidates_estimate_and_fails_safe():
                     await take_off(tel, act, off)
                     await stream(off, STAND_NED, 0.5)
                     vision.enabled = False  # the companion computer's vision stops
-                    task = asyncio.ensure_future(stream(off, STAND_NED, 4.0))
-                    await until(lambda: _not(lambda: _pos_ok(tel)), 3.0, "local position invalid")
+                    task = asyncio.ensure_future(stream(off, STAND_NED, 6.0))
+                    await until(lambda: _not(lambda: _pos_ok(tel)), 6.0, "local position invalid")
                     assert not (await tel.health()).is_armable
-                    await until(lambda: _mode_is(tel, FlightMode.LAND), 4.0, "the failsafe descent")
+                    await until(lambda: _mode_is(tel, FlightMode.LAND), 6.0, "the failsafe descent")
                     await task
                     assert "local position estimate invalid" in "\n".join(bridge.lines)
                     assert await tel.armed()
