@@ -197,11 +197,12 @@ def test_vision_loss_invalidates_estimate_and_fails_safe():
                     await until(lambda: _not(lambda: _pos_ok(tel)), 6.0, "local position invalid")
                     assert not (await tel.health()).is_armable
                     await until(lambda: _mode_is(tel, FlightMode.LAND), 6.0, "the failsafe descent")
-                    await task
+                    task.cancel()  # MAVSDK itself keeps re-sending the last setpoint at 20 Hz
                     assert "local position estimate invalid" in "\n".join(bridge.lines)
                     assert await tel.armed()
                     with pytest.raises(OffboardError, match="COMMAND_DENIED"):
                         await off.start()  # position setpoints need a position
+                    bridge.wait_for(r"Switching to OFFBOARD denied: no valid local position", 2.0)
                     await act.kill()
                 finally:
                     await vision.close()
