@@ -38,6 +38,13 @@ What is emulated, and how it maps to PX4 v1.14:
   Landed and armed in a non-offboard mode, the motors idle (no target), as PX4's auto modes do
   on the ground.
 
+Parameters with an effect (read live from the world's parameter dict, so PARAM_SET acts at
+once): every MPC_* and MC_* gain and limit (the world's ``Px4Controller``), MPC_THR_HOVER and
+MPC_THR_MIN (also the land detector), COM_OF_LOSS_T, COM_OBL_RC_ACT, COM_DISARM_LAND,
+COM_DISARM_PRFLT, COM_POS_FS_DELAY, EKF2_EV_CTRL. Stored and served but without effect here:
+COM_ARM_WO_GPS, EKF2_EV_DELAY, EKF2_EVP_NOISE, EKF2_HGT_REF, MAV_SYS_ID (PX4 needs a reboot),
+MPC_MAN_Y_MAX (no RC).
+
 Start state (the bridge's decision, see ``sim_px4_bridge.cli``): the vehicle rests on a
 *launch stand* at the mission's start point, disarmed, in HOLD, landed. The stand holds it
 (physics frozen) until it is armed and in OFFBOARD or TAKEOFF; then ``on_stand`` turns False
