@@ -43,7 +43,7 @@ once): every MPC_* and MC_* gain and limit (the world's ``Px4Controller``), MPC_
 MPC_THR_MIN (also the land detector), COM_OF_LOSS_T, COM_OBL_RC_ACT, COM_DISARM_LAND,
 COM_DISARM_PRFLT, COM_POS_FS_DELAY, EKF2_EV_CTRL. Stored and served but without effect here:
 COM_ARM_WO_GPS, EKF2_EV_DELAY, EKF2_EVP_NOISE, EKF2_HGT_REF, MAV_SYS_ID (PX4 needs a reboot),
-MPC_MAN_Y_MAX (no RC).
+MPC_MAN_Y_MAX (no RC), MPC_ACC_HOR_MAX (the flight stack's planner reads it; the controller does not).
 
 Start state (the bridge's decision, see ``sim_px4_bridge.cli``): the vehicle rests on a
 *launch stand* at the mission's start point, disarmed, in HOLD, landed. The stand holds it
