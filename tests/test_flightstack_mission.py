@@ -33,7 +33,9 @@ def test_nominal_mission_flies_every_phase_in_order():
     if res.outcome == "perched":
         assert phases == ["takeoff", "approach", "wrapping", "descent", "hanging"]
         assert vehicle.commands.count("kill") == 1 and res.exit_code == 0 and res.disarmed
-        assert vehicle.killed_at_z < CFG.branch.position_m[2]
+        d = mission.last_descent  # ended by one of the paper's criteria, the wrap holding
+        assert d.done and res.wraps_end_of_wrapping >= CFG.wrapping.target_wraps
+        print("descent ended:", d.done_reason, "kill at z", vehicle.killed_at_z)
     else:  # the scripted path need not wrap: then it must have held, never killed
         assert "kill" not in vehicle.commands and res.exit_code == 1
         assert mission.sm.stream is Stream.POSITION or mission.sm.phase is Phase.ABORT

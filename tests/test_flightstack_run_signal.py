@@ -41,7 +41,7 @@ def test_sigterm_during_takeoff_holds_and_exits_nonzero(tmp_path):
         time.sleep(0.5)
         bridge_out = list(br.lines)
     assert rc == 1, "\n".join(lines[-30:])
-    out = json.loads(lines[-1])
+    out = json.loads([ln for ln in lines if ln.startswith("{")][-1])  # MAVSDK may log after it
     assert "stopped by signal in takeoff" in out["outcome"] and out["disarmed"] is False
     assert not any("Disarmed" in ln for ln in bridge_out), "\n".join(bridge_out[-20:])
     assert any("Mode HOLD" in ln for ln in bridge_out[-10:] + bridge_out)  # handed to PX4's HOLD
