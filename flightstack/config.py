@@ -72,8 +72,8 @@ class TetherConfig:
 
     length_m: float = _f(1.0, 0.05, 5.0, "m")
     mass_kg: float = _f(0.003, 1e-5, 0.1, "kg", "whole tether")
-    segments: int = _f(20, 2, 200, "", "segment count")
-    radius_m: float = _f(0.0015, 0.0002, 0.02, "m", "collision radius")
+    segments: int = _f(10, 2, 200, "", "segment count (10: see docs/world.md for why)")
+    radius_m: float = _f(0.004, 0.0002, 0.02, "m", "collision radius (thicker than the real cord: see docs/world.md)")
 
 
 @dataclass(frozen=True)
@@ -92,7 +92,7 @@ class BranchConfig:
     axis: list[float] = _f([0.0, 1.0, 0.0], -1.0, 1.0, "", "unit vector along the branch", 3)
     radius_m: float = _f(0.01, 0.002, 0.3, "m")
     length_m: float = _f(2.0, 0.1, 20.0, "m")
-    friction: float = _f(0.8, 0.0, 5.0, "", "Coulomb coefficient")
+    friction: float = _f(0.3, 0.0, 5.0, "", "Coulomb coefficient, tether on bar")
 
 
 @dataclass(frozen=True)
@@ -108,7 +108,7 @@ class SimConfig:
     """Physics settings of the simulated world (chosen by the convergence test)."""
 
     physics_hz: float = _f(240.0, 60.0, 4000.0, "Hz", "control and stepSimulation rate")
-    substeps: int = _f(2, 1, 16, "", "Bullet substeps per step")
+    substeps: int = _f(8, 1, 32, "", "Bullet substeps per step")
     solver_iterations: int = _f(30, 1, 500, "")
     gravity_mps2: float = _f(9.81, 0.0, 20.0, "m/s^2")
     seed: int = _f(0, 0, 2**31 - 1, "")
@@ -250,6 +250,8 @@ class TrainingConfig:
     blowup_speed_mps: float = _f(25.0, 1.0, 1000.0, "m/s", "drone speed treated as a physics fault (episode ends)")
     mocap_noise: bool = _f(False, doc="add mocap noise and latency (the [mocap] section's values) to the observation")
     mocap_latency_range_s: list[float] = _f([0.0, 0.02], 0.0, 1.0, "s", "latency drawn per episode when mocap_noise", 2)
+    waypoint_ff_mode: str = _f("reach", doc="velocity feed-forward: reach = (waypoint - position) / interval, difference = (waypoint - previous) / interval", choices=("reach", "difference"))
+    terminal_penalty_per_remaining_step: float = _f(-2.5, -100.0, 0.0, "", "charged per step an early termination cuts off (chosen: below phase I's worst step)")
 
 
 @dataclass(frozen=True)

@@ -2,9 +2,9 @@
 
 Why scripted: before any policy exists, the world must show that a plain fly-past over the
 branch wraps the weight and that the same path shifted away does not. The fly-past is a
-straight, level pass over the branch at the speed the real flights had (about 2 to 3 m/s),
-then a climb away that pulls the tether over the branch, flown as PX4 offboard position +
-velocity setpoints along a piecewise-linear path, then a hold.
+straight, level pass over the branch at the speed the real flights had (about 2 to 3 m/s) that
+stops a little past it, flown as PX4 offboard position + velocity setpoints with a trapezoidal
+speed profile, then a hold: the weight, trailing below, swings under the branch and winds round it.
 """
 
 from __future__ import annotations
@@ -34,47 +34,81 @@ class FlightResult:
     final: WorldState
 
 
-def fly_past_path(cfg: MissionConfig, offset_m: float = 0.0) -> list[Point]:
-    """The nominal fly-past, relative to the branch, shifted ``offset_m`` away from it (along +x).
+@dataclass(frozen=True)
+class StraightPass:
+    """A level straight pass from ``start`` to ``end`` with a trapezoidal speed profile."""
 
-    Level pass 0.45 m above the branch from the start side, over it, then a climb away on
-    the far side (the climb pulls the tether over the branch and spins the weight up).
-    """
+    start: Point
+    end: Point
+    speed_mps: float
+    accel_mps2: float
+
+    @property
+    def length_m(self) -> float:
+        return math.dist(self.start, self.end)
+
+    @property
+    def duration_s(self) -> float:
+        v, a, d = self.speed_mps, self.accel_mps2, self.length_m
+        if v * v / a >= d:  # never reaches cruise speed
+            return 2.0 * math.sqrt(d / a)
+        return d / v + v / a
+
+    def sample(self, t: float) -> tuple[Point, Point]:
+        """Position and velocity at time t (clamped to the ends)."""
+        v, a, d, T = self.speed_mps, self.accel_mps2, self.length_m, self.duration_s
+        vmax = min(v, math.sqrt(a * d))
+        ta = vmax / a
+        t = min(max(t, 0.0), T)
+        if t < ta:
+            s, sp = 0.5 * a * t * t, a * t
+        elif t <= T - ta:
+            s, sp = 0.5 * a * ta * ta + vmax * (t - ta), vmax
+        else:
+            r = T - t
+            s, sp = d - 0.5 * a * r * r, a * r
+        u = [(self.end[i] - self.start[i]) / d for i in range(3)]
+        return (tuple(self.start[i] + u[i] * s for i in range(3)),  # type: ignore[return-value]
+                tuple(u[i] * sp for i in range(3)))
+
+
+#: The nominal fly-past, relative to the branch: 0.5 m above it (the real flights passed 0.45
+#: to 0.6 m above), 2.8 m/s (they peaked at 2.1 to 3.0), 8 m/s^2, stopping 0.4 m past it. Every
+#: cell of a grid around it (height 0.5, speed 2.8 and 3.2, deceleration 8 and 12, stop 0.2
+#: and 0.4 past) wrapped at least once without divergence: docs/world.md.
+FLY_PAST_HEIGHT_M = 0.5
+FLY_PAST_SPEED_MPS = 2.8
+FLY_PAST_ACCEL_MPS2 = 8.0
+FLY_PAST_OVERRUN_M = 0.4
+
+
+def fly_past(cfg: MissionConfig, offset_m: float = 0.0, speed_mps: float = FLY_PAST_SPEED_MPS) -> StraightPass:
+    """The scripted fly-past from the config's start side over the branch, shifted ``offset_m``
+    up, away from the branch (0.5 m up, the hanging weight clears the branch)."""
     bx, by, bz = cfg.branch.position_m
     sx = cfg.start.position_m[0] - bx
     side = 1.0 if sx >= 0 else -1.0
-    d = offset_m * side
-    return [
-        (bx + sx + d, by, bz + 0.45),
-        (bx + d, by, bz + 0.45),
-        (bx - side * 0.6 + d, by, bz + 0.95),
-    ]
+    z = bz + FLY_PAST_HEIGHT_M + offset_m
+    return StraightPass((bx + sx, by, z), (bx - side * FLY_PAST_OVERRUN_M, by, z), speed_mps, FLY_PAST_ACCEL_MPS2)
 
 
-def fly_path(world: PerchingWorld, points: Sequence[Point], speed_mps: float, hold_s: float = 2.0,
-             settle_s: float = 0.5, yaw: float | None = None) -> FlightResult:
-    """Fly ``points`` at ``speed_mps`` with position+velocity setpoints, then hold the last point.
+def fly_pass(world: PerchingWorld, path: StraightPass, hold_s: float = 2.0, settle_s: float = 0.5,
+             yaw: float | None = None) -> FlightResult:
+    """Fly ``path`` with PX4 offboard position+velocity setpoints, then hold its end.
 
-    The world is reset with the drone hovering at the first point and settled for ``settle_s``.
+    The world is reset with the drone hovering at the path's start and settled for ``settle_s``.
     """
     cfg = world.config
     yaw = math.radians(cfg.start.yaw_deg) if yaw is None else yaw
-    world.reset(drone_pos=points[0], yaw=yaw)
+    world.reset(drone_pos=path.start, yaw=yaw)
     world.step(int(round(settle_s / world.dt)))
     axis = world.branch_axis.axis
     out_of_plane = 0.0
     state = world.state()
-    for a, b in zip(points[:-1], points[1:]):
-        n = max(1, int(round(math.dist(a, b) / speed_mps / world.dt)))
-        vel = tuple((b[i] - a[i]) / (n * world.dt) for i in range(3))
-        for k in range(1, n + 1):
-            f = k / n
-            p = tuple(a[i] + (b[i] - a[i]) * f for i in range(3))
-            world.set_target(PositionTarget(position=p, velocity=vel, yaw=yaw))  # type: ignore[arg-type]
-            state = world.step()
-            out_of_plane = max(out_of_plane, _along(axis, state))
-    world.set_target(PositionTarget(position=tuple(points[-1]), yaw=yaw))  # type: ignore[arg-type]
-    for _ in range(int(round(hold_s / world.dt))):
+    n = int(round((path.duration_s + hold_s) / world.dt))
+    for k in range(1, n + 1):
+        p, v = path.sample(k * world.dt)
+        world.set_target(PositionTarget(position=p, velocity=v, yaw=yaw))
         state = world.step()
         out_of_plane = max(out_of_plane, _along(axis, state))
     return FlightResult(state.wraps, world.wrap_counter.peak, out_of_plane, state)
@@ -85,15 +119,12 @@ def _along(axis: Sequence[float], s: WorldState) -> float:
     return abs(d[0] * axis[0] + d[1] * axis[1] + d[2] * axis[2])
 
 
-FLY_PAST_SPEED_MPS = 2.5
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """``perch-demo``: fly the scripted fly-past in the world and print the wraps achieved."""
     ap = argparse.ArgumentParser(prog="perch-demo", description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(CONFIG_DIR / "nominal.toml"), help="mission TOML")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--offset", type=float, default=0.0, help="shift the path away from the branch (m)")
+    ap.add_argument("--offset", type=float, default=0.0, help="shift the path up, away from the branch (m)")
     ap.add_argument("--speed", type=float, default=FLY_PAST_SPEED_MPS, help="fly-past speed (m/s)")
     ap.add_argument("--gui", action="store_true", help="show the PyBullet GUI")
     args = ap.parse_args(argv)
@@ -104,7 +135,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     t0 = time.perf_counter()
     with PerchingWorld(cfg, seed=args.seed, gui=args.gui) as world:
-        res = fly_path(world, fly_past_path(cfg, args.offset), args.speed)
+        res = fly_pass(world, fly_past(cfg, args.offset, args.speed))
     wall = time.perf_counter() - t0
     s = res.final
     rel = [round(s.weight_pos[i] - cfg.branch.position_m[i], 3) for i in range(3)]

@@ -10,7 +10,7 @@ import pytest
 from flightstack.config import CONFIG_DIR, load_config
 from flightstack.frames import euler_to_quat, quat_to_euler
 from sim_px4_bridge.px4_control import AttitudeTarget, PositionTarget
-from sim_px4_bridge.scripted import FLY_PAST_SPEED_MPS, fly_past_path, fly_path
+from sim_px4_bridge.scripted import fly_pass, fly_past
 from sim_px4_bridge.world import PerchingWorld
 
 NOMINAL = load_config(CONFIG_DIR / "nominal.toml")
@@ -72,26 +72,24 @@ def test_small_swing_has_the_compound_pendulum_period(world):
 
 
 def test_tether_never_stretches_in_an_aggressive_manoeuvre(world):
-    """The fastest the real flights went: 3 m/s with a hard stop, away from the branch."""
+    """The fastest the real flights went (3 m/s) with a 10 m/s^2 stop, away from the branch."""
+    from sim_px4_bridge.scripted import StraightPass
+
     cfg = NOMINAL
-    path = fly_past_path(cfg, offset_m=1.5)
-    max_len = 0.0
-    speeds, accels, prev_v = [], [], None
-    world.reset(drone_pos=path[0], yaw=math.pi)
-    for a, b in zip(path[:-1], path[1:]):
-        n = int(math.dist(a, b) / 3.0 / world.dt)
-        vel = tuple((b[i] - a[i]) / (n * world.dt) for i in range(3))
-        for k in range(1, n + 1):
-            p = tuple(a[i] + (b[i] - a[i]) * k / n for i in range(3))
-            world.set_target(PositionTarget(position=p, velocity=vel, yaw=math.pi))
-            s = world.step()
-            attach = (s.drone_pos[0], s.drone_pos[1], s.drone_pos[2] + cfg.vehicle.tether_attach_m[2])
-            max_len = max(max_len, math.dist(attach, s.weight_pos))
-            speeds.append(math.hypot(*s.drone_vel))
-            if prev_v is not None:
-                accels.append(math.dist(prev_v, s.drone_vel) / world.dt)
-            prev_v = s.drone_vel
-    assert max(speeds) > 2.8
+    path = StraightPass((2.0, 0.0, 3.5), (-2.0, 0.0, 3.5), 3.0, 10.0)
+    world.reset(drone_pos=path.start, yaw=math.pi)
+    max_len, max_speed, max_acc, prev_v = 0.0, 0.0, 0.0, None
+    for k in range(1, int((path.duration_s + 1.0) / world.dt)):
+        p, v = path.sample(k * world.dt)
+        world.set_target(PositionTarget(position=p, velocity=v, yaw=math.pi))
+        s = world.step()
+        attach = (s.drone_pos[0], s.drone_pos[1], s.drone_pos[2] + cfg.vehicle.tether_attach_m[2])
+        max_len = max(max_len, math.dist(attach, s.weight_pos))
+        max_speed = max(max_speed, math.hypot(*s.drone_vel))
+        if prev_v is not None:
+            max_acc = max(max_acc, math.dist(prev_v, s.drone_vel) / world.dt)
+        prev_v = s.drone_vel
+    assert max_speed > 2.8 and max_acc > 8.0
     assert max_len <= cfg.tether.length_m * 1.01
 
 
@@ -121,24 +119,33 @@ def test_attitude_setpoint_gives_commanded_tilt(world):
 
 
 def test_scripted_fly_past_wraps_and_shifted_path_does_not():
+    """The fly-past wraps; shifted 0.5 m up, away from the branch, it does not.
+
+    At 0.5 m the 1.025 m hanging tether still brushes the branch (its weight hangs 2.5 cm below
+    the branch's height), so it may turn the weight part of a turn but never wrap it; 0.6 m up
+    it misses the branch entirely.
+    """
     with PerchingWorld(NOMINAL) as world:
-        hit = fly_path(world, fly_past_path(NOMINAL), FLY_PAST_SPEED_MPS)
-        miss = fly_path(world, fly_past_path(NOMINAL, offset_m=0.5), FLY_PAST_SPEED_MPS)
+        hit = fly_pass(world, fly_past(NOMINAL))
+        brush = fly_pass(world, fly_past(NOMINAL, offset_m=0.5))
+        miss = fly_pass(world, fly_past(NOMINAL, offset_m=0.6))
+        miss_started = world.wrap_counter.started
     assert not hit.final.diverged
     assert hit.wraps_final >= 1.0
-    assert miss.wraps_final == 0.0 and not miss.final.tether_contact
+    assert brush.wraps_peak < 1.0 and brush.wraps_final < 1.0
+    assert miss.wraps_final == 0.0 and not miss_started
 
 
 def test_same_seed_same_flight_and_worlds_do_not_interact():
-    path = fly_past_path(NOMINAL)
+    path = fly_past(NOMINAL)
     with PerchingWorld(NOMINAL, seed=3) as a, PerchingWorld(NOMINAL, seed=3) as b:
-        ra = fly_path(a, path, FLY_PAST_SPEED_MPS, hold_s=0.5)
+        ra = fly_pass(a, path, hold_s=0.5)
         # a second world stepped in between must not change the first's result
         b.reset()
         for _ in range(100):
             b.step()
-        rb = fly_path(a, path, FLY_PAST_SPEED_MPS, hold_s=0.5)
-        rc = fly_path(b, path, FLY_PAST_SPEED_MPS, hold_s=0.5)
+        rb = fly_pass(a, path, hold_s=0.5)
+        rc = fly_pass(b, path, hold_s=0.5)
     assert ra.final == rb.final == rc.final  # bit for bit: floats compared exactly
 
 
@@ -150,3 +157,31 @@ def test_reset_clears_controller_state(world):
     s0 = world.reset(drone_pos=(0.0, 0.0, 3.0))
     assert world.controller.vel_int == [0.0, 0.0, 0.0] and world.controller.rate_int == [0.0, 0.0, 0.0]
     assert s0.wraps == 0.0 and not world.wrap_counter.started and not s0.diverged
+
+
+def _window_passes():
+    """20 fly-pasts spread over the perching window: height, speed and stop point."""
+    from sim_px4_bridge.scripted import StraightPass
+
+    out = []
+    for h in (0.35, 0.5, 0.65, 0.8):
+        for v, x_stop in ((2.2, -0.2), (2.8, -0.4), (3.2, -0.2), (2.5, -0.6), (3.0, -0.8)):
+            out.append(StraightPass((2.0, 0.0, 2.7 + h), (x_stop, 0.0, 2.7 + h), v, 8.0))
+    return out
+
+
+@pytest.mark.slow
+def test_wrap_outcome_converges_with_half_the_time_step():
+    """The chosen Bullet step (dt / substeps) and half of it agree on wrapped-or-not in >= 90 %."""
+    fine_cfg = NOMINAL.replace(sim={"substeps": NOMINAL.sim.substeps * 2})
+    agree, outcomes = 0, []
+    with PerchingWorld(NOMINAL) as coarse, PerchingWorld(fine_cfg) as fine:
+        for path in _window_passes():
+            a = fly_pass(coarse, path, hold_s=2.0)
+            b = fly_pass(fine, path, hold_s=2.0)
+            wa = a.wraps_final >= 1.0 and not a.final.diverged
+            wb = b.wraps_final >= 1.0 and not b.final.diverged
+            outcomes.append((round(a.wraps_final, 2), round(b.wraps_final, 2)))
+            agree += wa == wb
+    print("wraps (chosen step, half step):", outcomes)
+    assert agree >= 18, outcomes
