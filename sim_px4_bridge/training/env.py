@@ -167,7 +167,11 @@ class PerchingEnv(gym.Env):
     def step(self, action):
         tc = self.tcfg
         wp = self.action_to_waypoint(action)
-        vff = (wp - self._prev_wp) / self.interval
+        if tc.waypoint_ff_mode == "reach":  # fly so as to reach the waypoint within one interval
+            pos = np.asarray(self._state.drone_pos)
+            vff = (wp - pos) / self.interval
+        else:  # "difference": the path's own velocity, waypoint to waypoint
+            vff = (wp - self._prev_wp) / self.interval
         n = float(np.linalg.norm(vff))
         if n > tc.waypoint_velocity_ff_max_mps:
             vff *= tc.waypoint_velocity_ff_max_mps / n
@@ -196,6 +200,12 @@ class PerchingEnv(gym.Env):
         reward, terms = total_reward(inp, tc)
         far = math.hypot(rel[0], rel[2]) > tc.early_stop_distance_m
         terminated = bool(collision or fault or far)
+        if terminated:
+            # Ending early must never pay: every step the episode loses is charged at the worst
+            # phase-I rate, so a crash or a fly-away is worse than any flight that stays.
+            pen = tc.terminal_penalty_per_remaining_step * (self.max_steps - self._steps)
+            terms["p_terminal"] = pen
+            reward += pen
         truncated = bool(not terminated and self._steps >= self.max_steps)
         info: dict[str, Any] = {"wraps": float(s.wraps), "peak_wraps": self._peak, "tether_contact": contact,
                                 "collision": collision, "physics_fault": fault, "waypoint": wp.tolist(), **terms}
