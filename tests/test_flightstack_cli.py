@@ -57,3 +57,16 @@ def test_monitor_prints_json_lines_per_body():
     assert drone["position"] == pytest.approx([2.0, 0.0, 3.15], abs=0.01)
     assert 80 <= drone["rate_hz"] <= 120 and drone["age_s"] < 0.1
     assert {"t", "position", "velocity", "rate_hz", "age_s"} <= set(drone)
+
+
+def test_flightstack_never_imports_torch_pybullet_or_sb3():
+    code = (
+        "import sys, flightstack.cli as c, flightstack.mission, flightstack.preflight, flightstack.vehicle, "
+        "flightstack.mocap_ingest, flightstack.flightlog, flightstack.policy, flightstack.descent, "
+        "flightstack.optimiser, flightstack.estimator, flightstack.planner\n"
+        "rc = c.main(['plan', '--config', 'mission_configs/nominal.toml', '--scripted'])\n"
+        "bad = [m for m in ('torch', 'pybullet', 'stable_baselines3') if m in sys.modules]\n"
+        "print('BAD', bad); sys.exit(1 if bad or rc else 0)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO_ROOT, timeout=120)
+    assert r.returncode == 0 and "BAD []" in r.stdout, r.stdout[-500:] + r.stderr[-500:]
