@@ -144,24 +144,29 @@ class Trajectory:
 def _forward_backward(ds: np.ndarray, vlim: np.ndarray, kappa: np.ndarray, amax: float) -> np.ndarray:
     """Max speed profile on the grid (rest at both ends) under the speed cap and friction circle."""
     m = len(vlim)
-    v = vlim.copy()
+    v = vlim.tolist()  # plain floats: element access in the loops is ~10x faster than numpy's
+    kappa = kappa.tolist()
+    ds = ds.tolist()
     v[0] = 0.0
     v[-1] = 0.0
     a2 = amax * amax
+    sqrt = math.sqrt
     # forward: v_{k+1}^2 <= v_k^2 + 2 a_t ds, with a_t from what the curvature leaves of a_max
     for k in range(m - 1):
-        an = kappa[k] * v[k] * v[k]
-        at = math.sqrt(max(0.0, a2 - an * an))
-        reach = math.sqrt(v[k] * v[k] + 2.0 * at * ds[k])
+        vk2 = v[k] * v[k]
+        an = kappa[k] * vk2
+        d = a2 - an * an
+        reach = sqrt(vk2 + 2.0 * sqrt(d if d > 0.0 else 0.0) * ds[k])
         if reach < v[k + 1]:
             v[k + 1] = reach
     for k in range(m - 1, 0, -1):
-        an = kappa[k] * v[k] * v[k]
-        at = math.sqrt(max(0.0, a2 - an * an))
-        reach = math.sqrt(v[k] * v[k] + 2.0 * at * ds[k - 1])
+        vk2 = v[k] * v[k]
+        an = kappa[k] * vk2
+        d = a2 - an * an
+        reach = sqrt(vk2 + 2.0 * sqrt(d if d > 0.0 else 0.0) * ds[k - 1])
         if reach < v[k - 1]:
             v[k - 1] = reach
-    return v
+    return np.array(v)
 
 
 def optimise(waypoints: Sequence[Sequence[float]], limits: Limits, flight_volume: tuple[Sequence[float], Sequence[float]] | None = None,
@@ -196,7 +201,10 @@ def optimise(waypoints: Sequence[Sequence[float]], limits: Limits, flight_volume
     d2 = spline(u, 2)
     speed_u = np.linalg.norm(d1, axis=1)
     speed_u = np.maximum(speed_u, 1e-9)
-    kappa = np.linalg.norm(np.cross(d1, d2), axis=1) / speed_u ** 3
+    cx = d1[:, 1] * d2[:, 2] - d1[:, 2] * d2[:, 1]  # |d1 x d2| without np.cross's overhead
+    cy = d1[:, 2] * d2[:, 0] - d1[:, 0] * d2[:, 2]
+    cz = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    kappa = np.sqrt(cx * cx + cy * cy + cz * cz) / speed_u ** 3
     seg = np.linalg.norm(np.diff(pos, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     length = float(s[-1])

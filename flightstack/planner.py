@@ -62,7 +62,9 @@ def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_s
     start = cfg.start.position_m if start is None else start
     volume = (cfg.flight_volume.min_m, cfg.flight_volume.max_m)
     n = cfg.approach.waypoints
-    wps = rollout(policy, start, n, max_steps or cfg.training.max_steps, volume)
+    contract = getattr(policy, "contract", None)  # an OnnxPolicy knows its own horizon
+    horizon = max_steps or (contract.max_steps if contract is not None else cfg.training.max_steps)
+    wps = rollout(policy, start, n, horizon, volume)
     try:
         tr = optimise(wps, Limits.from_config(cfg, px4_params), volume, cfg.branch.position_m, cfg.branch.axis)
     except OptimiserError as exc:
