@@ -34,7 +34,7 @@ def test_rollout_refuses_non_finite_and_out_of_volume_waypoints():
     with pytest.raises(PlanError, match=r"policy waypoint 3 \[-9.0, 0.0, 3.0\] is outside the flight volume"):
         rollout(lambda o: np.array([1.9, 0.0, 3.0]) if round(o[4] * 60) < 2 else np.array([-9.0, 0.0, 3.0]),
                 (2, 0, 3.15), 5, 60, VOL)
-    with pytest.raises(PlanError, match="3 numbers"):
+    with pytest.raises(PlanError, match="2 numbers, expected 3"):
         rollout(lambda o: np.zeros(2), (2, 0, 3.15), 5, 60, VOL)
 
 
