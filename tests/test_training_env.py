@@ -96,3 +96,15 @@ def test_subproc_vec_env():
     obs, r, d, infos = venv.step(np.zeros((2, 3), np.float32))
     assert obs.shape == (2, 5) and r.shape == (2,)
     venv.close()
+
+
+def test_early_termination_is_charged_for_every_lost_step():
+    env = PerchingEnv(training_overrides={"early_stop_distance_m": 0.5})  # the start is 2 m away
+    obs, _ = env.reset(seed=0)
+    obs, r, te, tr, info = env.step(env.waypoint_to_action(obs[:3]))
+    assert te and not tr
+    tc = env.config.training
+    assert info["p_terminal"] == pytest.approx(tc.terminal_penalty_per_remaining_step * (env.max_steps - 1))
+    assert r < tc.terminal_penalty_per_remaining_step * (env.max_steps - 1) + 1.0
+    assert info["success"] is False
+    env.close()

@@ -1,0 +1,30 @@
+"""A short SACfD [A, A-] run (demonstration pre-training + 1500 interaction steps) beats a random policy."""
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+
+@pytest.mark.slow
+def test_short_sacfd_run_beats_random(tmp_path):
+    from sim_px4_bridge.training.evaluate import evaluate, load_policy
+    from sim_px4_bridge.training.train import main
+
+    out = tmp_path / "run"
+    rc = main(["--agent", "sacfd_AA-", "--seed", "0", "--timesteps", "1500", "--pretrain-steps", "1000",
+               "--learning-starts", "200", "--eval-freq", "1500", "--eval-episodes", "2", "--no-progress",
+               "--out", str(out)])
+    assert rc == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["command"].startswith("perch-train --agent sacfd_AA-")
+    assert run["demo_transitions"] > 100 and "versions" in run
+    assert (out / "final_model.zip").exists() and (out / "monitor.monitor.csv").exists()
+    assert any((out / "tb").iterdir())
+
+    rng = np.random.default_rng(0)
+    rand = evaluate(lambda o: rng.uniform(-1, 1, 3).astype(np.float32), episodes=3, seed=100)
+    trained = evaluate(load_policy(out / "final_model.zip"), episodes=3, seed=100)
+    assert trained["mean_reward"] > rand["mean_reward"] + 20.0
