@@ -185,6 +185,7 @@ class WrappingConfig:
     target_wraps: float = _f(1.0, 0.1, 10.0, "turns")
     timeout_s: float = _f(3.0, 0.1, 60.0, "s")
     contact_margin_m: float = _f(0.02, 0.0, 0.5, "m", "tether-line to branch distance taken as contact")
+    slip_margin_turns: float = _f(0.25, 0.0, 5.0, "turns", "in the descent, wraps may settle back this far below the target")
 
 
 @dataclass(frozen=True)
@@ -203,6 +204,7 @@ class DescentConfig:
     extend_ramp: bool = _f(True, doc="after ramp_s keep lowering thrust at the ramp's slope (else hold thrust_end)")
     hull_radius_m: float = _f(0.09, 0.0, 2.0, "m", "vehicle radius taken off the branch clearance (arm + prop)")
     sink_rate_max_mps: float = _f(0.6, 0.01, 10.0, "m/s", "descending faster than this: the tether is not holding")
+    sink_time_s: float = _f(0.25, 0.0, 5.0, "s", "for this long (a transient as the tether takes the load is allowed)")
     timeout_s: float = _f(15.0, 0.5, 120.0, "s", "no end criterion by then: abort to hold")
 
 

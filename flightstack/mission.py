@@ -176,6 +176,7 @@ class Mission:
         self.descent: DescentController | None = None
         self.last_descent = None
         self._stop_requested = False
+        self._sink_since: float | None = None
         self._took_off = False
         self._takeoff_task: asyncio.Task | None = None
         self._takeoff_stage = "idle"
@@ -230,11 +231,17 @@ class Mission:
             self._took_off = True
         holds = False
         d = self._drone()
+        target = self._hold_target()
         if d is not None:
-            holds = tether_holds(self.wraps.wraps, self.cfg.wrapping.target_wraps, d.velocity[2],
-                                 self.cfg.descent.sink_rate_max_mps)
+            holds = tether_holds(self.wraps.wraps, target, d.velocity[2], self.cfg.descent.sink_rate_max_mps)
         return Context(armed=bool(st.armed), in_air=in_air, offboard=st.flight_mode == "OFFBOARD",
-                       wraps=self.wraps.wraps, target_wraps=self.cfg.wrapping.target_wraps, tether_holds=holds)
+                       wraps=self.wraps.wraps, target_wraps=target, tether_holds=holds)
+
+    def _hold_target(self) -> float:
+        """Wraps needed: the full target to enter the descent; in it, the target less the slip
+        margin (a wrap settles back once loaded: the recordings show 0.6 turns settling to 0.3)."""
+        w = self.cfg.wrapping
+        return w.target_wraps - w.slip_margin_turns if self.sm.phase is Phase.DESCENT else w.target_wraps
 
     # ---------------------------------------------------------------- events and commands
     async def fire(self, event: Event, detail: str = "") -> None:
@@ -437,6 +444,17 @@ class Mission:
         elif ph is Phase.DESCENT:
             d = self._drone()
             why = self._health(now, ("drone", "weight"), True, None)
+            if not why and d is not None:
+                # the wrap slipped, or the vehicle keeps falling (faster than the sink limit for
+                # sink_time_s, not a transient as the tether takes the load): back to a position
+                # hold at once, not at the end of the descent
+                lim = self.cfg.descent.sink_rate_max_mps
+                falling = d.velocity[2] < -lim
+                self._sink_since = (self._sink_since if self._sink_since is not None else now) if falling else None
+                slipped = self.wraps.wraps < self._hold_target()
+                if slipped or (falling and now - self._sink_since >= self.cfg.descent.sink_time_s):
+                    why = (f"tether not holding: {self.wraps.wraps:.2f} turns (at least {self._hold_target():.2f}), "
+                           f"vertical speed {d.velocity[2]:.2f} m/s (limit -{lim} for {self.cfg.descent.sink_time_s} s)")
             if why:
                 await self.fire(Event.HEALTH_FAILED, why)
             elif d is not None:

@@ -152,3 +152,4 @@ def test_wrap_slipping_during_descent_refuses_the_kill():
     res = run(mission)
     assert "kill" not in vehicle.commands
     assert mission.sm.phase is Phase.ABORT
+    assert "health check failed in descent" in res.outcome and "tether not holding" in res.outcome
