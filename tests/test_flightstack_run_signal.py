@@ -51,3 +51,25 @@ def test_sigterm_during_takeoff_holds_and_exits_nonzero(tmp_path):
 
     topics = {t for t, _ in read_log(logs[0])}
     assert {"/phase", "/setpoint", "/telemetry", "/mocap/drone", "/preflight"} <= topics
+
+
+def test_scripted_mission_perches_through_mavsdk_in_lockstep(tmp_path):
+    """The whole stack on the bridge, lockstep: approach, wraps, descent, forced disarm, exit 0.
+
+    The scripted stand-in path (no ONNX) ends 0.5 m past the branch, so the descent ends at once
+    on the branch clearance; the point here is the real MAVSDK/Zenoh path through every phase.
+    """
+    with BridgeProcess(config="mission_configs/nominal.toml", extra=["--quiet"]) as br:
+        r = subprocess.run([sys.executable, "-u", "-m", "flightstack.cli", "run", "--config",
+                            "mission_configs/nominal.toml", "--scripted", "--lockstep", "--connect",
+                            br.ports.mavsdk_url, "--zenoh", br.ports.zenoh_endpoint, "--log-dir", str(tmp_path)],
+                           cwd=REPO_ROOT, capture_output=True, text=True, timeout=180)
+        time.sleep(0.5)
+        bridge_out = list(br.lines)
+    lines = r.stdout.splitlines()
+    out = json.loads([ln for ln in lines if ln.startswith("{")][-1])
+    assert r.returncode == 0 and out["outcome"] == "perched", "\n".join(lines[-20:])
+    assert out["disarmed"] and out["wraps_end_of_wrapping"] >= 1.0
+    assert [k for k in out["phase_times"]] == ["preflight", "takeoff", "approach", "wrapping", "descent", "hanging"]
+    assert any("lockstep: engaged" in ln for ln in bridge_out)
+    assert any("Disarmed forced (kill)" in ln for ln in bridge_out)
