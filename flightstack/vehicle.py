@@ -39,6 +39,31 @@ from flightstack.frames import (
 __all__ = ["Vehicle", "VehicleError", "VehicleState"]
 
 
+_LOG_ROUTED = False
+
+
+def _route_mavsdk_log() -> None:
+    """MAVSDK's own log goes to stdout by default, which would break the CLI's last JSON line:
+    warnings and errors go to stderr, debug and info are dropped."""
+    global _LOG_ROUTED
+    if _LOG_ROUTED:
+        return
+    import sys
+
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    def handler(level, message, file, line) -> bool:
+        if level >= LogLevel.WARN:
+            print(f"mavsdk {level.name.lower()}: {message}", file=sys.stderr, flush=True)
+        return True
+
+    try:
+        log_subscribe(handler)
+        _LOG_ROUTED = True
+    except Exception:
+        pass
+
+
 class VehicleError(RuntimeError):
     """A vehicle operation failed; the message names the operation and PX4's answer."""
 
@@ -90,6 +115,7 @@ class Vehicle:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
         self._loop = asyncio.get_running_loop()
+        _route_mavsdk_log()
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._mavsdk = Mavsdk(cfg)
         try:
