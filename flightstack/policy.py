@@ -154,7 +154,10 @@ class OnnxPolicy:
     def waypoint(self, observation: Sequence[float] | np.ndarray) -> np.ndarray:
         """The next waypoint (3,) float64, absolute, world ENU, m, for one observation (5,).
 
-        The observation is (drone_x, drone_y, drone_z, wraps, progress) as in the contract.
+        The observation is (drone_x, drone_y, drone_z, wraps, progress) as in the contract. The
+        graph clips it to the trained bounds (as the env does); a NaN in it gives NaN waypoints,
+        which the caller must refuse (``flightstack.planner.rollout`` does), since no finite
+        answer would be honest.
         """
         try:
             self._obs[0] = observation

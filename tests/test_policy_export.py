@@ -347,3 +347,8 @@ def test_a_perch_train_sacfd_run_exports_from_its_run_record(tmp_path, capsys):
     assert c.algorithm == "SACfD [A, A-]"
     assert c.provenance["command"].startswith("perch-train --agent sacfd_AA-")
     assert c.trained["training"]["randomise_start"] is True
+
+
+def test_nan_observation_gives_nan_not_a_made_up_waypoint(exported):
+    policy = load_policy(exported.output)
+    assert np.all(np.isnan(policy.waypoint([np.nan, 0.0, 3.0, 0.0, 0.0])))
