@@ -59,7 +59,7 @@ def optimiser_ms(cfg, n: int = 50) -> float:
     return float(np.median(ts) * 1e3)
 
 
-async def measure(cfg, br: BridgeProcess, seconds: float) -> dict:
+async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool = False) -> dict:
     from flightstack.clock import BridgeClock
 
     bridge_clock = BridgeClock()
@@ -67,7 +67,8 @@ async def measure(cfg, br: BridgeProcess, seconds: float) -> dict:
     await ingest.start()
     clock = ingest.clock
     log = FlightLog(Path(tempfile.mkdtemp()) / "bench.mcap")
-    vehicle = Vehicle(br.ports.mavsdk_url, clock, on_telemetry=lambda k, v: log.log("/telemetry", clock.now(), v))
+    vehicle = Vehicle(br.ports.mavsdk_url, clock, on_telemetry=lambda k, v: log.log("/telemetry", clock.now(), v),
+                      inline_setpoints=inline)
     await vehicle.connect(10.0)
     fwd = VisionForwarder(ingest, vehicle, cfg.approach.vision_hz)
     fwd_task = asyncio.create_task(fwd.run())
@@ -126,12 +127,23 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--config", default=str(CONFIG_DIR / "nominal.toml"))
+    ap.add_argument("--compare-inline", action="store_true", help="also measure setpoints called on the loop thread")
     args = ap.parse_args()
     base = load_config(args.config)
     opt = optimiser_ms(base)
+    inline_r = None
+    if args.compare_inline:  # the alternative: MAVSDK's setpoint call on the loop thread
+        with BridgeProcess(config=str(Path(args.config).resolve().relative_to(REPO)), extra=["--quiet", "--no-lockstep"]) as br:
+            cfg = base.replace(mocap={"zenoh_endpoint": br.ports.zenoh_endpoint})
+            inline_r = asyncio.run(measure(cfg, br, args.seconds, inline=True))
     with BridgeProcess(config=str(Path(args.config).resolve().relative_to(REPO)), extra=["--quiet", "--no-lockstep"]) as br:
         cfg = base.replace(mocap={"zenoh_endpoint": br.ports.zenoh_endpoint})
-        r = asyncio.run(measure(cfg, br, args.seconds))
+        r = asyncio.run(measure(cfg, br, args.seconds, inline=base.approach.setpoint_inline))
+    if inline_r is not None:
+        li, gi = inline_r["lat"], inline_r["lags"]
+        print(f"[inline setpoints] mocap -> setpoint: median {np.median(li):.3f} ms, p99 {np.percentile(li, 99):.3f} ms; "
+              f"loop lag p99 {np.percentile(gi, 99):.3f} ms; CPU {inline_r['cpu']:.1f} %")
+    print(f"[setpoints {'inline' if base.approach.setpoint_inline else 'on their own executor'} (the config)]")
     lat, lags = r["lat"], r["lags"]
     rate = r["steps"] / r["seconds"]
     print(f"control steps: {r['steps']} in {r['seconds']:.1f} s ({rate:.1f} Hz, target {base.approach.setpoint_hz:g}); "

@@ -83,7 +83,7 @@ async def _preflight(args, cfg, log=None):
         if log is not None:
             log.log("/telemetry", ingest.clock.now(), {"key": key, **values})
 
-    vehicle = Vehicle(url, ingest.clock, on_telemetry=on_tel)
+    vehicle = Vehicle(url, ingest.clock, on_telemetry=on_tel, inline_setpoints=cfg.approach.setpoint_inline)
     if await check_vehicle(cfg, vehicle, res, args.vehicle_timeout):
         fwd = VisionForwarder(ingest, vehicle, cfg.approach.vision_hz)
         fwd_task = asyncio.create_task(fwd.run())
