@@ -380,9 +380,12 @@ def export_policy(
             final = replace(contract, parity=parity)
             out.parent.mkdir(parents=True, exist_ok=True)
             part = out.with_name(out.name + ".part")
-            write(final, part)
-            load_policy(part)  # the file that will be shipped loads and passes its probes
-            os.replace(part, out)
+            try:
+                write(final, part)
+                load_policy(part)  # the file that will be shipped loads and passes its probes
+                os.replace(part, out)
+            finally:
+                part.unlink(missing_ok=True)
     finally:
         with contextlib.suppress(Exception):
             env.close()
