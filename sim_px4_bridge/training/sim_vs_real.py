@@ -1,0 +1,155 @@
+"""Sim against real: the paper's error-metric table between a recorded flight and its replay.
+
+    python -m sim_px4_bridge.training.sim_vs_real [--flight 17_20_43] [--out results/sim_vs_real]
+
+Why: the paper validates its simulator with MBE, MAE, RMSE and MSE per axis and in total between
+a simulated and a recorded path. Here the recorded flight is replayed in the simulated world
+exactly as the training demonstrations are (``demos.demo_waypoints``: the bar aligned to the
+env's branch, the drone's path reduced with Ramer-Douglas-Peucker and resampled at the env's
+waypoint interval, ``window_before_s`` before the crossing to ``window_after_s`` after it), flown
+by ``PerchingEnv`` (the PX4-like controller tracking each waypoint for one interval), and the
+simulated drone position at the end of every env step is compared with the recorded drone
+position at the same instant (the recording interpolated linearly in time).
+
+Metrics per axis with the error ``e = sim - real`` (m): MBE = mean(e), MAE = mean(|e|),
+MSE = mean(e^2), RMSE = sqrt(MSE). "total" pools the three axes' samples (the mean over all
+3N components; so total MSE is the mean of the axes' MSEs); ``mean_dist_m`` is the mean 3-D
+distance. The weight is compared the same way against the recorded payload (cleaned of ghost
+markers as ``demos`` does), but only where a clean payload sample lies within 20 ms of the instant.
+
+Samples stop where the episode ends (the env's step limit, a collision, a fault, or a diverged
+world): ``samples`` says how many there were.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+__all__ = ["error_metrics", "replay_flight", "compare_flight", "main"]
+
+AXES = ("x", "y", "z")
+
+
+def error_metrics(sim: np.ndarray, real: np.ndarray) -> dict[str, dict[str, float]]:
+    """MBE, MAE, RMSE, MSE per axis and pooled ("total"); sim and real are (N, 3) in metres."""
+    sim = np.asarray(sim, dtype=np.float64)
+    real = np.asarray(real, dtype=np.float64)
+    if sim.shape != real.shape or sim.ndim != 2 or sim.shape[1] != 3:
+        raise ValueError(f"need two (N, 3) arrays, got {sim.shape} and {real.shape}")
+    e = sim - real
+    out: dict[str, dict[str, float]] = {}
+    for i, ax in enumerate(AXES):
+        ei = e[:, i]
+        mse = float(np.mean(ei ** 2))
+        out[ax] = {"MBE": float(np.mean(ei)), "MAE": float(np.mean(np.abs(ei))), "RMSE": math.sqrt(mse), "MSE": mse}
+    mse = float(np.mean(e ** 2))
+    out["total"] = {"MBE": float(np.mean(e)), "MAE": float(np.mean(np.abs(e))), "RMSE": math.sqrt(mse), "MSE": mse,
+                    "mean_dist_m": float(np.mean(np.linalg.norm(e, axis=1)))}
+    return out
+
+
+def replay_flight(env: Any, waypoints: np.ndarray) -> dict[str, Any]:
+    """Fly ``waypoints`` (row 0 the start) through the env; sim drone/weight at each step's end."""
+    obs, _ = env.reset(seed=0, options={"start": waypoints[0]})
+    drone, weight, t = [], [], []
+    info: dict[str, Any] = {}
+    diverged = False
+    k = 1
+    while True:
+        act = env.waypoint_to_action(waypoints[min(k, len(waypoints) - 1)])
+        obs, _, term, trunc, info = env.step(act)
+        s = env.world.state()
+        if s.diverged:
+            diverged = True
+            break
+        drone.append(s.drone_pos)
+        weight.append(s.weight_pos)
+        t.append(k * env.interval)
+        k += 1
+        if term or trunc or k >= len(waypoints):
+            break
+    return {"t": np.asarray(t), "drone": np.asarray(drone), "weight": np.asarray(weight), "diverged": diverged,
+            "final_wraps": float(info.get("wraps", 0.0)), "collision": bool(info.get("collision", False))}
+
+
+def compare_flight(rec: Any, env: Any) -> dict[str, Any]:
+    """The error table of one recording (``demos.Recording``) against its replay in ``env``."""
+    from sim_px4_bridge.training import demos
+
+    branch = np.asarray(env.config.branch.position_m, dtype=np.float64)
+    wps = demos.demo_waypoints(rec, branch, env.interval)
+    t_start = demos.crossing_time(rec) - 1.0  # demo_waypoints' default window_before_s
+    sim = replay_flight(env, wps)
+    ts = t_start + sim["t"]
+    real = np.stack([np.interp(ts, rec.t_drone, rec.drone[:, k]) for k in range(3)], 1) - rec.bar + branch
+    out: dict[str, Any] = {"flight": rec.name, "samples": int(len(ts)), "duration_s": float(sim["t"][-1]) if len(ts) else 0.0,
+                           "diverged": sim["diverged"], "sim_final_wraps": sim["final_wraps"],
+                           "collision": sim["collision"], "drone": error_metrics(sim["drone"], real) if len(ts) else None}
+    try:
+        tp, pp = demos._clean_payload(rec)  # the converter's own ghost-marker filter
+    except AttributeError:  # pragma: no cover - if demos renames it
+        tp, pp = rec.t_payload, rec.payload
+    idx = np.clip(np.searchsorted(tp, ts), 1, len(tp) - 1)
+    near = np.where(np.abs(tp[idx] - ts) < np.abs(tp[idx - 1] - ts), idx, idx - 1)
+    ok = np.abs(tp[near] - ts) <= 0.02
+    out["weight_samples"] = int(ok.sum())
+    out["weight"] = error_metrics(sim["weight"][ok], pp[near[ok]] - rec.bar + branch) if ok.sum() else None
+    return out
+
+
+def format_table(rows: Sequence[dict[str, Any]], body: str = "drone") -> str:
+    """A markdown table as the paper's: one row per flight and axis."""
+    lines = [f"| flight | axis | MBE (m) | MAE (m) | RMSE (m) | MSE (m^2) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        m = r.get(body)
+        if not m:
+            continue
+        for ax in (*AXES, "total"):
+            v = m[ax]
+            lines.append(f"| {r['flight']} | {ax} | {v['MBE']:+.4f} | {v['MAE']:.4f} | {v['RMSE']:.4f} | {v['MSE']:.5f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sim_vs_real", description=__doc__.split("\n")[0])
+    ap.add_argument("--flight", action="append", default=None, help="name fragment (e.g. 17_20_43); default all six")
+    ap.add_argument("--recordings", default=None, help="directory of recordings (default: the package's copy)")
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--out", default=None, help="write sim_vs_real.json and .md here")
+    a = ap.parse_args(argv)
+    from sim_px4_bridge.training import demos
+    from sim_px4_bridge.training.env import PerchingEnv
+
+    recs = demos.load_all(a.recordings) if a.recordings else demos.load_all()
+    if a.flight:
+        recs = [r for r in recs if any(f in r.name for f in a.flight)]
+        if not recs:
+            ap.error(f"no recording matches {a.flight}")
+    env = PerchingEnv(a.config)
+    rows = []
+    try:
+        for r in recs:
+            rows.append(compare_flight(r, env))
+            print(json.dumps({"flight": rows[-1]["flight"], "samples": rows[-1]["samples"], "diverged": rows[-1]["diverged"],
+                              "drone_total": rows[-1]["drone"]["total"] if rows[-1]["drone"] else None}))
+    finally:
+        env.close()
+    md = "## drone\n\n" + format_table(rows, "drone") + "\n\n## weight (payload)\n\n" + format_table(rows, "weight") + "\n"
+    print(md)
+    if a.out:
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "sim_vs_real.json").write_text(json.dumps(rows, indent=1) + "\n")
+        (out / "sim_vs_real.md").write_text(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

@@ -1,0 +1,584 @@
+"""``perch-sweep``: robustness sweeps over tether length and weight mass (issue 8).
+
+    perch-sweep --agent baseline --agent sacfd_AA-=models/sacfd_AA-.zip [--episodes 5]
+                [--out results/sweeps] [--workers N | --ray ADDRESS | --ray local]
+                [--grid paper | --tether-pct -50,0,50 --mass-pct 0,100 [--full-grid]]
+    perch-sweep --plot-only --out results/sweeps
+
+Why this shape:
+
+* **Grid** (the paper's): percentages of the nominal value in steps of 5 % from -100 % to +100 %,
+  then +20 % steps beyond (``--tether-beyond-pct``, ``--mass-beyond-pct``). Each axis is swept
+  on its own with the other at nominal (the paper's figure reads one range per axis; a full
+  product would cost 45 x 51 cells per agent). A tether cannot be 0 m: the config's minimum is
+  0.05 m (-95 %), so the tether axis starts at -95 %; a weight of 0 kg is clamped to the
+  config's minimum (1e-5 kg, -99.9 %). The tether axis stops at +200 % by default: beyond about
+  +215 % the weight would start below the floor (the drone starts 3.15 m up with the tether
+  hanging straight down). ``--full-grid`` sweeps the product instead (the tests' 2 x 2).
+* **Episodes** are seeded from (agent, cell, episode index) only (``episode_seed``), and every
+  episode runs in a fresh env, so a result does not depend on the worker, the machine or the
+  order. What the seed varies: the start position on the env's arc about the branch
+  (``randomise_start``, as ``perch-eval``'s default). The baseline is an open-loop plan from its
+  own fixed start (``baseline.py``), so its episodes are identical in this deterministic world.
+* **Success** by both criteria of ``criteria.py`` (strict: the training issue's plus the world's
+  ``diverged`` flag; loose: the paper's). An episode whose world diverges ends there (failure).
+* **Results as they come**: each finished cell is one JSON line appended (and fsync'ed) to
+  ``episodes.jsonl``; a restarted sweep reads it and skips the cells already there (same
+  agent, cell, episodes and run signature); ``sweep.csv`` / ``sweep.json`` (one row per agent,
+  tether length, weight mass) are rewritten from it at the end, then the figures.
+* **Scale**: a local process pool (all cores by default) or Ray (``--ray local`` starts one in
+  this process, ``--ray ADDRESS`` joins a cluster); the same ``run_cell`` runs in both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from sim_px4_bridge.training.criteria import (EpisodeOutcome, loose_success, strict_success, weight_hits_drone,
+                                              weight_hits_tether)
+
+__all__ = ["paper_percents", "Cell", "build_cells", "episode_seed", "run_episode", "run_cell", "run_sweep",
+           "summarise", "promising_range", "main"]
+
+PROMISING = 0.8  # the paper's ">= 4 of 5 episodes"
+TETHER_MIN_M = 0.05  # TetherConfig.length_m's range minimum
+MASS_MIN_KG = 1e-5  # WeightConfig.mass_kg's range minimum
+
+
+# ---- grid ------------------------------------------------------------------------------------
+def paper_percents(beyond_max_pct: float, lo_pct: float = -100.0) -> list[float]:
+    """-100..+100 % in 5 % steps, then +20 % steps up to ``beyond_max_pct``."""
+    vals = [float(p) for p in range(-100, 101, 5) if p >= lo_pct - 1e-9]
+    p = 120.0
+    while p <= beyond_max_pct + 1e-9:
+        vals.append(p)
+        p += 20.0
+    return vals
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One (tether length, weight mass) pair of the grid, as percentages and values."""
+
+    axis: str  # "tether", "mass", "nominal" or "grid" (full product)
+    tether_pct: float
+    mass_pct: float
+    tether_m: float
+    mass_kg: float
+
+
+def _cell(axis: str, tp: float, mp: float, L0: float, m0: float) -> Cell:
+    L = max(TETHER_MIN_M, round(L0 * (1.0 + tp / 100.0), 6))
+    m = max(MASS_MIN_KG, round(m0 * (1.0 + mp / 100.0), 9))
+    return Cell(axis, float(tp), float(mp), L, m)
+
+
+def build_cells(L0: float, m0: float, tether_pct: Iterable[float], mass_pct: Iterable[float],
+                full: bool = False) -> list[Cell]:
+    """The sweep's cells: each axis at the other's nominal (one shared nominal cell), or the product."""
+    tp, mp = list(tether_pct), list(mass_pct)
+    cells: list[Cell] = []
+    if full:
+        cells = [_cell("grid", a, b, L0, m0) for a in tp for b in mp]
+    else:
+        cells.append(_cell("nominal", 0.0, 0.0, L0, m0))
+        cells += [_cell("tether", a, 0.0, L0, m0) for a in tp if a != 0.0]
+        cells += [_cell("mass", 0.0, b, L0, m0) for b in mp if b != 0.0]
+    seen, out = set(), []
+    for c in cells:  # clamping can map two percentages to one value: keep the first
+        k = (c.tether_m, c.mass_kg)
+        if k not in seen:
+            seen.add(k)
+            out.append(c)
+    return out
+
+
+def episode_seed(agent: str, tether_m: float, mass_kg: float, k: int) -> int:
+    """A 31-bit seed from (agent, cell, episode index) alone."""
+    h = hashlib.sha256(f"{agent}|{tether_m:.6f}|{mass_kg:.9f}|{k}".encode()).digest()
+    return int.from_bytes(h[:4], "little") & 0x7FFFFFFF
+
+
+# ---- agents ------------------------------------------------------------------------------------
+_AGENT_CACHE: dict[str, Any] = {}
+
+
+def _predictor(spec: str, env: Any) -> tuple[Callable[[np.ndarray], np.ndarray], np.ndarray | None]:
+    """``(obs -> action, fixed start or None)`` for ``baseline`` or a policy file (cached per process)."""
+    if spec == "baseline":
+        from sim_px4_bridge.training.baseline import BaselineAgent
+
+        ag = BaselineAgent.for_env(env)
+        return ag, ag.start()
+    if spec not in _AGENT_CACHE:
+        from sim_px4_bridge.training.evaluate import load_policy  # the training worker's loader
+
+        _AGENT_CACHE[spec] = load_policy(spec, env.config)
+    return _AGENT_CACHE[spec], None
+
+
+# ---- one episode -------------------------------------------------------------------------------
+def run_episode(env: Any, predict: Callable[[np.ndarray], np.ndarray], seed: int, start: np.ndarray | None = None,
+                record_every: int = 0) -> dict[str, Any]:
+    """One deterministic episode; its outcome, both criteria, and (``record_every`` > 0) the drone path.
+
+    The world's ``step`` is wrapped on this env instance to look at every control step: the
+    ``diverged`` flag, the weight-tether / weight-drone overlap the loose criterion needs, and the
+    path. The env itself is not changed.
+    """
+    world = env.world
+    cfg = env.config
+    w_r, t_r, half = cfg.weight.radius_m, cfg.tether.radius_m, cfg.vehicle.body_half_extents_m
+    flags = {"diverged": False, "hit_tether": False, "hit_drone": False}
+    path: list[list[float]] = []
+    orig = world.step
+
+    def probed(n: int = 1):
+        s = orig(n)
+        if s.diverged:
+            flags["diverged"] = True
+        if world.wrap_counter.started and not flags["diverged"]:
+            if not flags["hit_tether"]:
+                flags["hit_tether"] = weight_hits_tether(s.weight_pos, world.tether_points(), w_r, t_r)
+            if not flags["hit_drone"]:
+                flags["hit_drone"] = weight_hits_drone(s.weight_pos, s.drone_pos, s.drone_quat, half, w_r)
+        if record_every and world.steps % record_every == 0:
+            v = s.drone_vel
+            path.append([round(s.t, 5), *[round(x, 5) for x in s.drone_pos],
+                         round(math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2), 5), *[round(x, 5) for x in s.weight_pos]])
+        return s
+
+    world.step = probed  # type: ignore[method-assign]
+    try:
+        opts = {"start": np.asarray(start, dtype=np.float64)} if start is not None else None
+        obs, info0 = env.reset(seed=seed, options=opts)
+        total, steps, info = 0.0, 0, {}
+        peak = 0.0
+        while True:
+            obs, r, te, tr, info = env.step(predict(obs))
+            total += float(r)
+            steps += 1
+            peak = max(peak, float(info["wraps"]))
+            if te or tr or flags["diverged"]:
+                break
+    finally:
+        del world.step  # back to the class's method
+    o = EpisodeOutcome(final_wraps=float(world.wrap_counter.wraps), peak_wraps=max(peak, float(info.get("peak_wraps", 0.0))),
+                       tether_contact=bool(world.wrap_counter.started), collision=bool(info.get("collision", False)),
+                       physics_fault=bool(info.get("physics_fault", False)), diverged=flags["diverged"],
+                       weight_hit_tether=flags["hit_tether"], weight_hit_drone=flags["hit_drone"])
+    rec = {"seed": seed, "start": [round(float(x), 4) for x in info0["start"]], "steps": steps, "return": total,
+           **o.to_dict(), "strict": strict_success(o), "loose": loose_success(o),
+           "env_success": bool(info.get("success", False))}
+    if record_every:
+        rec["path"] = path
+    return rec
+
+
+# ---- one cell (the unit of work, of results and of resuming) ----------------------------------
+def cell_config(base: Any, tether_m: float, mass_kg: float) -> Any:
+    """The mission config of a cell.
+
+    The config requires segments at least as long as the tether's diameter (8 mm), so a tether
+    shorter than ``segments * 8 mm`` (0.08 m at the nominal 10) gets fewer segments (0.05 m: 6);
+    every other cell keeps the nominal discretisation.
+    """
+    seg = base.tether.segments
+    fit = max(2, int(math.floor(tether_m / (2.0 * base.tether.radius_m) + 1e-9)))
+    tether = {"length_m": tether_m}
+    if fit < seg:
+        tether["segments"] = fit
+    return base.replace(tether=tether, weight={"mass_kg": mass_kg})
+
+
+def run_cell(task: dict[str, Any]) -> dict[str, Any]:
+    """All episodes of one (agent, cell); plain dicts in and out so it crosses processes and Ray.
+
+    An exception is returned as ``{"error": ...}`` (logged, kept out of the results, so a resumed
+    sweep tries the cell again) instead of stopping the whole sweep."""
+    try:
+        return _run_cell(task)
+    except Exception as e:  # noqa: BLE001 - reported, never swallowed
+        import traceback
+
+        return {"key": task["key"], "agent": task["agent"], "tether_m": task["tether_m"], "mass_kg": task["mass_kg"],
+                "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
+
+
+def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
+    from sim_px4_bridge.training.env import PerchingEnv, default_config
+
+    t0 = time.perf_counter()
+    cfg = cell_config(default_config(task.get("config")), task["tether_m"], task["mass_kg"])
+    over = {"randomise_start": True, "randomise_tether": False, "randomise_mass": False, **task.get("overrides", {})}
+    episodes = []
+    for k in range(int(task["episodes"])):
+        env = PerchingEnv(cfg, training_overrides=over)  # fresh per episode: nothing carries over
+        try:
+            predict, start = _predictor(task["spec"], env)
+            seed = episode_seed(task["agent"], task["tether_m"], task["mass_kg"], k)
+            episodes.append({"k": k, **run_episode(env, predict, seed, start, int(task.get("record_every", 0)))})
+        finally:
+            env.close()
+    out = {key: task[key] for key in ("key", "agent", "spec", "axis", "tether_pct", "mass_pct", "tether_m", "mass_kg",
+                                      "episodes", "signature")}
+    out.update(successes_strict=sum(e["strict"] for e in episodes), successes_loose=sum(e["loose"] for e in episodes),
+               diverged=sum(e["diverged"] for e in episodes), mean_final_wraps=float(np.mean([e["final_wraps"] for e in episodes])),
+               wall_s=round(time.perf_counter() - t0, 3), pid=os.getpid(), per_episode=episodes)
+    return out
+
+
+# ---- executors --------------------------------------------------------------------------------
+def _run_pool(tasks: list[dict], workers: int, on_result: Callable[[dict], None]) -> None:
+    import multiprocessing as mp
+
+    if workers <= 1:
+        for t in tasks:
+            on_result(run_cell(t))
+        return
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        futs = [ex.submit(run_cell, t) for t in tasks]
+        for f in as_completed(futs):
+            on_result(f.result())  # run_cell catches its own errors: a failed cell never stops the sweep
+
+
+def _run_ray(tasks: list[dict], address: str, workers: int, on_result: Callable[[dict], None]) -> None:
+    import ray
+
+    started = False
+    if not ray.is_initialized():
+        if address == "local":
+            ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False,
+                     configure_logging=False)
+        else:
+            ray.init(address=address, log_to_driver=False, configure_logging=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(run_cell)
+        pending = [remote.remote(t) for t in tasks]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for d in done:
+                on_result(ray.get(d))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ---- results ----------------------------------------------------------------------------------
+def _read_jsonl(path: Path) -> list[dict]:
+    """Complete lines only: a sweep killed mid-write leaves at most one torn last line."""
+    rows = []
+    if path.exists():
+        with open(path) as f:
+            for line in f:
+                try:
+                    rows.append(json.loads(line))
+                except json.JSONDecodeError:
+                    continue
+    return rows
+
+
+def _append_jsonl(path: Path, row: dict) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(row, separators=(",", ":")) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+SUMMARY_FIELDS = ["agent", "axis", "tether_pct", "mass_pct", "tether_m", "mass_kg", "episodes", "successes_strict",
+                  "successes_loose", "diverged", "mean_final_wraps"]
+
+
+def summarise(out_dir: Path) -> list[dict]:
+    """``sweep.csv`` and ``sweep.json`` from ``episodes.jsonl``: one row per agent, tether, mass (latest kept)."""
+    rows = {}
+    fields = EpisodeOutcome.__dataclass_fields__
+    for r in _read_jsonl(out_dir / "episodes.jsonl"):
+        # the criteria are re-applied to the recorded outcomes, so a summary always uses criteria.py's rules
+        outs = [EpisodeOutcome(**{k: e[k] for k in fields}) for e in r["per_episode"]]
+        r["successes_strict"] = sum(strict_success(o) for o in outs)
+        r["successes_loose"] = sum(loose_success(o) for o in outs)
+        rows[(r["agent"], r["tether_m"], r["mass_kg"])] = {k: r[k] for k in SUMMARY_FIELDS}
+    order = {"nominal": 0, "tether": 1, "mass": 2, "grid": 3}
+    table = sorted(rows.values(), key=lambda r: (r["agent"], order.get(r["axis"], 9), r["tether_pct"], r["mass_pct"]))
+    with open(out_dir / "sweep.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=SUMMARY_FIELDS)
+        w.writeheader()
+        w.writerows(table)
+    (out_dir / "sweep.json").write_text(json.dumps(table, indent=1) + "\n")
+    return table
+
+
+def promising_range(table: list[dict], agent: str, axis: str, key: str = "successes_strict") -> dict[str, Any]:
+    """Percentages of one axis where >= 80 % of episodes succeed; the contiguous run around nominal."""
+    pk = "tether_pct" if axis == "tether" else "mass_pct"
+    rows = [r for r in table if r["agent"] == agent and (r["axis"] in (axis, "nominal"))]
+    rows.sort(key=lambda r: r[pk])
+    ok = [(r[pk], r[key] >= PROMISING * r["episodes"]) for r in rows]
+    cells = [p for p, good in ok if good]
+    lo = hi = None
+    i0 = next((i for i, (p, _) in enumerate(ok) if p == 0.0), None)
+    if i0 is not None and ok[i0][1]:
+        a = b = i0
+        while a > 0 and ok[a - 1][1]:
+            a -= 1
+        while b < len(ok) - 1 and ok[b + 1][1]:
+            b += 1
+        lo, hi = ok[a][0], ok[b][0]
+    return {"agent": agent, "axis": axis, "criterion": key, "contiguous": [lo, hi], "promising_cells": cells,
+            "tested": [p for p, _ in ok]}
+
+
+# ---- the sweep --------------------------------------------------------------------------------
+SIM_SECTIONS = ("vehicle", "tether", "weight", "branch", "sim", "start", "training", "mocap", "flight_volume", "px4")
+
+
+def _signature(config: str | None, overrides: dict[str, Any]) -> str:
+    from sim_px4_bridge.training.env import default_config
+
+    cfg = default_config(config)
+    # only the sections the simulated episode reads: a field added to the flight stack's own
+    # sections (approach, wrapping, descent, ...) must not make a resumed sweep redo its cells
+    used = {k: repr(getattr(cfg, k, None)) for k in SIM_SECTIONS}
+    blob = json.dumps({"config": used, "overrides": overrides}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def run_sweep(agents: dict[str, str], cells: list[Cell], out_dir: str | Path, episodes: int = 5,
+              config: str | None = None, overrides: dict[str, Any] | None = None, workers: int | None = None,
+              ray_address: str | None = None, log: Callable[[str], None] | None = None) -> list[dict]:
+    """Run every (agent, cell) not already in ``out_dir/episodes.jsonl``; returns the summary table."""
+    log = log or (lambda m: print(m, flush=True))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    overrides = dict(overrides or {})
+    sig = _signature(config, overrides)
+    jl = out / "episodes.jsonl"
+    done = {r["key"] for r in _read_jsonl(jl)}
+    tasks = []
+    for name, spec in agents.items():
+        for c in cells:
+            key = f"{name}|{c.tether_m:.6f}|{c.mass_kg:.9f}|n{episodes}|{sig}"
+            if key in done:
+                continue
+            tasks.append({"key": key, "agent": name, "spec": spec, "axis": c.axis, "tether_pct": c.tether_pct,
+                          "mass_pct": c.mass_pct, "tether_m": c.tether_m, "mass_kg": c.mass_kg, "episodes": episodes,
+                          "config": config, "overrides": overrides, "signature": sig})
+    total = len(agents) * len(cells)
+    workers = workers or os.cpu_count() or 1
+    log(f"perch-sweep: {total} cells, {total - len(tasks)} already done, {len(tasks)} to run, {episodes} episodes each, "
+        f"{'ray ' + ray_address if ray_address else f'{workers} processes'}, signature {sig}")
+    t0 = time.perf_counter()
+    n = [0]
+
+    def on_result(r: dict) -> None:
+        if "error" in r:
+            _append_jsonl(out / "errors.jsonl", r)
+            log(f"ERROR {r['agent']} L={r['tether_m']} m={r['mass_kg']}: {r['error']}")
+            return
+        _append_jsonl(jl, r)
+        n[0] += 1
+        log(f"[{n[0]}/{len(tasks)}] {r['agent']} L={r['tether_m']:.3f} m={r['mass_kg'] * 1000:.3f} g: "
+            f"strict {r['successes_strict']}/{r['episodes']} loose {r['successes_loose']}/{r['episodes']} "
+            f"diverged {r['diverged']} ({r['wall_s']:.1f} s)")
+
+    if tasks:
+        if ray_address:
+            _run_ray(tasks, ray_address, workers, on_result)
+        else:
+            _run_pool(tasks, workers, on_result)
+    log(f"perch-sweep: ran {len(tasks)} cells in {time.perf_counter() - t0:.1f} s")
+    return summarise(out)
+
+
+def nominal_trajectories(agents: dict[str, str], out_dir: str | Path, config: str | None = None,
+                         overrides: dict[str, Any] | None = None, record_every: int = 4) -> list[dict]:
+    """Each agent's nominal-cell episode from the nominal start (baseline: its own), path at 60 Hz."""
+    from sim_px4_bridge.training.env import PerchingEnv, default_config
+
+    out = Path(out_dir)
+    rows = []
+    for name, spec in agents.items():
+        env = PerchingEnv(default_config(config), training_overrides={"randomise_start": False, **(overrides or {})})
+        try:
+            predict, start = _predictor(spec, env)
+            rec = run_episode(env, predict, episode_seed(name, -1.0, -1.0, 0), start, record_every)
+        finally:
+            env.close()
+        rows.append({"agent": name, "spec": spec, **rec})
+    with open(out / "trajectories.json", "w") as f:
+        json.dump(rows, f)
+    return rows
+
+
+# ---- figures ----------------------------------------------------------------------------------
+def make_figures(out_dir: str | Path) -> list[str]:
+    """Promising-range bars, success heatmaps per axis, velocity-magnitude trajectories."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    table = json.loads((out / "sweep.json").read_text())
+    agents = sorted({r["agent"] for r in table})
+    files = []
+    ranges = []
+    # 1. promising range per agent and axis (strict solid, loose light), as the paper's figure
+    fig, axs = plt.subplots(1, 2, figsize=(11, 0.6 * len(agents) + 1.8))
+    for ax, axis in zip(axs, ("tether", "mass")):
+        for i, a in enumerate(agents):
+            for key, off, col in (("successes_strict", -0.17, "tab:blue"), ("successes_loose", 0.17, "tab:orange")):
+                pr = promising_range(table, a, axis, key)
+                ranges.append(pr)
+                if pr["contiguous"][0] is not None:
+                    lo, hi = pr["contiguous"]
+                    ax.barh(i + off, max(hi - lo, 2.0), left=lo - (1.0 if hi == lo else 0.0), height=0.3, color=col,
+                            label=("strict" if key.endswith("strict") else "loose (paper)") if i == 0 else None)
+                other = [p for p in pr["promising_cells"] if pr["contiguous"][0] is None or not (pr["contiguous"][0] <= p <= pr["contiguous"][1])]
+                ax.plot(other, [i + off] * len(other), "|", color=col, ms=8)
+                if pr["tested"]:
+                    ax.plot([min(pr["tested"]), max(pr["tested"])], [i + off] * 2, ":", color="0.6", lw=0.8)
+        ax.axvline(0.0, color="k", lw=0.6)
+        ax.set_yticks(range(len(agents)), agents)
+        ax.set_xlabel(f"{'tether length' if axis == 'tether' else 'weight mass'} (% of nominal)")
+        ax.set_title(f"promising range (>= 4/5), {axis}")
+    if axs[0].get_legend_handles_labels()[0]:
+        axs[0].legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    f1 = out / "promising_range.png"
+    fig.savefig(f1, dpi=120)
+    plt.close(fig)
+    files.append(str(f1))
+    (out / "promising_ranges.json").write_text(json.dumps(ranges, indent=1) + "\n")
+    # 2. success heatmaps: rows agents, columns the axis' percentages, both criteria
+    fig, axs = plt.subplots(3, 2, figsize=(14, 3 * (0.45 * len(agents) + 1.2)), squeeze=False, constrained_layout=True)
+    for col, axis in enumerate(("tether", "mass")):
+        pk = "tether_pct" if axis == "tether" else "mass_pct"
+        pcts = sorted({r[pk] for r in table if r["axis"] in (axis, "nominal")})
+        for row, key in enumerate(("successes_strict", "successes_loose", "diverged")):
+            m = np.full((len(agents), max(1, len(pcts))), np.nan)
+            for r in table:
+                if r["axis"] in (axis, "nominal") and r[pk] in pcts:
+                    m[agents.index(r["agent"]), pcts.index(r[pk])] = r[key] / r["episodes"]
+            ax = axs[row][col]
+            im = ax.imshow(m, aspect="auto", cmap="viridis", vmin=0, vmax=1, interpolation="nearest")
+            ax.set_yticks(range(len(agents)), agents)
+            step = max(1, len(pcts) // 12)
+            ax.set_xticks(range(0, len(pcts), step), [f"{p:g}" for p in pcts[::step]], fontsize=7)
+            ax.set_xlabel(f"{axis} (% of nominal)")
+            what = ("success rate, strict", "success rate, loose (paper)", "diverged world (fraction of episodes)")[row]
+            ax.set_title(f"{what}, {axis} axis", fontsize=10)
+    fig.colorbar(im, ax=axs, shrink=0.6, label="fraction of episodes")
+    f2 = out / "success_heatmap.png"
+    fig.savefig(f2, dpi=120)
+    plt.close(fig)
+    files.append(str(f2))
+    # 3. velocity magnitude along each agent's nominal trajectory (x-z plane)
+    tj = out / "trajectories.json"
+    if tj.exists():
+        trs = json.loads(tj.read_text())
+        fig, axs = plt.subplots(1, len(trs), figsize=(4.2 * len(trs), 3.8), squeeze=False)
+        sc = None
+        vmax = max((max(p[4] for p in t["path"]) for t in trs if t["path"]), default=1.0)
+        for ax, t in zip(axs[0], trs):
+            p = np.array(t["path"]) if t["path"] else np.zeros((0, 8))
+            if len(p):
+                sc = ax.scatter(p[:, 1], p[:, 3], c=p[:, 4], s=4, cmap="plasma", vmin=0, vmax=vmax)
+                ax.plot(p[:, 5], p[:, 7], color="0.7", lw=0.6)
+            ax.plot([0], [2.7], "ko", ms=4)
+            ax.set_aspect("equal")
+            ax.set_xlabel("x (m)")
+            ax.set_ylabel("z (m)")
+            ax.set_title(f"{t['agent']}: w={t['final_wraps']:.2f} {'ok' if t['strict'] else 'fail'}"
+                         f"{' diverged' if t['diverged'] else ''}", fontsize=9)
+        if sc is not None:
+            fig.colorbar(sc, ax=axs, shrink=0.8, label="drone speed (m/s)")
+        f3 = out / "velocity_heatmap.png"
+        fig.savefig(f3, dpi=120)
+        plt.close(fig)
+        files.append(str(f3))
+    return files
+
+
+# ---- command ----------------------------------------------------------------------------------
+def _pcts(s: str) -> list[float]:
+    return [float(x) for x in s.split(",") if x.strip()]
+
+
+def _agents(specs: list[str]) -> dict[str, str]:
+    out = {}
+    for s in specs:
+        if "=" in s:
+            name, path = s.split("=", 1)
+        elif s == "baseline":
+            name, path = "baseline", "baseline"
+        else:
+            name, path = Path(s).stem, s
+        out[name] = path
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="perch-sweep", description=__doc__.split("\n")[0])
+    ap.add_argument("--agent", action="append", default=[], help="baseline, PATH (.zip/.onnx) or NAME=PATH; repeatable")
+    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--out", default="results/sweeps")
+    ap.add_argument("--config", default=None, help="mission TOML (default nominal)")
+    ap.add_argument("--workers", type=int, default=None, help="process pool size (default: all cores)")
+    ap.add_argument("--ray", default=None, metavar="ADDRESS", help="run on Ray: a cluster address, or 'local'")
+    ap.add_argument("--tether-pct", type=_pcts, default=None, help="comma list (default: the paper's grid)")
+    ap.add_argument("--mass-pct", type=_pcts, default=None)
+    ap.add_argument("--tether-beyond-pct", type=float, default=200.0)
+    ap.add_argument("--mass-beyond-pct", type=float, default=300.0)
+    ap.add_argument("--full-grid", action="store_true", help="the product of both axes instead of one axis at a time")
+    ap.add_argument("--max-steps", type=int, default=None, help="override the env's episode length (tests)")
+    ap.add_argument("--no-trajectories", action="store_true")
+    ap.add_argument("--no-plot", action="store_true")
+    ap.add_argument("--plot-only", action="store_true")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    if a.plot_only:
+        summarise(out)
+        for f in make_figures(out):
+            print(f)
+        return 0
+    if not a.agent:
+        ap.error("at least one --agent")
+    from sim_px4_bridge.training.env import default_config
+
+    cfg = default_config(a.config)
+    L0, m0 = cfg.tether.length_m, cfg.weight.mass_kg
+    tp = a.tether_pct if a.tether_pct is not None else paper_percents(a.tether_beyond_pct, lo_pct=-95.0)
+    mp = a.mass_pct if a.mass_pct is not None else paper_percents(a.mass_beyond_pct)
+    cells = build_cells(L0, m0, tp, mp, full=a.full_grid)
+    overrides = {"max_steps": a.max_steps} if a.max_steps else {}
+    agents = _agents(a.agent)
+    t0 = time.perf_counter()
+    table = run_sweep(agents, cells, out, a.episodes, a.config, overrides, a.workers, a.ray)
+    wall = time.perf_counter() - t0
+    if not a.no_trajectories:
+        nominal_trajectories(agents, out, a.config, overrides)
+    if not a.no_plot:
+        make_figures(out)
+    print(json.dumps({"cells": len(table), "agents": sorted(agents), "episodes": a.episodes, "wall_s": round(wall, 1),
+                      "workers": a.workers or os.cpu_count(), "ray": a.ray, "out": str(out)}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
