@@ -26,8 +26,9 @@ from flightstack.mocap_codec import MocapSample, encode
 from flightstack.mocap_ingest import MocapIngest
 from flightstack.zenoh_config import listen_config, open_session
 from sim_px4_bridge.testing import free_ports
+from shared_data import shared_path
 
-REC = Path("/work/shared/data/perching_demos/recordings/rosbag2_2024_05_22-17_20_43_filtered_normalized.csv")
+REC = shared_path("data", "perching_demos", "recordings", "rosbag2_2024_05_22-17_20_43_filtered_normalized.csv")
 pytestmark = [pytest.mark.integration, pytest.mark.skipif(not REC.exists(), reason="recordings not present")]
 
 

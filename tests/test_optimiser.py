@@ -12,12 +12,13 @@ import pytest
 
 from flightstack.config import CONFIG_DIR, load_config
 from flightstack.optimiser import Limits, OptimiserError, optimise
+from shared_data import shared_path
 
 CFG = load_config(CONFIG_DIR / "nominal.toml")
 LIM = Limits.from_config(CFG)
 VOL = (CFG.flight_volume.min_m, CFG.flight_volume.max_m)
 BR = dict(branch_point=CFG.branch.position_m, branch_axis=CFG.branch.axis)
-DEMOS = Path("/work/shared/data/perching_demos/training_json")
+DEMOS = shared_path("data", "perching_demos", "training_json")
 
 
 def swoop(n: int = 20) -> np.ndarray:
