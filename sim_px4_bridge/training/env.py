@@ -7,14 +7,19 @@ Why this shape (paper Sec. III, and issue 3):
 * Action: the next waypoint, ``[-1, 1]^3`` scaled to the config's box (``action_min_m`` ..
   ``action_max_m``, world ENU, around the branch). The waypoint is tracked for
   ``waypoint_interval_s`` (12 world steps at 240 Hz for 0.05 s) by the same ``Px4Controller`` the
-  PX4 bridge runs, as an offboard position setpoint with a velocity feed-forward (the waypoint's
-  difference over the interval, clipped to ``waypoint_velocity_ff_max_mps``), the way an
-  offboard path is streamed to PX4. Without the feed-forward PX4's 0.95/s position gain lags a
-  2 m/s path by 2 m and no agile path can be flown.
+  PX4 bridge runs, as an offboard position setpoint with a velocity feed-forward clipped to
+  ``waypoint_velocity_ff_max_mps``: ``waypoint_ff_mode = "reach"`` (default) feeds
+  (waypoint - position) / interval, "fly there within this interval"; ``"difference"`` feeds
+  (waypoint - previous waypoint) / interval, the way a path is streamed to PX4. Without any
+  feed-forward PX4's 0.95/s position gain lags a 2 m/s path by 2 m and no agile path can be
+  flown; replaying the real flights, "reach" perched with both A flights and "difference" with
+  none (measured 20:45 UTC with the world of e7b7550).
 * Reward: ``rewards.total_reward`` (pure, tested), phases by w.
 * Episode: at most ``max_steps`` waypoints (60, i.e. 3 s; truncation); terminated early on a
   collision of the drone's body, when the drone is ``early_stop_distance_m`` from the branch,
-  or on a physics fault (non-finite or > ``blowup_speed_mps`` state).
+  or on a physics fault (non-finite or > ``blowup_speed_mps`` state). An early termination is
+  charged ``terminal_penalty_per_remaining_step`` for every step it cuts off: phase I rewards
+  are negative far from the branch, and without the charge a crash paid better than flying on.
 * Randomisation (each switch in ``[training]``): start on an arc about the branch, tether
   length, weight mass, branch radius, mocap noise and latency. Draws use the env's own
   ``np_random``, so ``reset(seed=s)`` gives the same episode bit for bit.
