@@ -1,13 +1,12 @@
 """The analytical baseline agent (baseline.py): its data, its timing, and that it is flown at it."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
+from shared_data import shared_path
 from sim_px4_bridge.training.baseline import BASELINE_CSV, BASELINE_RATE_HZ, BaselineAgent, load_baseline
 
-SHARED = Path("/work/shared/data/perching_demos/baseline/simple_baseline_traj.csv")
+SHARED = shared_path("data", "perching_demos", "baseline", "simple_baseline_traj.csv")
 LO, HI = np.array([-2.5, -0.5, 1.5]), np.array([2.5, 0.5, 4.0])
 
 

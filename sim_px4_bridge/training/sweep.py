@@ -547,6 +547,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mass-beyond-pct", type=float, default=300.0)
     ap.add_argument("--full-grid", action="store_true", help="the product of both axes instead of one axis at a time")
     ap.add_argument("--max-steps", type=int, default=None, help="override the env's episode length (tests)")
+    ap.add_argument("--training", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a [training] value of the env for every episode (JSON value), repeatable")
     ap.add_argument("--no-trajectories", action="store_true")
     ap.add_argument("--no-plot", action="store_true")
     ap.add_argument("--plot-only", action="store_true")
@@ -566,7 +568,10 @@ def main(argv: list[str] | None = None) -> int:
     tp = a.tether_pct if a.tether_pct is not None else paper_percents(a.tether_beyond_pct, lo_pct=-95.0)
     mp = a.mass_pct if a.mass_pct is not None else paper_percents(a.mass_beyond_pct)
     cells = build_cells(L0, m0, tp, mp, full=a.full_grid)
-    overrides = {"max_steps": a.max_steps} if a.max_steps else {}
+    overrides: dict[str, Any] = {"max_steps": a.max_steps} if a.max_steps else {}
+    for kv in a.training:
+        k, _, v = kv.partition("=")
+        overrides[k.strip()] = json.loads(v)
     agents = _agents(a.agent)
     t0 = time.perf_counter()
     table = run_sweep(agents, cells, out, a.episodes, a.config, overrides, a.workers, a.ray)
