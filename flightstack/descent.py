@@ -25,14 +25,18 @@ The law (every number from ``[descent]`` in the mission config):
 * End: the **branch clearance** drops below ``clearance_min_m``, or the commanded thrust stays
   below ``low_thrust_fraction * T_hover`` for ``low_thrust_s``.
 
-**Clearance** (the paper does not define it) is the gap between the vehicle's hull and the
-branch surface, measured in the plane normal to the branch axis:
-``distance(drone centre, branch axis) - branch radius - hull_radius_m``. Why this one: the reason
-to stop descending near the branch is that propellers reach the bar (or the tether wound on it);
-the distance to the axis is what decides that, from either side and for any branch direction,
-and both bodies are tracked by mocap. A height-only clearance would end the descent with the
-drone a full tether length to the side of the bar, where nothing can be struck, and would miss a
-drone that swings in level with the bar.
+**Clearance** (the paper does not define it) is the **height of the hull's bottom above the
+branch top**: ``z(drone) - z(branch axis point nearest the drone) - branch radius -
+hull_half_height_m``. Why this one: the paper's descent lowers the vehicle with the tether taut
+until it is close to the branch, then disarms so that it drops onto the tether and hangs; what
+"close" must bound is how far it falls before the tether catches it, which is its height above
+the bar. After the pass the vehicle holds 0.3 to 0.6 m past and above the bar, and the height
+shrinks as it descends, so the criterion ends a real descent. The earlier definition (distance
+to the branch axis less branch radius and hull radius) was already under 0.3 m when the
+approach ended (measured in the lockstep mission: 0.288 m, the tether pulling the vehicle back
+towards the bar as the weight wraps), so the descent ended on its first step. A vehicle
+level with or below the bar has a clearance <= 0 and ends the descent at once (it has nothing
+left to descend to); the disarm then still needs ``tether_holds``.
 """
 
 from __future__ import annotations
@@ -77,9 +81,12 @@ def tension_estimate(mass_kg: float, g: float, thrust_n: float, tilt: float) -> 
     return mass_kg * g - thrust_n * math.cos(tilt)
 
 
-def branch_clearance(branch: BranchAxis, drone_pos: Vec, branch_radius: float, hull_radius: float) -> float:
-    """Hull-to-branch-surface gap in the plane normal to the branch (see the module docstring)."""
-    return branch.distance_to(drone_pos) - branch_radius - hull_radius
+def branch_clearance(branch: BranchAxis, drone_pos: Vec, branch_radius: float, hull_half_height: float) -> float:
+    """Height of the hull's bottom above the branch top (see the module docstring); negative below it."""
+    r = [drone_pos[i] - branch.point[i] for i in range(3)]
+    along = sum(r[i] * branch.axis[i] for i in range(3))
+    z_axis = branch.point[2] + along * branch.axis[2]
+    return drone_pos[2] - z_axis - branch_radius - hull_half_height
 
 
 def pull_direction(branch: BranchAxis, drone_pos: Vec, fallback: Vec) -> tuple[float, float, float]:
@@ -162,7 +169,7 @@ class DescentController:
         direction = pull_direction(self.branch, drone_pos, self.approach_dir)
         att = attitude_for(direction, tilt, self.yaw)
         tension = tension_estimate(self.mass_hung, self.g, thrust_n, tilt if measured_tilt is None else measured_tilt)
-        clearance = branch_clearance(self.branch, drone_pos, self.cfg.branch.radius_m, d.hull_radius_m)
+        clearance = branch_clearance(self.branch, drone_pos, self.cfg.branch.radius_m, d.hull_half_height_m)
         reason = None
         if clearance < d.clearance_min_m:
             reason = f"branch clearance {clearance:.3f} m < {d.clearance_min_m} m"

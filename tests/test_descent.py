@@ -75,10 +75,18 @@ def test_attitude_leans_thrust_axis_along_direction_with_heading_kept():
     assert z_b == pytest.approx((0.0, math.sin(tilt), math.cos(tilt)), abs=1e-9)
 
 
-def test_clearance_definition():
-    c = branch_clearance(BRANCH, (-0.5, 7.0, 2.7), 0.01, 0.09)  # position along the axis is ignored
-    assert c == pytest.approx(0.5 - 0.01 - 0.09)
-    assert branch_clearance(BRANCH, (0.0, 0.0, 2.4), 0.01, 0.09) == pytest.approx(0.2)
+def test_clearance_is_the_hull_height_above_the_branch_top():
+    # 0.5 m past the bar and 0.45 m above its axis: 0.45 - radius 0.01 - half height 0.03
+    c = branch_clearance(BRANCH, (-0.5, 7.0, 3.15), 0.01, 0.03)  # position along the axis is ignored
+    assert c == pytest.approx(0.45 - 0.01 - 0.03)
+    # the horizontal offset does not count: the same height straight above gives the same clearance
+    assert branch_clearance(BRANCH, (0.0, 0.0, 3.15), 0.01, 0.03) == pytest.approx(c)
+    # descending shrinks it one for one; level with or below the bar it is negative
+    assert branch_clearance(BRANCH, (-0.5, 0.0, 3.05), 0.01, 0.03) == pytest.approx(c - 0.1)
+    assert branch_clearance(BRANCH, (-0.8, 0.0, 2.4), 0.01, 0.03) < 0.0
+    # a sloping branch: the height is taken above the axis point nearest the drone
+    tilted = BranchAxis.from_point_axis((0.0, 0.0, 2.7), (0.0, 1.0, 1.0))
+    assert branch_clearance(tilted, (0.0, 1.0, 4.2), 0.0, 0.0) == pytest.approx(0.25)
 
 
 def test_controller_ends_on_low_thrust_with_paper_profile():
@@ -87,7 +95,7 @@ def test_controller_ends_on_low_thrust_with_paper_profile():
     out = None
     t = 10.0
     while t < 30.0:
-        out = dc.update(t, (-0.8, 0.0, 2.2))
+        out = dc.update(t, (-0.8, 0.0, 3.2))  # 0.46 m clearance: stays above the criterion
         if out.done:
             break
         t += 0.02
@@ -99,9 +107,9 @@ def test_controller_ends_on_low_thrust_with_paper_profile():
 
 def test_controller_ends_on_clearance_first():
     dc = DescentController(CFG, hover_thrust=0.26, yaw=math.pi)
-    out = dc.update(0.0, (-0.8, 0.0, 2.2))
-    assert not out.done and out.thrust_fraction == 0.70
-    out = dc.update(1.0, (-0.2, 0.0, 2.65))
+    out = dc.update(0.0, (-0.5, 0.0, 3.2))
+    assert not out.done and out.thrust_fraction == 0.70 and out.clearance_m == pytest.approx(0.46)
+    out = dc.update(1.0, (-0.4, 0.0, 2.99))  # descended: 0.25 m above the bar top
     assert out.done and "clearance" in out.done_reason
 
 
@@ -109,7 +117,7 @@ def test_controller_timeout_without_extension():
     cfg = CFG.replace(descent={"extend_ramp": False, "timeout_s": 9.0})
     dc = DescentController(cfg, hover_thrust=0.26, yaw=math.pi)
     dc.start(0.0)
-    out = dc.update(9.5, (-0.8, 0.0, 2.2))
+    out = dc.update(9.5, (-0.8, 0.0, 3.2))
     assert out.timed_out and not out.done
 
 
@@ -117,3 +125,14 @@ def test_tether_holds_rule():
     assert tether_holds(1.2, 1.0, -0.1, 0.6)
     assert not tether_holds(0.8, 1.0, 0.0, 0.6)
     assert not tether_holds(1.5, 1.0, -2.0, 0.6)  # falling: the wrap slipped
+
+
+def test_default_tension_reference_gives_a_real_tilt_on_the_nominal_vehicle():
+    """0.75 N (the default): the hold phase tilts about 23 deg; the old 0.5 N clipped it to zero."""
+    dc = DescentController(CFG, hover_thrust=0.265, yaw=math.pi)
+    out = dc.update(0.0, (-0.5, 0.0, 3.2))
+    assert CFG.descent.tension_ref_n == 0.75
+    assert math.radians(15) < out.tilt < math.radians(25)
+    assert out.tension_n == pytest.approx(0.75, abs=1e-6)  # the estimate at the commanded tilt is F_ref
+    low = DescentController(CFG.replace(descent={"tension_ref_n": 0.5}), hover_thrust=0.265, yaw=math.pi)
+    assert low.update(0.0, (-0.5, 0.0, 3.2)).tilt == 0.0
