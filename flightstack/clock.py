@@ -50,20 +50,27 @@ class BridgeClock:
 
     If ticks stop (the bridge died or hangs) the clock goes on with wall time after a grace of
     ``grace_s``, so mocap ages grow and the health checks see the loss instead of a frozen
-    world. Within the grace (always, in lockstep) it is exactly the tick's time.
+    world. Within the grace (always, in lockstep) it is exactly the tick's time. In lockstep the
+    bridge waits for this stack's acks, so a gap between ticks is often the stack's own doing (a
+    MAVSDK command awaited on a loaded machine): use a grace of about a second there
+    (``flightstack run --lockstep`` does), or the clock runs on wall time mid-mission.
     """
 
     def __init__(self, sim: SimClock | None = None, grace_s: float = 0.05) -> None:
         self.sim = sim or SimClock()
         self.grace_s = grace_s
         self._wall: float | None = None
+        self._last = 0.0
 
     def now(self) -> float:
         t = self.sim.now()
-        if self._wall is None:
-            return t
-        late = time.monotonic() - self._wall - self.grace_s
-        return t + late if late > 0.0 else t
+        if self._wall is not None:
+            late = time.monotonic() - self._wall - self.grace_s
+            if late > 0.0:
+                t += late
+        # never backwards: after a gap filled with wall time, the next tick may be earlier
+        self._last = max(self._last, t)
+        return self._last
 
     def on_tick(self, data):
         tick = self.sim.on_tick(data)

@@ -55,6 +55,10 @@ class MocapIngest:
         #: wall-clock (perf_counter) arrival of the latest drone sample on the Zenoh thread
         self.last_arrival_perf: dict[str, float] = {}
         self.samples_in = 0
+        #: ack every tick as it arrives (lockstep before the mission's ticker takes over: the
+        #: preflight sends no setpoints, and a bridge started with ``--wait-for-ack`` holds
+        #: simulated time at 0 until the first ack, so the preflight must ack to see time move)
+        self.auto_ack = False
 
     # ---------------------------------------------------------------- lifecycle
     async def start(self) -> None:
@@ -84,6 +88,22 @@ class MocapIngest:
 
         return on_sample
 
+    def subscribe_truth(self, callback: Callable[[dict], None]) -> None:
+        """Simulation only: the bridge's ground truth (``sim/truth``) to ``callback`` on the loop."""
+        from flightstack.sim_clock import decode_truth, truth_key
+
+        loop = self._loop
+
+        def on_truth(sample) -> None:  # Zenoh thread
+            raw = sample.payload.to_bytes()
+            try:
+                loop.call_soon_threadsafe(lambda: callback(decode_truth(raw)))
+            except (RuntimeError, ValueError):
+                pass
+
+        if self._session is not None:
+            self._subs.append(self._session.declare_subscriber(truth_key(self.cfg.mocap.clock_key), on_truth))
+
     def _tick_handler(self, sample) -> None:
         raw = sample.payload.to_bytes()
         try:
@@ -98,6 +118,8 @@ class MocapIngest:
             return
         for f in self.tick_listeners:
             f(tick)
+        if self.auto_ack:
+            self.ack(tick)
 
     def ack(self, tick: ClockTick, leaving: bool = False) -> None:
         if self._ack_pub is not None:

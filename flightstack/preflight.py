@@ -10,6 +10,7 @@ known) and PX4's position estimate agreeing with mocap (vision fusion works, fra
 from __future__ import annotations
 
 import asyncio
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -71,7 +72,11 @@ def check_plan(cfg, res: PreflightResult, max_steps: int | None = None) -> None:
 
 
 async def check_mocap(cfg, ingest, res: PreflightResult, wait_s: float) -> bool:
-    await asyncio.sleep(wait_s)
+    # wait_s on the injected clock (simulated seconds in lockstep: a loaded machine slows the
+    # bridge, and a wall-clock wait then saw too few samples), at most 10x that in wall time
+    t0, w0 = ingest.clock.now(), time.monotonic()
+    while ingest.clock.now() - t0 < wait_s and time.monotonic() - w0 < 10.0 * wait_s:
+        await asyncio.sleep(0.01)
     now = ingest.clock.now()
     all_ok = True
     lim = max(cfg.approach.mocap_timeout_s, 0.1)
