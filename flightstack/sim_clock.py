@@ -56,7 +56,7 @@ from dataclasses import dataclass
 
 __all__ = ["CLOCK_VERSION", "ClockTick", "ClockAck", "encode_tick", "decode_tick", "encode_ack",
            "decode_ack", "ack_key", "SimClock", "FLAG_TICK_LOCKSTEP", "FLAG_TICK_FINAL",
-           "FLAG_ACK_LEAVING", "ClockDecodeError"]
+           "FLAG_ACK_LEAVING", "ClockDecodeError", "truth_key", "encode_truth", "decode_truth"]
 
 CLOCK_VERSION = 1
 FLAG_TICK_LOCKSTEP = 0x01
@@ -150,3 +150,40 @@ class SimClock:
     def last_tick(self) -> ClockTick | None:
         with self._lock:
             return self._tick
+
+
+# ---- ground truth (simulation only) ------------------------------------------------------------
+# The bridge publishes the world's true state on ``<clock_key parent>/truth`` (``sim/truth``) at
+# every mocap frame, just before that frame's tick: JSON (not the compact mocap codec: it is for
+# the flight log and post-mission checks, never for control). Keys: t, step, drone_pos, drone_vel,
+# drone_quat (w, x, y, z), weight_pos, wraps, tether_contact, drone_contact, armed, mode, thrust,
+# on_stand, diverged (the world's tether integration blew up: the state is not physical).
+
+
+def truth_key(clock_key: str) -> str:
+    """``sim/clock`` -> ``sim/truth``."""
+    head = clock_key.rstrip("/").rsplit("/", 1)[0] if "/" in clock_key.rstrip("/") else clock_key.rstrip("/")
+    return head + "/truth"
+
+
+def encode_truth(rec: dict) -> bytes:
+    import json
+
+    def f(v):
+        if isinstance(v, (list, tuple)):
+            return [float(x) for x in v]
+        return v
+
+    return json.dumps({k: f(v) for k, v in rec.items()}, separators=(",", ":")).encode()
+
+
+def decode_truth(data: bytes | bytearray | memoryview) -> dict:
+    import json
+
+    try:
+        rec = json.loads(bytes(data))
+    except ValueError as exc:
+        raise ClockDecodeError(f"truth record is not JSON: {exc}") from None
+    if not isinstance(rec, dict) or "t" not in rec:
+        raise ClockDecodeError("truth record without t")
+    return rec

@@ -29,7 +29,9 @@ Where things are (defaults from the mission config, overridable on the command l
   mode, multicast and gossip scouting off (``flightstack.zenoh_config``); consumers connect.
   Keys: ``mocap/drone/pose``, ``mocap/weight/pose`` (``rate_hz``), ``mocap/branch/pose``
   (1 Hz), payload ``flightstack.mocap_codec``; ``sim/clock`` ticks and ``sim/clock/ack`` acks
-  (``flightstack.sim_clock``; protocol in ``sim_px4_bridge.lockstep``).
+  (``flightstack.sim_clock``; protocol in ``sim_px4_bridge.lockstep``); ``sim/truth``: the world's
+  ground truth (JSON, ``flightstack.sim_clock.decode_truth``) at every mocap frame, before its tick,
+  for the flight log.
 * Time: ``--speed 1`` (default) paces to the wall clock, ``--speed 4`` runs 4x, ``--speed 0``
   as fast as possible; a flight stack that acks ticks holds the bridge in lockstep. With
   ``--wait-for-ack S`` simulated time stays at 0 (tick 0 re-announced every 0.25 s) until the
@@ -60,6 +62,7 @@ from typing import Any, Sequence
 from flightstack.config import MissionConfig, load_config
 from flightstack.errors import ConfigError
 from flightstack.frames import quat_to_euler
+from flightstack.sim_clock import encode_truth, truth_key
 from flightstack.zenoh_config import listen_config, open_session
 from sim_px4_bridge.faults import FaultError, FaultSchedule, load_faults
 from sim_px4_bridge.lockstep import LockstepServer, Pacer, subscribe_acks
@@ -80,7 +83,7 @@ class Bridge:
     def __init__(self, cfg: MissionConfig, speed: float = 1.0, seed: int | None = None, gui: bool = False,
                  faults: FaultSchedule | None = None, listen_port: int | None = None, send_port: int | None = None,
                  zenoh_endpoint: str | None = None, lockstep_timeout: float = 5.0, lockstep: bool = True,
-                 quiet: bool = False, record_setpoints: bool = False) -> None:
+                 quiet: bool = False, record_setpoints: bool = False, tether_vmax: float | None = None) -> None:
         from sim_px4_bridge.world import PerchingWorld  # pybullet only here
 
         self.faults = faults or FaultSchedule()
@@ -94,7 +97,12 @@ class Bridge:
         self.world = PerchingWorld(cfg, seed=self.seed, gui=gui)
         self.stand = tuple(float(v) for v in cfg.start.position_m)
         self.stand_yaw = math.radians(cfg.start.yaw_deg)
-        self.ws = self.world.reset(seed=self.seed, drone_pos=self.stand, yaw=self.stand_yaw, armed=False, hold=False)
+        # optional: the training env's tether joint-rate clamp ([training]
+        # tether_max_joint_velocity_radps, sim_px4_bridge/training/env.py), to fly the world a
+        # policy was trained in; off by default (the world lifts Bullet's clamp on purpose, see
+        # docs/world.md). Measured effect on the scripted mission: docs/missions.md.
+        self.tether_vmax = 0.0 if tether_vmax is None else float(tether_vmax)
+        self.ws = self._reset_world(armed=False)
         self.dt = self.world.dt
         self.emu = Px4Emulation(self.world.params, home=self.stand, home_yaw=self.stand_yaw, log=_log)
         mc = cfg.mavlink
@@ -113,6 +121,8 @@ class Bridge:
         self.mocap = MocapStream(m, cfg.branch.position_m, cfg.branch.axis, seed=self.seed, faults=self.faults)
         self.publisher = ZenohMocapPublisher(self.session, [m.drone_key, m.weight_key, m.branch_key])
         self.clock_pub = self.session.declare_publisher(m.clock_key)
+        # ground truth for the flight log (sim only: flightstack logs it on /truth when present)
+        self.truth_pub = self.session.declare_publisher(truth_key(m.clock_key))
         self.lockstep = LockstepServer(timeout_s=lockstep_timeout, enabled=lockstep, log=_log)
         self.ack_sub = subscribe_acks(self.session, m.clock_key, self.lockstep)
         self.pacer = Pacer(speed)
@@ -134,6 +144,16 @@ class Bridge:
         self._frame0 = payloads
         self.publisher.put(payloads)
         self._publish_tick()
+
+    def _reset_world(self, armed: bool):
+        ws = self.world.reset(seed=self.seed, drone_pos=self.stand, yaw=self.stand_yaw, armed=armed, hold=False)
+        if self.tether_vmax > 0.0:
+            import pybullet as pb
+
+            for j in range(self.world.n_links):
+                pb.changeDynamics(self.world.body_id, j, maxJointVelocity=self.tether_vmax,
+                                  physicsClientId=self.world.client_id)
+        return ws
 
     def _publish_tick(self) -> None:
         self.clock_pub.put(self.lockstep.tick_payload(self.step_n, self.t, self.speed))
@@ -163,8 +183,10 @@ class Bridge:
         vs = VehicleState(ws.drone_pos, ws.drone_vel, quat_to_euler(ws.drone_quat)[2], thrust)
         on_stand = emu.on_stand
         target = emu.update(self.t, vs, self.dt)
+        if on_stand and not emu.on_stand and self.faults.release_t is None:
+            self.faults.release_t = self.t  # from_release fault times count from here
         if on_stand and not emu.on_stand:  # released from the stand: hand over at hover
-            self.ws = ws = world.reset(seed=self.seed, drone_pos=self.stand, yaw=self.stand_yaw, armed=True, hold=False)
+            self.ws = ws = self._reset_world(armed=True)
             self._target = None
         if emu.armed and not world.armed:
             world.arm()
@@ -197,7 +219,21 @@ class Bridge:
         if payloads:
             self.publisher.put(payloads)
         if frame:
+            self._publish_truth()
             self._publish_tick()
+
+    def _publish_truth(self) -> None:
+        """The world's state at this frame, before its tick (so a logger has it for that tick)."""
+        ws = self.ws
+        rec = {"t": self.t, "step": self.step_n, "drone_pos": ws.drone_pos, "drone_vel": ws.drone_vel,
+               "drone_quat": ws.drone_quat, "weight_pos": ws.weight_pos, "wraps": ws.wraps,
+               "tether_contact": bool(ws.tether_contact), "drone_contact": bool(ws.drone_contact),
+               "armed": bool(self.emu.armed), "mode": self.emu.mode.value, "thrust": float(ws.thrust),
+               "on_stand": bool(self.emu.on_stand), "diverged": self._diverged_at is not None}
+        try:
+            self.truth_pub.put(encode_truth(rec))
+        except Exception:
+            pass
 
     # ---- the loop ------------------------------------------------------------------------------
     def banner(self) -> None:
@@ -301,7 +337,7 @@ class Bridge:
         }
 
     def close(self) -> None:
-        for obj in (self.ack_sub, self.clock_pub):
+        for obj in (self.ack_sub, self.clock_pub, self.truth_pub):
             try:
                 obj.undeclare()
             except Exception:
@@ -350,6 +386,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "use it for reproducible missions")
     ap.add_argument("--stats-out", default=None, help="write run statistics (JSON) here at exit")
     ap.add_argument("--quiet", action="store_true", help="no 1 Hz summary lines")
+    ap.add_argument("--tether-max-joint-velocity", type=float, default=None, metavar="RAD_S",
+                    help="clamp the tether's joint rates as the training env does (its [training] "
+                         "tether_max_joint_velocity_radps is 60); default 0: the world's own, unclamped")
     return ap
 
 
@@ -368,7 +407,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         bridge = Bridge(cfg, speed=args.speed, seed=args.seed, gui=args.gui, faults=faults,
                         listen_port=args.mavlink_listen_port, send_port=args.mavlink_send_port,
                         zenoh_endpoint=args.zenoh_endpoint, lockstep_timeout=args.lockstep_timeout,
-                        lockstep=not args.no_lockstep, quiet=args.quiet, record_setpoints=bool(args.stats_out))
+                        lockstep=not args.no_lockstep, quiet=args.quiet, record_setpoints=bool(args.stats_out),
+                        tether_vmax=args.tether_max_joint_velocity)
     except (OSError, ValueError) as exc:
         print(f"sim-px4-bridge: cannot start: {exc}", file=sys.stderr)
         return 2

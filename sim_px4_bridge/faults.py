@@ -17,6 +17,11 @@ Format (TOML), any number of ``[[fault]]`` tables::
     percent = 20             # each MAVLink packet in and out is lost with this probability
 
     [[fault]]
+    kind = "mocap_dropout"
+    from_release = true      # start_s counts from the release from the launch stand (take-off)
+    start_s = 1.6
+
+    [[fault]]
     kind = "branch_moved"
     offset_m = [0.15, 0.0, 0.0]   # the real branch is here relative to the config (whole run)
 
@@ -33,6 +38,16 @@ Kinds:
 * ``arming_denied``: arming is DENIED in the window (a failing preflight check).
 * ``branch_moved``: the world's branch (what mocap reports and the tether hits) is offset by
   ``offset_m`` from ``[branch] position_m`` for the whole run (``start_s`` must be 0).
+
+Stack-side kinds, carried out by ``flightstack sim-mission`` (the bridge accepts and ignores
+them, so one file describes the whole scenario). ``phase`` (preflight, takeoff, approach,
+wrapping, descent) with ``delay_s`` simulated seconds after the flight stack enters it, or
+``start_s`` when no phase is given:
+
+* ``bridge_kill``: the bridge process is killed (SIGKILL): vehicle, mocap and clock vanish.
+* ``sigterm``: SIGTERM to the flight stack.
+* ``policy_out_of_volume``: the policy's waypoints from ``start_s``-th on (an index, default 10)
+  are moved by ``offset_m`` (default 5 m up): the output leaves the flight volume.
 """
 
 from __future__ import annotations
@@ -43,12 +58,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Fault", "FaultSchedule", "load_faults", "KINDS", "FaultError"]
+__all__ = ["Fault", "FaultSchedule", "load_faults", "KINDS", "STACK_KINDS", "FaultError"]
 
 KINDS = ("mocap_dropout", "mocap_stop", "mocap_half_rate", "mocap_latency", "mocap_nan", "mavlink_drop",
          "offboard_denied", "arming_denied", "branch_moved")
+STACK_KINDS = ("bridge_kill", "sigterm", "policy_out_of_volume")
+PHASES = ("preflight", "takeoff", "approach", "wrapping", "descent")
 BODIES = ("drone", "weight", "branch", "all")
-_KEYS = {"kind", "start_s", "duration_s", "body", "latency_s", "percent", "offset_m"}
+_KEYS = {"kind", "start_s", "duration_s", "body", "latency_s", "percent", "offset_m", "phase", "delay_s",
+         "from_release"}
 
 
 class FaultError(ValueError):
@@ -64,6 +82,9 @@ class Fault:
     latency_s: float = 0.0
     percent: float = 0.0
     offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    phase: str | None = None
+    delay_s: float = 0.0
+    from_release: bool = False  # start_s counts from the release from the launch stand, not t = 0
 
     def active(self, t: float) -> bool:
         end = math.inf if self.kind == "mocap_stop" else self.start_s + self.duration_s
@@ -77,9 +98,22 @@ class Fault:
 class FaultSchedule:
     faults: list[Fault] = field(default_factory=list)
     source: str = "<none>"
+    #: simulated time the vehicle left the launch stand (the bridge sets it); ``from_release``
+    #: faults count from here, so "mid-approach" does not depend on how long a preflight took
+    release_t: float | None = None
+
+    def _t(self, f: Fault, t: float) -> float | None:
+        if not f.from_release:
+            return t
+        return None if self.release_t is None else t - self.release_t
 
     def _active(self, kind: str, t: float, body: str | None = None) -> list[Fault]:
-        return [f for f in self.faults if f.kind == kind and f.active(t) and (body is None or f.hits(body))]
+        out = []
+        for f in self.faults:
+            tt = self._t(f, t) if f.kind == kind else None
+            if tt is not None and f.active(tt) and (body is None or f.hits(body)):
+                out.append(f)
+        return out
 
     def mocap_suppressed(self, body: str, t: float, sample_index: int) -> bool:
         """No sample for ``body`` captured at ``t`` (dropout, stop, or the odd half of half rate)."""
@@ -142,8 +176,11 @@ def parse_faults(data: dict[str, Any], source: str = "<dict>") -> FaultSchedule:
         if bad:
             raise FaultError(f"{where}: unknown keys {sorted(bad)} (known: {sorted(_KEYS)})")
         kind = raw.get("kind")
-        if kind not in KINDS:
-            raise FaultError(f"{where} kind = {kind!r}: expected one of {', '.join(KINDS)}")
+        if kind not in KINDS + STACK_KINDS:
+            raise FaultError(f"{where} kind = {kind!r}: expected one of {', '.join(KINDS + STACK_KINDS)}")
+        phase = raw.get("phase")
+        if phase is not None and (kind not in STACK_KINDS or phase not in PHASES):
+            raise FaultError(f"{where} phase = {phase!r}: only for {', '.join(STACK_KINDS)}, one of {', '.join(PHASES)}")
         body = raw.get("body", "all")
         if body not in BODIES:
             raise FaultError(f"{where} body = {body!r}: expected one of {', '.join(BODIES)}")
@@ -154,7 +191,9 @@ def parse_faults(data: dict[str, Any], source: str = "<dict>") -> FaultSchedule:
                   duration_s=_num(raw, "duration_s", where, math.inf, 0.0, math.inf), body=body,
                   latency_s=_num(raw, "latency_s", where, 0.0, 0.0, 10.0),
                   percent=_num(raw, "percent", where, 0.0, 0.0, 100.0),
-                  offset_m=(float(off[0]), float(off[1]), float(off[2])))
+                  offset_m=(float(off[0]), float(off[1]), float(off[2])), phase=phase,
+                  delay_s=_num(raw, "delay_s", where, 0.0, 0.0, 1e6),
+                  from_release=bool(raw.get("from_release", False)))
         if kind == "branch_moved" and f.start_s != 0.0:
             raise FaultError(f"{where}: branch_moved applies to the whole run (start_s must be 0)")
         out.append(f)
