@@ -371,8 +371,10 @@ def run_sweep(agents: dict[str, str], cells: list[Cell], out_dir: str | Path, ep
     done = {r["key"] for r in _read_jsonl(jl)}
     tasks = []
     for name, spec in agents.items():
+        # a policy's key names its file's content: a retrained model under the same name is re-run
+        ph = "" if spec == "baseline" else "|" + hashlib.sha256(Path(spec).read_bytes()).hexdigest()[:12]
         for c in cells:
-            key = f"{name}|{c.tether_m:.6f}|{c.mass_kg:.9f}|n{episodes}|{sig}"
+            key = f"{name}|{c.tether_m:.6f}|{c.mass_kg:.9f}|n{episodes}|{sig}{ph}"
             if key in done:
                 continue
             tasks.append({"key": key, "agent": name, "spec": spec, "axis": c.axis, "tether_pct": c.tether_pct,
@@ -420,9 +422,14 @@ def nominal_trajectories(agents: dict[str, str], out_dir: str | Path, config: st
         finally:
             env.close()
         rows.append({"agent": name, "spec": spec, **rec})
-    with open(out / "trajectories.json", "w") as f:
-        json.dump(rows, f)
-    return rows
+    path = out / "trajectories.json"
+    # merge by agent: a later sweep of other agents keeps the earlier agents' trajectories
+    old = json.loads(path.read_text()) if path.exists() else []
+    names = {r["agent"] for r in rows}
+    merged = sorted([r for r in old if r["agent"] not in names] + rows, key=lambda r: r["agent"])
+    with open(path, "w") as f:
+        json.dump(merged, f)
+    return merged
 
 
 # ---- figures ----------------------------------------------------------------------------------
