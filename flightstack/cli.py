@@ -1,4 +1,4 @@
-"""``flightstack``: run | check | plan | monitor.
+"""``flightstack``: run | check | plan | monitor | sim-mission | log.
 
 Exit codes: 0 success (``run``: only when the vehicle ended disarmed and hanging); 1 the mission
 aborted or a check failed; 2 bad input (config, policy file, arguments).
@@ -11,6 +11,8 @@ import argparse
 import asyncio
 import json
 import math
+import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -42,12 +44,15 @@ def _add_common(p: argparse.ArgumentParser, policy: bool = True, vehicle: bool =
                    help="time base: the bridge's sim/clock or the monotonic clock (auto: sim if it ticks)")
 
 
-async def _open_ingest(cfg, which: str):
+async def _open_ingest(cfg, which: str, auto_ack: bool = False):
     from flightstack.clock import BridgeClock, MonotonicClock
     from flightstack.mocap_ingest import MocapIngest
 
-    bridge = BridgeClock() if which in ("auto", "sim") else None
+    # lockstep: ticks pause while the bridge waits for this stack, so wall time fills in only
+    # after a long gap (the bridge died), see BridgeClock
+    bridge = (BridgeClock(grace_s=1.0) if auto_ack else BridgeClock()) if which in ("auto", "sim") else None
     ingest = MocapIngest(cfg, bridge or MonotonicClock(), sim_clock=bridge)
+    ingest.auto_ack = auto_ack and bridge is not None
     await ingest.start()
     if bridge is not None:
         t0 = time.monotonic()
@@ -61,8 +66,11 @@ async def _open_ingest(cfg, which: str):
     return ingest
 
 
-async def _preflight(args, cfg, log=None):
-    """Shared by ``check`` and ``run``: returns (PreflightResult, ingest, vehicle, forwarder task)."""
+async def _preflight(args, cfg, log=None, hooks=None):
+    """Shared by ``check`` and ``run``: returns (PreflightResult, ingest, vehicle, forwarder task).
+
+    ``hooks`` (``flightstack.sim_mission``): simulation-only additions (ground truth to the log,
+    fault injection on the stack's side); None onboard."""
     from flightstack.mocap_ingest import VisionForwarder
     from flightstack.preflight import PreflightResult, check_arming, check_mocap, check_plan, check_policy, check_vehicle
     from flightstack.vehicle import Vehicle
@@ -70,12 +78,24 @@ async def _preflight(args, cfg, log=None):
     res = PreflightResult()
     res.add("config", True, f"{cfg.source} valid")
     check_policy(cfg, args.policy, args.scripted, res)
+    if hooks is not None and res.policy is not None:
+        res.policy = hooks.wrap_policy(res.policy)
     ingest = vehicle = fwd_task = None
     try:
-        ingest = await _open_ingest(cfg, args.clock)
+        ingest = await _open_ingest(cfg, args.clock, auto_ack=bool(getattr(args, "lockstep", False)))
     except ConnectionError as exc:
         res.add("mocap", False, str(exc))
         return res, ingest, vehicle, fwd_task
+    if log is not None:  # raw samples to the log from the start; the mission logs its own from its start
+        def log_sample(body, est, ok, perf, _log=log, _ingest=ingest):
+            s = est.last_sample
+            if s is not None and not getattr(_ingest, "mission_logging", False):
+                _log.log(f"/mocap/{body}", _ingest.clock.now(), {"accepted": ok, "seq": s.seq, "t_capture": s.t_capture,
+                                                                "position": s.position, "quat": s.quat,
+                                                                "reject": None if ok else est.last_reject})
+        ingest.listeners.append(log_sample)
+    if hooks is not None:
+        hooks.attach_ingest(ingest, log)
     mocap_ok = await check_mocap(cfg, ingest, res, wait_s=1.2)
     url = args.connect or cfg.mavlink.connect_url
 
@@ -124,15 +144,28 @@ async def _check(args) -> int:
 
 
 # ------------------------------------------------------------------------------------ run
-async def _run(args) -> int:
+async def _run(args, hooks=None) -> int:
+    """``hooks``: see ``_preflight``; with hooks the JSON result goes to ``hooks.result`` instead of stdout."""
     from flightstack.flightlog import FlightLog
-    from flightstack.mission import LockstepTicker, Mission
+    from flightstack.mission import CheckItem, LockstepTicker, Mission
 
-    cfg = _load_cfg(args)
+    cfg = _load_cfg(args) if hooks is None or hooks.cfg is None else hooks.cfg
     log_dir = Path(args.log_dir)
-    log_path = log_dir / f"flight_{time.strftime('%Y%m%d_%H%M%S')}.mcap"
+    log_path = log_dir / f"flight_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid()}.mcap"
     log = FlightLog(log_path)
-    res, ingest, vehicle, fwd = await _preflight(args, cfg, log)
+    signalled: list[str] = []
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):  # until the mission's own handlers take over
+        try:
+            loop.add_signal_handler(sig, lambda s=sig: signalled.append(signal.Signals(s).name))
+        except (NotImplementedError, RuntimeError):
+            pass
+    if hooks is not None:
+        hooks.log_path = str(log_path)
+        hooks.preflight_started()
+    res, ingest, vehicle, fwd = await _preflight(args, cfg, log, hooks)
+    if signalled:
+        res.add("signal", False, f"stopped by signal in preflight ({signalled[0]})")
     for item in res.items:
         print(item.line(), flush=True)
         log.log("/preflight", ingest.clock.now() if ingest else 0.0, {"name": item.name, "ok": item.ok, "detail": item.detail})
@@ -142,15 +175,28 @@ async def _run(args) -> int:
             failed = [f"{i.name}: {i.detail}" for i in res.items if not i.ok]
             out = {"outcome": "preflight failed: " + "; ".join(failed), "disarmed": True, "exit_code": EXIT_FAIL,
                    "log": str(log_path)}
-            print(json.dumps(out), flush=True)
+            log.log("/phase", ingest.clock.now() if ingest else 0.0,
+                    {"event": "preflight_failed", "from": "preflight", "to": "abort", "reason": out["outcome"]})
+            if hooks is not None:
+                hooks.result = out
+            else:
+                print(json.dumps(out), flush=True)
             return EXIT_FAIL
         ticker = LockstepTicker(ingest, cfg.approach.setpoint_hz) if args.lockstep else None
-        mission = Mission(cfg, vehicle, ingest, ingest.clock, res.plan, log, res.hover_thrust, ticker=ticker)
+        ingest.auto_ack = False  # from here the ticker acks each tick after its setpoints
+        mission = Mission(cfg, vehicle, ingest, ingest.clock, res.plan, log, res.hover_thrust, ticker=ticker,
+                          on_step=hooks.on_step if hooks is not None else None)
+        ingest.mission_logging = True  # the mission's listener logs samples and estimates from here
         mission.install_signal_handlers()
+        if hooks is not None:
+            hooks.mission = mission
         result = await mission.run(res.items)
         out = result.as_dict()
         out["log"] = str(log_path)
-        print(json.dumps(out, default=float), flush=True)
+        if hooks is not None:
+            hooks.result = out
+        else:
+            print(json.dumps(out, default=float), flush=True)
         return result.exit_code
     finally:
         await _cleanup(ingest, vehicle, fwd)
@@ -264,6 +310,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy")
     p.add_argument("--scripted", action="store_true")
     p.add_argument("--plot", metavar="FILE.png")
+    from flightstack import sim_mission
+
+    sim_mission.build_parser(sub)
+    p = sub.add_parser("log", help="summarise a flight log (MCAP); --plot writes PNGs")
+    p.add_argument("log", help="flight log (.mcap)")
+    p.add_argument("--plot", action="store_true", help="write the path, speed heatmap and descent PNGs")
+    p.add_argument("--config", default=None, help="mission TOML for the branch (default: the log's)")
+    p.add_argument("--out-dir", default=None, help="where the PNGs go (default: beside the log)")
     p = sub.add_parser("monitor", help="print each body's estimated state as JSON lines")
     _add_common(p, policy=False, vehicle=False)
     p.add_argument("--hz", type=float, default=10.0)
@@ -277,6 +331,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.cmd == "plan":
             return _plan(args)
+        if args.cmd == "sim-mission":
+            from flightstack.sim_mission import run as sim_run
+
+            return sim_run(args)
+        if args.cmd == "log":
+            from flightstack.logplot import main as log_main
+
+            return log_main(args)
         fn = {"check": _check, "run": _run, "monitor": _monitor}[args.cmd]
         return asyncio.run(fn(args))
     except (ConfigError, PolicyError) as exc:

@@ -152,4 +152,7 @@ def test_wrap_slipping_during_descent_refuses_the_kill():
     res = run(mission)
     assert "kill" not in vehicle.commands
     assert mission.sm.phase is Phase.ABORT
-    assert "health check failed in descent" in res.outcome and "tether not holding" in res.outcome
+    # either the sink check fires first, or (starting 0.45 m above the bar and falling 1.5 m/s)
+    # the clearance criterion ends the descent within 0.1 s and the kill guard refuses
+    assert ("health check failed in descent" in res.outcome and "tether not holding" in res.outcome) or \
+        ("descent done but the tether does not hold" in res.outcome), res.outcome

@@ -1,0 +1,175 @@
+"""``flightstack sim-mission`` end to end: real bridge and flight-stack processes on loopback, lockstep.
+
+Each test runs the command as a user would (a subprocess, unique free ports, ``--speed 0``: as
+fast as lockstep sustains) and checks the JSON last line, the bridge's own log of what the
+vehicle did, and the MCAP flight log.
+
+What the physics gives (measured, see docs/missions.md): the simulated tether's integration
+*diverges* (``WorldState.diverged``) after the weight winds tightly round the bar in most runs,
+usually during the wrapping phase or the descent. The nominal and robustness tests therefore
+assert the invariants that must hold whatever the world does (exit code agrees with the
+outcome, no disarm in the air unless the stack decided the tether holds, every abort named, the
+log complete) and, for every run the world kept physical up to the disarm, that the perch is a
+real one; they print the per-seed table the report quotes.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from flightstack.flightlog import read_log
+
+pytestmark = pytest.mark.integration
+
+REPO = Path(__file__).resolve().parent.parent
+KEYS = {"outcome", "wraps_final", "disarmed", "hang_offset_m", "approach_mean_speed", "sim_time_s", "wall_time_s",
+        "diverged", "phase_durations_s", "wraps_end_of_wrapping", "approach_peak_speed", "disarm_time_s"}
+TRACKING_BOUND_M = 0.6  # [approach] tracking_error_max_m: the stack aborts above it
+
+
+def sim_mission(tmp_path: Path, *extra: str, config: str = "mission_configs/nominal.toml", seed: int = 0,
+                timeout: float = 240.0) -> tuple[int, dict, list[str], list[str]]:
+    """(exit code, JSON last line, stdout lines, bridge log lines)."""
+    r = subprocess.run([sys.executable, "-u", "-m", "flightstack.cli", "sim-mission", "--config", config,
+                        "--seed", str(seed), "--speed", "0", "--log-dir", str(tmp_path), *extra],
+                       cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    lines = r.stdout.splitlines()
+    js = [ln for ln in lines if ln.startswith("{")]
+    assert js, r.stdout[-3000:] + r.stderr[-3000:]
+    out = json.loads(js[-1])
+    blog = Path(out["bridge_log"]).read_text().splitlines() if out.get("bridge_log") else []
+    return r.returncode, out, lines, blog
+
+
+def topics(log: str) -> dict[str, list[dict]]:
+    out: dict[str, list[dict]] = {}
+    for t, rec in read_log(log):
+        out.setdefault(t, []).append(rec)
+    return out
+
+
+def disarm_lines(blog: list[str]) -> list[str]:
+    return [ln for ln in blog if "Disarmed" in ln]
+
+
+def check_invariants(rc: int, out: dict, blog: list[str]) -> None:
+    """What must hold in every mission, whatever the world did."""
+    assert KEYS <= set(out), sorted(KEYS - set(out))
+    assert (rc == 0) == (out["outcome"] == "perched"), (rc, out["outcome"])
+    if out["outcome"] == "perched":
+        assert out["disarmed"] and out["disarm_time_s"] is not None
+        assert out["wraps_end_of_wrapping"] >= 1.0  # the stack's own count when it decided
+        assert any("Disarmed forced (kill)" in ln for ln in blog)  # the stack's own decision
+    else:
+        # an abort: never a disarm in the air (a disarm on the ground before take-off is allowed)
+        took_off = any("Released from the launch stand" in ln for ln in blog)
+        assert not (took_off and disarm_lines(blog)), disarm_lines(blog)
+        assert out["outcome"] and out["outcome"] != "perched"
+
+
+# ------------------------------------------------------------------------------------ nominal
+@pytest.mark.slow
+def test_nominal_five_seeds(tmp_path):
+    rows = []
+    for seed in range(5):
+        rc, out, lines, blog = sim_mission(tmp_path / f"s{seed}", "--scripted", seed=seed)
+        check_invariants(rc, out, blog)
+        physical = not (out["diverged_before_disarm"] or out["diverged_during_mission"])
+        if out["outcome"] == "perched" and physical:
+            off = out["hang_offset_m"]
+            assert off[2] < 0.0, off  # hanging below the branch
+            assert out["max_tracking_error_m"] <= TRACKING_BOUND_M
+        rows.append((seed, out["outcome"][:70], out["wraps_end_of_wrapping"], out["wraps_final"], out["diverged_at_s"],
+                     physical, out["wall_time_s"]))
+    print("\nseed | outcome | wraps end of wrapping | wraps final | diverged at | physical to the end | wall s")
+    for r in rows:
+        print(" | ".join(str(v) for v in r))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["tether_0.8m", "tether_1.2m", "weight_5g", "weight_20g"])
+def test_robustness_case(tmp_path, case):
+    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", config=f"mission_configs/robustness/{case}.toml")
+    check_invariants(rc, out, blog)
+    print(f"\n{case}: {out['outcome'][:90]} wraps={out['wraps_end_of_wrapping']}/{out['wraps_final']} "
+          f"diverged_at={out['diverged_at_s']} before_disarm={out['diverged_before_disarm']}")
+
+
+# ------------------------------------------------------------------------------------ faults
+# scenario -> (regex the stack's reason must match, what the vehicle's end state must be)
+#   "ground": never armed or disarmed on the ground; "air": armed in the air at the end (the
+#   stack's hold, then PX4's HOLD, or the bridge's failsafe); "gone": the bridge was killed.
+FAULTS = {
+    "mocap_dropout_approach": (r"mocap \w+ stale", "air"),
+    "mocap_stopped": (r"mocap \w+ stale", "air"),
+    "mocap_half_rate": (r"rate .* outside", "ground"),
+    "mocap_nan": (r"mocap \w+ stale|rejected|non-finite|nan", "air"),
+    "bridge_killed_approach": (r"mocap \w+ stale|heartbeat", "gone"),
+    "offboard_denied": (r"offboard", "ground"),
+    "arming_denied": (r"arm", "ground"),
+    "policy_out_of_volume": (r"flight volume", "ground"),
+    "branch_moved": (r"branch", "ground"),
+    "sigterm_preflight": (r"signal", "ground"),
+    "sigterm_takeoff": (r"signal", "air"),
+    "sigterm_approach": (r"signal", "air"),
+    "sigterm_wrapping": (r"signal", "air"),
+}
+
+
+@pytest.mark.parametrize("scenario", sorted(FAULTS))
+def test_fault_scenario_ends_safe_and_named(tmp_path, scenario):
+    pattern, end = FAULTS[scenario]
+    kind = re.sub(r"_(approach|preflight|takeoff|wrapping|descent|20|50ms)$", "", scenario)
+    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", "--faults", f"mission_configs/faults/{scenario}.toml")
+    check_invariants(rc, out, blog)
+    assert rc == 1, out["outcome"]
+    assert out["outcome"].startswith("fault "), out["outcome"]
+    assert re.search(pattern, out["outcome"], re.I), out["outcome"]
+    bf = out["bridge_final"]
+    if end == "ground":
+        assert not any("Released from the launch stand" in ln for ln in blog), blog[-10:]
+        assert bf is not None and not bf["armed"]
+    elif end == "air":
+        assert any("Released from the launch stand" in ln for ln in blog)
+        assert bf is not None and bf["armed"] and not disarm_lines(blog), (bf, disarm_lines(blog))
+        assert bf["mode"] in ("HOLD", "DESCEND", "LAND", "OFFBOARD"), bf
+    else:  # the vehicle vanished: the stack must still end in its own hold and say so
+        assert bf is None
+    log = topics(out["log"])
+    assert {"/phase", "/preflight", "/mocap/drone", "/truth"} <= set(log), sorted(log)
+    ends = [p for p in log["/phase"] if p.get("to") == "abort"]
+    assert ends, log["/phase"][-3:]
+    if end != "ground":
+        assert {"/setpoint", "/telemetry", "/estimate/drone"} <= set(log)
+        # the log runs to the end: the last setpoint was written after the abort
+        assert log["/setpoint"][-1]["t"] >= ends[0]["t"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["mavlink_drop_20", "mocap_latency_50ms", "sigterm_descent"])
+def test_faults_the_mission_may_fly_through(tmp_path, scenario):
+    """20 % MAVLink loss and 50 ms mocap latency are within what the stack tolerates, and the
+    descent is reached only when the world stays physical through the wrap: whatever happens,
+    the invariants hold and an abort names its cause."""
+    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", "--faults", f"mission_configs/faults/{scenario}.toml")
+    check_invariants(rc, out, blog)
+    if scenario == "sigterm_descent" and out["faults_fired"]:
+        assert rc == 1 and "signal" in out["outcome"]
+    print(f"\n{scenario}: rc={rc} {out['outcome'][:100]} fired={out['faults_fired']}")
+
+
+def test_log_plot_writes_three_pngs(tmp_path):
+    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", "--faults", "mission_configs/faults/sigterm_wrapping.toml")
+    r = subprocess.run([sys.executable, "-m", "flightstack.cli", "log", out["log"], "--plot", "--config",
+                        "mission_configs/nominal.toml", "--out-dir", str(tmp_path / "png")],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    res = json.loads(r.stdout.splitlines()[-1])
+    assert len(res["plots"]) == 3 and all(Path(p).stat().st_size > 10000 for p in res["plots"])
+    assert res["topics"]["/truth"] > 100 and res["topics"]["/setpoint"] > 50
