@@ -26,6 +26,7 @@ def main() -> None:
     ap.add_argument("--substeps", type=int)
     ap.add_argument("--radius", type=float, help="tether collision radius (m)")
     ap.add_argument("--friction", type=float, help="tether-branch friction coefficient")
+    ap.add_argument("--max-joint-rate", type=float, help="tether joint-rate clamp (rad/s)")
     ap.add_argument("--hold", type=float, default=3.0, help="hold after the pass (s)")
     args = ap.parse_args()
     cfg = load_config(args.config)
@@ -36,6 +37,8 @@ def main() -> None:
         tether["radius_m"] = args.radius
     if args.substeps:
         sim["substeps"] = args.substeps
+    if args.max_joint_rate:
+        sim["tether_max_joint_rate_radps"] = args.max_joint_rate
     if args.friction is not None:
         branch["friction"] = args.friction
     cfg = cfg.replace(tether=tether, sim=sim, branch=branch)
@@ -51,7 +54,7 @@ def main() -> None:
             print(f"height {h:.2f} speed {v:.1f} decel {a:.0f} stop {stop:.1f} past: wraps {res.wraps_final:5.2f} "
                   f"peak {res.wraps_peak:5.2f} diverged {res.final.diverged}", flush=True)
     print(f"segments {cfg.tether.segments}, substeps {cfg.sim.substeps}, radius {cfg.tether.radius_m} m, "
-          f"friction {cfg.branch.friction}, hold {args.hold} s")
+          f"friction {cfg.branch.friction}, joint-rate clamp {cfg.sim.tether_max_joint_rate_radps} rad/s, hold {args.hold} s")
     print(f"cells={cells} wrapped={wrapped} diverged={diverged}")
 
 

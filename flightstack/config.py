@@ -109,6 +109,8 @@ class SimConfig:
 
     physics_hz: float = _f(240.0, 60.0, 4000.0, "Hz", "control and stepSimulation rate")
     substeps: int = _f(8, 1, 32, "", "Bullet substeps per step")
+    tether_max_joint_rate_radps: float = _f(1.0e4, 1.0, 1.0e5, "rad/s",
+                                            "Bullet's per-joint rate clamp on tether links (1e4: off; docs/world.md)")
     solver_iterations: int = _f(30, 1, 500, "")
     gravity_mps2: float = _f(9.81, 0.0, 20.0, "m/s^2")
     seed: int = _f(0, 0, 2**31 - 1, "")

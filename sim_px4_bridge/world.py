@@ -328,10 +328,11 @@ class PerchingWorld:
         # No joint damping: Bullet's jointDamping on spherical joints of this light chain made it
         # explode (measured), and the real tether's internal damping is negligible at these speeds.
         # Bullet clamps multibody joint rates at 100 rad/s by default; a whipping tether's joints
-        # exceed that, and the clamp silently destroys momentum, so it is lifted.
+        # exceed that, and the clamp silently destroys momentum, so the config sets it (off by
+        # default; a low clamp is a numerical stabiliser, not physics: docs/world.md).
         for j in range(n + 1):
-            pb.changeDynamics(body, j, linearDamping=0.0, angularDamping=0.0, maxJointVelocity=1e4,
-                              physicsClientId=cid)
+            pb.changeDynamics(body, j, linearDamping=0.0, angularDamping=0.0,
+                              maxJointVelocity=cfg.sim.tether_max_joint_rate_radps, physicsClientId=cid)
         for j in range(n):
             # spherical joints get a motor by default: switch it off so the tether swings freely
             pb.setJointMotorControlMultiDof(body, j, pb.POSITION_CONTROL, targetPosition=(0, 0, 0, 1),
