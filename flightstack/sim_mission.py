@@ -246,7 +246,15 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
                  for i, n in enumerate(names) if n not in ("hanging", "abort")}
     b = np.asarray(cfg.branch.position_m, float)
     truth_pos = hooks.last_truth.get("drone_pos") if hooks.last_truth else None
-    final = (bridge_exit or {}).get("pos") or truth_pos or out.get("hang_position")
+    # where the vehicle came to rest: the bridge's ground truth 2 s after the disarm, unless the
+    # world diverged (then that position is not physical: the stack's estimate at its end instead)
+    world_diverged = bool((bridge_exit or {}).get("diverged")) or hooks.truth_diverged_at is not None
+    if bridge_exit is not None and not world_diverged:
+        final, final_src = bridge_exit["pos"], "ground truth at the bridge's exit"
+    elif out.get("hang_position") is not None:
+        final, final_src = out["hang_position"], "flight stack estimate at the end of the mission"
+    else:
+        final, final_src = truth_pos, "last ground truth seen by the stack"
     offset = (np.asarray(final, float) - b).round(4).tolist() if final is not None else None
     sp = hooks.approach_speeds
     de = np.asarray(hooks.descent) if hooks.descent else None
@@ -272,6 +280,7 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
         "disarm_time_s": disarm_t,
         "hang_offset_m": offset,  # final drone position (ground truth) minus the branch axis point
         "hang_position_m": final,
+        "hang_position_source": final_src,
         "approach_mean_speed": out.get("approach_mean_speed"),
         "approach_measured_mean_speed": round(float(np.mean(sp)), 3) if sp else None,
         "approach_peak_speed": round(float(np.max(sp)), 3) if sp else None,
@@ -308,7 +317,7 @@ def _print_summary(s: dict[str, Any]) -> None:
           f"(mean {s['descent_tilt_deg_mean']}), tension estimate mean {s['descent_tension_n_mean']} N "
           f"(max {s['descent_tension_n_max']})")
     print(f"disarmed: {s['disarmed']} at t = {s['disarm_time_s']} s; final position relative to the branch "
-          f"{s['hang_offset_m']} m")
+          f"{s['hang_offset_m']} m ({s['hang_position_source']})")
     bf = s["bridge_final"] or {}
     print(f"vehicle at the end (bridge): mode {bf.get('mode')}, armed {bf.get('armed')}; "
           f"world diverged: {s['diverged']} (at {s['diverged_at_s']} s)")

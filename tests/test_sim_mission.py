@@ -82,12 +82,16 @@ def test_nominal_five_seeds(tmp_path):
         check_invariants(rc, out, blog)
         physical = not (out["diverged_before_disarm"] or out["diverged_during_mission"])
         if out["outcome"] == "perched" and physical:
-            off = out["hang_offset_m"]
-            assert off[2] < 0.0, off  # hanging below the branch
             assert out["max_tracking_error_m"] <= TRACKING_BOUND_M
-        rows.append((seed, out["outcome"][:70], out["wraps_end_of_wrapping"], out["wraps_final"], out["diverged_at_s"],
-                     physical, out["wall_time_s"]))
-    print("\nseed | outcome | wraps end of wrapping | wraps final | diverged at | physical to the end | wall s")
+            assert out["wraps_truth_final"] is not None
+            if not out["diverged"]:  # the world stayed physical to the bridge's exit, 2 s after the disarm
+                off = out["hang_offset_m"]
+                assert off[2] < 0.0, off  # hanging below the branch
+        rows.append((seed, out["outcome"][:70], out["wraps_end_of_wrapping"], out["wraps_final"], out["disarm_time_s"],
+                     out["diverged_at_s"], physical, out["hang_offset_m"] if not out["diverged"] else "n/a (diverged)",
+                     out["max_tracking_error_m"], out["wall_time_s"]))
+    print("\nseed | outcome | wraps end of wrapping | wraps final | disarm t | diverged at | physical to the disarm | "
+          "hang offset | max tracking error | wall s")
     for r in rows:
         print(" | ".join(str(v) for v in r))
 
