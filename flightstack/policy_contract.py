@@ -522,6 +522,8 @@ def format_contract(c: PolicyContract, where: str = "") -> str:
     lines.append(f"            seed: {p.get('seed')}  timesteps: {p.get('num_timesteps')}  config: {p.get('config_source')}")
     if p.get("model_file"):
         lines.append(f"            model: {p.get('model_file')} sha256 {p.get('model_sha256')}")
+    if p.get("code_changed_since_training"):
+        lines.append(f"            changed since training (at export): {', '.join(p['code_changed_since_training'])}")
     if p.get("versions"):
         lines.append(f"            versions: {json.dumps(p['versions'], sort_keys=True)}")
     if c.parity:

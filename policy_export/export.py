@@ -251,8 +251,32 @@ def _resolve_run(info: ModelInfo, run: RunInfo, config: MissionConfig | None, co
         "sb3_version_of_model": info.sb3_version,
         "run_agent": run.agent,
         "run": run.extra,
+        "code_changed_since_training": _changed_code(run.versions),
     }
     return cfg, prov, name
+
+
+_REPO = Path(__file__).resolve().parent.parent
+
+
+def _changed_code(versions: dict[str, Any]) -> list[str] | None:
+    """Files whose hash in the run record (``sha256:<path>``, perch-train's) differs from now.
+
+    The actor does not depend on them, but the parity episodes are flown in today's env: if the
+    world or env changed since training, the metadata says so. None: the run recorded no hashes.
+    """
+    import hashlib
+
+    recorded = {k[len("sha256:"):]: str(v) for k, v in versions.items() if k.startswith("sha256:")}
+    if not recorded:
+        return None
+    changed = []
+    for rel, h in sorted(recorded.items()):
+        f = _REPO / rel
+        now = hashlib.sha256(f.read_bytes()).hexdigest()[: len(h)] if f.is_file() else "missing"
+        if now != h:
+            changed.append(rel)
+    return changed
 
 
 def export_policy(
@@ -299,6 +323,9 @@ def export_policy(
         max_steps = int(getattr(env, "max_steps", cfg.training.max_steps))
         say(f"model {info.path.name}: {name}, {info.num_timesteps} timesteps, seed {prov['seed']}; "
             f"box {box_min.tolist()} .. {box_max.tolist()} m; {max_steps} waypoints x {interval:g} s")
+        if prov["code_changed_since_training"]:
+            say(f"note: changed since the model was trained (the parity episodes fly today's code): "
+                f"{', '.join(prov['code_changed_since_training'])}")
 
         module = build_actor_module(model.policy, obs_lo, obs_hi, box_min, box_max)
 
