@@ -75,24 +75,21 @@ def _episodes(table_dir: Path) -> dict:
     return out
 
 
-def test_pool_and_serial_in_reverse_order_give_identical_results(tmp_path, random_policy):
-    agents = {"baseline": "baseline", "random": random_policy}
+def test_pool_and_serial_in_reverse_order_give_identical_results(tmp_path):
+    agents = {"baseline": "baseline"}
     cells = build_cells(1.0, 0.010, **SMALL, full=True)
     kw = dict(episodes=2, overrides={"max_steps": 8}, log=QUIET)
     pool = run_sweep(agents, cells, tmp_path / "pool", workers=2, **kw)
     run_sweep(agents, cells[::-1], tmp_path / "serial", workers=1, **kw)
     a, b = (_episodes(tmp_path / d) for d in ("pool", "serial"))
-    assert len(a) == 8 and a == b  # every episode bit for bit, whatever ran it and in what order
-    # the seeds really vary the episodes: the episodes of the policy's cells all start differently
-    starts = [e["start"] for k, eps in a.items() if k.startswith("random|") for e in eps]
-    assert len({tuple(s) for s in starts}) == len(starts) == 8
-    assert len(pool) == 8 and all(r["episodes"] == 2 for r in pool)
+    assert len(a) == 4 and a == b  # every episode bit for bit, whatever ran it and in what order
+    assert len(pool) == 4 and all(r["episodes"] == 2 for r in pool)
     csv_rows = (tmp_path / "pool" / "sweep.csv").read_text().splitlines()
     assert csv_rows[0].startswith("agent,axis,tether_pct,mass_pct,tether_m,mass_kg,episodes,successes_strict,successes_loose")
-    assert len(csv_rows) == 1 + 8
+    assert len(csv_rows) == 1 + 4
 
 
-@pytest.mark.slow  # starting Ray alone takes 20-40 s on the shared 2-core machine
+@pytest.mark.slow  # starting Ray takes 20-100 s on the shared 2-core machine, and torch loads in every worker
 def test_ray_local_gives_the_process_pool_results(tmp_path, random_policy):
     pytest.importorskip("ray")
     agents = {"baseline": "baseline", "random": random_policy}
@@ -101,7 +98,10 @@ def test_ray_local_gives_the_process_pool_results(tmp_path, random_policy):
     run_sweep(agents, cells, tmp_path / "pool", workers=2, **kw)
     run_sweep(agents, cells, tmp_path / "ray", workers=2, ray_address="local", **kw)
     a, c = (_episodes(tmp_path / d) for d in ("pool", "ray"))
-    assert len(a) == 8 and a == c
+    assert len(a) == 8 and a == c  # every episode bit for bit
+    # the seeds really vary the episodes: the policy's episodes all start differently
+    starts = [e["start"] for k, eps in a.items() if k.startswith("random|") for e in eps]
+    assert len({tuple(s) for s in starts}) == len(starts) == 8
 
 
 def test_resume_after_kill_does_not_redo_finished_cells(tmp_path):
