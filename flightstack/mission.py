@@ -190,6 +190,7 @@ class Mission:
         self.max_tracking_error = 0.0
         self.disarmed = False
         ingest.listeners.append(self._on_mocap)
+        self._nan_base = {b: e.rejected.get("not_finite", 0) for b, e in ingest.est.items()}
 
     # ---------------------------------------------------------------- measurements
     def _drone(self):
@@ -359,6 +360,11 @@ class Mission:
         lim = self.cfg.approach.mocap_timeout_s
         for b in bodies:
             e = self.ingest.est[b]
+            # a sample flagged valid but not finite is a broken sensor, not noise: the estimator
+            # drops it, and the mission stops rather than fly on a source that emits NaN
+            bad = e.rejected.get("not_finite", 0) - self._nan_base.get(b, 0)
+            if bad > 0:
+                return f"mocap {b}: {bad} non-finite (NaN) sample(s) rejected since the mission began: sensor fault"
             age = e.age(now)
             if age > lim:
                 return f"mocap {b} stale: last sample {age:.3f} s old (limit {lim} s)"

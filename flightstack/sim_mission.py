@@ -244,6 +244,8 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
     names = list(pt)
     durations = {n: round((pt[names[i + 1]] if i + 1 < len(names) else (bridge_exit or {}).get("t", pt[n])) - pt[n], 3)
                  for i, n in enumerate(names) if n not in ("hanging", "abort")}
+    if "preflight" in pt:  # the checks run before the mission's clock of phases starts; the bridge starts at t = 0
+        durations["preflight"] = round(pt["preflight"], 3)
     b = np.asarray(cfg.branch.position_m, float)
     truth_pos = hooks.last_truth.get("drone_pos") if hooks.last_truth else None
     # where the vehicle came to rest: the bridge's ground truth 2 s after the disarm, unless the

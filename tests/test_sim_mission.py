@@ -113,7 +113,7 @@ FAULTS = {
     "mocap_dropout_approach": (r"mocap \w+ stale", "air"),
     "mocap_stopped": (r"mocap \w+ stale", "air"),
     "mocap_half_rate": (r"rate .* outside", "ground"),
-    "mocap_nan": (r"mocap \w+ stale|rejected|non-finite|nan", "air"),
+    "mocap_nan": (r"non-finite \(NaN\)", "air"),
     "bridge_killed_approach": (r"mocap \w+ stale|heartbeat", "gone"),
     "offboard_denied": (r"offboard", "ground"),
     "arming_denied": (r"arm", "ground"),
