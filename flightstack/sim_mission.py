@@ -341,8 +341,6 @@ def build_parser(sub=None) -> argparse.ArgumentParser:
     p.add_argument("--scripted", action="store_true", help="the scripted stand-in path instead of a policy")
     p.add_argument("--log-dir", default="logs")
     p.add_argument("--timeout", type=float, default=300.0, help="wall seconds for the whole mission")
-    p.add_argument("--tether-max-joint-velocity", type=float, default=None, metavar="RAD_S",
-                   help="bridge: clamp the tether's joint rates as the training env does (60); default unclamped")
     return p
 
 
@@ -377,8 +375,6 @@ def run(args) -> int:
         cmd += ["--faults", str(args.faults)]
     if args.gui:
         cmd += ["--gui"]
-    if args.tether_max_joint_velocity is not None:
-        cmd += ["--tether-max-joint-velocity", str(args.tether_max_joint_velocity)]
     bridge = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
                               cwd=os.getcwd(), start_new_session=True)
     lines: list[str] = []

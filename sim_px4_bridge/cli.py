@@ -83,7 +83,7 @@ class Bridge:
     def __init__(self, cfg: MissionConfig, speed: float = 1.0, seed: int | None = None, gui: bool = False,
                  faults: FaultSchedule | None = None, listen_port: int | None = None, send_port: int | None = None,
                  zenoh_endpoint: str | None = None, lockstep_timeout: float = 5.0, lockstep: bool = True,
-                 quiet: bool = False, record_setpoints: bool = False, tether_vmax: float | None = None) -> None:
+                 quiet: bool = False, record_setpoints: bool = False) -> None:
         from sim_px4_bridge.world import PerchingWorld  # pybullet only here
 
         self.faults = faults or FaultSchedule()
@@ -97,11 +97,6 @@ class Bridge:
         self.world = PerchingWorld(cfg, seed=self.seed, gui=gui)
         self.stand = tuple(float(v) for v in cfg.start.position_m)
         self.stand_yaw = math.radians(cfg.start.yaw_deg)
-        # optional: the training env's tether joint-rate clamp ([training]
-        # tether_max_joint_velocity_radps, sim_px4_bridge/training/env.py), to fly the world a
-        # policy was trained in; off by default (the world lifts Bullet's clamp on purpose, see
-        # docs/world.md). Measured effect on the scripted mission: docs/missions.md.
-        self.tether_vmax = 0.0 if tether_vmax is None else float(tether_vmax)
         self.ws = self._reset_world(armed=False)
         self.dt = self.world.dt
         self.emu = Px4Emulation(self.world.params, home=self.stand, home_yaw=self.stand_yaw, log=_log)
@@ -146,14 +141,7 @@ class Bridge:
         self._publish_tick()
 
     def _reset_world(self, armed: bool):
-        ws = self.world.reset(seed=self.seed, drone_pos=self.stand, yaw=self.stand_yaw, armed=armed, hold=False)
-        if self.tether_vmax > 0.0:
-            import pybullet as pb
-
-            for j in range(self.world.n_links):
-                pb.changeDynamics(self.world.body_id, j, maxJointVelocity=self.tether_vmax,
-                                  physicsClientId=self.world.client_id)
-        return ws
+        return self.world.reset(seed=self.seed, drone_pos=self.stand, yaw=self.stand_yaw, armed=armed, hold=False)
 
     def _publish_tick(self) -> None:
         self.clock_pub.put(self.lockstep.tick_payload(self.step_n, self.t, self.speed))
@@ -386,9 +374,6 @@ def build_parser() -> argparse.ArgumentParser:
                          "use it for reproducible missions")
     ap.add_argument("--stats-out", default=None, help="write run statistics (JSON) here at exit")
     ap.add_argument("--quiet", action="store_true", help="no 1 Hz summary lines")
-    ap.add_argument("--tether-max-joint-velocity", type=float, default=None, metavar="RAD_S",
-                    help="clamp the tether's joint rates as the training env does (its [training] "
-                         "tether_max_joint_velocity_radps is 60); default 0: the world's own, unclamped")
     return ap
 
 
@@ -407,8 +392,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         bridge = Bridge(cfg, speed=args.speed, seed=args.seed, gui=args.gui, faults=faults,
                         listen_port=args.mavlink_listen_port, send_port=args.mavlink_send_port,
                         zenoh_endpoint=args.zenoh_endpoint, lockstep_timeout=args.lockstep_timeout,
-                        lockstep=not args.no_lockstep, quiet=args.quiet, record_setpoints=bool(args.stats_out),
-                        tether_vmax=args.tether_max_joint_velocity)
+                        lockstep=not args.no_lockstep, quiet=args.quiet, record_setpoints=bool(args.stats_out))
     except (OSError, ValueError) as exc:
         print(f"sim-px4-bridge: cannot start: {exc}", file=sys.stderr)
         return 2
