@@ -92,7 +92,8 @@ class PerchingWorld:
         self.armed = False
         self.external_force: Vec3 = (0.0, 0.0, 0.0)  # a disturbance the caller may set (world frame)
         # Divergence guard: a tightly wound rigid-segment tether can wedge on the branch and Bullet's
-        # contact solver then blows it up (measured: a few per cent of tight wraps). A weight moving
+        # contact solver then blows it up (measured: after most wraps beyond ~1.3 turns, and after
+        # every disarm with the tether wrapped: docs/world.md). A weight moving
         # faster than MAX_WEIGHT_SPEED (far above anything a 3 m/s fly-past can give it) is flagged
         # so callers end the episode instead of learning from, or reporting, a non-physical state.
         self._max_step_sq = (self.MAX_WEIGHT_SPEED_MPS * self.dt) ** 2
