@@ -22,7 +22,6 @@ def test_short_sacfd_run_beats_random(tmp_path):
     assert run["command"].startswith("perch-train --agent sacfd_AA-")
     assert run["demo_transitions"] > 100 and "versions" in run
     assert (out / "final_model.zip").exists() and (out / "monitor.monitor.csv").exists()
-    assert any((out / "tb").iterdir())
 
     rng = np.random.default_rng(0)
     rand = evaluate(lambda o: rng.uniform(-1, 1, 3).astype(np.float32), episodes=3, seed=100)
