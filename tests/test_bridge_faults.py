@@ -53,8 +53,10 @@ def test_fault_scenario_end_to_end(tmp_path):
                                        source_component=190)
         try:
             acks = []
-            end = time.monotonic() + 3.0
-            while time.monotonic() < end and not acks:  # half the packets are lost: retry
+            # half the packets are lost each way (a try succeeds 1 in 4): retry long enough that
+            # a loaded CI machine still gets tens of tries (3 s failed once in a clean CI run)
+            end = time.monotonic() + 15.0
+            while time.monotonic() < end and not acks:
                 c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
                 m = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.3)
                 if m is not None:
