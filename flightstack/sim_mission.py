@@ -28,21 +28,21 @@ import math
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from flightstack.errors import ConfigError
+from flightstack.ports import free_ports
 
-__all__ = ["main", "SimHooks", "StackFault", "load_stack_faults", "parse_bridge_exit"]
+__all__ = ["run", "build_parser", "SimHooks", "StackFault", "load_stack_faults", "parse_bridge_exit"]
 
 STACK_KINDS = ("bridge_kill", "sigterm", "policy_out_of_volume")
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -82,27 +82,6 @@ def load_stack_faults(path: str | None) -> tuple[list[StackFault], list[str]]:
     return out, names
 
 
-def free_ports(n: int) -> list[int]:
-    """``n`` ports free for both UDP and TCP on 127.0.0.1 (several runs share the machine)."""
-    out: list[int] = []
-    held = []
-    while len(out) < n:
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-        t = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        try:
-            t.bind(("127.0.0.1", port))
-        except OSError:
-            s.close()
-            continue
-        finally:
-            t.close()
-        held.append(s)
-        out.append(port)
-    for s in held:
-        s.close()
-    return out
 
 
 _EXIT_RX = re.compile(r"exit t=(?P<t>[-\d.]+) pos=\((?P<x>[-\d.e+]+), (?P<y>[-\d.e+]+), (?P<z>[-\d.e+]+)\) "

@@ -14,7 +14,6 @@ import math
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -24,33 +23,13 @@ from pathlib import Path
 from typing import Any
 
 from flightstack.frames import enu_to_ned, quat_enu_flu_to_ned_frd, quat_to_euler
+from flightstack.ports import free_ports  # noqa: F401  (re-exported for the tests)
 
 __all__ = ["free_ports", "BridgePorts", "BridgeProcess", "VisionForwarder", "REPO_ROOT"]
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
-def free_ports(n: int, kind: int = socket.SOCK_DGRAM) -> list[int]:
-    """``n`` distinct ports that were free on 127.0.0.1 a moment ago (UDP and TCP both)."""
-    out: list[int] = []
-    socks = []
-    while len(out) < n:
-        s = socket.socket(socket.AF_INET, kind)
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-        other = socket.socket(socket.AF_INET, socket.SOCK_STREAM if kind == socket.SOCK_DGRAM else socket.SOCK_DGRAM)
-        try:
-            other.bind(("127.0.0.1", port))
-        except OSError:
-            s.close()
-            continue
-        finally:
-            other.close()
-        socks.append(s)
-        out.append(port)
-    for s in socks:
-        s.close()
-    return out
 
 
 @dataclass
