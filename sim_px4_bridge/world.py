@@ -134,7 +134,7 @@ class PerchingWorld:
         self.motors.reset(self.params["MPC_THR_HOVER"] if armed else 0.0)
         if hold:
             self.controller.target = PositionTarget(position=start, yaw=yaw)
-        self._tether_contact = self._drone_branch_contact = False
+        self._tether_contact = self._drone_branch_contact = self._drone_contact = False
         self._refresh()
         return self.state()
 
@@ -204,6 +204,7 @@ class PerchingWorld:
         pts = pb.getContactPoints(body, self._branch, physicsClientId=cid)
         self._tether_contact = any(c[3] >= 0 for c in pts) if pts else False
         self._drone_branch_contact = any(c[3] == -1 for c in pts) if pts else False
+        self._drone_contact = self._drone_branch_contact or self._ground_contact()
         wc = self.wrap_counter
         if wc.started:
             wc.update(self._weight_pos, self._tether_contact, self.t)
@@ -224,14 +225,15 @@ class PerchingWorld:
         return WorldState(
             t=self.t, drone_pos=tuple(self._pos), drone_vel=tuple(self._vel), drone_quat=self._quat,
             drone_rate=rate_b, weight_pos=tuple(self._weight_pos), wraps=self.wrap_counter.wraps,
-            tether_contact=self._tether_contact, drone_contact=self.drone_in_contact(),
+            tether_contact=self._tether_contact, drone_contact=self._drone_contact,
             armed=self.armed, thrust=self.controller.last_thrust if self.armed else 0.0, diverged=self.diverged,
         )
 
     def drone_in_contact(self) -> bool:
-        """The drone's own body touches the branch (this step) or the ground (a collision)."""
-        if self._drone_branch_contact:
-            return True
+        """The drone's own body touches the branch or the ground (as of the last step)."""
+        return self._drone_contact
+
+    def _ground_contact(self) -> bool:
         pts = pb.getContactPoints(self._body, self._ground, physicsClientId=self._cid)
         return any(c[3] == -1 for c in pts)
 
