@@ -24,7 +24,7 @@ from typing import Callable
 from flightstack.clock import Clock
 from flightstack.estimator import BodyEstimator, EstimatorSettings
 from flightstack.sim_clock import ClockTick, SimClock, ack_key, decode_tick, encode_ack
-from flightstack.zenoh_config import connect_config, open_session
+from flightstack.zenoh_config import connect_config, in_order, open_session
 
 __all__ = ["MocapIngest", "VisionForwarder", "BODIES"]
 
@@ -69,10 +69,10 @@ class MocapIngest:
         except Exception as exc:
             raise ConnectionError(f"mocap: cannot connect to zenoh at {self.cfg.mocap.zenoh_endpoint}: {exc}") from None
         for body in self.bodies:
-            self._subs.append(self._session.declare_subscriber(self.keys[body], self._handler(body)))
+            self._subs.append(self._session.declare_subscriber(self.keys[body], in_order(self._handler(body))))
         if self.sim_clock is not None:
             ck = self.cfg.mocap.clock_key
-            self._subs.append(self._session.declare_subscriber(ck, self._tick_handler))
+            self._subs.append(self._session.declare_subscriber(ck, in_order(self._tick_handler)))
             self._ack_pub = self._session.declare_publisher(ack_key(ck))
 
     def _handler(self, body: str):
@@ -102,7 +102,7 @@ class MocapIngest:
                 pass
 
         if self._session is not None:
-            self._subs.append(self._session.declare_subscriber(truth_key(self.cfg.mocap.clock_key), on_truth))
+            self._subs.append(self._session.declare_subscriber(truth_key(self.cfg.mocap.clock_key), in_order(on_truth)))
 
     def _tick_handler(self, sample) -> None:
         raw = sample.payload.to_bytes()

@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-__all__ = ["listen_config", "connect_config", "to_zenoh", "open_session", "check_loopback"]
+__all__ = ["listen_config", "connect_config", "to_zenoh", "open_session", "check_loopback", "in_order"]
 
 
 def check_loopback(endpoint: str) -> str:
@@ -71,3 +71,18 @@ def open_session(cfg: dict[str, Any]) -> Any:
     import zenoh
 
     return zenoh.open(to_zenoh(cfg))
+
+
+def in_order(callback: Any) -> Any:
+    """``callback`` as a Zenoh handler that runs on Zenoh's receiving thread, in arrival order.
+
+    Why: zenoh-python (1.x) by default runs each subscriber's callback on a thread of its own
+    (``zenoh.handlers.Callback(..., indirect=True)``), so samples of different keys reach Python in
+    an order that differs from the wire's: measured here, a frame's ``sim/clock`` tick overtook
+    that frame's mocap sample in most runs, which breaks the lockstep contract (a tick follows the
+    samples of its frame) and adds a thread hop to every sample. A direct callback keeps the
+    order; it must stay short (copy the payload and hand it over, e.g. ``call_soon_threadsafe``).
+    """
+    import zenoh
+
+    return zenoh.handlers.Callback(callback, indirect=False)

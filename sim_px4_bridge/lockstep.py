@@ -45,6 +45,7 @@ import time
 from typing import Any, Callable
 
 from flightstack.sim_clock import ClockTick, ack_key, decode_ack, encode_tick
+from flightstack.zenoh_config import in_order
 
 __all__ = ["Pacer", "LockstepServer", "REANCHOR_S"]
 
@@ -180,4 +181,4 @@ class LockstepServer:
 
 def subscribe_acks(session: Any, clock_key: str, server: LockstepServer) -> Any:
     """Declare the ack subscriber on a Zenoh session (the callback runs on a Zenoh thread)."""
-    return session.declare_subscriber(ack_key(clock_key), lambda sample: server.on_ack(sample.payload.to_bytes()))
+    return session.declare_subscriber(ack_key(clock_key), in_order(lambda sample: server.on_ack(sample.payload.to_bytes())))

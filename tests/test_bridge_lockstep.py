@@ -10,6 +10,7 @@ import threading
 import time
 
 import pytest
+import zenoh
 
 pytest.importorskip("pybullet")
 os.environ.setdefault("MAVLINK20", "1")
@@ -32,9 +33,12 @@ class ZenohClient:
     def __init__(self, endpoint: str) -> None:
         self.session = open_session(connect_config(endpoint))
         self.events: "queue.Queue[tuple[str, object]]" = queue.Queue()
+        # direct callbacks (on Zenoh's receiving thread, in arrival order): zenoh-python's default
+        # runs each subscriber's callback on a thread of its own, which reorders samples across keys
+        direct = zenoh.handlers.Callback
         self.subs = [
-            self.session.declare_subscriber("sim/clock", lambda s: self.events.put(("tick", decode_tick(s.payload.to_bytes())))),
-            self.session.declare_subscriber("mocap/*/pose", lambda s: self.events.put((str(s.key_expr), decode(s.payload.to_bytes())))),
+            self.session.declare_subscriber("sim/clock", direct(lambda s: self.events.put(("tick", decode_tick(s.payload.to_bytes()))), indirect=False)),
+            self.session.declare_subscriber("mocap/*/pose", direct(lambda s: self.events.put((str(s.key_expr), decode(s.payload.to_bytes()))), indirect=False)),
         ]
         self.ack_pub = self.session.declare_publisher(ack_key("sim/clock"))
 
@@ -67,23 +71,41 @@ def test_mocap_stream_and_lockstep_handshake():
             z.ack(first)
             bridge.wait_for(r"lockstep: engaged")
             # engaged, the bridge holds at its latest tick: drain what it sent while free running
+            # (a quiet gap is not proof the held tick has arrived: on a loaded machine a frame's
+            # sample can come in and its tick only after the gap; wait for the tick of the newest
+            # sample seen, or the first ack below would go to an older tick)
             time.sleep(0.3)
             tick = first
+            newest_capture = -1.0
+            drain_end = time.monotonic() + 10.0
             while True:
                 try:
                     kind, v = z.events.get(timeout=0.2)
                 except queue.Empty:
-                    break
+                    if newest_capture <= tick.t + 1e-9:
+                        break
+                    assert time.monotonic() < drain_end, f"no tick for the capture at {newest_capture}"
+                    continue
                 if kind == "tick":
                     tick = v
+                elif kind == "mocap/drone/pose":
+                    newest_capture = max(newest_capture, v.t_capture)
             samples.clear()
+            held_start = tick
             # exactly one tick per ack, none ahead of it
             ticks = []
+            per_tick: list[list[float]] = []  # drone captures that arrived before each tick
             for _ in range(60):
                 z.ack(tick)
+                before = len(samples.get("mocap/drone/pose", []))
                 nxt = z.next_tick(on_sample=lambda k, v: samples.setdefault(k, []).append(v))
+                per_tick.append([s.t_capture for s in samples.get("mocap/drone/pose", [])[before:]])
                 ticks.append(nxt)
                 tick = nxt
+            assert ticks[0].step > held_start.step, "the first tick after the ack is not newer than the held one"
+            # each frame's own capture (latency 0) arrived before its tick
+            assert [len(c) for c in per_tick] == [1] * 60, [(t.step, round(t.t, 4), c) for t, c in zip(ticks, per_tick)]
+            assert all(c[0] <= t.t + 1e-9 for c, t in zip(per_tick, ticks))
             deltas = {b.step - a.step for a, b in zip(ticks, ticks[1:])}
             assert deltas <= {2, 3}  # 240 Hz physics, 100 Hz frames
             assert all(t.lockstep for t in ticks)
