@@ -8,6 +8,10 @@ defaults to train_freq 2) on the project's default network (128x128, batch 256),
 warm-up steps. The machine is shared: the numbers are what it gave at the time, with its
 load average printed beside them. The paper's code measured on this machine: 470 env steps/s,
 266 with resets, 62 SAC training steps/s.
+
+The env runs in the training configuration: the nominal mission with the world's tether joint-rate
+clamp at 60 rad/s (``--set sim.tether_max_joint_rate_radps=60``, as perch-train is run; without
+it nearly every episode diverges within 30 waypoints and the numbers would mostly time resets).
 """
 
 from __future__ import annotations
@@ -19,10 +23,18 @@ import time
 import numpy as np
 
 
-def env_speed(steps: int) -> float:
-    from sim_px4_bridge.training.env import PerchingEnv
+TRAINING_SETS = {"sim": {"tether_max_joint_rate_radps": 60.0}}
 
-    env = PerchingEnv()
+
+def _env():
+    from sim_px4_bridge.training.env import PerchingEnv
+    from sim_px4_bridge.training.train import mission_config
+
+    return PerchingEnv(mission_config(None, TRAINING_SETS))
+
+
+def env_speed(steps: int) -> float:
+    env = _env()
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     t0 = time.perf_counter()
@@ -37,9 +49,7 @@ def env_speed(steps: int) -> float:
 
 def _make(i: int):
     def f():
-        from sim_px4_bridge.training.env import PerchingEnv
-
-        e = PerchingEnv()
+        e = _env()
         e.reset(seed=i)
         return e
     return f
@@ -64,10 +74,8 @@ def train_speed(steps: int) -> float:
     import torch
     from stable_baselines3 import SAC
 
-    from sim_px4_bridge.training.env import PerchingEnv
-
     torch.set_num_threads(1)
-    env = PerchingEnv()
+    env = _env()
     model = SAC("MlpPolicy", env, learning_starts=100, policy_kwargs={"net_arch": [128, 128]}, seed=0, device="cpu")
     model.learn(200)
     t0 = time.perf_counter()

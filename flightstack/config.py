@@ -216,7 +216,7 @@ class DescentConfig:
 class TrainingConfig:
     """The gymnasium env: action box, timing, reward constants and randomisation."""
 
-    action_min_m: list[float] = _f([-2.5, -0.5, 1.5], -50.0, 50.0, "m", "waypoint box, relative to the branch", 3)
+    action_min_m: list[float] = _f([-2.5, -0.5, 1.5], -50.0, 50.0, "m", "waypoint box, absolute world ENU (not relative to the branch)", 3)
     action_max_m: list[float] = _f([2.5, 0.5, 4.0], -50.0, 50.0, "m", "", 3)
     waypoint_interval_s: float = _f(0.05, 0.005, 2.0, "s", "time each waypoint is tracked")
     max_steps: int = _f(60, 5, 10000, "", "waypoints per episode")
@@ -252,7 +252,6 @@ class TrainingConfig:
     hang_box_center_m: list[float] = _f([-0.5, 0.0, 0.0], -10.0, 10.0, "m", "R_hang box centre relative to the branch, far side (chosen)", 3)
     hang_distance_scale_m: float = _f(0.5, 0.01, 10.0, "m", "R_hang = 1 - 2 tanh(d_box / scale) outside the box (chosen)")
     waypoint_velocity_ff_max_mps: float = _f(4.0, 0.0, 20.0, "m/s", "velocity feed-forward of a waypoint (its difference / interval), clipped")
-    tether_max_joint_velocity_radps: float = _f(60.0, 0.0, 1000.0, "rad/s", "env-side Bullet maxJointVelocity on tether links (0 = world default); works around the wrap blow-up")
     blowup_speed_mps: float = _f(25.0, 1.0, 1000.0, "m/s", "drone speed treated as a physics fault (episode ends)")
     mocap_noise: bool = _f(False, doc="add mocap noise and latency (the [mocap] section's values) to the observation")
     mocap_latency_range_s: list[float] = _f([0.0, 0.02], 0.0, 1.0, "s", "latency drawn per episode when mocap_noise", 2)

@@ -108,3 +108,107 @@ def test_early_termination_is_charged_for_every_lost_step():
     assert r < tc.terminal_penalty_per_remaining_step * (env.max_steps - 1) + 1.0
     assert info["success"] is False
     env.close()
+
+
+def _random_until_done(env, seed, n=60):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        obs, r, te, tr, info = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        if te or tr:
+            return r, te, tr, info
+    raise AssertionError("episode did not end")
+
+
+def test_a_diverged_world_ends_the_episode_as_a_failure_without_shaped_reward():
+    """The world's own divergence flag (unclamped tether, random flight: it diverges) ends it."""
+    env = PerchingEnv(training_overrides={"randomise_start": True})
+    assert env.config.sim.tether_max_joint_rate_radps >= 1e4  # the world's default: no clamp
+    seen = 0
+    tc = env.config.training
+    for seed in range(4):
+        r, te, tr, info = _random_until_done(env, seed)
+        if not info["diverged"]:
+            continue
+        seen += 1
+        assert env.world.diverged and te and not tr
+        assert info["success"] is False and info["two_wraps"] is False
+        assert "r_approach" not in info and "r_wrap" not in info  # no shaped term from that state
+        lost = env.max_steps - round(float(env._steps))
+        assert r == pytest.approx(tc.collision_penalty + tc.terminal_penalty_per_remaining_step * lost)
+    assert seen >= 2  # measured: 10 of 10 random episodes diverge without the clamp
+    env.close()
+
+
+def test_divergence_is_read_from_the_world_state(monkeypatch):
+    """A world that reports diverged mid-step ends the step there, whatever the drone does."""
+    import dataclasses
+
+    env = PerchingEnv()
+    obs, _ = env.reset(seed=0)
+    real_step = env.world.step
+    calls = {"n": 0}
+
+    def step(n=1):
+        calls["n"] += 1
+        s = real_step(n)
+        return dataclasses.replace(s, diverged=calls["n"] >= 5)
+
+    monkeypatch.setattr(env.world, "step", step)
+    obs, r, te, tr, info = env.step(env.waypoint_to_action(obs[:3]))  # hover: physically nothing happens
+    assert calls["n"] == 5  # the rest of the waypoint interval is not simulated
+    assert te and info["diverged"] and info["success"] is False
+    assert r == pytest.approx(env.tcfg.collision_penalty + env.tcfg.terminal_penalty_per_remaining_step * (env.max_steps - 1))
+    env.close()
+
+
+def test_the_tether_joint_rate_clamp_is_the_worlds_only(monkeypatch):
+    """The env sets no clamp of its own: every maxJointVelocity is the world's [sim] value."""
+    import pybullet as pb
+
+    from flightstack.config import TrainingConfig
+    from sim_px4_bridge.training.train import mission_config
+
+    assert not hasattr(TrainingConfig(), "tether_max_joint_velocity_radps")
+    seen = []
+    real = pb.changeDynamics
+
+    def spy(*a, **kw):
+        if "maxJointVelocity" in kw:
+            seen.append(kw["maxJointVelocity"])
+        return real(*a, **kw)
+
+    monkeypatch.setattr(pb, "changeDynamics", spy)
+    for rate in (60.0, 1.0e4):
+        seen.clear()
+        env = PerchingEnv(mission_config(None, {"sim": {"tether_max_joint_rate_radps": rate}}))
+        env.reset(seed=0)
+        env.step(np.zeros(3, np.float32))
+        assert seen and all(v == rate for v in seen)
+        env.close()
+
+
+def test_the_action_box_is_absolute_world_coordinates():
+    """action_min_m/action_max_m are world ENU positions: moving the branch does not move the box."""
+    from sim_px4_bridge.training.train import mission_config
+
+    cfg = mission_config(None, {"branch": {"position_m": [0.5, 0.0, 2.9]}})
+    env = PerchingEnv(cfg)
+    assert np.allclose(env.action_to_waypoint(-np.ones(3)), cfg.training.action_min_m)
+    assert np.allclose(env.action_to_waypoint(np.ones(3)), cfg.training.action_max_m)
+    env.close()
+    from flightstack.config import TrainingConfig
+    import dataclasses
+
+    doc = {f.name: f.metadata for f in dataclasses.fields(TrainingConfig)}["action_min_m"]
+    assert "relative to the branch" not in str(doc).replace("not relative to the branch", "")
+
+
+def test_set_option_parses_toml_values():
+    from sim_px4_bridge.training.train import parse_sets
+
+    assert parse_sets(["sim.tether_max_joint_rate_radps=60", "training.max_steps=40",
+                       "training.action_min_m=[-2.0, -0.5, 1.5]"]) == {
+        "sim": {"tether_max_joint_rate_radps": 60}, "training": {"max_steps": 40, "action_min_m": [-2.0, -0.5, 1.5]}}
+    with pytest.raises(SystemExit):
+        parse_sets(["nodot=1"])

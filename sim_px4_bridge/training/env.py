@@ -5,7 +5,8 @@ Why this shape (paper Sec. III, and issue 3):
 * Observation ``[x, y, z, w, eta]``: the drone's world position (from mocap: optionally noisy and
   late), the wrap count w(t) and the task progress eta = step / max_steps in [0, 1].
 * Action: the next waypoint, ``[-1, 1]^3`` scaled to the config's box (``action_min_m`` ..
-  ``action_max_m``, world ENU, around the branch). The waypoint is tracked for
+  ``action_max_m``: absolute world ENU coordinates, not offsets from the branch; the nominal box
+  x -2.5..2.5, y -0.5..0.5, z 1.5..4.0 m surrounds the branch at (0, 0, 2.7)). The waypoint is tracked for
   ``waypoint_interval_s`` (12 world steps at 240 Hz for 0.05 s) by the same ``Px4Controller`` the
   PX4 bridge runs, as an offboard position setpoint with a velocity feed-forward clipped to
   ``waypoint_velocity_ff_max_mps``: ``waypoint_ff_mode = "reach"`` (default) feeds
@@ -17,17 +18,23 @@ Why this shape (paper Sec. III, and issue 3):
 * Reward: ``rewards.total_reward`` (pure, tested), phases by w.
 * Episode: at most ``max_steps`` waypoints (60, i.e. 3 s; truncation); terminated early on a
   collision of the drone's body, when the drone is ``early_stop_distance_m`` from the branch,
-  or on a physics fault (non-finite or > ``blowup_speed_mps`` state). An early termination is
+  on a physics fault (non-finite or > ``blowup_speed_mps`` drone state), or when the world
+  flags its tether integration as diverged (``WorldState.diverged``: the weight moved faster
+  than 30 m/s, docs/world.md). A diverged step is a failure (``info["diverged"]``, never a
+  success) and pays only ``collision_penalty`` plus the terminal charge below: none of the shaped
+  terms, which would be computed from a state that is not physical. An early termination is
   charged ``terminal_penalty_per_remaining_step`` for every step it cuts off: phase I rewards
   are negative far from the branch, and without the charge a crash paid better than flying on.
 * Randomisation (each switch in ``[training]``): start on an arc about the branch, tether
   length, weight mass, branch radius, mocap noise and latency. Draws use the env's own
   ``np_random``, so ``reset(seed=s)`` gives the same episode bit for bit.
 
-Work-around (reported to the lead): replaying the real flights, the world's tether whips when it
-wraps and Bullet's multibody integration explodes (the weight reaches km/s within a few steps).
-Clamping the tether links' joint rate (``tether_max_joint_velocity_radps``, 60 rad/s) after each
-reset keeps it stable and still lets the weight wrap; the env sets it, ``world.py`` is untouched.
+Tether joint-rate clamp: the world's ``[sim] tether_max_joint_rate_radps`` is the one place
+(the env used to set its own 60 rad/s clamp after each reset; removed). The world's default
+(1e4: off) diverges in nearly every episode of this env: measured 23:00 UTC 2026-12-13, random
+actions from random starts diverged in 10 of 10 episodes and all six demonstrations diverged;
+with 60 rad/s 7 of 10 and 5 of 6. Training and evaluation therefore pass
+``--set sim.tether_max_joint_rate_radps=60`` (recorded in each run's config).
 """
 
 from __future__ import annotations
@@ -39,7 +46,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import pybullet as pb
 from gymnasium import spaces
 
 from flightstack.config import CONFIG_DIR, MissionConfig, load_config
@@ -153,10 +159,6 @@ class PerchingEnv(gym.Env):
         ep_cfg = self._episode_config()
         self.world.config = ep_cfg  # bodies are rebuilt from it; PX4 keeps its nominal tuning
         s = self.world.reset(drone_pos=tuple(start), yaw=self.yaw)
-        vmax = self.tcfg.tether_max_joint_velocity_radps
-        if vmax > 0.0:
-            for j in range(self.world.n_links):
-                pb.changeDynamics(self.world.body_id, j, maxJointVelocity=vmax, physicsClientId=self.world.client_id)
         self._state = s
         self._steps = 0
         self._streak = 0
@@ -182,10 +184,14 @@ class PerchingEnv(gym.Env):
             vff *= tc.waypoint_velocity_ff_max_mps / n
         self._prev_wp = wp
         self.world.set_target(PositionTarget(position=tuple(wp), velocity=tuple(vff), yaw=self.yaw))
-        contact = collision = fault = False
+        contact = collision = fault = diverged = False
         s = self._state
+        wraps_before = float(s.wraps)
         for _ in range(self.n_sub):
             s = self.world.step(1)
+            if s.diverged:  # the tether's integration blew up: nothing from here on is physics
+                diverged = True
+                break
             contact |= s.tether_contact
             collision |= s.drone_contact
             self._pos_hist.append(np.asarray(s.drone_pos))
@@ -197,14 +203,19 @@ class PerchingEnv(gym.Env):
         self._state = s
         self._steps += 1
         self._streak = self._streak + 1 if contact else 0
-        self._peak = max(self._peak, s.wraps)
         rel = np.asarray(s.drone_pos) - self.branch
-        frac = self._contact_fraction() if contact and not fault else None
-        inp = RewardInputs(rel_x=float(rel[0]), rel_y=float(rel[1]), rel_z=float(rel[2]), wraps=float(s.wraps),
-                           contact_streak=self._streak, contact_fraction=frac, collision=collision or fault)
-        reward, terms = total_reward(inp, tc)
-        far = math.hypot(rel[0], rel[2]) > tc.early_stop_distance_m
-        terminated = bool(collision or fault or far)
+        if diverged:
+            # no shaped reward from a non-physical state: the failure's penalty only
+            reward, terms = float(tc.collision_penalty), {"p_collision": float(tc.collision_penalty)}
+            far = False
+        else:
+            self._peak = max(self._peak, s.wraps)
+            frac = self._contact_fraction() if contact and not fault else None
+            inp = RewardInputs(rel_x=float(rel[0]), rel_y=float(rel[1]), rel_z=float(rel[2]), wraps=float(s.wraps),
+                               contact_streak=self._streak, contact_fraction=frac, collision=collision or fault)
+            reward, terms = total_reward(inp, tc)
+            far = math.hypot(rel[0], rel[2]) > tc.early_stop_distance_m
+        terminated = bool(collision or fault or far or diverged)
         if terminated:
             # Ending early must never pay: every step the episode loses is charged at the worst
             # phase-I rate, so a crash or a fly-away is worse than any flight that stays.
@@ -212,11 +223,15 @@ class PerchingEnv(gym.Env):
             terms["p_terminal"] = pen
             reward += pen
         truncated = bool(not terminated and self._steps >= self.max_steps)
-        info: dict[str, Any] = {"wraps": float(s.wraps), "peak_wraps": self._peak, "tether_contact": contact,
-                                "collision": collision, "physics_fault": fault, "waypoint": wp.tolist(), **terms}
+        # after a divergence the counter has integrated a non-physical weight jump: report the last
+        # physical count (the step before), which the success test then never counts anyway
+        wraps = wraps_before if diverged else float(s.wraps)
+        info: dict[str, Any] = {"wraps": wraps, "peak_wraps": self._peak, "tether_contact": contact,
+                                "collision": collision, "physics_fault": fault, "diverged": diverged, "waypoint": wp.tolist(), **terms}
         if terminated or truncated:
-            info["success"] = bool(s.wraps >= 1.0 and not collision and not fault)
-            info["two_wraps"] = bool(s.wraps >= 2.0 and not collision and not fault)
+            clean = not (collision or fault or diverged)
+            info["success"] = bool(wraps >= 1.0 and clean)
+            info["two_wraps"] = bool(wraps >= 2.0 and clean)
         return self._obs(), float(reward), terminated, truncated, info
 
     def close(self) -> None:

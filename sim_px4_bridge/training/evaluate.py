@@ -1,6 +1,10 @@
 """``perch-eval``: evaluate a policy in ``PerchingEnv`` from random starts; last line one JSON record.
 
     perch-eval --policy models/sacfd_AA-.zip [--episodes 10] [--seed 0] [--config FILE] [--nominal-start]
+               [--set SECTION.KEY=VALUE ...]
+
+``--set`` changes mission-config values as perch-train's does: evaluate a model in the config it
+was trained with (its card's ``sets``, e.g. ``--set sim.tether_max_joint_rate_radps=60``).
 
 Success (issue 3): w >= 1 and the weight still wrapped at the episode's end (the final w, not its
 peak, is >= 1, with no collision). ``two_wrap_rate``: final w >= 2. Episode k is reset with seed
@@ -60,13 +64,14 @@ def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: str | 
             done = te or tr
         rows.append({"seed": seed + k, "start": [round(x, 3) for x in info0["start"]], "return": total, "steps": steps,
                      "wraps": info["wraps"], "peak_wraps": info["peak_wraps"], "success": bool(info["success"]),
-                     "two_wraps": bool(info["two_wraps"]), "collision": bool(info["collision"])})
+                     "two_wraps": bool(info["two_wraps"]), "collision": bool(info["collision"]),
+                     "diverged": bool(info.get("diverged", False))})
     if own:
         env.close()
     n = len(rows)
     return {"success_rate": sum(r["success"] for r in rows) / n, "two_wrap_rate": sum(r["two_wraps"] for r in rows) / n,
             "mean_wraps": float(np.mean([r["wraps"] for r in rows])), "mean_reward": float(np.mean([r["return"] for r in rows])),
-            "episodes": n, "seed": seed, "random_start": random_start, "per_episode": rows}
+            "diverged_rate": sum(r["diverged"] for r in rows) / n, "episodes": n, "seed": seed, "random_start": random_start, "per_episode": rows}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,13 +81,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--config", default=None)
     ap.add_argument("--nominal-start", action="store_true", help="every episode from the nominal start")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="change a mission-config value (repeatable), as perch-train --set")
     a = ap.parse_args(argv)
-    from sim_px4_bridge.training.env import default_config
+    from sim_px4_bridge.training.train import mission_config, parse_sets
 
-    res = evaluate(load_policy(a.policy, default_config(a.config)), a.episodes, a.seed, a.config, not a.nominal_start)
+    cfg = mission_config(a.config, parse_sets(a.set))
+    res = evaluate(load_policy(a.policy, cfg), a.episodes, a.seed, cfg, not a.nominal_start)
     for r in res["per_episode"]:
         print(f"episode seed={r['seed']} start={r['start']} return={r['return']:.1f} wraps={r['wraps']:.2f} "
-              f"peak={r['peak_wraps']:.2f} success={r['success']} collision={r['collision']}")
+              f"peak={r['peak_wraps']:.2f} success={r['success']} collision={r['collision']} diverged={r['diverged']}")
     summary = {k: v for k, v in res.items() if k != "per_episode"}
     summary["policy"] = str(a.policy)
     print(json.dumps(summary))

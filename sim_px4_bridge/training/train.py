@@ -10,7 +10,15 @@ commit), ``monitor.csv`` (SB3 Monitor of the training env), ``tb/`` (TensorBoard
 deterministic actions, keeps the best policy), ``checkpoints/`` and ``final_model.zip``.
 
 Training uses random starts on the arc (``randomise_start``) unless ``--nominal-start``; the
-evaluation env draws its own starts the same way.
+evaluation env draws its own starts the same way, re-seeded with ``10_000 + seed`` before every
+evaluation, so each evaluation flies the same starts and the curve compares policies, not luck.
+Besides SB3's reward-best ``best_model.zip`` the run keeps ``best_success_model.zip``: the policy
+with the highest evaluation success rate (ties: the higher mean reward), the issue's measure.
+
+``--set SECTION.KEY=VALUE`` (repeatable) changes any mission-config value for this run (TOML
+syntax for the value), e.g. ``--set sim.tether_max_joint_rate_radps=60``, the world's tether
+joint-rate clamp that this env needs (env.py's docstring); the effective config goes into
+``run.json``.
 """
 
 from __future__ import annotations
@@ -26,6 +34,8 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 AGENTS = {"sac": (), "sacfd_A": ("A",), "sacfd_AA-": ("A", "A-"), "sacfd_AA-F": ("A", "A-", "F")}
 
@@ -82,7 +92,37 @@ def versions() -> dict[str, str]:
     return out
 
 
-def make_env_fn(config: str | None, overrides: dict[str, Any], seed: int, monitor_file: str | None = None):
+def parse_sets(items: list[str] | None) -> dict[str, dict[str, Any]]:
+    """``["sim.substeps=8", ...]`` -> ``{"sim": {"substeps": 8}}`` (values in TOML syntax)."""
+    import tomllib
+
+    out: dict[str, dict[str, Any]] = {}
+    for item in items or []:
+        key, sep, val = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot or not section or not name:
+            raise SystemExit(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        try:
+            v = tomllib.loads(f"v = {val.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            v = val.strip()
+        out.setdefault(section, {})[name] = v
+    return out
+
+
+def mission_config(config: str | None, sets: dict[str, dict[str, Any]] | None = None,
+                   training: dict[str, Any] | None = None):
+    """The run's ``MissionConfig``: the file (default nominal), then ``--set``, then training overrides."""
+    from sim_px4_bridge.training.env import default_config
+
+    cfg = default_config(config)
+    changes = {k: dict(v) for k, v in (sets or {}).items()}
+    if training:
+        changes.setdefault("training", {}).update(training)
+    return cfg.replace(**changes) if changes else cfg
+
+
+def make_env_fn(config: Any, overrides: dict[str, Any], seed: int, monitor_file: str | None = None):
     """A picklable env factory (SubprocVecEnv needs one)."""
 
     def _make():
@@ -147,6 +187,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint-freq", type=int, default=25_000)
     ap.add_argument("--nominal-start", action="store_true", help="train from the nominal start only")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--max-minutes", type=float, default=0.0,
+                    help="stop learning after this many wall-clock minutes (0: run all timesteps); "
+                         "the timestep reached goes into run.json")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="change a mission-config value (repeatable), e.g. sim.tether_max_joint_rate_radps=60")
     for f, v in asdict(Hyper()).items():
         if isinstance(v, tuple):
             ap.add_argument("--" + f.replace("_", "-"), type=int, nargs="+", default=list(v))
@@ -165,19 +210,20 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(a.out or f"runs/{a.agent}_s{a.seed}")
     out.mkdir(parents=True, exist_ok=True)
     overrides: dict[str, Any] = {"randomise_start": not a.nominal_start}
-    cfg = default_config(a.config).replace(training=overrides)
+    sets = parse_sets(a.set)
+    cfg = mission_config(a.config, sets, overrides)
     run = {"command": "perch-train " + " ".join(shlex.quote(x) for x in argv), "argv": argv, "cwd": os.getcwd(),
            "agent": a.agent, "seed": a.seed, "timesteps": a.timesteps, "config_path": a.config or "mission_configs/nominal.toml",
-           "training_overrides": overrides, "hyper": asdict(hyper), "n_envs": a.n_envs, "eval_freq": a.eval_freq,
+           "training_overrides": overrides, "sets": sets, "hyper": asdict(hyper), "n_envs": a.n_envs, "eval_freq": a.eval_freq,
            "eval_episodes": a.eval_episodes, "versions": versions(), "config": to_dict(cfg),
            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
-    fns = [make_env_fn(a.config, overrides, a.seed * 1000 + i, str(out / f"monitor_{i}" if a.n_envs > 1 else out / "monitor"))
+    fns = [make_env_fn(cfg, overrides, a.seed * 1000 + i, str(out / f"monitor_{i}" if a.n_envs > 1 else out / "monitor"))
            for i in range(a.n_envs)]
     venv = SubprocVecEnv(fns) if a.n_envs > 1 else DummyVecEnv(fns)
-    eval_env = Monitor(_SuccessEnv(PerchingEnv(a.config, training_overrides=overrides)))
-    eval_env.reset(seed=10_000 + a.seed)
-    model, info = build_model(a.agent, venv, hyper, a.seed, str(out / "tb"), a.config, overrides)
+    eval_env = DummyVecEnv([lambda: Monitor(_SuccessEnv(PerchingEnv(cfg)))])
+    eval_env.seed(10_000 + a.seed)
+    model, info = build_model(a.agent, venv, hyper, a.seed, str(out / "tb"), cfg, overrides)
     run.update(info)
     (out / "run.json").write_text(json.dumps(run, indent=2, default=str))
 
@@ -187,23 +233,30 @@ def main(argv: list[str] | None = None) -> int:
 
         model.pretrain(hyper.pretrain_steps, logger=configure(None, [""]))
     run["pretrain_s"] = time.time() - t0
-    eval_cb = EvalCallback(eval_env, best_model_save_path=str(out), log_path=str(out),
-                           eval_freq=max(1, a.eval_freq // a.n_envs), n_eval_episodes=a.eval_episodes,
-                           deterministic=True, verbose=1)
+    eval_cb = _success_eval_callback()(eval_env, eval_seed=10_000 + a.seed, best_model_save_path=str(out),
+                                       log_path=str(out), eval_freq=max(1, a.eval_freq // a.n_envs),
+                                       n_eval_episodes=a.eval_episodes, deterministic=True, verbose=1)
     ckpt = CheckpointCallback(save_freq=max(1, a.checkpoint_freq // a.n_envs), save_path=str(out / "checkpoints"),
                               name_prefix="model")
     # evaluate the pre-trained policy at step 0 too (the learning curve's first point)
     eval_cb.init_callback(model)
-    model.learn(total_timesteps=a.timesteps, callback=CallbackList([eval_cb, ckpt]), progress_bar=not a.no_progress,
+    cbs = [eval_cb, ckpt]
+    if a.max_minutes > 0:
+        cbs.append(_wall_clock_stop()(a.max_minutes * 60.0))
+    model.learn(total_timesteps=a.timesteps, callback=CallbackList(cbs), progress_bar=not a.no_progress,
                 tb_log_name=a.agent, reset_num_timesteps=True)
     model.save(out / "final_model")
     run["train_s"] = time.time() - t0
+    run["timesteps_reached"] = int(model.num_timesteps)
     run["best_mean_reward"] = float(eval_cb.best_mean_reward)
+    run["best_success_rate"] = float(eval_cb.best_success[0])
+    run["best_success_timestep"] = int(eval_cb.best_success_timestep)
     run["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     (out / "run.json").write_text(json.dumps(run, indent=2, default=str))
     venv.close()
     eval_env.close()
-    print(json.dumps({"out": str(out), "train_s": round(run["train_s"], 1), "best_mean_reward": run["best_mean_reward"]}))
+    print(json.dumps({"out": str(out), "train_s": round(run["train_s"], 1), "best_mean_reward": run["best_mean_reward"],
+                      "best_success_rate": run["best_success_rate"]}))
     return 0
 
 
@@ -223,6 +276,56 @@ def _make_success_wrapper():
 
 
 _SuccessEnv = _make_success_wrapper()  # type: ignore[misc]
+
+
+def _wall_clock_stop():
+    """A callback that ends ``learn`` after a wall-clock budget (the issue's one-hour target)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class WallClockStop(BaseCallback):
+        def __init__(self, seconds: float):
+            super().__init__()
+            self.seconds = float(seconds)
+            self.t0 = 0.0
+
+        def _on_training_start(self) -> None:
+            self.t0 = time.time()
+
+        def _on_step(self) -> bool:
+            return time.time() - self.t0 < self.seconds
+
+    return WallClockStop
+
+
+def _success_eval_callback():
+    """SB3's EvalCallback, re-seeded before each evaluation, also keeping the success-best model."""
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    class SuccessEvalCallback(EvalCallback):
+        def __init__(self, eval_env, eval_seed: int, **kw):
+            super().__init__(eval_env, **kw)
+            self.eval_seed = int(eval_seed)
+            self.best_success = (-1.0, -float("inf"))
+            self.best_success_timestep = -1
+
+        def _on_step(self) -> bool:
+            due = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
+            if due:
+                self.eval_env.seed(self.eval_seed)  # same starts at every evaluation
+            n_before = len(self.evaluations_successes)
+            ok = super()._on_step()
+            if due and len(self.evaluations_successes) > n_before:
+                key = (float(np.mean(self.evaluations_successes[-1])), float(self.last_mean_reward))
+                if key > self.best_success:
+                    self.best_success = key
+                    self.best_success_timestep = int(self.num_timesteps)
+                    if self.best_model_save_path is not None:
+                        self.model.save(os.path.join(self.best_model_save_path, "best_success_model"))
+                    if self.verbose:
+                        print(f"new best success rate {key[0]:.2f} (mean reward {key[1]:.1f}) at {self.num_timesteps}")
+            return ok
+
+    return SuccessEvalCallback
 
 if __name__ == "__main__":
     raise SystemExit(main())
