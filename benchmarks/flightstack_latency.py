@@ -1,23 +1,48 @@
-"""Flight-stack latency: mocap sample arrival -> the setpoint that used it leaving the process.
+"""Flight-stack latency: a mocap sample's arrival -> the setpoint that used it leaving the process.
 
-Set-up (all real processes on loopback): ``sim-px4-bridge`` publishes mocap at 100 Hz over Zenoh
-and answers MAVLink like PX4; this process runs the flight stack's own parts, as ``flightstack
-run`` wires them: ``MocapIngest`` (Zenoh thread -> asyncio), the per-body Kalman filters, the
-mocap-triggered ``MocapTicker`` at the 50 Hz setpoint rate, the MAVSDK ``Vehicle`` adapter with
-its own setpoint executor, the vision forwarder at 40 Hz, telemetry subscriptions and the MCAP
-flight log. Each control step reads the drone's estimate (the sample that triggered it) and
-sends a position + velocity setpoint from it.
+Set-up (all real processes on loopback): ``sim-px4-bridge`` (``--no-lockstep``, real time)
+publishes mocap at 100 Hz per body over Zenoh and answers MAVLink like PX4; this process runs
+the flight stack's own parts as ``flightstack run`` wires them: ``MocapIngest`` (Zenoh callback
+thread -> ``call_soon_threadsafe`` -> the asyncio loop), the per-body Kalman filters, the
+mocap-triggered ``MocapTicker`` at the 50 Hz setpoint rate, the MAVSDK ``Vehicle`` adapter, the
+vision forwarder at ``approach.vision_hz``, the telemetry subscriptions and the MCAP flight log
+with the records the mission writes (every raw sample and every estimate, every setpoint).
 
-Measured:
+Each control step does the approach step's work: it reads the drone's estimate, checks the age
+of the drone and weight estimates and the tracking error against 16 samples of a 20-waypoint
+path (as ``Mission._health`` does), and sends a position + velocity setpoint *made from the
+estimate* (so the setpoint really used the sample), through the same ``Vehicle`` call.
 
-* ``mocap_to_setpoint``: from the sample's arrival on the Zenoh callback thread
-  (``perf_counter``) to the return of MAVSDK's setpoint call (the MAVLink packet is sent).
+What is measured, per control step, all on ``time.perf_counter`` (CLOCK_MONOTONIC):
+
+* ``arrival``: the sample the step used (``ingest.last_arrival_perf`` read with the estimate:
+  the newest accepted drone sample, not necessarily the one that woke the ticker), stamped on
+  the Zenoh callback thread once its bytes are copied. Time spent inside Zenoh before the
+  Python callback ran (socket -> Rust -> waiting for the GIL) is *not* included: the transport
+  itself is about 0.6 ms median, 2 ms p99 between two processes here (shared notes).
+* ``sent``: MAVSDK's ``set_position_velocity_ned`` returned, stamped right after the native
+  call by a thin wrapper around the offboard plugin, on whichever thread made the call: that
+  call encodes and ``sendto``s the datagram, so this is the packet leaving the process.
+* ``mocap_to_setpoint`` = sent - arrival (the number of the last line). ``... -> loop`` adds
+  the hop back to the loop when the call went through an executor (what ``Mission`` records
+  in ``latencies_ms``: the time its own step learnt the call had returned).
+* The breakdown: hand-off (Zenoh thread -> the loop running ``_on_raw``), ingest (decode +
+  Kalman), wake (ingest done -> the control step runs: listeners, the ticker, other
+  callbacks queued on the loop), step (the step's own work up to the call), call (the MAVSDK
+  call, including the executor hop if any).
 * ``loop_lag``: a task sleeping 5 ms records how late it wakes (event-loop responsiveness).
-* ``cpu_percent``: this process's CPU time over the wall time of the run (100 = one core).
+* ``cpu_percent``: this process's CPU time over the run's wall time (100 = one core).
 * ``optimiser_ms``: median solve of the velocity optimiser on a 20-waypoint approach.
 
-Run: ``python benchmarks/flightstack_latency.py [--seconds 10]``; the last line is
-``mocap_to_setpoint_median_ms=<m> mocap_to_setpoint_p99_ms=<p> loop_lag_p99_ms=<l> cpu_percent=<c> optimiser_ms=<o>``.
+Load: by default the machine as it is (other work shares its 2 cores: the load average is
+printed); ``--hogs N`` starts N busy-looping processes for the run (one = a training job on one
+core; two = both cores saturated). ``--compare`` measures setpoints on their own executor and
+inline (on the loop thread, ``approach.setpoint_inline``) back to back, each against its own
+bridge, and prints both; the last line is for what the config selects.
+
+Run: ``python benchmarks/flightstack_latency.py [--seconds 10] [--hogs N] [--compare]``; the
+last line is ``mocap_to_setpoint_median_ms=<m> mocap_to_setpoint_p99_ms=<p> loop_lag_p99_ms=<l>
+cpu_percent=<c> optimiser_ms=<o>``.
 """
 
 from __future__ import annotations
@@ -25,6 +50,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -35,7 +61,6 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from flightstack.clock import MonotonicClock  # noqa: E402
 from flightstack.config import CONFIG_DIR, load_config  # noqa: E402
 from flightstack.flightlog import FlightLog  # noqa: E402
 from flightstack.mission import MocapTicker  # noqa: E402
@@ -44,6 +69,8 @@ from flightstack.optimiser import Limits, optimise  # noqa: E402
 from flightstack.planner import make_plan, scripted_policy  # noqa: E402
 from flightstack.vehicle import Vehicle  # noqa: E402
 from sim_px4_bridge.testing import BridgeProcess  # noqa: E402
+
+STAGES = ("handoff", "ingest", "wake", "step", "call", "total", "total_loop")
 
 
 def optimiser_ms(cfg, n: int = 50) -> float:
@@ -59,7 +86,23 @@ def optimiser_ms(cfg, n: int = 50) -> float:
     return float(np.median(ts) * 1e3)
 
 
-async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool = False) -> dict:
+class _StampedOffboard:
+    """The offboard plugin, stamping the moment each setpoint call returned (the packet is out)."""
+
+    def __init__(self, real) -> None:
+        self._real = real
+        self.sent_perf: float | None = None
+
+    def set_position_velocity_ned(self, p, v):
+        r = self._real.set_position_velocity_ned(p, v)
+        self.sent_perf = time.perf_counter()
+        return r
+
+    def __getattr__(self, name):
+        return getattr(self._real, name)
+
+
+async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool) -> dict:
     from flightstack.clock import BridgeClock
 
     bridge_clock = BridgeClock()
@@ -70,12 +113,24 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool = False) 
     vehicle = Vehicle(br.ports.mavsdk_url, clock, on_telemetry=lambda k, v: log.log("/telemetry", clock.now(), v),
                       inline_setpoints=inline)
     await vehicle.connect(10.0)
+    stamped = _StampedOffboard(vehicle._plugins["offboard"])
+    vehicle._plugins["offboard"] = stamped
     fwd = VisionForwarder(ingest, vehicle, cfg.approach.vision_hz)
     fwd_task = asyncio.create_task(fwd.run())
-    ingest.listeners.append(lambda body, est, ok, perf: log.log(f"/estimate/{body}", clock.now(),
-                                                                 {"ok": ok}))
+
+    def log_like_mission(body, est, ok, perf) -> None:  # what Mission._on_mocap writes per sample
+        now = clock.now()
+        s = est.last_sample
+        if s is not None:
+            log.log(f"/mocap/{body}", now, {"accepted": ok, "seq": s.seq, "t_capture": s.t_capture,
+                                            "position": s.position, "quat": s.quat})
+        if ok:
+            log.log(f"/estimate/{body}", now, est.estimate(now).as_dict())
+
+    ingest.listeners.append(log_like_mission)
     ticker = MocapTicker(ingest, cfg.approach.setpoint_hz)
-    lat: list[float] = []
+    path = make_plan(scripted_policy(cfg), cfg).trajectory
+    st: dict[str, list[float]] = {k: [] for k in STAGES}
     lags: list[float] = []
     stop = asyncio.Event()
 
@@ -87,28 +142,43 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool = False) 
 
     probe = asyncio.create_task(lag_probe())
     await asyncio.sleep(1.0)  # warm up: filters, discovery, telemetry
-    lat.clear()
     lags.clear()
     cpu0, wall0 = time.process_time(), time.perf_counter()
     steps = 0
-    wake: list[float] = []
     n_drone0 = ingest.est["drone"].accepted
+    lim = cfg.approach.mocap_timeout_s
     while time.perf_counter() - wall0 < seconds:
         await ticker.wait()
-        t_wake = time.perf_counter()
-        trig = ticker.trigger_perf
-        e = ingest.est["drone"].estimate(clock.now())
+        t_step = time.perf_counter()
+        now = clock.now()
+        est = ingest.est["drone"]
+        e = est.estimate(now)
         if e is None:
             continue
+        # the sample this setpoint uses, and its trip so far
+        arr = ingest.last_arrival_perf["drone"]
+        pick = ingest.last_pickup_perf["drone"]
+        done = ingest.last_ingested_perf["drone"]
+        # the approach step's checks (Mission._health): ages, tracking error against the path
+        stale = [b for b in ("drone", "weight") if ingest.est[b].age(now) > lim]
+        pos = np.asarray(e.position)
+        tp = (steps * 0.02) % path.duration
+        err = min(float(np.linalg.norm(pos - path.sample(s)[0])) for s in np.linspace(max(0.0, tp - 0.3), tp, 16))
+        stamped.sent_perf = None
+        t_call = time.perf_counter()
         await vehicle.set_position_velocity(e.position, (0.0, 0.0, 0.0), np.pi)
-        if trig is not None:
-            t_sent = time.perf_counter()
-            lat.append((t_sent - trig) * 1e3)
-            wake.append((t_sent - t_wake) * 1e3)
-        log.log("/setpoint", clock.now(), {"position": e.position})
+        t_back = time.perf_counter()
+        sent = stamped.sent_perf
+        for k, v in (("handoff", pick - arr), ("ingest", done - pick), ("wake", t_step - done),
+                     ("step", t_call - t_step), ("call", sent - t_call), ("total", sent - arr),
+                     ("total_loop", t_back - arr)):
+            st[k].append(v * 1e3)
+        log.log("/setpoint", clock.now(), {"kind": "position_velocity", "position": e.position,
+                                           "velocity": [0.0, 0.0, 0.0], "stale": stale, "tracking_error": err})
         steps += 1
-    cpu = (time.process_time() - cpu0) / (time.perf_counter() - wall0) * 100.0
-    mocap_hz = (ingest.est["drone"].accepted - n_drone0) / (time.perf_counter() - wall0)
+    wall = time.perf_counter() - wall0
+    cpu = (time.process_time() - cpu0) / wall * 100.0
+    mocap_hz = (ingest.est["drone"].accepted - n_drone0) / wall
     stop.set()
     await probe
     fwd_task.cancel()
@@ -119,43 +189,75 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool = False) 
     await vehicle.close()
     await ingest.close()
     log.close()
-    return {"lat": np.array(lat), "lags": np.array(lags), "cpu": cpu, "steps": steps, "seconds": seconds,
-            "vision": fwd.sent, "wake": np.array(wake), "mocap_hz": mocap_hz}
+    return {"st": {k: np.array(v) for k, v in st.items()}, "lags": np.array(lags), "cpu": cpu, "steps": steps,
+            "seconds": wall, "vision": fwd.sent, "mocap_hz": mocap_hz, "inline": inline,
+            "load": os.getloadavg()[0]}
+
+
+def set_sched(how: str) -> None:
+    """Raise this process's priority before any thread starts (Zenoh's, MAVSDK's and the pools'
+    threads inherit it), as a companion computer would start its flight stack (``nice -n -10
+    flightstack run ...``). The bridge and the hogs stay as they are. (SCHED_RR was tried: this
+    machine's cgroup gives real-time threads almost no runtime, 270 ms median latency.)"""
+    if how == "nice":
+        os.nice(-10)
+
+
+def run_once(args, base, inline: bool) -> dict:
+    with BridgeProcess(config=str(Path(args.config).resolve().relative_to(REPO)), extra=["--quiet", "--no-lockstep"]) as br:
+        cfg = base.replace(mocap={"zenoh_endpoint": br.ports.zenoh_endpoint})
+        return asyncio.run(measure(cfg, br, args.seconds, inline))
+
+
+def report(r: dict, hz: float) -> None:
+    st = r["st"]
+    name = "inline (on the loop thread)" if r["inline"] else "on their own executor"
+    print(f"[setpoints {name}] control steps: {r['steps']} in {r['seconds']:.1f} s ({r['steps'] / r['seconds']:.1f} Hz, "
+          f"target {hz:g}); drone mocap at {r['mocap_hz']:.1f} Hz; vision estimates sent: {r['vision']}; "
+          f"load average {r['load']:.2f}")
+    labels = {"handoff": "hand-off (Zenoh thread -> loop)", "ingest": "ingest (decode + Kalman)",
+              "wake": "wake (ingest done -> step runs)", "step": "step's own work", "call": "setpoint call (packet out)",
+              "total": "mocap -> setpoint sent", "total_loop": "mocap -> step resumes after the call"}
+    for k in STAGES:
+        a = st[k]
+        print(f"  {labels[k]:38s} median {np.median(a):7.3f} ms  p90 {np.percentile(a, 90):7.3f}  "
+              f"p99 {np.percentile(a, 99):7.3f}  max {a.max():7.3f}")
+    g = r["lags"]
+    print(f"  event-loop lag (5 ms sleeps): median {np.median(g):.3f} ms, p99 {np.percentile(g, 99):.3f} ms; "
+          f"CPU {r['cpu']:.1f} % of one core")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--config", default=str(CONFIG_DIR / "nominal.toml"))
-    ap.add_argument("--compare-inline", action="store_true", help="also measure setpoints called on the loop thread")
+    ap.add_argument("--hogs", type=int, default=0, help="busy-looping processes to run alongside (0: the machine as it is)")
+    ap.add_argument("--sched", choices=("normal", "nice"), default="normal",
+                    help="this process's scheduling: as started, or nice -10 (root)")
+    ap.add_argument("--compare", "--compare-inline", action="store_true",
+                    help="measure setpoints on their executor and inline, back to back")
     args = ap.parse_args()
     base = load_config(args.config)
+    set_sched(args.sched)
     opt = optimiser_ms(base)
-    inline_r = None
-    if args.compare_inline:  # the alternative: MAVSDK's setpoint call on the loop thread
-        with BridgeProcess(config=str(Path(args.config).resolve().relative_to(REPO)), extra=["--quiet", "--no-lockstep"]) as br:
-            cfg = base.replace(mocap={"zenoh_endpoint": br.ports.zenoh_endpoint})
-            inline_r = asyncio.run(measure(cfg, br, args.seconds, inline=True))
-    with BridgeProcess(config=str(Path(args.config).resolve().relative_to(REPO)), extra=["--quiet", "--no-lockstep"]) as br:
-        cfg = base.replace(mocap={"zenoh_endpoint": br.ports.zenoh_endpoint})
-        r = asyncio.run(measure(cfg, br, args.seconds, inline=base.approach.setpoint_inline))
-    if inline_r is not None:
-        li, gi = inline_r["lat"], inline_r["lags"]
-        print(f"[inline setpoints] mocap -> setpoint: median {np.median(li):.3f} ms, p99 {np.percentile(li, 99):.3f} ms; "
-              f"loop lag p99 {np.percentile(gi, 99):.3f} ms; CPU {inline_r['cpu']:.1f} %")
-    print(f"[setpoints {'inline' if base.approach.setpoint_inline else 'on their own executor'} (the config)]")
-    lat, lags = r["lat"], r["lags"]
-    rate = r["steps"] / r["seconds"]
-    print(f"control steps: {r['steps']} in {r['seconds']:.1f} s ({rate:.1f} Hz, target {base.approach.setpoint_hz:g}); "
-          f"vision estimates sent: {r['vision']}")
-    print(f"mocap -> setpoint: median {np.median(lat):.3f} ms, p90 {np.percentile(lat, 90):.3f} ms, "
-          f"p99 {np.percentile(lat, 99):.3f} ms, max {lat.max():.3f} ms (n={len(lat)})")
-    w = r["wake"]
-    print(f"  of which step start -> setpoint sent (the stack's own work): median {np.median(w):.3f} ms, "
-          f"p99 {np.percentile(w, 99):.3f} ms; drone mocap received at {r['mocap_hz']:.1f} Hz")
-    print(f"machine load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (shared with other work)")
-    print(f"event-loop lag (5 ms sleeps): median {np.median(lags):.3f} ms, p99 {np.percentile(lags, 99):.3f} ms")
-    print(f"CPU of this process: {r['cpu']:.1f} % of one core; optimiser (20 waypoints): {opt:.3f} ms median")
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
+    try:
+        print(f"load: {args.hogs} busy-loop hog process(es) added; load average before {os.getloadavg()[0]:.2f} "
+              f"on {os.cpu_count()} cores (shared with other work); scheduling of this process: {args.sched}")
+        results = []
+        if args.compare:
+            other = run_once(args, base, not base.approach.setpoint_inline)
+            results.append(other)
+        r = run_once(args, base, base.approach.setpoint_inline)
+        results.append(r)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    for x in results:
+        report(x, base.approach.setpoint_hz)
+    print(f"optimiser (20 waypoints): {opt:.3f} ms median")
+    lat, lags = r["st"]["total"], r["lags"]
     print(f"mocap_to_setpoint_median_ms={np.median(lat):.3f} mocap_to_setpoint_p99_ms={np.percentile(lat, 99):.3f} "
           f"loop_lag_p99_ms={np.percentile(lags, 99):.3f} cpu_percent={r['cpu']:.1f} optimiser_ms={opt:.3f}")
     return 0

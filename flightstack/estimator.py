@@ -26,12 +26,11 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
 from flightstack.mocap_codec import MocapDecodeError, MocapSample, decode
 
-__all__ = ["BodyEstimator", "Estimate", "EstimatorSettings"]
+__all__ = ["BodyEstimator", "Estimate", "EstimatorSettings", "transition"]
 
 
 @dataclass(frozen=True)
@@ -53,6 +52,26 @@ class EstimatorSettings:
             accel_std_mps2=cfg.approach.kf_accel_std_mps2,
             max_speed_mps=cfg.approach.mocap_max_speed_mps,
         )
+
+
+def transition(dt: float, accel_var: float) -> tuple[np.ndarray, np.ndarray]:
+    """F and Q of the constant-velocity model, state ``[x, vx, y, vy, z, vz]``, for one ``dt``.
+
+    Why not ``filterpy.common.Q_discrete_white_noise`` on every sample: it builds the block
+    matrix through scipy's ``block_diag`` (about 0.1 ms), and the sample interval is a float
+    that differs by an ulp from one sample to the next (capture times are sums), so a cache on
+    ``dt`` missed most of the time: 0.25 ms of the loop per sample, three bodies at 100 Hz. This
+    is the same matrix in closed form (per axis ``var * [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]``,
+    tested equal to filterpy's), a few microseconds.
+    """
+    F = np.eye(6)
+    Q = np.zeros((6, 6))
+    d2 = dt * dt
+    q11, q12, q22 = 0.25 * d2 * d2 * accel_var, 0.5 * d2 * dt * accel_var, d2 * accel_var
+    for i in (0, 2, 4):
+        F[i, i + 1] = dt
+        Q[i, i], Q[i, i + 1], Q[i + 1, i], Q[i + 1, i + 1] = q11, q12, q12, q22
+    return F, Q
 
 
 @dataclass(frozen=True)
@@ -86,6 +105,7 @@ class BodyEstimator:
         self._arrivals: deque[float] = deque()
         self._first_arrival: float | None = None
         self._jumps = 0
+        self._dt_cache: float | None = None
         self.last_sample: MocapSample | None = None
 
     # ---------------------------------------------------------------- ingest
@@ -171,14 +191,12 @@ class BodyEstimator:
         self.kf = kf
         self.t_last = s.t_capture
         self._jumps = 0
-        self._dt_cache: float | None = None
+        self._dt_cache = None
 
     def _predict(self, dt: float) -> None:
         kf = self.kf
-        if getattr(self, "_dt_cache", None) != dt:
-            f1 = np.array([[1.0, dt], [0.0, 1.0]])
-            self._F = np.kron(np.eye(3), f1)
-            self._Q = Q_discrete_white_noise(dim=2, dt=dt, var=self.settings.accel_std_mps2 ** 2, block_size=3)
+        if self._dt_cache != dt:
+            self._F, self._Q = transition(dt, self.settings.accel_std_mps2 ** 2)
             self._dt_cache = dt
         self._saved = (kf.x.copy(), kf.P.copy())
         kf.predict(F=self._F, Q=self._Q)

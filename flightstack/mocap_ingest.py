@@ -52,8 +52,12 @@ class MocapIngest:
         self._subs: list = []
         self._ack_pub = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        #: wall-clock (perf_counter) arrival of the latest drone sample on the Zenoh thread
+        #: wall-clock (perf_counter) arrival of each body's latest sample on the Zenoh thread
         self.last_arrival_perf: dict[str, float] = {}
+        #: when the loop picked that sample up (the thread hand-off ends) and when its filter
+        #: update was done (listeners start): the benchmark's latency breakdown reads these
+        self.last_pickup_perf: dict[str, float] = {}
+        self.last_ingested_perf: dict[str, float] = {}
         self.samples_in = 0
         #: ack every tick as it arrives (lockstep before the mission's ticker takes over: the
         #: preflight sends no setpoints, and a bridge started with ``--wait-for-ack`` holds
@@ -126,11 +130,14 @@ class MocapIngest:
             self._ack_pub.put(encode_ack(tick, leaving=leaving))
 
     def _on_raw(self, body: str, raw: bytes, perf: float) -> None:
+        picked = time.perf_counter()
         now = self.clock.now()
         est = self.est[body]
         ok = est.ingest_bytes(raw, now)
         self.samples_in += 1
         self.last_arrival_perf[body] = perf
+        self.last_pickup_perf[body] = picked
+        self.last_ingested_perf[body] = time.perf_counter()
         for f in self.listeners:
             f(body, est, ok, perf)
 
