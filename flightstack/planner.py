@@ -2,7 +2,8 @@
 
 Why open loop: the paper's policy plans the position path and the velocity optimiser times it;
 the 20 waypoints of the approach are flown in about a second, faster than a closed loop on live
-mocap could replan without fighting the tracking controller. The rollout feeds the policy the
+mocap could replan without fighting the tracking controller (the closed loop is the option
+``flightstack run --closed-loop``, ``flightstack.closed_loop``). The rollout feeds the policy the
 observation of its contract, ``[x, y, z, wraps, progress]``: the previous waypoint as the
 position (the optimiser's path passes through it), ``wraps = 0`` (nothing is wrapped before the
 tether meets the branch) and ``progress = k / max_steps`` (the contract's horizon).
@@ -20,6 +21,8 @@ import numpy as np
 
 from flightstack.optimiser import Limits, OptimiserError, Trajectory, optimise
 
+__all__ = ["Plan", "PlanError", "check_waypoint", "make_plan", "rollout", "scripted_policy"]
+
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
 
@@ -36,22 +39,32 @@ class Plan:
         return self.trajectory.summary()
 
 
+def check_waypoint(wp, index: int, lo: Sequence[float], hi: Sequence[float]) -> np.ndarray:
+    """A policy output as a (3,) float array, or ``PlanError`` naming waypoint ``index`` and why.
+
+    The one check of a policy's waypoint, for the open-loop rollout and the closed loop alike:
+    three numbers, all finite, inside the flight volume ``lo .. hi``.
+    """
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    wp = np.asarray(wp, dtype=float).reshape(-1)
+    if wp.shape != (3,):
+        raise PlanError(f"policy waypoint {index}: {wp.shape[0]} numbers, expected 3")
+    if not np.all(np.isfinite(wp)):
+        raise PlanError(f"policy waypoint {index} is not finite: {wp.tolist()}")
+    if np.any(wp < lo) or np.any(wp > hi):
+        raise PlanError(f"policy waypoint {index} {np.round(wp, 3).tolist()} is outside the flight volume "
+                        f"{lo.tolist()} .. {hi.tolist()}")
+    return wp
+
+
 def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
             volume: tuple[Sequence[float], Sequence[float]]) -> np.ndarray:
     """Start point plus ``n - 1`` policy waypoints; refuses non-finite or out-of-volume outputs."""
-    lo, hi = np.asarray(volume[0], float), np.asarray(volume[1], float)
     p = np.asarray(start, dtype=float)
     path = [p.copy()]
     for k in range(n - 1):
         obs = np.array([p[0], p[1], p[2], 0.0, min(1.0, k / max(1, max_steps))])
-        wp = np.asarray(policy(obs), dtype=float).reshape(-1)
-        if wp.shape != (3,):
-            raise PlanError(f"policy waypoint {k + 1}: {wp.shape[0]} numbers, expected 3")
-        if not np.all(np.isfinite(wp)):
-            raise PlanError(f"policy waypoint {k + 1} is not finite: {wp.tolist()}")
-        if np.any(wp < lo) or np.any(wp > hi):
-            raise PlanError(f"policy waypoint {k + 1} {np.round(wp, 3).tolist()} is outside the flight volume "
-                            f"{lo.tolist()} .. {hi.tolist()}")
+        wp = check_waypoint(policy(obs), k + 1, volume[0], volume[1])
         path.append(wp)
         p = wp
     return np.array(path)
