@@ -186,6 +186,10 @@ async def _run(args, hooks=None) -> int:
         ingest.auto_ack = False  # from here the ticker acks each tick after its setpoints
         mission = Mission(cfg, vehicle, ingest, ingest.clock, res.plan, log, res.hover_thrust, ticker=ticker,
                           on_step=hooks.on_step if hooks is not None else None)
+        if getattr(args, "closed_loop", False):  # the policy flies the approach on live estimates
+            from flightstack.closed_loop import ClosedLoopApproach, ClosedLoopSettings
+
+            mission.closed_loop = ClosedLoopApproach(res.policy, ClosedLoopSettings.from_config(cfg, res.policy))
         ingest.mission_logging = True  # the mission's listener logs samples and estimates from here
         mission.install_signal_handlers()
         if hooks is not None:
@@ -303,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.add_argument("--log-dir", default="logs")
     p.add_argument("--lockstep", action="store_true", help="step on the bridge's sim/clock and ack each tick")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="approach: query the policy each waypoint interval on the live estimate and fly its "
+                        "waypoint (default: the open-loop rollout, timed by the optimiser)")
     p = sub.add_parser("check", help="the preflight checks alone")
     _add_common(p)
     p = sub.add_parser("plan", help="roll out the policy and time the path, without flying")

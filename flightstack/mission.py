@@ -19,6 +19,18 @@ How it is put together:
   detector says of a vehicle hanging on a tether.
 * SIGINT/SIGTERM set a flag; the next step fires STOP, whose table row is the current phase's
   safe state (position hold in the air, never a disarm).
+* **Commands are part of a step**: arm, the offboard switch (and its confirmation by telemetry),
+  kill, disarm and offboard stop are awaited inside the step that decided them, before that
+  step's tick is acked. In lockstep the bridge answers them while it waits, so each takes effect
+  at the same simulated instant in every run, and the mission's clock is held meanwhile
+  (``flightstack.clock.held``): nothing the mission decides depends on wall time, which is what
+  makes a seed's outcome reproducible on a loaded machine. (The takeoff used to be a concurrent
+  task polling on wall time: the arm and the climb started at load-dependent simulated times,
+  and a command it left in flight at the end of a mission kept the process from exiting.)
+* Health, every step in flight: mocap stale or non-finite, mocap *latency* (the freshest
+  sample's age over ``approach.mocap_latency_window_s``, ``flightstack.health``), the MAVLink
+  link's loss (the requested attitude stream counted by the autopilot's timestamps), offboard by
+  telemetry, the tracking error. Any of them aborts into the phase's safe state, named.
 * After an abort in the air the hold streams for ``approach.abort_hold_s``, then offboard is
   stopped, which hands PX4 its own HOLD mode (verified by telemetry), and the mission ends.
 """
@@ -35,9 +47,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from flightstack.clock import Clock
+from flightstack.clock import Clock, held, sample_age
 from flightstack.descent import DescentController, tether_holds
 from flightstack.frames import quat_to_euler, rotate
+from flightstack.health import LatencyMonitor, link_problem
 from flightstack.planner import Plan
 from flightstack.state_machine import Command, Context, Event, Phase, StateMachine, Stream
 from flightstack.wraps import BranchAxis, WrapCounter, tether_line_contact
@@ -81,38 +94,59 @@ class MissionResult:
 
 
 class MocapTicker:
-    """Steps right after a drone sample, at most ``hz``; a watchdog steps anyway after 1.5 periods."""
+    """Steps right after a drone sample, at most ``hz``; a watchdog steps anyway after 1.5 periods.
+
+    Why a bare future and not ``asyncio.wait_for(event.wait())``: in Python 3.11 ``wait_for``
+    wraps the wait in a new Task, so a sample's ``event.set()`` reached the mission three loop
+    iterations later (the event's waiter, the inner task, the outer ``wait_for``), each one
+    behind whatever else was queued (the weight's sample, clock ticks, telemetry). Here the
+    drone sample's listener resolves the step's future itself: one hop. The watchdog is a
+    ``call_later`` handle on the same future.
+    """
 
     def __init__(self, ingest, hz: float) -> None:
         self.period = 1.0 / hz
         # every k-th drone sample (2 at 100 Hz mocap, 50 Hz setpoints): robust to samples that
         # arrive in bursts on a loaded machine, where a time-only rule skips steps
         self.k = max(1, round(ingest.cfg.mocap.rate_hz / hz))
-        self._event = asyncio.Event()
+        self._waiter: asyncio.Future | None = None
         self._last_step = -math.inf
         self._since = 0
         self.trigger_perf: float | None = None
         self._pending_perf: float | None = None
         ingest.listeners.append(self._on_sample)
 
+    def _due(self, now_perf: float) -> bool:
+        return self._since >= self.k or (self._since > 0 and now_perf - self._last_step >= 0.75 * self.period)
+
     def _on_sample(self, body: str, est, ok: bool, perf: float) -> None:
         if body == "drone" and ok:
             self._pending_perf = perf
             self._since += 1
-            self._event.set()
+            w = self._waiter
+            if w is not None and not w.done() and self._due(time.perf_counter()):
+                w.set_result(perf)
+
+    @staticmethod
+    def _watchdog(w: asyncio.Future) -> None:
+        if not w.done():
+            w.set_result(None)  # no fresh sample: step anyway, health sees the staleness
 
     async def wait(self) -> None:
-        while True:
-            remaining = self._last_step + 1.5 * self.period - time.perf_counter()
+        now = time.perf_counter()
+        if self._due(now):  # samples came in while the last step ran
+            trig = self._pending_perf
+        else:
+            loop = asyncio.get_running_loop()
+            w = loop.create_future()
+            self._waiter = w
+            h = loop.call_later(max(0.0, self._last_step + 1.5 * self.period - now), self._watchdog, w)
             try:
-                await asyncio.wait_for(self._event.wait(), timeout=max(0.0, remaining))
-            except asyncio.TimeoutError:
-                self.trigger_perf = None  # watchdog: no fresh sample
-                break
-            self._event.clear()
-            if self._since >= self.k or time.perf_counter() - self._last_step >= 0.75 * self.period:
-                self.trigger_perf = self._pending_perf
-                break
+                trig = await w
+            finally:
+                h.cancel()
+                self._waiter = None
+        self.trigger_perf = trig
         self._since = 0
         self._last_step = time.perf_counter()
 
@@ -121,24 +155,51 @@ class MocapTicker:
 
 
 class LockstepTicker:
-    """Steps on the bridge's clock ticks (every ``k``-th tick for the setpoint rate), acks each tick."""
+    """Steps on the bridge's clock ticks (every ``k``-th tick for the setpoint rate), acks each tick.
+
+    A tick that is not a step is acked at once; a step's ticks are acked in ``done()``, after
+    its setpoints were sent. Ticks are handed over by a bare future (see ``MocapTicker``), and
+    the wait for one is bounded: after 2 s without a tick the step runs on wall time, so the
+    health checks see a bridge that stopped.
+    """
 
     def __init__(self, ingest, hz: float) -> None:
         self.ingest = ingest
         self.hz = hz
-        self._q: asyncio.Queue = asyncio.Queue()
+        self._ticks: list = []  # a few at most: the bridge waits for the acks
+        self._waiter: asyncio.Future | None = None
         self.trigger_perf: float | None = None
         self._last_t = -math.inf
         self._pending: list = []
-        ingest.tick_listeners.append(self._q.put_nowait)
+        ingest.tick_listeners.append(self._on_tick)
+
+    def _on_tick(self, tick) -> None:
+        self._ticks.append(tick)
+        w = self._waiter
+        if w is not None and not w.done():
+            w.set_result(True)
+
+    @staticmethod
+    def _timeout(w: asyncio.Future) -> None:
+        if not w.done():
+            w.set_result(False)
 
     async def wait(self) -> None:
         while True:
-            try:
-                tick = await asyncio.wait_for(self._q.get(), timeout=2.0)
-            except asyncio.TimeoutError:
-                self.trigger_perf = None
-                return  # the bridge stopped ticking: step on wall time so health sees it
+            if not self._ticks:
+                loop = asyncio.get_running_loop()
+                w = loop.create_future()
+                self._waiter = w
+                h = loop.call_later(2.0, self._timeout, w)
+                try:
+                    got = await w
+                finally:
+                    h.cancel()
+                    self._waiter = None
+                if not got:
+                    self.trigger_perf = None
+                    return  # the bridge stopped ticking: step on wall time so health sees it
+            tick = self._ticks.pop(0)
             self._pending.append(tick)
             if tick.t - self._last_t >= 1.0 / self.hz - 1e-6:
                 self._last_t = tick.t
@@ -178,8 +239,9 @@ class Mission:
         self._stop_requested = False
         self._sink_since: float | None = None
         self._took_off = False
-        self._takeoff_task: asyncio.Task | None = None
         self._takeoff_stage = "idle"
+        self._prestream_t0 = 0.0
+        self._latency = {b: LatencyMonitor(cfg.approach.mocap_latency_window_s) for b in ("drone", "weight")}
         self._settle_since: float | None = None
         self._offboard_started = False
         self._count_wraps = False
@@ -256,9 +318,6 @@ class Mission:
                                      "context": ctx.__dict__, "stream": self.sm.stream.value})
         if step.ignored:
             return
-        if step.next is Phase.ABORT and self._takeoff_task is not None and not self._takeoff_task.done() \
-                and self._takeoff_task is not asyncio.current_task():
-            self._takeoff_task.cancel()  # no arm or offboard switch after an abort
         if step.next is not prev:
             self.phase_times[step.next.value] = now
             self.t_phase = now
@@ -273,7 +332,8 @@ class Mission:
         if cmd is Command.BEGIN_TAKEOFF:
             self.hold_pos = here.copy()
             self._stand_pos = here.copy()
-            self._takeoff_task = asyncio.create_task(self._takeoff())
+            self._takeoff_stage = "prestream"
+            self._prestream_t0 = now
         elif cmd is Command.FOLLOW_PATH:
             self.t_path0 = now
             self._count_wraps = True
@@ -282,8 +342,6 @@ class Mission:
                 self.hold_pos = self.plan.trajectory.grid_pos[-1].copy()
             else:
                 self.hold_pos = here.copy()
-            if self._takeoff_task is not None and not self._takeoff_task.done():
-                self._takeoff_task.cancel()
             self.goto_from = None
         elif cmd is Command.START_DESCENT:
             approach_dir = self.plan.trajectory.grid_pos[-1] - self.plan.trajectory.grid_pos[0]
@@ -308,41 +366,46 @@ class Mission:
         self.log.log("/event", now, {"event": "command", "command": cmd.value})
 
     # ---------------------------------------------------------------- takeoff (sequenced)
-    async def _takeoff(self) -> None:
-        """Pre-stream the hold > 1 s, arm, switch to offboard (checked by telemetry), then climb/settle."""
+    async def _takeoff_sequence(self, now: float) -> None:
+        """Pre-stream the hold for ``prestream_s``, then, in this one step: arm, switch to offboard,
+        confirm OFFBOARD by telemetry, start the climb. Awaited inside the step (see the module
+        doc): in lockstep the bridge answers while it holds this tick."""
         a = self.cfg.approach
-        try:
-            self._takeoff_stage = "prestream"
-            t0 = self.clock.now()
-            while self.clock.now() - t0 < a.prestream_s:
-                await asyncio.sleep(0.02)
-            self._takeoff_stage = "arming"
-            if not self.vehicle.state.armed:
-                try:
-                    await self.vehicle.arm()
-                except Exception as exc:
-                    await self.fire(Event.ARM_DENIED, str(exc))
-                    return
-            self._takeoff_stage = "offboard"
+        if self._takeoff_stage != "prestream" or now - self._prestream_t0 < a.prestream_s - 1e-9:
+            return
+        self._takeoff_stage = "arming"
+        if not self.vehicle.state.armed:
             try:
-                await self.vehicle.offboard_start()
-                self._offboard_started = True
+                await self.vehicle.arm()
             except Exception as exc:
-                self._offboard_started = True  # MAVSDK may still stream: stop it on the way out
-                await self.fire(Event.OFFBOARD_DENIED, str(exc))
+                await self.fire(Event.ARM_DENIED, str(exc))
                 return
-            t1 = self.clock.now()
-            while self.vehicle.state.flight_mode != "OFFBOARD":
-                if self.clock.now() - t1 > 2.0:
-                    await self.fire(Event.OFFBOARD_DENIED, f"flight mode {self.vehicle.state.flight_mode} "
-                                                           f"2 s after the offboard switch")
-                    return
-                await asyncio.sleep(0.02)
-            self.goto_from = self.hold_pos.copy()
-            self.goto_t0 = self.clock.now()
-            self._takeoff_stage = "goto"
-        except asyncio.CancelledError:
-            pass
+        self._takeoff_stage = "offboard"
+        try:
+            await self.vehicle.offboard_start()
+            self._offboard_started = True
+        except Exception as exc:
+            self._offboard_started = True  # MAVSDK may still stream: stop it on the way out
+            await self.fire(Event.OFFBOARD_DENIED, str(exc))
+            return
+        # flight mode by telemetry (heartbeats, which PX4 sends at once on a mode change): wall
+        # time, while this tick is held (simulated time stands still until it is acked)
+        if not await self._wait_wall(lambda: self.vehicle.state.flight_mode == "OFFBOARD", a.mode_confirm_s):
+            await self.fire(Event.OFFBOARD_DENIED, f"flight mode {self.vehicle.state.flight_mode} "
+                                                   f"{a.mode_confirm_s:g} s after the offboard switch was accepted")
+            return
+        self.goto_from = self.hold_pos.copy()
+        self.goto_t0 = now
+        self._takeoff_stage = "goto"
+
+    @staticmethod
+    async def _wait_wall(pred: Callable[[], bool], timeout_s: float) -> bool:
+        w0 = time.monotonic()
+        while not pred():
+            if time.monotonic() - w0 > timeout_s:
+                return False
+            await asyncio.sleep(0.01)
+        return True
 
     def _takeoff_setpoint(self, now: float) -> np.ndarray:
         if self.goto_from is None:
@@ -356,8 +419,16 @@ class Mission:
         return self.goto_from + d * s
 
     # ---------------------------------------------------------------- the control step
+    def _observe(self, now: float) -> None:
+        """Every step: the newest sample's age per body, for the latency monitors."""
+        for b, m in self._latency.items():
+            e = self.ingest.est.get(b)
+            if e is not None and e.ready:
+                m.on_step(now, sample_age(now, e.t_last))
+
     def _health(self, now: float, bodies: tuple[str, ...], offboard: bool, sp: np.ndarray | None) -> str | None:
-        lim = self.cfg.approach.mocap_timeout_s
+        a = self.cfg.approach
+        lim = a.mocap_timeout_s
         for b in bodies:
             e = self.ingest.est[b]
             # a sample flagged valid but not finite is a broken sensor, not noise: the estimator
@@ -368,6 +439,14 @@ class Mission:
             age = e.age(now)
             if age > lim:
                 return f"mocap {b} stale: last sample {age:.3f} s old (limit {lim} s)"
+            lat = self._latency[b].latency(now) if b in self._latency else None
+            if lat is not None and lat > a.mocap_latency_max_s:
+                return (f"mocap {b} latency {lat * 1e3:.0f} ms > {a.mocap_latency_max_s * 1e3:.0f} ms "
+                        f"(freshest sample over the last {a.mocap_latency_window_s:g} s)")
+        if getattr(self.vehicle, "link_stream_hz", None) is not None:
+            _, problem = link_problem(self.vehicle.link, a.link_loss_max)
+            if problem:
+                return problem
         if offboard and self.vehicle.state.flight_mode != "OFFBOARD":
             return f"vehicle not in offboard by telemetry (flight mode {self.vehicle.state.flight_mode})"
         if sp is not None:
@@ -410,6 +489,10 @@ class Mission:
                 ph = self.sm.phase
 
         sp_pos = sp_vel = None
+        self._observe(now)
+        if ph is Phase.TAKEOFF:
+            await self._takeoff_sequence(now)
+            ph = self.sm.phase
         if ph is Phase.TAKEOFF:
             sp_pos = self._takeoff_setpoint(now)
             flying_offboard = self._takeoff_stage == "goto"
@@ -429,6 +512,8 @@ class Mission:
                     self._settle_since = None
             if self.sm.phase is Phase.TAKEOFF and now - self.t_phase > a.takeoff_timeout_s:
                 await self.fire(Event.TAKEOFF_TIMEOUT, f"{a.takeoff_timeout_s} s")
+        elif ph is Phase.APPROACH and self.closed_loop is not None:  # closed-loop hook (see _closed_loop_step)
+            await self._closed_loop_step(now)
         elif ph is Phase.APPROACH:
             t = now - self.t_path0
             p, v = self.plan.trajectory.sample(t)
@@ -485,10 +570,13 @@ class Mission:
         elif stream is Stream.POSITION:
             sp_pos = self._takeoff_setpoint(now)
             sp_vel = np.zeros(3)
+        elif stream is Stream.PATH and self.closed_loop is not None:  # closed-loop hook
+            sp_pos, sp_vel = self._closed_loop_setpoint()
         elif stream is Stream.PATH:
             sp_pos, sp_vel = self.plan.trajectory.sample(now - self.t_path0)
         if stream in (Stream.POSITION, Stream.PATH):
-            acc = self.plan.trajectory.acceleration(now - self.t_path0) if stream is Stream.PATH else None
+            acc = self.plan.trajectory.acceleration(now - self.t_path0) \
+                if stream is Stream.PATH and self.closed_loop is None else None
             await self._send_position(now, sp_pos, sp_vel, acc)
         elif stream is Stream.ATTITUDE and self.last_descent is not None:
             await self._send_attitude(now, self.last_descent)
@@ -500,7 +588,53 @@ class Mission:
         if self.on_step is not None:
             self.on_step(self)
 
+    # ---------------------------------------------------------------- closed-loop approach hook
+    # (``flightstack run --closed-loop``; the logic is flightstack/closed_loop.py, pure). Set
+    # ``mission.closed_loop`` to a ``ClosedLoopApproach`` before ``run()``: in the approach the
+    # policy is queried on the live estimate each waypoint interval and its waypoint streamed,
+    # under the same health watch as the path (mocap stale / NaN / latency, link, offboard),
+    # with the tracking error taken to the commanded waypoints instead of the open-loop path.
+    closed_loop = None
+
+    async def _closed_loop_step(self, now: float) -> None:
+        from flightstack.planner import PlanError
+
+        cl = self.closed_loop
+        d = self._drone()
+        why = self._health(now, ("drone", "weight"), True, None)
+        if not why:
+            try:
+                sp, new = cl.update(now - self.t_path0, d.position if d is not None else None, self.wraps.wraps)
+            except PlanError as exc:
+                why = f"closed-loop policy: {exc}"
+            else:
+                if new:
+                    self.log.log("/closed_loop", now, sp.as_dict())
+                if d is not None and not cl.done:
+                    err = cl.tracking_error(d.position)
+                    self.max_tracking_error = max(self.max_tracking_error, err)
+                    lim = self.cfg.approach.tracking_error_max_m
+                    if err > lim:
+                        why = f"tracking error {err:.3f} m > {lim} m (closed loop: to the commanded waypoints)"
+        if why:
+            await self.fire(Event.HEALTH_FAILED, why)
+        elif cl.done:
+            hold = cl.hold_point
+            await self.fire(Event.PATH_DONE, f"closed loop: {cl.done_reason}")
+            if self.sm.phase is Phase.WRAPPING and hold is not None:
+                self.hold_pos = np.asarray(hold, dtype=float)  # its last waypoint, not the open-loop plan's end
+
+    def _closed_loop_setpoint(self) -> tuple[np.ndarray, np.ndarray]:
+        sp = self.closed_loop.current
+        if sp is None:  # not queried yet (no estimate): hold where the approach began
+            return self.hold_pos, np.zeros(3)
+        return np.asarray(sp.position), np.asarray(sp.velocity)
+    # ---------------------------------------------------------------- end of the closed-loop hook
+
     def _record_latency(self) -> None:
+        """The trigger sample's arrival (Zenoh thread) -> this step resumed after the setpoint call
+        returned. With setpoints on their own executor that includes the hop back to the loop;
+        ``benchmarks/flightstack_latency.py`` reports it beside the packet's own send time."""
         trig = getattr(self.ticker, "trigger_perf", None)
         if trig is not None:
             self.latencies_ms.append((time.perf_counter() - trig) * 1e3)
@@ -545,33 +679,37 @@ class Mission:
         else:
             await self.fire(Event.PREFLIGHT_OK)
         abort_t: float | None = None
-        try:
-            while True:
-                if self.sm.phase is Phase.HANGING:
+        self._release_preflight_hold()
+        while True:
+            if self.sm.phase is Phase.HANGING:
+                with held(self.clock):
                     await self._confirm_disarm()
+                break
+            if self.sm.phase is Phase.ABORT:
+                if self.sm.stream is Stream.NONE:
                     break
-                if self.sm.phase is Phase.ABORT:
-                    if self.sm.stream is Stream.NONE:
-                        break
-                    abort_t = self.clock.now() if abort_t is None else abort_t
-                    if self.clock.now() - abort_t >= self.cfg.approach.abort_hold_s:
+                abort_t = self.clock.now() if abort_t is None else abort_t
+                if self.clock.now() - abort_t >= self.cfg.approach.abort_hold_s:
+                    with held(self.clock):
                         await self._hand_over_to_px4_hold()
-                        break
-                await self.ticker.wait()
+                    break
+            await self.ticker.wait()
+            with held(self.clock):  # the step's tick is acked after it: the bridge waits for it
                 await self.step()
-                self.ticker.done()
-        finally:
-            if self._takeoff_task is not None and not self._takeoff_task.done():
-                self._takeoff_task.cancel()
+            self.ticker.done()
         return self._result()
 
+    def _release_preflight_hold(self) -> None:
+        """A lockstep preflight leaves the bridge held at its last tick (``flightstack.preflight``):
+        ack it, so the mission's first step is on the next tick, the same one in every run."""
+        release = getattr(self.clock, "release_held_tick", None)
+        tick = release() if release is not None else None
+        if tick is not None:
+            self.ingest.ack(tick)
+
     async def _confirm_disarm(self) -> None:
-        t0 = self.clock.now()
-        w0 = time.monotonic()
-        while self.vehicle.state.armed is not False:
-            if self.clock.now() - t0 > 3.0 or time.monotonic() - w0 > 10.0:
-                break
-            await asyncio.sleep(0.02)
+        # armed comes with heartbeats (wall clock): wall time, with the bridge held
+        await self._wait_wall(lambda: self.vehicle.state.armed is False, 5.0)
         self.disarmed = self.vehicle.state.armed is False
         self.log.log("/event", self.clock.now(), {"event": "disarm_confirmed" if self.disarmed else "disarm_unconfirmed"})
 

@@ -320,6 +320,7 @@ def build_parser(sub=None) -> argparse.ArgumentParser:
     p.add_argument("--scripted", action="store_true", help="the scripted stand-in path instead of a policy")
     p.add_argument("--log-dir", default="logs")
     p.add_argument("--timeout", type=float, default=300.0, help="wall seconds for the whole mission")
+    p.add_argument("--closed-loop", action="store_true", help="fly the approach closed loop (flightstack run --closed-loop)")
     return p
 
 
@@ -349,7 +350,11 @@ def run(args) -> int:
     bridge_log = log_dir / f"bridge_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid()}.log"
     cmd = [sys.executable, "-u", "-m", "sim_px4_bridge.cli", "--config", str(args.config), "--speed", str(args.speed),
            "--seed", str(args.seed), "--mavlink-listen-port", str(listen), "--mavlink-send-port", str(send),
-           "--zenoh-endpoint", zenoh, "--exit-on-disarm", "--wait-for-ack", "60", "--quiet"]
+           "--zenoh-endpoint", zenoh, "--exit-on-disarm", "--wait-for-ack", "60", "--quiet",
+           # the stack holds the bridge while it awaits wall-time things (MAVSDK discovery,
+           # commands, the first heartbeats): a loaded machine must not make the bridge give up
+           # on it and run free (that would make the outcome depend on the load)
+           "--lockstep-timeout", "30"]
     if args.faults:
         cmd += ["--faults", str(args.faults)]
     if args.gui:
@@ -380,7 +385,7 @@ def run(args) -> int:
         return 2
     ns = argparse.Namespace(config=args.config, policy=args.policy, scripted=args.scripted, zenoh=zenoh,
                             connect=f"udpin://127.0.0.1:{send}", vehicle_timeout=10.0, clock="sim",
-                            log_dir=str(log_dir), lockstep=True)
+                            log_dir=str(log_dir), lockstep=True, closed_loop=args.closed_loop)
     hooks: SimHooks | None = None
     try:
         rc, hooks = asyncio.run(asyncio.wait_for(_fly(ns, cfg, faults, bridge), args.timeout))
