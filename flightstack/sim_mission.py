@@ -350,11 +350,7 @@ def run(args) -> int:
     bridge_log = log_dir / f"bridge_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid()}.log"
     cmd = [sys.executable, "-u", "-m", "sim_px4_bridge.cli", "--config", str(args.config), "--speed", str(args.speed),
            "--seed", str(args.seed), "--mavlink-listen-port", str(listen), "--mavlink-send-port", str(send),
-           "--zenoh-endpoint", zenoh, "--exit-on-disarm", "--wait-for-ack", "60", "--quiet",
-           # the stack holds the bridge while it awaits wall-time things (MAVSDK discovery,
-           # commands, the first heartbeats): a loaded machine must not make the bridge give up
-           # on it and run free (that would make the outcome depend on the load)
-           "--lockstep-timeout", "30"]
+           "--zenoh-endpoint", zenoh, "--exit-on-disarm", "--wait-for-ack", "60", "--quiet"]
     if args.faults:
         cmd += ["--faults", str(args.faults)]
     if args.gui:
