@@ -20,9 +20,11 @@ What is measured, per control step, all on ``time.perf_counter`` (CLOCK_MONOTONI
   the Zenoh callback thread once its bytes are copied. Time spent inside Zenoh before the
   Python callback ran (socket -> Rust -> waiting for the GIL) is *not* included: the transport
   itself is about 0.6 ms median, 2 ms p99 between two processes here (shared notes).
-* ``sent``: MAVSDK's ``set_position_velocity_ned`` returned, stamped right after the native
-  call by a thin wrapper around the offboard plugin, on whichever thread made the call: that
-  call encodes and ``sendto``s the datagram, so this is the packet leaving the process.
+* ``sent``: the SET_POSITION_TARGET_LOCAL_NED datagram carrying this setpoint's position left
+  the process: stamped at its ``sendto`` on the vehicle adapter's own UDP socket (where the
+  adapter owns it, ``Vehicle._raw``; MAVSDK's setpoint call can return before the datagram is
+  sent, so the call's return is not the packet leaving). Where MAVSDK owns the socket, the
+  stamp falls back to the native call's return, and the output says which it was.
 * ``mocap_to_setpoint`` = sent - arrival (the number of the last line). ``... -> loop`` adds
   the hop back to the loop when the call went through an executor (what ``Mission`` records
   in ``latencies_ms``: the time its own step learnt the call had returned).
@@ -50,6 +52,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
+import struct
 import subprocess
 import sys
 import tempfile
@@ -62,7 +65,8 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from flightstack.config import CONFIG_DIR, load_config  # noqa: E402
-from flightstack.flightlog import FlightLog  # noqa: E402
+from flightstack.flightlog import FlightLog, NullLog  # noqa: E402
+from flightstack.frames import enu_to_ned  # noqa: E402
 from flightstack.mission import MocapTicker  # noqa: E402
 from flightstack.mocap_ingest import MocapIngest, VisionForwarder  # noqa: E402
 from flightstack.optimiser import Limits, optimise  # noqa: E402
@@ -86,8 +90,47 @@ def optimiser_ms(cfg, n: int = 50) -> float:
     return float(np.median(ts) * 1e3)
 
 
+class BatchedFlightLog(FlightLog):
+    """Diagnostic variant (``--log batched``): the writer drains the queue every 20 ms instead of
+    blocking in ``get()``. With ``FlightLog`` as it is, every ``log()`` from the loop wakes the
+    writer thread, which then takes the GIL to serialise that one record while the loop waits
+    for it (a GIL hand-off per record, about 800 records/s here). Drained on a timer, a ``put``
+    wakes nobody and the writer takes the GIL 50 times a second."""
+
+    def _run(self) -> None:
+        import json
+        import math
+        import queue
+
+        from flightstack.flightlog import _clean
+
+        while True:
+            time.sleep(0.02)
+            items = []
+            try:
+                while True:
+                    items.append(self._q.get_nowait())
+            except queue.Empty:
+                pass
+            for item in items:
+                if item is None:
+                    return
+                topic, t, data = item
+                ch = self._channels.get(topic)
+                if ch is None:
+                    ch = self._w.register_channel(topic=topic, message_encoding="json", schema_id=self._schema)
+                    self._channels[topic] = ch
+                ns = max(0, int(t * 1e9)) if math.isfinite(t) else 0
+                self._w.add_message(ch, log_time=ns, publish_time=ns, data=json.dumps(_clean({"t": t, **data})).encode())
+                self.count += 1
+
+
 class _StampedOffboard:
-    """The offboard plugin, stamping the moment each setpoint call returned (the packet is out)."""
+    """The offboard plugin, stamping the moment each setpoint call returned.
+
+    Used only where MAVSDK owns the UDP socket: its setpoint call can return before the datagram
+    is on the wire (measured by the vehicle adapter's owner: 150 of 500 calls), so this stamp can
+    be early; the socket stamp below is the honest one."""
 
     def __init__(self, real) -> None:
         self._real = real
@@ -102,19 +145,50 @@ class _StampedOffboard:
         return getattr(self._real, name)
 
 
-async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool) -> dict:
+class _StampedSocket:
+    """The adapter's own UDP socket (``Vehicle._raw.sock``, where the adapter owns it), stamping the
+    ``sendto`` of the SET_POSITION_TARGET_LOCAL_NED datagram that carries the expected position
+    (float32 north, east, down at payload bytes 4..16). That is the packet leaving the process."""
+
+    def __init__(self, sock) -> None:
+        self._sock = sock
+        self.want: tuple[float, float, float] | None = None
+        self.sent_perf: float | None = None
+
+    def sendto(self, data, peer):
+        r = self._sock.sendto(data, peer)
+        want = self.want
+        if want is not None and len(data) >= 10 and data[0] == 0xFD \
+                and (data[7] | (data[8] << 8) | (data[9] << 16)) == 84:
+            pay = bytes(data[10:10 + data[1]]).ljust(16, b"\0")
+            if struct.unpack_from("<3f", pay, 4) == want:
+                self.sent_perf = time.perf_counter()
+                self.want = None
+        return r
+
+    def __getattr__(self, name):
+        return getattr(self._sock, name)
+
+
+async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind: str = "flightlog") -> dict:
     from flightstack.clock import BridgeClock
 
     bridge_clock = BridgeClock()
     ingest = MocapIngest(cfg, bridge_clock, sim_clock=bridge_clock)
     await ingest.start()
     clock = ingest.clock
-    log = FlightLog(Path(tempfile.mkdtemp()) / "bench.mcap")
+    path = Path(tempfile.mkdtemp()) / "bench.mcap"
+    log = {"flightlog": FlightLog, "batched": BatchedFlightLog}[log_kind](path) if log_kind != "none" else NullLog()
     vehicle = Vehicle(br.ports.mavsdk_url, clock, on_telemetry=lambda k, v: log.log("/telemetry", clock.now(), v),
                       inline_setpoints=inline)
     await vehicle.connect(10.0)
-    stamped = _StampedOffboard(vehicle._plugins["offboard"])
-    vehicle._plugins["offboard"] = stamped
+    raw = getattr(vehicle, "_raw", None)
+    if raw is not None:  # the adapter owns the socket: stamp the datagram itself
+        stamped = _StampedSocket(raw.sock)
+        raw.sock = stamped
+    else:  # MAVSDK owns it: the call's return is the best there is
+        stamped = _StampedOffboard(vehicle._plugins["offboard"])
+        vehicle._plugins["offboard"] = stamped
     fwd = VisionForwarder(ingest, vehicle, cfg.approach.vision_hz)
     fwd_task = asyncio.create_task(fwd.run())
 
@@ -146,6 +220,7 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool) -> dict:
     cpu0, wall0 = time.process_time(), time.perf_counter()
     steps = 0
     n_drone0 = ingest.est["drone"].accepted
+    unmatched = 0
     lim = cfg.approach.mocap_timeout_s
     while time.perf_counter() - wall0 < seconds:
         await ticker.wait()
@@ -165,10 +240,15 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool) -> dict:
         tp = (steps * 0.02) % path.duration
         err = min(float(np.linalg.norm(pos - path.sample(s)[0])) for s in np.linspace(max(0.0, tp - 0.3), tp, 16))
         stamped.sent_perf = None
+        if raw is not None:
+            stamped.want = tuple(float(np.float32(x)) for x in enu_to_ned(e.position))
         t_call = time.perf_counter()
         await vehicle.set_position_velocity(e.position, (0.0, 0.0, 0.0), np.pi)
         t_back = time.perf_counter()
         sent = stamped.sent_perf
+        if sent is None:  # the datagram was not seen (a MAVSDK re-send carried it, or it was dropped)
+            unmatched += 1
+            continue
         for k, v in (("handoff", pick - arr), ("ingest", done - pick), ("wake", t_step - done),
                      ("step", t_call - t_step), ("call", sent - t_call), ("total", sent - arr),
                      ("total_loop", t_back - arr)):
@@ -191,7 +271,9 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool) -> dict:
     log.close()
     return {"st": {k: np.array(v) for k, v in st.items()}, "lags": np.array(lags), "cpu": cpu, "steps": steps,
             "seconds": wall, "vision": fwd.sent, "mocap_hz": mocap_hz, "inline": inline,
-            "load": os.getloadavg()[0]}
+            "load": os.getloadavg()[0], "unmatched": unmatched,
+            "stamp": "the datagram's sendto on the adapter's socket" if raw is not None
+            else "MAVSDK's setpoint call returned (MAVSDK owns the socket: may be before the datagram left)"}
 
 
 def set_sched(how: str) -> None:
@@ -206,7 +288,7 @@ def set_sched(how: str) -> None:
 def run_once(args, base, inline: bool) -> dict:
     with BridgeProcess(config=str(Path(args.config).resolve().relative_to(REPO)), extra=["--quiet", "--no-lockstep"]) as br:
         cfg = base.replace(mocap={"zenoh_endpoint": br.ports.zenoh_endpoint})
-        return asyncio.run(measure(cfg, br, args.seconds, inline))
+        return asyncio.run(measure(cfg, br, args.seconds, inline, args.log))
 
 
 def report(r: dict, hz: float) -> None:
@@ -215,6 +297,7 @@ def report(r: dict, hz: float) -> None:
     print(f"[setpoints {name}] control steps: {r['steps']} in {r['seconds']:.1f} s ({r['steps'] / r['seconds']:.1f} Hz, "
           f"target {hz:g}); drone mocap at {r['mocap_hz']:.1f} Hz; vision estimates sent: {r['vision']}; "
           f"load average {r['load']:.2f}")
+    print(f"  'sent' = {r['stamp']}; steps whose datagram was not seen: {r['unmatched']}")
     labels = {"handoff": "hand-off (Zenoh thread -> loop)", "ingest": "ingest (decode + Kalman)",
               "wake": "wake (ingest done -> step runs)", "step": "step's own work", "call": "setpoint call (packet out)",
               "total": "mocap -> setpoint sent", "total_loop": "mocap -> step resumes after the call"}
@@ -234,6 +317,8 @@ def main() -> int:
     ap.add_argument("--hogs", type=int, default=0, help="busy-looping processes to run alongside (0: the machine as it is)")
     ap.add_argument("--sched", choices=("normal", "nice"), default="normal",
                     help="this process's scheduling: as started, or nice -10 (root)")
+    ap.add_argument("--log", choices=("flightlog", "batched", "none"), default="flightlog",
+                    help="the flight log as the stack has it, a writer drained every 20 ms (diagnostic), or none")
     ap.add_argument("--compare", "--compare-inline", action="store_true",
                     help="measure setpoints on their executor and inline, back to back")
     args = ap.parse_args()
@@ -243,7 +328,8 @@ def main() -> int:
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
     try:
         print(f"load: {args.hogs} busy-loop hog process(es) added; load average before {os.getloadavg()[0]:.2f} "
-              f"on {os.cpu_count()} cores (shared with other work); scheduling of this process: {args.sched}")
+              f"on {os.cpu_count()} cores (shared with other work); scheduling of this process: {args.sched}; "
+              f"flight log: {args.log}")
         results = []
         if args.compare:
             other = run_once(args, base, not base.approach.setpoint_inline)
