@@ -179,6 +179,12 @@ class ApproachConfig:
     takeoff_speed_mps: float = _f(0.8, 0.05, 5.0, "m/s", "setpoint speed towards the start point")
     abort_hold_s: float = _f(2.0, 0.0, 600.0, "s", "offboard hold streamed after an abort before handing PX4 its HOLD mode")
     kf_accel_std_mps2: float = _f(8.0, 0.1, 500.0, "m/s^2", "Kalman process noise (white acceleration)")
+    mocap_latency_max_s: float = _f(0.03, 0.001, 1.0, "s", "mocap latency (freshest sample age over mocap_latency_window_s, flightstack/health.py) above this: health fails; 0.03 s is above the 0.02 s the policy was trained with ([training] mocap_latency_range_s) and 6 cm of lag at the 2 m/s approach")
+    mocap_latency_window_s: float = _f(0.2, 0.02, 5.0, "s", "window of the latency minimum: a late sample or short gap does not count, a stream late for this long does")
+    link_stream_hz: float = _f(50.0, 5.0, 200.0, "Hz", "ATTITUDE_QUATERNION rate the stack requests; its loss is the MAVLink link quality (flightstack/health.py)")
+    link_loss_max: float = _f(0.10, 0.0, 0.9, "", "fraction of that stream lost over link_loss_window_s (sender timestamps) above this: health fails; a wired companion link loses ~0")
+    mode_confirm_s: float = _f(3.0, 0.5, 30.0, "s", "wall s to see OFFBOARD by telemetry once the switch was accepted (PX4 sends a heartbeat at once on a mode change, else at 1 Hz)")
+    link_loss_window_s: float = _f(1.0, 0.2, 10.0, "s", "sender-time window of the loss estimate (50 messages at 50 Hz: 20 % loss reads above 10 % in 95 % of windows, 0 % never does)")
 
 
 @dataclass(frozen=True)

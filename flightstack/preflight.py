@@ -3,8 +3,19 @@
 Checks, in order (later ones are skipped with a reason when an earlier one they need failed):
 config, policy contract against the config, the plan (rollout + optimiser), mocap per body
 (samples, age, rate, rejections), the branch where the config says, vehicle connected,
-parameters read (MPC_THR_HOVER, MPC_XY_VEL_MAX), arming state (disarmed, landed, flight mode
-known) and PX4's position estimate agreeing with mocap (vision fusion works, frames agree).
+parameters read (MPC_THR_HOVER, MPC_XY_VEL_MAX), the MAVLink link (the attitude stream requested
+at ``approach.link_stream_hz`` and its loss by the autopilot's timestamps), arming state
+(disarmed, landed, flight mode known) and PX4's position estimate agreeing with mocap (vision
+fusion works, frames agree).
+
+Lockstep (``flightstack run --lockstep``, the simulated missions): the preflight runs on the
+bridge's simulated time only, so that the mission starts at the same simulated instant in every
+run whatever the machine's load (a seed's outcome is reproducible). Simulated time advances only
+in two fixed windows, each run to an exact tick and then *held* there (the stack stops acking,
+the bridge waits and keeps serving MAVLink): the mocap window (``wait_s`` from the first tick)
+and the link window after the vehicle is connected. Everything that takes wall time (MAVSDK
+discovery, parameter reads, the first heartbeats, planning) happens while the bridge is held,
+and the mission releases the hold at its first step (``Mission.run``).
 """
 
 from __future__ import annotations
@@ -12,10 +23,12 @@ from __future__ import annotations
 import asyncio
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
+from flightstack.clock import sample_age
+from flightstack.health import LatencyMonitor, link_problem
 from flightstack.mission import CheckItem
 from flightstack.planner import Plan, PlanError, make_plan, scripted_policy
 
@@ -71,12 +84,76 @@ def check_plan(cfg, res: PreflightResult, max_steps: int | None = None) -> None:
                           f"peak {s['peak_speed']} m/s, {s['peak_accel']} m/s^2, over the branch at {s['crossing_speed']} m/s")
 
 
+class LockstepPreflight:
+    """The preflight's hand on a lockstep bridge: run simulated time to an exact tick, hold there.
+
+    Active only while the ingest acks ticks itself (``ingest.auto_ack``: the lockstep preflight)
+    on a ``BridgeClock``, or an earlier window left the bridge held. ``run_to(t)`` acks ticks until the first tick at or after ``t`` and does
+    not ack that one: the bridge holds at it, and the clock is held (``BridgeClock.hold_at``), so
+    however long the next wall-time step takes, simulated time stays there. The tick listener runs
+    before the ingest's own auto-ack of the same tick, so the stop is exact."""
+
+    def __init__(self, ingest) -> None:
+        self.ingest = ingest
+        self.clock = ingest.clock
+        held_here = getattr(ingest.clock, "held_tick", None) is not None  # an earlier window held it
+        self.active = ((bool(getattr(ingest, "auto_ack", False)) or held_here)
+                       and getattr(ingest, "sim_clock", None) is not None
+                       and ingest.clock is ingest.sim_clock and hasattr(ingest.clock, "hold_at"))
+
+    async def run_to(self, t_target: float, wall_limit_s: float,
+                     on_tick: Callable[[Any], None] | None = None) -> bool:
+        """True when the bridge is held at the first tick >= ``t_target`` (False: wall limit hit)."""
+        ing, clock = self.ingest, self.clock
+        reached = asyncio.Event()
+
+        def listener(tick) -> None:
+            if reached.is_set():
+                return
+            if on_tick is not None:
+                on_tick(tick)
+            if tick.t >= t_target - 1e-9:
+                ing.auto_ack = False  # this tick is not acked: the bridge holds at it
+                clock.hold_at(tick)
+                reached.set()
+
+        ing.tick_listeners.append(listener)
+        try:
+            held = clock.release_held_tick()
+            ing.auto_ack = True
+            if held is not None:
+                ing.ack(held)
+            try:
+                await asyncio.wait_for(reached.wait(), wall_limit_s)
+            except asyncio.TimeoutError:
+                return False
+            return True
+        finally:
+            ing.tick_listeners.remove(listener)
+
+
 async def check_mocap(cfg, ingest, res: PreflightResult, wait_s: float) -> bool:
     # wait_s on the injected clock (simulated seconds in lockstep: a loaded machine slows the
-    # bridge, and a wall-clock wait then saw too few samples), at most 10x that in wall time
-    t0, w0 = ingest.clock.now(), time.monotonic()
-    while ingest.clock.now() - t0 < wait_s and time.monotonic() - w0 < 10.0 * wait_s:
-        await asyncio.sleep(0.01)
+    # bridge, and a wall-clock wait then saw too few samples), at most 10x that in wall time;
+    # in lockstep exactly to the tick wait_s after the first one, and held there
+    lat_lim = cfg.approach.mocap_latency_max_s
+    lat = {b: LatencyMonitor(min(cfg.approach.mocap_latency_window_s, 0.5 * wait_s)) for b in ingest.est if b != "branch"}
+
+    def observe(now: float) -> None:
+        for b, m in lat.items():
+            e = ingest.est[b]
+            if e.ready:
+                m.on_step(now, sample_age(now, e.t_last))
+
+    lock = LockstepPreflight(ingest)
+    if lock.active:
+        origin = getattr(ingest.clock, "first_t", None) or 0.0
+        await lock.run_to(origin + wait_s, 10.0 * wait_s + 5.0, on_tick=lambda tick: observe(tick.t))
+    else:
+        t0, w0 = ingest.clock.now(), time.monotonic()
+        while ingest.clock.now() - t0 < wait_s and time.monotonic() - w0 < 10.0 * wait_s:
+            observe(ingest.clock.now())
+            await asyncio.sleep(0.01)
     now = ingest.clock.now()
     all_ok = True
     lim = max(cfg.approach.mocap_timeout_s, 0.1)
@@ -94,7 +171,12 @@ async def check_mocap(cfg, ingest, res: PreflightResult, wait_s: float) -> bool:
         if not static and not e.rate_ok(now):
             s = e.settings
             problems.append(f"rate {rate:.1f} Hz outside {s.rate_hz * (1 - s.rate_tolerance):.0f}-{s.rate_hz * (1 + s.rate_tolerance):.0f} Hz")
-        detail = f"{rate:.1f} Hz, age {age * 1e3:.1f} ms, rejected {sum(e.rejected.values())}"
+        latency = lat[body].latency(now) if body in lat else None
+        if latency is not None and latency > lat_lim:
+            problems.append(f"latency {latency * 1e3:.0f} ms > {lat_lim * 1e3:.0f} ms")
+        detail = (f"{rate:.1f} Hz, age {age * 1e3:.1f} ms, "
+                  + (f"latency {latency * 1e3:.1f} ms, " if latency is not None else "")
+                  + f"rejected {sum(e.rejected.values())}")
         all_ok &= res.add(f"mocap {body}", not problems, "; ".join(problems) if problems else detail)
     b = ingest.est.get("branch")
     if b is not None and b.ready:
@@ -130,14 +212,50 @@ async def check_vehicle(cfg, vehicle, res: PreflightResult, timeout_s: float) ->
     res.hover_thrust = hover
     res.add("params", rel <= 0.25, f"MPC_THR_HOVER = {hover:.3f} (config's system {expect:.3f}, {rel * 100:.0f} % off)"
             + ("" if rel <= 0.25 else ": the vehicle does not match the mission's mass"))
+    a = cfg.approach
+    try:
+        await vehicle.request_link_stream(a.link_stream_hz, a.link_loss_window_s)
+    except VehicleError as exc:
+        res.add("mavlink link", False, f"MAVLink link: {exc}")
     return True
 
 
+def link_verdict(cfg, vehicle) -> tuple[bool | None, str]:
+    """(ok, detail) of the MAVLink link from the requested attitude stream; ok None: too early."""
+    lim = cfg.approach.link_loss_max
+    mon = vehicle.link if getattr(vehicle, "link_stream_hz", None) is not None else None
+    loss, problem = link_problem(mon, lim)
+    if loss is None:
+        return None, "attitude stream: not a full window yet"
+    if problem:
+        return False, problem
+    return True, f"{loss * 100:.0f} % lost ({mon.describe()}; limit {lim * 100:.0f} %)"
+
+
 async def check_arming(cfg, vehicle, ingest, res: PreflightResult, wait_s: float) -> None:
-    deadline = asyncio.get_running_loop().time() + wait_s
     st = vehicle.state
-    while asyncio.get_running_loop().time() < deadline and (st.armed is None or st.position_enu is None):
-        await asyncio.sleep(0.05)
+    lock = LockstepPreflight(ingest)
+    if lock.active:
+        # held: armed state and flight mode come with heartbeats (wall clock, 1 Hz), so wait for
+        # them in wall time while simulated time stands still; then the link window in simulated
+        # time (the position estimate and the attitude stream are sim-time streams), held at its end
+        w0 = time.monotonic()
+        while time.monotonic() - w0 < wait_s and (st.armed is None or st.flight_mode == "UNKNOWN"):
+            await asyncio.sleep(0.01)
+        window = max(cfg.approach.link_loss_window_s + 0.2, 0.5)
+        await lock.run_to(ingest.clock.now() + window, 10.0 * window + 5.0)
+    else:
+        # the injected clock (onboard: monotonic), bounded by wall time
+        t0, w0 = ingest.clock.now(), time.monotonic()
+        window = cfg.approach.link_loss_window_s + 0.2
+        while (ingest.clock.now() - t0 < wait_s and time.monotonic() - w0 < wait_s + 5.0
+               and (st.armed is None or st.position_enu is None
+                    or (vehicle.link_loss() is None and ingest.clock.now() - t0 < window))):
+            await asyncio.sleep(0.02)
+    if getattr(vehicle, "link_stream_hz", None) is not None:
+        ok, detail = link_verdict(cfg, vehicle)
+        res.add("mavlink link", bool(ok), detail if ok is not None else
+                f"MAVLink link: no full window of the requested attitude stream ({vehicle.link.describe()})")
     problems = []
     if st.armed is None:
         problems.append("no armed state from the vehicle (no heartbeat telemetry)")

@@ -271,6 +271,9 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
         "descent_tension_n_mean": round(float(de[:, 2].mean()), 3) if de is not None else None,
         "descent_tension_n_max": round(float(de[:, 2].max()), 3) if de is not None else None,
         "max_tracking_error_m": out.get("max_tracking_error_m"),
+        "max_mocap_latency_s": out.get("max_mocap_latency_s"),
+        "max_link_loss": out.get("max_link_loss"),
+        "setpoints_unconfirmed": out.get("setpoints_unconfirmed"),
         "bridge_final": bridge_exit,
         "diverged": diverged,
         "diverged_at_s": diverged_at,
@@ -350,7 +353,11 @@ def run(args) -> int:
     bridge_log = log_dir / f"bridge_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid()}.log"
     cmd = [sys.executable, "-u", "-m", "sim_px4_bridge.cli", "--config", str(args.config), "--speed", str(args.speed),
            "--seed", str(args.seed), "--mavlink-listen-port", str(listen), "--mavlink-send-port", str(send),
-           "--zenoh-endpoint", zenoh, "--exit-on-disarm", "--wait-for-ack", "60", "--quiet"]
+           "--zenoh-endpoint", zenoh, "--exit-on-disarm", "--wait-for-ack", "60", "--quiet",
+           # the stack holds the bridge while it awaits wall-time things (MAVSDK discovery,
+           # commands, the first heartbeats): a loaded machine must not make the bridge give up
+           # on it and run free (that would make the outcome depend on the load)
+           "--lockstep-timeout", "30"]
     if args.faults:
         cmd += ["--faults", str(args.faults)]
     if args.gui:

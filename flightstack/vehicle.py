@@ -7,6 +7,24 @@ What it does and why (see ../shared/notes/mavsdk-pymavlink-zenoh.md for the meas
   few unanswered 2 s commands stall a setpoint for about a second. Here setpoints have their own
   one-thread executor, the vision estimate its own, and commands (arm, offboard start/stop,
   kill, params) a third. Nothing blocking runs on the event loop.
+* Those executors run **daemon** threads, every command is awaited with a timeout
+  (``COMMAND_TIMEOUT_S``), and ``close()`` waits for the commands still in flight before it
+  destroys MAVSDK. Why (measured here): a native MAVSDK command that is in flight when
+  ``Mavsdk.destroy()`` runs never returns, and a ``concurrent.futures`` worker blocked in it is
+  joined at interpreter exit, so the process printed its result and then hung for ever (the
+  ``offboard_denied`` scenario's 240 s CI hang: the offboard stop after the denied start was
+  still in flight when the mission ended).
+* Setpoints are confirmed *sent*: MAVSDK 4.1's setpoint call returns before the datagram is on
+  the wire (measured here: 150 of 500 calls had not sent it yet when they returned), so in
+  lockstep an ack right after the call could overtake the setpoint and the bridge stepped a frame
+  on the old one (a load-dependent outcome). For ``udpin://`` URLs the adapter therefore owns the
+  UDP socket (``_RawUdpLink``: MAVSDK on a ``raw://`` connection, bytes in and out through it,
+  the same datagrams on the same port as MAVSDK's own udpin), sees each outgoing
+  SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET, and a setpoint call returns only once the
+  datagram carrying *its* values was sent (at most ``SETPOINT_SENT_TIMEOUT_S``; counted if not).
+* Link quality: the stack requests ATTITUDE_QUATERNION at a known rate
+  (``request_link_stream``) and counts it by the autopilot's own timestamps
+  (``flightstack.health.StreamLossMonitor``): ``link_loss()`` is the fraction lost.
 * Telemetry arrives by the plugins' callbacks on MAVSDK's thread and is handed to the loop with
   ``call_soon_threadsafe``; ``state`` is a plain snapshot with the time of each update on the
   injected clock, so health checks can ask "how old is the flight mode".
@@ -22,11 +40,16 @@ from __future__ import annotations
 
 import asyncio
 import math
-from concurrent.futures import ThreadPoolExecutor
+import queue
+import socket
+import struct
+import threading
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 from flightstack.clock import Clock
+from flightstack.health import StreamLossMonitor
 from flightstack.frames import (
     enu_to_ned,
     ned_to_enu,
@@ -36,7 +59,151 @@ from flightstack.frames import (
     yaw_enu_to_ned,
 )
 
-__all__ = ["Vehicle", "VehicleError", "VehicleState"]
+__all__ = ["Vehicle", "VehicleError", "VehicleState", "DaemonExecutor", "COMMAND_TIMEOUT_S"]
+
+#: wall seconds a MAVSDK command may take (MAVSDK's own ack timeout and retries are shorter);
+#: past it the call is abandoned (its daemon thread cannot keep the process alive)
+COMMAND_TIMEOUT_S = 10.0
+#: wall seconds ``close()`` waits for commands still in flight before destroying MAVSDK
+CLOSE_WAIT_S = 8.0
+#: wall seconds a setpoint call waits for its datagram to leave (past it: counted, not an error)
+SETPOINT_SENT_TIMEOUT_S = 0.2
+_MSG_SET_ATTITUDE_TARGET = 82
+_MSG_SET_POSITION_TARGET_LOCAL_NED = 84
+
+
+class _RawUdpLink:
+    """The UDP socket under MAVSDK (``raw://``), as ``udpin://host:port``: bound here, replying to
+    whoever was heard last. It reports each outgoing setpoint message to a waiting matcher."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.peer: tuple[str, int] | None = None
+        self._lock = threading.Lock()
+        self._expect: tuple[int, Callable[[bytes], bool], asyncio.AbstractEventLoop, asyncio.Future] | None = None
+        self._thread: threading.Thread | None = None
+        self.closed = False
+
+    def start(self, deliver: Callable[[bytes], None]) -> None:
+        def rx() -> None:
+            while not self.closed:
+                try:
+                    data, addr = self.sock.recvfrom(65535)
+                except OSError:
+                    return
+                self.peer = addr
+                if self.closed:
+                    return
+                try:
+                    deliver(data)
+                except Exception:  # MAVSDK destroyed under us: stop quietly
+                    return
+
+        self._thread = threading.Thread(target=rx, name="fs-mavlink-rx", daemon=True)
+        self._thread.start()
+
+    def send(self, data: bytes) -> None:
+        """MAVSDK's thread: put the bytes on the wire, then tell a waiting setpoint call."""
+        peer = self.peer
+        if peer is None or self.closed:
+            return
+        try:
+            self.sock.sendto(data, peer)
+        except OSError:
+            return
+        if self._expect is None or len(data) < 8:
+            return
+        if data[0] == 0xFD and len(data) >= 10:
+            msgid, payload = data[7] | (data[8] << 8) | (data[9] << 16), data[10:10 + data[1]]
+        elif data[0] == 0xFE:
+            msgid, payload = data[5], data[6:6 + data[1]]
+        else:
+            return
+        with self._lock:
+            exp = self._expect
+            if exp is None or exp[0] != msgid:
+                return
+            ok = exp[1](bytes(payload).ljust(64, b"\0"))  # MAVLink 2 trims trailing zero bytes
+            if ok:
+                self._expect = None
+        if ok:
+            exp[2].call_soon_threadsafe(lambda f=exp[3]: f.done() or f.set_result(True))
+
+    def expect(self, msgid: int, match: Callable[[bytes], bool]) -> asyncio.Future:
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
+        with self._lock:
+            self._expect = (msgid, match, loop, fut)
+        return fut
+
+    def cancel(self) -> None:
+        with self._lock:
+            self._expect = None
+
+    def close(self) -> None:
+        """Stop receiving (and join the receiver) before MAVSDK is destroyed: a delivery into a
+        destroyed MAVSDK crashes the process."""
+        self.closed = True
+        try:
+            self.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(2.0)
+
+
+def _parse_udpin(url: str) -> tuple[str, int] | None:
+    if not url.startswith("udpin://"):
+        return None
+    host, _, port = url[len("udpin://"):].rpartition(":")
+    try:
+        return (host or "0.0.0.0"), int(port)
+    except ValueError:
+        return None
+
+
+class DaemonExecutor(Executor):
+    """A minimal thread pool of daemon threads (``loop.run_in_executor`` accepts any Executor).
+
+    ``ThreadPoolExecutor`` workers are joined at interpreter exit, so one native call that never
+    returns keeps the process alive for ever; these are not joined."""
+
+    def __init__(self, workers: int, name: str) -> None:
+        self._q: "queue.SimpleQueue[tuple[Future, Callable[[], Any]] | None]" = queue.SimpleQueue()
+        self._shutdown = False
+        self._threads = [threading.Thread(target=self._work, name=f"{name}_{i}", daemon=True) for i in range(workers)]
+        for t in self._threads:
+            t.start()
+
+    def _work(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            fut, fn = item
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn())
+            except BaseException as exc:  # noqa: BLE001 - handed to the awaiting coroutine
+                fut.set_exception(exc)
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        if self._shutdown:
+            raise RuntimeError("executor shut down")
+        fut: Future = Future()
+        self._q.put((fut, (lambda: fn(*args, **kwargs))))
+        return fut
+
+    def shutdown(self, wait: bool = False, *, cancel_futures: bool = False) -> None:
+        self._shutdown = True
+        for _ in self._threads:
+            self._q.put(None)
 
 
 _LOG_ROUTED = False
@@ -104,10 +271,16 @@ class Vehicle:
         self.clock = clock
         self.state = VehicleState()
         self.on_telemetry = on_telemetry
-        self._setpoint_pool = ThreadPoolExecutor(1, thread_name_prefix="fs-setpoint")
-        self._vision_pool = ThreadPoolExecutor(1, thread_name_prefix="fs-vision")
-        self._command_pool = ThreadPoolExecutor(2, thread_name_prefix="fs-command")
+        self._setpoint_pool = DaemonExecutor(1, "fs-setpoint")
+        self._vision_pool = DaemonExecutor(1, "fs-vision")
+        self._command_pool = DaemonExecutor(2, "fs-command")
+        self._in_flight: set[asyncio.Future] = set()
+        #: ATTITUDE_QUATERNION counted by its own timestamps: the link's quality
+        self.link = StreamLossMonitor(50.0)
+        self.link_stream_hz: float | None = None  # the rate requested, once it was accepted
         self._mavsdk = None
+        self._raw: _RawUdpLink | None = None
+        self.setpoints_unconfirmed = 0
         self._system = None
         self._plugins: dict[str, Any] = {}
         self._subs: list[tuple[Any, str, Any]] = []
@@ -123,8 +296,21 @@ class Vehicle:
         _route_mavsdk_log()
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._mavsdk = Mavsdk(cfg)
+        udpin = _parse_udpin(self.url)
+        native = getattr(self._mavsdk, "_mavsdk", None)
         try:
-            await self._mavsdk.add_any_connection(self.url)
+            if udpin is not None and hasattr(native, "subscribe_raw_bytes_to_be_sent"):
+                try:
+                    self._raw = _RawUdpLink(*udpin)
+                except OSError as exc:
+                    raise VehicleError(f"vehicle: cannot open {self.url}: {exc}") from None
+                await self._mavsdk.add_any_connection("raw://")
+                native.subscribe_raw_bytes_to_be_sent(self._raw.send)
+                self._raw.start(native.pass_received_raw_bytes)
+            else:
+                await self._mavsdk.add_any_connection(self.url)
+        except VehicleError:
+            raise
         except Exception as exc:  # MavsdkConnectionError
             raise VehicleError(f"vehicle: cannot open {self.url}: {exc}") from None
         system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
@@ -164,7 +350,8 @@ class Vehicle:
                     "velocity_enu": ned_to_enu((v.north_m_s, v.east_m_s, v.down_m_s))}
 
         def att(q):
-            return {"attitude_enu_flu": quat_ned_frd_to_enu_flu((q.w, q.x, q.y, q.z))}
+            return {"attitude_enu_flu": quat_ned_frd_to_enu_flu((q.w, q.x, q.y, q.z)),
+                    "timestamp_s": float(getattr(q, "timestamp_us", 0) or 0) * 1e-6}
 
         for name, conv in [
             ("armed", lambda a: {"armed": bool(a)}),
@@ -179,6 +366,10 @@ class Vehicle:
 
     def _update(self, key: str, values: dict) -> None:
         for k, v in values.items():
+            if k == "timestamp_s":  # the autopilot's time_boot_ms: counts the link's losses
+                if v > 0.0:
+                    self.link.on_message(v)
+                continue
             setattr(self.state, k, v)
         self.state.updated[key] = self.clock.now()
         if self.on_telemetry is not None:
@@ -192,12 +383,18 @@ class Vehicle:
         return ok
 
     async def close(self) -> None:
+        """Unsubscribe, wait (at most ``CLOSE_WAIT_S``) for commands still in flight, destroy MAVSDK."""
+        if self._in_flight:
+            await asyncio.wait(set(self._in_flight), timeout=CLOSE_WAIT_S)
         for plugin, name, handle in self._subs:
             try:
                 getattr(plugin, f"unsubscribe_{name}")(handle)
             except Exception:
                 pass
         self._subs.clear()
+        if self._raw is not None:
+            self._raw.cancel()
+            self._raw.close()
         if self._mavsdk is not None:
             try:
                 self._mavsdk.destroy()
@@ -207,12 +404,44 @@ class Vehicle:
             pool.shutdown(wait=False, cancel_futures=True)
 
     # ---------------------------------------------------------------- commands
-    async def _command(self, what: str, fn: Callable[[], Any]) -> Any:
+    async def _command(self, what: str, fn: Callable[[], Any], timeout_s: float = COMMAND_TIMEOUT_S) -> Any:
+        """One blocking MAVSDK call on the command threads, awaited at most ``timeout_s``.
+
+        The call's future is tracked until the native call really returns (a cancelled or timed
+        out await does not stop it), so ``close()`` can wait for it before destroying MAVSDK."""
         loop = asyncio.get_running_loop()
+        fut = loop.run_in_executor(self._command_pool, fn)
+        self._in_flight.add(fut)
+        fut.add_done_callback(self._command_done)
         try:
-            return await loop.run_in_executor(self._command_pool, fn)
+            return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
+        except asyncio.TimeoutError:
+            raise VehicleError(f"vehicle: {what} failed: no answer within {timeout_s:g} s") from None
+        except asyncio.CancelledError:
+            raise
         except Exception as exc:
             raise VehicleError(f"vehicle: {what} failed: {exc}") from None
+
+    def _command_done(self, fut: asyncio.Future) -> None:
+        self._in_flight.discard(fut)
+        if not fut.cancelled():
+            fut.exception()  # retrieved: an abandoned (timed out) call's error is not "never retrieved"
+
+    @property
+    def commands_in_flight(self) -> int:
+        return len(self._in_flight)
+
+    async def request_link_stream(self, hz: float, window_s: float = 1.0) -> None:
+        """Ask the autopilot for ATTITUDE_QUATERNION at ``hz`` (MAV_CMD_SET_MESSAGE_INTERVAL):
+        the stream whose losses ``link_loss`` counts. Raises ``VehicleError`` if refused."""
+        await self._command(f"setting the attitude stream to {hz:g} Hz",
+                            lambda: self._plugins["telemetry"].set_rate_attitude_quaternion(float(hz)))
+        self.link = StreamLossMonitor(hz, window_s)
+        self.link_stream_hz = float(hz)
+
+    def link_loss(self) -> float | None:
+        """Fraction of the requested attitude stream lost over the last window (None: too early)."""
+        return self.link.loss() if self.link_stream_hz is not None else None
 
     async def get_param_float(self, name: str) -> float:
         return float(await self._command(f"reading parameter {name}", lambda: self._plugins["param"].get_param_float(name)))
@@ -249,28 +478,54 @@ class Vehicle:
         p = PositionNedYaw(n, e, d, yaw_deg)
         v = VelocityNedYaw(vn, ve, vd, yaw_deg)
         off = self._plugins["offboard"]
+        want = struct.pack("<6f", n, e, d, vn, ve, vd)  # x y z vx vy vz, as the message carries them
+
+        def match(payload: bytes) -> bool:
+            return payload[4:28] == want
+
         if acc_enu is None:
-            await self._setpoint(lambda: off.set_position_velocity_ned(p, v))
+            await self._setpoint(lambda: off.set_position_velocity_ned(p, v), (_MSG_SET_POSITION_TARGET_LOCAL_NED, match))
         else:
             a = AccelerationNed(*enu_to_ned(acc_enu))
-            await self._setpoint(lambda: off.set_position_velocity_acceleration_ned(p, v, a))
+            await self._setpoint(lambda: off.set_position_velocity_acceleration_ned(p, v, a),
+                                 (_MSG_SET_POSITION_TARGET_LOCAL_NED, match))
 
     async def set_attitude(self, quat_enu_flu: Sequence[float], thrust: float) -> None:
         from mavsdk.plugins.offboard import Attitude
 
-        roll, pitch, yaw = quat_to_euler(quat_enu_flu_to_ned_frd(quat_enu_flu))
+        q_ned = quat_enu_flu_to_ned_frd(quat_enu_flu)
+        roll, pitch, yaw = quat_to_euler(q_ned)
         a = Attitude(math.degrees(roll), math.degrees(pitch), math.degrees(yaw), float(min(1.0, max(0.0, thrust))))
         off = self._plugins["offboard"]
-        await self._setpoint(lambda: off.set_attitude(a))
+        want_thrust = struct.pack("<f", a.thrust_value)
 
-    async def _setpoint(self, fn: Callable[[], Any]) -> None:
+        def match(payload: bytes) -> bool:  # q[4] then three rates, then thrust
+            if payload[32:36] != want_thrust:
+                return False
+            q = struct.unpack_from("<4f", payload, 4)
+            return abs(sum(x * y for x, y in zip(q, q_ned))) > 1.0 - 1e-4  # MAVSDK re-derives q from Euler
+
+        await self._setpoint(lambda: off.set_attitude(a), (_MSG_SET_ATTITUDE_TARGET, match))
+
+    async def _setpoint(self, fn: Callable[[], Any], sent: tuple[int, Callable[[bytes], bool]] | None = None) -> None:
+        """One setpoint; with the adapter's own socket, returns once the datagram with these values left."""
+        raw = self._raw
+        waiter = raw.expect(*sent) if (raw is not None and sent is not None) else None
         try:
             if self.inline_setpoints:
                 fn()
             else:
                 await asyncio.get_running_loop().run_in_executor(self._setpoint_pool, fn)
         except Exception as exc:
+            if waiter is not None:
+                raw.cancel()
             raise VehicleError(f"vehicle: setpoint refused: {exc}") from None
+        if waiter is not None:
+            try:
+                await asyncio.wait_for(waiter, SETPOINT_SENT_TIMEOUT_S)
+            except asyncio.TimeoutError:
+                raw.cancel()
+                self.setpoints_unconfirmed += 1
         self.setpoints_sent += 1
 
     async def send_vision(self, pos_enu: Sequence[float], quat_enu_flu: Sequence[float]) -> None:

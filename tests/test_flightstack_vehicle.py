@@ -111,3 +111,95 @@ def test_no_vehicle_is_a_named_error():
             await v.close()
 
     asyncio.run(go())
+
+
+def test_a_setpoint_call_returns_once_its_datagram_left_and_the_match_reads_the_wire_format():
+    """The adapter's own socket under MAVSDK: the matcher finds *this* setpoint's values in the
+    bytes MAVSDK hands out (MAVLink 2, trailing zeros trimmed), not an older re-send."""
+    import os
+    import socket
+    import struct
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mav2
+
+    from flightstack.ports import free_ports
+    from flightstack.vehicle import _MSG_SET_ATTITUDE_TARGET, _MSG_SET_POSITION_TARGET_LOCAL_NED, _RawUdpLink
+
+    port, peer_port = free_ports(2)
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", peer_port))
+    peer.settimeout(1.0)
+    link = _RawUdpLink("127.0.0.1", port)
+    link.peer = ("127.0.0.1", peer_port)
+    mav = mav2.MAVLink(None, 245, 190)
+    old = mav.set_position_target_local_ned_encode(0, 1, 1, 1, 0x9C0, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0, 0, 0, 0, 0, 0).pack(mav)
+    new = mav.set_position_target_local_ned_encode(0, 1, 1, 1, 0x9C0, 1.5, 2.0, -3.0, 0.5, 0.0, 0.0, 0, 0, 0, 0, 0).pack(mav)
+    want = struct.pack("<6f", 1.5, 2.0, -3.0, 0.5, 0.0, 0.0)
+    att = mav.set_attitude_target_encode(0, 1, 1, 0x07, [0.9, 0.0, -0.2, 0.1], 0.0, 0.0, 0.0, 0.35).pack(mav)
+
+    async def go():
+        fut = link.expect(_MSG_SET_POSITION_TARGET_LOCAL_NED, lambda p: p[4:28] == want)
+        link.send(old)  # MAVSDK's re-send of the previous value: not this setpoint
+        await asyncio.sleep(0.01)
+        assert not fut.done()
+        link.send(new)
+        assert await asyncio.wait_for(fut, 1.0)
+        fut = link.expect(_MSG_SET_ATTITUDE_TARGET, lambda p: p[32:36] == struct.pack("<f", 0.35)
+                          and struct.unpack_from("<4f", p, 4)[2] == struct.unpack("<f", struct.pack("<f", -0.2))[0])
+        link.send(att)
+        assert await asyncio.wait_for(fut, 1.0)
+
+    try:
+        asyncio.run(go())
+        got = [peer.recv(1024) for _ in range(3)]
+        assert got == [old, new, att]  # every datagram went out, in order
+    finally:
+        link.close()
+        peer.close()
+
+
+def test_close_waits_for_a_command_in_flight_and_a_stuck_one_cannot_keep_the_process_alive(tmp_path):
+    """The offboard_denied hang: a MAVSDK call in flight when MAVSDK is destroyed never returns,
+    and a ThreadPoolExecutor worker blocked in it was joined at exit, for ever."""
+    import subprocess
+    import sys
+    import textwrap
+    import time
+
+    script = textwrap.dedent("""
+        import asyncio, threading, time
+        from flightstack.clock import ManualClock
+        from flightstack.vehicle import Vehicle, VehicleError
+        order = []
+        class SlowOffboard:
+            def stop(self):
+                time.sleep(0.5); order.append("stop returned")
+        class StuckAction:
+            def disarm(self):
+                threading.Event().wait()  # never returns, like a call in flight at destroy()
+        class FakeMavsdk:
+            def destroy(self):
+                order.append("destroy")
+        async def main():
+            v = Vehicle("udpin://127.0.0.1:1", ManualClock())
+            v._plugins = {"offboard": SlowOffboard(), "action": StuckAction()}
+            v._mavsdk = FakeMavsdk()
+            t = asyncio.create_task(v.offboard_stop())
+            await asyncio.sleep(0.05)
+            t.cancel()  # the mission moved on: the native call still runs
+            try:
+                await v._command("disarm", v._plugins["action"].disarm, timeout_s=0.3)
+            except VehicleError as exc:
+                order.append(str(exc))
+            await v.close()
+            print(order, flush=True)
+        asyncio.run(main())
+    """)
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert time.monotonic() - t0 < 30
+    out = r.stdout.strip().splitlines()[-1]
+    assert "no answer within 0.3 s" in out
+    assert out.index("stop returned") < out.index("destroy")  # close() waited for the call in flight

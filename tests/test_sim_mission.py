@@ -114,12 +114,18 @@ def test_robustness_case(tmp_path, case):
 # ------------------------------------------------------------------------------------ faults
 # scenario -> (regex the stack's reason must match, what the vehicle's end state must be)
 #   "ground": never armed or disarmed on the ground; "air": armed in the air at the end (the
-#   stack's hold, then PX4's HOLD, or the bridge's failsafe); "gone": the bridge was killed.
+#   stack's hold, then PX4's HOLD, or the bridge's failsafe); "gone": the bridge was killed;
+#   "ground or air": the phase the stack detects it in is chance (20 % random loss from t = 0:
+#   the preflight's 1 s window reads above the 10 % limit in about 95 % of runs, else the
+#   in-flight monitor does), the safe state of that phase either way.
 FAULTS = {
     "mocap_dropout_approach": (r"mocap \w+ stale", "air"),
     "mocap_stopped": (r"mocap \w+ stale", "air"),
     "mocap_half_rate": (r"rate .* outside", "ground"),
+    "mocap_latency_50ms": (r"mocap drone latency (4[5-9]|5\d) ms > 30 ms", "air"),
     "mocap_nan": (r"non-finite \(NaN\)", "air"),
+    "mavlink_drop_20": (r"MAVLink link lossy: \d+ % of the requested ATTITUDE_QUATERNION stream lost", "ground or air"),
+    "mavlink_drop_20_takeoff": (r"in (takeoff|approach|wrapping|descent): hold position in the air: MAVLink link lossy", "air"),
     "bridge_killed_approach": (r"mocap \w+ stale|heartbeat", "gone"),
     "offboard_denied": (r"offboard", "ground"),
     "arming_denied": (r"arm", "ground"),
@@ -132,21 +138,23 @@ FAULTS = {
 }
 
 
-_HUNG_IN_CI = pytest.mark.xfail(strict=False, reason="hung 240 s in a clean CI run on 2026-12-13 (passes on the "
-                                "developer machine under load): not yet understood")
-
-
-@pytest.mark.parametrize("scenario", [pytest.param(s, marks=_HUNG_IN_CI) if s == "offboard_denied" else s
-                                      for s in sorted(FAULTS)])
+# offboard_denied hung 240 s once in a clean CI run (2026-12-13): the process had printed its result
+# and hung at exit, joining a thread blocked in MAVSDK's offboard stop, which was still in flight
+# when MAVSDK was destroyed (a native call in flight at destroy() never returns: measured). The
+# adapter's threads are daemons, commands are awaited in the step with a timeout, and close() waits
+# for the ones in flight; the test's timeout is below the mission's so a hang is a failure here.
+@pytest.mark.parametrize("scenario", sorted(FAULTS))
 def test_fault_scenario_ends_safe_and_named(tmp_path, scenario):
     pattern, end = FAULTS[scenario]
-    kind = re.sub(r"_(approach|preflight|takeoff|wrapping|descent|20|50ms)$", "", scenario)
-    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", "--faults", f"mission_configs/faults/{scenario}.toml")
+    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", "--faults", f"mission_configs/faults/{scenario}.toml",
+                                       timeout=150.0)
     check_invariants(rc, out, blog)
     assert rc == 1, out["outcome"]
     assert out["outcome"].startswith("fault "), out["outcome"]
     assert re.search(pattern, out["outcome"], re.I), out["outcome"]
     bf = out["bridge_final"]
+    if end == "ground or air":
+        end = "air" if any("Released from the launch stand" in ln for ln in blog) else "ground"
     if end == "ground":
         assert not any("Released from the launch stand" in ln for ln in blog), blog[-10:]
         assert bf is not None and not bf["armed"]
@@ -168,11 +176,11 @@ def test_fault_scenario_ends_safe_and_named(tmp_path, scenario):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scenario", ["mavlink_drop_20", "mocap_latency_50ms", "sigterm_descent"])
+@pytest.mark.parametrize("scenario", ["sigterm_descent"])
 def test_faults_the_mission_may_fly_through(tmp_path, scenario):
-    """20 % MAVLink loss and 50 ms mocap latency are within what the stack tolerates, and the
-    descent is reached only when the world stays physical through the wrap: whatever happens,
-    the invariants hold and an abort names its cause."""
+    """The descent lasts a step or two (docs/missions.md), so a SIGTERM in it may come after the
+    perch: whatever happens, the invariants hold and an abort names its cause. (20 % MAVLink loss
+    and 50 ms of mocap latency are no longer flown through: test_fault_scenario_ends_safe_and_named.)"""
     rc, out, lines, blog = sim_mission(tmp_path, "--scripted", "--faults", f"mission_configs/faults/{scenario}.toml")
     check_invariants(rc, out, blog)
     if scenario == "sigterm_descent" and out["faults_fired"]:
