@@ -241,6 +241,7 @@ class Mission:
         self._took_off = False
         self._takeoff_stage = "idle"
         self._prestream_t0 = 0.0
+        self._arm_accepted = False
         self._latency = {b: LatencyMonitor(cfg.approach.mocap_latency_window_s) for b in ("drone", "weight")}
         self._settle_since: float | None = None
         self._offboard_started = False
@@ -382,6 +383,10 @@ class Mission:
             except Exception as exc:
                 await self.fire(Event.ARM_DENIED, str(exc))
                 return
+            self._arm_accepted = True
+            # armed by telemetry before going on, so an abort's guards see it (a denied offboard
+            # must disarm on the stand): heartbeats, wall time, this tick held
+            await self._wait_wall(lambda: self.vehicle.state.armed is True, a.mode_confirm_s)
         self._takeoff_stage = "offboard"
         try:
             await self.vehicle.offboard_start()
@@ -693,6 +698,8 @@ class Mission:
                 break
             if self.sm.phase is Phase.ABORT:
                 if self.sm.stream is Stream.NONE:
+                    with held(self.clock):
+                        await self._disarm_on_the_stand()
                     break
                 abort_t = self.clock.now() if abort_t is None else abort_t
                 if self.clock.now() - abort_t >= self.cfg.approach.abort_hold_s:
@@ -719,11 +726,23 @@ class Mission:
         self.disarmed = self.vehicle.state.armed is False
         self.log.log("/event", self.clock.now(), {"event": "disarm_confirmed" if self.disarmed else "disarm_unconfirmed"})
 
+    async def _disarm_on_the_stand(self) -> None:
+        """An abort that left the stream off never flew: if PX4 accepted an arm and telemetry does
+        not show it disarmed yet, disarm (on the ground; PX4 refuses a plain disarm in the air)."""
+        st = self.vehicle.state
+        if self._arm_accepted and not self._took_off and not st.in_air and st.armed is not False:
+            if await self._wait_wall(lambda: self.vehicle.state.armed is False, 1.0):
+                return
+            try:
+                await self.vehicle.disarm()
+            except Exception as exc:
+                self.log.log("/event", self.clock.now(), {"event": "disarm_failed", "error": str(exc)})
+
     async def _hand_over_to_px4_hold(self) -> None:
         now = self.clock.now()
         st = self.vehicle.state
         if st.armed and not self._took_off and not st.in_air:
-            # an arm that completed after the abort (its command was in flight): disarm on the ground
+            # armed on the ground at the end of an abort hold: disarm on the ground
             try:
                 await self.vehicle.disarm()
             except Exception as exc:
