@@ -25,7 +25,8 @@ What it does, per control step (``ClosedLoopApproach.update``):
   trained with).
 * it is done after ``n_waypoints`` intervals (by default the policy's horizon, ``max_steps``),
   or as soon as the wrap count reaches ``target_wraps`` (the wrapping phase takes over from
-  there); the last waypoint is the hold point.
+  there). The mission then holds where the drone is, not at the last waypoint, which can be
+  metres ahead (``hold_point`` is the fallback when there is no estimate).
 
 Tracking error (``tracking_error``): the policy's waypoints are targets, not points of a path:
 the bundled policy asks for a point 3.6 m ahead from the start and PX4 flies there at the
@@ -159,7 +160,7 @@ class ClosedLoopApproach:
 
     @property
     def hold_point(self) -> tuple[float, float, float] | None:
-        """Where to hold when the approach ends: its last waypoint (the start if none was flown)."""
+        """The last waypoint (the start if none was flown): the hold when there is no estimate."""
         if self.current is not None:
             return self.current.position
         return None if self.start is None else tuple(self.start)
