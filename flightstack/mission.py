@@ -19,6 +19,18 @@ How it is put together:
   detector says of a vehicle hanging on a tether.
 * SIGINT/SIGTERM set a flag; the next step fires STOP, whose table row is the current phase's
   safe state (position hold in the air, never a disarm).
+* **Commands are part of a step**: arm, the offboard switch (and its confirmation by telemetry),
+  kill, disarm and offboard stop are awaited inside the step that decided them, before that
+  step's tick is acked. In lockstep the bridge answers them while it waits, so each takes effect
+  at the same simulated instant in every run, and the mission's clock is held meanwhile
+  (``flightstack.clock.held``): nothing the mission decides depends on wall time, which is what
+  makes a seed's outcome reproducible on a loaded machine. (The takeoff used to be a concurrent
+  task polling on wall time: the arm and the climb started at load-dependent simulated times,
+  and a command it left in flight at the end of a mission kept the process from exiting.)
+* Health, every step in flight: mocap stale or non-finite, mocap *latency* (the freshest
+  sample's age over ``approach.mocap_latency_window_s``, ``flightstack.health``), the MAVLink
+  link's loss (the requested attitude stream counted by the autopilot's timestamps), offboard by
+  telemetry, the tracking error. Any of them aborts into the phase's safe state, named.
 * After an abort in the air the hold streams for ``approach.abort_hold_s``, then offboard is
   stopped, which hands PX4 its own HOLD mode (verified by telemetry), and the mission ends.
 """
@@ -35,9 +47,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from flightstack.clock import Clock
+from flightstack.clock import Clock, held, sample_age
 from flightstack.descent import DescentController, tether_holds
 from flightstack.frames import quat_to_euler, rotate
+from flightstack.health import LatencyMonitor, link_problem
 from flightstack.planner import Plan
 from flightstack.state_machine import Command, Context, Event, Phase, StateMachine, Stream
 from flightstack.wraps import BranchAxis, WrapCounter, tether_line_contact
@@ -226,8 +239,10 @@ class Mission:
         self._stop_requested = False
         self._sink_since: float | None = None
         self._took_off = False
-        self._takeoff_task: asyncio.Task | None = None
         self._takeoff_stage = "idle"
+        self._prestream_t0 = 0.0
+        self._arm_accepted = False
+        self._latency = {b: LatencyMonitor(cfg.approach.mocap_latency_window_s) for b in ("drone", "weight")}
         self._settle_since: float | None = None
         self._offboard_started = False
         self._count_wraps = False
@@ -236,6 +251,8 @@ class Mission:
         self.wraps_end_of_wrapping: float | None = None
         self.latencies_ms: list[float] = []
         self.max_tracking_error = 0.0
+        self.max_latency_s = 0.0  # mocap latency (health.LatencyMonitor), worst body, in flight
+        self.max_link_loss = 0.0  # MAVLink attitude stream lost (health.StreamLossMonitor), in flight
         self.disarmed = False
         ingest.listeners.append(self._on_mocap)
         self._nan_base = {b: e.rejected.get("not_finite", 0) for b, e in ingest.est.items()}
@@ -304,9 +321,6 @@ class Mission:
                                      "context": ctx.__dict__, "stream": self.sm.stream.value})
         if step.ignored:
             return
-        if step.next is Phase.ABORT and self._takeoff_task is not None and not self._takeoff_task.done() \
-                and self._takeoff_task is not asyncio.current_task():
-            self._takeoff_task.cancel()  # no arm or offboard switch after an abort
         if step.next is not prev:
             self.phase_times[step.next.value] = now
             self.t_phase = now
@@ -321,7 +335,8 @@ class Mission:
         if cmd is Command.BEGIN_TAKEOFF:
             self.hold_pos = here.copy()
             self._stand_pos = here.copy()
-            self._takeoff_task = asyncio.create_task(self._takeoff())
+            self._takeoff_stage = "prestream"
+            self._prestream_t0 = now
         elif cmd is Command.FOLLOW_PATH:
             self.t_path0 = now
             self._count_wraps = True
@@ -330,8 +345,6 @@ class Mission:
                 self.hold_pos = self.plan.trajectory.grid_pos[-1].copy()
             else:
                 self.hold_pos = here.copy()
-            if self._takeoff_task is not None and not self._takeoff_task.done():
-                self._takeoff_task.cancel()
             self.goto_from = None
         elif cmd is Command.START_DESCENT:
             approach_dir = self.plan.trajectory.grid_pos[-1] - self.plan.trajectory.grid_pos[0]
@@ -356,41 +369,50 @@ class Mission:
         self.log.log("/event", now, {"event": "command", "command": cmd.value})
 
     # ---------------------------------------------------------------- takeoff (sequenced)
-    async def _takeoff(self) -> None:
-        """Pre-stream the hold > 1 s, arm, switch to offboard (checked by telemetry), then climb/settle."""
+    async def _takeoff_sequence(self, now: float) -> None:
+        """Pre-stream the hold for ``prestream_s``, then, in this one step: arm, switch to offboard,
+        confirm OFFBOARD by telemetry, start the climb. Awaited inside the step (see the module
+        doc): in lockstep the bridge answers while it holds this tick."""
         a = self.cfg.approach
-        try:
-            self._takeoff_stage = "prestream"
-            t0 = self.clock.now()
-            while self.clock.now() - t0 < a.prestream_s:
-                await asyncio.sleep(0.02)
-            self._takeoff_stage = "arming"
-            if not self.vehicle.state.armed:
-                try:
-                    await self.vehicle.arm()
-                except Exception as exc:
-                    await self.fire(Event.ARM_DENIED, str(exc))
-                    return
-            self._takeoff_stage = "offboard"
+        if self._takeoff_stage != "prestream" or now - self._prestream_t0 < a.prestream_s - 1e-9:
+            return
+        self._takeoff_stage = "arming"
+        if not self.vehicle.state.armed:
             try:
-                await self.vehicle.offboard_start()
-                self._offboard_started = True
+                await self.vehicle.arm()
             except Exception as exc:
-                self._offboard_started = True  # MAVSDK may still stream: stop it on the way out
-                await self.fire(Event.OFFBOARD_DENIED, str(exc))
+                await self.fire(Event.ARM_DENIED, str(exc))
                 return
-            t1 = self.clock.now()
-            while self.vehicle.state.flight_mode != "OFFBOARD":
-                if self.clock.now() - t1 > 2.0:
-                    await self.fire(Event.OFFBOARD_DENIED, f"flight mode {self.vehicle.state.flight_mode} "
-                                                           f"2 s after the offboard switch")
-                    return
-                await asyncio.sleep(0.02)
-            self.goto_from = self.hold_pos.copy()
-            self.goto_t0 = self.clock.now()
-            self._takeoff_stage = "goto"
-        except asyncio.CancelledError:
-            pass
+            self._arm_accepted = True
+            # armed by telemetry before going on, so an abort's guards see it (a denied offboard
+            # must disarm on the stand): heartbeats, wall time, this tick held
+            await self._wait_wall(lambda: self.vehicle.state.armed is True, a.mode_confirm_s)
+        self._takeoff_stage = "offboard"
+        try:
+            await self.vehicle.offboard_start()
+            self._offboard_started = True
+        except Exception as exc:
+            self._offboard_started = True  # MAVSDK may still stream: stop it on the way out
+            await self.fire(Event.OFFBOARD_DENIED, str(exc))
+            return
+        # flight mode by telemetry (heartbeats, which PX4 sends at once on a mode change): wall
+        # time, while this tick is held (simulated time stands still until it is acked)
+        if not await self._wait_wall(lambda: self.vehicle.state.flight_mode == "OFFBOARD", a.mode_confirm_s):
+            await self.fire(Event.OFFBOARD_DENIED, f"flight mode {self.vehicle.state.flight_mode} "
+                                                   f"{a.mode_confirm_s:g} s after the offboard switch was accepted")
+            return
+        self.goto_from = self.hold_pos.copy()
+        self.goto_t0 = now
+        self._takeoff_stage = "goto"
+
+    @staticmethod
+    async def _wait_wall(pred: Callable[[], bool], timeout_s: float) -> bool:
+        w0 = time.monotonic()
+        while not pred():
+            if time.monotonic() - w0 > timeout_s:
+                return False
+            await asyncio.sleep(0.01)
+        return True
 
     def _takeoff_setpoint(self, now: float) -> np.ndarray:
         if self.goto_from is None:
@@ -404,8 +426,16 @@ class Mission:
         return self.goto_from + d * s
 
     # ---------------------------------------------------------------- the control step
+    def _observe(self, now: float) -> None:
+        """Every step: the newest sample's age per body, for the latency monitors."""
+        for b, m in self._latency.items():
+            e = self.ingest.est.get(b)
+            if e is not None and e.ready:
+                m.on_step(now, sample_age(now, e.t_last))
+
     def _health(self, now: float, bodies: tuple[str, ...], offboard: bool, sp: np.ndarray | None) -> str | None:
-        lim = self.cfg.approach.mocap_timeout_s
+        a = self.cfg.approach
+        lim = a.mocap_timeout_s
         for b in bodies:
             e = self.ingest.est[b]
             # a sample flagged valid but not finite is a broken sensor, not noise: the estimator
@@ -416,6 +446,18 @@ class Mission:
             age = e.age(now)
             if age > lim:
                 return f"mocap {b} stale: last sample {age:.3f} s old (limit {lim} s)"
+            lat = self._latency[b].latency(now) if b in self._latency else None
+            if lat is not None:
+                self.max_latency_s = max(self.max_latency_s, lat)
+            if lat is not None and lat > a.mocap_latency_max_s:
+                return (f"mocap {b} latency {lat * 1e3:.0f} ms > {a.mocap_latency_max_s * 1e3:.0f} ms "
+                        f"(freshest sample over the last {a.mocap_latency_window_s:g} s)")
+        if getattr(self.vehicle, "link_stream_hz", None) is not None:
+            loss, problem = link_problem(self.vehicle.link, a.link_loss_max)
+            if loss is not None:
+                self.max_link_loss = max(self.max_link_loss, loss)
+            if problem:
+                return problem
         if offboard and self.vehicle.state.flight_mode != "OFFBOARD":
             return f"vehicle not in offboard by telemetry (flight mode {self.vehicle.state.flight_mode})"
         if sp is not None:
@@ -458,6 +500,10 @@ class Mission:
                 ph = self.sm.phase
 
         sp_pos = sp_vel = None
+        self._observe(now)
+        if ph is Phase.TAKEOFF:
+            await self._takeoff_sequence(now)
+            ph = self.sm.phase
         if ph is Phase.TAKEOFF:
             sp_pos = self._takeoff_setpoint(now)
             flying_offboard = self._takeoff_stage == "goto"
@@ -646,41 +692,59 @@ class Mission:
         else:
             await self.fire(Event.PREFLIGHT_OK)
         abort_t: float | None = None
-        try:
-            while True:
-                if self.sm.phase is Phase.HANGING:
+        self._release_preflight_hold()
+        while True:
+            if self.sm.phase is Phase.HANGING:
+                with held(self.clock):
                     await self._confirm_disarm()
+                break
+            if self.sm.phase is Phase.ABORT:
+                if self.sm.stream is Stream.NONE:
+                    with held(self.clock):
+                        await self._disarm_on_the_stand()
                     break
-                if self.sm.phase is Phase.ABORT:
-                    if self.sm.stream is Stream.NONE:
-                        break
-                    abort_t = self.clock.now() if abort_t is None else abort_t
-                    if self.clock.now() - abort_t >= self.cfg.approach.abort_hold_s:
+                abort_t = self.clock.now() if abort_t is None else abort_t
+                if self.clock.now() - abort_t >= self.cfg.approach.abort_hold_s:
+                    with held(self.clock):
                         await self._hand_over_to_px4_hold()
-                        break
-                await self.ticker.wait()
+                    break
+            await self.ticker.wait()
+            with held(self.clock):  # the step's tick is acked after it: the bridge waits for it
                 await self.step()
-                self.ticker.done()
-        finally:
-            if self._takeoff_task is not None and not self._takeoff_task.done():
-                self._takeoff_task.cancel()
+            self.ticker.done()
         return self._result()
 
+    def _release_preflight_hold(self) -> None:
+        """A lockstep preflight leaves the bridge held at its last tick (``flightstack.preflight``):
+        ack it, so the mission's first step is on the next tick, the same one in every run."""
+        release = getattr(self.clock, "release_held_tick", None)
+        tick = release() if release is not None else None
+        if tick is not None:
+            self.ingest.ack(tick)
+
     async def _confirm_disarm(self) -> None:
-        t0 = self.clock.now()
-        w0 = time.monotonic()
-        while self.vehicle.state.armed is not False:
-            if self.clock.now() - t0 > 3.0 or time.monotonic() - w0 > 10.0:
-                break
-            await asyncio.sleep(0.02)
+        # armed comes with heartbeats (wall clock): wall time, with the bridge held
+        await self._wait_wall(lambda: self.vehicle.state.armed is False, 5.0)
         self.disarmed = self.vehicle.state.armed is False
         self.log.log("/event", self.clock.now(), {"event": "disarm_confirmed" if self.disarmed else "disarm_unconfirmed"})
+
+    async def _disarm_on_the_stand(self) -> None:
+        """An abort that left the stream off never flew: if PX4 accepted an arm and telemetry does
+        not show it disarmed yet, disarm (on the ground; PX4 refuses a plain disarm in the air)."""
+        st = self.vehicle.state
+        if self._arm_accepted and not self._took_off and not st.in_air and st.armed is not False:
+            if await self._wait_wall(lambda: self.vehicle.state.armed is False, 1.0):
+                return
+            try:
+                await self.vehicle.disarm()
+            except Exception as exc:
+                self.log.log("/event", self.clock.now(), {"event": "disarm_failed", "error": str(exc)})
 
     async def _hand_over_to_px4_hold(self) -> None:
         now = self.clock.now()
         st = self.vehicle.state
         if st.armed and not self._took_off and not st.in_air:
-            # an arm that completed after the abort (its command was in flight): disarm on the ground
+            # armed on the ground at the end of an abort hold: disarm on the ground
             try:
                 await self.vehicle.disarm()
             except Exception as exc:
@@ -707,4 +771,7 @@ class Mission:
             approach_mean_speed=self.plan.trajectory.mean_speed,
             hang_position=list(d.position) if d is not None else None,
             detail={"max_tracking_error_m": self.max_tracking_error,
-                    "setpoints_sent": self.vehicle.setpoints_sent})
+                    "setpoints_sent": self.vehicle.setpoints_sent,
+                    "setpoints_unconfirmed": getattr(self.vehicle, "setpoints_unconfirmed", 0),
+                    "max_mocap_latency_s": round(self.max_latency_s, 4),
+                    "max_link_loss": round(self.max_link_loss, 3)})
