@@ -215,13 +215,66 @@ def _parse(line: str) -> tuple[float, tuple[float, float, float], float]:
     return float(m[1]), (float(m[2]), float(m[3]), float(m[4])), float(m[5])
 
 
-def test_same_seed_same_outcome_with_a_cpu_hog():
+def test_the_bridge_alone_is_bit_for_bit_with_a_cpu_hog():
+    """The bridge's side of reproducibility, with a bare pymavlink client (clear of the branch)."""
     t1, p1, w1 = _parse(_lockstep_flight(seed=3, hog=False))
     t2, p2, w2 = _parse(_lockstep_flight(seed=3, hog=True))
     assert t1 == pytest.approx(5.0, abs=0.01) and t2 == t1
     assert p1[0] > 2.3 and p1[2] > 3.25  # it did fly
     assert math.dist(p1, p2) < 0.01 and abs(w1 - w2) < 0.01, (p1, p2, w1, w2)
     assert p1 == p2  # in fact bit for bit: same setpoints at the same simulated instants
+
+
+def _perch(log_dir, seed: int, hog: bool) -> dict:
+    """The nominal scripted perch (its path wraps the branch, the stack disarms on the tether), as
+    a user runs it: ``flightstack sim-mission`` in lockstep, optionally beside a busy-looping CPU
+    hog. Adds the world's ground truth at the disarm from the flight log: the simulated tether
+    diverges a few tenths of a second after the disarm (docs/missions.md), so the bridge's exit
+    position is not a physical result to compare."""
+    import json
+    from pathlib import Path
+
+    from flightstack.flightlog import read_log
+
+    hog_proc = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
+    try:
+        r = subprocess.run([sys.executable, "-u", "-m", "flightstack.cli", "sim-mission", "--config",
+                            "mission_configs/nominal.toml", "--scripted", "--seed", str(seed), "--speed", "0",
+                            "--log-dir", str(log_dir)], cwd=Path(__file__).resolve().parent.parent,
+                           capture_output=True, text=True, timeout=240)
+    finally:
+        if hog_proc is not None:
+            hog_proc.kill()
+            hog_proc.wait()
+    js = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+    assert js, r.stdout[-2000:] + r.stderr[-2000:]
+    out = json.loads(js[-1])
+    assert out["outcome"] == "perched" and out["disarm_time_s"] is not None, out["outcome"]
+    truth = [rec for t, rec in read_log(out["log"]) if t == "/truth" and rec["t"] <= out["disarm_time_s"] + 1e-9]
+    out["truth_at_disarm"] = truth[-1]
+    return out
+
+
+def test_same_seed_same_outcome_with_a_cpu_hog(tmp_path):
+    """Issue 5: a mission's outcome is reproducible from a seed, also with a CPU hog beside it: the
+    same wraps and final position within 1 cm. The flight stack runs on the lockstep clock only
+    (docs/missions.md, Decisions), so the mission that wraps the branch is flown twice."""
+    a = _perch(tmp_path / "alone", seed=3, hog=False)
+    b = _perch(tmp_path / "hog", seed=3, hog=True)
+    for o in (a, b):
+        assert o["wraps_end_of_wrapping"] >= 1.0 and o["truth_at_disarm"]["wraps"] >= 1.0  # it wrapped the branch
+        assert not o["diverged_before_disarm"]
+    # every wall-time wait happens with simulated time held: the phases start at the same ticks
+    assert a["phase_durations_s"]["preflight"] == b["phase_durations_s"]["preflight"] == 2.4
+    assert abs(a["wraps_end_of_wrapping"] - b["wraps_end_of_wrapping"]) < 0.01
+    assert abs(a["wraps_final"] - b["wraps_final"]) < 0.01
+    assert abs(a["truth_at_disarm"]["wraps"] - b["truth_at_disarm"]["wraps"]) < 0.01
+    pa, pb = a["truth_at_disarm"]["drone_pos"], b["truth_at_disarm"]["drone_pos"]
+    assert math.dist(pa, pb) < 0.01, (pa, pb)
+    assert math.dist(a["hang_position_m"], b["hang_position_m"]) < 0.01
+    print(f"\nalone: {a['phase_durations_s']} wraps {a['wraps_end_of_wrapping']:.4f}/{a['wraps_final']:.4f} at {pa}"
+          f"\nhog:   {b['phase_durations_s']} wraps {b['wraps_end_of_wrapping']:.4f}/{b['wraps_final']:.4f} at {pb}"
+          f"\ndistance {math.dist(pa, pb) * 1e3:.3f} mm")
 
 
 def test_exit_on_disarm_after_a_landed_disarm():
