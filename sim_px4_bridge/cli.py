@@ -297,6 +297,11 @@ class Bridge:
             if w > 0.0:
                 self._wait(min(w, 0.05))
                 continue
+            # read MAVLink once more right before the step: an ack that arrived after the poll at
+            # the top of this pass released the tick, and the flight stack sent that tick's
+            # setpoint before its ack, so the setpoint is waiting in the socket now; without this
+            # read it would take effect one physics step late, depending on thread timing
+            self.server.poll(self.t)
             self.physics_step()
         return 0
 
