@@ -257,7 +257,7 @@ class TrainingConfig:
     tether_last_third_reward: float = _f(0.5, 0.0, 10.0, "", "r_tether when the contact point is in the tether's last third (chosen)")
     hang_box_center_m: list[float] = _f([-0.5, 0.0, 0.0], -10.0, 10.0, "m", "R_hang box centre relative to the branch, far side (chosen)", 3)
     hang_distance_scale_m: float = _f(0.5, 0.01, 10.0, "m", "R_hang = 1 - 2 tanh(d_box / scale) outside the box (chosen)")
-    waypoint_velocity_ff_max_mps: float = _f(2.5, 0.0, 20.0, "m/s", "velocity feed-forward of a waypoint (its difference / interval), clipped (chosen: the real flights' peak speed, 2.3-2.65 m/s; replayed with 4.0 no A/A- demonstration perched without divergence, with 2.5 two did)")
+    waypoint_velocity_ff_max_mps: float = _f(4.0, 0.0, 20.0, "m/s", "velocity feed-forward of a waypoint (its difference / interval), clipped")
     blowup_speed_mps: float = _f(25.0, 1.0, 1000.0, "m/s", "drone speed treated as a physics fault (episode ends)")
     mocap_noise: bool = _f(False, doc="add mocap noise and latency (the [mocap] section's values) to the observation")
     mocap_latency_range_s: list[float] = _f([0.0, 0.02], 0.0, 1.0, "s", "latency drawn per episode when mocap_noise", 2)

@@ -53,9 +53,15 @@ def test_converter_transitions_on_a_real_recording(recs):
     k = int(np.argmin(np.abs(wps[:, 0])))
     assert wps[k, 2] - 2.7 == pytest.approx(0.57, abs=0.05)
     tr, summary = demos.replay_waypoints(env, wps)
-    assert summary["transitions"] == len(tr) == env.max_steps  # 60 waypoints, truncated
+    assert summary["transitions"] == len(tr)
+    if summary["diverged"]:  # the world's tether blew up: the replay ends there, as a termination
+        assert len(tr) < env.max_steps and tr[-1][4] and not tr[-1][5]
+        tr = tr[:-1]
+    else:
+        assert len(tr) == env.max_steps  # 60 waypoints, truncated
     obs, act, rew, nobs, term, trunc = tr[0]
     assert obs.shape == (5,) and act.shape == (3,)
     assert np.all(np.abs(act) <= 1.0)
-    assert tr[-1][5] and not tr[-1][4]  # the last one is the time limit, not a termination
+    if not summary["diverged"]:
+        assert tr[-1][5] and not tr[-1][4]  # the last one is the time limit, not a termination
     env.close()

@@ -276,7 +276,8 @@ def replay_waypoints(env: Any, waypoints: np.ndarray) -> tuple[list[tuple], dict
             break
     summary = {"transitions": len(out), "return": float(sum(t[2] for t in out)),
                "sim_wraps_end": info.get("wraps", 0.0), "sim_peak_wraps": info.get("peak_wraps", 0.0),
-               "sim_success": bool(info.get("success", False)), "collision": bool(info.get("collision", False))}
+               "sim_success": bool(info.get("success", False)), "collision": bool(info.get("collision", False)),
+               "diverged": bool(info.get("diverged", False))}
     return out, summary
 
 
