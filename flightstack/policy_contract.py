@@ -119,7 +119,7 @@ class PolicyContract:
     action: tuple[FieldSpec, ...]  # the waypoint fields, with the box as bounds
     action_normalized_low: tuple[float, ...]
     action_normalized_high: tuple[float, ...]
-    box_min_m: tuple[float, ...]  # absolute, world ENU = branch + training.action_min_m
+    box_min_m: tuple[float, ...]  # absolute, world ENU: training.action_min_m as it is (not relative to the branch)
     box_max_m: tuple[float, ...]
     waypoint_interval_s: float
     max_steps: int  # the episode horizon in waypoints
