@@ -98,11 +98,7 @@ class BatchedFlightLog(FlightLog):
     wakes nobody and the writer takes the GIL 50 times a second."""
 
     def _run(self) -> None:
-        import json
-        import math
         import queue
-
-        from flightstack.flightlog import _clean
 
         while True:
             time.sleep(0.02)
@@ -115,14 +111,7 @@ class BatchedFlightLog(FlightLog):
             for item in items:
                 if item is None:
                     return
-                topic, t, data = item
-                ch = self._channels.get(topic)
-                if ch is None:
-                    ch = self._w.register_channel(topic=topic, message_encoding="json", schema_id=self._schema)
-                    self._channels[topic] = ch
-                ns = max(0, int(t * 1e9)) if math.isfinite(t) else 0
-                self._w.add_message(ch, log_time=ns, publish_time=ns, data=json.dumps(_clean({"t": t, **data})).encode())
-                self.count += 1
+                self._write(*item)
 
 
 class _StampedOffboard:

@@ -64,15 +64,18 @@ class FlightLog:
             item = self._q.get()
             if item is None:
                 return
-            topic, t, data = item
-            ch = self._channels.get(topic)
-            if ch is None:
-                ch = self._w.register_channel(topic=topic, message_encoding="json", schema_id=self._schema)
-                self._channels[topic] = ch
-            rec = {"t": t, **data}
-            ns = max(0, int(t * 1e9)) if math.isfinite(t) else 0
-            self._w.add_message(ch, log_time=ns, publish_time=ns, data=json.dumps(_clean(rec)).encode())
-            self.count += 1
+            self._write(*item)
+
+    def _write(self, topic: str, t: float, data: dict[str, Any]) -> None:
+        """One record to the MCAP file (writer thread only)."""
+        ch = self._channels.get(topic)
+        if ch is None:
+            ch = self._w.register_channel(topic=topic, message_encoding="json", schema_id=self._schema)
+            self._channels[topic] = ch
+        rec = {"t": t, **data}
+        ns = max(0, int(t * 1e9)) if math.isfinite(t) else 0
+        self._w.add_message(ch, log_time=ns, publish_time=ns, data=json.dumps(_clean(rec)).encode())
+        self.count += 1
 
     def close(self) -> None:
         if self._closed:
