@@ -91,6 +91,7 @@ class PerchingWorld:
         self.steps = 0
         self.armed = False
         self.external_force: Vec3 = (0.0, 0.0, 0.0)  # a disturbance the caller may set (world frame)
+        self.last_wrench: tuple[Vec3, Vec3] = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         # Divergence guard: a tightly wound rigid-segment tether can wedge on the branch and Bullet's
         # contact solver then blows it up (measured: after most wraps beyond ~1.3 turns, and after
         # every disarm with the tether wrapped: docs/world.md). A weight moving
@@ -192,7 +193,11 @@ class PerchingWorld:
         f = tuple(fz * zb[i] - kd * (vel[i] - vz * zb[i]) + e[i] for i in range(3))
         pb.applyExternalForce(body, -1, f, pos, pb.WORLD_FRAME, physicsClientId=cid)
         # LINK_FRAME torques are applied in the world frame by PyBullet: rotate them ourselves.
-        pb.applyExternalTorque(body, -1, rotate(q, tau_b), pb.WORLD_FRAME, physicsClientId=cid)
+        tau_w = rotate(q, tau_b)
+        pb.applyExternalTorque(body, -1, tau_w, pb.WORLD_FRAME, physicsClientId=cid)
+        #: the force and torque (world frame, at the drone's centre of mass) applied in the last
+        #: step: with the velocities they give the work done on the system (benchmarks/tether_energy.py)
+        self.last_wrench = (f, tau_w)
         pb.stepSimulation(physicsClientId=cid)
         self.steps += 1
         self.t = self.steps * dt
