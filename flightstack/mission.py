@@ -49,9 +49,9 @@ import numpy as np
 
 from flightstack.clock import Clock, held, sample_age
 from flightstack.descent import DescentController, tether_holds
-from flightstack.frames import quat_to_euler, rotate
+from flightstack.frames import rotate
 from flightstack.health import LatencyMonitor, link_problem
-from flightstack.planner import Plan
+from flightstack.planner import Plan, PlanError
 from flightstack.state_machine import Command, Context, Event, Phase, StateMachine, Stream
 from flightstack.wraps import BranchAxis, WrapCounter, tether_line_contact
 
@@ -608,8 +608,6 @@ class Mission:
     closed_loop = None
 
     async def _closed_loop_step(self, now: float) -> None:
-        from flightstack.planner import PlanError
-
         cl = self.closed_loop
         d = self._drone()
         why = self._health(now, ("drone", "weight"), True, None)

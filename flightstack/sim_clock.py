@@ -50,6 +50,7 @@ Use in the flight stack (a Zenoh callback runs on a Zenoh thread: hand ticks to 
 
 from __future__ import annotations
 
+import json
 import struct
 import threading
 from dataclasses import dataclass
@@ -162,13 +163,10 @@ class SimClock:
 
 def truth_key(clock_key: str) -> str:
     """``sim/clock`` -> ``sim/truth``."""
-    head = clock_key.rstrip("/").rsplit("/", 1)[0] if "/" in clock_key.rstrip("/") else clock_key.rstrip("/")
-    return head + "/truth"
+    return clock_key.rstrip("/").rsplit("/", 1)[0] + "/truth"
 
 
 def encode_truth(rec: dict) -> bytes:
-    import json
-
     def f(v):
         if isinstance(v, (list, tuple)):
             return [float(x) for x in v]
@@ -178,8 +176,6 @@ def encode_truth(rec: dict) -> bytes:
 
 
 def decode_truth(data: bytes | bytearray | memoryview) -> dict:
-    import json
-
     try:
         rec = json.loads(bytes(data))
     except ValueError as exc:
