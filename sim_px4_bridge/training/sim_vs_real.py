@@ -35,6 +35,7 @@ import numpy as np
 __all__ = ["error_metrics", "replay_flight", "compare_flight", "main"]
 
 AXES = ("x", "y", "z")
+WINDOW_BEFORE_S = 1.0  # replay from this long before the crossing (demos.demo_waypoints' default)
 
 
 def error_metrics(sim: np.ndarray, real: np.ndarray) -> dict[str, dict[str, float]]:
@@ -84,18 +85,15 @@ def compare_flight(rec: Any, env: Any) -> dict[str, Any]:
     from sim_px4_bridge.training import demos
 
     branch = np.asarray(env.config.branch.position_m, dtype=np.float64)
-    wps = demos.demo_waypoints(rec, branch, env.interval)
-    t_start = demos.crossing_time(rec) - 1.0  # demo_waypoints' default window_before_s
+    wps = demos.demo_waypoints(rec, branch, env.interval, window_before_s=WINDOW_BEFORE_S)
+    t_start = demos.crossing_time(rec) - WINDOW_BEFORE_S
     sim = replay_flight(env, wps)
     ts = t_start + sim["t"]
     real = np.stack([np.interp(ts, rec.t_drone, rec.drone[:, k]) for k in range(3)], 1) - rec.bar + branch
     out: dict[str, Any] = {"flight": rec.name, "samples": int(len(ts)), "duration_s": float(sim["t"][-1]) if len(ts) else 0.0,
                            "diverged": sim["diverged"], "sim_final_wraps": sim["final_wraps"],
                            "collision": sim["collision"], "drone": error_metrics(sim["drone"], real) if len(ts) else None}
-    try:
-        tp, pp = demos._clean_payload(rec)  # the converter's own ghost-marker filter
-    except AttributeError:  # pragma: no cover - if demos renames it
-        tp, pp = rec.t_payload, rec.payload
+    tp, pp = demos._clean_payload(rec)  # the converter's own ghost-marker filter
     idx = np.clip(np.searchsorted(tp, ts), 1, len(tp) - 1)
     near = np.where(np.abs(tp[idx] - ts) < np.abs(tp[idx - 1] - ts), idx, idx - 1)
     ok = np.abs(tp[near] - ts) <= 0.02
@@ -106,7 +104,7 @@ def compare_flight(rec: Any, env: Any) -> dict[str, Any]:
 
 def format_table(rows: Sequence[dict[str, Any]], body: str = "drone") -> str:
     """A markdown table as the paper's: one row per flight and axis."""
-    lines = [f"| flight | axis | MBE (m) | MAE (m) | RMSE (m) | MSE (m^2) |", "|---|---|---|---|---|---|"]
+    lines = ["| flight | axis | MBE (m) | MAE (m) | RMSE (m) | MSE (m^2) |", "|---|---|---|---|---|---|"]
     for r in rows:
         m = r.get(body)
         if not m:

@@ -200,12 +200,12 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     hyper = Hyper(**{f: (tuple(getattr(a, f)) if isinstance(v, tuple) else getattr(a, f)) for f, v in asdict(Hyper()).items()})
 
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     from flightstack.config import to_dict
-    from sim_px4_bridge.training.env import PerchingEnv, default_config
+    from sim_px4_bridge.training.env import PerchingEnv
 
     out = Path(a.out or f"runs/{a.agent}_s{a.seed}")
     out.mkdir(parents=True, exist_ok=True)
