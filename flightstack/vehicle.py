@@ -417,9 +417,7 @@ class Vehicle:
             return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
         except asyncio.TimeoutError:
             raise VehicleError(f"vehicle: {what} failed: no answer within {timeout_s:g} s") from None
-        except asyncio.CancelledError:
-            raise
-        except Exception as exc:
+        except Exception as exc:  # (CancelledError is not an Exception: a cancelled await propagates)
             raise VehicleError(f"vehicle: {what} failed: {exc}") from None
 
     def _command_done(self, fut: asyncio.Future) -> None:
