@@ -75,8 +75,7 @@ def _seg_dist(p: Sequence[float], a: Sequence[float], b: Sequence[float]) -> flo
     ap = [p[i] - a[i] for i in range(3)]
     L2 = ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2]
     t = 0.0 if L2 <= 0.0 else max(0.0, min(1.0, (ap[0] * ab[0] + ap[1] * ab[1] + ap[2] * ab[2]) / L2))
-    d = [ap[i] - t * ab[i] for i in range(3)]
-    return math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    return math.hypot(*(ap[i] - t * ab[i] for i in range(3)))
 
 
 def weight_hits_tether(weight: Sequence[float], joints: Sequence[Sequence[float]], weight_radius_m: float,
@@ -89,10 +88,7 @@ def weight_hits_tether(weight: Sequence[float], joints: Sequence[Sequence[float]
     """
     n_seg = len(joints) - 1
     lim = weight_radius_m + tether_radius_m
-    for i in range(max(0, n_seg - skip_segments)):
-        if _seg_dist(weight, joints[i], joints[i + 1]) < lim:
-            return True
-    return False
+    return any(_seg_dist(weight, joints[i], joints[i + 1]) < lim for i in range(max(0, n_seg - skip_segments)))
 
 
 def weight_hits_drone(weight: Sequence[float], drone_pos: Sequence[float], drone_quat_wxyz: Sequence[float],
@@ -101,4 +97,4 @@ def weight_hits_drone(weight: Sequence[float], drone_pos: Sequence[float], drone
     d = tuple(weight[i] - drone_pos[i] for i in range(3))
     b = rotate(quat_conj(tuple(drone_quat_wxyz)), d)  # world offset in the body frame
     q = [max(abs(b[i]) - half_extents_m[i], 0.0) for i in range(3)]
-    return math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]) < weight_radius_m
+    return math.hypot(*q) < weight_radius_m

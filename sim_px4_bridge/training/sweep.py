@@ -156,9 +156,8 @@ def run_episode(env: Any, predict: Callable[[np.ndarray], np.ndarray], seed: int
             if not flags["hit_drone"]:
                 flags["hit_drone"] = weight_hits_drone(s.weight_pos, s.drone_pos, s.drone_quat, half, w_r)
         if record_every and world.steps % record_every == 0:
-            v = s.drone_vel
             path.append([round(s.t, 5), *[round(x, 5) for x in s.drone_pos],
-                         round(math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2), 5), *[round(x, 5) for x in s.weight_pos]])
+                         round(math.hypot(*s.drone_vel), 5), *[round(x, 5) for x in s.weight_pos]])
         return s
 
     world.step = probed  # type: ignore[method-assign]
@@ -166,17 +165,15 @@ def run_episode(env: Any, predict: Callable[[np.ndarray], np.ndarray], seed: int
         opts = {"start": np.asarray(start, dtype=np.float64)} if start is not None else None
         obs, info0 = env.reset(seed=seed, options=opts)
         total, steps, info = 0.0, 0, {}
-        peak = 0.0
         while True:
             obs, r, te, tr, info = env.step(predict(obs))
             total += float(r)
             steps += 1
-            peak = max(peak, float(info["wraps"]))
             if te or tr or flags["diverged"]:
                 break
     finally:
         del world.step  # back to the class's method
-    o = EpisodeOutcome(final_wraps=float(world.wrap_counter.wraps), peak_wraps=max(peak, float(info.get("peak_wraps", 0.0))),
+    o = EpisodeOutcome(final_wraps=float(world.wrap_counter.wraps), peak_wraps=float(info.get("peak_wraps", 0.0)),
                        tether_contact=bool(world.wrap_counter.started), collision=bool(info.get("collision", False)),
                        physics_fault=bool(info.get("physics_fault", False)), diverged=flags["diverged"],
                        weight_hit_tether=flags["hit_tether"], weight_hit_drone=flags["hit_drone"])
