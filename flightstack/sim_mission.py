@@ -82,8 +82,6 @@ def load_stack_faults(path: str | None) -> tuple[list[StackFault], list[str]]:
     return out, names
 
 
-
-
 _EXIT_RX = re.compile(r"exit t=(?P<t>[-\d.]+) pos=\((?P<x>[-\d.e+]+), (?P<y>[-\d.e+]+), (?P<z>[-\d.e+]+)\) "
                       r"wraps=(?P<w>[-\d.]+) armed=(?P<armed>\d) mode=(?P<mode>\S+).*diverged=(?P<div>\d)")
 _DIV_RX = re.compile(r"diverged at t=(?P<t>[-\d.]+) s")
@@ -242,8 +240,8 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
     outcome = out.get("outcome", "no result")
     if fault_names and outcome != "perched":
         outcome = f"fault {'+'.join(fault_names)}: {outcome}"
-    diverged = bool((bridge_exit or {}).get("diverged")) or hooks.truth_diverged_at is not None
-    diverged_at = (bridge_exit or {}).get("diverged_at") if bridge_exit else None
+    diverged = world_diverged
+    diverged_at = (bridge_exit or {}).get("diverged_at")
     if diverged_at is None:
         diverged_at = hooks.truth_diverged_at
     disarm_t = pt.get("hanging")
@@ -331,7 +329,6 @@ async def _fly(args, cfg, faults, bridge) -> tuple[int, SimHooks]:
     from flightstack.cli import _run
 
     hooks = SimHooks(cfg, faults, bridge)
-    hooks.cfg = cfg
     rc = await _run(args, hooks)
     return rc, hooks
 
@@ -390,6 +387,7 @@ def run(args) -> int:
                             connect=f"udpin://127.0.0.1:{send}", vehicle_timeout=10.0, clock="sim",
                             log_dir=str(log_dir), lockstep=True, closed_loop=args.closed_loop)
     hooks: SimHooks | None = None
+    rc = 1  # also what the finally below sees if _fly raises
     try:
         rc, hooks = asyncio.run(asyncio.wait_for(_fly(ns, cfg, faults, bridge), args.timeout))
     except asyncio.TimeoutError:

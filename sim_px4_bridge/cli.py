@@ -171,9 +171,9 @@ class Bridge:
         vs = VehicleState(ws.drone_pos, ws.drone_vel, quat_to_euler(ws.drone_quat)[2], thrust)
         on_stand = emu.on_stand
         target = emu.update(self.t, vs, self.dt)
-        if on_stand and not emu.on_stand and self.faults.release_t is None:
-            self.faults.release_t = self.t  # from_release fault times count from here
         if on_stand and not emu.on_stand:  # released from the stand: hand over at hover
+            if self.faults.release_t is None:
+                self.faults.release_t = self.t  # from_release fault times count from here
             self.ws = ws = self._reset_world(armed=True)
             self._target = None
         if emu.armed and not world.armed:

@@ -23,13 +23,11 @@ from pathlib import Path
 from typing import Any
 
 from flightstack.frames import enu_to_ned, quat_enu_flu_to_ned_frd, quat_to_euler
-from flightstack.ports import free_ports  # noqa: F401  (re-exported for the tests)
+from flightstack.ports import free_ports  # re-exported for the tests (in __all__)
 
 __all__ = ["free_ports", "BridgePorts", "BridgeProcess", "VisionForwarder", "REPO_ROOT"]
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-
-
 
 
 @dataclass
