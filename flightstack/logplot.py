@@ -64,7 +64,9 @@ def _paths(data):
             _xyz(w, "position"), "mocap estimate")
 
 
-def plot(path: str | Path, out_dir: str | Path | None = None, branch_pos=None, branch_radius: float = 0.01) -> list[Path]:
+def plot(path: str | Path, out_dir: str | Path | None = None, branch_pos=None, branch_radius: float = 0.01,
+         data: dict[str, list[dict[str, Any]]] | None = None) -> list[Path]:
+    """The PNGs for the log at ``path``; ``data``: that log already ``load``-ed (not read again)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -73,7 +75,8 @@ def plot(path: str | Path, out_dir: str | Path | None = None, branch_pos=None, b
     path = Path(path)
     out_dir = Path(out_dir) if out_dir else path.parent
     out_dir.mkdir(parents=True, exist_ok=True)
-    data = load(path)
+    if data is None:
+        data = load(path)
     b = _branch(data, branch_pos)
     td, pd, vd, tw, pw, src = _paths(data)
     phases = [r for r in data.get("/phase", []) if not r.get("ignored") and r.get("from") != r.get("to")]
@@ -156,7 +159,7 @@ def main(args) -> int:
 
             cfg = load_config(args.config)
             bp, br = cfg.branch.position_m, cfg.branch.radius_m
-        pngs = [str(p) for p in plot(path, args.out_dir, bp, br)]
+        pngs = [str(p) for p in plot(path, args.out_dir, bp, br, data=data)]
         for p in pngs:
             print(f"wrote {p}")
     print(json.dumps({"ok": True, "topics": dict(counts), "plots": pngs}))

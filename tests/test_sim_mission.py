@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from flightstack.flightlog import read_log
+from flightstack.logplot import load as load_log
 
 pytestmark = pytest.mark.integration
 
@@ -48,10 +48,7 @@ def sim_mission(tmp_path: Path, *extra: str, config: str = "mission_configs/nomi
 
 
 def topics(log: str) -> dict[str, list[dict]]:
-    out: dict[str, list[dict]] = {}
-    for t, rec in read_log(log):
-        out.setdefault(t, []).append(rec)
-    return out
+    return load_log(log)
 
 
 def disarm_lines(blog: list[str]) -> list[str]:
