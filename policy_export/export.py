@@ -256,27 +256,18 @@ def _resolve_run(info: ModelInfo, run: RunInfo, config: MissionConfig | None, co
     return cfg, prov, name
 
 
-_REPO = Path(__file__).resolve().parent.parent
-
-
 def _changed_code(versions: dict[str, Any]) -> list[str] | None:
     """Files whose hash in the run record (``sha256:<path>``, perch-train's) differs from now.
 
     The actor does not depend on them, but the parity episodes are flown in today's env: if the
     world or env changed since training, the metadata says so. None: the run recorded no hashes.
     """
-    import hashlib
+    from sim_px4_bridge.training.train import code_hash  # perch-train's own hashing
 
     recorded = {k[len("sha256:"):]: str(v) for k, v in versions.items() if k.startswith("sha256:")}
     if not recorded:
         return None
-    changed = []
-    for rel, h in sorted(recorded.items()):
-        f = _REPO / rel
-        now = hashlib.sha256(f.read_bytes()).hexdigest()[: len(h)] if f.is_file() else "missing"
-        if now != h:
-            changed.append(rel)
-    return changed
+    return [rel for rel, h in sorted(recorded.items()) if code_hash(rel, len(h)) != h]
 
 
 def export_policy(

@@ -81,15 +81,28 @@ def versions() -> dict[str, str]:
     except Exception:  # pragma: no cover
         pass
     # the world is shared code that changes: record exactly which physics this run trained on
+    for rel in TRAINED_CODE:
+        h = code_hash(rel)
+        if h is not None:
+            out["sha256:" + rel] = h
+    return out
+
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+TRAINED_CODE = ("sim_px4_bridge/world.py", "sim_px4_bridge/px4_control.py", "flightstack/wraps.py",
+                "flightstack/config.py", "sim_px4_bridge/training/env.py", "sim_px4_bridge/training/rewards.py")
+
+
+def code_hash(rel: str, digits: int = 16) -> str | None:
+    """The first ``digits`` hex digits of a repository file's sha256 (None: no such file).
+
+    One scheme for the run record's ``sha256:<path>`` entries and for anyone checking them later
+    (policy-export's ``code_changed_since_training``).
+    """
     import hashlib
 
-    root = Path(__file__).resolve().parents[2]
-    for rel in ("sim_px4_bridge/world.py", "sim_px4_bridge/px4_control.py", "flightstack/wraps.py",
-                "flightstack/config.py", "sim_px4_bridge/training/env.py", "sim_px4_bridge/training/rewards.py"):
-        f = root / rel
-        if f.exists():
-            out["sha256:" + rel] = hashlib.sha256(f.read_bytes()).hexdigest()[:16]
-    return out
+    f = REPO_ROOT / rel
+    return hashlib.sha256(f.read_bytes()).hexdigest()[:digits] if f.is_file() else None
 
 
 def parse_sets(items: list[str] | None) -> dict[str, dict[str, Any]]:
