@@ -71,7 +71,7 @@ def _episodes(table_dir: Path) -> dict:
     out = {}
     for line in (table_dir / "episodes.jsonl").read_text().splitlines():
         r = json.loads(line)
-        out[r["key"]] = [{k: v for k, v in e.items()} for e in r["per_episode"]]
+        out[r["key"]] = r["per_episode"]
     return out
 
 
