@@ -7,7 +7,7 @@ mid-step velocity. Contacts, friction and the ground can only take energy out, s
 E(t) - E(0) - W(t) should stay at or below zero up to integration error; a residual that climbs is
 energy the integrator made (docs/world.md: the whirl that lifted the drone, the blow-ups).
 
-Flies the tether grid's 24 fly-passes (benchmarks/tether_grid.py) with a hold, and prints per pass
+Flies the tether grid's 24 fly-passes (``scripted.fly_pass_grid``, as benchmarks/tether_grid.py) with a hold, and prints per pass
 the largest residual up to the world's divergence flag (J) and when, when the residual first
 passed 0.05 J, and whether and when the world's speed-based flag (weight > 30 m/s) fired.
 Last line: ``passes=<n> max_residual_j=<x> passes_over_0p05j=<k> diverged=<d>``.
@@ -18,16 +18,14 @@ Last line: ``passes=<n> max_residual_j=<x> passes_over_0p05j=<k> diverged=<d>``.
 from __future__ import annotations
 
 import argparse
-import itertools
 import math
 
 import pybullet as pb
 
 from flightstack.config import CONFIG_DIR, load_config
 from flightstack.frames import quat_from_xyzw, quat_conj, rotate
-from sim_px4_bridge.scripted import StraightPass
+from sim_px4_bridge.scripted import StraightPass, fly_pass, fly_pass_grid
 from sim_px4_bridge.world import PerchingWorld
-from sim_px4_bridge.px4_control import PositionTarget
 
 #: a residual above this (J) is reported as energy made by the integrator: 0.05 J lifts the
 #: 230 g drone 2 cm, far above the integration error of a smooth flight (measured below 0.01 J)
@@ -39,20 +37,15 @@ class EnergyAudit:
 
     def __init__(self, world: PerchingWorld) -> None:
         self.world = world
-        cid, body = world._cid, world._body
-        g = world.config.sim.gravity_mps2
-        self._g = g
+        self._cid, self._body = world.client_id, world.body_id
+        self._g = world.config.sim.gravity_mps2
         self._links = list(range(world.n_links))
-        info = [pb.getDynamicsInfo(body, j, physicsClientId=cid) for j in [-1] + self._links]
+        info = [pb.getDynamicsInfo(self._body, j, physicsClientId=self._cid) for j in [-1] + self._links]
         self._mass = [i[0] for i in info]
         self._inertia = [i[2] for i in info]
         self.work = 0.0
         self.e0 = self.energy()
-        self._v_prev, self._w_prev = self._drone_velocity()
-
-    def _drone_velocity(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        v, w = pb.getBaseVelocity(self.world._body, physicsClientId=self.world._cid)
-        return v, w
+        self._v_prev, self._w_prev = pb.getBaseVelocity(self._body, physicsClientId=self._cid)
 
     @staticmethod
     def _ke(m: float, inertia, v, w, q_xyzw) -> float:
@@ -60,7 +53,7 @@ class EnergyAudit:
         return 0.5 * m * sum(x * x for x in v) + 0.5 * sum(i * x * x for i, x in zip(inertia, wb))
 
     def energy(self) -> float:
-        cid, body = self.world._cid, self.world._body
+        cid, body = self._cid, self._body
         p, q = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
         v, w = pb.getBaseVelocity(body, physicsClientId=cid)
         e = self._ke(self._mass[0], self._inertia[0], v, w, q) + self._mass[0] * self._g * p[2]
@@ -71,37 +64,39 @@ class EnergyAudit:
     def step(self) -> float:
         """Call after each world step: the residual E - E0 - W (J)."""
         f, tau = self.world.last_wrench
-        v, w = self._drone_velocity()
-        dt = self.world.dt
+        v, w = pb.getBaseVelocity(self._body, physicsClientId=self._cid)
         vm = [(a + b) / 2.0 for a, b in zip(v, self._v_prev)]
         wm = [(a + b) / 2.0 for a, b in zip(w, self._w_prev)]
-        self.work += dt * (sum(a * b for a, b in zip(f, vm)) + sum(a * b for a, b in zip(tau, wm)))
+        self.work += self.world.dt * (sum(a * b for a, b in zip(f, vm)) + sum(a * b for a, b in zip(tau, wm)))
         self._v_prev, self._w_prev = v, w
         return self.energy() - self.e0 - self.work
 
 
-def audit_pass(world: PerchingWorld, path: StraightPass, hold_s: float, settle_s: float = 0.5) -> dict:
-    """Fly ``path`` as ``scripted.fly_pass`` does, auditing every step after the settle."""
-    yaw = math.radians(world.config.start.yaw_deg)
-    world.reset(drone_pos=path.start, yaw=yaw)
-    world.step(int(round(settle_s / world.dt)))
-    audit = EnergyAudit(world)
-    worst, worst_t, diverged_at, made_at = -math.inf, 0.0, None, None
-    n = int(round((path.duration_s + hold_s) / world.dt))
-    for k in range(1, n + 1):
-        p, v = path.sample(k * world.dt)
-        world.set_target(PositionTarget(position=p, velocity=v, yaw=yaw))
-        s = world.step()
+def audit_pass(world: PerchingWorld, path: StraightPass, hold_s: float) -> dict:
+    """Fly ``path`` with ``scripted.fly_pass``, auditing every step up to the divergence flag
+    (energy counted from the end of the settle)."""
+    audit: EnergyAudit | None = None
+    t0 = 0.0
+    out = {"max_residual_j": -math.inf, "at_s": 0.0, "diverged_at_s": None, "energy_made_at_s": None}
+
+    def on_step(s) -> bool:
+        nonlocal audit, t0
+        if audit is None:  # first step of the pass: the world as settled is the reference
+            audit, t0 = EnergyAudit(world), s.t - world.dt
+        t = s.t - t0
         if s.diverged:
-            diverged_at = k * world.dt
-            break
+            out["diverged_at_s"] = t
+            return True
         r = audit.step()
-        if made_at is None and r > MADE_ENERGY_J:
-            made_at = k * world.dt
-        if r > worst:
-            worst, worst_t = r, k * world.dt
-    return {"max_residual_j": worst, "at_s": worst_t, "wraps": world.wrap_counter.wraps, "diverged_at_s": diverged_at,
-            "energy_made_at_s": made_at}
+        if out["energy_made_at_s"] is None and r > MADE_ENERGY_J:
+            out["energy_made_at_s"] = t
+        if r > out["max_residual_j"]:
+            out["max_residual_j"], out["at_s"] = r, t
+        return False
+
+    res = fly_pass(world, path, hold_s=hold_s, on_step=on_step)
+    out["wraps"] = res.wraps_final
+    return out
 
 
 def main() -> None:
@@ -110,11 +105,10 @@ def main() -> None:
     ap.add_argument("--hold", type=float, default=3.0, help="hold after the pass (s)")
     args = ap.parse_args()
     cfg = load_config(args.config)
-    bx, _, bz = cfg.branch.position_m
     rows = []
     with PerchingWorld(cfg) as world:
-        for h, v, a, stop in itertools.product((0.35, 0.45, 0.55), (2.2, 2.8), (8.0, 12.0), (0.2, 0.4)):
-            r = audit_pass(world, StraightPass((bx + 2.0, 0.0, bz + h), (bx - stop, 0.0, bz + h), v, a), args.hold)
+        for (h, v, a, stop), path in fly_pass_grid(cfg):
+            r = audit_pass(world, path, args.hold)
             rows.append(r)
             div = "no" if r["diverged_at_s"] is None else f"at {r['diverged_at_s']:.3f} s"
             made = "never" if r["energy_made_at_s"] is None else f"{r['energy_made_at_s']:.3f} s"

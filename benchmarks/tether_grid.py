@@ -12,10 +12,9 @@ Last line: ``cells=<n> wrapped=<k> diverged=<d>``.
 from __future__ import annotations
 
 import argparse
-import itertools
 
 from flightstack.config import CONFIG_DIR, load_config
-from sim_px4_bridge.scripted import StraightPass, fly_pass
+from sim_px4_bridge.scripted import fly_pass, fly_pass_grid
 from sim_px4_bridge.world import PerchingWorld
 
 
@@ -42,11 +41,10 @@ def main() -> None:
     if args.friction is not None:
         branch["friction"] = args.friction
     cfg = cfg.replace(tether=tether, sim=sim, branch=branch)
-    bx, _, bz = cfg.branch.position_m
     wrapped = diverged = cells = 0
     with PerchingWorld(cfg) as world:
-        for h, v, a, stop in itertools.product((0.35, 0.45, 0.55), (2.2, 2.8), (8.0, 12.0), (0.2, 0.4)):
-            res = fly_pass(world, StraightPass((bx + 2.0, 0.0, bz + h), (bx - stop, 0.0, bz + h), v, a), hold_s=args.hold)
+        for (h, v, a, stop), path in fly_pass_grid(cfg):
+            res = fly_pass(world, path, hold_s=args.hold)
             cells += 1
             diverged += res.final.diverged
             ok = res.wraps_final >= 1.0 and not res.final.diverged

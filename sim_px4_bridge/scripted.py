@@ -10,12 +10,13 @@ speed profile, then a hold: the weight, trailing below, swings under the branch 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import sys
 import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 from flightstack.config import CONFIG_DIR, MissionConfig, load_config
 from sim_px4_bridge.px4_control import PositionTarget
@@ -92,11 +93,22 @@ def fly_past(cfg: MissionConfig, offset_m: float = 0.0, speed_mps: float = FLY_P
     return StraightPass((bx + sx, by, z), (bx - side * FLY_PAST_OVERRUN_M, by, z), speed_mps, FLY_PAST_ACCEL_MPS2)
 
 
+def fly_pass_grid(cfg: MissionConfig) -> list[tuple[tuple[float, float, float, float], StraightPass]]:
+    """The 24 straight passes the tether settings were chosen on (benchmarks/tether_grid.py,
+    tether_energy.py), each with its (height over the branch, speed, deceleration, stop past the
+    branch): 0.35 to 0.55 m over, 2.2 and 2.8 m/s, 8 and 12 m/s^2, stopping 0.2 or 0.4 m past."""
+    bx, _, bz = cfg.branch.position_m
+    return [((h, v, a, stop), StraightPass((bx + 2.0, 0.0, bz + h), (bx - stop, 0.0, bz + h), v, a))
+            for h, v, a, stop in itertools.product((0.35, 0.45, 0.55), (2.2, 2.8), (8.0, 12.0), (0.2, 0.4))]
+
+
 def fly_pass(world: PerchingWorld, path: StraightPass, hold_s: float = 2.0, settle_s: float = 0.5,
-             yaw: float | None = None) -> FlightResult:
+             yaw: float | None = None, on_step: Callable[[WorldState], bool] | None = None) -> FlightResult:
     """Fly ``path`` with PX4 offboard position+velocity setpoints, then hold its end.
 
     The world is reset with the drone hovering at the path's start and settled for ``settle_s``.
+    ``on_step``, if given, sees the state after every step of the pass and hold (not the settle);
+    returning True ends the flight there (a probe that has seen what it wanted).
     """
     cfg = world.config
     yaw = math.radians(cfg.start.yaw_deg) if yaw is None else yaw
@@ -111,6 +123,8 @@ def fly_pass(world: PerchingWorld, path: StraightPass, hold_s: float = 2.0, sett
         world.set_target(PositionTarget(position=p, velocity=v, yaw=yaw))
         state = world.step()
         out_of_plane = max(out_of_plane, _along(axis, state))
+        if on_step is not None and on_step(state):
+            break
     return FlightResult(state.wraps, world.wrap_counter.peak, out_of_plane, state)
 
 

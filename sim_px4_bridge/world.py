@@ -269,6 +269,10 @@ class PerchingWorld:
     def client_id(self) -> int:
         return self._cid
 
+    @property
+    def branch_id(self) -> int:
+        return self._branch
+
     def bare_step(self) -> None:
         """One stepSimulation with nothing else (the benchmark's baseline)."""
         pb.stepSimulation(physicsClientId=self._cid)
