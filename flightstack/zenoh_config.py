@@ -9,7 +9,8 @@ only link is the explicit one. ``connect/timeout_ms`` makes a consumer fail inst
 when nobody listens (measured: with ``exit_on_failure`` and no timeout, ``zenoh.open`` hung).
 
 ``listen_config``/``connect_config`` return plain dicts (pure, testable); ``to_zenoh`` builds a
-``zenoh.Config`` from one (zenoh is imported only there).
+``zenoh.Config`` from one and ``in_order`` wraps a subscriber callback (zenoh is imported only in
+those two).
 """
 
 from __future__ import annotations

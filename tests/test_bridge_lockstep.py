@@ -6,7 +6,6 @@ import queue
 import re
 import subprocess
 import sys
-import threading
 import time
 
 import pytest

@@ -1,4 +1,9 @@
-"""A short SACfD [A, A-] run (demonstration pre-training + 1500 interaction steps) beats a random policy."""
+"""A short SACfD [A, A-] run (demonstration pre-training + 1500 interaction steps): it writes what
+a run must write, and it beats a random policy.
+
+The run is made once for both tests. Only the second is a known shortfall (xfail): the run's own
+record is checked by a test that must pass, so a broken training command cannot hide behind it.
+"""
 
 import json
 
@@ -10,26 +15,39 @@ pytest.importorskip("stable_baselines3")
 SET = "sim.tether_max_joint_rate_radps=60"  # the world's tether clamp the training runs use (env.py)
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="known shortfall (issue 3 open): measured 2026-12-14 00:28 UTC in the "
-                   "divergence-aware env (a diverged world ends the episode as a failure), the 1500-step SACfD run scored "
-                   "-65.4 against the random policy's -19.5 (3 episodes, seed 100); the world's tether diverges in most "
-                   "tether-branch contacts (docs/world.md), the trained policy's included")
-def test_short_sacfd_run_beats_random(tmp_path):
-    from sim_px4_bridge.training.evaluate import evaluate, load_policy
-    from sim_px4_bridge.training.train import main, mission_config, parse_sets
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    from sim_px4_bridge.training.train import main
 
-    out = tmp_path / "run"
+    out = tmp_path_factory.mktemp("smoke") / "run"
     rc = main(["--agent", "sacfd_AA-", "--seed", "0", "--timesteps", "1500", "--pretrain-steps", "1000",
                "--learning-starts", "200", "--eval-freq", "1500", "--eval-episodes", "2", "--no-progress",
                "--set", SET, "--out", str(out)])
+    return rc, out
+
+
+@pytest.mark.slow
+def test_short_sacfd_run_writes_its_record(short_run):
+    rc, out = short_run
     assert rc == 0
     run = json.loads((out / "run.json").read_text())
     assert run["command"].startswith("perch-train --agent sacfd_AA-")
     assert run["demo_transitions"] > 100 and "versions" in run
     assert (out / "final_model.zip").exists() and (out / "monitor.monitor.csv").exists()
-
     assert run["config"]["sim"]["tether_max_joint_rate_radps"] == 60.0
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason="known shortfall (issue 3 open): measured 2026-12-14 00:28 UTC in the "
+                   "divergence-aware env (a diverged world ends the episode as a failure), the 1500-step SACfD run scored "
+                   "-65.4 against the random policy's -19.5 (3 episodes, seed 100); the world's tether diverges in most "
+                   "tether-branch contacts (docs/world.md), the trained policy's included")
+def test_short_sacfd_run_beats_random(short_run):
+    from sim_px4_bridge.training.evaluate import evaluate, load_policy
+    from sim_px4_bridge.training.train import mission_config, parse_sets
+
+    rc, out = short_run
+    assert rc == 0
     cfg = mission_config(None, parse_sets([SET]))
     rng = np.random.default_rng(0)
     rand = evaluate(lambda o: rng.uniform(-1, 1, 3).astype(np.float32), episodes=3, seed=100, config=cfg)
