@@ -1,6 +1,6 @@
 """Probe the tether's blow-up after a kill with the tether wrapped (docs/world.md, "the hang").
 
-Flies the scripted fly-past, holds 1 s, disarms, and prints every 0.1 s (and every step once
+Flies the scripted fly-past, holds 1 s, disarms, and prints every ``every_s`` (and every step once
 diverged) the drone and weight positions (x, z), the fastest tether link, and each branch contact
 as (link, signed distance mm, normal force N). Arguments, applied before the kill:
 
@@ -8,7 +8,8 @@ as (link, signed distance mm, normal force N). Arguments, applied before the kil
   ``branch.friction=0.8 tether.segments=20 sim.tether_max_joint_rate_radps=100``);
 * ``eng_<name>=value``: a ``pybullet.setPhysicsEngineParameter`` (e.g. ``eng_contactERP=0.8``);
 * ``contact_k=K contact_c=C``: a soft contact (stiffness N/m, damping N s/m) on every tether link;
-* ``offset=M``: the fly-past shifted M metres up.
+* ``offset=M``: the fly-past shifted M metres up;
+* ``every_s=S``: print every S seconds before a divergence (default 0.1; one step is 1/240 s).
 
     python benchmarks/hang_probe.py branch.friction=0.8 eng_numSolverIterations=200
     python benchmarks/hang_probe.py contact_k=1000 contact_c=1
@@ -50,7 +51,7 @@ def main(argv: list[str]) -> int:
             pb.changeDynamics(body, j, contactStiffness=float(over["contact_k"]),
                               contactDamping=float(over.get("contact_c", 1.0)), physicsClientId=cid)
     world.disarm()
-    every = int(round(0.1 / world.dt))
+    every = max(1, int(round(float(over.get("every_s", 0.1)) / world.dt)))
     for k in range(int(3.0 / world.dt)):
         s = world.step()
         pts = pb.getContactPoints(body, world.branch_id, physicsClientId=cid)
