@@ -44,6 +44,48 @@ def load_policy(path: str | Path, config: Any = None) -> Predict:
     return lambda obs: model.predict(obs, deterministic=True)[0]
 
 
+RUN_RECORDS = ("run.json",)  # perch-train's record; a model card is ``<stem>.json`` beside the model
+
+
+def recorded_sets(path: str | Path, sections: tuple[str, ...] = ("sim",)) -> tuple[dict[str, dict[str, Any]], str | None]:
+    """The ``--set`` overrides of ``sections`` that the policy's training run recorded, and where.
+
+    Why: a model flown in a world configured otherwise than the one it learnt in (e.g. without the
+    tether joint-rate clamp, ``sim.tether_max_joint_rate_radps``) is measured in the wrong world.
+    perch-train writes its ``--set`` values into ``run.json`` as ``"sets"``; a committed model's
+    card is ``<stem>.json`` beside it (as ``policy_export.model_io.read_run_info`` looks them up),
+    a checkpoint's run record is one folder up, and an exported ONNX file carries the run record's
+    small entries in its contract (``provenance["run"]``). The first record found is the answer,
+    even when it holds no ``"sets"`` (then ``{}``): a card does not fall through to another run's
+    record. Only ``sections`` are returned ([sim] by default: the world's numerics, which the
+    tether and weight cells of a sweep must not inherit).
+    """
+    p = Path(path)
+    if str(path) == "baseline" or not p.is_file():
+        return {}, None
+    cands = [p.with_suffix(".json"), *(p.parent / n for n in RUN_RECORDS)]
+    if p.parent.name == "checkpoints":
+        cands += [p.parent.parent / n for n in RUN_RECORDS]
+    rec: Any = None
+    where: str | None = None
+    for c in cands:
+        if c.is_file() and c.resolve() != p.resolve():
+            try:
+                rec = json.loads(c.read_text(encoding="utf-8"))
+            except (OSError, ValueError) as e:
+                raise SystemExit(f"{c}: run record is not valid JSON ({e})") from None
+            where = str(c)
+            break
+    if rec is None and p.suffix == ".onnx":
+        from flightstack.policy import read_contract
+
+        rec, where = read_contract(p).provenance.get("run") or {}, f"{p} [provenance.run]"
+    if not isinstance(rec, dict):
+        return {}, where
+    sets = rec.get("sets") or {}
+    return {k: dict(v) for k, v in sets.items() if k in sections and isinstance(v, dict) and v}, where
+
+
 def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: str | None = None,
              random_start: bool = True, env: Any = None) -> dict[str, Any]:
     """Run ``episodes`` deterministic episodes; per-episode results and the rates."""

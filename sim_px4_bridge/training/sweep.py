@@ -3,6 +3,7 @@
     perch-sweep --agent baseline --agent sacfd_AA-=models/sacfd_AA-.zip [--episodes 5]
                 [--out results/sweeps] [--workers N | --ray ADDRESS | --ray local]
                 [--grid paper | --tether-pct -50,0,50 --mass-pct 0,100 [--full-grid]]
+                [--set SECTION.KEY=VALUE ...] [--no-recorded-sets]
     perch-sweep --plot-only --out results/sweeps
 
 Why this shape:
@@ -20,8 +21,19 @@ Why this shape:
   order. What the seed varies: the start position on the env's arc about the branch
   (``randomise_start``, as ``perch-eval``'s default). The baseline is an open-loop plan from its
   own fixed start (``baseline.py``), so its episodes are identical in this deterministic world.
+* **World**: the mission config (``--config``, default nominal) changed by ``--set`` exactly as
+  perch-train's (``train.parse_sets`` and ``train.mission_config``: TOML values, unknown keys and
+  out-of-range values refused before anything runs); the grid is centred on the result's tether
+  length and weight mass. A policy also flies with the [sim] ``--set`` values its training run
+  recorded (``evaluate.recorded_sets``: ``"sets"`` in its ``<stem>.json`` card or ``run.json``),
+  so a model is not measured in a world whose numerics differ from the one it learnt in (e.g.
+  without ``sim.tether_max_joint_rate_radps=60``); an explicit ``--set`` wins key by key,
+  ``--no-recorded-sets`` skips them, and what was applied is printed per agent and written into
+  each cell's row (``sets``). The baseline has no run record: it flies what ``--set`` says. For
+  a like-for-like comparison of agents, give the same ``--set`` to all of them.
 * **Success** by both criteria of ``criteria.py`` (strict: the training issue's plus the world's
-  ``diverged`` flag; loose: the paper's). An episode whose world diverges ends there (failure).
+  ``diverged`` flag; loose: the paper's). An episode whose world diverges ends there (failure),
+  and its final w is the last physical one (``run_episode``).
 * **Results as they come**: each finished cell is one JSON line appended (and fsync'ed) to
   ``episodes.jsonl``; a restarted sweep reads it and skips the cells already there (same
   agent, cell, episodes and run signature); ``sweep.csv`` / ``sweep.json`` (one row per agent,
@@ -51,7 +63,7 @@ from sim_px4_bridge.training.criteria import (EpisodeOutcome, loose_success, str
                                               weight_hits_tether)
 
 __all__ = ["paper_percents", "Cell", "build_cells", "episode_seed", "run_episode", "run_cell", "run_sweep",
-           "summarise", "promising_range", "main"]
+           "resolve_sets", "summarise", "promising_range", "main"]
 
 PROMISING = 0.8  # the paper's ">= 4 of 5 episodes"
 TETHER_MIN_M = 0.05  # TetherConfig.length_m's range minimum
@@ -138,18 +150,27 @@ def run_episode(env: Any, predict: Callable[[np.ndarray], np.ndarray], seed: int
     The world's ``step`` is wrapped on this env instance to look at every control step: the
     ``diverged`` flag, the weight-tether / weight-drone overlap the loose criterion needs, and the
     path. The env itself is not changed.
+
+    A diverged episode (``diverged`` true, ``diverged_t`` the world time of the flagged step)
+    records the last physical outcome: ``final_wraps`` and ``tether_contact`` as they were at the
+    end of the last env step before the one that diverged, the value the env reports
+    (``info["wraps"]``) and perch-eval records, not the wrap counter's count after the blow-up (a
+    non-physical weight jump). The world step right before the flag is no better: the energy
+    audit (docs/world.md) sees energy made 4 to 13 ms before the flag, one world step is 4.2 ms.
     """
     world = env.world
     cfg = env.config
     w_r, t_r, half = cfg.weight.radius_m, cfg.tether.radius_m, cfg.vehicle.body_half_extents_m
-    flags = {"diverged": False, "hit_tether": False, "hit_drone": False}
+    flags: dict[str, Any] = {"diverged": False, "hit_tether": False, "hit_drone": False, "diverged_t": None}
     path: list[list[float]] = []
+    own = "step" in vars(world)  # someone else's wrapper on this instance: put it back afterwards
     orig = world.step
 
     def probed(n: int = 1):
         s = orig(n)
-        if s.diverged:
+        if s.diverged and not flags["diverged"]:
             flags["diverged"] = True
+            flags["diverged_t"] = round(float(s.t), 6)
         if world.wrap_counter.started and not flags["diverged"]:
             if not flags["hit_tether"]:
                 flags["hit_tether"] = weight_hits_tether(s.weight_pos, world.tether_points(), w_r, t_r)
@@ -164,22 +185,32 @@ def run_episode(env: Any, predict: Callable[[np.ndarray], np.ndarray], seed: int
     try:
         opts = {"start": np.asarray(start, dtype=np.float64)} if start is not None else None
         obs, info0 = env.reset(seed=seed, options=opts)
+        # what this episode's world is (the env may draw tether length and weight mass per episode)
+        flown = {"episode_tether_m": round(float(world.config.tether.length_m), 6),
+                 "episode_mass_kg": round(float(world.config.weight.mass_kg), 9)}
         total, steps, info = 0.0, 0, {}
+        physical = (float(world.wrap_counter.wraps), bool(world.wrap_counter.started))
         while True:
             obs, r, te, tr, info = env.step(predict(obs))
             total += float(r)
             steps += 1
-            if te or tr or flags["diverged"]:
+            if flags["diverged"]:
+                break  # the last physical outcome stays the one before this step
+            physical = (float(world.wrap_counter.wraps), bool(world.wrap_counter.started))
+            if te or tr:
                 break
     finally:
-        del world.step  # back to the class's method
-    o = EpisodeOutcome(final_wraps=float(world.wrap_counter.wraps), peak_wraps=float(info.get("peak_wraps", 0.0)),
-                       tether_contact=bool(world.wrap_counter.started), collision=bool(info.get("collision", False)),
+        if own:
+            world.step = orig  # type: ignore[method-assign]
+        else:
+            del world.step  # back to the class's method
+    o = EpisodeOutcome(final_wraps=physical[0], peak_wraps=float(info.get("peak_wraps", 0.0)),
+                       tether_contact=physical[1], collision=bool(info.get("collision", False)),
                        physics_fault=bool(info.get("physics_fault", False)), diverged=flags["diverged"],
                        weight_hit_tether=flags["hit_tether"], weight_hit_drone=flags["hit_drone"])
-    rec = {"seed": seed, "start": [round(float(x), 4) for x in info0["start"]], "steps": steps, "return": total,
-           **o.to_dict(), "strict": strict_success(o), "loose": loose_success(o),
-           "env_success": bool(info.get("success", False))}
+    rec = {"seed": seed, "start": [round(float(x), 4) for x in info0["start"]], **flown, "steps": steps,
+           "return": total, **o.to_dict(), "diverged_t": flags["diverged_t"], "strict": strict_success(o),
+           "loose": loose_success(o), "env_success": bool(info.get("success", False))}
     if record_every:
         rec["path"] = path
     return rec
@@ -216,10 +247,11 @@ def run_cell(task: dict[str, Any]) -> dict[str, Any]:
 
 
 def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
-    from sim_px4_bridge.training.env import PerchingEnv, default_config
+    from sim_px4_bridge.training.env import PerchingEnv
+    from sim_px4_bridge.training.train import mission_config
 
     t0 = time.perf_counter()
-    cfg = cell_config(default_config(task.get("config")), task["tether_m"], task["mass_kg"])
+    cfg = cell_config(mission_config(task.get("config"), task.get("sets")), task["tether_m"], task["mass_kg"])
     over = {"randomise_start": True, "randomise_tether": False, "randomise_mass": False, **task.get("overrides", {})}
     episodes = []
     for k in range(int(task["episodes"])):
@@ -232,6 +264,7 @@ def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
             env.close()
     out = {key: task[key] for key in ("key", "agent", "spec", "axis", "tether_pct", "mass_pct", "tether_m", "mass_kg",
                                       "episodes", "signature")}
+    out["sets"] = task.get("sets") or {}  # the config changes this cell flew with (its world)
     out.update(successes_strict=sum(e["strict"] for e in episodes), successes_loose=sum(e["loose"] for e in episodes),
                diverged=sum(e["diverged"] for e in episodes), mean_final_wraps=float(np.mean([e["final_wraps"] for e in episodes])),
                wall_s=round(time.perf_counter() - t0, 3), pid=os.getpid(), per_episode=episodes)
@@ -342,32 +375,80 @@ def promising_range(table: list[dict], agent: str, axis: str, key: str = "succes
 
 # ---- the sweep --------------------------------------------------------------------------------
 SIM_SECTIONS = ("vehicle", "tether", "weight", "branch", "sim", "start", "training", "mocap", "flight_volume", "px4")
+# What an episode record means; bump it when a recorded value changes meaning, so a resumed sweep
+# re-runs the cells recorded the old way. 2: a diverged episode's final_wraps / tether_contact are
+# the last physical values (before: the wrap counter after the blow-up); episode_tether_m,
+# episode_mass_kg and diverged_t per episode.
+RECORD_VERSION = 2
 
 
-def _signature(config: str | None, overrides: dict[str, Any]) -> str:
-    from sim_px4_bridge.training.env import default_config
+def _signature(config: str | None, overrides: dict[str, Any], sets: dict[str, dict[str, Any]] | None = None) -> str:
+    from sim_px4_bridge.training.train import mission_config
 
-    cfg = default_config(config)
+    cfg = mission_config(config, sets)
     # only the sections the simulated episode reads: a field added to the flight stack's own
-    # sections (approach, wrapping, descent, ...) must not make a resumed sweep redo its cells
+    # sections (approach, wrapping, descent, ...) must not make a resumed sweep redo its cells,
+    # and a --set that leaves the world as it was does not either (the effective config is hashed)
     used = {k: repr(getattr(cfg, k, None)) for k in SIM_SECTIONS}
-    blob = json.dumps({"config": used, "overrides": overrides}, sort_keys=True)
+    blob = json.dumps({"config": used, "overrides": overrides, "record": RECORD_VERSION}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def resolve_sets(agents: dict[str, str], sets: dict[str, dict[str, Any]] | None = None, config: str | None = None,
+                 recorded: bool = True, log: Callable[[str], None] | None = None) -> dict[str, dict[str, dict[str, Any]]]:
+    """Each agent's config changes: its training run's recorded [sim] ``--set`` values, then ``sets``.
+
+    An explicit ``--set`` wins key by key. Every agent's result is validated here as perch-train
+    validates its own (``train.mission_config``: unknown keys and out-of-range values raise
+    ``ConfigError``), before any worker starts. What was applied is logged per agent.
+    """
+    from sim_px4_bridge.training.evaluate import recorded_sets
+    from sim_px4_bridge.training.train import mission_config
+
+    log = log or (lambda m: print(m, flush=True))
+    explicit = {k: dict(v) for k, v in (sets or {}).items()}
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for name, spec in agents.items():
+        rec, where = recorded_sets(spec) if recorded else ({}, None)
+        eff = {k: dict(v) for k, v in rec.items()}
+        for sec, kv in explicit.items():
+            eff.setdefault(sec, {}).update(kv)
+        if rec:
+            items = [f"{sec}.{k}={v!r}" + (f" (--set wins: {explicit[sec][k]!r})" if k in explicit.get(sec, {}) else "")
+                     for sec, kv in rec.items() for k, v in kv.items()]
+            log(f"perch-sweep: {name}: training run's recorded overrides from {where}: {', '.join(items)}")
+        elif recorded and where is not None:
+            log(f"perch-sweep: {name}: no [sim] overrides recorded in {where}")
+        elif recorded and spec != "baseline":
+            log(f"perch-sweep: {name}: no run record beside {spec}: no recorded overrides")
+        if explicit:
+            log(f"perch-sweep: {name}: --set " + ", ".join(f"{sec}.{k}={v!r}" for sec, kv in explicit.items()
+                                                          for k, v in kv.items()))
+        mission_config(config, eff)  # raises ConfigError naming the [section] key and range
+        out[name] = eff
+    return out
 
 
 def run_sweep(agents: dict[str, str], cells: list[Cell], out_dir: str | Path, episodes: int = 5,
               config: str | None = None, overrides: dict[str, Any] | None = None, workers: int | None = None,
-              ray_address: str | None = None, log: Callable[[str], None] | None = None) -> list[dict]:
-    """Run every (agent, cell) not already in ``out_dir/episodes.jsonl``; returns the summary table."""
+              ray_address: str | None = None, log: Callable[[str], None] | None = None,
+              agent_sets: dict[str, dict[str, dict[str, Any]]] | None = None) -> list[dict]:
+    """Run every (agent, cell) not already in ``out_dir/episodes.jsonl``; returns the summary table.
+
+    ``agent_sets``: each agent's mission-config changes (``resolve_sets``; none: the config as is).
+    """
     log = log or (lambda m: print(m, flush=True))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     overrides = dict(overrides or {})
-    sig = _signature(config, overrides)
+    agent_sets = agent_sets or {}
     jl = out / "episodes.jsonl"
     done = {r["key"] for r in _read_jsonl(jl)}
     tasks = []
+    sigs = {}
     for name, spec in agents.items():
+        sets = agent_sets.get(name) or {}
+        sig = sigs[name] = _signature(config, overrides, sets)
         # a policy's key names its file's content: a retrained model under the same name is re-run
         ph = "" if spec == "baseline" else "|" + hashlib.sha256(Path(spec).read_bytes()).hexdigest()[:12]
         for c in cells:
@@ -376,11 +457,13 @@ def run_sweep(agents: dict[str, str], cells: list[Cell], out_dir: str | Path, ep
                 continue
             tasks.append({"key": key, "agent": name, "spec": spec, "axis": c.axis, "tether_pct": c.tether_pct,
                           "mass_pct": c.mass_pct, "tether_m": c.tether_m, "mass_kg": c.mass_kg, "episodes": episodes,
-                          "config": config, "overrides": overrides, "signature": sig})
+                          "config": config, "sets": sets, "overrides": overrides, "signature": sig})
     total = len(agents) * len(cells)
     workers = workers or os.cpu_count() or 1
+    sig_s = (next(iter(sigs.values())) if len(set(sigs.values())) == 1
+             else ", ".join(f"{n} {s}" for n, s in sigs.items()))
     log(f"perch-sweep: {total} cells, {total - len(tasks)} already done, {len(tasks)} to run, {episodes} episodes each, "
-        f"{'ray ' + ray_address if ray_address else f'{workers} processes'}, signature {sig}")
+        f"{'ray ' + ray_address if ray_address else f'{workers} processes'}, signature {sig_s}")
     t0 = time.perf_counter()
     n = [0]
 
@@ -405,20 +488,24 @@ def run_sweep(agents: dict[str, str], cells: list[Cell], out_dir: str | Path, ep
 
 
 def nominal_trajectories(agents: dict[str, str], out_dir: str | Path, config: str | None = None,
-                         overrides: dict[str, Any] | None = None, record_every: int = 4) -> list[dict]:
+                         overrides: dict[str, Any] | None = None, record_every: int = 4,
+                         agent_sets: dict[str, dict[str, dict[str, Any]]] | None = None) -> list[dict]:
     """Each agent's nominal-cell episode from the nominal start (baseline: its own), path at 60 Hz."""
-    from sim_px4_bridge.training.env import PerchingEnv, default_config
+    from sim_px4_bridge.training.env import PerchingEnv
+    from sim_px4_bridge.training.train import mission_config
 
     out = Path(out_dir)
     rows = []
     for name, spec in agents.items():
-        env = PerchingEnv(default_config(config), training_overrides={"randomise_start": False, **(overrides or {})})
+        sets = (agent_sets or {}).get(name) or {}
+        env = PerchingEnv(mission_config(config, sets),
+                          training_overrides={"randomise_start": False, **(overrides or {})})
         try:
             predict, start = _predictor(spec, env)
             rec = run_episode(env, predict, episode_seed(name, -1.0, -1.0, 0), start, record_every)
         finally:
             env.close()
-        rows.append({"agent": name, "spec": spec, **rec})
+        rows.append({"agent": name, "spec": spec, "sets": sets, **rec})
     path = out / "trajectories.json"
     # merge by agent: a later sweep of other agents keeps the earlier agents' trajectories
     old = json.loads(path.read_text()) if path.exists() else []
@@ -553,6 +640,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-steps", type=int, default=None, help="override the env's episode length (tests)")
     ap.add_argument("--training", action="append", default=[], metavar="KEY=VALUE",
                     help="override a [training] value of the env for every episode (JSON value), repeatable")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="change a mission-config value for every agent (repeatable), as perch-train --set; "
+                         "wins over a model's recorded [sim] overrides")
+    ap.add_argument("--no-recorded-sets", action="store_true",
+                    help="do not apply the [sim] --set values recorded in each model's training run record")
     ap.add_argument("--no-trajectories", action="store_true")
     ap.add_argument("--no-plot", action="store_true")
     ap.add_argument("--plot-only", action="store_true")
@@ -565,27 +657,35 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not a.agent:
         ap.error("at least one --agent")
-    from sim_px4_bridge.training.env import default_config
+    from flightstack.errors import ConfigError
+    from sim_px4_bridge.training.train import mission_config, parse_sets
 
-    cfg = default_config(a.config)
-    L0, m0 = cfg.tether.length_m, cfg.weight.mass_kg
-    tp = a.tether_pct if a.tether_pct is not None else paper_percents(a.tether_beyond_pct, lo_pct=-95.0)
-    mp = a.mass_pct if a.mass_pct is not None else paper_percents(a.mass_beyond_pct)
-    cells = build_cells(L0, m0, tp, mp, full=a.full_grid)
+    agents = _agents(a.agent)
+    sets = parse_sets(a.set)
     overrides: dict[str, Any] = {"max_steps": a.max_steps} if a.max_steps else {}
     for kv in a.training:
         k, _, v = kv.partition("=")
         overrides[k.strip()] = json.loads(v)
-    agents = _agents(a.agent)
+    try:  # every change is checked here, before a worker starts (as perch-train checks its own)
+        cfg = mission_config(a.config, sets)  # the grid is centred on the --set tether and weight
+        mission_config(a.config, sets, overrides)
+        agent_sets = resolve_sets(agents, sets, a.config, recorded=not a.no_recorded_sets)
+    except ConfigError as e:
+        raise SystemExit(f"perch-sweep: {e}") from None
+    L0, m0 = cfg.tether.length_m, cfg.weight.mass_kg
+    tp = a.tether_pct if a.tether_pct is not None else paper_percents(a.tether_beyond_pct, lo_pct=-95.0)
+    mp = a.mass_pct if a.mass_pct is not None else paper_percents(a.mass_beyond_pct)
+    cells = build_cells(L0, m0, tp, mp, full=a.full_grid)
     t0 = time.perf_counter()
-    table = run_sweep(agents, cells, out, a.episodes, a.config, overrides, a.workers, a.ray)
+    table = run_sweep(agents, cells, out, a.episodes, a.config, overrides, a.workers, a.ray, agent_sets=agent_sets)
     wall = time.perf_counter() - t0
     if not a.no_trajectories:
-        nominal_trajectories(agents, out, a.config, overrides)
+        nominal_trajectories(agents, out, a.config, overrides, agent_sets=agent_sets)
     if not a.no_plot:
         make_figures(out)
     print(json.dumps({"cells": len(table), "agents": sorted(agents), "episodes": a.episodes, "wall_s": round(wall, 1),
-                      "workers": a.workers or os.cpu_count(), "ray": a.ray, "out": str(out)}))
+                      "workers": a.workers or os.cpu_count(), "ray": a.ray, "out": str(out),
+                      "sets": {n: v for n, v in agent_sets.items() if v}}))
     return 0
 
 
