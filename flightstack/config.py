@@ -74,6 +74,8 @@ class TetherConfig:
     mass_kg: float = _f(0.003, 1e-5, 0.1, "kg", "whole tether")
     segments: int = _f(10, 2, 200, "", "segment count (10: see docs/world.md for why)")
     radius_m: float = _f(0.004, 0.0002, 0.02, "m", "collision radius (thicker than the real cord: see docs/world.md)")
+    axial_stiffness_n: float = _f(5000.0, 10.0, 1.0e7, "N", "EA of the cord (chain model): 5 kN stretches 1 m "
+                                  "by 0.05 % under the hanging drone's 2.3 N")
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,13 @@ class SimConfig:
     """Physics settings of the simulated world (chosen by the convergence test)."""
 
     physics_hz: float = _f(240.0, 60.0, 4000.0, "Hz", "control and stepSimulation rate")
+    tether_model: str = _f("multibody", doc="chain: point masses solved by sim_px4_bridge.tether_chain (exact length, "
+                           "exact bar contact and friction); multibody: Bullet links on spherical joints (docs/world.md)",
+                           choices=("chain", "multibody"))
+    tether_substeps: int = _f(10, 1, 200, "", "chain model: tether substeps per step")
+    tether_iterations: int = _f(2, 1, 50, "", "chain model: Newton steps of the chain solve per substep")
+    tether_static_friction: bool = _f(False, doc="chain model: stick-slip friction on the bar (experimental: "
+                                      "lets a loaded wrap stretch, docs/world.md); off: kinetic friction only")
     substeps: int = _f(8, 1, 32, "", "Bullet substeps per step")
     tether_max_joint_rate_radps: float = _f(1.0e4, 1.0, 1.0e5, "rad/s",
                                             "Bullet's per-joint rate clamp on tether links (1e4: off; docs/world.md)")

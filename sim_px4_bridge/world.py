@@ -2,11 +2,15 @@
 
 Why it is built this way:
 
-* The tether is one articulated multibody with the drone as its base: segments are links on
-  spherical joints (motors off), the weight is the last link. Reduced coordinates keep the
-  tether's length exact under the 40 m/s^2 manoeuvres of the real flights, where a chain of
-  separate bodies joined by point-to-point constraints (the paper's way) stretched 6 % to 50 %,
-  and the tether's pull reaches the drone through the joints: no invented spring forces.
+* Two tether models, chosen by ``[sim] tether_model``. ``chain``: point masses on inextensible
+  segments, solved outside Bullet by ``sim_px4_bridge.tether_chain`` (exact lengths by a direct
+  chain solve, exact bar contact with Coulomb friction, two-way coupled to the Bullet drone), the
+  model that winds and hangs without blowing up. ``multibody``: one articulated Bullet multibody
+  with the drone as its base, segments as links on spherical joints (motors off), the weight as
+  the last link; reduced coordinates keep its length exact, but Bullet's contact solver blows it
+  up when it winds tight or carries the drone (docs/world.md). Either way the tether's pull
+  reaches the drone through the constraints: no invented spring forces (the paper's way, separate
+  bodies on point-to-point constraints, stretched 6 % to 50 % under the real flights' manoeuvres).
 * One world per PyBullet physics client (``bullet_client``-style, every call passes its client
   id), so several worlds live in one process without seeing each other.
 * Fixed step, no wall clock, no global random state: the same seed and the same commands give
@@ -38,10 +42,11 @@ import numpy as np
 import pybullet as pb
 
 from flightstack.config import MissionConfig
-from flightstack.frames import Quat, Vec3, quat_conj, quat_from_xyzw, quat_to_xyzw, rotate, euler_to_quat
+from flightstack.frames import Quat, Vec3, quat_conj, quat_from_xyzw, quat_mul, quat_to_xyzw, rotate, euler_to_quat
 from flightstack.px4_params import params_for
 from flightstack.wraps import BranchAxis, WrapCounter
 from sim_px4_bridge.px4_control import AttitudeTarget, MotorModel, PositionTarget, Px4Controller
+from sim_px4_bridge.tether_chain import GROUND_FRICTION, chain_step
 
 __all__ = ["PerchingWorld", "WorldState"]
 
@@ -87,6 +92,7 @@ class PerchingWorld:
         self.wrap_counter = WrapCounter(self.branch_axis)
         self.rng = np.random.default_rng(seed)
         self._body = self._branch = self._ground = -1
+        self.chain = config.sim.tether_model == "chain"
         self.t = 0.0
         self.steps = 0
         self.armed = False
@@ -123,7 +129,12 @@ class PerchingWorld:
         yaw = math.radians(cfg.start.yaw_deg) if yaw is None else yaw
         self._ground = self._build_ground()
         self._branch = self._build_branch()
-        self._body = self._build_vehicle(start, euler_to_quat(0.0, 0.0, yaw))
+        self.chain = cfg.sim.tether_model == "chain"
+        if self.chain:
+            self._body = self._build_drone(start, euler_to_quat(0.0, 0.0, yaw))
+            self._build_chain(start, euler_to_quat(0.0, 0.0, yaw))
+        else:
+            self._body = self._build_vehicle(start, euler_to_quat(0.0, 0.0, yaw))
         self.n_links = cfg.tether.segments + 1
         self.weight_link = cfg.tether.segments
         self.t, self.steps = 0.0, 0
@@ -198,17 +209,20 @@ class PerchingWorld:
         #: the force and torque (world frame, at the drone's centre of mass) applied in the last
         #: step: with the velocities they give the work done on the system (benchmarks/tether_energy.py)
         self.last_wrench = (f, tau_w)
-        pb.stepSimulation(physicsClientId=cid)
         self.steps += 1
         self.t = self.steps * dt
         prev_weight = self._weight_pos
-        self._refresh()
+        self._physics()
         w = self._weight_pos
         if (w[0] - prev_weight[0]) ** 2 + (w[1] - prev_weight[1]) ** 2 + (w[2] - prev_weight[2]) ** 2 > self._max_step_sq:
             self.diverged = True
         pts = pb.getContactPoints(body, self._branch, physicsClientId=cid)
-        self._tether_contact = any(c[3] >= 0 for c in pts) if pts else False
-        self._drone_branch_contact = any(c[3] == -1 for c in pts) if pts else False
+        if self.chain:
+            self._tether_contact = self._chain_out[4, 0] > 0.0
+            self._drone_branch_contact = bool(pts)
+        else:
+            self._tether_contact = any(c[3] >= 0 for c in pts) if pts else False
+            self._drone_branch_contact = any(c[3] == -1 for c in pts) if pts else False
         self._drone_contact = self._drone_branch_contact or self._ground_contact()
         wc = self.wrap_counter
         if wc.started:
@@ -216,12 +230,53 @@ class PerchingWorld:
         elif self._tether_contact:
             wc.update(self._weight_pos, True, self.t, self.weight_velocity())
 
+    def _physics(self) -> None:
+        """One physics step of ``dt``: Bullet, then (chain model) the tether and its pull on the drone."""
+        cid = self._cid
+        if not self.chain:
+            pb.stepSimulation(physicsClientId=cid)
+            self._refresh()
+            return
+        body, cfg = self._body, self.config
+        r0 = rotate(self._quat, self._attach_b)
+        a0 = (self._pos[0] + r0[0], self._pos[1] + r0[1], self._pos[2] + r0[2])
+        pb.stepSimulation(physicsClientId=cid)
+        p, o = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
+        v, w = pb.getBaseVelocity(body, physicsClientId=cid)
+        q = quat_from_xyzw(o)
+        r1 = rotate(q, self._attach_b)
+        a1 = (p[0] + r1[0], p[1] + r1[1], p[2] + r1[2])
+        rot = np.array(_quat_to_matrix(q))
+        inertia_inv = rot @ self._inertia_inv_b @ rot.T
+        out = self._chain_out
+        b = cfg.branch
+        self._tension = chain_step(
+            self._x, self._v, self._inv_m, self._rad, self._stuck, self._seg_len,
+            self._seg_len / cfg.tether.axial_stiffness_n, cfg.sim.tether_substeps,
+            cfg.sim.tether_iterations, self.dt, cfg.sim.gravity_mps2, np.array(a0), np.array(a1),
+            cfg.vehicle.mass_kg, inertia_inv, np.array(r1), self._bar_c, self._bar_u, b.radius_m,
+            b.length_m / 2.0, b.friction, GROUND_FRICTION, int(cfg.sim.tether_static_friction), out)
+        dth = out[1]
+        p = (p[0] + out[0, 0], p[1] + out[0, 1], p[2] + out[0, 2])
+        q = _quat_normalise(quat_mul(_quat_from_rotvec(dth[0], dth[1], dth[2]), q))
+        v = (v[0] + out[2, 0], v[1] + out[2, 1], v[2] + out[2, 2])
+        w = (w[0] + out[3, 0], w[1] + out[3, 1], w[2] + out[3, 2])
+        pb.resetBasePositionAndOrientation(body, p, quat_to_xyzw(q), physicsClientId=cid)
+        pb.resetBaseVelocity(body, v, w, physicsClientId=cid)
+        self._pos, self._quat, self._vel, self._rate_w = p, q, v, w
+        xw = self._x[-1]
+        self._weight_pos = (float(xw[0]), float(xw[1]), float(xw[2]))
+
     def _refresh(self) -> None:
         cid, body = self._cid, self._body
         p, o = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
         v, w = pb.getBaseVelocity(body, physicsClientId=cid)
         self._pos, self._quat, self._vel, self._rate_w = p, quat_from_xyzw(o), v, w
-        self._weight_pos = pb.getLinkState(body, self.weight_link, physicsClientId=cid)[0]
+        if self.chain:
+            xw = self._x[-1]
+            self._weight_pos = (float(xw[0]), float(xw[1]), float(xw[2]))
+        else:
+            self._weight_pos = pb.getLinkState(body, self.weight_link, physicsClientId=cid)[0]
 
     # ---- reading ------------------------------------------------------------------------------
     def state(self) -> WorldState:
@@ -243,19 +298,58 @@ class PerchingWorld:
         return any(c[3] == -1 for c in pts)
 
     def weight_velocity(self) -> Vec3:
+        if self.chain:
+            vw = self._v[-1]
+            return (float(vw[0]), float(vw[1]), float(vw[2]))
         ls = pb.getLinkState(self._body, self.weight_link, computeLinkVelocity=1, physicsClientId=self._cid)
         return tuple(ls[6])  # type: ignore[return-value]
 
     def tether_points(self) -> list[Vec3]:
         """Joint positions along the tether, drone attach point first, weight last (world frame)."""
+        if self.chain:
+            return [tuple(p) for p in self._x.tolist()]
         cid, body = self._cid, self._body
         states = pb.getLinkStates(body, list(range(self.n_links)), physicsClientId=cid)
         return [tuple(s[4]) for s in states]  # link frame origins are the joints
 
-    def tether_tension(self) -> float:
-        """Tension at the drone's attach point (N), from the first joint's reaction force.
+    def tether_nodes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Chain model: (positions, velocities, masses) of the tether's nodes, drone attach point
+        first (its mass entry 0: the drone's is the Bullet body's), weight last. Copies."""
+        if not self.chain:
+            raise RuntimeError("tether_nodes() needs [sim] tether_model = \"chain\"")
+        m = np.zeros(self._inv_m.shape)
+        m[1:] = 1.0 / self._inv_m[1:]
+        return self._x.copy(), self._v.copy(), m
 
-        Needs ``measure_tension=True`` at construction (the sensor slows every step)."""
+    def tilt_tether(self, angle_rad: float, axis: Sequence[float] = (0.0, 1.0, 0.0)) -> None:
+        """Swing the whole tether, at rest, by ``angle_rad`` about ``axis`` through the attach point
+        (the pendulum test's initial condition)."""
+        if self.chain:
+            a = self._x[0].copy()
+            half = angle_rad / 2.0
+            s = math.sin(half)
+            q = (math.cos(half), axis[0] * s, axis[1] * s, axis[2] * s)
+            for i in range(1, len(self._x)):
+                self._x[i] = a + np.array(rotate(q, tuple(self._x[i] - a)))
+            self._v[:] = 0.0
+            self._refresh()
+            return
+        # the first joint's frame is the drone's: express the world-frame tilt in it
+        half = angle_rad / 2.0
+        s = math.sin(half)
+        qw = (math.cos(half), axis[0] * s, axis[1] * s, axis[2] * s)
+        qj = quat_mul(quat_conj(self._quat), quat_mul(qw, self._quat))
+        cur = pb.getJointStateMultiDof(self._body, 0, physicsClientId=self._cid)[0]
+        qj = quat_mul(qj, quat_from_xyzw(cur))
+        pb.resetJointStateMultiDof(self._body, 0, quat_to_xyzw(qj), physicsClientId=self._cid)
+        self._refresh()
+
+    def tether_tension(self) -> float:
+        """Tension at the drone's attach point (N): the chain model's solve gives it every step
+        (mean over the last step); the multibody's is the first joint's reaction force and needs
+        ``measure_tension=True`` at construction (the sensor slows every step)."""
+        if self.chain:
+            return float(self._tension)
         if not self.measure_tension:
             raise RuntimeError("tether_tension() needs PerchingWorld(..., measure_tension=True)")
         f = pb.getJointState(self._body, 0, physicsClientId=self._cid)[2]
@@ -274,8 +368,9 @@ class PerchingWorld:
         return self._branch
 
     def bare_step(self) -> None:
-        """One stepSimulation with nothing else (the benchmark's baseline)."""
-        pb.stepSimulation(physicsClientId=self._cid)
+        """The physics of one step with nothing else: Bullet's stepSimulation and, with the chain
+        model, the tether solve (the benchmark's baseline)."""
+        self._physics()
 
     # ---- building -----------------------------------------------------------------------------
     def _build_ground(self) -> int:
@@ -296,6 +391,44 @@ class PerchingWorld:
         pb.changeDynamics(body, -1, lateralFriction=b.friction, physicsClientId=cid)
         pb.setCollisionFilterGroupMask(body, -1, 8, 1 | 2, physicsClientId=cid)
         return body
+
+    def _build_drone(self, pos: Vec3, q: Quat) -> int:
+        """Chain model: the drone alone, a box with the vehicle's mass and inertia."""
+        cid, v = self._cid, self.config.vehicle
+        box = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=v.body_half_extents_m, physicsClientId=cid)
+        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=v.body_half_extents_m, rgbaColor=(0.2, 0.2, 0.8, 1),
+                                   physicsClientId=cid) if self.gui else -1
+        body = pb.createMultiBody(v.mass_kg, box, vis, pos, quat_to_xyzw(q), physicsClientId=cid)
+        pb.changeDynamics(body, -1, localInertiaDiagonal=v.inertia_kg_m2, linearDamping=0.0, angularDamping=0.0,
+                          physicsClientId=cid)
+        pb.setCollisionFilterGroupMask(body, -1, 1, 4 | 8, physicsClientId=cid)
+        return body
+
+    def _build_chain(self, pos: Vec3, q: Quat) -> None:
+        """Chain model: the tether's nodes hanging straight down from the attach point, at rest."""
+        cfg = self.config
+        tt, w = cfg.tether, cfg.weight
+        n = tt.segments
+        self._seg_len = tt.length_m / n
+        self._attach_b = tuple(float(c) for c in cfg.vehicle.tether_attach_m)
+        r = rotate(q, self._attach_b)
+        a = np.array([pos[0] + r[0], pos[1] + r[1], pos[2] + r[2]])
+        self._x = np.array([a - (0.0, 0.0, i * self._seg_len) for i in range(n + 1)])
+        self._v = np.zeros((n + 1, 3))
+        # each node carries one segment's mass; the weight carries its own and the last segment's
+        self._inv_m = np.full(n + 1, n / tt.mass_kg)
+        self._inv_m[0] = 0.0
+        self._inv_m[n] = 1.0 / (w.mass_kg + tt.mass_kg / n)
+        self._rad = np.full(n + 1, tt.radius_m)
+        self._rad[n] = w.radius_m
+        self._stuck = np.zeros(n + 1, dtype=np.int64)
+        self._inertia_inv_b = np.diag([1.0 / i for i in cfg.vehicle.inertia_kg_m2])
+        b = cfg.branch
+        self._bar_c = np.array(b.position_m, dtype=np.float64)
+        u = np.array(b.axis, dtype=np.float64)
+        self._bar_u = u / np.linalg.norm(u)
+        self._chain_out = np.zeros((5, 3))
+        self._tension = (tt.mass_kg + w.mass_kg) * cfg.sim.gravity_mps2
 
     def _build_vehicle(self, pos: Vec3, q: Quat) -> int:
         cfg, cid = self.config, self._cid
@@ -366,6 +499,28 @@ class PerchingWorld:
             # keep the tether hanging: the first joint undoes the base's yaw
             pb.resetJointStateMultiDof(body, 0, quat_to_xyzw(quat_conj(q)), physicsClientId=cid)
         return body
+
+
+def _quat_from_rotvec(x: float, y: float, z: float) -> Quat:
+    """The rotation by the vector (x, y, z) (axis times angle, rad)."""
+    a = math.sqrt(x * x + y * y + z * z)
+    if a < 1e-12:
+        return (1.0, 0.5 * x, 0.5 * y, 0.5 * z)
+    s = math.sin(0.5 * a) / a
+    return (math.cos(0.5 * a), x * s, y * s, z * s)
+
+
+def _quat_normalise(q: Quat) -> Quat:
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+def _quat_to_matrix(q: Quat) -> tuple[tuple[float, float, float], ...]:
+    """Rotation matrix (rows) of the unit quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
 
 
 def _quat_z_to(axis: Sequence[float]) -> Quat:
