@@ -251,7 +251,7 @@ class PerchingWorld:
         out = self._chain_out
         b = cfg.branch
         self._tension = chain_step(
-            self._x, self._v, self._inv_m, self._rad, self._stuck, self._seg_len,
+            self._x, self._v, self._inv_m, self._rad, self._stuck, self._seg_tension, self._seg_len,
             self._seg_len / cfg.tether.axial_stiffness_n, cfg.sim.tether_substeps,
             cfg.sim.tether_iterations, self.dt, cfg.sim.gravity_mps2, np.array(a0), np.array(a1),
             cfg.vehicle.mass_kg, inertia_inv, np.array(r1), self._bar_c, self._bar_u, b.radius_m,
@@ -422,6 +422,7 @@ class PerchingWorld:
         self._rad = np.full(n + 1, tt.radius_m)
         self._rad[n] = w.radius_m
         self._stuck = np.zeros(n + 1, dtype=np.int64)
+        self._seg_tension = np.zeros(n)
         self._inertia_inv_b = np.diag([1.0 / i for i in cfg.vehicle.inertia_kg_m2])
         b = cfg.branch
         self._bar_c = np.array(b.position_m, dtype=np.float64)
