@@ -52,17 +52,37 @@ async def _open_ingest(cfg, which: str, auto_ack: bool = False):
     # after a long gap (the bridge died), see BridgeClock
     bridge = (BridgeClock(grace_s=1.0) if auto_ack else BridgeClock()) if which in ("auto", "sim") else None
     ingest = MocapIngest(cfg, bridge or MonotonicClock(), sim_clock=bridge)
-    ingest.auto_ack = auto_ack and bridge is not None
+    lockstep = auto_ack and bridge is not None
+
+    def hold_first(tick) -> None:
+        # lockstep: hold the bridge at its first tick (not acked) until the stack is ready: its
+        # log and ground-truth subscription are attached after this returns, and the preflight's
+        # mocap window releases the hold (flightstack.preflight.LockstepPreflight). Acking from the
+        # first tick on let a ``--wait-for-ack`` bridge run during this function's wall-time wait,
+        # so a run's log and filters began at a load-dependent tick. A bridge without
+        # ``--wait-for-ack`` runs free until the first ack, so the tick to release is the newest
+        # one: that is where it waits once the ack engages it
+        if bridge.held_tick is None:
+            if ingest.ticks_in == 1:
+                bridge.hold_at(tick)
+        else:
+            bridge.held_tick = tick
+
+    if lockstep:
+        ingest.tick_listeners.append(hold_first)
     await ingest.start()
     if bridge is not None:
         t0 = time.monotonic()
         while not bridge.ticking and time.monotonic() - t0 < 1.0:
             await asyncio.sleep(0.02)
+        if lockstep:
+            ingest.tick_listeners.remove(hold_first)
         if not bridge.ticking:
             if which == "sim":
                 raise ConnectionError(f"no tick on {cfg.mocap.clock_key} within 1 s (is the bridge running?)")
             ingest.clock = MonotonicClock()  # no simulation clock: onboard time base
-        ingest.reset_estimators()  # arrivals so far were stamped before the time base was known
+            ingest.reset_estimators()  # arrivals so far were stamped before the time base was known
+        # (on the bridge's clock the ingest reset its estimators at the first tick itself)
     return ingest
 
 
@@ -115,13 +135,17 @@ async def _preflight(args, cfg, log=None, hooks=None):
     return res, ingest, vehicle, fwd_task
 
 
-async def _cleanup(ingest, vehicle, fwd_task) -> None:
-    if fwd_task is not None:
-        fwd_task.cancel()
+async def _stop_task(task) -> None:
+    if task is not None:
+        task.cancel()
         try:
-            await fwd_task
+            await task
         except (asyncio.CancelledError, Exception):
             pass
+
+
+async def _cleanup(ingest, vehicle, fwd_task) -> None:
+    await _stop_task(fwd_task)
     if vehicle is not None:
         await vehicle.close()
     if ingest is not None:
@@ -203,6 +227,12 @@ async def _run(args, hooks=None) -> int:
             print(json.dumps(out, default=float), flush=True)
         return result.exit_code
     finally:
+        if hooks is not None and ingest is not None:
+            await _stop_task(fwd)  # the vision stream stops with the mission, as when the stack exits
+            try:
+                await hooks.after_mission(ingest)
+            except Exception as exc:  # the end of a simulated run must not keep the stack from closing
+                print(f"sim-mission: after the mission: {exc}", file=sys.stderr, flush=True)
         await _cleanup(ingest, vehicle, fwd)
         log.close()
 

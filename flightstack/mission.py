@@ -689,28 +689,41 @@ class Mission:
             await self.fire(Event.PREFLIGHT_FAILED, "; ".join(f"{c.name}: {c.detail}" for c in failed))
         else:
             await self.fire(Event.PREFLIGHT_OK)
-        abort_t: float | None = None
+        self._abort_t: float | None = None
         self._release_preflight_hold()
-        while True:
-            if self.sm.phase is Phase.HANGING:
-                with held(self.clock):
-                    await self._confirm_disarm()
-                break
-            if self.sm.phase is Phase.ABORT:
-                if self.sm.stream is Stream.NONE:
-                    with held(self.clock):
-                        await self._disarm_on_the_stand()
-                    break
-                abort_t = self.clock.now() if abort_t is None else abort_t
-                if self.clock.now() - abort_t >= self.cfg.approach.abort_hold_s:
-                    with held(self.clock):
-                        await self._hand_over_to_px4_hold()
-                    break
+        with held(self.clock):
+            finished = await self._finish()  # a failed preflight: nothing to step
+        while not finished:
             await self.ticker.wait()
             with held(self.clock):  # the step's tick is acked after it: the bridge waits for it
                 await self.step()
-            self.ticker.done()
+                # the end of the mission is part of the step that reached it: its commands
+                # (offboard stop, disarm) go out before this tick's ack, so a lockstep bridge
+                # applies them at the same simulated instant in every run (they used to follow
+                # the ack and raced the bridge's next tick)
+                finished = await self._finish()
+            if not finished:
+                self.ticker.done()
+            # the last step's tick stays unacked: a lockstep bridge holds there until the stack's
+            # leaving ack at close (``MocapIngest.close``; a simulated mission's tail first:
+            # ``SimHooks.after_mission``), so the log ends at the same tick every run
         return self._result()
+
+    async def _finish(self) -> bool:
+        """Carry out the end of the mission if the state machine is there; True: the mission ended."""
+        if self.sm.phase is Phase.HANGING:
+            await self._confirm_disarm()
+            return True
+        if self.sm.phase is Phase.ABORT:
+            if self.sm.stream is Stream.NONE:
+                await self._disarm_on_the_stand()
+                return True
+            now = self.clock.now()
+            self._abort_t = now if self._abort_t is None else self._abort_t
+            if now - self._abort_t >= self.cfg.approach.abort_hold_s:
+                await self._hand_over_to_px4_hold()
+                return True
+        return False
 
     def _release_preflight_hold(self) -> None:
         """A lockstep preflight leaves the bridge held at its last tick (``flightstack.preflight``):

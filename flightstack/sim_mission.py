@@ -14,6 +14,13 @@ Fault files (``--faults``) are the bridge's format (``sim_px4_bridge/faults.py``
 kinds (``bridge_kill``, ``sigterm``, ``policy_out_of_volume``) are carried out here, triggered by
 simulated time or by the phase the stack is in (``phase`` + ``delay_s``).
 
+After an abort the vehicle is left to PX4 (its HOLD, or the failsafe once the vision stream
+stopped with the stack) for ``TAIL_S`` *simulated* seconds, still in lockstep, and the bridge is
+stopped while held at that tick: its exit line (``bridge_final``, ``sim_time_s``) is then the
+same in every run of a seed, as is the flight log, which ends at the tick the stack held (it used
+to be whatever the bridge reached in 3 s of wall time). After a perch the bridge exits by itself
+2 simulated seconds after the disarm (``--exit-on-disarm``).
+
 Exit code: 0 only on a perch (the stack's ``run`` rule: disarmed by its own decision, hanging);
 1 an abort or a fault; 2 bad input. The JSON line's ``outcome`` is ``perched`` or the abort
 reason, prefixed by the injected fault's name when there is one.
@@ -45,6 +52,8 @@ from flightstack.ports import free_ports
 __all__ = ["run", "build_parser", "SimHooks", "StackFault", "load_stack_faults", "parse_bridge_exit"]
 
 STACK_KINDS = ("bridge_kill", "sigterm", "policy_out_of_volume")
+#: simulated seconds the bridge runs on after an aborted mission, before it is stopped
+TAIL_S = 3.0
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -130,6 +139,8 @@ class SimHooks:
         self.result: dict[str, Any] | None = None
         self.log_path: str | None = None
         self.last_truth: dict[str, Any] | None = None
+        #: the last ground truth of the mission itself (before ``after_mission``'s tail)
+        self.mission_truth: dict[str, Any] | None = None
         self.truth_diverged_at: float | None = None
         self.fault_fired: list[str] = []
         self.approach_speeds: list[float] = []
@@ -137,7 +148,6 @@ class SimHooks:
         self._clock = None
         self._log = None
         self._t_pre = 0.0
-        self._task: asyncio.Task | None = None
 
     # ---- preflight
     def wrap_policy(self, policy):
@@ -148,37 +158,84 @@ class SimHooks:
         return policy
 
     def preflight_started(self) -> None:
-        if any(f.phase == "preflight" or (f.phase is None and f.kind in ("bridge_kill", "sigterm")) for f in self.faults):
-            self._task = asyncio.get_running_loop().create_task(self._preflight_faults())
+        pass  # the preflight's faults are timed by the bridge's ticks (``_preflight_tick``)
 
-    async def _preflight_faults(self) -> None:
-        """Faults timed before the mission exists (preflight phase, or by simulated time)."""
-        t_wall0 = time.monotonic()
-        while self.mission is None:
-            now = self._clock.now() if self._clock is not None else 0.0
-            for f in self.faults:
-                if f.fired or f.kind == "policy_out_of_volume":
-                    continue
-                if f.phase == "preflight" and self._clock is not None and now >= f.delay_s:
-                    self._fire(f)
-                elif f.phase is None and self._clock is not None and now >= f.start_s and now > 0:
-                    self._fire(f)
-            if time.monotonic() - t_wall0 > 120:
-                return
-            await asyncio.sleep(0.01)
+    def _preflight_tick(self, tick) -> None:
+        """Faults timed before the mission exists (preflight phase, or by simulated time), on
+        each tick before it is acked: the same simulated instant in every run (a wall-time poll
+        fired them at load-dependent times)."""
+        if self.mission is not None:
+            return
+        for f in self.faults:
+            if f.fired or f.kind == "policy_out_of_volume":
+                continue
+            if f.phase == "preflight" and tick.t >= f.delay_s:
+                self._fire(f)
+            elif f.phase is None and tick.t >= f.start_s and tick.t > 0:
+                self._fire(f)
 
     def attach_ingest(self, ingest, log) -> None:
         self._clock = ingest.clock
         self._log = log
         if ingest.sim_clock is not None:
             ingest.subscribe_truth(self._on_truth)
+            if any(f.phase == "preflight" or (f.phase is None and f.kind in ("bridge_kill", "sigterm")) for f in self.faults):
+                ingest.tick_listeners.append(self._preflight_tick)
 
     def _on_truth(self, rec: dict[str, Any]) -> None:
+        # a bridge held at a tick re-sends it (and its truth) until it is acked: one record a step
+        step = rec.get("step")
+        if step is not None and self.last_truth is not None and step <= self.last_truth.get("step", -1):
+            return
         self.last_truth = rec
         if rec.get("diverged") and self.truth_diverged_at is None:
             self.truth_diverged_at = rec["t"]
         if self._log is not None:
             self._log.log("/truth", rec["t"], rec)
+
+    # ---- after the mission
+    async def after_mission(self, ingest) -> None:
+        """An abort: run the bridge ``TAIL_S`` simulated seconds on in lockstep (nothing sent,
+        the vision stream already stopped), then stop it while it is held at that tick, so its
+        end state does not depend on wall time. A perch, a dead bridge or no sim clock: nothing."""
+        self.mission_truth = self.last_truth
+        if (self.result or {}).get("outcome") == "perched" or ingest.sim_clock is None or self.bridge.poll() is not None:
+            return
+        clock = ingest.clock
+        release = getattr(clock, "release_held_tick", None)
+        start = (release() if release is not None else None) or ingest.sim_clock.last_tick
+        if start is None:
+            return
+        t_end = start.t + TAIL_S
+        reached = asyncio.Event()
+
+        def listener(tick) -> None:
+            if reached.is_set():
+                return
+            if tick.t >= t_end - 1e-9 or tick.final:
+                reached.set()  # not acked: the bridge holds here
+                return
+            ingest.ack(tick)
+
+        ingest.auto_ack = False
+        ingest.tick_listeners.append(listener)
+        try:
+            ingest.ack(start)
+            w_end = time.monotonic() + 10.0 * TAIL_S + 5.0
+            while not reached.is_set() and self.bridge.poll() is None and time.monotonic() < w_end:
+                try:
+                    await asyncio.wait_for(reached.wait(), 0.1)
+                except asyncio.TimeoutError:
+                    pass
+            if self.bridge.poll() is None:
+                self.bridge.send_signal(signal.SIGTERM)
+                loop = asyncio.get_running_loop()
+                try:
+                    await loop.run_in_executor(None, self.bridge.wait, 10.0)
+                except subprocess.TimeoutExpired:
+                    self.bridge.kill()
+        finally:
+            ingest.tick_listeners.remove(listener)
 
     # ---- the mission's steps
     def _fire(self, f: StackFault) -> None:
@@ -224,7 +281,8 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
     if "preflight" in pt:  # the checks run before the mission's clock of phases starts; the bridge starts at t = 0
         durations["preflight"] = round(pt["preflight"], 3)
     b = np.asarray(cfg.branch.position_m, float)
-    truth_pos = hooks.last_truth.get("drone_pos") if hooks.last_truth else None
+    mission_truth = hooks.mission_truth or hooks.last_truth  # the stack's view ended there
+    truth_pos = mission_truth.get("drone_pos") if mission_truth else None
     # where the vehicle came to rest: the bridge's ground truth 2 s after the disarm, unless the
     # world diverged (then that position is not physical: the stack's estimate at its end instead)
     world_diverged = bool((bridge_exit or {}).get("diverged")) or hooks.truth_diverged_at is not None
@@ -276,8 +334,8 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
         "diverged": diverged,
         "diverged_at_s": diverged_at,
         # the stack's view ended with its last ground-truth sample (its ingest closed)
-        "diverged_during_mission": bool(diverged and diverged_at is not None and hooks.last_truth is not None
-                                        and diverged_at <= hooks.last_truth["t"] + 1e-9),
+        "diverged_during_mission": bool(diverged and diverged_at is not None and mission_truth is not None
+                                        and diverged_at <= mission_truth["t"] + 1e-9),
         "diverged_before_disarm": bool(diverged and diverged_at is not None and disarm_t is not None and diverged_at < disarm_t),
         "sim_time_s": (bridge_exit or {}).get("t") or (hooks.last_truth or {}).get("t"),
         "wall_time_s": round(wall, 2),
@@ -394,7 +452,8 @@ def run(args) -> int:
         rc = 1
     finally:
         # a perch: the bridge exits 2 simulated s after the disarm (where the vehicle came to rest);
-        # otherwise give it a moment in PX4's hold, then stop it
+        # an abort: SimHooks.after_mission stopped it after TAIL_S simulated s (this is the
+        # fallback when the mission did not get that far)
         end = time.monotonic() + (30.0 if rc == 0 else 3.0)
         while bridge.poll() is None and time.monotonic() < end:
             time.sleep(0.05)

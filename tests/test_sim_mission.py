@@ -24,6 +24,7 @@ from pathlib import Path
 import pytest
 
 from flightstack.logplot import load as load_log
+from flightstack.sim_mission import TAIL_S
 
 pytestmark = pytest.mark.integration
 
@@ -170,6 +171,53 @@ def test_fault_scenario_ends_safe_and_named(tmp_path, scenario):
         assert {"/setpoint", "/telemetry", "/estimate/drone"} <= set(log)
         # the log runs to the end: the last setpoint was written after the abort
         assert log["/setpoint"][-1]["t"] >= ends[0]["t"]
+
+
+def _sim_records(log: str) -> dict[str, list[dict]]:
+    """The flight log's records that are on simulated time: all but ``/telemetry`` (stamped when
+    MAVSDK's callback reached the loop, a wall-time arrival) and the vehicle check's URL (the
+    run's free port)."""
+    out = {k: v for k, v in topics(log).items() if k != "/telemetry"}
+    out["/preflight"] = [r for r in out.get("/preflight", []) if r.get("name") != "vehicle"]
+    return out
+
+
+def test_fault_run_is_reproducible_with_a_cpu_hog(tmp_path):
+    """A fault run with a seed gives the same result twice, the second beside a CPU hog: the JSON
+    line (but wall time and file names) and every simulated-time record of the flight log. The
+    scenario stops mocap mid-approach, so the vision stream to PX4 stops with it and the bridge's
+    failsafe (DESCEND 1 s after the last vision estimate) lands on the same tick only if the
+    forwarder runs on the lockstep clock (it ran on wall time: the failsafe moved by several
+    ticks between runs); the bridge's end is TAIL_S simulated seconds after the abort."""
+    import subprocess as sp
+
+    runs = []
+    for name, hog in (("alone", False), ("hog", True)):
+        hog_proc = sp.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
+        try:
+            rc, out, lines, blog = sim_mission(tmp_path / name, "--scripted", "--faults",
+                                               "mission_configs/faults/mocap_stopped.toml", seed=3, timeout=150.0)
+        finally:
+            if hog_proc is not None:
+                hog_proc.kill()
+                hog_proc.wait()
+        check_invariants(rc, out, blog)
+        runs.append((out, _sim_records(out["log"]), blog))
+    (a, la, ba), (b, lb, bb) = runs
+    assert re.search(r"mocap \w+ stale", a["outcome"]), a["outcome"]
+    assert any("Mode DESCEND (failsafe" in ln for ln in ba), ba[-8:]  # the vision loss reached PX4
+    volatile = {"wall_time_s", "log", "bridge_log"}
+    assert {k: v for k, v in a.items() if k not in volatile} == {k: v for k, v in b.items() if k not in volatile}
+    # the bridge was stopped TAIL_S simulated seconds after the hand-over to PX4, held at a tick
+    handed = [r for r in la["/event"] if r.get("event") == "handed_to_px4"]
+    assert handed and a["bridge_final"]["t"] == pytest.approx(handed[0]["t"] + TAIL_S, abs=0.011)
+    assert sorted(la) == sorted(lb)
+    for topic in la:
+        assert la[topic] == lb[topic], topic
+    modes = [(r["step"], r["mode"]) for r in la["/truth"]]
+    first_descend = next(st for st, m in modes if m == "DESCEND")
+    print(f"\nidentical: {len(la['/truth'])} truth records, DESCEND from step {first_descend}, "
+          f"bridge end t = {a['bridge_final']['t']} s; wall {a['wall_time_s']} s / {b['wall_time_s']} s (hog)")
 
 
 @pytest.mark.slow
