@@ -51,6 +51,8 @@ from flightstack.ports import free_ports
 
 __all__ = ["run", "build_parser", "SimHooks", "StackFault", "load_stack_faults", "parse_bridge_exit"]
 
+#: fault kinds this module carries out (the bridge accepts and ignores them): THE definition,
+#: ``sim_px4_bridge.faults`` imports it (the bridge depends on the flight stack, never the reverse)
 STACK_KINDS = ("bridge_kill", "sigterm", "policy_out_of_volume")
 #: simulated seconds the bridge runs on after an aborted mission, before it is stopped
 TAIL_S = 3.0

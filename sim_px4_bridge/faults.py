@@ -58,11 +58,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+# the stack-side kinds are carried out by the flight stack's sim-mission: defined there, once
+from flightstack.sim_mission import STACK_KINDS
+
 __all__ = ["Fault", "FaultSchedule", "load_faults", "KINDS", "STACK_KINDS", "FaultError"]
 
 KINDS = ("mocap_dropout", "mocap_stop", "mocap_half_rate", "mocap_latency", "mocap_nan", "mavlink_drop",
          "offboard_denied", "arming_denied", "branch_moved")
-STACK_KINDS = ("bridge_kill", "sigterm", "policy_out_of_volume")
 PHASES = ("preflight", "takeoff", "approach", "wrapping", "descent")
 BODIES = ("drone", "weight", "branch", "all")
 _KEYS = {"kind", "start_s", "duration_s", "body", "latency_s", "percent", "offset_m", "phase", "delay_s",

@@ -74,3 +74,17 @@ def test_fault_scenario_end_to_end(tmp_path):
     assert got["mocap/branch/pose"][0].position == pytest.approx((0.2, 0.0, 2.6), abs=0.005)
     s = json.loads(stats.read_text())
     assert s["mavlink"]["dropped"] > 0.3 * (s["mavlink"]["tx_messages"] + s["mavlink"]["rx_packets"]) * 0.5
+
+
+def test_stack_side_kinds_have_one_definition():
+    """The bridge's parser accepts exactly the kinds ``flightstack sim-mission`` carries out, and
+    sim-mission finds them in a file the bridge validated (one tuple, defined on the stack side)."""
+    from flightstack import sim_mission
+    from sim_px4_bridge import faults
+
+    assert faults.STACK_KINDS is sim_mission.STACK_KINDS
+    text = "".join(f'[[fault]]\nkind = "{k}"\nphase = "approach"\n' for k in sim_mission.STACK_KINDS)
+    sched = faults.parse_faults(__import__("tomllib").loads(text), "stack.toml")
+    assert [f.kind for f in sched.faults] == list(sim_mission.STACK_KINDS)
+    with pytest.raises(faults.FaultError, match="only for bridge_kill, sigterm, policy_out_of_volume"):
+        faults.parse_faults({"fault": [{"kind": "mocap_stop", "phase": "approach"}]}, "bad.toml")
