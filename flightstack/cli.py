@@ -98,6 +98,7 @@ async def _preflight(args, cfg, log=None, hooks=None):
     res = PreflightResult()
     res.add("config", True, f"{cfg.source} valid")
     check_policy(cfg, args.policy, args.scripted, res)
+    check_policy_world(cfg, res)
     if hooks is not None and res.policy is not None:
         res.policy = hooks.wrap_policy(res.policy)
     ingest = vehicle = fwd_task = None
@@ -135,6 +136,25 @@ async def _preflight(args, cfg, log=None, hooks=None):
     return res, ingest, vehicle, fwd_task
 
 
+def check_policy_world(cfg, res) -> None:
+    """The policy's recorded ``[sim]`` world against the mission's: a ``[WARN]`` item naming each
+    difference (``policy_contract.sim_mismatches`` says why a warning and not a refusal). Nothing
+    for the scripted stand-in or a policy that did not load (no contract)."""
+    from flightstack.mission import CheckItem
+    from flightstack.policy_contract import sim_mismatches
+
+    contract = getattr(res.policy, "contract", None)
+    if contract is None:
+        return
+    found = sim_mismatches(contract, cfg)
+    if found:
+        res.items.append(CheckItem("policy world", True, "the policy was trained in another simulated world "
+                                   "(flies anyway; results may not be the policy's): " + "; ".join(found),
+                                   warning=True))
+    else:
+        res.add("policy world", True, "the mission's [sim] settings are the ones the policy was trained with")
+
+
 async def _stop_task(task) -> None:
     if task is not None:
         task.cancel()
@@ -161,7 +181,8 @@ async def _check(args) -> int:
             print(item.line(), flush=True)
         failed = [i.name for i in res.items if not i.ok]
         print(json.dumps({"ok": res.ok, "failed": failed,
-                          "reasons": {i.name: i.detail for i in res.items if not i.ok}}), flush=True)
+                          "reasons": {i.name: i.detail for i in res.items if not i.ok},
+                          "warnings": {i.name: i.detail for i in res.items if i.ok and i.warning}}), flush=True)
         return EXIT_OK if res.ok else EXIT_FAIL
     finally:
         await _cleanup(ingest, vehicle, fwd)
@@ -192,7 +213,8 @@ async def _run(args, hooks=None) -> int:
         res.add("signal", False, f"stopped by signal in preflight ({signalled[0]})")
     for item in res.items:
         print(item.line(), flush=True)
-        log.log("/preflight", ingest.clock.now() if ingest else 0.0, {"name": item.name, "ok": item.ok, "detail": item.detail})
+        log.log("/preflight", ingest.clock.now() if ingest else 0.0, {"name": item.name, "ok": item.ok, "detail": item.detail,
+                                                                      "warning": item.warning})
     mission = None
     try:
         if ingest is None or vehicle is None or res.plan is None or not res.ok:
@@ -246,8 +268,14 @@ def _plan(args) -> int:
         policy = scripted_policy(cfg)
     elif args.policy:
         from flightstack.policy import load_policy
+        from flightstack.preflight import PreflightResult
 
         policy = load_policy(args.policy, cfg)
+        res = PreflightResult(policy=policy)
+        check_policy_world(cfg, res)
+        for item in res.items:
+            if item.warning:
+                print(item.line(), file=sys.stderr)
     else:
         print("plan: give --policy FILE.onnx or --scripted", file=sys.stderr)
         return EXIT_INPUT

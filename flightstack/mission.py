@@ -67,9 +67,12 @@ class CheckItem:
     name: str
     ok: bool
     detail: str
+    #: passed, but the operator should read it (``[WARN]``): it never stops a mission
+    warning: bool = False
 
     def line(self) -> str:
-        return f"[{'PASS' if self.ok else 'FAIL'}] {self.name}: {self.detail}"
+        tag = "FAIL" if not self.ok else "WARN" if self.warning else "PASS"
+        return f"[{tag}] {self.name}: {self.detail}"
 
 
 @dataclass

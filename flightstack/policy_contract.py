@@ -50,6 +50,8 @@ __all__ = [
     "contract_to_metadata",
     "accepted_ranges_for",
     "mission_mismatches",
+    "sim_mismatches",
+    "SIM_KEYS_NOT_COMPARED",
     "format_contract",
 ]
 
@@ -446,6 +448,58 @@ def mission_mismatches(contract: PolicyContract, cfg: Any) -> list[str]:
                 problems.append(f"start.position_m[{i}] = {start[i]:.6g}: outside the policy's observation "
                                 f"bounds for {f.name} [{f.low}, {f.high}]")
     return problems
+
+
+#: ``[sim]`` keys the world check leaves out: the seed picks random draws, not the world a policy
+#: was trained in (evaluating on other seeds is the point of an evaluation)
+SIM_KEYS_NOT_COMPARED: tuple[str, ...] = ("seed",)
+
+
+def sim_mismatches(contract: PolicyContract, cfg: Any) -> list[str]:
+    """Each ``[sim]`` setting the policy's training recorded (``trained.sim``) that the mission's
+    ``[sim]`` differs from, named by key with both values; then the mission's ``[sim]`` keys the
+    policy recorded nothing for (a setting added after it was trained: the policy saw that
+    setting's default of its day, which need not be today's).
+
+    Why a separate list from ``mission_mismatches``, and why its entries are warnings, not
+    refusals: ``[sim]`` is the simulated world (physics rate, substeps, solver, tether model),
+    not the vehicle, the tether or the policy's frame. A real flight does not use it at all, and
+    a simulated mission in another world is a legitimate experiment (sim-to-sim transfer, a new
+    tether model). But a policy that flies a world it was not trained in should not do so
+    silently: the result may not be the policy's. Numbers are compared to a relative 1e-9
+    (JSON round trip), anything else exactly.
+    """
+    rec = contract.trained.get("sim")
+    if not isinstance(rec, Mapping):
+        return ["sim: the policy's metadata records no [sim] settings (trained.sim): its world is unknown"]
+    mission = getattr(cfg, "sim", None)
+    out: list[str] = []
+    for key in sorted(rec):
+        if key in SIM_KEYS_NOT_COMPARED:
+            continue
+        want = rec[key]
+        if mission is None or not hasattr(mission, key):
+            out.append(f"sim.{key}: the mission config has no such setting (the policy was trained with {want!r})")
+            continue
+        got = getattr(mission, key)
+        if not _same_setting(got, want):
+            out.append(f"sim.{key} = {got!r} in the mission, the policy was trained with {want!r}")
+    if mission is not None and hasattr(mission, "__dataclass_fields__"):
+        for key in mission.__dataclass_fields__:
+            if key not in rec and key not in SIM_KEYS_NOT_COMPARED:
+                out.append(f"sim.{key} = {getattr(mission, key)!r} in the mission: not recorded by the policy "
+                           f"(a setting newer than its training)")
+    return out
+
+
+def _same_setting(got: Any, want: Any) -> bool:
+    if isinstance(got, bool) or isinstance(want, bool):
+        return got is want or got == want and type(got) is type(want)
+    if isinstance(got, (int, float)) and isinstance(want, (int, float)):
+        return math.isclose(float(got), float(want), rel_tol=1e-9, abs_tol=1e-12)
+    if isinstance(got, (list, tuple)) and isinstance(want, (list, tuple)):
+        return len(got) == len(want) and all(_same_setting(a, b) for a, b in zip(got, want))
+    return got == want
 
 
 def _trained_value(contract: PolicyContract, name: str) -> str:

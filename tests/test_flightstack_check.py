@@ -59,6 +59,7 @@ def test_check_passes_on_nominal(bridge):
     rc, lines, verdict = check(bridge, "--scripted")
     assert rc == 0, "\n".join(lines)
     assert verdict["ok"] is True and verdict["failed"] == []
+    assert verdict["warnings"] == {}  # the scripted stand-in has no recorded world to compare
     names = [ln.split("]")[1].split(":")[0].strip() for ln in lines[:-1] if ln.startswith("[")]
     for needed in ("config", "policy", "mocap drone", "mocap weight", "mocap branch", "vehicle", "params",
                    "arming state", "position estimate", "plan"):
