@@ -21,8 +21,10 @@ What it does, per control step (``ClosedLoopApproach.update``):
   and the mission turns it into a health failure (hold), as it does for every other fault.
 * the setpoint is the waypoint with the env's velocity feed-forward, held for the interval:
   ``reach`` = (waypoint - position) / interval, ``difference`` = (waypoint - previous waypoint)
-  / interval, clipped to ``waypoint_velocity_ff_max_mps`` (``[training]``, what the policy was
-  trained with).
+  / interval, clipped to ``waypoint_velocity_ff_max_mps``: the env's own rule
+  (``flightstack.waypoint_ff``, which the env imports), with the mode and clip the policy was
+  trained with (its metadata's ``trained.training``; the mission config's ``[training]`` only
+  for a policy without one, e.g. the scripted stand-in).
 * it is done after ``n_waypoints`` intervals (by default the policy's horizon, ``max_steps``),
   or as soon as the wrap count reaches ``target_wraps`` (the wrapping phase takes over from
   there). The mission then holds where the drone is, not at the last waypoint, which can be
@@ -47,6 +49,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from flightstack.planner import PlanError, check_waypoint
+from flightstack.waypoint_ff import FF_MODES, feedforward_settings, waypoint_feedforward
 
 __all__ = ["ClosedLoopSettings", "ClosedLoopApproach", "ClosedLoopSetpoint", "distance_to_polyline"]
 
@@ -69,20 +72,21 @@ class ClosedLoopSettings:
         if not (self.interval_s > 0 and self.max_steps >= 1 and self.n_waypoints >= 1):
             raise ValueError(f"closed loop: interval {self.interval_s} s, max_steps {self.max_steps}, "
                              f"n_waypoints {self.n_waypoints}: all must be positive")
-        if self.ff_mode not in ("reach", "difference"):
-            raise ValueError(f"closed loop: feed-forward mode {self.ff_mode!r}: reach or difference")
+        if self.ff_mode not in FF_MODES:
+            raise ValueError(f"closed loop: feed-forward mode {self.ff_mode!r}: one of {', '.join(FF_MODES)}")
 
     @staticmethod
     def from_config(cfg, policy=None, n_waypoints: int | None = None) -> "ClosedLoopSettings":
-        """Timing from the policy's own contract when it has one (an ``OnnxPolicy``), else the
-        config's ``[training]``; feed-forward as trained; the mission's flight volume, wrap target
+        """Timing and feed-forward (mode, clip) from the policy's own contract when it has one (an
+        ``OnnxPolicy``), else the config's ``[training]``; the mission's flight volume, wrap target
         and tracking lag."""
         contract = getattr(policy, "contract", None)
         interval = contract.waypoint_interval_s if contract is not None else cfg.training.waypoint_interval_s
         horizon = contract.max_steps if contract is not None else cfg.training.max_steps
+        ff_mode, ff_max, _src = feedforward_settings(cfg, contract)
         return ClosedLoopSettings(
             interval_s=float(interval), max_steps=int(horizon), n_waypoints=int(n_waypoints or horizon),
-            ff_mode=cfg.training.waypoint_ff_mode, ff_max_mps=float(cfg.training.waypoint_velocity_ff_max_mps),
+            ff_mode=ff_mode, ff_max_mps=ff_max,
             volume_min=tuple(cfg.flight_volume.min_m), volume_max=tuple(cfg.flight_volume.max_m),
             target_wraps=float(cfg.wrapping.target_wraps), lag_s=float(cfg.approach.tracking_lag_s))
 
@@ -141,11 +145,8 @@ class ClosedLoopApproach:
             self.start = tuple(float(v) for v in pos)
         obs = np.array([pos[0], pos[1], pos[2], float(wraps), min(1.0, k / s.max_steps)])
         wp = check_waypoint(self.policy(obs), k + 1, s.volume_min, s.volume_max)
-        prev = np.asarray(self.current.position if self.current is not None else self.start, dtype=float)
-        vff = (wp - pos) / s.interval_s if s.ff_mode == "reach" else (wp - prev) / s.interval_s
-        n = float(np.linalg.norm(vff))
-        if n > s.ff_max_mps:
-            vff = vff * (s.ff_max_mps / n)
+        prev = self.current.position if self.current is not None else self.start
+        vff = waypoint_feedforward(wp, pos, prev, s.interval_s, s.ff_mode, s.ff_max_mps)
         skipped = k - (self.current.k + 1) if self.current is not None else k
         sp = ClosedLoopSetpoint(k, float(t), tuple(float(v) for v in obs), tuple(float(v) for v in wp),
                                 tuple(float(v) for v in vff), int(skipped))

@@ -15,6 +15,7 @@ import pytest
 from flightstack.closed_loop import ClosedLoopApproach, ClosedLoopSettings, distance_to_polyline
 from flightstack.config import load_config
 from flightstack.planner import PlanError
+from flightstack.waypoint_ff import FF_MODES, feedforward_settings, waypoint_feedforward
 
 REPO = Path(__file__).resolve().parent.parent
 CFG = load_config(REPO / "mission_configs" / "nominal.toml")
@@ -62,8 +63,14 @@ def test_one_query_per_interval_with_the_live_estimate_wraps_and_eta():
     for sp, obs, t in zip(cl.history, pol.seen, new_times):
         assert obs.tolist() == pytest.approx([2.0 - 2.0 * t, 0.01 * t, 3.15 - t, 0.5 * t, sp.k / 60])
         assert list(sp.observation) == obs.tolist()
-    # between queries the same setpoint is streamed
-    assert all(sp is cl.history[-1] for _t, sp, new in steps[-1:])
+    # every step streams the latest query's setpoint: new on the query's own step, the same
+    # object on each step after it until the next query
+    by_k = {sp.k: sp for sp in cl.history}
+    for t, sp, new in steps:
+        k = int(math.floor(t / 0.05 + 1e-9))
+        assert sp is by_k[k], (t, sp.k)
+        assert new == (round(t, 3) in new_times)
+    assert len(steps) == 11 and sum(new for _t, _sp, new in steps) == len(cl.history)
 
 
 def test_setpoint_is_the_policy_waypoint_with_the_trained_feed_forward():
@@ -187,11 +194,56 @@ def test_settings_from_config_and_from_a_policy_contract():
         settings(ff_mode="teleport")
 
 
+def test_feed_forward_mode_and_clip_come_from_the_policys_training_record():
+    """The closed loop sends the feed-forward the policy was trained with, not the mission's."""
+    cfg = CFG.replace(training={"waypoint_ff_mode": "reach", "waypoint_velocity_ff_max_mps": 4.0})
+
+    class Trained:
+        class contract:
+            waypoint_interval_s = 0.05
+            max_steps = 60
+            trained = {"training": {"waypoint_ff_mode": "difference", "waypoint_velocity_ff_max_mps": 2.5}}
+
+    s = ClosedLoopSettings.from_config(cfg, Trained())
+    assert (s.ff_mode, s.ff_max_mps) == ("difference", 2.5)
+    assert feedforward_settings(cfg, Trained.contract) == ("difference", 2.5, "policy metadata (mode, clip)")
+    # a policy without a training record (or no policy): the mission config's
+    s = ClosedLoopSettings.from_config(cfg)
+    assert (s.ff_mode, s.ff_max_mps) == ("reach", 4.0)
+    assert feedforward_settings(cfg, None)[2] == "mission config [training]"
+    # and the setpoints carry it: a far waypoint is clipped at the trained 2.5 m/s
+    wp = np.array([-1.0, 0.0, 3.15])
+    cl = ClosedLoopApproach(Recorder(lambda o: wp), ClosedLoopSettings.from_config(cfg, Trained()), start=(2.0, 0.0, 3.15))
+    sp, _ = cl.update(0.0, (2.0, 0.0, 3.15), 0.0)
+    assert np.linalg.norm(sp.velocity) == pytest.approx(2.5)
+
+
+def test_the_feed_forward_rule_is_the_envs():
+    """``waypoint_feedforward`` computes what PerchingEnv.step used to compute inline, bit for bit
+    (the env now imports it: tests/test_training_env.py checks the env sends it)."""
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        wp, pos, prev = rng.uniform(-3, 3, 3), rng.uniform(-3, 3, 3), rng.uniform(-3, 3, 3)
+        interval, clip = 0.05, float(rng.choice([0.5, 2.5, 4.0, 1000.0]))
+        for mode in FF_MODES:
+            v = (wp - pos) / interval if mode == "reach" else (wp - prev) / interval
+            n = float(np.linalg.norm(v))
+            if n > clip:
+                v *= clip / n
+            np.testing.assert_array_equal(waypoint_feedforward(wp, tuple(pos), prev, interval, mode, clip), v)
+    with pytest.raises(ValueError, match="teleport"):
+        waypoint_feedforward(wp, pos, prev, 0.05, "teleport", 4.0)
+
+
 def test_with_the_bundled_onnx_policy_the_setpoint_is_its_output():
     from flightstack.policy import load_policy
 
     pol = load_policy(REPO / "policies" / "sacfd_AA-_s0.onnx", CFG)
     cl = ClosedLoopApproach(pol, ClosedLoopSettings.from_config(CFG, pol))
+    # its feed-forward clip is the one it was trained with, whatever this mission's [training] says
+    trained_clip = pol.contract.trained["training"]["waypoint_velocity_ff_max_mps"]
+    other = CFG.replace(training={"waypoint_velocity_ff_max_mps": trained_clip / 2})
+    assert ClosedLoopSettings.from_config(other, pol).ff_max_mps == trained_clip == cl.settings.ff_max_mps
     for i in range(6):
         pos = (2.0 - 0.1 * i, 0.01 * i, 3.15 - 0.02 * i)
         sp, new = cl.update(i * 0.05, pos, 0.0)

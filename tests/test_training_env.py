@@ -204,6 +204,32 @@ def test_the_action_box_is_absolute_world_coordinates():
     assert "relative to the branch" not in str(doc).replace("not relative to the branch", "")
 
 
+@pytest.mark.parametrize("mode", ["reach", "difference"])
+def test_each_waypoint_flies_with_the_flight_stacks_feed_forward(monkeypatch, mode):
+    """step() sends its waypoint with ``flightstack.waypoint_ff.waypoint_feedforward`` (the rule
+    the closed loop flies with): from the true position (reach) or the previous waypoint
+    (difference), clipped to the config's limit."""
+    from flightstack.waypoint_ff import waypoint_feedforward
+
+    env = PerchingEnv(training_overrides={"waypoint_ff_mode": mode, "waypoint_velocity_ff_max_mps": 2.5})
+    env.reset(seed=0)
+    sent = []
+    real = env.world.set_target
+    monkeypatch.setattr(env.world, "set_target", lambda t: (sent.append(t), real(t))[1])
+    prev = np.asarray(env.config.start.position_m, dtype=float)  # the episode's start
+    for a in ([-1.0, 0.0, 0.0], [0.2, 0.0, 0.3], [0.0, 0.1, 0.0]):
+        pos = np.asarray(env._state.drone_pos)
+        env.step(np.array(a, np.float32))
+        wp = env.action_to_waypoint(np.array(a, np.float32))
+        assert sent[-1].position == tuple(wp)
+        np.testing.assert_array_equal(np.asarray(sent[-1].velocity),
+                                      waypoint_feedforward(wp, pos, prev, env.interval, mode, 2.5))
+        prev = wp
+    assert len(sent) == 3
+    assert np.linalg.norm(sent[0].velocity) == pytest.approx(2.5)  # the far first waypoint: clipped
+    env.close()
+
+
 def test_set_option_parses_toml_values():
     from sim_px4_bridge.training.train import parse_sets
 

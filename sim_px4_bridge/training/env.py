@@ -11,7 +11,8 @@ Why this shape (paper Sec. III, and issue 3):
   PX4 bridge runs, as an offboard position setpoint with a velocity feed-forward clipped to
   ``waypoint_velocity_ff_max_mps``: ``waypoint_ff_mode = "reach"`` (default) feeds
   (waypoint - position) / interval, "fly there within this interval"; ``"difference"`` feeds
-  (waypoint - previous waypoint) / interval, the way a path is streamed to PX4. Without any
+  (waypoint - previous waypoint) / interval, the way a path is streamed to PX4 (the rule is
+  ``flightstack.waypoint_ff``, shared with the flight stack's closed loop). Without any
   feed-forward PX4's 0.95/s position gain lags a 2 m/s path by 2 m and no agile path can be
   flown; replaying the real flights, "reach" perched with both A flights and "difference" with
   none (measured 20:45 UTC with the world of e7b7550).
@@ -49,6 +50,7 @@ import numpy as np
 from gymnasium import spaces
 
 from flightstack.config import CONFIG_DIR, MissionConfig, load_config
+from flightstack.waypoint_ff import waypoint_feedforward
 from sim_px4_bridge.px4_control import PositionTarget
 from sim_px4_bridge.training.rewards import RewardInputs, total_reward
 from sim_px4_bridge.world import PerchingWorld
@@ -174,14 +176,9 @@ class PerchingEnv(gym.Env):
     def step(self, action):
         tc = self.tcfg
         wp = self.action_to_waypoint(action)
-        if tc.waypoint_ff_mode == "reach":  # fly so as to reach the waypoint within one interval
-            pos = np.asarray(self._state.drone_pos)
-            vff = (wp - pos) / self.interval
-        else:  # "difference": the path's own velocity, waypoint to waypoint
-            vff = (wp - self._prev_wp) / self.interval
-        n = float(np.linalg.norm(vff))
-        if n > tc.waypoint_velocity_ff_max_mps:
-            vff *= tc.waypoint_velocity_ff_max_mps / n
+        # the flight stack's closed loop sends the same feed-forward with the same waypoint (one rule)
+        vff = waypoint_feedforward(wp, self._state.drone_pos, self._prev_wp, self.interval, tc.waypoint_ff_mode,
+                                   tc.waypoint_velocity_ff_max_mps)
         self._prev_wp = wp
         self.world.set_target(PositionTarget(position=tuple(wp), velocity=tuple(vff), yaw=self.yaw))
         contact = collision = fault = diverged = False
