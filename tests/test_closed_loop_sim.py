@@ -25,6 +25,7 @@ import pytest
 
 from flightstack.config import load_config
 from flightstack.flightlog import read_log
+from flightstack.waypoint_ff import feedforward_settings, waypoint_feedforward
 
 pytestmark = pytest.mark.integration
 
@@ -75,6 +76,9 @@ def test_closed_loop_mission_flies_the_policy_waypoints_on_live_estimates(tmp_pa
     est = [e for e in recs["/estimate/drone"]]
     est_t = [e["t"] for e in est]
     ks = [q["k"] for q in queries]
+    ff_mode, ff_max, _src = feedforward_settings(cfg, c)
+    assert ff_max == c.trained["training"]["waypoint_velocity_ff_max_mps"]
+    prev_wp = queries[0]["observation"][:3]  # "difference" starts from where the approach began
     assert ks == sorted(set(ks)) and ks[0] == 0
     for q in queries:
         assert t_approach <= q["t"] + t_approach <= t_left + 1e-9
@@ -88,7 +92,11 @@ def test_closed_loop_mission_flies_the_policy_waypoints_on_live_estimates(tmp_pa
         # its waypoint is the ONNX policy's output for that observation
         np.testing.assert_array_equal(np.asarray(q["waypoint"]), pol.waypoint(obs))
         assert np.all(np.asarray(q["waypoint"]) >= lo) and np.all(np.asarray(q["waypoint"]) <= hi)
-        assert np.linalg.norm(q["velocity"]) <= cfg.training.waypoint_velocity_ff_max_mps + 1e-9
+        # the feed-forward the policy was trained with (its metadata), from where the drone was
+        v = waypoint_feedforward(q["waypoint"], obs[:3], prev_wp, c.waypoint_interval_s, ff_mode, ff_max)
+        np.testing.assert_allclose(q["velocity"], v, rtol=1e-9, atol=1e-9)
+        assert np.linalg.norm(q["velocity"]) <= ff_max + 1e-9
+        prev_wp = q["waypoint"]
 
     # every setpoint sent in the approach is the current query's waypoint and feed-forward
     sps = [s for s in recs["/setpoint"] if s.get("phase") == "approach" and s["kind"] == "position_velocity"]
