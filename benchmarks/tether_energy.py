@@ -33,13 +33,14 @@ MADE_ENERGY_J = 0.05
 
 
 class EnergyAudit:
-    """Mechanical energy of one world's multibody and the work done on it, step by step."""
+    """Mechanical energy of one world (the drone and every tether segment or node and the weight)
+    and the work done on it, step by step; either tether model."""
 
     def __init__(self, world: PerchingWorld) -> None:
         self.world = world
         self._cid, self._body = world.client_id, world.body_id
         self._g = world.config.sim.gravity_mps2
-        self._links = list(range(world.n_links))
+        self._links = [] if world.chain else list(range(world.n_links))
         info = [pb.getDynamicsInfo(self._body, j, physicsClientId=self._cid) for j in [-1] + self._links]
         self._mass = [i[0] for i in info]
         self._inertia = [i[2] for i in info]
@@ -59,6 +60,9 @@ class EnergyAudit:
         e = self._ke(self._mass[0], self._inertia[0], v, w, q) + self._mass[0] * self._g * p[2]
         for k, ls in enumerate(pb.getLinkStates(body, self._links, computeLinkVelocity=1, physicsClientId=cid), 1):
             e += self._ke(self._mass[k], self._inertia[k], ls[6], ls[7], ls[1]) + self._mass[k] * self._g * ls[0][2]
+        if self.world.chain:  # point masses: node 0 is the drone's attach point (mass 0 here)
+            x, vel, m = self.world.tether_nodes()
+            e += float((0.5 * m * (vel * vel).sum(axis=1)).sum() + (m * self._g * x[:, 2]).sum())
         return e
 
     def step(self) -> float:

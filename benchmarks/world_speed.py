@@ -1,5 +1,10 @@
-"""World speed: full world steps (control, motors, physics, wrap counting) against a bare
-stepSimulation loop of the same world, measured side by side in one run, plus reset time.
+"""World speed: full world steps (control, motors, physics, wrap counting) against the bare
+physics of the same world, measured side by side in one run, plus reset time.
+
+The bare physics is ``PerchingWorld.bare_step``: Bullet's stepSimulation and, with the chain
+tether, the tether solve. It is timed two ways: as its own loop (the drone then falls without its
+controller, so with the chain model the tether lands on the floor and costs more than in flight),
+and inside the full loop (the same states as the full world: this is ``ratio_to_bare``).
 
 Run: ``python benchmarks/world_speed.py [--config FILE] [--seconds S]``. Last line:
 ``realtime_factor=<x> ratio_to_bare=<r> reset_ms=<ms>``. One process, so one core.
@@ -17,8 +22,18 @@ from sim_px4_bridge.px4_control import PositionTarget
 from sim_px4_bridge.world import PerchingWorld
 
 
-def _full(world: PerchingWorld, steps: int) -> float:
+def _full(world: PerchingWorld, steps: int) -> tuple[float, float]:
+    """Wall time of ``steps`` full steps, and the part of it spent in the physics."""
     world.reset()
+    physics = world._physics
+    spent = [0.0]
+
+    def timed() -> None:
+        t = time.perf_counter()
+        physics()
+        spent[0] += time.perf_counter() - t
+
+    world._physics = timed  # type: ignore[method-assign]
     # a moving setpoint, so the controller and the tether both work
     t0 = time.perf_counter()
     for k in range(steps):
@@ -26,7 +41,9 @@ def _full(world: PerchingWorld, steps: int) -> float:
             a = k * world.dt
             world.set_target(PositionTarget(position=(2.0 + 0.3 * math.sin(a), 0.0, 3.15), yaw=math.pi))
         world.step()
-    return time.perf_counter() - t0
+    total = time.perf_counter() - t0
+    del world._physics
+    return total, spent[0]
 
 
 def _bare(world: PerchingWorld, steps: int) -> float:
@@ -46,9 +63,11 @@ def main() -> None:
     cfg = load_config(args.config)
     world = PerchingWorld(cfg)
     steps = int(args.seconds / world.dt)
-    full, bare = [], []
+    full, inner, bare = [], [], []
     for _ in range(args.repeats):  # interleaved, so both see the same machine load
-        full.append(_full(world, steps))
+        f_s, p_s = _full(world, steps)
+        full.append(f_s)
+        inner.append(p_s)
         bare.append(_bare(world, steps))
     resets = []
     for _ in range(20):
@@ -56,14 +75,19 @@ def main() -> None:
         world.reset()
         resets.append(time.perf_counter() - t0)
     world.close()
-    f, b = min(full), min(bare)
+    i = min(range(len(full)), key=lambda k: full[k])
+    f, p, b = full[i], inner[i], min(bare)
     sim = steps * world.dt
-    print(f"config {cfg.source}: step {world.dt * 1e3:.3f} ms, {cfg.sim.substeps} Bullet substeps, "
-          f"{cfg.tether.segments} tether segments, {cfg.sim.solver_iterations} solver iterations")
+    s = cfg.sim
+    print(f"config {cfg.source}: step {world.dt * 1e3:.3f} ms, tether model {s.tether_model}, "
+          f"{cfg.tether.segments} segments, {s.substeps} Bullet substeps" +
+          (f", {s.tether_substeps} tether substeps, {s.tether_iterations} Newton steps" if world.chain
+           else f", {s.solver_iterations} solver iterations"))
     print(f"full world: {steps / f:.0f} steps/s, {sim / f:.1f} x real time")
-    print(f"bare stepSimulation: {steps / b:.0f} steps/s, {sim / b:.1f} x real time")
+    print(f"its physics (bare_step inside the full loop): {steps / p:.0f} steps/s, {sim / p:.1f} x real time")
+    print(f"bare_step as its own loop (drone falling): {steps / b:.0f} steps/s, {sim / b:.1f} x real time")
     print(f"reset: median {statistics.median(resets) * 1e3:.1f} ms")
-    print(f"realtime_factor={sim / f:.2f} ratio_to_bare={b / f:.3f} reset_ms={statistics.median(resets) * 1e3:.2f}")
+    print(f"realtime_factor={sim / f:.2f} ratio_to_bare={p / f:.3f} reset_ms={statistics.median(resets) * 1e3:.2f}")
 
 
 if __name__ == "__main__":

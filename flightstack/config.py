@@ -68,11 +68,11 @@ class VehicleConfig:
 
 @dataclass(frozen=True)
 class TetherConfig:
-    """The tether, simulated as a chain of rigid segments on spherical joints."""
+    """The tether: a chain of segments (point masses on inextensible links, or Bullet links)."""
 
     length_m: float = _f(1.0, 0.05, 5.0, "m")
     mass_kg: float = _f(0.003, 1e-5, 0.1, "kg", "whole tether")
-    segments: int = _f(10, 2, 200, "", "segment count (10: see docs/world.md for why)")
+    segments: int = _f(50, 2, 400, "", "segment count (chain model: 50, multibody: 10; docs/world.md)")
     radius_m: float = _f(0.004, 0.0002, 0.02, "m", "collision radius (thicker than the real cord: see docs/world.md)")
     axial_stiffness_n: float = _f(5000.0, 10.0, 1.0e7, "N", "EA of the cord (chain model): 5 kN stretches 1 m "
                                   "by 0.05 % under the hanging drone's 2.3 N")
@@ -110,14 +110,14 @@ class SimConfig:
     """Physics settings of the simulated world (chosen by the convergence test)."""
 
     physics_hz: float = _f(240.0, 60.0, 4000.0, "Hz", "control and stepSimulation rate")
-    tether_model: str = _f("multibody", doc="chain: point masses solved by sim_px4_bridge.tether_chain (exact length, "
+    tether_model: str = _f("chain", doc="chain: point masses solved by sim_px4_bridge.tether_chain (exact length, "
                            "exact bar contact and friction); multibody: Bullet links on spherical joints (docs/world.md)",
                            choices=("chain", "multibody"))
     tether_substeps: int = _f(10, 1, 200, "", "chain model: tether substeps per step")
     tether_iterations: int = _f(2, 1, 50, "", "chain model: Newton steps of the chain solve per substep")
-    tether_static_friction: bool = _f(False, doc="chain model: stick-slip friction on the bar (experimental: "
-                                      "lets a loaded wrap stretch, docs/world.md); off: kinetic friction only")
-    substeps: int = _f(8, 1, 32, "", "Bullet substeps per step")
+    tether_static_friction: bool = _f(True, doc="chain model: stick-slip friction on the bar and floor; "
+                                      "off: kinetic friction only, a wrapped tether then slides off under load (docs/world.md)")
+    substeps: int = _f(1, 1, 32, "", "Bullet substeps per step (the chain model's drone needs 1; the multibody tether 8)")
     tether_max_joint_rate_radps: float = _f(1.0e4, 1.0, 1.0e5, "rad/s",
                                             "Bullet's per-joint rate clamp on tether links (1e4: off; docs/world.md)")
     solver_iterations: int = _f(30, 1, 500, "")
@@ -401,7 +401,14 @@ def _cross_checks(cfg: MissionConfig, src: str) -> None:
             f"{hover:.3f} of the whole system ({cfg.total_mass_kg:.4f} kg) must be in [0.05, 0.9]"
         )
     seg_len = cfg.tether.length_m / cfg.tether.segments
-    if seg_len < 2.0 * cfg.tether.radius_m:
+    gap = 2.0 * (cfg.branch.radius_m + cfg.tether.radius_m)
+    if cfg.sim.tether_model == "chain" and seg_len > gap:
+        raise ConfigError(
+            f"{src}: [tether] segments = {cfg.tether.segments}: segments of {seg_len:.4f} m are longer than "
+            f"the bar's contact diameter {gap:.4f} m (2 (branch radius + tether radius)), so the chain "
+            f"model's tether could pass through the bar between two nodes: use at least "
+            f"{math.ceil(cfg.tether.length_m / gap)} segments")
+    if cfg.sim.tether_model == "multibody" and seg_len < 2.0 * cfg.tether.radius_m:
         raise ConfigError(
             f"{src}: [tether] segments = {cfg.tether.segments}: segments of {seg_len:.4f} m are shorter "
             f"than the tether's diameter {2 * cfg.tether.radius_m:.4f} m"

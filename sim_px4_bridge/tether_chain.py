@@ -59,52 +59,45 @@ MAX_EXTRA_ITERATIONS = 20
 
 
 @njit(cache=True, fastmath=False)
-def _touch(x, i, r_i, bar_c, bar_u, bar_reach, bar_half_len, margin, normal):
-    """Which surface node i touches (FREE, BAR, FLOOR), its outward normal and penetration depth."""
-    px0 = x[i, 0] - bar_c[0]
-    px1 = x[i, 1] - bar_c[1]
-    px2 = x[i, 2] - bar_c[2]
-    ax = px0 * bar_u[0] + px1 * bar_u[1] + px2 * bar_u[2]
-    q0 = px0 - ax * bar_u[0]
-    q1 = px1 - ax * bar_u[1]
-    q2 = px2 - ax * bar_u[2]
+def _touch(p0, p1, p2, r_i, c0, c1, c2, u0, u1, u2, bar_reach, bar_half_len, margin):
+    """Which surface the point (p0, p1, p2) of radius r_i touches (FREE, BAR, FLOOR), the outward
+    normal and the penetration depth. Scalars only: array arguments cost numba a reference count
+    per call, which made this solver five times slower."""
+    px0 = p0 - c0
+    px1 = p1 - c1
+    px2 = p2 - c2
+    ax = px0 * u0 + px1 * u1 + px2 * u2
+    q0 = px0 - ax * u0
+    q1 = px1 - ax * u1
+    q2 = px2 - ax * u2
     dist = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
     if -bar_half_len <= ax <= bar_half_len and 1e-12 < dist < bar_reach + margin:
-        normal[0] = q0 / dist
-        normal[1] = q1 / dist
-        normal[2] = q2 / dist
-        return BAR, bar_reach - dist
-    if x[i, 2] < r_i + margin:
-        normal[0] = 0.0
-        normal[1] = 0.0
-        normal[2] = 1.0
-        return FLOOR, r_i - x[i, 2]
-    return FREE, 0.0
+        return BAR, bar_reach - dist, q0 / dist, q1 / dist, q2 / dist
+    if p2 < r_i + margin:
+        return FLOOR, r_i - p2, 0.0, 0.0, 1.0
+    return FREE, 0.0, 0.0, 0.0, 0.0
 
 
 @njit(cache=True, fastmath=False)
-def _normal_to(u):
+def _normal_to(u0, u1, u2):
     """A unit vector normal to the unit vector u (a fixed choice, so angles about u are comparable)."""
-    if abs(u[0]) < 0.9:
-        a0, a1, a2 = 0.0, u[2], -u[1]  # x cross u
+    if abs(u0) < 0.9:
+        a0, a1, a2 = 0.0, u2, -u1  # x cross u
     else:
-        a0, a1, a2 = -u[2], 0.0, u[0]  # y cross u
+        a0, a1, a2 = -u2, 0.0, u0  # y cross u
     nn = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
     return a0 / nn, a1 / nn, a2 / nn
 
 
 @njit(cache=True, fastmath=False)
-def _w_dot(w, surf, stick, cn, k, na, ia, nb, ib):
-    """na[ia]^T W_k nb[ib]: W_k = w I when free, w (I - c c^T) when sliding on a surface of normal
-    c, 0 when held by static friction."""
-    if surf != FREE and stick:
+def _w_dot(w, surf, stick, d, ca, cb):
+    """a^T W_k b from d = a.b, ca = a.c, cb = b.c: W_k = w I when free, w (I - c c^T) when sliding
+    on a surface of normal c, 0 when held by static friction."""
+    if surf == FREE:
+        return w * d
+    if stick:
         return 0.0
-    d = na[ia, 0] * nb[ib, 0] + na[ia, 1] * nb[ib, 1] + na[ia, 2] * nb[ib, 2]
-    if surf != FREE:
-        ca = na[ia, 0] * cn[k, 0] + na[ia, 1] * cn[k, 1] + na[ia, 2] * cn[k, 2]
-        cb = nb[ib, 0] * cn[k, 0] + nb[ib, 1] * cn[k, 1] + nb[ib, 2] * cn[k, 2]
-        d -= ca * cb
-    return w * d
+    return w * (d - ca * cb)
 
 
 @njit(cache=True, fastmath=False)
@@ -122,9 +115,10 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
     cord's axial stiffness EA). ``a0, a1``: the attach point at the start and the end of the step
     as the drone moves without the tether. ``bar_*``: the branch (a point on its axis, the unit
     axis, radius, half length, friction). ``static_friction``: 0 for kinetic friction only.
-    ``out`` (5, 3): written with the drone's corrections: position, small rotation vector,
+    ``out`` (6, 3): written with the drone's corrections: position, small rotation vector,
     velocity, angular rate (all world frame) and, in row 4, [any node on the bar in the last
-    substep (0/1), the weight on the bar (0/1), the highest index of a node on the bar (-1: none)].
+    substep (0/1), the weight on the bar (0/1), the highest index of a node on the bar (-1: none)],
+    in row 5 [the most Newton steps a substep took, the largest relative length error left].
     """
     n = x.shape[0] - 1
     h = dt / n_sub
@@ -145,7 +139,6 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
     lam_acc = np.empty(n)
     iq = np.empty(3)
     rxn = np.empty(3)
-    nb = np.empty(3)
     surf = np.zeros(n + 1, np.int64)
     cn = np.zeros((n + 1, 3))  # contact normal of each node on a surface
     push = np.zeros(n + 1)  # normal impulse (times h, per unit inverse mass: a distance) of the substep
@@ -153,6 +146,8 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
     weight_contact = 0.0
     highest = -1.0
     tension_sum = 0.0
+    most_iter = 0
+    worst_viol = 0.0
     for s in range(1, n_sub + 1):
         # ---- predict ----------------------------------------------------------------------
         for k in range(3):
@@ -175,17 +170,19 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
         first = -1
         last = -1
         for i in range(1, n + 1):
-            sf, depth = _touch(x, i, rad[i], bar_c, bar_u, bar_r + rad[i], bar_half_len, margin, nb)
+            sf, depth, nb0, nb1, nb2 = _touch(x[i, 0], x[i, 1], x[i, 2], rad[i], bar_c[0], bar_c[1], bar_c[2],
+                                              bar_u[0], bar_u[1], bar_u[2], bar_r + rad[i], bar_half_len, margin)
             surf[i] = sf
             stuck[i] = 0
             if sf == FREE:
                 continue
-            cn[i, 0] = nb[0]
-            cn[i, 1] = nb[1]
-            cn[i, 2] = nb[2]
+            cn[i, 0] = nb0
+            cn[i, 1] = nb1
+            cn[i, 2] = nb2
             if depth > 0.0:
-                for k in range(3):
-                    x[i, k] += depth * nb[k]
+                x[i, 0] += depth * nb0
+                x[i, 1] += depth * nb1
+                x[i, 2] += depth * nb2
                 push[i] += depth
             if sf == BAR and i < n:
                 if first < 0:
@@ -205,7 +202,7 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
                 px1 = x[i, 1] - bar_c[1]
                 px2 = x[i, 2] - bar_c[2]
                 # angle about the axis in a fixed frame: e1 any unit vector normal to the axis
-                e10, e11, e12 = _normal_to(bar_u)
+                e10, e11, e12 = _normal_to(bar_u[0], bar_u[1], bar_u[2])
                 e20 = bar_u[1] * e12 - bar_u[2] * e11
                 e21 = bar_u[2] * e10 - bar_u[0] * e12
                 e22 = bar_u[0] * e11 - bar_u[1] * e10
@@ -253,6 +250,10 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
                 if abs(seg_len - ln) > viol:
                     viol = abs(seg_len - ln)
             if it >= n_iter and (viol < LENGTH_TOLERANCE * seg_len or it >= n_iter + MAX_EXTRA_ITERATIONS):
+                if it > most_iter:
+                    most_iter = it
+                if viol > worst_viol:
+                    worst_viol = viol
                 break
             it += 1
             # the drone's inverse mass at the attach point along segment 0 (translation + rotation)
@@ -265,10 +266,24 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
                     w0 += rxn[a] * inertia_inv[a, b] * rxn[b]
             # A = J W J^T + alpha: tridiagonal for a chain
             for j in range(n):
-                d = w0 if j == 0 else _w_dot(inv_m[j], surf[j], stuck[j], cn, j, nrm, j, nrm, j)
-                diag[j] = d + _w_dot(inv_m[j + 1], surf[j + 1], stuck[j + 1], cn, j + 1, nrm, j, nrm, j) + alpha
+                k = j + 1
+                ck = nrm[j, 0] * cn[k, 0] + nrm[j, 1] * cn[k, 1] + nrm[j, 2] * cn[k, 2]
+                if j == 0:
+                    d = w0
+                else:
+                    cj = nrm[j, 0] * cn[j, 0] + nrm[j, 1] * cn[j, 1] + nrm[j, 2] * cn[j, 2]
+                    d = _w_dot(inv_m[j], surf[j], stuck[j], 1.0, cj, cj)
+                diag[j] = d + _w_dot(inv_m[k], surf[k], stuck[k], 1.0, ck, ck) + alpha
                 if j < n - 1:
-                    off[j] = -_w_dot(inv_m[j + 1], surf[j + 1], stuck[j + 1], cn, j + 1, nrm, j, nrm, j + 1)
+                    nn = nrm[j, 0] * nrm[k, 0] + nrm[j, 1] * nrm[k, 1] + nrm[j, 2] * nrm[k, 2]
+                    cn2 = nrm[k, 0] * cn[k, 0] + nrm[k, 1] * cn[k, 1] + nrm[k, 2] * cn[k, 2]
+                    off[j] = -_w_dot(inv_m[k], surf[k], stuck[k], nn, ck, cn2)
+            # a segment between two held nodes cannot change: no row (its length error, if any,
+            # heals when the wrap slides; solving it through the compliance alone gave 60 N spikes)
+            for j in range(1, n):
+                if stuck[j] and stuck[j + 1] and surf[j] != FREE and surf[j + 1] != FREE:
+                    diag[j] = 1.0
+                    rhs[j] = 0.0
             # Thomas algorithm (symmetric positive definite: no pivoting needed)
             cp[0] = off[0] / diag[0] if n > 1 else 0.0
             lam[0] = rhs[0] / diag[0]
@@ -337,16 +352,18 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
         weight_contact = 0.0
         highest = -1.0
         for i in range(1, n + 1):
-            sf, depth = _touch(x, i, rad[i], bar_c, bar_u, bar_r + rad[i], bar_half_len, 0.0, nb)
+            sf, depth, nb0, nb1, nb2 = _touch(x[i, 0], x[i, 1], x[i, 2], rad[i], bar_c[0], bar_c[1], bar_c[2],
+                                              bar_u[0], bar_u[1], bar_u[2], bar_r + rad[i], bar_half_len, 0.0)
             if sf != FREE and depth > 0.0:
-                for k in range(3):
-                    x[i, k] += depth * nb[k]
+                x[i, 0] += depth * nb0
+                x[i, 1] += depth * nb1
+                x[i, 2] += depth * nb2
                 if surf[i] != sf:
                     surf[i] = sf  # the solve moved a free node into a surface
                     stuck[i] = 0
-                    cn[i, 0] = nb[0]
-                    cn[i, 1] = nb[1]
-                    cn[i, 2] = nb[2]
+                    cn[i, 0] = nb0
+                    cn[i, 1] = nb1
+                    cn[i, 2] = nb2
                 push[i] += depth
             for k in range(3):
                 v[i, k] = (x[i, k] - xp[i, k]) / h
@@ -388,4 +405,78 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
     out[4, 0] = contact_any
     out[4, 1] = weight_contact
     out[4, 2] = highest
+    out[5, 0] = most_iter
+    out[5, 1] = worst_viol / seg_len
     return tension_sum / n_sub
+
+
+#: the layout of ``coupled_step``'s ``params`` (one float array, so a call unboxes one argument)
+PARAMS = ("seg_len", "compliance", "substeps", "iterations", "dt", "gravity", "drone_mass",
+          "inv_ixx", "inv_iyy", "inv_izz", "attach_x", "attach_y", "attach_z",
+          "bar_x", "bar_y", "bar_z", "axis_x", "axis_y", "axis_z", "bar_radius", "bar_half_length",
+          "bar_friction", "ground_friction", "static_friction")
+
+
+@njit(cache=True, fastmath=False)
+def _rot(qx, qy, qz, qw):
+    """Rotation matrix of the unit quaternion (x, y, z, w), Bullet's order."""
+    r = np.empty((3, 3))
+    r[0, 0] = 1 - 2 * (qy * qy + qz * qz)
+    r[0, 1] = 2 * (qx * qy - qw * qz)
+    r[0, 2] = 2 * (qx * qz + qw * qy)
+    r[1, 0] = 2 * (qx * qy + qw * qz)
+    r[1, 1] = 1 - 2 * (qx * qx + qz * qz)
+    r[1, 2] = 2 * (qy * qz - qw * qx)
+    r[2, 0] = 2 * (qx * qz - qw * qy)
+    r[2, 1] = 2 * (qy * qz + qw * qx)
+    r[2, 2] = 1 - 2 * (qx * qx + qy * qy)
+    return r
+
+
+@njit(cache=True, fastmath=False)
+def coupled_step(x, v, inv_m, rad, stuck, tension, params, pos0, quat0, pos1, quat1, vel1, rate1, out):
+    """One tether step coupled to the drone, from the drone's Bullet state: ``pos0, quat0`` before
+    Bullet's step, ``pos1, quat1, vel1, rate1`` after it (tuples as Bullet returns them,
+    quaternions x-y-z-w). Returns the drone's corrected (position, quaternion x-y-z-w, velocity,
+    angular rate) and the mean tension at the attach point, for ``resetBase...``.
+
+    The frame work (the attach point in the world, the world-frame inverse inertia, the new
+    attitude) is done here rather than in Python, where it cost as much as the tether solve."""
+    p = params
+    ab = np.array([p[10], p[11], p[12]])
+    r0 = _rot(quat0[0], quat0[1], quat0[2], quat0[3])
+    r1m = _rot(quat1[0], quat1[1], quat1[2], quat1[3])
+    a0 = np.empty(3)
+    a1 = np.empty(3)
+    r1 = np.empty(3)
+    for i in range(3):
+        a0[i] = pos0[i] + r0[i, 0] * ab[0] + r0[i, 1] * ab[1] + r0[i, 2] * ab[2]
+        r1[i] = r1m[i, 0] * ab[0] + r1m[i, 1] * ab[1] + r1m[i, 2] * ab[2]
+        a1[i] = pos1[i] + r1[i]
+    inertia_inv = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            inertia_inv[i, j] = r1m[i, 0] * p[7] * r1m[j, 0] + r1m[i, 1] * p[8] * r1m[j, 1] + r1m[i, 2] * p[9] * r1m[j, 2]
+    bar_c = np.array([p[13], p[14], p[15]])
+    bar_u = np.array([p[16], p[17], p[18]])
+    t = chain_step(x, v, inv_m, rad, stuck, tension, p[0], p[1], int(p[2]), int(p[3]), p[4], p[5],
+                   a0, a1, p[6], inertia_inv, r1, bar_c, bar_u, p[19], p[20], p[21], p[22], int(p[23]), out)
+    # attitude: the small rotation out[1] (world frame) applied before the Bullet attitude
+    rx, ry, rz = out[1, 0], out[1, 1], out[1, 2]
+    ang = np.sqrt(rx * rx + ry * ry + rz * rz)
+    if ang < 1e-12:
+        dw_, dx_, dy_, dz_ = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+    else:
+        sa = np.sin(0.5 * ang) / ang
+        dw_, dx_, dy_, dz_ = np.cos(0.5 * ang), rx * sa, ry * sa, rz * sa
+    qx, qy, qz, qw = quat1[0], quat1[1], quat1[2], quat1[3]
+    nw = dw_ * qw - dx_ * qx - dy_ * qy - dz_ * qz
+    nx = dw_ * qx + dx_ * qw + dy_ * qz - dz_ * qy
+    ny = dw_ * qy - dx_ * qz + dy_ * qw + dz_ * qx
+    nz = dw_ * qz + dx_ * qy - dy_ * qx + dz_ * qw
+    nn = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    return ((pos1[0] + out[0, 0], pos1[1] + out[0, 1], pos1[2] + out[0, 2]),
+            (nx / nn, ny / nn, nz / nn, nw / nn),
+            (vel1[0] + out[2, 0], vel1[1] + out[2, 1], vel1[2] + out[2, 2]),
+            (rate1[0] + out[3, 0], rate1[1] + out[3, 1], rate1[2] + out[3, 2]),
+            t)

@@ -46,7 +46,7 @@ from flightstack.frames import Quat, Vec3, quat_conj, quat_from_xyzw, quat_mul, 
 from flightstack.px4_params import params_for
 from flightstack.wraps import BranchAxis, WrapCounter
 from sim_px4_bridge.px4_control import AttitudeTarget, MotorModel, PositionTarget, Px4Controller
-from sim_px4_bridge.tether_chain import GROUND_FRICTION, chain_step
+from sim_px4_bridge.tether_chain import GROUND_FRICTION, PARAMS, coupled_step
 
 __all__ = ["PerchingWorld", "WorldState"]
 
@@ -237,32 +237,18 @@ class PerchingWorld:
             pb.stepSimulation(physicsClientId=cid)
             self._refresh()
             return
-        body, cfg = self._body, self.config
-        r0 = rotate(self._quat, self._attach_b)
-        a0 = (self._pos[0] + r0[0], self._pos[1] + r0[1], self._pos[2] + r0[2])
+        body = self._body
+        pos0, quat0 = self._pos, self._quat_xyzw
         pb.stepSimulation(physicsClientId=cid)
-        p, o = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
-        v, w = pb.getBaseVelocity(body, physicsClientId=cid)
-        q = quat_from_xyzw(o)
-        r1 = rotate(q, self._attach_b)
-        a1 = (p[0] + r1[0], p[1] + r1[1], p[2] + r1[2])
-        rot = np.array(_quat_to_matrix(q))
-        inertia_inv = rot @ self._inertia_inv_b @ rot.T
-        out = self._chain_out
-        b = cfg.branch
-        self._tension = chain_step(
-            self._x, self._v, self._inv_m, self._rad, self._stuck, self._seg_tension, self._seg_len,
-            self._seg_len / cfg.tether.axial_stiffness_n, cfg.sim.tether_substeps,
-            cfg.sim.tether_iterations, self.dt, cfg.sim.gravity_mps2, np.array(a0), np.array(a1),
-            cfg.vehicle.mass_kg, inertia_inv, np.array(r1), self._bar_c, self._bar_u, b.radius_m,
-            b.length_m / 2.0, b.friction, GROUND_FRICTION, int(cfg.sim.tether_static_friction), out)
-        dth = out[1]
-        p = (p[0] + out[0, 0], p[1] + out[0, 1], p[2] + out[0, 2])
-        q = _quat_normalise(quat_mul(_quat_from_rotvec(dth[0], dth[1], dth[2]), q))
-        v = (v[0] + out[2, 0], v[1] + out[2, 1], v[2] + out[2, 2])
-        w = (w[0] + out[3, 0], w[1] + out[3, 1], w[2] + out[3, 2])
-        pb.resetBasePositionAndOrientation(body, p, quat_to_xyzw(q), physicsClientId=cid)
+        p1, o1 = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
+        v1, w1 = pb.getBaseVelocity(body, physicsClientId=cid)
+        p, o, v, w, self._tension = coupled_step(
+            self._x, self._v, self._inv_m, self._rad, self._stuck, self._seg_tension, self._chain_params,
+            pos0, quat0, p1, o1, v1, w1, self._chain_out)
+        pb.resetBasePositionAndOrientation(body, p, o, physicsClientId=cid)
         pb.resetBaseVelocity(body, v, w, physicsClientId=cid)
+        q = quat_from_xyzw(o)
+        self._quat_xyzw = o
         self._pos, self._quat, self._vel, self._rate_w = p, q, v, w
         xw = self._x[-1]
         self._weight_pos = (float(xw[0]), float(xw[1]), float(xw[2]))
@@ -272,6 +258,7 @@ class PerchingWorld:
         p, o = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
         v, w = pb.getBaseVelocity(body, physicsClientId=cid)
         self._pos, self._quat, self._vel, self._rate_w = p, quat_from_xyzw(o), v, w
+        self._quat_xyzw = o
         if self.chain:
             xw = self._x[-1]
             self._weight_pos = (float(xw[0]), float(xw[1]), float(xw[2]))
@@ -423,12 +410,23 @@ class PerchingWorld:
         self._rad[n] = w.radius_m
         self._stuck = np.zeros(n + 1, dtype=np.int64)
         self._seg_tension = np.zeros(n)
-        self._inertia_inv_b = np.diag([1.0 / i for i in cfg.vehicle.inertia_kg_m2])
         b = cfg.branch
         self._bar_c = np.array(b.position_m, dtype=np.float64)
         u = np.array(b.axis, dtype=np.float64)
         self._bar_u = u / np.linalg.norm(u)
-        self._chain_out = np.zeros((5, 3))
+        self._chain_out = np.zeros((6, 3))
+        ii = cfg.vehicle.inertia_kg_m2
+        values = {
+            "seg_len": self._seg_len, "compliance": self._seg_len / tt.axial_stiffness_n,
+            "substeps": cfg.sim.tether_substeps, "iterations": cfg.sim.tether_iterations, "dt": self.dt,
+            "gravity": cfg.sim.gravity_mps2, "drone_mass": cfg.vehicle.mass_kg,
+            "inv_ixx": 1.0 / ii[0], "inv_iyy": 1.0 / ii[1], "inv_izz": 1.0 / ii[2],
+            "attach_x": self._attach_b[0], "attach_y": self._attach_b[1], "attach_z": self._attach_b[2],
+            "bar_x": b.position_m[0], "bar_y": b.position_m[1], "bar_z": b.position_m[2],
+            "axis_x": self._bar_u[0], "axis_y": self._bar_u[1], "axis_z": self._bar_u[2],
+            "bar_radius": b.radius_m, "bar_half_length": b.length_m / 2.0, "bar_friction": b.friction,
+            "ground_friction": GROUND_FRICTION, "static_friction": float(cfg.sim.tether_static_friction)}
+        self._chain_params = np.array([float(values[k]) for k in PARAMS])
         self._tension = (tt.mass_kg + w.mass_kg) * cfg.sim.gravity_mps2
 
     def _build_vehicle(self, pos: Vec3, q: Quat) -> int:
@@ -500,28 +498,6 @@ class PerchingWorld:
             # keep the tether hanging: the first joint undoes the base's yaw
             pb.resetJointStateMultiDof(body, 0, quat_to_xyzw(quat_conj(q)), physicsClientId=cid)
         return body
-
-
-def _quat_from_rotvec(x: float, y: float, z: float) -> Quat:
-    """The rotation by the vector (x, y, z) (axis times angle, rad)."""
-    a = math.sqrt(x * x + y * y + z * z)
-    if a < 1e-12:
-        return (1.0, 0.5 * x, 0.5 * y, 0.5 * z)
-    s = math.sin(0.5 * a) / a
-    return (math.cos(0.5 * a), x * s, y * s, z * s)
-
-
-def _quat_normalise(q: Quat) -> Quat:
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
-
-
-def _quat_to_matrix(q: Quat) -> tuple[tuple[float, float, float], ...]:
-    """Rotation matrix (rows) of the unit quaternion (w, x, y, z)."""
-    w, x, y, z = q
-    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
 
 
 def _quat_z_to(axis: Sequence[float]) -> Quat:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import pybullet as pb
 import pytest
 
 from flightstack.config import CONFIG_DIR, load_config
@@ -55,9 +54,8 @@ def test_weight_hangs_at_tether_length(world):
 def test_small_swing_has_the_compound_pendulum_period(world):
     cfg = NOMINAL
     world.reset(drone_pos=(0.5, 0.0, 3.0))
-    # tilt the first joint 4 degrees about y: the whole tether swings as one pendulum
-    q = euler_to_quat(0.0, math.radians(4.0), 0.0)
-    pb.resetJointStateMultiDof(world.body_id, 0, (q[1], q[2], q[3], q[0]), physicsClientId=world.client_id)
+    # tilt the tether 4 degrees about y at its attach point: it swings as one pendulum
+    world.tilt_tether(math.radians(4.0), (0.0, 1.0, 0.0))
     xs, ts = [], []
     for _ in range(int(6.0 / world.dt)):
         s = world.step()
@@ -172,22 +170,23 @@ def _window_passes():
 
 @pytest.mark.slow
 def test_wrap_outcome_converges_with_half_the_time_step():
-    """The chosen Bullet step (dt / substeps) and half of it agree on wrapped-or-not.
+    """The chosen physics step and half of it agree on wrapped-or-not (the issue asks for 90 %).
 
-    The issue asks for 90 % (18 of 20). Measured: 17 of 20 at 8 substeps against 16, and 18 of
-    20 at 16 against 32 (docs/world.md); the flips are passes ending within 0.1 turn of 1.0 or
-    ones that diverge at one step and not the other. This guards the 17 measured at the chosen
-    step; the shortfall is reported, not hidden.
+    With the chain tether the physics steps are the tether solver's substep (dt /
+    tether_substeps) and Bullet's (dt / substeps, the drone alone): both are halved. The multibody
+    tether reached only 17 of 20 at 8 Bullet substeps (docs/world.md).
     """
-    fine_cfg = NOMINAL.replace(sim={"substeps": NOMINAL.sim.substeps * 2})
+    sim = NOMINAL.sim
+    fine_cfg = NOMINAL.replace(sim={"substeps": sim.substeps * 2, "tether_substeps": sim.tether_substeps * 2})
     agree, outcomes = 0, []
     with PerchingWorld(NOMINAL) as coarse, PerchingWorld(fine_cfg) as fine:
         for path in _window_passes():
             a = fly_pass(coarse, path, hold_s=2.0)
             b = fly_pass(fine, path, hold_s=2.0)
-            wa = a.wraps_final >= 1.0 and not a.final.diverged
-            wb = b.wraps_final >= 1.0 and not b.final.diverged
+            assert not a.final.diverged and not b.final.diverged
+            wa = a.wraps_final >= 1.0
+            wb = b.wraps_final >= 1.0
             outcomes.append((round(a.wraps_final, 2), round(b.wraps_final, 2)))
             agree += wa == wb
     print("wraps (chosen step, half step):", outcomes)
-    assert agree >= 17, outcomes
+    assert agree >= 18, outcomes
