@@ -4,6 +4,12 @@ Why a writer thread: file writes must not stall the 50 Hz setpoint loop; ``log``
 small tuple on a queue, the thread serialises and writes. Every message carries the injected
 clock's time (``t``, s) as its log time, so a simulated mission's log is on sim time.
 
+Why batched: a writer blocked in ``queue.get()`` is woken by every ``log`` (about 800 records/s
+in a mission), and each wake-up takes the GIL from the loop to serialise one record. The writer
+instead drains the queue every ``WAKE_EVERY_S`` (20 ms), or at once when ``WAKE_AT`` records
+wait (a burst); a ``put`` wakes nobody. One queue and one writer: every record is written, in
+the order it was logged, and ``close`` returns only after the last one is in the file.
+
 Topics: ``/mocap/<body>`` (raw samples), ``/estimate/<body>``, ``/setpoint`` (every setpoint
 sent: kind position/attitude), ``/telemetry`` (PX4 state updates), ``/phase`` (transitions with
 their reasons), ``/descent`` (thrust, tilt, tension, clearance), ``/health``, ``/event``.
@@ -20,6 +26,11 @@ from pathlib import Path
 from typing import Any, Iterator
 
 __all__ = ["FlightLog", "read_log", "NullLog"]
+
+#: the writer drains the queue this often (seconds) ...
+WAKE_EVERY_S = 0.02
+#: ... or as soon as this many records wait
+WAKE_AT = 256
 
 _SCHEMA = json.dumps({"type": "object", "properties": {"t": {"type": "number"}}, "additionalProperties": True}).encode()
 
@@ -50,20 +61,34 @@ class FlightLog:
         self._schema = self._w.register_schema(name="flightstack.Record", encoding="jsonschema", data=_SCHEMA)
         self._channels: dict[str, int] = {}
         self._q: queue.SimpleQueue = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._run, name="fs-log", daemon=True)
-        self._thread.start()
+        self._wake = threading.Event()
         self.count = 0
         self._closed = False
+        self._thread = threading.Thread(target=self._run, name="fs-log", daemon=True)
+        self._thread.start()
 
     def log(self, topic: str, t: float, data: dict[str, Any]) -> None:
         if not self._closed:
             self._q.put((topic, t, data))
+            if self._q.qsize() >= WAKE_AT:
+                self._wake.set()
 
     def _run(self) -> None:
         while True:
-            item = self._q.get()
-            if item is None:
+            self._wake.wait(WAKE_EVERY_S)
+            self._wake.clear()
+            if self._drain():
                 return
+
+    def _drain(self) -> bool:
+        """Write every record queued now, in order; True once the close sentinel was reached."""
+        while True:
+            try:
+                item = self._q.get_nowait()
+            except queue.Empty:
+                return False
+            if item is None:
+                return True
             self._write(*item)
 
     def _write(self, topic: str, t: float, data: dict[str, Any]) -> None:
@@ -82,7 +107,10 @@ class FlightLog:
             return
         self._closed = True
         self._q.put(None)
+        self._wake.set()
         self._thread.join(timeout=10)
+        if not self._thread.is_alive():
+            self._drain()  # a record that raced close() (queued after the sentinel): one writer again
         self._w.finish()
         self._f.close()
 
