@@ -188,20 +188,39 @@ def test_the_tether_joint_rate_clamp_is_the_worlds_only(monkeypatch):
         env.close()
 
 
-def test_the_action_box_is_absolute_world_coordinates():
-    """action_min_m/action_max_m are world ENU positions: moving the branch does not move the box."""
+def test_the_action_box_is_absolute_world_coordinates(monkeypatch):
+    """action_min_m/action_max_m are world ENU positions: moving the branch does not move the box.
+    Checked where it matters: the waypoint each action makes, and the position target the env
+    hands the world's PX4 controller, are the same world points with the branch moved."""
     from sim_px4_bridge.training.train import mission_config
 
-    cfg = mission_config(None, {"branch": {"position_m": [0.5, 0.0, 2.9]}})
-    env = PerchingEnv(cfg)
-    assert np.allclose(env.action_to_waypoint(-np.ones(3)), cfg.training.action_min_m)
-    assert np.allclose(env.action_to_waypoint(np.ones(3)), cfg.training.action_max_m)
-    env.close()
-    from flightstack.config import TrainingConfig
-    import dataclasses
-
-    doc = {f.name: f.metadata for f in dataclasses.fields(TrainingConfig)}["action_min_m"]
-    assert "relative to the branch" not in str(doc).replace("not relative to the branch", "")
+    nominal = mission_config(None, {})
+    moved = mission_config(None, {"branch": {"position_m": [0.5, 0.0, 2.9]}})
+    assert moved.branch.position_m != nominal.branch.position_m
+    assert moved.training.action_min_m == nominal.training.action_min_m
+    actions = [-np.ones(3), np.ones(3), np.zeros(3), np.array([0.5, -0.25, 0.8])]
+    lo, hi = np.asarray(nominal.training.action_min_m), np.asarray(nominal.training.action_max_m)
+    targets = {}
+    for name, cfg in (("nominal", nominal), ("moved", moved)):
+        env = PerchingEnv(cfg)
+        sent = []
+        real = env.world.set_target
+        monkeypatch.setattr(env.world, "set_target", lambda t, sent=sent, real=real: (sent.append(t), real(t))[1])
+        wps = []
+        for a in actions:
+            env.reset(seed=0)
+            _obs, _r, _te, _tr, info = env.step(a.astype(np.float32))
+            wps.append(info["waypoint"])
+        targets[name] = ([list(t.position) for t in sent], wps)
+        env.close()
+    for name in targets:
+        sent_pos, wps = targets[name]
+        assert sent_pos == wps  # the waypoint is what the world's controller is told to fly to
+        np.testing.assert_allclose(wps[0], lo)
+        np.testing.assert_allclose(wps[1], hi)
+        np.testing.assert_allclose(wps[2], (lo + hi) / 2)
+        np.testing.assert_allclose(wps[3], lo + (actions[3] + 1.0) / 2.0 * (hi - lo))
+    assert targets["nominal"] == targets["moved"]  # bit for bit: the branch does not enter the box
 
 
 @pytest.mark.parametrize("mode", ["reach", "difference"])
