@@ -480,3 +480,27 @@ def coupled_step(x, v, inv_m, rad, stuck, tension, params, pos0, quat0, pos1, qu
             (vel1[0] + out[2, 0], vel1[1] + out[2, 1], vel1[2] + out[2, 2]),
             (rate1[0] + out[3, 0], rate1[1] + out[3, 1], rate1[2] + out[3, 2]),
             t)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the solver now, with the argument types the world
+    passes: the first call otherwise stalls a world's first step by 0.3 to 0.6 s (10 s when it
+    compiles), which a lockstep bridge in flight cannot afford (the flight stack's mocap timeout
+    is 0.1 s)."""
+    n = 2
+    x = np.zeros((n + 1, 3))
+    x[:, 2] = -np.arange(n + 1) * 0.1
+    params = np.zeros(len(PARAMS))
+    params[PARAMS.index("seg_len")] = 0.1
+    params[PARAMS.index("compliance")] = 1e-6
+    params[PARAMS.index("substeps")] = 1
+    params[PARAMS.index("iterations")] = 1
+    params[PARAMS.index("dt")] = 1e-3
+    params[PARAMS.index("drone_mass")] = 1.0
+    params[PARAMS.index("axis_y")] = 1.0
+    params[PARAMS.index("bar_z")] = 10.0
+    for k in ("inv_ixx", "inv_iyy", "inv_izz"):
+        params[PARAMS.index(k)] = 1.0
+    p, q, z = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0)
+    coupled_step(x, np.zeros_like(x), np.ones(n + 1), np.full(n + 1, 0.01), np.zeros(n + 1, np.int64),
+                 np.zeros(n), params, p, q, p, q, z, z, np.zeros((6, 3)))

@@ -45,8 +45,8 @@ from flightstack.config import MissionConfig
 from flightstack.frames import Quat, Vec3, quat_conj, quat_from_xyzw, quat_mul, quat_to_xyzw, rotate, euler_to_quat
 from flightstack.px4_params import params_for
 from flightstack.wraps import BranchAxis, WrapCounter
-from sim_px4_bridge.px4_control import AttitudeTarget, MotorModel, PositionTarget, Px4Controller
-from sim_px4_bridge.tether_chain import GROUND_FRICTION, PARAMS, coupled_step
+from sim_px4_bridge.px4_control import AttitudeTarget, MotorModel, PositionTarget, Px4Controller, fly
+from sim_px4_bridge.tether_chain import GROUND_FRICTION, PARAMS, coupled_step, warm_up
 
 __all__ = ["PerchingWorld", "WorldState"]
 
@@ -93,6 +93,8 @@ class PerchingWorld:
         self.rng = np.random.default_rng(seed)
         self._body = self._branch = self._ground = -1
         self.chain = config.sim.tether_model == "chain"
+        if self.chain:
+            warm_up()  # the solver's first call loads or compiles it: here, not in a running step
         self.t = 0.0
         self.steps = 0
         self.armed = False
@@ -190,12 +192,8 @@ class PerchingWorld:
     def _step_once(self) -> None:
         cid, body, dt = self._cid, self._body, self.dt
         pos, q, vel, rate_w = self._pos, self._quat, self._vel, self._rate_w
-        if self.armed:
-            rate_b = rotate(quat_conj(q), rate_w)
-            cmd = self.controller.update(pos, vel, q, rate_b, dt)
-        else:
-            cmd = (0.0, 0.0, 0.0, 0.0)
-        fz, tau_b = self.motors.step(cmd, dt)
+        # controller (armed: on the body rates; disarmed: zero commands) and motors, one compiled call
+        fz, tau_b = fly(self.controller, self.motors, self.armed, pos, vel, q, rate_w, dt)
         zb = rotate(q, (0.0, 0.0, 1.0))
         # rotor momentum drag: opposes the velocity in the rotor plane, proportional to it
         vz = vel[0] * zb[0] + vel[1] * zb[1] + vel[2] * zb[2]

@@ -162,7 +162,8 @@ def _diverging_env(mass_pct: float = -75.0):
 
     base = default_config()
     if "tether_model" in SimConfig.__dataclass_fields__:
-        base = base.replace(sim={"tether_model": "multibody"})
+        # the multibody tether at its own settings (the chain tether does not diverge)
+        base = base.replace(sim={"tether_model": "multibody", "substeps": 8}, tether={"segments": 10})
     cfg = sweep.cell_config(base, 1.0, round(0.010 * (1.0 + mass_pct / 100.0), 9))
     env = PerchingEnv(cfg, training_overrides={"randomise_start": True})
     return env, *sweep._predictor("baseline", env)
