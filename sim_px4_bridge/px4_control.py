@@ -5,8 +5,14 @@ Why our own and not a generic PID: the flight stack under test flies PX4, so the
 vehicle must answer setpoints the way PX4 does, with PX4's parameter names and defaults (the
 table in ``flightstack.px4_params``). The structure follows PX4's PositionControl,
 AttitudeControl and RateControl classes; it works in the world ENU frame with an FLU body (the
-bridge converts MAVLink's NED at its edge) and in plain floats, because it runs at every physics
-step and small numpy arrays would cost more than the arithmetic.
+bridge converts MAVLink's NED at its edge).
+
+It runs at every physics step, so its arithmetic is compiled (``sim_px4_bridge.px4_kernels``,
+numba): every integrator, filter, setpoint and parameter of a controller lives in one float64
+array, which one compiled call per step reads and updates; the classes here keep the Python
+interface (parameters in, setpoints as dataclasses, the states as the attributes they always
+were, read from and written to that array). In plain Python the controller and the motors cost
+as much as the physics (about 60 us a step, measured); compiled, a few microseconds.
 
 Pure logic: no PyBullet, no IO. ``update`` takes the measured state and returns the four motor
 commands in [0, 1]; ``MotorModel`` turns them into body force and torque.
@@ -16,22 +22,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
-from flightstack.frames import Quat, Vec3, quat_conj, quat_mul, rotate
+import numpy as np
 
-__all__ = ["PositionTarget", "AttitudeTarget", "Px4Controller", "MotorModel", "attitude_from_thrust_dir"]
+from flightstack.frames import Quat, Vec3
+from sim_px4_bridge import px4_kernels as _k
+
+__all__ = ["PositionTarget", "AttitudeTarget", "Px4Controller", "MotorModel", "attitude_from_thrust_dir", "fly"]
 
 _DEG = math.pi / 180.0
 
 # Quad X, PX4 motor order, FLU body: (x sign, y sign, yaw sign) with yaw +1 for a CW rotor
 # (its reaction torque turns the body counter-clockwise, +z in FLU).
-_MOTORS: tuple[tuple[float, float, float], ...] = (
-    (1.0, -1.0, -1.0),   # 1 front right, CCW
-    (-1.0, 1.0, -1.0),   # 2 rear left, CCW
-    (1.0, 1.0, 1.0),     # 3 front left, CW
-    (-1.0, -1.0, 1.0),   # 4 rear right, CW
-)
+_MOTORS: tuple[tuple[float, float, float], ...] = _k.MOTORS
+
+_control_step = _k.control_step
+_motor_step = _k.motor_step
+_fly_step = _k.fly_step
 
 
 @dataclass(frozen=True)
@@ -54,42 +62,109 @@ class AttitudeTarget:
 
 def attitude_from_thrust_dir(z_b: Sequence[float], yaw: float) -> Quat:
     """The attitude whose body z is ``z_b`` (unit, ENU) with heading ``yaw`` (PX4's bodyzToAttitude)."""
-    yc = (-math.sin(yaw), math.cos(yaw), 0.0)
-    xb = (yc[1] * z_b[2] - yc[2] * z_b[1], yc[2] * z_b[0] - yc[0] * z_b[2], yc[0] * z_b[1] - yc[1] * z_b[0])
-    n = math.sqrt(xb[0] ** 2 + xb[1] ** 2 + xb[2] ** 2)
-    if n < 1e-6:  # thrust axis horizontal along the heading: any x works
-        xb = (0.0, 0.0, 1.0)
-    else:
-        xb = (xb[0] / n, xb[1] / n, xb[2] / n)
-    yb = (z_b[1] * xb[2] - z_b[2] * xb[1], z_b[2] * xb[0] - z_b[0] * xb[2], z_b[0] * xb[1] - z_b[1] * xb[0])
-    return _quat_from_axes(xb, yb, z_b)
+    return _k.attitude_from_thrust_dir(float(z_b[0]), float(z_b[1]), float(z_b[2]), float(yaw))
 
 
-def _quat_from_axes(x: Sequence[float], y: Sequence[float], z: Sequence[float]) -> Quat:
-    """Quaternion of the rotation matrix with columns x, y, z (Shepperd's method)."""
-    m00, m11, m22 = x[0], y[1], z[2]
-    tr = m00 + m11 + m22
-    if tr > 0.0:
-        s = math.sqrt(tr + 1.0) * 2.0
-        return (0.25 * s, (y[2] - z[1]) / s, (z[0] - x[2]) / s, (x[1] - y[0]) / s)
-    if m00 > m11 and m00 > m22:
-        s = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
-        return ((y[2] - z[1]) / s, 0.25 * s, (y[0] + x[1]) / s, (z[0] + x[2]) / s)
-    if m11 > m22:
-        s = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
-        return ((z[0] - x[2]) / s, (y[0] + x[1]) / s, 0.25 * s, (z[1] + y[2]) / s)
-    s = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
-    return ((x[1] - y[0]) / s, (z[0] + x[2]) / s, (z[1] + y[2]) / s, 0.25 * s)
+# ---- attributes that live in a float64 array (the object's ``_mem``) --------------------------
+class _Num:
+    """A float at ``_mem[i]``."""
+
+    def __init__(self, i: int) -> None:
+        self.i = i
+
+    def __get__(self, obj: Any, cls: type | None = None) -> Any:
+        if obj is None:
+            return self
+        return obj._mem.item(self.i)
+
+    def __set__(self, obj: Any, value: float) -> None:
+        obj._mem[self.i] = value
+
+
+class _Vec:
+    """``n`` floats from ``_mem[i]``, read as a tuple (or a list, as the former attribute was)."""
+
+    def __init__(self, i: int, n: int, as_list: bool = False) -> None:
+        self.i, self.n, self.as_list = i, n, as_list
+
+    def __get__(self, obj: Any, cls: type | None = None) -> Any:
+        if obj is None:
+            return self
+        v = obj._mem[self.i:self.i + self.n].tolist()
+        return v if self.as_list else tuple(v)
+
+    def __set__(self, obj: Any, value: Sequence[float]) -> None:
+        if len(value) != self.n:
+            raise ValueError(f"expected {self.n} values, got {len(value)}")
+        obj._mem[self.i:self.i + self.n] = value
+
+
+class _OptVec(_Vec):
+    """A ``_Vec`` that may be None (a flag at ``_mem[flag]``)."""
+
+    def __init__(self, i: int, n: int, flag: int) -> None:
+        super().__init__(i, n)
+        self.flag = flag
+
+    def __get__(self, obj: Any, cls: type | None = None) -> Any:
+        if obj is None:
+            return self
+        return super().__get__(obj) if obj._mem[self.flag] != 0.0 else None
+
+    def __set__(self, obj: Any, value: Sequence[float] | None) -> None:
+        if value is None:
+            obj._mem[self.flag] = 0.0
+            obj._mem[self.i:self.i + self.n] = 0.0
+        else:
+            super().__set__(obj, value)
+            obj._mem[self.flag] = 1.0
 
 
 class Px4Controller:
     """Position -> velocity -> acceleration -> thrust and attitude -> body rates -> motors.
 
     Holds every integrator and filter state; ``reset`` clears all of them, so an episode never
-    depends on the one before (the paper's simulator never reset its PID).
+    depends on the one before (the paper's simulator never reset its PID). The states,
+    setpoint and parameters are the attributes below, stored in one float64 array (``_mem``,
+    layout in ``px4_kernels``) that the compiled step reads and updates; writing an attribute
+    (a gain, an integrator) acts from the next ``update`` on, as before. Reading one gives a
+    copy (``vel_int`` a new list each time): change a state by assigning it, not in place.
     """
 
+    # states
+    vel_int = _Vec(_k.S_VEL_INT, 3, as_list=True)
+    rate_int = _Vec(_k.S_RATE_INT, 3, as_list=True)
+    prev_vel = _OptVec(_k.S_PREV_VEL, 3, _k.S_HAS_PREV_VEL)
+    vel_dot = _Vec(_k.S_VEL_DOT, 3, as_list=True)
+    prev_rate = _OptVec(_k.S_PREV_RATE, 3, _k.S_HAS_PREV_RATE)
+    last_thrust = _Num(_k.S_LAST_THRUST)
+    last_attitude_sp = _Vec(_k.S_LAST_ATT_SP, 4)
+    last_rate_sp = _Vec(_k.S_LAST_RATE_SP, 3)
+    # parameters (set_params fills them from PX4's names)
+    g = _Num(_k.P_G)
+    k_pos = _Vec(_k.P_K_POS, 3)
+    k_vel_p = _Vec(_k.P_K_VEL_P, 3)
+    k_vel_i = _Vec(_k.P_K_VEL_I, 3)
+    k_vel_d = _Vec(_k.P_K_VEL_D, 3)
+    vel_max_xy = _Num(_k.P_VEL_MAX_XY)
+    vel_max_up = _Num(_k.P_VEL_MAX_UP)
+    vel_max_dn = _Num(_k.P_VEL_MAX_DN)
+    tilt_max = _Num(_k.P_TILT_MAX)
+    thr_hover = _Num(_k.P_THR_HOVER)
+    thr_min = _Num(_k.P_THR_MIN)
+    thr_max = _Num(_k.P_THR_MAX)
+    thr_xy_marg = _Num(_k.P_THR_XY_MARG)
+    k_att = _Vec(_k.P_K_ATT, 3)
+    yaw_w = _Num(_k.P_YAW_W)
+    rate_max = _Vec(_k.P_RATE_MAX, 3)
+    k_rate_p = _Vec(_k.P_K_RATE_P, 3)
+    k_rate_i = _Vec(_k.P_K_RATE_I, 3)
+    k_rate_d = _Vec(_k.P_K_RATE_D, 3)
+    rate_int_lim = _Vec(_k.P_RATE_INT_LIM, 3)
+
     def __init__(self, params: Mapping[str, float], gravity: float = 9.81) -> None:
+        self._mem = np.zeros(_k.CTRL_SIZE)
+        self._target: PositionTarget | AttitudeTarget | None = None
         self.g = gravity
         self.set_params(params)
         self.reset()
@@ -122,172 +197,59 @@ class Px4Controller:
 
     def reset(self) -> None:
         """Clear integrators, filters and setpoints."""
-        self.vel_int = [0.0, 0.0, 0.0]
-        self.rate_int = [0.0, 0.0, 0.0]
-        self.prev_vel: Vec3 | None = None
-        self.vel_dot = [0.0, 0.0, 0.0]
-        self.prev_rate: Vec3 | None = None
-        self.target: PositionTarget | AttitudeTarget | None = None
-        self.last_thrust = 0.0
-        self.last_attitude_sp: Quat = (1.0, 0.0, 0.0, 0.0)
-        self.last_rate_sp: Vec3 = (0.0, 0.0, 0.0)
+        self._mem[:_k.STATE_SIZE] = 0.0
+        self._mem[_k.S_LAST_ATT_SP] = 1.0  # identity attitude setpoint
+        self.target = None
+
+    # ---- setpoint -----------------------------------------------------------------------------
+    @property
+    def target(self) -> PositionTarget | AttitudeTarget | None:
+        """The setpoint ``update`` tracks (None: motors off); setting it copies its numbers into
+        the controller's array, so it is read once, not at every step."""
+        return self._target
+
+    @target.setter
+    def target(self, target: PositionTarget | AttitudeTarget | None) -> None:
+        if target is None:
+            row = [_k.MODE_NONE] + [0.0] * (_k.TARGET_END - _k.TARGET_START - 1)
+        elif isinstance(target, AttitudeTarget):
+            row = [_k.MODE_ATTITUDE] + [0.0] * 12 + list(target.attitude) + [min(max(target.thrust, 0.0), 1.0)]
+        else:
+            pos, yaw = target.position, target.yaw
+            row = ([_k.MODE_POSITION, 0.0 if pos is None else 1.0]
+                   + list(pos if pos is not None else (0.0, 0.0, 0.0))
+                   + list(target.velocity or (0.0, 0.0, 0.0))
+                   + list(target.acceleration or (0.0, 0.0, 0.0))
+                   + [0.0 if yaw is None else 1.0, 0.0 if yaw is None else yaw]
+                   + [0.0] * 5)
+        if len(row) != _k.TARGET_END - _k.TARGET_START:
+            raise ValueError(f"malformed target {target!r}")
+        self._mem[_k.TARGET_START:_k.TARGET_END] = row
+        self._target = target
 
     # ---- one control step ---------------------------------------------------------------------
     def update(self, pos: Vec3, vel: Vec3, q: Quat, rate: Vec3, dt: float) -> tuple[float, float, float, float]:
-        """Motor commands in [0, 1] for the current target; zeros if there is none."""
-        target = self.target
-        if target is None:
-            return (0.0, 0.0, 0.0, 0.0)
-        if isinstance(target, AttitudeTarget):
-            q_sp, thrust = target.attitude, min(max(target.thrust, 0.0), 1.0)
-        else:
-            q_sp, thrust = self._position_control(target, pos, vel, q, dt)
-        self.last_attitude_sp, self.last_thrust = q_sp, thrust
-        rate_sp = self._attitude_control(q, q_sp)
-        self.last_rate_sp = rate_sp
-        torque = self._rate_control(rate_sp, rate, dt)
-        return _mix(thrust, torque)
+        """Motor commands in [0, 1] for the current target; zeros if there is none.
 
-    def _position_control(self, t: PositionTarget, pos: Vec3, vel: Vec3, q: Quat, dt: float) -> tuple[Quat, float]:
-        # velocity setpoint: P on position plus feed-forward, PX4's limits
-        vff = t.velocity or (0.0, 0.0, 0.0)
-        if t.position is not None:
-            vsp = [self.k_pos[i] * (t.position[i] - pos[i]) + vff[i] for i in range(3)]
-        else:
-            vsp = list(vff)
-        hxy = math.hypot(vsp[0], vsp[1])
-        if hxy > self.vel_max_xy:
-            vsp[0] *= self.vel_max_xy / hxy
-            vsp[1] *= self.vel_max_xy / hxy
-        vsp[2] = min(max(vsp[2], -self.vel_max_dn), self.vel_max_up)
-
-        # velocity derivative for D (on the measurement, low-passed as PX4 does)
-        if self.prev_vel is not None and dt > 0.0:
-            a = dt / (dt + 1.0 / (2.0 * math.pi * 5.0))
-            for i in range(3):
-                self.vel_dot[i] += a * ((vel[i] - self.prev_vel[i]) / dt - self.vel_dot[i])
-        self.prev_vel = vel
-
-        aff = t.acceleration or (0.0, 0.0, 0.0)
-        err = [vsp[i] - vel[i] for i in range(3)]
-        acc = [self.k_vel_p[i] * err[i] + self.vel_int[i] - self.k_vel_d[i] * self.vel_dot[i] + aff[i] for i in range(3)]
-
-        # acceleration -> thrust direction (tilt limited) and collective, as PositionControl does
-        g = self.g
-        zx, zy, zz = acc[0], acc[1], g
-        n = math.sqrt(zx * zx + zy * zy + zz * zz)
-        zx, zy, zz = zx / n, zy / n, zz / n
-        tilt = math.acos(min(1.0, zz))
-        if tilt > self.tilt_max:
-            h = math.hypot(zx, zy)
-            s = math.sin(self.tilt_max) / h
-            zx, zy, zz = zx * s, zy * s, math.cos(self.tilt_max)
-        hover = self.thr_hover
-        collective = (acc[2] * hover / g + hover) / zz
-        collective = max(collective, self.thr_min)
-        tx, ty, tz = zx * collective, zy * collective, zz * collective
-
-        # saturation: vertical first, then what is left horizontally (PX4's priority)
-        tz_sat = min(max(tz, self.thr_min), self.thr_max)
-        thr_max_xy = math.sqrt(max(0.0, self.thr_max ** 2 - tz_sat ** 2))
-        thr_max_xy = max(thr_max_xy, min(self.thr_xy_marg, self.thr_max * math.sin(self.tilt_max)))
-        hxy = math.hypot(tx, ty)
-        if hxy > thr_max_xy:
-            tx, ty = tx * thr_max_xy / hxy, ty * thr_max_xy / hxy
-            tz_sat = min(tz_sat, math.sqrt(max(0.0, self.thr_max ** 2 - thr_max_xy ** 2)))
-
-        # integrator with PX4's anti-reset-windup: the part of the demand not produced is not integrated
-        err_z = err[2]
-        if (tz > self.thr_max and err_z > 0.0) or (tz < self.thr_min and err_z < 0.0):
-            err_z = 0.0
-        acc_prod_x, acc_prod_y = tx * g / hover, ty * g / hover
-        arw = 2.0 / self.k_vel_p[0]
-        err_x = err[0] - arw * (acc[0] - acc_prod_x) if hxy > thr_max_xy else err[0]
-        err_y = err[1] - arw * (acc[1] - acc_prod_y) if hxy > thr_max_xy else err[1]
-        self.vel_int[0] += self.k_vel_i[0] * err_x * dt
-        self.vel_int[1] += self.k_vel_i[1] * err_y * dt
-        self.vel_int[2] += self.k_vel_i[2] * err_z * dt
-        self.vel_int[2] = min(max(self.vel_int[2], -g), g)
-
-        thrust = math.sqrt(tx * tx + ty * ty + tz_sat * tz_sat)
-        zdir = (tx / thrust, ty / thrust, tz_sat / thrust)
-        yaw = t.yaw if t.yaw is not None else _yaw_of(q)
-        return attitude_from_thrust_dir(zdir, yaw), thrust
-
-    def _attitude_control(self, q: Quat, qd: Quat) -> Vec3:
-        """Body-rate setpoint from the attitude error, tilt first and yaw weighted (AttitudeControl)."""
-        e_z = rotate(q, (0.0, 0.0, 1.0))
-        e_zd = rotate(qd, (0.0, 0.0, 1.0))
-        # shortest rotation taking the current thrust axis to the desired one
-        c = e_z[0] * e_zd[0] + e_z[1] * e_zd[1] + e_z[2] * e_zd[2]
-        ax = (e_z[1] * e_zd[2] - e_z[2] * e_zd[1], e_z[2] * e_zd[0] - e_z[0] * e_zd[2], e_z[0] * e_zd[1] - e_z[1] * e_zd[0])
-        if c > -0.9999:
-            w = 1.0 + c
-            nrm = math.sqrt(w * w + ax[0] ** 2 + ax[1] ** 2 + ax[2] ** 2)
-            q_tilt = (w / nrm, ax[0] / nrm, ax[1] / nrm, ax[2] / nrm)
-            qd_red = quat_mul(q_tilt, q)
-        else:  # upside down: the reduced target is the full target
-            qd_red = qd
-        q_mix = quat_mul(quat_conj(qd_red), qd)
-        if q_mix[0] < 0.0:
-            q_mix = (-q_mix[0], -q_mix[1], -q_mix[2], -q_mix[3])
-        mw = min(1.0, max(-1.0, q_mix[0]))
-        mz = min(1.0, max(-1.0, q_mix[3]))
-        qd = quat_mul(qd_red, (math.cos(self.yaw_w * math.acos(mw)), 0.0, 0.0, math.sin(self.yaw_w * math.asin(mz))))
-        qe = quat_mul(quat_conj(q), qd)
-        sgn = 2.0 if qe[0] >= 0.0 else -2.0
-        rate_sp = []
-        for i in range(3):
-            r = self.k_att[i] * sgn * qe[i + 1]
-            if i == 2:
-                r /= max(self.yaw_w, 1e-3)  # PX4 scales the yaw gain back up after weighting
-            lim = self.rate_max[i]
-            rate_sp.append(min(max(r, -lim), lim))
-        return (rate_sp[0], rate_sp[1], rate_sp[2])
-
-    def _rate_control(self, rate_sp: Vec3, rate: Vec3, dt: float) -> Vec3:
-        """Normalised torques from the body-rate error (RateControl: P, I with limit, D on the rate)."""
-        prev = self.prev_rate
-        self.prev_rate = rate
-        out = []
-        for i in range(3):
-            e = rate_sp[i] - rate[i]
-            d = (rate[i] - prev[i]) / dt if (prev is not None and dt > 0.0) else 0.0
-            u = self.k_rate_p[i] * e + self.rate_int[i] - self.k_rate_d[i] * d
-            # PX4 integrates less as the error grows (i_factor) and limits the integral
-            i_factor = max(0.0, 1.0 - (e / (400.0 * _DEG)) ** 2)
-            lim = self.rate_int_lim[i]
-            self.rate_int[i] = min(max(self.rate_int[i] + i_factor * self.k_rate_i[i] * e * dt, -lim), lim)
-            out.append(u)
-        return (out[0], out[1], out[2])
-
-
-def _yaw_of(q: Quat) -> float:
-    w, x, y, z = q
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def _mix(thrust: float, torque: Vec3) -> tuple[float, float, float, float]:
-    """Quad-X mixing with PX4's priority: roll and pitch first, then thrust, yaw with what is left."""
-    r, p, y = torque
-    rp = [0.5 * (r * m[1] - p * m[0]) for m in _MOTORS]
-    lo, hi = -min(rp), 1.0 - max(rp)  # the collective range that keeps every motor in [0, 1]
-    t = min(max(thrust, lo), hi) if lo <= hi else 0.5 * (lo + hi)
-    u = [t + d for d in rp]
-    ys = [0.5 * y * m[2] for m in _MOTORS]
-    k = 1.0
-    for ui, yi in zip(u, ys):
-        room = (1.0 - ui) if yi > 0.0 else ui
-        if abs(yi) > max(room, 0.0):
-            k = min(k, max(room, 0.0) / abs(yi))
-    return tuple(min(1.0, max(0.0, ui + k * yi)) for ui, yi in zip(u, ys))  # type: ignore[return-value]
+        Position (or the attitude target), attitude and rate control and the mixer, in one
+        compiled call (``px4_kernels.control_step``)."""
+        if type(pos) is not tuple or type(vel) is not tuple or type(q) is not tuple or type(rate) is not tuple:
+            pos, vel, q, rate = tuple(pos), tuple(vel), tuple(q), tuple(rate)  # one compiled variant
+        return _control_step(self._mem, pos, vel, q, rate, dt)
 
 
 class MotorModel:
     """Four motors with first-order lag: commands in [0, 1] to body force (z) and torques (FLU)."""
 
+    u = _Vec(_k.M_U, 4, as_list=True)
+    f_max = _Num(_k.M_F_MAX)
+    d = _Num(_k.M_D)
+    tau = _Num(_k.M_TAU)
+    k_yaw = _Num(_k.M_K_YAW)
+
     def __init__(self, max_thrust_n: float, arm_length_m: float, time_constant_s: float,
                  yaw_moment_coeff_m: float) -> None:
+        self._mem = np.zeros(_k.MOTOR_SIZE)
         self.f_max = max_thrust_n / 4.0
         self.d = arm_length_m * math.sqrt(0.5)
         self.tau = time_constant_s
@@ -299,15 +261,17 @@ class MotorModel:
 
     def step(self, cmd: Sequence[float], dt: float) -> tuple[float, Vec3]:
         """Advance the motors by dt; returns (thrust along body z in N, body torque in N m)."""
-        a = 1.0 if self.tau <= 0.0 else 1.0 - math.exp(-dt / self.tau)
-        u = self.u
-        fz = tx = ty = tz = 0.0
-        for i in range(4):
-            u[i] += a * (cmd[i] - u[i])
-            f = u[i] * self.f_max
-            mx, my, myaw = _MOTORS[i]
-            fz += f
-            tx += my * self.d * f
-            ty -= mx * self.d * f
-            tz += myaw * self.k_yaw * f
-        return fz, (tx, ty, tz)
+        if type(cmd) is not tuple:
+            cmd = tuple(cmd)
+        return _motor_step(self._mem, cmd, dt)
+
+
+def fly(controller: Px4Controller, motors: MotorModel, armed: bool, pos: Vec3, vel: Vec3, q: Quat,
+        rate_w: Vec3, dt: float) -> tuple[float, Vec3]:
+    """One step of the vehicle's control as the world runs it, in one compiled call: if
+    ``armed``, ``controller.update`` on the body rates of the world-frame ``rate_w``
+    (``rotate(quat_conj(q), rate_w)``), else zero commands; then ``motors.step``. Returns what
+    ``motors.step`` returns; the same numbers as those calls one by one."""
+    if type(pos) is not tuple or type(vel) is not tuple or type(q) is not tuple or type(rate_w) is not tuple:
+        pos, vel, q, rate_w = tuple(pos), tuple(vel), tuple(q), tuple(rate_w)
+    return _fly_step(controller._mem, motors._mem, armed, pos, vel, q, rate_w, dt)
