@@ -163,6 +163,7 @@ class Px4Controller:
     rate_int_lim = _Vec(_k.P_RATE_INT_LIM, 3)
 
     def __init__(self, params: Mapping[str, float], gravity: float = 9.81) -> None:
+        _k.warm_up()  # the kernels' first call loads or compiles them: here, not in a running step
         self._mem = np.zeros(_k.CTRL_SIZE)
         self._target: PositionTarget | AttitudeTarget | None = None
         self.g = gravity
@@ -249,6 +250,7 @@ class MotorModel:
 
     def __init__(self, max_thrust_n: float, arm_length_m: float, time_constant_s: float,
                  yaw_moment_coeff_m: float) -> None:
+        _k.warm_up()
         self._mem = np.zeros(_k.MOTOR_SIZE)
         self.f_max = max_thrust_n / 4.0
         self.d = arm_length_m * math.sqrt(0.5)

@@ -24,7 +24,7 @@ import math
 
 from numba import njit
 
-__all__ = ["CTRL_SIZE", "MOTOR_SIZE", "MOTORS", "control_step", "motor_step", "fly_step", "attitude_from_thrust_dir"]
+__all__ = ["CTRL_SIZE", "MOTOR_SIZE", "MOTORS", "control_step", "motor_step", "fly_step", "attitude_from_thrust_dir", "warm_up"]
 
 _DEG = math.pi / 180.0
 _RATE_I_SCALE = 400.0 * _DEG  # RateControl's i_factor: the integral fades out towards 400 deg/s error
@@ -401,3 +401,26 @@ def fly_step(ctrl, mot, armed, pos, vel, q, rate_w, dt):
     else:
         cmd = (0.0, 0.0, 0.0, 0.0)
     return motor_step(mot, cmd, dt)
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels now, with the argument types the world
+    and the classes pass (float64 arrays, float tuples, a float dt): their first call otherwise
+    stalls a running step (tens of ms from the cache, about 10 s when it compiles), which a
+    lockstep bridge in flight cannot afford (the flight stack's mocap timeout is 0.1 s). Cheap
+    after the first call; ``Px4Controller`` and ``MotorModel`` call it when built."""
+    global _warm
+    if _warm:
+        return
+    import numpy as np
+
+    ctrl, mot = np.zeros(CTRL_SIZE), np.zeros(MOTOR_SIZE)  # no target, tau 0: nothing divides
+    v, q = (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
+    control_step(ctrl, v, v, q, v, 0.01)
+    motor_step(mot, (0.0, 0.0, 0.0, 0.0), 0.01)
+    fly_step(ctrl, mot, True, v, v, q, v, 0.01)
+    attitude_from_thrust_dir(0.0, 0.0, 1.0, 0.0)
+    _warm = True
