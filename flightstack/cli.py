@@ -21,6 +21,15 @@ from flightstack.errors import ConfigError, PolicyError
 
 EXIT_OK, EXIT_FAIL, EXIT_INPUT = 0, 1, 2
 
+#: wall seconds without a tick, while the stack is not holding the bridge itself, before a
+#: lockstep stack's clock goes on with wall time (``BridgeClock.grace_s``: the bridge is taken for
+#: dead). A slow bridge step is not a dead bridge: the chain tether's first physics step after
+#: the release from the stand took 0.3 s on an idle machine and 1.1 to 1.4 s beside two CPU hogs
+#: (measured 2026-12-14, numba), and with the former 1.0 s the clock jumped, the stack saw
+#: "mocap stale" in the take-off and disarmed a vehicle being released. 3 s: MAVSDK's own
+#: heartbeat timeout, so a dead bridge is still reported within about the same time.
+LOCKSTEP_GRACE_S = 3.0
+
 
 def _load_cfg(args):
     from flightstack.config import load_config
@@ -50,7 +59,7 @@ async def _open_ingest(cfg, which: str, auto_ack: bool = False):
 
     # lockstep: ticks pause while the bridge waits for this stack, so wall time fills in only
     # after a long gap (the bridge died), see BridgeClock
-    bridge = (BridgeClock(grace_s=1.0) if auto_ack else BridgeClock()) if which in ("auto", "sim") else None
+    bridge = (BridgeClock(grace_s=LOCKSTEP_GRACE_S) if auto_ack else BridgeClock()) if which in ("auto", "sim") else None
     ingest = MocapIngest(cfg, bridge or MonotonicClock(), sim_clock=bridge)
     lockstep = auto_ack and bridge is not None
 
