@@ -93,6 +93,8 @@ class PerchingWorld:
         self.rng = np.random.default_rng(seed)
         self._body = self._branch = self._ground = -1
         self.chain = config.sim.tether_model == "chain"
+        # the farthest point of the drone's collision box from its centre, plus Bullet's margin
+        self._drone_reach = math.sqrt(sum(h * h for h in config.vehicle.body_half_extents_m)) + 0.01
         if self.chain:
             warm_up()  # the solver's first call loads or compiles it: here, not in a running step
         self.t = 0.0
@@ -214,14 +216,19 @@ class PerchingWorld:
         w = self._weight_pos
         if (w[0] - prev_weight[0]) ** 2 + (w[1] - prev_weight[1]) ** 2 + (w[2] - prev_weight[2]) ** 2 > self._max_step_sq:
             self.diverged = True
-        pts = pb.getContactPoints(body, self._branch, physicsClientId=cid)
         if self.chain:
             self._tether_contact = self._chain_out[4, 0] > 0.0
-            self._drone_branch_contact = bool(pts)
+            # Bullet's contact queries cost ~6 us a step: ask only when the drone's box is near
+            p = self._pos
+            near_bar = self.branch_axis.distance_to(p) < self._drone_reach + self.config.branch.radius_m
+            self._drone_branch_contact = near_bar and bool(
+                pb.getContactPoints(body, self._branch, physicsClientId=cid))
+            self._drone_contact = self._drone_branch_contact or (p[2] < self._drone_reach and self._ground_contact())
         else:
+            pts = pb.getContactPoints(body, self._branch, physicsClientId=cid)
             self._tether_contact = any(c[3] >= 0 for c in pts) if pts else False
             self._drone_branch_contact = any(c[3] == -1 for c in pts) if pts else False
-        self._drone_contact = self._drone_branch_contact or self._ground_contact()
+            self._drone_contact = self._drone_branch_contact or self._ground_contact()
         wc = self.wrap_counter
         if wc.started:
             wc.update(self._weight_pos, self._tether_contact, self.t)
