@@ -21,9 +21,11 @@ same in every run of a seed, as is the flight log, which ends at the tick the st
 to be whatever the bridge reached in 3 s of wall time). After a perch the bridge exits by itself
 2 simulated seconds after the disarm (``--exit-on-disarm``).
 
-Exit code: 0 only on a perch (the stack's ``run`` rule: disarmed by its own decision, hanging);
-1 an abort or a fault; 2 bad input. The JSON line's ``outcome`` is ``perched`` or the abort
-reason, prefixed by the injected fault's name when there is one.
+Exit code: 0 only on a perch (the stack's ``run`` rule: disarmed by its own decision, hanging)
+that the ground truth confirms (``hanging_truth``: the drone hangs below the branch, off the
+floor, 2 s after the disarm); 1 an abort, a fault, or a perch that did not hold ("fell after the
+disarm: ..."); 2 bad input. The JSON line's ``outcome`` is ``perched`` or the reason, prefixed by
+the injected fault's name when there is one.
 """
 
 from __future__ import annotations
@@ -298,6 +300,16 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
     sp = hooks.approach_speeds
     de = np.asarray(hooks.descent) if hooks.descent else None
     outcome = out.get("outcome", "no result")
+    exit_code = int(out.get("exit_code", 1))
+    # The stack's "perched" is its own belief (on hardware it has nothing else); the simulator knows
+    # where the drone came to rest, so a perch that did not hold is reported as what it was.
+    hanging = None
+    if outcome == "perched" and final_src == "ground truth at the bridge's exit":
+        hanging = hangs_from_the_branch(final, cfg)
+        if not hanging:
+            outcome = (f"fell after the disarm: the perch did not hold (ground truth: the drone at "
+                       f"z = {final[2]:.2f} m, the branch at {b[2]:.2f} m)")
+            exit_code = 1
     if fault_names and outcome != "perched":
         outcome = f"fault {'+'.join(fault_names)}: {outcome}"
     diverged = world_diverged
@@ -307,7 +319,8 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
     disarm_t = pt.get("hanging")
     return {
         "outcome": outcome,
-        "exit_code": int(out.get("exit_code", 1)),
+        "exit_code": exit_code,
+        "hanging_truth": hanging,  # after a perch: does the drone hang from the branch (ground truth)
         "phase": out.get("phase"),
         "faults": fault_names,
         "faults_fired": hooks.fault_fired,
@@ -345,6 +358,19 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
     }
 
 
+#: a drone lower than this (m) after a perch lies on the floor: it is not hanging
+FLOOR_CLEARANCE_M = 0.15
+
+
+def hangs_from_the_branch(pos: Any, cfg: Any) -> bool:
+    """A drone at rest at ``pos`` hangs from the branch: below the bar, no farther from it than the
+    tether reaches (plus the vehicle's attach offset and 0.3 m of slack), and off the floor."""
+    b = cfg.branch.position_m
+    reach = cfg.tether.length_m + abs(cfg.vehicle.tether_attach_m[2]) + 0.3
+    return (pos[2] > FLOOR_CLEARANCE_M and pos[2] < b[2]
+            and math.dist((pos[0], pos[2]), (b[0], b[2])) <= reach)
+
+
 def _print_summary(s: dict[str, Any]) -> None:
     print("---- simulated mission ----")
     print(f"outcome: {s['outcome']} (exit {s['exit_code']})")
@@ -359,7 +385,8 @@ def _print_summary(s: dict[str, Any]) -> None:
           f"(mean {s['descent_tilt_deg_mean']}), tension estimate mean {s['descent_tension_n_mean']} N "
           f"(max {s['descent_tension_n_max']})")
     print(f"disarmed: {s['disarmed']} at t = {s['disarm_time_s']} s; final position relative to the branch "
-          f"{s['hang_offset_m']} m ({s['hang_position_source']})")
+          f"{s['hang_offset_m']} m ({s['hang_position_source']})"
+          + ("" if s["hanging_truth"] is None else f"; hanging from the branch: {s['hanging_truth']}"))
     bf = s["bridge_final"] or {}
     print(f"vehicle at the end (bridge): mode {bf.get('mode')}, armed {bf.get('armed')}; "
           f"world diverged: {s['diverged']} (at {s['diverged_at_s']} s)")

@@ -47,7 +47,9 @@ def test_closed_loop_mission_flies_the_policy_waypoints_on_live_estimates(tmp_pa
     # ---- a defined outcome
     assert (r.returncode == 0) == (out["outcome"] == "perched"), (r.returncode, out["outcome"])
     assert out["phase"] in ("hanging", "abort") and out["outcome"]
-    if out["outcome"] != "perched":
+    if out["outcome"].startswith("fell after the disarm"):
+        assert r.returncode == 1 and out["hanging_truth"] is False  # the stack perched; the wrap did not hold
+    elif out["outcome"] != "perched":
         assert r.returncode == 1
         blog = Path(out["bridge_log"]).read_text().splitlines()
         took_off = any("Released from the launch stand" in ln for ln in blog)

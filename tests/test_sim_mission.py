@@ -66,10 +66,14 @@ def check_invariants(rc: int, out: dict, blog: list[str]) -> None:
     """What must hold in every mission, whatever the world did."""
     assert KEYS <= set(out), sorted(KEYS - set(out))
     assert (rc == 0) == (out["outcome"] == "perched"), (rc, out["outcome"])
-    if out["outcome"] == "perched":
+    if out["outcome"] == "perched" or out["outcome"].startswith("fell after the disarm"):
+        # the stack perched; the simulator's ground truth says whether the drone then hung
         assert out["disarmed"] and out["disarm_time_s"] is not None
         assert out["wraps_end_of_wrapping"] >= 1.0  # the stack's own count when it decided
         assert any("Disarmed forced (kill)" in ln for ln in blog)  # the stack's own decision
+        assert out["hanging_truth"] is (out["outcome"] == "perched") or out["diverged"]
+        if out["hanging_truth"] is False:
+            assert out["hang_position_m"][2] <= 0.15 or out["hang_position_m"][2] >= 2.7  # what "fell" means
     else:
         # an abort: never a disarm in the air (a disarm on the ground before take-off is allowed)
         took_off = any("Released from the launch stand" in ln for ln in blog)
@@ -90,7 +94,7 @@ def test_nominal_five_seeds(tmp_path):
             assert out["wraps_truth_final"] is not None
             if not out["diverged"]:  # the world stayed physical to the bridge's exit, 2 s after the disarm
                 off = out["hang_offset_m"]
-                assert off[2] < 0.0, off  # hanging below the branch
+                assert off[2] < 0.0 and out["hang_position_m"][2] > 0.15, off  # hanging below the branch
         rows.append((seed, out["outcome"][:70], out["wraps_end_of_wrapping"], out["wraps_final"], out["disarm_time_s"],
                      out["diverged_at_s"], physical, out["hang_offset_m"] if not out["diverged"] else "n/a (diverged)",
                      out["max_tracking_error_m"], out["wall_time_s"]))

@@ -120,9 +120,15 @@ def _random_until_done(env, seed, n=60):
     raise AssertionError("episode did not end")
 
 
+#: the multibody tether at its own settings: the world that diverges (the chain tether does not)
+MULTIBODY = {"sim": {"tether_model": "multibody", "substeps": 8}, "tether": {"segments": 10}}
+
+
 def test_a_diverged_world_ends_the_episode_as_a_failure_without_shaped_reward():
-    """The world's own divergence flag (unclamped tether, random flight: it diverges) ends it."""
-    env = PerchingEnv(training_overrides={"randomise_start": True})
+    """The world's own divergence flag (unclamped multibody tether, random flight: it diverges) ends it."""
+    from sim_px4_bridge.training.train import mission_config
+
+    env = PerchingEnv(mission_config(None, MULTIBODY), training_overrides={"randomise_start": True})
     assert env.config.sim.tether_max_joint_rate_radps >= 1e4  # the world's default: no clamp
     seen = 0
     tc = env.config.training
@@ -163,7 +169,8 @@ def test_divergence_is_read_from_the_world_state(monkeypatch):
 
 
 def test_the_tether_joint_rate_clamp_is_the_worlds_only(monkeypatch):
-    """The env sets no clamp of its own: every maxJointVelocity is the world's [sim] value."""
+    """The env sets no clamp of its own: every maxJointVelocity is the world's [sim] value (the
+    multibody tether's joints; the chain tether has none)."""
     import pybullet as pb
 
     from flightstack.config import TrainingConfig
@@ -181,7 +188,8 @@ def test_the_tether_joint_rate_clamp_is_the_worlds_only(monkeypatch):
     monkeypatch.setattr(pb, "changeDynamics", spy)
     for rate in (60.0, 1.0e4):
         seen.clear()
-        env = PerchingEnv(mission_config(None, {"sim": {"tether_max_joint_rate_radps": rate}}))
+        sets = {**MULTIBODY, "sim": {**MULTIBODY["sim"], "tether_max_joint_rate_radps": rate}}
+        env = PerchingEnv(mission_config(None, sets))
         env.reset(seed=0)
         env.step(np.zeros(3, np.float32))
         assert seen and all(v == rate for v in seen)
