@@ -12,19 +12,22 @@ the tether is solved by its own small integrator, compiled with numba:
   couple only neighbours, so one Newton step is a tridiagonal solve (Thomas algorithm, O(n))
   instead of Gauss-Seidel sweeps, which cannot keep a chain straight with mass ratios of 10^4
   (230 g drone, 0.03 g nodes, 10 g weight). ``iterations`` Newton steps per substep.
-* **Contacts and friction inside the chain solve**: a node on the bar (or the floor) cannot move
-  along the contact normal in the length solve (its inverse mass is projected onto the tangent
-  plane), and a node held by static friction keeps only ``STICK_MOBILITY`` of its tangential
-  mobility, so a loaded wrap keeps its length and grips by the capstan effect. After the solve,
-  Coulomb's law acts on the velocities (Mueller et al. 2020, "Detailed Rigid Body Simulation with
-  Extended Position Based Dynamics"): a contact node's tangential velocity loses at most mu times
-  the normal velocity change its contact made; a node that this stops is held by static friction
-  from the next substep on, until the chain's tangential pull on it leaves the friction cone.
+* **Contacts inside the chain solve**: a node on the bar (or the floor) cannot move along the
+  contact normal in the length solve (its inverse mass is projected onto the tangent plane), so
+  a loaded wrap keeps its length; a node the chain pulls off its surface is free again.
+* **Static friction by the capstan law over the wrap**: the cord on the bar holds (its nodes
+  stay where they were, out of the length solve) while the larger of its end tensions is at most
+  ``e^(mu theta)`` times the smaller (``theta``: the angle it covers about the bar); else it
+  slides, and kinetic friction (Coulomb's law on the velocities after the solve, as Mueller et
+  al. 2020, "Detailed Rigid Body Simulation with Extended Position Based Dynamics", do it) takes
+  at most mu times the normal velocity change off each contact node's tangential velocity.
   Measured while building it: lengths and contacts solved one after the other stretched a wrap
   holding the falling drone by 15 % to 95 % (the light nodes were pulled into the bar and pushed
   out again); friction on the velocities alone let the wrap slide off under any load (the length
-  solve slid the nodes before friction saw them); pinning stuck nodes and undoing their motion
-  made a jerked wrap stretch 40 % to 230 % and, with one Newton step, blow up.
+  solve slid the nodes before friction saw them); friction cones node by node, with stuck nodes
+  pinned and their motion undone, made a jerked wrap stretch 40 % to 230 % and, with one Newton
+  step, blow up (a 2 cm node on a 1.4 cm bar turns the cord by ~80 degrees: node-wise cones
+  over-grip, then let the wrap unzip one node at a time).
 * **Two-way coupling with the drone**: node 0 is the attach point on the drone, with the drone's
   full rigid-body inverse mass at that point (translation and rotation,
   ``1/m + [r]x^T I^-1 [r]x``). The caller steps the drone in Bullet without the tether, passes the
