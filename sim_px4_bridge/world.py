@@ -257,6 +257,20 @@ class PerchingWorld:
         self._pos, self._quat, self._vel, self._rate_w = p, q, v, w
         xw = self._x[-1]
         self._weight_pos = (float(xw[0]), float(xw[1]), float(xw[2]))
+        if self.gui:
+            self._draw_chain()
+
+    def _draw_chain(self) -> None:
+        """GUI only: the chain tether is not a Bullet body, so draw it (debug lines, the weight's
+        sphere moved along), every 4th step to keep the viewer responsive."""
+        if self.steps % 4:
+            return
+        cid, pts = self._cid, self._x.tolist()
+        ids = self._gui_lines
+        for j in range(len(pts) - 1):
+            ids[j] = pb.addUserDebugLine(pts[j], pts[j + 1], (0.9, 0.9, 0.1), 2.0,
+                                         replaceItemUniqueId=ids[j], physicsClientId=cid)
+        pb.resetBasePositionAndOrientation(self._gui_weight, pts[-1], (0, 0, 0, 1), physicsClientId=cid)
 
     def _refresh(self) -> None:
         cid, body = self._cid, self._body
@@ -420,6 +434,11 @@ class PerchingWorld:
         u = np.array(b.axis, dtype=np.float64)
         self._bar_u = u / np.linalg.norm(u)
         self._chain_out = np.zeros((6, 3))
+        if self.gui:
+            self._gui_lines = [-1] * n
+            vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=w.radius_m, rgbaColor=(0.8, 0.1, 0.1, 1),
+                                       physicsClientId=self._cid)
+            self._gui_weight = pb.createMultiBody(0.0, -1, vis, tuple(self._x[-1]), physicsClientId=self._cid)
         ii = cfg.vehicle.inertia_kg_m2
         values = {
             "seg_len": self._seg_len, "compliance": self._seg_len / tt.axial_stiffness_n,
