@@ -12,7 +12,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-SET = "sim.tether_max_joint_rate_radps=60"  # the world's tether clamp the training runs use (env.py)
+SET = "sim.tether_substeps=10"  # a --set the run must record (the default value: the world is the nominal one)
 
 
 @pytest.fixture(scope="module")
@@ -34,14 +34,14 @@ def test_short_sacfd_run_writes_its_record(short_run):
     assert run["command"].startswith("perch-train --agent sacfd_AA-")
     assert run["demo_transitions"] > 100 and "versions" in run
     assert (out / "final_model.zip").exists() and (out / "monitor.monitor.csv").exists()
-    assert run["config"]["sim"]["tether_max_joint_rate_radps"] == 60.0
+    assert run["config"]["sim"]["tether_substeps"] == 10 and run["config"]["sim"]["tether_model"] == "chain"
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="known shortfall (issue 3 open): measured 2026-12-14 00:28 UTC in the "
-                   "divergence-aware env (a diverged world ends the episode as a failure), the 1500-step SACfD run scored "
-                   "-65.4 against the random policy's -19.5 (3 episodes, seed 100); the world's tether diverges in most "
-                   "tether-branch contacts (docs/world.md), the trained policy's included")
+@pytest.mark.xfail(strict=False, reason="known shortfall (issue 3 open): measured 2026-12-14 03:05 UTC with the "
+                   "chain tether (no divergence), the 1500-step SACfD run scored -73.8 (0/3 perches) against the "
+                   "random policy's 77.1 (2/3): random waypoints round the branch wrap the tether often in this "
+                   "world, and 1500 steps teach the policy nothing yet")
 def test_short_sacfd_run_beats_random(short_run):
     from sim_px4_bridge.training.evaluate import evaluate, load_policy
     from sim_px4_bridge.training.train import mission_config, parse_sets
@@ -52,4 +52,6 @@ def test_short_sacfd_run_beats_random(short_run):
     rng = np.random.default_rng(0)
     rand = evaluate(lambda o: rng.uniform(-1, 1, 3).astype(np.float32), episodes=3, seed=100, config=cfg)
     trained = evaluate(load_policy(out / "final_model.zip"), episodes=3, seed=100, config=cfg)
+    print(f"mean reward: trained {trained['mean_reward']:.1f} (success {trained['success_rate']:.2f}), "
+          f"random {rand['mean_reward']:.1f} (success {rand['success_rate']:.2f})")
     assert trained["mean_reward"] > rand["mean_reward"] + 20.0
