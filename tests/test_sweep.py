@@ -33,13 +33,18 @@ def test_paper_grid_and_clamping():
     assert [(c.tether_m, c.mass_kg) for c in full] == [(0.5, 0.01), (0.5, 0.02), (1.0, 0.01), (1.0, 0.02)]
 
 
-def test_cell_config_short_tether_gets_fewer_segments():
+def test_cell_config_keeps_a_valid_discretisation():
     from sim_px4_bridge.training.env import default_config
 
-    base = default_config()
-    assert sweep.cell_config(base, 0.05, 0.01).tether.segments == 6  # 8.3 mm segments >= the 8 mm diameter
-    assert sweep.cell_config(base, 0.5, 0.02).tether.segments == base.tether.segments
+    base = default_config()  # the chain tether: every cell keeps the nominal 2 cm segments
+    assert base.sim.tether_model == "chain"
+    assert sweep.cell_config(base, 0.05, 0.01).tether.segments == 3
+    assert sweep.cell_config(base, 3.0, 0.01).tether.segments == 150  # 3 m at 50 would be refused
+    assert sweep.cell_config(base, 0.5, 0.02).tether.segments == 25
     assert sweep.cell_config(base, 0.5, 0.02).weight.mass_kg == 0.02
+    mb = base.replace(sim={"tether_model": "multibody", "substeps": 8}, tether={"segments": 10})
+    assert sweep.cell_config(mb, 0.05, 0.01).tether.segments == 6  # 8.3 mm segments >= the 8 mm diameter
+    assert sweep.cell_config(mb, 0.5, 0.02).tether.segments == 10
 
 
 def test_episode_seed_depends_only_on_agent_cell_and_index():
