@@ -427,6 +427,9 @@ class PerchingWorld:
         self._inv_m[n] = 1.0 / (w.mass_kg + tt.mass_kg / n)
         self._rad = np.full(n + 1, tt.radius_m)
         self._rad[n] = w.radius_m
+        # a tether longer than the start height lies on the floor instead of starting in it (a
+        # node pushed out of the floor in the first substep moved faster than the divergence flag)
+        np.maximum(self._x[1:, 2], self._rad[1:], out=self._x[1:, 2])
         self._stuck = np.zeros(n + 1, dtype=np.int64)
         self._seg_tension = np.zeros(n)
         b = cfg.branch
