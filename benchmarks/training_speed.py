@@ -9,9 +9,9 @@ warm-up steps. The machine is shared: the numbers are what it gave at the time, 
 load average printed beside them. The paper's code measured on this machine: 470 env steps/s,
 266 with resets, 62 SAC training steps/s.
 
-The env runs in the training configuration: the nominal mission with the world's tether joint-rate
-clamp at 60 rad/s (``--set sim.tether_max_joint_rate_radps=60``, as perch-train is run; without
-it nearly every episode diverges within 30 waypoints and the numbers would mostly time resets).
+The env runs in the training configuration: the nominal mission (the chain tether, which does
+not diverge; with the multibody tether of sessions 1-2 training needed the joint-rate clamp
+``--set sim.tether_max_joint_rate_radps=60``, else most episodes diverged within 30 waypoints).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 
-TRAINING_SETS = {"sim": {"tether_max_joint_rate_radps": 60.0}}
+TRAINING_SETS: dict = {}  # the nominal mission as perch-train runs it
 
 
 def _env():
