@@ -10,8 +10,8 @@ This is the measurement behind the world's tether settings (docs/world.md). Run 
 
 ``--disarm S`` disarms after the hold and steps S more seconds: a pass "hangs" if the drone ends
 above the branch height minus the tether length (it did not fall off) and above the floor; the
-largest segment stretch after the disarm is printed (chain model). Last line:
-``cells=<n> wrapped=<k> diverged=<d>`` (with ``--disarm``: `` hung=<h> max_stretch_pct=<s>``).
+largest segment stretch and tension at the drone after the disarm are printed (chain model). Last line:
+``cells=<n> wrapped=<k> diverged=<d>`` (with ``--disarm``: `` hung=<h> max_stretch_pct=<s> peak_tension_n=<t>``).
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def main() -> None:
         sim["tether_static_friction"] = False
     cfg = cfg.replace(tether=tether, sim=sim, branch=branch)
     wrapped = diverged = cells = hung = 0
-    worst_stretch = 0.0
+    worst_stretch = worst_n = 0.0
     with PerchingWorld(cfg) as world:
         for (h, v, a, stop), path in fly_pass_grid(cfg):
             res = fly_pass(world, path, hold_s=args.hold)
@@ -74,9 +74,11 @@ def main() -> None:
                     f"peak {res.wraps_peak:5.2f} diverged {res.final.diverged}")
             if args.disarm > 0.0:
                 world.disarm()
-                stretch = 0.0
+                stretch = peak_n = 0.0
                 for _ in range(int(args.disarm / world.dt)):
                     s = world.step()
+                    if world.chain:
+                        peak_n = max(peak_n, world.tether_tension())
                     if world.chain:
                         x = world.tether_nodes()[0]
                         seg = np.linalg.norm(np.diff(x, axis=0), axis=1).max() / (cfg.tether.length_m / cfg.tether.segments)
@@ -85,8 +87,9 @@ def main() -> None:
                 hangs = s.drone_pos[2] > max(low, 0.1) and not s.diverged
                 hung += hangs
                 worst_stretch = max(worst_stretch, stretch)
+                worst_n = max(worst_n, peak_n)
                 line += (f" | disarmed: drone z {s.drone_pos[2]:.2f} wraps {s.wraps:5.2f} hangs {hangs} "
-                         f"max stretch {100 * stretch:.1f} % diverged {s.diverged}")
+                         f"max stretch {100 * stretch:.1f} % peak tension {peak_n:.1f} N diverged {s.diverged}")
                 diverged += s.diverged and not res.final.diverged
             print(line, flush=True)
     s = cfg.sim
@@ -95,7 +98,8 @@ def main() -> None:
           (f"tether substeps {s.tether_substeps}, Newton steps {s.tether_iterations}, static friction "
            f"{s.tether_static_friction}" if s.tether_model == "chain"
            else f"joint-rate clamp {s.tether_max_joint_rate_radps} rad/s") + f", hold {args.hold} s")
-    tail = f" hung={hung} max_stretch_pct={100 * worst_stretch:.1f}" if args.disarm > 0.0 else ""
+    tail = (f" hung={hung} max_stretch_pct={100 * worst_stretch:.1f} peak_tension_n={worst_n:.1f}"
+            if args.disarm > 0.0 else "")
     print(f"cells={cells} wrapped={wrapped} diverged={diverged}{tail}")
 
 

@@ -200,15 +200,15 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
         if static_friction and first > 0:
             theta = 0.0
             prev_phi = 0.0
+            # angles about the axis in a fixed frame (e1, e2) normal to it, the same for every node
+            e10, e11, e12 = _normal_to(bar_u[0], bar_u[1], bar_u[2])
+            e20 = bar_u[1] * e12 - bar_u[2] * e11
+            e21 = bar_u[2] * e10 - bar_u[0] * e12
+            e22 = bar_u[0] * e11 - bar_u[1] * e10
             for i in range(first, last + 1):
                 px0 = x[i, 0] - bar_c[0]
                 px1 = x[i, 1] - bar_c[1]
                 px2 = x[i, 2] - bar_c[2]
-                # angle about the axis in a fixed frame: e1 any unit vector normal to the axis
-                e10, e11, e12 = _normal_to(bar_u[0], bar_u[1], bar_u[2])
-                e20 = bar_u[1] * e12 - bar_u[2] * e11
-                e21 = bar_u[2] * e10 - bar_u[0] * e12
-                e22 = bar_u[0] * e11 - bar_u[1] * e10
                 phi = np.arctan2(px0 * e20 + px1 * e21 + px2 * e22, px0 * e10 + px1 * e11 + px2 * e12)
                 if i > first:
                     d_phi = phi - prev_phi

@@ -330,21 +330,17 @@ class PerchingWorld:
     def tilt_tether(self, angle_rad: float, axis: Sequence[float] = (0.0, 1.0, 0.0)) -> None:
         """Swing the whole tether, at rest, by ``angle_rad`` about ``axis`` through the attach point
         (the pendulum test's initial condition)."""
+        s = math.sin(angle_rad / 2.0)
+        q = (math.cos(angle_rad / 2.0), axis[0] * s, axis[1] * s, axis[2] * s)  # world frame
         if self.chain:
             a = self._x[0].copy()
-            half = angle_rad / 2.0
-            s = math.sin(half)
-            q = (math.cos(half), axis[0] * s, axis[1] * s, axis[2] * s)
             for i in range(1, len(self._x)):
                 self._x[i] = a + np.array(rotate(q, tuple(self._x[i] - a)))
             self._v[:] = 0.0
             self._refresh()
             return
         # the first joint's frame is the drone's: express the world-frame tilt in it
-        half = angle_rad / 2.0
-        s = math.sin(half)
-        qw = (math.cos(half), axis[0] * s, axis[1] * s, axis[2] * s)
-        qj = quat_mul(quat_conj(self._quat), quat_mul(qw, self._quat))
+        qj = quat_mul(quat_conj(self._quat), quat_mul(q, self._quat))
         cur = pb.getJointStateMultiDof(self._body, 0, physicsClientId=self._cid)[0]
         qj = quat_mul(qj, quat_from_xyzw(cur))
         pb.resetJointStateMultiDof(self._body, 0, quat_to_xyzw(qj), physicsClientId=self._cid)

@@ -265,3 +265,18 @@ def test_set_option_parses_toml_values():
         "sim": {"tether_max_joint_rate_radps": 60}, "training": {"max_steps": 40, "action_min_m": [-2.0, -0.5, 1.5]}}
     with pytest.raises(SystemExit):
         parse_sets(["nodot=1"])
+
+
+def test_the_random_policy_is_seeded_uniform_actions_and_reproducible():
+    """perch-eval --policy random: the reference the trained agents are measured against
+    (models/README.md) is uniform actions from default_rng(0), the same episodes every time."""
+    from sim_px4_bridge.training.evaluate import evaluate, load_policy
+
+    env = PerchingEnv(training_overrides={"randomise_start": True})
+    a = evaluate(load_policy("random"), episodes=2, seed=5, env=env)
+    b = evaluate(load_policy("random"), episodes=2, seed=5, env=env)
+    rng = np.random.default_rng(0)
+    c = evaluate(lambda o: rng.uniform(-1.0, 1.0, 3).astype(np.float32), episodes=2, seed=5, env=env)
+    env.close()
+    assert a["per_episode"] == b["per_episode"] == c["per_episode"]
+    assert len({r["return"] for r in a["per_episode"]}) == 2  # two different episodes, not one replayed

@@ -29,7 +29,12 @@ Predict = Callable[[np.ndarray], np.ndarray]
 
 
 def load_policy(path: str | Path, config: Any = None) -> Predict:
-    """``obs -> action in [-1, 1]^3`` for an SB3 ``.zip`` or an ``.onnx`` policy."""
+    """``obs -> action in [-1, 1]^3`` for an SB3 ``.zip`` or an ``.onnx`` policy, or ``random``:
+    uniform actions from ``numpy.random.default_rng(0)`` (the reference every trained agent must
+    beat; a fresh generator per call, so the same seed gives the same episodes)."""
+    if str(path) == "random":
+        rng = np.random.default_rng(0)
+        return lambda obs: rng.uniform(-1.0, 1.0, 3).astype(np.float32)
     path = Path(path)
     if path.suffix == ".onnx":
         from flightstack.policy import load_policy as load_onnx  # the policy-export worker's loader
@@ -118,7 +123,7 @@ def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: str | 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="perch-eval", description="Evaluate a perching policy (SB3 zip or ONNX).")
-    ap.add_argument("--policy", required=True)
+    ap.add_argument("--policy", required=True, help="SB3 .zip, .onnx, or random (seeded uniform actions)")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--config", default=None)

@@ -69,13 +69,16 @@ def curves(runs: list[str], out: str) -> dict[str, dict[str, float]]:
         succ = d["successes"].mean(axis=1) if "successes" in d and len(d["successes"]) else np.full_like(mean, np.nan)
         name = Path(r).name
         try:
-            name = json.loads((Path(r) / "run.json").read_text())["agent"]
+            rec = json.loads((Path(r) / "run.json").read_text())
+            name = rec["agent"] if "seed" not in rec else f"{rec['agent']} seed {rec['seed']}"
         except Exception:
             pass
         ax.plot(t, mean, marker="o", label=name)
         ax.fill_between(t, mean - std, mean + std, alpha=0.15)
         auc = float(np.trapezoid(mean, t) / (t[-1] - t[0])) if len(t) > 1 else float(mean[0])
-        summary[name] = {"auc_mean_reward": auc, "final_mean_reward": float(mean[-1]), "final_success_rate": float(succ[-1]),
+        auc_succ = float(np.trapezoid(succ, t) / (t[-1] - t[0])) if len(t) > 1 else float(succ[0])
+        summary[name] = {"auc_mean_reward": auc, "auc_success_rate": auc_succ,
+                         "final_mean_reward": float(mean[-1]), "final_success_rate": float(succ[-1]),
                          "best_success_rate": float(np.nanmax(succ)), "evaluations": int(len(t)), "last_timestep": int(t[-1])}
     ax.set_xlabel("timesteps")
     ax.set_ylabel("mean evaluation reward (deterministic)")
