@@ -106,7 +106,7 @@ async def _preflight(args, cfg, log=None, hooks=None):
 
     res = PreflightResult()
     res.add("config", True, f"{cfg.source} valid")
-    check_policy(cfg, args.policy, args.scripted, res)
+    check_policy(cfg, args.policy, args.scripted, res, getattr(args, "allow_untrained_mission", False))
     check_policy_world(cfg, res)
     if hooks is not None and res.policy is not None:
         res.policy = hooks.wrap_policy(res.policy)
@@ -377,6 +377,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--closed-loop", action="store_true",
                    help="approach: query the policy each waypoint interval on the live estimate and fly its "
                         "waypoint (default: the open-loop rollout, timed by the optimiser)")
+    p.add_argument("--allow-untrained-mission", action="store_true",
+                   help="fly the policy on mission values it was not trained for (robustness studies): "
+                        "each mismatch becomes a WARN line instead of a preflight failure")
     p = sub.add_parser("check", help="the preflight checks alone")
     _add_common(p)
     p = sub.add_parser("plan", help="roll out the policy and time the path, without flying")

@@ -51,9 +51,22 @@ import numpy as np
 from flightstack.planner import PlanError, check_waypoint
 from flightstack.waypoint_ff import FF_MODES, feedforward_settings, waypoint_feedforward
 
-__all__ = ["ClosedLoopSettings", "ClosedLoopApproach", "ClosedLoopSetpoint", "distance_to_polyline"]
+__all__ = ["ClosedLoopSettings", "ClosedLoopApproach", "ClosedLoopSetpoint", "braking_point", "distance_to_polyline"]
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
+
+
+def braking_point(position: Sequence[float], velocity: Sequence[float], decel_mps2: float) -> np.ndarray:
+    """Where a vehicle at ``position`` moving at ``velocity`` stops braking at ``decel_mps2``.
+
+    Why: the closed-loop approach ends on the wrap count, with the vehicle at up to 2 m/s; a hold
+    where it *is* leaves it overshooting by v^2 / 2a (0.47 m at 1.9 m/s), which the tracking check
+    reads as a fault (measured: 0.61 m > 0.6 m, an abort in the wrapping phase of a perching
+    flight). PX4's own hold likewise brakes to a stop and holds there.
+    """
+    p = np.asarray(position, float)
+    v = np.asarray(velocity, float)
+    return p + v * (float(np.linalg.norm(v)) / (2.0 * decel_mps2))
 
 
 @dataclass(frozen=True)

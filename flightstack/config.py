@@ -204,6 +204,10 @@ class WrappingConfig:
     timeout_s: float = _f(3.0, 0.1, 60.0, "s")
     contact_margin_m: float = _f(0.02, 0.0, 0.5, "m", "tether-line to branch distance taken as contact")
     slip_margin_turns: float = _f(0.25, 0.0, 5.0, "turns", "in the descent, wraps may settle back this far below the target")
+    settle_s: float = _f(1.0, 0.0, 30.0, "s", "after the target is reached, hold this long (moving to the descent entry) while the weight winds on: one turn does not hold the vehicle")
+    entry_distance_fraction: float = _f(0.45, 0.05, 1.0, "x tether length", "the descent entry: level with the branch, this far from its axis (flightstack/descent.py)")
+    entry_speed_mps: float = _f(0.6, 0.05, 5.0, "m/s", "speed of the move to the descent entry")
+    hold_brake_mps2: float = _f(4.0, 0.5, 50.0, "m/s^2", "a closed-loop approach ends at speed: the hold is where the vehicle stops braking this hard (as PX4's own hold)")
 
 
 @dataclass(frozen=True)
@@ -216,13 +220,12 @@ class DescentConfig:
     ramp_s: float = _f(4.0, 0.0, 60.0, "s")
     tension_ref_n: float = _f(0.75, 0.0, 50.0, "N", "tether tension to hold; 0.75 N gives a 23 deg tilt at 0.70 T_hover for the nominal vehicle (0.5 N is below the vertical deficit m g - T and clips the tilt to 0)")
     tilt_max_deg: float = _f(25.0, 0.0, 60.0, "deg")
-    clearance_min_m: float = _f(0.3, 0.0, 5.0, "m", "height of the hull above the branch top that ends the descent")
+    clearance_min_m: float = _f(0.3, 0.0, 5.0, "m", "gap between the hull and the branch that ends the descent")
     low_thrust_fraction: float = _f(0.18, 0.0, 1.0, "x T_hover")
     low_thrust_s: float = _f(0.5, 0.0, 10.0, "s")
     extend_ramp: bool = _f(True, doc="after ramp_s keep lowering thrust at the ramp's slope (else hold thrust_end)")
-    hull_radius_m: float = _f(0.09, 0.0, 2.0, "m", "vehicle radius (arm + prop), for lateral checks")
-    hull_half_height_m: float = _f(0.03, 0.0, 1.0, "m", "vehicle half height (centre to the bottom of the hull), taken off the branch clearance")
-    sink_rate_max_mps: float = _f(0.6, 0.01, 10.0, "m/s", "descending faster than this: the tether is not holding")
+    hull_radius_m: float = _f(0.09, 0.0, 2.0, "m", "vehicle radius (arm + prop), taken off the branch clearance")
+    sink_rate_max_mps: float = _f(0.6, 0.01, 10.0, "m/s", "moving away from the branch axis faster than this: the tether is not holding")
     sink_time_s: float = _f(0.25, 0.0, 5.0, "s", "for this long (a transient as the tether takes the load is allowed)")
     timeout_s: float = _f(15.0, 0.5, 120.0, "s", "no end criterion by then: abort to hold")
 

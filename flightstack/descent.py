@@ -25,18 +25,30 @@ The law (every number from ``[descent]`` in the mission config):
 * End: the **branch clearance** drops below ``clearance_min_m``, or the commanded thrust stays
   below ``low_thrust_fraction * T_hover`` for ``low_thrust_s``.
 
-**Clearance** (the paper does not define it) is the **height of the hull's bottom above the
-branch top**: ``z(drone) - z(branch axis point nearest the drone) - branch radius -
-hull_half_height_m``. Why this one: the paper's descent lowers the vehicle with the tether taut
-until it is close to the branch, then disarms so that it drops onto the tether and hangs; what
-"close" must bound is how far it falls before the tether catches it, which is its height above
-the bar. After the pass the vehicle holds 0.3 to 0.6 m past and above the bar, and the height
-shrinks as it descends, so the criterion ends a real descent. The earlier definition (distance
-to the branch axis less branch radius and hull radius) was already under 0.3 m when the
-approach ended (measured in the lockstep mission: 0.288 m, the tether pulling the vehicle back
-towards the bar as the weight wraps), so the descent ended on its first step. A vehicle
-level with or below the bar has a clearance <= 0 and ends the descent at once (it has nothing
-left to descend to); the disarm then still needs ``tether_holds``.
+**Where the descent starts** (the paper does not say; ``[wrapping]`` sets it): once the wraps
+reach the target the vehicle keeps its position hold for ``settle_s`` while the weight winds on,
+and moves the hold, at ``entry_speed_mps``, to the **descent entry**: level with the branch axis,
+on the vehicle's side of it, ``entry_distance_fraction`` of the tether length from the axis.
+Measured in the simulated world (docs/missions.md): a wrap of one turn does not hold the vehicle
+(the capstan law gives e^(0.3 * 2 pi) = 6.6 times the 10 g weight's pull; the 230 g vehicle needs
+23), while 1 s after the first turn the weight has wound on to 2 to 5 turns; and a descent begun
+0.5 m above the bar drops the vehicle onto a slack tether (snaps of 40 to 240 N; 1 in 12 scripted
+passes fell), while one begun level with the bar, the tether taut, swings it down under the bar
+on the tether (peaks 7 to 36 N; 12 in 12 hung).
+
+**Clearance** (the paper does not define it) is the **gap between the hull and the branch**:
+the distance from the branch axis less the branch radius and ``hull_radius_m``. What it bounds is
+the vehicle being pulled into the branch by the tether (a wrap winding on from the vehicle's
+side); a vehicle swinging on a taut tether below the branch keeps about the tether's free length
+from it, so the descent then runs its thrust profile to the low-thrust end and the disarm drops
+the vehicle by centimetres. (Sessions 1-3 took the hull's height above the branch top, so that a
+descent begun above the bar could run at all; started at the entry point that height is <= 0.)
+
+**Is the tether holding?** ``tether_holds``: the wraps are at least the target (less the slip
+margin in the descent) and the vehicle does not move away from the branch axis faster than
+``sink_rate_max_mps``: a vehicle on a holding tether swings on a circle about the branch (its
+speed away from the axis ~0), one on a slipping or unwrapped tether falls away from it. (The
+vertical speed, used before, reads -0.9 m/s in the first quarter-swing of a holding tether.)
 """
 
 from __future__ import annotations
@@ -81,12 +93,33 @@ def tension_estimate(mass_kg: float, g: float, thrust_n: float, tilt: float) -> 
     return mass_kg * g - thrust_n * math.cos(tilt)
 
 
-def branch_clearance(branch: BranchAxis, drone_pos: Vec, branch_radius: float, hull_half_height: float) -> float:
-    """Height of the hull's bottom above the branch top (see the module docstring); negative below it."""
+def branch_clearance(branch: BranchAxis, drone_pos: Vec, branch_radius: float, hull_radius: float) -> float:
+    """Gap between the hull and the branch surface (see the module docstring); negative if they overlap."""
     r = [drone_pos[i] - branch.point[i] for i in range(3)]
     along = sum(r[i] * branch.axis[i] for i in range(3))
-    z_axis = branch.point[2] + along * branch.axis[2]
-    return drone_pos[2] - z_axis - branch_radius - hull_half_height
+    r = [r[i] - along * branch.axis[i] for i in range(3)]
+    return math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2) - branch_radius - hull_radius
+
+
+def speed_from_branch(branch: BranchAxis, drone_pos: Vec, drone_vel: Vec) -> float:
+    """The vehicle's speed away from the branch axis (m/s; negative: towards it)."""
+    r = [drone_pos[i] - branch.point[i] for i in range(3)]
+    along = sum(r[i] * branch.axis[i] for i in range(3))
+    r = [r[i] - along * branch.axis[i] for i in range(3)]
+    n = math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2)
+    if n < 1e-9:
+        return 0.0
+    return sum(r[i] * drone_vel[i] for i in range(3)) / n
+
+
+def descent_entry_point(branch: BranchAxis, drone_pos: Vec, distance_m: float,
+                        fallback: Vec) -> tuple[float, float, float]:
+    """Level with the branch axis, on the vehicle's side of it, ``distance_m`` from it horizontally."""
+    r = [drone_pos[i] - branch.point[i] for i in range(3)]
+    along = sum(r[i] * branch.axis[i] for i in range(3))
+    foot = [branch.point[i] + along * branch.axis[i] for i in range(3)]
+    d = pull_direction(branch, drone_pos, fallback)
+    return (foot[0] + distance_m * d[0], foot[1] + distance_m * d[1], foot[2])
 
 
 def pull_direction(branch: BranchAxis, drone_pos: Vec, fallback: Vec) -> tuple[float, float, float]:
@@ -169,7 +202,7 @@ class DescentController:
         direction = pull_direction(self.branch, drone_pos, self.approach_dir)
         att = attitude_for(direction, tilt, self.yaw)
         tension = tension_estimate(self.mass_hung, self.g, thrust_n, tilt if measured_tilt is None else measured_tilt)
-        clearance = branch_clearance(self.branch, drone_pos, self.cfg.branch.radius_m, d.hull_half_height_m)
+        clearance = branch_clearance(self.branch, drone_pos, self.cfg.branch.radius_m, d.hull_radius_m)
         reason = None
         if clearance < d.clearance_min_m:
             reason = f"branch clearance {clearance:.3f} m < {d.clearance_min_m} m"
@@ -186,6 +219,7 @@ class DescentController:
                              reason is not None, reason, timed_out)
 
 
-def tether_holds(wraps: float, target_wraps: float, vz: float, sink_rate_max: float) -> bool:
-    """The vehicle may be disarmed in the air only when this is true: wrapped and not falling."""
-    return wraps >= target_wraps and vz > -sink_rate_max
+def tether_holds(wraps: float, target_wraps: float, speed_from_branch_mps: float, sink_rate_max: float) -> bool:
+    """The vehicle may be disarmed in the air only when this is true: wrapped, and not falling away
+    from the branch (``speed_from_branch``)."""
+    return wraps >= target_wraps and speed_from_branch_mps < sink_rate_max

@@ -48,7 +48,8 @@ from typing import Any, Callable
 import numpy as np
 
 from flightstack.clock import Clock, held, sample_age
-from flightstack.descent import DescentController, tether_holds
+from flightstack.closed_loop import braking_point
+from flightstack.descent import DescentController, descent_entry_point, speed_from_branch, tether_holds
 from flightstack.frames import rotate
 from flightstack.health import LatencyMonitor, link_problem
 from flightstack.planner import Plan, PlanError
@@ -239,6 +240,9 @@ class Mission:
         self.t_path0 = 0.0
         self.descent: DescentController | None = None
         self.last_descent = None
+        self._wrapped_at: float | None = None  # when the wraps first reached the target (wrapping phase)
+        self._entry_from: np.ndarray | None = None  # the move to the descent entry: from, to
+        self._entry_to: np.ndarray | None = None
         self._stop_requested = False
         self._sink_since: float | None = None
         self._took_off = False
@@ -302,7 +306,8 @@ class Mission:
         d = self._drone()
         target = self._hold_target()
         if d is not None:
-            holds = tether_holds(self.wraps.wraps, target, d.velocity[2], self.cfg.descent.sink_rate_max_mps)
+            holds = tether_holds(self.wraps.wraps, target, speed_from_branch(self.branch, d.position, d.velocity),
+                                 self.cfg.descent.sink_rate_max_mps)
         return Context(armed=bool(st.armed), in_air=in_air, offboard=st.flight_mode == "OFFBOARD",
                        wraps=self.wraps.wraps, target_wraps=target, tether_holds=holds)
 
@@ -539,13 +544,37 @@ class Mission:
                 await self.fire(Event.PATH_DONE, f"{self.plan.trajectory.duration:.3f} s")
         elif ph is Phase.WRAPPING:
             why = self._health(now, ("drone", "weight"), True, self.hold_pos)
+            w = self.cfg.wrapping
             if why:
                 await self.fire(Event.HEALTH_FAILED, why)
-            elif self.wraps.wraps >= self.cfg.wrapping.target_wraps:
-                self.wraps_end_of_wrapping = self.wraps.wraps
-                await self.fire(Event.WRAPS_REACHED, f"{self.wraps.wraps:.2f} turns")
-            elif now - self.t_phase > self.cfg.wrapping.timeout_s:
-                await self.fire(Event.WRAP_TIMEOUT, f"{self.wraps.wraps:.2f} turns after {self.cfg.wrapping.timeout_s} s")
+            elif self._wrapped_at is None and self.wraps.wraps >= w.target_wraps:
+                # the target is reached: hold on while the weight winds on, moving to the descent
+                # entry (flightstack/descent.py says why)
+                self._wrapped_at = now
+                here = self.hold_pos  # the side of the branch the vehicle holds on (stops on)
+                approach_dir = self.plan.trajectory.grid_pos[-1] - self.plan.trajectory.grid_pos[0]
+                self._entry_from = self.hold_pos.copy()
+                self._entry_to = np.asarray(descent_entry_point(
+                    self.branch, here, w.entry_distance_fraction * self.cfg.tether.length_m, tuple(approach_dir)))
+                self.log.log("/event", now, {"event": "wrap_target_reached", "wraps": self.wraps.wraps,
+                                             "entry": self._entry_to.tolist()})
+                print(f"[{now:9.3f}] wrap target reached ({self.wraps.wraps:.2f} turns): settling "
+                      f"{w.settle_s:g} s, moving to the descent entry {np.round(self._entry_to, 3).tolist()}", flush=True)
+            elif self._wrapped_at is not None:
+                dist = float(np.linalg.norm(self._entry_to - self._entry_from))
+                move_s = dist / w.entry_speed_mps
+                f = 1.0 if move_s <= 0.0 else min(1.0, (now - self._wrapped_at) / move_s)
+                self.hold_pos = self._entry_from + f * (self._entry_to - self._entry_from)
+                if now - self._wrapped_at >= max(w.settle_s, move_s):
+                    self.wraps_end_of_wrapping = self.wraps.wraps
+                    if self.wraps.wraps >= w.target_wraps:
+                        await self.fire(Event.WRAPS_REACHED, f"{self.wraps.wraps:.2f} turns after settling "
+                                                             f"{now - self._wrapped_at:.2f} s at the descent entry")
+                    else:
+                        await self.fire(Event.WRAP_TIMEOUT, f"the wrap slipped to {self.wraps.wraps:.2f} turns "
+                                                            f"while settling")
+            elif now - self.t_phase > w.timeout_s:
+                await self.fire(Event.WRAP_TIMEOUT, f"{self.wraps.wraps:.2f} turns after {w.timeout_s} s")
         elif ph is Phase.DESCENT:
             d = self._drone()
             why = self._health(now, ("drone", "weight"), True, None)
@@ -554,12 +583,14 @@ class Mission:
                 # sink_time_s, not a transient as the tether takes the load): back to a position
                 # hold at once, not at the end of the descent
                 lim = self.cfg.descent.sink_rate_max_mps
-                falling = d.velocity[2] < -lim
+                away = speed_from_branch(self.branch, d.position, d.velocity)
+                falling = away > lim
                 self._sink_since = (self._sink_since if self._sink_since is not None else now) if falling else None
                 slipped = self.wraps.wraps < self._hold_target()
                 if slipped or (falling and now - self._sink_since >= self.cfg.descent.sink_time_s):
                     why = (f"tether not holding: {self.wraps.wraps:.2f} turns (at least {self._hold_target():.2f}), "
-                           f"vertical speed {d.velocity[2]:.2f} m/s (limit -{lim} for {self.cfg.descent.sink_time_s} s)")
+                           f"moving away from the branch at {away:.2f} m/s (limit {lim} for "
+                           f"{self.cfg.descent.sink_time_s} s)")
             if why:
                 await self.fire(Event.HEALTH_FAILED, why)
             elif d is not None:
@@ -631,9 +662,11 @@ class Mission:
         if why:
             await self.fire(Event.HEALTH_FAILED, why)
         elif cl.done:
-            # hold where the drone is: the last waypoint can be metres ahead (the policy's waypoints
-            # are targets), and a hold there would be a flight with the tracking check on it
-            hold = d.position if d is not None else cl.hold_point
+            # hold where the drone stops: the last waypoint can be metres ahead (the policy's
+            # waypoints are targets), and a hold there would be a flight with the tracking check on it
+            hold = (np.clip(braking_point(d.position, d.velocity, self.cfg.wrapping.hold_brake_mps2),
+                            self.cfg.flight_volume.min_m, self.cfg.flight_volume.max_m)
+                    if d is not None else cl.hold_point)
             await self.fire(Event.PATH_DONE, f"closed loop: {cl.done_reason}")
             if self.sm.phase is Phase.WRAPPING and hold is not None:
                 self.hold_pos = np.asarray(hold, dtype=float)  # not the open-loop plan's end

@@ -50,7 +50,8 @@ class PreflightResult:
         return ok
 
 
-def check_policy(cfg, policy_path: str | None, scripted: bool, res: PreflightResult) -> None:
+def check_policy(cfg, policy_path: str | None, scripted: bool, res: PreflightResult,
+                 allow_untrained_mission: bool = False) -> None:
     if scripted:
         res.policy = scripted_policy(cfg)
         res.add("policy", True, "scripted stand-in (no ONNX file): a swoop over the branch")
@@ -62,11 +63,19 @@ def check_policy(cfg, policy_path: str | None, scripted: bool, res: PreflightRes
     from flightstack.policy import load_policy
 
     try:
-        pol = load_policy(policy_path, cfg)
+        # allow_untrained_mission (robustness studies, ``--allow-untrained-mission``): the file and
+        # its graph are checked as always; the mission values it was not trained for are WARN lines
+        pol = load_policy(policy_path, None if allow_untrained_mission else cfg)
     except PolicyError as exc:
         res.add("policy", False, f"contract mismatch or unreadable: {str(exc).replace(chr(10), ' ')}")
         return
     res.policy = pol
+    off = pol.mission_mismatches(cfg) if allow_untrained_mission else []
+    if off:
+        res.items.append(CheckItem("policy", True, f"{policy_path}: {pol.contract.algorithm}, flown OUTSIDE what it "
+                                                   f"was trained for (--allow-untrained-mission): " + "; ".join(off),
+                                   warning=True))
+        return
     res.add("policy", True, f"{policy_path}: {pol.contract.algorithm}, contract matches {cfg.source}")
 
 

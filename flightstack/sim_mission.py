@@ -409,6 +409,8 @@ def build_parser(sub=None) -> argparse.ArgumentParser:
     p.add_argument("--log-dir", default="logs")
     p.add_argument("--timeout", type=float, default=300.0, help="wall seconds for the whole mission")
     p.add_argument("--closed-loop", action="store_true", help="fly the approach closed loop (flightstack run --closed-loop)")
+    p.add_argument("--allow-untrained-mission", action="store_true",
+                   help="fly the policy on mission values it was not trained for (flightstack run --allow-untrained-mission)")
     return p
 
 
@@ -472,7 +474,8 @@ def run(args) -> int:
         return 2
     ns = argparse.Namespace(config=args.config, policy=args.policy, scripted=args.scripted, zenoh=zenoh,
                             connect=f"udpin://127.0.0.1:{send}", vehicle_timeout=10.0, clock="sim",
-                            log_dir=str(log_dir), lockstep=True, closed_loop=args.closed_loop)
+                            log_dir=str(log_dir), lockstep=True, closed_loop=args.closed_loop,
+                            allow_untrained_mission=args.allow_untrained_mission)
     hooks: SimHooks | None = None
     rc = 1  # also what the finally below sees if _fly raises
     try:

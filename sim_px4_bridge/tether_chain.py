@@ -221,6 +221,27 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
             theta = abs(theta)
             t_in = tension[first - 1]
             t_out = tension[last] if last < n else 0.0
+            if last < n:
+                # The holding side takes at least the static pull of what hangs off it (the free
+                # tail and the weight, along the line to the weight): the constraint tension of a
+                # two-node tail flickers substep to substep, even to compression, and each dip
+                # under it let a loaded wrap slide (measured: 4.9 turns unwound to 1.5 under a
+                # swinging 2 N load, then the hanging drone fell).
+                m_tail = 0.0
+                for i in range(last + 1, n + 1):
+                    m_tail += 1.0 / inv_m[i]
+                r0 = x[n, 0] - x[last, 0]
+                r1 = x[n, 1] - x[last, 1]
+                r2 = x[n, 2] - x[last, 2]
+                rl = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+                if rl > 1e-9 and r2 < 0.0:
+                    t_static = m_tail * gravity * (-r2 / rl)
+                    if t_static > t_out:
+                        t_out = t_static
+            if surf[n] == BAR and cn[n, 2] > 0.0:
+                # the weight resting on the bar anchors the tail by its own friction, mu m g n_z: a
+                # weight wound onto the bar pulls on the cord with ~0 N
+                t_out += mu_bar * gravity * cn[n, 2] / inv_m[n]
             lo = min(t_in, t_out)
             hi = max(t_in, t_out)
             if lo < 0.0:

@@ -250,3 +250,14 @@ def test_with_the_bundled_onnx_policy_the_setpoint_is_its_output():
         assert new
         np.testing.assert_array_equal(np.asarray(sp.position), pol.waypoint(sp.observation))
         assert sp.observation[:3] == pos and sp.observation[4] == pytest.approx(i / pol.contract.max_steps)
+
+
+def test_braking_point_is_the_stop_at_the_given_deceleration():
+    from flightstack.closed_loop import braking_point
+
+    # 2 m/s along +x braking at 4 m/s^2: v^2 / 2a = 0.5 m ahead
+    assert braking_point((1.0, 0.0, 3.0), (2.0, 0.0, 0.0), 4.0) == pytest.approx((1.5, 0.0, 3.0))
+    # any direction, same distance along the velocity; at rest it is where the vehicle is
+    p = braking_point((0.0, 0.0, 3.0), (0.0, 1.2, -1.6), 4.0)
+    assert p == pytest.approx((0.0, 0.3, 3.0 - 0.4))
+    assert braking_point((0.2, 0.1, 2.0), (0.0, 0.0, 0.0), 4.0) == pytest.approx((0.2, 0.1, 2.0))

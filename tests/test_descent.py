@@ -11,6 +11,8 @@ from flightstack.descent import (
     DescentController,
     attitude_for,
     branch_clearance,
+    descent_entry_point,
+    speed_from_branch,
     pull_direction,
     tension_estimate,
     tether_holds,
@@ -75,18 +77,37 @@ def test_attitude_leans_thrust_axis_along_direction_with_heading_kept():
     assert z_b == pytest.approx((0.0, math.sin(tilt), math.cos(tilt)), abs=1e-9)
 
 
-def test_clearance_is_the_hull_height_above_the_branch_top():
-    # 0.5 m past the bar and 0.45 m above its axis: 0.45 - radius 0.01 - half height 0.03
-    c = branch_clearance(BRANCH, (-0.5, 7.0, 3.15), 0.01, 0.03)  # position along the axis is ignored
-    assert c == pytest.approx(0.45 - 0.01 - 0.03)
-    # the horizontal offset does not count: the same height straight above gives the same clearance
-    assert branch_clearance(BRANCH, (0.0, 0.0, 3.15), 0.01, 0.03) == pytest.approx(c)
-    # descending shrinks it one for one; level with or below the bar it is negative
-    assert branch_clearance(BRANCH, (-0.5, 0.0, 3.05), 0.01, 0.03) == pytest.approx(c - 0.1)
-    assert branch_clearance(BRANCH, (-0.8, 0.0, 2.4), 0.01, 0.03) < 0.0
-    # a sloping branch: the height is taken above the axis point nearest the drone
+def test_clearance_is_the_gap_between_hull_and_branch():
+    # 0.5 m past the bar and 0.45 m above its axis: |(0.5, 0.45)| - radius 0.01 - hull 0.09
+    c = branch_clearance(BRANCH, (-0.5, 7.0, 3.15), 0.01, 0.09)  # position along the axis is ignored
+    assert c == pytest.approx(math.hypot(0.5, 0.45) - 0.1)
+    # any direction about the axis counts the same: below, level, above
+    assert branch_clearance(BRANCH, (0.0, 0.0, 2.2), 0.01, 0.09) == pytest.approx(0.4)
+    assert branch_clearance(BRANCH, (0.5, 0.0, 2.7), 0.01, 0.09) == pytest.approx(0.4)
+    # overlapping the branch: negative
+    assert branch_clearance(BRANCH, (0.05, 0.0, 2.7), 0.01, 0.09) < 0.0
+    # a sloping branch: the distance from its axis, not from the point
     tilted = BranchAxis.from_point_axis((0.0, 0.0, 2.7), (0.0, 1.0, 1.0))
-    assert branch_clearance(tilted, (0.0, 1.0, 4.2), 0.0, 0.0) == pytest.approx(0.25)
+    assert branch_clearance(tilted, (0.0, 1.0, 4.2), 0.0, 0.0) == pytest.approx(0.5 / math.sqrt(2))
+
+
+def test_speed_from_branch_is_zero_on_a_swing_and_positive_in_a_fall():
+    # swinging on a circle about the axis: no speed away from it, whatever the direction
+    assert speed_from_branch(BRANCH, (0.0, 0.0, 2.2), (1.5, 0.0, 0.0)) == pytest.approx(0.0)
+    assert speed_from_branch(BRANCH, (-0.3, 0.0, 2.3), (0.8, 0.0, -0.6)) == pytest.approx(0.0)
+    # falling straight down below the bar: all of it is away from the axis
+    assert speed_from_branch(BRANCH, (0.0, 0.0, 2.2), (0.0, 0.0, -2.0)) == pytest.approx(2.0)
+    # climbing towards it from below: negative; along the axis does not count
+    assert speed_from_branch(BRANCH, (0.0, 0.0, 2.2), (0.0, 3.0, 1.0)) == pytest.approx(-1.0)
+
+
+def test_descent_entry_is_level_with_the_branch_on_the_vehicle_side():
+    # past the bar (-x side) and above it: the entry is at the axis height, 0.45 m out on -x
+    assert descent_entry_point(BRANCH, (-0.4, 0.3, 3.2), 0.45, (-1.0, 0.0, 0.0)) == pytest.approx((-0.45, 0.3, 2.7))
+    # short of the bar (+x side): on +x
+    assert descent_entry_point(BRANCH, (0.2, 0.0, 3.0), 0.45, (-1.0, 0.0, 0.0)) == pytest.approx((0.45, 0.0, 2.7))
+    # straight above the axis: the approach direction decides
+    assert descent_entry_point(BRANCH, (0.0, 0.0, 3.2), 0.5, (-1.0, 0.0, 0.0)) == pytest.approx((-0.5, 0.0, 2.7))
 
 
 def test_controller_ends_on_low_thrust_with_paper_profile():
@@ -95,7 +116,7 @@ def test_controller_ends_on_low_thrust_with_paper_profile():
     out = None
     t = 10.0
     while t < 30.0:
-        out = dc.update(t, (-0.8, 0.0, 3.2))  # 0.46 m clearance: stays above the criterion
+        out = dc.update(t, (-0.8, 0.0, 3.2))  # 0.85 m clearance: stays above the criterion
         if out.done:
             break
         t += 0.02
@@ -107,9 +128,9 @@ def test_controller_ends_on_low_thrust_with_paper_profile():
 
 def test_controller_ends_on_clearance_first():
     dc = DescentController(CFG, hover_thrust=0.26, yaw=math.pi)
-    out = dc.update(0.0, (-0.5, 0.0, 3.2))
-    assert not out.done and out.thrust_fraction == 0.70 and out.clearance_m == pytest.approx(0.46)
-    out = dc.update(1.0, (-0.4, 0.0, 2.99))  # descended: 0.25 m above the bar top
+    out = dc.update(0.0, (-0.45, 0.0, 2.7))  # the descent entry: 0.45 - 0.01 - 0.09 = 0.35 m
+    assert not out.done and out.thrust_fraction == 0.70 and out.clearance_m == pytest.approx(0.35)
+    out = dc.update(1.0, (-0.3, 0.0, 2.6))  # pulled towards the branch: 0.22 m
     assert out.done and "clearance" in out.done_reason
 
 
@@ -122,9 +143,10 @@ def test_controller_timeout_without_extension():
 
 
 def test_tether_holds_rule():
-    assert tether_holds(1.2, 1.0, -0.1, 0.6)
+    assert tether_holds(1.2, 1.0, 0.1, 0.6)
+    assert tether_holds(1.2, 1.0, -1.0, 0.6)  # swinging back towards the branch
     assert not tether_holds(0.8, 1.0, 0.0, 0.6)
-    assert not tether_holds(1.5, 1.0, -2.0, 0.6)  # falling: the wrap slipped
+    assert not tether_holds(1.5, 1.0, 2.0, 0.6)  # falling away from the branch: the wrap slipped
 
 
 def test_default_tension_reference_gives_a_real_tilt_on_the_nominal_vehicle():

@@ -106,7 +106,9 @@ def test_position_step_settles_like_px4(world):
 
 
 def test_attitude_setpoint_gives_commanded_tilt(world):
-    world.reset(drone_pos=(0.0, 0.0, 3.0), yaw=0.0)
+    # 2 m from the branch: the tether hangs free (draped over the bar 0.3 m below, its pull on
+    # the attach point tilted the vehicle by a degree or two, which is not the attitude loop)
+    world.reset(drone_pos=(2.0, 0.0, 3.0), yaw=0.0)
     world.step(int(0.5 / world.dt))
     q_sp = euler_to_quat(math.radians(15.0), 0.0, 0.0)
     world.set_target(AttitudeTarget(attitude=q_sp, thrust=NOMINAL.hover_thrust_fraction))
