@@ -1,7 +1,7 @@
 """``flightstack sim-mission --closed-loop`` end to end: the real bridge and flight stack on loopback, lockstep.
 
-The bundled policy (``policies/sacfd_AA-_s0.onnx``, 2 perches in 10 in its own evaluation) is not
-expected to perch. What must hold, and is checked here from the MCAP flight log:
+The bundled policy (``policies/sacfd_AA-_chain_s0.onnx``, the main job's) flown closed loop. What
+must hold, and is checked here from the MCAP flight log:
 
 * the approach was flown closed loop: one policy query per waypoint interval, each fed the
   drone's estimate as it was logged (``/estimate/drone``), the progress ``k / max_steps``;
@@ -30,7 +30,7 @@ from flightstack.waypoint_ff import feedforward_settings, waypoint_feedforward
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parent.parent
-POLICY = REPO / "policies" / "sacfd_AA-_s0.onnx"
+POLICY = REPO / "policies" / "sacfd_AA-_chain_s0.onnx"
 CONFIG = "mission_configs/nominal.toml"
 
 

@@ -4,13 +4,12 @@ Each test runs the command as a user would (a subprocess, unique free ports, ``-
 fast as lockstep sustains) and checks the JSON last line, the bridge's own log of what the
 vehicle did, and the MCAP flight log.
 
-What the physics gives (measured, see docs/missions.md): the simulated tether's integration
-*diverges* (``WorldState.diverged``) after the weight winds tightly round the bar in most runs,
-usually during the wrapping phase or the descent. The nominal and robustness tests therefore
-assert the invariants that must hold whatever the world does (exit code agrees with the
-outcome, no disarm in the air unless the stack decided the tether holds, every abort named, the
-log complete) and, for every run the world kept physical up to the disarm, that the perch is a
-real one; they print the per-seed table the report quotes.
+The nominal and robustness missions fly the bundled policy (``policies/sacfd_AA-_chain_s0.onnx``)
+closed loop, as ``./run mission`` does. Nominal: every one of 5 seeds must perch by the stack's
+own decision and then *hang* below the branch by the simulator's ground truth. Robustness: the
+same policy on the paper's four off-nominal cases (``--allow-untrained-mission``); they need not
+all pass, the test checks the invariants and prints the table docs/missions.md quotes. The fault
+scenarios fly the scripted stand-in path (they test the stack's reactions, not the policy).
 """
 
 from __future__ import annotations
@@ -29,6 +28,7 @@ from flightstack.sim_mission import TAIL_S
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parent.parent
+POLICY = ("--policy", "policies/sacfd_AA-_chain_s0.onnx", "--closed-loop")
 KEYS = {"outcome", "wraps_final", "disarmed", "hang_offset_m", "approach_mean_speed", "sim_time_s", "wall_time_s",
         "diverged", "phase_durations_s", "wraps_end_of_wrapping", "approach_peak_speed", "disarm_time_s"}
 TRACKING_BOUND_M = 0.6  # [approach] tracking_error_max_m: the stack aborts above it
@@ -86,31 +86,33 @@ def check_invariants(rc: int, out: dict, blog: list[str]) -> None:
 def test_nominal_five_seeds(tmp_path):
     rows = []
     for seed in range(5):
-        rc, out, lines, blog = sim_mission(tmp_path / f"s{seed}", "--scripted", seed=seed)
+        rc, out, lines, blog = sim_mission(tmp_path / f"s{seed}", *POLICY, seed=seed)
         check_invariants(rc, out, blog)
-        physical = not (out["diverged_before_disarm"] or out["diverged_during_mission"])
-        if out["outcome"] == "perched" and physical:
-            assert out["max_tracking_error_m"] <= TRACKING_BOUND_M
-            assert out["wraps_truth_final"] is not None
-            if not out["diverged"]:  # the world stayed physical to the bridge's exit, 2 s after the disarm
-                off = out["hang_offset_m"]
-                assert off[2] < 0.0 and out["hang_position_m"][2] > 0.15, off  # hanging below the branch
-        rows.append((seed, out["outcome"][:70], out["wraps_end_of_wrapping"], out["wraps_final"], out["disarm_time_s"],
-                     out["diverged_at_s"], physical, out["hang_offset_m"] if not out["diverged"] else "n/a (diverged)",
-                     out["max_tracking_error_m"], out["wall_time_s"]))
-    print("\nseed | outcome | wraps end of wrapping | wraps final | disarm t | diverged at | physical to the disarm | "
+        rows.append((seed, out["outcome"][:70], out["wraps_end_of_wrapping"], out["wraps_final"],
+                     out["wraps_truth_final"], out["disarm_time_s"], out["hang_offset_m"], out["max_tracking_error_m"],
+                     out["wall_time_s"]))
+        # every seed perches and hangs: the stack's decision, then the ground truth 2 s later
+        assert rc == 0 and out["outcome"] == "perched" and out["hanging_truth"] is True, out["outcome"]
+        assert not out["diverged"]
+        assert out["max_tracking_error_m"] <= TRACKING_BOUND_M
+        off = out["hang_offset_m"]
+        assert off[2] < -0.2 and abs(off[0]) < 0.4, off  # below the branch, not beside it
+    print("\nseed | outcome | wraps end of wrapping | wraps final (stack) | wraps final (truth) | disarm t | "
           "hang offset | max tracking error | wall s")
     for r in rows:
         print(" | ".join(str(v) for v in r))
+    print(f"wraps >= 2 at the end of wrapping: {sum(r[2] >= 2.0 for r in rows)}/5")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["tether_0.8m", "tether_1.2m", "weight_5g", "weight_20g"])
 def test_robustness_case(tmp_path, case):
-    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", config=f"mission_configs/robustness/{case}.toml")
+    rc, out, lines, blog = sim_mission(tmp_path, *POLICY, "--allow-untrained-mission",
+                                       config=f"mission_configs/robustness/{case}.toml")
     check_invariants(rc, out, blog)
+    assert any("[WARN] policy:" in ln and "OUTSIDE what it was trained for" in ln for ln in lines)
     print(f"\n{case}: {out['outcome'][:90]} wraps={out['wraps_end_of_wrapping']}/{out['wraps_final']} "
-          f"diverged_at={out['diverged_at_s']} before_disarm={out['diverged_before_disarm']}")
+          f"hanging={out['hanging_truth']} offset={out['hang_offset_m']}")
 
 
 # ------------------------------------------------------------------------------------ faults
