@@ -223,6 +223,10 @@ class DescentConfig:
     clearance_min_m: float = _f(0.3, 0.0, 5.0, "m", "gap between the hull and the branch that ends the descent")
     low_thrust_fraction: float = _f(0.18, 0.0, 1.0, "x T_hover")
     low_thrust_s: float = _f(0.5, 0.0, 10.0, "s")
+    still_thrust_fraction: float = _f(0.55, 0.0, 1.5, "x T_hover", "at or below it a slow vehicle is one PX4's land detector counts as landed (MPC_THR_MIN + 10 % of the hover margin: 0.51 T_hover for the nominal vehicle), and PX4 disarms it COM_DISARM_LAND later by itself: the descent ends first")
+    still_vz_mps: float = _f(0.5, 0.0, 10.0, "m/s", "vertical speed under which the vehicle counts as still (PX4's LNDMC_Z_VEL_MAX)")
+    still_vxy_mps: float = _f(1.5, 0.0, 10.0, "m/s", "horizontal speed under which the vehicle counts as still (PX4's LNDMC_XY_VEL_MAX)")
+    still_s: float = _f(0.5, 0.0, 10.0, "s", "still that long at or below still_thrust_fraction ends the descent (PX4 needs 1 s to declare a landing)")
     extend_ramp: bool = _f(True, doc="after ramp_s keep lowering thrust at the ramp's slope (else hold thrust_end)")
     hull_radius_m: float = _f(0.09, 0.0, 2.0, "m", "vehicle radius (arm + prop), taken off the branch clearance")
     sink_rate_max_mps: float = _f(0.6, 0.01, 10.0, "m/s", "moving away from the branch axis faster than this: the tether is not holding")
@@ -369,13 +373,30 @@ def _check_value(value: Any, hint: Any, where: str, meta: dict[str, Any]) -> Any
     return _check_number(value, hint, where, meta)
 
 
-def _build_section(cls: type, raw: Any, src: str, section: str) -> Any:
+#: Keys an earlier version had, and why they went. A mission file that sets one is refused with
+#: the reason; a config *recorded* with a trained model (its run card) loads without it
+#: (``config_from_dict(..., drop_retired=True)``), so an old model can still be exported.
+RETIRED_KEYS: dict[tuple[str, str], str] = {
+    ("descent", "hull_half_height_m"): "retired in session 4: the branch clearance is the gap between the hull "
+                                       "and the branch (hull_radius_m), not the height above the branch top",
+    ("training", "tether_max_joint_velocity_radps"): "retired in session 2: the clamp is the world's, "
+                                                     "[sim] tether_max_joint_rate_radps",
+}
+
+
+def _build_section(cls: type, raw: Any, src: str, section: str, dropped: list[str] | None = None) -> Any:
     if not isinstance(raw, dict):
         raise ConfigError(f"{src}: [{section}] must be a table")
     hints = get_type_hints(cls)
     known = {f.name: f for f in fields(cls)}
     for key in raw:
         if key not in known:
+            why = RETIRED_KEYS.get((section, key))
+            if why is not None and dropped is not None:
+                dropped.append(f"[{section}] {key}")
+                continue
+            if why is not None:
+                raise ConfigError(f"{src}: [{section}] {key}: {why}")
             raise ConfigError(f"{src}: [{section}] {key}: unknown key (known: {', '.join(known)})")
     values = {}
     for name, f in known.items():
@@ -419,13 +440,19 @@ def _cross_checks(cfg: MissionConfig, src: str) -> None:
     validate_overrides(cfg.px4, src)
 
 
-def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> MissionConfig:
-    """Validate a parsed TOML document (or an equivalent dict) into a ``MissionConfig``."""
+def config_from_dict(data: dict[str, Any], source: str = "<dict>", drop_retired: bool = False,
+                     dropped: list[str] | None = None) -> MissionConfig:
+    """Validate a parsed TOML document (or an equivalent dict) into a ``MissionConfig``.
+
+    ``drop_retired`` (for configs recorded with trained models): keys in ``RETIRED_KEYS`` are
+    skipped, and named in ``dropped`` if a list is given; any other unknown key is still an error.
+    """
     known = set(_SECTIONS) | {"name", "px4"}
     for key in data:
         if key not in known:
             raise ConfigError(f"{source}: {key}: unknown section or key (known: {', '.join(sorted(known))})")
-    sections = {name: _build_section(cls, data.get(name, {}), source, name) for name, cls in _SECTIONS.items()}
+    sink = (dropped if dropped is not None else []) if drop_retired else None
+    sections = {name: _build_section(cls, data.get(name, {}), source, name, sink) for name, cls in _SECTIONS.items()}
     px4 = data.get("px4", {})
     if not isinstance(px4, dict):
         raise ConfigError(f"{source}: [px4] must be a table of PX4 parameter names")

@@ -23,7 +23,14 @@ The law (every number from ``[descent]`` in the mission config):
   approach direction (the way the drone was flying, which is where it swung to).
 * Tension estimate: ``F = m g - T cos(phi)``, with ``phi`` the measured tilt when available.
 * End: the **branch clearance** drops below ``clearance_min_m``, or the commanded thrust stays
-  below ``low_thrust_fraction * T_hover`` for ``low_thrust_s``.
+  below ``low_thrust_fraction * T_hover`` for ``low_thrust_s``, or the vehicle **hangs still**:
+  thrust at or below ``still_thrust_fraction`` and its speed under PX4's land-detector limits
+  for ``still_s``. Why the third: a vehicle hanging still on the tether at low thrust is, to
+  PX4's land detector, a landed one (thrust under MPC_THR_MIN + 10 % of the hover margin,
+  0.51 T_hover here, slow, for 1 s), and PX4 then disarms it COM_DISARM_LAND = 2 s later by
+  itself, before the paper's low-thrust end at 8.7 s (measured: the bundled policy's hang was
+  disarmed by PX4 in 5/5 seeds). The stack decides from its own mocap estimate, not from PX4's
+  landed telemetry, whose arrival on the lockstep clock depends on wall time.
 
 **Where the descent starts** (the paper does not say; ``[wrapping]`` sets it): once the wraps
 reach the target the vehicle keeps its position hold for ``settle_s`` while the weight winds on,
@@ -186,12 +193,15 @@ class DescentController:
         self.branch = BranchAxis.from_point_axis(cfg.branch.position_m, cfg.branch.axis)
         self.t0: float | None = None
         self._low_since: float | None = None
+        self._still_since: float | None = None
 
     def start(self, t: float) -> None:
         self.t0 = t
         self._low_since = None
+        self._still_since = None
 
-    def update(self, t: float, drone_pos: Vec, measured_tilt: float | None = None) -> DescentOutput:
+    def update(self, t: float, drone_pos: Vec, measured_tilt: float | None = None,
+               drone_vel: Vec | None = None) -> DescentOutput:
         if self.t0 is None:
             self.start(t)
         d = self.cfg.descent
@@ -213,6 +223,16 @@ class DescentController:
                 reason = f"thrust {frac:.3f} T_hover < {d.low_thrust_fraction} for {d.low_thrust_s} s"
         else:
             self._low_since = None
+        still = (drone_vel is not None and frac <= d.still_thrust_fraction and abs(drone_vel[2]) < d.still_vz_mps
+                 and math.hypot(drone_vel[0], drone_vel[1]) < d.still_vxy_mps)
+        if still:
+            if self._still_since is None:
+                self._still_since = t
+            if t - self._still_since >= d.still_s and reason is None:
+                reason = (f"hanging still at {frac:.3f} T_hover for {d.still_s} s (PX4's land detector would "
+                          f"take it for landed and disarm it itself)")
+        else:
+            self._still_since = None
         timed_out = reason is None and ts >= d.timeout_s
         thrust = min(1.0, max(0.0, frac * self.hover_thrust))
         return DescentOutput(ts, frac, thrust, thrust_n, tilt, direction, att, tension, clearance,

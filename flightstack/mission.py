@@ -598,7 +598,7 @@ class Mission:
                 if d.quat is not None:
                     zb = rotate(d.quat, (0.0, 0.0, 1.0))
                     tilt = math.acos(max(-1.0, min(1.0, zb[2])))
-                out = self.descent.update(now, d.position, tilt)
+                out = self.descent.update(now, d.position, tilt, d.velocity)
                 self.last_descent = out
                 self.log.log("/descent", now, {"thrust": out.thrust, "thrust_fraction": out.thrust_fraction,
                                                "tilt_cmd": out.tilt, "tilt_meas": tilt, "tension_n": out.tension_n,
@@ -606,12 +606,6 @@ class Mission:
                                                "wraps": self.wraps.wraps})
                 if out.done:
                     await self.fire(Event.DESCENT_DONE, out.done_reason)
-                elif self.vehicle.state.in_air is False:
-                    # PX4's land detector: still at low thrust, i.e. carried by the tether. PX4
-                    # auto-disarms COM_DISARM_LAND s later by itself; the disarm is the stack's
-                    # decision (the guard still needs the tether holding), so end the descent now
-                    await self.fire(Event.DESCENT_DONE, f"PX4 detects a landing (still at thrust "
-                                                        f"{out.thrust_fraction:.2f} T_hover): hanging on the tether")
                 elif out.timed_out:
                     await self.fire(Event.HEALTH_FAILED, f"descent: no end criterion after {self.cfg.descent.timeout_s} s")
         # ---- send the setpoint of the (possibly new) stream

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import warnings
 import zipfile
 from dataclasses import dataclass, field
@@ -169,7 +170,13 @@ _RUN_TOML = ("config.toml", "mission.toml")
 def _as_config(value: Any, where: str) -> MissionConfig:
     try:
         if isinstance(value, dict):
-            return config_from_dict(value, source=where)
+            # a recorded config: keys retired since the model was trained are dropped, and said
+            dropped: list[str] = []
+            cfg = config_from_dict(value, source=where, drop_retired=True, dropped=dropped)
+            if dropped:
+                print(f"policy-export: {where}: the run's config has keys retired since it was trained, "
+                      f"ignored: {', '.join(dropped)}", file=sys.stderr)
+            return cfg
         return load_config(value)
     except ConfigError as exc:
         raise ExportError(f"{where}: the training run's mission config is invalid: {exc}") from None

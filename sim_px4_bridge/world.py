@@ -48,7 +48,7 @@ from flightstack.wraps import BranchAxis, WrapCounter
 from sim_px4_bridge.px4_control import AttitudeTarget, MotorModel, PositionTarget, Px4Controller, fly
 from sim_px4_bridge.tether_chain import GROUND_FRICTION, PARAMS, coupled_step, warm_up
 
-__all__ = ["PerchingWorld", "WorldState"]
+__all__ = ["PerchingWorld", "WorldState", "tether_of_length"]
 
 
 @dataclass(frozen=True)
@@ -521,6 +521,27 @@ class PerchingWorld:
             # keep the tether hanging: the first joint undoes the base's yaw
             pb.resetJointStateMultiDof(body, 0, quat_to_xyzw(quat_conj(q)), physicsClientId=cid)
         return body
+
+
+def tether_of_length(base: MissionConfig, length_m: float) -> dict[str, float | int]:
+    """The ``[tether]`` changes for a tether of ``length_m`` in the world of ``base`` (one rule for
+    the training env's randomisation and the sweep's cells).
+
+    Chain tether: the nominal segment length is kept (2 cm: 50 segments at 1 m, 100 at 2 m), as
+    the config refuses segments longer than the bar's contact diameter (the cord could pass
+    through the bar between two nodes). Multibody tether: the config needs segments at least as
+    long as the tether's diameter (8 mm), so a tether shorter than ``segments * 8 mm`` gets fewer
+    segments; every other length keeps the nominal discretisation.
+    """
+    seg = base.tether.segments
+    out: dict[str, float | int] = {"length_m": float(length_m)}
+    if base.sim.tether_model == "chain":
+        out["segments"] = max(2, int(math.ceil(length_m / (base.tether.length_m / seg) - 1e-9)))
+    else:
+        fit = max(2, int(math.floor(length_m / (2.0 * base.tether.radius_m) + 1e-9)))
+        if fit < seg:
+            out["segments"] = fit
+    return out
 
 
 def _quat_z_to(axis: Sequence[float]) -> Quat:

@@ -134,6 +134,38 @@ def test_controller_ends_on_clearance_first():
     assert out.done and "clearance" in out.done_reason
 
 
+def test_controller_ends_when_the_vehicle_hangs_still_at_low_thrust():
+    """Before PX4's land detector takes the hanging vehicle for landed (and disarms it itself)."""
+    d = CFG.descent
+    dc = DescentController(CFG, hover_thrust=0.26, yaw=math.pi)
+    dc.start(0.0)
+    below = (0.0, 0.0, 2.1)  # 0.6 m under the bar: clearance 0.5 m, no clearance end
+    # still, but at the hold thrust (0.70 > still_thrust_fraction): the descent goes on
+    for k in range(100):
+        out = dc.update(k * 0.02, below, drone_vel=(0.3, 0.0, 0.1))
+    assert not out.done
+    # still from the time the ramp passes still_thrust_fraction: done still_s later
+    t_low = d.hold_s + (d.thrust_hold_fraction - d.still_thrust_fraction) / (
+        (d.thrust_hold_fraction - d.thrust_end_fraction) / d.ramp_s)
+    t, out = 2.0, None
+    while t < 12.0:
+        out = dc.update(t, below, drone_vel=(0.3, 0.0, 0.1))
+        if out.done:
+            break
+        t += 0.02
+    assert out.done and "hanging still" in out.done_reason
+    assert out.t == pytest.approx(t_low + d.still_s, abs=0.05)
+    # swinging fast or sinking is not still: no end from it
+    dc.start(0.0)
+    for k in range(600):
+        out = dc.update(k * 0.02, below, drone_vel=(0.0, 0.0, -0.8 if k % 2 else 0.0))
+        assert not (out.done and "still" in out.done_reason)
+    # without a velocity (no estimate) the criterion cannot fire
+    dc.start(0.0)
+    out = dc.update(7.0, below)
+    assert not out.done
+
+
 def test_controller_timeout_without_extension():
     cfg = CFG.replace(descent={"extend_ramp": False, "timeout_s": 9.0})
     dc = DescentController(cfg, hover_thrust=0.26, yaw=math.pi)

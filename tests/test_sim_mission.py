@@ -96,7 +96,7 @@ def test_nominal_five_seeds(tmp_path):
         assert not out["diverged"]
         assert out["max_tracking_error_m"] <= TRACKING_BOUND_M
         off = out["hang_offset_m"]
-        assert off[2] < -0.2 and abs(off[0]) < 0.4, off  # below the branch, not beside it
+        assert off[2] < -0.2 and abs(off[0]) < abs(off[2]), off  # below the branch (swinging), not beside it
     print("\nseed | outcome | wraps end of wrapping | wraps final (stack) | wraps final (truth) | disarm t | "
           "hang offset | max tracking error | wall s")
     for r in rows:

@@ -80,6 +80,18 @@ def test_randomisation_switches():
     env.close()
 
 
+def test_randomised_long_tethers_keep_the_chain_segment_length():
+    """The paper's randomised agent samples tethers up to +100 %: 50 segments of 4 cm would let the
+    cord slip through the bar (the config refuses them), so each episode keeps 2 cm segments."""
+    env = PerchingEnv(training_overrides={"randomise_tether": True, "tether_scale_range": [1.5, 2.0]})
+    for s in range(3):
+        env.reset(seed=s)
+        t = env.world.config.tether
+        assert 75 <= t.segments <= 100 and t.length_m / t.segments <= 0.02 + 1e-12
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+    env.close()
+
+
 def test_subproc_vec_env():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 

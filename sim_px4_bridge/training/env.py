@@ -53,7 +53,7 @@ from flightstack.config import CONFIG_DIR, MissionConfig, load_config
 from flightstack.waypoint_ff import waypoint_feedforward
 from sim_px4_bridge.px4_control import PositionTarget
 from sim_px4_bridge.training.rewards import RewardInputs, total_reward
-from sim_px4_bridge.world import PerchingWorld
+from sim_px4_bridge.world import PerchingWorld, tether_of_length
 
 __all__ = ["PerchingEnv", "ENV_ID", "register_envs", "default_config"]
 
@@ -131,7 +131,7 @@ class PerchingEnv(gym.Env):
         changes: dict[str, dict[str, float]] = {}
         rng = self.np_random
         if tc.randomise_tether:
-            changes["tether"] = {"length_m": cfg.tether.length_m * float(rng.uniform(*tc.tether_scale_range))}
+            changes["tether"] = tether_of_length(cfg, cfg.tether.length_m * float(rng.uniform(*tc.tether_scale_range)))
         if tc.randomise_mass:
             changes["weight"] = {"mass_kg": cfg.weight.mass_kg * float(rng.uniform(*tc.mass_scale_range))}
         if tc.randomise_branch_radius:

@@ -59,6 +59,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from sim_px4_bridge.world import tether_of_length
 from sim_px4_bridge.training.criteria import (EpisodeOutcome, loose_success, strict_success, weight_hits_drone,
                                               weight_hits_tether)
 
@@ -218,24 +219,8 @@ def run_episode(env: Any, predict: Callable[[np.ndarray], np.ndarray], seed: int
 
 # ---- one cell (the unit of work, of results and of resuming) ----------------------------------
 def cell_config(base: Any, tether_m: float, mass_kg: float) -> Any:
-    """The mission config of a cell.
-
-    Chain tether: every cell keeps the nominal segment length (2 cm: 50 segments at 1 m, 150 at
-    3 m), as the config requires segments no longer than the bar's contact diameter. Multibody
-    tether: the config requires segments at least as long as the tether's diameter (8 mm), so a
-    tether shorter than ``segments * 8 mm`` (0.08 m at the nominal 10) gets fewer segments (0.05 m:
-    6); every other cell keeps the nominal discretisation.
-    """
-    seg = base.tether.segments
-    tether = {"length_m": tether_m}
-    if base.sim.tether_model == "chain":
-        nominal_len = base.tether.length_m / seg
-        tether["segments"] = max(2, int(math.ceil(tether_m / nominal_len - 1e-9)))
-    else:
-        fit = max(2, int(math.floor(tether_m / (2.0 * base.tether.radius_m) + 1e-9)))
-        if fit < seg:
-            tether["segments"] = fit
-    return base.replace(tether=tether, weight={"mass_kg": mass_kg})
+    """The mission config of a cell (the tether's discretisation: ``world.tether_of_length``)."""
+    return base.replace(tether=tether_of_length(base, tether_m), weight={"mass_kg": mass_kg})
 
 
 def run_cell(task: dict[str, Any]) -> dict[str, Any]:
