@@ -59,3 +59,23 @@ def test_replace_revalidates():
     assert shorter.tether.length_m == 0.8 and nominal.tether.length_m == 1.0
     with pytest.raises(ConfigError, match="length_m"):
         nominal.replace(tether={"length_m": 100.0})
+
+
+def test_retired_keys_are_refused_with_their_reason_and_dropped_from_recorded_configs(tmp_path):
+    from flightstack.config import config_from_dict, to_dict
+
+    text = (CONFIG_DIR / "nominal.toml").read_text() + "\n[descent]\nhull_half_height_m = 0.03\n"
+    p = tmp_path / "old.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=r"old.toml: \[descent\] hull_half_height_m: retired in session 4"):
+        load_config(p)
+    # a config recorded with a trained model: the retired key is dropped and named, the rest kept
+    rec = to_dict(load_config(CONFIG_DIR / "nominal.toml"))
+    rec["descent"]["hull_half_height_m"] = 0.03
+    dropped: list[str] = []
+    cfg = config_from_dict(rec, source="card.json", drop_retired=True, dropped=dropped)
+    assert dropped == ["[descent] hull_half_height_m"] and cfg.descent.hull_radius_m == 0.09
+    # an unknown key that was never retired is still an error there
+    rec["descent"]["no_such_key"] = 1.0
+    with pytest.raises(ConfigError, match="no_such_key: unknown key"):
+        config_from_dict(rec, source="card.json", drop_retired=True)
