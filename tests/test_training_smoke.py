@@ -38,10 +38,12 @@ def test_short_sacfd_run_writes_its_record(short_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="known shortfall (issue 3 open): measured 2026-12-14 03:05 UTC with the "
-                   "chain tether (no divergence), the 1500-step SACfD run scored -73.8 (0/3 perches) against the "
-                   "random policy's 77.1 (2/3): random waypoints round the branch wrap the tether often in this "
-                   "world, and 1500 steps teach the policy nothing yet")
+@pytest.mark.xfail(strict=False, reason="known shortfall (issue 3 open), measured 2026-12-14 05:23 UTC in the "
+                   "session-4 world, this run's settings, 10 episodes (seed 100) against random actions' 79.1 "
+                   "(6/10): seed 0 scored 85.2 (9/10), seed 1 3.2, seed 2 75.2; at 3000 and 6000 steps (best "
+                   "EvalCallback model) seeds 0-2 scored 5.3/93.8/-7.7 and -29.8/23.5: random waypoints round the "
+                   "branch wrap the tether in over half the episodes here, and a few thousand SAC steps do not "
+                   "reliably beat that (the 3-episode check below passes for seed 0, by that margin)")
 def test_short_sacfd_run_beats_random(short_run):
     from sim_px4_bridge.training.evaluate import evaluate, load_policy
     from sim_px4_bridge.training.train import mission_config, parse_sets
