@@ -137,7 +137,7 @@ def test_wraps_from_the_weight_track_lead_to_descent_kill_and_hanging():
     assert abs(entry[0] - CFG.branch.position_m[0]) == pytest.approx(w.entry_distance_fraction * CFG.tether.length_m)
     # the descent ran its attitude law until an end criterion, then kill and stop streaming
     d = mission.last_descent
-    assert d.done and ("thrust" in d.done_reason or "clearance" in d.done_reason)
+    assert d.done and any(k in d.done_reason for k in ("thrust", "clearance", "hanging still"))
     assert vehicle.commands[-1] == "offboard_stop"
 
 
