@@ -17,6 +17,10 @@ How it is put together:
 * ``in_air`` for the guards is conservative: once the vehicle has left the launch stand (PX4
   said in-air, or mocap saw it move), it counts as in the air until the end, whatever PX4's land
   detector says of a vehicle hanging on a tether.
+* Wrapping: when the wrap count reaches the target the hold is kept ``[wrapping] settle_s`` while
+  the weight winds on, moving at ``entry_speed_mps`` to the descent entry (level with the branch,
+  ``flightstack.descent.descent_entry_point``); only then does WRAPS_REACHED fire. A wrap that
+  slips under the target meanwhile is a wrap timeout (hold).
 * SIGINT/SIGTERM set a flag; the next step fires STOP, whose table row is the current phase's
   safe state (position hold in the air, never a disarm).
 * **Commands are part of a step**: arm, the offboard switch (and its confirmation by telemetry),
@@ -554,8 +558,9 @@ class Mission:
                 here = self.hold_pos  # the side of the branch the vehicle holds on (stops on)
                 approach_dir = self.plan.trajectory.grid_pos[-1] - self.plan.trajectory.grid_pos[0]
                 self._entry_from = self.hold_pos.copy()
-                self._entry_to = np.asarray(descent_entry_point(
-                    self.branch, here, w.entry_distance_fraction * self.cfg.tether.length_m, tuple(approach_dir)))
+                self._entry_to = np.clip(descent_entry_point(
+                    self.branch, here, w.entry_distance_fraction * self.cfg.tether.length_m, tuple(approach_dir)),
+                    self.cfg.flight_volume.min_m, self.cfg.flight_volume.max_m)
                 self.log.log("/event", now, {"event": "wrap_target_reached", "wraps": self.wraps.wraps,
                                              "entry": self._entry_to.tolist()})
                 print(f"[{now:9.3f}] wrap target reached ({self.wraps.wraps:.2f} turns): settling "
