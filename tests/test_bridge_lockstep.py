@@ -117,8 +117,15 @@ def test_mocap_stream_and_lockstep_handshake():
             held_at = tick
             # held in lockstep, it still serves MAVLink on the wall clock (heartbeats, params)
             gcs.mav.param_request_read_send(1, 1, b"MPC_Z_P", -1)
-            assert gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0) is not None
-            assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1.2) is not None
+            # both within 2.5 s (heartbeats are 1 Hz): waiting for one type first discards the other
+            # (recv_match drops what does not match), which once missed a heartbeat in CI
+            seen: set[str] = set()
+            until = time.monotonic() + 2.5
+            while seen != {"PARAM_VALUE", "HEARTBEAT"} and time.monotonic() < until:
+                m = gcs.recv_match(type=["PARAM_VALUE", "HEARTBEAT"], blocking=True, timeout=0.2)
+                if m is not None:
+                    seen.add(m.get_type())
+            assert seen == {"PARAM_VALUE", "HEARTBEAT"}, seen
             gcs.close()
             # the mocap of each frame arrived before its tick; captures every 10 ms
             drone = samples["mocap/drone/pose"]
