@@ -74,3 +74,36 @@ def test_offline_truncation_is_not_termination():
     off["dones"][:] = 1.0
     buf = DualReplayBuffer(10, obs_s, act_s, device="cpu", offline=off, lam=2.0)
     assert np.all(buf.sample(8).dones.numpy() == 1.0)
+
+
+def test_init_from_copies_the_networks_and_the_entropy_coefficient(tmp_path):
+    """``perch-train --init-from``: fine-tuning starts from the source's actor, critics and
+    entropy coefficient (SB3 keeps the last outside the policy's state dict)."""
+    pytest.importorskip("stable_baselines3")
+    from pathlib import Path
+
+    import torch as th
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sim_px4_bridge.training.env import PerchingEnv
+    from sim_px4_bridge.training.train import Hyper, build_model, init_from
+
+    src_path = Path(__file__).resolve().parent.parent / "models" / "sac_chain_s0.zip"
+    env = DummyVecEnv([lambda: PerchingEnv()])
+    model, _ = build_model("sac", env, Hyper(), 0, None, None, {})
+    src = SAC.load(str(src_path), device="cpu")
+    assert not th.equal(model.log_ent_coef, src.log_ent_coef)
+    rec = init_from(model, src_path)
+    assert rec["path"] == str(src_path) and len(rec["sha256"]) == 64
+    for k, v in src.policy.state_dict().items():
+        assert th.equal(model.policy.state_dict()[k], v), k
+    assert th.equal(model.log_ent_coef, src.log_ent_coef)
+    # not a model: a clear error naming the file
+    bad = tmp_path / "not_a_model.zip"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(SystemExit, match="not_a_model.zip: not an SB3 SAC model"):
+        init_from(model, bad)
+    with pytest.raises(SystemExit, match="no such model file"):
+        init_from(model, tmp_path / "missing.zip")
+    env.close()

@@ -186,6 +186,31 @@ def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | Non
     return model, info
 
 
+def init_from(model: Any, path: Path) -> dict[str, str]:
+    """Copy a trained SAC model's networks (actor, critics, target critics) and its entropy
+    coefficient into ``model``; the replay buffers and optimiser states start fresh.
+
+    Why the entropy coefficient too: SB3 keeps it outside the policy's state dict, and a fresh
+    one (1.0) makes the first updates undo the policy being fine-tuned."""
+    import hashlib
+
+    from stable_baselines3 import SAC
+
+    if not path.is_file():
+        raise SystemExit(f"perch-train: --init-from {path}: no such model file")
+    try:
+        src = SAC.load(str(path), device="cpu")
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's input error
+        raise SystemExit(f"perch-train: --init-from {path}: not an SB3 SAC model ({type(exc).__name__}: {exc})")
+    try:
+        model.policy.load_state_dict(src.policy.state_dict())
+    except RuntimeError as exc:
+        raise SystemExit(f"perch-train: --init-from {path}: its networks do not fit this run's ({exc})") from None
+    if getattr(src, "log_ent_coef", None) is not None and getattr(model, "log_ent_coef", None) is not None:
+        model.log_ent_coef.data.copy_(src.log_ent_coef.data)
+    return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ap = argparse.ArgumentParser(prog="perch-train", description=__doc__.split("\n")[0])
@@ -205,6 +230,9 @@ def main(argv: list[str] | None = None) -> int:
                          "the timestep reached goes into run.json")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="change a mission-config value (repeatable), e.g. sim.tether_max_joint_rate_radps=60")
+    ap.add_argument("--init-from", metavar="MODEL.zip",
+                    help="start from a trained SB3 SAC model's networks and entropy coefficient (fine-tuning, "
+                         "e.g. a nominal agent trained on under randomisation); its path and sha256 go into run.json")
     for f, v in asdict(Hyper()).items():
         if isinstance(v, tuple):
             ap.add_argument("--" + f.replace("_", "-"), type=int, nargs="+", default=list(v))
@@ -238,6 +266,8 @@ def main(argv: list[str] | None = None) -> int:
     eval_env.seed(10_000 + a.seed)
     model, info = build_model(a.agent, venv, hyper, a.seed, str(out / "tb"), cfg, overrides)
     run.update(info)
+    if a.init_from:
+        run["init_from"] = init_from(model, Path(a.init_from))
     (out / "run.json").write_text(json.dumps(run, indent=2, default=str))
 
     t0 = time.time()
