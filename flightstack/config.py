@@ -375,7 +375,7 @@ def _check_value(value: Any, hint: Any, where: str, meta: dict[str, Any]) -> Any
 
 #: Keys an earlier version had, and why they went. A mission file that sets one is refused with
 #: the reason; a config *recorded* with a trained model (its run card) loads without it
-#: (``config_from_dict(..., drop_retired=True)``), so an old model can still be exported.
+#: (``config_from_dict(..., dropped=[])``), so an old model can still be exported.
 RETIRED_KEYS: dict[tuple[str, str], str] = {
     ("descent", "hull_half_height_m"): "retired in session 4: the branch clearance is the gap between the hull "
                                        "and the branch (hull_radius_m), not the height above the branch top",
@@ -440,19 +440,18 @@ def _cross_checks(cfg: MissionConfig, src: str) -> None:
     validate_overrides(cfg.px4, src)
 
 
-def config_from_dict(data: dict[str, Any], source: str = "<dict>", drop_retired: bool = False,
+def config_from_dict(data: dict[str, Any], source: str = "<dict>",
                      dropped: list[str] | None = None) -> MissionConfig:
     """Validate a parsed TOML document (or an equivalent dict) into a ``MissionConfig``.
 
-    ``drop_retired`` (for configs recorded with trained models): keys in ``RETIRED_KEYS`` are
-    skipped, and named in ``dropped`` if a list is given; any other unknown key is still an error.
+    ``dropped`` (for configs recorded with trained models): given a list, keys in ``RETIRED_KEYS``
+    are skipped and named in it instead of refused; any other unknown key is still an error.
     """
     known = set(_SECTIONS) | {"name", "px4"}
     for key in data:
         if key not in known:
             raise ConfigError(f"{source}: {key}: unknown section or key (known: {', '.join(sorted(known))})")
-    sink = (dropped if dropped is not None else []) if drop_retired else None
-    sections = {name: _build_section(cls, data.get(name, {}), source, name, sink) for name, cls in _SECTIONS.items()}
+    sections = {name: _build_section(cls, data.get(name, {}), source, name, dropped) for name, cls in _SECTIONS.items()}
     px4 = data.get("px4", {})
     if not isinstance(px4, dict):
         raise ConfigError(f"{source}: [px4] must be a table of PX4 parameter names")

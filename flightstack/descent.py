@@ -38,17 +38,20 @@ and moves the hold, at ``entry_speed_mps``, to the **descent entry**: level with
 on the vehicle's side of it, ``entry_distance_fraction`` of the tether length from the axis.
 Measured in the simulated world (docs/missions.md): a wrap of one turn does not hold the vehicle
 (the capstan law gives e^(0.3 * 2 pi) = 6.6 times the 10 g weight's pull; the 230 g vehicle needs
-23), while 1 s after the first turn the weight has wound on to 2 to 5 turns; and a descent begun
-0.5 m above the bar drops the vehicle onto a slack tether (snaps of 40 to 240 N; 1 in 12 scripted
-passes fell), while one begun level with the bar, the tether taut, swings it down under the bar
-on the tether (peaks 7 to 36 N; 12 in 12 hung).
+23), while 1 s after the first turn the weight has wound on to 2.6 to 5.8 turns (the nominal
+missions' wraps at the end of wrapping). The entry keeps the vehicle off the top of the bar and the
+tether taut when the attitude law takes over; ``python benchmarks/descent_start.py`` flies this
+descent from the hold above the bar and from the entry over 12 scripted passes: both hang 12 of
+12 (peak tensions 9 to 40 N and 10 to 35 N), so with this law it is the settle, the gap
+clearance and the hang-still end that make the hang, not the entry. (With the sessions 1-3
+clearance, which killed the vehicle 0.3 m above the bar top, 1 of 12 such passes fell.)
 
 **Clearance** (the paper does not define it) is the **gap between the hull and the branch**:
 the distance from the branch axis less the branch radius and ``hull_radius_m``. What it bounds is
 the vehicle being pulled into the branch by the tether (a wrap winding on from the vehicle's
 side); a vehicle swinging on a taut tether below the branch keeps about the tether's free length
-from it, so the descent then runs its thrust profile to the low-thrust end and the disarm drops
-the vehicle by centimetres. (Sessions 1-3 took the hull's height above the branch top, so that a
+from it, so the descent runs until the vehicle hangs still (or the low-thrust end) and the disarm
+drops it by centimetres. (Sessions 1-3 took the hull's height above the branch top, so that a
 descent begun above the bar could run at all; started at the entry point that height is <= 0.)
 
 **Is the tether holding?** ``tether_holds``: the wraps are at least the target (less the slip
@@ -102,17 +105,12 @@ def tension_estimate(mass_kg: float, g: float, thrust_n: float, tilt: float) -> 
 
 def branch_clearance(branch: BranchAxis, drone_pos: Vec, branch_radius: float, hull_radius: float) -> float:
     """Gap between the hull and the branch surface (see the module docstring); negative if they overlap."""
-    r = [drone_pos[i] - branch.point[i] for i in range(3)]
-    along = sum(r[i] * branch.axis[i] for i in range(3))
-    r = [r[i] - along * branch.axis[i] for i in range(3)]
-    return math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2) - branch_radius - hull_radius
+    return branch.distance_to(drone_pos) - branch_radius - hull_radius
 
 
 def speed_from_branch(branch: BranchAxis, drone_pos: Vec, drone_vel: Vec) -> float:
     """The vehicle's speed away from the branch axis (m/s; negative: towards it)."""
-    r = [drone_pos[i] - branch.point[i] for i in range(3)]
-    along = sum(r[i] * branch.axis[i] for i in range(3))
-    r = [r[i] - along * branch.axis[i] for i in range(3)]
+    r = branch.radial(drone_pos)
     n = math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2)
     if n < 1e-9:
         return 0.0
@@ -122,22 +120,18 @@ def speed_from_branch(branch: BranchAxis, drone_pos: Vec, drone_vel: Vec) -> flo
 def descent_entry_point(branch: BranchAxis, drone_pos: Vec, distance_m: float,
                         fallback: Vec) -> tuple[float, float, float]:
     """Level with the branch axis, on the vehicle's side of it, ``distance_m`` from it horizontally."""
-    r = [drone_pos[i] - branch.point[i] for i in range(3)]
-    along = sum(r[i] * branch.axis[i] for i in range(3))
-    foot = [branch.point[i] + along * branch.axis[i] for i in range(3)]
+    r = branch.radial(drone_pos)
+    foot = [drone_pos[i] - r[i] for i in range(3)]
     d = pull_direction(branch, drone_pos, fallback)
     return (foot[0] + distance_m * d[0], foot[1] + distance_m * d[1], foot[2])
 
 
 def pull_direction(branch: BranchAxis, drone_pos: Vec, fallback: Vec) -> tuple[float, float, float]:
     """Unit horizontal direction from the branch axis to the drone (away from the branch)."""
-    r = [drone_pos[i] - branch.point[i] for i in range(3)]
-    along = sum(r[i] * branch.axis[i] for i in range(3))
-    r = [r[i] - along * branch.axis[i] for i in range(3)]
-    r[2] = 0.0
+    r = branch.radial(drone_pos)
     n = math.hypot(r[0], r[1])
     if n < 1e-3:
-        r = [fallback[0], fallback[1], 0.0]
+        r = (fallback[0], fallback[1], 0.0)
         n = math.hypot(r[0], r[1])
         if n < 1e-9:
             return (0.0, 0.0, 0.0)

@@ -80,6 +80,17 @@ class CheckItem:
         return f"[{tag}] {self.name}: {self.detail}"
 
 
+def move_toward(start: np.ndarray, end: np.ndarray, speed_mps: float, elapsed_s: float) -> np.ndarray:
+    """A setpoint moving from ``start`` to ``end`` in a straight line at ``speed_mps``, ``elapsed_s``
+    after it set off (then ``end``): the take-off's climb to the start point and the wrapping
+    phase's move to the descent entry."""
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    dist = float(np.linalg.norm(end - start))
+    if dist < 1e-6:
+        return end
+    return start + (end - start) * min(1.0, elapsed_s * speed_mps / dist)
+
+
 @dataclass
 class MissionResult:
     outcome: str  # "perched" or the abort reason
@@ -247,6 +258,7 @@ class Mission:
         self._wrapped_at: float | None = None  # when the wraps first reached the target (wrapping phase)
         self._entry_from: np.ndarray | None = None  # the move to the descent entry: from, to
         self._entry_to: np.ndarray | None = None
+        self._entry_s = 0.0  # how long that move takes
         self._stop_requested = False
         self._sink_since: float | None = None
         self._took_off = False
@@ -430,12 +442,7 @@ class Mission:
         if self.goto_from is None:
             return self.hold_pos
         start = np.asarray(self.plan.trajectory.grid_pos[0])
-        d = start - self.goto_from
-        dist = float(np.linalg.norm(d))
-        if dist < 1e-6:
-            return start
-        s = min(1.0, (now - self.goto_t0) * self.cfg.approach.takeoff_speed_mps / dist)
-        return self.goto_from + d * s
+        return move_toward(self.goto_from, start, self.cfg.approach.takeoff_speed_mps, now - self.goto_t0)
 
     # ---------------------------------------------------------------- the control step
     def _observe(self, now: float) -> None:
@@ -555,22 +562,19 @@ class Mission:
                 # the target is reached: hold on while the weight winds on, moving to the descent
                 # entry (flightstack/descent.py says why)
                 self._wrapped_at = now
-                here = self.hold_pos  # the side of the branch the vehicle holds on (stops on)
                 approach_dir = self.plan.trajectory.grid_pos[-1] - self.plan.trajectory.grid_pos[0]
-                self._entry_from = self.hold_pos.copy()
+                self._entry_from = self.hold_pos.copy()  # the side of the branch it holds (stops) on
                 self._entry_to = np.clip(descent_entry_point(
-                    self.branch, here, w.entry_distance_fraction * self.cfg.tether.length_m, tuple(approach_dir)),
-                    self.cfg.flight_volume.min_m, self.cfg.flight_volume.max_m)
+                    self.branch, self._entry_from, w.entry_distance_fraction * self.cfg.tether.length_m,
+                    tuple(approach_dir)), self.cfg.flight_volume.min_m, self.cfg.flight_volume.max_m)
+                self._entry_s = float(np.linalg.norm(self._entry_to - self._entry_from)) / w.entry_speed_mps
                 self.log.log("/event", now, {"event": "wrap_target_reached", "wraps": self.wraps.wraps,
                                              "entry": self._entry_to.tolist()})
                 print(f"[{now:9.3f}] wrap target reached ({self.wraps.wraps:.2f} turns): settling "
                       f"{w.settle_s:g} s, moving to the descent entry {np.round(self._entry_to, 3).tolist()}", flush=True)
             elif self._wrapped_at is not None:
-                dist = float(np.linalg.norm(self._entry_to - self._entry_from))
-                move_s = dist / w.entry_speed_mps
-                f = 1.0 if move_s <= 0.0 else min(1.0, (now - self._wrapped_at) / move_s)
-                self.hold_pos = self._entry_from + f * (self._entry_to - self._entry_from)
-                if now - self._wrapped_at >= max(w.settle_s, move_s):
+                self.hold_pos = move_toward(self._entry_from, self._entry_to, w.entry_speed_mps, now - self._wrapped_at)
+                if now - self._wrapped_at >= max(w.settle_s, self._entry_s):
                     self.wraps_end_of_wrapping = self.wraps.wraps
                     if self.wraps.wraps >= w.target_wraps:
                         await self.fire(Event.WRAPS_REACHED, f"{self.wraps.wraps:.2f} turns after settling "

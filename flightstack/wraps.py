@@ -50,6 +50,12 @@ class BranchAxis:
         along = _dot(r, self.axis)
         return math.sqrt(max(0.0, _dot(r, r) - along * along))
 
+    def radial(self, p: Vec) -> tuple[float, float, float]:
+        """The offset of point p from the axis point nearest it (normal to the axis)."""
+        r = (p[0] - self.point[0], p[1] - self.point[1], p[2] - self.point[2])
+        along = _dot(r, self.axis)
+        return (r[0] - along * self.axis[0], r[1] - along * self.axis[1], r[2] - along * self.axis[2])
+
     def sweep_sense(self, p: Vec, vel: Vec) -> float:
         """+1 or -1: the sense a body at p moving with vel turns about the axis (+1 if still)."""
         r = (p[0] - self.point[0], p[1] - self.point[1], p[2] - self.point[2])

@@ -172,7 +172,7 @@ def _as_config(value: Any, where: str) -> MissionConfig:
         if isinstance(value, dict):
             # a recorded config: keys retired since the model was trained are dropped, and said
             dropped: list[str] = []
-            cfg = config_from_dict(value, source=where, drop_retired=True, dropped=dropped)
+            cfg = config_from_dict(value, source=where, dropped=dropped)
             if dropped:
                 print(f"policy-export: {where}: the run's config has keys retired since it was trained, "
                       f"ignored: {', '.join(dropped)}", file=sys.stderr)

@@ -73,9 +73,9 @@ def test_retired_keys_are_refused_with_their_reason_and_dropped_from_recorded_co
     rec = to_dict(load_config(CONFIG_DIR / "nominal.toml"))
     rec["descent"]["hull_half_height_m"] = 0.03
     dropped: list[str] = []
-    cfg = config_from_dict(rec, source="card.json", drop_retired=True, dropped=dropped)
+    cfg = config_from_dict(rec, source="card.json", dropped=dropped)
     assert dropped == ["[descent] hull_half_height_m"] and cfg.descent.hull_radius_m == 0.09
     # an unknown key that was never retired is still an error there
     rec["descent"]["no_such_key"] = 1.0
     with pytest.raises(ConfigError, match="no_such_key: unknown key"):
-        config_from_dict(rec, source="card.json", drop_retired=True)
+        config_from_dict(rec, source="card.json", dropped=[])

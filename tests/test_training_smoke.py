@@ -43,7 +43,8 @@ def test_short_sacfd_run_writes_its_record(short_run):
                    "(6/10): seed 0 scored 85.2 (9/10), seed 1 3.2, seed 2 75.2; at 3000 and 6000 steps (best "
                    "EvalCallback model) seeds 0-2 scored 5.3/93.8/-7.7 and -29.8/23.5: random waypoints round the "
                    "branch wrap the tether in over half the episodes here, and a few thousand SAC steps do not "
-                   "reliably beat that (the 3-episode check below passes for seed 0, by that margin)")
+                   "reliably beat that (the 3-episode check below passes for seed 0, by that margin); "
+                   "python benchmarks/smoke_vs_random.py reproduces these")
 def test_short_sacfd_run_beats_random(short_run):
     from sim_px4_bridge.training.evaluate import evaluate, load_policy
     from sim_px4_bridge.training.train import mission_config, parse_sets

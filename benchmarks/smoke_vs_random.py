@@ -1,0 +1,88 @@
+"""Does a short SACfD run beat uniform random actions? The numbers behind the smoke test's xfail.
+
+Trains ``perch-train --agent sacfd_AA-`` for ``--timesteps`` per seed (demonstration pre-training
+first) and evaluates its final and EvalCallback-best models, and seeded uniform random actions,
+on the same 10 episodes (random starts, seed 100). ``--bc SETS`` instead fits the actor of the
+paper's size to the demonstration sets by plain behaviour cloning (mean squared action error) and
+evaluates that: what imitation alone would give.
+
+    python benchmarks/smoke_vs_random.py --seeds 0 1 2 --timesteps 1500 --pretrain-steps 1000 --learning-starts 200
+    python benchmarks/smoke_vs_random.py --seeds 0 1 2 --timesteps 3000 --pretrain-steps 2000 --learning-starts 500 --eval-freq 500
+    python benchmarks/smoke_vs_random.py --bc A          # and --bc A,A-
+
+Last line: ``random=<r> <label>=<reward>/<success> ...`` (mean reward / success rate, 10 episodes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from sim_px4_bridge.training.evaluate import evaluate, load_policy
+from sim_px4_bridge.training.train import main as train, mission_config
+
+EPISODES, SEED = 10, 100
+
+
+def behaviour_cloning(sets: list[str]):
+    import torch as th
+
+    from sim_px4_bridge.training.demos import build_demos
+    from sim_px4_bridge.training.env import PerchingEnv
+
+    env = PerchingEnv()
+    demo = build_demos(sets, env=env)
+    lo, hi = env.observation_space.low, env.observation_space.high
+    env.close()
+    mid, half = th.tensor((lo + hi) / 2), th.tensor((hi - lo) / 2)
+    x = (th.tensor(demo.obs, dtype=th.float32) - mid) / half
+    y = th.tensor(demo.actions, dtype=th.float32)
+    th.manual_seed(0)
+    net = th.nn.Sequential(th.nn.Linear(x.shape[1], 128), th.nn.ReLU(), th.nn.Linear(128, 128), th.nn.ReLU(),
+                           th.nn.Linear(128, y.shape[1]), th.nn.Tanh())
+    opt = th.optim.Adam(net.parameters(), 1e-3)
+    for _ in range(3000):
+        loss = ((net(x) - y) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return lambda o: net((th.tensor(o, dtype=th.float32) - mid) / half).detach().numpy()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--timesteps", type=int, default=1500)
+    ap.add_argument("--pretrain-steps", type=int, default=1000)
+    ap.add_argument("--learning-starts", type=int, default=200)
+    ap.add_argument("--eval-freq", type=int, default=0, help="0: one evaluation, at the end")
+    ap.add_argument("--lam", default="2.0")
+    ap.add_argument("--bc", help="comma list of demonstration sets (A, A-, F): behaviour cloning instead")
+    a = ap.parse_args()
+    cfg = mission_config(None, {})
+    rng = np.random.default_rng(0)
+    rand = evaluate(lambda o: rng.uniform(-1, 1, 3).astype(np.float32), episodes=EPISODES, seed=SEED, config=cfg)
+    out = [f"random={rand['mean_reward']:.1f}/{rand['success_rate']:.2f}"]
+    if a.bc:
+        r = evaluate(behaviour_cloning(a.bc.split(",")), episodes=EPISODES, seed=SEED, config=cfg)
+        out.append(f"bc_{a.bc}={r['mean_reward']:.1f}/{r['success_rate']:.2f}")
+    for seed in [] if a.bc else a.seeds:
+        with tempfile.TemporaryDirectory() as tmp:
+            run = Path(tmp) / "run"
+            train(["--agent", "sacfd_AA-", "--seed", str(seed), "--timesteps", str(a.timesteps),
+                   "--pretrain-steps", str(a.pretrain_steps), "--learning-starts", str(a.learning_starts),
+                   "--eval-freq", str(a.eval_freq or a.timesteps), "--eval-episodes", "3", "--lam", a.lam,
+                   "--checkpoint-freq", "1000000", "--no-progress", "--out", str(run)])
+            for name in ("final_model", "best_model"):
+                r = evaluate(load_policy(run / f"{name}.zip"), episodes=EPISODES, seed=SEED, config=cfg)
+                out.append(f"s{seed}_{name}={r['mean_reward']:.1f}/{r['success_rate']:.2f}")
+                print(out[-1], flush=True)
+    print(" ".join(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
