@@ -257,6 +257,9 @@ class TrainingConfig:
     tether_scale_range: list[float] = _f([0.8, 1.2], 0.05, 5.0, "", "", 2)
     randomise_mass: bool = _f(False)
     mass_scale_range: list[float] = _f([0.5, 2.0], 0.0, 10.0, "", "", 2)
+    scale_sampling: str = _f("uniform", doc="how the tether and mass scales are drawn: uniform, or log_uniform "
+                             "(as many episodes below x1 as above it; needs scales > 0)",
+                             choices=("uniform", "log_uniform"))
     randomise_branch_radius: bool = _f(False)
     branch_radius_range_m: list[float] = _f([0.008, 0.02], 0.002, 0.3, "m", "", 2)
     # ---- added by the training issue (3); "chosen" = the paper leaves the value open ----

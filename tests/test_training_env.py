@@ -92,6 +92,23 @@ def test_randomised_long_tethers_keep_the_chain_segment_length():
     env.close()
 
 
+def test_log_uniform_scales_weigh_light_and_heavy_alike():
+    """Log-uniform over 0.1-4x mass: about log(10)/log(40) = 62 % of episodes below x1 (uniform: 23 %)."""
+    over = {"randomise_mass": True, "mass_scale_range": [0.1, 4.0], "scale_sampling": "log_uniform"}
+    env = PerchingEnv(training_overrides=over)
+    m0 = env.config.weight.mass_kg
+    env.reset(seed=0)
+    scales = np.array([env._episode_config().weight.mass_kg / m0 for _ in range(400)])
+    env.close()
+    assert scales.min() >= 0.1 and scales.max() <= 4.0
+    assert 0.55 < np.mean(scales < 1.0) < 0.69
+
+
+def test_log_uniform_scales_refuse_a_zero_bound():
+    with pytest.raises(ValueError, match="mass_scale_range.*log_uniform"):
+        PerchingEnv(training_overrides={"mass_scale_range": [0.0, 2.0], "scale_sampling": "log_uniform"})
+
+
 def test_subproc_vec_env():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 

@@ -107,3 +107,32 @@ def test_init_from_copies_the_networks_and_the_entropy_coefficient(tmp_path):
     with pytest.raises(SystemExit, match="no such model file"):
         init_from(model, tmp_path / "missing.zip")
     env.close()
+
+
+@pytest.mark.parametrize("text,expected", [("auto", "auto"), ("auto_0.1", "auto_0.1"), ("0.05", 0.05)])
+def test_ent_coef_option_passes_sb3_forms(text, expected):
+    from sim_px4_bridge.training.train import _ent_coef
+
+    assert _ent_coef(text) == expected
+
+
+@pytest.mark.parametrize("text", ["autox", "auto_", "auto_-1", "0", "-0.1", "high"])
+def test_ent_coef_option_refuses_the_rest(text):
+    from sim_px4_bridge.training.train import _ent_coef
+
+    with pytest.raises(SystemExit, match="--ent-coef"):
+        _ent_coef(text)
+
+
+def test_n_critics_reaches_the_policy():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sim_px4_bridge.training.env import PerchingEnv
+    from sim_px4_bridge.training.train import Hyper, build_model
+
+    env = DummyVecEnv([lambda: PerchingEnv()])
+    model, _ = build_model("sac", env, Hyper(n_critics=3, ent_coef="auto_0.1"), 0, None, None, {})
+    assert len(model.critic.q_networks) == 3
+    assert abs(float(model.log_ent_coef.exp()) - 0.1) < 1e-6
+    env.close()

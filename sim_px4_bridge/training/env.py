@@ -79,6 +79,11 @@ class PerchingEnv(gym.Env):
             cfg = cfg.replace(training=dict(training_overrides))
         self.config = cfg
         self.tcfg = tc = cfg.training
+        if tc.scale_sampling == "log_uniform":
+            for name in ("tether_scale_range", "mass_scale_range"):
+                if min(getattr(tc, name)) <= 0.0:
+                    raise ValueError(f"training.{name} = {getattr(tc, name)}: log_uniform scale_sampling needs "
+                                     "both bounds > 0")
         self.world = PerchingWorld(cfg, seed=0 if seed is None else seed)
         self.branch = np.asarray(cfg.branch.position_m, dtype=np.float64)
         self.act_lo = np.asarray(tc.action_min_m, dtype=np.float64)
@@ -126,14 +131,22 @@ class PerchingEnv(gym.Env):
         el = el0 + float(self.np_random.uniform(-half, half))
         return self.branch + np.array([r * math.cos(el), rel[1], r * math.sin(el)])
 
+    def _scale(self, scale_range: list[float]) -> float:
+        """One randomised scale. Log-uniform gives a 0.1-4x mass range as many light episodes as
+        heavy ones (uniform gives it 23 % below x1), so an agent keeps what it knew of light weights."""
+        lo, hi = (float(x) for x in scale_range)
+        if self.tcfg.scale_sampling == "log_uniform":
+            return float(math.exp(self.np_random.uniform(math.log(lo), math.log(hi))))
+        return float(self.np_random.uniform(lo, hi))
+
     def _episode_config(self) -> MissionConfig:
         tc, cfg = self.tcfg, self.config
         changes: dict[str, dict[str, float]] = {}
         rng = self.np_random
         if tc.randomise_tether:
-            changes["tether"] = tether_of_length(cfg, cfg.tether.length_m * float(rng.uniform(*tc.tether_scale_range)))
+            changes["tether"] = tether_of_length(cfg, cfg.tether.length_m * self._scale(tc.tether_scale_range))
         if tc.randomise_mass:
-            changes["weight"] = {"mass_kg": cfg.weight.mass_kg * float(rng.uniform(*tc.mass_scale_range))}
+            changes["weight"] = {"mass_kg": cfg.weight.mass_kg * self._scale(tc.mass_scale_range)}
         if tc.randomise_branch_radius:
             changes["branch"] = {"radius_m": float(rng.uniform(*tc.branch_radius_range_m))}
         return cfg.replace(**changes) if changes else cfg

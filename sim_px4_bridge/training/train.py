@@ -53,6 +53,8 @@ class Hyper:
     train_freq: int = 1
     gradient_steps: int = 1
     net_arch: tuple[int, ...] = (128, 128)  # 256x256 trains at half the speed on this machine
+    n_critics: int = 2  # SB3's clipped double-Q takes the minimum over this many critics
+    ent_coef: str = "auto"  # SB3: "auto" (learnt, from 1.0), "auto_X" (learnt, from X) or a fixed number
     lam: float = 2.0  # SACfD: N_o = floor(N / lambda) online per batch
     pretrain_steps: int = 3000  # SACfD: gradient steps on the demonstrations before interacting
     demo_copies: int = 1  # demonstrations replayed this many times (identical: 1 is enough)
@@ -151,6 +153,27 @@ def make_env_fn(config: Any, overrides: dict[str, Any], seed: int, monitor_file:
     return _make
 
 
+def _ent_coef(text: str) -> str | float:
+    """SB3's ent_coef from the command line: "auto", "auto_X", or a fixed positive number."""
+    try:
+        v = float(text)
+    except ValueError:
+        head, sep, init = text.partition("_")
+        if head == "auto" and (not sep or _positive(init)):
+            return text
+        raise SystemExit(f"perch-train: --ent-coef {text!r}: expected auto, auto_X or a number > 0") from None
+    if v <= 0.0:
+        raise SystemExit(f"perch-train: --ent-coef {text!r}: a fixed coefficient must be > 0")
+    return v
+
+
+def _positive(text: str) -> bool:
+    try:
+        return float(text) > 0.0
+    except ValueError:
+        return False
+
+
 def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | None, config: str | None,
                 overrides: dict[str, Any], verbose: int = 0):
     """The SB3 model for an agent: plain SAC, or SACfD with a dual buffer of its demonstration sets."""
@@ -161,7 +184,7 @@ def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | Non
     torch.set_num_threads(1)
     kw = dict(learning_rate=hyper.learning_rate, buffer_size=hyper.buffer_size, batch_size=hyper.batch_size,
               gamma=hyper.gamma, tau=hyper.tau, learning_starts=hyper.learning_starts, train_freq=hyper.train_freq,
-              gradient_steps=hyper.gradient_steps, policy_kwargs={"net_arch": list(hyper.net_arch)},
+              gradient_steps=hyper.gradient_steps, ent_coef=_ent_coef(hyper.ent_coef), policy_kwargs={"net_arch": list(hyper.net_arch), "n_critics": hyper.n_critics},
               tensorboard_log=tb_dir, seed=seed, verbose=verbose, device="cpu")
     sets = AGENTS[agent]
     info: dict[str, Any] = {"demo_sets": list(sets)}
