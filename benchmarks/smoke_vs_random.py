@@ -9,6 +9,8 @@ evaluates that: what imitation alone would give.
     python benchmarks/smoke_vs_random.py --seeds 0 1 2 --timesteps 1500 --pretrain-steps 1000 --learning-starts 200
     python benchmarks/smoke_vs_random.py --seeds 0 1 2 --timesteps 3000 --pretrain-steps 2000 --learning-starts 500 --eval-freq 500
     python benchmarks/smoke_vs_random.py --bc A          # and --bc A,A-
+    python benchmarks/smoke_vs_random.py --seeds 0 1 2 --timesteps 3000 --pretrain-steps 1000 \
+        --learning-starts 200 --eval-freq 500 --eval-episodes 5 -- --n-critics 5   # after --: more perch-train options
 
 Last line: ``random=<r> <label>=<reward>/<success> ...`` (mean reward / success rate, 10 episodes).
 """
@@ -60,9 +62,14 @@ def main() -> int:
     ap.add_argument("--learning-starts", type=int, default=200)
     ap.add_argument("--eval-freq", type=int, default=0, help="0: one evaluation, at the end")
     ap.add_argument("--lam", default="2.0")
+    ap.add_argument("--eval-episodes", type=int, default=3, help="the run's EvalCallback episodes")
     ap.add_argument("--bc", help="comma list of demonstration sets (A, A-, F): behaviour cloning instead")
+    ap.add_argument("train_args", nargs="*", help="after --: further perch-train options (e.g. --set K=V)")
     a = ap.parse_args()
-    cfg = mission_config(None, {})
+    from sim_px4_bridge.training.train import parse_sets
+
+    sets = [a.train_args[i + 1] for i, x in enumerate(a.train_args[:-1]) if x == "--set"]
+    cfg = mission_config(None, parse_sets(sets))
     rng = np.random.default_rng(0)
     rand = evaluate(lambda o: rng.uniform(-1, 1, 3).astype(np.float32), episodes=EPISODES, seed=SEED, config=cfg)
     out = [f"random={rand['mean_reward']:.1f}/{rand['success_rate']:.2f}"]
@@ -74,8 +81,9 @@ def main() -> int:
             run = Path(tmp) / "run"
             train(["--agent", "sacfd_AA-", "--seed", str(seed), "--timesteps", str(a.timesteps),
                    "--pretrain-steps", str(a.pretrain_steps), "--learning-starts", str(a.learning_starts),
-                   "--eval-freq", str(a.eval_freq or a.timesteps), "--eval-episodes", "3", "--lam", a.lam,
-                   "--checkpoint-freq", "1000000", "--no-progress", "--out", str(run)])
+                   "--eval-freq", str(a.eval_freq or a.timesteps), "--eval-episodes", str(a.eval_episodes),
+                   "--lam", a.lam, "--checkpoint-freq", "1000000", "--no-progress", "--out", str(run),
+                   *a.train_args])
             for name in ("final_model", "best_model"):
                 r = evaluate(load_policy(run / f"{name}.zip"), episodes=EPISODES, seed=SEED, config=cfg)
                 out.append(f"s{seed}_{name}={r['mean_reward']:.1f}/{r['success_rate']:.2f}")

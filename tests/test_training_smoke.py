@@ -38,13 +38,12 @@ def test_short_sacfd_run_writes_its_record(short_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="known shortfall (issue 3 open), measured 2026-12-14 05:23 UTC in the "
-                   "session-4 world, this run's settings, 10 episodes (seed 100) against random actions' 79.1 "
-                   "(6/10): seed 0 scored 85.2 (9/10), seed 1 3.2, seed 2 75.2; at 3000 and 6000 steps (best "
-                   "EvalCallback model) seeds 0-2 scored 5.3/93.8/-7.7 and -29.8/23.5: random waypoints round the "
-                   "branch wrap the tether in over half the episodes here, and a few thousand SAC steps do not "
-                   "reliably beat that (the 3-episode check below passes for seed 0, by that margin); "
-                   "python benchmarks/smoke_vs_random.py reproduces these")
+@pytest.mark.xfail(strict=False, reason="known shortfall (issue 3 open): random waypoints round the branch wrap "
+                   "the tether in over half the episodes (79.1 on seed 100's 10 episodes), and a few thousand SAC "
+                   "steps do not reliably beat that: measured 2026-12-16 for six variants x three seeds at 3000 "
+                   "steps, 2 of 18 EvalCallback-best models beat it by this test's margin (models/README.md, 'Session 5'; reproduced by "
+                   "python benchmarks/smoke_vs_random.py); this run's seed 0 passes the 3-episode check below "
+                   "by that margin")
 def test_short_sacfd_run_beats_random(short_run):
     from sim_px4_bridge.training.evaluate import evaluate, load_policy
     from sim_px4_bridge.training.train import mission_config, parse_sets
