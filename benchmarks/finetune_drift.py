@@ -10,6 +10,7 @@ rate, one seed:
 
     python benchmarks/finetune_drift.py                       # lr 3e-4 (SB3's default) and 3e-5
     python benchmarks/finetune_drift.py --lr 3e-4 1e-4 3e-5 --steps 50 100 200 400 800
+    python benchmarks/finetune_drift.py --lr 3e-4 --hyper batch_size=1024   # one setting, one lr
 
 Last line: ``drift_ratio=<mean action change at the first lr / at the last lr, averaged over the budgets>
 <lr>:<budget>=<mean gap>/<successes> ...``.
@@ -50,7 +51,7 @@ def fly(env, policy, starts) -> tuple[int, np.ndarray]:
     return ok, np.array(seen)
 
 
-def drift(lr: float, budgets: list[int], seed: int) -> list[tuple[int, float, int]]:
+def drift(lr: float, budgets: list[int], seed: int, hyper: dict | None = None) -> list[tuple[int, float, int]]:
     from stable_baselines3 import SAC
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -61,7 +62,7 @@ def drift(lr: float, budgets: list[int], seed: int) -> list[tuple[int, float, in
     cfg = mission_config(None, {})
     over = {"randomise_start": True}
     venv = DummyVecEnv([lambda: Monitor(PerchingEnv(cfg, training_overrides=over))])
-    model, _ = build_model("sacfd_AA-", venv, Hyper(learning_rate=lr, learning_starts=10), seed, None, cfg, over)
+    model, _ = build_model("sacfd_AA-", venv, Hyper(**{"learning_starts": 10, **(hyper or {}), "learning_rate": lr}), seed, None, cfg, over)
     init_from(model, MODEL)
     src = SAC.load(str(MODEL), device="cpu")
     env = PerchingEnv(cfg)
@@ -86,8 +87,21 @@ def main() -> int:
     ap.add_argument("--lr", type=float, nargs="+", default=[3e-4, 3e-5])
     ap.add_argument("--steps", type=int, nargs="+", default=[50, 100, 200, 400, 800])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--hyper", action="append", default=[], metavar="NAME=VALUE",
+                    help="another perch-train hyper-parameter for every run (train.Hyper's names), e.g. batch_size=1024")
     a = ap.parse_args()
-    rows = {lr: drift(lr, sorted(a.steps), a.seed) for lr in a.lr}
+    from dataclasses import fields
+
+    from sim_px4_bridge.training.train import Hyper
+
+    types = {f.name: type(f.default) for f in fields(Hyper)}
+    hyper = {}
+    for item in a.hyper:
+        k, _, v = item.partition("=")
+        if k not in types:
+            ap.error(f"--hyper {item}: no hyper-parameter {k!r} (known: {', '.join(types)})")
+        hyper[k] = types[k](v)
+    rows = {lr: drift(lr, sorted(a.steps), a.seed, hyper) for lr in a.lr}
     first, last = (float(np.mean([g for _, g, _ in rows[lr]])) for lr in (a.lr[0], a.lr[-1]))
     parts = [f"{lr:g}:{n}={g:.3f}/{ok}" for lr, rs in rows.items() for n, g, ok in rs]
     print(f"drift_ratio={first / max(last, 1e-9):.2f} " + " ".join(parts))
