@@ -136,3 +136,26 @@ def test_n_critics_reaches_the_policy():
     assert len(model.critic.q_networks) == 3
     assert abs(float(model.log_ent_coef.exp()) - 0.1) < 1e-6
     env.close()
+
+
+def test_demonstrations_replay_in_the_nominal_world_under_randomisation():
+    """A randomised run's demonstration transitions are the nominal run's: the flights were
+    recorded with the nominal tether and weight."""
+    pytest.importorskip("stable_baselines3")
+    import numpy as np
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sim_px4_bridge.training.env import PerchingEnv
+    from sim_px4_bridge.training.train import Hyper, build_model
+
+    over = {"randomise_start": True, "randomise_tether": True, "tether_scale_range": [0.5, 2.0],
+            "randomise_mass": True, "mass_scale_range": [0.1, 4.0]}
+    bufs = []
+    for o in (over, {"randomise_start": True}):
+        env = DummyVecEnv([lambda o=o: PerchingEnv(training_overrides=o)])
+        model, info = build_model("sacfd_A", env, Hyper(buffer_size=1000), 0, None, None, o)
+        off = model.replay_buffer.offline
+        bufs.append((info["demo_transitions"], off.observations[:off.size()].copy(), off.rewards[:off.size()].copy()))
+        env.close()
+    assert bufs[0][0] == bufs[1][0] > 0
+    assert np.array_equal(bufs[0][1], bufs[1][1]) and np.array_equal(bufs[0][2], bufs[1][2])

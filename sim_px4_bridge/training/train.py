@@ -174,6 +174,17 @@ def _positive(text: str) -> bool:
         return False
 
 
+WORLD_RANDOMISATION = ("randomise_tether", "randomise_mass", "randomise_branch_radius")
+
+
+def demo_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
+    """The env overrides the demonstrations are replayed under: the run's, but in the nominal
+    world. The recorded flights carried the nominal tether and weight round the nominal bar; a
+    randomised env would replay every one of them with the tether its seed draws (1.46 m and
+    11.5 g for the randomised runs of session 4)."""
+    return {**overrides, **{k: False for k in WORLD_RANDOMISATION}}
+
+
 def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | None, config: str | None,
                 overrides: dict[str, Any], verbose: int = 0):
     """The SB3 model for an agent: plain SAC, or SACfD with a dual buffer of its demonstration sets."""
@@ -192,7 +203,7 @@ def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | Non
         from sim_px4_bridge.training.demos import build_demos
         from sim_px4_bridge.training.env import PerchingEnv
 
-        denv = PerchingEnv(config, training_overrides=overrides)
+        denv = PerchingEnv(config, training_overrides=demo_overrides(overrides))
         demo = build_demos(sets, env=denv)
         denv.close()
         off = demos_to_buffer_dict(demo)
