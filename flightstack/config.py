@@ -419,6 +419,14 @@ def _cross_checks(cfg: MissionConfig, src: str) -> None:
     for i, (lo, hi) in enumerate(zip(cfg.training.action_min_m, cfg.training.action_max_m)):
         if lo >= hi:
             raise ConfigError(f"{src}: [training] action_min_m[{i}] = {lo} must be below action_max_m[{i}] = {hi}")
+    tr = cfg.training
+    for name in ("tether_scale_range", "mass_scale_range"):
+        lo, hi = getattr(tr, name)
+        if lo > hi:
+            raise ConfigError(f"{src}: [training] {name} = {[lo, hi]}: the lower bound must not exceed the upper")
+        if tr.scale_sampling == "log_uniform" and lo <= 0.0:
+            raise ConfigError(f"{src}: [training] {name} = {[lo, hi]}: scale_sampling = \"log_uniform\" needs "
+                              "both bounds > 0")
     if cfg.approach.mean_speed_min_mps > cfg.approach.mean_speed_max_mps:
         raise ConfigError(f"{src}: [approach] mean_speed_min_mps must not exceed mean_speed_max_mps")
     hover = cfg.hover_thrust_fraction

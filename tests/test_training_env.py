@@ -105,8 +105,12 @@ def test_log_uniform_scales_weigh_light_and_heavy_alike():
 
 
 def test_log_uniform_scales_refuse_a_zero_bound():
-    with pytest.raises(ValueError, match="mass_scale_range.*log_uniform"):
+    from flightstack.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"\[training\] mass_scale_range = \[0.0, 2.0\].*log_uniform"):
         PerchingEnv(training_overrides={"mass_scale_range": [0.0, 2.0], "scale_sampling": "log_uniform"})
+    with pytest.raises(ConfigError, match=r"tether_scale_range = \[2.0, 0.5\]: the lower bound"):
+        PerchingEnv(training_overrides={"tether_scale_range": [2.0, 0.5]})
 
 
 def test_subproc_vec_env():

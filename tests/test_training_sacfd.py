@@ -159,3 +159,12 @@ def test_demonstrations_replay_in_the_nominal_world_under_randomisation():
         env.close()
     assert bufs[0][0] == bufs[1][0] > 0
     assert np.array_equal(bufs[0][1], bufs[1][1]) and np.array_equal(bufs[0][2], bufs[1][2])
+
+
+def test_bad_ent_coef_fails_before_the_run_folder(tmp_path):
+    from sim_px4_bridge.training.train import main
+
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit, match="--ent-coef 'warm'"):
+        main(["--agent", "sac", "--timesteps", "10", "--ent-coef", "warm", "--out", str(out)])
+    assert not out.exists()

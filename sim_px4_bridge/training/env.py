@@ -79,11 +79,6 @@ class PerchingEnv(gym.Env):
             cfg = cfg.replace(training=dict(training_overrides))
         self.config = cfg
         self.tcfg = tc = cfg.training
-        if tc.scale_sampling == "log_uniform":
-            for name in ("tether_scale_range", "mass_scale_range"):
-                if min(getattr(tc, name)) <= 0.0:
-                    raise ValueError(f"training.{name} = {getattr(tc, name)}: log_uniform scale_sampling needs "
-                                     "both bounds > 0")
         self.world = PerchingWorld(cfg, seed=0 if seed is None else seed)
         self.branch = np.asarray(cfg.branch.position_m, dtype=np.float64)
         self.act_lo = np.asarray(tc.action_min_m, dtype=np.float64)

@@ -195,7 +195,8 @@ def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | Non
     torch.set_num_threads(1)
     kw = dict(learning_rate=hyper.learning_rate, buffer_size=hyper.buffer_size, batch_size=hyper.batch_size,
               gamma=hyper.gamma, tau=hyper.tau, learning_starts=hyper.learning_starts, train_freq=hyper.train_freq,
-              gradient_steps=hyper.gradient_steps, ent_coef=_ent_coef(hyper.ent_coef), policy_kwargs={"net_arch": list(hyper.net_arch), "n_critics": hyper.n_critics},
+              gradient_steps=hyper.gradient_steps, ent_coef=_ent_coef(hyper.ent_coef),
+              policy_kwargs={"net_arch": list(hyper.net_arch), "n_critics": hyper.n_critics},
               tensorboard_log=tb_dir, seed=seed, verbose=verbose, device="cpu")
     sets = AGENTS[agent]
     info: dict[str, Any] = {"demo_sets": list(sets)}
@@ -274,6 +275,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.add_argument("--" + f.replace("_", "-"), type=type(v), default=v)
     a = ap.parse_args(argv)
     hyper = Hyper(**{f: (tuple(getattr(a, f)) if isinstance(v, tuple) else getattr(a, f)) for f, v in asdict(Hyper()).items()})
+    _ent_coef(hyper.ent_coef)  # a bad value fails here, before a run folder is made
 
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.monitor import Monitor
