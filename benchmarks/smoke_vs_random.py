@@ -1,7 +1,7 @@
 """Does a short SACfD run beat uniform random actions? The numbers behind the smoke test's xfail.
 
-Trains ``perch-train --agent sacfd_AA-`` for ``--timesteps`` per seed (demonstration pre-training
-first) and evaluates its final and EvalCallback-best models, and seeded uniform random actions,
+Trains ``perch-train --agent sacfd_AA-`` (or ``--agent``) for ``--timesteps`` per seed
+(demonstration pre-training first) and evaluates its final and EvalCallback-best models, and seeded uniform random actions,
 on the same 10 episodes (random starts, seed 100). ``--bc SETS`` instead fits the actor of the
 paper's size to the demonstration sets by plain behaviour cloning (mean squared action error) and
 evaluates that: what imitation alone would give.
@@ -56,6 +56,7 @@ def behaviour_cloning(sets: list[str]):
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--agent", default="sacfd_AA-", help="perch-train's --agent (sac, sacfd_A, sacfd_AA-, sacfd_AA-F)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--timesteps", type=int, default=1500)
     ap.add_argument("--pretrain-steps", type=int, default=1000)
@@ -79,7 +80,7 @@ def main() -> int:
     for seed in [] if a.bc else a.seeds:
         with tempfile.TemporaryDirectory() as tmp:
             run = Path(tmp) / "run"
-            train(["--agent", "sacfd_AA-", "--seed", str(seed), "--timesteps", str(a.timesteps),
+            train(["--agent", a.agent, "--seed", str(seed), "--timesteps", str(a.timesteps),
                    "--pretrain-steps", str(a.pretrain_steps), "--learning-starts", str(a.learning_starts),
                    "--eval-freq", str(a.eval_freq or a.timesteps), "--eval-episodes", str(a.eval_episodes),
                    "--lam", a.lam, "--checkpoint-freq", "1000000", "--no-progress", "--out", str(run),
