@@ -12,7 +12,10 @@ evaluates that: what imitation alone would give.
     python benchmarks/smoke_vs_random.py --seeds 0 1 2 --timesteps 3000 --pretrain-steps 1000 \
         --learning-starts 200 --eval-freq 500 --eval-episodes 5 -- --n-critics 5   # after --: more perch-train options
 
-Last line: ``random=<r> <label>=<reward>/<success> ...`` (mean reward / success rate, 10 episodes).
+Last line: ``random=<r> <label>=<reward>/<success> ...`` (mean reward / success rate, 10 episodes),
+and per seed ``s<k>_training=<warm-up>/<last 1000>``: the run's own training episodes (the
+stochastic policy), mean reward over those ending in the random-action warm-up
+(``--learning-starts``) and over those ending in the last 1000 timesteps.
 """
 
 from __future__ import annotations
@@ -54,6 +57,15 @@ def behaviour_cloning(sets: list[str]):
     return lambda o: net((th.tensor(o, dtype=th.float32) - mid) / half).detach().numpy()
 
 
+def training_rewards(monitor_csv: Path, warmup: int, tail_from: int) -> tuple[float, float]:
+    """Mean episode reward of the training run itself (SB3's Monitor file): the episodes that end
+    within the random-action warm-up, and those that end after ``tail_from`` timesteps (nan: none)."""
+    rows = np.loadtxt(monitor_csv, delimiter=",", skiprows=2, usecols=(0, 1), ndmin=2)
+    ends = np.cumsum(rows[:, 1])
+    pick = lambda m: float(rows[m, 0].mean()) if m.any() else float("nan")  # noqa: E731
+    return pick(ends <= warmup), pick(ends > tail_from)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agent", default="sacfd_AA-", help="perch-train's --agent (sac, sacfd_A, sacfd_AA-, sacfd_AA-F)")
@@ -85,6 +97,8 @@ def main() -> int:
                    "--eval-freq", str(a.eval_freq or a.timesteps), "--eval-episodes", str(a.eval_episodes),
                    "--lam", a.lam, "--checkpoint-freq", "1000000", "--no-progress", "--out", str(run),
                    *a.train_args])
+            warm, last = training_rewards(run / "monitor.monitor.csv", a.learning_starts, a.timesteps - 1000)
+            out.append(f"s{seed}_training={warm:.1f}/{last:.1f}")
             for name in ("final_model", "best_model"):
                 r = evaluate(load_policy(run / f"{name}.zip"), episodes=EPISODES, seed=SEED, config=cfg)
                 out.append(f"s{seed}_{name}={r['mean_reward']:.1f}/{r['success_rate']:.2f}")

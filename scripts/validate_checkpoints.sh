@@ -5,9 +5,10 @@
 # The validation distribution is log-uniform tether 0.5-2x and mass 0.1-4x (as many light and
 # short cases as heavy and long ones), EPISODES episodes from seed SEED (3000: not the seeds the
 # reported perch-eval, 2000, or the sweep use).
-# SETS adds --set arguments the runs were trained with (for example a changed observation):
+# SETS adds --set arguments the runs were trained with (perch-eval applies only a run's recorded
+# [sim] values itself):
 #   scripts/validate_checkpoints.sh runs/ftuni_s1 runs/ftuni_s2
-#   SETS="--set training.observe_tether=true" scripts/validate_checkpoints.sh runs/obsA
+#   SETS="--set training.max_steps=80" scripts/validate_checkpoints.sh runs/long_episodes
 set -euo pipefail
 EPISODES=${EPISODES:-40}
 SEED=${SEED:-3000}

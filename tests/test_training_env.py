@@ -92,6 +92,22 @@ def test_randomised_long_tethers_keep_the_chain_segment_length():
     env.close()
 
 
+def test_start_on_arc_is_the_arc_the_random_starts_come_from():
+    import math
+
+    env = PerchingEnv(training_overrides={"randomise_start": True, "start_arc_deg": 20.0})
+    assert np.allclose(env.start_on_arc(0.0), env._nominal_start, atol=1e-12)
+    rel0 = env._nominal_start - env.branch
+    el0 = math.atan2(rel0[2], rel0[0])
+    for s in range(5):
+        _, info = env.reset(seed=s)
+        rel = np.asarray(info["start"]) - env.branch
+        assert math.hypot(rel[0], rel[2]) == pytest.approx(math.hypot(rel0[0], rel0[2]))
+        assert abs(math.degrees(math.atan2(rel[2], rel[0]) - el0)) <= 10.0 + 1e-9
+        assert np.allclose(env.start_on_arc(math.atan2(rel[2], rel[0]) - el0), info["start"])
+    env.close()
+
+
 def test_log_uniform_scales_weigh_light_and_heavy_alike():
     """Log-uniform over 0.1-4x mass: about log(10)/log(40) = 62 % of episodes below x1 (uniform: 23 %)."""
     over = {"randomise_mass": True, "mass_scale_range": [0.1, 4.0], "scale_sampling": "log_uniform"}

@@ -119,11 +119,16 @@ class PerchingEnv(gym.Env):
         tc = self.tcfg
         if not tc.randomise_start:
             return self._nominal_start.copy()
+        half = math.radians(tc.start_arc_deg) / 2.0
+        return self.start_on_arc(float(self.np_random.uniform(-half, half)))
+
+    def start_on_arc(self, offset_rad: float) -> np.ndarray:
+        """The nominal start turned ``offset_rad`` in elevation about the branch (same radius and
+        plane): the arc ``randomise_start`` draws from, for anyone sweeping it on purpose. Radians,
+        so that a drawn start is bit for bit what it was before this helper existed."""
         rel = self._nominal_start - self.branch
         r = math.hypot(rel[0], rel[2])
-        el0 = math.atan2(rel[2], rel[0])
-        half = math.radians(tc.start_arc_deg) / 2.0
-        el = el0 + float(self.np_random.uniform(-half, half))
+        el = math.atan2(rel[2], rel[0]) + offset_rad
         return self.branch + np.array([r * math.cos(el), rel[1], r * math.sin(el)])
 
     def _scale(self, scale_range: list[float]) -> float:

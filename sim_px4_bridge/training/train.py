@@ -153,6 +153,25 @@ def make_env_fn(config: Any, overrides: dict[str, Any], seed: int, monitor_file:
     return _make
 
 
+def add_hyper_arguments(ap: argparse.ArgumentParser) -> None:
+    """One option per ``Hyper`` field (``--learning-rate``, ``--net-arch 128 128``, ...): perch-train's,
+    and any benchmark's that trains with other hyper-parameters."""
+    for f, v in asdict(Hyper()).items():
+        if isinstance(v, tuple):
+            ap.add_argument("--" + f.replace("_", "-"), type=int, nargs="+", default=list(v))
+        else:
+            ap.add_argument("--" + f.replace("_", "-"), type=type(v), default=v)
+
+
+def hyper_from_args(a: argparse.Namespace) -> Hyper:
+    """The ``Hyper`` of parsed ``add_hyper_arguments`` options; a bad ``--ent-coef`` fails here,
+    before a run folder is made."""
+    hyper = Hyper(**{f: (tuple(getattr(a, f)) if isinstance(v, tuple) else getattr(a, f))
+                     for f, v in asdict(Hyper()).items()})
+    _ent_coef(hyper.ent_coef)
+    return hyper
+
+
 def _ent_coef(text: str) -> str | float:
     """SB3's ent_coef from the command line: "auto", "auto_X", or a fixed positive number."""
     try:
@@ -181,7 +200,7 @@ def demo_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
     """The env overrides the demonstrations are replayed under: the run's, but in the nominal
     world. The recorded flights carried the nominal tether and weight round the nominal bar; a
     randomised env would replay every one of them with the tether its seed draws (1.46 m and
-    11.5 g for the randomised runs of session 4)."""
+    11.5 g for session 4's uniform tether 0.5-2x, mass 0.1-4x)."""
     return {**overrides, **{k: False for k in WORLD_RANDOMISATION}}
 
 
@@ -268,14 +287,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--init-from", metavar="MODEL.zip",
                     help="start from a trained SB3 SAC model's networks and entropy coefficient (fine-tuning, "
                          "e.g. a nominal agent trained on under randomisation); its path and sha256 go into run.json")
-    for f, v in asdict(Hyper()).items():
-        if isinstance(v, tuple):
-            ap.add_argument("--" + f.replace("_", "-"), type=int, nargs="+", default=list(v))
-        else:
-            ap.add_argument("--" + f.replace("_", "-"), type=type(v), default=v)
+    add_hyper_arguments(ap)
     a = ap.parse_args(argv)
-    hyper = Hyper(**{f: (tuple(getattr(a, f)) if isinstance(v, tuple) else getattr(a, f)) for f, v in asdict(Hyper()).items()})
-    _ent_coef(hyper.ent_coef)  # a bad value fails here, before a run folder is made
+    hyper = hyper_from_args(a)
 
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.monitor import Monitor
