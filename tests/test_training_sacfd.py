@@ -168,3 +168,97 @@ def test_bad_ent_coef_fails_before_the_run_folder(tmp_path):
     with pytest.raises(SystemExit, match="--ent-coef 'warm'"):
         main(["--agent", "sac", "--timesteps", "10", "--ent-coef", "warm", "--out", str(out)])
     assert not out.exists()
+
+
+def _episode(rewards, terminated):
+    """One offline episode with observations 0, 1, 2, ... (so a sample says where it ended)."""
+    n = len(rewards)
+    obs = np.arange(n, dtype=np.float32)[:, None].repeat(5, 1)
+    dones, timeouts = np.zeros(n, np.float32), np.zeros(n, np.float32)
+    (dones if terminated else timeouts)[-1] = 1.0
+    return {"obs": obs, "next_obs": obs + 1.0, "actions": np.zeros((n, 3), np.float32),
+            "rewards": np.asarray(rewards, np.float32), "dones": dones, "timeouts": timeouts}
+
+
+def test_n_step_returns_on_both_halves_stop_at_the_episode_end():
+    """n = 3, gamma 0.5, demonstration rewards 1, 2, 4, 8 (terminated): from step 0 the return is
+    1 + 0.5*2 + 0.25*4 = 3, bootstrapped from obs 3 with 0.5**3; from step 2 it is 4 + 0.5*8 = 8,
+    with no bootstrap (terminated). Online transitions get the same treatment."""
+    obs_s, act_s = _spaces()
+    buf = DualReplayBuffer(50, obs_s, act_s, device="cpu", offline=_episode([1, 2, 4, 8], True), lam=2.0,
+                           n_steps=3, gamma=0.5)
+    s = buf.sample(400)  # online empty: all offline
+    start = s.observations.numpy()[:, 0].astype(int)
+    want_r = {0: 3.0, 1: 2 + 0.5 * 4 + 0.25 * 8, 2: 8.0, 3: 8.0}
+    want_next = {0: 3.0, 1: 4.0, 2: 4.0, 3: 4.0}
+    want_disc = {0: 0.125, 1: 0.125, 2: 0.25, 3: 0.5}
+    assert set(start) == {0, 1, 2, 3}
+    for i, k in enumerate(start):
+        assert s.rewards.numpy()[i, 0] == pytest.approx(want_r[k]), k
+        assert s.next_observations.numpy()[i, 0] == want_next[k], k
+        assert s.discounts.numpy()[i, 0] == pytest.approx(want_disc[k]), k
+        assert s.dones.numpy()[i, 0] == (1.0 if k >= 1 else 0.0), k
+    # online: a truncated (timeout) episode of rewards 1, 1: the return stops but bootstraps
+    for t in range(2):
+        o = np.full((1, 5), 10.0 + t, np.float32)
+        buf.add(o, o + 1.0, np.zeros((1, 3), np.float32), np.array([1.0]), np.array([t == 1]),
+                [{"TimeLimit.truncated": t == 1}])
+    s = buf.sample(400)
+    on = s.observations.numpy()[:, 0] >= 10.0
+    assert on.sum() == 200
+    first = s.observations.numpy()[:, 0] == 10.0
+    assert np.allclose(s.rewards.numpy()[first, 0], 1.5) and np.all(s.dones.numpy()[on, 0] == 0.0)
+
+
+def test_one_step_dual_buffer_samples_as_sb3s_plain_buffer():
+    """n_steps = 1 must not change a single bit of what SACfD trained on before n-step existed."""
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    obs_s, act_s = _spaces()
+    dual = DualReplayBuffer(50, obs_s, act_s, device="cpu", offline=None)
+    plain = ReplayBuffer(50, obs_s, act_s, device="cpu")
+    rng = np.random.default_rng(0)
+    for t in range(30):
+        o, a = rng.normal(size=(1, 5)).astype(np.float32), rng.uniform(-1, 1, (1, 3)).astype(np.float32)
+        args = (o, o + 1, a, rng.normal(size=1), np.array([t % 7 == 6]), [{}])
+        dual.add(*args)
+        plain.add(*args)
+    np.random.seed(3)
+    a = dual.sample(64)
+    np.random.seed(3)
+    b = plain.sample(64)
+    assert a.discounts is None
+    for f in ("observations", "actions", "next_observations", "dones", "rewards"):
+        assert np.array_equal(getattr(a, f).numpy(), getattr(b, f).numpy()), f
+
+
+def test_n_steps_below_one_is_refused():
+    obs_s, act_s = _spaces()
+    with pytest.raises(ValueError, match="n_steps must be >= 1"):
+        DualReplayBuffer(10, obs_s, act_s, device="cpu", n_steps=0)
+
+
+def test_n_steps_reaches_sac_and_sacfd():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.buffers import NStepReplayBuffer
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sim_px4_bridge.training.env import PerchingEnv
+    from sim_px4_bridge.training.train import Hyper, build_model
+
+    env = DummyVecEnv([lambda: PerchingEnv()])
+    sac, _ = build_model("sac", env, Hyper(n_steps=4, buffer_size=1000), 0, None, None, {})
+    assert isinstance(sac.replay_buffer, NStepReplayBuffer) and sac.replay_buffer.n_steps == 4
+    sacfd, _ = build_model("sacfd_A", env, Hyper(n_steps=4, buffer_size=1000, gamma=0.9), 0, None, None, {})
+    rb = sacfd.replay_buffer
+    assert rb.n_steps == 4 and rb.gamma == 0.9 and isinstance(rb.offline, NStepReplayBuffer) and rb.offline.n_steps == 4
+    env.close()
+
+
+def test_bad_n_steps_fails_before_the_run_folder(tmp_path):
+    from sim_px4_bridge.training.train import main
+
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit, match="--n-steps 0"):
+        main(["--agent", "sacfd_A", "--timesteps", "10", "--n-steps", "0", "--out", str(out)])
+    assert not out.exists()

@@ -23,7 +23,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import SAC
-from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.logger import Logger, configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
@@ -47,27 +47,32 @@ def demos_to_buffer_dict(demo: Any) -> dict[str, np.ndarray]:
             "dones": demo.dones, "timeouts": demo.timeouts}
 
 
-class DualReplayBuffer(ReplayBuffer):
+class DualReplayBuffer(NStepReplayBuffer):
     """Online SB3 replay buffer (this object's storage) plus an offline one of demonstrations.
 
     ``offline``: dict of arrays ``obs, next_obs, actions, rewards, dones, timeouts`` (one row a
     transition, ``dones`` = terminated, ``timeouts`` = truncated), or None for plain SAC.
-    ``lam``: the paper's lambda.
+    ``lam``: the paper's lambda. ``n_steps`` > 1: both halves of a batch carry n-step returns
+    (SB3's ``NStepReplayBuffer``, stopping at each episode's end, demonstrations included);
+    ``n_steps`` = 1 samples exactly as SB3's plain ``ReplayBuffer`` does, bit for bit.
     """
 
     def __init__(self, buffer_size: int, observation_space: spaces.Space, action_space: spaces.Space,
                  device: th.device | str = "auto", n_envs: int = 1, optimize_memory_usage: bool = False,
                  handle_timeout_termination: bool = True, offline: dict[str, np.ndarray] | None = None,
-                 lam: float = 2.0) -> None:
+                 lam: float = 2.0, n_steps: int = 1, gamma: float = 0.99) -> None:
+        if int(n_steps) < 1:
+            raise ValueError(f"n_steps must be >= 1, got {n_steps!r}")
         super().__init__(buffer_size, observation_space, action_space, device, n_envs=n_envs,
                          optimize_memory_usage=optimize_memory_usage,
-                         handle_timeout_termination=handle_timeout_termination)
+                         handle_timeout_termination=handle_timeout_termination, n_steps=int(n_steps), gamma=gamma)
         self.lam = float(lam)
         self.offline: ReplayBuffer | None = None
         if offline is not None and len(offline["rewards"]) > 0:
             n = len(offline["rewards"])
-            self.offline = ReplayBuffer(n, observation_space, action_space, device, n_envs=1,
-                                        handle_timeout_termination=True)
+            nstep = {"n_steps": self.n_steps, "gamma": gamma} if self.n_steps > 1 else {}
+            self.offline = (NStepReplayBuffer if nstep else ReplayBuffer)(
+                n, observation_space, action_space, device, n_envs=1, handle_timeout_termination=True, **nstep)
             for i in range(n):
                 self.offline.add(offline["obs"][i:i + 1], offline["next_obs"][i:i + 1], offline["actions"][i:i + 1],
                                  np.asarray([offline["rewards"][i]]), np.asarray([bool(offline["dones"][i] or offline["timeouts"][i])]),
@@ -76,6 +81,11 @@ class DualReplayBuffer(ReplayBuffer):
 
     def online_size(self) -> int:
         return self.size()
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> ReplayBufferSamples:
+        if self.n_steps == 1:
+            return ReplayBuffer._get_samples(self, batch_inds, env=env)
+        return super()._get_samples(batch_inds, env=env)
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
         n_on, n_off = split_batch(batch_size, self.lam)
@@ -120,3 +130,4 @@ class SACfD(SAC):
         if logger is not None:
             self.set_logger(logger)
         self.train(gradient_steps=gradient_steps, batch_size=self.batch_size)
+

@@ -54,6 +54,7 @@ class Hyper:
     gradient_steps: int = 1
     net_arch: tuple[int, ...] = (128, 128)  # 256x256 trains at half the speed on this machine
     n_critics: int = 2  # SB3's clipped double-Q takes the minimum over this many critics
+    n_steps: int = 1  # n-step returns in the critics' targets (SB3's NStepReplayBuffer; 1: one-step TD)
     ent_coef: str = "auto"  # SB3: "auto" (learnt, from 1.0), "auto_X" (learnt, from X) or a fixed number
     lam: float = 2.0  # SACfD: N_o = floor(N / lambda) online per batch
     pretrain_steps: int = 3000  # SACfD: gradient steps on the demonstrations before interacting
@@ -164,11 +165,13 @@ def add_hyper_arguments(ap: argparse.ArgumentParser) -> None:
 
 
 def hyper_from_args(a: argparse.Namespace) -> Hyper:
-    """The ``Hyper`` of parsed ``add_hyper_arguments`` options; a bad ``--ent-coef`` fails here,
-    before a run folder is made."""
+    """The ``Hyper`` of parsed ``add_hyper_arguments`` options; a bad ``--ent-coef`` or
+    ``--n-steps`` fails here, before a run folder is made."""
     hyper = Hyper(**{f: (tuple(getattr(a, f)) if isinstance(v, tuple) else getattr(a, f))
                      for f, v in asdict(Hyper()).items()})
     _ent_coef(hyper.ent_coef)
+    if hyper.n_steps < 1:
+        raise SystemExit(f"perch-train: --n-steps {hyper.n_steps}: n-step returns need n >= 1 (1: one-step TD)")
     return hyper
 
 
@@ -234,9 +237,10 @@ def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | Non
         info["demo_flights"] = demo.flights
         info["demo_transitions"] = len(demo)
         model = SACfD("MlpPolicy", env, replay_buffer_class=DualReplayBuffer,
-                      replay_buffer_kwargs={"offline": off, "lam": hyper.lam}, **kw)
+                      replay_buffer_kwargs={"offline": off, "lam": hyper.lam, "n_steps": hyper.n_steps,
+                                            "gamma": hyper.gamma}, **kw)
     else:
-        model = SACfD("MlpPolicy", env, **kw)  # SACfD without demonstrations is SB3's SAC
+        model = SACfD("MlpPolicy", env, n_steps=hyper.n_steps, **kw)  # SACfD without demonstrations is SB3's SAC
     return model, info
 
 
