@@ -13,6 +13,12 @@ rate, one seed:
     python benchmarks/finetune_drift.py --lr 3e-4 --batch-size 1024   # any perch-train hyper-parameter
     python benchmarks/finetune_drift.py --lr 3e-4 --actor-lr-scale 0.1   # the actor at 3e-5, critics at 3e-4
     python benchmarks/finetune_drift.py --lr 3e-4 --carry-optimisers     # the source's Adam state, not fresh
+    python benchmarks/finetune_drift.py --from-scratch --lr 3e-4 3e-5 --steps 1000 1100 1200 1500 2000 3000
+
+``--from-scratch`` starts plain SAC from its untrained networks instead (the actor's
+deterministic action is then nearly one waypoint for every state), after SB3's usual random
+warm-up (``--learning-starts``, 1000 by default there): the reference trajectories are the
+untrained actor's, and each budget counts the warm-up.
 
 Last line: ``drift_ratio=<mean action change at the first lr / at the last lr, averaged over the budgets>
 <lr>:<budget>=<mean gap>/<successes> ...``.
@@ -21,6 +27,7 @@ Last line: ``drift_ratio=<mean action change at the first lr / at the last lr, a
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 from pathlib import Path
 
@@ -45,7 +52,7 @@ def fly(env, policy, starts) -> tuple[int, np.ndarray]:
 
 
 def drift(hyper, budgets: list[int], seed: int, actor_lr_scale: float = 1.0,
-          carry_optimisers: bool = False) -> list[tuple[int, float, int]]:
+          carry_optimisers: bool = False, from_scratch: bool = False) -> list[tuple[int, float, int]]:
     from stable_baselines3 import SAC
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -56,9 +63,12 @@ def drift(hyper, budgets: list[int], seed: int, actor_lr_scale: float = 1.0,
     cfg = mission_config(None, {})
     over = {"randomise_start": True}
     venv = DummyVecEnv([lambda: Monitor(PerchingEnv(cfg, training_overrides=over))])
-    model, _ = build_model("sacfd_AA-", venv, hyper, seed, None, cfg, over)
-    init_from(model, MODEL)
-    src = SAC.load(str(MODEL), device="cpu")
+    model, _ = build_model("sac" if from_scratch else "sacfd_AA-", venv, hyper, seed, None, cfg, over)
+    if from_scratch:
+        src = copy.deepcopy(model.policy)  # a frozen copy of the untrained networks (predict() as a model's)
+    else:
+        init_from(model, MODEL)
+        src = SAC.load(str(MODEL), device="cpu")
     if carry_optimisers:
         for name in ("actor", "critic"):
             getattr(model, name).optimizer.load_state_dict(getattr(src, name).optimizer.state_dict())
@@ -101,12 +111,14 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--actor-lr-scale", type=float, default=1.0, help="the actor's learning rate / the critics'")
     ap.add_argument("--carry-optimisers", action="store_true", help="start from the source model's Adam state")
+    ap.add_argument("--from-scratch", action="store_true", help="plain SAC from untrained networks, after a random warm-up")
     add_hyper_arguments(ap)  # perch-train's hyper-parameter options; --learning-rate is replaced by --lr
-    ap.set_defaults(learning_starts=10)
     a = ap.parse_args()
+    if a.learning_starts == ap.get_default("learning_starts"):
+        a.learning_starts = 1000 if a.from_scratch else 10
     base = hyper_from_args(a)
     rows = {lr: drift(replace(base, learning_rate=lr), sorted(a.steps), a.seed, a.actor_lr_scale,
-                      a.carry_optimisers) for lr in a.lr}
+                      a.carry_optimisers, a.from_scratch) for lr in a.lr}
     first, last = (float(np.mean([g for _, g, _ in rows[lr]])) for lr in (a.lr[0], a.lr[-1]))
     parts = [f"{lr:g}:{n}={g:.3f}/{ok}" for lr, rs in rows.items() for n, g, ok in rs]
     print(f"drift_ratio={first / max(last, 1e-9):.2f} " + " ".join(parts))
