@@ -76,6 +76,10 @@ class TetherConfig:
     radius_m: float = _f(0.004, 0.0002, 0.02, "m", "collision radius (thicker than the real cord: see docs/world.md)")
     axial_stiffness_n: float = _f(5000.0, 10.0, 1.0e7, "N", "EA of the cord (chain model): 5 kN stretches 1 m "
                                   "by 0.05 % under the hanging drone's 2.3 N")
+    drag_coefficient: float = _f(0.0, 0.0, 5.0, "", "air drag of the cord as a cylinder, chain model "
+                                 "(0: none, the default so far; a cord in cross-flow is about 1.2)")
+    drag_diameter_m: float = _f(0.002, 0.0001, 0.02, "m", "the cord's real diameter, for its drag (the collision "
+                                "radius is thicker)")
 
 
 @dataclass(frozen=True)
@@ -84,6 +88,8 @@ class WeightConfig:
 
     mass_kg: float = _f(0.010, 1e-5, 0.5, "kg")
     radius_m: float = _f(0.01, 0.001, 0.1, "m")
+    drag_coefficient: float = _f(0.0, 0.0, 5.0, "", "air drag of the weight as a sphere, chain model (0: none, "
+                                 "the default so far; a smooth sphere is about 0.47)")
 
 
 @dataclass(frozen=True)

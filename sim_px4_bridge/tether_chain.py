@@ -104,7 +104,7 @@ def _w_dot(w, surf, stick, d, ca, cb):
 
 
 @njit(cache=True, fastmath=False)
-def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_iter, dt, gravity,
+def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_sub, n_iter, dt, gravity,
                a0, a1, m_drone, inertia_inv, r_attach,
                bar_c, bar_u, bar_r, bar_half_len, mu_bar, mu_ground, static_friction, out):
     """Advance the chain by ``dt`` in ``n_sub`` substeps; returns the mean tension at the drone (N).
@@ -113,7 +113,8 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
     updated in place. ``inv_m`` (n+1,): inverse node masses (entry 0 unused: the drone's comes from
     ``m_drone, inertia_inv`` (world frame) and ``r_attach``, the attach point from the drone's centre
     of mass in the world frame). ``rad`` (n+1,): contact radius of each node (the cord's; the last:
-    the weight's). ``stuck`` (n+1,) int: 1 where a node is held by static friction, ``tension``
+    the weight's). ``drag`` (n+1,): each node's quadratic air drag, F = -drag |v| v (N s^2/m^2; 0:
+    none), applied implicitly in the velocity so that no drag can reverse a node. ``stuck`` (n+1,) int: 1 where a node is held by static friction, ``tension``
     (n,): each segment's tension (N) in the last substep (both carried from step to step). ``compliance``: of one segment (m/N; its length over the
     cord's axial stiffness EA). ``a0, a1``: the attach point at the start and the end of the step
     as the drone moves without the tether. ``bar_*``: the branch (a point on its axis, the unit
@@ -167,6 +168,10 @@ def chain_step(x, v, inv_m, rad, stuck, tension, seg_len, compliance, n_sub, n_i
         x[0, 2] = a0[2] + (a1[2] - a0[2]) * f + dp[2] + (dth[0] * r_attach[1] - dth[1] * r_attach[0])
         for i in range(1, n + 1):
             v[i, 2] -= gravity * h
+            if drag[i] > 0.0:
+                sc = 1.0 / (1.0 + h * inv_m[i] * drag[i] * np.sqrt(v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2]))
+                for k in range(3):
+                    v[i, k] *= sc
             for k in range(3):
                 x[i, k] += h * v[i, k]
         # ---- contacts: which surface each node touches; push out what penetrates ------------
@@ -458,7 +463,7 @@ def _rot(qx, qy, qz, qw):
 
 
 @njit(cache=True, fastmath=False)
-def coupled_step(x, v, inv_m, rad, stuck, tension, params, pos0, quat0, pos1, quat1, vel1, rate1, out):
+def coupled_step(x, v, inv_m, rad, drag, stuck, tension, params, pos0, quat0, pos1, quat1, vel1, rate1, out):
     """One tether step coupled to the drone, from the drone's Bullet state: ``pos0, quat0`` before
     Bullet's step, ``pos1, quat1, vel1, rate1`` after it (tuples as Bullet returns them,
     quaternions x-y-z-w). Returns the drone's corrected (position, quaternion x-y-z-w, velocity,
@@ -483,7 +488,7 @@ def coupled_step(x, v, inv_m, rad, stuck, tension, params, pos0, quat0, pos1, qu
             inertia_inv[i, j] = r1m[i, 0] * p[7] * r1m[j, 0] + r1m[i, 1] * p[8] * r1m[j, 1] + r1m[i, 2] * p[9] * r1m[j, 2]
     bar_c = np.array([p[13], p[14], p[15]])
     bar_u = np.array([p[16], p[17], p[18]])
-    t = chain_step(x, v, inv_m, rad, stuck, tension, p[0], p[1], int(p[2]), int(p[3]), p[4], p[5],
+    t = chain_step(x, v, inv_m, rad, drag, stuck, tension, p[0], p[1], int(p[2]), int(p[3]), p[4], p[5],
                    a0, a1, p[6], inertia_inv, r1, bar_c, bar_u, p[19], p[20], p[21], p[22], int(p[23]), out)
     # attitude: the small rotation out[1] (world frame) applied before the Bullet attitude
     rx, ry, rz = out[1, 0], out[1, 1], out[1, 2]
@@ -526,5 +531,5 @@ def warm_up() -> None:
     for k in ("inv_ixx", "inv_iyy", "inv_izz"):
         params[PARAMS.index(k)] = 1.0
     p, q, z = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0)
-    coupled_step(x, np.zeros_like(x), np.ones(n + 1), np.full(n + 1, 0.01), np.zeros(n + 1, np.int64),
+    coupled_step(x, np.zeros_like(x), np.ones(n + 1), np.full(n + 1, 0.01), np.full(n + 1, 1e-4), np.zeros(n + 1, np.int64),
                  np.zeros(n), params, p, q, p, q, z, z, np.zeros((6, 3)))

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import pybullet as pb
@@ -248,7 +248,7 @@ class PerchingWorld:
         p1, o1 = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
         v1, w1 = pb.getBaseVelocity(body, physicsClientId=cid)
         p, o, v, w, self._tension = coupled_step(
-            self._x, self._v, self._inv_m, self._rad, self._stuck, self._seg_tension, self._chain_params,
+            self._x, self._v, self._inv_m, self._rad, self._drag, self._stuck, self._seg_tension, self._chain_params,
             pos0, quat0, p1, o1, v1, w1, self._chain_out)
         pb.resetBasePositionAndOrientation(body, p, o, physicsClientId=cid)
         pb.resetBaseVelocity(body, v, w, physicsClientId=cid)
@@ -423,6 +423,7 @@ class PerchingWorld:
         self._inv_m[n] = 1.0 / (w.mass_kg + tt.mass_kg / n)
         self._rad = np.full(n + 1, tt.radius_m)
         self._rad[n] = w.radius_m
+        self._drag = chain_drag(tt, w, n)
         # a tether longer than the start height lies on the floor instead of starting in it (a
         # node pushed out of the floor in the first substep moved faster than the divergence flag)
         np.maximum(self._x[1:, 2], self._rad[1:], out=self._x[1:, 2])
@@ -521,6 +522,23 @@ class PerchingWorld:
             # keep the tether hanging: the first joint undoes the base's yaw
             pb.resetJointStateMultiDof(body, 0, quat_to_xyzw(quat_conj(q)), physicsClientId=cid)
         return body
+
+
+AIR_DENSITY_KGPM3 = 1.225  # ISA, sea level
+
+
+def chain_drag(tether: Any, weight: Any, segments: int) -> np.ndarray:
+    """Each chain node's quadratic drag factor 0.5 rho Cd A (N s^2/m^2; node 0, the attach point, 0).
+
+    Why: without it nothing slows a cord and weight swinging round the bar (a replayed flight
+    that barely touched the bar in the lab wound four turns the other way here, docs/world.md).
+    Each node carries one segment of cord, as it carries one segment's mass; the last also the
+    weight's sphere. Drag acts on the whole velocity (a cord's axial drag is smaller: an upper
+    bound), in still air."""
+    d = np.zeros(segments + 1)
+    d[1:] = 0.5 * AIR_DENSITY_KGPM3 * tether.drag_coefficient * tether.drag_diameter_m * tether.length_m / segments
+    d[segments] += 0.5 * AIR_DENSITY_KGPM3 * weight.drag_coefficient * math.pi * weight.radius_m ** 2
+    return d
 
 
 def tether_of_length(base: MissionConfig, length_m: float) -> dict[str, float | int]:

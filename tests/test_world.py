@@ -192,3 +192,39 @@ def test_wrap_outcome_converges_with_half_the_time_step():
             agree += wa == wb
     print("wraps (chosen step, half step):", outcomes)
     assert agree >= 18, outcomes
+
+
+def test_chain_drag_factors_by_hand():
+    """0.5 rho Cd A per node: one 2 cm segment of the 2 mm cord each, the last node also the weight's
+    sphere (1 cm radius); off (all zero) by default."""
+    from sim_px4_bridge.world import AIR_DENSITY_KGPM3, chain_drag
+
+    assert not chain_drag(NOMINAL.tether, NOMINAL.weight, 50).any()
+    cfg = NOMINAL.replace(tether={"drag_coefficient": 1.2}, weight={"drag_coefficient": 0.47})
+    d = chain_drag(cfg.tether, cfg.weight, 50)
+    cord = 0.5 * 1.225 * 1.2 * 0.002 * 0.02
+    assert AIR_DENSITY_KGPM3 == 1.225 and d[0] == 0.0
+    assert d[1:50] == pytest.approx([cord] * 49, rel=1e-12)
+    assert d[50] == pytest.approx(cord + 0.5 * 1.225 * 0.47 * math.pi * 0.01 ** 2, rel=1e-12)
+
+
+def test_air_drag_damps_a_swing_and_the_cord_dominates():
+    """A 30 degree swing under a hovering drone, 6 s: the last second's amplitude without drag
+    (the drone's control alone takes some energy: 0.39 m of 0.5), and smaller with drag; the
+    cord's 20 cm^2 at Cd 1.2 damps more than the weight's 3 cm^2 at 0.47."""
+    def last_amplitude(cord_cd: float, weight_cd: float) -> float:
+        cfg = NOMINAL.replace(tether={"drag_coefficient": cord_cd}, weight={"drag_coefficient": weight_cd})
+        w = PerchingWorld(cfg, seed=0)
+        try:
+            w.reset(drone_pos=(0.5, 0.0, 3.0))
+            w.tilt_tether(math.radians(30.0), (0.0, 1.0, 0.0))
+            xs = [abs(s.weight_pos[0] - s.drone_pos[0]) for s in (w.step() for _ in range(int(6.0 / w.dt)))]
+        finally:
+            w.close()
+        return max(xs[-int(1.0 / w.dt):])
+
+    none, both = last_amplitude(0.0, 0.0), last_amplitude(1.2, 0.47)
+    cord, weight = last_amplitude(1.2, 0.0), last_amplitude(0.0, 0.47)
+    assert 0.35 < none < 0.45
+    assert both < none - 0.025
+    assert cord < weight < none

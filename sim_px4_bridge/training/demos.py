@@ -312,6 +312,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="Label the real flights and replay them through the env.")
     ap.add_argument("--config", default=None, help="mission TOML (default nominal)")
     ap.add_argument("--no-replay", action="store_true")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="change a mission-config value for the replay (repeatable), as perch-train's --set")
     a = ap.parse_args(argv)
     recs = load_all()
     ms = [measure_flight(r) for r in recs]
@@ -322,8 +324,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{m.peak_speed_mps:7.2f}")
     if not a.no_replay:
         from sim_px4_bridge.training.env import PerchingEnv
+        from sim_px4_bridge.training.train import mission_config, parse_sets
 
-        env = PerchingEnv(a.config)
+        env = PerchingEnv(mission_config(a.config, parse_sets(a.set)))
         for r, m in zip(recs, ms):
             wps = demo_waypoints(r, env.config.branch.position_m, env.interval)
             _, s = replay_waypoints(env, wps)
