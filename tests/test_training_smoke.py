@@ -39,11 +39,12 @@ def test_short_sacfd_run_writes_its_record(short_run):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason="known shortfall (issue 3 open): random waypoints round the branch wrap "
-                   "the tether in over half the episodes (79.1 on seed 100's 10 episodes), and a few thousand SAC "
-                   "steps do not reliably beat that: measured 2026-12-16 for six variants x three seeds at 3000 "
-                   "steps, 2 of 18 EvalCallback-best models beat it by this test's margin (models/README.md, 'Session 5'; reproduced by "
-                   "python benchmarks/smoke_vs_random.py); this run's seed 0 passes the 3-episode check below "
-                   "by that margin")
+                   "the tether in over half the episodes (80.5 on seed 100's 10 episodes on session 6's machine), "
+                   "and SAC's untrained actor, one stop point beside the bar, perches 9/10 and loses it within 100 "
+                   "updates; no variant measured in sessions 5 and 6 (SAC, TD3, n-step returns, one or five critics, "
+                   "critics that see the tether's state, learning rates, entropy, boxes) reliably beats either in a "
+                   "few thousand steps (models/README.md, 'Session 5' and 'Session 6'; python "
+                   "benchmarks/smoke_vs_random.py, benchmarks/finetune_drift.py --from-scratch)")
 def test_short_sacfd_run_beats_random(short_run):
     from sim_px4_bridge.training.evaluate import evaluate, load_policy
     from sim_px4_bridge.training.train import mission_config, parse_sets
