@@ -454,6 +454,11 @@ def _cross_checks(cfg: MissionConfig, src: str) -> None:
             f"{src}: [tether] segments = {cfg.tether.segments}: segments of {seg_len:.4f} m are shorter "
             f"than the tether's diameter {2 * cfg.tether.radius_m:.4f} m"
         )
+    if cfg.sim.tether_model == "multibody":
+        for section, cd in (("tether", cfg.tether.drag_coefficient), ("weight", cfg.weight.drag_coefficient)):
+            if cd > 0.0:
+                raise ConfigError(f"{src}: [{section}] drag_coefficient = {cd}: air drag is modelled on the chain "
+                                  f"tether only ([sim] tether_model = \"chain\"), the multibody one would ignore it")
     validate_overrides(cfg.px4, src)
 
 

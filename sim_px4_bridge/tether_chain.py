@@ -114,7 +114,8 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
     ``m_drone, inertia_inv`` (world frame) and ``r_attach``, the attach point from the drone's centre
     of mass in the world frame). ``rad`` (n+1,): contact radius of each node (the cord's; the last:
     the weight's). ``drag`` (n+1,): each node's quadratic air drag, F = -drag |v| v (N s^2/m^2; 0:
-    none), applied implicitly in the velocity so that no drag can reverse a node. ``stuck`` (n+1,) int: 1 where a node is held by static friction, ``tension``
+    none), applied implicitly in the velocity so that no drag can reverse a node. ``stuck``
+    (n+1,) int: 1 where a node is held by static friction, ``tension``
     (n,): each segment's tension (N) in the last substep (both carried from step to step). ``compliance``: of one segment (m/N; its length over the
     cord's axial stiffness EA). ``a0, a1``: the attach point at the start and the end of the step
     as the drone moves without the tether. ``bar_*``: the branch (a point on its axis, the unit

@@ -79,3 +79,14 @@ def test_retired_keys_are_refused_with_their_reason_and_dropped_from_recorded_co
     rec["descent"]["no_such_key"] = 1.0
     with pytest.raises(ConfigError, match="no_such_key: unknown key"):
         config_from_dict(rec, source="card.json", dropped=[])
+
+
+def test_air_drag_is_refused_on_the_multibody_tether():
+    """The multibody tether has no drag: a config asking for it fails instead of being ignored."""
+    cfg = load_config(CONFIG_DIR / "nominal.toml")
+    assert cfg.replace(tether={"drag_coefficient": 1.2}, weight={"drag_coefficient": 0.47}).tether.drag_coefficient == 1.2
+    for section in ("tether", "weight"):
+        with pytest.raises(ConfigError, match=rf"\[{section}\] drag_coefficient = 0.5: air drag is modelled on the chain"):
+            changes = {"sim": {"tether_model": "multibody"}, "tether": {"segments": 10}}
+            changes.setdefault(section, {})["drag_coefficient"] = 0.5
+            cfg.replace(**changes)

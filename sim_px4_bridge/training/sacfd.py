@@ -130,4 +130,3 @@ class SACfD(SAC):
         if logger is not None:
             self.set_logger(logger)
         self.train(gradient_steps=gradient_steps, batch_size=self.batch_size)
-
