@@ -38,7 +38,7 @@ def test_short_sacfd_run_writes_its_record(short_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="known shortfall (issue 3 open): random waypoints round the branch wrap "
+@pytest.mark.xfail(strict=False, reason="known shortfall (issue 3, blocked on this check): random waypoints round the branch wrap "
                    "the tether in over half the episodes (80.5 on seed 100's 10 episodes on session 6's machine), "
                    "and SAC's untrained actor, one stop point beside the bar, perches 9/10 and loses it within 100 "
                    "updates; no variant measured in sessions 5 and 6 (SAC, TD3, n-step returns, one or five critics, "
