@@ -1,7 +1,7 @@
 """Does a better-informed critic, or TD3, keep the policy SAC starts with? The measurement behind
 "actor-critic updates here follow noise" (models/README.md, "Session 6").
 
-SAC's untrained actor perches from most arc starts (its action is nearly one waypoint beside the
+SAC's untrained actor perches from most arc starts (its waypoints stay near one point beside the
 bar, ``finetune_drift.py --from-scratch``), and a few hundred updates lose that. One reading: the
 paper's observation (position, wraps, progress) hides the drone's velocity and the weight's
 swing, so the critics cannot value an action. This benchmark gives the critics that state and

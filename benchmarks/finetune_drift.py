@@ -16,7 +16,7 @@ rate, one seed:
     python benchmarks/finetune_drift.py --from-scratch --lr 3e-4 3e-5 --steps 1000 1100 1200 1500 2000 3000
 
 ``--from-scratch`` starts plain SAC from its untrained networks instead (the actor's
-deterministic action is then nearly one waypoint for every state), after SB3's usual random
+deterministic waypoints then stay within a few tenths of a metre of one point), after SB3's usual random
 warm-up (``--learning-starts``, 1000 by default there): the reference trajectories are the
 untrained actor's, and each budget counts the warm-up.
 
