@@ -80,13 +80,12 @@ def asymmetric_policy(n_actor_obs: int):
 def run(variant: str, seed: int, timesteps: int, eval_freq: int) -> np.ndarray:
     import torch as th
     from stable_baselines3 import SAC, TD3
-    from stable_baselines3.common.callbacks import EvalCallback
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from sim_px4_bridge.training.env import PerchingEnv
-    from sim_px4_bridge.training.train import Hyper, _SuccessEnv
+    from sim_px4_bridge.training.train import Hyper, _SuccessEnv, _success_eval_callback
 
     th.set_num_threads(1)
     h = Hyper()
@@ -106,14 +105,9 @@ def run(variant: str, seed: int, timesteps: int, eval_freq: int) -> np.ndarray:
     else:
         model = SAC(asymmetric_policy(5) if variant == "asym" else "MlpPolicy", venv, **kw)
 
-    class Reseeded(EvalCallback):
-        def _on_step(self) -> bool:
-            if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
-                self.eval_env.seed(10_000 + seed)
-            return super()._on_step()
-
-    with tempfile.TemporaryDirectory() as tmp:
-        cb = Reseeded(eval_env, eval_freq=eval_freq, n_eval_episodes=10, log_path=tmp, deterministic=True, verbose=0)
+    with tempfile.TemporaryDirectory() as tmp:  # perch-train's validation: re-seeded before every evaluation
+        cb = _success_eval_callback()(eval_env, eval_seed=10_000 + seed, eval_freq=eval_freq, n_eval_episodes=10,
+                                      log_path=tmp, deterministic=True, verbose=0)
         model.learn(timesteps, callback=cb)
         curve = np.load(Path(tmp) / "evaluations.npz")["results"].mean(axis=1)
     print(f"{variant} seed {seed}: " + " ".join(f"{x:.0f}" for x in curve), flush=True)

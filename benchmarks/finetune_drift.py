@@ -37,6 +37,12 @@ ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "sacfd_AA-_chain_s0.zip"
 
 
+def arc_starts(env, n: int = 10) -> list[np.ndarray]:
+    """``n`` starts evenly over the inner 18 degrees of the env's 20-degree arc (the same starts for
+    every benchmark that flies a policy from "the arc starts")."""
+    return [env.start_on_arc(math.radians(d)) for d in np.linspace(-9.0, 9.0, n)]
+
+
 def fly(env, policy, starts) -> tuple[int, np.ndarray]:
     """Successes from the starts, and every observation met on the way."""
     ok, seen = 0, []
@@ -83,7 +89,7 @@ def drift(hyper, budgets: list[int], seed: int, actor_lr_scale: float = 1.0,
 
         model._update_learning_rate = scaled
     env = PerchingEnv(cfg)
-    starts = [env.start_on_arc(math.radians(d)) for d in np.linspace(-9.0, 9.0, 10)]
+    starts = arc_starts(env)
     _, seen = fly(env, lambda o: src.predict(o, deterministic=True)[0], starts)
     a0 = src.predict(seen, deterministic=True)[0]
     out, done = [], 0
@@ -113,8 +119,9 @@ def main() -> int:
     ap.add_argument("--carry-optimisers", action="store_true", help="start from the source model's Adam state")
     ap.add_argument("--from-scratch", action="store_true", help="plain SAC from untrained networks, after a random warm-up")
     add_hyper_arguments(ap)  # perch-train's hyper-parameter options; --learning-rate is replaced by --lr
+    ap.set_defaults(learning_starts=None)  # unset: 10 (the model's own actions), 1000 from scratch
     a = ap.parse_args()
-    if a.learning_starts == ap.get_default("learning_starts"):
+    if a.learning_starts is None:
         a.learning_starts = 1000 if a.from_scratch else 10
     base = hyper_from_args(a)
     rows = {lr: drift(replace(base, learning_rate=lr), sorted(a.steps), a.seed, a.actor_lr_scale,
