@@ -59,6 +59,7 @@ class Hyper:
     lam: float = 2.0  # SACfD: N_o = floor(N / lambda) online per batch
     pretrain_steps: int = 3000  # SACfD: gradient steps on the demonstrations before interacting
     demo_copies: int = 1  # demonstrations replayed this many times (identical: 1 is enough)
+    anchor_weight: float = 0.0  # > 0: pull the actor back towards the policy learning starts from (anchor.py)
 
 
 def versions() -> dict[str, str]:
@@ -172,6 +173,8 @@ def hyper_from_args(a: argparse.Namespace) -> Hyper:
     _ent_coef(hyper.ent_coef)
     if hyper.n_steps < 1:
         raise SystemExit(f"perch-train: --n-steps {hyper.n_steps}: n-step returns need n >= 1 (1: one-step TD)")
+    if hyper.anchor_weight < 0.0:
+        raise SystemExit(f"perch-train: --anchor-weight {hyper.anchor_weight}: must be >= 0 (0: no anchor)")
     return hyper
 
 
@@ -330,6 +333,13 @@ def main(argv: list[str] | None = None) -> int:
 
         model.pretrain(hyper.pretrain_steps, logger=configure(None, [""]))
     run["pretrain_s"] = time.time() - t0
+    anchor = None
+    if hyper.anchor_weight > 0.0:
+        from sim_px4_bridge.training.anchor import PolicyAnchor
+
+        # the reference is the policy the online phase starts from: --init-from's, else the pre-trained one
+        anchor = PolicyAnchor(model, hyper.anchor_weight)
+        run["anchor_reference"] = "init_from" if a.init_from else ("pretrained" if AGENTS[a.agent] and hyper.pretrain_steps > 0 else "initial")
     eval_cb = _success_eval_callback()(eval_env, eval_seed=10_000 + a.seed, best_model_save_path=str(out),
                                        log_path=str(out), eval_freq=max(1, a.eval_freq // a.n_envs),
                                        n_eval_episodes=a.eval_episodes, deterministic=True, verbose=1)
@@ -348,6 +358,9 @@ def main(argv: list[str] | None = None) -> int:
     run["best_mean_reward"] = float(eval_cb.best_mean_reward)
     run["best_success_rate"] = float(eval_cb.best_success[0])
     run["best_success_timestep"] = int(eval_cb.best_success_timestep)
+    if anchor is not None:
+        run["anchor_steps"] = anchor.steps
+        run["anchor_last_deviation"] = anchor.last_deviation
     run["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     (out / "run.json").write_text(json.dumps(run, indent=2, default=str))
     venv.close()
