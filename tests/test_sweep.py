@@ -81,7 +81,7 @@ def _episodes(table_dir: Path) -> dict:
 
 
 def test_pool_and_serial_in_reverse_order_give_identical_results(tmp_path):
-    agents = {"baseline": "baseline"}
+    agents = {"baseline": "baseline", "random": "random"}
     cells = build_cells(1.0, 0.010, **SMALL, full=True)
     # randomised tether length and weight mass per episode: each episode's world comes from its seed
     # (the env's np_random), so a worker that seeded from its process, its order or a shared RNG
@@ -91,15 +91,18 @@ def test_pool_and_serial_in_reverse_order_give_identical_results(tmp_path):
     pool = run_sweep(agents, cells, tmp_path / "pool", workers=2, **kw)
     run_sweep(agents, cells[::-1], tmp_path / "serial", workers=1, **kw)
     a, b = (_episodes(tmp_path / d) for d in ("pool", "serial"))
-    assert len(a) == 4 and a == b  # every episode bit for bit, whatever ran it and in what order
-    eps = [e for v in a.values() for e in v]
+    assert len(a) == 8 and a == b  # every episode bit for bit, whatever ran it and in what order
+    # the random agent's actions come from each episode's seed: no two of its episodes fly alike
+    rnd = [e for k, eps in a.items() if k.startswith("random|") for e in eps]
+    assert len(rnd) == 8 and len({e["return"] for e in rnd}) == 8
+    eps = [e for k, v in a.items() if k.startswith("baseline|") for e in v]
     # the randomisation is live: 8 different worlds, and they change the episode (not only the record)
     assert len({(e["episode_tether_m"], e["episode_mass_kg"]) for e in eps}) == 8
     assert len({e["return"] for e in eps}) == 8
-    assert len(pool) == 4 and all(r["episodes"] == 2 for r in pool)
+    assert len(pool) == 8 and all(r["episodes"] == 2 for r in pool)
     csv_rows = (tmp_path / "pool" / "sweep.csv").read_text().splitlines()
     assert csv_rows[0].startswith("agent,axis,tether_pct,mass_pct,tether_m,mass_kg,episodes,successes_strict,successes_loose")
-    assert len(csv_rows) == 1 + 4
+    assert len(csv_rows) == 1 + 8
 
 
 @pytest.mark.slow  # starting Ray takes 20-100 s on the shared 2-core machine, and torch loads in every worker

@@ -1,6 +1,6 @@
 """``perch-sweep``: robustness sweeps over tether length and weight mass (issue 8).
 
-    perch-sweep --agent baseline --agent sacfd_AA-=models/sacfd_AA-.zip [--episodes 5]
+    perch-sweep --agent baseline --agent random --agent sacfd_AA-=models/sacfd_AA-.zip [--episodes 5]
                 [--out results/sweeps] [--workers N | --ray ADDRESS | --ray local]
                 [--grid paper | --tether-pct -50,0,50 --mass-pct 0,100 [--full-grid]]
                 [--set SECTION.KEY=VALUE ...] [--no-recorded-sets]
@@ -129,8 +129,20 @@ def episode_seed(agent: str, tether_m: float, mass_kg: float, k: int) -> int:
 _AGENT_CACHE: dict[str, Any] = {}
 
 
-def _predictor(spec: str, env: Any) -> tuple[Callable[[np.ndarray], np.ndarray], np.ndarray | None]:
-    """``(obs -> action, fixed start or None)`` for ``baseline`` or a policy file (cached per process)."""
+BUILTIN_AGENTS = ("baseline", "random")  # agents that are not a policy file
+
+
+def _predictor(spec: str, env: Any, seed: int = 0) -> tuple[Callable[[np.ndarray], np.ndarray], np.ndarray | None]:
+    """``(obs -> action, fixed start or None)`` for ``baseline``, ``random`` or a policy file (cached per process).
+
+    ``random``: uniform actions over the action box from a generator seeded by the episode's own
+    seed, so its episodes, like every other agent's, do not depend on the worker or the order.
+    Why it is an agent: in this world random waypoints wrap the tether in about half the
+    episodes, so a sweep without it cannot say what an agent's range owes to the agent."""
+    if spec == "random":
+        rng = np.random.default_rng(seed)
+        lo, hi = env.action_space.low, env.action_space.high
+        return (lambda obs: rng.uniform(lo, hi).astype(np.float32)), None
     if spec == "baseline":
         from sim_px4_bridge.training.baseline import BaselineAgent
 
@@ -248,8 +260,8 @@ def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
     for k in range(int(task["episodes"])):
         env = PerchingEnv(cfg, training_overrides=over)  # fresh per episode: nothing carries over
         try:
-            predict, start = _predictor(task["spec"], env)
             seed = episode_seed(task["agent"], task["tether_m"], task["mass_kg"], k)
+            predict, start = _predictor(task["spec"], env, seed)
             episodes.append({"k": k, **run_episode(env, predict, seed, start, int(task.get("record_every", 0)))})
         finally:
             env.close()
@@ -410,7 +422,7 @@ def resolve_sets(agents: dict[str, str], sets: dict[str, dict[str, Any]] | None 
             log(f"perch-sweep: {name}: training run's recorded overrides from {where}: {', '.join(items)}")
         elif recorded and where is not None:
             log(f"perch-sweep: {name}: no [sim] overrides recorded in {where}")
-        elif recorded and spec != "baseline":
+        elif recorded and spec not in BUILTIN_AGENTS:
             log(f"perch-sweep: {name}: no run record beside {spec}: no recorded overrides")
         if explicit:
             log(f"perch-sweep: {name}: --set " + ", ".join(f"{sec}.{k}={v!r}" for sec, kv in explicit.items()
@@ -441,7 +453,7 @@ def run_sweep(agents: dict[str, str], cells: list[Cell], out_dir: str | Path, ep
         sets = agent_sets.get(name) or {}
         sig = sigs[name] = _signature(config, overrides, sets)
         # a policy's key names its file's content: a retrained model under the same name is re-run
-        ph = "" if spec == "baseline" else "|" + hashlib.sha256(Path(spec).read_bytes()).hexdigest()[:12]
+        ph = "" if spec in BUILTIN_AGENTS else "|" + hashlib.sha256(Path(spec).read_bytes()).hexdigest()[:12]
         for c in cells:
             key = f"{name}|{c.tether_m:.6f}|{c.mass_kg:.9f}|n{episodes}|{sig}{ph}"
             if key in done:
@@ -492,8 +504,9 @@ def nominal_trajectories(agents: dict[str, str], out_dir: str | Path, config: st
         env = PerchingEnv(mission_config(config, sets),
                           training_overrides={"randomise_start": False, **(overrides or {})})
         try:
-            predict, start = _predictor(spec, env)
-            rec = run_episode(env, predict, episode_seed(name, -1.0, -1.0, 0), start, record_every)
+            seed = episode_seed(name, -1.0, -1.0, 0)
+            predict, start = _predictor(spec, env, seed)
+            rec = run_episode(env, predict, seed, start, record_every)
         finally:
             env.close()
         rows.append({"agent": name, "spec": spec, "sets": sets, **rec})
@@ -607,8 +620,8 @@ def _agents(specs: list[str]) -> dict[str, str]:
     for s in specs:
         if "=" in s:
             name, path = s.split("=", 1)
-        elif s == "baseline":
-            name, path = "baseline", "baseline"
+        elif s in BUILTIN_AGENTS:
+            name, path = s, s
         else:
             name, path = Path(s).stem, s
         out[name] = path
@@ -617,7 +630,7 @@ def _agents(specs: list[str]) -> dict[str, str]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="perch-sweep", description=__doc__.split("\n")[0])
-    ap.add_argument("--agent", action="append", default=[], help="baseline, PATH (.zip/.onnx) or NAME=PATH; repeatable")
+    ap.add_argument("--agent", action="append", default=[], help="baseline, random (seeded uniform actions), PATH (.zip/.onnx) or NAME=PATH; repeatable")
     ap.add_argument("--episodes", type=int, default=5)
     ap.add_argument("--out", default="results/sweeps")
     ap.add_argument("--config", default=None, help="mission TOML (default nominal)")
