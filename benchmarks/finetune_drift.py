@@ -13,6 +13,7 @@ rate, one seed:
     python benchmarks/finetune_drift.py --lr 3e-4 --batch-size 1024   # any perch-train hyper-parameter
     python benchmarks/finetune_drift.py --lr 3e-4 --actor-lr-scale 0.1   # the actor at 3e-5, critics at 3e-4
     python benchmarks/finetune_drift.py --lr 3e-4 --carry-optimisers     # the source's Adam state, not fresh
+    python benchmarks/finetune_drift.py --lr 3e-4 --anchors 0 100         # without and with the anchor (anchor.py)
     python benchmarks/finetune_drift.py --from-scratch --lr 3e-4 3e-5 --steps 1000 1100 1200 1500 2000 3000
 
 ``--from-scratch`` starts plain SAC from its untrained networks instead (the actor's
@@ -20,8 +21,9 @@ deterministic waypoints then stay within a few tenths of a metre of one point), 
 warm-up (``--learning-starts``, 1000 by default there): the reference trajectories are the
 untrained actor's, and each budget counts the warm-up.
 
-Last line: ``drift_ratio=<mean action change at the first lr / at the last lr, averaged over the budgets>
-<lr>:<budget>=<mean gap>/<successes> ...``.
+Last line: ``drift_ratio=<mean action change of the first run / of the last, averaged over the budgets>
+<lr>[@<anchor weight>]:<budget>=<mean gap>/<successes> ...``; the runs are every ``--lr`` with every
+``--anchors`` weight (default: ``--anchor-weight``'s one).
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ def drift(hyper, budgets: list[int], seed: int, actor_lr_scale: float = 1.0,
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from sim_px4_bridge.training.env import PerchingEnv
-    from sim_px4_bridge.training.train import build_model, init_from, mission_config
+    from sim_px4_bridge.training.train import anchor_if_asked, build_model, init_from, mission_config
 
     cfg = mission_config(None, {})
     over = {"randomise_start": True}
@@ -88,6 +90,7 @@ def drift(hyper, budgets: list[int], seed: int, actor_lr_scale: float = 1.0,
                 group["lr"] *= actor_lr_scale
 
         model._update_learning_rate = scaled
+    anchor_if_asked(model, hyper)  # --anchor-weight: pull the actor back towards where it starts
     env = PerchingEnv(cfg)
     starts = arc_starts(env)
     _, seen = fly(env, lambda o: src.predict(o, deterministic=True)[0], starts)
@@ -99,7 +102,7 @@ def drift(hyper, budgets: list[int], seed: int, actor_lr_scale: float = 1.0,
         gap = float(np.abs(model.predict(seen, deterministic=True)[0] - a0).mean())
         ok, _ = fly(env, lambda o: model.predict(o, deterministic=True)[0], starts)
         out.append((n, gap, ok))
-        print(f"lr {hyper.learning_rate:g} after {n} timesteps: mean action change {gap:.3f}, "
+        print(f"lr {hyper.learning_rate:g} anchor {hyper.anchor_weight:g} after {n} timesteps: mean action change {gap:.3f}, "
               f"{ok}/{len(starts)} perched", flush=True)
     env.close()
     venv.close()
@@ -118,16 +121,23 @@ def main() -> int:
     ap.add_argument("--actor-lr-scale", type=float, default=1.0, help="the actor's learning rate / the critics'")
     ap.add_argument("--carry-optimisers", action="store_true", help="start from the source model's Adam state")
     ap.add_argument("--from-scratch", action="store_true", help="plain SAC from untrained networks, after a random warm-up")
+    ap.add_argument("--anchors", type=float, nargs="+", default=None,
+                    help="anchor weights to run side by side (0: none; default: --anchor-weight)")
     add_hyper_arguments(ap)  # perch-train's hyper-parameter options; --learning-rate is replaced by --lr
     ap.set_defaults(learning_starts=None)  # unset: 10 (the model's own actions), 1000 from scratch
     a = ap.parse_args()
     if a.learning_starts is None:
         a.learning_starts = 1000 if a.from_scratch else 10
     base = hyper_from_args(a)
-    rows = {lr: drift(replace(base, learning_rate=lr), sorted(a.steps), a.seed, a.actor_lr_scale,
-                      a.carry_optimisers, a.from_scratch) for lr in a.lr}
-    first, last = (float(np.mean([g for _, g, _ in rows[lr]])) for lr in (a.lr[0], a.lr[-1]))
-    parts = [f"{lr:g}:{n}={g:.3f}/{ok}" for lr, rs in rows.items() for n, g, ok in rs]
+    anchors = a.anchors if a.anchors is not None else [base.anchor_weight]
+    if any(w < 0.0 for w in anchors):
+        raise SystemExit(f"finetune_drift: --anchors {anchors}: weights must be >= 0")
+    runs = [(lr, w) for lr in a.lr for w in anchors]
+    rows = {(lr, w): drift(replace(base, learning_rate=lr, anchor_weight=w), sorted(a.steps), a.seed,
+                           a.actor_lr_scale, a.carry_optimisers, a.from_scratch) for lr, w in runs}
+    first, last = (float(np.mean([g for _, g, _ in rows[k]])) for k in (runs[0], runs[-1]))
+    label = (lambda lr, w: f"{lr:g}@{w:g}") if len(anchors) > 1 or anchors[0] > 0 else (lambda lr, w: f"{lr:g}")
+    parts = [f"{label(*k)}:{n}={g:.3f}/{ok}" for k, rs in rows.items() for n, g, ok in rs]
     print(f"drift_ratio={first / max(last, 1e-9):.2f} " + " ".join(parts))
     return 0
 

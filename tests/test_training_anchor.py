@@ -84,3 +84,23 @@ def test_negative_anchor_weight_fails_before_the_run_folder(tmp_path):
     with pytest.raises(SystemExit, match="--anchor-weight -1.0: must be >= 0"):
         main(["--agent", "sac", "--timesteps", "10", "--anchor-weight", "-1", "--out", str(out)])
     assert not out.exists()
+
+
+def test_perch_train_anchors_a_fine_tune_to_its_init_model(tmp_path):
+    """``perch-train --init-from M --anchor-weight W``: one anchor term per gradient step, the
+    reference is M's actor, and run.json records it (the weight with the other hyper-parameters)."""
+    import json
+    from pathlib import Path
+
+    from sim_px4_bridge.training.train import main
+
+    src = Path(__file__).resolve().parent.parent / "models" / "sac_chain_s0.zip"
+    out = tmp_path / "run"
+    main(["--agent", "sac", "--timesteps", "40", "--learning-starts", "10", "--eval-freq", "1000",
+          "--eval-episodes", "1", "--checkpoint-freq", "1000", "--no-progress", "--init-from", str(src),
+          "--anchor-weight", "50", "--out", str(out)])
+    run = json.loads((out / "run.json").read_text())
+    assert run["hyper"]["anchor_weight"] == 50.0 and run["anchor_reference"] == "init_from"
+    assert run["anchor_steps"] == 30  # 40 timesteps, one gradient step each after the first 10
+    # 30 small steps from the reference: the deviation is measured and small, not zero
+    assert 0.0 < run["anchor_last_deviation"] < 0.05

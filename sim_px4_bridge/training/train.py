@@ -272,6 +272,16 @@ def init_from(model: Any, path: Path) -> dict[str, str]:
     return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
 
 
+def anchor_if_asked(model: Any, hyper: Hyper):
+    """``--anchor-weight`` > 0: a ``PolicyAnchor`` to the model's actor as it is now (call it after
+    ``init_from`` and pre-training: the reference is the policy the online phase starts from)."""
+    if hyper.anchor_weight <= 0.0:
+        return None
+    from sim_px4_bridge.training.anchor import PolicyAnchor
+
+    return PolicyAnchor(model, hyper.anchor_weight)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ap = argparse.ArgumentParser(prog="perch-train", description=__doc__.split("\n")[0])
@@ -333,12 +343,8 @@ def main(argv: list[str] | None = None) -> int:
 
         model.pretrain(hyper.pretrain_steps, logger=configure(None, [""]))
     run["pretrain_s"] = time.time() - t0
-    anchor = None
-    if hyper.anchor_weight > 0.0:
-        from sim_px4_bridge.training.anchor import PolicyAnchor
-
-        # the reference is the policy the online phase starts from: --init-from's, else the pre-trained one
-        anchor = PolicyAnchor(model, hyper.anchor_weight)
+    anchor = anchor_if_asked(model, hyper)
+    if anchor is not None:
         run["anchor_reference"] = "init_from" if a.init_from else ("pretrained" if AGENTS[a.agent] and hyper.pretrain_steps > 0 else "initial")
     eval_cb = _success_eval_callback()(eval_env, eval_seed=10_000 + a.seed, best_model_save_path=str(out),
                                        log_path=str(out), eval_freq=max(1, a.eval_freq // a.n_envs),
