@@ -262,3 +262,31 @@ def test_bad_n_steps_fails_before_the_run_folder(tmp_path):
     with pytest.raises(SystemExit, match="--n-steps 0"):
         main(["--agent", "sacfd_A", "--timesteps", "10", "--n-steps", "0", "--out", str(out)])
     assert not out.exists()
+
+
+def test_git_state_sees_changes_in_the_packages_from_the_checkout_root(tmp_path):
+    """run.json's ``git_dirty``: an edited or untracked file under a package makes it true, one
+    elsewhere does not, and outside a checkout nothing is claimed (session 7: it was always false)."""
+    import shutil
+    import subprocess
+
+    from sim_px4_bridge.training.train import git_state
+
+    if shutil.which("git") is None:
+        pytest.skip("no git")
+    assert git_state(tmp_path) == {}
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false"]
+    subprocess.run(git + ["init", "-q"], cwd=tmp_path, check=True)
+    (tmp_path / "sim_px4_bridge").mkdir()
+    (tmp_path / "sim_px4_bridge" / "world.py").write_text("x = 1\n")
+    subprocess.run(git + ["add", "."], cwd=tmp_path, check=True)
+    subprocess.run(git + ["commit", "-qm", "c"], cwd=tmp_path, check=True)
+    clean = git_state(tmp_path)
+    assert clean["git_dirty"] is False and len(clean["git_commit"]) == 40
+    (tmp_path / "notes.txt").write_text("outside the packages\n")
+    assert git_state(tmp_path)["git_dirty"] is False
+    (tmp_path / "sim_px4_bridge" / "anchor.py").write_text("new\n")  # untracked
+    assert git_state(tmp_path)["git_dirty"] is True
+    (tmp_path / "sim_px4_bridge" / "anchor.py").unlink()
+    (tmp_path / "sim_px4_bridge" / "world.py").write_text("x = 2\n")  # edited
+    assert git_state(tmp_path)["git_dirty"] is True

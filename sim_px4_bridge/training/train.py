@@ -76,14 +76,7 @@ def versions() -> dict[str, str]:
         out["pybullet"] = str(pybullet.getAPIVersion())
     except Exception:  # pragma: no cover
         pass
-    try:
-        out["git_commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                                           cwd=Path(__file__).resolve().parent, timeout=5).stdout.strip()
-        out["git_dirty"] = bool(subprocess.run(["git", "status", "--porcelain", "--", "sim_px4_bridge", "flightstack"],
-                                               capture_output=True, text=True, cwd=Path(__file__).resolve().parent,
-                                               timeout=5).stdout.strip())
-    except Exception:  # pragma: no cover
-        pass
+    out.update(git_state(REPO_ROOT))
     # the world is shared code that changes: record exactly which physics this run trained on
     for rel in TRAINED_CODE:
         h = code_hash(rel)
@@ -93,6 +86,25 @@ def versions() -> dict[str, str]:
 
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
+TRACKED_PACKAGES = ("sim_px4_bridge", "flightstack", "policy_export")
+
+
+def git_state(root: Path) -> dict[str, Any]:
+    """``git_commit`` (HEAD) and ``git_dirty`` (uncommitted or untracked changes in the packages)
+    of the checkout at ``root``; empty outside a git checkout.
+
+    Why from the root: git reads a pathspec relative to its working directory, and until session 7
+    this ran in ``sim_px4_bridge/training`` with ``sim_px4_bridge`` as the pathspec, so every run
+    recorded ``git_dirty: false``, whatever its tree held."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=root, timeout=5)
+        if head.returncode != 0:
+            return {}
+        st = subprocess.run(["git", "status", "--porcelain", "--", *TRACKED_PACKAGES], capture_output=True,
+                            text=True, cwd=root, timeout=5)
+    except (OSError, subprocess.SubprocessError):  # no git, or it hung
+        return {}
+    return {"git_commit": head.stdout.strip(), "git_dirty": bool(st.stdout.strip())}
 TRAINED_CODE = ("sim_px4_bridge/world.py", "sim_px4_bridge/px4_control.py", "flightstack/wraps.py",
                 "flightstack/config.py", "sim_px4_bridge/training/env.py", "sim_px4_bridge/training/rewards.py")
 

@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Evaluate policies on the nominal config and on the randomised distribution, the two
+# perch-eval numbers models/README.md and results/*/README.md quote per agent (issue 8).
+# One line per policy:
+#   <policy> nominal=<success_rate>/<mean_reward> randomised=<success_rate>/<mean_reward>
+# nominal: 30 episodes from seed 1000 (random starts); randomised: 40 episodes from seed 2000,
+# tether length 0.5-2x and weight mass 0.1-4x sampled uniformly per episode (session 4's
+# distribution). "random" is perch-eval's seeded uniform actions.
+#   scripts/eval_policies.sh random models/sacfd_AA-_chain_s0.zip models/sacfd_AA-_randanc_chain_s0.zip
+set -euo pipefail
+RAND=(--set training.randomise_tether=true --set "training.tether_scale_range=[0.5,2.0]"
+      --set training.randomise_mass=true --set "training.mass_scale_range=[0.1,4.0]")
+for p in "$@"; do
+  nom=$(perch-eval --policy "$p" --episodes 30 --seed 1000 2>/dev/null | tail -n 1)
+  rnd=$(perch-eval --policy "$p" --episodes 40 --seed 2000 "${RAND[@]}" 2>/dev/null | tail -n 1)
+  python -c 'import json,sys; f=lambda s: "%s/%.1f" % (json.loads(s)["success_rate"], json.loads(s)["mean_reward"]); print(sys.argv[1], "nominal=" + f(sys.argv[2]), "randomised=" + f(sys.argv[3]))' "$p" "$nom" "$rnd"
+done
