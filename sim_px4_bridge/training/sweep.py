@@ -536,6 +536,7 @@ def make_figures(out_dir: str | Path) -> list[str]:
     # 1. promising range per agent and axis (strict solid, loose light), as the paper's figure
     fig, axs = plt.subplots(1, 2, figsize=(11, 0.6 * len(agents) + 1.8))
     for ax, axis in zip(axs, ("tether", "mass")):
+        labelled: set[str] = set()  # the legend names each criterion at its first bar, whichever agent has it
         for i, a in enumerate(agents):
             for key, off, col in (("successes_strict", -0.17, "tab:blue"), ("successes_loose", 0.17, "tab:orange")):
                 pr = promising_range(table, a, axis, key)
@@ -543,7 +544,8 @@ def make_figures(out_dir: str | Path) -> list[str]:
                 if pr["contiguous"][0] is not None:
                     lo, hi = pr["contiguous"]
                     ax.barh(i + off, max(hi - lo, 2.0), left=lo - (1.0 if hi == lo else 0.0), height=0.3, color=col,
-                            label=("strict" if key.endswith("strict") else "loose (paper)") if i == 0 else None)
+                            label=None if key in labelled else ("strict" if key.endswith("strict") else "loose (paper)"))
+                    labelled.add(key)
                 other = [p for p in pr["promising_cells"] if pr["contiguous"][0] is None or not (pr["contiguous"][0] <= p <= pr["contiguous"][1])]
                 ax.plot(other, [i + off] * len(other), "|", color=col, ms=8)
                 if pr["tested"]:
