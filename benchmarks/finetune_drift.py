@@ -21,7 +21,8 @@ deterministic waypoints then stay within a few tenths of a metre of one point), 
 warm-up (``--learning-starts``, 1000 by default there): the reference trajectories are the
 untrained actor's, and each budget counts the warm-up.
 
-Last line: ``drift_ratio=<mean action change of the first run / of the last, averaged over the budgets>
+Last line: ``drift_ratio=<mean action change of the first run / of the last, averaged over the budgets;
+with several --lr and several --anchors the two differ in both>
 <lr>[@<anchor weight>]:<budget>=<mean gap>/<successes> ...``; the runs are every ``--lr`` with every
 ``--anchors`` weight (default: ``--anchor-weight``'s one).
 """
@@ -129,9 +130,9 @@ def main() -> int:
     if a.learning_starts is None:
         a.learning_starts = 1000 if a.from_scratch else 10
     base = hyper_from_args(a)
-    anchors = a.anchors if a.anchors is not None else [base.anchor_weight]
-    if any(w < 0.0 for w in anchors):
-        raise SystemExit(f"finetune_drift: --anchors {anchors}: weights must be >= 0")
+    anchors = list(dict.fromkeys(a.anchors if a.anchors is not None else [base.anchor_weight]))  # each weight once
+    if not all(math.isfinite(w) and w >= 0.0 for w in anchors):
+        raise SystemExit(f"finetune_drift: --anchors {anchors}: weights must be finite numbers >= 0")
     runs = [(lr, w) for lr in a.lr for w in anchors]
     rows = {(lr, w): drift(replace(base, learning_rate=lr, anchor_weight=w), sorted(a.steps), a.seed,
                            a.actor_lr_scale, a.carry_optimisers, a.from_scratch) for lr, w in runs}

@@ -11,7 +11,7 @@ set -euo pipefail
 RAND=(--set training.randomise_tether=true --set "training.tether_scale_range=[0.5,2.0]"
       --set training.randomise_mass=true --set "training.mass_scale_range=[0.1,4.0]")
 for p in "$@"; do
-  nom=$(perch-eval --policy "$p" --episodes 30 --seed 1000 2>/dev/null | tail -n 1)
-  rnd=$(perch-eval --policy "$p" --episodes 40 --seed 2000 "${RAND[@]}" 2>/dev/null | tail -n 1)
+  nom=$(perch-eval --policy "$p" --episodes 30 --seed 1000 | tail -n 1) || { echo "eval_policies: perch-eval failed on $p" >&2; exit 1; }
+  rnd=$(perch-eval --policy "$p" --episodes 40 --seed 2000 "${RAND[@]}" | tail -n 1) || { echo "eval_policies: perch-eval failed on $p" >&2; exit 1; }
   python -c 'import json,sys; f=lambda s: "%s/%.1f" % (json.loads(s)["success_rate"], json.loads(s)["mean_reward"]); print(sys.argv[1], "nominal=" + f(sys.argv[2]), "randomised=" + f(sys.argv[3]))' "$p" "$nom" "$rnd"
 done

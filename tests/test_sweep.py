@@ -105,6 +105,28 @@ def test_pool_and_serial_in_reverse_order_give_identical_results(tmp_path):
     assert len(csv_rows) == 1 + 8
 
 
+def test_random_agent_has_its_own_stream_not_the_envs():
+    """gymnasium's ``reset(seed=s)`` seeds the env from ``default_rng(s)``'s stream; the random
+    agent's actions must not replay the draws that placed the start."""
+    import numpy as np
+
+    from sim_px4_bridge.training.env import PerchingEnv
+
+    env = PerchingEnv(training_overrides={"randomise_start": True})
+    try:
+        seed = episode_seed("random", 1.0, 0.01, 0)
+        predict, start = sweep._predictor("random", env, seed)
+        env.reset(seed=seed)
+        first = predict(None)
+        again, _ = sweep._predictor("random", env, seed)
+        assert start is None and np.array_equal(again(None), first)  # seeded: the same episode twice
+        twin = np.random.default_rng(seed).uniform(env.action_space.low, env.action_space.high)
+        assert not np.allclose(first, twin.astype(np.float32))
+        assert np.all(first >= env.action_space.low) and np.all(first <= env.action_space.high)
+    finally:
+        env.close()
+
+
 @pytest.mark.slow  # starting Ray takes 20-100 s on the shared 2-core machine, and torch loads in every worker
 def test_ray_local_gives_the_process_pool_results(tmp_path, random_policy):
     pytest.importorskip("ray")

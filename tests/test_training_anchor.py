@@ -71,24 +71,26 @@ def test_removed_anchor_stops_acting():
     assert anchor.steps == n
 
 
-@pytest.mark.parametrize("weight", [0.0, -1.0, float("nan")])
-def test_weight_must_be_positive(weight):
-    with pytest.raises(ValueError, match="anchor weight must be > 0"):
+@pytest.mark.parametrize("weight", [0.0, -1.0, float("nan"), float("inf")])
+def test_weight_must_be_finite_and_positive(weight):
+    with pytest.raises(ValueError, match="anchor weight must be a finite number > 0"):
         PolicyAnchor(_model(), weight)
 
 
-def test_negative_anchor_weight_fails_before_the_run_folder(tmp_path):
+@pytest.mark.parametrize("text", ["-1", "nan", "inf"])
+def test_bad_anchor_weight_fails_before_the_run_folder(tmp_path, text):
     from sim_px4_bridge.training.train import main
 
     out = tmp_path / "run"
-    with pytest.raises(SystemExit, match="--anchor-weight -1.0: must be >= 0"):
-        main(["--agent", "sac", "--timesteps", "10", "--anchor-weight", "-1", "--out", str(out)])
+    with pytest.raises(SystemExit, match=r"--anchor-weight (-1.0|nan|inf): must be a finite number >= 0"):
+        main(["--agent", "sac", "--timesteps", "10", "--anchor-weight", text, "--out", str(out)])
     assert not out.exists()
 
 
 def test_perch_train_anchors_a_fine_tune_to_its_init_model(tmp_path):
     """``perch-train --init-from M --anchor-weight W``: one anchor term per gradient step, the
-    reference is M's actor, and run.json records it (the weight with the other hyper-parameters)."""
+    reference is M's actor, run.json records it (the weight with the other hyper-parameters), and
+    the model saved with the hook registered loads and stays near M."""
     import json
     from pathlib import Path
 
@@ -104,3 +106,24 @@ def test_perch_train_anchors_a_fine_tune_to_its_init_model(tmp_path):
     assert run["anchor_steps"] == 30  # 40 timesteps, one gradient step each after the first 10
     # 30 small steps from the reference: the deviation is measured and small, not zero
     assert 0.0 < run["anchor_last_deviation"] < 0.05
+    final, ref = SAC.load(str(out / "final_model.zip"), device="cpu"), SAC.load(str(src), device="cpu")
+    obs = th.as_tensor(np.random.default_rng(2).uniform(-1.0, 1.0, (512, 5)), dtype=th.float32)
+    with th.no_grad():
+        gap = float(((final.actor(obs, deterministic=True) - ref.actor(obs, deterministic=True)) ** 2).sum(1).mean())
+    assert 0.0 < gap < 0.05, gap  # trained (not M itself), and held near M, whose actor was the reference
+
+
+def test_reference_after_init_from_and_pretraining_is_labelled_so(tmp_path):
+    """SACfD pre-trains after ``--init-from``: the anchor's reference is then M pre-trained further."""
+    import json
+    from pathlib import Path
+
+    from sim_px4_bridge.training.train import main
+
+    src = Path(__file__).resolve().parent.parent / "models" / "sacfd_AA-_chain_s0.zip"
+    out = tmp_path / "run"
+    main(["--agent", "sacfd_A", "--timesteps", "12", "--learning-starts", "10", "--pretrain-steps", "5",
+          "--eval-freq", "1000", "--eval-episodes", "1", "--checkpoint-freq", "1000", "--no-progress",
+          "--init-from", str(src), "--anchor-weight", "1", "--out", str(out)])
+    run = json.loads((out / "run.json").read_text())
+    assert run["anchor_reference"] == "init_from+pretrained" and run["anchor_steps"] == 2

@@ -264,7 +264,7 @@ def test_bad_n_steps_fails_before_the_run_folder(tmp_path):
     assert not out.exists()
 
 
-def test_git_state_sees_changes_in_the_packages_from_the_checkout_root(tmp_path):
+def test_git_state_sees_changes_in_the_packages_from_the_checkout_root(tmp_path, monkeypatch):
     """run.json's ``git_dirty``: an edited or untracked file under a package makes it true, one
     elsewhere does not, and outside a checkout nothing is claimed (session 7: it was always false)."""
     import shutil
@@ -274,6 +274,7 @@ def test_git_state_sees_changes_in_the_packages_from_the_checkout_root(tmp_path)
 
     if shutil.which("git") is None:
         pytest.skip("no git")
+    monkeypatch.setenv("GIT_CEILING_DIRECTORIES", str(tmp_path.parent))  # a TMPDIR inside a checkout is not one
     assert git_state(tmp_path) == {}
     git = ["git", "-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false"]
     subprocess.run(git + ["init", "-q"], cwd=tmp_path, check=True)

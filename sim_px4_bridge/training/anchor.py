@@ -19,6 +19,7 @@ registered, so a run with weight 0 is bit-identical to one without this module.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch as th
@@ -30,13 +31,15 @@ class PolicyAnchor:
     """Holds a frozen copy of ``model``'s actor as it is now and anchors later actor steps to it.
 
     ``batch_size``: replay states per anchor term (SB3's batch size by default; a separate sample
-    from the one SAC's loss used, since the hook cannot see that one). ``last_deviation`` is the
+    from the one SAC's loss used, since the hook cannot see that one). That sample draws from
+    numpy's global generator, as SB3's own do, so an anchored run's SAC batches differ from an
+    unanchored run's of the same seed (each is still reproducible). ``last_deviation`` is the
     mean squared action distance of the latest step, before the step (action units squared).
     """
 
     def __init__(self, model: Any, weight: float, batch_size: int | None = None) -> None:
-        if not weight > 0.0:
-            raise ValueError(f"anchor weight must be > 0, got {weight!r}")
+        if not (math.isfinite(weight) and weight > 0.0):  # inf would make inf * 0 = NaN gradients at the first step
+            raise ValueError(f"anchor weight must be a finite number > 0, got {weight!r}")
         self.model = model
         self.weight = float(weight)
         self.batch_size = int(batch_size or model.batch_size)

@@ -130,6 +130,8 @@ _AGENT_CACHE: dict[str, Any] = {}
 
 
 BUILTIN_AGENTS = ("baseline", "random")  # agents that are not a policy file
+RANDOM_AGENT_STREAM = 0x52414E44  # "RAND": the random agent's generator is its own, not the env's
+BUILTIN_KEYS = {"baseline": "", "random": "|uniform2"}  # in a cell's key: a changed agent re-runs on resume
 
 
 def _predictor(spec: str, env: Any, seed: int = 0) -> tuple[Callable[[np.ndarray], np.ndarray], np.ndarray | None]:
@@ -137,10 +139,13 @@ def _predictor(spec: str, env: Any, seed: int = 0) -> tuple[Callable[[np.ndarray
 
     ``random``: uniform actions over the action box from a generator seeded by the episode's own
     seed, so its episodes, like every other agent's, do not depend on the worker or the order.
+    The seed is tagged (``RANDOM_AGENT_STREAM``): ``default_rng(seed)`` alone is the very stream
+    gymnasium's ``reset(seed=seed)`` gives the env, which draws the start (and any randomised
+    tether and mass) from it, so the actions would replay those draws.
     Why it is an agent: in this world random waypoints wrap the tether in about half the
     episodes, so a sweep without it cannot say what an agent's range owes to the agent."""
     if spec == "random":
-        rng = np.random.default_rng(seed)
+        rng = np.random.default_rng([seed, RANDOM_AGENT_STREAM])
         lo, hi = env.action_space.low, env.action_space.high
         return (lambda obs: rng.uniform(lo, hi).astype(np.float32)), None
     if spec == "baseline":
@@ -453,7 +458,7 @@ def run_sweep(agents: dict[str, str], cells: list[Cell], out_dir: str | Path, ep
         sets = agent_sets.get(name) or {}
         sig = sigs[name] = _signature(config, overrides, sets)
         # a policy's key names its file's content: a retrained model under the same name is re-run
-        ph = "" if spec in BUILTIN_AGENTS else "|" + hashlib.sha256(Path(spec).read_bytes()).hexdigest()[:12]
+        ph = BUILTIN_KEYS[spec] if spec in BUILTIN_AGENTS else "|" + hashlib.sha256(Path(spec).read_bytes()).hexdigest()[:12]
         for c in cells:
             key = f"{name}|{c.tether_m:.6f}|{c.mass_kg:.9f}|n{episodes}|{sig}{ph}"
             if key in done:
@@ -554,8 +559,9 @@ def make_figures(out_dir: str | Path) -> list[str]:
         ax.set_yticks(range(len(agents)), agents)
         ax.set_xlabel(f"{'tether length' if axis == 'tether' else 'weight mass'} (% of nominal)")
         ax.set_title(f"promising range (>= 4/5), {axis}")
-    if axs[0].get_legend_handles_labels()[0]:
-        axs[0].legend(loc="lower right", fontsize=8)
+    legend = {lab: h for ax in axs for h, lab in zip(*ax.get_legend_handles_labels())}  # a criterion may have bars on one axis only
+    if legend:
+        axs[0].legend(list(legend.values()), list(legend.keys()), loc="lower right", fontsize=8)
     fig.tight_layout()
     f1 = out / "promising_range.png"
     fig.savefig(f1, dpi=120)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import shlex
@@ -185,8 +186,8 @@ def hyper_from_args(a: argparse.Namespace) -> Hyper:
     _ent_coef(hyper.ent_coef)
     if hyper.n_steps < 1:
         raise SystemExit(f"perch-train: --n-steps {hyper.n_steps}: n-step returns need n >= 1 (1: one-step TD)")
-    if hyper.anchor_weight < 0.0:
-        raise SystemExit(f"perch-train: --anchor-weight {hyper.anchor_weight}: must be >= 0 (0: no anchor)")
+    if not (math.isfinite(hyper.anchor_weight) and hyper.anchor_weight >= 0.0):
+        raise SystemExit(f"perch-train: --anchor-weight {hyper.anchor_weight}: must be a finite number >= 0 (0: no anchor)")
     return hyper
 
 
@@ -357,7 +358,9 @@ def main(argv: list[str] | None = None) -> int:
     run["pretrain_s"] = time.time() - t0
     anchor = anchor_if_asked(model, hyper)
     if anchor is not None:
-        run["anchor_reference"] = "init_from" if a.init_from else ("pretrained" if AGENTS[a.agent] and hyper.pretrain_steps > 0 else "initial")
+        pretrained = bool(AGENTS[a.agent]) and hyper.pretrain_steps > 0
+        parts = (["init_from"] if a.init_from else []) + (["pretrained"] if pretrained else [])
+        run["anchor_reference"] = "+".join(parts) or "initial"  # e.g. init_from+pretrained: M, then pre-trained
     eval_cb = _success_eval_callback()(eval_env, eval_seed=10_000 + a.seed, best_model_save_path=str(out),
                                        log_path=str(out), eval_freq=max(1, a.eval_freq // a.n_envs),
                                        n_eval_episodes=a.eval_episodes, deterministic=True, verbose=1)
