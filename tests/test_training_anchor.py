@@ -1,7 +1,8 @@
 """The behaviour-cloning anchor (``sim_px4_bridge/training/anchor.py``) on real SB3 SAC runs.
 
 Pendulum rather than the perching env: the claim is about SAC's actor updates, and Pendulum
-trains 400 timesteps in a few seconds."""
+trains 400 timesteps in a few seconds. perch-train's refusal of a bad ``--anchor-weight`` is in
+test_training_sacfd.py's ``test_bad_hyper_option_fails_before_the_run_folder``."""
 
 import gymnasium as gym
 import numpy as np
@@ -75,16 +76,6 @@ def test_removed_anchor_stops_acting():
 def test_weight_must_be_finite_and_positive(weight):
     with pytest.raises(ValueError, match="anchor weight must be a finite number > 0"):
         PolicyAnchor(_model(), weight)
-
-
-@pytest.mark.parametrize("text", ["-1", "nan", "inf"])
-def test_bad_anchor_weight_fails_before_the_run_folder(tmp_path, text):
-    from sim_px4_bridge.training.train import main
-
-    out = tmp_path / "run"
-    with pytest.raises(SystemExit, match=r"--anchor-weight (-1.0|nan|inf): must be a finite number >= 0"):
-        main(["--agent", "sac", "--timesteps", "10", "--anchor-weight", text, "--out", str(out)])
-    assert not out.exists()
 
 
 def test_perch_train_anchors_a_fine_tune_to_its_init_model(tmp_path):

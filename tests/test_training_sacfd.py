@@ -161,12 +161,19 @@ def test_demonstrations_replay_in_the_nominal_world_under_randomisation():
     assert np.array_equal(bufs[0][1], bufs[1][1]) and np.array_equal(bufs[0][2], bufs[1][2])
 
 
-def test_bad_ent_coef_fails_before_the_run_folder(tmp_path):
+@pytest.mark.parametrize("args,message", [
+    (["--agent", "sac", "--ent-coef", "warm"], "--ent-coef 'warm'"),
+    (["--agent", "sacfd_A", "--n-steps", "0"], "--n-steps 0"),
+    (["--agent", "sac", "--anchor-weight", "-1"], "--anchor-weight -1.0: must be a finite number >= 0"),
+    (["--agent", "sac", "--anchor-weight", "nan"], "--anchor-weight nan: must be a finite number >= 0"),
+    (["--agent", "sac", "--anchor-weight", "inf"], "--anchor-weight inf: must be a finite number >= 0"),
+])
+def test_bad_hyper_option_fails_before_the_run_folder(tmp_path, args, message):
     from sim_px4_bridge.training.train import main
 
     out = tmp_path / "run"
-    with pytest.raises(SystemExit, match="--ent-coef 'warm'"):
-        main(["--agent", "sac", "--timesteps", "10", "--ent-coef", "warm", "--out", str(out)])
+    with pytest.raises(SystemExit, match=message):
+        main([*args, "--timesteps", "10", "--out", str(out)])
     assert not out.exists()
 
 
@@ -253,15 +260,6 @@ def test_n_steps_reaches_sac_and_sacfd():
     rb = sacfd.replay_buffer
     assert rb.n_steps == 4 and rb.gamma == 0.9 and isinstance(rb.offline, NStepReplayBuffer) and rb.offline.n_steps == 4
     env.close()
-
-
-def test_bad_n_steps_fails_before_the_run_folder(tmp_path):
-    from sim_px4_bridge.training.train import main
-
-    out = tmp_path / "run"
-    with pytest.raises(SystemExit, match="--n-steps 0"):
-        main(["--agent", "sacfd_A", "--timesteps", "10", "--n-steps", "0", "--out", str(out)])
-    assert not out.exists()
 
 
 def test_git_state_sees_changes_in_the_packages_from_the_checkout_root(tmp_path, monkeypatch):

@@ -28,13 +28,18 @@ import numpy as np
 Predict = Callable[[np.ndarray], np.ndarray]
 
 
+def uniform_actions(rng: np.random.Generator) -> Predict:
+    """``obs -> action``: uniform over the action box [-1, 1]^3 from ``rng`` (the random reference
+    of perch-eval and perch-sweep; each caller owns how its generator is seeded)."""
+    return lambda obs: rng.uniform(-1.0, 1.0, 3).astype(np.float32)
+
+
 def load_policy(path: str | Path, config: Any = None) -> Predict:
     """``obs -> action in [-1, 1]^3`` for an SB3 ``.zip`` or an ``.onnx`` policy, or ``random``:
     uniform actions from ``numpy.random.default_rng(0)`` (the reference every trained agent must
     beat; a fresh generator per call, so the same seed gives the same episodes)."""
     if str(path) == "random":
-        rng = np.random.default_rng(0)
-        return lambda obs: rng.uniform(-1.0, 1.0, 3).astype(np.float32)
+        return uniform_actions(np.random.default_rng(0))
     path = Path(path)
     if path.suffix == ".onnx":
         from flightstack.policy import load_policy as load_onnx  # the policy-export worker's loader

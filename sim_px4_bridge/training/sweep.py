@@ -129,9 +129,10 @@ def episode_seed(agent: str, tether_m: float, mass_kg: float, k: int) -> int:
 _AGENT_CACHE: dict[str, Any] = {}
 
 
-BUILTIN_AGENTS = ("baseline", "random")  # agents that are not a policy file
+# agents that are not a policy file, and what each adds to a cell's key (a changed agent re-runs on resume)
+BUILTIN_KEYS = {"baseline": "", "random": "|uniform2"}
+BUILTIN_AGENTS = tuple(BUILTIN_KEYS)
 RANDOM_AGENT_STREAM = 0x52414E44  # "RAND": the random agent's generator is its own, not the env's
-BUILTIN_KEYS = {"baseline": "", "random": "|uniform2"}  # in a cell's key: a changed agent re-runs on resume
 
 
 def _predictor(spec: str, env: Any, seed: int = 0) -> tuple[Callable[[np.ndarray], np.ndarray], np.ndarray | None]:
@@ -145,9 +146,9 @@ def _predictor(spec: str, env: Any, seed: int = 0) -> tuple[Callable[[np.ndarray
     Why it is an agent: in this world random waypoints wrap the tether in about half the
     episodes, so a sweep without it cannot say what an agent's range owes to the agent."""
     if spec == "random":
-        rng = np.random.default_rng([seed, RANDOM_AGENT_STREAM])
-        lo, hi = env.action_space.low, env.action_space.high
-        return (lambda obs: rng.uniform(lo, hi).astype(np.float32)), None
+        from sim_px4_bridge.training.evaluate import uniform_actions
+
+        return uniform_actions(np.random.default_rng([seed, RANDOM_AGENT_STREAM])), None
     if spec == "baseline":
         from sim_px4_bridge.training.baseline import BaselineAgent
 

@@ -106,6 +106,8 @@ def git_state(root: Path) -> dict[str, Any]:
     except (OSError, subprocess.SubprocessError):  # no git, or it hung
         return {}
     return {"git_commit": head.stdout.strip(), "git_dirty": bool(st.stdout.strip())}
+
+
 TRAINED_CODE = ("sim_px4_bridge/world.py", "sim_px4_bridge/px4_control.py", "flightstack/wraps.py",
                 "flightstack/config.py", "sim_px4_bridge/training/env.py", "sim_px4_bridge/training/rewards.py")
 
@@ -351,15 +353,15 @@ def main(argv: list[str] | None = None) -> int:
     (out / "run.json").write_text(json.dumps(run, indent=2, default=str))
 
     t0 = time.time()
-    if AGENTS[a.agent] and hyper.pretrain_steps > 0:
+    pretrains = bool(AGENTS[a.agent]) and hyper.pretrain_steps > 0  # SACfD pre-trains on its demonstrations
+    if pretrains:
         from stable_baselines3.common.logger import configure
 
         model.pretrain(hyper.pretrain_steps, logger=configure(None, [""]))
     run["pretrain_s"] = time.time() - t0
     anchor = anchor_if_asked(model, hyper)
     if anchor is not None:
-        pretrained = bool(AGENTS[a.agent]) and hyper.pretrain_steps > 0
-        parts = (["init_from"] if a.init_from else []) + (["pretrained"] if pretrained else [])
+        parts = (["init_from"] if a.init_from else []) + (["pretrained"] if pretrains else [])
         run["anchor_reference"] = "+".join(parts) or "initial"  # e.g. init_from+pretrained: M, then pre-trained
     eval_cb = _success_eval_callback()(eval_env, eval_seed=10_000 + a.seed, best_model_save_path=str(out),
                                        log_path=str(out), eval_freq=max(1, a.eval_freq // a.n_envs),
