@@ -33,13 +33,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from flightstack.config import load_config  # noqa: E402
-from flightstack.frames import ned_to_enu  # noqa: E402
+from flightstack.core.config import load_config  # noqa: E402
+from flightstack.core.frames import ned_to_enu  # noqa: E402
 
 
 def bare_rtf(cfg_path: Path, sim_s: float) -> float:
-    from sim_px4_bridge.px4_control import PositionTarget
-    from sim_px4_bridge.world import PerchingWorld
+    from sim_px4_bridge.px4.control import PositionTarget
+    from sim_px4_bridge.world.perching_world import PerchingWorld
 
     world = PerchingWorld(load_config(cfg_path), seed=0)
     start = world.reset()
@@ -62,8 +62,8 @@ async def fly(cfg_path: Path, window_s: float, stats_path: Path,
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.plugins.offboard import OffboardError, PositionNedYaw, VelocityNedYaw
 
-    from flightstack.sim_clock import decode_tick
-    from sim_px4_bridge.testing import BridgeProcess, VisionForwarder
+    from flightstack.core.sim_clock import decode_tick
+    from sim_px4_bridge.sitl.bridge_process import BridgeProcess, VisionForwarder
 
     bridge = BridgeProcess(config=str(cfg_path.relative_to(ROOT)), speed=speed,
                            extra=["--stats-out", str(stats_path), "--quiet", "--lockstep-timeout", "5"])

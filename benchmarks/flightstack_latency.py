@@ -64,15 +64,15 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from flightstack.config import CONFIG_DIR, load_config  # noqa: E402
-from flightstack.flightlog import FlightLog, NullLog  # noqa: E402
-from flightstack.frames import enu_to_ned  # noqa: E402
-from flightstack.mission import MocapTicker  # noqa: E402
-from flightstack.mocap_ingest import MocapIngest, VisionForwarder  # noqa: E402
-from flightstack.optimiser import Limits, optimise  # noqa: E402
-from flightstack.planner import make_plan, scripted_policy  # noqa: E402
-from flightstack.vehicle import Vehicle  # noqa: E402
-from sim_px4_bridge.testing import BridgeProcess  # noqa: E402
+from flightstack.core.config import CONFIG_DIR, load_config  # noqa: E402
+from flightstack.adapters.flightlog import FlightLog, NullLog  # noqa: E402
+from flightstack.core.frames import enu_to_ned  # noqa: E402
+from flightstack.mission.runner import MocapTicker  # noqa: E402
+from flightstack.adapters.mocap_ingest import MocapIngest, VisionForwarder  # noqa: E402
+from flightstack.planning.optimiser import Limits, optimise  # noqa: E402
+from flightstack.planning.planner import make_plan, scripted_policy  # noqa: E402
+from flightstack.adapters.vehicle import Vehicle  # noqa: E402
+from sim_px4_bridge.sitl.bridge_process import BridgeProcess  # noqa: E402
 
 STAGES = ("handoff", "ingest", "wake", "step", "call", "total", "total_loop")
 
@@ -160,7 +160,7 @@ class _StampedSocket:
 
 
 async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind: str = "flightlog") -> dict:
-    from flightstack.clock import BridgeClock
+    from flightstack.adapters.clock import BridgeClock
 
     bridge_clock = BridgeClock()
     ingest = MocapIngest(cfg, bridge_clock, sim_clock=bridge_clock)

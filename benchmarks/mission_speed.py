@@ -6,7 +6,7 @@ and (optionally) the wall time of the mission CI suite.
 
 By default it flies the main job: the bundled policy, closed loop (``./run mission``).
 
-Each mission is ``flightstack sim-mission`` in a subprocess (bridge + flight stack, lockstep,
+Each mission is ``sim-mission`` in a subprocess (bridge + flight stack, lockstep,
 loopback), exactly what a user runs; the numbers come from its JSON line (sim_time_s,
 wall_time_s). ``--speed 0`` is the bridge's "as fast as possible": in lockstep the flight stack's
 acks pace it, so that is the fastest speed lockstep sustains on this machine. ``--suite`` also
@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 def mission(config: str, seed: int, speed: float, source: list[str], log_dir: str) -> dict:
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "flightstack.cli", "sim-mission", "--config", config, "--seed", str(seed),
+    r = subprocess.run([sys.executable, "-m", "sim_px4_bridge.sitl.mission", "--config", config, "--seed", str(seed),
                         "--speed", str(speed), "--log-dir", log_dir, *source],
                        cwd=REPO, capture_output=True, text=True, timeout=900)
     wall = time.monotonic() - t0

@@ -2,7 +2,7 @@
 
 What is timed, per call, from a numpy observation (5,) to a numpy waypoint (3,) world ENU:
 
-* onnx:  ``flightstack.policy.OnnxPolicy.waypoint(obs)``: the flight stack's own 100 Hz path
+* onnx:  ``flightstack.planning.policy.OnnxPolicy.waypoint(obs)``: the flight stack's own 100 Hz path
   (copy into the bound input, one onnxruntime run writing the bound output, copy out); the
   clip, the actor and the rescaling to the waypoint box are all inside the graph.
 * torch: the same computation in torch (1 thread, ``inference_mode``): clip, SB3's
@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def _pick_model(args: argparse.Namespace, tmp: Path) -> tuple[Path, Path, str]:
     if args.model and args.policy:
         return Path(args.model), Path(args.policy), "given"
-    from flightstack.policy import read_contract
+    from flightstack.planning.policy import read_contract
 
     for onnx_path in sorted((ROOT / "policies").glob("*.onnx")):
         try:
@@ -44,7 +44,7 @@ def _pick_model(args: argparse.Namespace, tmp: Path) -> tuple[Path, Path, str]:
         src = ROOT / "models" / str(c.provenance.get("model_file", ""))
         if src.is_file():
             return src, onnx_path, "bundled"
-    from flightstack.config import MissionConfig
+    from flightstack.core.config import MissionConfig
     from policy_export.export import export_policy
     from policy_export.standin import StandInPerchingEnv, train_standin_sac
 
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch as th
 
     th.set_num_threads(1)
-    from flightstack.policy import load_policy
+    from flightstack.planning.policy import load_policy
     from policy_export.export import build_actor_module
     from policy_export.model_io import load_sac, read_model_info
 

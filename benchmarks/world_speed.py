@@ -17,9 +17,9 @@ import math
 import statistics
 import time
 
-from flightstack.config import CONFIG_DIR, load_config
-from sim_px4_bridge.px4_control import PositionTarget
-from sim_px4_bridge.world import PerchingWorld
+from flightstack.core.config import CONFIG_DIR, load_config
+from sim_px4_bridge.px4.control import PositionTarget
+from sim_px4_bridge.world.perching_world import PerchingWorld
 
 
 def _full(world: PerchingWorld, steps: int) -> tuple[float, float]:

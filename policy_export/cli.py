@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from flightstack.errors import ConfigError, PolicyError
+from flightstack.core.errors import ConfigError, PolicyError
 
 __all__ = ["main"]
 
@@ -63,8 +63,8 @@ def _fail(msg: str) -> int:
 
 def _inspect(argv: Sequence[str]) -> int:
     args = _inspect_parser().parse_args(argv)
-    from flightstack.config import load_config
-    from flightstack.policy import load_policy
+    from flightstack.core.config import load_config
+    from flightstack.planning.policy import load_policy
 
     try:
         policy = load_policy(args.policy)
@@ -83,7 +83,7 @@ def _inspect(argv: Sequence[str]) -> int:
 
 def _export(argv: Sequence[str]) -> int:
     args = _export_parser().parse_args(argv)
-    from flightstack.config import load_config
+    from flightstack.core.config import load_config
 
     try:
         cfg = load_config(args.config) if args.config is not None else None

@@ -1,6 +1,6 @@
 """Export errors: each names the file and what is wrong (the CLI prints it and exits with 2)."""
 
-from flightstack.errors import PolicyError
+from flightstack.core.errors import PolicyError
 
 
 class ExportError(PolicyError):

@@ -9,8 +9,8 @@ with ``torch.onnx.export`` at the exporter's current opset) computes, for observ
     waypoint = action * scale + offset                 # the env's own affine map to the box
 
 and returns ``waypoint_m`` (world ENU, m) and ``action``. The rescaling is inside the graph, so
-``flightstack.policy`` applies nothing; the box, the formula and reference probes are in the
-metadata too (``flightstack.policy_contract``). The box is not re-derived from the config here:
+``flightstack.planning.policy`` applies nothing; the box, the formula and reference probes are in the
+metadata too (``flightstack.core.policy_contract``). The box is not re-derived from the config here:
 it is read from the env the model was trained in (``env.action_to_waypoint`` at -1, 0 and +1),
 so the exported map is the env's map whatever the env does with the config.
 
@@ -38,8 +38,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from flightstack.config import MissionConfig, to_dict
-from flightstack.policy_contract import (
+from flightstack.core.config import MissionConfig, to_dict
+from flightstack.core.policy_contract import (
     ACTION_LAYOUT,
     INPUT_NAME,
     OBSERVATION_LAYOUT,
@@ -298,7 +298,7 @@ def export_policy(
     import onnx
     import torch as th
 
-    from flightstack.policy import load_policy
+    from flightstack.planning.policy import load_policy
 
     out = Path(output)
     info = read_model_info(model_path)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from flightstack.config import ConfigError, MissionConfig, config_from_dict, load_config
+from flightstack.core.config import ConfigError, MissionConfig, config_from_dict, load_config
 from policy_export.errors import ExportError
 
 __all__ = ["ModelInfo", "read_model_info", "load_sac", "RunInfo", "read_run_info", "sha256_of"]

@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from flightstack.config import MissionConfig
+from flightstack.core.config import MissionConfig
 
 
 class StandInPerchingEnv(gym.Env):

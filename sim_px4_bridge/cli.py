@@ -8,7 +8,7 @@ Usage::
                    [--zenoh-endpoint tcp/127.0.0.1:7447] [--lockstep-timeout 5] [--no-lockstep]
                    [--wait-for-ack S] [--stats-out FILE] [--quiet]
 
-It starts the PyBullet world (``sim_px4_bridge.world``), the PX4 emulation
+It starts the PyBullet world (``sim_px4_bridge.world.perching_world``), the PX4 emulation
 (``px4_emulation``), the MAVLink endpoint (``mavlink_endpoint``), the mocap publisher
 (``mocap_publisher``) and the lockstep clock (``lockstep``), prints where it listens, then a
 one-line state summary at 1 Hz of wall time, and runs until Ctrl-C / SIGTERM, until
@@ -26,11 +26,11 @@ Where things are (defaults from the mission config, overridable on the command l
   connect_url``); a pymavlink ground station can use ``udpout:127.0.0.1:14580``. System 1,
   component 1.
 * Zenoh: the bridge *listens* on ``[mocap] zenoh_endpoint`` (``tcp/127.0.0.1:7447``), peer
-  mode, multicast and gossip scouting off (``flightstack.zenoh_config``); consumers connect.
+  mode, multicast and gossip scouting off (``flightstack.core.zenoh_config``); consumers connect.
   Keys: ``mocap/drone/pose``, ``mocap/weight/pose`` (``rate_hz``), ``mocap/branch/pose``
-  (1 Hz), payload ``flightstack.mocap_codec``; ``sim/clock`` ticks and ``sim/clock/ack`` acks
-  (``flightstack.sim_clock``; protocol in ``sim_px4_bridge.lockstep``); ``sim/truth``: the world's
-  ground truth (JSON, ``flightstack.sim_clock.decode_truth``) at every mocap frame, before its tick,
+  (1 Hz), payload ``flightstack.core.mocap_codec``; ``sim/clock`` ticks and ``sim/clock/ack`` acks
+  (``flightstack.core.sim_clock``; protocol in ``sim_px4_bridge.lockstep``); ``sim/truth``: the world's
+  ground truth (JSON, ``flightstack.core.sim_clock.decode_truth``) at every mocap frame, before its tick,
   for the flight log.
 * Time: ``--speed 1`` (default) paces to the wall clock, ``--speed 4`` runs 4x, ``--speed 0``
   as fast as possible; a flight stack that acks ticks holds the bridge in lockstep. With
@@ -59,16 +59,16 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from flightstack.config import MissionConfig, load_config
-from flightstack.errors import ConfigError
-from flightstack.frames import quat_to_euler
-from flightstack.sim_clock import encode_truth, truth_key
-from flightstack.zenoh_config import listen_config, open_session
+from flightstack.core.config import MissionConfig, load_config
+from flightstack.core.errors import ConfigError
+from flightstack.core.frames import quat_to_euler
+from flightstack.core.sim_clock import encode_truth, truth_key
+from flightstack.core.zenoh_config import listen_config, open_session
 from sim_px4_bridge.faults import FaultError, FaultSchedule, load_faults
 from sim_px4_bridge.lockstep import LockstepServer, Pacer, subscribe_acks
-from sim_px4_bridge.mavlink_endpoint import Px4MavlinkServer, UdpLink
+from sim_px4_bridge.px4.mavlink_endpoint import Px4MavlinkServer, UdpLink
 from sim_px4_bridge.mocap_publisher import BodyPoses, MocapStream, ZenohMocapPublisher
-from sim_px4_bridge.px4_emulation import Px4Emulation, VehicleState
+from sim_px4_bridge.px4.emulation import Px4Emulation, VehicleState
 
 __all__ = ["Bridge", "main", "build_parser"]
 
@@ -84,7 +84,7 @@ class Bridge:
                  faults: FaultSchedule | None = None, listen_port: int | None = None, send_port: int | None = None,
                  zenoh_endpoint: str | None = None, lockstep_timeout: float = 5.0, lockstep: bool = True,
                  quiet: bool = False, record_setpoints: bool = False) -> None:
-        from sim_px4_bridge.world import PerchingWorld  # pybullet only here
+        from sim_px4_bridge.world.perching_world import PerchingWorld  # pybullet only here
 
         self.faults = faults or FaultSchedule()
         off = self.faults.branch_offset()

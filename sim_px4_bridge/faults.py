@@ -39,7 +39,7 @@ Kinds:
 * ``branch_moved``: the world's branch (what mocap reports and the tether hits) is offset by
   ``offset_m`` from ``[branch] position_m`` for the whole run (``start_s`` must be 0).
 
-Stack-side kinds, carried out by ``flightstack sim-mission`` (the bridge accepts and ignores
+Stack-side kinds, carried out by ``sim-mission`` (the bridge accepts and ignores
 them, so one file describes the whole scenario). ``phase`` (preflight, takeoff, approach,
 wrapping, descent) with ``delay_s`` simulated seconds after the flight stack enters it, or
 ``start_s`` when no phase is given:
@@ -59,7 +59,9 @@ from pathlib import Path
 from typing import Any
 
 # the stack-side kinds are carried out by the flight stack's sim-mission: defined there, once
-from flightstack.sim_mission import STACK_KINDS
+#: fault kinds the software-in-the-loop harness carries out on the stack's side (``sim-mission``);
+#: the bridge accepts and ignores them
+STACK_KINDS = ("bridge_kill", "sigterm", "policy_out_of_volume")
 
 __all__ = ["Fault", "FaultSchedule", "load_faults", "KINDS", "STACK_KINDS", "FaultError"]
 

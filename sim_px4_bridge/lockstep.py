@@ -5,7 +5,7 @@ in fixed steps of ``1 / physics_hz`` simulated seconds. Each mocap frame (every 
 ``[mocap] rate_hz``, 100 Hz nominal) the bridge publishes a *tick* on ``[mocap] clock_key``
 (``sim/clock``), after that frame's mocap samples, on the same Zenoh session.
 
-Protocol (the client side, payload formats and a helper are in ``flightstack/sim_clock.py``):
+Protocol (the client side, payload formats and a helper are in ``flightstack/core/sim_clock.py``):
 
 1. *Free running.* Until a flight stack acks, the bridge runs paced by ``--speed`` and ticks
    carry ``lockstep = False``. A MAVSDK script that never acks is never waited for. Tick 0
@@ -44,8 +44,8 @@ import threading
 import time
 from typing import Any, Callable
 
-from flightstack.sim_clock import ClockTick, ack_key, decode_ack, encode_tick
-from flightstack.zenoh_config import in_order
+from flightstack.core.sim_clock import ClockTick, ack_key, decode_ack, encode_tick
+from flightstack.core.zenoh_config import in_order
 
 __all__ = ["Pacer", "LockstepServer", "REANCHOR_S"]
 

@@ -10,7 +10,7 @@ that step's time as ``t_publish``.
 
 Keys (from ``MocapConfig``): ``drone_key`` (``mocap/drone/pose``) and ``weight_key``
 (``mocap/weight/pose``) at ``rate_hz``; ``branch_key`` (``mocap/branch/pose``) at 1 Hz. Payload:
-``flightstack.mocap_codec`` (version 1). Noise: independent Gaussian position noise of
+``flightstack.core.mocap_codec`` (version 1). Noise: independent Gaussian position noise of
 ``noise_std_m`` per axis (orientation is not perturbed), from a generator seeded by the
 bridge's seed, so runs repeat. ``dropout_prob``: each sample is independently not published
 (its sequence number is still used, so the gap is visible). Fault scenarios add dropouts,
@@ -28,8 +28,8 @@ import random
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from flightstack.config import MocapConfig
-from flightstack.mocap_codec import MocapSample, encode, quat_for_branch_axis
+from flightstack.core.config import MocapConfig
+from flightstack.core.mocap_codec import MocapSample, encode, quat_for_branch_axis
 from sim_px4_bridge.faults import FaultSchedule
 
 __all__ = ["BodyPoses", "MocapStream", "ZenohMocapPublisher", "BRANCH_RATE_HZ"]

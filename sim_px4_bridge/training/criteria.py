@@ -28,7 +28,7 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any, Sequence
 
-from flightstack.frames import quat_conj, rotate
+from flightstack.core.frames import quat_conj, rotate
 
 __all__ = ["EpisodeOutcome", "strict_success", "loose_success", "weight_hits_tether", "weight_hits_drone",
            "SKIP_SEGMENTS", "WRAP_TARGET"]

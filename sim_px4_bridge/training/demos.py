@@ -21,7 +21,7 @@ criterion, printed per flight by ``python -m sim_px4_bridge.training.demos``:
 
 * ``jumps``: mocap tracking jumps of the drone (sample-to-sample steps > ``JUMP_M``), an erratic
   flight; the flight with the most jumps is F;
-* of the other five, the two with the highest net payload wraps (``flightstack.wraps`` on the
+* of the other five, the two with the highest net payload wraps (``flightstack.core.wraps`` on the
   real payload track cleaned of ghost markers, contact inferred from the tether line as the
   flight stack does or from the drone-bar-payload path no longer than the tether, read at the
   end of the recording) are A, provided they have at least one net wrap; the other three, which
@@ -41,7 +41,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from flightstack.wraps import BranchAxis, WrapCounter, tether_line_contact
+from flightstack.core.wraps import BranchAxis, WrapCounter, tether_line_contact
 
 __all__ = [
     "RECORDINGS_DIR", "Recording", "FlightMeasures", "load_recording", "load_all", "measure_flight",

@@ -12,7 +12,7 @@ Why this shape (paper Sec. III, and issue 3):
   ``waypoint_velocity_ff_max_mps``: ``waypoint_ff_mode = "reach"`` (default) feeds
   (waypoint - position) / interval, "fly there within this interval"; ``"difference"`` feeds
   (waypoint - previous waypoint) / interval, the way a path is streamed to PX4 (the rule is
-  ``flightstack.waypoint_ff``, shared with the flight stack's closed loop). Without any
+  ``flightstack.core.waypoint_ff``, shared with the flight stack's closed loop). Without any
   feed-forward PX4's 0.95/s position gain lags a 2 m/s path by 2 m and no agile path can be
   flown; replaying the real flights, "reach" perched with both A flights and "difference" with
   none (measured 20:45 UTC with the world of e7b7550).
@@ -49,11 +49,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from flightstack.config import CONFIG_DIR, MissionConfig, load_config
-from flightstack.waypoint_ff import waypoint_feedforward
-from sim_px4_bridge.px4_control import PositionTarget
+from flightstack.core.config import CONFIG_DIR, MissionConfig, load_config
+from flightstack.core.waypoint_ff import waypoint_feedforward
+from sim_px4_bridge.px4.control import PositionTarget
 from sim_px4_bridge.training.rewards import RewardInputs, total_reward
-from sim_px4_bridge.world import PerchingWorld, tether_of_length
+from sim_px4_bridge.world.perching_world import PerchingWorld, tether_of_length
 
 __all__ = ["PerchingEnv", "ENV_ID", "register_envs", "default_config"]
 

@@ -11,7 +11,7 @@ peak, is >= 1, with no collision). ``two_wrap_rate``: final w >= 2. Episode k is
 ``seed + k`` and actions are deterministic, so the same seed gives the same episodes.
 
 Policies: an SB3 zip (SAC/SACfD), or an ONNX file through ``load_policy`` below, the one hook the
-policy-export work plugs into (``flightstack.policy.load_policy`` returns an object with SB3's
+policy-export work plugs into (``flightstack.planning.policy.load_policy`` returns an object with SB3's
 ``predict``).
 """
 
@@ -42,7 +42,7 @@ def load_policy(path: str | Path, config: Any = None) -> Predict:
         return uniform_actions(np.random.default_rng(0))
     path = Path(path)
     if path.suffix == ".onnx":
-        from flightstack.policy import load_policy as load_onnx  # the policy-export worker's loader
+        from flightstack.planning.policy import load_policy as load_onnx  # the policy-export worker's loader
 
         pol = load_onnx(path, config)
         return lambda obs: np.asarray(pol.predict(obs, deterministic=True)[0], dtype=np.float32)
@@ -87,7 +87,7 @@ def recorded_sets(path: str | Path, sections: tuple[str, ...] = ("sim",)) -> tup
             where = str(c)
             break
     if rec is None and p.suffix == ".onnx":
-        from flightstack.policy import read_contract
+        from flightstack.planning.policy import read_contract
 
         rec, where = read_contract(p).provenance.get("run") or {}, f"{p} [provenance.run]"
     if not isinstance(rec, dict):

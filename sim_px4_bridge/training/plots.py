@@ -25,7 +25,7 @@ def heatmap(config: str | None, out: str) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from flightstack.config import load_config
+    from flightstack.core.config import load_config
     from sim_px4_bridge.training.env import DEFAULT_CONFIG
     from sim_px4_bridge.training.rewards import RewardInputs, r_approach
 

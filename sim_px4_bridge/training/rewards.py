@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from flightstack.config import TrainingConfig
+from flightstack.core.config import TrainingConfig
 
 __all__ = [
     "RewardInputs",

@@ -59,7 +59,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from sim_px4_bridge.world import tether_of_length
+from sim_px4_bridge.world.perching_world import tether_of_length
 from sim_px4_bridge.training.criteria import (EpisodeOutcome, loose_success, strict_success, weight_hits_drone,
                                               weight_hits_tether)
 
@@ -670,7 +670,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not a.agent:
         ap.error("at least one --agent")
-    from flightstack.errors import ConfigError
+    from flightstack.core.errors import ConfigError
     from sim_px4_bridge.training.train import mission_config, parse_sets
 
     agents = _agents(a.agent)

@@ -108,8 +108,8 @@ def git_state(root: Path) -> dict[str, Any]:
     return {"git_commit": head.stdout.strip(), "git_dirty": bool(st.stdout.strip())}
 
 
-TRAINED_CODE = ("sim_px4_bridge/world.py", "sim_px4_bridge/px4_control.py", "flightstack/wraps.py",
-                "flightstack/config.py", "sim_px4_bridge/training/env.py", "sim_px4_bridge/training/rewards.py")
+TRAINED_CODE = ("sim_px4_bridge/world/perching_world.py", "sim_px4_bridge/px4/control.py", "flightstack/core/wraps.py",
+                "flightstack/core/config.py", "sim_px4_bridge/training/env.py", "sim_px4_bridge/training/rewards.py")
 
 
 def code_hash(rel: str, digits: int = 16) -> str | None:
@@ -327,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    from flightstack.config import to_dict
+    from flightstack.core.config import to_dict
     from sim_px4_bridge.training.env import PerchingEnv
 
     out = Path(a.out or f"runs/{a.agent}_s{a.seed}")

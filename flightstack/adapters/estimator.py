@@ -1,0 +1,220 @@
+"""Per-body state estimate from mocap: validation, a Kalman filter, rate and age watch. Pure.
+
+Why a filter at all: the approach is flown at 2 m/s and the health checks, the wrap counter and
+the descent need velocity, which a raw finite difference of 100 Hz mocap makes noisy; a
+constant-velocity Kalman filter (filterpy) per body gives position and velocity with a known
+covariance and copes with a variable sample interval (dropouts, halved rates).
+
+Validation, before a sample touches the filter:
+
+* version: the codec (``flightstack.core.mocap_codec.decode``) rejects any other payload version;
+  ``BodyEstimator.ingest_bytes`` turns that into a counted rejection, never an exception;
+* finite: occluded (flag clear) or NaN samples are rejected;
+* time: a sample not newer than the last accepted one is rejected (duplicates, reordering);
+* plausible jumps: a sample further from the filter's prediction than ``max_speed * dt`` (plus a
+  noise margin) is rejected; after ``reinit_after`` rejections in a row the filter restarts on the
+  new data (the marker really moved, e.g. the tracking jumps in recording 18_10_51).
+
+Rate: samples per second over a sliding window, flagged outside ``rate_hz (1 +- tolerance)``
+(80 to 120 Hz for the default 100 Hz). Age: ``now - t_capture`` on the injected clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from flightstack.core.mocap_codec import MocapDecodeError, MocapSample, decode
+
+__all__ = ["BodyEstimator", "Estimate", "EstimatorSettings", "transition"]
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    rate_hz: float = 100.0
+    rate_tolerance: float = 0.2
+    noise_std_m: float = 0.0005
+    accel_std_mps2: float = 8.0
+    max_speed_mps: float = 15.0
+    reinit_after: int = 5
+    rate_window_s: float = 1.0
+
+    @staticmethod
+    def from_config(cfg) -> "EstimatorSettings":
+        return EstimatorSettings(
+            rate_hz=cfg.mocap.rate_hz,
+            rate_tolerance=cfg.approach.mocap_rate_tolerance,
+            noise_std_m=max(cfg.mocap.noise_std_m, 1e-4),
+            accel_std_mps2=cfg.approach.kf_accel_std_mps2,
+            max_speed_mps=cfg.approach.mocap_max_speed_mps,
+        )
+
+
+def transition(dt: float, accel_var: float) -> tuple[np.ndarray, np.ndarray]:
+    """F and Q of the constant-velocity model, state ``[x, vx, y, vy, z, vz]``, for one ``dt``.
+
+    Why not ``filterpy.common.Q_discrete_white_noise`` on every sample: it builds the block
+    matrix through scipy's ``block_diag`` (about 0.1 ms), and the sample interval is a float
+    that differs by an ulp from one sample to the next (capture times are sums), so a cache on
+    ``dt`` missed most of the time: 0.25 ms of the loop per sample, three bodies at 100 Hz. This
+    is the same matrix in closed form (per axis ``var * [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]``,
+    tested equal to filterpy's), a few microseconds.
+    """
+    F = np.eye(6)
+    Q = np.zeros((6, 6))
+    d2 = dt * dt
+    q11, q12, q22 = 0.25 * d2 * d2 * accel_var, 0.5 * d2 * dt * accel_var, d2 * accel_var
+    for i in (0, 2, 4):
+        F[i, i + 1] = dt
+        Q[i, i], Q[i, i + 1], Q[i + 1, i], Q[i + 1, i + 1] = q11, q12, q12, q22
+    return F, Q
+
+
+@dataclass(frozen=True)
+class Estimate:
+    body: str
+    t: float  # capture time of the last accepted sample
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+    rate_hz: float
+    age_s: float
+
+    def as_dict(self) -> dict:
+        return {"body": self.body, "t": round(self.t, 6), "position": [round(v, 5) for v in self.position],
+                "velocity": [round(v, 4) for v in self.velocity], "quat": [round(v, 5) for v in self.quat],
+                "rate_hz": round(self.rate_hz, 2), "age_s": round(self.age_s, 4)}
+
+
+@dataclass
+class BodyEstimator:
+    body: str
+    settings: EstimatorSettings = field(default_factory=EstimatorSettings)
+    accepted: int = 0
+    rejected: dict = field(default_factory=lambda: {"decode": 0, "not_finite": 0, "stale": 0, "jump": 0})
+    last_reject: str | None = None
+
+    def __post_init__(self) -> None:
+        self.kf: KalmanFilter | None = None
+        self.t_last: float | None = None
+        self.quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+        self._arrivals: deque[float] = deque()
+        self._first_arrival: float | None = None
+        self._jumps = 0
+        self._dt_cache: float | None = None
+        self.last_sample: MocapSample | None = None
+
+    # ---------------------------------------------------------------- ingest
+    def ingest_bytes(self, data: bytes, now: float) -> bool:
+        try:
+            s = decode(data)
+        except MocapDecodeError as exc:
+            return self._reject("decode", str(exc))
+        return self.ingest(s, now)
+
+    def ingest(self, s: MocapSample, now: float) -> bool:
+        """Feed one sample; ``now`` (injected clock) is its arrival time. True if accepted."""
+        if not s.is_finite:
+            return self._reject("not_finite", f"{self.body}: sample {s.seq} not tracked or not finite")
+        z = np.asarray(s.position, dtype=float)
+        if self.kf is None:
+            self._init(z, s)
+            return self._accept(s, now)
+        dt = s.t_capture - self.t_last
+        if dt <= 0.0:
+            return self._reject("stale", f"{self.body}: sample {s.seq} at {s.t_capture:.4f} s not after {self.t_last:.4f} s")
+        self._predict(dt)
+        pred = self.kf.x[[0, 2, 4]]
+        gate = self.settings.max_speed_mps * dt + 6.0 * self.settings.noise_std_m + 0.01
+        err = float(np.linalg.norm(z - pred))
+        if err > gate:
+            self._jumps += 1
+            if self._jumps >= self.settings.reinit_after:
+                self._init(z, s)
+                return self._accept(s, now)
+            # keep the prediction's time so the next sample's dt is from the last accepted one
+            self._undo_predict()
+            return self._reject("jump", f"{self.body}: jump of {err:.3f} m in {dt * 1e3:.1f} ms (gate {gate:.3f} m)")
+        self.kf.update(z)
+        self.t_last = s.t_capture
+        return self._accept(s, now)
+
+    # ---------------------------------------------------------------- queries
+    @property
+    def ready(self) -> bool:
+        return self.kf is not None
+
+    def rate(self, now: float) -> float:
+        """Samples per second over the last ``rate_window_s`` (or since the first, if sooner)."""
+        w = self.settings.rate_window_s
+        while self._arrivals and self._arrivals[0] < now - w:
+            self._arrivals.popleft()
+        if self._first_arrival is None:
+            return 0.0
+        span = min(w, now - self._first_arrival)
+        if span < 0.1 * w:
+            return len(self._arrivals) / w  # too short to say: conservative
+        return len(self._arrivals) / span
+
+    def rate_ok(self, now: float) -> bool:
+        r, s = self.rate(now), self.settings
+        return s.rate_hz * (1 - s.rate_tolerance) <= r <= s.rate_hz * (1 + s.rate_tolerance)
+
+    def age(self, now: float) -> float:
+        # a sample may be stamped a little after the clock's last tick (sim): age 0, not negative
+        return math.inf if self.t_last is None else max(0.0, now - self.t_last)
+
+    def estimate(self, now: float, predict_to_now: bool = False) -> Estimate | None:
+        """The latest estimate; optionally extrapolated (constant velocity) to ``now``."""
+        if self.kf is None:
+            return None
+        x = self.kf.x
+        p = np.array([x[0], x[2], x[4]])
+        v = np.array([x[1], x[3], x[5]])
+        if predict_to_now:
+            p = p + v * max(0.0, now - self.t_last)
+        return Estimate(self.body, self.t_last, tuple(map(float, p)), tuple(map(float, v)), self.quat,
+                        self.rate(now), self.age(now))
+
+    # ---------------------------------------------------------------- internals
+    def _init(self, z: np.ndarray, s: MocapSample) -> None:
+        kf = KalmanFilter(dim_x=6, dim_z=3)
+        kf.x = np.array([z[0], 0.0, z[1], 0.0, z[2], 0.0])
+        kf.H = np.zeros((3, 6))
+        kf.H[0, 0] = kf.H[1, 2] = kf.H[2, 4] = 1.0
+        kf.R = np.eye(3) * self.settings.noise_std_m ** 2
+        kf.P = np.diag([self.settings.noise_std_m ** 2, 4.0] * 3)
+        self.kf = kf
+        self.t_last = s.t_capture
+        self._jumps = 0
+        self._dt_cache = None
+
+    def _predict(self, dt: float) -> None:
+        kf = self.kf
+        if self._dt_cache != dt:
+            self._F, self._Q = transition(dt, self.settings.accel_std_mps2 ** 2)
+            self._dt_cache = dt
+        self._saved = (kf.x.copy(), kf.P.copy())
+        kf.predict(F=self._F, Q=self._Q)
+
+    def _undo_predict(self) -> None:
+        self.kf.x, self.kf.P = self._saved
+
+    def _accept(self, s: MocapSample, now: float) -> bool:
+        self._jumps = 0
+        self.accepted += 1
+        self.quat = s.quat
+        self.last_sample = s
+        self._arrivals.append(now)
+        if self._first_arrival is None:
+            self._first_arrival = now
+        return True
+
+    def _reject(self, kind: str, why: str) -> bool:
+        self.rejected[kind] += 1
+        self.last_reject = why
+        return False

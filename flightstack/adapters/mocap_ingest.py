@@ -1,0 +1,334 @@
+"""Mocap over Zenoh into the asyncio loop, and the drone's pose on to PX4 as a vision estimate.
+
+Why this shape: Zenoh 1.10's Python API has no asyncio; a subscriber's callback runs on a Zenoh
+thread. That callback does the least possible (copy the bytes, read the arrival time) and hands
+the sample to the loop with ``call_soon_threadsafe``; decoding, validation and the Kalman filter
+run on the loop, so the estimators need no locks. The session is loopback-only (the bridge's
+``flightstack.core.zenoh_config``): peer mode, no scouting, connect to the one endpoint.
+
+The payload format and the lockstep clock protocol belong to the bridge
+(``flightstack.core.mocap_codec``, ``flightstack.core.sim_clock``); this module imports them.
+
+PX4 needs the drone's pose to fly (EKF2 in vision mode): ``VisionForwarder`` sends new drone
+samples at 30 to 50 Hz (``approach.vision_hz``) as VISION_POSITION_ESTIMATE, which EKF2 fuses
+(ODOMETRY marked MOCAP and ATT_POS_MOCAP it does not). A sample is sent once: if mocap stops, the
+vision stream stops with it and PX4 sees the loss instead of a frozen pose. The forwarder is
+driven by the samples and rated on the injected clock, not by a wall-time sleep: in lockstep the
+bridge's vision-validity timer (EKF2's 1 s no-aiding timeout) and its MAVLink loss draws see the
+same estimates at the same simulated instants in every run, and a tick is not acked while an
+estimate decided before it is still being sent (``MocapIngest.gate_acks``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Callable
+
+from flightstack.adapters.clock import Clock
+from flightstack.adapters.estimator import BodyEstimator, EstimatorSettings
+from flightstack.core.mocap_codec import MocapDecodeError, decode
+from flightstack.core.sim_clock import ClockTick, SimClock, ack_key, decode_tick, encode_ack
+from flightstack.core.zenoh_config import connect_config, in_order, open_session
+
+__all__ = ["MocapIngest", "VisionForwarder", "BODIES"]
+
+BODIES = ("drone", "weight", "branch")
+
+Listener = Callable[[str, BodyEstimator, bool, float], None]
+
+
+class MocapIngest:
+    """Subscribes ``mocap/<body>/pose`` for each body (and optionally ``sim/clock``)."""
+
+    def __init__(self, cfg, clock: Clock, bodies: tuple[str, ...] = BODIES, sim_clock: SimClock | None = None,
+                 connect_timeout_ms: int = 3000) -> None:
+        self.cfg = cfg
+        self.clock = clock
+        self.keys = {"drone": cfg.mocap.drone_key, "weight": cfg.mocap.weight_key, "branch": cfg.mocap.branch_key}
+        self.bodies = bodies
+        settings = EstimatorSettings.from_config(cfg)
+        self.est: dict[str, BodyEstimator] = {b: BodyEstimator(b, settings) for b in bodies}
+        self.sim_clock = sim_clock
+        self.listeners: list[Listener] = []
+        self.tick_listeners: list[Callable[[ClockTick], None]] = []
+        self.connect_timeout_ms = connect_timeout_ms
+        self._session = None
+        self._subs: list = []
+        self._ack_pub = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        #: wall-clock (perf_counter) arrival of each body's latest sample on the Zenoh thread
+        self.last_arrival_perf: dict[str, float] = {}
+        #: when the loop picked that sample up (the thread hand-off ends) and when its filter
+        #: update was done (listeners start): the benchmark's latency breakdown reads these
+        self.last_pickup_perf: dict[str, float] = {}
+        self.last_ingested_perf: dict[str, float] = {}
+        self.samples_in = 0
+        #: ack every tick as it arrives (lockstep before the mission's ticker takes over: the
+        #: preflight sends no setpoints, and a bridge started with ``--wait-for-ack`` holds
+        #: simulated time at 0 until the first ack, so the preflight must ack to see time move)
+        self.auto_ack = False
+        #: sends still in flight that acks wait for (``gate_acks``), and the acks held back by them
+        self._ack_gates: set[asyncio.Future] = set()
+        self._deferred_acks: list[tuple[ClockTick, bool]] = []
+        #: ticks seen (the first one resets the estimators: see ``_on_tick``) and its time
+        self.ticks_in = 0
+        self.first_tick_t: float | None = None
+
+    # ---------------------------------------------------------------- lifecycle
+    async def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        conf = connect_config(self.cfg.mocap.zenoh_endpoint, self.connect_timeout_ms)
+        try:
+            self._session = await self._loop.run_in_executor(None, open_session, conf)
+        except Exception as exc:
+            raise ConnectionError(f"mocap: cannot connect to zenoh at {self.cfg.mocap.zenoh_endpoint}: {exc}") from None
+        for body in self.bodies:
+            self._subs.append(self._session.declare_subscriber(self.keys[body], in_order(self._handler(body))))
+        if self.sim_clock is not None:
+            ck = self.cfg.mocap.clock_key
+            self._subs.append(self._session.declare_subscriber(ck, in_order(self._tick_handler)))
+            self._ack_pub = self._session.declare_publisher(ack_key(ck))
+
+    def _handler(self, body: str):
+        loop = self._loop
+
+        def on_sample(sample) -> None:  # Zenoh thread: copy and hand over, nothing else
+            raw = sample.payload.to_bytes()
+            perf = time.perf_counter()
+            try:
+                loop.call_soon_threadsafe(self._on_raw, body, raw, perf)
+            except RuntimeError:
+                pass  # the loop is closed: shutting down
+
+        return on_sample
+
+    def subscribe_truth(self, callback: Callable[[dict], None]) -> None:
+        """Simulation only: the bridge's ground truth (``sim/truth``) to ``callback`` on the loop."""
+        from flightstack.core.sim_clock import decode_truth, truth_key
+
+        loop = self._loop
+
+        def on_truth(sample) -> None:  # Zenoh thread
+            raw = sample.payload.to_bytes()
+            try:
+                loop.call_soon_threadsafe(lambda: callback(decode_truth(raw)))
+            except (RuntimeError, ValueError):
+                pass
+
+        if self._session is not None:
+            self._subs.append(self._session.declare_subscriber(truth_key(self.cfg.mocap.clock_key), in_order(on_truth)))
+
+    def _tick_handler(self, sample) -> None:
+        raw = sample.payload.to_bytes()
+        try:
+            self._loop.call_soon_threadsafe(self._on_tick, raw)
+        except RuntimeError:
+            pass
+
+    def _on_tick(self, raw: bytes) -> None:
+        try:
+            tick = self.sim_clock.on_tick(decode_tick(raw))
+        except ValueError:
+            return
+        self.ticks_in += 1
+        if self.ticks_in == 1 and self.clock is self.sim_clock:
+            # samples so far were stamped before the time base existed (now() was 0): from the
+            # first tick on, on the bridge's time. At the first tick exactly, not after a
+            # wall-time wait, so a lockstep run's filters start on the same sample every run
+            self.first_tick_t = tick.t
+            self.reset_estimators()
+        for f in self.tick_listeners:
+            f(tick)
+        if self.auto_ack:
+            self.ack(tick)
+
+    def ack(self, tick: ClockTick, leaving: bool = False) -> None:
+        """Ack ``tick`` on ``<clock_key>/ack``, once every send gated by ``gate_acks`` is done
+        (acks keep their order). A leaving ack goes at once, after the ones held back."""
+        if self._ack_pub is None:
+            return
+        if self._ack_gates and not leaving:
+            self._deferred_acks.append((tick, leaving))
+            return
+        self._flush_acks()
+        self._ack_pub.put(encode_ack(tick, leaving=leaving))
+
+    def gate_acks(self, fut: asyncio.Future) -> None:
+        """No ack leaves before ``fut`` is done: a MAVLink message decided before a tick's ack
+        (the vision estimate of a sample that came before the tick) is on its way first, so a
+        lockstep bridge sees it at the same simulated time in every run (``flightstack.core.sim_clock``,
+        rule 5). The sender bounds ``fut`` in wall time; a failed send releases the acks too."""
+        if fut.done():
+            return
+        self._ack_gates.add(fut)
+        fut.add_done_callback(self._gate_done)
+
+    def _gate_done(self, fut: asyncio.Future) -> None:
+        self._ack_gates.discard(fut)
+        if not self._ack_gates:
+            self._flush_acks()
+
+    def _flush_acks(self) -> None:
+        pending, self._deferred_acks = self._deferred_acks, []
+        if self._ack_pub is None:
+            return
+        for tick, leaving in pending:
+            self._ack_pub.put(encode_ack(tick, leaving=leaving))
+
+    def _on_raw(self, body: str, raw: bytes, perf: float) -> None:
+        picked = time.perf_counter()
+        now = self.clock.now()
+        est = self.est[body]
+        try:
+            s = decode(raw)
+        except MocapDecodeError:
+            s = None
+        if s is not None and self.first_tick_t is not None and s.t_capture <= self.first_tick_t + 1e-9 \
+                and self.clock is self.sim_clock:
+            # captured before the time base (the estimators were reset at the first tick): a
+            # bridge held at tick 0 re-sends frame 0 every 0.25 s of wall time until it is acked,
+            # and how many of those came in must not change the filters or the log
+            return
+        ok = est.ingest(s, now) if s is not None else est.ingest_bytes(raw, now)
+        self.samples_in += 1
+        self.last_arrival_perf[body] = perf
+        self.last_pickup_perf[body] = picked
+        self.last_ingested_perf[body] = time.perf_counter()
+        for f in self.listeners:
+            f(body, est, ok, perf)
+
+    async def close(self) -> None:
+        # subscriptions first, then the leaving ack: what a lockstep bridge publishes once it runs
+        # free again must not reach the log (the log ends at the tick the stack held, every run)
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        self._subs.clear()
+        last = self.sim_clock.last_tick if self.sim_clock is not None else None
+        self._ack_gates.clear()  # leaving: nothing to wait for any more
+        if self._ack_pub is not None and last is not None:
+            try:
+                self.ack(last, leaving=True)
+            except Exception:
+                pass
+        if self._ack_pub is not None:
+            try:
+                self._ack_pub.undeclare()
+            except Exception:
+                pass
+            self._ack_pub = None
+        if self._session is not None:
+            sess, self._session = self._session, None
+            await asyncio.get_running_loop().run_in_executor(None, sess.close)
+
+    def reset_estimators(self) -> None:
+        """Fresh estimators (after the time base was chosen: samples stamped on another are void)."""
+        for b, e in list(self.est.items()):
+            self.est[b] = BodyEstimator(b, e.settings)
+
+    # ---------------------------------------------------------------- health
+    def fresh(self, body: str, max_age: float) -> bool:
+        e = self.est.get(body)
+        return e is not None and e.age(self.clock.now()) <= max_age
+
+    def health(self, max_age: float) -> list[str]:
+        """Problems with the stream now (empty when every body is fresh and at rate)."""
+        now = self.clock.now()
+        out = []
+        for b, e in self.est.items():
+            if not e.ready:
+                out.append(f"mocap {b}: no valid samples (rejected: {e.rejected})")
+            elif b == "branch":
+                continue  # static, published slowly: presence is enough
+            elif e.age(now) > max_age:
+                out.append(f"mocap {b}: stale, last sample {e.age(now):.3f} s old (limit {max_age} s)")
+            elif not e.rate_ok(now):
+                out.append(f"mocap {b}: rate {e.rate(now):.1f} Hz outside "
+                           f"{e.settings.rate_hz * (1 - e.settings.rate_tolerance):.0f}-"
+                           f"{e.settings.rate_hz * (1 + e.settings.rate_tolerance):.0f} Hz")
+        return out
+
+
+#: wall seconds one vision estimate may take to send before the acks it holds back go anyway
+VISION_SEND_TIMEOUT_S = 0.5
+
+
+class VisionForwarder:
+    """Sends new drone samples to PX4 as vision estimates, at most ``hz`` per second of the
+    ingest's injected clock.
+
+    Sample-driven: each accepted drone sample is a candidate, and one is sent when the clock has
+    reached the next send time (a schedule of ``1/hz`` steps, so 40 Hz on a 100 Hz mocap grid is
+    40 Hz, not every third sample). Why not a wall-time loop (what it was): in a simulated
+    mission the bridge's vision timeout and its MAVLink loss draws then saw a load-dependent set
+    of estimates at load-dependent simulated times, so fault runs with a seed were not
+    reproducible. Each send holds back the ingest's tick acks until it is done
+    (``MocapIngest.gate_acks``). Onboard the clock is monotonic and the rule is the same.
+    """
+
+    def __init__(self, ingest: MocapIngest, vehicle, hz: float) -> None:
+        self.ingest = ingest
+        self.vehicle = vehicle
+        self.period = 1.0 / hz
+        self.sent = 0
+        self.failed = 0
+        self._last_seq: int | None = None
+        self._next_t: float | None = None
+        self._sending: set[asyncio.Task] = set()
+        self._attached = False
+
+    def due(self, now: float) -> bool:
+        """Whether a sample at ``now`` (injected clock) is sent; advances the schedule if so."""
+        eps = 1e-6 * self.period
+        if self._next_t is not None and now < self._next_t - eps:
+            return False
+        # on schedule: the next slot; after a gap (no samples, a slow loop): a period from now
+        nxt = None if self._next_t is None else self._next_t + self.period
+        self._next_t = nxt if nxt is not None and nxt > now + eps else now + self.period
+        return True
+
+    def on_sample(self, body: str, est, ok: bool, perf: float) -> None:
+        """An ingest listener (runs on the loop, before the sample's tick is handled)."""
+        if body != "drone" or not ok:
+            return
+        s = est.last_sample
+        if s is None or not s.is_finite or s.seq == self._last_seq:
+            return
+        if not self.due(self.ingest.clock.now()):
+            return
+        self._last_seq = s.seq
+        task = asyncio.get_running_loop().create_task(self._send(s.position, s.quat))
+        self._sending.add(task)
+        task.add_done_callback(self._sending.discard)
+        self.ingest.gate_acks(task)
+
+    async def _send(self, position, quat) -> None:
+        try:
+            await asyncio.wait_for(self.vehicle.send_vision(position, quat), VISION_SEND_TIMEOUT_S)
+            self.sent += 1
+        except Exception:  # noqa: BLE001 - a refused estimate: the next sample is the retry,
+            self.failed += 1  # and the health checks see the rest
+
+    def attach(self) -> None:
+        if not self._attached:
+            self.ingest.listeners.append(self.on_sample)
+            self._attached = True
+
+    async def detach(self) -> None:
+        """Stop forwarding and wait for the sends in flight (MAVSDK must not be closed under one)."""
+        if self._attached:
+            self.ingest.listeners.remove(self.on_sample)
+            self._attached = False
+        if self._sending:
+            await asyncio.wait(set(self._sending), timeout=VISION_SEND_TIMEOUT_S + 0.5)
+
+    async def run(self) -> None:
+        """Forward until cancelled (a task the caller cancels before closing the vehicle)."""
+        self.attach()
+        try:
+            await asyncio.Event().wait()
+        finally:
+            await self.detach()

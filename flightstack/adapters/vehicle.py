@@ -1,0 +1,538 @@
+"""The MAVSDK 4.1 adapter: the only module that talks to PX4.
+
+What it does and why (see ../shared/notes/mavsdk-pymavlink-zenoh.md for the measured facts):
+
+* Built on MAVSDK's native (ctypes) plugins, not the ``mavsdk.asyncio`` wrappers, for every call
+  after discovery: the asyncio wrappers run each call on the loop's *default* executor, where a
+  few unanswered 2 s commands stall a setpoint for about a second. Here setpoints have their own
+  one-thread executor, the vision estimate its own, and commands (arm, offboard start/stop,
+  kill, params) a third. Nothing blocking runs on the event loop.
+* Those executors run **daemon** threads, every command is awaited with a timeout
+  (``COMMAND_TIMEOUT_S``), and ``close()`` waits for the commands still in flight before it
+  destroys MAVSDK. Why (measured here): a native MAVSDK command that is in flight when
+  ``Mavsdk.destroy()`` runs never returns, and a ``concurrent.futures`` worker blocked in it is
+  joined at interpreter exit, so the process printed its result and then hung for ever (the
+  ``offboard_denied`` scenario's 240 s CI hang: the offboard stop after the denied start was
+  still in flight when the mission ended).
+* Setpoints are confirmed *sent*: MAVSDK 4.1's setpoint call returns before the datagram is on
+  the wire (measured here: 150 of 500 calls had not sent it yet when they returned), so in
+  lockstep an ack right after the call could overtake the setpoint and the bridge stepped a frame
+  on the old one (a load-dependent outcome). For ``udpin://`` URLs the adapter therefore owns the
+  UDP socket (``_RawUdpLink``: MAVSDK on a ``raw://`` connection, bytes in and out through it,
+  the same datagrams on the same port as MAVSDK's own udpin), sees each outgoing
+  SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET, and a setpoint call returns only once the
+  datagram carrying *its* values was sent (at most ``SETPOINT_SENT_TIMEOUT_S``; counted if not).
+* Link quality: the stack requests ATTITUDE_QUATERNION at a known rate
+  (``request_link_stream``) and counts it by the autopilot's own timestamps
+  (``flightstack.mission.health.StreamLossMonitor``): ``link_loss()`` is the fraction lost.
+* Telemetry arrives by the plugins' callbacks on MAVSDK's thread and is handed to the loop with
+  ``call_soon_threadsafe``; ``state`` is a plain snapshot with the time of each update on the
+  injected clock, so health checks can ask "how old is the flight mode".
+* Flight mode comes from telemetry (heartbeats), never from ``offboard.is_active()``, which stays
+  True for seconds after a refused start.
+* ``action.arm_force()`` is never used: in 4.1.0 it sends the kill command. The forced disarm of a
+  hanging vehicle is ``kill()`` (MAV_CMD_COMPONENT_ARM_DISARM p1=0 p2=21196), used only where the
+  state machine commands it.
+* World ENU <-> PX4 NED only through ``flightstack.core.frames``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import queue
+import socket
+import struct
+import threading
+from concurrent.futures import Executor, Future
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+from flightstack.adapters.clock import Clock
+from flightstack.mission.health import StreamLossMonitor
+from flightstack.core.frames import (
+    enu_to_ned,
+    ned_to_enu,
+    quat_enu_flu_to_ned_frd,
+    quat_ned_frd_to_enu_flu,
+    quat_to_euler,
+    yaw_enu_to_ned,
+)
+
+__all__ = ["Vehicle", "VehicleError", "VehicleState", "DaemonExecutor", "COMMAND_TIMEOUT_S"]
+
+#: wall seconds a MAVSDK command may take (MAVSDK's own ack timeout and retries are shorter);
+#: past it the call is abandoned (its daemon thread cannot keep the process alive)
+COMMAND_TIMEOUT_S = 10.0
+#: wall seconds ``close()`` waits for commands still in flight before destroying MAVSDK
+CLOSE_WAIT_S = 8.0
+#: wall seconds a setpoint call waits for its datagram to leave (past it: counted, not an error)
+SETPOINT_SENT_TIMEOUT_S = 0.2
+_MSG_SET_ATTITUDE_TARGET = 82
+_MSG_SET_POSITION_TARGET_LOCAL_NED = 84
+
+
+class _RawUdpLink:
+    """The UDP socket under MAVSDK (``raw://``), as ``udpin://host:port``: bound here, replying to
+    whoever was heard last. It reports each outgoing setpoint message to a waiting matcher."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.peer: tuple[str, int] | None = None
+        self._lock = threading.Lock()
+        self._expect: tuple[int, Callable[[bytes], bool], asyncio.AbstractEventLoop, asyncio.Future] | None = None
+        self._thread: threading.Thread | None = None
+        self.closed = False
+
+    def start(self, deliver: Callable[[bytes], None]) -> None:
+        def rx() -> None:
+            while not self.closed:
+                try:
+                    data, addr = self.sock.recvfrom(65535)
+                except OSError:
+                    return
+                self.peer = addr
+                if self.closed:
+                    return
+                try:
+                    deliver(data)
+                except Exception:  # MAVSDK destroyed under us: stop quietly
+                    return
+
+        self._thread = threading.Thread(target=rx, name="fs-mavlink-rx", daemon=True)
+        self._thread.start()
+
+    def send(self, data: bytes) -> None:
+        """MAVSDK's thread: put the bytes on the wire, then tell a waiting setpoint call."""
+        peer = self.peer
+        if peer is None or self.closed:
+            return
+        try:
+            self.sock.sendto(data, peer)
+        except OSError:
+            return
+        if self._expect is None or len(data) < 8:
+            return
+        if data[0] == 0xFD and len(data) >= 10:
+            msgid, payload = data[7] | (data[8] << 8) | (data[9] << 16), data[10:10 + data[1]]
+        elif data[0] == 0xFE:
+            msgid, payload = data[5], data[6:6 + data[1]]
+        else:
+            return
+        with self._lock:
+            exp = self._expect
+            if exp is None or exp[0] != msgid:
+                return
+            ok = exp[1](bytes(payload).ljust(64, b"\0"))  # MAVLink 2 trims trailing zero bytes
+            if ok:
+                self._expect = None
+        if ok:
+            exp[2].call_soon_threadsafe(lambda f=exp[3]: f.done() or f.set_result(True))
+
+    def expect(self, msgid: int, match: Callable[[bytes], bool]) -> asyncio.Future:
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
+        with self._lock:
+            self._expect = (msgid, match, loop, fut)
+        return fut
+
+    def cancel(self) -> None:
+        with self._lock:
+            self._expect = None
+
+    def close(self) -> None:
+        """Stop receiving (and join the receiver) before MAVSDK is destroyed: a delivery into a
+        destroyed MAVSDK crashes the process."""
+        self.closed = True
+        try:
+            self.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(2.0)
+
+
+def _parse_udpin(url: str) -> tuple[str, int] | None:
+    if not url.startswith("udpin://"):
+        return None
+    host, _, port = url[len("udpin://"):].rpartition(":")
+    try:
+        return (host or "0.0.0.0"), int(port)
+    except ValueError:
+        return None
+
+
+class DaemonExecutor(Executor):
+    """A minimal thread pool of daemon threads (``loop.run_in_executor`` accepts any Executor).
+
+    ``ThreadPoolExecutor`` workers are joined at interpreter exit, so one native call that never
+    returns keeps the process alive for ever; these are not joined."""
+
+    def __init__(self, workers: int, name: str) -> None:
+        self._q: "queue.SimpleQueue[tuple[Future, Callable[[], Any]] | None]" = queue.SimpleQueue()
+        self._shutdown = False
+        self._threads = [threading.Thread(target=self._work, name=f"{name}_{i}", daemon=True) for i in range(workers)]
+        for t in self._threads:
+            t.start()
+
+    def _work(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            fut, fn = item
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn())
+            except BaseException as exc:  # noqa: BLE001 - handed to the awaiting coroutine
+                fut.set_exception(exc)
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        if self._shutdown:
+            raise RuntimeError("executor shut down")
+        fut: Future = Future()
+        self._q.put((fut, (lambda: fn(*args, **kwargs))))
+        return fut
+
+    def shutdown(self, wait: bool = False, *, cancel_futures: bool = False) -> None:
+        self._shutdown = True
+        for _ in self._threads:
+            self._q.put(None)
+
+
+_LOG_ROUTED = False
+
+
+def _route_mavsdk_log() -> None:
+    """MAVSDK's own log goes to stdout by default, which would break the CLI's last JSON line:
+    warnings and errors go to stderr, debug and info are dropped."""
+    global _LOG_ROUTED
+    if _LOG_ROUTED:
+        return
+    import sys
+
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    def handler(level, message, file, line) -> bool:
+        if level >= LogLevel.WARN:
+            print(f"mavsdk {level.name.lower()}: {message}", file=sys.stderr, flush=True)
+        return True
+
+    try:
+        log_subscribe(handler)
+        _LOG_ROUTED = True
+    except Exception:
+        pass
+
+
+class VehicleError(RuntimeError):
+    """A vehicle operation failed; the message names the operation and PX4's answer."""
+
+
+@dataclass
+class VehicleState:
+    connected: bool = False
+    armed: bool | None = None
+    flight_mode: str = "UNKNOWN"
+    in_air: bool | None = None
+    landed_state: str = "UNKNOWN"
+    position_enu: tuple[float, float, float] | None = None
+    velocity_enu: tuple[float, float, float] | None = None
+    attitude_enu_flu: tuple[float, float, float, float] | None = None
+    updated: dict[str, float] = field(default_factory=dict)
+
+    def age(self, key: str, now: float) -> float:
+        t = self.updated.get(key)
+        return math.inf if t is None else now - t
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"connected": self.connected, "armed": self.armed, "flight_mode": self.flight_mode,
+                "in_air": self.in_air, "landed_state": self.landed_state,
+                "position_enu": self.position_enu, "velocity_enu": self.velocity_enu,
+                "attitude_enu_flu": self.attitude_enu_flu}
+
+
+class Vehicle:
+    """One PX4 vehicle over MAVSDK. Create, ``await connect()``, use, ``await close()``."""
+
+    def __init__(self, url: str, clock: Clock, on_telemetry: Callable[[str, dict], None] | None = None,
+                 inline_setpoints: bool = False) -> None:
+        self.url = url
+        #: MAVSDK's setpoint calls encode and send one datagram and wait for no answer (measured
+        #: here: 0.05 ms median, 0.4 ms p99); inline, they skip the executor's thread hop, which
+        #: is what costs the latency tail on a loaded machine. Off by default (own executor).
+        self.inline_setpoints = inline_setpoints
+        self.clock = clock
+        self.state = VehicleState()
+        self.on_telemetry = on_telemetry
+        self._setpoint_pool = DaemonExecutor(1, "fs-setpoint")
+        self._vision_pool = DaemonExecutor(1, "fs-vision")
+        self._command_pool = DaemonExecutor(2, "fs-command")
+        self._in_flight: set[asyncio.Future] = set()
+        #: ATTITUDE_QUATERNION counted by its own timestamps: the link's quality
+        self.link = StreamLossMonitor(50.0)
+        self.link_stream_hz: float | None = None  # the rate requested, once it was accepted
+        self._mavsdk = None
+        self._raw: _RawUdpLink | None = None
+        self.setpoints_unconfirmed = 0
+        self._system = None
+        self._plugins: dict[str, Any] = {}
+        self._subs: list[tuple[Any, str, Any]] = []
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.setpoints_sent = 0
+
+    # ---------------------------------------------------------------- connection
+    async def connect(self, timeout_s: float = 5.0) -> None:
+        """Discover the autopilot on ``url``; raise ``VehicleError`` naming the URL on timeout."""
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+        self._loop = asyncio.get_running_loop()
+        _route_mavsdk_log()
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        self._mavsdk = Mavsdk(cfg)
+        udpin = _parse_udpin(self.url)
+        native = getattr(self._mavsdk, "_mavsdk", None)
+        try:
+            if udpin is not None and hasattr(native, "subscribe_raw_bytes_to_be_sent"):
+                try:
+                    self._raw = _RawUdpLink(*udpin)
+                except OSError as exc:
+                    raise VehicleError(f"vehicle: cannot open {self.url}: {exc}") from None
+                await self._mavsdk.add_any_connection("raw://")
+                native.subscribe_raw_bytes_to_be_sent(self._raw.send)
+                self._raw.start(native.pass_received_raw_bytes)
+            else:
+                await self._mavsdk.add_any_connection(self.url)
+        except VehicleError:
+            raise
+        except Exception as exc:  # MavsdkConnectionError
+            raise VehicleError(f"vehicle: cannot open {self.url}: {exc}") from None
+        system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            raise VehicleError(f"vehicle: no vehicle answered on {self.url} within {timeout_s:g} s")
+        self._system = system._system  # the native system: plugins below are the native ones
+        from mavsdk.plugins.action import Action
+        from mavsdk.plugins.mocap import Mocap
+        from mavsdk.plugins.offboard import Offboard
+        from mavsdk.plugins.param import Param
+        from mavsdk.plugins.telemetry import Telemetry
+
+        raw = self._system
+        self._plugins = {"telemetry": Telemetry(raw), "action": Action(raw), "offboard": Offboard(raw),
+                         "mocap": Mocap(raw), "param": Param(raw)}
+        self.state.connected = True
+        self.state.updated["connected"] = self.clock.now()
+        self._subscribe()
+
+    def _subscribe(self) -> None:
+        tel = self._plugins["telemetry"]
+        loop = self._loop
+
+        def hand(key: str, convert: Callable[[Any], dict]):
+            def cb(data, _ud=None):
+                try:
+                    values = convert(data)
+                except Exception:  # a conversion bug must not kill MAVSDK's thread
+                    return
+                loop.call_soon_threadsafe(self._update, key, values)
+            return cb
+
+        def pv(d):
+            p = d.position
+            v = d.velocity
+            return {"position_enu": ned_to_enu((p.north_m, p.east_m, p.down_m)),
+                    "velocity_enu": ned_to_enu((v.north_m_s, v.east_m_s, v.down_m_s))}
+
+        def att(q):
+            return {"attitude_enu_flu": quat_ned_frd_to_enu_flu((q.w, q.x, q.y, q.z)),
+                    "timestamp_s": float(getattr(q, "timestamp_us", 0) or 0) * 1e-6}
+
+        for name, conv in [
+            ("armed", lambda a: {"armed": bool(a)}),
+            ("flight_mode", lambda m: {"flight_mode": getattr(m, "name", str(m))}),
+            ("in_air", lambda a: {"in_air": bool(a)}),
+            ("landed_state", lambda s: {"landed_state": getattr(s, "name", str(s))}),
+            ("position_velocity_ned", pv),
+            ("attitude_quaternion", att),
+        ]:
+            handle = getattr(tel, f"subscribe_{name}")(hand(name, conv))
+            self._subs.append((tel, name, handle))
+
+    def _update(self, key: str, values: dict) -> None:
+        for k, v in values.items():
+            if k == "timestamp_s":  # the autopilot's time_boot_ms: counts the link's losses
+                if v > 0.0:
+                    self.link.on_message(v)
+                continue
+            setattr(self.state, k, v)
+        self.state.updated[key] = self.clock.now()
+        if self.on_telemetry is not None:
+            self.on_telemetry(key, values)
+
+    async def is_connected(self) -> bool:
+        if self._system is None:
+            return False
+        ok = bool(self._system.is_connected())
+        self.state.connected = ok
+        return ok
+
+    async def close(self) -> None:
+        """Unsubscribe, wait (at most ``CLOSE_WAIT_S``) for commands still in flight, destroy MAVSDK."""
+        if self._in_flight:
+            await asyncio.wait(set(self._in_flight), timeout=CLOSE_WAIT_S)
+        for plugin, name, handle in self._subs:
+            try:
+                getattr(plugin, f"unsubscribe_{name}")(handle)
+            except Exception:
+                pass
+        self._subs.clear()
+        if self._raw is not None:
+            self._raw.cancel()
+            self._raw.close()
+        if self._mavsdk is not None:
+            try:
+                self._mavsdk.destroy()
+            except Exception:
+                pass
+        for pool in (self._setpoint_pool, self._vision_pool, self._command_pool):
+            pool.shutdown(wait=False, cancel_futures=True)
+
+    # ---------------------------------------------------------------- commands
+    async def _command(self, what: str, fn: Callable[[], Any], timeout_s: float = COMMAND_TIMEOUT_S) -> Any:
+        """One blocking MAVSDK call on the command threads, awaited at most ``timeout_s``.
+
+        The call's future is tracked until the native call really returns (a cancelled or timed
+        out await does not stop it), so ``close()`` can wait for it before destroying MAVSDK."""
+        loop = asyncio.get_running_loop()
+        fut = loop.run_in_executor(self._command_pool, fn)
+        self._in_flight.add(fut)
+        fut.add_done_callback(self._command_done)
+        try:
+            return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
+        except asyncio.TimeoutError:
+            raise VehicleError(f"vehicle: {what} failed: no answer within {timeout_s:g} s") from None
+        except Exception as exc:  # (CancelledError is not an Exception: a cancelled await propagates)
+            raise VehicleError(f"vehicle: {what} failed: {exc}") from None
+
+    def _command_done(self, fut: asyncio.Future) -> None:
+        self._in_flight.discard(fut)
+        if not fut.cancelled():
+            fut.exception()  # retrieved: an abandoned (timed out) call's error is not "never retrieved"
+
+    @property
+    def commands_in_flight(self) -> int:
+        return len(self._in_flight)
+
+    async def request_link_stream(self, hz: float, window_s: float = 1.0) -> None:
+        """Ask the autopilot for ATTITUDE_QUATERNION at ``hz`` (MAV_CMD_SET_MESSAGE_INTERVAL):
+        the stream whose losses ``link_loss`` counts. Raises ``VehicleError`` if refused."""
+        await self._command(f"setting the attitude stream to {hz:g} Hz",
+                            lambda: self._plugins["telemetry"].set_rate_attitude_quaternion(float(hz)))
+        self.link = StreamLossMonitor(hz, window_s)
+        self.link_stream_hz = float(hz)
+
+    def link_loss(self) -> float | None:
+        """Fraction of the requested attitude stream lost over the last window (None: too early)."""
+        return self.link.loss() if self.link_stream_hz is not None else None
+
+    async def get_param_float(self, name: str) -> float:
+        return float(await self._command(f"reading parameter {name}", lambda: self._plugins["param"].get_param_float(name)))
+
+    async def get_param_int(self, name: str) -> int:
+        return int(await self._command(f"reading parameter {name}", lambda: self._plugins["param"].get_param_int(name)))
+
+    async def arm(self) -> None:
+        await self._command("arm", lambda: self._plugins["action"].arm())
+
+    async def disarm(self) -> None:
+        await self._command("disarm", lambda: self._plugins["action"].disarm())
+
+    async def kill(self) -> None:
+        """PX4's forced disarm (MAV_CMD_COMPONENT_ARM_DISARM p2=21196): motors off, in the air too."""
+        await self._command("kill (forced disarm)", lambda: self._plugins["action"].kill())
+
+    async def offboard_start(self) -> None:
+        await self._command("offboard start", lambda: self._plugins["offboard"].start())
+
+    async def offboard_stop(self) -> None:
+        """Leave offboard; MAVSDK asks PX4 for HOLD and stops re-sending the last setpoint."""
+        await self._command("offboard stop", lambda: self._plugins["offboard"].stop())
+
+    # ---------------------------------------------------------------- setpoints
+    async def set_position_velocity(self, pos_enu: Sequence[float], vel_enu: Sequence[float], yaw_enu: float,
+                                    acc_enu: Sequence[float] | None = None) -> None:
+        """Position + velocity (+ acceleration feed-forward when given) setpoint, world ENU in."""
+        from mavsdk.plugins.offboard import AccelerationNed, PositionNedYaw, VelocityNedYaw
+
+        n, e, d = enu_to_ned(pos_enu)
+        vn, ve, vd = enu_to_ned(vel_enu)
+        yaw_deg = math.degrees(yaw_enu_to_ned(yaw_enu))
+        p = PositionNedYaw(n, e, d, yaw_deg)
+        v = VelocityNedYaw(vn, ve, vd, yaw_deg)
+        off = self._plugins["offboard"]
+        want = struct.pack("<6f", n, e, d, vn, ve, vd)  # x y z vx vy vz, as the message carries them
+
+        def match(payload: bytes) -> bool:
+            return payload[4:28] == want
+
+        if acc_enu is None:
+            await self._setpoint(lambda: off.set_position_velocity_ned(p, v), (_MSG_SET_POSITION_TARGET_LOCAL_NED, match))
+        else:
+            a = AccelerationNed(*enu_to_ned(acc_enu))
+            await self._setpoint(lambda: off.set_position_velocity_acceleration_ned(p, v, a),
+                                 (_MSG_SET_POSITION_TARGET_LOCAL_NED, match))
+
+    async def set_attitude(self, quat_enu_flu: Sequence[float], thrust: float) -> None:
+        from mavsdk.plugins.offboard import Attitude
+
+        q_ned = quat_enu_flu_to_ned_frd(quat_enu_flu)
+        roll, pitch, yaw = quat_to_euler(q_ned)
+        a = Attitude(math.degrees(roll), math.degrees(pitch), math.degrees(yaw), float(min(1.0, max(0.0, thrust))))
+        off = self._plugins["offboard"]
+        want_thrust = struct.pack("<f", a.thrust_value)
+
+        def match(payload: bytes) -> bool:  # q[4] then three rates, then thrust
+            if payload[32:36] != want_thrust:
+                return False
+            q = struct.unpack_from("<4f", payload, 4)
+            return abs(sum(x * y for x, y in zip(q, q_ned))) > 1.0 - 1e-4  # MAVSDK re-derives q from Euler
+
+        await self._setpoint(lambda: off.set_attitude(a), (_MSG_SET_ATTITUDE_TARGET, match))
+
+    async def _setpoint(self, fn: Callable[[], Any], sent: tuple[int, Callable[[bytes], bool]] | None = None) -> None:
+        """One setpoint; with the adapter's own socket, returns once the datagram with these values left."""
+        raw = self._raw
+        waiter = raw.expect(*sent) if (raw is not None and sent is not None) else None
+        try:
+            if self.inline_setpoints:
+                fn()
+            else:
+                await asyncio.get_running_loop().run_in_executor(self._setpoint_pool, fn)
+        except Exception as exc:
+            if waiter is not None:
+                raw.cancel()
+            raise VehicleError(f"vehicle: setpoint refused: {exc}") from None
+        if waiter is not None:
+            try:
+                await asyncio.wait_for(waiter, SETPOINT_SENT_TIMEOUT_S)
+            except asyncio.TimeoutError:
+                raw.cancel()
+                self.setpoints_unconfirmed += 1
+        self.setpoints_sent += 1
+
+    async def send_vision(self, pos_enu: Sequence[float], quat_enu_flu: Sequence[float]) -> None:
+        """Forward a mocap pose as VISION_POSITION_ESTIMATE (EKF2 fuses it; MOCAP-marked odometry it does not)."""
+        from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
+
+        n, e, d = enu_to_ned(pos_enu)
+        roll, pitch, yaw = quat_to_euler(quat_enu_flu_to_ned_frd(quat_enu_flu))
+        msg = VisionPositionEstimate(0, PositionBody(n, e, d), AngleBody(roll, pitch, yaw), Covariance([math.nan]))
+        mocap = self._plugins["mocap"]
+        loop = asyncio.get_running_loop()
+        await loop.run_in_executor(self._vision_pool, lambda: mocap.set_vision_position_estimate(msg))

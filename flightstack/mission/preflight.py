@@ -1,0 +1,286 @@
+"""Preflight: every check the mission needs before it arms, each with a verdict and a reason.
+
+Checks, in order (later ones are skipped with a reason when an earlier one they need failed):
+config, policy contract against the config, the plan (rollout + optimiser), mocap per body
+(samples, age, rate, rejections), the branch where the config says, vehicle connected,
+parameters read (MPC_THR_HOVER, MPC_XY_VEL_MAX), the MAVLink link (the attitude stream requested
+at ``approach.link_stream_hz`` and its loss by the autopilot's timestamps), arming state
+(disarmed, landed, flight mode known) and PX4's position estimate agreeing with mocap (vision
+fusion works, frames agree).
+
+Lockstep (``flightstack run --lockstep``, the simulated missions): the preflight runs on the
+bridge's simulated time only, so that the mission starts at the same simulated instant in every
+run whatever the machine's load (a seed's outcome is reproducible). Simulated time advances only
+in two fixed windows, each run to an exact tick and then *held* there (the stack stops acking,
+the bridge waits and keeps serving MAVLink): the mocap window (``wait_s`` from the first tick)
+and the link window after the vehicle is connected. Everything that takes wall time (MAVSDK
+discovery, parameter reads, the first heartbeats, planning) happens while the bridge is held,
+and the mission releases the hold at its first step (``Mission.run``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from flightstack.adapters.clock import sample_age
+from flightstack.mission.health import LatencyMonitor, link_problem
+from flightstack.mission.runner import CheckItem
+from flightstack.planning.planner import Plan, PlanError, make_plan, scripted_policy
+
+
+@dataclass
+class PreflightResult:
+    items: list[CheckItem] = field(default_factory=list)
+    policy: Any = None
+    plan: Plan | None = None
+    hover_thrust: float | None = None
+    px4_params: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return all(i.ok for i in self.items)
+
+    def add(self, name: str, ok: bool, detail: str) -> bool:
+        self.items.append(CheckItem(name, ok, detail))
+        return ok
+
+
+def check_policy(cfg, policy_path: str | None, scripted: bool, res: PreflightResult,
+                 allow_untrained_mission: bool = False) -> None:
+    if scripted:
+        res.policy = scripted_policy(cfg)
+        res.add("policy", True, "scripted stand-in (no ONNX file): a swoop over the branch")
+        return
+    if not policy_path:
+        res.add("policy", False, "no --policy given")
+        return
+    from flightstack.core.errors import PolicyError
+    from flightstack.planning.policy import load_policy
+
+    try:
+        # allow_untrained_mission (robustness studies, ``--allow-untrained-mission``): the file and
+        # its graph are checked as always; the mission values it was not trained for are WARN lines
+        pol = load_policy(policy_path, None if allow_untrained_mission else cfg)
+    except PolicyError as exc:
+        res.add("policy", False, f"contract mismatch or unreadable: {str(exc).replace(chr(10), ' ')}")
+        return
+    res.policy = pol
+    off = pol.mission_mismatches(cfg) if allow_untrained_mission else []
+    if off:
+        res.items.append(CheckItem("policy", True, f"{policy_path}: {pol.contract.algorithm}, flown OUTSIDE what it "
+                                                   f"was trained for (--allow-untrained-mission): " + "; ".join(off),
+                                   warning=True))
+        return
+    res.add("policy", True, f"{policy_path}: {pol.contract.algorithm}, contract matches {cfg.source}")
+
+
+def check_plan(cfg, res: PreflightResult, max_steps: int | None = None) -> None:
+    if res.policy is None:
+        res.add("plan", False, "skipped: no policy")
+        return
+    try:
+        res.plan = make_plan(res.policy, cfg, max_steps=max_steps, px4_params=res.px4_params or None)
+    except PlanError as exc:
+        res.add("plan", False, str(exc))
+        return
+    s = res.plan.summary()
+    res.add("plan", True, f"{len(s['waypoints'])} waypoints, {s['duration_s']} s, mean {s['mean_speed']} m/s, "
+                          f"peak {s['peak_speed']} m/s, {s['peak_accel']} m/s^2, over the branch at {s['crossing_speed']} m/s")
+
+
+class LockstepPreflight:
+    """The preflight's hand on a lockstep bridge: run simulated time to an exact tick, hold there.
+
+    Active only while the ingest acks ticks itself (``ingest.auto_ack``: the lockstep preflight)
+    on a ``BridgeClock``, or an earlier window left the bridge held. ``run_to(t)`` acks ticks until the first tick at or after ``t`` and does
+    not ack that one: the bridge holds at it, and the clock is held (``BridgeClock.hold_at``), so
+    however long the next wall-time step takes, simulated time stays there. The tick listener runs
+    before the ingest's own auto-ack of the same tick, so the stop is exact."""
+
+    def __init__(self, ingest) -> None:
+        self.ingest = ingest
+        self.clock = ingest.clock
+        held_here = getattr(ingest.clock, "held_tick", None) is not None  # an earlier window held it
+        self.active = ((bool(getattr(ingest, "auto_ack", False)) or held_here)
+                       and getattr(ingest, "sim_clock", None) is not None
+                       and ingest.clock is ingest.sim_clock and hasattr(ingest.clock, "hold_at"))
+
+    async def run_to(self, t_target: float, wall_limit_s: float,
+                     on_tick: Callable[[Any], None] | None = None) -> bool:
+        """True when the bridge is held at the first tick >= ``t_target`` (False: wall limit hit)."""
+        ing, clock = self.ingest, self.clock
+        reached = asyncio.Event()
+
+        def listener(tick) -> None:
+            if reached.is_set():
+                return
+            if on_tick is not None:
+                on_tick(tick)
+            if tick.t >= t_target - 1e-9:
+                ing.auto_ack = False  # this tick is not acked: the bridge holds at it
+                clock.hold_at(tick)
+                reached.set()
+
+        ing.tick_listeners.append(listener)
+        try:
+            held = clock.release_held_tick()
+            ing.auto_ack = True
+            if held is not None:
+                ing.ack(held)
+            try:
+                await asyncio.wait_for(reached.wait(), wall_limit_s)
+            except asyncio.TimeoutError:
+                return False
+            return True
+        finally:
+            ing.tick_listeners.remove(listener)
+
+
+async def check_mocap(cfg, ingest, res: PreflightResult, wait_s: float) -> bool:
+    # wait_s on the injected clock (simulated seconds in lockstep: a loaded machine slows the
+    # bridge, and a wall-clock wait then saw too few samples), at most 10x that in wall time;
+    # in lockstep exactly to the tick wait_s after the first one, and held there
+    lat_lim = cfg.approach.mocap_latency_max_s
+    lat = {b: LatencyMonitor(min(cfg.approach.mocap_latency_window_s, 0.5 * wait_s)) for b in ingest.est if b != "branch"}
+
+    def observe(now: float) -> None:
+        for b, m in lat.items():
+            e = ingest.est[b]
+            if e.ready:
+                m.on_step(now, sample_age(now, e.t_last))
+
+    lock = LockstepPreflight(ingest)
+    if lock.active:
+        origin = getattr(ingest.clock, "first_t", None) or 0.0
+        await lock.run_to(origin + wait_s, 10.0 * wait_s + 5.0, on_tick=lambda tick: observe(tick.t))
+    else:
+        t0, w0 = ingest.clock.now(), time.monotonic()
+        while ingest.clock.now() - t0 < wait_s and time.monotonic() - w0 < 10.0 * wait_s:
+            observe(ingest.clock.now())
+            await asyncio.sleep(0.01)
+    now = ingest.clock.now()
+    all_ok = True
+    lim = max(cfg.approach.mocap_timeout_s, 0.1)
+    for body, e in ingest.est.items():
+        if not e.ready:
+            all_ok &= res.add(f"mocap {body}", False, f"no valid samples on {ingest.keys[body]} in {wait_s:g} s "
+                                                      f"(rejected: {e.rejected}{'; ' + e.last_reject if e.last_reject else ''})")
+            continue
+        age, rate = e.age(now), e.rate(now)
+        problems = []
+        static = body == "branch"  # a static body: published slowly (the bridge: 1 Hz), no rate check
+        blim = 3.0 if static else lim
+        if age > blim:
+            problems.append(f"stale: last sample {age:.3f} s old (limit {blim} s)")
+        if not static and not e.rate_ok(now):
+            s = e.settings
+            problems.append(f"rate {rate:.1f} Hz outside {s.rate_hz * (1 - s.rate_tolerance):.0f}-{s.rate_hz * (1 + s.rate_tolerance):.0f} Hz")
+        latency = lat[body].latency(now) if body in lat else None
+        if latency is not None and latency > lat_lim:
+            problems.append(f"latency {latency * 1e3:.0f} ms > {lat_lim * 1e3:.0f} ms")
+        detail = (f"{rate:.1f} Hz, age {age * 1e3:.1f} ms, "
+                  + (f"latency {latency * 1e3:.1f} ms, " if latency is not None else "")
+                  + f"rejected {sum(e.rejected.values())}")
+        all_ok &= res.add(f"mocap {body}", not problems, "; ".join(problems) if problems else detail)
+    b = ingest.est.get("branch")
+    if b is not None and b.ready:
+        p = np.asarray(b.estimate(now).position)
+        off = float(np.linalg.norm(p - np.asarray(cfg.branch.position_m)))
+        all_ok &= res.add("branch position", off <= 0.05, f"mocap branch {np.round(p, 3).tolist()} is {off:.3f} m "
+                                                          f"from the config's {cfg.branch.position_m}")
+    return all_ok
+
+
+async def check_vehicle(cfg, vehicle, res: PreflightResult, timeout_s: float) -> bool:
+    from flightstack.adapters.vehicle import VehicleError
+
+    try:
+        await vehicle.connect(timeout_s)
+    except VehicleError as exc:
+        res.add("vehicle", False, str(exc))
+        return False
+    res.add("vehicle", True, f"autopilot found on {vehicle.url}")
+    try:
+        hover = await vehicle.get_param_float("MPC_THR_HOVER")
+        res.px4_params["MPC_THR_HOVER"] = hover
+        for name in ("MPC_XY_VEL_MAX", "MPC_TILTMAX_AIR"):  # the optimiser's limits, when PX4 has them
+            try:
+                res.px4_params[name] = await vehicle.get_param_float(name)
+            except VehicleError:
+                pass
+    except VehicleError as exc:
+        res.add("params", False, str(exc))
+        return False
+    expect = cfg.hover_thrust_fraction
+    rel = abs(hover - expect) / expect
+    res.hover_thrust = hover
+    res.add("params", rel <= 0.25, f"MPC_THR_HOVER = {hover:.3f} (config's system {expect:.3f}, {rel * 100:.0f} % off)"
+            + ("" if rel <= 0.25 else ": the vehicle does not match the mission's mass"))
+    a = cfg.approach
+    try:
+        await vehicle.request_link_stream(a.link_stream_hz, a.link_loss_window_s)
+    except VehicleError as exc:
+        res.add("mavlink link", False, f"MAVLink link: {exc}")
+    return True
+
+
+def link_verdict(cfg, vehicle) -> tuple[bool | None, str]:
+    """(ok, detail) of the MAVLink link from the requested attitude stream; ok None: too early."""
+    lim = cfg.approach.link_loss_max
+    mon = vehicle.link if getattr(vehicle, "link_stream_hz", None) is not None else None
+    loss, problem = link_problem(mon, lim)
+    if loss is None:
+        return None, "attitude stream: not a full window yet"
+    if problem:
+        return False, problem
+    return True, f"{loss * 100:.0f} % lost ({mon.describe()}; limit {lim * 100:.0f} %)"
+
+
+async def check_arming(cfg, vehicle, ingest, res: PreflightResult, wait_s: float) -> None:
+    st = vehicle.state
+    lock = LockstepPreflight(ingest)
+    if lock.active:
+        # held: armed state and flight mode come with heartbeats (wall clock, 1 Hz), so wait for
+        # them in wall time while simulated time stands still; then the link window in simulated
+        # time (the position estimate and the attitude stream are sim-time streams), held at its end
+        w0 = time.monotonic()
+        while time.monotonic() - w0 < wait_s and (st.armed is None or st.flight_mode == "UNKNOWN"):
+            await asyncio.sleep(0.01)
+        window = max(cfg.approach.link_loss_window_s + 0.2, 0.5)
+        await lock.run_to(ingest.clock.now() + window, 10.0 * window + 5.0)
+    else:
+        # the injected clock (onboard: monotonic), bounded by wall time
+        t0, w0 = ingest.clock.now(), time.monotonic()
+        window = cfg.approach.link_loss_window_s + 0.2
+        while (ingest.clock.now() - t0 < wait_s and time.monotonic() - w0 < wait_s + 5.0
+               and (st.armed is None or st.position_enu is None
+                    or (vehicle.link_loss() is None and ingest.clock.now() - t0 < window))):
+            await asyncio.sleep(0.02)
+    if getattr(vehicle, "link_stream_hz", None) is not None:
+        ok, detail = link_verdict(cfg, vehicle)
+        res.add("mavlink link", bool(ok), detail if ok is not None else
+                f"MAVLink link: no full window of the requested attitude stream ({vehicle.link.describe()})")
+    problems = []
+    if st.armed is None:
+        problems.append("no armed state from the vehicle (no heartbeat telemetry)")
+    elif st.armed:
+        problems.append("vehicle already armed")
+    if st.flight_mode in ("UNKNOWN",):
+        problems.append("flight mode unknown")
+    if st.in_air:
+        problems.append("vehicle reports in air")
+    res.add("arming state", not problems, "; ".join(problems) if problems else
+            f"disarmed, {st.landed_state.lower()}, flight mode {st.flight_mode}")
+    d = ingest.est["drone"].estimate(ingest.clock.now()) if "drone" in ingest.est else None
+    if st.position_enu is None or d is None:
+        res.add("position estimate", False, "PX4 reports no local position (vision not fused?)"
+                if st.position_enu is None else "no mocap drone estimate to compare with")
+        return
+    off = float(np.linalg.norm(np.asarray(st.position_enu) - np.asarray(d.position)))
+    res.add("position estimate", off <= 0.2, f"PX4 local position {np.round(st.position_enu, 3).tolist()} vs mocap "
+                                             f"{np.round(d.position, 3).tolist()}: {off:.3f} m apart")

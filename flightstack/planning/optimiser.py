@@ -1,0 +1,269 @@
+"""The velocity optimiser: time-parameterise the policy's waypoint path, tau = {(x_i, v_i, t_i)}.
+
+Why this shape (and not toppra): the path is 20 or so waypoints and the constraints are a
+speed limit and a total-acceleration limit, which the classic phase-plane forward/backward pass
+solves exactly on a grid in well under a millisecond with numpy; toppra's LP machinery costs
+more than the 5 ms budget to import and set up for each plan and gives the same profile here.
+scipy provides the geometric path (a chord-length cubic spline through the waypoints, C2, so the
+curvature and the centripetal acceleration are defined everywhere).
+
+Steps:
+
+1. Validate: finite, at least two distinct points, the sampled spline inside the flight volume.
+2. Time-optimal speed profile under ``|v| <= v_max`` and ``|a_t|^2 + (kappa v^2)^2 <= a_max^2``,
+   at rest at both ends (the approach starts from the start-point hold and ends in the
+   wrapping-phase hold).
+3. The perching requirement: the real flights perched only when the mean speed stayed within
+   [1.90, 2.07] m/s. The time-optimal profile is slowed by one uniform time scaling
+   (v -> k v, so every acceleration scales by k^2 and stays feasible) to the target mean speed,
+   clipped into the window. The speed where the path passes over the branch (where it crosses
+   the vertical plane through the branch axis: where the tether meets the branch) must be at
+   least ``crossing_speed_min_mps`` for the weight to wrap.
+4. Any requirement that cannot be met raises ``OptimiserError`` naming it and the best value
+   achievable.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+
+class OptimiserError(ValueError):
+    """An infeasible or invalid timing request; the message names the violated requirement."""
+
+
+@dataclass(frozen=True)
+class Limits:
+    max_speed: float
+    max_accel: float
+    mean_speed_min: float
+    mean_speed_max: float
+    mean_speed_target: float
+    crossing_speed_min: float = 0.0
+    samples: int = 160
+
+    @staticmethod
+    def from_config(cfg, px4_params: dict[str, float] | None = None) -> "Limits":
+        """Config limits, tightened by the vehicle's PX4 limits.
+
+        Speed: ``MPC_XY_VEL_MAX``. Acceleration: PX4's position controller cannot tilt past
+        ``MPC_TILTMAX_AIR``, so it can produce at most ``g tan(tilt)`` horizontally; the path uses
+        ``approach.tilt_accel_margin`` of that and leaves the rest to correct tracking errors
+        (measured in the PX4-like controller: a path at the full 20 m/s^2 of the config lagged
+        0.6 m within 0.4 s). Parameters read from the vehicle win over the config's PX4 table.
+        """
+        from flightstack.core.px4_params import params_for
+
+        params = params_for(cfg.hover_thrust_fraction, cfg.px4)
+        params.update(px4_params or {})
+        a = cfg.approach
+        vmax = min(a.max_speed_mps, float(params.get("MPC_XY_VEL_MAX", math.inf)))
+        amax = a.max_accel_mps2
+        if "MPC_TILTMAX_AIR" in params:
+            tilt = math.radians(float(params["MPC_TILTMAX_AIR"]))
+            amax = min(amax, a.tilt_accel_margin * cfg.sim.gravity_mps2 * math.tan(tilt))
+        return Limits(vmax, amax, a.mean_speed_min_mps, a.mean_speed_max_mps,
+                      a.mean_speed_target_mps, a.crossing_speed_min_mps, a.path_samples)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """tau at the waypoints (``waypoints``, ``velocities``, ``times``) and on the dense grid."""
+
+    waypoints: np.ndarray  # (N, 3)
+    velocities: np.ndarray  # (N, 3)
+    times: np.ndarray  # (N,)
+    grid_pos: np.ndarray  # (M, 3)
+    grid_vel: np.ndarray  # (M, 3)
+    grid_acc: np.ndarray  # (M, 3)
+    grid_t: np.ndarray  # (M,)
+    length: float
+    crossing_point: tuple[float, float, float] | None
+    crossing_speed: float | None
+    crossing_time: float | None
+
+    @property
+    def duration(self) -> float:
+        return float(self.grid_t[-1])
+
+    @property
+    def mean_speed(self) -> float:
+        return self.length / self.duration
+
+    @property
+    def peak_speed(self) -> float:
+        return float(np.max(np.linalg.norm(self.grid_vel, axis=1)))
+
+    @property
+    def peak_accel(self) -> float:
+        return float(np.max(np.linalg.norm(self.grid_acc, axis=1)))
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Position and velocity at time ``t`` (clamped to the ends), linear in time on the grid."""
+        g = self.grid_t
+        if t <= 0.0:
+            return self.grid_pos[0].copy(), self.grid_vel[0].copy()
+        if t >= g[-1]:
+            return self.grid_pos[-1].copy(), np.zeros(3)
+        i = int(np.searchsorted(g, t)) - 1
+        w = (t - g[i]) / (g[i + 1] - g[i])
+        p = self.grid_pos[i] * (1 - w) + self.grid_pos[i + 1] * w
+        v = self.grid_vel[i] * (1 - w) + self.grid_vel[i + 1] * w
+        return p, v
+
+    def acceleration(self, t: float) -> np.ndarray:
+        """Acceleration at time ``t`` (PX4's feed-forward), zero outside the path."""
+        g = self.grid_t
+        if t <= 0.0 or t >= g[-1]:
+            return np.zeros(3)
+        i = int(np.searchsorted(g, t)) - 1
+        w = (t - g[i]) / (g[i + 1] - g[i])
+        return self.grid_acc[i] * (1 - w) + self.grid_acc[i + 1] * w
+
+    def summary(self) -> dict:
+        return {
+            "waypoints": [[round(float(c), 4) for c in p] for p in self.waypoints],
+            "velocities": [[round(float(c), 4) for c in v] for v in self.velocities],
+            "times": [round(float(t), 4) for t in self.times],
+            "duration_s": round(self.duration, 4),
+            "length_m": round(self.length, 4),
+            "mean_speed": round(self.mean_speed, 4),
+            "peak_speed": round(self.peak_speed, 4),
+            "peak_accel": round(self.peak_accel, 4),
+            "crossing_point": None if self.crossing_point is None else [round(c, 4) for c in self.crossing_point],
+            "crossing_speed": None if self.crossing_speed is None else round(self.crossing_speed, 4),
+            "crossing_time_s": None if self.crossing_time is None else round(self.crossing_time, 4),
+        }
+
+
+def _forward_backward(ds: np.ndarray, vlim: np.ndarray, kappa: np.ndarray, amax: float) -> np.ndarray:
+    """Max speed profile on the grid (rest at both ends) under the speed cap and friction circle."""
+    m = len(vlim)
+    v = vlim.tolist()  # plain floats: element access in the loops is ~10x faster than numpy's
+    kappa = kappa.tolist()
+    ds = ds.tolist()
+    v[0] = 0.0
+    v[-1] = 0.0
+    a2 = amax * amax
+    sqrt = math.sqrt
+    # forward: v_{k+1}^2 <= v_k^2 + 2 a_t ds, with a_t from what the curvature leaves of a_max
+    for k in range(m - 1):
+        vk2 = v[k] * v[k]
+        an = kappa[k] * vk2
+        d = a2 - an * an
+        reach = sqrt(vk2 + 2.0 * sqrt(d if d > 0.0 else 0.0) * ds[k])
+        if reach < v[k + 1]:
+            v[k + 1] = reach
+    for k in range(m - 1, 0, -1):
+        vk2 = v[k] * v[k]
+        an = kappa[k] * vk2
+        d = a2 - an * an
+        reach = sqrt(vk2 + 2.0 * sqrt(d if d > 0.0 else 0.0) * ds[k - 1])
+        if reach < v[k - 1]:
+            v[k - 1] = reach
+    return np.array(v)
+
+
+def optimise(waypoints: Sequence[Sequence[float]], limits: Limits, flight_volume: tuple[Sequence[float], Sequence[float]] | None = None,
+             branch_point: Sequence[float] | None = None, branch_axis: Sequence[float] | None = None) -> Trajectory:
+    """Time the path through ``waypoints`` (world ENU) under ``limits``; see the module docstring."""
+    P = np.asarray(waypoints, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise OptimiserError(f"waypoints must be an (N, 3) array, got shape {P.shape}")
+    if not np.all(np.isfinite(P)):
+        bad = int(np.argwhere(~np.isfinite(P))[0][0])
+        raise OptimiserError(f"waypoint {bad} is not finite: {P[bad].tolist()}")
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(P, axis=0), axis=1) > 1e-6])
+    P = P[keep]
+    if len(P) < 2:
+        raise OptimiserError("the path has fewer than two distinct waypoints")
+    if limits.mean_speed_min > limits.mean_speed_max:
+        raise OptimiserError(f"mean speed window [{limits.mean_speed_min}, {limits.mean_speed_max}] m/s is empty")
+    if limits.max_speed <= 0 or limits.max_accel <= 0:
+        raise OptimiserError("max speed and max acceleration must be positive")
+
+    chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+    if len(P) == 2:
+        spline = CubicSpline(chord, P, bc_type="natural")
+    else:
+        spline = CubicSpline(chord, P, bc_type="not-a-knot" if len(P) > 3 else "natural")
+    m = max(int(limits.samples), 4 * len(P))
+    u = np.linspace(0.0, chord[-1], m)
+    # make the waypoints grid points, so tau at them is exact
+    u = np.unique(np.concatenate([u, chord]))
+    pos = spline(u)
+    d1 = spline(u, 1)
+    d2 = spline(u, 2)
+    speed_u = np.linalg.norm(d1, axis=1)
+    speed_u = np.maximum(speed_u, 1e-9)
+    cx = d1[:, 1] * d2[:, 2] - d1[:, 2] * d2[:, 1]  # |d1 x d2| without np.cross's overhead
+    cy = d1[:, 2] * d2[:, 0] - d1[:, 0] * d2[:, 2]
+    cz = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    kappa = np.sqrt(cx * cx + cy * cy + cz * cz) / speed_u ** 3
+    seg = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    length = float(s[-1])
+    tangent = d1 / speed_u[:, None]
+
+    if flight_volume is not None:
+        lo, hi = np.asarray(flight_volume[0], float), np.asarray(flight_volume[1], float)
+        out = np.where(np.any((pos < lo) | (pos > hi), axis=1))[0]
+        if len(out):
+            raise OptimiserError(f"the path leaves the flight volume at {np.round(pos[out[0]], 3).tolist()} "
+                                 f"(volume {lo.tolist()} .. {hi.tolist()})")
+
+    a = limits.max_accel
+    vlim = np.minimum(limits.max_speed, np.sqrt(a / np.maximum(kappa, 1e-12)))
+    v_opt = _forward_backward(seg, vlim, kappa, a)
+    avg = 0.5 * (v_opt[1:] + v_opt[:-1])
+    if np.any(avg <= 0):
+        raise OptimiserError("the path cannot be timed (a zero-speed interval inside it)")
+    t_opt = float(np.sum(seg / avg))
+    mean_opt = length / t_opt
+    target = min(max(limits.mean_speed_target, limits.mean_speed_min), limits.mean_speed_max)
+    if mean_opt < limits.mean_speed_min:
+        raise OptimiserError(
+            f"mean speed window [{limits.mean_speed_min}, {limits.mean_speed_max}] m/s not reachable: the fastest "
+            f"timing of this {length:.2f} m path under v_max {limits.max_speed} m/s and a_max {a} m/s^2 "
+            f"has a mean speed of {mean_opt:.3f} m/s")
+    k = min(1.0, target / mean_opt)
+    v = v_opt * k
+    avg = 0.5 * (v[1:] + v[:-1])
+    t = np.concatenate([[0.0], np.cumsum(seg / avg)])
+
+    vel = tangent * v[:, None]
+    acc = np.zeros_like(vel)
+    dt = np.diff(t)
+    acc[1:-1] = (vel[2:] - vel[:-2]) / (dt[1:] + dt[:-1])[:, None]
+    acc[0] = (vel[1] - vel[0]) / dt[0]
+    acc[-1] = (vel[-1] - vel[-2]) / dt[-1]
+
+    cross_pt = cross_v = cross_t = None
+    if branch_point is not None and branch_axis is not None:
+        ax = np.asarray(branch_axis, float)
+        n = np.cross(ax, [0.0, 0.0, 1.0])
+        if np.linalg.norm(n) > 1e-9:
+            n = n / np.linalg.norm(n)
+            side = (pos - np.asarray(branch_point, float)) @ n
+            idx = np.where(np.sign(side[:-1]) * np.sign(side[1:]) < 0)[0]
+            if len(idx):
+                i = int(idx[0])
+                w = side[i] / (side[i] - side[i + 1])
+                cross_pt = tuple(float(c) for c in pos[i] * (1 - w) + pos[i + 1] * w)
+                cross_v = float(v[i] * (1 - w) + v[i + 1] * w)
+                cross_t = float(t[i] * (1 - w) + t[i + 1] * w)
+    if limits.crossing_speed_min > 0:
+        if cross_v is None:
+            raise OptimiserError("the path never passes over the branch (no crossing of its vertical plane)")
+        if cross_v < limits.crossing_speed_min:
+            raise OptimiserError(
+                f"speed over the branch {cross_v:.3f} m/s below the required {limits.crossing_speed_min} m/s "
+                f"at mean speed {target:.3f} m/s (the time-optimal timing reaches {cross_v / k:.3f} m/s there)")
+
+    wp_idx = np.searchsorted(u, chord)
+    return Trajectory(P, vel[wp_idx], t[wp_idx], pos, vel, acc, t, length, cross_pt, cross_v, cross_t)

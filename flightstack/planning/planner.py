@@ -1,0 +1,106 @@
+"""The approach plan: roll the policy out to a waypoint path, then time it (the paper's way).
+
+Why open loop: the paper's policy plans the position path and the velocity optimiser times it;
+the 20 waypoints of the approach are flown in about a second, faster than a closed loop on live
+mocap could replan without fighting the tracking controller (the closed loop is the option
+``flightstack run --closed-loop``, ``flightstack.mission.closed_loop``). The rollout feeds the policy the
+observation of its contract, ``[x, y, z, wraps, progress]``: the previous waypoint as the
+position (the optimiser's path passes through it), ``wraps = 0`` (nothing is wrapped before the
+tether meets the branch) and ``progress = k / max_steps`` (the contract's horizon).
+
+The policy is any ``Callable[[obs], waypoint]`` (``flightstack.planning.policy.OnnxPolicy`` is one), so
+tests and ``plan`` work without an ONNX file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from flightstack.planning.optimiser import Limits, OptimiserError, Trajectory, optimise
+
+__all__ = ["Plan", "PlanError", "check_waypoint", "make_plan", "rollout", "scripted_policy"]
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]
+
+
+class PlanError(ValueError):
+    """The policy's rollout or its timing failed; the message says which waypoint and why."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    waypoints: np.ndarray  # (N, 3), the first is the start
+    trajectory: Trajectory
+
+    def summary(self) -> dict:
+        return self.trajectory.summary()
+
+
+def check_waypoint(wp, index: int, lo: Sequence[float], hi: Sequence[float]) -> np.ndarray:
+    """A policy output as a (3,) float array, or ``PlanError`` naming waypoint ``index`` and why.
+
+    The one check of a policy's waypoint, for the open-loop rollout and the closed loop alike:
+    three numbers, all finite, inside the flight volume ``lo .. hi``.
+    """
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    wp = np.asarray(wp, dtype=float).reshape(-1)
+    if wp.shape != (3,):
+        raise PlanError(f"policy waypoint {index}: {wp.shape[0]} numbers, expected 3")
+    if not np.all(np.isfinite(wp)):
+        raise PlanError(f"policy waypoint {index} is not finite: {wp.tolist()}")
+    if np.any(wp < lo) or np.any(wp > hi):
+        raise PlanError(f"policy waypoint {index} {np.round(wp, 3).tolist()} is outside the flight volume "
+                        f"{lo.tolist()} .. {hi.tolist()}")
+    return wp
+
+
+def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
+            volume: tuple[Sequence[float], Sequence[float]]) -> np.ndarray:
+    """Start point plus ``n - 1`` policy waypoints; refuses non-finite or out-of-volume outputs."""
+    p = np.asarray(start, dtype=float)
+    path = [p.copy()]
+    for k in range(n - 1):
+        obs = np.array([p[0], p[1], p[2], 0.0, min(1.0, k / max(1, max_steps))])
+        wp = check_waypoint(policy(obs), k + 1, volume[0], volume[1])
+        path.append(wp)
+        p = wp
+    return np.array(path)
+
+
+def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_steps: int | None = None,
+              px4_params: dict[str, float] | None = None) -> Plan:
+    start = cfg.start.position_m if start is None else start
+    volume = (cfg.flight_volume.min_m, cfg.flight_volume.max_m)
+    n = cfg.approach.waypoints
+    contract = getattr(policy, "contract", None)  # an OnnxPolicy knows its own horizon
+    horizon = max_steps or (contract.max_steps if contract is not None else cfg.training.max_steps)
+    wps = rollout(policy, start, n, horizon, volume)
+    try:
+        tr = optimise(wps, Limits.from_config(cfg, px4_params), volume, cfg.branch.position_m, cfg.branch.axis)
+    except OptimiserError as exc:
+        raise PlanError(f"velocity optimiser: {exc}") from None
+    return Plan(wps, tr)
+
+
+def scripted_policy(cfg) -> PolicyFn:
+    """A stand-in for an ONNX policy: a swoop from the start over the branch (tests, ``plan --scripted``).
+
+    The path dips towards the branch and ends 0.5 m past it, like the demonstrations.
+    """
+    start = np.asarray(cfg.start.position_m, float)
+    b = np.asarray(cfg.branch.position_m, float)
+    end = np.array([b[0] - 0.5, start[1], start[2] - 0.1])
+    n = cfg.approach.waypoints
+
+    def f(obs: np.ndarray) -> np.ndarray:
+        # progress along the path from where this waypoint is
+        k = int(round(obs[4] * cfg.training.max_steps)) + 1
+        s = min(1.0, k / (n - 1))
+        p = start + (end - start) * s
+        p[2] -= 0.25 * np.sin(np.pi * s)
+        return p
+
+    return f

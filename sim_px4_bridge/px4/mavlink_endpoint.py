@@ -1,0 +1,642 @@
+"""The bridge's MAVLink side: PX4 SITL's offboard-API link, spoken with pymavlink.
+
+Why a raw UDP socket and not ``mavutil.mavlink_connection("udpin:...")``: PX4 SITL's offboard
+link listens on 14580 *and sends to 14540 from the start*, before it has heard anyone, which is
+what lets MAVSDK's ``udpin://127.0.0.1:14540`` discover it; a pymavlink ``udpin`` sends nothing
+until it has heard a peer. So the endpoint binds ``127.0.0.1:<listen_port>``, always sends to
+``127.0.0.1:<send_port>`` and also answers every other peer it has heard within the last 10 s
+(a pymavlink ground station that sends to 14580, for example). One pymavlink parser per peer
+keeps interleaved streams apart; bytes that do not parse (bad CRC, truncated, unknown id) are
+dropped and counted. MAVLink 2 out, 1 or 2 in. System 1, component 1 (autopilot).
+
+``Px4MavlinkServer`` answers the protocol as PX4 v1.14 does for what MAVSDK, pymavlink and a
+ground station use (measured facts in ``../shared/notes/mavsdk-pymavlink-zenoh.md``):
+
+* HEARTBEAT (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base mode flags, custom mode main << 16 |
+  sub << 24) at 1 Hz of *wall* time whatever the simulation speed (MAVSDK drops the link 3 s of
+  wall time after the last one) and at once when the mode, arming or system status changes.
+  SYS_STATUS (sensor present/enabled/health bits, vision position health from the estimator) at
+  1 Hz wall. Every other stream runs on *simulated* time: ATTITUDE and ATTITUDE_QUATERNION
+  50 Hz, LOCAL_POSITION_NED, GLOBAL_POSITION_INT and ODOMETRY 30 Hz, EXTENDED_SYS_STATE 5 Hz,
+  HOME_POSITION 0.5 Hz, SYSTEM_TIME and TIMESYNC 1 Hz. LOCAL_POSITION_NED, GLOBAL_POSITION_INT
+  and ODOMETRY are sent only while the emulated estimator's position is valid (fresh external
+  vision), as PX4 does; MAVSDK's ``health.is_local_position_ok`` follows them (measured), and
+  its ``is_armable`` follows SYS_STATUS's PREARM_CHECK bit. MAV_CMD_SET_MESSAGE_INTERVAL changes
+  any of them (0 = default, -1 = off) and MAV_CMD_REQUEST_MESSAGE sends one now (also
+  AUTOPILOT_VERSION, HOME_POSITION, GPS_GLOBAL_ORIGIN).
+* COMMAND_LONG and COMMAND_INT: a COMMAND_ACK for every command addressed to system 1 (or 0).
+  ARM_DISARM (param2 21196 forces), DO_SET_MODE, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH,
+  DO_FLIGHTTERMINATION, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES;
+  anything else is MAV_RESULT_UNSUPPORTED.
+* Parameters: PARAM_REQUEST_LIST, PARAM_REQUEST_READ (by name or index), PARAM_SET (range
+  checked against ``flightstack.core.px4_params``; a refused value is answered with the unchanged
+  one, as PX4 does), with PX4's bytewise encoding of integer parameters (advertised in
+  AUTOPILOT_VERSION's capabilities).
+* SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED, type_mask honoured per vector: a vector is
+  used only when all three of its axes are), SET_ATTITUDE_TARGET (quaternion and thrust;
+  rate-only targets are not flown, said once), VISION_POSITION_ESTIMATE, ODOMETRY and
+  ATT_POS_MOCAP go to the emulation (``px4_emulation``), NED converted to ENU with
+  ``flightstack.core.frames`` only.
+* Any other message type is logged once and otherwise ignored.
+
+The local NED origin is the world's origin (the lab floor under the branch, ENU (0, 0, 0)); the
+global origin is ``MavlinkConfig.origin_*``; home is the launch stand.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import socket
+import struct
+import time
+from dataclasses import dataclass
+from typing import Callable, Iterable
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from flightstack.core.frames import (enu_to_ned, flu_to_frd, ned_to_enu, quat_enu_flu_to_ned_frd,
+                                quat_ned_frd_to_enu_flu, quat_to_euler, rotate, quat_conj,
+                                yaw_ned_to_enu)
+from flightstack.core.px4_params import PX4_PARAMS
+from sim_px4_bridge.px4.control import AttitudeTarget, PositionTarget
+from sim_px4_bridge.px4.emulation import NavMode, Px4Emulation, Result, VisionSource, custom_mode, mode_from_custom
+
+__all__ = ["UdpLink", "Px4MavlinkServer", "Telemetry", "DEFAULT_RATES_HZ", "FORCE_MAGIC"]
+
+FORCE_MAGIC = 21196
+PEER_TIMEOUT_S = 10.0
+EARTH_R = 6378137.0
+
+#: default stream rates (Hz of simulated time) of the sim-time streams
+DEFAULT_RATES_HZ: dict[str, float] = {
+    "ATTITUDE": 50.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "LOCAL_POSITION_NED": 30.0,
+    "GLOBAL_POSITION_INT": 30.0,
+    "ODOMETRY": 30.0,
+    "EXTENDED_SYS_STATE": 5.0,
+    "HOME_POSITION": 0.5,
+    "SYSTEM_TIME": 1.0,
+    "TIMESYNC": 1.0,
+}
+_NEEDS_ESTIMATE = frozenset({"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ODOMETRY"})
+_MSG_IDS = {name: getattr(mavlink2, f"MAVLINK_MSG_ID_{name}") for name in
+            list(DEFAULT_RATES_HZ) + ["HEARTBEAT", "SYS_STATUS", "AUTOPILOT_VERSION", "GPS_GLOBAL_ORIGIN"]}
+_MSG_NAMES = {v: k for k, v in _MSG_IDS.items()}
+
+# SYS_STATUS sensor bits PX4 reports for a vision-positioned multicopter
+_S = mavlink2
+_SENSORS_ALWAYS = (_S.MAV_SYS_STATUS_SENSOR_3D_GYRO | _S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                   | _S.MAV_SYS_STATUS_SENSOR_3D_MAG | _S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                   | _S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | _S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                   | _S.MAV_SYS_STATUS_SENSOR_YAW_POSITION | _S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                   | _S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | _S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+                   | _S.MAV_SYS_STATUS_AHRS | _S.MAV_SYS_STATUS_SENSOR_BATTERY)
+_SENSOR_VISION = _S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+_SENSOR_PREARM = _S.MAV_SYS_STATUS_PREARM_CHECK
+
+_CAPABILITIES = (_S.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | _S.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                 | _S.MAV_PROTOCOL_CAPABILITY_MISSION_INT | _S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                 | _S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                 | _S.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                 | _S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                 | _S.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | _S.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+_PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255  # v1.14.0 release
+
+
+def _int(v: float) -> int:
+    """A command parameter as an integer (MAVSDK sends NaN for unused ones)."""
+    return int(round(v)) if math.isfinite(v) else 0
+
+
+def _i16(v: float) -> int:
+    return int(min(max(round(v), -32768), 32767)) if math.isfinite(v) else 0
+
+
+def _i32(v: float) -> int:
+    return int(min(max(round(v), -2**31), 2**31 - 1)) if math.isfinite(v) else 0
+
+
+class UdpLink:
+    """A UDP socket on loopback that parses MAVLink per peer and sends to the target and peers."""
+
+    def __init__(self, listen_port: int, send_port: int, host: str = "127.0.0.1",
+                 sysid: int = 1, compid: int = 1, drop_rate: float = 0.0, seed: int = 0) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind((host, listen_port))
+        self.sock.setblocking(False)
+        self.target = (host, send_port)
+        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._parsers: dict[tuple[str, int], mavlink2.MAVLink] = {}
+        self._peer_seen: dict[tuple[str, int], float] = {}
+        self.drop_rate = drop_rate
+        self._rng = random.Random(seed ^ 0x5A5A)
+        self.rx_packets = self.rx_messages = self.rx_bad = self.tx_messages = self.dropped = 0
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def receive(self) -> list[tuple[object, tuple[str, int]]]:
+        """Every message waiting in the socket, with its sender; malformed bytes are dropped."""
+        out: list[tuple[object, tuple[str, int]]] = []
+        now = time.monotonic()
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+            self.rx_packets += 1
+            if self.drop_rate > 0.0 and self._rng.random() < self.drop_rate:
+                self.dropped += 1
+                continue
+            self._peer_seen[addr] = now
+            parser = self._parsers.get(addr)
+            if parser is None:
+                parser = self._parsers[addr] = mavlink2.MAVLink(None)
+                parser.robust_parsing = True
+            try:
+                msgs = parser.parse_buffer(data) or []
+            except Exception:  # pymavlink raises on some corrupt inputs even when robust
+                self.rx_bad += 1
+                parser.buf = bytearray()
+                parser.buf_index = 0
+                continue
+            if parser.buf_len() > 0:  # a datagram carries whole frames: a left-over is a truncated one
+                self.rx_bad += 1
+                parser.buf = bytearray()
+                parser.buf_index = 0
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.rx_bad += 1
+                    continue
+                self.rx_messages += 1
+                out.append((m, addr))
+        return out
+
+    def peers(self) -> list[tuple[str, int]]:
+        now = time.monotonic()
+        for addr, seen in list(self._peer_seen.items()):
+            if now - seen > PEER_TIMEOUT_S:
+                del self._peer_seen[addr]
+                self._parsers.pop(addr, None)
+        return [self.target] + [a for a in self._peer_seen if a != self.target]
+
+    def send(self, msg: object, to: Iterable[tuple[str, int]] | None = None) -> None:
+        buf = msg.pack(self.mav)  # type: ignore[attr-defined]
+        self.tx_messages += 1
+        if self.drop_rate > 0.0 and self._rng.random() < self.drop_rate:
+            self.dropped += 1
+            return
+        for addr in (to if to is not None else self.peers()):
+            try:
+                self.sock.sendto(buf, addr)
+            except OSError:
+                pass  # nobody listening (ECONNREFUSED on loopback) or buffer full: like UDP on a radio
+
+
+@dataclass
+class Telemetry:
+    """What the streams report, refreshed by the runner after each step (world ENU, SI)."""
+
+    t: float = 0.0
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    rate: tuple[float, float, float] = (0.0, 0.0, 0.0)  # body FLU
+
+
+class Px4MavlinkServer:
+    """PX4 as a MAVLink peer sees it. ``set_params`` applies changed PX4 parameters (the world's)."""
+
+    def __init__(self, link: UdpLink, emu: Px4Emulation, params: dict[str, float],
+                 set_params: Callable[[dict[str, float]], None], origin: tuple[float, float, float],
+                 log: Callable[[str], None] = print, on_setpoint: Callable[[object], None] | None = None) -> None:
+        self.link = link
+        self.mav = link.mav
+        self.emu = emu
+        self.params = params
+        self._set_params = set_params
+        self.origin = origin  # lat deg, lon deg, alt m of world (0, 0, 0)
+        self.log = log
+        self.on_setpoint = on_setpoint
+        self.tel = Telemetry()
+        self.param_names = sorted(PX4_PARAMS)
+        self.intervals: dict[str, float] = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
+        self._next_due: dict[str, float] = {k: 0.0 for k in DEFAULT_RATES_HZ}
+        self._next_heartbeat = 0.0
+        self._last_status: tuple | None = None
+        self._logged: set[str] = set()
+        self.unhandled: dict[str, int] = {}
+        self.commands: list[tuple[int, int]] = []  # (command, result) in order, for tests and logs
+        self.setpoints_received = 0
+        self.boot_wall = time.time()
+
+    # ---- housekeeping on the wall clock --------------------------------------------------------
+    def _status_key(self) -> tuple:
+        e = self.emu
+        return (e.armed, e.mode, e.failsafe is not None, e.terminated, e.pos_valid(), e.landed_state)
+
+    def wall_tick(self, now: float) -> None:
+        """Heartbeat and SYS_STATUS at 1 Hz of wall time, and a heartbeat on any state change."""
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + 1.0 if now - self._next_heartbeat > 1.0 else self._next_heartbeat + 1.0
+            self._last_status = self._status_key()
+            self.send_heartbeat()
+            self.send_sys_status()
+        else:
+            self.heartbeat_if_changed()
+        while self.emu.status_texts:
+            sev, text = self.emu.status_texts.pop(0)
+            self.link.send(self.mav.statustext_encode(sev, text.encode()[:50]))
+
+    def heartbeat_if_changed(self) -> None:
+        """HEARTBEAT and SYS_STATUS now if mode, arming, landing or the estimate changed (MAVSDK
+        reads armed and mode from heartbeats only, and armability from SYS_STATUS)."""
+        key = self._status_key()
+        if key != self._last_status:
+            landed_changed = self._last_status is None or key[-1] != self._last_status[-1]
+            self._last_status = key
+            self.send_heartbeat()
+            self.send_sys_status()
+            if landed_changed:
+                self.send_message("EXTENDED_SYS_STATE")
+
+    def send_heartbeat(self) -> None:
+        e = self.emu
+        base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if e.armed:
+            base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+        if e.mode in (NavMode.MANUAL, NavMode.ALTCTL, NavMode.POSCTL):
+            base |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if e.mode is NavMode.POSCTL:
+            base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+        if e.mode in (NavMode.TAKEOFF, NavMode.HOLD, NavMode.LAND, NavMode.RTL, NavMode.DESCEND):
+            base |= (mavlink2.MAV_MODE_FLAG_AUTO_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+                     | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED)
+        if e.mode is NavMode.OFFBOARD:
+            base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if e.terminated:
+            status = mavlink2.MAV_STATE_FLIGHT_TERMINATION
+        elif e.failsafe is not None and e.armed:
+            status = mavlink2.MAV_STATE_CRITICAL
+        elif e.armed:
+            status = mavlink2.MAV_STATE_ACTIVE
+        else:
+            status = mavlink2.MAV_STATE_STANDBY
+        self.link.send(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
+                                                 base, custom_mode(e.mode), status))
+
+    def send_sys_status(self) -> None:
+        present = _SENSORS_ALWAYS | _SENSOR_VISION | _SENSOR_PREARM
+        enabled = present
+        health = _SENSORS_ALWAYS
+        if self.emu.pos_valid():
+            health |= _SENSOR_VISION
+        if self.emu.preflight_ok():
+            health |= _SENSOR_PREARM
+        self.link.send(self.mav.sys_status_encode(present, enabled, health, 250, 16800, 500, 90, 0, 0, 0, 0, 0, 0))
+
+    # ---- streams on simulated time -------------------------------------------------------------
+    def sim_tick(self, t: float) -> None:
+        """Send every sim-time stream that is due at ``t``."""
+        for name, interval in self.intervals.items():
+            if interval <= 0.0:
+                continue
+            due = self._next_due[name]
+            if t + 1e-9 >= due:
+                self._next_due[name] = due + interval if t - due < interval else t + interval
+                if name in _NEEDS_ESTIMATE and not self.emu.pos_valid():
+                    continue  # PX4 streams a position only while the estimator says it is valid
+                try:
+                    self.send_message(name)
+                except (struct.error, ValueError, OverflowError) as exc:  # a value out of its field's range
+                    self._once(f"tx:{name}", f"mavlink: could not send {name}: {exc}")
+
+    def _boot_ms(self) -> int:
+        return int(self.tel.t * 1000.0)
+
+    def send_message(self, name: str) -> bool:
+        """Send one message by name now; False if this autopilot cannot send it."""
+        tel, mav, ms = self.tel, self.mav, self._boot_ms()
+        if name == "ATTITUDE":
+            q = quat_enu_flu_to_ned_frd(tel.quat)
+            r, p, y = quat_to_euler(q)
+            wr = flu_to_frd(tel.rate)
+            msg = mav.attitude_encode(ms, r, p, y, *wr)
+        elif name == "ATTITUDE_QUATERNION":
+            q = quat_enu_flu_to_ned_frd(tel.quat)
+            wr = flu_to_frd(tel.rate)
+            msg = mav.attitude_quaternion_encode(ms, *q, *wr)
+        elif name == "LOCAL_POSITION_NED":
+            msg = mav.local_position_ned_encode(ms, *enu_to_ned(tel.pos), *enu_to_ned(tel.vel))
+        elif name == "GLOBAL_POSITION_INT":
+            lat, lon, alt = self._global(tel.pos)
+            vn, ve, vd = enu_to_ned(tel.vel)
+            yaw = quat_to_euler(quat_enu_flu_to_ned_frd(tel.quat))[2]
+            hdg = int(round(math.degrees(yaw) % 360.0 * 100.0)) % 36000
+            rel = (tel.pos[2] - self.emu.home[2]) * 1000.0
+            msg = mav.global_position_int_encode(ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                                 _i32(alt * 1000.0), _i32(rel), _i16(vn * 100), _i16(ve * 100),
+                                                 _i16(vd * 100), hdg)
+        elif name == "ODOMETRY":
+            q = quat_enu_flu_to_ned_frd(tel.quat)
+            v_body = flu_to_frd(rotate(quat_conj(tel.quat), tel.vel))
+            nan21 = [math.nan] + [0.0] * 20
+            msg = mav.odometry_encode(int(tel.t * 1e6), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
+                                      *enu_to_ned(tel.pos), q, *v_body, *flu_to_frd(tel.rate), nan21, nan21,
+                                      0, mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100 if self.emu.pos_valid() else 0)
+        elif name == "EXTENDED_SYS_STATE":
+            msg = mav.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, int(self.emu.landed_state))
+        elif name == "HOME_POSITION":
+            h = self.emu.home
+            lat, lon, alt = self._global(h)
+            msg = mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                                           *enu_to_ned(h), (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, int(tel.t * 1e6))
+        elif name == "GPS_GLOBAL_ORIGIN":
+            lat, lon, alt = self.origin
+            msg = mav.gps_global_origin_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                                               int(tel.t * 1e6))
+        elif name == "SYSTEM_TIME":
+            msg = mav.system_time_encode(int(time.time() * 1e6), ms)
+        elif name == "TIMESYNC":
+            msg = mav.timesync_encode(0, int(tel.t * 1e9))
+        elif name == "AUTOPILOT_VERSION":
+            msg = mav.autopilot_version_encode(_CAPABILITIES, _PX4_VERSION, _PX4_VERSION, 0, 0,
+                                               [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5349_4D50_5834)  # "SIMPX4"
+        elif name == "HEARTBEAT":
+            self.send_heartbeat()
+            return True
+        elif name == "SYS_STATUS":
+            self.send_sys_status()
+            return True
+        else:
+            return False
+        self.link.send(msg)
+        return True
+
+    def _global(self, p: tuple[float, float, float]) -> tuple[float, float, float]:
+        lat0, lon0, alt0 = self.origin
+        n, e, d = enu_to_ned(p)
+        lat = lat0 + math.degrees(n / EARTH_R)
+        lon = lon0 + math.degrees(e / (EARTH_R * math.cos(math.radians(lat0))))
+        return lat, lon, alt0 - d
+
+    # ---- incoming ------------------------------------------------------------------------------
+    def _once(self, key: str, text: str) -> None:
+        if key not in self._logged:
+            self._logged.add(key)
+            self.log(text)
+
+    def poll(self, t: float) -> int:
+        """Handle every message waiting in the socket at simulated time ``t``; returns how many."""
+        msgs = self.link.receive()
+        for msg, addr in msgs:
+            try:
+                self.handle(msg, addr, t)
+            except Exception as exc:  # a message we mis-handle must not kill the vehicle
+                self._once(f"err:{msg.get_type()}", f"mavlink: error handling {msg.get_type()}: {exc!r} (dropped)")
+        return len(msgs)
+
+    def _for_us(self, target_system: int) -> bool:
+        return target_system in (0, self.mav.srcSystem)
+
+    def handle(self, msg: object, addr: tuple[str, int], t: float) -> None:
+        kind = msg.get_type()  # type: ignore[attr-defined]
+        h = getattr(self, f"_on_{kind.lower()}", None)
+        if h is None:
+            self.unhandled[kind] = self.unhandled.get(kind, 0) + 1
+            self._once(f"unhandled:{kind}", f"mavlink: unhandled message {kind} (id {msg.get_msgId()}) from "
+                                            f"{addr[0]}:{addr[1]}, ignored (logged once)")
+            return
+        h(msg, addr, t)
+
+    def _on_heartbeat(self, msg, addr, t) -> None:
+        pass
+
+    def _on_command_ack(self, msg, addr, t) -> None:
+        pass
+
+    def _on_timesync(self, msg, addr, t) -> None:
+        if msg.tc1 == 0:  # a request: answer with our time
+            self.link.send(self.mav.timesync_encode(int(self.tel.t * 1e9), msg.ts1), to=[addr])
+
+    def _on_system_time(self, msg, addr, t) -> None:
+        pass
+
+    def _on_ping(self, msg, addr, t) -> None:
+        if msg.target_system == 0:  # a request: answer it addressed to the sender
+            self.link.send(self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()),
+                           to=[addr])
+
+    # commands
+    def _on_command_long(self, msg, addr, t) -> None:
+        if not self._for_us(msg.target_system):
+            return
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._command(msg.command, p, msg, addr, t)
+
+    def _on_command_int(self, msg, addr, t) -> None:
+        if not self._for_us(msg.target_system):
+            return
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x / 1e7, msg.y / 1e7, msg.z)
+        self._command(msg.command, p, msg, addr, t)
+
+    def _command(self, cmd: int, p: tuple, msg, addr, t: float) -> None:
+        try:
+            result = self._execute(cmd, p, t)
+        except Exception as exc:  # answer anyway: a sender waits for its ack
+            self._once(f"cmderr:{cmd}", f"mavlink: command {cmd} failed: {exc!r}")
+            result = Result.FAILED
+        self.commands.append((cmd, int(result)))
+        self.link.send(self.mav.command_ack_encode(cmd, int(result), 0, 0, msg.get_srcSystem(),
+                                                   msg.get_srcComponent()))
+        self.heartbeat_if_changed()
+
+    def _execute(self, cmd: int, p: tuple, t: float) -> Result:
+        C = mavlink2
+        e = self.emu
+        if cmd == C.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = _int(p[1]) == FORCE_MAGIC
+            if math.isfinite(p[0]) and p[0] > 0.5:
+                return e.arm(t, force=force)
+            return e.disarm(t, force=force)
+        if cmd == C.MAV_CMD_DO_SET_MODE:
+            if not _int(p[0]) & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return Result.UNSUPPORTED
+            mode = mode_from_custom(_int(p[1]), _int(p[2]))
+            if mode is None:
+                self._once(f"mode:{p[1]}:{p[2]}", f"mavlink: DO_SET_MODE main {_int(p[1])} sub {_int(p[2])} "
+                                                  "is not a mode this emulation flies")
+                return Result.UNSUPPORTED
+            return e.set_mode(t, mode)
+        if cmd == C.MAV_CMD_NAV_TAKEOFF:
+            z = None if not math.isfinite(p[6]) else p[6] - self.origin[2]
+            return e.takeoff(t, z)
+        if cmd == C.MAV_CMD_NAV_LAND:
+            return e.set_mode(t, NavMode.LAND)
+        if cmd == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return e.set_mode(t, NavMode.RTL)
+        if cmd == C.MAV_CMD_DO_FLIGHTTERMINATION:
+            if p[0] > 0.5:
+                e.terminate(t, "by command")
+            return Result.ACCEPTED
+        if cmd == C.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_interval(_int(p[0]), p[1] if math.isfinite(p[1]) else 0.0)
+        if cmd == C.MAV_CMD_REQUEST_MESSAGE:
+            name = _MSG_NAMES.get(_int(p[0]))
+            if name is None or not self.send_message(name):
+                return Result.UNSUPPORTED
+            return Result.ACCEPTED
+        if cmd == C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self.send_message("AUTOPILOT_VERSION")
+            return Result.ACCEPTED
+        self._once(f"cmd:{cmd}", f"mavlink: command {cmd} not supported (MAV_RESULT_UNSUPPORTED)")
+        return Result.UNSUPPORTED
+
+    def _set_interval(self, msg_id: int, interval_us: float) -> Result:
+        name = _MSG_NAMES.get(msg_id)
+        if name is None or name not in self.intervals:
+            if name in ("HEARTBEAT", "SYS_STATUS"):
+                return Result.ACCEPTED  # on the wall clock at 1 Hz, as PX4's link needs
+            return Result.UNSUPPORTED
+        if interval_us == 0:
+            self.intervals[name] = 1.0 / DEFAULT_RATES_HZ[name]
+        elif interval_us < 0:
+            self.intervals[name] = 0.0
+        else:
+            self.intervals[name] = interval_us / 1e6
+        self._next_due[name] = self.tel.t
+        return Result.ACCEPTED
+
+    # parameters
+    def _param_value(self, name: str, to=None) -> None:
+        v = self.params[name]
+        meta = PX4_PARAMS[name]
+        if meta.is_int:
+            fv = struct.unpack("<f", struct.pack("<i", int(v)))[0]
+            ptype = mavlink2.MAV_PARAM_TYPE_INT32
+        else:
+            fv, ptype = float(v), mavlink2.MAV_PARAM_TYPE_REAL32
+        self.link.send(self.mav.param_value_encode(name.encode(), fv, ptype, len(self.param_names),
+                                                   self.param_names.index(name)), to=to)
+
+    @staticmethod
+    def _param_id(raw) -> str:
+        if isinstance(raw, bytes):
+            raw = raw.decode("ascii", "replace")
+        return raw.split("\x00", 1)[0]
+
+    def _on_param_request_list(self, msg, addr, t) -> None:
+        if self._for_us(msg.target_system):
+            for name in self.param_names:
+                self._param_value(name)
+
+    def _on_param_request_read(self, msg, addr, t) -> None:
+        if not self._for_us(msg.target_system):
+            return
+        if msg.param_index >= 0:
+            if msg.param_index < len(self.param_names):
+                self._param_value(self.param_names[msg.param_index])
+            return
+        name = self._param_id(msg.param_id)
+        if name in self.params and name in PX4_PARAMS:
+            self._param_value(name)
+        else:
+            self._once(f"param:{name}", f"mavlink: PARAM_REQUEST_READ of unknown parameter {name!r}")
+
+    def _on_param_set(self, msg, addr, t) -> None:
+        if not self._for_us(msg.target_system):
+            return
+        name = self._param_id(msg.param_id)
+        meta = PX4_PARAMS.get(name)
+        if meta is None:
+            self._once(f"param:{name}", f"mavlink: PARAM_SET of unknown parameter {name!r}, ignored")
+            return
+        if msg.param_type in (mavlink2.MAV_PARAM_TYPE_REAL32, mavlink2.MAV_PARAM_TYPE_REAL64):
+            value = float(msg.param_value)
+        else:  # PX4's bytewise encoding
+            value = float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
+        if not math.isfinite(value) or not meta.lo <= value <= meta.hi or (meta.is_int and not value.is_integer()):
+            self.emu._say(f"Parameter {name} = {value:g} refused: allowed [{meta.lo:g}, {meta.hi:g}]", 4)
+        elif value != self.params.get(name):
+            self._set_params({name: value})
+            self.log(f"param {name} = {value:g}")
+        self._param_value(name)
+
+    # setpoints and vision
+    def _on_set_position_target_local_ned(self, msg, addr, t) -> None:
+        if not self._for_us(msg.target_system):
+            return
+        if msg.coordinate_frame != mavlink2.MAV_FRAME_LOCAL_NED:
+            self._once(f"frame:{msg.coordinate_frame}", "mavlink: SET_POSITION_TARGET_LOCAL_NED in frame "
+                                                        f"{msg.coordinate_frame} ignored (LOCAL_NED only)")
+            return
+        m = msg.type_mask
+
+        def vec(bits: int, values: tuple) -> tuple | None:
+            used = [(m >> b) & 1 == 0 for b in range(bits, bits + 3)]
+            if all(used) and all(math.isfinite(v) for v in values):
+                return ned_to_enu(values)
+            if any(used):
+                self._once(f"partial:{bits}", "mavlink: a setpoint vector with only some axes set is not "
+                                              "flown (all three or none)")
+            return None
+
+        pos = vec(0, (msg.x, msg.y, msg.z))
+        vel = vec(3, (msg.vx, msg.vy, msg.vz))
+        acc = vec(6, (msg.afx, msg.afy, msg.afz))
+        yaw = yaw_ned_to_enu(msg.yaw) if not m & 1024 and math.isfinite(msg.yaw) else None
+        if m & 2048 == 0 and msg.yaw_rate != 0.0:
+            self._once("yaw_rate", "mavlink: yaw_rate setpoints are not flown (yaw only)")
+        if pos is None and vel is None and acc is None:
+            target = PositionTarget(position=self.tel.pos, yaw=yaw)
+        else:
+            target = PositionTarget(position=pos, velocity=vel, acceleration=acc, yaw=yaw)
+        self._setpoint(t, target)
+
+    def _on_set_attitude_target(self, msg, addr, t) -> None:
+        if not self._for_us(msg.target_system):
+            return
+        if msg.type_mask & 128:
+            self._once("rates_only", "mavlink: SET_ATTITUDE_TARGET with the attitude ignored (rates only) is "
+                                     "not flown")
+            return
+        q = tuple(msg.q)
+        n = math.sqrt(sum(v * v for v in q))
+        if not math.isfinite(n) or n < 1e-6:
+            return
+        q_enu = quat_ned_frd_to_enu_flu(tuple(v / n for v in q))
+        thrust = msg.thrust if not msg.type_mask & 64 else self.params["MPC_THR_HOVER"]
+        self._setpoint(t, AttitudeTarget(attitude=q_enu, thrust=min(max(float(thrust), 0.0), 1.0)))
+
+    def _setpoint(self, t: float, target) -> None:
+        self.setpoints_received += 1
+        self.emu.on_setpoint(t, target)
+        if self.on_setpoint is not None:
+            self.on_setpoint(target)
+
+    def _on_vision_position_estimate(self, msg, addr, t) -> None:
+        finite = all(math.isfinite(v) for v in (msg.x, msg.y, msg.z))
+        self.emu.on_vision(t, VisionSource.VISION_POSITION_ESTIMATE, finite)
+
+    def _on_odometry(self, msg, addr, t) -> None:
+        est = msg.estimator_type
+        if est in (mavlink2.MAV_ESTIMATOR_TYPE_VISION, mavlink2.MAV_ESTIMATOR_TYPE_VIO,
+                   mavlink2.MAV_ESTIMATOR_TYPE_UNKNOWN, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE):
+            src = VisionSource.ODOMETRY_VISION
+        elif est == mavlink2.MAV_ESTIMATOR_TYPE_MOCAP:
+            src = VisionSource.ODOMETRY_MOCAP
+        else:
+            src = VisionSource.ODOMETRY_OTHER
+        finite = all(math.isfinite(v) for v in (msg.x, msg.y, msg.z))
+        self.emu.on_vision(t, src, finite)
+
+    def _on_att_pos_mocap(self, msg, addr, t) -> None:
+        self.emu.on_vision(t, VisionSource.ATT_POS_MOCAP)

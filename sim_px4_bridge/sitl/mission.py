@@ -1,0 +1,525 @@
+"""``sim-mission``: one simulated perching mission, end to end, in one command.
+
+What it does: starts ``sim-px4-bridge`` as a subprocess on free loopback ports (``--wait-for-ack``,
+``--exit-on-disarm``, the given seed, speed and fault file), runs ``flightstack run --lockstep``
+in this process against it (the same code path as onboard: MAVSDK over UDP, mocap over Zenoh,
+the bridge's clock), logs the bridge's ground truth (``sim/truth``) into the same MCAP, then
+prints a summary and, last, one JSON line.
+
+Why the bridge is a subprocess and not imported: the flight stack never imports pybullet; the
+bridge is the vehicle, and killing it (a fault scenario) must look to the stack exactly like a
+vehicle that vanished.
+
+Fault files (``--faults``) are the bridge's format (``sim_px4_bridge/faults.py``); the stack-side
+kinds (``bridge_kill``, ``sigterm``, ``policy_out_of_volume``) are carried out here, triggered by
+simulated time or by the phase the stack is in (``phase`` + ``delay_s``).
+
+After an abort the vehicle is left to PX4 (its HOLD, or the failsafe once the vision stream
+stopped with the stack) for ``TAIL_S`` *simulated* seconds, still in lockstep, and the bridge is
+stopped while held at that tick: its exit line (``bridge_final``, ``sim_time_s``) is then the
+same in every run of a seed, as is the flight log, which ends at the tick the stack held (it used
+to be whatever the bridge reached in 3 s of wall time). After a perch the bridge exits by itself
+2 simulated seconds after the disarm (``--exit-on-disarm``).
+
+Exit code: 0 only on a perch (the stack's ``run`` rule: disarmed by its own decision, hanging)
+that the ground truth confirms (``hanging_truth``: the drone hangs below the branch, off the
+floor, 2 s after the disarm); 1 an abort, a fault, or a perch that did not hold ("fell after the
+disarm: ..."); 2 bad input. The JSON line's ``outcome`` is ``perched`` or the reason, prefixed by
+the injected fault's name when there is one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flightstack.app.commands import run_mission
+from sim_px4_bridge.faults import STACK_KINDS
+from flightstack.core.errors import ConfigError
+from sim_px4_bridge.sitl.ports import free_ports
+
+__all__ = ["run", "build_parser", "SimHooks", "StackFault", "load_stack_faults", "parse_bridge_exit"]
+
+#: simulated seconds the bridge runs on after an aborted mission, before it is stopped
+TAIL_S = 3.0
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class StackFault:
+    kind: str
+    phase: str | None = None
+    delay_s: float = 0.0
+    start_s: float = 0.0
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 5.0)
+    fired: bool = False
+
+    def name(self) -> str:
+        where = f" in {self.phase} +{self.delay_s:g} s" if self.phase else f" at {self.start_s:g} s"
+        return self.kind + ("" if self.kind == "policy_out_of_volume" else where)
+
+
+def load_stack_faults(path: str | None) -> tuple[list[StackFault], list[str]]:
+    """(stack-side faults, names of every fault in the file) from a bridge fault file."""
+    if not path:
+        return [], []
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read fault scenario: {exc}") from None
+    out, names = [], []
+    for raw in data.get("fault", []):
+        kind = str(raw.get("kind"))
+        names.append(kind)
+        if kind in STACK_KINDS:
+            off = raw.get("offset_m", [0.0, 0.0, 5.0])
+            start = float(raw.get("start_s", 10.0 if kind == "policy_out_of_volume" else 0.0))
+            out.append(StackFault(kind, raw.get("phase"), float(raw.get("delay_s", 0.0)), start,
+                                  (float(off[0]), float(off[1]), float(off[2]))))
+    return out, names
+
+
+_EXIT_RX = re.compile(r"exit t=(?P<t>[-\d.]+) pos=\((?P<x>[-\d.e+]+), (?P<y>[-\d.e+]+), (?P<z>[-\d.e+]+)\) "
+                      r"wraps=(?P<w>[-\d.]+) armed=(?P<armed>\d) mode=(?P<mode>\S+).*diverged=(?P<div>\d)")
+_DIV_RX = re.compile(r"diverged at t=(?P<t>[-\d.]+) s")
+
+
+def parse_bridge_exit(lines: list[str]) -> dict[str, Any] | None:
+    """The bridge's last line (``sim-px4-bridge: exit t=... diverged=0|1``) as a dict."""
+    out = None
+    for ln in lines:
+        m = _EXIT_RX.search(ln)
+        if m:
+            out = {"t": float(m["t"]), "pos": [float(m["x"]), float(m["y"]), float(m["z"])],
+                   "wraps": float(m["w"]), "armed": m["armed"] == "1", "mode": m["mode"],
+                   "diverged": m["div"] == "1"}
+    if out is not None:
+        out["diverged_at"] = None
+        for ln in lines:
+            d = _DIV_RX.search(ln)
+            if d:
+                out["diverged_at"] = float(d["t"])
+                break
+    return out
+
+
+class _OutOfVolume:
+    """A policy whose waypoints from index ``k`` on are moved by ``offset`` (fault scenario)."""
+
+    def __init__(self, policy, k: int, offset, max_steps: int) -> None:
+        self.policy, self.k, self.offset, self.max_steps = policy, k, np.asarray(offset, float), max_steps
+        self.contract = getattr(policy, "contract", None)
+
+    def __call__(self, obs):
+        wp = np.asarray(self.policy(obs), float)
+        idx = int(round(float(obs[4]) * (self.contract.max_steps if self.contract else self.max_steps))) + 1
+        return wp + self.offset if idx >= self.k else wp
+
+
+class SimHooks:
+    """What ``flightstack run`` calls back into in a simulated mission: truth, faults, statistics."""
+
+    def __init__(self, cfg, faults: list[StackFault], bridge: subprocess.Popen) -> None:
+        self.cfg = cfg
+        self.faults = faults
+        self.bridge = bridge
+        self.mission = None
+        self.result: dict[str, Any] | None = None
+        self.log_path: str | None = None
+        self.last_truth: dict[str, Any] | None = None
+        #: the last ground truth of the mission itself (before ``after_mission``'s tail)
+        self.mission_truth: dict[str, Any] | None = None
+        self.truth_diverged_at: float | None = None
+        self.fault_fired: list[str] = []
+        self.approach_speeds: list[float] = []
+        self.descent: list[tuple[float, float, float, float]] = []  # thrust fraction, tilt, tension, clearance
+        self._clock = None
+        self._log = None
+        self._t_pre = 0.0
+
+    # ---- preflight
+    def wrap_policy(self, policy):
+        for f in self.faults:
+            if f.kind == "policy_out_of_volume":
+                self.fault_fired.append(f.name())
+                return _OutOfVolume(policy, int(f.start_s), f.offset_m, self.cfg.training.max_steps)
+        return policy
+
+    def preflight_started(self) -> None:
+        pass  # the preflight's faults are timed by the bridge's ticks (``_preflight_tick``)
+
+    def _preflight_tick(self, tick) -> None:
+        """Faults timed before the mission exists (preflight phase, or by simulated time), on
+        each tick before it is acked: the same simulated instant in every run (a wall-time poll
+        fired them at load-dependent times)."""
+        if self.mission is not None:
+            return
+        for f in self.faults:
+            if f.fired or f.kind == "policy_out_of_volume":
+                continue
+            if f.phase == "preflight" and tick.t >= f.delay_s:
+                self._fire(f)
+            elif f.phase is None and tick.t >= f.start_s and tick.t > 0:
+                self._fire(f)
+
+    def attach_ingest(self, ingest, log) -> None:
+        self._clock = ingest.clock
+        self._log = log
+        if ingest.sim_clock is not None:
+            ingest.subscribe_truth(self._on_truth)
+            if any(f.phase == "preflight" or (f.phase is None and f.kind in ("bridge_kill", "sigterm")) for f in self.faults):
+                ingest.tick_listeners.append(self._preflight_tick)
+
+    def _on_truth(self, rec: dict[str, Any]) -> None:
+        # a bridge held at a tick re-sends it (and its truth) until it is acked: one record a step
+        step = rec.get("step")
+        if step is not None and self.last_truth is not None and step <= self.last_truth.get("step", -1):
+            return
+        self.last_truth = rec
+        if rec.get("diverged") and self.truth_diverged_at is None:
+            self.truth_diverged_at = rec["t"]
+        if self._log is not None:
+            self._log.log("/truth", rec["t"], rec)
+
+    # ---- after the mission
+    async def after_mission(self, ingest) -> None:
+        """An abort: run the bridge ``TAIL_S`` simulated seconds on in lockstep (nothing sent,
+        the vision stream already stopped), then stop it while it is held at that tick, so its
+        end state does not depend on wall time. A perch, a dead bridge or no sim clock: nothing."""
+        self.mission_truth = self.last_truth
+        if (self.result or {}).get("outcome") == "perched" or ingest.sim_clock is None or self.bridge.poll() is not None:
+            return
+        clock = ingest.clock
+        release = getattr(clock, "release_held_tick", None)
+        start = (release() if release is not None else None) or ingest.sim_clock.last_tick
+        if start is None:
+            return
+        t_end = start.t + TAIL_S
+        reached = asyncio.Event()
+
+        def listener(tick) -> None:
+            if reached.is_set():
+                return
+            if tick.t >= t_end - 1e-9 or tick.final:
+                reached.set()  # not acked: the bridge holds here
+                return
+            ingest.ack(tick)
+
+        ingest.auto_ack = False
+        ingest.tick_listeners.append(listener)
+        try:
+            ingest.ack(start)
+            w_end = time.monotonic() + 10.0 * TAIL_S + 5.0
+            while not reached.is_set() and self.bridge.poll() is None and time.monotonic() < w_end:
+                try:
+                    await asyncio.wait_for(reached.wait(), 0.1)
+                except asyncio.TimeoutError:
+                    pass
+            if self.bridge.poll() is None:
+                self.bridge.send_signal(signal.SIGTERM)
+                loop = asyncio.get_running_loop()
+                try:
+                    await loop.run_in_executor(None, self.bridge.wait, 10.0)
+                except subprocess.TimeoutExpired:
+                    self.bridge.kill()
+        finally:
+            ingest.tick_listeners.remove(listener)
+
+    # ---- the mission's steps
+    def _fire(self, f: StackFault) -> None:
+        f.fired = True
+        self.fault_fired.append(f.name())
+        now = self._clock.now() if self._clock is not None else 0.0
+        if self._log is not None:
+            self._log.log("/event", now, {"event": "fault_injected", "fault": f.name()})
+        print(f"[{now:9.3f}] fault injected: {f.name()}", flush=True)
+        if f.kind == "bridge_kill":
+            try:
+                self.bridge.kill()
+            except OSError:
+                pass
+        elif f.kind == "sigterm":
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    def on_step(self, mission) -> None:
+        from flightstack.mission.state_machine import Phase
+
+        now = mission.clock.now()
+        ph = mission.sm.phase
+        for f in self.faults:
+            if f.fired or f.kind == "policy_out_of_volume":
+                continue
+            if (f.phase == ph.value and now - mission.t_phase >= f.delay_s) or (f.phase is None and now >= f.start_s):
+                self._fire(f)
+        if ph is Phase.APPROACH:
+            d = mission._drone()
+            if d is not None:
+                self.approach_speeds.append(float(np.linalg.norm(d.velocity)))
+        elif ph is Phase.DESCENT and mission.last_descent is not None:
+            o = mission.last_descent
+            self.descent.append((o.thrust_fraction, o.tilt, o.tension_n, o.clearance_m))
+
+
+def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, Any] | None, wall: float,
+             fault_names: list[str]) -> dict[str, Any]:
+    pt = out.get("phase_times") or {}
+    names = list(pt)
+    durations = {n: round((pt[names[i + 1]] if i + 1 < len(names) else (bridge_exit or {}).get("t", pt[n])) - pt[n], 3)
+                 for i, n in enumerate(names) if n not in ("hanging", "abort")}
+    if "preflight" in pt:  # the checks run before the mission's clock of phases starts; the bridge starts at t = 0
+        durations["preflight"] = round(pt["preflight"], 3)
+    b = np.asarray(cfg.branch.position_m, float)
+    mission_truth = hooks.mission_truth or hooks.last_truth  # the stack's view ended there
+    truth_pos = mission_truth.get("drone_pos") if mission_truth else None
+    # where the vehicle came to rest: the bridge's ground truth 2 s after the disarm, unless the
+    # world diverged (then that position is not physical: the stack's estimate at its end instead)
+    world_diverged = bool((bridge_exit or {}).get("diverged")) or hooks.truth_diverged_at is not None
+    if bridge_exit is not None and not world_diverged:
+        final, final_src = bridge_exit["pos"], "ground truth at the bridge's exit"
+    elif out.get("hang_position") is not None:
+        final, final_src = out["hang_position"], "flight stack estimate at the end of the mission"
+    else:
+        final, final_src = truth_pos, "last ground truth seen by the stack"
+    offset = (np.asarray(final, float) - b).round(4).tolist() if final is not None else None
+    sp = hooks.approach_speeds
+    de = np.asarray(hooks.descent) if hooks.descent else None
+    outcome = out.get("outcome", "no result")
+    exit_code = int(out.get("exit_code", 1))
+    # The stack's "perched" is its own belief (on hardware it has nothing else); the simulator knows
+    # where the drone came to rest, so a perch that did not hold is reported as what it was.
+    hanging = None
+    if outcome == "perched" and final_src == "ground truth at the bridge's exit":
+        hanging = hangs_from_the_branch(final, cfg)
+        if not hanging:
+            outcome = (f"fell after the disarm: the perch did not hold (ground truth: the drone at "
+                       f"z = {final[2]:.2f} m, the branch at {b[2]:.2f} m)")
+            exit_code = 1
+    if fault_names and outcome != "perched":
+        outcome = f"fault {'+'.join(fault_names)}: {outcome}"
+    diverged = world_diverged
+    diverged_at = (bridge_exit or {}).get("diverged_at")
+    if diverged_at is None:
+        diverged_at = hooks.truth_diverged_at
+    disarm_t = pt.get("hanging")
+    return {
+        "outcome": outcome,
+        "exit_code": exit_code,
+        "hanging_truth": hanging,  # after a perch: does the drone hang from the branch (ground truth)
+        "phase": out.get("phase"),
+        "faults": fault_names,
+        "faults_fired": hooks.fault_fired,
+        "phase_durations_s": durations,
+        "wraps_end_of_wrapping": out.get("wraps_end_of_wrapping"),
+        "wraps_final": out.get("wraps_final"),
+        "wraps_truth_final": (bridge_exit or {}).get("wraps"),
+        "disarmed": bool(out.get("disarmed")) and (bridge_exit is None or not bridge_exit["armed"]),
+        "disarm_time_s": disarm_t,
+        "hang_offset_m": offset,  # final drone position (ground truth) minus the branch axis point
+        "hang_position_m": final,
+        "hang_position_source": final_src,
+        "approach_mean_speed": out.get("approach_mean_speed"),
+        "approach_measured_mean_speed": round(float(np.mean(sp)), 3) if sp else None,
+        "approach_peak_speed": round(float(np.max(sp)), 3) if sp else None,
+        "descent_thrust_fraction_range": [round(float(de[:, 0].min()), 3), round(float(de[:, 0].max()), 3)] if de is not None else None,
+        "descent_tilt_deg_max": round(math.degrees(float(de[:, 1].max())), 2) if de is not None else None,
+        "descent_tilt_deg_mean": round(math.degrees(float(de[:, 1].mean())), 2) if de is not None else None,
+        "descent_tension_n_mean": round(float(de[:, 2].mean()), 3) if de is not None else None,
+        "descent_tension_n_max": round(float(de[:, 2].max()), 3) if de is not None else None,
+        "max_tracking_error_m": out.get("max_tracking_error_m"),
+        "max_mocap_latency_s": out.get("max_mocap_latency_s"),
+        "max_link_loss": out.get("max_link_loss"),
+        "setpoints_unconfirmed": out.get("setpoints_unconfirmed"),
+        "bridge_final": bridge_exit,
+        "diverged": diverged,
+        "diverged_at_s": diverged_at,
+        # the stack's view ended with its last ground-truth sample (its ingest closed)
+        "diverged_during_mission": bool(diverged and diverged_at is not None and mission_truth is not None
+                                        and diverged_at <= mission_truth["t"] + 1e-9),
+        "diverged_before_disarm": bool(diverged and diverged_at is not None and disarm_t is not None and diverged_at < disarm_t),
+        "sim_time_s": (bridge_exit or {}).get("t") or (hooks.last_truth or {}).get("t"),
+        "wall_time_s": round(wall, 2),
+        "log": out.get("log") or hooks.log_path,
+    }
+
+
+#: a drone lower than this (m) after a perch lies on the floor: it is not hanging
+FLOOR_CLEARANCE_M = 0.15
+
+
+def hangs_from_the_branch(pos: Any, cfg: Any) -> bool:
+    """A drone at rest at ``pos`` hangs from the branch: below the bar, no farther from it than the
+    tether reaches (plus the vehicle's attach offset and 0.3 m of slack), and off the floor."""
+    b = cfg.branch.position_m
+    reach = cfg.tether.length_m + abs(cfg.vehicle.tether_attach_m[2]) + 0.3
+    return (pos[2] > FLOOR_CLEARANCE_M and pos[2] < b[2]
+            and math.dist((pos[0], pos[2]), (b[0], b[2])) <= reach)
+
+
+def _print_summary(s: dict[str, Any]) -> None:
+    print("---- simulated mission ----")
+    print(f"outcome: {s['outcome']} (exit {s['exit_code']})")
+    if s["faults"]:
+        print(f"faults: {', '.join(s['faults'])}; fired: {', '.join(s['faults_fired']) or 'none'}")
+    print("phases: " + ", ".join(f"{k} {v:.2f} s" for k, v in s["phase_durations_s"].items()))
+    print(f"wraps: {s['wraps_end_of_wrapping']} at the end of wrapping, {s['wraps_final']} at the end "
+          f"(ground truth {s['wraps_truth_final']})")
+    print(f"approach: planned mean {s['approach_mean_speed']} m/s; measured mean {s['approach_measured_mean_speed']} m/s, "
+          f"peak {s['approach_peak_speed']} m/s; max tracking error {s['max_tracking_error_m']}")
+    print(f"descent: thrust {s['descent_thrust_fraction_range']} x T_hover, tilt max {s['descent_tilt_deg_max']} deg "
+          f"(mean {s['descent_tilt_deg_mean']}), tension estimate mean {s['descent_tension_n_mean']} N "
+          f"(max {s['descent_tension_n_max']})")
+    print(f"disarmed: {s['disarmed']} at t = {s['disarm_time_s']} s; final position relative to the branch "
+          f"{s['hang_offset_m']} m ({s['hang_position_source']})"
+          + ("" if s["hanging_truth"] is None else f"; hanging from the branch: {s['hanging_truth']}"))
+    bf = s["bridge_final"] or {}
+    print(f"vehicle at the end (bridge): mode {bf.get('mode')}, armed {bf.get('armed')}; "
+          f"world diverged: {s['diverged']} (at {s['diverged_at_s']} s)")
+    if s["diverged_during_mission"] or s["diverged_before_disarm"]:
+        print(f"WARNING: the simulated tether diverged at t = {s['diverged_at_s']} s, before the mission ended: "
+              "from there on the world is not physical, and so is this outcome (docs/world.md)")
+    print(f"sim {s['sim_time_s']} s in {s['wall_time_s']} s wall; log {s['log']}")
+
+
+def build_parser(sub=None) -> argparse.ArgumentParser:
+    kw = dict(help="start the bridge and fly one simulated mission in lockstep")
+    p = sub.add_parser("sim-mission", **kw) if sub is not None else argparse.ArgumentParser(prog="sim-mission", description="start the bridge and fly one simulated mission in lockstep")
+    p.add_argument("--config", required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--speed", type=float, default=0.0, help="bridge --speed (0: as fast as lockstep sustains; 1: real time)")
+    p.add_argument("--faults", help="fault scenario TOML (sim_px4_bridge/faults.py; scenarios in mission_configs/faults/)")
+    p.add_argument("--gui", action="store_true", help="PyBullet GUI (use with --speed 1)")
+    p.add_argument("--policy", help="exported ONNX policy")
+    p.add_argument("--scripted", action="store_true", help="the scripted stand-in path instead of a policy")
+    p.add_argument("--log-dir", default="logs")
+    p.add_argument("--timeout", type=float, default=300.0, help="wall seconds for the whole mission")
+    p.add_argument("--closed-loop", action="store_true", help="fly the approach closed loop (flightstack run --closed-loop)")
+    p.add_argument("--allow-untrained-mission", action="store_true",
+                   help="fly the policy on mission values it was not trained for (flightstack run --allow-untrained-mission)")
+    return p
+
+
+async def _fly(args, cfg, faults, bridge) -> tuple[int, SimHooks]:
+    hooks = SimHooks(cfg, faults, bridge)
+    rc = await run_mission(args, hooks)
+    return rc, hooks
+
+
+def run(args) -> int:
+    from flightstack.core.config import load_config
+
+    t0 = time.monotonic()
+    if not args.policy and not args.scripted:
+        print("sim-mission: give --policy FILE.onnx or --scripted", file=sys.stderr)
+        return 2
+    cfg = load_config(args.config)
+    faults, fault_names = load_stack_faults(args.faults)
+    listen, send, zport = free_ports(3)
+    zenoh = f"tcp/127.0.0.1:{zport}"
+    cfg = cfg.replace(mocap={"zenoh_endpoint": zenoh})
+    log_dir = Path(args.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    bridge_log = log_dir / f"bridge_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid()}.log"
+    cmd = [sys.executable, "-u", "-m", "sim_px4_bridge.cli", "--config", str(args.config), "--speed", str(args.speed),
+           "--seed", str(args.seed), "--mavlink-listen-port", str(listen), "--mavlink-send-port", str(send),
+           "--zenoh-endpoint", zenoh, "--exit-on-disarm", "--wait-for-ack", "60", "--quiet",
+           # the stack holds the bridge while it awaits wall-time things (MAVSDK discovery,
+           # commands, the first heartbeats): a loaded machine must not make the bridge give up
+           # on it and run free (that would make the outcome depend on the load)
+           "--lockstep-timeout", "30"]
+    if args.faults:
+        cmd += ["--faults", str(args.faults)]
+    if args.gui:
+        cmd += ["--gui"]
+    bridge = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
+                              cwd=os.getcwd(), start_new_session=True)
+    lines: list[str] = []
+    ready = threading.Event()
+
+    def reader() -> None:
+        with open(bridge_log, "w") as fh:
+            for ln in bridge.stdout:
+                lines.append(ln.rstrip("\n"))
+                fh.write(ln)
+                fh.flush()
+                if "vehicle on the launch stand" in ln:
+                    ready.set()
+        ready.set()
+
+    th = threading.Thread(target=reader, daemon=True)
+    th.start()
+    ready.wait(60)
+    if bridge.poll() is not None or not any("vehicle on the launch stand" in ln for ln in lines):
+        print("\n".join(lines[-20:]), file=sys.stderr)
+        print(f"sim-mission: the bridge did not start (exit {bridge.poll()})", file=sys.stderr)
+        _stop(bridge)
+        print(json.dumps({"outcome": "bridge did not start", "exit_code": 2, "bridge_log": str(bridge_log)}))
+        return 2
+    ns = argparse.Namespace(config=args.config, policy=args.policy, scripted=args.scripted, zenoh=zenoh,
+                            connect=f"udpin://127.0.0.1:{send}", vehicle_timeout=10.0, clock="sim",
+                            log_dir=str(log_dir), lockstep=True, closed_loop=args.closed_loop,
+                            allow_untrained_mission=args.allow_untrained_mission)
+    hooks: SimHooks | None = None
+    rc = 1  # also what the finally below sees if _fly raises
+    try:
+        rc, hooks = asyncio.run(asyncio.wait_for(_fly(ns, cfg, faults, bridge), args.timeout))
+    except asyncio.TimeoutError:
+        rc = 1
+    finally:
+        # a perch: the bridge exits 2 simulated s after the disarm (where the vehicle came to rest);
+        # an abort: SimHooks.after_mission stopped it after TAIL_S simulated s (this is the
+        # fallback when the mission did not get that far)
+        end = time.monotonic() + (30.0 if rc == 0 else 3.0)
+        while bridge.poll() is None and time.monotonic() < end:
+            time.sleep(0.05)
+        _stop(bridge)
+        th.join(5)
+    bridge_exit = parse_bridge_exit(lines)
+    out = (hooks.result if hooks is not None else None) or {"outcome": f"no result within {args.timeout} s", "exit_code": 1}
+    s = _summary(cfg, out, hooks or SimHooks(cfg, [], bridge), bridge_exit, time.monotonic() - t0, fault_names)
+    s["bridge_log"] = str(bridge_log)
+    s["seed"] = args.seed
+    _print_summary(s)
+    print(json.dumps(s, default=float), flush=True)
+    return 0 if (rc == 0 and s["outcome"] == "perched") else 1
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``sim-mission``: the console script (exit 0 perched and hanging, 1 not, 2 bad input)."""
+    args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except ConfigError as exc:
+        print(f"sim-mission: {exc}", file=sys.stderr)
+        print(json.dumps({"ok": False, "error": str(exc)}))
+        return 2
+    except KeyboardInterrupt:
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

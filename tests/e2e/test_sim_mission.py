@@ -1,0 +1,250 @@
+"""``sim-mission`` end to end: real bridge and flight-stack processes on loopback, lockstep.
+
+Each test runs the command as a user would (a subprocess, unique free ports, ``--speed 0``: as
+fast as lockstep sustains) and checks the JSON last line, the bridge's own log of what the
+vehicle did, and the MCAP flight log.
+
+The nominal and robustness missions fly the bundled policy (``policies/sacfd_AA-_chain_s0.onnx``)
+closed loop, as ``./run mission`` does. Nominal: every one of 5 seeds must perch by the stack's
+own decision and then *hang* below the branch by the simulator's ground truth. Robustness: the
+same policy on the paper's four off-nominal cases (``--allow-untrained-mission``); they need not
+all pass, the test checks the invariants and prints the table docs/missions.md quotes. The fault
+scenarios fly the scripted stand-in path (they test the stack's reactions, not the policy).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from flightstack.app.logplot import load as load_log
+from sim_px4_bridge.sitl.mission import TAIL_S
+
+pytestmark = pytest.mark.integration
+
+REPO = Path(__file__).resolve().parents[2]
+POLICY = ("--policy", "policies/sacfd_AA-_chain_s0.onnx", "--closed-loop")
+KEYS = {"outcome", "wraps_final", "disarmed", "hang_offset_m", "approach_mean_speed", "sim_time_s", "wall_time_s",
+        "diverged", "phase_durations_s", "wraps_end_of_wrapping", "approach_peak_speed", "disarm_time_s"}
+TRACKING_BOUND_M = 0.6  # [approach] tracking_error_max_m: the stack aborts above it
+
+
+def sim_mission(tmp_path: Path, *extra: str, config: str = "mission_configs/nominal.toml", seed: int = 0,
+                timeout: float = 240.0) -> tuple[int, dict, list[str], list[str]]:
+    """(exit code, JSON last line, stdout lines, bridge log lines)."""
+    r = subprocess.run([sys.executable, "-u", "-m", "sim_px4_bridge.sitl.mission", "--config", config,
+                        "--seed", str(seed), "--speed", "0", "--log-dir", str(tmp_path), *extra],
+                       cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    lines = r.stdout.splitlines()
+    js = [ln for ln in lines if ln.startswith("{")]
+    assert js, r.stdout[-3000:] + r.stderr[-3000:]
+    out = json.loads(js[-1])
+    blog = Path(out["bridge_log"]).read_text().splitlines() if out.get("bridge_log") else []
+    return r.returncode, out, lines, blog
+
+
+def topics(log: str) -> dict[str, list[dict]]:
+    return load_log(log)
+
+
+def disarm_lines(blog: list[str]) -> list[str]:
+    return [ln for ln in blog if "Disarmed" in ln]
+
+
+def air_disarm_lines(blog: list[str]) -> list[str]:
+    """Disarms that were not on the ground: PX4's auto-disarm after the failsafe landed the
+    vehicle (COM_DISARM_LAND) is the safe end, and a fast run reaches it before the bridge stops."""
+    return [ln for ln in disarm_lines(blog) if "after landing" not in ln]
+
+
+def check_invariants(rc: int, out: dict, blog: list[str]) -> None:
+    """What must hold in every mission, whatever the world did."""
+    assert KEYS <= set(out), sorted(KEYS - set(out))
+    assert (rc == 0) == (out["outcome"] == "perched"), (rc, out["outcome"])
+    if out["outcome"] == "perched" or out["outcome"].startswith("fell after the disarm"):
+        # the stack perched; the simulator's ground truth says whether the drone then hung
+        assert out["disarmed"] and out["disarm_time_s"] is not None
+        assert out["wraps_end_of_wrapping"] >= 1.0  # the stack's own count when it decided
+        assert any("Disarmed forced (kill)" in ln for ln in blog)  # the stack's own decision
+        assert out["hanging_truth"] is (out["outcome"] == "perched") or out["diverged"]
+        if out["hanging_truth"] is False:
+            assert out["hang_position_m"][2] <= 0.15 or out["hang_position_m"][2] >= 2.7  # what "fell" means
+    else:
+        # an abort: never a disarm in the air (a disarm on the ground before take-off is allowed)
+        took_off = any("Released from the launch stand" in ln for ln in blog)
+        assert not (took_off and air_disarm_lines(blog)), disarm_lines(blog)
+        assert out["outcome"] and out["outcome"] != "perched"
+
+
+# ------------------------------------------------------------------------------------ nominal
+@pytest.mark.slow
+def test_nominal_five_seeds(tmp_path):
+    rows = []
+    for seed in range(5):
+        rc, out, lines, blog = sim_mission(tmp_path / f"s{seed}", *POLICY, seed=seed)
+        check_invariants(rc, out, blog)
+        rows.append((seed, out["outcome"][:70], out["wraps_end_of_wrapping"], out["wraps_final"],
+                     out["wraps_truth_final"], out["disarm_time_s"], out["hang_offset_m"], out["max_tracking_error_m"],
+                     out["wall_time_s"]))
+        # every seed perches and hangs: the stack's decision, then the ground truth 2 s later
+        assert rc == 0 and out["outcome"] == "perched" and out["hanging_truth"] is True, out["outcome"]
+        assert not out["diverged"]
+        assert out["max_tracking_error_m"] <= TRACKING_BOUND_M
+        off = out["hang_offset_m"]
+        assert off[2] < -0.2 and abs(off[0]) < abs(off[2]), off  # below the branch (swinging), not beside it
+    print("\nseed | outcome | wraps end of wrapping | wraps final (stack) | wraps final (truth) | disarm t | "
+          "hang offset | max tracking error | wall s")
+    for r in rows:
+        print(" | ".join(str(v) for v in r))
+    print(f"wraps >= 2 at the end of wrapping: {sum(r[2] >= 2.0 for r in rows)}/5")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["tether_0.8m", "tether_1.2m", "weight_5g", "weight_20g"])
+def test_robustness_case(tmp_path, case):
+    rc, out, lines, blog = sim_mission(tmp_path, *POLICY, "--allow-untrained-mission",
+                                       config=f"mission_configs/robustness/{case}.toml")
+    check_invariants(rc, out, blog)
+    assert any("[WARN] policy:" in ln and "OUTSIDE what it was trained for" in ln for ln in lines)
+    print(f"\n{case}: {out['outcome'][:90]} wraps={out['wraps_end_of_wrapping']}/{out['wraps_final']} "
+          f"hanging={out['hanging_truth']} offset={out['hang_offset_m']}")
+
+
+# ------------------------------------------------------------------------------------ faults
+# scenario -> (regex the stack's reason must match, what the vehicle's end state must be)
+#   "ground": never armed or disarmed on the ground; "air": armed in the air at the end (the
+#   stack's hold, then PX4's HOLD, or the bridge's failsafe); "gone": the bridge was killed;
+#   "ground or air": the phase the stack detects it in is chance (20 % random loss from t = 0:
+#   the preflight's 1 s window reads above the 10 % limit in about 95 % of runs, else the
+#   in-flight monitor does), the safe state of that phase either way.
+FAULTS = {
+    "mocap_dropout_approach": (r"mocap \w+ stale", "air"),
+    "mocap_stopped": (r"mocap \w+ stale", "air"),
+    "mocap_half_rate": (r"rate .* outside", "ground"),
+    "mocap_latency_50ms": (r"mocap drone latency (4[5-9]|5\d) ms > 30 ms", "air"),
+    "mocap_nan": (r"non-finite \(NaN\)", "air"),
+    "mavlink_drop_20": (r"MAVLink link lossy: \d+ % of the requested ATTITUDE_QUATERNION stream lost", "ground or air"),
+    "mavlink_drop_20_takeoff": (r"in (takeoff|approach|wrapping|descent): hold position in the air: MAVLink link lossy", "air"),
+    "bridge_killed_approach": (r"mocap \w+ stale|heartbeat", "gone"),
+    "offboard_denied": (r"offboard", "ground"),
+    "arming_denied": (r"arm", "ground"),
+    "policy_out_of_volume": (r"flight volume", "ground"),
+    "branch_moved": (r"branch", "ground"),
+    "sigterm_preflight": (r"signal", "ground"),
+    "sigterm_takeoff": (r"signal", "air"),
+    "sigterm_approach": (r"signal", "air"),
+    "sigterm_wrapping": (r"signal", "air"),
+}
+
+
+# offboard_denied hung 240 s once in a clean CI run (2026-12-13): the process had printed its result
+# and hung at exit, joining a thread blocked in MAVSDK's offboard stop, which was still in flight
+# when MAVSDK was destroyed (a native call in flight at destroy() never returns: measured). The
+# adapter's threads are daemons, commands are awaited in the step with a timeout, and close() waits
+# for the ones in flight; the test's timeout is below the mission's so a hang is a failure here.
+@pytest.mark.parametrize("scenario", sorted(FAULTS))
+def test_fault_scenario_ends_safe_and_named(tmp_path, scenario):
+    pattern, end = FAULTS[scenario]
+    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", "--faults", f"mission_configs/faults/{scenario}.toml",
+                                       timeout=150.0)
+    check_invariants(rc, out, blog)
+    assert rc == 1, out["outcome"]
+    assert out["outcome"].startswith("fault "), out["outcome"]
+    assert re.search(pattern, out["outcome"], re.I), out["outcome"]
+    bf = out["bridge_final"]
+    if end == "ground or air":
+        end = "air" if any("Released from the launch stand" in ln for ln in blog) else "ground"
+    if end == "ground":
+        assert not any("Released from the launch stand" in ln for ln in blog), blog[-10:]
+        assert bf is not None and not bf["armed"]
+    elif end == "air":
+        assert any("Released from the launch stand" in ln for ln in blog)
+        landed = any("after landing" in ln for ln in disarm_lines(blog))
+        assert bf is not None and (bf["armed"] or landed) and not air_disarm_lines(blog), (bf, disarm_lines(blog))
+        assert bf["mode"] in ("HOLD", "DESCEND", "LAND", "OFFBOARD"), bf
+    else:  # the vehicle vanished: the stack must still end in its own hold and say so
+        assert bf is None
+    log = topics(out["log"])
+    assert {"/phase", "/preflight", "/mocap/drone", "/truth"} <= set(log), sorted(log)
+    ends = [p for p in log["/phase"] if p.get("to") == "abort"]
+    assert ends, log["/phase"][-3:]
+    if end != "ground":
+        assert {"/setpoint", "/telemetry", "/estimate/drone"} <= set(log)
+        # the log runs to the end: the last setpoint was written after the abort
+        assert log["/setpoint"][-1]["t"] >= ends[0]["t"]
+
+
+def _sim_records(log: str) -> dict[str, list[dict]]:
+    """The flight log's records that are on simulated time: all but ``/telemetry`` (stamped when
+    MAVSDK's callback reached the loop, a wall-time arrival) and the vehicle check's URL (the
+    run's free port)."""
+    out = {k: v for k, v in topics(log).items() if k != "/telemetry"}
+    out["/preflight"] = [r for r in out.get("/preflight", []) if r.get("name") != "vehicle"]
+    return out
+
+
+def test_fault_run_is_reproducible_with_a_cpu_hog(tmp_path):
+    """A fault run with a seed gives the same result twice, the second beside a CPU hog: the JSON
+    line (but wall time and file names) and every simulated-time record of the flight log. The
+    scenario stops mocap mid-approach, so the vision stream to PX4 stops with it and the bridge's
+    failsafe (DESCEND 1 s after the last vision estimate) lands on the same tick only if the
+    forwarder runs on the lockstep clock (it ran on wall time: the failsafe moved by several
+    ticks between runs); the bridge's end is TAIL_S simulated seconds after the abort."""
+    import subprocess as sp
+
+    runs = []
+    for name, hog in (("alone", False), ("hog", True)):
+        hog_proc = sp.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
+        try:
+            rc, out, lines, blog = sim_mission(tmp_path / name, "--scripted", "--faults",
+                                               "mission_configs/faults/mocap_stopped.toml", seed=3, timeout=150.0)
+        finally:
+            if hog_proc is not None:
+                hog_proc.kill()
+                hog_proc.wait()
+        check_invariants(rc, out, blog)
+        runs.append((out, _sim_records(out["log"]), blog))
+    (a, la, ba), (b, lb, bb) = runs
+    assert re.search(r"mocap \w+ stale", a["outcome"]), a["outcome"]
+    assert any("Mode DESCEND (failsafe" in ln for ln in ba), ba[-8:]  # the vision loss reached PX4
+    volatile = {"wall_time_s", "log", "bridge_log"}
+    assert {k: v for k, v in a.items() if k not in volatile} == {k: v for k, v in b.items() if k not in volatile}
+    # the bridge was stopped TAIL_S simulated seconds after the hand-over to PX4, held at a tick
+    handed = [r for r in la["/event"] if r.get("event") == "handed_to_px4"]
+    assert handed and a["bridge_final"]["t"] == pytest.approx(handed[0]["t"] + TAIL_S, abs=0.011)
+    assert sorted(la) == sorted(lb)
+    for topic in la:
+        assert la[topic] == lb[topic], topic
+    modes = [(r["step"], r["mode"]) for r in la["/truth"]]
+    first_descend = next(st for st, m in modes if m == "DESCEND")
+    print(f"\nidentical: {len(la['/truth'])} truth records, DESCEND from step {first_descend}, "
+          f"bridge end t = {a['bridge_final']['t']} s; wall {a['wall_time_s']} s / {b['wall_time_s']} s (hog)")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["sigterm_descent"])
+def test_faults_the_mission_may_fly_through(tmp_path, scenario):
+    """The descent lasts a step or two (docs/missions.md), so a SIGTERM in it may come after the
+    perch: whatever happens, the invariants hold and an abort names its cause. (20 % MAVLink loss
+    and 50 ms of mocap latency are no longer flown through: test_fault_scenario_ends_safe_and_named.)"""
+    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", "--faults", f"mission_configs/faults/{scenario}.toml")
+    check_invariants(rc, out, blog)
+    if scenario == "sigterm_descent" and out["faults_fired"]:
+        assert rc == 1 and "signal" in out["outcome"]
+    print(f"\n{scenario}: rc={rc} {out['outcome'][:100]} fired={out['faults_fired']}")
+
+
+def test_log_plot_writes_three_pngs(tmp_path):
+    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", "--faults", "mission_configs/faults/sigterm_wrapping.toml")
+    r = subprocess.run([sys.executable, "-m", "flightstack.app.cli", "log", out["log"], "--plot", "--config",
+                        "mission_configs/nominal.toml", "--out-dir", str(tmp_path / "png")],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    res = json.loads(r.stdout.splitlines()[-1])
+    assert len(res["plots"]) == 3 and all(Path(p).stat().st_size > 10000 for p in res["plots"])
+    assert res["topics"]["/truth"] > 100 and res["topics"]["/setpoint"] > 50

@@ -1,0 +1,58 @@
+"""The lockstep ticker: a control step every k-th bridge tick, every tick acked after its step."""
+
+from __future__ import annotations
+
+import asyncio
+
+from flightstack.mission.runner import LockstepTicker
+from flightstack.core.sim_clock import ClockTick
+
+
+class FakeIngest:
+    def __init__(self):
+        self.tick_listeners = []
+        self.acks: list[int] = []
+        self.last_arrival_perf = {"drone": 1.0}
+
+    def ack(self, tick, leaving=False):
+        self.acks.append(tick.step)
+
+
+def test_steps_at_the_setpoint_rate_and_acks_every_tick_after_the_step():
+    ing = FakeIngest()
+    tk = LockstepTicker(ing, hz=50.0)
+    log: list[tuple[str, int]] = []
+
+    async def main():
+        async def bridge():
+            for n in range(1, 11):  # ten 100 Hz ticks
+                for f in ing.tick_listeners:
+                    f(ClockTick(step=n, t=n * 0.01, lockstep=True))
+                await asyncio.sleep(0)
+                await asyncio.sleep(0)
+
+        b = asyncio.create_task(bridge())
+        for _ in range(5):
+            await tk.wait()
+            log.append(("step", len(ing.acks)))
+            tk.done()
+        await b
+
+    asyncio.run(main())
+    # five steps for ten ticks (50 of 100 Hz); when a step runs, the ticks before it are acked
+    # and its own tick is not, until done() after its setpoints
+    assert [n for _, n in log] == [0, 2, 4, 6, 8]  # steps on ticks 1, 3, 5, 7, 9
+    assert ing.acks == list(range(1, 10))  # tick 10 waits for the next wait(): the bridge holds
+
+
+def test_no_ticks_returns_so_health_sees_the_stop():
+    ing = FakeIngest()
+    tk = LockstepTicker(ing, hz=50.0)
+
+    async def main():
+        t0 = asyncio.get_running_loop().time()
+        await asyncio.wait_for(tk.wait(), timeout=5.0)
+        return asyncio.get_running_loop().time() - t0
+
+    waited = asyncio.run(main())
+    assert 1.5 <= waited <= 3.0 and tk.trigger_perf is None

@@ -1,0 +1,127 @@
+"""The mission check's comparison of the policy's recorded ``[sim]`` world with the mission's.
+
+Pure (``policy_contract.sim_mismatches``, ``cli.check_policy_world``) on a contract built from a
+config, the way the exporter builds it (``trained = to_dict(config)``), plus ``flightstack plan``
+with the bundled ONNX policy on a mission in another world.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from flightstack.app.commands import check_policy_world
+from flightstack.core.config import CONFIG_DIR, load_config, to_dict
+from flightstack.core.policy_contract import (
+    ACTION_LAYOUT,
+    OBSERVATION_LAYOUT,
+    SIM_KEYS_NOT_COMPARED,
+    FieldSpec,
+    PolicyContract,
+    Probe,
+    accepted_ranges_for,
+    sim_mismatches,
+)
+from flightstack.mission.preflight import PreflightResult
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+def contract_for(cfg, trained_sim=None) -> PolicyContract:
+    trained = to_dict(cfg)
+    if trained_sim is not None:
+        trained["sim"] = trained_sim
+    obs = tuple(FieldSpec(f.name, f.unit, lo, hi, f.doc) for f, lo, hi in
+                zip(OBSERVATION_LAYOUT, (-6, -6, -3.3, -10, 0), (6, 6, 8.7, 10, 1)))
+    return PolicyContract(
+        algorithm="SAC", observation=obs, action=ACTION_LAYOUT, action_normalized_low=(-1.0,) * 3,
+        action_normalized_high=(1.0,) * 3, box_min_m=tuple(cfg.training.action_min_m),
+        box_max_m=tuple(cfg.training.action_max_m), waypoint_interval_s=cfg.training.waypoint_interval_s,
+        max_steps=cfg.training.max_steps, trained=trained, accepted=accepted_ranges_for(trained),
+        provenance={"command": "perch-train", "seed": 0}, probes=(Probe((2.0, 0.0, 3.15, 0.0, 0.0), (1.0, 0.0, 3.0)),))
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(CONFIG_DIR / "nominal.toml")
+
+
+def test_same_world_nothing_to_say(cfg):
+    assert sim_mismatches(contract_for(cfg), cfg) == []
+
+
+def test_every_recorded_setting_that_differs_is_named_with_both_values(cfg):
+    c = contract_for(cfg)
+    rec = c.trained["sim"]
+    other = cfg.replace(sim={"physics_hz": rec["physics_hz"] * 2, "solver_iterations": rec["solver_iterations"] + 20,
+                             "gravity_mps2": rec["gravity_mps2"], "seed": rec["seed"] + 7})
+    found = sim_mismatches(c, other)
+    assert found == [
+        f"sim.physics_hz = {rec['physics_hz'] * 2!r} in the mission, the policy was trained with {rec['physics_hz']!r}",
+        f"sim.solver_iterations = {rec['solver_iterations'] + 20!r} in the mission, "
+        f"the policy was trained with {rec['solver_iterations']!r}",
+    ]
+    assert "seed" in SIM_KEYS_NOT_COMPARED  # another seed is an evaluation, not another world
+
+
+def test_every_recorded_key_is_compared(cfg):
+    """Each key of ``trained.sim`` (but the seed), changed alone, is reported alone."""
+    c = contract_for(cfg)
+    for key, v in c.trained["sim"].items():
+        if key in SIM_KEYS_NOT_COMPARED:
+            continue
+        if isinstance(v, bool):
+            new = not v
+        elif isinstance(v, (int, float)):
+            new = type(v)(v + 1)
+        else:  # a choice: the trained value is one, the mission records another
+            new = "something else"
+        trained_sim = dict(c.trained["sim"], **{key: new})
+        found = sim_mismatches(contract_for(cfg, trained_sim), cfg)
+        assert len(found) == 1 and found[0].startswith(f"sim.{key} = ") and repr(new) in found[0], (key, found)
+
+
+def test_settings_missing_on_either_side_are_named(cfg):
+    c = contract_for(cfg)
+    rec = dict(c.trained["sim"])
+    dropped = sorted(k for k in rec if k not in SIM_KEYS_NOT_COMPARED)[0]
+    del rec[dropped]
+    rec["retired_setting"] = 3
+    found = sim_mismatches(contract_for(cfg, rec), cfg)
+    assert any(f.startswith(f"sim.{dropped} = ") and "not recorded by the policy" in f for f in found), found
+    assert "sim.retired_setting: the mission config has no such setting (the policy was trained with 3)" in found
+    assert sim_mismatches(contract_for(cfg, "gone"), cfg) == [
+        "sim: the policy's metadata records no [sim] settings (trained.sim): its world is unknown"]
+
+
+def test_the_check_warns_and_does_not_fail(cfg):
+    c = contract_for(cfg)
+    other = cfg.replace(sim={"physics_hz": c.trained["sim"]["physics_hz"] * 2})
+    res = PreflightResult(policy=SimpleNamespace(contract=c))
+    check_policy_world(other, res)
+    (item,) = res.items
+    assert res.ok and item.ok and item.warning and item.line().startswith("[WARN] policy world:")
+    assert "sim.physics_hz" in item.detail
+    same = PreflightResult(policy=SimpleNamespace(contract=c))
+    check_policy_world(cfg, same)
+    assert [i.line()[:6] for i in same.items] == ["[PASS]"]
+    none = PreflightResult(policy=object())  # the scripted stand-in: no contract, no item
+    check_policy_world(cfg, none)
+    assert none.items == []
+
+
+def test_plan_with_the_bundled_policy_in_another_world_warns(tmp_path):
+    pytest.importorskip("onnxruntime")
+    text = (REPO / "mission_configs/nominal.toml").read_text()
+    assert "physics_hz = 240.0" in text
+    cfg_path = tmp_path / "fast_physics.toml"
+    cfg_path.write_text(text.replace("physics_hz = 240.0", "physics_hz = 480.0"))
+    r = subprocess.run([sys.executable, "-m", "flightstack.app.cli", "plan", "--config", str(cfg_path), "--policy",
+                        "policies/sacfd_AA-_chain_s0.onnx"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "[WARN] policy world:" in r.stderr
+    assert "sim.physics_hz = 480.0 in the mission, the policy was trained with 240.0" in r.stderr

@@ -1,0 +1,56 @@
+"""The bundled policies in ``policies/``: a fresh clone must be able to fly them without training."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightstack.core.config import CONFIG_DIR, load_config
+from flightstack.planning.policy import load_policy
+
+ROOT = Path(__file__).resolve().parents[3]
+BUNDLED = sorted((ROOT / "policies").glob("*.onnx"))
+
+pytestmark = pytest.mark.skipif(not BUNDLED, reason="no bundled policy in policies/")
+
+
+@pytest.mark.parametrize("path", BUNDLED, ids=[p.name for p in BUNDLED])
+def test_bundled_policy_loads_fits_nominal_and_says_where_it_came_from(path):
+    policy = load_policy(path, load_config(CONFIG_DIR / "nominal.toml"))  # probes + mission check
+    c = policy.contract
+    assert c.training_command and c.training_seed is not None
+    assert c.parity["n_observations"] >= 10_000 and c.parity["max_abs_waypoint_error_m"] <= 1e-5
+    wp = policy.waypoint([2.0, 0.0, 3.15, 0.0, 0.0])
+    assert wp.shape == (3,) and np.all(wp >= policy.box_min_m) and np.all(wp <= policy.box_max_m)
+
+
+@pytest.mark.parametrize("path", BUNDLED, ids=[p.name for p in BUNDLED])
+def test_bundled_policy_matches_its_committed_model(path):
+    """If the source model is committed in models/, the ONNX file is that model's actor."""
+    policy = load_policy(path)
+    src = ROOT / "models" / str(policy.contract.provenance.get("model_file", ""))
+    if not src.is_file():
+        pytest.skip(f"source model {src.name} not in models/")
+    torch = pytest.importorskip("torch")
+    from stable_baselines3 import SAC
+
+    assert hashlib.sha256(src.read_bytes()).hexdigest() == policy.contract.provenance["model_sha256"]
+    model = SAC.load(src, device="cpu", custom_objects={"buffer_size": 1, "replay_buffer_class": None,
+                                                        "replay_buffer_kwargs": {}})
+    obs = np.random.default_rng(3).uniform(policy.obs_low, policy.obs_high, (10_000, 5)).astype(np.float32)
+    _, act = policy.run(obs)
+    with torch.no_grad():
+        ref = model.policy(torch.as_tensor(obs), deterministic=True).numpy()
+    assert np.max(np.abs(act - ref)) <= 1e-5
+
+
+@pytest.mark.parametrize("path", BUNDLED, ids=[p.name for p in BUNDLED])
+def test_bundled_policy_flies_perch_eval(path):
+    """perch-eval's own loader flies the ONNX file in PerchingEnv (the rates are issue 3's claim)."""
+    ev = pytest.importorskip("sim_px4_bridge.training.evaluate")
+    res = ev.evaluate(ev.load_policy(path, load_config(CONFIG_DIR / "nominal.toml")), episodes=2, seed=0)
+    assert res["episodes"] == 2
+    assert all(r["steps"] > 0 for r in res["per_episode"])
