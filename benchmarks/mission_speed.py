@@ -44,7 +44,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="mission_configs/nominal.toml")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--policy", default="policies/sacfd_AA-_chain_s0.onnx")
+    ap.add_argument("--policy", default="policies/sacfd_AA-_chain_nominal_s0.onnx")
     ap.add_argument("--open-loop", action="store_true", help="the policy's open-loop plan (default: --closed-loop)")
     ap.add_argument("--scripted", action="store_true")
     ap.add_argument("--suite", action="store_true", help="also time the mission test suite")

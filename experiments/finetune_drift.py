@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-MODEL = ROOT / "models" / "sacfd_AA-_chain_s0.zip"
+MODEL = ROOT / "models" / "sacfd_AA-_chain_nominal_s0.zip"
 
 
 def arc_starts(env, n: int = 10) -> list[np.ndarray]:

@@ -10,7 +10,7 @@ Two probes of one SB3 model (default: the committed SACfD [A, A-]) in the nomina
   SAC's Q is the soft value (it also counts the entropy bonus of the steps to come), so only
   the comparison between episodes that perch and episodes that fail says anything.
 
-    python experiments/policy_probe.py [--model models/sacfd_AA-_chain_s0.zip]
+    python experiments/policy_probe.py [--model models/sacfd_AA-_chain_nominal_s0.zip]
 
 Last line: ``arc_perched=<k>/81 shifted_perched=<k>/40 q_spread_first20=<max - min of Q over the
 episodes, the largest over steps 0, 5, 10, 15, 20>``.
@@ -42,7 +42,7 @@ def episode(env, model, **reset) -> tuple[list, list, list, dict]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--model", default=str(ROOT / "models" / "sacfd_AA-_chain_s0.zip"))
+    ap.add_argument("--model", default=str(ROOT / "models" / "sacfd_AA-_chain_nominal_s0.zip"))
     a = ap.parse_args()
     import torch as th
     from stable_baselines3 import SAC

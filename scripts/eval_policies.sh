@@ -6,7 +6,7 @@
 # nominal: 30 episodes from seed 1000 (random starts); randomised: 40 episodes from seed 2000,
 # tether length 0.5-2x and weight mass 0.1-4x sampled uniformly per episode (session 4's
 # distribution). "random" is perch-eval's seeded uniform actions.
-#   scripts/eval_policies.sh random models/sacfd_AA-_chain_s0.zip models/sacfd_AA-_randanc_chain_s0.zip
+#   scripts/eval_policies.sh random models/sacfd_AA-_chain_nominal_s0.zip models/sacfd_AA-_chain_randomised-anchored-finetune_s0.zip
 set -euo pipefail
 RAND=(--set training.randomise_tether=true --set "training.tether_scale_range=[0.5,2.0]"
       --set training.randomise_mass=true --set "training.mass_scale_range=[0.1,4.0]")

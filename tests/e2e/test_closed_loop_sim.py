@@ -1,6 +1,6 @@
 """``sim-mission --closed-loop`` end to end: the real bridge and flight stack on loopback, lockstep.
 
-The bundled policy (``policies/sacfd_AA-_chain_s0.onnx``, the main job's) flown closed loop. What
+The bundled policy (``policies/sacfd_AA-_chain_nominal_s0.onnx``, the main job's) flown closed loop. What
 must hold, and is checked here from the MCAP flight log:
 
 * the approach was flown closed loop: one policy query per waypoint interval, each fed the
@@ -30,7 +30,7 @@ from flightstack.core.waypoint_ff import feedforward_settings, waypoint_feedforw
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
-POLICY = REPO / "policies" / "sacfd_AA-_chain_s0.onnx"
+POLICY = REPO / "policies" / "sacfd_AA-_chain_nominal_s0.onnx"
 CONFIG = "mission_configs/nominal.toml"
 
 

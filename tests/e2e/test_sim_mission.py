@@ -4,7 +4,7 @@ Each test runs the command as a user would (a subprocess, unique free ports, ``-
 fast as lockstep sustains) and checks the JSON last line, the bridge's own log of what the
 vehicle did, and the MCAP flight log.
 
-The nominal and robustness missions fly the bundled policy (``policies/sacfd_AA-_chain_s0.onnx``)
+The nominal and robustness missions fly the bundled policy (``policies/sacfd_AA-_chain_nominal_s0.onnx``)
 closed loop, as ``./run mission`` does. Nominal: every one of 5 seeds must perch by the stack's
 own decision and then *hang* below the branch by the simulator's ground truth. Robustness: the
 same policy on the paper's four off-nominal cases (``--allow-untrained-mission``); they need not
@@ -28,7 +28,7 @@ from sim_px4_bridge.sitl.mission import TAIL_S
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
-POLICY = ("--policy", "policies/sacfd_AA-_chain_s0.onnx", "--closed-loop")
+POLICY = ("--policy", "policies/sacfd_AA-_chain_nominal_s0.onnx", "--closed-loop")
 KEYS = {"outcome", "wraps_final", "disarmed", "hang_offset_m", "approach_mean_speed", "sim_time_s", "wall_time_s",
         "diverged", "phase_durations_s", "wraps_end_of_wrapping", "approach_peak_speed", "disarm_time_s"}
 TRACKING_BOUND_M = 0.6  # [approach] tracking_error_max_m: the stack aborts above it

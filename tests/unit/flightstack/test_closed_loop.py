@@ -238,7 +238,7 @@ def test_the_feed_forward_rule_is_the_envs():
 def test_with_the_bundled_onnx_policy_the_setpoint_is_its_output():
     from flightstack.planning.policy import load_policy
 
-    pol = load_policy(REPO / "policies" / "sacfd_AA-_chain_s0.onnx", CFG)
+    pol = load_policy(REPO / "policies" / "sacfd_AA-_chain_nominal_s0.onnx", CFG)
     cl = ClosedLoopApproach(pol, ClosedLoopSettings.from_config(CFG, pol))
     # its feed-forward clip is the one it was trained with, whatever this mission's [training] says
     trained_clip = pol.contract.trained["training"]["waypoint_velocity_ff_max_mps"]

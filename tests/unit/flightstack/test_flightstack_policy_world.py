@@ -121,7 +121,7 @@ def test_plan_with_the_bundled_policy_in_another_world_warns(tmp_path):
     cfg_path = tmp_path / "fast_physics.toml"
     cfg_path.write_text(text.replace("physics_hz = 240.0", "physics_hz = 480.0"))
     r = subprocess.run([sys.executable, "-m", "flightstack.app.cli", "plan", "--config", str(cfg_path), "--policy",
-                        "policies/sacfd_AA-_chain_s0.onnx"], cwd=REPO, capture_output=True, text=True, timeout=120)
+                        "policies/sacfd_AA-_chain_nominal_s0.onnx"], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "[WARN] policy world:" in r.stderr
     assert "sim.physics_hz = 480.0 in the mission, the policy was trained with 240.0" in r.stderr

@@ -87,7 +87,7 @@ def test_perch_train_anchors_a_fine_tune_to_its_init_model(tmp_path):
 
     from sim_px4_bridge.training.train import main
 
-    src = Path(__file__).resolve().parents[3] / "models" / "sac_chain_s0.zip"
+    src = Path(__file__).resolve().parents[3] / "models" / "sac_chain_nominal_s0.zip"
     out = tmp_path / "run"
     main(["--agent", "sac", "--timesteps", "40", "--learning-starts", "10", "--eval-freq", "1000",
           "--eval-episodes", "1", "--checkpoint-freq", "1000", "--no-progress", "--init-from", str(src),
@@ -111,7 +111,7 @@ def test_reference_after_init_from_and_pretraining_is_labelled_so(tmp_path):
 
     from sim_px4_bridge.training.train import main
 
-    src = Path(__file__).resolve().parents[3] / "models" / "sacfd_AA-_chain_s0.zip"
+    src = Path(__file__).resolve().parents[3] / "models" / "sacfd_AA-_chain_nominal_s0.zip"
     out = tmp_path / "run"
     main(["--agent", "sacfd_A", "--timesteps", "12", "--learning-starts", "10", "--pretrain-steps", "5",
           "--eval-freq", "1000", "--eval-episodes", "1", "--checkpoint-freq", "1000", "--no-progress",

@@ -89,7 +89,7 @@ def test_init_from_copies_the_networks_and_the_entropy_coefficient(tmp_path):
     from sim_px4_bridge.training.env import PerchingEnv
     from sim_px4_bridge.training.train import Hyper, build_model, init_from
 
-    src_path = Path(__file__).resolve().parents[3] / "models" / "sac_chain_s0.zip"
+    src_path = Path(__file__).resolve().parents[3] / "models" / "sac_chain_nominal_s0.zip"
     env = DummyVecEnv([lambda: PerchingEnv()])
     model, _ = build_model("sac", env, Hyper(), 0, None, None, {})
     src = SAC.load(str(src_path), device="cpu")
