@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 3's four-agent comparison at an equal budget: SAC, SACfD [A], SACfD [A, A-], SACfD [A, A-, F],
+# The paper's four-agent comparison at an equal budget: SAC, SACfD [A], SACfD [A, A-], SACfD [A, A-, F],
 # two runs at a time (one per core). Outputs under $OUT (default runs/compare_chain/, git-ignored); the curves:
 #   python -m sim_px4_bridge.training.plots curves runs/compare_chain/sac_s0 runs/compare_chain/sacfd_A_s0 \
 #          runs/compare_chain/sacfd_AA-_s0 runs/compare_chain/sacfd_AA-F_s0

@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # Validate every checkpoint of training runs on the randomised distribution, for choosing a
-# randomised agent before it is swept (issue 8). Prints one line per checkpoint:
+# randomised agent before it is swept. Prints one line per checkpoint:
 #   <run>/<checkpoint> success_rate mean_reward
 # The validation distribution is log-uniform tether 0.5-2x and mass 0.1-4x (as many light and
 # short cases as heavy and long ones), EPISODES episodes from seed SEED (3000: not the seeds the
 # reported perch-eval, 2000, or the sweep use).
 # SETS adds --set arguments the runs were trained with (perch-eval applies only a run's recorded
 # [sim] values itself):
-#   scripts/validate_checkpoints.sh runs/ftuni_s1 runs/ftuni_s2
+#   scripts/validate_checkpoints.sh runs/anchored_randomised_s0 runs/anchored_randomised_s1
 #   SETS="--set training.max_steps=80" scripts/validate_checkpoints.sh runs/long_episodes
 set -euo pipefail
 EPISODES=${EPISODES:-40}

@@ -10,7 +10,7 @@ keeps interleaved streams apart; bytes that do not parse (bad CRC, truncated, un
 dropped and counted. MAVLink 2 out, 1 or 2 in. System 1, component 1 (autopilot).
 
 ``Px4MavlinkServer`` answers the protocol as PX4 v1.14 does for what MAVSDK, pymavlink and a
-ground station use (measured facts in ``../shared/notes/mavsdk-pymavlink-zenoh.md``):
+ground station use (measured facts in ``docs/mavlink-zenoh-notes.md``):
 
 * HEARTBEAT (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base mode flags, custom mode main << 16 |
   sub << 24) at 1 Hz of *wall* time whatever the simulation speed (MAVSDK drops the link 3 s of
