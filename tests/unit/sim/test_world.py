@@ -1,4 +1,4 @@
-"""The simulated world: hover, tether, control, wrapping, determinism (issue 2's fidelity tests)."""
+"""The simulated world: hover, tether, control, wrapping, determinism: the fidelity tests."""
 
 from __future__ import annotations
 
@@ -172,11 +172,10 @@ def _window_passes():
 
 @pytest.mark.slow
 def test_wrap_outcome_converges_with_half_the_time_step():
-    """The chosen physics step and half of it agree on wrapped-or-not (the issue asks for 90 %).
+    """The chosen physics step and half of it agree on wrapped-or-not in at least 90 % of passes.
 
     With the chain tether the physics steps are the tether solver's substep (dt /
-    tether_substeps) and Bullet's (dt / substeps, the drone alone): both are halved. The multibody
-    tether reached only 17 of 20 at 8 Bullet substeps (docs/world.md).
+    tether_substeps) and Bullet's (dt / substeps, the drone alone): both are halved.
     """
     sim = NOMINAL.sim
     fine_cfg = NOMINAL.replace(sim={"substeps": sim.substeps * 2, "tether_substeps": sim.tether_substeps * 2})
