@@ -5,8 +5,8 @@ What it measures, in one run on this machine:
 * ``bare``: the bare world (``PerchingWorld.step`` with the PX4-like controller holding a
   position, no IO) for ``--bare-s`` simulated seconds: its real-time factor.
 * ``bridge``: ``sim-px4-bridge --speed 0`` (as fast as it can) in a subprocess, flown by the
-  real MAVSDK: vision forwarded from the Zenoh mocap (100 Hz of simulated time) at 50 Hz,
-  armed, OFFBOARD, ``set_position_velocity_ned`` streamed at 50 Hz of wall time for
+  real MAVSDK: vision forwarded from the Zenoh mocap (100 Hz of simulated time) by the flight
+  stack's own ``VisionForwarder`` at 50 Hz of wall time, armed, OFFBOARD, ``set_position_velocity_ned`` streamed at 50 Hz of wall time for
   ``--window-s`` seconds. Its real-time factor comes from the ``sim/clock`` ticks received in
   that window; ``ratio_to_bare_world`` = bridge RTF / bare RTF.
 * setpoint latency: wall time from just before the MAVSDK call to the moment the bridge hands
@@ -35,11 +35,14 @@ sys.path.insert(0, str(ROOT))
 
 from flightstack.core.config import load_config  # noqa: E402
 from flightstack.core.frames import ned_to_enu  # noqa: E402
+from flightstack.core.sim_clock import decode_tick  # noqa: E402
+from flightstack.core.zenoh_config import connect_config, open_session  # noqa: E402
+from sim_px4_bridge.px4.control import PositionTarget  # noqa: E402
+from sim_px4_bridge.sitl.bridge_process import BridgeProcess, start_vision  # noqa: E402
 
 
 def bare_rtf(cfg_path: Path, sim_s: float) -> float:
-    from sim_px4_bridge.px4.control import PositionTarget
-    from sim_px4_bridge.world.perching_world import PerchingWorld
+    from sim_px4_bridge.world.perching_world import PerchingWorld  # pybullet: the optional sim extra
 
     world = PerchingWorld(load_config(cfg_path), seed=0)
     start = world.reset()
@@ -62,11 +65,8 @@ async def fly(cfg_path: Path, window_s: float, stats_path: Path,
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.plugins.offboard import OffboardError, PositionNedYaw, VelocityNedYaw
 
-    from flightstack.core.sim_clock import decode_tick
-    from sim_px4_bridge.sitl.bridge_process import BridgeProcess, VisionForwarder
-
-    bridge = BridgeProcess(config=str(cfg_path.relative_to(ROOT)), speed=speed,
-                           extra=["--stats-out", str(stats_path), "--quiet", "--lockstep-timeout", "5"])
+    bridge = BridgeProcess(config=cfg_path, speed=speed, quiet=True, lockstep_timeout_s=5.0,
+                           extra=["--stats-out", str(stats_path)])
     bridge.start()
     sent: list[tuple[float, tuple]] = []
     ticks: list[tuple[float, float]] = []
@@ -76,8 +76,9 @@ async def fly(cfg_path: Path, window_s: float, stats_path: Path,
             system = await m.first_autopilot(timeout_s=15.0)
             assert system is not None, "no autopilot"
             tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
-            vision = VisionForwarder(system, bridge.ports.zenoh_endpoint, rate_hz=50.0).start()
-            clock_sub = vision.session.declare_subscriber(
+            vision = await start_vision(load_config(cfg_path), system, bridge.ports.zenoh_endpoint, hz=50.0)
+            zenoh = open_session(connect_config(bridge.ports.zenoh_endpoint))
+            clock_sub = zenoh.declare_subscriber(
                 "sim/clock", lambda s: ticks.append((time.monotonic(), decode_tick(s.payload.to_bytes()).t)))
             try:
                 for _ in range(100):
@@ -124,6 +125,7 @@ async def fly(cfg_path: Path, window_s: float, stats_path: Path,
                 rtf_window = list(ticks)
             finally:
                 clock_sub.undeclare()
+                zenoh.close()
                 await vision.close()
     finally:
         bridge.stop()

@@ -64,6 +64,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from flightstack.adapters.clock import BridgeClock  # noqa: E402
 from flightstack.core.config import CONFIG_DIR, load_config  # noqa: E402
 from flightstack.adapters.flightlog import FlightLog, NullLog  # noqa: E402
 from flightstack.core.frames import enu_to_ned  # noqa: E402
@@ -160,8 +161,6 @@ class _StampedSocket:
 
 
 async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind: str = "flightlog") -> dict:
-    from flightstack.adapters.clock import BridgeClock
-
     bridge_clock = BridgeClock()
     ingest = MocapIngest(cfg, bridge_clock, sim_clock=bridge_clock)
     await ingest.start()
@@ -275,7 +274,7 @@ def set_sched(how: str) -> None:
 
 
 def run_once(args, base, inline: bool) -> dict:
-    with BridgeProcess(config=str(Path(args.config).resolve().relative_to(REPO)), extra=["--quiet", "--no-lockstep"]) as br:
+    with BridgeProcess(config=Path(args.config).resolve(), quiet=True, extra=["--no-lockstep"]) as br:
         cfg = base.replace(mocap={"zenoh_endpoint": br.ports.zenoh_endpoint})
         return asyncio.run(measure(cfg, br, args.seconds, inline, args.log))
 

@@ -10,7 +10,7 @@ Each mission is ``sim-mission`` in a subprocess (bridge + flight stack, lockstep
 loopback), exactly what a user runs; the numbers come from its JSON line (sim_time_s,
 wall_time_s). ``--speed 0`` is the bridge's "as fast as possible": in lockstep the flight stack's
 acks pace it, so that is the fastest speed lockstep sustains on this machine. ``--suite`` also
-times ``pytest tests/test_sim_mission.py`` (the missions the CI runs, slow ones included).
+times ``pytest tests/e2e/test_sim_mission.py`` (the missions the CI runs, slow ones included).
 
 Last line (machine-readable):
 ``speed1_wall_s=<w> speed1_sim_s=<s> fastest_wall_s=<w> fastest_sim_s=<s> fastest_rtf=<r> suite_wall_s=<w|nan>``
@@ -60,7 +60,7 @@ def main() -> int:
     suite = float("nan")
     if a.suite:
         t0 = time.monotonic()
-        subprocess.run([sys.executable, "-m", "pytest", "-q", "tests/test_sim_mission.py"], cwd=REPO)
+        subprocess.run([sys.executable, "-m", "pytest", "-q", "tests/e2e/test_sim_mission.py"], cwd=REPO)
         suite = time.monotonic() - t0
         print(f"suite: {suite:.1f} s")
     f = res["fastest"]

@@ -14,10 +14,20 @@ It starts the PyBullet world (``sim_px4_bridge.world.perching_world``), the PX4 
 one-line state summary at 1 Hz of wall time, and runs until Ctrl-C / SIGTERM, until
 ``--duration`` simulated seconds have passed, or (``--exit-on-disarm``) ``--exit-delay``
 simulated seconds (default 2) after the vehicle disarms having been armed, so the final line
-shows where it came to rest. The last line is always
-``sim-px4-bridge: exit t=<s> pos=(x, y, z) wraps=<w> ... diverged=<0|1>`` (``diverged=1``: the
-world's tether integration blew up during the run, ``PerchingWorld.diverged``, and the outcome
-is not physical).
+shows where it came to rest.
+
+Reports (what a program reads; the other lines are for people and may change): two lines on
+stdout are one JSON object each, marked by the key ``"bridge"`` (``REPORT_KEY``, read with
+``parse_report``):
+
+* ``{"bridge": "ready", ...}`` once the bridge listens and the vehicle stands on the launch stand
+  (before any ``--wait-for-ack`` wait): its MAVLink ports and MAVSDK URL, its Zenoh endpoint and
+  clock key, config, seed, speed, physics rate, the stand and the faults;
+* ``{"bridge": "exit", ...}``, always the last line: ``t``, ``pos`` (x, y, z), ``wraps``,
+  ``armed``, ``mode``, ``diverged`` and ``diverged_at`` (the world's tether integration blew up
+  during the run, ``PerchingWorld.diverged``, and the outcome is not physical), ``disarmed_at``,
+  ``steps``, ``rtf`` and ``lockstep_timeouts``. The human-readable
+  ``sim-px4-bridge: exit t=<s> pos=(x, y, z) wraps=<w> ... diverged=<0|1>`` comes just before it.
 
 Where things are (defaults from the mission config, overridable on the command line):
 
@@ -70,11 +80,38 @@ from sim_px4_bridge.px4.mavlink_endpoint import Px4MavlinkServer, UdpLink
 from sim_px4_bridge.mocap_publisher import BodyPoses, MocapStream, ZenohMocapPublisher
 from sim_px4_bridge.px4.emulation import Px4Emulation, VehicleState
 
-__all__ = ["Bridge", "main", "build_parser"]
+__all__ = ["Bridge", "main", "build_parser", "REPORT_KEY", "report_line", "parse_report"]
+
+#: the marker key of the bridge's structured reports: ``{"bridge": "ready" | "exit", ...}``
+REPORT_KEY = "bridge"
 
 
 def _log(msg: str) -> None:
     print(f"sim-px4-bridge: {msg}", flush=True)
+
+
+def report_line(kind: str, fields: dict[str, Any]) -> str:
+    """One report as its stdout line: a JSON object whose first key is ``REPORT_KEY``."""
+    return json.dumps({REPORT_KEY: kind, **fields})
+
+
+def parse_report(line: str) -> dict[str, Any] | None:
+    """The report a line of the bridge's stdout carries, or None (a line for people).
+
+    Why a marker key and not a pattern on the text: a reader (the harness, ``BridgeProcess``)
+    must not break when a human-readable line is reworded."""
+    line = line.strip()
+    if not line.startswith("{"):
+        return None
+    try:
+        obj = json.loads(line)
+    except ValueError:
+        return None
+    return obj if isinstance(obj, dict) and isinstance(obj.get(REPORT_KEY), str) else None
+
+
+def _report(kind: str, fields: dict[str, Any]) -> None:
+    print(report_line(kind, fields), flush=True)
 
 
 class Bridge:
@@ -84,7 +121,7 @@ class Bridge:
                  faults: FaultSchedule | None = None, listen_port: int | None = None, send_port: int | None = None,
                  zenoh_endpoint: str | None = None, lockstep_timeout: float = 5.0, lockstep: bool = True,
                  quiet: bool = False, record_setpoints: bool = False) -> None:
-        from sim_px4_bridge.world.perching_world import PerchingWorld  # pybullet only here
+        from sim_px4_bridge.world.perching_world import PerchingWorld  # pybullet (optional sim extra) only here
 
         self.faults = faults or FaultSchedule()
         off = self.faults.branch_offset()
@@ -235,6 +272,15 @@ class Bridge:
              f"faults: {self.faults.describe()}")
         _log(f"vehicle on the launch stand at {tuple(round(v, 3) for v in self.stand)}, disarmed, HOLD")
 
+    def ready_report(self) -> dict[str, Any]:
+        """Where the bridge listens and what it simulates (the ``ready`` report's fields)."""
+        m = self.cfg.mocap
+        return {"mavlink_listen_port": self.listen_port, "mavlink_send_port": self.send_port,
+                "mavsdk_url": f"udpin://127.0.0.1:{self.send_port}", "zenoh_endpoint": self.zenoh_endpoint,
+                "clock_key": m.clock_key, "config": str(self.cfg.source), "seed": self.seed, "speed": self.speed,
+                "physics_hz": 1 / self.dt, "stand_m": [float(v) for v in self.stand],
+                "faults": self.faults.describe()}
+
     def _wait(self, timeout: float) -> None:
         try:
             r, _, _ = select.select([self.link.fileno(), self.lockstep.wake_fd], [], [], max(0.0, timeout))
@@ -260,6 +306,7 @@ class Bridge:
         tick 0 (re-announced every 0.25 s with the mocap of t = 0, the same samples and sequence
         numbers), at most that many wall seconds."""
         self.banner()
+        _report("ready", {**self.ready_report(), "wait_for_ack_s": wait_for_ack_s})
         if wait_for_ack_s > 0.0:
             _log(f"waiting up to {wait_for_ack_s:g} s for a flight stack to ack tick 0 on "
                  f"{self.cfg.mocap.clock_key}/ack")
@@ -305,12 +352,26 @@ class Bridge:
             self.physics_step()
         return 0
 
-    def final_line(self) -> str:
+    def exit_report(self) -> dict[str, Any]:
+        """Where the run ended (the ``exit`` report's fields). Times, positions and wraps are
+        rounded as the human-readable exit line prints them (1 ms, 0.1 mm, 0.001 turn): what a
+        reader compares across runs of a seed is the same with either."""
         p = self.ws.drone_pos
         wall = time.monotonic() - self._wall0
-        return (f"exit t={self.t:.3f} pos=({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) wraps={self.ws.wraps:.3f} "
-                f"armed={int(self.emu.armed)} mode={self.emu.mode.value} rtf={self.t / wall if wall > 0 else 0:.2f} "
-                f"lockstep_timeouts={self.lockstep.timeouts} diverged={int(self._diverged_at is not None)}")
+        return {"t": round(self.t, 3), "pos": [round(float(v), 4) for v in p], "wraps": round(float(self.ws.wraps), 3),
+                "armed": bool(self.emu.armed), "mode": self.emu.mode.value,
+                "diverged": self._diverged_at is not None,
+                "diverged_at": None if self._diverged_at is None else round(self._diverged_at, 3),
+                "disarmed_at": None if self._disarmed_at is None else round(self._disarmed_at, 3),
+                "steps": self.step_n, "rtf": round(self.t / wall if wall > 0 else 0.0, 2),
+                "lockstep_timeouts": self.lockstep.timeouts}
+
+    def final_line(self) -> str:
+        r = self.exit_report()
+        x, y, z = r["pos"]
+        return (f"exit t={r['t']:.3f} pos=({x:.4f}, {y:.4f}, {z:.4f}) wraps={r['wraps']:.3f} "
+                f"armed={int(r['armed'])} mode={r['mode']} rtf={r['rtf']:.2f} "
+                f"lockstep_timeouts={r['lockstep_timeouts']} diverged={int(r['diverged'])}")
 
     def collect_stats(self) -> dict[str, Any]:
         wall = time.monotonic() - self._wall0
@@ -422,6 +483,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.stats_out:
             Path(args.stats_out).write_text(json.dumps(bridge.collect_stats()))
         _log(bridge.final_line())
+        _report("exit", bridge.exit_report())
         bridge.close()
     return rc
 

@@ -48,6 +48,9 @@ wrapping, descent) with ``delay_s`` simulated seconds after the flight stack ent
 * ``sigterm``: SIGTERM to the flight stack.
 * ``policy_out_of_volume``: the policy's waypoints from ``start_s``-th on (an index, default 10)
   are moved by ``offset_m`` (default 5 m up): the output leaves the flight volume.
+
+This module is the one reader of a scenario file: the bridge and ``sim-mission`` both parse it
+with ``load_faults`` (``sim-mission`` takes ``FaultSchedule.stack_side()``).
 """
 
 from __future__ import annotations
@@ -58,12 +61,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-# the stack-side kinds are carried out by the flight stack's sim-mission: defined there, once
 #: fault kinds the software-in-the-loop harness carries out on the stack's side (``sim-mission``);
 #: the bridge accepts and ignores them
 STACK_KINDS = ("bridge_kill", "sigterm", "policy_out_of_volume")
 
-__all__ = ["Fault", "FaultSchedule", "load_faults", "KINDS", "STACK_KINDS", "FaultError"]
+__all__ = ["Fault", "FaultSchedule", "load_faults", "parse_faults", "KINDS", "STACK_KINDS", "FaultError"]
 
 KINDS = ("mocap_dropout", "mocap_stop", "mocap_half_rate", "mocap_latency", "mocap_nan", "mavlink_drop",
          "offboard_denied", "arming_denied", "branch_moved")
@@ -71,6 +73,9 @@ PHASES = ("preflight", "takeoff", "approach", "wrapping", "descent")
 BODIES = ("drone", "weight", "branch", "all")
 _KEYS = {"kind", "start_s", "duration_s", "body", "latency_s", "percent", "offset_m", "phase", "delay_s",
          "from_release"}
+#: the format's defaults that depend on the kind (the rest are ``Fault``'s): the policy's
+#: waypoints move from the 10th on, 5 m up
+_KIND_DEFAULTS: dict[str, dict[str, Any]] = {"policy_out_of_volume": {"start_s": 10.0, "offset_m": [0.0, 0.0, 5.0]}}
 
 
 class FaultError(ValueError):
@@ -150,6 +155,10 @@ class FaultSchedule:
                 off = [a + b for a, b in zip(off, f.offset_m)]
         return (off[0], off[1], off[2])
 
+    def stack_side(self) -> list[Fault]:
+        """The faults ``sim-mission`` carries out on the flight stack's side, in file order."""
+        return [f for f in self.faults if f.kind in STACK_KINDS]
+
     def describe(self) -> str:
         if not self.faults:
             return "no faults"
@@ -188,10 +197,11 @@ def parse_faults(data: dict[str, Any], source: str = "<dict>") -> FaultSchedule:
         body = raw.get("body", "all")
         if body not in BODIES:
             raise FaultError(f"{where} body = {body!r}: expected one of {', '.join(BODIES)}")
-        off = raw.get("offset_m", [0.0, 0.0, 0.0])
+        defaults = _KIND_DEFAULTS.get(kind, {})
+        off = raw.get("offset_m", defaults.get("offset_m", [0.0, 0.0, 0.0]))
         if not (isinstance(off, list) and len(off) == 3 and all(isinstance(v, (int, float)) and abs(v) <= 10 for v in off)):
             raise FaultError(f"{where} offset_m = {off!r}: expected 3 numbers within +-10 m")
-        f = Fault(kind=kind, start_s=_num(raw, "start_s", where, 0.0, 0.0, 1e6),
+        f = Fault(kind=kind, start_s=_num(raw, "start_s", where, defaults.get("start_s", 0.0), 0.0, 1e6),
                   duration_s=_num(raw, "duration_s", where, math.inf, 0.0, math.inf), body=body,
                   latency_s=_num(raw, "latency_s", where, 0.0, 0.0, 10.0),
                   percent=_num(raw, "percent", where, 0.0, 0.0, 100.0),

@@ -1,31 +1,36 @@
 """``sim-mission``: one simulated perching mission, end to end, in one command.
 
 What it does: starts ``sim-px4-bridge`` as a subprocess on free loopback ports (``--wait-for-ack``,
-``--exit-on-disarm``, the given seed, speed and fault file), runs ``flightstack run --lockstep``
-in this process against it (the same code path as onboard: MAVSDK over UDP, mocap over Zenoh,
-the bridge's clock), logs the bridge's ground truth (``sim/truth``) into the same MCAP, then
-prints a summary and, last, one JSON line.
+``--exit-on-disarm``, the given seed, speed and fault file) with the one bridge launcher
+(``sim_px4_bridge.sitl.bridge_process.BridgeProcess``), waits for its ``ready`` report, runs
+``flightstack run --lockstep`` in this process against it (``flightstack.app.commands.run_mission``
+with the arguments a user would type, ``flightstack_run_args``: the same code path as onboard,
+MAVSDK over UDP, mocap over Zenoh, the bridge's clock), logs the bridge's ground truth
+(``sim/truth``) into the same MCAP, reads where the vehicle ended from the bridge's ``exit``
+report, then prints a summary and, last, one JSON line.
 
 Why the bridge is a subprocess and not imported: the flight stack never imports pybullet; the
 bridge is the vehicle, and killing it (a fault scenario) must look to the stack exactly like a
 vehicle that vanished.
 
-Fault files (``--faults``) are the bridge's format (``sim_px4_bridge/faults.py``); the stack-side
-kinds (``bridge_kill``, ``sigterm``, ``policy_out_of_volume``) are carried out here, triggered by
+Fault files (``--faults``) are the bridge's format, read by its one parser
+(``sim_px4_bridge.faults.load_faults``); the stack-side kinds (``bridge_kill``, ``sigterm``,
+``policy_out_of_volume``: ``FaultSchedule.stack_side()``) are carried out here, triggered by
 simulated time or by the phase the stack is in (``phase`` + ``delay_s``).
 
 After an abort the vehicle is left to PX4 (its HOLD, or the failsafe once the vision stream
 stopped with the stack) for ``TAIL_S`` *simulated* seconds, still in lockstep, and the bridge is
-stopped while held at that tick: its exit line (``bridge_final``, ``sim_time_s``) is then the
-same in every run of a seed, as is the flight log, which ends at the tick the stack held (it used
-to be whatever the bridge reached in 3 s of wall time). After a perch the bridge exits by itself
+stopped while held at that tick: its exit report (``bridge_final``, ``sim_time_s``) is then the
+same in every run of a seed, as is the flight log, which ends at the tick the stack held (not
+wherever the bridge got in some seconds of wall time). After a perch the bridge exits by itself
 2 simulated seconds after the disarm (``--exit-on-disarm``).
 
 Exit code: 0 only on a perch (the stack's ``run`` rule: disarmed by its own decision, hanging)
 that the ground truth confirms (``hanging_truth``: the drone hangs below the branch, off the
 floor, 2 s after the disarm); 1 an abort, a fault, or a perch that did not hold ("fell after the
-disarm: ..."); 2 bad input. The JSON line's ``outcome`` is ``perched`` or the reason, prefixed by
-the injected fault's name when there is one.
+disarm: ..."); 2 bad input (config, fault file, arguments, a bridge that did not start). The JSON
+line's ``outcome`` is ``perched`` or the reason, prefixed by the injected fault's name when there
+is one.
 """
 
 from __future__ import annotations
@@ -35,87 +40,73 @@ import asyncio
 import json
 import math
 import os
-import re
 import signal
-import subprocess
 import sys
-import threading
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from flightstack.app.cli import build_parser as flightstack_parser
 from flightstack.app.commands import run_mission
-from sim_px4_bridge.faults import STACK_KINDS
+from flightstack.core.config import load_config
 from flightstack.core.errors import ConfigError
-from sim_px4_bridge.sitl.ports import free_ports
+from flightstack.mission.state_machine import Phase
+from sim_px4_bridge.faults import STACK_KINDS, Fault, FaultError, load_faults
+from sim_px4_bridge.sitl.bridge_process import BridgeNotReady, BridgeProcess
 
-__all__ = ["run", "build_parser", "SimHooks", "StackFault", "load_stack_faults", "parse_bridge_exit"]
+__all__ = ["run", "main", "build_parser", "SimHooks", "StackFault", "flightstack_run_args", "bridge_final",
+           "STACK_KINDS"]
 
 #: simulated seconds the bridge runs on after an aborted mission, before it is stopped
 TAIL_S = 3.0
-REPO_ROOT = Path(__file__).resolve().parents[2]
+#: the exit report's fields the summary keeps as ``bridge_final``: where the run ended, all on
+#: simulated time (its ``rtf`` and ``lockstep_timeouts`` are wall-time facts: a seed's summary
+#: must be the same in every run)
+BRIDGE_FINAL_KEYS = ("t", "pos", "wraps", "armed", "mode", "diverged", "diverged_at")
 
 
 @dataclass
 class StackFault:
-    kind: str
-    phase: str | None = None
-    delay_s: float = 0.0
-    start_s: float = 0.0
-    offset_m: tuple[float, float, float] = (0.0, 0.0, 5.0)
+    """A stack-side fault of the scenario, and whether it has fired (the harness's state)."""
+
+    fault: Fault
     fired: bool = False
 
+    @property
+    def kind(self) -> str:
+        return self.fault.kind
+
     def name(self) -> str:
-        where = f" in {self.phase} +{self.delay_s:g} s" if self.phase else f" at {self.start_s:g} s"
-        return self.kind + ("" if self.kind == "policy_out_of_volume" else where)
+        f = self.fault
+        where = f" in {f.phase} +{f.delay_s:g} s" if f.phase else f" at {f.start_s:g} s"
+        return f.kind + ("" if f.kind == "policy_out_of_volume" else where)
 
 
-def load_stack_faults(path: str | None) -> tuple[list[StackFault], list[str]]:
-    """(stack-side faults, names of every fault in the file) from a bridge fault file."""
-    if not path:
-        return [], []
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read fault scenario: {exc}") from None
-    out, names = [], []
-    for raw in data.get("fault", []):
-        kind = str(raw.get("kind"))
-        names.append(kind)
-        if kind in STACK_KINDS:
-            off = raw.get("offset_m", [0.0, 0.0, 5.0])
-            start = float(raw.get("start_s", 10.0 if kind == "policy_out_of_volume" else 0.0))
-            out.append(StackFault(kind, raw.get("phase"), float(raw.get("delay_s", 0.0)), start,
-                                  (float(off[0]), float(off[1]), float(off[2]))))
-    return out, names
+def bridge_final(exit_report: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The summary's ``bridge_final`` from the bridge's exit report (None: it sent none)."""
+    if exit_report is None:
+        return None
+    return {k: exit_report.get(k) for k in BRIDGE_FINAL_KEYS}
 
 
-_EXIT_RX = re.compile(r"exit t=(?P<t>[-\d.]+) pos=\((?P<x>[-\d.e+]+), (?P<y>[-\d.e+]+), (?P<z>[-\d.e+]+)\) "
-                      r"wraps=(?P<w>[-\d.]+) armed=(?P<armed>\d) mode=(?P<mode>\S+).*diverged=(?P<div>\d)")
-_DIV_RX = re.compile(r"diverged at t=(?P<t>[-\d.]+) s")
-
-
-def parse_bridge_exit(lines: list[str]) -> dict[str, Any] | None:
-    """The bridge's last line (``sim-px4-bridge: exit t=... diverged=0|1``) as a dict."""
-    out = None
-    for ln in lines:
-        m = _EXIT_RX.search(ln)
-        if m:
-            out = {"t": float(m["t"]), "pos": [float(m["x"]), float(m["y"]), float(m["z"])],
-                   "wraps": float(m["w"]), "armed": m["armed"] == "1", "mode": m["mode"],
-                   "diverged": m["div"] == "1"}
-    if out is not None:
-        out["diverged_at"] = None
-        for ln in lines:
-            d = _DIV_RX.search(ln)
-            if d:
-                out["diverged_at"] = float(d["t"])
-                break
-    return out
+def flightstack_run_args(args: argparse.Namespace, bridge: BridgeProcess) -> argparse.Namespace:
+    """``flightstack run``'s arguments for this mission, parsed by its own parser from the
+    command line a user would type against this bridge (``--lockstep --clock sim``)."""
+    argv = ["run", "--config", str(args.config), "--zenoh", bridge.ports.zenoh_endpoint,
+            "--connect", bridge.ports.mavsdk_url, "--vehicle-timeout", "10", "--clock", "sim",
+            "--log-dir", str(Path(args.log_dir)), "--lockstep"]
+    if args.policy:
+        argv += ["--policy", str(args.policy)]
+    if args.scripted:
+        argv.append("--scripted")
+    if args.closed_loop:
+        argv.append("--closed-loop")
+    if args.allow_untrained_mission:
+        argv.append("--allow-untrained-mission")
+    return flightstack_parser().parse_args(argv)
 
 
 class _OutOfVolume:
@@ -134,7 +125,7 @@ class _OutOfVolume:
 class SimHooks:
     """What ``flightstack run`` calls back into in a simulated mission: truth, faults, statistics."""
 
-    def __init__(self, cfg, faults: list[StackFault], bridge: subprocess.Popen) -> None:
+    def __init__(self, cfg, faults: list[StackFault], bridge: BridgeProcess) -> None:
         self.cfg = cfg
         self.faults = faults
         self.bridge = bridge
@@ -157,7 +148,7 @@ class SimHooks:
         for f in self.faults:
             if f.kind == "policy_out_of_volume":
                 self.fault_fired.append(f.name())
-                return _OutOfVolume(policy, int(f.start_s), f.offset_m, self.cfg.training.max_steps)
+                return _OutOfVolume(policy, int(f.fault.start_s), f.fault.offset_m, self.cfg.training.max_steps)
         return policy
 
     def preflight_started(self) -> None:
@@ -172,9 +163,9 @@ class SimHooks:
         for f in self.faults:
             if f.fired or f.kind == "policy_out_of_volume":
                 continue
-            if f.phase == "preflight" and tick.t >= f.delay_s:
+            if f.fault.phase == "preflight" and tick.t >= f.fault.delay_s:
                 self._fire(f)
-            elif f.phase is None and tick.t >= f.start_s and tick.t > 0:
+            elif f.fault.phase is None and tick.t >= f.fault.start_s and tick.t > 0:
                 self._fire(f)
 
     def attach_ingest(self, ingest, log) -> None:
@@ -182,7 +173,7 @@ class SimHooks:
         self._log = log
         if ingest.sim_clock is not None:
             ingest.subscribe_truth(self._on_truth)
-            if any(f.phase == "preflight" or (f.phase is None and f.kind in ("bridge_kill", "sigterm")) for f in self.faults):
+            if any(f.fault.phase == "preflight" or (f.fault.phase is None and f.kind in ("bridge_kill", "sigterm")) for f in self.faults):
                 ingest.tick_listeners.append(self._preflight_tick)
 
     def _on_truth(self, rec: dict[str, Any]) -> None:
@@ -202,7 +193,7 @@ class SimHooks:
         the vision stream already stopped), then stop it while it is held at that tick, so its
         end state does not depend on wall time. A perch, a dead bridge or no sim clock: nothing."""
         self.mission_truth = self.last_truth
-        if (self.result or {}).get("outcome") == "perched" or ingest.sim_clock is None or self.bridge.poll() is not None:
+        if (self.result or {}).get("outcome") == "perched" or ingest.sim_clock is None or not self.bridge.running:
             return
         clock = ingest.clock
         release = getattr(clock, "release_held_tick", None)
@@ -225,18 +216,13 @@ class SimHooks:
         try:
             ingest.ack(start)
             w_end = time.monotonic() + 10.0 * TAIL_S + 5.0
-            while not reached.is_set() and self.bridge.poll() is None and time.monotonic() < w_end:
+            while not reached.is_set() and self.bridge.running and time.monotonic() < w_end:
                 try:
                     await asyncio.wait_for(reached.wait(), 0.1)
                 except asyncio.TimeoutError:
                     pass
-            if self.bridge.poll() is None:
-                self.bridge.send_signal(signal.SIGTERM)
-                loop = asyncio.get_running_loop()
-                try:
-                    await loop.run_in_executor(None, self.bridge.wait, 10.0)
-                except subprocess.TimeoutExpired:
-                    self.bridge.kill()
+            if self.bridge.running:  # SIGTERM at the held tick (SIGKILL after 10 s)
+                await asyncio.get_running_loop().run_in_executor(None, self.bridge.stop, 10.0)
         finally:
             ingest.tick_listeners.remove(listener)
 
@@ -249,22 +235,17 @@ class SimHooks:
             self._log.log("/event", now, {"event": "fault_injected", "fault": f.name()})
         print(f"[{now:9.3f}] fault injected: {f.name()}", flush=True)
         if f.kind == "bridge_kill":
-            try:
-                self.bridge.kill()
-            except OSError:
-                pass
+            self.bridge.kill()
         elif f.kind == "sigterm":
             os.kill(os.getpid(), signal.SIGTERM)
 
     def on_step(self, mission) -> None:
-        from flightstack.mission.state_machine import Phase
-
         now = mission.clock.now()
         ph = mission.sm.phase
         for f in self.faults:
             if f.fired or f.kind == "policy_out_of_volume":
                 continue
-            if (f.phase == ph.value and now - mission.t_phase >= f.delay_s) or (f.phase is None and now >= f.start_s):
+            if (f.fault.phase == ph.value and now - mission.t_phase >= f.fault.delay_s) or (f.fault.phase is None and now >= f.fault.start_s):
                 self._fire(f)
         if ph is Phase.APPROACH:
             d = mission._drone()
@@ -395,9 +376,8 @@ def _print_summary(s: dict[str, Any]) -> None:
     print(f"sim {s['sim_time_s']} s in {s['wall_time_s']} s wall; log {s['log']}")
 
 
-def build_parser(sub=None) -> argparse.ArgumentParser:
-    kw = dict(help="start the bridge and fly one simulated mission in lockstep")
-    p = sub.add_parser("sim-mission", **kw) if sub is not None else argparse.ArgumentParser(prog="sim-mission", description="start the bridge and fly one simulated mission in lockstep")
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sim-mission", description="start the bridge and fly one simulated mission in lockstep")
     p.add_argument("--config", required=True)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--speed", type=float, default=0.0, help="bridge --speed (0: as fast as lockstep sustains; 1: real time)")
@@ -419,93 +399,62 @@ async def _fly(args, cfg, faults, bridge) -> tuple[int, SimHooks]:
     return rc, hooks
 
 
-def run(args) -> int:
-    from flightstack.core.config import load_config
+def _bridge_did_not_start(bridge: BridgeProcess, why: str) -> int:
+    print("\n".join(bridge.lines[-20:]), file=sys.stderr)
+    print(f"sim-mission: the bridge did not start ({why})", file=sys.stderr)
+    bridge.stop()
+    print(json.dumps({"outcome": "bridge did not start", "exit_code": 2, "bridge_log": str(bridge.log_path)}))
+    return 2
 
+
+def run(args) -> int:
     t0 = time.monotonic()
     if not args.policy and not args.scripted:
         print("sim-mission: give --policy FILE.onnx or --scripted", file=sys.stderr)
         return 2
     cfg = load_config(args.config)
-    faults, fault_names = load_stack_faults(args.faults)
-    listen, send, zport = free_ports(3)
-    zenoh = f"tcp/127.0.0.1:{zport}"
-    cfg = cfg.replace(mocap={"zenoh_endpoint": zenoh})
+    scenario = load_faults(args.faults) if args.faults else None
+    faults = [StackFault(f) for f in scenario.stack_side()] if scenario else []
+    fault_names = [f.kind for f in scenario.faults] if scenario else []
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
-    bridge_log = log_dir / f"bridge_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid()}.log"
-    cmd = [sys.executable, "-u", "-m", "sim_px4_bridge.cli", "--config", str(args.config), "--speed", str(args.speed),
-           "--seed", str(args.seed), "--mavlink-listen-port", str(listen), "--mavlink-send-port", str(send),
-           "--zenoh-endpoint", zenoh, "--exit-on-disarm", "--wait-for-ack", "60", "--quiet",
-           # the stack holds the bridge while it awaits wall-time things (MAVSDK discovery,
-           # commands, the first heartbeats): a loaded machine must not make the bridge give up
-           # on it and run free (that would make the outcome depend on the load)
-           "--lockstep-timeout", "30"]
-    if args.faults:
-        cmd += ["--faults", str(args.faults)]
-    if args.gui:
-        cmd += ["--gui"]
-    bridge = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
-                              cwd=os.getcwd(), start_new_session=True)
-    lines: list[str] = []
-    ready = threading.Event()
-
-    def reader() -> None:
-        with open(bridge_log, "w") as fh:
-            for ln in bridge.stdout:
-                lines.append(ln.rstrip("\n"))
-                fh.write(ln)
-                fh.flush()
-                if "vehicle on the launch stand" in ln:
-                    ready.set()
-        ready.set()
-
-    th = threading.Thread(target=reader, daemon=True)
-    th.start()
-    ready.wait(60)
-    if bridge.poll() is not None or not any("vehicle on the launch stand" in ln for ln in lines):
-        print("\n".join(lines[-20:]), file=sys.stderr)
-        print(f"sim-mission: the bridge did not start (exit {bridge.poll()})", file=sys.stderr)
-        _stop(bridge)
-        print(json.dumps({"outcome": "bridge did not start", "exit_code": 2, "bridge_log": str(bridge_log)}))
-        return 2
-    ns = argparse.Namespace(config=args.config, policy=args.policy, scripted=args.scripted, zenoh=zenoh,
-                            connect=f"udpin://127.0.0.1:{send}", vehicle_timeout=10.0, clock="sim",
-                            log_dir=str(log_dir), lockstep=True, closed_loop=args.closed_loop,
-                            allow_untrained_mission=args.allow_untrained_mission)
+    bridge = BridgeProcess(
+        config=Path(args.config).resolve(), speed=args.speed, seed=args.seed,
+        faults=Path(args.faults).resolve() if args.faults else None, gui=args.gui, exit_on_disarm=True,
+        wait_for_ack_s=60.0, quiet=True,
+        # the stack holds the bridge while it awaits wall-time things (MAVSDK discovery,
+        # commands, the first heartbeats): a loaded machine must not make the bridge give up
+        # on it and run free (that would make the outcome depend on the load)
+        lockstep_timeout_s=30.0,
+        log_path=log_dir / f"bridge_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid()}.log", own_session=True)
+    cfg = cfg.replace(mocap={"zenoh_endpoint": bridge.ports.zenoh_endpoint})
+    try:
+        bridge.start(timeout=60.0)
+    except BridgeNotReady:
+        return _bridge_did_not_start(bridge, f"exit {bridge.proc.returncode if bridge.proc else None}")
+    if not bridge.running:
+        return _bridge_did_not_start(bridge, f"exit {bridge.proc.returncode}")
+    stack_args = flightstack_run_args(args, bridge)
     hooks: SimHooks | None = None
     rc = 1  # also what the finally below sees if _fly raises
     try:
-        rc, hooks = asyncio.run(asyncio.wait_for(_fly(ns, cfg, faults, bridge), args.timeout))
+        rc, hooks = asyncio.run(asyncio.wait_for(_fly(stack_args, cfg, faults, bridge), args.timeout))
     except asyncio.TimeoutError:
         rc = 1
     finally:
         # a perch: the bridge exits 2 simulated s after the disarm (where the vehicle came to rest);
         # an abort: SimHooks.after_mission stopped it after TAIL_S simulated s (this is the
         # fallback when the mission did not get that far)
-        end = time.monotonic() + (30.0 if rc == 0 else 3.0)
-        while bridge.poll() is None and time.monotonic() < end:
-            time.sleep(0.05)
-        _stop(bridge)
-        th.join(5)
-    bridge_exit = parse_bridge_exit(lines)
+        bridge.wait(30.0 if rc == 0 else 3.0)
+        bridge.stop()
+    final = bridge_final(bridge.exit_report)
     out = (hooks.result if hooks is not None else None) or {"outcome": f"no result within {args.timeout} s", "exit_code": 1}
-    s = _summary(cfg, out, hooks or SimHooks(cfg, [], bridge), bridge_exit, time.monotonic() - t0, fault_names)
-    s["bridge_log"] = str(bridge_log)
+    s = _summary(cfg, out, hooks or SimHooks(cfg, [], bridge), final, time.monotonic() - t0, fault_names)
+    s["bridge_log"] = str(bridge.log_path)
     s["seed"] = args.seed
     _print_summary(s)
     print(json.dumps(s, default=float), flush=True)
     return 0 if (rc == 0 and s["outcome"] == "perched") else 1
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -513,7 +462,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return run(args)
-    except ConfigError as exc:
+    except (ConfigError, FaultError) as exc:
         print(f"sim-mission: {exc}", file=sys.stderr)
         print(json.dumps({"ok": False, "error": str(exc)}))
         return 2

@@ -25,6 +25,7 @@ import pytest
 
 from flightstack.core.config import load_config
 from flightstack.adapters.flightlog import read_log
+from flightstack.planning.policy import load_policy
 from flightstack.core.waypoint_ff import feedforward_settings, waypoint_feedforward
 
 pytestmark = pytest.mark.integration
@@ -68,8 +69,6 @@ def test_closed_loop_mission_flies_the_policy_waypoints_on_live_estimates(tmp_pa
     t_left = next(p["t"] for p in phases if p["from"] == "approach" and p["to"] != "approach")
     queries = recs.get("/closed_loop", [])
     assert len(queries) >= 5, f"{len(queries)} policy queries in the approach"
-
-    from flightstack.planning.policy import load_policy
 
     cfg = load_config(REPO / CONFIG)
     pol = load_policy(POLICY, cfg)

@@ -23,7 +23,8 @@ from pathlib import Path
 import pytest
 
 from flightstack.app.logplot import load as load_log
-from sim_px4_bridge.sitl.mission import TAIL_S
+from sim_px4_bridge.sitl.bridge_process import BridgePorts, BridgeProcess
+from sim_px4_bridge.sitl.mission import TAIL_S, bridge_final, build_parser, flightstack_run_args
 
 pytestmark = pytest.mark.integration
 
@@ -79,6 +80,34 @@ def check_invariants(rc: int, out: dict, blog: list[str]) -> None:
         took_off = any("Released from the launch stand" in ln for ln in blog)
         assert not (took_off and air_disarm_lines(blog)), disarm_lines(blog)
         assert out["outcome"] and out["outcome"] != "perched"
+
+
+# ------------------------------------------------------------------------------------ the harness's parts
+def test_the_stack_is_run_with_what_a_user_would_type(tmp_path):
+    """``sim-mission`` calls ``run_mission`` with ``flightstack run``'s own parse of the command
+    line a user would type against the bridge it started."""
+    args = build_parser().parse_args(["--config", "mission_configs/nominal.toml", "--policy", "p.onnx",
+                                      "--closed-loop", "--log-dir", str(tmp_path)])
+    bridge = BridgeProcess(ports=BridgePorts(14001, 14002, 14003))  # not started: only its ports
+    ns = vars(flightstack_run_args(args, bridge))
+    want = {"cmd": "run", "config": "mission_configs/nominal.toml", "policy": "p.onnx", "scripted": False,
+            "zenoh": "tcp/127.0.0.1:14003", "connect": "udpin://127.0.0.1:14002", "vehicle_timeout": 10.0,
+            "clock": "sim", "log_dir": str(tmp_path), "lockstep": True, "closed_loop": True,
+            "allow_untrained_mission": False}
+    assert {k: ns.get(k) for k in want} == want
+    args = build_parser().parse_args(["--config", "c.toml", "--scripted", "--allow-untrained-mission"])
+    ns = vars(flightstack_run_args(args, bridge))
+    assert (ns["policy"], ns["scripted"], ns["closed_loop"], ns["allow_untrained_mission"]) == (None, True, False, True)
+    assert ns["log_dir"] == "logs"
+
+
+def test_bridge_final_keeps_the_exit_reports_simulated_facts():
+    report = {"bridge": "exit", "t": 12.345, "pos": [2.1, 0.0, 1.9], "wraps": 2.25, "armed": False, "mode": "HOLD",
+              "diverged": False, "diverged_at": None, "disarmed_at": 10.3, "steps": 2963, "rtf": 4.1,
+              "lockstep_timeouts": 0}
+    assert bridge_final(report) == {"t": 12.345, "pos": [2.1, 0.0, 1.9], "wraps": 2.25, "armed": False, "mode": "HOLD",
+                                    "diverged": False, "diverged_at": None}  # no wall-time facts (rtf)
+    assert bridge_final(None) is None  # killed: no exit report
 
 
 # ------------------------------------------------------------------------------------ nominal
@@ -142,7 +171,7 @@ FAULTS = {
 }
 
 
-# offboard_denied hung 240 s once in a clean CI run (2026-12-13): the process had printed its result
+# offboard_denied once hung 240 s in a clean CI run: the process had printed its result
 # and hung at exit, joining a thread blocked in MAVSDK's offboard stop, which was still in flight
 # when MAVSDK was destroyed (a native call in flight at destroy() never returns: measured). The
 # adapter's threads are daemons, commands are awaited in the step with a timeout, and close() waits

@@ -15,6 +15,8 @@ from pymavlink.dialects.v20 import common as mav2  # noqa: E402
 
 from flightstack.core.mocap_codec import decode  # noqa: E402
 from flightstack.core.zenoh_config import connect_config, open_session  # noqa: E402
+from sim_px4_bridge import faults  # noqa: E402
+from sim_px4_bridge.sitl import mission as sim_mission  # noqa: E402
 from sim_px4_bridge.sitl.bridge_process import BridgeProcess  # noqa: E402
 
 pytestmark = pytest.mark.integration
@@ -40,10 +42,10 @@ percent = 50
 
 
 def test_fault_scenario_end_to_end(tmp_path):
-    faults = tmp_path / "faults.toml"
-    faults.write_text(SCENARIO)
+    scenario = tmp_path / "faults.toml"
+    scenario.write_text(SCENARIO)
     stats = tmp_path / "stats.json"
-    with BridgeProcess(speed=2, extra=["--faults", str(faults), "--stats-out", str(stats)]) as bridge:
+    with BridgeProcess(speed=2, faults=scenario, extra=["--stats-out", str(stats)]) as bridge:
         assert "mocap_stop@1s" in "\n".join(bridge.lines)
         z = open_session(connect_config(bridge.ports.zenoh_endpoint))
         got: dict[str, list] = {}
@@ -78,10 +80,7 @@ def test_fault_scenario_end_to_end(tmp_path):
 
 def test_stack_side_kinds_have_one_definition():
     """The bridge's parser accepts exactly the kinds ``sim-mission`` carries out, and
-    sim-mission finds them in a file the bridge validated (one tuple, defined on the stack side)."""
-    from sim_px4_bridge.sitl import mission as sim_mission
-    from sim_px4_bridge import faults
-
+    sim-mission finds them in a file the bridge validated (one tuple, defined in ``faults.py``)."""
     assert faults.STACK_KINDS is sim_mission.STACK_KINDS
     text = "".join(f'[[fault]]\nkind = "{k}"\nphase = "approach"\n' for k in sim_mission.STACK_KINDS)
     sched = faults.parse_faults(__import__("tomllib").loads(text), "stack.toml")

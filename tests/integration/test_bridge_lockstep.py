@@ -1,12 +1,13 @@
 """Mocap over Zenoh, the lockstep handshake, and a seed's reproducibility with a CPU hog beside."""
 
+import json
 import math
 import os
 import queue
-import re
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -17,6 +18,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav2  # noqa: E402
 
+from flightstack.adapters.flightlog import read_log  # noqa: E402
 from flightstack.core.frames import enu_to_ned, yaw_enu_to_ned  # noqa: E402
 from flightstack.core.mocap_codec import branch_axis_of, decode  # noqa: E402
 from flightstack.core.sim_clock import ack_key, decode_tick, encode_ack  # noqa: E402
@@ -155,7 +157,7 @@ def test_mocap_stream_and_lockstep_handshake():
             z.close()
 
 
-def _lockstep_flight(seed: int, hog: bool) -> str:
+def _lockstep_flight(seed: int, hog: bool) -> dict:
     """A scripted lockstep client: vision, arm, setpoints, OFFBOARD, a diagonal move, hold.
 
     Everything it sends depends only on the tick's simulated time, and it acks each tick after
@@ -206,19 +208,21 @@ def _lockstep_flight(seed: int, hog: bool) -> str:
             finally:
                 z.close()
                 c.close()
+            bridge.stop()  # it exited by itself (--duration): this reads the rest of its output
             assert bridge.count(r"Mode OFFBOARD") == 1, "\n".join(bridge.lines)
             assert bridge.count(r"lockstep: engaged \(first ack for step 0,") == 1, "\n".join(bridge.lines)
-            return bridge.lines[-1]
+            assert bridge.exit_report is not None, "\n".join(bridge.lines[-20:])
+            return bridge.exit_report
     finally:
         if hog_proc is not None:
             hog_proc.kill()
             hog_proc.wait()
 
 
-def _parse(line: str) -> tuple[float, tuple[float, float, float], float]:
-    m = re.search(r"exit t=([\d.]+) pos=\(([-\d.]+), ([-\d.]+), ([-\d.]+)\) wraps=([-\d.]+)", line)
-    assert m, line
-    return float(m[1]), (float(m[2]), float(m[3]), float(m[4])), float(m[5])
+def _parse(report: dict) -> tuple[float, tuple[float, float, float], float]:
+    """(t, position, wraps) from the bridge's exit report."""
+    x, y, z = report["pos"]
+    return report["t"], (x, y, z), report["wraps"]
 
 
 def test_the_bridge_alone_is_bit_for_bit_with_a_cpu_hog():
@@ -237,11 +241,6 @@ def _perch(log_dir, seed: int, hog: bool) -> dict:
     hog. Adds the world's ground truth at the disarm from the flight log: the simulated tether
     diverges a few tenths of a second after the disarm (docs/missions.md), so the bridge's exit
     position is not a physical result to compare."""
-    import json
-    from pathlib import Path
-
-    from flightstack.adapters.flightlog import read_log
-
     hog_proc = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
     try:
         r = subprocess.run([sys.executable, "-u", "-m", "sim_px4_bridge.sitl.mission", "--config",
@@ -263,7 +262,7 @@ def _perch(log_dir, seed: int, hog: bool) -> dict:
 
 
 def test_same_seed_same_outcome_with_a_cpu_hog(tmp_path):
-    """Issue 5: a mission's outcome is reproducible from a seed, also with a CPU hog beside it: the
+    """A mission's outcome is reproducible from a seed, also with a CPU hog beside it: the
     same wraps and final position within 1 cm. The flight stack runs on the lockstep clock only
     (docs/missions.md, Decisions), so the mission that wraps the branch is flown twice."""
     a = _perch(tmp_path / "alone", seed=3, hog=False)

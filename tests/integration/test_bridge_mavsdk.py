@@ -21,7 +21,7 @@ from mavsdk.plugins.offboard import Attitude, OffboardError, PositionNedYaw, Vel
 from mavsdk.plugins.telemetry import FlightMode, LandedState  # noqa: E402
 
 from flightstack.core.config import load_config  # noqa: E402
-from sim_px4_bridge.sitl.bridge_process import REPO_ROOT, BridgeProcess, PymavlinkVision, VisionForwarder  # noqa: E402
+from sim_px4_bridge.sitl.bridge_process import REPO_ROOT, BridgeProcess, PymavlinkVision, start_vision  # noqa: E402
 
 pytestmark = pytest.mark.integration
 CFG = load_config(REPO_ROOT / "mission_configs/nominal.toml")
@@ -96,7 +96,7 @@ def test_mavsdk_discovers_reads_telemetry_arms_and_flies_offboard():
                 assert not h.is_local_position_ok and not h.is_armable
                 with pytest.raises(ActionError, match="COMMAND_DENIED"):
                     await act.arm()
-                vision = VisionForwarder(system, bridge.ports.zenoh_endpoint).start()
+                vision = await start_vision(CFG, system, bridge.ports.zenoh_endpoint)  # the onboard forwarder
                 try:
                     await until(lambda: _pos_ok(tel), 5.0, "a valid local position")
                     pv = await tel.position_velocity_ned()
@@ -188,11 +188,11 @@ def test_vision_loss_invalidates_estimate_and_fails_safe():
     async def main():
         with BridgeProcess() as bridge:
             async with connected(bridge) as (system, tel, act, off):
-                vision = VisionForwarder(system, bridge.ports.zenoh_endpoint).start()
+                vision = await start_vision(CFG, system, bridge.ports.zenoh_endpoint)  # the onboard forwarder
                 try:
                     await take_off(tel, act, off)
                     await stream(off, STAND_NED, 0.5)
-                    vision.enabled = False  # the companion computer's vision stops
+                    await vision.stop()  # the companion computer's vision stops
                     task = asyncio.ensure_future(stream(off, STAND_NED, 6.0))
                     await until(lambda: _not(lambda: _pos_ok(tel)), 6.0, "local position invalid")
                     assert not (await tel.health()).is_armable

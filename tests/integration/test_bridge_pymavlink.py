@@ -16,6 +16,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav2  # noqa: E402
 
 from flightstack.core.px4_params import PX4_PARAMS  # noqa: E402
+from sim_px4_bridge.cli import parse_report  # noqa: E402
 from sim_px4_bridge.sitl.bridge_process import BridgeProcess  # noqa: E402
 
 pytestmark = pytest.mark.integration
@@ -158,4 +159,12 @@ def test_ground_station_heartbeat_params_commands_and_bad_input(tmp_path):
     s = json.loads(stats.read_text())
     assert s["mavlink"]["rx_bad"] >= 2
     assert s["mavlink"]["unhandled"]["MANUAL_CONTROL"] == 3
-    assert bridge.lines[-1].startswith("sim-px4-bridge: exit t=")
+    # the last line is the exit report (structured), the human-readable exit line just before it
+    assert parse_report(bridge.lines[-1]) == bridge.exit_report and bridge.exit_report is not None
+    assert bridge.lines[-2].startswith("sim-px4-bridge: exit t=")
+    ready = bridge.ready
+    assert ready is not None and ready["mavlink_listen_port"] == bridge.ports.listen
+    assert bridge.exit_report["armed"] is False and not bridge.exit_report["diverged"]
+    assert bridge.exit_report["pos"] == pytest.approx(ready["stand_m"], abs=1e-4)  # it never left the stand
+    assert ready["mavlink_send_port"] == bridge.ports.send and ready["mavsdk_url"] == bridge.ports.mavsdk_url
+    assert ready["zenoh_endpoint"] == bridge.ports.zenoh_endpoint and ready["seed"] == 0

@@ -1,5 +1,6 @@
 """PX4 emulation rules, mocap stream, fault scenarios and the lockstep clock, without sockets."""
 
+import json
 import math
 
 import pytest
@@ -8,6 +9,7 @@ from flightstack.core.config import MocapConfig
 from flightstack.core.mocap_codec import branch_axis_of, decode
 from flightstack.core.px4_params import default_params
 from flightstack.core.sim_clock import ClockAck, encode_ack
+from sim_px4_bridge.cli import parse_report, report_line
 from sim_px4_bridge.faults import FaultError, load_faults, parse_faults
 from sim_px4_bridge.lockstep import LockstepServer, Pacer
 from sim_px4_bridge.mocap_publisher import BodyPoses, MocapStream
@@ -299,6 +301,38 @@ def test_fault_files_parse_and_reject(tmp_path):
         parse_faults({"fault": [{"kind": "mavlink_drop", "percent": 150}]})
     with pytest.raises(FaultError, match="unknown keys"):
         parse_faults({"fault": [{"kind": "mocap_stop", "when": 3}]})
+
+
+def test_stack_side_faults_come_from_the_one_parser():
+    """``sim-mission`` takes its faults from ``load_faults`` too: the stack-side ones, in file
+    order, with the format's defaults for ``policy_out_of_volume`` (from the 10th waypoint, 5 m up)."""
+    fs = parse_faults({"fault": [{"kind": "mocap_stop", "start_s": 1.0},
+                                 {"kind": "sigterm", "phase": "approach", "delay_s": 0.3},
+                                 {"kind": "policy_out_of_volume"},
+                                 {"kind": "bridge_kill", "start_s": 4.0}]})
+    side = fs.stack_side()
+    assert [f.kind for f in side] == ["sigterm", "policy_out_of_volume", "bridge_kill"]
+    assert (side[0].phase, side[0].delay_s, side[0].start_s) == ("approach", 0.3, 0.0)
+    assert (side[1].start_s, side[1].offset_m) == (10.0, (0.0, 0.0, 5.0))
+    assert (side[2].phase, side[2].start_s) == (None, 4.0)
+    out = parse_faults({"fault": [{"kind": "policy_out_of_volume", "start_s": 3, "offset_m": [1, 0, 0]}]})
+    assert (out.faults[0].start_s, out.faults[0].offset_m) == (3.0, (1.0, 0.0, 0.0))
+    assert parse_faults({"fault": [{"kind": "mocap_stop"}]}).faults[0].offset_m == (0.0, 0.0, 0.0)
+
+
+# ---- reports -------------------------------------------------------------------------------
+
+def test_bridge_reports_are_json_lines_with_a_marker_key():
+    line = report_line("exit", {"t": 5.0, "pos": [2.0, 0.0, 3.15], "armed": False})
+    assert json.loads(line) == {"bridge": "exit", "t": 5.0, "pos": [2.0, 0.0, 3.15], "armed": False}
+    assert parse_report(line) == json.loads(line)
+    assert parse_report("  " + line + "\n") == json.loads(line)
+    # lines for people, and JSON that is not a report, are not reports
+    assert parse_report("sim-px4-bridge: exit t=5.000 pos=(2.0000, 0.0000, 3.1500) wraps=0.000") is None
+    assert parse_report("sim-px4-bridge: vehicle on the launch stand at (2.0, 0.0, 3.15), disarmed, HOLD") is None
+    assert parse_report('{"outcome": "perched"}') is None
+    assert parse_report('{"bridge": 1}') is None
+    assert parse_report("{not json") is None
 
 
 # ---- clock ---------------------------------------------------------------------------------
