@@ -21,12 +21,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+import onnxruntime
+import torch as th
+
+from flightstack.core.config import MissionConfig
+from flightstack.planning.policy import load_policy, read_contract
+from policy_export.export import build_actor_module, export_policy
+from policy_export.model_io import load_sac, read_model_info
+from policy_export.standin import StandInPerchingEnv, train_standin_sac
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -34,8 +43,6 @@ ROOT = Path(__file__).resolve().parent.parent
 def _pick_model(args: argparse.Namespace, tmp: Path) -> tuple[Path, Path, str]:
     if args.model and args.policy:
         return Path(args.model), Path(args.policy), "given"
-    from flightstack.planning.policy import read_contract
-
     for onnx_path in sorted((ROOT / "policies").glob("*.onnx")):
         try:
             c = read_contract(onnx_path)
@@ -44,10 +51,6 @@ def _pick_model(args: argparse.Namespace, tmp: Path) -> tuple[Path, Path, str]:
         src = ROOT / "models" / str(c.provenance.get("model_file", ""))
         if src.is_file():
             return src, onnx_path, "bundled"
-    from flightstack.core.config import MissionConfig
-    from policy_export.export import export_policy
-    from policy_export.standin import StandInPerchingEnv, train_standin_sac
-
     model = train_standin_sac(300, seed=0, net_arch=(128, 128, 64))
     zp = tmp / "standin.zip"
     model.save(zp)
@@ -80,13 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="also print a JSON line before the summary")
     args = ap.parse_args(argv)
 
-    import torch as th
-
     th.set_num_threads(1)
-    from flightstack.planning.policy import load_policy
-    from policy_export.export import build_actor_module
-    from policy_export.model_io import load_sac, read_model_info
-
     with tempfile.TemporaryDirectory() as tmp:
         model_path, policy_path, source = _pick_model(args, Path(tmp))
         policy = load_policy(policy_path, threads=1)
@@ -133,14 +130,12 @@ def main(argv: list[str] | None = None) -> int:
     arch = [m.out_features for m in model.policy.actor.latent_pi if hasattr(m, "out_features")]
     print(f"policy: {policy_path.name} ({source}); {c.algorithm}; actor 5 -> {' -> '.join(map(str, arch))} -> 3")
     print(f"calls: {len(on)} each (warm-up {args.warmup}), one observation per call, 1 thread each")
-    print(f"onnxruntime {__import__('onnxruntime').__version__}: median {onnx_med:.2f} us, p99 {onnx_p99:.2f} us, "
+    print(f"onnxruntime {onnxruntime.__version__}: median {onnx_med:.2f} us, p99 {onnx_p99:.2f} us, "
           f"mean {on.mean():.2f} us (clip + actor + rescale in the graph, numpy in/out)")
     print(f"torch {th.__version__}: median {torch_med:.2f} us, p99 {torch_p99:.2f} us, mean {to.mean():.2f} us "
           f"(same computation, inference_mode)")
     print(f"torch, lean (no SB3 distribution object: latent_pi, mu, tanh): median {np.median(le):.2f} us, "
           f"p99 {np.percentile(le, 99):.2f} us (for reference; the summary compares the SB3 actor)")
-    import os
-
     print(f"machine load average (1, 5, 15 min): {os.getloadavg()}; {os.cpu_count()} CPUs")
     if args.json:
         print(json.dumps({"onnx_median_us": onnx_med, "onnx_p99_us": onnx_p99, "torch_median_us": torch_med,

@@ -2,7 +2,8 @@
 
     python benchmarks/training_speed.py [--steps 600] [--train-steps 1500]
 
-Env steps are waypoints (12 world steps each at 240 Hz), random actions, resets included.
+Env steps are waypoints (12 world steps each at 240 Hz), random actions, resets included (the
+episodes are ``rollout``'s, the loop every tool flies).
 ``train_steps_per_s`` is SAC.learn with one gradient step per env step (train_freq 1; perch-train
 defaults to train_freq 2) on the project's default network (128x128, batch 256), after 200
 warm-up steps. The machine is shared: the numbers are what it gave at the time, with its
@@ -10,8 +11,8 @@ load average printed beside them. The paper's code measured on this machine: 470
 266 with resets, 62 SAC training steps/s.
 
 The env runs in the training configuration: the nominal mission (the chain tether, which does
-not diverge; with the multibody tether of sessions 1-2 training needed the joint-rate clamp
-``--set sim.tether_max_joint_rate_radps=60``, else most episodes diverged within 30 waypoints).
+not diverge; the multibody tether needs the joint-rate clamp
+``--set sim.tether_max_joint_rate_radps=60``, else most episodes diverge within 30 waypoints).
 """
 
 from __future__ import annotations
@@ -21,27 +22,32 @@ import os
 import time
 
 import numpy as np
+import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.vec_env import SubprocVecEnv
 
+from flightstack.core.overrides import mission_config
+from sim_px4_bridge.training.env import PerchingEnv
+from sim_px4_bridge.training.policies import uniform_actions
+from sim_px4_bridge.training.rollout import rollout
 
 TRAINING_SETS: dict = {}  # the nominal mission as perch-train runs it
 
 
 def _env():
-    from sim_px4_bridge.training.env import PerchingEnv
-    from sim_px4_bridge.training.train import mission_config
-
     return PerchingEnv(mission_config(None, TRAINING_SETS))
 
 
 def env_speed(steps: int) -> float:
+    """Env steps per second over ``steps`` random actions: episodes back to back (the first reset
+    seeded 0, the next ones unseeded), each reset counted in the time."""
     env = _env()
-    env.reset(seed=0)
-    rng = np.random.default_rng(0)
+    act = uniform_actions(np.random.default_rng(0))
+    done, seed = 0, 0
     t0 = time.perf_counter()
-    for _ in range(steps):
-        _, _, te, tr, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
-        if te or tr:
-            env.reset()
+    while done < steps:
+        done += len(rollout(env, act, seed=seed, max_steps=steps - done))
+        seed = None
     dt = time.perf_counter() - t0
     env.close()
     return steps / dt
@@ -56,8 +62,6 @@ def _make(i: int):
 
 
 def vec_speed(steps: int, n_envs: int) -> float:
-    from stable_baselines3.common.vec_env import SubprocVecEnv
-
     venv = SubprocVecEnv([_make(i) for i in range(n_envs)])
     venv.reset()
     rng = np.random.default_rng(0)
@@ -71,9 +75,6 @@ def vec_speed(steps: int, n_envs: int) -> float:
 
 
 def train_speed(steps: int) -> float:
-    import torch
-    from stable_baselines3 import SAC
-
     torch.set_num_threads(1)
     env = _env()
     model = SAC("MlpPolicy", env, learning_starts=100, policy_kwargs={"net_arch": [128, 128]}, seed=0, device="cpu")

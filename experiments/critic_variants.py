@@ -1,5 +1,5 @@
 """Does a better-informed critic, or TD3, keep the policy SAC starts with? The measurement behind
-"actor-critic updates here follow noise" (models/README.md, "Session 6").
+"actor-critic updates here follow noise" (models/README.md).
 
 SAC's untrained actor perches from most arc starts (its waypoints stay near one point beside the
 bar, ``finetune_drift.py --from-scratch``), and a few hundred updates lose that. One reading: the
@@ -24,7 +24,18 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 from gymnasium import spaces
+from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.sac.policies import SACPolicy
+
+from sim_px4_bridge.training.callbacks import SuccessEnv, SuccessEvalCallback
+from sim_px4_bridge.training.env import PerchingEnv
+from sim_px4_bridge.training.train import Hyper
 
 PRIVILEGED = 9  # drone velocity, weight position relative to the branch, weight velocity
 
@@ -60,9 +71,6 @@ class PrivilegedObservation(gym.Wrapper):
 
 def asymmetric_policy(n_actor_obs: int):
     """SB3's SACPolicy whose actor reads only the first ``n_actor_obs`` observation entries."""
-    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
-    from stable_baselines3.sac.policies import SACPolicy
-
     class First(BaseFeaturesExtractor):
         def __init__(self, observation_space: spaces.Box) -> None:
             super().__init__(observation_space, n_actor_obs)
@@ -78,21 +86,12 @@ def asymmetric_policy(n_actor_obs: int):
 
 
 def run(variant: str, seed: int, timesteps: int, eval_freq: int) -> np.ndarray:
-    import torch as th
-    from stable_baselines3 import SAC, TD3
-    from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.noise import NormalActionNoise
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from sim_px4_bridge.training.env import PerchingEnv
-    from sim_px4_bridge.training.train import Hyper, _SuccessEnv, _success_eval_callback
-
     th.set_num_threads(1)
     h = Hyper()
 
     def make():
         env = PerchingEnv(training_overrides={"randomise_start": True})
-        return Monitor(_SuccessEnv(PrivilegedObservation(env) if variant == "asym" else env))
+        return Monitor(SuccessEnv(PrivilegedObservation(env) if variant == "asym" else env))
 
     venv, eval_env = DummyVecEnv([make]), DummyVecEnv([make])
     venv.seed(seed * 1000)
@@ -106,8 +105,8 @@ def run(variant: str, seed: int, timesteps: int, eval_freq: int) -> np.ndarray:
         model = SAC(asymmetric_policy(5) if variant == "asym" else "MlpPolicy", venv, **kw)
 
     with tempfile.TemporaryDirectory() as tmp:  # perch-train's validation: re-seeded before every evaluation
-        cb = _success_eval_callback()(eval_env, eval_seed=10_000 + seed, eval_freq=eval_freq, n_eval_episodes=10,
-                                      log_path=tmp, deterministic=True, verbose=0)
+        cb = SuccessEvalCallback(eval_env, eval_seed=10_000 + seed, eval_freq=eval_freq, n_eval_episodes=10,
+                                 log_path=tmp, deterministic=True, verbose=0)
         model.learn(timesteps, callback=cb)
         curve = np.load(Path(tmp) / "evaluations.npz")["results"].mean(axis=1)
     print(f"{variant} seed {seed}: " + " ".join(f"{x:.0f}" for x in curve), flush=True)

@@ -32,9 +32,18 @@ from __future__ import annotations
 import argparse
 import copy
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from stable_baselines3 import SAC
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from flightstack.core.overrides import mission_config
+from sim_px4_bridge.training.env import PerchingEnv
+from sim_px4_bridge.training.rollout import rollout
+from sim_px4_bridge.training.train import add_hyper_arguments, anchor_if_asked, build_model, hyper_from_args, init_from
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "sacfd_AA-_chain_nominal_s0.zip"
@@ -50,25 +59,14 @@ def fly(env, policy, starts) -> tuple[int, np.ndarray]:
     """Successes from the starts, and every observation met on the way."""
     ok, seen = 0, []
     for st in starts:
-        obs, _ = env.reset(seed=0, options={"start": st})
-        while True:
-            seen.append(obs)
-            obs, _, term, trunc, info = env.step(policy(obs))
-            if term or trunc:
-                break
-        ok += bool(info["success"])
+        ep = rollout(env, policy, seed=0, options={"start": st})
+        seen.extend(s.obs for s in ep.steps)
+        ok += bool(ep.info["success"])
     return ok, np.array(seen)
 
 
 def drift(hyper, budgets: list[int], seed: int, actor_lr_scale: float = 1.0,
           carry_optimisers: bool = False, from_scratch: bool = False) -> list[tuple[int, float, int]]:
-    from stable_baselines3 import SAC
-    from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from sim_px4_bridge.training.env import PerchingEnv
-    from sim_px4_bridge.training.train import anchor_if_asked, build_model, init_from, mission_config
-
     cfg = mission_config(None, {})
     over = {"randomise_start": True}
     venv = DummyVecEnv([lambda: Monitor(PerchingEnv(cfg, training_overrides=over))])
@@ -111,10 +109,6 @@ def drift(hyper, budgets: list[int], seed: int, actor_lr_scale: float = 1.0,
 
 
 def main() -> int:
-    from dataclasses import replace
-
-    from sim_px4_bridge.training.train import add_hyper_arguments, hyper_from_args
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lr", type=float, nargs="+", default=[3e-4, 3e-5])
     ap.add_argument("--steps", type=int, nargs="+", default=[50, 100, 200, 400, 800])

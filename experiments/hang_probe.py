@@ -23,8 +23,8 @@ import numpy as np
 import pybullet as pb
 
 from flightstack.core.config import CONFIG_DIR, load_config
+from flightstack.core.overrides import parse_sets
 from sim_px4_bridge.world.scripted import fly_pass, fly_past
-from sim_px4_bridge.training.train import parse_sets
 from sim_px4_bridge.world.perching_world import PerchingWorld
 
 INT_ENGINE_KEYS = ("numSolverIterations", "numSubSteps", "constraintSolverType")

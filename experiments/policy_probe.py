@@ -23,32 +23,25 @@ import math
 from pathlib import Path
 
 import numpy as np
+import torch as th
+from stable_baselines3 import SAC
+
+from sim_px4_bridge.training.env import PerchingEnv
+from sim_px4_bridge.training.rollout import rollout
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def episode(env, model, **reset) -> tuple[list, list, list, dict]:
-    obs, _ = env.reset(**reset)
-    seen, acts, rewards = [], [], []
-    while True:
-        a, _ = model.predict(obs, deterministic=True)
-        seen.append(obs)
-        acts.append(a)
-        obs, r, term, trunc, info = env.step(a)
-        rewards.append(r)
-        if term or trunc:
-            return seen, acts, rewards, info
+def episode(env, model, seed: int, options: dict | None = None) -> tuple[list, list, list, dict]:
+    """The model's deterministic episode: observations, actions, rewards, the last info."""
+    ep = rollout(env, lambda o: model.predict(o, deterministic=True)[0], seed=seed, options=options)
+    return [s.obs for s in ep.steps], [s.action for s in ep.steps], [s.reward for s in ep.steps], ep.info
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default=str(ROOT / "models" / "sacfd_AA-_chain_nominal_s0.zip"))
     a = ap.parse_args()
-    import torch as th
-    from stable_baselines3 import SAC
-
-    from sim_px4_bridge.training.env import PerchingEnv
-
     model = SAC.load(a.model, device="cpu")
     env = PerchingEnv()
     arc = "".join("S" if episode(env, model, seed=0, options={"start": env.start_on_arc(math.radians(d))})[3]["success"]

@@ -25,19 +25,18 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import torch as th
 
+from flightstack.core.overrides import mission_config, parse_sets
+from sim_px4_bridge.training.demos import build_demos
+from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.evaluate import evaluate, load_policy
-from sim_px4_bridge.training.train import main as train, mission_config
+from sim_px4_bridge.training.train import main as train
 
 EPISODES, SEED = 10, 100
 
 
 def behaviour_cloning(sets: list[str]):
-    import torch as th
-
-    from sim_px4_bridge.training.demos import build_demos
-    from sim_px4_bridge.training.env import PerchingEnv
-
     env = PerchingEnv()
     demo = build_demos(sets, env=env)
     lo, hi = env.observation_space.low, env.observation_space.high
@@ -79,12 +78,9 @@ def main() -> int:
     ap.add_argument("--bc", help="comma list of demonstration sets (A, A-, F): behaviour cloning instead")
     ap.add_argument("train_args", nargs="*", help="after --: further perch-train options (e.g. --set K=V)")
     a = ap.parse_args()
-    from sim_px4_bridge.training.train import parse_sets
-
     sets = [a.train_args[i + 1] for i, x in enumerate(a.train_args[:-1]) if x == "--set"]
     cfg = mission_config(None, parse_sets(sets))
-    rng = np.random.default_rng(0)
-    rand = evaluate(lambda o: rng.uniform(-1, 1, 3).astype(np.float32), episodes=EPISODES, seed=SEED, config=cfg)
+    rand = evaluate(load_policy("random"), episodes=EPISODES, seed=SEED, config=cfg)  # uniform, default_rng(0)
     out = [f"random={rand['mean_reward']:.1f}/{rand['success_rate']:.2f}"]
     if a.bc:
         r = evaluate(behaviour_cloning(a.bc.split(",")), episodes=EPISODES, seed=SEED, config=cfg)

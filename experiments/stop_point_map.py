@@ -1,8 +1,7 @@
 """Where does "fly to one point and stop" perch? The policy SAC starts with, mapped over the box.
 
 A constant action is a constant waypoint: the drone flies there at the feed-forward's speed and
-stops. SAC's untrained actor is nearly such a policy and perches 9/10 (models/README.md,
-"Session 6"). This flies every point of an x-z grid over the config's waypoint box (y = the
+stops. SAC's untrained actor is nearly such a policy and perches 9/10 (models/README.md). This flies every point of an x-z grid over the config's waypoint box (y = the
 branch's) from the same arc starts as ``finetune_drift.py`` and counts the perches, so the size of
 the region that a three-number policy solves is on record.
 
@@ -23,18 +22,18 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from stable_baselines3.common.vec_env import DummyVecEnv
 
-
-from finetune_drift import arc_starts, fly  # this folder: the same starts and episode loop
+from finetune_drift import arc_starts, fly  # this folder: the same starts and successes
+from flightstack.core.overrides import mission_config, parse_sets
+from sim_px4_bridge.training.env import PerchingEnv
+from sim_px4_bridge.training.evaluate import evaluate
+from sim_px4_bridge.training.rollout import rollout
+from sim_px4_bridge.training.train import Hyper, build_model
 
 
 def untrained(cfg, seed: int):
     """perch-train's plain SAC for ``seed`` before any update, as a deterministic policy."""
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from sim_px4_bridge.training.env import PerchingEnv
-    from sim_px4_bridge.training.train import Hyper, build_model
-
     venv = DummyVecEnv([lambda: PerchingEnv(cfg)])
     model, _ = build_model("sac", venv, Hyper(buffer_size=1000), seed, None, cfg, {})
     venv.close()
@@ -42,10 +41,6 @@ def untrained(cfg, seed: int):
 
 
 def main() -> int:
-    from sim_px4_bridge.training.env import PerchingEnv
-    from sim_px4_bridge.training.evaluate import evaluate
-    from sim_px4_bridge.training.train import mission_config, parse_sets
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--nx", type=int, default=11)
     ap.add_argument("--nz", type=int, default=11)
@@ -75,15 +70,9 @@ def main() -> int:
         print(f"z={zs[j]:5.2f} " + " ".join(f"{v:2d}" for v in grid[j]))
     for seed in a.untrained_seeds:
         pol = untrained(cfg, seed)
-        obs, _ = env.reset(seed=0, options={"start": env.start_on_arc(0.0)})
-        wps = []
-        while True:
-            act = pol(obs)
-            wps.append(env.action_to_waypoint(act))
-            obs, _, term, trunc, info = env.step(act)
-            if term or trunc:
-                break
-        w = np.array(wps)
+        ep = rollout(env, pol, seed=0, options={"start": env.start_on_arc(0.0)})
+        info = ep.info
+        w = np.array([env.action_to_waypoint(s.action) for s in ep.steps])
         res = evaluate(pol, episodes=10, seed=100, config=cfg)
         print(f"untrained seed {seed}: waypoints from the nominal start mean {np.round(w.mean(0), 2).tolist()} m, "
               f"spread {np.round(w.std(0), 3).tolist()} m, perched from it {bool(info['success'])}; "

@@ -18,7 +18,9 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from flightstack.core.config import load_config
 from flightstack.core.errors import ConfigError, PolicyError
+from flightstack.planning.policy import load_policy
 
 __all__ = ["main"]
 
@@ -63,9 +65,6 @@ def _fail(msg: str) -> int:
 
 def _inspect(argv: Sequence[str]) -> int:
     args = _inspect_parser().parse_args(argv)
-    from flightstack.core.config import load_config
-    from flightstack.planning.policy import load_policy
-
     try:
         policy = load_policy(args.policy)
         if args.json:
@@ -83,18 +82,16 @@ def _inspect(argv: Sequence[str]) -> int:
 
 def _export(argv: Sequence[str]) -> int:
     args = _export_parser().parse_args(argv)
-    from flightstack.core.config import load_config
-
     try:
         cfg = load_config(args.config) if args.config is not None else None
         import torch
 
         torch.set_num_threads(1)  # a small MLP gains nothing from threads; the machine is shared
-        from policy_export.export import export_policy
+        from policy_export.export import export_policy  # optional [train] dependencies: torch, the training env
 
         factory = None
         if args.env == "standin":
-            from policy_export.standin import StandInPerchingEnv
+            from policy_export.standin import StandInPerchingEnv  # optional [train] dependency: gymnasium
 
             factory = StandInPerchingEnv
         res = export_policy(

@@ -52,8 +52,12 @@ from flightstack.core.policy_contract import (
     accepted_ranges_for,
     contract_to_metadata,
 )
+from flightstack.planning.policy import load_policy
 from policy_export.errors import ExportError
 from policy_export.model_io import ModelInfo, RunInfo, load_sac, read_model_info, read_run_info
+from sim_px4_bridge.training.agents import label_of
+from sim_px4_bridge.training.provenance import changed_code
+from sim_px4_bridge.training.rollout import rollout
 
 __all__ = ["export_policy", "ExportResult", "default_env_factory", "build_actor_module", "fly_episode"]
 
@@ -65,7 +69,7 @@ N_ACT = len(ACTION_LAYOUT)
 def default_env_factory(config: MissionConfig) -> Any:
     """The training env (``sim_px4_bridge.training.env.PerchingEnv``) for a mission config."""
     try:
-        from sim_px4_bridge.training.env import PerchingEnv
+        from sim_px4_bridge.training.env import PerchingEnv  # optional [sim] dependency: pybullet, to fly this env
     except ImportError as exc:
         raise ExportError(f"cannot import the training env sim_px4_bridge.training.env ({exc})") from None
     return PerchingEnv(config)
@@ -158,23 +162,16 @@ def _to_onnx(module: Any, opset: int | None, where: str) -> Any:
 
 
 def fly_episode(env: Any, act: Callable[[np.ndarray], np.ndarray], seed: int) -> dict[str, Any]:
-    """One episode: observations seen, waypoints commanded (``info["waypoint"]``), outcome."""
-    obs, _ = env.reset(seed=seed)
-    observations, waypoints, actions = [obs], [], []
-    ret, info = 0.0, {}
-    while True:
-        a = np.asarray(act(obs), dtype=np.float32)
-        obs, r, term, trunc, info = env.step(a)
-        actions.append(a)
-        wp = info.get("waypoint")
-        waypoints.append(np.asarray(wp if wp is not None else env.action_to_waypoint(a), dtype=np.float64))
-        ret += float(r)
-        if term or trunc:
-            break
-        observations.append(obs)
-    return {"seed": seed, "observations": np.array(observations, dtype=np.float32), "actions": np.array(actions),
-            "waypoints": np.array(waypoints), "return": ret, "wraps": float(info.get("wraps", float("nan"))),
-            "steps": len(waypoints)}
+    """One episode (``rollout``, float32 actions): the observations each action was chosen from,
+    the waypoints commanded (``info["waypoint"]``, else the env's map of the action), outcome."""
+    ep = rollout(env, lambda o: np.asarray(act(o), dtype=np.float32), seed=seed)
+    waypoints = []
+    for st in ep.steps:
+        wp = st.info.get("waypoint")
+        waypoints.append(np.asarray(wp if wp is not None else env.action_to_waypoint(st.action), dtype=np.float64))
+    return {"seed": seed, "observations": np.array([st.obs for st in ep.steps], dtype=np.float32),
+            "actions": np.array([st.action for st in ep.steps]), "waypoints": np.array(waypoints),
+            "return": ep.total_return, "wraps": float(ep.info.get("wraps", float("nan"))), "steps": len(waypoints)}
 
 
 # --------------------------------------------------------------------------------------------
@@ -215,10 +212,6 @@ def _check_spaces(model: Any, env: Any, where: str) -> tuple[np.ndarray, np.ndar
     return np.asarray(os_.low, np.float64), np.asarray(os_.high, np.float64)
 
 
-#: perch-train's agent ids -> the paper's names.
-_PAPER_NAMES = {"sac": "SAC", "sacfd_A": "SACfD [A]", "sacfd_AA-": "SACfD [A, A-]", "sacfd_AA-F": "SACfD [A, A-, F]"}
-
-
 def _resolve_run(info: ModelInfo, run: RunInfo, config: MissionConfig | None, command: str | None,
                  seed: int | None, agent: str | None) -> tuple[MissionConfig, dict[str, Any], str]:
     p = info.path
@@ -233,7 +226,7 @@ def _resolve_run(info: ModelInfo, run: RunInfo, config: MissionConfig | None, co
     sd = seed if seed is not None else run.seed if run.seed is not None else info.seed
     if sd is None:
         raise ExportError(f"{p}: the training seed is unknown (not in the run record nor the model); pass --seed N")
-    name = agent or _PAPER_NAMES.get(run.agent or "", run.agent)
+    name = agent or label_of(run.agent)  # perch-train's agent key -> the paper's name
     if name is None:
         name = "SAC" if not info.replay_buffer_module or info.replay_buffer_module.startswith(
             "stable_baselines3") else f"SAC (replay buffer {info.replay_buffer_module})"
@@ -251,23 +244,11 @@ def _resolve_run(info: ModelInfo, run: RunInfo, config: MissionConfig | None, co
         "sb3_version_of_model": info.sb3_version,
         "run_agent": run.agent,
         "run": run.extra,
-        "code_changed_since_training": _changed_code(run.versions),
+        # the actor does not depend on them, but the parity episodes are flown in today's env: if
+        # the world or env changed since training, the metadata says so (None: no hashes recorded)
+        "code_changed_since_training": changed_code(run.versions),
     }
     return cfg, prov, name
-
-
-def _changed_code(versions: dict[str, Any]) -> list[str] | None:
-    """Files whose hash in the run record (``sha256:<path>``, perch-train's) differs from now.
-
-    The actor does not depend on them, but the parity episodes are flown in today's env: if the
-    world or env changed since training, the metadata says so. None: the run recorded no hashes.
-    """
-    from sim_px4_bridge.training.train import code_hash  # perch-train's own hashing
-
-    recorded = {k[len("sha256:"):]: str(v) for k, v in versions.items() if k.startswith("sha256:")}
-    if not recorded:
-        return None
-    return [rel for rel, h in sorted(recorded.items()) if code_hash(rel, len(h)) != h]
 
 
 def export_policy(
@@ -295,10 +276,8 @@ def export_policy(
         if log is not None:
             log(msg)
 
-    import onnx
+    import onnx  # onnx and torch are the optional [train] dependencies: only an export needs them
     import torch as th
-
-    from flightstack.planning.policy import load_policy
 
     out = Path(output)
     info = read_model_info(model_path)

@@ -23,6 +23,7 @@ from typing import Any
 
 from flightstack.core.config import ConfigError, MissionConfig, config_from_dict, load_config
 from policy_export.errors import ExportError
+from sim_px4_bridge.training.provenance import RunRecordError, find_run_record, read_run_record, run_config_candidates
 
 __all__ = ["ModelInfo", "read_model_info", "load_sac", "RunInfo", "read_run_info", "sha256_of"]
 
@@ -163,10 +164,6 @@ def _small_json(v: Any) -> bool:
         return False
 
 
-_RUN_JSON = ("run.json", "run_info.json", "metadata.json", "provenance.json")
-_RUN_TOML = ("config.toml", "mission.toml")
-
-
 def _as_config(value: Any, where: str) -> MissionConfig:
     try:
         if isinstance(value, dict):
@@ -183,24 +180,27 @@ def _as_config(value: Any, where: str) -> MissionConfig:
 
 
 def read_run_info(model_path: Path, run_json: Path | None = None) -> RunInfo:
-    """Find the run record beside the model (``<stem>.json``, ``run.json``, ... and a config TOML).
+    """The run record of a model: ``run_json`` if given, else the one every tool finds
+    (``provenance.find_run_record``: ``<stem>.json``, ``run.json``, ..., a checkpoint's run folder),
+    and a config TOML beside the model (``provenance.run_config_candidates``) if no record has one.
 
     Recognised JSON keys: ``command`` (string or argv list), ``seed``, ``agent``/``algorithm``,
     ``config`` (a dict or a TOML path), ``config_path``, ``versions``.
     """
     info = RunInfo()
     d = model_path.parent
-    candidates = [run_json] if run_json is not None else [model_path.with_suffix(".json"),
-                                                         *(d / n for n in _RUN_JSON)]
-    for c in candidates:
-        if c is None or not c.is_file():
-            if run_json is not None:
-                raise ExportError(f"{run_json}: run record not found")
-            continue
+    if run_json is not None:
+        if not run_json.is_file():
+            raise ExportError(f"{run_json}: run record not found")
+        found: Path | None = run_json
+    else:
+        found = find_run_record(model_path)
+    if found is not None:
+        c = found
         try:
-            rec = json.loads(c.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ExportError(f"{c}: run record is not valid JSON ({exc})") from None
+            rec = read_run_record(c)
+        except RunRecordError as exc:
+            raise ExportError(str(exc)) from None
         if not isinstance(rec, dict):
             raise ExportError(f"{c}: run record must be a JSON object")
         info.source_files.append(str(c))
@@ -223,10 +223,8 @@ def read_run_info(model_path: Path, run_json: Path | None = None) -> RunInfo:
             info.config = _as_config(cfg, str(c))
             info.config_source = cfg if isinstance(cfg, str) else f"{c} [config]"
         info.extra = {k: v for k, v in rec.items() if k not in _NOT_EXTRA and _small_json(v)}
-        break
     if info.config is None:
-        for n in (model_path.with_suffix(".toml").name, *_RUN_TOML):
-            t = d / n
+        for t in run_config_candidates(model_path):
             if t.is_file():
                 info.config = _as_config(str(t), str(t))
                 info.config_source = str(t)

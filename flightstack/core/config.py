@@ -386,9 +386,9 @@ def _check_value(value: Any, hint: Any, where: str, meta: dict[str, Any]) -> Any
 #: the reason; a config *recorded* with a trained model (its run card) loads without it
 #: (``config_from_dict(..., dropped=[])``), so an old model can still be exported.
 RETIRED_KEYS: dict[tuple[str, str], str] = {
-    ("descent", "hull_half_height_m"): "retired in session 4: the branch clearance is the gap between the hull "
+    ("descent", "hull_half_height_m"): "retired: the branch clearance is the gap between the hull "
                                        "and the branch (hull_radius_m), not the height above the branch top",
-    ("training", "tether_max_joint_velocity_radps"): "retired in session 2: the clamp is the world's, "
+    ("training", "tether_max_joint_velocity_radps"): "retired: the tether joint-rate clamp is the world's, "
                                                      "[sim] tether_max_joint_rate_radps",
 }
 

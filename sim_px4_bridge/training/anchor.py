@@ -1,6 +1,6 @@
 """A behaviour-cloning anchor: SAC fine-tuning that pulls the actor back towards a reference policy.
 
-Why: sessions 5 and 6 measured that in this env SAC's critics move the deterministic policy
+Why: measured in this env, SAC's critics move the deterministic policy
 faster than they improve it (``experiments/finetune_drift.py``): a perching policy fine-tuned
 under tether and mass randomisation lost its perches within 1k timesteps at every learning rate
 tried, and only one checkpoint of eleven runs was better than where it started. The anchor adds

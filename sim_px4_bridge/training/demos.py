@@ -41,11 +41,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from flightstack.core.overrides import mission_config, parse_sets
 from flightstack.core.wraps import BranchAxis, WrapCounter, tether_line_contact
+from sim_px4_bridge.training.env import PerchingEnv
+from sim_px4_bridge.training.rollout import Act, rollout
 
 __all__ = [
     "RECORDINGS_DIR", "Recording", "FlightMeasures", "load_recording", "load_all", "measure_flight",
-    "label_flights", "rdp", "demo_waypoints", "replay_waypoints", "DemoSet", "build_demos",
+    "label_flights", "rdp", "demo_waypoints", "waypoint_actions", "replay_waypoints", "DemoSet", "build_demos",
 ]
 
 RECORDINGS_DIR = Path(__file__).resolve().parent / "data" / "recordings"
@@ -258,21 +261,24 @@ class DemoSet:
         return len(self.rewards)
 
 
+def waypoint_actions(env: Any, waypoints: np.ndarray) -> Act:
+    """The actions that replay ``waypoints`` (row 0 the start): env step k (from 0) flies to row
+    k + 1, the last row held once the rows run out. Stateful: one episode per call."""
+    k = 0
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        nonlocal k
+        k += 1
+        return env.waypoint_to_action(waypoints[min(k, len(waypoints) - 1)])
+
+    return act
+
+
 def replay_waypoints(env: Any, waypoints: np.ndarray) -> tuple[list[tuple], dict[str, Any]]:
     """Fly the waypoints through the env; transitions ``(obs, act, r, next_obs, term, trunc)``."""
-    obs, _ = env.reset(seed=0, options={"start": waypoints[0]})
-    out = []
-    info: dict[str, Any] = {}
-    k = 1
-    while True:
-        wp = waypoints[min(k, len(waypoints) - 1)]
-        act = env.waypoint_to_action(wp)
-        nobs, r, term, trunc, info = env.step(act)
-        out.append((obs, act, r, nobs, term, trunc))
-        obs = nobs
-        k += 1
-        if term or trunc:
-            break
+    ep = rollout(env, waypoint_actions(env, waypoints), seed=0, options={"start": waypoints[0]})
+    out = [(st.obs, st.action, st.reward, st.next_obs, st.terminated, st.truncated) for st in ep.steps]
+    info = ep.info
     summary = {"transitions": len(out), "return": float(sum(t[2] for t in out)),
                "sim_wraps_end": info.get("wraps", 0.0), "sim_peak_wraps": info.get("peak_wraps", 0.0),
                "sim_success": bool(info.get("success", False)), "collision": bool(info.get("collision", False)),
@@ -282,8 +288,6 @@ def replay_waypoints(env: Any, waypoints: np.ndarray) -> tuple[list[tuple], dict
 
 def build_demos(sets: Sequence[str], env: Any = None, recordings: list[Recording] | None = None) -> DemoSet:
     """Transitions of the flights labelled in ``sets`` (e.g. ``("A", "A-")``), replayed in ``env``."""
-    from sim_px4_bridge.training.env import PerchingEnv
-
     own = env is None
     env = env if env is not None else PerchingEnv()
     base = env.unwrapped if hasattr(env, "unwrapped") else env
@@ -323,9 +327,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{m.name:<22}{m.label:<6}{m.net_wraps:7.2f}{m.peak_wraps:8.2f}{m.contact_s:10.2f}{m.jumps:7d}"
               f"{m.peak_speed_mps:7.2f}")
     if not a.no_replay:
-        from sim_px4_bridge.training.env import PerchingEnv
-        from sim_px4_bridge.training.train import mission_config, parse_sets
-
         env = PerchingEnv(mission_config(a.config, parse_sets(a.set)))
         for r, m in zip(recs, ms):
             wps = demo_waypoints(r, env.config.branch.position_m, env.interval)

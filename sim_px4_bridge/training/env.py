@@ -1,6 +1,6 @@
 """``PerchingEnv``: the gymnasium env over the simulated perching world and its PX4-like control.
 
-Why this shape (paper Sec. III, and issue 3):
+Why this shape (paper Sec. III):
 
 * Observation ``[x, y, z, w, eta]``: the drone's world position (from mocap: optionally noisy and
   late), the wrap count w(t) and the task progress eta = step / max_steps in [0, 1].
@@ -15,7 +15,7 @@ Why this shape (paper Sec. III, and issue 3):
   ``flightstack.core.waypoint_ff``, shared with the flight stack's closed loop). Without any
   feed-forward PX4's 0.95/s position gain lags a 2 m/s path by 2 m and no agile path can be
   flown; replaying the real flights, "reach" perched with both A flights and "difference" with
-  none (measured 20:45 UTC with the world of e7b7550).
+  none.
 * Reward: ``rewards.total_reward`` (pure, tested), phases by w.
 * Episode: at most ``max_steps`` waypoints (60, i.e. 3 s; truncation); terminated early on a
   collision of the drone's body, when the drone is ``early_stop_distance_m`` from the branch,
@@ -26,16 +26,22 @@ Why this shape (paper Sec. III, and issue 3):
   terms, which would be computed from a state that is not physical. An early termination is
   charged ``terminal_penalty_per_remaining_step`` for every step it cuts off: phase I rewards
   are negative far from the branch, and without the charge a crash paid better than flying on.
+* Success (``info["success"]``, at the episode's end): ``sim_px4_bridge.perch.perched``, the one
+  definition evaluation, sweeps and missions use too: the final w >= 1 (still wrapped, not merely
+  once round) and no collision, fault or divergence; ``info["two_wraps"]`` the same with w >= 2.
+* Observers: ``world_step_hook`` (None, or a callable given each ``WorldState``) is called after
+  every world step inside ``step``: ``rollout.rollout`` sets it for an episode's observer (the
+  sweep checks the weight-tether overlap at every control step); the env itself never sets it.
 * Randomisation (each switch in ``[training]``): start on an arc about the branch, tether
   length, weight mass, branch radius, mocap noise and latency. Draws use the env's own
   ``np_random``, so ``reset(seed=s)`` gives the same episode bit for bit.
 
 Tether joint-rate clamp: the world's ``[sim] tether_max_joint_rate_radps`` is the one place
-(the env used to set its own 60 rad/s clamp after each reset; removed). The world's default
-(1e4: off) diverges in nearly every episode of this env: measured 23:00 UTC 2026-12-13, random
-actions from random starts diverged in 10 of 10 episodes and all six demonstrations diverged;
-with 60 rad/s 7 of 10 and 5 of 6. Training and evaluation therefore pass
-``--set sim.tether_max_joint_rate_radps=60`` (recorded in each run's config).
+(the env sets no clamp of its own). With the multibody tether the world's default (1e4: off)
+diverges in nearly every episode of this env: measured with random actions from random starts,
+10 of 10 episodes and all six demonstrations diverged; with 60 rad/s 7 of 10 and 5 of 6. Runs on
+that tether therefore pass ``--set sim.tether_max_joint_rate_radps=60`` (recorded in each run's
+config).
 """
 
 from __future__ import annotations
@@ -43,27 +49,29 @@ from __future__ import annotations
 import math
 from collections import deque
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from flightstack.core.config import CONFIG_DIR, MissionConfig, load_config
+from flightstack.core.config import MissionConfig
+from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
 from flightstack.core.waypoint_ff import waypoint_feedforward
+from sim_px4_bridge.perch import TWO_WRAPS, WRAP_TARGET, perched
 from sim_px4_bridge.px4.control import PositionTarget
+from sim_px4_bridge.training.registration import ENV_ID, register_envs
 from sim_px4_bridge.training.rewards import RewardInputs, total_reward
 from sim_px4_bridge.world.perching_world import PerchingWorld, tether_of_length
 
 __all__ = ["PerchingEnv", "ENV_ID", "register_envs", "default_config"]
 
-ENV_ID = "TetheredPerching-v0"
-DEFAULT_CONFIG = CONFIG_DIR / "nominal.toml"
+DEFAULT_CONFIG = NOMINAL_CONFIG
 
 
 def default_config(path: str | Path | None = None) -> MissionConfig:
     """The mission config the env uses (nominal unless a path is given)."""
-    return load_config(path if path is not None else DEFAULT_CONFIG)
+    return mission_config(path)
 
 
 class PerchingEnv(gym.Env):
@@ -100,6 +108,7 @@ class PerchingEnv(gym.Env):
         self._pos_hist: deque[np.ndarray] = deque(maxlen=1)
         self._latency_steps = 0
         self._state = None
+        self.world_step_hook: Callable[[Any], None] | None = None  # see the module docstring
         if seed is not None:
             self.reset(seed=seed)
 
@@ -197,8 +206,11 @@ class PerchingEnv(gym.Env):
         contact = collision = fault = diverged = False
         s = self._state
         wraps_before = float(s.wraps)
+        hook = self.world_step_hook
         for _ in range(self.n_sub):
             s = self.world.step(1)
+            if hook is not None:
+                hook(s)
             if s.diverged:  # the tether's integration blew up: nothing from here on is physics
                 diverged = True
                 break
@@ -239,16 +251,11 @@ class PerchingEnv(gym.Env):
         info: dict[str, Any] = {"wraps": wraps, "peak_wraps": self._peak, "tether_contact": contact,
                                 "collision": collision, "physics_fault": fault, "diverged": diverged, "waypoint": wp.tolist(), **terms}
         if terminated or truncated:
-            clean = not (collision or fault or diverged)
-            info["success"] = bool(wraps >= 1.0 and clean)
-            info["two_wraps"] = bool(wraps >= 2.0 and clean)
+            info["success"] = perched(wraps, collision=collision, physics_fault=fault, diverged=diverged,
+                                      target=WRAP_TARGET)
+            info["two_wraps"] = perched(wraps, collision=collision, physics_fault=fault, diverged=diverged,
+                                        target=TWO_WRAPS)
         return self._obs(), float(reward), terminated, truncated, info
 
     def close(self) -> None:
         self.world.close()
-
-
-def register_envs() -> None:
-    """Register ``TetheredPerching-v0`` (idempotent)."""
-    if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="sim_px4_bridge.training.env:PerchingEnv")

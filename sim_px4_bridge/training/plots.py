@@ -18,18 +18,18 @@ from pathlib import Path
 
 import numpy as np
 
+from flightstack.core.config import load_config
+from flightstack.core.overrides import NOMINAL_CONFIG
+from sim_px4_bridge.training.rewards import RewardInputs, r_approach
+
 
 def heatmap(config: str | None, out: str) -> str:
-    import matplotlib
+    import matplotlib  # the optional [sim] dependency: only the figures need it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from flightstack.core.config import load_config
-    from sim_px4_bridge.training.env import DEFAULT_CONFIG
-    from sim_px4_bridge.training.rewards import RewardInputs, r_approach
-
-    cfg = load_config(config or DEFAULT_CONFIG)
+    cfg = load_config(config or NOMINAL_CONFIG)
     tc = cfg.training
     b = np.asarray(cfg.branch.position_m)
     xs = np.linspace(tc.action_min_m[0], tc.action_max_m[0], 251) - b[0]
@@ -54,7 +54,7 @@ def heatmap(config: str | None, out: str) -> str:
 
 
 def curves(runs: list[str], out: str) -> dict[str, dict[str, float]]:
-    import matplotlib
+    import matplotlib  # the optional [sim] dependency: only the figures need it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

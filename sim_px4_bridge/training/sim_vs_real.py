@@ -32,6 +32,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from sim_px4_bridge.training import demos
+from sim_px4_bridge.training.env import PerchingEnv
+from sim_px4_bridge.training.rollout import EpisodeObserver, Step, rollout
+
 __all__ = ["error_metrics", "replay_flight", "compare_flight", "main"]
 
 AXES = ("x", "y", "z")
@@ -56,34 +60,44 @@ def error_metrics(sim: np.ndarray, real: np.ndarray) -> dict[str, dict[str, floa
     return out
 
 
-def replay_flight(env: Any, waypoints: np.ndarray) -> dict[str, Any]:
-    """Fly ``waypoints`` (row 0 the start) through the env; sim drone/weight at each step's end."""
-    obs, _ = env.reset(seed=0, options={"start": waypoints[0]})
-    drone, weight, t = [], [], []
-    info: dict[str, Any] = {}
-    diverged = False
-    k = 1
-    while True:
-        act = env.waypoint_to_action(waypoints[min(k, len(waypoints) - 1)])
-        obs, _, term, trunc, info = env.step(act)
+class _Track(EpisodeObserver):
+    """The simulated drone and weight at the end of every env step, up to a diverged world."""
+
+    def __init__(self) -> None:
+        self.drone: list[Any] = []
+        self.weight: list[Any] = []
+        self.t: list[float] = []
+        self.diverged = False
+
+    def on_step(self, env: Any, step: Step) -> None:
+        if self.diverged:
+            return
         s = env.world.state()
         if s.diverged:
-            diverged = True
-            break
-        drone.append(s.drone_pos)
-        weight.append(s.weight_pos)
-        t.append(k * env.interval)
-        k += 1
-        if term or trunc or k >= len(waypoints):
-            break
-    return {"t": np.asarray(t), "drone": np.asarray(drone), "weight": np.asarray(weight), "diverged": diverged,
-            "final_wraps": float(info.get("wraps", 0.0)), "collision": bool(info.get("collision", False))}
+            self.diverged = True
+            return
+        self.drone.append(s.drone_pos)
+        self.weight.append(s.weight_pos)
+        self.t.append(len(self.t) + 1)
+
+
+def replay_flight(env: Any, waypoints: np.ndarray) -> dict[str, Any]:
+    """Fly ``waypoints`` (row 0 the start) through the env; sim drone/weight at each step's end.
+
+    The replay stops when the waypoints run out (one env step per row after the start), when the
+    env ends the episode, or at a diverged world (that step's state is not physical: not kept)."""
+    track = _Track()
+    ep = rollout(env, demos.waypoint_actions(env, waypoints), seed=0, options={"start": waypoints[0]},
+                 observer=track, max_steps=max(1, len(waypoints) - 1))
+    info = ep.info
+    t = [k * env.interval for k in track.t]
+    return {"t": np.asarray(t), "drone": np.asarray(track.drone), "weight": np.asarray(track.weight),
+            "diverged": track.diverged, "final_wraps": float(info.get("wraps", 0.0)),
+            "collision": bool(info.get("collision", False))}
 
 
 def compare_flight(rec: Any, env: Any) -> dict[str, Any]:
     """The error table of one recording (``demos.Recording``) against its replay in ``env``."""
-    from sim_px4_bridge.training import demos
-
     branch = np.asarray(env.config.branch.position_m, dtype=np.float64)
     wps = demos.demo_waypoints(rec, branch, env.interval, window_before_s=WINDOW_BEFORE_S)
     t_start = demos.crossing_time(rec) - WINDOW_BEFORE_S
@@ -122,9 +136,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default=None)
     ap.add_argument("--out", default=None, help="write sim_vs_real.json and .md here")
     a = ap.parse_args(argv)
-    from sim_px4_bridge.training import demos
-    from sim_px4_bridge.training.env import PerchingEnv
-
     recs = demos.load_all(a.recordings) if a.recordings else demos.load_all()
     if a.flight:
         recs = [r for r in recs if any(f in r.name for f in a.flight)]

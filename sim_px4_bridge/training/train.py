@@ -1,11 +1,12 @@
 """``perch-train``: SAC and the paper's three SACfD agents on ``PerchingEnv``, one command.
 
 Agents (paper): ``sac`` (no demonstrations), ``sacfd_A`` (the two optimal flights),
-``sacfd_AA-`` (optimal + the three sub-optimal), ``sacfd_AA-F`` (all six). Labels: ``demos.py``.
+``sacfd_AA-`` (optimal + the three sub-optimal), ``sacfd_AA-F`` (all six): ``agents.py``'s table;
+the flights' labels: ``demos.py``.
 
 Every run writes into ``--out`` (default ``runs/<agent>_s<seed>``):
 ``run.json`` (exact command, seed, hyper-parameters, the whole mission config, versions, git
-commit), ``monitor.csv`` (SB3 Monitor of the training env), ``tb/`` (TensorBoard),
+commit: ``provenance.py``), ``monitor.csv`` (SB3 Monitor of the training env), ``tb/`` (TensorBoard),
 ``evaluations.npz`` and ``best_model.zip`` (SB3 EvalCallback on a separate, separately seeded env,
 deterministic actions, keeps the best policy), ``checkpoints/`` and ``final_model.zip``.
 
@@ -24,12 +25,10 @@ joint-rate clamp that this env needs (env.py's docstring); the effective config 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import os
-import platform
-import shlex
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -37,8 +36,25 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-AGENTS = {"sac": (), "sacfd_A": ("A",), "sacfd_AA-": ("A", "A-"), "sacfd_AA-F": ("A", "A-", "F")}
+from flightstack.core.config import to_dict
+from flightstack.core.overrides import mission_config, parse_sets
+from sim_px4_bridge.training.agents import AGENTS, DEFAULT_AGENT
+from sim_px4_bridge.training.anchor import PolicyAnchor
+from sim_px4_bridge.training.callbacks import SuccessEnv, SuccessEvalCallback, WallClockStop
+from sim_px4_bridge.training.demos import build_demos
+from sim_px4_bridge.training.env import PerchingEnv
+from sim_px4_bridge.training.provenance import command_line, utc_now, versions, write_run_record
+from sim_px4_bridge.training.sacfd import SACfD, DualReplayBuffer, demos_to_buffer_dict
+
+__all__ = ["Hyper", "add_hyper_arguments", "hyper_from_args", "make_env_fn", "demo_overrides", "build_model",
+           "init_from", "anchor_if_asked", "main"]
 
 
 @dataclass
@@ -63,105 +79,10 @@ class Hyper:
     anchor_weight: float = 0.0  # > 0: pull the actor back towards the policy learning starts from (anchor.py)
 
 
-def versions() -> dict[str, str]:
-    import gymnasium
-    import numpy
-    import pybullet  # noqa: F401
-    import stable_baselines3
-    import torch
-
-    out = {"python": platform.python_version(), "platform": platform.platform(), "torch": torch.__version__,
-           "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
-           "numpy": numpy.__version__}
-    try:
-        out["pybullet"] = str(pybullet.getAPIVersion())
-    except Exception:  # pragma: no cover
-        pass
-    out.update(git_state(REPO_ROOT))
-    # the world is shared code that changes: record exactly which physics this run trained on
-    for rel in TRAINED_CODE:
-        h = code_hash(rel)
-        if h is not None:
-            out["sha256:" + rel] = h
-    return out
-
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
-TRACKED_PACKAGES = ("sim_px4_bridge", "flightstack", "policy_export")
-
-
-def git_state(root: Path) -> dict[str, Any]:
-    """``git_commit`` (HEAD) and ``git_dirty`` (uncommitted or untracked changes in the packages)
-    of the checkout at ``root``; empty outside a git checkout.
-
-    Why from the root: git reads a pathspec relative to its working directory, and until session 7
-    this ran in ``sim_px4_bridge/training`` with ``sim_px4_bridge`` as the pathspec, so every run
-    recorded ``git_dirty: false``, whatever its tree held."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=root, timeout=5)
-        if head.returncode != 0:
-            return {}
-        st = subprocess.run(["git", "status", "--porcelain", "--", *TRACKED_PACKAGES], capture_output=True,
-                            text=True, cwd=root, timeout=5)
-    except (OSError, subprocess.SubprocessError):  # no git, or it hung
-        return {}
-    return {"git_commit": head.stdout.strip(), "git_dirty": bool(st.stdout.strip())}
-
-
-TRAINED_CODE = ("sim_px4_bridge/world/perching_world.py", "sim_px4_bridge/px4/control.py", "flightstack/core/wraps.py",
-                "flightstack/core/config.py", "sim_px4_bridge/training/env.py", "sim_px4_bridge/training/rewards.py")
-
-
-def code_hash(rel: str, digits: int = 16) -> str | None:
-    """The first ``digits`` hex digits of a repository file's sha256 (None: no such file).
-
-    One scheme for the run record's ``sha256:<path>`` entries and for anyone checking them later
-    (policy-export's ``code_changed_since_training``).
-    """
-    import hashlib
-
-    f = REPO_ROOT / rel
-    return hashlib.sha256(f.read_bytes()).hexdigest()[:digits] if f.is_file() else None
-
-
-def parse_sets(items: list[str] | None) -> dict[str, dict[str, Any]]:
-    """``["sim.substeps=8", ...]`` -> ``{"sim": {"substeps": 8}}`` (values in TOML syntax)."""
-    import tomllib
-
-    out: dict[str, dict[str, Any]] = {}
-    for item in items or []:
-        key, sep, val = item.partition("=")
-        section, dot, name = key.strip().partition(".")
-        if not sep or not dot or not section or not name:
-            raise SystemExit(f"--set {item!r}: expected SECTION.KEY=VALUE")
-        try:
-            v = tomllib.loads(f"v = {val.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            v = val.strip()
-        out.setdefault(section, {})[name] = v
-    return out
-
-
-def mission_config(config: str | None, sets: dict[str, dict[str, Any]] | None = None,
-                   training: dict[str, Any] | None = None):
-    """The run's ``MissionConfig``: the file (default nominal), then ``--set``, then training overrides."""
-    from sim_px4_bridge.training.env import default_config
-
-    cfg = default_config(config)
-    changes = {k: dict(v) for k, v in (sets or {}).items()}
-    if training:
-        changes.setdefault("training", {}).update(training)
-    return cfg.replace(**changes) if changes else cfg
-
-
 def make_env_fn(config: Any, overrides: dict[str, Any], seed: int, monitor_file: str | None = None):
     """A picklable env factory (SubprocVecEnv needs one)."""
 
     def _make():
-        from stable_baselines3.common.monitor import Monitor
-
-        from sim_px4_bridge.training.env import PerchingEnv
-
         env = PerchingEnv(config, training_overrides=overrides)
         env.reset(seed=seed)
         env.action_space.seed(seed)
@@ -221,36 +142,27 @@ def demo_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
     """The env overrides the demonstrations are replayed under: the run's, but in the nominal
     world. The recorded flights carried the nominal tether and weight round the nominal bar; a
     randomised env would replay every one of them with the tether its seed draws (1.46 m and
-    11.5 g for session 4's uniform tether 0.5-2x, mass 0.1-4x)."""
+    11.5 g for a uniform tether 0.5-2x, mass 0.1-4x)."""
     return {**overrides, **{k: False for k in WORLD_RANDOMISATION}}
 
 
 def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | None, config: str | None,
                 overrides: dict[str, Any], verbose: int = 0):
     """The SB3 model for an agent: plain SAC, or SACfD with a dual buffer of its demonstration sets."""
-    import torch
-
-    from sim_px4_bridge.training.sacfd import SACfD, DualReplayBuffer, demos_to_buffer_dict
-
     torch.set_num_threads(1)
     kw = dict(learning_rate=hyper.learning_rate, buffer_size=hyper.buffer_size, batch_size=hyper.batch_size,
               gamma=hyper.gamma, tau=hyper.tau, learning_starts=hyper.learning_starts, train_freq=hyper.train_freq,
               gradient_steps=hyper.gradient_steps, ent_coef=_ent_coef(hyper.ent_coef),
               policy_kwargs={"net_arch": list(hyper.net_arch), "n_critics": hyper.n_critics},
               tensorboard_log=tb_dir, seed=seed, verbose=verbose, device="cpu")
-    sets = AGENTS[agent]
+    sets = AGENTS[agent].demo_sets
     info: dict[str, Any] = {"demo_sets": list(sets)}
     if sets:
-        from sim_px4_bridge.training.demos import build_demos
-        from sim_px4_bridge.training.env import PerchingEnv
-
         denv = PerchingEnv(config, training_overrides=demo_overrides(overrides))
         demo = build_demos(sets, env=denv)
         denv.close()
         off = demos_to_buffer_dict(demo)
         if hyper.demo_copies > 1:
-            import numpy as np
-
             off = {k: np.concatenate([v] * hyper.demo_copies) for k, v in off.items()}
         info["demo_flights"] = demo.flights
         info["demo_transitions"] = len(demo)
@@ -268,10 +180,6 @@ def init_from(model: Any, path: Path) -> dict[str, str]:
 
     Why the entropy coefficient too: SB3 keeps it outside the policy's state dict, and a fresh
     one (1.0) makes the first updates undo the policy being fine-tuned."""
-    import hashlib
-
-    from stable_baselines3 import SAC
-
     if not path.is_file():
         raise SystemExit(f"perch-train: --init-from {path}: no such model file")
     try:
@@ -292,15 +200,13 @@ def anchor_if_asked(model: Any, hyper: Hyper):
     ``init_from`` and pre-training: the reference is the policy the online phase starts from)."""
     if hyper.anchor_weight <= 0.0:
         return None
-    from sim_px4_bridge.training.anchor import PolicyAnchor
-
     return PolicyAnchor(model, hyper.anchor_weight)
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ap = argparse.ArgumentParser(prog="perch-train", description=__doc__.split("\n")[0])
-    ap.add_argument("--agent", choices=sorted(AGENTS), default="sacfd_AA-")
+    ap.add_argument("--agent", choices=sorted(AGENTS), default=DEFAULT_AGENT)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--config", default=None, help="mission TOML (default mission_configs/nominal.toml)")
     ap.add_argument("--timesteps", type=int, default=100_000)
@@ -323,56 +229,47 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     hyper = hyper_from_args(a)
 
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
-    from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
-
-    from flightstack.core.config import to_dict
-    from sim_px4_bridge.training.env import PerchingEnv
-
     out = Path(a.out or f"runs/{a.agent}_s{a.seed}")
     out.mkdir(parents=True, exist_ok=True)
     overrides: dict[str, Any] = {"randomise_start": not a.nominal_start}
     sets = parse_sets(a.set)
     cfg = mission_config(a.config, sets, overrides)
-    run = {"command": "perch-train " + " ".join(shlex.quote(x) for x in argv), "argv": argv, "cwd": os.getcwd(),
+    run = {"command": command_line("perch-train", argv), "argv": argv, "cwd": os.getcwd(),
            "agent": a.agent, "seed": a.seed, "timesteps": a.timesteps, "config_path": a.config or "mission_configs/nominal.toml",
            "training_overrides": overrides, "sets": sets, "hyper": asdict(hyper), "n_envs": a.n_envs, "eval_freq": a.eval_freq,
            "eval_episodes": a.eval_episodes, "versions": versions(), "config": to_dict(cfg),
-           "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+           "started_utc": utc_now()}
 
     fns = [make_env_fn(cfg, overrides, a.seed * 1000 + i, str(out / f"monitor_{i}" if a.n_envs > 1 else out / "monitor"))
            for i in range(a.n_envs)]
     venv = SubprocVecEnv(fns) if a.n_envs > 1 else DummyVecEnv(fns)
-    eval_env = DummyVecEnv([lambda: Monitor(_SuccessEnv(PerchingEnv(cfg)))])
+    eval_env = DummyVecEnv([lambda: Monitor(SuccessEnv(PerchingEnv(cfg)))])
     eval_env.seed(10_000 + a.seed)
     model, info = build_model(a.agent, venv, hyper, a.seed, str(out / "tb"), cfg, overrides)
     run.update(info)
     if a.init_from:
         run["init_from"] = init_from(model, Path(a.init_from))
-    (out / "run.json").write_text(json.dumps(run, indent=2, default=str))
+    write_run_record(out, run)
 
     t0 = time.time()
-    pretrains = bool(AGENTS[a.agent]) and hyper.pretrain_steps > 0  # SACfD pre-trains on its demonstrations
+    pretrains = bool(AGENTS[a.agent].demo_sets) and hyper.pretrain_steps > 0  # SACfD pre-trains on its demonstrations
     if pretrains:
-        from stable_baselines3.common.logger import configure
-
         model.pretrain(hyper.pretrain_steps, logger=configure(None, [""]))
     run["pretrain_s"] = time.time() - t0
     anchor = anchor_if_asked(model, hyper)
     if anchor is not None:
         parts = (["init_from"] if a.init_from else []) + (["pretrained"] if pretrains else [])
         run["anchor_reference"] = "+".join(parts) or "initial"  # e.g. init_from+pretrained: M, then pre-trained
-    eval_cb = _success_eval_callback()(eval_env, eval_seed=10_000 + a.seed, best_model_save_path=str(out),
-                                       log_path=str(out), eval_freq=max(1, a.eval_freq // a.n_envs),
-                                       n_eval_episodes=a.eval_episodes, deterministic=True, verbose=1)
+    eval_cb = SuccessEvalCallback(eval_env, eval_seed=10_000 + a.seed, best_model_save_path=str(out),
+                                  log_path=str(out), eval_freq=max(1, a.eval_freq // a.n_envs),
+                                  n_eval_episodes=a.eval_episodes, deterministic=True, verbose=1)
     ckpt = CheckpointCallback(save_freq=max(1, a.checkpoint_freq // a.n_envs), save_path=str(out / "checkpoints"),
                               name_prefix="model")
     # evaluate the pre-trained policy at step 0 too (the learning curve's first point)
     eval_cb.init_callback(model)
     cbs = [eval_cb, ckpt]
     if a.max_minutes > 0:
-        cbs.append(_wall_clock_stop()(a.max_minutes * 60.0))
+        cbs.append(WallClockStop(a.max_minutes * 60.0))
     model.learn(total_timesteps=a.timesteps, callback=CallbackList(cbs), progress_bar=not a.no_progress,
                 tb_log_name=a.agent, reset_num_timesteps=True)
     model.save(out / "final_model")
@@ -384,81 +281,14 @@ def main(argv: list[str] | None = None) -> int:
     if anchor is not None:
         run["anchor_steps"] = anchor.steps
         run["anchor_last_deviation"] = anchor.last_deviation
-    run["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    (out / "run.json").write_text(json.dumps(run, indent=2, default=str))
+    run["finished_utc"] = utc_now()
+    write_run_record(out, run)
     venv.close()
     eval_env.close()
     print(json.dumps({"out": str(out), "train_s": round(run["train_s"], 1), "best_mean_reward": run["best_mean_reward"],
                       "best_success_rate": run["best_success_rate"]}))
     return 0
 
-
-def _make_success_wrapper():
-    import gymnasium as gym
-
-    class SuccessEnv(gym.Wrapper):
-        """Copies the env's ``success`` into ``is_success`` (what EvalCallback records)."""
-
-        def step(self, action):
-            obs, r, te, tr, info = self.env.step(action)
-            if "success" in info:
-                info["is_success"] = info["success"]
-            return obs, r, te, tr, info
-
-    return SuccessEnv
-
-
-_SuccessEnv = _make_success_wrapper()  # type: ignore[misc]
-
-
-def _wall_clock_stop():
-    """A callback that ends ``learn`` after a wall-clock budget (the issue's one-hour target)."""
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class WallClockStop(BaseCallback):
-        def __init__(self, seconds: float):
-            super().__init__()
-            self.seconds = float(seconds)
-            self.t0 = 0.0
-
-        def _on_training_start(self) -> None:
-            self.t0 = time.time()
-
-        def _on_step(self) -> bool:
-            return time.time() - self.t0 < self.seconds
-
-    return WallClockStop
-
-
-def _success_eval_callback():
-    """SB3's EvalCallback, re-seeded before each evaluation, also keeping the success-best model."""
-    from stable_baselines3.common.callbacks import EvalCallback
-
-    class SuccessEvalCallback(EvalCallback):
-        def __init__(self, eval_env, eval_seed: int, **kw):
-            super().__init__(eval_env, **kw)
-            self.eval_seed = int(eval_seed)
-            self.best_success = (-1.0, -float("inf"))
-            self.best_success_timestep = -1
-
-        def _on_step(self) -> bool:
-            due = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
-            if due:
-                self.eval_env.seed(self.eval_seed)  # same starts at every evaluation
-            n_before = len(self.evaluations_successes)
-            ok = super()._on_step()
-            if due and len(self.evaluations_successes) > n_before:
-                key = (float(np.mean(self.evaluations_successes[-1])), float(self.last_mean_reward))
-                if key > self.best_success:
-                    self.best_success = key
-                    self.best_success_timestep = int(self.num_timesteps)
-                    if self.best_model_save_path is not None:
-                        self.model.save(os.path.join(self.best_model_save_path, "best_success_model"))
-                    if self.verbose:
-                        print(f"new best success rate {key[0]:.2f} (mean reward {key[1]:.1f}) at {self.num_timesteps}")
-            return ok
-
-    return SuccessEvalCallback
 
 if __name__ == "__main__":
     raise SystemExit(main())

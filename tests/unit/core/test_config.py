@@ -67,7 +67,7 @@ def test_retired_keys_are_refused_with_their_reason_and_dropped_from_recorded_co
     text = (CONFIG_DIR / "nominal.toml").read_text() + "\n[descent]\nhull_half_height_m = 0.03\n"
     p = tmp_path / "old.toml"
     p.write_text(text)
-    with pytest.raises(ConfigError, match=r"old.toml: \[descent\] hull_half_height_m: retired in session 4"):
+    with pytest.raises(ConfigError, match=r"old.toml: \[descent\] hull_half_height_m: retired: the branch clearance is the gap"):
         load_config(p)
     # a config recorded with a trained model: the retired key is dropped and named, the rest kept
     rec = to_dict(load_config(CONFIG_DIR / "nominal.toml"))
@@ -90,3 +90,39 @@ def test_air_drag_is_refused_on_the_multibody_tether():
             changes = {"sim": {"tether_model": "multibody"}, "tether": {"segments": 10}}
             changes.setdefault(section, {})["drag_coefficient"] = 0.5
             cfg.replace(**changes)
+
+
+# ---- --set overrides (flightstack.core.overrides) --------------------------------------------------
+def test_set_option_parses_toml_values():
+    from flightstack.core.overrides import parse_sets
+
+    assert parse_sets(["sim.tether_max_joint_rate_radps=60", "training.max_steps=40",
+                       "training.action_min_m=[-2.0, -0.5, 1.5]"]) == {
+        "sim": {"tether_max_joint_rate_radps": 60}, "training": {"max_steps": 40, "action_min_m": [-2.0, -0.5, 1.5]}}
+    with pytest.raises(SystemExit):
+        parse_sets(["nodot=1"])
+
+
+def test_set_keeps_a_non_toml_value_as_its_string_and_refuses_a_missing_part():
+    from flightstack.core.overrides import parse_sets
+
+    assert parse_sets(["sim.tether_model=chain", "sim.tether_model = \"multibody\" "]) == {
+        "sim": {"tether_model": "multibody"}}  # the later item wins, quotes or not
+    assert parse_sets(["a.b=c"]) == {"a": {"b": "c"}} and parse_sets(None) == {} and parse_sets([]) == {}
+    for bad in ("sim.substeps", "sim.=1", ".substeps=1", "substeps=1"):
+        with pytest.raises(SystemExit, match="expected SECTION.KEY=VALUE"):
+            parse_sets([bad])
+
+
+def test_mission_config_applies_the_file_then_sets_then_training():
+    from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
+
+    assert mission_config(None) == load_config(NOMINAL_CONFIG) == mission_config(CONFIG_DIR / "nominal.toml", {})
+    cfg = mission_config(None, {"sim": {"substeps": 8}, "training": {"max_steps": 30}}, {"max_steps": 40})
+    assert cfg.sim.substeps == 8 and cfg.training.max_steps == 40  # the training overrides come last
+    cf2x = mission_config(str(CONFIG_DIR / "paper_sim_cf2x.toml"), {"tether": {"length_m": 0.8}})
+    assert cf2x.vehicle.mass_kg == pytest.approx(0.027) and cf2x.tether.length_m == 0.8
+    with pytest.raises(ConfigError, match=r"\[sim\] nope: unknown key"):
+        mission_config(None, {"sim": {"nope": 1}})
+    with pytest.raises(ConfigError, match=r"substeps = 99: allowed range"):
+        mission_config(None, {"sim": {"substeps": 99}})

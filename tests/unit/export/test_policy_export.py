@@ -352,3 +352,24 @@ def test_a_perch_train_sacfd_run_exports_from_its_run_record(tmp_path, capsys):
 def test_nan_observation_gives_nan_not_a_made_up_waypoint(exported):
     policy = load_policy(exported.output)
     assert np.all(np.isnan(policy.waypoint([np.nan, 0.0, 3.0, 0.0, 0.0])))
+
+
+def test_the_exporter_finds_the_run_record_where_every_tool_does(tmp_path):
+    """policy-export reads the same record perch-eval and perch-sweep read (provenance.py): the
+    model's card first, then its run folder, then, for a checkpoint, the run's folder."""
+    from policy_export.model_io import read_run_info
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    rec = {"command": "perch-train --agent sacfd_A", "seed": 3, "agent": "sacfd_A", "config": str(NOMINAL)}
+    (run / "run.json").write_text(json.dumps(rec))
+    info = read_run_info(run / "checkpoints" / "model_500_steps.zip")
+    assert info.source_files == [str(run / "run.json")] and info.seed == 3 and info.agent == "sacfd_A"
+    assert info.config is not None and info.config.tether.length_m == 1.0
+    (run / "best_model.json").write_text(json.dumps({**rec, "seed": 4}))  # a card beside the model wins
+    assert read_run_info(run / "best_model.zip").seed == 4
+    (run / "checkpoints" / "model_500_steps.json").write_text("{not json")
+    with pytest.raises(ExportError, match=r"model_500_steps.json: run record is not valid JSON"):
+        read_run_info(run / "checkpoints" / "model_500_steps.zip")
+    with pytest.raises(ExportError, match="nope.json: run record not found"):
+        read_run_info(run / "best_model.zip", tmp_path / "nope.json")

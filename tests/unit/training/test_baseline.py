@@ -3,10 +3,9 @@
 import numpy as np
 import pytest
 
-from shared_data import shared_path
+from repo_data import matches_provenance
 from sim_px4_bridge.training.baseline import BASELINE_CSV, BASELINE_RATE_HZ, BaselineAgent, load_baseline
 
-SHARED = shared_path("data", "perching_demos", "baseline", "simple_baseline_traj.csv")
 LO, HI = np.array([-2.5, -0.5, 1.5]), np.array([2.5, 0.5, 4.0])
 
 
@@ -23,9 +22,8 @@ def test_baseline_data_is_twenty_waypoints_at_two_mps():
     np.testing.assert_allclose(wp[-1], [0.0, 0.0, 3.19921875])  # ends 0.5 m above the branch at (0, 0, 2.7)
 
 
-@pytest.mark.skipif(not SHARED.exists(), reason="shared data set not mounted")
-def test_baseline_copy_is_the_shared_file():
-    assert BASELINE_CSV.read_bytes() == SHARED.read_bytes()
+def test_baseline_copy_is_the_file_its_provenance_names():
+    assert matches_provenance(BASELINE_CSV)
 
 
 def test_timing_at_the_env_interval_is_one_waypoint_per_step():

@@ -1,11 +1,13 @@
-"""The success criteria (criteria.py) on hand-made episodes and hand-placed geometry."""
+"""The success criteria (sim_px4_bridge.perch) on hand-made episodes, hand-placed geometry and
+hand-placed hanging drones; the env's own success flag is the same test."""
 
 import math
 
 import pytest
 
-from sim_px4_bridge.training.criteria import (EpisodeOutcome, loose_success, strict_success, weight_hits_drone,
-                                              weight_hits_tether)
+from flightstack.core.config import CONFIG_DIR, load_config
+from sim_px4_bridge.perch import (EpisodeOutcome, hangs_from_the_branch, loose_success, perched, strict_success,
+                                  weight_hits_drone, weight_hits_tether)
 
 
 def ep(**kw):
@@ -65,3 +67,55 @@ def test_weight_hits_drone_box_in_body_frame():
     assert not weight_hits_drone((0.0, 0.035, 0.0), (0.0, 0.0, 0.0), rolled, half, 0.01)
     # translation
     assert weight_hits_drone((1.0, 2.0, 3.07), (1.0, 2.0, 3.0), rolled, half, 0.01)
+
+
+@pytest.mark.parametrize("wraps, flags, target, want", [
+    (1.0, {}, 1.0, True), (0.999, {}, 1.0, False), (2.5, {}, 2.0, True), (1.9, {}, 2.0, False),
+    (3.0, {"collision": True}, 1.0, False), (3.0, {"physics_fault": True}, 1.0, False),
+    (3.0, {"diverged": True}, 1.0, False), (float("nan"), {}, 1.0, False), (float("inf"), {}, 1.0, False),
+    (-1.5, {}, 1.0, False),  # wound the wrong way round: the count is signed, a perch needs +1
+])
+def test_perched_is_the_episode_end_test(wraps, flags, target, want):
+    kw = {"collision": False, "physics_fault": False, "diverged": False, **flags}
+    assert perched(wraps, target=target, **kw) is want
+    if target == 1.0:  # the sweeps' strict criterion is the same test on a recorded outcome
+        assert strict_success(ep(final_wraps=wraps, **flags)) is want
+
+
+def test_the_env_reports_success_by_the_same_definition():
+    """PerchingEnv's ``info["success"]`` / ``info["two_wraps"]`` at the episode's end are ``perched``
+    of its own final report (one random episode, whatever it gives)."""
+    import numpy as np
+
+    from sim_px4_bridge.training.env import PerchingEnv
+
+    env = PerchingEnv(training_overrides={"randomise_start": True, "max_steps": 12})
+    try:
+        rng = np.random.default_rng(0)
+        for seed in range(2):
+            env.reset(seed=seed)
+            while True:
+                _, _, te, tr, info = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+                if te or tr:
+                    break
+            flags = dict(collision=info["collision"], physics_fault=info["physics_fault"], diverged=info["diverged"])
+            assert info["success"] is perched(info["wraps"], **flags)
+            assert info["two_wraps"] is perched(info["wraps"], target=2.0, **flags)
+    finally:
+        env.close()
+
+
+def test_hangs_from_the_branch_below_the_bar_within_reach_off_the_floor():
+    cfg = load_config(CONFIG_DIR / "nominal.toml")  # branch at (0, 0, 2.7), tether 1 m
+    bx, _, bz = cfg.branch.position_m
+    reach = cfg.tether.length_m + abs(cfg.vehicle.tether_attach_m[2]) + 0.3
+    assert hangs_from_the_branch((bx, 0.0, bz - 0.8), cfg)  # hanging under the bar
+    assert hangs_from_the_branch([bx + 0.2, 0.3, bz - 0.5], cfg)  # y is along the bar: not checked
+    assert not hangs_from_the_branch((bx, 0.0, bz + 0.1), cfg)  # above the bar: not hanging from it
+    assert not hangs_from_the_branch((bx, 0.0, bz), cfg)  # level with it
+    assert not hangs_from_the_branch((bx, 0.0, bz - reach - 0.01), cfg)  # fell beyond the tether's reach
+    assert hangs_from_the_branch((bx, 0.0, bz - reach + 0.01), cfg)
+    assert not hangs_from_the_branch((bx + reach, 0.0, bz - 0.05), cfg)  # off to the side, out of reach
+    low = cfg.replace(branch={"position_m": [bx, 0.0, 1.2]})  # a low bar: the floor is within the tether's reach
+    assert hangs_from_the_branch((bx, 0.0, 0.2), low)
+    assert not hangs_from_the_branch((bx, 0.0, 0.1), low)  # lying on the floor, not hanging

@@ -1,4 +1,4 @@
-"""perch-sweep (sweep.py): the grid, seeding, pool against Ray, and resuming after a real kill."""
+"""perch-sweep (the sweep package): the grid, seeding, pool against Ray, and resuming after a real kill."""
 
 import json
 import os
@@ -10,8 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from sim_px4_bridge.training import sweep
-from sim_px4_bridge.training.sweep import build_cells, episode_seed, paper_percents, run_sweep
+from sim_px4_bridge.training.sweep import cli, runner, store
+from sim_px4_bridge.training.sweep.grid import build_cells, cell_config, episode_seed, paper_percents
+from sim_px4_bridge.training.sweep.schedule import run_sweep
 
 SMALL = dict(tether_pct=[-50.0, 0.0], mass_pct=[0.0, 100.0])  # the tests' 2 x 2 grid
 QUIET = lambda m: None  # noqa: E731
@@ -38,13 +39,13 @@ def test_cell_config_keeps_a_valid_discretisation():
 
     base = default_config()  # the chain tether: every cell keeps the nominal 2 cm segments
     assert base.sim.tether_model == "chain"
-    assert sweep.cell_config(base, 0.05, 0.01).tether.segments == 3
-    assert sweep.cell_config(base, 3.0, 0.01).tether.segments == 150  # 3 m at 50 would be refused
-    assert sweep.cell_config(base, 0.5, 0.02).tether.segments == 25
-    assert sweep.cell_config(base, 0.5, 0.02).weight.mass_kg == 0.02
+    assert cell_config(base, 0.05, 0.01).tether.segments == 3
+    assert cell_config(base, 3.0, 0.01).tether.segments == 150  # 3 m at 50 would be refused
+    assert cell_config(base, 0.5, 0.02).tether.segments == 25
+    assert cell_config(base, 0.5, 0.02).weight.mass_kg == 0.02
     mb = base.replace(sim={"tether_model": "multibody", "substeps": 8}, tether={"segments": 10})
-    assert sweep.cell_config(mb, 0.05, 0.01).tether.segments == 6  # 8.3 mm segments >= the 8 mm diameter
-    assert sweep.cell_config(mb, 0.5, 0.02).tether.segments == 10
+    assert cell_config(mb, 0.05, 0.01).tether.segments == 6  # 8.3 mm segments >= the 8 mm diameter
+    assert cell_config(mb, 0.5, 0.02).tether.segments == 10
 
 
 def test_episode_seed_depends_only_on_agent_cell_and_index():
@@ -115,10 +116,10 @@ def test_random_agent_has_its_own_stream_not_the_envs():
     env = PerchingEnv(training_overrides={"randomise_start": True})
     try:
         seed = episode_seed("random", 1.0, 0.01, 0)
-        predict, start = sweep._predictor("random", env, seed)
+        predict, start = runner.agent_policy("random", env, seed)
         env.reset(seed=seed)
         first = predict(None)
-        again, _ = sweep._predictor("random", env, seed)
+        again, _ = runner.agent_policy("random", env, seed)
         assert start is None and np.array_equal(again(None), first)  # seeded: the same episode twice
         twin = np.random.default_rng(seed).uniform(env.action_space.low, env.action_space.high)
         assert not np.allclose(first, twin.astype(np.float32))
@@ -180,7 +181,7 @@ def test_resume_after_kill_does_not_redo_finished_cells(tmp_path):
 def test_torn_last_line_is_ignored(tmp_path):
     p = tmp_path / "episodes.jsonl"
     p.write_text('{"key": "a", "x": 1}\n{"key": "b", "x"')
-    assert [r["key"] for r in sweep._read_jsonl(p)] == ["a"]
+    assert [r["key"] for r in store.read_jsonl(p)] == ["a"]
 
 
 # ---- a diverged episode's record ------------------------------------------------------------------
@@ -194,9 +195,9 @@ def _diverging_env(mass_pct: float = -75.0):
     if "tether_model" in SimConfig.__dataclass_fields__:
         # the multibody tether at its own settings (the chain tether does not diverge)
         base = base.replace(sim={"tether_model": "multibody", "substeps": 8}, tether={"segments": 10})
-    cfg = sweep.cell_config(base, 1.0, round(0.010 * (1.0 + mass_pct / 100.0), 9))
+    cfg = cell_config(base, 1.0, round(0.010 * (1.0 + mass_pct / 100.0), 9))
     env = PerchingEnv(cfg, training_overrides={"randomise_start": True})
-    return env, *sweep._predictor("baseline", env)
+    return env, *runner.agent_policy("baseline", env)
 
 
 def _logged(env, force_at: int | None = None) -> list:
@@ -234,8 +235,8 @@ def test_diverged_episode_records_the_last_physical_wraps(force_at):
     env, predict, start = _diverging_env()
     try:
         log = _logged(env, force_at)
-        rec = sweep.run_episode(env, predict, 7, start)
-        assert "step" in vars(env.world)  # run_episode put the recorder back, not the class's method
+        rec = runner.run_episode(env, predict, 7, start)
+        assert "step" in vars(env.world)  # run_episode left the world's step alone: the recorder is still there
         i = next(j for j, e in enumerate(log) if e[2])  # the first flagged world step
         n_sub = env.n_sub
         assert rec["diverged"] is True and rec["strict"] is False and rec["loose"] is False
@@ -255,35 +256,14 @@ def test_diverged_episode_records_the_last_physical_wraps(force_at):
 
 
 # ---- --set and the model's recorded overrides ---------------------------------------------------------
-def test_recorded_sets_lookup(tmp_path):
-    from sim_px4_bridge.training.evaluate import recorded_sets
-
-    run = tmp_path / "run"
-    (run / "checkpoints").mkdir(parents=True)
-    for f in ("best_model.zip", "card_model.zip", "checkpoints/model_10_steps.zip", "bare.zip"):
-        (run / f).write_bytes(b"not loaded")
-    sets = {"sim": {"tether_max_joint_rate_radps": 60}, "training": {"waypoint_velocity_ff_max_mps": 2.5}}
-    (run / "run.json").write_text(json.dumps({"command": "perch-train ...", "sets": sets}))
-    (run / "card_model.json").write_text(json.dumps({"command": "perch-train ..."}))  # a card without sets
-    want = {"sim": {"tether_max_joint_rate_radps": 60}}  # [sim] only: not the training run's [training]
-    assert recorded_sets(run / "best_model.zip") == (want, str(run / "run.json"))
-    assert recorded_sets(run / "checkpoints" / "model_10_steps.zip") == (want, str(run / "run.json"))
-    assert recorded_sets(run / "card_model.zip") == ({}, str(run / "card_model.json"))  # the card is the record
-    assert recorded_sets(run / "best_model.zip", ("sim", "training")) == (sets, str(run / "run.json"))
-    other = tmp_path / "other"
-    other.mkdir()
-    (other / "bare.zip").write_bytes(b"")
-    assert recorded_sets(other / "bare.zip") == ({}, None) and recorded_sets("baseline") == ({}, None)
-
-
 def test_set_is_parsed_and_validated_as_perch_train(tmp_path):
     base = ["--agent", "baseline", "--out", str(tmp_path), "--no-plot", "--no-trajectories"]
     with pytest.raises(SystemExit, match="expected SECTION.KEY=VALUE"):
-        sweep.main(base + ["--set", "substeps=4"])
+        cli.main(base + ["--set", "substeps=4"])
     with pytest.raises(SystemExit, match=r"\[sim\] nope: unknown key"):
-        sweep.main(base + ["--set", "sim.nope=1"])
+        cli.main(base + ["--set", "sim.nope=1"])
     with pytest.raises(SystemExit, match=r"substeps = 99: allowed range"):
-        sweep.main(base + ["--set", "sim.substeps=99"])
+        cli.main(base + ["--set", "sim.substeps=99"])
     assert not (tmp_path / "episodes.jsonl").exists()  # refused before anything ran
 
 
@@ -300,7 +280,7 @@ def test_sweep_applies_recorded_sim_sets_and_explicit_set_wins(tmp_path, random_
               "--workers", "1", "--no-plot", "--no-trajectories"]
 
     def sweep_once(name, *extra):
-        assert sweep.main(common + ["--out", str(tmp_path / name), *extra]) == 0
+        assert cli.main(common + ["--out", str(tmp_path / name), *extra]) == 0
         (row,) = [json.loads(l) for l in (tmp_path / name / "episodes.jsonl").read_text().splitlines()]
         return row, capsys.readouterr().out
 

@@ -175,7 +175,7 @@ MULTIBODY = {"sim": {"tether_model": "multibody", "substeps": 8}, "tether": {"se
 
 def test_a_diverged_world_ends_the_episode_as_a_failure_without_shaped_reward():
     """The world's own divergence flag (unclamped multibody tether, random flight: it diverges) ends it."""
-    from sim_px4_bridge.training.train import mission_config
+    from flightstack.core.overrides import mission_config
 
     env = PerchingEnv(mission_config(None, MULTIBODY), training_overrides={"randomise_start": True})
     assert env.config.sim.tether_max_joint_rate_radps >= 1e4  # the world's default: no clamp
@@ -223,7 +223,7 @@ def test_the_tether_joint_rate_clamp_is_the_worlds_only(monkeypatch):
     import pybullet as pb
 
     from flightstack.core.config import TrainingConfig
-    from sim_px4_bridge.training.train import mission_config
+    from flightstack.core.overrides import mission_config
 
     assert not hasattr(TrainingConfig(), "tether_max_joint_velocity_radps")
     seen = []
@@ -249,7 +249,7 @@ def test_the_action_box_is_absolute_world_coordinates(monkeypatch):
     """action_min_m/action_max_m are world ENU positions: moving the branch does not move the box.
     Checked where it matters: the waypoint each action makes, and the position target the env
     hands the world's PX4 controller, are the same world points with the branch moved."""
-    from sim_px4_bridge.training.train import mission_config
+    from flightstack.core.overrides import mission_config
 
     nominal = mission_config(None, {})
     moved = mission_config(None, {"branch": {"position_m": [0.5, 0.0, 2.9]}})
@@ -304,16 +304,6 @@ def test_each_waypoint_flies_with_the_flight_stacks_feed_forward(monkeypatch, mo
     assert len(sent) == 3
     assert np.linalg.norm(sent[0].velocity) == pytest.approx(2.5)  # the far first waypoint: clipped
     env.close()
-
-
-def test_set_option_parses_toml_values():
-    from sim_px4_bridge.training.train import parse_sets
-
-    assert parse_sets(["sim.tether_max_joint_rate_radps=60", "training.max_steps=40",
-                       "training.action_min_m=[-2.0, -0.5, 1.5]"]) == {
-        "sim": {"tether_max_joint_rate_radps": 60}, "training": {"max_steps": 40, "action_min_m": [-2.0, -0.5, 1.5]}}
-    with pytest.raises(SystemExit):
-        parse_sets(["nodot=1"])
 
 
 def test_the_random_policy_is_seeded_uniform_actions_and_reproducible():

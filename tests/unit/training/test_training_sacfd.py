@@ -260,32 +260,3 @@ def test_n_steps_reaches_sac_and_sacfd():
     rb = sacfd.replay_buffer
     assert rb.n_steps == 4 and rb.gamma == 0.9 and isinstance(rb.offline, NStepReplayBuffer) and rb.offline.n_steps == 4
     env.close()
-
-
-def test_git_state_sees_changes_in_the_packages_from_the_checkout_root(tmp_path, monkeypatch):
-    """run.json's ``git_dirty``: an edited or untracked file under a package makes it true, one
-    elsewhere does not, and outside a checkout nothing is claimed (session 7: it was always false)."""
-    import shutil
-    import subprocess
-
-    from sim_px4_bridge.training.train import git_state
-
-    if shutil.which("git") is None:
-        pytest.skip("no git")
-    monkeypatch.setenv("GIT_CEILING_DIRECTORIES", str(tmp_path.parent))  # a TMPDIR inside a checkout is not one
-    assert git_state(tmp_path) == {}
-    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false"]
-    subprocess.run(git + ["init", "-q"], cwd=tmp_path, check=True)
-    (tmp_path / "sim_px4_bridge").mkdir()
-    (tmp_path / "sim_px4_bridge" / "world.py").write_text("x = 1\n")
-    subprocess.run(git + ["add", "."], cwd=tmp_path, check=True)
-    subprocess.run(git + ["commit", "-qm", "c"], cwd=tmp_path, check=True)
-    clean = git_state(tmp_path)
-    assert clean["git_dirty"] is False and len(clean["git_commit"]) == 40
-    (tmp_path / "notes.txt").write_text("outside the packages\n")
-    assert git_state(tmp_path)["git_dirty"] is False
-    (tmp_path / "sim_px4_bridge" / "anchor.py").write_text("new\n")  # untracked
-    assert git_state(tmp_path)["git_dirty"] is True
-    (tmp_path / "sim_px4_bridge" / "anchor.py").unlink()
-    (tmp_path / "sim_px4_bridge" / "world.py").write_text("x = 2\n")  # edited
-    assert git_state(tmp_path)["git_dirty"] is True

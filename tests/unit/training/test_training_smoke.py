@@ -38,16 +38,15 @@ def test_short_sacfd_run_writes_its_record(short_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="known shortfall (issue 3, blocked on this check): random waypoints round the branch wrap "
-                   "the tether in over half the episodes (80.5 on seed 100's 10 episodes on session 6's machine), "
-                   "and SAC's untrained actor, waypoints near one point beside the bar, perches 9/10 and loses it within 100 "
-                   "updates; no variant measured in sessions 5 and 6 (SAC, TD3, n-step returns, one or five critics, "
-                   "critics that see the tether's state, learning rates, entropy, boxes) reliably beats either in a "
-                   "few thousand steps (models/README.md, 'Session 5' and 'Session 6'; python "
+@pytest.mark.xfail(strict=False, reason="known shortfall: random waypoints round the branch wrap the tether in over "
+                   "half the episodes (80.5 on seed 100's 10 episodes), and SAC's untrained actor, waypoints near one "
+                   "point beside the bar, perches 9/10 and loses it within 100 updates; no variant measured (SAC, TD3, "
+                   "n-step returns, one or five critics, critics that see the tether's state, learning rates, entropy, "
+                   "boxes) reliably beats either in a few thousand steps (models/README.md; python "
                    "experiments/smoke_vs_random.py, experiments/finetune_drift.py --from-scratch)")
 def test_short_sacfd_run_beats_random(short_run):
+    from flightstack.core.overrides import mission_config, parse_sets
     from sim_px4_bridge.training.evaluate import evaluate, load_policy
-    from sim_px4_bridge.training.train import mission_config, parse_sets
 
     rc, out = short_run
     assert rc == 0
