@@ -55,6 +55,7 @@ from flightstack.core.config import load_config
 from flightstack.core.errors import ConfigError
 from flightstack.mission.state_machine import Phase
 from sim_px4_bridge.faults import STACK_KINDS, Fault, FaultError, load_faults
+from sim_px4_bridge.perch import hangs_from_the_branch
 from sim_px4_bridge.sitl.bridge_process import BridgeNotReady, BridgeProcess
 
 __all__ = ["run", "main", "build_parser", "SimHooks", "StackFault", "flightstack_run_args", "bridge_final",
@@ -337,18 +338,6 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
         "log": out.get("log") or hooks.log_path,
     }
 
-
-#: a drone lower than this (m) after a perch lies on the floor: it is not hanging
-FLOOR_CLEARANCE_M = 0.15
-
-
-def hangs_from_the_branch(pos: Any, cfg: Any) -> bool:
-    """A drone at rest at ``pos`` hangs from the branch: below the bar, no farther from it than the
-    tether reaches (plus the vehicle's attach offset and 0.3 m of slack), and off the floor."""
-    b = cfg.branch.position_m
-    reach = cfg.tether.length_m + abs(cfg.vehicle.tether_attach_m[2]) + 0.3
-    return (pos[2] > FLOOR_CLEARANCE_M and pos[2] < b[2]
-            and math.dist((pos[0], pos[2]), (b[0], b[2])) <= reach)
 
 
 def _print_summary(s: dict[str, Any]) -> None:
