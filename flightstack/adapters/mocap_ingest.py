@@ -28,7 +28,7 @@ from typing import Callable
 from flightstack.adapters.clock import Clock
 from flightstack.adapters.estimator import BodyEstimator, EstimatorSettings
 from flightstack.core.mocap_codec import MocapDecodeError, decode
-from flightstack.core.sim_clock import ClockTick, SimClock, ack_key, decode_tick, encode_ack
+from flightstack.core.sim_clock import ClockTick, SimClock, ack_key, decode_tick, decode_truth, encode_ack, truth_key
 from flightstack.core.zenoh_config import connect_config, in_order, open_session
 
 __all__ = ["MocapIngest", "VisionForwarder", "BODIES"]
@@ -105,8 +105,6 @@ class MocapIngest:
 
     def subscribe_truth(self, callback: Callable[[dict], None]) -> None:
         """Simulation only: the bridge's ground truth (``sim/truth``) to ``callback`` on the loop."""
-        from flightstack.core.sim_clock import decode_truth, truth_key
-
         loop = self._loop
 
         def on_truth(sample) -> None:  # Zenoh thread

@@ -1,6 +1,6 @@
 """The MAVSDK 4.1 adapter: the only module that talks to PX4.
 
-What it does and why (see ../shared/notes/mavsdk-pymavlink-zenoh.md for the measured facts):
+What it does and why (see docs/mavlink-zenoh-notes.md for the measured facts):
 
 * Built on MAVSDK's native (ctypes) plugins, not the ``mavsdk.asyncio`` wrappers, for every call
   after discovery: the asyncio wrappers run each call on the loop's *default* executor, where a
@@ -375,11 +375,19 @@ class Vehicle:
         if self.on_telemetry is not None:
             self.on_telemetry(key, values)
 
-    async def is_connected(self) -> bool:
+    @property
+    def connected(self) -> bool | None:
+        """Whether MAVSDK still hears the autopilot's heartbeat (it gives up after 3 s without
+        one); None before ``connect()`` found a vehicle. A plain read, for the mission's link
+        check on every control step."""
         if self._system is None:
-            return False
-        ok = bool(self._system.is_connected())
-        self.state.connected = ok
+            return None
+        return bool(self._system.is_connected())
+
+    async def is_connected(self) -> bool:
+        ok = self.connected is True
+        if self._system is not None:
+            self.state.connected = ok
         return ok
 
     async def close(self) -> None:

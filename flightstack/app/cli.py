@@ -15,6 +15,7 @@ import sys
 
 from flightstack.app import commands
 from flightstack.app.commands import EXIT_FAIL, EXIT_INPUT
+from flightstack.app.logplot import main as log_main
 from flightstack.core.errors import ConfigError, PolicyError
 
 
@@ -72,8 +73,6 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "plan":
             return commands.plan(args)
         if args.cmd == "log":
-            from flightstack.app.logplot import main as log_main
-
             return log_main(args)
         fn = {"check": commands.check, "run": commands.run_mission, "monitor": commands.monitor}[args.cmd]
         return asyncio.run(fn(args))

@@ -19,7 +19,27 @@ import sys
 import time
 from pathlib import Path
 
+from flightstack.adapters.clock import BridgeClock, MonotonicClock
+from flightstack.adapters.flightlog import FlightLog
+from flightstack.adapters.mocap_ingest import MocapIngest, VisionForwarder
+from flightstack.adapters.vehicle import Vehicle
+from flightstack.core.config import load_config
 from flightstack.core.errors import ConfigError, PolicyError
+from flightstack.core.policy_contract import sim_mismatches
+from flightstack.mission.closed_loop import ClosedLoopApproach, ClosedLoopSettings
+from flightstack.mission.preflight import (
+    CheckItem,
+    PreflightResult,
+    check_arming,
+    check_mocap,
+    check_plan,
+    check_policy,
+    check_vehicle,
+)
+from flightstack.mission.runner import Mission
+from flightstack.mission.tickers import LockstepTicker
+from flightstack.planning.planner import PlanError, make_plan, scripted_policy
+from flightstack.planning.policy import load_policy
 
 EXIT_OK, EXIT_FAIL, EXIT_INPUT = 0, 1, 2
 
@@ -27,15 +47,13 @@ EXIT_OK, EXIT_FAIL, EXIT_INPUT = 0, 1, 2
 #: lockstep stack's clock goes on with wall time (``BridgeClock.grace_s``: the bridge is taken for
 #: dead). A slow bridge step is not a dead bridge: the chain tether's first physics step after
 #: the release from the stand took 0.3 s on an idle machine and 1.1 to 1.4 s beside two CPU hogs
-#: (measured 2026-12-14, numba), and with the former 1.0 s the clock jumped, the stack saw
+#: (measured with the numba solvers), and with the former 1.0 s the clock jumped, the stack saw
 #: "mocap stale" in the take-off and disarmed a vehicle being released. 3 s: MAVSDK's own
 #: heartbeat timeout, so a dead bridge is still reported within about the same time.
 LOCKSTEP_GRACE_S = 3.0
 
 
 def _load_cfg(args):
-    from flightstack.core.config import load_config
-
     cfg = load_config(args.config)
     if getattr(args, "zenoh", None):
         cfg = cfg.replace(mocap={"zenoh_endpoint": args.zenoh})
@@ -43,9 +61,6 @@ def _load_cfg(args):
 
 
 async def _open_ingest(cfg, which: str, auto_ack: bool = False):
-    from flightstack.adapters.clock import BridgeClock, MonotonicClock
-    from flightstack.adapters.mocap_ingest import MocapIngest
-
     # lockstep: ticks pause while the bridge waits for this stack, so wall time fills in only
     # after a long gap (the bridge died), see BridgeClock
     bridge = (BridgeClock(grace_s=LOCKSTEP_GRACE_S) if auto_ack else BridgeClock()) if which in ("auto", "sim") else None
@@ -89,10 +104,6 @@ async def _preflight(args, cfg, log=None, hooks=None):
 
     ``hooks`` (``sim_px4_bridge.sitl.mission``): simulation-only additions (ground truth to the log,
     fault injection on the stack's side); None onboard."""
-    from flightstack.adapters.mocap_ingest import VisionForwarder
-    from flightstack.mission.preflight import PreflightResult, check_arming, check_mocap, check_plan, check_policy, check_vehicle
-    from flightstack.adapters.vehicle import Vehicle
-
     res = PreflightResult()
     res.add("config", True, f"{cfg.source} valid")
     check_policy(cfg, args.policy, args.scripted, res, getattr(args, "allow_untrained_mission", False))
@@ -138,9 +149,6 @@ def check_policy_world(cfg, res) -> None:
     """The policy's recorded ``[sim]`` world against the mission's: a ``[WARN]`` item naming each
     difference (``policy_contract.sim_mismatches`` says why a warning and not a refusal). Nothing
     for the scripted stand-in or a policy that did not load (no contract)."""
-    from flightstack.mission.runner import CheckItem
-    from flightstack.core.policy_contract import sim_mismatches
-
     contract = getattr(res.policy, "contract", None)
     if contract is None:
         return
@@ -189,9 +197,6 @@ async def check(args) -> int:
 # ------------------------------------------------------------------------------------ run
 async def run_mission(args, hooks=None) -> int:
     """``hooks``: see ``_preflight``; with hooks the JSON result goes to ``hooks.result`` instead of stdout."""
-    from flightstack.adapters.flightlog import FlightLog
-    from flightstack.mission.runner import CheckItem, LockstepTicker, Mission
-
     cfg = _load_cfg(args) if hooks is None or hooks.cfg is None else hooks.cfg
     log_dir = Path(args.log_dir)
     log_path = log_dir / f"flight_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid()}.mcap"
@@ -228,12 +233,10 @@ async def run_mission(args, hooks=None) -> int:
             return EXIT_FAIL
         ticker = LockstepTicker(ingest, cfg.approach.setpoint_hz) if args.lockstep else None
         ingest.auto_ack = False  # from here the ticker acks each tick after its setpoints
+        closed_loop = (ClosedLoopApproach(res.policy, ClosedLoopSettings.from_config(cfg, res.policy))
+                       if getattr(args, "closed_loop", False) else None)  # the policy flies the approach on live estimates
         mission = Mission(cfg, vehicle, ingest, ingest.clock, res.plan, log, res.hover_thrust, ticker=ticker,
-                          on_step=hooks.on_step if hooks is not None else None)
-        if getattr(args, "closed_loop", False):  # the policy flies the approach on live estimates
-            from flightstack.mission.closed_loop import ClosedLoopApproach, ClosedLoopSettings
-
-            mission.closed_loop = ClosedLoopApproach(res.policy, ClosedLoopSettings.from_config(cfg, res.policy))
+                          on_step=hooks.on_step if hooks is not None else None, closed_loop=closed_loop)
         ingest.mission_logging = True  # the mission's listener logs samples and estimates from here
         mission.install_signal_handlers()
         if hooks is not None:
@@ -259,15 +262,10 @@ async def run_mission(args, hooks=None) -> int:
 
 # ------------------------------------------------------------------------------------ plan
 def plan(args) -> int:
-    from flightstack.planning.planner import PlanError, make_plan, scripted_policy
-
     cfg = _load_cfg(args)
     if args.scripted:
         policy = scripted_policy(cfg)
     elif args.policy:
-        from flightstack.planning.policy import load_policy
-        from flightstack.mission.preflight import PreflightResult
-
         policy = load_policy(args.policy, cfg)
         res = PreflightResult(policy=policy)
         check_policy_world(cfg, res)
@@ -303,10 +301,10 @@ def plan(args) -> int:
 
 
 def _plot(plan, cfg, path: str) -> None:
-    import matplotlib
+    import matplotlib  # optional dependency (the [sim] extra): only ``plan --plot`` needs it
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # optional dependency, as above
     import numpy as np
 
     tr = plan.trajectory

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from flightstack.adapters.flightlog import read_log
+from flightstack.core.config import load_config
 
 __all__ = ["load", "plot", "main"]
 
@@ -155,8 +156,6 @@ def main(args) -> int:
     if args.plot:
         bp, br = None, 0.01
         if args.config:
-            from flightstack.core.config import load_config
-
             cfg = load_config(args.config)
             bp, br = cfg.branch.position_m, cfg.branch.radius_m
         pngs = [str(p) for p in plot(path, args.out_dir, bp, br, data=data)]

@@ -43,16 +43,17 @@ missions' wraps at the end of wrapping). The entry keeps the vehicle off the top
 tether taut when the attitude law takes over; ``python experiments/descent_start.py`` flies this
 descent from the hold above the bar and from the entry over 12 scripted passes: both hang 12 of
 12 (peak tensions 9 to 40 N and 10 to 35 N), so with this law it is the settle, the gap
-clearance and the hang-still end that make the hang, not the entry. (With the sessions 1-3
-clearance, which killed the vehicle 0.3 m above the bar top, 1 of 12 such passes fell.)
+clearance and the hang-still end that make the hang, not the entry. (With the clearance taken
+as the hull's height above the bar top, which kills the vehicle 0.3 m above it, 1 of 12 such
+passes fell.)
 
 **Clearance** (the paper does not define it) is the **gap between the hull and the branch**:
 the distance from the branch axis less the branch radius and ``hull_radius_m``. What it bounds is
 the vehicle being pulled into the branch by the tether (a wrap winding on from the vehicle's
 side); a vehicle swinging on a taut tether below the branch keeps about the tether's free length
 from it, so the descent runs until the vehicle hangs still (or the low-thrust end) and the disarm
-drops it by centimetres. (Sessions 1-3 took the hull's height above the branch top, so that a
-descent begun above the bar could run at all; started at the entry point that height is <= 0.)
+drops it by centimetres. (The hull's height above the branch top would not do: it lets a
+descent begun above the bar run, but started at the entry point that height is <= 0.)
 
 **Is the tether holding?** ``tether_holds``: the wraps are at least the target (less the slip
 margin in the descent) and the vehicle does not move away from the branch axis faster than

@@ -28,9 +28,29 @@ from typing import Any, Callable
 import numpy as np
 
 from flightstack.adapters.clock import sample_age
+from flightstack.adapters.vehicle import VehicleError
+from flightstack.core.errors import PolicyError
 from flightstack.mission.health import LatencyMonitor, link_problem
-from flightstack.mission.runner import CheckItem
 from flightstack.planning.planner import Plan, PlanError, make_plan, scripted_policy
+from flightstack.planning.policy import load_policy
+
+__all__ = ["CheckItem", "PreflightResult", "check_policy", "check_mocap", "check_vehicle", "check_arming",
+           "check_plan", "link_verdict", "LockstepPreflight"]
+
+
+@dataclass(frozen=True)
+class CheckItem:
+    """One preflight verdict, printed as a ``[PASS]``/``[WARN]``/``[FAIL]`` line and logged."""
+
+    name: str
+    ok: bool
+    detail: str
+    #: passed, but the operator should read it (``[WARN]``): it never stops a mission
+    warning: bool = False
+
+    def line(self) -> str:
+        tag = "FAIL" if not self.ok else "WARN" if self.warning else "PASS"
+        return f"[{tag}] {self.name}: {self.detail}"
 
 
 @dataclass
@@ -59,9 +79,6 @@ def check_policy(cfg, policy_path: str | None, scripted: bool, res: PreflightRes
     if not policy_path:
         res.add("policy", False, "no --policy given")
         return
-    from flightstack.core.errors import PolicyError
-    from flightstack.planning.policy import load_policy
-
     try:
         # allow_untrained_mission (robustness studies, ``--allow-untrained-mission``): the file and
         # its graph are checked as always; the mission values it was not trained for are WARN lines
@@ -197,8 +214,6 @@ async def check_mocap(cfg, ingest, res: PreflightResult, wait_s: float) -> bool:
 
 
 async def check_vehicle(cfg, vehicle, res: PreflightResult, timeout_s: float) -> bool:
-    from flightstack.adapters.vehicle import VehicleError
-
     try:
         await vehicle.connect(timeout_s)
     except VehicleError as exc:

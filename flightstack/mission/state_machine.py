@@ -5,7 +5,7 @@ that a reviewer can read and a test can enumerate. Compared with Aerostack2's be
 FSM style (transitions wired in code, side effects inside the callbacks) this table differs in
 three ways:
 
-* **Actions are data.** A transition returns ``Command`` values; the IO loop (``mission.py``)
+* **Actions are data.** A transition returns ``Command`` values; the IO loop (``runner.py``)
   executes them. The machine itself cannot arm, disarm or send a setpoint, so the property test
   can check every command any event sequence could ever produce.
 * **Guards are named predicates over an explicit snapshot** (``Context``: armed, in the air,

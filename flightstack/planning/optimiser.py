@@ -32,6 +32,8 @@ from typing import Sequence
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from flightstack.core.px4_params import params_for
+
 
 class OptimiserError(ValueError):
     """An infeasible or invalid timing request; the message names the violated requirement."""
@@ -57,8 +59,6 @@ class Limits:
         (measured in the PX4-like controller: a path at the full 20 m/s^2 of the config lagged
         0.6 m within 0.4 s). Parameters read from the vehicle win over the config's PX4 table.
         """
-        from flightstack.core.px4_params import params_for
-
         params = params_for(cfg.hover_thrust_fraction, cfg.px4)
         params.update(px4_params or {})
         a = cfg.approach

@@ -11,31 +11,27 @@ from __future__ import annotations
 
 import asyncio
 import math
+from types import SimpleNamespace
 
 import numpy as np
 
 from flightstack.adapters.clock import ManualClock
 from flightstack.adapters.estimator import BodyEstimator, EstimatorSettings
-from flightstack.core.mocap_codec import MocapSample
+from flightstack.adapters.flightlog import NullLog
 from flightstack.adapters.vehicle import VehicleError, VehicleState
-
-
-class _FakeSystem:
-    def __init__(self) -> None:
-        self.connected = True
-
-    def is_connected(self) -> bool:
-        return self.connected
+from flightstack.core.mocap_codec import MocapSample
+from flightstack.core.wraps import BranchAxis
+from flightstack.mission.runner import Mission
 
 
 class SimVehicle:
     def __init__(self, world, clock, deny_arm: bool = False, deny_offboard: bool = False) -> None:
-        from sim_px4_bridge.px4.control import AttitudeTarget, PositionTarget
+        from sim_px4_bridge.px4.control import AttitudeTarget, PositionTarget  # optional dependency: numba ([sim])
 
         self.world, self.clock = world, clock
         self.PT, self.AT = PositionTarget, AttitudeTarget
         self.state = VehicleState(connected=True, armed=False, flight_mode="HOLD", in_air=False)
-        self._system = _FakeSystem()
+        self.connected: bool | None = True  # ``Vehicle.connected``: the heartbeat heard (set False: link lost)
         self.deny_arm, self.deny_offboard = deny_arm, deny_offboard
         self.setpoints_sent = 0
         self.commands: list[str] = []
@@ -160,11 +156,10 @@ class WorldTicker:
         pass
 
 
-def make_mission(cfg, plan, **vehicle_kw):
-    """(mission, world, vehicle, ingest, ticker) with the world at the start point on its stand."""
-    from flightstack.adapters.flightlog import NullLog
-    from flightstack.mission.runner import Mission
-    from sim_px4_bridge.world.perching_world import PerchingWorld
+def make_mission(cfg, plan, closed_loop=None, **vehicle_kw):
+    """(mission, world, vehicle, ingest, ticker) with the world at the start point on its stand.
+    ``closed_loop``: a ``ClosedLoopApproach`` for the approach (None: the plan's path)."""
+    from sim_px4_bridge.world.perching_world import PerchingWorld  # optional dependency: pybullet ([sim])
 
     clock = ManualClock()
     world = PerchingWorld(cfg, seed=0)
@@ -172,7 +167,8 @@ def make_mission(cfg, plan, **vehicle_kw):
     vehicle = SimVehicle(world, clock, **vehicle_kw)
     ingest = SimIngest(cfg, clock)
     ticker = WorldTicker(world, ingest, clock, cfg.approach.setpoint_hz)
-    mission = Mission(cfg, vehicle, ingest, clock, plan, NullLog(), cfg.hover_thrust_fraction, ticker=ticker)
+    mission = Mission(cfg, vehicle, ingest, clock, plan, NullLog(), cfg.hover_thrust_fraction, ticker=ticker,
+                      closed_loop=closed_loop)
     return mission, world, vehicle, ingest, ticker
 
 
@@ -182,8 +178,6 @@ class KinematicWorld:
     setpoints the drone sinks at ``sink_mps`` (the tether holding it)."""
 
     def __init__(self, cfg, plan, turns: float = 1.3, sink_mps: float = 0.1, wrap_rate_hz: float = 0.6) -> None:
-        from flightstack.core.wraps import BranchAxis
-
         self.cfg, self.plan = cfg, plan
         self.branch = BranchAxis.from_point_axis(cfg.branch.position_m, cfg.branch.axis)
         self.b = np.asarray(cfg.branch.position_m, float)
@@ -227,8 +221,6 @@ class KinematicWorld:
         return self.b + self.radius * r
 
     def step(self):
-        from types import SimpleNamespace
-
         self.t += self.dt
         tg = self.target
         if not self.armed:
@@ -245,24 +237,21 @@ class KinematicWorld:
                                weight_pos=tuple(self.weight()), wraps=0.0)
 
     def state(self):
-        from types import SimpleNamespace
-
         return SimpleNamespace(t=self.t, drone_pos=tuple(self.drone))
 
     def close(self) -> None:
         pass
 
 
-def make_kinematic_mission(cfg, plan, **world_kw):
-    from flightstack.adapters.flightlog import NullLog
-    from flightstack.mission.runner import Mission
-
+def make_kinematic_mission(cfg, plan, closed_loop=None, **world_kw):
+    """``make_mission`` in a ``KinematicWorld`` (no physics: the later phases scripted)."""
     clock = ManualClock()
     world = KinematicWorld(cfg, plan, **world_kw)
     vehicle = SimVehicle(world, clock)
     ingest = SimIngest(cfg, clock)
     ticker = WorldTicker(world, ingest, clock, cfg.approach.setpoint_hz)
-    mission = Mission(cfg, vehicle, ingest, clock, plan, NullLog(), cfg.hover_thrust_fraction, ticker=ticker)
+    mission = Mission(cfg, vehicle, ingest, clock, plan, NullLog(), cfg.hover_thrust_fraction, ticker=ticker,
+                      closed_loop=closed_loop)
 
     def on_tick(t):  # the weight starts wrapping when the path is done
         if mission.sm.phase.value == "wrapping" and world.t_wrap is None:

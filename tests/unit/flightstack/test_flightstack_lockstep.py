@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 
-from flightstack.mission.runner import LockstepTicker
+from flightstack.mission.tickers import LockstepTicker
 from flightstack.core.sim_clock import ClockTick
 
 

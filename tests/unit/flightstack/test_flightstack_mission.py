@@ -131,8 +131,8 @@ def test_wraps_from_the_weight_track_lead_to_descent_kill_and_hanging():
     # the wrap target reached, the hold settled for settle_s while moving to the descent entry:
     # level with the branch, entry_distance_fraction x the tether length from its axis
     w = CFG.wrapping
-    assert mission.phase_times["descent"] - mission._wrapped_at >= w.settle_s - 1e-9
-    entry = mission._entry_to
+    assert mission.phase_times["descent"] - mission.wrapping.wrapped_at >= w.settle_s - 1e-9
+    entry = mission.wrapping.entry_to
     assert entry[2] == pytest.approx(CFG.branch.position_m[2])
     assert abs(entry[0] - CFG.branch.position_m[0]) == pytest.approx(w.entry_distance_fraction * CFG.tether.length_m)
     # the descent ran its attitude law until an end criterion, then kill and stop streaming

@@ -15,7 +15,7 @@ import pytest
 from filterpy.common import Q_discrete_white_noise
 
 from flightstack.adapters.estimator import transition
-from flightstack.mission.runner import LockstepTicker, MocapTicker
+from flightstack.mission.tickers import LockstepTicker, MocapTicker
 
 
 class FakeIngest:

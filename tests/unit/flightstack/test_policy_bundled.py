@@ -49,7 +49,7 @@ def test_bundled_policy_matches_its_committed_model(path):
 
 @pytest.mark.parametrize("path", BUNDLED, ids=[p.name for p in BUNDLED])
 def test_bundled_policy_flies_perch_eval(path):
-    """perch-eval's own loader flies the ONNX file in PerchingEnv (the rates are issue 3's claim)."""
+    """perch-eval's own loader flies the ONNX file in PerchingEnv (the rates it reaches are perch-eval's to report)."""
     ev = pytest.importorskip("sim_px4_bridge.training.evaluate")
     res = ev.evaluate(ev.load_policy(path, load_config(CONFIG_DIR / "nominal.toml")), episodes=2, seed=0)
     assert res["episodes"] == 2

@@ -1,0 +1,109 @@
+"""The approach phase: fly the plan's path (open loop) or the policy's live waypoints (closed loop).
+
+Both stream PATH setpoints from FOLLOW_PATH on, under the full health check of
+``health_checks.assess`` on both mocap bodies with offboard required, and end with PATH_DONE,
+after which the wrapping phase holds position:
+
+* ``OpenLoopApproach``: the optimiser-timed path (``flightstack.planning.planner``), sampled at the
+  step's time with its acceleration as feed-forward; the tracking error allows PX4's lag along
+  the path. Done when the path's duration has passed; the hold is the path's end.
+* ``ClosedLoopPhase`` (``flightstack run --closed-loop``): ``flightstack.mission.closed_loop`` decides
+  the waypoint on the live estimate each interval; the tracking error is taken to the commanded
+  legs. Done when the policy's horizon is flown or the wraps reach the target; the hold is where
+  the drone stops braking (the last waypoint can be metres ahead, and a hold there would be a
+  flight with the tracking check on it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flightstack.mission.closed_loop import ClosedLoopApproach, braking_point
+from flightstack.mission.inputs import StepInputs
+from flightstack.mission.phases.health_checks import PathWindow, assess
+from flightstack.mission.phases.output import Observed, PhaseOutput
+from flightstack.mission.state_machine import Event
+from flightstack.planning.optimiser import Trajectory
+from flightstack.planning.planner import PlanError
+
+__all__ = ["OpenLoopApproach", "ClosedLoopPhase"]
+
+_BOTH = ("drone", "weight")
+
+
+class OpenLoopApproach:
+    def __init__(self, cfg, trajectory: Trajectory) -> None:
+        self.cfg = cfg
+        self.trajectory = trajectory
+        self.t0 = 0.0  # when the path began (FOLLOW_PATH)
+
+    def begin(self, now: float) -> None:
+        self.t0 = now
+
+    def setpoint(self, now: float, hold: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(position, velocity, acceleration feed-forward) on the path at ``now``."""
+        p, v = self.trajectory.sample(now - self.t0)
+        return p, v, self.trajectory.acceleration(now - self.t0)
+
+    def update(self, inp: StepInputs) -> PhaseOutput:
+        tr = self.trajectory
+        t = inp.now - self.t0
+        p, _ = tr.sample(t)
+        a = self.cfg.approach
+        v = assess(inp, a, _BOTH, True, p, PathWindow(tr, t, a.tracking_lag_s))
+        if v.problem:
+            return PhaseOutput(Event.HEALTH_FAILED, v.problem, observed=v.observed)
+        if t >= tr.duration:
+            return PhaseOutput(Event.PATH_DONE, f"{tr.duration:.3f} s", then_hold_at=tr.grid_pos[-1].copy(),
+                               observed=v.observed)
+        return PhaseOutput(observed=v.observed)
+
+
+class ClosedLoopPhase:
+    """The closed-loop approach as a phase: ``ClosedLoopApproach`` under the health watch."""
+
+    def __init__(self, cfg, loop: ClosedLoopApproach, path_end: np.ndarray) -> None:
+        self.cfg = cfg
+        self.loop = loop
+        self.path_end = np.asarray(path_end)  # the hold when there is neither an estimate nor a waypoint
+        self.t0 = 0.0
+
+    def begin(self, now: float) -> None:
+        self.t0 = now
+
+    def setpoint(self, now: float, hold: np.ndarray) -> tuple[np.ndarray, np.ndarray, None]:
+        sp = self.loop.current
+        if sp is None:  # not queried yet (no estimate): hold where the approach began
+            return hold, np.zeros(3), None
+        return np.asarray(sp.position), np.asarray(sp.velocity), None
+
+    def update(self, inp: StepInputs) -> PhaseOutput:
+        cl = self.loop
+        d = inp.drone
+        v = assess(inp, self.cfg.approach, _BOTH, True)
+        why = v.problem
+        log: tuple = ()
+        tracking = None
+        if not why:
+            try:
+                sp, new = cl.update(inp.now - self.t0, d.position if d is not None else None, inp.wraps)
+            except PlanError as exc:
+                why = f"closed-loop policy: {exc}"
+            else:
+                if new:
+                    log = (("/closed_loop", sp.as_dict()),)
+                if d is not None and not cl.done:
+                    tracking = cl.tracking_error(d.position)
+                    lim = self.cfg.approach.tracking_error_max_m
+                    if tracking > lim:
+                        why = f"tracking error {tracking:.3f} m > {lim} m (closed loop: to the commanded waypoints)"
+        observed = Observed(v.observed.latency_s, v.observed.link_loss, tracking)
+        if why:
+            return PhaseOutput(Event.HEALTH_FAILED, why, log=log, observed=observed)
+        if cl.done:
+            fv = self.cfg.flight_volume
+            hold = (np.clip(braking_point(d.position, d.velocity, self.cfg.wrapping.hold_brake_mps2), fv.min_m, fv.max_m)
+                    if d is not None else cl.hold_point)
+            return PhaseOutput(Event.PATH_DONE, f"closed loop: {cl.done_reason}", log=log, observed=observed,
+                               then_hold_at=np.asarray(hold, dtype=float) if hold is not None else self.path_end.copy())
+        return PhaseOutput(log=log, observed=observed)

@@ -1,0 +1,429 @@
+"""The mission's per-phase deciders (``flightstack.mission.phases``), each alone: plain calls with
+hand-built ``StepInputs``, no asyncio, no MAVSDK, no Zenoh, no simulator."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from flightstack.adapters.estimator import Estimate
+from flightstack.core.config import CONFIG_DIR, load_config
+from flightstack.core.wraps import BranchAxis
+from flightstack.mission.closed_loop import ClosedLoopApproach, ClosedLoopSettings, braking_point
+from flightstack.mission.health import StreamLossMonitor
+from flightstack.mission.inputs import MocapHealth, StepInputs, guard_context
+from flightstack.mission.phases.abort import (
+    Ending,
+    MissionEnd,
+    armed_on_the_stand,
+    disarm_on_the_stand,
+    interrupt,
+)
+from flightstack.mission.phases.approach import ClosedLoopPhase, OpenLoopApproach
+from flightstack.mission.phases.descent import Descent, tilt_of, wraps_needed
+from flightstack.mission.phases.health_checks import PathWindow, assess, path_tracking_error
+from flightstack.mission.phases.motion import move_toward
+from flightstack.mission.phases.takeoff import LaunchWatch, Takeoff, TakeoffStage
+from flightstack.mission.phases.wrapping import WrapTracker, Wrapping
+from flightstack.mission.state_machine import Event, Phase, Stream
+from flightstack.planning.planner import make_plan, scripted_policy
+
+CFG = load_config(CONFIG_DIR / "nominal.toml")
+PLAN = make_plan(scripted_policy(CFG), CFG)
+TR = PLAN.trajectory
+A, W, D = CFG.approach, CFG.wrapping, CFG.descent
+BRANCH = BranchAxis.from_point_axis(CFG.branch.position_m, CFG.branch.axis)
+BP = np.asarray(CFG.branch.position_m, float)
+START = np.asarray(TR.grid_pos[0], float)
+END = np.asarray(TR.grid_pos[-1], float)
+FRESH = MocapHealth(age_s=0.01, non_finite=0, latency_s=0.005)
+
+
+def est(pos, vel=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0)) -> Estimate:
+    return Estimate("drone", 0.0, tuple(map(float, pos)), tuple(map(float, vel)), quat, 100.0, 0.01)
+
+
+def inputs(now: float = 0.0, drone=None, wraps: float = 0.0, hold=START, t_phase: float = 0.0,
+           flight_mode: str = "OFFBOARD", link=None, **mocap) -> StepInputs:
+    """Healthy mocap on both bodies unless a body is given (``drone=MocapHealth(...)`` is the
+    drone's *stream*; the drone's estimate is ``drone``)."""
+    streams = {"drone": mocap.pop("drone_stream", FRESH), "weight": mocap.pop("weight_stream", FRESH)}
+    assert not mocap
+    return StepInputs(now=now, t_phase=t_phase, drone=drone, wraps=wraps, hold=np.asarray(hold, float),
+                      mocap=streams, flight_mode=flight_mode, link=link)
+
+
+# ------------------------------------------------------------------------------ health checks
+def test_healthy_step_has_no_problem_and_records_the_worst_latency():
+    v = assess(inputs(drone=est(START), weight_stream=MocapHealth(0.01, 0, 0.02)), A, ("drone", "weight"), True)
+    assert v.problem is None and v.observed.latency_s == 0.02 and v.observed.tracking_error_m is None
+
+
+@pytest.mark.parametrize("stream, words", [
+    (MocapHealth(0.01, 2, None), "mocap drone: 2 non-finite (NaN) sample(s)"),
+    (MocapHealth(A.mocap_timeout_s + 0.05, 0, None), "mocap drone stale"),
+    (MocapHealth(0.01, 0, A.mocap_latency_max_s + 0.01), "mocap drone latency"),
+])
+def test_each_mocap_fault_is_named(stream, words):
+    v = assess(inputs(drone_stream=stream), A, ("drone", "weight"), True)
+    assert v.problem is not None and v.problem.startswith(words), v.problem
+
+
+def test_checks_stop_at_the_first_problem_in_order():
+    # the drone's NaN comes before the weight's staleness, and the weight's latency is not seen
+    v = assess(inputs(drone_stream=MocapHealth(0.01, 1, 0.002),
+                      weight_stream=MocapHealth(1.0, 0, 0.5)), A, ("drone", "weight"), True)
+    assert "mocap drone" in v.problem and v.observed.latency_s is None
+    # a late drone stream is recorded before it is refused
+    v = assess(inputs(drone_stream=MocapHealth(0.01, 0, 0.05)), A, ("drone", "weight"), True)
+    assert "latency 50 ms" in v.problem and v.observed.latency_s == 0.05
+    # only the bodies asked for are checked (the take-off checks the drone alone)
+    assert assess(inputs(weight_stream=MocapHealth(1.0, 0, None)), A, ("drone",), False).problem is None
+
+
+def test_lossy_link_and_offboard_lost():
+    mon = StreamLossMonitor(50.0, 1.0)
+    for k in range(200):
+        if k % 4:
+            mon.on_message(k / 50.0)  # a quarter lost
+    v = assess(inputs(link=mon), A, ("drone",), True)
+    assert "MAVLink link lossy" in v.problem and v.observed.link_loss == pytest.approx(0.25, abs=0.03)
+    v = assess(inputs(flight_mode="POSCTL"), A, ("drone",), True)
+    assert v.problem == "vehicle not in offboard by telemetry (flight mode POSCTL)"
+    assert assess(inputs(flight_mode="POSCTL"), A, ("drone",), False).problem is None
+
+
+def test_tracking_error_allows_the_lag_along_the_path_only():
+    t = 0.8
+    sp, _ = TR.sample(t)
+    behind, _ = TR.sample(t - 0.2)  # where PX4 is, within the lag behind the setpoint (one of the 16 points checked)
+    plain = float(np.linalg.norm(behind - sp))
+    assert plain > 0.1
+    assert path_tracking_error(behind, sp, None) == pytest.approx(plain)
+    assert A.tracking_lag_s >= 0.2
+    assert path_tracking_error(behind, sp, PathWindow(TR, t, A.tracking_lag_s)) < 1e-9
+    assert path_tracking_error(behind, sp, PathWindow(TR, t, 0.0)) == pytest.approx(plain)  # no lag allowed
+    far = sp + np.array([0.0, A.tracking_error_max_m + 0.1, 0.0])
+    v = assess(inputs(drone=est(far)), A, ("drone",), True, sp)
+    assert v.problem.startswith("tracking error 0.700 m > 0.6 m") and v.observed.tracking_error_m == pytest.approx(0.7)
+
+
+# ------------------------------------------------------------------------------ take-off
+def test_launch_is_due_after_the_prestream_only():
+    tk = Takeoff(A, START)
+    assert not tk.launch_due(100.0)  # not begun
+    tk.begin(10.0)
+    assert tk.stage is TakeoffStage.PRESTREAM
+    assert not tk.launch_due(10.0 + A.prestream_s - 0.01) and tk.launch_due(10.0 + A.prestream_s)
+    tk.launching()
+    assert not tk.launch_due(20.0)
+
+
+def test_the_climb_moves_from_the_stand_at_the_takeoff_speed():
+    stand = START - np.array([0.0, 0.0, 1.0])
+    tk = Takeoff(A, START)
+    tk.begin(0.0)
+    assert np.array_equal(tk.setpoint(5.0, stand), stand)  # before the climb: the stand hold
+    tk.climb_from(2.0, stand)
+    assert tk.stage is TakeoffStage.CLIMB
+    assert tk.setpoint(2.5, stand)[2] == pytest.approx(stand[2] + 0.5 * A.takeoff_speed_mps)
+    assert np.allclose(tk.setpoint(100.0, stand), START)
+
+
+def test_takeoff_on_the_stand_needs_no_offboard_but_the_climb_does():
+    tk = Takeoff(A, START)
+    tk.begin(0.0)
+    assert tk.update(inputs(1.0, flight_mode="HOLD", drone=est(START))).event is None
+    tk.climb_from(2.0, START)
+    out = tk.update(inputs(2.1, flight_mode="HOLD", drone=est(START)))
+    assert out.event is Event.HEALTH_FAILED and "not in offboard" in out.reason
+
+
+def test_settled_at_the_start_point_fires_at_start_after_settle_time():
+    tk = Takeoff(A, START)
+    tk.begin(0.0)
+    tk.climb_from(1.0, START)
+    assert tk.update(inputs(2.0, drone=est(START))).event is None
+    assert tk.update(inputs(2.0 + A.settle_time_s - 0.02, drone=est(START))).event is None
+    out = tk.update(inputs(2.0 + A.settle_time_s, drone=est(START)))
+    assert out.event is Event.AT_START and out.reason == f"within {A.settle_tolerance_m} m for {A.settle_time_s} s"
+    # moving (or off the point) restarts the settle
+    tk = Takeoff(A, START)
+    tk.climb_from(1.0, START)
+    tk.update(inputs(2.0, drone=est(START)))
+    tk.update(inputs(2.5, drone=est(START, vel=(0.3, 0.0, 0.0))))
+    assert tk.update(inputs(2.0 + A.settle_time_s, drone=est(START))).event is None
+
+
+def test_takeoff_times_out_and_its_climb_error_is_not_recorded():
+    tk = Takeoff(A, START)
+    tk.begin(0.0)
+    tk.climb_from(1.0, START)
+    off = START + np.array([0.0, 0.3, 0.0])
+    out = tk.update(inputs(5.0, drone=est(off)))
+    assert out.event is None and out.observed.tracking_error_m is None
+    out = tk.update(inputs(A.takeoff_timeout_s + 0.1, drone=est(off)))
+    assert out.event is Event.TAKEOFF_TIMEOUT and out.reason == f"{A.takeoff_timeout_s} s"
+
+
+def test_launch_watch_counts_leaving_the_stand_for_good():
+    lw = LaunchWatch()
+    lw.on_drone((0.0, 0.0, 1.0))  # no stand yet: nothing to leave
+    assert not lw.left
+    lw.stand_at((0.0, 0.0, 0.0))
+    lw.on_drone((0.04, 0.0, 0.0))
+    assert not lw.left
+    lw.on_drone((0.0, 0.0, 0.06))
+    assert lw.left
+    lw.on_drone((0.0, 0.0, 0.0))
+    lw.on_px4_in_air(False)
+    assert lw.left  # landed by PX4's detector, hanging on the tether: still in the air
+    lw2 = LaunchWatch()
+    lw2.on_px4_in_air(None)
+    assert not lw2.left
+    lw2.on_px4_in_air(True)
+    assert lw2.left
+
+
+# ------------------------------------------------------------------------------ approach
+def test_open_loop_flies_the_path_then_holds_at_its_end():
+    ap = OpenLoopApproach(CFG, TR)
+    ap.begin(10.0)
+    t = 0.5
+    p, v, acc = ap.setpoint(10.0 + t, START)
+    sp, sv = TR.sample(t)
+    assert np.array_equal(p, sp) and np.array_equal(v, sv) and np.array_equal(acc, TR.acceleration(t))
+    out = ap.update(inputs(10.0 + t, drone=est(sp)))
+    assert out.event is None and out.observed.tracking_error_m == pytest.approx(0.0, abs=1e-9)
+    out = ap.update(inputs(10.0 + TR.duration + 1e-6, drone=est(END)))
+    assert out.event is Event.PATH_DONE and out.reason == f"{TR.duration:.3f} s"
+    assert np.array_equal(out.then_hold_at, END)
+
+
+def test_open_loop_off_the_path_fails_health():
+    ap = OpenLoopApproach(CFG, TR)
+    ap.begin(0.0)
+    sp, _ = TR.sample(0.5)
+    out = ap.update(inputs(0.5, drone=est(sp + np.array([0.0, 1.0, 0.0]))))
+    assert out.event is Event.HEALTH_FAILED and out.reason.startswith("tracking error")
+
+
+def _closed_loop(policy=None, **kw) -> ClosedLoopPhase:
+    settings = ClosedLoopSettings.from_config(CFG)
+    if kw:
+        settings = ClosedLoopSettings(**{**settings.__dict__, **kw})
+    return ClosedLoopPhase(CFG, ClosedLoopApproach(policy or (lambda o: np.array([o[0] - 0.2, o[1], o[2]])), settings),
+                           END)
+
+
+def test_closed_loop_logs_each_query_and_ends_at_the_wrap_target_holding_where_it_brakes():
+    cl = _closed_loop()
+    cl.begin(1.0)
+    p, v, acc = cl.setpoint(1.0, START)
+    assert np.array_equal(p, START) and not v.any() and acc is None  # not queried yet: the hold
+    out = cl.update(inputs(1.0, drone=est(START)))
+    assert out.event is None and [t for t, _ in out.log] == ["/closed_loop"] and out.log[0][1]["k"] == 0
+    assert np.allclose(cl.setpoint(1.01, START)[0], START - np.array([0.2, 0.0, 0.0]))
+    assert cl.update(inputs(1.01, drone=est(START))).log == ()  # same interval: no new query
+    here, vel = START - np.array([0.5, 0.0, 0.0]), (-1.9, 0.0, 0.0)
+    out = cl.update(inputs(1.5, drone=est(here, vel), wraps=W.target_wraps))
+    assert out.event is Event.PATH_DONE and "turns reached" in out.reason
+    assert np.allclose(out.then_hold_at, braking_point(here, vel, W.hold_brake_mps2))
+
+
+def test_closed_loop_without_an_estimate():
+    cl = _closed_loop()
+    cl.begin(0.0)
+    out = cl.update(inputs(0.0, drone=None))
+    assert out.event is Event.HEALTH_FAILED and out.reason.startswith("closed-loop policy: closed loop: no drone estimate")
+    # done with neither an estimate nor a waypoint flown: hold at the path's end
+    cl = _closed_loop(target_wraps=0.5)
+    cl.begin(0.0)
+    out = cl.update(inputs(0.0, drone=None, wraps=1.0))
+    assert out.event is Event.PATH_DONE and np.array_equal(out.then_hold_at, END)
+
+
+def test_closed_loop_tracking_error_to_the_commanded_legs():
+    cl = _closed_loop()
+    cl.begin(0.0)
+    cl.update(inputs(0.0, drone=est(START)))
+    off = START + np.array([0.0, A.tracking_error_max_m + 0.05, 0.0])
+    out = cl.update(inputs(0.01, drone=est(off)))
+    assert out.event is Event.HEALTH_FAILED and "(closed loop: to the commanded waypoints)" in out.reason
+    assert out.observed.tracking_error_m == pytest.approx(A.tracking_error_max_m + 0.05)
+
+
+# ------------------------------------------------------------------------------ wrapping
+def test_wrapping_times_out_without_the_target():
+    wr = Wrapping(CFG, BRANCH, TR)
+    assert wr.update(inputs(1.0, drone=est(END), hold=END, t_phase=0.0, wraps=0.4)).event is None
+    out = wr.update(inputs(W.timeout_s + 0.1, drone=est(END), hold=END, t_phase=0.0, wraps=0.4))
+    assert out.event is Event.WRAP_TIMEOUT and out.reason == f"0.40 turns after {W.timeout_s} s"
+
+
+def test_wrapping_settles_moving_to_the_descent_entry_then_fires_wraps_reached():
+    wr = Wrapping(CFG, BRANCH, TR)
+    out = wr.update(inputs(1.0, drone=est(END), hold=END, wraps=1.2))
+    assert out.event is None and out.log[0][0] == "/event" and out.log[0][1]["event"] == "wrap_target_reached"
+    assert out.notice.startswith("wrap target reached (1.20 turns)") and out.move_hold_to is None
+    entry = wr.entry_to
+    assert entry[2] == pytest.approx(CFG.branch.position_m[2])
+    assert abs(entry[0] - CFG.branch.position_m[0]) == pytest.approx(W.entry_distance_fraction * CFG.tether.length_m)
+    assert wr.entry_s == pytest.approx(float(np.linalg.norm(entry - END)) / W.entry_speed_mps)
+    out = wr.update(inputs(1.5, drone=est(END), hold=END, wraps=2.0))
+    assert out.event is None and np.allclose(out.move_hold_to, move_toward(END, entry, W.entry_speed_mps, 0.5))
+    t_end = 1.0 + max(W.settle_s, wr.entry_s)
+    out = wr.update(inputs(t_end, drone=est(entry), hold=entry, wraps=2.5))
+    assert out.event is Event.WRAPS_REACHED and wr.wraps_at_end == 2.5
+    assert out.reason.startswith("2.50 turns after settling") and np.allclose(out.move_hold_to, entry)
+
+
+def test_a_wrap_that_slips_while_settling_is_a_wrap_timeout():
+    wr = Wrapping(CFG, BRANCH, TR)
+    wr.update(inputs(1.0, drone=est(END), hold=END, wraps=1.0))
+    out = wr.update(inputs(1.0 + max(W.settle_s, wr.entry_s), drone=est(END), hold=END, wraps=0.8))
+    assert out.event is Event.WRAP_TIMEOUT and out.reason == "the wrap slipped to 0.80 turns while settling"
+    assert wr.wraps_at_end == 0.8
+
+
+def test_wrapping_tracks_the_hold():
+    wr = Wrapping(CFG, BRANCH, TR)
+    out = wr.update(inputs(1.0, drone=est(END + np.array([0.0, 0.0, 0.7])), hold=END))
+    assert out.event is Event.HEALTH_FAILED and out.reason.startswith("tracking error 0.700 m")
+    assert out.observed.tracking_error_m == pytest.approx(0.7)
+
+
+def test_wrap_tracker_counts_from_the_first_contact():
+    b = BP
+    wt = WrapTracker(BRANCH, CFG.branch.radius_m, W.contact_margin_m)
+    drone = b + np.array([-0.3, 0.0, 0.4])
+    assert not wt.counting
+    wt.start()
+    assert not wt.on_weight(0.0, drone, drone + np.array([0.0, 0.0, -1.0]), (0.0, 0.0, 0.0))  # line misses
+    first = wt.on_weight(0.01, drone, b + np.array([0.3, 0.0, -0.4]), (-1.0, 0.0, 0.0))  # crosses the branch
+    assert first and wt.counter.started
+    assert not wt.on_weight(0.02, drone, b + np.array([0.3, 0.0, -0.45]), (-1.0, 0.0, 0.0))
+
+
+# ------------------------------------------------------------------------------ descent
+def _descent(now: float = 0.0, cfg=CFG) -> Descent:
+    ds = Descent(cfg, BRANCH, TR, cfg.hover_thrust_fraction, math.radians(cfg.start.yaw_deg))
+    ds.start(now)
+    return ds
+
+
+def test_wraps_needed_allows_the_slip_margin_in_the_descent_only():
+    assert wraps_needed(W, Phase.WRAPPING) == W.target_wraps
+    assert wraps_needed(W, Phase.DESCENT) == W.target_wraps - W.slip_margin_turns
+
+
+def test_tilt_of_an_attitude():
+    assert tilt_of(None) is None
+    assert tilt_of((1.0, 0.0, 0.0, 0.0)) == pytest.approx(0.0)
+    h = math.radians(20.0) / 2
+    assert tilt_of((math.cos(h), math.sin(h), 0.0, 0.0)) == pytest.approx(math.radians(20.0))
+
+
+def test_descent_setpoint_before_its_first_step_is_the_law_at_the_position():
+    ds = _descent(5.0)
+    pos = BP + np.array([0.45, 0.0, 0.0])
+    out = ds.setpoint(5.0, pos)
+    assert out is ds.last and out.thrust_fraction == D.thrust_hold_fraction
+    assert ds.setpoint(6.0, pos) is out  # then the latest output, until the next step
+    assert Descent(CFG, BRANCH, TR, 0.5, 0.0).setpoint(0.0, pos) is None  # not started
+
+
+def test_descent_step_logs_the_law_and_ends_on_its_criterion():
+    ds = _descent(0.0)
+    hang = BP + np.array([0.45, 0.0, -0.5])
+    out = ds.update(inputs(0.5, drone=est(hang), wraps=2.0))
+    assert out.event is None and out.log[0][0] == "/descent" and out.log[0][1]["wraps"] == 2.0
+    assert out.log[0][1]["tilt_meas"] == pytest.approx(0.0) and ds.last.t == pytest.approx(0.5)
+    touching = BP + np.array([0.2, 0.0, 0.0])  # inside clearance_min_m of the branch
+    out = ds.update(inputs(0.6, drone=est(touching), wraps=2.0))
+    assert out.event is Event.DESCENT_DONE and out.reason.startswith("branch clearance")
+    assert ds.update(inputs(0.7, drone=None, wraps=2.0)).log == ()  # no estimate: nothing new
+
+
+def test_descent_refuses_a_slipped_wrap_and_a_sustained_sink():
+    hang = BP + np.array([0.45, 0.0, -0.5])
+    ds = _descent()
+    out = ds.update(inputs(0.5, drone=est(hang), wraps=wraps_needed(W, Phase.DESCENT) - 0.01))
+    assert out.event is Event.HEALTH_FAILED and out.reason.startswith("tether not holding: 0.74 turns (at least 0.75)")
+    ds = _descent()
+    away = tuple(-(D.sink_rate_max_mps + 0.4) * np.array([0.0, 0.0, 1.0]))  # straight down, away from the axis
+    assert ds.update(inputs(1.0, drone=est(hang, away), wraps=2.0)).event is None
+    assert ds.update(inputs(1.0 + D.sink_time_s - 0.01, drone=est(hang, away), wraps=2.0)).event is None
+    out = ds.update(inputs(1.0 + D.sink_time_s, drone=est(hang, away), wraps=2.0))
+    assert out.event is Event.HEALTH_FAILED and "moving away from the branch" in out.reason
+    ds = _descent()  # a transient sink resets
+    ds.update(inputs(1.0, drone=est(hang, away), wraps=2.0))
+    ds.update(inputs(1.1, drone=est(hang), wraps=2.0))
+    assert ds.update(inputs(1.0 + D.sink_time_s, drone=est(hang, away), wraps=2.0)).event is None
+
+
+def test_descent_without_an_end_criterion_times_out():
+    cfg = CFG.replace(descent={"timeout_s": 1.0})
+    ds = _descent(0.0, cfg)
+    hang = BP + np.array([0.45, 0.0, -0.5])
+    moving = (1.8, 0.0, 0.0)  # swinging: never "hanging still", still at the hold thrust
+    assert ds.update(inputs(0.9, drone=est(hang, moving), wraps=2.0)).event is None
+    out = ds.update(inputs(1.0, drone=est(hang, moving), wraps=2.0))
+    assert out.event is Event.HEALTH_FAILED and out.reason == "descent: no end criterion after 1.0 s"
+    assert out.log[0][0] == "/descent"  # the step's law is logged before the abort
+
+
+# ------------------------------------------------------------------------------ abort and the end
+def test_interrupts():
+    assert interrupt(Phase.APPROACH, True, True) == (Event.STOP, "signal received")
+    assert interrupt(Phase.PREFLIGHT, True, None) == (Event.STOP, "signal received")
+    assert interrupt(Phase.ABORT, True, False) is None and interrupt(Phase.HANGING, True, True) is None
+    assert interrupt(Phase.DESCENT, False, False) == (Event.LINK_LOST, "no heartbeat from the vehicle for 3 s")
+    assert interrupt(Phase.DESCENT, False, None) is None  # no link to judge
+    assert interrupt(Phase.PREFLIGHT, False, False) is None and interrupt(Phase.ABORT, False, False) is None
+
+
+def test_mission_end():
+    end = MissionEnd(abort_hold_s=2.0)
+    assert end.update(Phase.APPROACH, Stream.PATH, 1.0) is None
+    assert end.update(Phase.HANGING, Stream.NONE, 1.0) is Ending.CONFIRM_DISARM
+    assert end.update(Phase.ABORT, Stream.NONE, 1.0) is Ending.DISARM_ON_THE_STAND
+    assert end.update(Phase.ABORT, Stream.POSITION, 10.0) is None  # the hold's clock starts here
+    assert end.update(Phase.ABORT, Stream.POSITION, 11.9) is None
+    assert end.update(Phase.ABORT, Stream.POSITION, 12.0) is Ending.HAND_OVER_TO_PX4
+
+
+def test_ground_disarms_only_on_the_stand():
+    assert disarm_on_the_stand(True, False, False, True) and disarm_on_the_stand(True, False, None, None)
+    assert not disarm_on_the_stand(False, False, False, True)  # never armed by the mission
+    assert not disarm_on_the_stand(True, True, False, True)  # it left the stand
+    assert not disarm_on_the_stand(True, False, True, True)  # PX4 says in the air
+    assert not disarm_on_the_stand(True, False, False, False)  # already disarmed
+    assert armed_on_the_stand(False, False, True) and not armed_on_the_stand(True, False, True)
+    assert not armed_on_the_stand(False, True, True) and not armed_on_the_stand(False, False, None)
+
+
+# ------------------------------------------------------------------------------ guards' context
+def test_guard_context_holds_only_with_an_estimate_not_falling_away():
+    hang = BP + np.array([0.45, 0.0, -0.5])
+    kw = dict(armed=True, in_air=True, flight_mode="OFFBOARD", wraps=2.0, target_wraps=0.75, branch=BRANCH,
+              sink_rate_max_mps=D.sink_rate_max_mps)
+    ctx = guard_context(drone=est(hang), **kw)
+    assert ctx.tether_holds and ctx.offboard and ctx.armed and ctx.in_air and ctx.target_wraps == 0.75
+    assert not guard_context(drone=None, **kw).tether_holds
+    assert not guard_context(drone=est(hang, (0.0, 0.0, -1.0)), **kw).tether_holds
+    assert not guard_context(drone=est(hang), **{**kw, "wraps": 0.5}).tether_holds
+    assert not guard_context(drone=est(hang), **{**kw, "flight_mode": "HOLD"}).offboard
+
+
+def test_the_deciders_import_no_framework():
+    code = ("import sys\n"
+            "import flightstack.mission.phases.takeoff, flightstack.mission.phases.approach, "
+            "flightstack.mission.phases.wrapping, flightstack.mission.phases.descent, flightstack.mission.phases.abort\n"
+            "print(sorted(m for m in ('asyncio', 'mavsdk', 'zenoh', 'pybullet', 'torch') if m in sys.modules))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
