@@ -68,7 +68,7 @@ from flightstack.adapters.clock import BridgeClock  # noqa: E402
 from flightstack.core.config import CONFIG_DIR, load_config  # noqa: E402
 from flightstack.adapters.flightlog import FlightLog, NullLog  # noqa: E402
 from flightstack.core.frames import enu_to_ned  # noqa: E402
-from flightstack.mission.runner import MocapTicker  # noqa: E402
+from flightstack.mission.tickers import MocapTicker  # noqa: E402
 from flightstack.adapters.mocap_ingest import MocapIngest, VisionForwarder  # noqa: E402
 from flightstack.planning.optimiser import Limits, optimise  # noqa: E402
 from flightstack.planning.planner import make_plan, scripted_policy  # noqa: E402

@@ -21,7 +21,7 @@ import numpy as np
 
 from flightstack.core.config import CONFIG_DIR, load_config
 from flightstack.mission.descent import DescentController, descent_entry_point
-from flightstack.mission.runner import move_toward
+from flightstack.mission.phases.motion import move_toward
 from sim_px4_bridge.px4.control import AttitudeTarget, PositionTarget
 from sim_px4_bridge.world.scripted import fly_pass, fly_past
 from sim_px4_bridge.world.perching_world import PerchingWorld

@@ -152,10 +152,8 @@ class Mission:
         return self.descent.last
 
     def drone_estimate(self) -> Estimate | None:
+        """The drone's estimate now, on the mission's clock (None before its first sample)."""
         return self.ingest.est["drone"].estimate(self.clock.now())
-
-    #: ``drone_estimate`` by the name the software-in-the-loop step hook (``sim_px4_bridge.sitl.mission``) calls
-    _drone = drone_estimate
 
     def _on_mocap(self, body: str, est, ok: bool, perf: float) -> None:
         """Every mocap sample (the ingest's listener): to the log, and to the wrap count and the

@@ -249,7 +249,7 @@ class SimHooks:
             if (f.fault.phase == ph.value and now - mission.t_phase >= f.fault.delay_s) or (f.fault.phase is None and now >= f.fault.start_s):
                 self._fire(f)
         if ph is Phase.APPROACH:
-            d = mission._drone()
+            d = mission.drone_estimate()
             if d is not None:
                 self.approach_speeds.append(float(np.linalg.norm(d.velocity)))
         elif ph is Phase.DESCENT and mission.last_descent is not None:

@@ -12,13 +12,13 @@ import pytest
 
 from flightstack.core.config import CONFIG_DIR, load_config
 from flightstack.planning.optimiser import Limits, OptimiserError, optimise
-from shared_data import shared_path
+from repo_data import data_path
 
 CFG = load_config(CONFIG_DIR / "nominal.toml")
 LIM = Limits.from_config(CFG)
 VOL = (CFG.flight_volume.min_m, CFG.flight_volume.max_m)
 BR = dict(branch_point=CFG.branch.position_m, branch_axis=CFG.branch.axis)
-DEMOS = shared_path("data", "perching_demos", "training_json")
+DEMOS = data_path("training_json")
 
 
 def swoop(n: int = 20) -> np.ndarray:
@@ -53,7 +53,7 @@ def test_paper_numbers_20_waypoints_mean_speed_in_window():
     assert {"waypoints", "duration_s", "mean_speed", "peak_speed", "peak_accel"} <= set(s)
 
 
-@pytest.mark.parametrize("i", [1, 2, 4, 6] if DEMOS.exists() else [])
+@pytest.mark.parametrize("i", [1, 2, 4, 6])
 def test_real_demo_path_is_timed_into_the_window(i):
     """The approach part of a real demonstration (authors' frame: branch at (0, 0, 2.7))."""
     d = json.loads((DEMOS / f"rl_demo_new_{i}.json").read_text())
