@@ -40,7 +40,7 @@ def test_python_example_runs(code: str) -> None:
 @pytest.mark.parametrize("line", MISSION_LINES)
 def test_mission_example_perches_and_its_log_reads(line: str, tmp_path: Path) -> None:
     env = dict(os.environ)
-    env.setdefault("VENV", str(Path(sys.executable).resolve().parents[1]))  # the environment running the tests
+    env.setdefault("VENV", sys.prefix)  # the environment running the tests
     args = shlex.split(line) + (["--log-dir", str(tmp_path)] if len(shlex.split(line)) > 2 else [])
     r = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=600, env=env)
     out = json.loads(r.stdout.strip().splitlines()[-1])

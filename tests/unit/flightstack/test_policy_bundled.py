@@ -29,15 +29,16 @@ def test_bundled_policy_loads_fits_nominal_and_says_where_it_came_from(path):
 
 @pytest.mark.parametrize("path", BUNDLED, ids=[p.name for p in BUNDLED])
 def test_bundled_policy_matches_its_committed_model(path):
-    """If the source model is committed in models/, the ONNX file is that model's actor."""
+    """The source model is committed in models/ (found by the sha256 the export recorded, so a
+    renamed file still counts) and the ONNX file is that model's actor."""
     policy = load_policy(path)
-    src = ROOT / "models" / str(policy.contract.provenance.get("model_file", ""))
-    if not src.is_file():
-        pytest.skip(f"source model {src.name} not in models/")
+    digest = policy.contract.provenance["model_sha256"]
+    found = [z for z in sorted((ROOT / "models").rglob("*.zip")) if hashlib.sha256(z.read_bytes()).hexdigest() == digest]
+    assert found, f"the source model {policy.contract.provenance.get('model_file')} (sha256 {digest[:12]}) is not in models/"
+    src = found[0]
     torch = pytest.importorskip("torch")
     from stable_baselines3 import SAC
 
-    assert hashlib.sha256(src.read_bytes()).hexdigest() == policy.contract.provenance["model_sha256"]
     model = SAC.load(src, device="cpu", custom_objects={"buffer_size": 1, "replay_buffer_class": None,
                                                         "replay_buffer_kwargs": {}})
     obs = np.random.default_rng(3).uniform(policy.obs_low, policy.obs_high, (10_000, 5)).astype(np.float32)
