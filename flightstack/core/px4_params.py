@@ -74,6 +74,8 @@ _TABLE: tuple[Px4Param, ...] = (
     Px4Param("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0, "deg/s"),
     # commander: offboard loss, disarm, arming
     Px4Param("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", doc="offboard setpoint timeout"),
+    # navigator (mission_params.c): MAV_CMD_NAV_TAKEOFF without an altitude climbs this far above home
+    Px4Param("MIS_TAKEOFF_ALT", 2.5, 0.0, 1000.0, "m", doc="take-off altitude above home"),
     Px4Param("COM_OBL_RC_ACT", 0, 0, 7, "", True,
              "offboard loss action: 0 position, 1 altitude, 2 manual, 3 return, 4 land, 5 hold, 6 terminate, 7 disarm"),
     Px4Param("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", doc="auto-disarm after landing"),

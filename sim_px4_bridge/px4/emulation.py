@@ -19,10 +19,14 @@ What is emulated, and how it maps to PX4 v1.14:
   Disarm: DENIED unless landed; ``force`` (MAVLink param2 = 21196, MAVSDK's kill) always
   disarms, in the air too. Auto-disarm: COM_DISARM_LAND s after landing, COM_DISARM_PRFLT s
   after arming without taking off (either <= 0 disables it).
-* OFFBOARD (``set_mode``): DENIED unless setpoints have streamed for more than
-  ``OFFBOARD_STREAM_MIN_S`` (1 s) with no gap above ``OFFBOARD_MAX_GAP_S`` (0.5 s, i.e. more
-  than 2 Hz), and, for position/velocity/acceleration setpoints, the position estimate is valid
-  (attitude setpoints need no position, as on PX4). Offboard loss: no setpoint for
+* OFFBOARD (``set_mode``) is available, as in PX4's ``OffboardChecks``
+  (``commander/HealthAndArmingChecks/checks/offboardCheck.cpp``), while the last setpoint is at
+  most COM_OF_LOSS_T s old and, for position/velocity/acceleration setpoints, the position
+  estimate is valid (attitude setpoints need no position). One fresh setpoint is enough, as
+  MAVSDK's own offboard examples expect; the hysteresis in PX4's commander delays only the loss.
+* Refusals of a mode change or of arming answer TEMPORARILY_REJECTED, as PX4's
+  ``Commander::handle_command`` does (DENIED is for commands that can never succeed, e.g. flight
+  termination while disarmed). Offboard loss: no setpoint for
   COM_OF_LOSS_T s triggers COM_OBL_RC_ACT (0 position, 1 altitude, 2 manual, 3 return, 4 land,
   5 hold, 6 terminate, 7 disarm); an action that needs position without one becomes DESCEND.
 * External vision (``on_vision``): VISION_POSITION_ESTIMATE and ODOMETRY with estimator type
@@ -61,11 +65,8 @@ from typing import Callable, MutableMapping
 from sim_px4_bridge.px4.control import AttitudeTarget, PositionTarget
 
 __all__ = ["NavMode", "Result", "LandedState", "VisionSource", "VehicleState", "Px4Emulation",
-           "custom_mode", "mode_from_custom", "OFFBOARD_STREAM_MIN_S", "OFFBOARD_MAX_GAP_S",
-           "EV_TIMEOUT_S"]
+           "custom_mode", "mode_from_custom", "EV_TIMEOUT_S"]
 
-OFFBOARD_STREAM_MIN_S = 1.0
-OFFBOARD_MAX_GAP_S = 0.5
 EV_TIMEOUT_S = 1.0
 LAND_TRIGGER_S = 1.0
 TAKEOFF_TRIGGER_S = 0.2
@@ -168,7 +169,6 @@ class Px4Emulation:
         self.arming_block: str | None = None  # a fault scenario's reason to refuse arming
         self.offboard_block: str | None = None  # a fault scenario's reason to refuse OFFBOARD
         self.offboard_target: PositionTarget | AttitudeTarget | None = None
-        self._sp_first = -math.inf  # start of the current unbroken setpoint stream
         self._sp_last = -math.inf
         self._ev_last = -math.inf
         self._pos_invalid_since: float | None = None
@@ -212,8 +212,8 @@ class Px4Emulation:
                 and (self.pos_valid(t) or not self.mode_needs_position()))
 
     def offboard_ready(self, t: float) -> bool:
-        """Setpoints have streamed long and often enough for OFFBOARD."""
-        return (t - self._sp_last <= OFFBOARD_MAX_GAP_S) and (t - self._sp_first > OFFBOARD_STREAM_MIN_S)
+        """A setpoint is fresh: no older than COM_OF_LOSS_T (PX4's ``data_is_recent``)."""
+        return t - self._sp_last <= self._p("COM_OF_LOSS_T")
 
     def _target_needs_position(self) -> bool:
         return not isinstance(self.offboard_target, AttitudeTarget)
@@ -237,8 +237,6 @@ class Px4Emulation:
     # ---- inputs --------------------------------------------------------------------------------
     def on_setpoint(self, t: float, target: PositionTarget | AttitudeTarget) -> None:
         """An offboard setpoint (already in ENU) arrived."""
-        if t - self._sp_last > OFFBOARD_MAX_GAP_S:
-            self._sp_first = t
         self._sp_last = t
         self.offboard_target = target
 
@@ -280,8 +278,8 @@ class Px4Emulation:
         elif self.mode is NavMode.OFFBOARD and not self.offboard_ready(t):
             reason = "offboard setpoints not streaming"
         if reason:
-            self._say(f"Arming denied: {reason}", 4)
-            return Result.DENIED
+            self._say(f"Arming denied: {reason}", 2)
+            return Result.TEMPORARILY_REJECTED
         self.armed = True
         self._armed_at = t
         self._took_off = False
@@ -307,34 +305,37 @@ class Px4Emulation:
         if mode is self.mode and self.failsafe is None:
             return Result.ACCEPTED
         if self.terminated:
-            return Result.DENIED
+            return Result.TEMPORARILY_REJECTED
         if mode is NavMode.OFFBOARD:
             if self.offboard_block:
                 self._say(f"Switching to OFFBOARD denied: {self.offboard_block}", 4)
-                return Result.DENIED
+                return Result.TEMPORARILY_REJECTED
             if not self.offboard_ready(t):
                 self._say("Switching to OFFBOARD denied: no offboard setpoint stream", 4)
-                return Result.DENIED
+                return Result.TEMPORARILY_REJECTED
         if mode in (NavMode.LAND, NavMode.DESCEND):
             self._enter(t, NavMode.LAND if self.pos_valid(t) else NavMode.DESCEND, None)
             return Result.ACCEPTED
         if self.mode_needs_position(mode) and not self.pos_valid(t):
             self._say(f"Switching to {mode.value} denied: no valid local position", 4)
-            return Result.DENIED
+            return Result.TEMPORARILY_REJECTED
         if mode is NavMode.TAKEOFF and not self.armed:
-            return Result.DENIED
+            return Result.TEMPORARILY_REJECTED
         self._enter(t, mode, None)
         return Result.ACCEPTED
 
     def takeoff(self, t: float, z_enu: float | None) -> Result:
-        """MAV_CMD_NAV_TAKEOFF: climb to ``z_enu`` (None: lift off and hover where it is)."""
+        """MAV_CMD_NAV_TAKEOFF: climb to ``z_enu``; without one (NaN), to MIS_TAKEOFF_ALT above home,
+        as PX4's navigator does."""
         if not self.armed or not self.landed:
             return Result.DENIED
         if not self.pos_valid(t):
             self._say("Takeoff denied: no valid local position", 4)
             return Result.DENIED
         self._enter(t, NavMode.TAKEOFF, None)
-        self._takeoff_z = self._state.pos[2] if z_enu is None or not math.isfinite(z_enu) else z_enu
+        if z_enu is None or not math.isfinite(z_enu):
+            z_enu = self.home[2] + self._p("MIS_TAKEOFF_ALT")
+        self._takeoff_z = z_enu
         return Result.ACCEPTED
 
     def terminate(self, t: float, why: str) -> None:

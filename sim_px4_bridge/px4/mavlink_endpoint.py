@@ -49,7 +49,9 @@ import math
 import random
 import socket
 import struct
+import subprocess
 import time
+from pathlib import Path
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
@@ -83,6 +85,7 @@ DEFAULT_RATES_HZ: dict[str, float] = {
 _NEEDS_ESTIMATE = frozenset({"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ODOMETRY"})
 _MSG_IDS = {name: getattr(mavlink2, f"MAVLINK_MSG_ID_{name}") for name in
             list(DEFAULT_RATES_HZ) + ["HEARTBEAT", "SYS_STATUS", "AUTOPILOT_VERSION", "GPS_GLOBAL_ORIGIN"]}
+_MSG_IDS["PROTOCOL_VERSION"] = 300
 _MSG_NAMES = {v: k for k, v in _MSG_IDS.items()}
 
 # SYS_STATUS sensor bits PX4 reports for a vision-positioned multicopter
@@ -103,6 +106,47 @@ _CAPABILITIES = (_S.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | _S.MAV_PROTOCOL_CAPA
                  | _S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                  | _S.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | _S.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 _PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255  # v1.14.0 release
+_STATUSTEXT_LEN = 50  # bytes of text in one STATUSTEXT
+
+
+def _firmware_hash() -> bytes:
+    """AUTOPILOT_VERSION's ``flight_custom_version``: the first 8 bytes of the project's git
+    commit, packed as PX4 packs its own (``px4_firmware_version_binary``); zeros outside a checkout."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=5)
+        return int(out.stdout.strip()[:16], 16).to_bytes(8, "little") if out.returncode == 0 else bytes(8)
+    except (OSError, ValueError, subprocess.SubprocessError):
+        return bytes(8)
+
+
+_FIRMWARE_HASH = _firmware_hash()
+#: PROTOCOL_VERSION as PX4 answers it (``mavlink_main.cpp``: MAVLink 2, 1 to 2 supported)
+_PROTOCOL = (200, 100, 200)
+
+
+class ProtocolVersionMessage(mavlink2.MAVLink_message):
+    """PROTOCOL_VERSION (id 300), which PX4 v1.14 answers to MAV_CMD_REQUEST_MESSAGE and older
+    QGroundControl-derived ground stations ask for before they use MAVLink 2. pymavlink's
+    dialects no longer define it, so it is built here from its definition (22-byte payload:
+    three uint16 versions, then the 8-byte spec and library hashes; CRC extra 217)."""
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8s8s")
+
+    def __init__(self, version: int, min_version: int, max_version: int,
+                 spec_hash: bytes = bytes(8), library_hash: bytes = bytes(8)) -> None:
+        super().__init__(self.id, self.msgname)
+        self._fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+        self.version, self.min_version, self.max_version = version, min_version, max_version
+        self.spec_version_hash, self.library_version_hash = spec_hash, library_hash
+
+    def pack(self, mav: mavlink2.MAVLink, force_mavlink1: bool = False) -> bytes:
+        payload = self.unpacker.pack(self.version, self.min_version, self.max_version,
+                                     self.spec_version_hash, self.library_version_hash)
+        return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
 
 
 def _int(v: float) -> int:
@@ -168,13 +212,12 @@ class UdpLink:
                 parser.buf = bytearray()
                 parser.buf_index = 0
                 continue
-            if parser.buf_len() > 0:  # a datagram carries whole frames: a left-over is a truncated one
-                self.rx_bad += 1
-                parser.buf = bytearray()
-                parser.buf_index = 0
+            # a left-over is the start of a frame the next datagram completes (PX4's parser runs
+            # on a byte stream); a truncated frame is dropped when the next magic byte resyncs it
             for m in msgs:
-                if m.get_type() == "BAD_DATA":
-                    self.rx_bad += 1
+                kind = m.get_type()
+                if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):  # an id outside the dialect
+                    self.rx_bad += 1  # is noise to PX4 too (random bytes make many such "ids")
                     continue
                 self.rx_messages += 1
                 out.append((m, addr))
@@ -189,7 +232,11 @@ class UdpLink:
         return [self.target] + [a for a in self._peer_seen if a != self.target]
 
     def send(self, msg: object, to: Iterable[tuple[str, int]] | None = None) -> None:
+        """Pack with the link's sequence number and advance it, as PX4 does per channel
+        (pymavlink advances it only inside ``MAVLink.send``, which this link does not use: every
+        frame went out as 0 and a ground station counted 99 % loss)."""
         buf = msg.pack(self.mav)  # type: ignore[attr-defined]
+        self.mav.seq = (self.mav.seq + 1) % 256
         self.tx_messages += 1
         if self.drop_rate > 0.0 and self._rng.random() < self.drop_rate:
             self.dropped += 1
@@ -237,6 +284,7 @@ class Px4MavlinkServer:
         self.commands: list[tuple[int, int]] = []  # (command, result) in order, for tests and logs
         self.setpoints_received = 0
         self.boot_wall = time.time()
+        self._statustext_id = 0
 
     # ---- housekeeping on the wall clock --------------------------------------------------------
     def _status_key(self) -> tuple:
@@ -254,7 +302,23 @@ class Px4MavlinkServer:
             self.heartbeat_if_changed()
         while self.emu.status_texts:
             sev, text = self.emu.status_texts.pop(0)
-            self.link.send(self.mav.statustext_encode(sev, text.encode()[:50]))
+            self.send_statustext(sev, text)
+
+    def send_statustext(self, severity: int, text: str) -> None:
+        """STATUSTEXT as MAVLink 2 sends a long text: 50-byte chunks sharing a non-zero ``id``,
+        numbered by ``chunk_seq``, the last one shorter than 50 bytes (an empty one if the text
+        fills its chunks exactly), so a receiver knows where it ends. A short text goes in one
+        message with ``id`` 0, as PX4 sends it."""
+        raw = text.encode("utf-8", "replace")
+        if len(raw) <= _STATUSTEXT_LEN:
+            self.link.send(self.mav.statustext_encode(severity, raw, 0, 0))
+            return
+        self._statustext_id = self._statustext_id % 0xFFFF + 1
+        chunks = [raw[i:i + _STATUSTEXT_LEN] for i in range(0, len(raw), _STATUSTEXT_LEN)]
+        if len(chunks[-1]) == _STATUSTEXT_LEN:
+            chunks.append(b"")
+        for seq, chunk in enumerate(chunks):
+            self.link.send(self.mav.statustext_encode(severity, chunk, self._statustext_id, seq))
 
     def heartbeat_if_changed(self) -> None:
         """HEARTBEAT and SYS_STATUS now if mode, arming, landing or the estimate changed (MAVSDK
@@ -369,7 +433,9 @@ class Px4MavlinkServer:
             msg = mav.timesync_encode(0, int(tel.t * 1e9))
         elif name == "AUTOPILOT_VERSION":
             msg = mav.autopilot_version_encode(_CAPABILITIES, _PX4_VERSION, _PX4_VERSION, 0, 0,
-                                               [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5349_4D50_5834)  # "SIMPX4"
+                                               list(_FIRMWARE_HASH), [0] * 8, [0] * 8, 0, 0, 0x5349_4D50_5834)  # "SIMPX4"
+        elif name == "PROTOCOL_VERSION":
+            msg = ProtocolVersionMessage(*_PROTOCOL)
         elif name == "HEARTBEAT":
             self.send_heartbeat()
             return True
@@ -497,8 +563,23 @@ class Px4MavlinkServer:
         if cmd == C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self.send_message("AUTOPILOT_VERSION")
             return Result.ACCEPTED
+        if cmd == C.MAV_CMD_GET_MESSAGE_INTERVAL:
+            msg_id = _int(p[0])
+            self.link.send(self.mav.message_interval_encode(msg_id, self._interval_us(msg_id)))
+            return Result.ACCEPTED
         self._once(f"cmd:{cmd}", f"mavlink: command {cmd} not supported (MAV_RESULT_UNSUPPORTED)")
         return Result.UNSUPPORTED
+
+    def _interval_us(self, msg_id: int) -> int:
+        """MESSAGE_INTERVAL's value: the period in us, -1 for a stream switched off, 0 for one
+        this autopilot does not send (the MAVLink definitions of the field)."""
+        name = _MSG_NAMES.get(msg_id)
+        if name in ("HEARTBEAT", "SYS_STATUS"):
+            return 1_000_000
+        if name not in self.intervals:
+            return 0
+        interval = self.intervals[name]
+        return -1 if interval <= 0.0 else int(round(interval * 1e6))
 
     def _set_interval(self, msg_id: int, interval_us: float) -> Result:
         name = _MSG_NAMES.get(msg_id)
@@ -514,6 +595,32 @@ class Px4MavlinkServer:
             self.intervals[name] = interval_us / 1e6
         self._next_due[name] = self.tel.t
         return Result.ACCEPTED
+
+    # mission protocol: PX4 with nothing uploaded (mission, fence and rally alike)
+    def _on_mission_request_list(self, msg, addr, t) -> None:
+        if self._for_us(msg.target_system):
+            self.link.send(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                         msg.mission_type), to=[addr])
+
+    def _on_mission_clear_all(self, msg, addr, t) -> None:
+        if self._for_us(msg.target_system):
+            self._mission_ack(msg, addr, mavlink2.MAV_MISSION_ACCEPTED)
+
+    def _on_mission_count(self, msg, addr, t) -> None:
+        """An upload: an empty one is accepted; items are refused (this emulation flies no missions,
+        and says so) rather than accepted and ignored."""
+        if not self._for_us(msg.target_system):
+            return
+        if msg.count == 0:
+            self._mission_ack(msg, addr, mavlink2.MAV_MISSION_ACCEPTED)
+        else:
+            self.send_statustext(mavlink2.MAV_SEVERITY_WARNING, "Mission upload refused: this PX4 emulation "
+                                                                 "flies offboard only")
+            self._mission_ack(msg, addr, mavlink2.MAV_MISSION_UNSUPPORTED)
+
+    def _mission_ack(self, msg, addr, result: int) -> None:
+        self.link.send(self.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result,
+                                                   msg.mission_type), to=[addr])
 
     # parameters
     def _param_value(self, name: str, to=None) -> None:

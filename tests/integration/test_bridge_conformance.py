@@ -1,0 +1,239 @@
+"""The bridge as PX4 v1.14 answers a third-party client (a pymavlink ground station on loopback):
+sequence numbers, the mission and protocol-version requests a ground station makes on connect,
+message intervals, long status texts, PX4's refusal codes, offboard from one fresh setpoint
+(MAVSDK's own examples), take-off to MIS_TAKEOFF_ALT, frames split over datagrams."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+import pytest
+
+pytest.importorskip("pybullet")
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mav2  # noqa: E402
+
+from sim_px4_bridge.sitl.bridge_process import BridgeProcess, PymavlinkVision  # noqa: E402
+
+pytestmark = pytest.mark.integration
+
+
+def recv(c, kind, timeout=3.0, cond=lambda m: True):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = c.recv_match(type=kind, blocking=True, timeout=max(0.01, end - time.monotonic()))
+        if m is not None and cond(m):
+            return m
+    raise AssertionError(f"no {kind} within {timeout} s")
+
+
+def ack_of(c, command: int, timeout: float = 3.0):
+    return recv(c, "COMMAND_ACK", timeout, cond=lambda m: m.command == command)
+
+
+def ground_station(bridge: BridgeProcess):
+    c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{bridge.ports.listen}", source_system=255,
+                                   source_component=190)
+    c.mav.heartbeat_send(mav2.MAV_TYPE_GCS, mav2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    recv(c, "HEARTBEAT", cond=lambda m: m.get_srcSystem() == 1)
+    return c
+
+
+def raw_listener(bridge: BridgeProcess) -> socket.socket:
+    """A socket that receives what the bridge sends to its peers, byte for byte."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(0.5)
+    # one valid heartbeat from this socket makes it a peer the bridge answers
+    m = mav2.MAVLink(None, 254, 190)
+    s.sendto(m.heartbeat_encode(mav2.MAV_TYPE_GCS, mav2.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(m),
+             ("127.0.0.1", bridge.ports.listen))
+    return s
+
+
+@pytest.fixture(scope="module")
+def bridge():
+    with BridgeProcess() as b:
+        yield b
+
+
+def test_every_packet_advances_the_sequence_number(bridge):
+    s = raw_listener(bridge)
+    seqs = []
+    end = time.monotonic() + 5.0
+    while len(seqs) < 60 and time.monotonic() < end:
+        try:
+            data, _ = s.recvfrom(65535)
+        except socket.timeout:
+            continue
+        if data[0] == 0xFD:  # MAVLink 2: seq is byte 4
+            seqs.append(data[4])
+    s.close()
+    assert len(seqs) >= 60
+    steps = {(b - a) % 256 for a, b in zip(seqs, seqs[1:])}
+    assert steps == {1}, f"sequence steps {sorted(steps)} (every frame carried seq {seqs[0]}?)"
+
+
+@pytest.mark.parametrize("mission_type", [mav2.MAV_MISSION_TYPE_MISSION, mav2.MAV_MISSION_TYPE_FENCE,
+                                          mav2.MAV_MISSION_TYPE_RALLY])
+def test_mission_protocol_reports_an_empty_plan(bridge, mission_type):
+    c = ground_station(bridge)
+    c.mav.mission_request_list_send(1, 1, mission_type)
+    count = recv(c, "MISSION_COUNT")
+    assert count.count == 0 and count.mission_type == mission_type
+    assert count.target_system == 255 and count.target_component == 190
+    c.mav.mission_clear_all_send(1, 1, mission_type)
+    ack = recv(c, "MISSION_ACK")
+    assert ack.type == mav2.MAV_MISSION_ACCEPTED and ack.mission_type == mission_type
+    c.mav.mission_count_send(1, 1, 0, mission_type)  # uploading an empty plan
+    assert recv(c, "MISSION_ACK").type == mav2.MAV_MISSION_ACCEPTED
+    c.close()
+
+
+def test_protocol_version_and_message_intervals(bridge):
+    c = ground_station(bridge)
+    c.mav.command_long_send(1, 1, mav2.MAV_CMD_REQUEST_MESSAGE, 0, 300, 0, 0, 0, 0, 0, 0)
+    assert ack_of(c, mav2.MAV_CMD_REQUEST_MESSAGE).result == mav2.MAV_RESULT_ACCEPTED
+    c.close()
+    # pymavlink's dialect no longer decodes id 300: read the frame itself
+    s = raw_listener(bridge)
+    m = mav2.MAVLink(None, 254, 190)
+    s.sendto(m.command_long_encode(1, 1, mav2.MAV_CMD_REQUEST_MESSAGE, 0, 300, 0, 0, 0, 0, 0, 0).pack(m),
+             ("127.0.0.1", bridge.ports.listen))
+    payload = None
+    end = time.monotonic() + 3.0
+    while payload is None and time.monotonic() < end:
+        try:
+            data, _ = s.recvfrom(65535)
+        except socket.timeout:
+            continue
+        if data[0] == 0xFD and int.from_bytes(data[7:10], "little") == 300:
+            payload = data[10:10 + data[1]] + bytes(22 - data[1])
+    s.close()
+    assert payload is not None, "no PROTOCOL_VERSION frame"
+    assert [int.from_bytes(payload[i:i + 2], "little") for i in (0, 2, 4)] == [200, 100, 200]
+
+    c = ground_station(bridge)
+    for msg_id, expected in [(mav2.MAVLINK_MSG_ID_HEARTBEAT, 1_000_000), (mav2.MAVLINK_MSG_ID_ATTITUDE, None),
+                             (mav2.MAVLINK_MSG_ID_ADSB_VEHICLE, 0)]:
+        c.mav.command_long_send(1, 1, mav2.MAV_CMD_GET_MESSAGE_INTERVAL, 0, msg_id, 0, 0, 0, 0, 0, 0)
+        got = {}  # PX4 sends MESSAGE_INTERVAL, then the COMMAND_ACK
+        end = time.monotonic() + 3.0
+        while len(got) < 2 and time.monotonic() < end:
+            m = c.recv_match(type=["MESSAGE_INTERVAL", "COMMAND_ACK"], blocking=True, timeout=0.2)
+            if m is not None and (m.get_type() == "COMMAND_ACK") == (getattr(m, "command", None)
+                                                                    == mav2.MAV_CMD_GET_MESSAGE_INTERVAL):
+                if m.get_type() == "COMMAND_ACK" or m.message_id == msg_id:
+                    got[m.get_type()] = m
+        assert got["COMMAND_ACK"].result == mav2.MAV_RESULT_ACCEPTED
+        mi = got["MESSAGE_INTERVAL"]
+        if expected is None:
+            assert 0 < mi.interval_us <= 100_000
+        else:
+            assert mi.interval_us == expected
+    c.close()
+
+
+def test_refusals_are_temporarily_rejected_with_a_critical_text(bridge):
+    """No vision: arming and OFFBOARD are refused as PX4 refuses them (TEMPORARILY_REJECTED)."""
+    c = ground_station(bridge)
+    c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert ack_of(c, mav2.MAV_CMD_COMPONENT_ARM_DISARM).result == mav2.MAV_RESULT_TEMPORARILY_REJECTED
+    txt = recv(c, "STATUSTEXT", cond=lambda m: "Arming denied" in m.text)
+    assert txt.severity == mav2.MAV_SEVERITY_CRITICAL
+    c.mav.command_long_send(1, 1, mav2.MAV_CMD_DO_SET_MODE, 0, mav2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0,
+                            0, 0, 0, 0)
+    assert ack_of(c, mav2.MAV_CMD_DO_SET_MODE).result == mav2.MAV_RESULT_TEMPORARILY_REJECTED
+    c.close()
+
+
+def test_a_long_status_text_arrives_whole_in_chunks(bridge):
+    """The arming refusal without an estimate is longer than one STATUSTEXT's 50 bytes."""
+    c = ground_station(bridge)
+    c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    chunks = {}
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        m = c.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+        if m is None:
+            continue
+        if m.id == 0:
+            assert len(m.text) < 50 or "Arming denied" not in m.text
+            continue
+        chunks.setdefault(m.id, {})[m.chunk_seq] = m.text
+        last = max(chunks[m.id])
+        if len(chunks[m.id][last]) < 50:
+            break
+    assert chunks, "no chunked STATUSTEXT"
+    parts = next(iter(chunks.values()))
+    assert sorted(parts) == list(range(len(parts)))
+    text = "".join(parts[i] for i in sorted(parts))
+    assert text.startswith("Arming denied:") and len(text) > 50
+    c.close()
+
+
+def test_a_frame_split_over_two_datagrams_is_received(bridge):
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(0.5)
+    m = mav2.MAVLink(None, 253, 190)
+    frame = m.command_long_encode(1, 1, mav2.MAV_CMD_REQUEST_MESSAGE, 0, mav2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                  0, 0, 0, 0, 0, 0).pack(m)
+    s.sendto(frame[:9], ("127.0.0.1", bridge.ports.listen))
+    time.sleep(0.05)
+    s.sendto(frame[9:], ("127.0.0.1", bridge.ports.listen))
+    rx = mav2.MAVLink(None)
+    rx.robust_parsing = True
+    got = False
+    end = time.monotonic() + 3.0
+    while not got and time.monotonic() < end:
+        try:
+            data, _ = s.recvfrom(65535)
+        except socket.timeout:
+            continue
+        for msg in rx.parse_buffer(data) or []:
+            if msg.get_type() == "AUTOPILOT_VERSION":
+                got = True
+                assert any(msg.flight_custom_version), "no firmware hash in AUTOPILOT_VERSION"
+    s.close()
+    assert got, "the split request got no answer"
+
+
+def test_offboard_from_one_fresh_setpoint_and_takeoff_altitude():
+    """MAVSDK's offboard examples set one setpoint and start offboard at once; PX4 accepts that
+    while the setpoint is fresh (COM_OF_LOSS_T). Here with vision streaming from pymavlink."""
+    with BridgeProcess() as b:
+        vision = PymavlinkVision(b.ports)
+        try:
+            c = ground_station(b)
+            recv(c, "LOCAL_POSITION_NED", timeout=10.0)  # the estimate is valid
+            pos = recv(c, "LOCAL_POSITION_NED")
+            c.mav.set_position_target_local_ned_send(0, 1, 1, mav2.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
+                                                     pos.x, pos.y, pos.z, 0, 0, 0, 0, 0, 0, 0, 0)
+            c.mav.command_long_send(1, 1, mav2.MAV_CMD_DO_SET_MODE, 0, mav2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0,
+                                    0, 0, 0, 0)
+            assert ack_of(c, mav2.MAV_CMD_DO_SET_MODE).result == mav2.MAV_RESULT_ACCEPTED
+            # back to HOLD, arm, take off with no altitude: PX4 climbs MIS_TAKEOFF_ALT (2.5 m) above home
+            c.mav.command_long_send(1, 1, mav2.MAV_CMD_DO_SET_MODE, 0, mav2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3,
+                                    0, 0, 0, 0)
+            assert ack_of(c, mav2.MAV_CMD_DO_SET_MODE).result == mav2.MAV_RESULT_ACCEPTED
+            c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+            assert ack_of(c, mav2.MAV_CMD_COMPONENT_ARM_DISARM).result == mav2.MAV_RESULT_ACCEPTED
+            home = recv(c, "LOCAL_POSITION_NED")
+            nan = float("nan")
+            c.mav.command_long_send(1, 1, mav2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, nan, nan, nan, nan)
+            assert ack_of(c, mav2.MAV_CMD_NAV_TAKEOFF).result == mav2.MAV_RESULT_ACCEPTED
+            climbed = 0.0
+            end = time.monotonic() + 20.0
+            while time.monotonic() < end and climbed < 2.3:
+                p = c.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.5)
+                if p is not None:
+                    climbed = home.z - p.z
+            assert climbed >= 2.3, f"climbed {climbed:.2f} m of MIS_TAKEOFF_ALT's 2.5 m"
+            c.close()
+        finally:
+            vision.close()
