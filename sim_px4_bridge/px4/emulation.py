@@ -201,6 +201,11 @@ class Px4Emulation:
             self._said.add(key)
             self._say(text, 4)
 
+    @property
+    def thrust(self) -> float:
+        """The collective thrust of the last update (0..1), as PX4 reports it in VFR_HUD."""
+        return self._state.thrust
+
     def pos_valid(self, t: float | None = None) -> bool:
         """The local position estimate is valid: fused vision no older than ``EV_TIMEOUT_S``."""
         t = self._t if t is None else t

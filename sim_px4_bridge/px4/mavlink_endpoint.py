@@ -70,19 +70,30 @@ FORCE_MAGIC = 21196
 PEER_TIMEOUT_S = 10.0
 EARTH_R = 6378137.0
 
-#: default stream rates (Hz of simulated time) of the sim-time streams
+#: default stream rates (Hz of simulated time) of the sim-time streams: PX4's onboard link mode
+#: (``mavlink_main.cpp``, ``MAVLINK_MODE_ONBOARD``), the mode PX4 SITL starts its offboard-API link
+#: in (``-m onboard``); the streams it has there that this vehicle has nothing for (camera, ESC,
+#: distance sensor, flow, ...) are left out
 DEFAULT_RATES_HZ: dict[str, float] = {
-    "ATTITUDE": 50.0,
-    "ATTITUDE_QUATERNION": 50.0,
+    "TIMESYNC": 10.0,
+    "HIGHRES_IMU": 50.0,
     "LOCAL_POSITION_NED": 30.0,
-    "GLOBAL_POSITION_INT": 30.0,
+    "ATTITUDE": 100.0,
     "ODOMETRY": 30.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "BATTERY_STATUS": 0.5,
+    "ESTIMATOR_STATUS": 1.0,
     "EXTENDED_SYS_STATE": 5.0,
+    "GLOBAL_POSITION_INT": 50.0,
     "HOME_POSITION": 0.5,
     "SYSTEM_TIME": 1.0,
-    "TIMESYNC": 1.0,
+    "VFR_HUD": 10.0,
 }
 _NEEDS_ESTIMATE = frozenset({"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ODOMETRY"})
+#: PX4 sends HOME_POSITION only once home is set, at the first valid position estimate
+_NEEDS_HOME = frozenset({"HOME_POSITION"})
+_GRAVITY = 9.80665
+_STANDARD_PRESSURE_HPA = 1013.25
 _MSG_IDS = {name: getattr(mavlink2, f"MAVLINK_MSG_ID_{name}") for name in
             list(DEFAULT_RATES_HZ) + ["HEARTBEAT", "SYS_STATUS", "AUTOPILOT_VERSION", "GPS_GLOBAL_ORIGIN"]}
 _MSG_IDS["PROTOCOL_VERSION"] = 300
@@ -257,6 +268,7 @@ class Telemetry:
     vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
     quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     rate: tuple[float, float, float] = (0.0, 0.0, 0.0)  # body FLU
+    thrust: float = 0.0  # normalised collective thrust 0..1 (VFR_HUD's throttle)
 
 
 class Px4MavlinkServer:
@@ -285,6 +297,9 @@ class Px4MavlinkServer:
         self.setpoints_received = 0
         self.boot_wall = time.time()
         self._statustext_id = 0
+        self._home_set = False
+        self._last_vel: tuple[float, tuple[float, float, float]] | None = None
+        self._accel: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     # ---- housekeeping on the wall clock --------------------------------------------------------
     def _status_key(self) -> tuple:
@@ -370,6 +385,9 @@ class Px4MavlinkServer:
     # ---- streams on simulated time -------------------------------------------------------------
     def sim_tick(self, t: float) -> None:
         """Send every sim-time stream that is due at ``t``."""
+        self._home_set = self._home_set or self.emu.pos_valid()
+        self.tel.thrust = self.emu.thrust
+        self._update_acceleration()
         for name, interval in self.intervals.items():
             if interval <= 0.0:
                 continue
@@ -378,10 +396,20 @@ class Px4MavlinkServer:
                 self._next_due[name] = due + interval if t - due < interval else t + interval
                 if name in _NEEDS_ESTIMATE and not self.emu.pos_valid():
                     continue  # PX4 streams a position only while the estimator says it is valid
+                if name in _NEEDS_HOME and not self._home_set:
+                    continue
                 try:
                     self.send_message(name)
                 except (struct.error, ValueError, OverflowError) as exc:  # a value out of its field's range
                     self._once(f"tx:{name}", f"mavlink: could not send {name}: {exc}")
+
+    def _update_acceleration(self) -> None:
+        """World ENU acceleration from the velocity between two ticks (for HIGHRES_IMU)."""
+        t, v = self.tel.t, self.tel.vel
+        if self._last_vel is not None and t > self._last_vel[0]:
+            dt = t - self._last_vel[0]
+            self._accel = tuple((a - b) / dt for a, b in zip(v, self._last_vel[1]))
+        self._last_vel = (t, v)
 
     def _boot_ms(self) -> int:
         return int(self.tel.t * 1000.0)
@@ -416,6 +444,34 @@ class Px4MavlinkServer:
             msg = mav.odometry_encode(int(tel.t * 1e6), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
                                       *enu_to_ned(tel.pos), q, *v_body, *flu_to_frd(tel.rate), nan21, nan21,
                                       0, mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100 if self.emu.pos_valid() else 0)
+        elif name == "HIGHRES_IMU":
+            # an ideal IMU: specific force and rates in body FRD, the altitude's ISA pressure
+            f_enu = (self._accel[0], self._accel[1], self._accel[2] + _GRAVITY)
+            f_frd = flu_to_frd(rotate(quat_conj(tel.quat), f_enu))
+            alt = self._global(tel.pos)[2]
+            p_hpa = _STANDARD_PRESSURE_HPA * (1.0 - 2.25577e-5 * alt) ** 5.25588
+            msg = mav.highres_imu_encode(int(tel.t * 1e6), *f_frd, *flu_to_frd(tel.rate), 0.2, 0.0, 0.4,
+                                         p_hpa, 0.0, alt, 20.0, 0b1_1111_1111_1111)
+        elif name == "VFR_HUD":
+            vn, ve, vd = enu_to_ned(tel.vel)
+            yaw = quat_to_euler(quat_enu_flu_to_ned_frd(tel.quat))[2]
+            ground = math.hypot(vn, ve)
+            msg = mav.vfr_hud_encode(ground, ground, int(round(math.degrees(yaw))) % 360,
+                                     int(round(100.0 * min(max(tel.thrust, 0.0), 1.0))), self._global(tel.pos)[2], -vd)
+        elif name == "BATTERY_STATUS":
+            # the same 4S pack SYS_STATUS reports (16.8 V, 5 A, 90 %): the simulation has no battery model
+            cells = [4200] * 4 + [65535] * 6
+            msg = mav.battery_status_encode(0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO,
+                                            32767, cells, 500, -1, -1, 90)
+        elif name == "ESTIMATOR_STATUS":
+            ok = self.emu.pos_valid()
+            flags = (mavlink2.ESTIMATOR_ATTITUDE | mavlink2.ESTIMATOR_VELOCITY_VERT | mavlink2.ESTIMATOR_POS_VERT_ABS
+                     | mavlink2.ESTIMATOR_PRED_POS_HORIZ_REL)
+            if ok:
+                flags |= (mavlink2.ESTIMATOR_VELOCITY_HORIZ | mavlink2.ESTIMATOR_POS_HORIZ_REL
+                          | mavlink2.ESTIMATOR_POS_VERT_AGL)
+            msg = mav.estimator_status_encode(int(tel.t * 1e6), flags, 0.0, 0.0 if ok else 1.0, 0.0, 0.0, 0.0, 0.0,
+                                              0.01 if ok else 0.0, 0.01 if ok else 0.0)
         elif name == "EXTENDED_SYS_STATE":
             msg = mav.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, int(self.emu.landed_state))
         elif name == "HOME_POSITION":

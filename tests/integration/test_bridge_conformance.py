@@ -237,3 +237,40 @@ def test_offboard_from_one_fresh_setpoint_and_takeoff_altitude():
             c.close()
         finally:
             vision.close()
+
+
+#: PX4's onboard link mode (``mavlink_main.cpp``, MAVLINK_MODE_ONBOARD), Hz
+ONBOARD_RATES_HZ = {"ATTITUDE": 100.0, "HIGHRES_IMU": 50.0, "ATTITUDE_QUATERNION": 50.0, "LOCAL_POSITION_NED": 30.0,
+                    "ODOMETRY": 30.0, "GLOBAL_POSITION_INT": 50.0, "TIMESYNC": 10.0, "VFR_HUD": 10.0,
+                    "EXTENDED_SYS_STATE": 5.0, "ESTIMATOR_STATUS": 1.0, "BATTERY_STATUS": 0.5}
+
+
+def test_stream_rates_are_px4_onboard_mode():
+    """Counted against simulated time (ATTITUDE's time_boot_ms), so a loaded machine that runs the
+    simulation slower than real time does not change the rates."""
+    with BridgeProcess() as b:
+        vision = PymavlinkVision(b.ports)
+        try:
+            c = ground_station(b)
+            recv(c, "LOCAL_POSITION_NED", timeout=10.0)
+            counts = {k: 0 for k in ONBOARD_RATES_HZ}
+            first = last = None
+            while last is None or first is None or last - first < 8.0:
+                m = c.recv_match(blocking=True, timeout=1.0)
+                if m is None:
+                    continue
+                kind = m.get_type()
+                if kind == "ATTITUDE":
+                    t = m.time_boot_ms / 1000.0
+                    first = t if first is None else first
+                    last = t
+                if first is not None and kind in counts:
+                    counts[kind] += 1
+            span = last - first
+            rates = {k: n / span for k, n in counts.items()}
+            off = {k: round(r, 2) for k, r in rates.items()
+                   if abs(r - ONBOARD_RATES_HZ[k]) > 0.1 * ONBOARD_RATES_HZ[k] + 1.0 / span}
+            assert not off, f"rates off PX4's onboard mode by more than 10 %: {off} over {span:.1f} s"
+            c.close()
+        finally:
+            vision.close()
