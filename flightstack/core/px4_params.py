@@ -80,7 +80,7 @@ _TABLE: tuple[Px4Param, ...] = (
              "offboard loss action: 0 position, 1 altitude, 2 manual, 3 return, 4 land, 5 hold, 6 terminate, 7 disarm"),
     Px4Param("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", doc="auto-disarm after landing"),
     Px4Param("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, "s", doc="auto-disarm if not taking off"),
-    Px4Param("COM_POS_FS_DELAY", 1.0, 1.0, 100.0, "s", doc="position loss failsafe delay"),
+    Px4Param("COM_POS_FS_DELAY", 1, 1, 100, "s", True, "position loss failsafe delay (INT32 in PX4)"),
     Px4Param("COM_ARM_WO_GPS", 1, 0, 1, "", True),
     # estimator: external vision
     Px4Param("EKF2_EV_CTRL", 15, 0, 15, "", True, "bitmask: 1 hpos, 2 vpos, 4 vel, 8 yaw"),
@@ -88,6 +88,27 @@ _TABLE: tuple[Px4Param, ...] = (
     Px4Param("EKF2_EVP_NOISE", 0.1, 0.01, 1.0, "m"),
     Px4Param("EKF2_HGT_REF", 3, 0, 3, "", True, "height reference: 3 = vision"),
     Px4Param("MAV_SYS_ID", 1, 1, 250, "", True),
+    # read by ground stations when they connect (QGroundControl's setup pages, MAVProxy's param
+    # download); served as PX4 v1.14 SITL reports them, without effect in this emulation
+    Px4Param("SYS_AUTOSTART", 4001, 0, 9999999, "", True, "airframe: 4001 Generic Quadrotor X (SITL x500)"),
+    Px4Param("SYS_AUTOCONFIG", 0, 0, 2, "", True),
+    Px4Param("SYS_HITL", 0, -1, 2, "", True),
+    Px4Param("MAV_TYPE", 2, 0, 22, "", True, "2 = quadrotor"),
+    Px4Param("COM_RC_IN_MODE", 3, 0, 4, "", True, "3 = RC or joystick, keep first (no RC here)"),
+    Px4Param("COM_DL_LOSS_T", 10, 5, 300, "s", True, "data link loss time-out"),
+    Px4Param("NAV_DLL_ACT", 0, 0, 6, "", True, "data link loss action: 0 disabled"),
+    Px4Param("NAV_RCL_ACT", 2, 1, 6, "", True, "RC loss action: 2 return"),
+    Px4Param("BAT1_N_CELLS", 4, 0, 50, "", True, "the 4S pack SYS_STATUS and BATTERY_STATUS report"),
+    Px4Param("BAT1_V_CHARGED", 4.05, 0.0, 5.0, "V"),
+    Px4Param("BAT1_V_EMPTY", 3.6, 2.5, 4.5, "V"),
+    Px4Param("BAT1_CAPACITY", -1.0, -1.0, 100000.0, "mAh"),
+    Px4Param("CAL_ACC0_ID", 1310988, -2**31, 2**31 - 1, "", True, "SITL's simulated accelerometer"),
+    Px4Param("CAL_GYRO0_ID", 1310988, -2**31, 2**31 - 1, "", True, "SITL's simulated gyroscope"),
+    Px4Param("CAL_MAG0_ID", 197388, -2**31, 2**31 - 1, "", True, "SITL's simulated magnetometer"),
+    Px4Param("SENS_BOARD_ROT", 0, -1, 40, "", True),
+    Px4Param("SENS_BOARD_X_OFF", 0.0, -360.0, 360.0, "deg"),
+    Px4Param("SENS_BOARD_Y_OFF", 0.0, -360.0, 360.0, "deg"),
+    Px4Param("SENS_BOARD_Z_OFF", 0.0, -360.0, 360.0, "deg"),
 )
 
 #: PX4 parameters by name.

@@ -51,6 +51,7 @@ import socket
 import struct
 import subprocess
 import time
+import zlib
 from pathlib import Path
 from dataclasses import dataclass
 from typing import Callable, Iterable
@@ -158,6 +159,12 @@ class ProtocolVersionMessage(mavlink2.MAVLink_message):
         payload = self.unpacker.pack(self.version, self.min_version, self.max_version,
                                      self.spec_version_hash, self.library_version_hash)
         return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+
+
+def _crc32part(data: bytes, crc: int) -> int:
+    """PX4's ``crc32part``: the CRC-32 table update without zlib's inversions before and after
+    (QGroundControl computes its parameter-cache hash the same way)."""
+    return ~zlib.crc32(data, ~crc & 0xFFFFFFFF) & 0xFFFFFFFF
 
 
 def _int(v: float) -> int:
@@ -700,6 +707,7 @@ class Px4MavlinkServer:
         if self._for_us(msg.target_system):
             for name in self.param_names:
                 self._param_value(name)
+            self._send_hash()  # PX4 ends the list with it
 
     def _on_param_request_read(self, msg, addr, t) -> None:
         if not self._for_us(msg.target_system):
@@ -709,12 +717,19 @@ class Px4MavlinkServer:
                 self._param_value(self.param_names[msg.param_index])
             return
         name = self._param_id(msg.param_id)
-        if name in self.params and name in PX4_PARAMS:
+        if name == "_HASH_CHECK":
+            self._send_hash(to=[addr])
+        elif name in self.params and name in PX4_PARAMS:
             self._param_value(name)
         else:
             self._once(f"param:{name}", f"mavlink: PARAM_REQUEST_READ of unknown parameter {name!r}")
 
     def _on_param_set(self, msg, addr, t) -> None:
+        """As PX4's ``MavlinkParametersManager``: an unknown name gets no answer; a value sent with
+        the other type (REAL32 for an INT32 parameter or the reverse) is ignored with a status
+        text; anything else is stored, range or not (PX4 checks no ranges on PARAM_SET), and
+        echoed. One deviation: a non-finite float is refused, because the simulated controller
+        cannot run on it."""
         if not self._for_us(msg.target_system):
             return
         name = self._param_id(msg.param_id)
@@ -722,16 +737,37 @@ class Px4MavlinkServer:
         if meta is None:
             self._once(f"param:{name}", f"mavlink: PARAM_SET of unknown parameter {name!r}, ignored")
             return
-        if msg.param_type in (mavlink2.MAV_PARAM_TYPE_REAL32, mavlink2.MAV_PARAM_TYPE_REAL64):
-            value = float(msg.param_value)
-        else:  # PX4's bytewise encoding
+        sent_int = msg.param_type != mavlink2.MAV_PARAM_TYPE_REAL32
+        if sent_int != meta.is_int:
+            self.send_statustext(mavlink2.MAV_SEVERITY_INFO, f"[pm] param types mismatch param: {name}")
+            return
+        if meta.is_int:  # PX4's bytewise encoding
             value = float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
-        if not math.isfinite(value) or not meta.lo <= value <= meta.hi or (meta.is_int and not value.is_integer()):
-            self.emu._say(f"Parameter {name} = {value:g} refused: allowed [{meta.lo:g}, {meta.hi:g}]", 4)
+        else:
+            value = float(msg.param_value)
+        if not math.isfinite(value):
+            self.send_statustext(mavlink2.MAV_SEVERITY_WARNING, f"Parameter {name} = {value} refused: not finite")
         elif value != self.params.get(name):
+            if not meta.lo <= value <= meta.hi:
+                self.log(f"param {name} = {value:g} is outside PX4's documented [{meta.lo:g}, {meta.hi:g}]: stored")
             self._set_params({name: value})
             self.log(f"param {name} = {value:g}")
         self._param_value(name)
+
+    def _param_hash(self) -> int:
+        """``_HASH_CHECK``'s value: a CRC-32 over every parameter's name and value bytes, in index
+        order, as PX4's ``param_hash_check`` (a ground station caches the list under it)."""
+        crc = 0
+        for name in self.param_names:
+            v = self.params[name]
+            raw = struct.pack("<i", int(v)) if PX4_PARAMS[name].is_int else struct.pack("<f", float(v))
+            crc = _crc32part(name.encode() + raw, crc)
+        return crc
+
+    def _send_hash(self, to=None) -> None:
+        bits = struct.unpack("<f", struct.pack("<I", self._param_hash()))[0]
+        self.link.send(self.mav.param_value_encode(b"_HASH_CHECK", bits, mavlink2.MAV_PARAM_TYPE_UINT32,
+                                                   len(self.param_names), 65535), to=to)
 
     # setpoints and vision
     def _on_set_position_target_local_ned(self, msg, addr, t) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import socket
+import struct
 import time
 
 import pytest
@@ -17,6 +18,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav2  # noqa: E402
 
+from flightstack.core.px4_params import PX4_PARAMS  # noqa: E402
 from sim_px4_bridge.sitl.bridge_process import BridgeProcess, PymavlinkVision  # noqa: E402
 
 pytestmark = pytest.mark.integration
@@ -274,3 +276,44 @@ def test_stream_rates_are_px4_onboard_mode():
             c.close()
         finally:
             vision.close()
+
+
+def test_parameters_as_px4_serves_and_sets_them(bridge):
+    """The list ends with _HASH_CHECK; a ground station's connect-time parameters exist with
+    PX4's types; a value sent with the wrong type is ignored with a status text; a value outside
+    the documented range is stored, as PX4 stores it."""
+    c = ground_station(bridge)
+    c.mav.param_request_list_send(1, 1)
+    seen, hash_msg = {}, None
+    end = time.monotonic() + 6.0
+    while hash_msg is None and time.monotonic() < end:
+        m = c.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+        if m is None:
+            continue
+        if m.param_id == "_HASH_CHECK":
+            hash_msg = m
+        else:
+            seen[m.param_id] = m
+    assert hash_msg is not None and hash_msg.param_type == mav2.MAV_PARAM_TYPE_UINT32
+    assert hash_msg.param_count == len(PX4_PARAMS) and hash_msg.param_index == 65535
+    assert set(seen) == set(PX4_PARAMS)
+    for name in ("SYS_AUTOSTART", "CAL_ACC0_ID", "BAT1_N_CELLS", "COM_RC_IN_MODE", "NAV_DLL_ACT", "COM_POS_FS_DELAY"):
+        assert seen[name].param_type == mav2.MAV_PARAM_TYPE_INT32, name
+    assert seen["BAT1_V_EMPTY"].param_type == mav2.MAV_PARAM_TYPE_REAL32
+
+    c.mav.param_set_send(1, 1, b"COM_POS_FS_DELAY", 5.0, mav2.MAV_PARAM_TYPE_REAL32)  # INT32 in PX4
+    txt = recv(c, "STATUSTEXT", cond=lambda m: "param types mismatch" in m.text)
+    assert "COM_POS_FS_DELAY" in txt.text
+    c.mav.param_request_read_send(1, 1, b"COM_POS_FS_DELAY", -1)
+    pv = recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "COM_POS_FS_DELAY")
+    assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 1  # unchanged
+
+    c.mav.param_set_send(1, 1, b"MPC_XY_VEL_MAX", 25.0, mav2.MAV_PARAM_TYPE_REAL32)  # documented max 20
+    pv = recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "MPC_XY_VEL_MAX")
+    assert pv.param_value == pytest.approx(25.0)
+    c.mav.param_request_read_send(1, 1, b"_HASH_CHECK", -1)
+    changed = recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "_HASH_CHECK")
+    assert changed.param_value != hash_msg.param_value  # the hash follows the values
+    c.mav.param_set_send(1, 1, b"MPC_XY_VEL_MAX", 12.0, mav2.MAV_PARAM_TYPE_REAL32)
+    recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "MPC_XY_VEL_MAX")
+    c.close()
