@@ -13,7 +13,9 @@ What is emulated, and how it maps to PX4 v1.14:
 * Modes (``NavMode``) with PX4's custom main/sub modes (``custom_mode``): MANUAL, ALTCTL,
   POSCTL, AUTO.TAKEOFF, AUTO.LOITER (HOLD), AUTO.LAND, AUTO.RTL, OFFBOARD, plus the failsafe
   states DESCEND (reported as AUTO.LAND, as PX4 does) and TERMINATION (reported as MANUAL).
-  The vehicle boots in HOLD. No RC exists: MANUAL/ALTCTL/POSCTL fly as with centred sticks.
+  STABILIZED. The vehicle boots in HOLD. No RC exists, so a user's switch to MANUAL, ALTCTL,
+  POSCTL or STABILIZED is refused as PX4 refuses it without stick input ("No manual control
+  input"); a failsafe action that picks one flies it as with centred sticks.
 * Arming (``arm``): refused unless disarmed, landed, not terminated, not blocked by a fault
   scenario, and with a valid position estimate when the current mode needs one (HOLD does).
   Disarm: DENIED unless landed; ``force`` (MAVLink param2 = 21196, MAVSDK's kill) always
@@ -81,6 +83,7 @@ class NavMode(enum.Enum):
     MANUAL = "MANUAL"
     ALTCTL = "ALTCTL"
     POSCTL = "POSCTL"
+    STABILIZED = "STABILIZED"
     TAKEOFF = "TAKEOFF"
     HOLD = "HOLD"
     LAND = "LAND"
@@ -92,11 +95,14 @@ class NavMode(enum.Enum):
 
 # PX4 custom modes: main (bits 16..23) and sub (bits 24..31) of HEARTBEAT.custom_mode
 _CUSTOM: dict[NavMode, tuple[int, int]] = {
-    NavMode.MANUAL: (1, 0), NavMode.ALTCTL: (2, 0), NavMode.POSCTL: (3, 0),
+    NavMode.MANUAL: (1, 0), NavMode.ALTCTL: (2, 0), NavMode.POSCTL: (3, 0), NavMode.STABILIZED: (7, 0),
     NavMode.TAKEOFF: (4, 2), NavMode.HOLD: (4, 3), NavMode.LAND: (4, 6), NavMode.RTL: (4, 5),
     NavMode.OFFBOARD: (6, 0), NavMode.DESCEND: (4, 6), NavMode.TERMINATION: (1, 0),
 }
 _NEEDS_POSITION = {NavMode.POSCTL, NavMode.TAKEOFF, NavMode.HOLD, NavMode.RTL}
+#: modes PX4 runs only with stick input (``mode_requirements.cpp``: mode_req_manual_control); this
+#: vehicle has no RC, so ``ModeChecks`` ("No manual control input") refuses them to a user
+_NEEDS_MANUAL_CONTROL = {NavMode.MANUAL, NavMode.ALTCTL, NavMode.POSCTL, NavMode.STABILIZED}
 
 
 def custom_mode(mode: NavMode) -> int:
@@ -110,7 +116,7 @@ def mode_from_custom(main: int, sub: int) -> NavMode | None:
     if main == 4:
         return {2: NavMode.TAKEOFF, 3: NavMode.HOLD, 5: NavMode.RTL, 6: NavMode.LAND}.get(sub)
     return {1: NavMode.MANUAL, 2: NavMode.ALTCTL, 3: NavMode.POSCTL, 6: NavMode.OFFBOARD,
-            7: NavMode.MANUAL}.get(main)
+            7: NavMode.STABILIZED}.get(main)
 
 
 class Result(enum.IntEnum):
@@ -278,6 +284,8 @@ class Px4Emulation:
             reason = self.arming_block
         elif not self.landed:
             reason = "vehicle not landed"
+        elif self.mode in _NEEDS_MANUAL_CONTROL:
+            reason = "No manual control input"
         elif self.mode_needs_position() and not self.pos_valid(t):
             reason = f"{self.mode.value} requires a valid local position (no fresh external vision)"
         elif self.mode is NavMode.OFFBOARD and not self.offboard_ready(t):
@@ -318,6 +326,9 @@ class Px4Emulation:
             if not self.offboard_ready(t):
                 self._say("Switching to OFFBOARD denied: no offboard setpoint stream", 4)
                 return Result.TEMPORARILY_REJECTED
+        if mode in _NEEDS_MANUAL_CONTROL:
+            self._say(f"Switching to {mode.value} is currently not possible: No manual control input", 2)
+            return Result.TEMPORARILY_REJECTED
         if mode in (NavMode.LAND, NavMode.DESCEND):
             self._enter(t, NavMode.LAND if self.pos_valid(t) else NavMode.DESCEND, None)
             return Result.ACCEPTED
@@ -473,7 +484,7 @@ class Px4Emulation:
         if mode is NavMode.ALTCTL:
             vz = self._p("MPC_Z_P") * (self._alt_hold - s.pos[2])
             return PositionTarget(velocity=(0.0, 0.0, vz), yaw=self._hold_yaw)
-        if mode is NavMode.MANUAL:  # no RC: centred sticks, level, hover thrust
+        if mode in (NavMode.MANUAL, NavMode.STABILIZED):  # a failsafe's: centred sticks, level, hover
             return PositionTarget(velocity=(0.0, 0.0, 0.0), yaw=self._hold_yaw)
         if mode is NavMode.LAND:
             return PositionTarget(velocity=(kp * (hx - s.pos[0]), kp * (hy - s.pos[1]), -LAND_SPEED_MPS),

@@ -359,7 +359,7 @@ class Px4MavlinkServer:
         base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if e.armed:
             base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-        if e.mode in (NavMode.MANUAL, NavMode.ALTCTL, NavMode.POSCTL):
+        if e.mode in (NavMode.MANUAL, NavMode.ALTCTL, NavMode.POSCTL, NavMode.STABILIZED):
             base |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
         if e.mode is NavMode.POSCTL:
             base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
