@@ -18,7 +18,7 @@ What is emulated, and how it maps to PX4 v1.14:
   input"); a failsafe action that picks one flies it as with centred sticks.
 * Arming (``arm``): refused unless disarmed, landed, not terminated, not blocked by a fault
   scenario, and with a valid position estimate when the current mode needs one (HOLD does).
-  Disarm: DENIED unless landed; ``force`` (MAVLink param2 = 21196, MAVSDK's kill) always
+  Disarm: refused unless landed; ``force`` (MAVLink param2 = 21196, MAVSDK's kill) always
   disarms, in the air too. Auto-disarm: COM_DISARM_LAND s after landing, COM_DISARM_PRFLT s
   after arming without taking off (either <= 0 disables it).
 * OFFBOARD (``set_mode``) is available, as in PX4's ``OffboardChecks``
@@ -305,7 +305,7 @@ class Px4Emulation:
             return Result.ACCEPTED
         if not force and not self.landed:
             self._say("Disarming denied: not landed", 4)
-            return Result.DENIED
+            return Result.TEMPORARILY_REJECTED
         self._disarm(t, "forced (kill)" if force else "by command")
         return Result.ACCEPTED
 
@@ -344,10 +344,10 @@ class Px4Emulation:
         """MAV_CMD_NAV_TAKEOFF: climb to ``z_enu``; without one (NaN), to MIS_TAKEOFF_ALT above home,
         as PX4's navigator does."""
         if not self.armed or not self.landed:
-            return Result.DENIED
+            return Result.TEMPORARILY_REJECTED
         if not self.pos_valid(t):
             self._say("Takeoff denied: no valid local position", 4)
-            return Result.DENIED
+            return Result.TEMPORARILY_REJECTED
         self._enter(t, NavMode.TAKEOFF, None)
         if z_enu is None or not math.isfinite(z_enu):
             z_enu = self.home[2] + self._p("MIS_TAKEOFF_ALT")

@@ -612,10 +612,11 @@ class Px4MavlinkServer:
             return e.set_mode(t, NavMode.LAND)
         if cmd == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return e.set_mode(t, NavMode.RTL)
-        if cmd == C.MAV_CMD_DO_FLIGHTTERMINATION:
-            if p[0] > 0.5:
+        if cmd == C.MAV_CMD_DO_FLIGHTTERMINATION:  # PX4: DENIED while disarmed or for param1 0
+            if p[0] > 0.5 and e.armed:
                 e.terminate(t, "by command")
-            return Result.ACCEPTED
+                return Result.ACCEPTED
+            return Result.DENIED
         if cmd == C.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(_int(p[0]), p[1] if math.isfinite(p[1]) else 0.0)
         if cmd == C.MAV_CMD_REQUEST_MESSAGE:

@@ -56,17 +56,10 @@ async def stream(off, pos_ned, seconds: float, yaw_deg: float = -90.0, hz: float
 
 
 async def start_offboard(off, tel, to_ned):
-    """Stream > 1 s of simulated time, then OFFBOARD; a loaded machine runs the bridge below real
-    time, so a refused start is retried after more streaming (the bridge counts simulated time)."""
-    await stream(off, to_ned, 1.3)
-    for attempt in range(4):
-        try:
-            await off.start()
-            break
-        except OffboardError:
-            if attempt == 3:
-                raise
-            await stream(off, to_ned, 0.5)
+    """MAVSDK-Python's own offboard example (examples/offboard_position_ned.py): one setpoint,
+    start at once, then fly. PX4 accepts that while the setpoint is fresh (COM_OF_LOSS_T)."""
+    await off.set_position_ned(PositionNedYaw(*to_ned, -90.0))
+    await off.start()
     await until(lambda: _mode_is(tel, FlightMode.OFFBOARD), 3.0, "OFFBOARD")
 
 
@@ -124,10 +117,7 @@ def test_mavsdk_discovers_reads_telemetry_arms_and_flies_offboard():
                     with pytest.raises(OffboardError, match="NO_SETPOINT_SET"):
                         await off.start()  # MAVSDK's own check
                     target = (0.0, 1.2, -3.4)  # north, east, down: 0.8 m towards the branch, 0.25 m up
-                    await off.set_position_velocity_ned(PositionNedYaw(*target, -90.0), VelocityNedYaw(0, 0, 0, 0))
-                    with pytest.raises(OffboardError, match="COMMAND_DENIED"):
-                        await off.start()  # the bridge: setpoints have not streamed for a second yet
-                    await start_offboard(off, tel, target)
+                    await start_offboard(off, tel, target)  # one setpoint, start: as PX4 allows
                     await stream(off, target, 4.0)
                     pv = await tel.position_velocity_ned()
                     got = (pv.position.north_m, pv.position.east_m, pv.position.down_m)

@@ -78,18 +78,17 @@ def test_ground_station_heartbeat_params_commands_and_bad_input(tmp_path):
         c.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", as_float_bits(5), mav2.MAV_PARAM_TYPE_INT32)
         pv = recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "COM_OBL_RC_ACT")
         assert as_int(pv.param_value) == 5
-        c.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 100.0, mav2.MAV_PARAM_TYPE_REAL32)  # range is 0..60
+        c.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", float("nan"), mav2.MAV_PARAM_TYPE_REAL32)
         pv = recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "COM_OF_LOSS_T")
-        assert pv.param_value == pytest.approx(1.0)
+        assert pv.param_value == pytest.approx(1.0)  # a non-finite value is refused (PX4 would store it)
         bridge.wait_for(r"param MPC_XY_P = 1.2")
-        bridge.wait_for(r"COM_OF_LOSS_T = 100 refused")
 
         # commands: every one acked; unknown ones UNSUPPORTED; AUTOPILOT_VERSION on request
         c.mav.command_long_send(1, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0)
         assert recv(c, "COMMAND_ACK", cond=lambda m: m.command == 31000).result == mav2.MAV_RESULT_UNSUPPORTED
         c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         ack = recv(c, "COMMAND_ACK", cond=lambda m: m.command == mav2.MAV_CMD_COMPONENT_ARM_DISARM)
-        assert ack.result == mav2.MAV_RESULT_DENIED  # no vision yet
+        assert ack.result == mav2.MAV_RESULT_TEMPORARILY_REJECTED  # no vision yet (PX4's answer)
         assert "Arming denied" in recv(c, "STATUSTEXT", cond=lambda m: "Arming" in m.text).text
         c.mav.command_long_send(1, 1, mav2.MAV_CMD_REQUEST_MESSAGE, 0, mav2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                                 0, 0, 0, 0, 0, 0)
@@ -113,7 +112,8 @@ def test_ground_station_heartbeat_params_commands_and_bad_input(tmp_path):
         assert ts.tc1 > 0
         # EXTENDED_SYS_STATE: on the stand = on ground
         assert recv(c, "EXTENDED_SYS_STATE").landed_state == mav2.MAV_LANDED_STATE_ON_GROUND
-        assert recv(c, "HOME_POSITION", timeout=3.0).z == pytest.approx(-3.15, abs=1e-3)
+        with pytest.raises(AssertionError):  # PX4 sets home at the first valid position estimate
+            recv(c, "HOME_POSITION", timeout=2.5)
 
         # external vision as PX4's EKF2 takes it: MOCAP odometry and ATT_POS_MOCAP are not fused
         nan21 = [float("nan")] + [0.0] * 20
@@ -125,13 +125,14 @@ def test_ground_station_heartbeat_params_commands_and_bad_input(tmp_path):
         bridge.wait_for(r"ATT_POS_MOCAP is not fused")
         c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         ack = recv(c, "COMMAND_ACK", cond=lambda m: m.command == mav2.MAV_CMD_COMPONENT_ARM_DISARM)
-        assert ack.result == mav2.MAV_RESULT_DENIED  # still no position estimate
+        assert ack.result == mav2.MAV_RESULT_TEMPORARILY_REJECTED  # still no position estimate
         for _ in range(3):
             c.mav.odometry_send(0, mav2.MAV_FRAME_LOCAL_NED, mav2.MAV_FRAME_BODY_FRD, 0.0, 2.0, -3.15,
                                 [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, nan21, nan21, 0, mav2.MAV_ESTIMATOR_TYPE_VISION)
         c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         ack = recv(c, "COMMAND_ACK", cond=lambda m: m.command == mav2.MAV_CMD_COMPONENT_ARM_DISARM)
         assert ack.result == mav2.MAV_RESULT_ACCEPTED  # VISION odometry is fused
+        assert recv(c, "HOME_POSITION", timeout=3.0).z == pytest.approx(-3.15, abs=1e-3)  # home is set now
         c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
         ack = recv(c, "COMMAND_ACK", cond=lambda m: m.command == mav2.MAV_CMD_COMPONENT_ARM_DISARM)
         assert ack.result == mav2.MAV_RESULT_ACCEPTED  # landed on the stand: a plain disarm is fine
@@ -157,7 +158,9 @@ def test_ground_station_heartbeat_params_commands_and_bad_input(tmp_path):
         c.close()
     assert bridge.proc.returncode == 0
     s = json.loads(stats.read_text())
-    assert s["mavlink"]["rx_bad"] >= 2
+    # at least the bad-CRC frame; the truncated frame waits in its peer's parser for the
+    # rest of its bytes, as PX4's byte-stream parser keeps it (a split frame must survive)
+    assert s["mavlink"]["rx_bad"] >= 1
     assert s["mavlink"]["unhandled"]["MANUAL_CONTROL"] == 3
     # the last line is the exit report (structured), the human-readable exit line just before it
     assert parse_report(bridge.lines[-1]) == bridge.exit_report and bridge.exit_report is not None

@@ -68,13 +68,13 @@ def test_custom_modes_match_px4():
 def test_arming_needs_vision_in_hold_and_kill_forces_disarm():
     emu = make()
     assert emu.mode is NavMode.HOLD and emu.landed and emu.on_stand
-    assert emu.arm(0.0) is Result.DENIED
+    assert emu.arm(0.0) is Result.TEMPORARILY_REJECTED  # PX4's answer to a refused arming
     assert any("Arming denied" in e for e in emu.events)
     t, _ = run(emu, 0.0, 0.2, hover(thrust=0.0))
     assert emu.arm(t) is Result.ACCEPTED and emu.armed
     assert emu.disarm(t) is Result.ACCEPTED  # landed: a plain disarm is fine
     t = flying(emu)
-    assert emu.disarm(t) is Result.DENIED and emu.armed  # in the air
+    assert emu.disarm(t) is Result.TEMPORARILY_REJECTED and emu.armed  # in the air
     assert emu.disarm(t, force=True) is Result.ACCEPTED and not emu.armed
 
 
@@ -82,37 +82,58 @@ def test_arming_blocked_by_fault_and_force_arm():
     emu = make()
     run(emu, 0.0, 0.2, hover(thrust=0.0))
     emu.arming_block = "preflight check failed (fault scenario)"
-    assert emu.arm(0.2) is Result.DENIED
+    assert emu.arm(0.2) is Result.TEMPORARILY_REJECTED
     assert emu.arm(0.2, force=True) is Result.ACCEPTED
 
 
-def test_offboard_needs_a_stream_over_one_second_at_over_2hz():
+def test_offboard_needs_one_fresh_setpoint():
+    """PX4's ``OffboardChecks``: OFFBOARD is available while the last setpoint is at most
+    COM_OF_LOSS_T old; one is enough (MAVSDK's offboard examples set one and start at once)."""
     emu = make()
     t, _ = run(emu, 0.0, 0.3, hover(thrust=0.0))
     assert emu.arm(t) is Result.ACCEPTED
-    assert emu.set_mode(t, NavMode.OFFBOARD) is Result.DENIED  # no setpoints at all
-    sp = PositionTarget(position=HOME)
-    t, _ = run(emu, t, t + 0.8, hover(thrust=0.0), setpoint=sp)
-    assert emu.set_mode(t, NavMode.OFFBOARD) is Result.DENIED  # streaming, but < 1 s
-    t, _ = run(emu, t, t + 0.4, hover(thrust=0.0), setpoint=sp)
+    assert emu.set_mode(t, NavMode.OFFBOARD) is Result.TEMPORARILY_REJECTED  # no setpoint at all
+    assert any("OFFBOARD denied" in e for e in emu.events)
+    emu.on_setpoint(t, PositionTarget(position=HOME))
     assert emu.set_mode(t, NavMode.OFFBOARD) is Result.ACCEPTED
     assert emu.mode is NavMode.OFFBOARD
 
 
-def test_slow_setpoints_do_not_count_as_a_stream():
+def test_a_setpoint_older_than_com_of_loss_t_is_not_fresh():
     emu = make()
-    t = 0.0
-    for _ in range(6):  # 1.67 Hz for 3 s
-        emu.on_vision(t, VisionSource.VISION_POSITION_ESTIMATE)
-        emu.on_setpoint(t, PositionTarget(position=HOME))
-        t += 0.6
-    assert not emu.offboard_ready(t - 0.6)
+    emu.on_vision(0.0, VisionSource.VISION_POSITION_ESTIMATE)
+    emu.on_setpoint(0.0, PositionTarget(position=HOME))
+    loss = emu.params["COM_OF_LOSS_T"]
+    assert emu.offboard_ready(loss - 0.01) and not emu.offboard_ready(loss + 0.01)
+    emu.on_vision(loss + 0.01, VisionSource.VISION_POSITION_ESTIMATE)
+    assert emu.set_mode(loss + 0.01, NavMode.OFFBOARD) is Result.TEMPORARILY_REJECTED
+
+
+def test_manual_modes_are_refused_without_rc():
+    """PX4 runs MANUAL, STABILIZED, ALTCTL and POSCTL only with stick input (ModeChecks: "No
+    manual control input"); this vehicle has none."""
+    emu = make()
+    t, _ = run(emu, 0.0, 0.3, hover(thrust=0.0))
+    for mode in (NavMode.MANUAL, NavMode.STABILIZED, NavMode.ALTCTL, NavMode.POSCTL):
+        assert emu.set_mode(t, mode) is Result.TEMPORARILY_REJECTED, mode
+        assert emu.mode is NavMode.HOLD
+    assert any("No manual control input" in e for e in emu.events)
+    assert mode_from_custom(7, 0) is NavMode.STABILIZED and custom_mode(NavMode.STABILIZED) == 7 << 16
+
+
+def test_takeoff_without_altitude_climbs_mis_takeoff_alt_above_home():
+    emu = make()
+    t, _ = run(emu, 0.0, 0.3, hover(thrust=0.0))
+    assert emu.arm(t) is Result.ACCEPTED
+    assert emu.takeoff(t, None) is Result.ACCEPTED
+    t, target = run(emu, t, t + 0.05, hover(thrust=0.0))
+    assert target.position[2] == pytest.approx(HOME[2] + emu.params["MIS_TAKEOFF_ALT"])
 
 
 def test_offboard_position_refused_without_vision_but_attitude_allowed():
     emu = make()
     t, _ = run(emu, 0.0, 1.2, hover(thrust=0.0), vision=False, setpoint=PositionTarget(position=HOME))
-    assert emu.set_mode(t, NavMode.OFFBOARD) is Result.DENIED
+    assert emu.set_mode(t, NavMode.OFFBOARD) is Result.TEMPORARILY_REJECTED
     att = AttitudeTarget((1.0, 0.0, 0.0, 0.0), 0.3)
     t, _ = run(emu, t, t + 1.2, hover(thrust=0.0), vision=False, setpoint=att)
     assert emu.set_mode(t, NavMode.OFFBOARD) is Result.ACCEPTED
@@ -150,7 +171,7 @@ def test_offboard_loss_terminate_and_disarm_actions():
     t = flying(emu)
     run(emu, t, t + 1.5, hover())
     assert emu.terminated and not emu.armed and emu.mode is NavMode.TERMINATION
-    assert emu.arm(t + 2.0) is Result.DENIED  # latched
+    assert emu.arm(t + 2.0) is Result.TEMPORARILY_REJECTED  # latched
     emu = make()
     emu.params["COM_OBL_RC_ACT"] = 7
     t = flying(emu)
@@ -168,8 +189,8 @@ def test_vision_loss_invalidates_estimate_and_flying_vehicle_descends():
     assert not emu.pos_valid()
     t, _ = run(emu, t, t + emu.params["COM_POS_FS_DELAY"] + 0.1, hover(), vision=False, setpoint=sp)
     assert emu.mode is NavMode.DESCEND and "local position" in (emu.failsafe or "")
-    assert emu.set_mode(t, NavMode.OFFBOARD) is Result.DENIED or emu.mode is not NavMode.OFFBOARD
-    assert emu.set_mode(t, NavMode.HOLD) is Result.DENIED
+    assert emu.set_mode(t, NavMode.OFFBOARD) is Result.TEMPORARILY_REJECTED or emu.mode is not NavMode.OFFBOARD
+    assert emu.set_mode(t, NavMode.HOLD) is Result.TEMPORARILY_REJECTED
 
 
 def test_mocap_odometry_and_att_pos_mocap_not_fused_and_said_once():
@@ -377,7 +398,7 @@ def test_offboard_denied_by_fault_scenario():
     sp = PositionTarget(position=HOME)
     t, _ = run(emu, 0.0, 1.2, hover(thrust=0.0), setpoint=sp)
     emu.offboard_block = "denied by fault scenario"
-    assert emu.set_mode(t, NavMode.OFFBOARD) is Result.DENIED
+    assert emu.set_mode(t, NavMode.OFFBOARD) is Result.TEMPORARILY_REJECTED
     assert any("OFFBOARD denied: denied by fault scenario" in e for e in emu.events)
     emu.offboard_block = None
     assert emu.set_mode(t, NavMode.OFFBOARD) is Result.ACCEPTED
