@@ -103,6 +103,8 @@ _NEEDS_POSITION = {NavMode.POSCTL, NavMode.TAKEOFF, NavMode.HOLD, NavMode.RTL}
 #: modes PX4 runs only with stick input (``mode_requirements.cpp``: mode_req_manual_control); this
 #: vehicle has no RC, so ``ModeChecks`` ("No manual control input") refuses them to a user
 _NEEDS_MANUAL_CONTROL = {NavMode.MANUAL, NavMode.ALTCTL, NavMode.POSCTL, NavMode.STABILIZED}
+#: modes PX4 will not arm in (``mode_requirements.cpp``: mode_req_prevent_arming)
+_PREVENTS_ARMING = {NavMode.LAND, NavMode.DESCEND, NavMode.RTL, NavMode.TERMINATION}
 
 
 def custom_mode(mode: NavMode) -> int:
@@ -286,6 +288,8 @@ class Px4Emulation:
             reason = "vehicle not landed"
         elif self.mode in _NEEDS_MANUAL_CONTROL:
             reason = "No manual control input"
+        elif self.mode in _PREVENTS_ARMING:
+            reason = "Mode not suitable for arming"
         elif self.mode_needs_position() and not self.pos_valid(t):
             reason = f"{self.mode.value} requires a valid local position (no fresh external vision)"
         elif self.mode is NavMode.OFFBOARD and not self.offboard_ready(t):
@@ -330,7 +334,12 @@ class Px4Emulation:
             self._say(f"Switching to {mode.value} is currently not possible: No manual control input", 2)
             return Result.TEMPORARILY_REJECTED
         if mode in (NavMode.LAND, NavMode.DESCEND):
-            self._enter(t, NavMode.LAND if self.pos_valid(t) else NavMode.DESCEND, None)
+            # AUTO.LAND needs a local altitude, which here only vision gives; DESCEND is PX4's
+            # failsafe state, never a user's mode (a request for it is one for LAND)
+            if not self.pos_valid(t):
+                self._say("Switching to LAND is currently not possible: no valid local position", 4)
+                return Result.TEMPORARILY_REJECTED
+            self._enter(t, NavMode.LAND, None)
             return Result.ACCEPTED
         if self.mode_needs_position(mode) and not self.pos_valid(t):
             self._say(f"Switching to {mode.value} denied: no valid local position", 4)

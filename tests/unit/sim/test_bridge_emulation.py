@@ -121,6 +121,15 @@ def test_manual_modes_are_refused_without_rc():
     assert mode_from_custom(7, 0) is NavMode.STABILIZED and custom_mode(NavMode.STABILIZED) == 7 << 16
 
 
+def test_land_needs_an_estimate_and_prevents_arming():
+    emu = make()
+    assert emu.set_mode(0.0, NavMode.LAND) is Result.TEMPORARILY_REJECTED  # no vision: no local altitude
+    t, _ = run(emu, 0.0, 0.3, hover(thrust=0.0))
+    assert emu.set_mode(t, NavMode.LAND) is Result.ACCEPTED and emu.mode is NavMode.LAND
+    assert emu.arm(t) is Result.TEMPORARILY_REJECTED and not emu.armed
+    assert any("Mode not suitable for arming" in e for e in emu.events)
+
+
 def test_takeoff_without_altitude_climbs_mis_takeoff_alt_above_home():
     emu = make()
     t, _ = run(emu, 0.0, 0.3, hover(thrust=0.0))
