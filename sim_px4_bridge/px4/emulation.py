@@ -13,16 +13,22 @@ What is emulated, and how it maps to PX4 v1.14:
 * Modes (``NavMode``) with PX4's custom main/sub modes (``custom_mode``): MANUAL, ALTCTL,
   POSCTL, AUTO.TAKEOFF, AUTO.LOITER (HOLD), AUTO.LAND, AUTO.RTL, OFFBOARD, plus the failsafe
   states DESCEND (reported as AUTO.LAND, as PX4 does) and TERMINATION (reported as MANUAL).
-  The vehicle boots in HOLD. No RC exists: MANUAL/ALTCTL/POSCTL fly as with centred sticks.
+  STABILIZED. The vehicle boots in HOLD. No RC exists, so a user's switch to MANUAL, ALTCTL,
+  POSCTL or STABILIZED is refused as PX4 refuses it without stick input ("No manual control
+  input"); a failsafe action that picks one flies it as with centred sticks.
 * Arming (``arm``): refused unless disarmed, landed, not terminated, not blocked by a fault
   scenario, and with a valid position estimate when the current mode needs one (HOLD does).
-  Disarm: DENIED unless landed; ``force`` (MAVLink param2 = 21196, MAVSDK's kill) always
+  Disarm: refused unless landed; ``force`` (MAVLink param2 = 21196, MAVSDK's kill) always
   disarms, in the air too. Auto-disarm: COM_DISARM_LAND s after landing, COM_DISARM_PRFLT s
   after arming without taking off (either <= 0 disables it).
-* OFFBOARD (``set_mode``): DENIED unless setpoints have streamed for more than
-  ``OFFBOARD_STREAM_MIN_S`` (1 s) with no gap above ``OFFBOARD_MAX_GAP_S`` (0.5 s, i.e. more
-  than 2 Hz), and, for position/velocity/acceleration setpoints, the position estimate is valid
-  (attitude setpoints need no position, as on PX4). Offboard loss: no setpoint for
+* OFFBOARD (``set_mode``) is available, as in PX4's ``OffboardChecks``
+  (``commander/HealthAndArmingChecks/checks/offboardCheck.cpp``), while the last setpoint is at
+  most COM_OF_LOSS_T s old and, for position/velocity/acceleration setpoints, the position
+  estimate is valid (attitude setpoints need no position). One fresh setpoint is enough, as
+  MAVSDK's own offboard examples expect; the hysteresis in PX4's commander delays only the loss.
+* Refusals of a mode change or of arming answer TEMPORARILY_REJECTED, as PX4's
+  ``Commander::handle_command`` does (DENIED is for commands that can never succeed, e.g. flight
+  termination while disarmed). Offboard loss: no setpoint for
   COM_OF_LOSS_T s triggers COM_OBL_RC_ACT (0 position, 1 altitude, 2 manual, 3 return, 4 land,
   5 hold, 6 terminate, 7 disarm); an action that needs position without one becomes DESCEND.
 * External vision (``on_vision``): VISION_POSITION_ESTIMATE and ODOMETRY with estimator type
@@ -61,11 +67,8 @@ from typing import Callable, MutableMapping
 from sim_px4_bridge.px4.control import AttitudeTarget, PositionTarget
 
 __all__ = ["NavMode", "Result", "LandedState", "VisionSource", "VehicleState", "Px4Emulation",
-           "custom_mode", "mode_from_custom", "OFFBOARD_STREAM_MIN_S", "OFFBOARD_MAX_GAP_S",
-           "EV_TIMEOUT_S"]
+           "custom_mode", "mode_from_custom", "EV_TIMEOUT_S"]
 
-OFFBOARD_STREAM_MIN_S = 1.0
-OFFBOARD_MAX_GAP_S = 0.5
 EV_TIMEOUT_S = 1.0
 LAND_TRIGGER_S = 1.0
 TAKEOFF_TRIGGER_S = 0.2
@@ -80,6 +83,7 @@ class NavMode(enum.Enum):
     MANUAL = "MANUAL"
     ALTCTL = "ALTCTL"
     POSCTL = "POSCTL"
+    STABILIZED = "STABILIZED"
     TAKEOFF = "TAKEOFF"
     HOLD = "HOLD"
     LAND = "LAND"
@@ -91,11 +95,16 @@ class NavMode(enum.Enum):
 
 # PX4 custom modes: main (bits 16..23) and sub (bits 24..31) of HEARTBEAT.custom_mode
 _CUSTOM: dict[NavMode, tuple[int, int]] = {
-    NavMode.MANUAL: (1, 0), NavMode.ALTCTL: (2, 0), NavMode.POSCTL: (3, 0),
+    NavMode.MANUAL: (1, 0), NavMode.ALTCTL: (2, 0), NavMode.POSCTL: (3, 0), NavMode.STABILIZED: (7, 0),
     NavMode.TAKEOFF: (4, 2), NavMode.HOLD: (4, 3), NavMode.LAND: (4, 6), NavMode.RTL: (4, 5),
     NavMode.OFFBOARD: (6, 0), NavMode.DESCEND: (4, 6), NavMode.TERMINATION: (1, 0),
 }
 _NEEDS_POSITION = {NavMode.POSCTL, NavMode.TAKEOFF, NavMode.HOLD, NavMode.RTL}
+#: modes PX4 runs only with stick input (``mode_requirements.cpp``: mode_req_manual_control); this
+#: vehicle has no RC, so ``ModeChecks`` ("No manual control input") refuses them to a user
+_NEEDS_MANUAL_CONTROL = {NavMode.MANUAL, NavMode.ALTCTL, NavMode.POSCTL, NavMode.STABILIZED}
+#: modes PX4 will not arm in (``mode_requirements.cpp``: mode_req_prevent_arming)
+_PREVENTS_ARMING = {NavMode.LAND, NavMode.DESCEND, NavMode.RTL, NavMode.TERMINATION}
 
 
 def custom_mode(mode: NavMode) -> int:
@@ -109,7 +118,7 @@ def mode_from_custom(main: int, sub: int) -> NavMode | None:
     if main == 4:
         return {2: NavMode.TAKEOFF, 3: NavMode.HOLD, 5: NavMode.RTL, 6: NavMode.LAND}.get(sub)
     return {1: NavMode.MANUAL, 2: NavMode.ALTCTL, 3: NavMode.POSCTL, 6: NavMode.OFFBOARD,
-            7: NavMode.MANUAL}.get(main)
+            7: NavMode.STABILIZED}.get(main)
 
 
 class Result(enum.IntEnum):
@@ -168,7 +177,6 @@ class Px4Emulation:
         self.arming_block: str | None = None  # a fault scenario's reason to refuse arming
         self.offboard_block: str | None = None  # a fault scenario's reason to refuse OFFBOARD
         self.offboard_target: PositionTarget | AttitudeTarget | None = None
-        self._sp_first = -math.inf  # start of the current unbroken setpoint stream
         self._sp_last = -math.inf
         self._ev_last = -math.inf
         self._pos_invalid_since: float | None = None
@@ -201,6 +209,11 @@ class Px4Emulation:
             self._said.add(key)
             self._say(text, 4)
 
+    @property
+    def thrust(self) -> float:
+        """The collective thrust of the last update (0..1), as PX4 reports it in VFR_HUD."""
+        return self._state.thrust
+
     def pos_valid(self, t: float | None = None) -> bool:
         """The local position estimate is valid: fused vision no older than ``EV_TIMEOUT_S``."""
         t = self._t if t is None else t
@@ -212,8 +225,8 @@ class Px4Emulation:
                 and (self.pos_valid(t) or not self.mode_needs_position()))
 
     def offboard_ready(self, t: float) -> bool:
-        """Setpoints have streamed long and often enough for OFFBOARD."""
-        return (t - self._sp_last <= OFFBOARD_MAX_GAP_S) and (t - self._sp_first > OFFBOARD_STREAM_MIN_S)
+        """A setpoint is fresh: no older than COM_OF_LOSS_T (PX4's ``data_is_recent``)."""
+        return t - self._sp_last <= self._p("COM_OF_LOSS_T")
 
     def _target_needs_position(self) -> bool:
         return not isinstance(self.offboard_target, AttitudeTarget)
@@ -237,8 +250,6 @@ class Px4Emulation:
     # ---- inputs --------------------------------------------------------------------------------
     def on_setpoint(self, t: float, target: PositionTarget | AttitudeTarget) -> None:
         """An offboard setpoint (already in ENU) arrived."""
-        if t - self._sp_last > OFFBOARD_MAX_GAP_S:
-            self._sp_first = t
         self._sp_last = t
         self.offboard_target = target
 
@@ -275,13 +286,17 @@ class Px4Emulation:
             reason = self.arming_block
         elif not self.landed:
             reason = "vehicle not landed"
+        elif self.mode in _NEEDS_MANUAL_CONTROL:
+            reason = "No manual control input"
+        elif self.mode in _PREVENTS_ARMING:
+            reason = "Mode not suitable for arming"
         elif self.mode_needs_position() and not self.pos_valid(t):
             reason = f"{self.mode.value} requires a valid local position (no fresh external vision)"
         elif self.mode is NavMode.OFFBOARD and not self.offboard_ready(t):
             reason = "offboard setpoints not streaming"
         if reason:
-            self._say(f"Arming denied: {reason}", 4)
-            return Result.DENIED
+            self._say(f"Arming denied: {reason}", 2)
+            return Result.TEMPORARILY_REJECTED
         self.armed = True
         self._armed_at = t
         self._took_off = False
@@ -294,7 +309,7 @@ class Px4Emulation:
             return Result.ACCEPTED
         if not force and not self.landed:
             self._say("Disarming denied: not landed", 4)
-            return Result.DENIED
+            return Result.TEMPORARILY_REJECTED
         self._disarm(t, "forced (kill)" if force else "by command")
         return Result.ACCEPTED
 
@@ -307,34 +322,45 @@ class Px4Emulation:
         if mode is self.mode and self.failsafe is None:
             return Result.ACCEPTED
         if self.terminated:
-            return Result.DENIED
+            return Result.TEMPORARILY_REJECTED
         if mode is NavMode.OFFBOARD:
             if self.offboard_block:
                 self._say(f"Switching to OFFBOARD denied: {self.offboard_block}", 4)
-                return Result.DENIED
+                return Result.TEMPORARILY_REJECTED
             if not self.offboard_ready(t):
                 self._say("Switching to OFFBOARD denied: no offboard setpoint stream", 4)
-                return Result.DENIED
+                return Result.TEMPORARILY_REJECTED
+        if mode in _NEEDS_MANUAL_CONTROL:
+            self._say(f"Switching to {mode.value} is currently not possible: No manual control input", 2)
+            return Result.TEMPORARILY_REJECTED
         if mode in (NavMode.LAND, NavMode.DESCEND):
-            self._enter(t, NavMode.LAND if self.pos_valid(t) else NavMode.DESCEND, None)
+            # AUTO.LAND needs a local altitude, which here only vision gives; DESCEND is PX4's
+            # failsafe state, never a user's mode (a request for it is one for LAND)
+            if not self.pos_valid(t):
+                self._say("Switching to LAND is currently not possible: no valid local position", 4)
+                return Result.TEMPORARILY_REJECTED
+            self._enter(t, NavMode.LAND, None)
             return Result.ACCEPTED
         if self.mode_needs_position(mode) and not self.pos_valid(t):
             self._say(f"Switching to {mode.value} denied: no valid local position", 4)
-            return Result.DENIED
+            return Result.TEMPORARILY_REJECTED
         if mode is NavMode.TAKEOFF and not self.armed:
-            return Result.DENIED
+            return Result.TEMPORARILY_REJECTED
         self._enter(t, mode, None)
         return Result.ACCEPTED
 
     def takeoff(self, t: float, z_enu: float | None) -> Result:
-        """MAV_CMD_NAV_TAKEOFF: climb to ``z_enu`` (None: lift off and hover where it is)."""
+        """MAV_CMD_NAV_TAKEOFF: climb to ``z_enu``; without one (NaN), to MIS_TAKEOFF_ALT above home,
+        as PX4's navigator does."""
         if not self.armed or not self.landed:
-            return Result.DENIED
+            return Result.TEMPORARILY_REJECTED
         if not self.pos_valid(t):
             self._say("Takeoff denied: no valid local position", 4)
-            return Result.DENIED
+            return Result.TEMPORARILY_REJECTED
         self._enter(t, NavMode.TAKEOFF, None)
-        self._takeoff_z = self._state.pos[2] if z_enu is None or not math.isfinite(z_enu) else z_enu
+        if z_enu is None or not math.isfinite(z_enu):
+            z_enu = self.home[2] + self._p("MIS_TAKEOFF_ALT")
+        self._takeoff_z = z_enu
         return Result.ACCEPTED
 
     def terminate(self, t: float, why: str) -> None:
@@ -467,7 +493,7 @@ class Px4Emulation:
         if mode is NavMode.ALTCTL:
             vz = self._p("MPC_Z_P") * (self._alt_hold - s.pos[2])
             return PositionTarget(velocity=(0.0, 0.0, vz), yaw=self._hold_yaw)
-        if mode is NavMode.MANUAL:  # no RC: centred sticks, level, hover thrust
+        if mode in (NavMode.MANUAL, NavMode.STABILIZED):  # a failsafe's: centred sticks, level, hover
             return PositionTarget(velocity=(0.0, 0.0, 0.0), yaw=self._hold_yaw)
         if mode is NavMode.LAND:
             return PositionTarget(velocity=(kp * (hx - s.pos[0]), kp * (hy - s.pos[1]), -LAND_SPEED_MPS),

@@ -49,7 +49,10 @@ import math
 import random
 import socket
 import struct
+import subprocess
 import time
+import zlib
+from pathlib import Path
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
@@ -68,21 +71,33 @@ FORCE_MAGIC = 21196
 PEER_TIMEOUT_S = 10.0
 EARTH_R = 6378137.0
 
-#: default stream rates (Hz of simulated time) of the sim-time streams
+#: default stream rates (Hz of simulated time) of the sim-time streams: PX4's onboard link mode
+#: (``mavlink_main.cpp``, ``MAVLINK_MODE_ONBOARD``), the mode PX4 SITL starts its offboard-API link
+#: in (``-m onboard``); the streams it has there that this vehicle has nothing for (camera, ESC,
+#: distance sensor, flow, ...) are left out
 DEFAULT_RATES_HZ: dict[str, float] = {
-    "ATTITUDE": 50.0,
-    "ATTITUDE_QUATERNION": 50.0,
+    "TIMESYNC": 10.0,
+    "HIGHRES_IMU": 50.0,
     "LOCAL_POSITION_NED": 30.0,
-    "GLOBAL_POSITION_INT": 30.0,
+    "ATTITUDE": 100.0,
     "ODOMETRY": 30.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "BATTERY_STATUS": 0.5,
+    "ESTIMATOR_STATUS": 1.0,
     "EXTENDED_SYS_STATE": 5.0,
+    "GLOBAL_POSITION_INT": 50.0,
     "HOME_POSITION": 0.5,
     "SYSTEM_TIME": 1.0,
-    "TIMESYNC": 1.0,
+    "VFR_HUD": 10.0,
 }
 _NEEDS_ESTIMATE = frozenset({"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ODOMETRY"})
+#: PX4 sends HOME_POSITION only once home is set, at the first valid position estimate
+_NEEDS_HOME = frozenset({"HOME_POSITION"})
+_GRAVITY = 9.80665
+_STANDARD_PRESSURE_HPA = 1013.25
 _MSG_IDS = {name: getattr(mavlink2, f"MAVLINK_MSG_ID_{name}") for name in
             list(DEFAULT_RATES_HZ) + ["HEARTBEAT", "SYS_STATUS", "AUTOPILOT_VERSION", "GPS_GLOBAL_ORIGIN"]}
+_MSG_IDS["PROTOCOL_VERSION"] = 300
 _MSG_NAMES = {v: k for k, v in _MSG_IDS.items()}
 
 # SYS_STATUS sensor bits PX4 reports for a vision-positioned multicopter
@@ -103,6 +118,53 @@ _CAPABILITIES = (_S.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | _S.MAV_PROTOCOL_CAPA
                  | _S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                  | _S.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | _S.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 _PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255  # v1.14.0 release
+_STATUSTEXT_LEN = 50  # bytes of text in one STATUSTEXT
+
+
+def _firmware_hash() -> bytes:
+    """AUTOPILOT_VERSION's ``flight_custom_version``: the first 8 bytes of the project's git
+    commit, packed as PX4 packs its own (``px4_firmware_version_binary``); zeros outside a checkout."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=5)
+        return int(out.stdout.strip()[:16], 16).to_bytes(8, "little") if out.returncode == 0 else bytes(8)
+    except (OSError, ValueError, subprocess.SubprocessError):
+        return bytes(8)
+
+
+_FIRMWARE_HASH = _firmware_hash()
+#: PROTOCOL_VERSION as PX4 answers it (``mavlink_main.cpp``: MAVLink 2, 1 to 2 supported)
+_PROTOCOL = (200, 100, 200)
+
+
+class ProtocolVersionMessage(mavlink2.MAVLink_message):
+    """PROTOCOL_VERSION (id 300), which PX4 v1.14 answers to MAV_CMD_REQUEST_MESSAGE and older
+    QGroundControl-derived ground stations ask for before they use MAVLink 2. pymavlink's
+    dialects no longer define it, so it is built here from its definition (22-byte payload:
+    three uint16 versions, then the 8-byte spec and library hashes; CRC extra 217)."""
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8s8s")
+
+    def __init__(self, version: int, min_version: int, max_version: int,
+                 spec_hash: bytes = bytes(8), library_hash: bytes = bytes(8)) -> None:
+        super().__init__(self.id, self.msgname)
+        self._fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+        self.version, self.min_version, self.max_version = version, min_version, max_version
+        self.spec_version_hash, self.library_version_hash = spec_hash, library_hash
+
+    def pack(self, mav: mavlink2.MAVLink, force_mavlink1: bool = False) -> bytes:
+        payload = self.unpacker.pack(self.version, self.min_version, self.max_version,
+                                     self.spec_version_hash, self.library_version_hash)
+        return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+
+
+def _crc32part(data: bytes, crc: int) -> int:
+    """PX4's ``crc32part``: the CRC-32 table update without zlib's inversions before and after
+    (QGroundControl computes its parameter-cache hash the same way)."""
+    return ~zlib.crc32(data, ~crc & 0xFFFFFFFF) & 0xFFFFFFFF
 
 
 def _int(v: float) -> int:
@@ -168,13 +230,12 @@ class UdpLink:
                 parser.buf = bytearray()
                 parser.buf_index = 0
                 continue
-            if parser.buf_len() > 0:  # a datagram carries whole frames: a left-over is a truncated one
-                self.rx_bad += 1
-                parser.buf = bytearray()
-                parser.buf_index = 0
+            # a left-over is the start of a frame the next datagram completes (PX4's parser runs
+            # on a byte stream); a truncated frame is dropped when the next magic byte resyncs it
             for m in msgs:
-                if m.get_type() == "BAD_DATA":
-                    self.rx_bad += 1
+                kind = m.get_type()
+                if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):  # an id outside the dialect
+                    self.rx_bad += 1  # is noise to PX4 too (random bytes make many such "ids")
                     continue
                 self.rx_messages += 1
                 out.append((m, addr))
@@ -189,7 +250,11 @@ class UdpLink:
         return [self.target] + [a for a in self._peer_seen if a != self.target]
 
     def send(self, msg: object, to: Iterable[tuple[str, int]] | None = None) -> None:
+        """Pack with the link's sequence number and advance it, as PX4 does per channel
+        (pymavlink advances it only inside ``MAVLink.send``, which this link does not use: every
+        frame went out as 0 and a ground station counted 99 % loss)."""
         buf = msg.pack(self.mav)  # type: ignore[attr-defined]
+        self.mav.seq = (self.mav.seq + 1) % 256
         self.tx_messages += 1
         if self.drop_rate > 0.0 and self._rng.random() < self.drop_rate:
             self.dropped += 1
@@ -210,6 +275,7 @@ class Telemetry:
     vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
     quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     rate: tuple[float, float, float] = (0.0, 0.0, 0.0)  # body FLU
+    thrust: float = 0.0  # normalised collective thrust 0..1 (VFR_HUD's throttle)
 
 
 class Px4MavlinkServer:
@@ -237,6 +303,10 @@ class Px4MavlinkServer:
         self.commands: list[tuple[int, int]] = []  # (command, result) in order, for tests and logs
         self.setpoints_received = 0
         self.boot_wall = time.time()
+        self._statustext_id = 0
+        self._home_set = False
+        self._last_vel: tuple[float, tuple[float, float, float]] | None = None
+        self._accel: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     # ---- housekeeping on the wall clock --------------------------------------------------------
     def _status_key(self) -> tuple:
@@ -254,7 +324,23 @@ class Px4MavlinkServer:
             self.heartbeat_if_changed()
         while self.emu.status_texts:
             sev, text = self.emu.status_texts.pop(0)
-            self.link.send(self.mav.statustext_encode(sev, text.encode()[:50]))
+            self.send_statustext(sev, text)
+
+    def send_statustext(self, severity: int, text: str) -> None:
+        """STATUSTEXT as MAVLink 2 sends a long text: 50-byte chunks sharing a non-zero ``id``,
+        numbered by ``chunk_seq``, the last one shorter than 50 bytes (an empty one if the text
+        fills its chunks exactly), so a receiver knows where it ends. A short text goes in one
+        message with ``id`` 0, as PX4 sends it."""
+        raw = text.encode("utf-8", "replace")
+        if len(raw) <= _STATUSTEXT_LEN:
+            self.link.send(self.mav.statustext_encode(severity, raw, 0, 0))
+            return
+        self._statustext_id = self._statustext_id % 0xFFFF + 1
+        chunks = [raw[i:i + _STATUSTEXT_LEN] for i in range(0, len(raw), _STATUSTEXT_LEN)]
+        if len(chunks[-1]) == _STATUSTEXT_LEN:
+            chunks.append(b"")
+        for seq, chunk in enumerate(chunks):
+            self.link.send(self.mav.statustext_encode(severity, chunk, self._statustext_id, seq))
 
     def heartbeat_if_changed(self) -> None:
         """HEARTBEAT and SYS_STATUS now if mode, arming, landing or the estimate changed (MAVSDK
@@ -273,7 +359,7 @@ class Px4MavlinkServer:
         base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if e.armed:
             base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-        if e.mode in (NavMode.MANUAL, NavMode.ALTCTL, NavMode.POSCTL):
+        if e.mode in (NavMode.MANUAL, NavMode.ALTCTL, NavMode.POSCTL, NavMode.STABILIZED):
             base |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
         if e.mode is NavMode.POSCTL:
             base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
@@ -306,6 +392,9 @@ class Px4MavlinkServer:
     # ---- streams on simulated time -------------------------------------------------------------
     def sim_tick(self, t: float) -> None:
         """Send every sim-time stream that is due at ``t``."""
+        self._home_set = self._home_set or self.emu.pos_valid()
+        self.tel.thrust = self.emu.thrust
+        self._update_acceleration()
         for name, interval in self.intervals.items():
             if interval <= 0.0:
                 continue
@@ -314,10 +403,20 @@ class Px4MavlinkServer:
                 self._next_due[name] = due + interval if t - due < interval else t + interval
                 if name in _NEEDS_ESTIMATE and not self.emu.pos_valid():
                     continue  # PX4 streams a position only while the estimator says it is valid
+                if name in _NEEDS_HOME and not self._home_set:
+                    continue
                 try:
                     self.send_message(name)
                 except (struct.error, ValueError, OverflowError) as exc:  # a value out of its field's range
                     self._once(f"tx:{name}", f"mavlink: could not send {name}: {exc}")
+
+    def _update_acceleration(self) -> None:
+        """World ENU acceleration from the velocity between two ticks (for HIGHRES_IMU)."""
+        t, v = self.tel.t, self.tel.vel
+        if self._last_vel is not None and t > self._last_vel[0]:
+            dt = t - self._last_vel[0]
+            self._accel = tuple((a - b) / dt for a, b in zip(v, self._last_vel[1]))
+        self._last_vel = (t, v)
 
     def _boot_ms(self) -> int:
         return int(self.tel.t * 1000.0)
@@ -352,6 +451,34 @@ class Px4MavlinkServer:
             msg = mav.odometry_encode(int(tel.t * 1e6), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
                                       *enu_to_ned(tel.pos), q, *v_body, *flu_to_frd(tel.rate), nan21, nan21,
                                       0, mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100 if self.emu.pos_valid() else 0)
+        elif name == "HIGHRES_IMU":
+            # an ideal IMU: specific force and rates in body FRD, the altitude's ISA pressure
+            f_enu = (self._accel[0], self._accel[1], self._accel[2] + _GRAVITY)
+            f_frd = flu_to_frd(rotate(quat_conj(tel.quat), f_enu))
+            alt = self._global(tel.pos)[2]
+            p_hpa = _STANDARD_PRESSURE_HPA * (1.0 - 2.25577e-5 * alt) ** 5.25588
+            msg = mav.highres_imu_encode(int(tel.t * 1e6), *f_frd, *flu_to_frd(tel.rate), 0.2, 0.0, 0.4,
+                                         p_hpa, 0.0, alt, 20.0, 0b1_1111_1111_1111)
+        elif name == "VFR_HUD":
+            vn, ve, vd = enu_to_ned(tel.vel)
+            yaw = quat_to_euler(quat_enu_flu_to_ned_frd(tel.quat))[2]
+            ground = math.hypot(vn, ve)
+            msg = mav.vfr_hud_encode(ground, ground, int(round(math.degrees(yaw))) % 360,
+                                     int(round(100.0 * min(max(tel.thrust, 0.0), 1.0))), self._global(tel.pos)[2], -vd)
+        elif name == "BATTERY_STATUS":
+            # the same 4S pack SYS_STATUS reports (16.8 V, 5 A, 90 %): the simulation has no battery model
+            cells = [4200] * 4 + [65535] * 6
+            msg = mav.battery_status_encode(0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO,
+                                            32767, cells, 500, -1, -1, 90)
+        elif name == "ESTIMATOR_STATUS":
+            ok = self.emu.pos_valid()
+            flags = (mavlink2.ESTIMATOR_ATTITUDE | mavlink2.ESTIMATOR_VELOCITY_VERT | mavlink2.ESTIMATOR_POS_VERT_ABS
+                     | mavlink2.ESTIMATOR_PRED_POS_HORIZ_REL)
+            if ok:
+                flags |= (mavlink2.ESTIMATOR_VELOCITY_HORIZ | mavlink2.ESTIMATOR_POS_HORIZ_REL
+                          | mavlink2.ESTIMATOR_POS_VERT_AGL)
+            msg = mav.estimator_status_encode(int(tel.t * 1e6), flags, 0.0, 0.0 if ok else 1.0, 0.0, 0.0, 0.0, 0.0,
+                                              0.01 if ok else 0.0, 0.01 if ok else 0.0)
         elif name == "EXTENDED_SYS_STATE":
             msg = mav.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, int(self.emu.landed_state))
         elif name == "HOME_POSITION":
@@ -369,7 +496,9 @@ class Px4MavlinkServer:
             msg = mav.timesync_encode(0, int(tel.t * 1e9))
         elif name == "AUTOPILOT_VERSION":
             msg = mav.autopilot_version_encode(_CAPABILITIES, _PX4_VERSION, _PX4_VERSION, 0, 0,
-                                               [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5349_4D50_5834)  # "SIMPX4"
+                                               list(_FIRMWARE_HASH), [0] * 8, [0] * 8, 0, 0, 0x5349_4D50_5834)  # "SIMPX4"
+        elif name == "PROTOCOL_VERSION":
+            msg = ProtocolVersionMessage(*_PROTOCOL)
         elif name == "HEARTBEAT":
             self.send_heartbeat()
             return True
@@ -483,10 +612,11 @@ class Px4MavlinkServer:
             return e.set_mode(t, NavMode.LAND)
         if cmd == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return e.set_mode(t, NavMode.RTL)
-        if cmd == C.MAV_CMD_DO_FLIGHTTERMINATION:
-            if p[0] > 0.5:
+        if cmd == C.MAV_CMD_DO_FLIGHTTERMINATION:  # PX4: DENIED while disarmed or for param1 0
+            if p[0] > 0.5 and e.armed:
                 e.terminate(t, "by command")
-            return Result.ACCEPTED
+                return Result.ACCEPTED
+            return Result.DENIED
         if cmd == C.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(_int(p[0]), p[1] if math.isfinite(p[1]) else 0.0)
         if cmd == C.MAV_CMD_REQUEST_MESSAGE:
@@ -497,8 +627,23 @@ class Px4MavlinkServer:
         if cmd == C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self.send_message("AUTOPILOT_VERSION")
             return Result.ACCEPTED
+        if cmd == C.MAV_CMD_GET_MESSAGE_INTERVAL:
+            msg_id = _int(p[0])
+            self.link.send(self.mav.message_interval_encode(msg_id, self._interval_us(msg_id)))
+            return Result.ACCEPTED
         self._once(f"cmd:{cmd}", f"mavlink: command {cmd} not supported (MAV_RESULT_UNSUPPORTED)")
         return Result.UNSUPPORTED
+
+    def _interval_us(self, msg_id: int) -> int:
+        """MESSAGE_INTERVAL's value: the period in us, -1 for a stream switched off, 0 for one
+        this autopilot does not send (the MAVLink definitions of the field)."""
+        name = _MSG_NAMES.get(msg_id)
+        if name in ("HEARTBEAT", "SYS_STATUS"):
+            return 1_000_000
+        if name not in self.intervals:
+            return 0
+        interval = self.intervals[name]
+        return -1 if interval <= 0.0 else int(round(interval * 1e6))
 
     def _set_interval(self, msg_id: int, interval_us: float) -> Result:
         name = _MSG_NAMES.get(msg_id)
@@ -514,6 +659,32 @@ class Px4MavlinkServer:
             self.intervals[name] = interval_us / 1e6
         self._next_due[name] = self.tel.t
         return Result.ACCEPTED
+
+    # mission protocol: PX4 with nothing uploaded (mission, fence and rally alike)
+    def _on_mission_request_list(self, msg, addr, t) -> None:
+        if self._for_us(msg.target_system):
+            self.link.send(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                         msg.mission_type), to=[addr])
+
+    def _on_mission_clear_all(self, msg, addr, t) -> None:
+        if self._for_us(msg.target_system):
+            self._mission_ack(msg, addr, mavlink2.MAV_MISSION_ACCEPTED)
+
+    def _on_mission_count(self, msg, addr, t) -> None:
+        """An upload: an empty one is accepted; items are refused (this emulation flies no missions,
+        and says so) rather than accepted and ignored."""
+        if not self._for_us(msg.target_system):
+            return
+        if msg.count == 0:
+            self._mission_ack(msg, addr, mavlink2.MAV_MISSION_ACCEPTED)
+        else:
+            self.send_statustext(mavlink2.MAV_SEVERITY_WARNING, "Mission upload refused: this PX4 emulation "
+                                                                 "flies offboard only")
+            self._mission_ack(msg, addr, mavlink2.MAV_MISSION_UNSUPPORTED)
+
+    def _mission_ack(self, msg, addr, result: int) -> None:
+        self.link.send(self.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result,
+                                                   msg.mission_type), to=[addr])
 
     # parameters
     def _param_value(self, name: str, to=None) -> None:
@@ -537,6 +708,7 @@ class Px4MavlinkServer:
         if self._for_us(msg.target_system):
             for name in self.param_names:
                 self._param_value(name)
+            self._send_hash()  # PX4 ends the list with it
 
     def _on_param_request_read(self, msg, addr, t) -> None:
         if not self._for_us(msg.target_system):
@@ -546,12 +718,19 @@ class Px4MavlinkServer:
                 self._param_value(self.param_names[msg.param_index])
             return
         name = self._param_id(msg.param_id)
-        if name in self.params and name in PX4_PARAMS:
+        if name == "_HASH_CHECK":
+            self._send_hash(to=[addr])
+        elif name in self.params and name in PX4_PARAMS:
             self._param_value(name)
         else:
             self._once(f"param:{name}", f"mavlink: PARAM_REQUEST_READ of unknown parameter {name!r}")
 
     def _on_param_set(self, msg, addr, t) -> None:
+        """As PX4's ``MavlinkParametersManager``: an unknown name gets no answer; a value sent with
+        the other type (REAL32 for an INT32 parameter or the reverse) is ignored with a status
+        text; anything else is stored, range or not (PX4 checks no ranges on PARAM_SET), and
+        echoed. One deviation: a non-finite float is refused, because the simulated controller
+        cannot run on it."""
         if not self._for_us(msg.target_system):
             return
         name = self._param_id(msg.param_id)
@@ -559,16 +738,37 @@ class Px4MavlinkServer:
         if meta is None:
             self._once(f"param:{name}", f"mavlink: PARAM_SET of unknown parameter {name!r}, ignored")
             return
-        if msg.param_type in (mavlink2.MAV_PARAM_TYPE_REAL32, mavlink2.MAV_PARAM_TYPE_REAL64):
-            value = float(msg.param_value)
-        else:  # PX4's bytewise encoding
+        sent_int = msg.param_type != mavlink2.MAV_PARAM_TYPE_REAL32
+        if sent_int != meta.is_int:
+            self.send_statustext(mavlink2.MAV_SEVERITY_INFO, f"[pm] param types mismatch param: {name}")
+            return
+        if meta.is_int:  # PX4's bytewise encoding
             value = float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
-        if not math.isfinite(value) or not meta.lo <= value <= meta.hi or (meta.is_int and not value.is_integer()):
-            self.emu._say(f"Parameter {name} = {value:g} refused: allowed [{meta.lo:g}, {meta.hi:g}]", 4)
+        else:
+            value = float(msg.param_value)
+        if not math.isfinite(value):
+            self.send_statustext(mavlink2.MAV_SEVERITY_WARNING, f"Parameter {name} = {value} refused: not finite")
         elif value != self.params.get(name):
+            if not meta.lo <= value <= meta.hi:
+                self.log(f"param {name} = {value:g} is outside PX4's documented [{meta.lo:g}, {meta.hi:g}]: stored")
             self._set_params({name: value})
             self.log(f"param {name} = {value:g}")
         self._param_value(name)
+
+    def _param_hash(self) -> int:
+        """``_HASH_CHECK``'s value: a CRC-32 over every parameter's name and value bytes, in index
+        order, as PX4's ``param_hash_check`` (a ground station caches the list under it)."""
+        crc = 0
+        for name in self.param_names:
+            v = self.params[name]
+            raw = struct.pack("<i", int(v)) if PX4_PARAMS[name].is_int else struct.pack("<f", float(v))
+            crc = _crc32part(name.encode() + raw, crc)
+        return crc
+
+    def _send_hash(self, to=None) -> None:
+        bits = struct.unpack("<f", struct.pack("<I", self._param_hash()))[0]
+        self.link.send(self.mav.param_value_encode(b"_HASH_CHECK", bits, mavlink2.MAV_PARAM_TYPE_UINT32,
+                                                   len(self.param_names), 65535), to=to)
 
     # setpoints and vision
     def _on_set_position_target_local_ned(self, msg, addr, t) -> None:
