@@ -116,6 +116,10 @@ class BodyEstimator:
             return self._reject("decode", str(exc))
         return self.ingest(s, now)
 
+    def reject_undecodable(self, why: str) -> bool:
+        """A payload another decoder could not read (the ROS 2 source's): a counted rejection."""
+        return self._reject("decode", why)
+
     def ingest(self, s: MocapSample, now: float) -> bool:
         """Feed one sample; ``now`` (injected clock) is its arrival time. True if accepted."""
         if not s.is_finite:

@@ -8,6 +8,10 @@ run on the loop, so the estimators need no locks. The session is loopback-only (
 
 The payload format and the lockstep clock protocol belong to the bridge
 (``flightstack.core.mocap_codec``, ``flightstack.core.sim_clock``); this module imports them.
+With ``[mocap] format = "ros2"`` the same ingest reads a lab's ROS 2 mocap driver instead: one
+subscription per topic (``flightstack.adapters.ros2_mocap``: rmw_zenoh or zenoh-bridge-ros2dds
+keys, CDR decoded by rosbags), each pose turned into the codec's ``MocapSample`` with its
+``header.stamp`` mapped onto the stack's clock, and from there the same estimators.
 
 PX4 needs the drone's pose to fly (EKF2 in vision mode): ``VisionForwarder`` sends new drone
 samples at 30 to 50 Hz (``approach.vision_hz``) as VISION_POSITION_ESTIMATE, which EKF2 fuses
@@ -25,6 +29,7 @@ import asyncio
 import time
 from typing import Callable
 
+from flightstack.adapters import ros2_mocap
 from flightstack.adapters.clock import Clock
 from flightstack.adapters.estimator import BodyEstimator, EstimatorSettings
 from flightstack.core.mocap_codec import MocapDecodeError, decode
@@ -39,7 +44,8 @@ Listener = Callable[[str, BodyEstimator, bool, float], None]
 
 
 class MocapIngest:
-    """Subscribes ``mocap/<body>/pose`` for each body (and optionally ``sim/clock``)."""
+    """Subscribes ``mocap/<body>/pose`` for each body (and optionally ``sim/clock``), or with
+    ``[mocap] format = "ros2"`` each body's ROS 2 topic (``ros2_mocap.routes``)."""
 
     def __init__(self, cfg, clock: Clock, bodies: tuple[str, ...] = BODIES, sim_clock: SimClock | None = None,
                  connect_timeout_ms: int = 3000) -> None:
@@ -47,6 +53,11 @@ class MocapIngest:
         self.clock = clock
         self.keys = {"drone": cfg.mocap.drone_key, "weight": cfg.mocap.weight_key, "branch": cfg.mocap.branch_key}
         self.bodies = bodies
+        #: the ROS 2 subscriptions (empty: the project's codec on ``keys``)
+        self.routes = ros2_mocap.routes(cfg.mocap, bodies) if cfg.mocap.format == "ros2" else []
+        for r in self.routes:
+            self.keys.update({b: r.key for b in r.bodies.values()})
+        self._ros2_seq = dict.fromkeys(bodies, 0)  # ROS 2 headers carry no sequence number
         settings = EstimatorSettings.from_config(cfg)
         self.est: dict[str, BodyEstimator] = {b: BodyEstimator(b, settings) for b in bodies}
         self.sim_clock = sim_clock
@@ -83,8 +94,12 @@ class MocapIngest:
             self._session = await self._loop.run_in_executor(None, open_session, conf)
         except Exception as exc:
             raise ConnectionError(f"mocap: cannot connect to zenoh at {self.cfg.mocap.zenoh_endpoint}: {exc}") from None
-        for body in self.bodies:
-            self._subs.append(self._session.declare_subscriber(self.keys[body], in_order(self._handler(body))))
+        if self.routes:
+            for r in self.routes:
+                self._subs.append(self._session.declare_subscriber(r.key, in_order(self._ros2_handler(r))))
+        else:
+            for body in self.bodies:
+                self._subs.append(self._session.declare_subscriber(self.keys[body], in_order(self._handler(body))))
         if self.sim_clock is not None:
             ck = self.cfg.mocap.clock_key
             self._subs.append(self._session.declare_subscriber(ck, in_order(self._tick_handler)))
@@ -98,6 +113,19 @@ class MocapIngest:
             perf = time.perf_counter()
             try:
                 loop.call_soon_threadsafe(self._on_raw, body, raw, perf)
+            except RuntimeError:
+                pass  # the loop is closed: shutting down
+
+        return on_sample
+
+    def _ros2_handler(self, route: ros2_mocap.Ros2Route):
+        loop = self._loop
+
+        def on_sample(sample) -> None:  # Zenoh thread: copy and hand over, nothing else
+            raw = sample.payload.to_bytes()
+            perf = time.perf_counter()
+            try:
+                loop.call_soon_threadsafe(self._on_ros2, route, raw, perf)
             except RuntimeError:
                 pass  # the loop is closed: shutting down
 
@@ -179,18 +207,45 @@ class MocapIngest:
     def _on_raw(self, body: str, raw: bytes, perf: float) -> None:
         picked = time.perf_counter()
         now = self.clock.now()
-        est = self.est[body]
         try:
             s = decode(raw)
         except MocapDecodeError:
             s = None
+        self._ingest(body, s, raw, now, perf, picked)
+
+    def _on_ros2(self, route: ros2_mocap.Ros2Route, raw: bytes, perf: float) -> None:
+        """One ROS 2 message (one pose, or an array of them) into the bodies it carries."""
+        picked = time.perf_counter()
+        now = self.clock.now()
+        now_system_ns = time.time_ns()  # read with ``now``: the stamp's age maps it (ros2_mocap.to_sample)
+        try:
+            poses = ros2_mocap.decode(raw, route.message)
+        except ros2_mocap.Ros2DecodeError as exc:
+            for body in route.bodies.values():
+                self._ingest(body, None, raw, now, perf, picked, why=f"{body}: {exc}")
+            return
+        for pose in poses:
+            body = route.bodies.get(pose.name)
+            if body is None:
+                continue  # another body of the same array message
+            self._ros2_seq[body] += 1
+            self._ingest(body, ros2_mocap.to_sample(pose, now, now_system_ns, self._ros2_seq[body], body),
+                         raw, now, perf, picked)
+
+    def _ingest(self, body: str, s, raw: bytes, now: float, perf: float, picked: float,
+                why: str | None = None) -> None:
+        """A decoded sample (or ``None``: undecodable, ``why`` says why) into its estimator."""
+        est = self.est[body]
         if s is not None and self.first_tick_t is not None and s.t_capture <= self.first_tick_t + 1e-9 \
                 and self.clock is self.sim_clock:
             # captured before the time base (the estimators were reset at the first tick): a
             # bridge held at tick 0 re-sends frame 0 every 0.25 s of wall time until it is acked,
             # and how many of those came in must not change the filters or the log
             return
-        ok = est.ingest(s, now) if s is not None else est.ingest_bytes(raw, now)
+        if s is not None:
+            ok = est.ingest(s, now)
+        else:
+            ok = est.reject_undecodable(why) if why is not None else est.ingest_bytes(raw, now)
         self.samples_in += 1
         self.last_arrival_perf[body] = perf
         self.last_pickup_perf[body] = picked

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -152,6 +153,26 @@ class MocapConfig:
     branch_key: str = _f("mocap/branch/pose")
     clock_key: str = _f("sim/clock")
     zenoh_endpoint: str = _f("tcp/127.0.0.1:7447", doc="the bridge listens, the flight stack connects")
+    # ---- a lab's ROS 2 mocap driver (flightstack/adapters/ros2_mocap.py; README "Flying in a lab") ----
+    format: str = _f("codec", doc="what the ingest reads: codec = this project's payload on *_key "
+                     "(flightstack/core/mocap_codec.py, the simulator's); ros2 = a ROS 2 driver's messages "
+                     "on the ros2_* topics, CDR on Zenoh", choices=("codec", "ros2"))
+    ros2_keys: str = _f("rmw_zenoh", doc="whose Zenoh key expressions carry the topics: rmw_zenoh "
+                        "(<domain_id>/<topic>/<type>/<type hash>) or zenoh_bridge_ros2dds ([<namespace>/]<topic>)",
+                        choices=("rmw_zenoh", "zenoh_bridge_ros2dds"))
+    ros2_domain_id: int = _f(0, 0, 232, "", "rmw_zenoh: the driver's ROS_DOMAIN_ID")
+    ros2_namespace: str = _f("/", doc="zenoh_bridge_ros2dds: the bridge's `namespace` setting, prefixed to its keys "
+                             "(\"/\": none)")
+    ros2_message: str = _f("PoseStamped", doc="the driver's message: PoseStamped (geometry_msgs, one topic per body: "
+                           "vrpn_mocap), NamedPoseArray (motion_capture_tracking_interfaces, all bodies on one topic, by "
+                           "name: motion_capture_tracking) or RigidBodies (mocap4r2_msgs, by rigid_body_name: mocap4r2)",
+                           choices=("PoseStamped", "NamedPoseArray", "RigidBodies"))
+    ros2_drone_topic: str = _f("/vrpn_mocap/drone/pose", doc="fully qualified ROS 2 topic of the drone's poses")
+    ros2_weight_topic: str = _f("/vrpn_mocap/weight/pose", doc="the weight's (a single marker: orientation ignored)")
+    ros2_branch_topic: str = _f("/vrpn_mocap/branch/pose", doc="the branch's (its body +y along the bar)")
+    ros2_drone_name: str = _f("drone", doc="NamedPoseArray / RigidBodies: the drone's body name in the message")
+    ros2_weight_name: str = _f("weight", doc="NamedPoseArray / RigidBodies: the weight's body name")
+    ros2_branch_name: str = _f("branch", doc="NamedPoseArray / RigidBodies: the branch's body name")
 
 
 @dataclass(frozen=True)
@@ -414,6 +435,37 @@ def _build_section(cls: type, raw: Any, src: str, section: str, dropped: list[st
     return cls(**values)
 
 
+#: a fully qualified ROS 2 name: "/" then tokens of letters, digits and "_" (not starting with a
+#: digit), separated by single "/" (design.ros2.org "Topic and Service name mapping"; no "~" or
+#: substitutions: the config names the topic as the driver's node resolved it)
+_ROS2_NAME = re.compile(r"(/[A-Za-z_][A-Za-z0-9_]*)+")
+
+
+def _check_ros2_mocap(m: MocapConfig, src: str) -> None:
+    """[mocap] ros2_*: topic names a ROS 2 graph can have, one topic per body for PoseStamped."""
+    if m.format != "ros2":
+        return
+    topics = {b: getattr(m, f"ros2_{b}_topic") for b in ("drone", "weight", "branch")}
+    for body, topic in topics.items():
+        if not _ROS2_NAME.fullmatch(topic) or "__" in topic:
+            raise ConfigError(f"{src}: [mocap] ros2_{body}_topic = {topic!r}: expected a fully qualified ROS 2 topic "
+                              "name (e.g. \"/vrpn_mocap/drone/pose\": \"/\" then letters, digits and single \"_\" "
+                              "tokens, no digit first)")
+    if m.ros2_namespace != "/" and (not _ROS2_NAME.fullmatch(m.ros2_namespace) or "__" in m.ros2_namespace):
+        raise ConfigError(f"{src}: [mocap] ros2_namespace = {m.ros2_namespace!r}: expected \"/\" or a ROS 2 namespace "
+                          "such as \"/lab\"")
+    if m.ros2_message == "PoseStamped" and len(set(topics.values())) < 3:
+        raise ConfigError(f"{src}: [mocap] ros2_drone_topic, ros2_weight_topic, ros2_branch_topic = "
+                          f"{list(topics.values())}: ros2_message = \"PoseStamped\" carries one body per topic, so the "
+                          "three must differ (one topic for all bodies: ros2_message = \"NamedPoseArray\" or \"RigidBodies\")")
+    if m.ros2_message != "PoseStamped":
+        for a in ("drone", "weight", "branch"):
+            for b in ("drone", "weight", "branch"):
+                if a < b and topics[a] == topics[b] and getattr(m, f"ros2_{a}_name") == getattr(m, f"ros2_{b}_name"):
+                    raise ConfigError(f"{src}: [mocap] ros2_{a}_name = ros2_{b}_name = {getattr(m, f'ros2_{a}_name')!r} "
+                                      f"on the same topic {topics[a]!r}: each body needs its own name")
+
+
 def _cross_checks(cfg: MissionConfig, src: str) -> None:
     """Relations between keys that no single range can express."""
     axis = cfg.branch.axis
@@ -433,6 +485,7 @@ def _cross_checks(cfg: MissionConfig, src: str) -> None:
         if tr.scale_sampling == "log_uniform" and lo <= 0.0:
             raise ConfigError(f"{src}: [training] {name} = {[lo, hi]}: scale_sampling = \"log_uniform\" needs "
                               "both bounds > 0")
+    _check_ros2_mocap(cfg.mocap, src)
     if cfg.approach.mean_speed_min_mps > cfg.approach.mean_speed_max_mps:
         raise ConfigError(f"{src}: [approach] mean_speed_min_mps must not exceed mean_speed_max_mps")
     hover = cfg.hover_thrust_fraction

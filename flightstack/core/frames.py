@@ -4,7 +4,8 @@ World and mocap frames are ENU-like (x forward in the lab, z up), as PyBullet an
 recordings are; PX4 and MAVLink local frames are NED. Quaternions in this project are
 (w, x, y, z), body frame FLU in the world (ENU) frame; PX4's are body FRD in NED. PyBullet's
 (x, y, z, w) order is converted at PyBullet's edge with ``quat_from_xyzw``/``quat_to_xyzw``.
-Nothing else in the project flips a sign.
+ROS 2 poses (``geometry_msgs/msg/Pose`` from a lab's mocap driver) are converted with
+``pose_from_ros``/``pose_to_ros``. Nothing else in the project flips a sign or reorders a quaternion.
 """
 
 from __future__ import annotations
@@ -73,6 +74,26 @@ def quat_from_xyzw(q: Sequence[float]) -> Quat:
 def quat_to_xyzw(q: Sequence[float]) -> tuple[float, float, float, float]:
     """The project's (w, x, y, z) to PyBullet's (x, y, z, w)."""
     return (q[1], q[2], q[3], q[0])
+
+
+def pose_from_ros(position: Sequence[float], orientation_xyzw: Sequence[float]) -> tuple[Vec3, Quat]:
+    """A ROS pose (``geometry_msgs/msg/Pose``: point, quaternion x, y, z, w) to the project's
+    position and (w, x, y, z) quaternion.
+
+    Why only the order changes: ROS's conventions (REP 103) are this project's, a world frame
+    with z up (x east / forward, y north / left) and bodies x forward, y left, z up (FLU). A mocap
+    driver states poses in the mocap system's own world frame, so the system must be set to z up
+    (Vicon's default; OptiTrack Motive streams y up unless its "Up Axis" is set to Z) and its
+    origin is the project's world origin: the mission config's positions are in that frame.
+    """
+    return (float(position[0]), float(position[1]), float(position[2])), quat_from_xyzw(
+        [float(v) for v in orientation_xyzw])
+
+
+def pose_to_ros(position: Sequence[float], quat: Sequence[float]) -> tuple[Vec3, tuple[float, float, float, float]]:
+    """The project's position and (w, x, y, z) quaternion as a ROS pose (point, x, y, z, w)."""
+    return (float(position[0]), float(position[1]), float(position[2])), quat_to_xyzw(
+        [float(v) for v in quat])
 
 
 def quat_to_euler(q: Sequence[float]) -> Vec3:
