@@ -1,4 +1,4 @@
-"""``flightstack``: run | check | plan | monitor | log.
+"""``flightstack``: run | check | plan | monitor | log | replay-mocap.
 
 Exit codes: 0 success (``run``: only when the vehicle ended disarmed and hanging); 1 the mission
 aborted or a check failed; 2 bad input (config, policy file, arguments).
@@ -13,7 +13,7 @@ import asyncio
 import json
 import sys
 
-from flightstack.app import commands
+from flightstack.app import commands, lab
 from flightstack.app.commands import EXIT_FAIL, EXIT_INPUT
 from flightstack.core.errors import ConfigError, PolicyError
 
@@ -48,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "each mismatch becomes a WARN line instead of a preflight failure")
     p = sub.add_parser("check", help="the preflight checks alone")
     _add_common(p)
+    p.add_argument("--mocap-only", action="store_true",
+                   help="only the config and the mocap items (no policy, no vehicle): the stream before a flight")
+    p.add_argument("--mocap-wait", type=float, default=1.2, help="seconds of mocap the mocap items judge")
     p = sub.add_parser("plan", help="roll out the policy and time the path, without flying")
     p.add_argument("--config", required=True)
     p.add_argument("--policy")
@@ -63,6 +66,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hz", type=float, default=10.0)
     p.add_argument("--duration", type=float, default=0.0, help="seconds (0 = until Ctrl-C)")
     p.add_argument("--count", type=int, default=0, help="stop after this many rounds")
+    p = sub.add_parser("replay-mocap", help="publish a recorded mocap stream on Zenoh at its real timing (the lab's "
+                                            "mocap stand-in: run monitor or check --mocap-only against it)")
+    p.add_argument("recording", help="a Vicon recording (.csv, .csv.gz) or a flight log (.mcap)")
+    p.add_argument("--config", help="mission TOML: keys, topics, endpoint (default: mission_configs/lab_vicon.toml)")
+    p.add_argument("--format", choices=("codec", "ros2"), help="payload (default: the config's [mocap] format)")
+    p.add_argument("--ros2-keys", choices=("rmw_zenoh", "zenoh_bridge_ros2dds"),
+                   help="ros2: whose key expressions (default: the config's [mocap] ros2_keys)")
+    p.add_argument("--zenoh", help="listen here (loopback only; default: the config's [mocap] zenoh_endpoint)")
+    p.add_argument("--speed", type=float, default=1.0, help="time scale (1: the recorded timing)")
+    p.add_argument("--start", type=float, help="from this recording time (s)")
+    p.add_argument("--end", type=float, help="to this recording time (s)")
+    p.add_argument("--branch", help="X,Y,Z (m): the branch position, for a recording that does not track it")
+    p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for a subscriber on every body's key before starting")
+    p.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
     return ap
 
 
@@ -71,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.cmd == "plan":
             return commands.plan(args)
+        if args.cmd == "replay-mocap":
+            return lab.replay_mocap(args)
         if args.cmd == "log":
             from flightstack.app.logplot import main as log_main
 

@@ -173,6 +173,8 @@ async def _cleanup(ingest, vehicle, fwd_task) -> None:
 # ------------------------------------------------------------------------------------ check
 async def check(args) -> int:
     cfg = _load_cfg(args)
+    if getattr(args, "mocap_only", False):
+        return await check_mocap_only(args, cfg)
     res, ingest, vehicle, fwd = await _preflight(args, cfg)
     try:
         for item in res.items:
@@ -184,6 +186,34 @@ async def check(args) -> int:
         return EXIT_OK if res.ok else EXIT_FAIL
     finally:
         await _cleanup(ingest, vehicle, fwd)
+
+
+async def check_mocap_only(args, cfg) -> int:
+    """``check --mocap-only``: the config and the preflight's mocap items (samples, age, rate,
+    latency per body, the branch where the config says), with no policy and no vehicle: the
+    stream a lab checks before a flight, or a replay (``flightstack replay-mocap``)."""
+    from flightstack.mission.preflight import PreflightResult, check_mocap
+
+    res = PreflightResult()
+    m = cfg.mocap
+    res.add("config", True, f"{cfg.source} valid (mocap: {m.format}"
+                            + (f", {m.ros2_message} over {m.ros2_keys}" if m.format == "ros2" else "") + ")")
+    ingest = None
+    try:
+        ingest = await _open_ingest(cfg, args.clock)
+    except ConnectionError as exc:
+        res.add("mocap", False, str(exc))
+    try:
+        if ingest is not None:
+            await check_mocap(cfg, ingest, res, wait_s=args.mocap_wait)
+        for item in res.items:
+            print(item.line(), flush=True)
+        print(json.dumps({"ok": res.ok, "failed": [i.name for i in res.items if not i.ok],
+                          "reasons": {i.name: i.detail for i in res.items if not i.ok}}), flush=True)
+        return EXIT_OK if res.ok else EXIT_FAIL
+    finally:
+        if ingest is not None:
+            await ingest.close()
 
 
 # ------------------------------------------------------------------------------------ run
