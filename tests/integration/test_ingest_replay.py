@@ -26,10 +26,10 @@ from flightstack.core.mocap_codec import MocapSample, encode
 from flightstack.adapters.mocap_ingest import MocapIngest
 from flightstack.core.zenoh_config import listen_config, open_session
 from sim_px4_bridge.sitl.bridge_process import free_ports
-from shared_data import shared_path
 
-REC = shared_path("data", "perching_demos", "recordings", "rosbag2_2024_05_22-17_20_43_filtered_normalized.csv")
-pytestmark = [pytest.mark.integration, pytest.mark.skipif(not REC.exists(), reason="recordings not present")]
+REC = (Path(__file__).resolve().parents[2] / "sim_px4_bridge" / "training" / "data" / "recordings"
+       / "rosbag2_2024_05_22-17_20_43_filtered_normalized.csv.gz")  # the repository's copy
+pytestmark = [pytest.mark.integration]
 
 
 def drone_stream(t_from: float, t_to: float) -> tuple[np.ndarray, np.ndarray]:
