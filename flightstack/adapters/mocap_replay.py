@@ -85,7 +85,7 @@ class ReplayPublisher:
     def open(self) -> None:
         m = self.cfg.mocap
         self._session = open_session(listen_config(self.endpoint))
-        for i, body in enumerate(("drone", "weight", "branch")):
+        for body in ("drone", "weight", "branch"):
             if self.fmt == "codec":
                 key = getattr(m, f"{body}_key")
             elif m.ros2_keys == "rmw_zenoh":

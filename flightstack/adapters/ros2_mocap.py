@@ -60,7 +60,7 @@ from flightstack.core.mocap_codec import MocapSample
 
 __all__ = [
     "MESSAGES", "POSE_STAMPED", "Ros2DecodeError", "RosPose", "Ros2Route", "dds_type_name", "type_hash",
-    "rmw_zenoh_key", "ros2dds_key", "routes", "decode", "encode_pose_stamped", "to_sample",
+    "rmw_zenoh_key", "ros2dds_key", "topic_key", "routes", "decode", "encode_pose_stamped", "to_sample",
     "node_token", "publisher_token", "attachment", "RELIABLE_QOS",
 ]
 
