@@ -16,22 +16,33 @@ ground station use (measured facts in ``docs/mavlink-zenoh-notes.md``):
   sub << 24) at 1 Hz of *wall* time whatever the simulation speed (MAVSDK drops the link 3 s of
   wall time after the last one) and at once when the mode, arming or system status changes.
   SYS_STATUS (sensor present/enabled/health bits, vision position health from the estimator) at
-  1 Hz wall. Every other stream runs on *simulated* time: ATTITUDE and ATTITUDE_QUATERNION
-  50 Hz, LOCAL_POSITION_NED, GLOBAL_POSITION_INT and ODOMETRY 30 Hz, EXTENDED_SYS_STATE 5 Hz,
-  HOME_POSITION 0.5 Hz, SYSTEM_TIME and TIMESYNC 1 Hz. LOCAL_POSITION_NED, GLOBAL_POSITION_INT
-  and ODOMETRY are sent only while the emulated estimator's position is valid (fresh external
-  vision), as PX4 does; MAVSDK's ``health.is_local_position_ok`` follows them (measured), and
-  its ``is_armable`` follows SYS_STATUS's PREARM_CHECK bit. MAV_CMD_SET_MESSAGE_INTERVAL changes
-  any of them (0 = default, -1 = off) and MAV_CMD_REQUEST_MESSAGE sends one now (also
-  AUTOPILOT_VERSION, HOME_POSITION, GPS_GLOBAL_ORIGIN).
+  5 Hz wall, PX4's onboard-mode rate. Every other stream runs on *simulated* time at the rates of
+  PX4's onboard link mode (``DEFAULT_RATES_HZ``: ATTITUDE 100 Hz, HIGHRES_IMU, ATTITUDE_QUATERNION
+  and GLOBAL_POSITION_INT 50 Hz, LOCAL_POSITION_NED and ODOMETRY 30 Hz, TIMESYNC and VFR_HUD
+  10 Hz, EXTENDED_SYS_STATE 5 Hz, ESTIMATOR_STATUS and SYSTEM_TIME 1 Hz, HOME_POSITION and
+  BATTERY_STATUS 0.5 Hz). LOCAL_POSITION_NED, GLOBAL_POSITION_INT and ODOMETRY are sent only
+  while the emulated estimator's position is valid (fresh external vision), HOME_POSITION only
+  once home is set (the first valid estimate), as PX4 does; MAVSDK's
+  ``health.is_local_position_ok`` follows them (measured), and its ``is_armable`` follows
+  SYS_STATUS's PREARM_CHECK bit. MAV_CMD_SET_MESSAGE_INTERVAL changes any of them (0 = default,
+  -1 = off), MAV_CMD_GET_MESSAGE_INTERVAL reports them (MESSAGE_INTERVAL, then the ack, as PX4),
+  and MAV_CMD_REQUEST_MESSAGE sends one now (also AUTOPILOT_VERSION with the firmware hash,
+  HOME_POSITION, GPS_GLOBAL_ORIGIN and PROTOCOL_VERSION). Every frame carries the link's next
+  sequence number; STATUSTEXT longer than 50 bytes goes in MAVLink 2 chunks (``id``,
+  ``chunk_seq``).
 * COMMAND_LONG and COMMAND_INT: a COMMAND_ACK for every command addressed to system 1 (or 0).
-  ARM_DISARM (param2 21196 forces), DO_SET_MODE, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH,
-  DO_FLIGHTTERMINATION, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES;
-  anything else is MAV_RESULT_UNSUPPORTED.
-* Parameters: PARAM_REQUEST_LIST, PARAM_REQUEST_READ (by name or index), PARAM_SET (range
-  checked against ``flightstack.core.px4_params``; a refused value is answered with the unchanged
-  one, as PX4 does), with PX4's bytewise encoding of integer parameters (advertised in
-  AUTOPILOT_VERSION's capabilities).
+  ARM_DISARM (param2 21196 forces), DO_SET_MODE, NAV_TAKEOFF (without an altitude: MIS_TAKEOFF_ALT
+  above home), NAV_LAND, NAV_RETURN_TO_LAUNCH, DO_FLIGHTTERMINATION, SET/GET_MESSAGE_INTERVAL,
+  REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES; anything else is MAV_RESULT_UNSUPPORTED.
+  Refused arming and mode changes answer TEMPORARILY_REJECTED, as PX4's commander.
+* Mission protocol as PX4 with nothing uploaded: MISSION_REQUEST_LIST (mission, fence, rally)
+  gets MISSION_COUNT 0, MISSION_CLEAR_ALL and an empty upload MISSION_ACK accepted; an upload
+  with items is refused (MAV_MISSION_UNSUPPORTED, with a status text): this emulation flies
+  offboard only.
+* Parameters: PARAM_REQUEST_LIST (ending with ``_HASH_CHECK``), PARAM_REQUEST_READ (by name or
+  index), PARAM_SET as PX4's parameter manager (a value of the wrong type is ignored with a status
+  text; ranges are not enforced; only a non-finite float is refused), with PX4's bytewise encoding
+  of integer parameters (advertised in AUTOPILOT_VERSION's capabilities).
 * SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED, type_mask honoured per vector: a vector is
   used only when all three of its axes are), SET_ATTITUDE_TARGET (quaternion and thrust;
   rate-only targets are not flown, said once), VISION_POSITION_ESTIMATE, ODOMETRY and
@@ -90,6 +101,8 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "SYSTEM_TIME": 1.0,
     "VFR_HUD": 10.0,
 }
+#: SYS_STATUS's rate in PX4's onboard mode (on the wall clock here, as HEARTBEAT)
+SYS_STATUS_HZ = 5.0
 _NEEDS_ESTIMATE = frozenset({"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ODOMETRY"})
 #: PX4 sends HOME_POSITION only once home is set, at the first valid position estimate
 _NEEDS_HOME = frozenset({"HOME_POSITION"})
@@ -297,6 +310,7 @@ class Px4MavlinkServer:
         self.intervals: dict[str, float] = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
         self._next_due: dict[str, float] = {k: 0.0 for k in DEFAULT_RATES_HZ}
         self._next_heartbeat = 0.0
+        self._next_sys_status = 0.0
         self._last_status: tuple | None = None
         self._logged: set[str] = set()
         self.unhandled: dict[str, int] = {}
@@ -314,12 +328,19 @@ class Px4MavlinkServer:
         return (e.armed, e.mode, e.failsafe is not None, e.terminated, e.pos_valid(), e.landed_state)
 
     def wall_tick(self, now: float) -> None:
-        """Heartbeat and SYS_STATUS at 1 Hz of wall time, and a heartbeat on any state change."""
+        """HEARTBEAT at 1 Hz and SYS_STATUS at PX4's onboard-mode 5 Hz, both of wall time (a
+        client's link and armability must not stall while lockstep holds the simulation), and
+        both at once on any state change."""
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + 1.0 if now - self._next_heartbeat > 1.0 else self._next_heartbeat + 1.0
             self._last_status = self._status_key()
             self.send_heartbeat()
             self.send_sys_status()
+            self._next_sys_status = now + 1.0 / SYS_STATUS_HZ
+        elif now >= self._next_sys_status:
+            self._next_sys_status = now + 1.0 / SYS_STATUS_HZ
+            self.send_sys_status()
+            self.heartbeat_if_changed()
         else:
             self.heartbeat_if_changed()
         while self.emu.status_texts:

@@ -257,11 +257,13 @@ def test_stream_rates_are_px4_onboard_mode():
             recv(c, "LOCAL_POSITION_NED", timeout=10.0)
             counts = {k: 0 for k in ONBOARD_RATES_HZ}
             first = last = None
+            sys_status, wall0 = 0, time.monotonic()
             while last is None or first is None or last - first < 8.0:
                 m = c.recv_match(blocking=True, timeout=1.0)
                 if m is None:
                     continue
                 kind = m.get_type()
+                sys_status += kind == "SYS_STATUS"
                 if kind == "ATTITUDE":
                     t = m.time_boot_ms / 1000.0
                     first = t if first is None else first
@@ -273,6 +275,8 @@ def test_stream_rates_are_px4_onboard_mode():
             off = {k: round(r, 2) for k, r in rates.items()
                    if abs(r - ONBOARD_RATES_HZ[k]) > 0.1 * ONBOARD_RATES_HZ[k] + 1.0 / span}
             assert not off, f"rates off PX4's onboard mode by more than 10 %: {off} over {span:.1f} s"
+            wall = time.monotonic() - wall0  # SYS_STATUS runs on the wall clock, as HEARTBEAT
+            assert abs(sys_status / wall - 5.0) <= 0.5 + 1.0 / wall, sys_status / wall
             c.close()
         finally:
             vision.close()
