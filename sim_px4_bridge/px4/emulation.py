@@ -104,6 +104,8 @@ _NEEDS_POSITION = {NavMode.POSCTL, NavMode.TAKEOFF, NavMode.HOLD, NavMode.RTL}
 #: vehicle has no RC, so ``ModeChecks`` ("No manual control input") refuses them to a user
 _NEEDS_MANUAL_CONTROL = {NavMode.MANUAL, NavMode.ALTCTL, NavMode.POSCTL, NavMode.STABILIZED}
 #: modes PX4 will not arm in (``mode_requirements.cpp``: mode_req_prevent_arming)
+#: PX4's refusal of an arming request whose checks failed (``commander``, v1.14)
+ARMING_DENIED_TEXT = "Arming denied: Resolve system health failures first"
 _PREVENTS_ARMING = {NavMode.LAND, NavMode.DESCEND, NavMode.RTL, NavMode.TERMINATION}
 
 
@@ -295,7 +297,10 @@ class Px4Emulation:
         elif self.mode is NavMode.OFFBOARD and not self.offboard_ready(t):
             reason = "offboard setpoints not streaming"
         if reason:
-            self._say(f"Arming denied: {reason}", 2)
+            # as PX4's health and arming checks report it: the failed check, then the refusal
+            # (52 characters: a ground station gets it whole only from chunked STATUSTEXT)
+            self._say(f"Preflight Fail: {reason}", 2)
+            self._say(ARMING_DENIED_TEXT, 2)
             return Result.TEMPORARILY_REJECTED
         self.armed = True
         self._armed_at = t

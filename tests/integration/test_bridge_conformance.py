@@ -154,27 +154,27 @@ def test_refusals_are_temporarily_rejected_with_a_critical_text(bridge):
 
 
 def test_a_long_status_text_arrives_whole_in_chunks(bridge):
-    """The arming refusal without an estimate is longer than one STATUSTEXT's 50 bytes."""
+    """The arming refusal without an estimate: the failed check and PX4's refusal sentence, both
+    longer than one STATUSTEXT's 50 bytes, each in chunks sharing an id."""
     c = ground_station(bridge)
     c.mav.command_long_send(1, 1, mav2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-    chunks = {}
-    end = time.monotonic() + 3.0
-    while time.monotonic() < end:
+    chunks: dict[int, dict[int, str]] = {}
+    whole: list[str] = []
+    end = time.monotonic() + 4.0
+    while time.monotonic() < end and len(whole) < 2:
         m = c.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
         if m is None:
             continue
         if m.id == 0:
-            assert len(m.text) < 50 or "Arming denied" not in m.text
+            assert len(m.text) < 50, m.text  # an unchunked text fits one message
             continue
-        chunks.setdefault(m.id, {})[m.chunk_seq] = m.text
-        last = max(chunks[m.id])
-        if len(chunks[m.id][last]) < 50:
-            break
-    assert chunks, "no chunked STATUSTEXT"
-    parts = next(iter(chunks.values()))
-    assert sorted(parts) == list(range(len(parts)))
-    text = "".join(parts[i] for i in sorted(parts))
-    assert text.startswith("Arming denied:") and len(text) > 50
+        parts = chunks.setdefault(m.id, {})
+        parts[m.chunk_seq] = m.text
+        if len(m.text) < 50:  # the last chunk
+            assert sorted(parts) == list(range(len(parts))), parts
+            whole.append("".join(parts[i] for i in sorted(parts)))
+    assert "Arming denied: Resolve system health failures first" in whole, whole  # PX4's words, 52 bytes
+    assert any(t.startswith("Preflight Fail: ") and len(t) > 50 for t in whole), whole
     c.close()
 
 

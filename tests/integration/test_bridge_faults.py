@@ -64,7 +64,7 @@ def test_fault_scenario_end_to_end(tmp_path):
                 if m is not None:
                     acks.append(m)
             assert acks and acks[0].result == mav2.MAV_RESULT_TEMPORARILY_REJECTED
-            bridge.wait_for(r"Arming denied: preflight check failed \(fault scenario\)")
+            bridge.wait_for(r"Preflight Fail: preflight check failed \(fault scenario\)")
             time.sleep(1.5)  # past t = 1 s of simulated time at 2x
         finally:
             sub.undeclare()

@@ -79,8 +79,9 @@ def test_mavproxy_connects_downloads_lists_switches_is_refused_and_loses_nothing
             con.wait_for(r"DO_SET_MODE: TEMPORARILY_REJECTED")
             con.send("arm throttle")
             con.wait_for(r"COMPONENT_ARM_DISARM: TEMPORARILY_REJECTED")
+            con.wait_for(r"AP: Preflight Fail: HOLD requires a valid local position")
             text = con.wait_for(r"AP: (Arming denied: .*)").group(1)
-            assert len(text) > 50 and text.endswith(")"), text  # whole, not cut at one STATUSTEXT
+            assert text == "Arming denied: Resolve system health failures first"  # 52 bytes: chunked, whole
             vision = PymavlinkVision(bridge.ports)  # now an estimate: the same switch is accepted
             try:
                 time.sleep(1.0)
