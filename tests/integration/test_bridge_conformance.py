@@ -19,18 +19,10 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav2  # noqa: E402
 
 from flightstack.core.px4_params import PX4_PARAMS  # noqa: E402
+from gcs import recv  # noqa: E402
 from sim_px4_bridge.sitl.bridge_process import BridgeProcess, PymavlinkVision  # noqa: E402
 
 pytestmark = pytest.mark.integration
-
-
-def recv(c, kind, timeout=3.0, cond=lambda m: True):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        m = c.recv_match(type=kind, blocking=True, timeout=max(0.01, end - time.monotonic()))
-        if m is not None and cond(m):
-            return m
-    raise AssertionError(f"no {kind} within {timeout} s")
 
 
 def ack_of(c, command: int, timeout: float = 3.0):
