@@ -200,8 +200,6 @@ async def check_mocap_only(args, cfg) -> int:
     """``check --mocap-only``: the config and the preflight's mocap items (samples, age, rate,
     latency per body, the branch where the config says), with no policy and no vehicle: the
     stream a lab checks before a flight, or a replay (``flightstack replay-mocap``)."""
-    from flightstack.mission.preflight import PreflightResult, check_mocap
-
     res = PreflightResult()
     m = cfg.mocap
     res.add("config", True, f"{cfg.source} valid (mocap: {m.format}"

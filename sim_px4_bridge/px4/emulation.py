@@ -298,7 +298,7 @@ class Px4Emulation:
             reason = "offboard setpoints not streaming"
         if reason:
             # as PX4's health and arming checks report it: the failed check, then the refusal
-            # (52 characters: a ground station gets it whole only from chunked STATUSTEXT)
+            # (51 characters: a ground station gets it whole only from chunked STATUSTEXT)
             self._say(f"Preflight Fail: {reason}", 2)
             self._say(ARMING_DENIED_TEXT, 2)
             return Result.TEMPORARILY_REJECTED

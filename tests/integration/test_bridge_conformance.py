@@ -165,7 +165,7 @@ def test_a_long_status_text_arrives_whole_in_chunks(bridge):
         if len(m.text) < 50:  # the last chunk
             assert sorted(parts) == list(range(len(parts))), parts
             whole.append("".join(parts[i] for i in sorted(parts)))
-    assert "Arming denied: Resolve system health failures first" in whole, whole  # PX4's words, 52 bytes
+    assert "Arming denied: Resolve system health failures first" in whole, whole  # PX4's words, 51 bytes
     assert any(t.startswith("Preflight Fail: ") and len(t) > 50 for t in whole), whole
     c.close()
 

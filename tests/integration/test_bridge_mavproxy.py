@@ -81,7 +81,7 @@ def test_mavproxy_connects_downloads_lists_switches_is_refused_and_loses_nothing
             con.wait_for(r"COMPONENT_ARM_DISARM: TEMPORARILY_REJECTED")
             con.wait_for(r"AP: Preflight Fail: HOLD requires a valid local position")
             text = con.wait_for(r"AP: (Arming denied: .*)").group(1)
-            assert text == "Arming denied: Resolve system health failures first"  # 52 bytes: chunked, whole
+            assert text == "Arming denied: Resolve system health failures first"  # 51 bytes: chunked, whole
             vision = PymavlinkVision(bridge.ports)  # now an estimate: the same switch is accepted
             try:
                 time.sleep(1.0)

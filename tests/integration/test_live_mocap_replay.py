@@ -5,7 +5,7 @@ loopback) into the ingest, estimators and wrap counter (``flightstack.mission.re
   gives the estimates the project's codec gives, sample for sample;
 * short windows of the six recordings (1.0 s before to 1.4 s after the first contact): the live
   wrap count equals the offline count of the same frames within 0.1 turn, and the preflight's
-  mocap check passes on the window's first 0.5 s, before the wrap (the weight's occlusions while
+  mocap check passes on the window's first 0.9 s, before the wrap (the weight's occlusions while
   it wraps fail it, rightly: a preflight is before a flight). The full flights:
   ``experiments/live_mocap_replay.py``, ``results/live_mocap_replay``;
 * ``flightstack check --mocap-only`` and ``flightstack monitor`` against a replay.
@@ -44,7 +44,7 @@ def rec_path(stamp: str) -> Path:
     return REC_DIR / f"rosbag2_2024_05_22-{stamp}_filtered_normalized.csv.gz"
 
 
-def live(stamp, fmt=None, keys=None, listeners=(), preflight_s=0.5, window=None):
+def live(stamp, fmt=None, keys=None, listeners=(), preflight_s=0.9, window=None):
     a, b = window or WINDOWS[stamp]
     n = len(load_recording(rec_path(stamp)).window(a, b).frames)
     return asyncio.run(run_live(LAB, rec_path(stamp), fmt, a, b, ros2_keys=keys, listeners=listeners,
