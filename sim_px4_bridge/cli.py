@@ -79,35 +79,12 @@ from sim_px4_bridge.lockstep import LockstepServer, Pacer, subscribe_acks
 from sim_px4_bridge.px4.mavlink_endpoint import Px4MavlinkServer, UdpLink
 from sim_px4_bridge.mocap_publisher import BodyPoses, MocapStream, ZenohMocapPublisher
 from sim_px4_bridge.px4.emulation import Px4Emulation, VehicleState
+from sim_px4_bridge.report import report_line
 
-__all__ = ["Bridge", "main", "build_parser", "REPORT_KEY", "report_line", "parse_report"]
-
-#: the marker key of the bridge's structured reports: ``{"bridge": "ready" | "exit", ...}``
-REPORT_KEY = "bridge"
-
+__all__ = ["Bridge", "main", "build_parser"]
 
 def _log(msg: str) -> None:
     print(f"sim-px4-bridge: {msg}", flush=True)
-
-
-def report_line(kind: str, fields: dict[str, Any]) -> str:
-    """One report as its stdout line: a JSON object whose first key is ``REPORT_KEY``."""
-    return json.dumps({REPORT_KEY: kind, **fields})
-
-
-def parse_report(line: str) -> dict[str, Any] | None:
-    """The report a line of the bridge's stdout carries, or None (a line for people).
-
-    Why a marker key and not a pattern on the text: a reader (the harness, ``BridgeProcess``)
-    must not break when a human-readable line is reworded."""
-    line = line.strip()
-    if not line.startswith("{"):
-        return None
-    try:
-        obj = json.loads(line)
-    except ValueError:
-        return None
-    return obj if isinstance(obj, dict) and isinstance(obj.get(REPORT_KEY), str) else None
 
 
 def _report(kind: str, fields: dict[str, Any]) -> None:

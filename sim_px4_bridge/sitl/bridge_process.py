@@ -30,7 +30,7 @@ from flightstack.adapters.mocap_ingest import MocapIngest, VisionForwarder
 from flightstack.core.frames import enu_to_ned, quat_enu_flu_to_ned_frd, quat_to_euler
 from flightstack.core.mocap_codec import decode
 from flightstack.core.zenoh_config import connect_config, open_session
-from sim_px4_bridge.cli import parse_report
+from sim_px4_bridge.report import parse_report
 from sim_px4_bridge.sitl.ports import free_ports  # re-exported for the tests (in __all__)
 
 __all__ = ["free_ports", "BridgePorts", "BridgeProcess", "BridgeNotReady", "MavsdkVision", "VisionLink",

@@ -16,7 +16,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav2  # noqa: E402
 
 from flightstack.core.px4_params import PX4_PARAMS  # noqa: E402
-from sim_px4_bridge.cli import parse_report  # noqa: E402
+from sim_px4_bridge.report import parse_report  # noqa: E402
 from gcs import recv  # noqa: E402
 from sim_px4_bridge.sitl.bridge_process import BridgeProcess  # noqa: E402
 

@@ -9,7 +9,7 @@ from flightstack.core.config import MocapConfig
 from flightstack.core.mocap_codec import branch_axis_of, decode
 from flightstack.core.px4_params import default_params
 from flightstack.core.sim_clock import ClockAck, encode_ack
-from sim_px4_bridge.cli import parse_report, report_line
+from sim_px4_bridge.report import parse_report, report_line
 from sim_px4_bridge.faults import FaultError, load_faults, parse_faults
 from sim_px4_bridge.lockstep import LockstepServer, Pacer
 from sim_px4_bridge.mocap_publisher import BodyPoses, MocapStream
