@@ -287,6 +287,9 @@ class TrainingConfig:
     scale_sampling: str = _f("uniform", doc="how the tether and mass scales are drawn: uniform, or log_uniform "
                              "(as many episodes below x1 as above it; needs scales > 0)",
                              choices=("uniform", "log_uniform"))
+    check_descent: bool = _f(False, doc="at an episode's end, fly the flight stack's descent from the end state and "
+                             "require a hang for success (sim_px4_bridge.perch; perch-eval and the sweep always do, "
+                             "training skips it for speed)")
     randomise_branch_radius: bool = _f(False)
     branch_radius_range_m: list[float] = _f([0.008, 0.02], 0.002, 0.3, "m", "", 2)
     # ---- added by the training issue (3); "chosen" = the paper leaves the value open ----

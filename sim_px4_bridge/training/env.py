@@ -26,9 +26,13 @@ Why this shape (paper Sec. III):
   terms, which would be computed from a state that is not physical. An early termination is
   charged ``terminal_penalty_per_remaining_step`` for every step it cuts off: phase I rewards
   are negative far from the branch, and without the charge a crash paid better than flying on.
-* Success (``info["success"]``, at the episode's end): ``sim_px4_bridge.perch.perched``, the one
-  definition evaluation, sweeps and missions use too: the final w >= 1 (still wrapped, not merely
-  once round) and no collision, fault or divergence; ``info["two_wraps"]`` the same with w >= 2.
+* Success (``info["success"]``, at the episode's end): the physical perch of ``sim_px4_bridge.perch``
+  (``PerchTracker``), the one definition evaluation, sweeps and missions use too, with each
+  sub-criterion in the info: ``on_bar`` (final w >= 1 and the cord still on the bar),
+  ``clearance`` (the hull kept propeller reach + branch radius + 5 cm from the axis, no body
+  contact, fault or divergence), ``no_fouling`` (weight and cord kept off the drone) and
+  ``descends`` (with ``[training] check_descent``: the flight stack's descent flown from the end
+  state hangs; None when skipped, as in training); ``info["two_wraps"]`` success with w >= 2.
 * Observers: ``world_step_hook`` (None, or a callable given each ``WorldState``) is called after
   every world step inside ``step``: ``rollout.rollout`` sets it for an episode's observer (the
   sweep checks the weight-tether overlap at every control step); the env itself never sets it.
@@ -58,10 +62,11 @@ from gymnasium import spaces
 from flightstack.core.config import MissionConfig
 from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
 from flightstack.core.waypoint_ff import waypoint_feedforward
-from sim_px4_bridge.perch import TWO_WRAPS, WRAP_TARGET, perched
+from sim_px4_bridge.perch import TWO_WRAPS, PerchTracker
 from sim_px4_bridge.px4.control import PositionTarget
 from sim_px4_bridge.training.registration import ENV_ID, register_envs
 from sim_px4_bridge.training.rewards import RewardInputs, total_reward
+from sim_px4_bridge.world.descent_check import descends_to_hang
 from sim_px4_bridge.world.perching_world import PerchingWorld, tether_of_length
 
 __all__ = ["PerchingEnv", "ENV_ID", "register_envs", "default_config"]
@@ -193,6 +198,8 @@ class PerchingEnv(gym.Env):
         self._latency_steps = int(round(lat / self.world.dt))
         self._pos_hist = deque([np.asarray(s.drone_pos)] * (self._latency_steps + 1), maxlen=self._latency_steps + 1)
         self._peak = 0.0
+        self._perch = PerchTracker.for_config(ep_cfg)
+        self._perch.observe(s.drone_pos, s.weight_pos, self.world.tether_points())
         return self._obs(), {"wraps": 0.0, "start": start.tolist()}
 
     def step(self, action):
@@ -216,6 +223,7 @@ class PerchingEnv(gym.Env):
                 break
             contact |= s.tether_contact
             collision |= s.drone_contact
+            self._perch.observe(s.drone_pos, s.weight_pos, self.world.tether_points())
             self._pos_hist.append(np.asarray(s.drone_pos))
             v = s.drone_vel
             if not (math.isfinite(v[0]) and math.isfinite(s.drone_pos[0])) or \
@@ -251,11 +259,27 @@ class PerchingEnv(gym.Env):
         info: dict[str, Any] = {"wraps": wraps, "peak_wraps": self._peak, "tether_contact": contact,
                                 "collision": collision, "physics_fault": fault, "diverged": diverged, "waypoint": wp.tolist(), **terms}
         if terminated or truncated:
-            info["success"] = perched(wraps, collision=collision, physics_fault=fault, diverged=diverged,
-                                      target=WRAP_TARGET)
-            info["two_wraps"] = perched(wraps, collision=collision, physics_fault=fault, diverged=diverged,
-                                        target=TWO_WRAPS)
+            info.update(self._verdict(wraps, collision, fault, diverged))
         return self._obs(), float(reward), terminated, truncated, info
+
+    def _verdict(self, wraps: float, collision: bool, fault: bool, diverged: bool) -> dict[str, Any]:
+        """The perch definition's sub-criteria at the episode's end (``sim_px4_bridge.perch``); with
+        ``check_descent`` the descent is flown from here (the world is changed: the episode is over)."""
+        world = self.world
+        kw = {"collision": collision, "physics_fault": fault, "diverged": diverged}
+        pts, wpos = world.tether_points(), world.state().weight_pos
+        v = self._perch.verdict(wraps, pts, wpos, **kw)
+        two = self._perch.verdict(wraps, pts, wpos, target=TWO_WRAPS, **kw)
+        descends = None
+        if self.tcfg.check_descent:
+            # a cord off the bar cannot hold the vehicle: it falls (measured apart from clearance
+            # and fouling, so each sub-criterion's rate stands on its own)
+            descends = descends_to_hang(world, self.yaw) if v.on_bar else False
+        d = v.to_dict()
+        d["descends"] = descends
+        d["success"] = v.on_bar and v.clearance and v.no_fouling and descends is not False
+        d["two_wraps"] = bool(d["success"] and two.on_bar)
+        return d
 
     def close(self) -> None:
         self.world.close()

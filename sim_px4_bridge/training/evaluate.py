@@ -6,9 +6,10 @@
 ``--set`` changes mission-config values as perch-train's does: evaluate a model in the config it
 was trained with (its card's ``sets``, e.g. ``--set sim.tether_max_joint_rate_radps=60``).
 
-Success: the env's ``info["success"]`` at the episode's end (``sim_px4_bridge.perch.perched``:
-w >= 1 and the weight still wrapped at the end, the final w, not its peak, with no collision,
-fault or divergence). ``two_wrap_rate``: final w >= 2. Episode k is reset with seed ``seed + k``
+Success: the env's ``info["success"]`` at the episode's end, the physical perch of
+``sim_px4_bridge.perch`` with the descent always flown (``check_descent``): the JSON gives each
+sub-criterion's rate apart (``on_bar_rate``, ``clearance_rate``, ``no_fouling_rate``,
+``descends_rate``) and ``success_rate`` for all together. ``two_wrap_rate``: success with final w >= 2. Episode k is reset with seed ``seed + k``
 and actions are deterministic, so the same seed gives the same episodes.
 
 Policies: an SB3 zip (SAC/SACfD), an ONNX file (the flight stack's own loader) or ``random``
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from flightstack.core.overrides import mission_config, parse_sets
+from sim_px4_bridge.perch import CRITERIA, perch_rates
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import Predict, load_policy
 from sim_px4_bridge.training.rollout import Episode, rollout
@@ -38,7 +40,8 @@ def episode_row(ep: Episode) -> dict[str, Any]:
     return {"seed": ep.seed, "start": [round(x, 3) for x in ep.reset_info["start"]], "return": ep.total_return,
             "steps": len(ep), "wraps": info["wraps"], "peak_wraps": info["peak_wraps"], "success": bool(info["success"]),
             "two_wraps": bool(info["two_wraps"]), "collision": bool(info["collision"]),
-            "diverged": bool(info.get("diverged", False))}
+            "diverged": bool(info.get("diverged", False)), "min_hull_axis_m": info["min_hull_axis_m"],
+            **{k: info[k] for k in CRITERIA}}
 
 
 def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: Any = None,
@@ -46,12 +49,12 @@ def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: Any = 
     """Run ``episodes`` deterministic episodes; per-episode results and the rates."""
     own = env is None
     if own:
-        env = PerchingEnv(config, training_overrides={"randomise_start": random_start})
+        env = PerchingEnv(config, training_overrides={"randomise_start": random_start, "check_descent": True})
     rows = [episode_row(rollout(env, predict, seed=seed + k)) for k in range(episodes)]
     if own:
         env.close()
     n = len(rows)
-    return {"success_rate": sum(r["success"] for r in rows) / n, "two_wrap_rate": sum(r["two_wraps"] for r in rows) / n,
+    return {**perch_rates(rows), "two_wrap_rate": sum(r["two_wraps"] for r in rows) / n,
             "mean_wraps": float(np.mean([r["wraps"] for r in rows])), "mean_reward": float(np.mean([r["return"] for r in rows])),
             "diverged_rate": sum(r["diverged"] for r in rows) / n, "episodes": n, "seed": seed, "random_start": random_start, "per_episode": rows}
 
@@ -70,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     res = evaluate(load_policy(a.policy, cfg), a.episodes, a.seed, cfg, not a.nominal_start)
     for r in res["per_episode"]:
         print(f"episode seed={r['seed']} start={r['start']} return={r['return']:.1f} wraps={r['wraps']:.2f} "
-              f"peak={r['peak_wraps']:.2f} success={r['success']} collision={r['collision']} diverged={r['diverged']}")
+              f"peak={r['peak_wraps']:.2f} success={r['success']} on_bar={r['on_bar']} clearance={r['clearance']} "
+              f"no_fouling={r['no_fouling']} descends={r['descends']} collision={r['collision']} diverged={r['diverged']}")
     summary = {k: v for k, v in res.items() if k != "per_episode"}
     summary["policy"] = str(a.policy)
     print(json.dumps(summary))

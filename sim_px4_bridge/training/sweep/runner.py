@@ -11,6 +11,9 @@ Why this shape:
   loose: the paper's). The loose criterion needs the weight-tether and weight-drone overlap at
   every control step: an ``EpisodeObserver`` of the one episode loop (``rollout``) sees every
   world step through the env's ``world_step_hook``; the env and the world are not changed.
+* **The descent is always flown** (``check_descent``): the strict criterion is the physical perch,
+  and each cell counts every sub-criterion apart (``on_bar``, ``clearance``, ``no_fouling``,
+  ``descends``: episodes that passed it).
 * **A diverged episode** ends there (failure), and its final w is the last physical one.
 * **Plain dicts in and out** (``run_cell``), so a cell crosses processes and Ray unchanged.
 """
@@ -27,14 +30,14 @@ from typing import Any, Callable
 import numpy as np
 
 from flightstack.core.overrides import Sets, mission_config
-from sim_px4_bridge.perch import EpisodeOutcome, loose_success, strict_success, weight_hits_drone, weight_hits_tether
+from sim_px4_bridge.perch import CRITERIA, EpisodeOutcome, loose_success, strict_success, weight_hits_drone, weight_hits_tether
 from sim_px4_bridge.training.agents import BASELINE, RANDOM
 from sim_px4_bridge.training.baseline import BaselineAgent
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import load_policy, uniform_actions
 from sim_px4_bridge.training.rollout import EpisodeObserver, Step, rollout
 from sim_px4_bridge.training.sweep.grid import cell_config, episode_seed
-from sim_px4_bridge.training.sweep.store import merge_trajectories
+from sim_px4_bridge.training.sweep.store import cell_criteria, merge_trajectories
 
 __all__ = ["RANDOM_AGENT_STREAM", "agent_policy", "run_episode", "run_cell", "nominal_trajectories"]
 
@@ -127,7 +130,8 @@ def run_episode(env: Any, predict: Callable[[np.ndarray], np.ndarray], seed: int
     o = EpisodeOutcome(final_wraps=probe.physical[0], peak_wraps=float(info.get("peak_wraps", 0.0)),
                        tether_contact=probe.physical[1], collision=bool(info.get("collision", False)),
                        physics_fault=bool(info.get("physics_fault", False)), diverged=probe.diverged,
-                       weight_hit_tether=probe.hit_tether, weight_hit_drone=probe.hit_drone)
+                       weight_hit_tether=probe.hit_tether, weight_hit_drone=probe.hit_drone,
+                       **{k: info.get(k) for k in CRITERIA})
     rec = {"seed": seed, "start": [round(float(x), 4) for x in ep.reset_info["start"]], **probe.flown,
            "steps": len(ep), "return": ep.total_return, **o.to_dict(), "diverged_t": probe.diverged_t,
            "strict": strict_success(o), "loose": loose_success(o), "env_success": bool(info.get("success", False))}
@@ -151,7 +155,8 @@ def run_cell(task: dict[str, Any]) -> dict[str, Any]:
 def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
     t0 = time.perf_counter()
     cfg = cell_config(mission_config(task.get("config"), task.get("sets")), task["tether_m"], task["mass_kg"])
-    over = {"randomise_start": True, "randomise_tether": False, "randomise_mass": False, **task.get("overrides", {})}
+    over = {"randomise_start": True, "randomise_tether": False, "randomise_mass": False, "check_descent": True,
+            **task.get("overrides", {})}
     episodes = []
     for k in range(int(task["episodes"])):
         env = PerchingEnv(cfg, training_overrides=over)  # fresh per episode: nothing carries over
@@ -165,7 +170,7 @@ def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
                                       "episodes", "signature")}
     out["sets"] = task.get("sets") or {}  # the config changes this cell flew with (its world)
     out.update(successes_strict=sum(e["strict"] for e in episodes), successes_loose=sum(e["loose"] for e in episodes),
-               diverged=sum(e["diverged"] for e in episodes), mean_final_wraps=float(np.mean([e["final_wraps"] for e in episodes])),
+               diverged=sum(e["diverged"] for e in episodes), **cell_criteria(episodes), mean_final_wraps=float(np.mean([e["final_wraps"] for e in episodes])),
                wall_s=round(time.perf_counter() - t0, 3), pid=os.getpid(), per_episode=episodes)
     return out
 

@@ -16,17 +16,17 @@ import os
 from pathlib import Path
 from typing import Any
 
-from sim_px4_bridge.perch import EpisodeOutcome, loose_success, strict_success
+from sim_px4_bridge.perch import CRITERIA, EpisodeOutcome, loose_success, strict_success
 
 __all__ = ["EPISODES", "ERRORS", "TRAJECTORIES", "PROMISING", "SUMMARY_FIELDS", "read_jsonl", "append_jsonl",
-           "summarise", "promising_range", "merge_trajectories"]
+           "summarise", "promising_range", "merge_trajectories", "cell_criteria"]
 
 EPISODES = "episodes.jsonl"
 ERRORS = "errors.jsonl"
 TRAJECTORIES = "trajectories.json"
 PROMISING = 0.8  # the paper's ">= 4 of 5 episodes"
 SUMMARY_FIELDS = ["agent", "axis", "tether_pct", "mass_pct", "tether_m", "mass_kg", "episodes", "successes_strict",
-                  "successes_loose", "diverged", "mean_final_wraps"]
+                  "successes_loose", *CRITERIA, "diverged", "mean_final_wraps"]
 
 
 def read_jsonl(path: Path) -> list[dict]:
@@ -40,6 +40,11 @@ def read_jsonl(path: Path) -> list[dict]:
                 except json.JSONDecodeError:
                     continue
     return rows
+
+
+def cell_criteria(episodes: list[dict]) -> dict[str, int]:
+    """Per cell, how many episodes passed each perch sub-criterion (``sim_px4_bridge.perch.CRITERIA``)."""
+    return {k: sum(e.get(k) is True for e in episodes) for k in CRITERIA}
 
 
 def append_jsonl(path: Path, row: dict) -> None:
@@ -59,6 +64,7 @@ def summarise(out_dir: Path) -> list[dict]:
         outs = [EpisodeOutcome(**{k: e[k] for k in fields}) for e in r["per_episode"]]
         r["successes_strict"] = sum(strict_success(o) for o in outs)
         r["successes_loose"] = sum(loose_success(o) for o in outs)
+        r.update(cell_criteria(r["per_episode"]))
         rows[(r["agent"], r["tether_m"], r["mass_kg"])] = {k: r[k] for k in SUMMARY_FIELDS}
     order = {"nominal": 0, "tether": 1, "mass": 2, "grid": 3}
     table = sorted(rows.values(), key=lambda r: (r["agent"], order.get(r["axis"], 9), r["tether_pct"], r["mass_pct"]))

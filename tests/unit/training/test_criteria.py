@@ -12,8 +12,9 @@ from sim_px4_bridge.perch import (EpisodeOutcome, hangs_from_the_branch, loose_s
 
 def ep(**kw):
     base = dict(final_wraps=0.0, peak_wraps=0.0, tether_contact=False, collision=False, physics_fault=False,
-                diverged=False, weight_hit_tether=False, weight_hit_drone=False)
-    base.update(kw)
+                diverged=False, weight_hit_tether=False, weight_hit_drone=False,
+                on_bar=True, clearance=True, no_fouling=True, descends=True)  # the physical parts passed:
+    base.update(kw)  # this table is about the wrap count and the clean episode (test_perch_definition: the rest)
     return EpisodeOutcome(**base)
 
 
@@ -83,8 +84,9 @@ def test_perched_is_the_episode_end_test(wraps, flags, target, want):
 
 
 def test_the_env_reports_success_by_the_same_definition():
-    """PerchingEnv's ``info["success"]`` / ``info["two_wraps"]`` at the episode's end are ``perched``
-    of its own final report (one random episode, whatever it gives)."""
+    """PerchingEnv's ``info["success"]`` / ``info["two_wraps"]`` at the episode's end are the
+    physical perch of its own final report: every sub-criterion, and ``perched`` (one random
+    episode, whatever it gives; the descent not flown, as in training)."""
     import numpy as np
 
     from sim_px4_bridge.training.env import PerchingEnv
@@ -99,8 +101,12 @@ def test_the_env_reports_success_by_the_same_definition():
                 if te or tr:
                     break
             flags = dict(collision=info["collision"], physics_fault=info["physics_fault"], diverged=info["diverged"])
-            assert info["success"] is perched(info["wraps"], **flags)
-            assert info["two_wraps"] is perched(info["wraps"], target=2.0, **flags)
+            subs = info["on_bar"] and info["clearance"] and info["no_fouling"]
+            assert info["descends"] is None
+            assert info["success"] is bool(subs)
+            assert not info["on_bar"] or perched(info["wraps"], collision=False, physics_fault=False, diverged=False)
+            assert not info["clearance"] or not (info["collision"] or info["physics_fault"] or info["diverged"])
+            assert info["two_wraps"] is bool(subs and perched(info["wraps"], target=2.0, **flags))
     finally:
         env.close()
 
