@@ -46,7 +46,7 @@ from flightstack.core.frames import Quat, Vec3, quat_conj, quat_from_xyzw, quat_
 from flightstack.core.px4_params import params_for
 from flightstack.core.wraps import BranchAxis, WrapCounter
 from sim_px4_bridge.px4.control import AttitudeTarget, MotorModel, PositionTarget, Px4Controller, fly
-from sim_px4_bridge.world.tether_chain import GROUND_FRICTION, PARAMS, coupled_step, warm_up
+from sim_px4_bridge.world.tether_chain import GROUND_FRICTION, PARAMS, chain_step, coupled_step, warm_up
 
 __all__ = ["PerchingWorld", "WorldState", "tether_of_length"]
 
@@ -234,6 +234,39 @@ class PerchingWorld:
             wc.update(self._weight_pos, self._tether_contact, self.t)
         elif self._tether_contact:
             wc.update(self._weight_pos, True, self.t, self.weight_velocity())
+
+    def step_kinematic(self, attach_from: Sequence[float], attach_to: Sequence[float]) -> WorldState:
+        """Chain model: one step of ``dt`` with the tether's attach point moved exactly from
+        ``attach_from`` to ``attach_to`` (the drone's path prescribed, as if infinitely heavy: the
+        kinematic replay of a recorded flight) and the tether and weight simulated as in ``step``.
+        The drone's Bullet body is not stepped; the state reports it level under the attach point.
+        Contact, the wrap counter and the divergence flag are updated as in ``step``."""
+        if not self.chain:
+            raise RuntimeError("step_kinematic() needs [sim] tether_model = \"chain\"")
+        p = self._chain_params
+        a0 = np.asarray(attach_from, dtype=np.float64)
+        a1 = np.asarray(attach_to, dtype=np.float64)
+        prev = self._weight_pos
+        self._tension = chain_step(self._x, self._v, self._inv_m, self._rad, self._drag, self._stuck,
+                                   self._seg_tension, p[0], p[1], int(p[2]), int(p[3]), p[4], p[5], a0, a1,
+                                   1e12, np.zeros((3, 3)), np.zeros(3), self._bar_c, self._bar_u, p[19], p[20],
+                                   p[21], p[22], int(p[23]), self._chain_out)
+        self.steps += 1
+        self.t = self.steps * self.dt
+        ab = self._attach_b
+        self._pos = (a1[0] - ab[0], a1[1] - ab[1], a1[2] - ab[2])
+        self._vel = tuple(float(x) for x in (a1 - a0) / self.dt)
+        xw = self._x[-1]
+        w = self._weight_pos = (float(xw[0]), float(xw[1]), float(xw[2]))
+        if (w[0] - prev[0]) ** 2 + (w[1] - prev[1]) ** 2 + (w[2] - prev[2]) ** 2 > self._max_step_sq:
+            self.diverged = True
+        self._tether_contact = self._chain_out[4, 0] > 0.0
+        wc = self.wrap_counter
+        if wc.started:
+            wc.update(w, self._tether_contact, self.t)
+        elif self._tether_contact:
+            wc.update(w, True, self.t, self.weight_velocity())
+        return self.state()
 
     def _physics(self) -> None:
         """One physics step of ``dt``: Bullet, then (chain model) the tether and its pull on the drone."""

@@ -1,0 +1,206 @@
+"""``perch-replay``: the world against the six real flights, kinematic and flown.
+
+    perch-replay --kinematic [--flown] [--flight 17_20_43] [--after 3.0] [--set SECTION.KEY=VALUE ...]
+
+Why two replays: the **kinematic** one moves the tether's attach point exactly along the recorded
+drone track (linearly interpolated from the ~300 Hz Vicon samples, the drone taken level: the
+recordings hold positions only) with the tether and weight simulated
+(``PerchingWorld.step_kinematic``) and the bar where the recording has it, so it tests the
+tether, weight and contact model alone; the **flown** one (``sim_vs_real``) has the PX4-like
+controller fly the recorded path, so it adds the controller's tracking error.
+
+The window: the tether hangs at rest from the attach point ``PREROLL_S`` before the window and
+is simulated from there; the window runs from ``--before`` (1 s, the demonstrations' window)
+before the drone crosses over the bar to ``--after`` after it. Per flight:
+
+* ``rec_wraps``: the recording's net wraps at the window's end (the weight's angle about the bar
+  axis, counted from the first mocap contact, ``demos.measure_flight``'s contact rule), signed
+  about +y (right-handed; every recorded flight winds positive);
+* ``sim_wraps``: the simulated weight's net wraps at the window's end, the same counter and sense;
+* ``outcome``: ``ok`` when both or neither reach one wrap (a perch's wrap test), else ``MISS``;
+* ``weight_rmse_m``: the simulated weight against the clean recorded payload samples within
+  20 ms of each step (``demos``' ghost-marker filter), over the window;
+* flown only: ``drone_rmse_m`` (total, ``sim_vs_real.error_metrics``) and its weight RMSE.
+
+Last line: ``kinematic_wrap_mae=<turns> kinematic_outcomes=<k>/<n> kinematic_weight_rmse_m=<median>``
+and, with ``--flown``, ``flown_wrap_mae=... flown_outcomes=k/n flown_drone_rmse_m=<median>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import Any, Sequence
+
+import numpy as np
+
+from flightstack.core.config import MissionConfig
+from flightstack.core.overrides import mission_config, parse_sets
+from flightstack.core.wraps import BranchAxis, WrapCounter, tether_line_contact
+from sim_px4_bridge.training import demos, sim_vs_real
+from sim_px4_bridge.training.env import PerchingEnv
+from sim_px4_bridge.world.perching_world import PerchingWorld
+
+__all__ = ["PREROLL_S", "BEFORE_S", "AFTER_S", "recorded_wraps", "kinematic_replay", "flown_replay",
+           "summary_line", "main"]
+
+PREROLL_S = 1.0  # the tether settles from hanging at rest for this long before the window
+BEFORE_S = 1.0  # window start before the crossing (demos.demo_waypoints' default)
+AFTER_S = 3.0  # window end after the crossing
+PAYLOAD_MATCH_S = 0.02  # a recorded payload sample this close to a step's time is compared
+
+
+def _interp(t: np.ndarray | float, ts: np.ndarray, xs: np.ndarray) -> np.ndarray:
+    t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+    return np.stack([np.interp(t, ts, xs[:, k]) for k in range(3)], 1)
+
+
+def recorded_wraps(rec: demos.Recording, t_end: float, bar_radius_m: float, tether_m: float = demos.TETHER_LENGTH_M) -> float:
+    """The recording's signed net wraps (sense +1 about +y) up to ``t_end``, by mocap's contact
+    rule (``demos.measure_flight``'s: the straight line on the bar, or drone-bar-payload no longer
+    than the tether)."""
+    assert rec.bar is not None
+    axis = BranchAxis.from_point_axis(rec.bar, (0.0, 1.0, 0.0))
+    wc = WrapCounter(axis)
+    tp, pp = demos._clean_payload(rec)
+    keep = tp <= t_end
+    tp, pp = tp[keep], pp[keep]
+    dr = _interp(tp, rec.t_drone, rec.drone)
+    for i in range(len(tp)):
+        via = axis.distance_to(dr[i]) + axis.distance_to(pp[i])
+        c = tether_line_contact(axis, dr[i], pp[i], bar_radius_m, demos.CONTACT_MARGIN_M) or via <= tether_m
+        wc.update(pp[i], c)
+    return float(wc.wraps)
+
+
+def _weight_rmse(rec: demos.Recording, ts: np.ndarray, sim_w: np.ndarray, shift: np.ndarray) -> tuple[float, int]:
+    """RMSE (m, 3-D distance) of the simulated weight against recorded payload samples near each time."""
+    tp, pp = demos._clean_payload(rec)
+    if len(tp) < 2 or len(ts) == 0:
+        return math.nan, 0
+    idx = np.clip(np.searchsorted(tp, ts), 1, len(tp) - 1)
+    near = np.where(np.abs(tp[idx] - ts) < np.abs(tp[idx - 1] - ts), idx, idx - 1)
+    ok = np.abs(tp[near] - ts) <= PAYLOAD_MATCH_S
+    if not ok.any():
+        return math.nan, 0
+    e = sim_w[ok] - (pp[near[ok]] + shift)
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), int(ok.sum())
+
+
+def kinematic_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: float = BEFORE_S,
+                     after_s: float = AFTER_S, world: PerchingWorld | None = None) -> dict[str, Any]:
+    """One recording's kinematic replay in ``cfg``'s world (see the module docstring)."""
+    assert rec.bar is not None
+    branch = np.asarray(cfg.branch.position_m, dtype=np.float64)
+    shift = branch - rec.bar  # lab frame -> world frame: the recording's bar onto the config's branch
+    t_cross = demos.crossing_time(rec)
+    t0 = max(float(rec.t_drone[0]), t_cross - before_s - PREROLL_S)
+    t_win = t_cross - before_s
+    t_end = min(float(rec.t_drone[-1]), t_cross + after_s)
+    attach_b = np.asarray(cfg.vehicle.tether_attach_m, dtype=np.float64)
+    own = world is None
+    w = PerchingWorld(cfg, seed=0) if own else world
+    assert w is not None
+    w.config = cfg
+    try:
+        start = _interp(t0, rec.t_drone, rec.drone)[0] + shift
+        w.reset(drone_pos=tuple(start), yaw=math.radians(cfg.start.yaw_deg), armed=False, hold=False)
+        n = int(round((t_end - t0) / w.dt))
+        times = t0 + w.dt * np.arange(n + 1)
+        attach = _interp(times, rec.t_drone, rec.drone) + shift + attach_b
+        counter = WrapCounter(w.branch_axis)
+        ts, ws = [], []
+        diverged = False
+        for k in range(n):
+            s = w.step_kinematic(attach[k], attach[k + 1])
+            if s.diverged:
+                diverged = True
+                break
+            counter.update(s.weight_pos, s.tether_contact)
+            if times[k + 1] >= t_win:
+                ts.append(times[k + 1])
+                ws.append(s.weight_pos)
+        rmse, m = _weight_rmse(rec, np.asarray(ts), np.asarray(ws).reshape(-1, 3), shift)
+        rec_w = recorded_wraps(rec, t_end, cfg.branch.radius_m)
+        sim_w = float(counter.wraps)
+        return {"flight": rec.name, "rec_wraps": rec_w, "sim_wraps": sim_w, "wrap_error": abs(sim_w - rec_w),
+                "outcome_ok": (sim_w >= 1.0) == (rec_w >= 1.0) and not diverged, "weight_rmse_m": rmse,
+                "weight_samples": m, "diverged": diverged, "window_s": [round(t_win, 3), round(t_end, 3)]}
+    finally:
+        if own:
+            w.close()
+
+
+def flown_replay(rec: demos.Recording, env: PerchingEnv) -> dict[str, Any]:
+    """``sim_vs_real``'s flown replay of one recording, in the same table's terms."""
+    r = sim_vs_real.compare_flight(rec, env)
+    t_cross = demos.crossing_time(rec)
+    t_end = t_cross - sim_vs_real.WINDOW_BEFORE_S + r["duration_s"]
+    rec_w = recorded_wraps(rec, t_end, env.config.branch.radius_m)
+    sim_w = float(r["sim_final_wraps"])
+    return {"flight": rec.name, "rec_wraps": rec_w, "sim_wraps": sim_w, "wrap_error": abs(sim_w - rec_w),
+            "outcome_ok": (sim_w >= 1.0) == (rec_w >= 1.0) and not r["diverged"],
+            "weight_rmse_m": r["weight"]["total"]["RMSE"] if r["weight"] else math.nan,
+            "drone_rmse_m": r["drone"]["total"]["RMSE"] if r["drone"] else math.nan, "diverged": r["diverged"]}
+
+
+def summary_line(prefix: str, rows: Sequence[dict[str, Any]], rmse_key: str) -> str:
+    """``<prefix>_wrap_mae=... <prefix>_outcomes=k/n <prefix>_<rmse_key>=<median>``."""
+    mae = float(np.mean([r["wrap_error"] for r in rows]))
+    ok = sum(bool(r["outcome_ok"]) for r in rows)
+    med = float(np.nanmedian([r[rmse_key] for r in rows]))
+    name = "weight_rmse_m" if rmse_key == "weight_rmse_m" else "drone_rmse_m"
+    return f"{prefix}_wrap_mae={mae:.3f} {prefix}_outcomes={ok}/{len(rows)} {prefix}_{name}={med:.3f}"
+
+
+def _row(kind: str, r: dict[str, Any]) -> str:
+    extra = f" drone_rmse_m={r['drone_rmse_m']:.3f}" if "drone_rmse_m" in r else ""
+    return (f"{kind} flight={r['flight']} rec_wraps={r['rec_wraps']:+.2f} sim_wraps={r['sim_wraps']:+.2f} "
+            f"outcome={'ok' if r['outcome_ok'] else 'MISS'} weight_rmse_m={r['weight_rmse_m']:.3f}{extra}"
+            f"{' diverged' if r['diverged'] else ''}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="perch-replay", description=__doc__.splitlines()[0])
+    ap.add_argument("--kinematic", action="store_true", help="the attach point moved along the recorded track")
+    ap.add_argument("--flown", action="store_true", help="the PX4-like controller flies the recorded path")
+    ap.add_argument("--flight", action="append", default=None, help="name fragment (default: all six)")
+    ap.add_argument("--before", type=float, default=BEFORE_S)
+    ap.add_argument("--after", type=float, default=AFTER_S)
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    a = ap.parse_args(argv)
+    if not (a.kinematic or a.flown):
+        a.kinematic = True
+    cfg = mission_config(a.config, parse_sets(a.set))
+    recs = demos.load_all()
+    if a.flight:
+        recs = [r for r in recs if any(f in r.name for f in a.flight)]
+        if not recs:
+            ap.error(f"no recording matches {a.flight}")
+    parts = []
+    if a.kinematic:
+        world = PerchingWorld(cfg, seed=0)
+        try:
+            rows = [kinematic_replay(r, cfg, before_s=a.before, after_s=a.after, world=world) for r in recs]
+        finally:
+            world.close()
+        for r in rows:
+            print(_row("kinematic", r), flush=True)
+        parts.append(summary_line("kinematic", rows, "weight_rmse_m"))
+    if a.flown:
+        env = PerchingEnv(cfg)
+        try:
+            frows = [flown_replay(r, env) for r in recs]
+        finally:
+            env.close()
+        for r in frows:
+            print(_row("flown", r), flush=True)
+        parts.append(summary_line("flown", frows, "drone_rmse_m"))
+    print(" ".join(parts))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
