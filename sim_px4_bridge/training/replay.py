@@ -9,6 +9,10 @@ recordings hold positions only) with the tether and weight simulated
 tether, weight and contact model alone; the **flown** one (``sim_vs_real``) has the PX4-like
 controller fly the recorded path, so it adds the controller's tracking error.
 
+The tether's length per flight: each recording's own hang before the pass (``hang_length_m``,
+the drone marker to the weight, less the config's attach offset: 0.95 to 1.00 m of cord where
+the config has 1 m), unless ``--config-length``. The flown replay keeps the config's.
+
 The window: the tether hangs at rest from the attach point ``PREROLL_S`` before the window and
 is simulated from there; the window runs from ``--before`` (1 s, the demonstrations' window)
 before the drone crosses over the bar to ``--after`` after it. Per flight:
@@ -17,7 +21,9 @@ before the drone crosses over the bar to ``--after`` after it. Per flight:
   axis, counted from the first mocap contact, ``demos.measure_flight``'s contact rule), signed
   about +y (right-handed; every recorded flight winds positive);
 * ``sim_wraps``: the simulated weight's net wraps at the window's end, the same counter and sense;
-* ``outcome``: ``ok`` when both or neither reach one wrap (a perch's wrap test), else ``MISS``;
+* ``outcome``: ``ok`` when both or neither reach one wrap either way round (``|w| >= 1``: a
+  weight wound the other way has wrapped too), else ``MISS``; the wrap error is signed-aware
+  (``|sim - rec|``), so a wrong-way wind counts in full;
 * ``weight_rmse_m``: the simulated weight against the clean recorded payload samples within
   20 ms of each step (``demos``' ghost-marker filter), over the window;
 * flown only: ``drone_rmse_m`` (total, ``sim_vs_real.error_metrics``) and its weight RMSE.
@@ -40,7 +46,7 @@ from flightstack.core.overrides import mission_config, parse_sets
 from flightstack.core.wraps import BranchAxis, WrapCounter, tether_line_contact
 from sim_px4_bridge.training import demos, sim_vs_real
 from sim_px4_bridge.training.env import PerchingEnv
-from sim_px4_bridge.world.perching_world import PerchingWorld
+from sim_px4_bridge.world.perching_world import PerchingWorld, tether_of_length
 
 __all__ = ["PREROLL_S", "BEFORE_S", "AFTER_S", "recorded_wraps", "kinematic_replay", "flown_replay",
            "summary_line", "main"]
@@ -49,6 +55,10 @@ PREROLL_S = 1.0  # the tether settles from hanging at rest for this long before 
 BEFORE_S = 1.0  # window start before the crossing (demos.demo_waypoints' default)
 AFTER_S = 3.0  # window end after the crossing
 PAYLOAD_MATCH_S = 0.02  # a recorded payload sample this close to a step's time is compared
+
+
+def _wrapped(w: float) -> bool:
+    return math.isfinite(w) and abs(w) >= 1.0
 
 
 def _interp(t: np.ndarray | float, ts: np.ndarray, xs: np.ndarray) -> np.ndarray:
@@ -88,6 +98,25 @@ def _weight_rmse(rec: demos.Recording, ts: np.ndarray, sim_w: np.ndarray, shift:
     return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), int(ok.sum())
 
 
+def hang_length_m(rec: demos.Recording, before_s: float = BEFORE_S + 0.5) -> float:
+    """The recording's own drone-marker-to-weight distance (m) while it flew before the pass (the
+    median over the clean payload samples up to ``before_s`` before the crossing): the cord as
+    tied in that flight, 0.97 to 1.02 m over the six, against the config's attach offset + 1 m."""
+    tp, pp = demos._clean_payload(rec)
+    keep = tp < demos.crossing_time(rec) - before_s
+    dr = _interp(tp[keep], rec.t_drone, rec.drone)
+    return float(np.median(np.linalg.norm(pp[keep] - dr, axis=1)))
+
+
+def flight_config(rec: demos.Recording, cfg: MissionConfig, measured_length: bool = True) -> MissionConfig:
+    """``cfg`` with the tether as long as this recording's hang shows (``hang_length_m`` less the
+    attach offset below the drone's centre), when ``measured_length``."""
+    if not measured_length:
+        return cfg
+    length = hang_length_m(rec) - abs(cfg.vehicle.tether_attach_m[2])
+    return cfg.replace(tether=tether_of_length(cfg, length))
+
+
 def kinematic_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: float = BEFORE_S,
                      after_s: float = AFTER_S, world: PerchingWorld | None = None) -> dict[str, Any]:
     """One recording's kinematic replay in ``cfg``'s world (see the module docstring)."""
@@ -125,7 +154,7 @@ def kinematic_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: floa
         rec_w = recorded_wraps(rec, t_end, cfg.branch.radius_m)
         sim_w = float(counter.wraps)
         return {"flight": rec.name, "rec_wraps": rec_w, "sim_wraps": sim_w, "wrap_error": abs(sim_w - rec_w),
-                "outcome_ok": (sim_w >= 1.0) == (rec_w >= 1.0) and not diverged, "weight_rmse_m": rmse,
+                "outcome_ok": _wrapped(sim_w) == _wrapped(rec_w) and not diverged, "weight_rmse_m": rmse,
                 "weight_samples": m, "diverged": diverged, "window_s": [round(t_win, 3), round(t_end, 3)]}
     finally:
         if own:
@@ -138,9 +167,10 @@ def flown_replay(rec: demos.Recording, env: PerchingEnv) -> dict[str, Any]:
     t_cross = demos.crossing_time(rec)
     t_end = t_cross - sim_vs_real.WINDOW_BEFORE_S + r["duration_s"]
     rec_w = recorded_wraps(rec, t_end, env.config.branch.radius_m)
-    sim_w = float(r["sim_final_wraps"])
+    # the world's counter takes its sense from the weight's first swing: back to +y's
+    sim_w = float(r["sim_final_wraps"]) * float(env.world.wrap_counter.sense)
     return {"flight": rec.name, "rec_wraps": rec_w, "sim_wraps": sim_w, "wrap_error": abs(sim_w - rec_w),
-            "outcome_ok": (sim_w >= 1.0) == (rec_w >= 1.0) and not r["diverged"],
+            "outcome_ok": _wrapped(sim_w) == _wrapped(rec_w) and not r["diverged"],
             "weight_rmse_m": r["weight"]["total"]["RMSE"] if r["weight"] else math.nan,
             "drone_rmse_m": r["drone"]["total"]["RMSE"] if r["drone"] else math.nan, "diverged": r["diverged"]}
 
@@ -170,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--after", type=float, default=AFTER_S)
     ap.add_argument("--config", default=None)
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    ap.add_argument("--config-length", action="store_true",
+                    help="the config's tether length for every flight (default: each recording's measured hang)")
     a = ap.parse_args(argv)
     if not (a.kinematic or a.flown):
         a.kinematic = True
@@ -183,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.kinematic:
         world = PerchingWorld(cfg, seed=0)
         try:
-            rows = [kinematic_replay(r, cfg, before_s=a.before, after_s=a.after, world=world) for r in recs]
+            rows = [kinematic_replay(r, flight_config(r, cfg, not a.config_length), before_s=a.before,
+                                     after_s=a.after, world=world) for r in recs]
         finally:
             world.close()
         for r in rows:
