@@ -66,12 +66,13 @@ def _interp(t: np.ndarray | float, ts: np.ndarray, xs: np.ndarray) -> np.ndarray
     return np.stack([np.interp(t, ts, xs[:, k]) for k in range(3)], 1)
 
 
-def recorded_wraps(rec: demos.Recording, t_end: float, bar_radius_m: float, tether_m: float = demos.TETHER_LENGTH_M) -> float:
+def recorded_wraps(rec: demos.Recording, t_end: float, bar_radius_m: float, tether_m: float = demos.TETHER_LENGTH_M,
+                   bar_offset_m: Sequence[float] = (0.0, 0.0, 0.0)) -> float:
     """The recording's signed net wraps (sense +1 about +y) up to ``t_end``, by mocap's contact
     rule (``demos.measure_flight``'s: the straight line on the bar, or drone-bar-payload no longer
     than the tether)."""
     assert rec.bar is not None
-    axis = BranchAxis.from_point_axis(rec.bar, (0.0, 1.0, 0.0))
+    axis = BranchAxis.from_point_axis(rec.bar + np.asarray(bar_offset_m, dtype=np.float64), (0.0, 1.0, 0.0))
     wc = WrapCounter(axis)
     tp, pp = demos._clean_payload(rec)
     keep = tp <= t_end
@@ -118,11 +119,16 @@ def flight_config(rec: demos.Recording, cfg: MissionConfig, measured_length: boo
 
 
 def kinematic_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: float = BEFORE_S,
-                     after_s: float = AFTER_S, world: PerchingWorld | None = None) -> dict[str, Any]:
-    """One recording's kinematic replay in ``cfg``'s world (see the module docstring)."""
+                     after_s: float = AFTER_S, world: PerchingWorld | None = None,
+                     bar_offset_m: Sequence[float] = (0.0, 0.0, 0.0)) -> dict[str, Any]:
+    """One recording's kinematic replay in ``cfg``'s world (see the module docstring).
+
+    ``bar_offset_m``: where the bar's axis lies from the recording's bar markers (lab frame; the
+    markers' centroid need not be on the axis), a calibration parameter."""
     assert rec.bar is not None
     branch = np.asarray(cfg.branch.position_m, dtype=np.float64)
-    shift = branch - rec.bar  # lab frame -> world frame: the recording's bar onto the config's branch
+    # lab frame -> world frame: the recording's bar axis onto the config's branch
+    shift = branch - (rec.bar + np.asarray(bar_offset_m, dtype=np.float64))
     t_cross = demos.crossing_time(rec)
     t0 = max(float(rec.t_drone[0]), t_cross - before_s - PREROLL_S)
     t_win = t_cross - before_s
@@ -151,7 +157,7 @@ def kinematic_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: floa
                 ts.append(times[k + 1])
                 ws.append(s.weight_pos)
         rmse, m = _weight_rmse(rec, np.asarray(ts), np.asarray(ws).reshape(-1, 3), shift)
-        rec_w = recorded_wraps(rec, t_end, cfg.branch.radius_m)
+        rec_w = recorded_wraps(rec, t_end, cfg.branch.radius_m, bar_offset_m=bar_offset_m)
         sim_w = float(counter.wraps)
         return {"flight": rec.name, "rec_wraps": rec_w, "sim_wraps": sim_w, "wrap_error": abs(sim_w - rec_w),
                 "outcome_ok": _wrapped(sim_w) == _wrapped(rec_w) and not diverged, "weight_rmse_m": rmse,

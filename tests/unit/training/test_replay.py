@@ -4,9 +4,11 @@ prescribed-attach step it stands on."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from flightstack.core.config import CONFIG_DIR, load_config
 from sim_px4_bridge.training import demos
+from sim_px4_bridge.training.calibrate import leave_two_out, loss
 from sim_px4_bridge.training.replay import kinematic_replay, main, recorded_wraps
 from sim_px4_bridge.world.perching_world import PerchingWorld
 
@@ -53,3 +55,18 @@ def test_the_command_prints_the_summary_line_last(capsys):
     out = capsys.readouterr().out.strip().splitlines()
     assert out[0].startswith("kinematic flight=2024_05_22-17_26_15 ")
     assert out[-1].startswith("kinematic_wrap_mae=") and "kinematic_outcomes=" in out[-1]
+
+
+def _row(err: float, ok: bool, rmse: float) -> dict:
+    return {"wrap_error": err, "outcome_ok": ok, "weight_rmse_m": rmse}
+
+
+def test_leave_two_out_chooses_on_the_four_and_reports_the_two():
+    # point "a" fits flights 0-3 and fails 4-5; point "b" the other way round
+    good, bad = _row(0.1, True, 0.05), _row(2.0, False, 0.5)
+    grid = {("a",): [good] * 4 + [bad] * 2, ("b",): [bad] * 4 + [good] * 2}
+    res = {sp["held"]: sp for sp in leave_two_out(grid, 6)}
+    assert len(res) == 15
+    assert res[(4, 5)]["point"] == ("a",) and res[(4, 5)]["rows"] == [bad, bad]  # never fitted on 4, 5
+    assert res[(0, 4)]["point"] == ("a",) and res[(0, 4)]["rows"] == [good, bad]  # a fits 3 of the 4 left
+    assert loss([good, bad]) == pytest.approx((0.1 + 2.0) / 2 + (0.05 + 0.5) / 2 + 1)

@@ -1,0 +1,121 @@
+"""Calibrate the world's free tether parameters to the kinematic replays, leave-two-out.
+
+    python -m sim_px4_bridge.training.calibrate [--friction 0 0.1 0.2 0.3 0.5] [--drag 0 0.5 1]
+                                                [--bar-dz -0.01 0 0.01] [--after 3.0]
+
+Why leave-two-out: six flights are few, and a fit on all six could be tuned to six numbers.
+For each of the 15 ways to hold out two flights, the grid point with the lowest loss on the
+other four is chosen and the two held-out flights are reported with it.
+
+The free parameters (each a grid; everything else is the config's, the tether's length each
+flight's own hang, ``replay.flight_config``):
+
+* ``branch.friction``: the cord on the bar (Coulomb, and static by the capstan law); no
+  datasheet for a braided cord on this bar, so free in 0..0.5 (a textbook range for
+  textile on smooth metal or wood);
+* ``drag``: a scale on the textbook drag coefficients, 1.2 for the cord as a cylinder across
+  the flow and 0.47 for the weight as a sphere (``[tether]``/``[weight] drag_coefficient``);
+* ``bar_dz``: the bar axis's height from the recorded bar markers' centroid (m): the markers sit
+  on the bar's surface or a mount, so the axis is not known to a centimetre.
+
+Loss of a grid point on a set of flights: mean wrap error (turns) + mean weight RMSE (m) +
+one per outcome missed. Prints one line per split (held-out flights, chosen point, their wrap
+errors, outcomes and RMSE), the point fitted on all six with its table, and last
+``splits=15 heldout_wrap_mae=<turns> heldout_outcomes=<k>/30 heldout_weight_rmse_m=<median>
+all_six=<point>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import sys
+from typing import Any
+
+import numpy as np
+
+from flightstack.core.overrides import mission_config, parse_sets
+from sim_px4_bridge.training import demos
+from sim_px4_bridge.training.replay import AFTER_S, flight_config, kinematic_replay
+from sim_px4_bridge.world.perching_world import PerchingWorld
+
+__all__ = ["CORD_CD", "WEIGHT_CD", "grid_rows", "loss", "leave_two_out", "main"]
+
+CORD_CD = 1.2  # a circular cylinder across the flow, Re ~ 10^2..10^3 (textbook)
+WEIGHT_CD = 0.47  # a sphere, Re ~ 10^3..10^4 (textbook)
+
+
+def _sets(friction: float, drag: float) -> dict[str, dict[str, float]]:
+    return {"branch": {"friction": friction}, "tether": {"drag_coefficient": CORD_CD * drag},
+            "weight": {"drag_coefficient": WEIGHT_CD * drag}}
+
+
+def grid_rows(recs: list[demos.Recording], base: Any, frictions: list[float], drags: list[float],
+              dzs: list[float], after_s: float = AFTER_S) -> dict[tuple[float, float, float], list[dict[str, Any]]]:
+    """Every grid point's kinematic replay rows, one per recording (in ``recs``' order)."""
+    out: dict[tuple[float, float, float], list[dict[str, Any]]] = {}
+    world = PerchingWorld(base, seed=0)
+    try:
+        for f, d, dz in itertools.product(frictions, drags, dzs):
+            cfg = base.replace(**_sets(f, d))
+            out[(f, d, dz)] = [kinematic_replay(r, flight_config(r, cfg), after_s=after_s, world=world,
+                                                bar_offset_m=(0.0, 0.0, dz)) for r in recs]
+    finally:
+        world.close()
+    return out
+
+
+def loss(rows: list[dict[str, Any]]) -> float:
+    """Mean wrap error + mean weight RMSE (a missing one counts 1 m) + one per missed outcome."""
+    rm = [r["weight_rmse_m"] if math.isfinite(r["weight_rmse_m"]) else 1.0 for r in rows]
+    return float(np.mean([r["wrap_error"] for r in rows]) + np.mean(rm) + sum(not r["outcome_ok"] for r in rows))
+
+
+def leave_two_out(grid: dict[tuple[float, float, float], list[dict[str, Any]]], n: int) -> list[dict[str, Any]]:
+    """For each held-out pair: the point best on the other flights, and the pair's rows with it."""
+    res = []
+    for held in itertools.combinations(range(n), 2):
+        train = [i for i in range(n) if i not in held]
+        best = min(grid, key=lambda k: (loss([grid[k][i] for i in train]), k))
+        res.append({"held": held, "point": best, "train_loss": loss([grid[best][i] for i in train]),
+                    "rows": [grid[best][i] for i in held]})
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--friction", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3, 0.5])
+    ap.add_argument("--drag", type=float, nargs="+", default=[0.0, 0.5, 1.0])
+    ap.add_argument("--bar-dz", type=float, nargs="+", default=[-0.01, 0.0, 0.01])
+    ap.add_argument("--after", type=float, default=AFTER_S)
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    a = ap.parse_args(argv)
+    base = mission_config(None, parse_sets(a.set))
+    recs = demos.load_all()
+    grid = grid_rows(recs, base, a.friction, a.drag, a.bar_dz, a.after)
+    splits = leave_two_out(grid, len(recs))
+    short = [r.name.split("-", 1)[1] for r in recs]
+    held_rows = []
+    for sp in splits:
+        f, d, dz = sp["point"]
+        held_rows += sp["rows"]
+        cells = " ".join(f"{short[i]}:err={r['wrap_error']:.2f},{'ok' if r['outcome_ok'] else 'MISS'},"
+                         f"rmse={r['weight_rmse_m']:.3f}" for i, r in zip(sp["held"], sp["rows"]))
+        print(f"held_out={short[sp['held'][0]]},{short[sp['held'][1]]} friction={f} drag={d} bar_dz={dz:+.3f} "
+              f"train_loss={sp['train_loss']:.3f} {cells}", flush=True)
+    best = min(grid, key=lambda k: (loss(grid[k]), k))
+    print(f"all_six: friction={best[0]} drag={best[1]} bar_dz={best[2]:+.3f} loss={loss(grid[best]):.3f}")
+    for r in grid[best]:
+        print(f"  {r['flight']} rec_wraps={r['rec_wraps']:+.2f} sim_wraps={r['sim_wraps']:+.2f} "
+              f"outcome={'ok' if r['outcome_ok'] else 'MISS'} weight_rmse_m={r['weight_rmse_m']:.3f}")
+    mae = float(np.mean([r["wrap_error"] for r in held_rows]))
+    ok = sum(bool(r["outcome_ok"]) for r in held_rows)
+    med = float(np.nanmedian([r["weight_rmse_m"] for r in held_rows]))
+    print(f"splits={len(splits)} heldout_wrap_mae={mae:.3f} heldout_outcomes={ok}/{len(held_rows)} "
+          f"heldout_weight_rmse_m={med:.3f} all_six=friction:{best[0]},drag:{best[1]},bar_dz:{best[2]:+.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
