@@ -247,10 +247,12 @@ class PerchingWorld:
         a0 = np.asarray(attach_from, dtype=np.float64)
         a1 = np.asarray(attach_to, dtype=np.float64)
         prev = self._weight_pos
+        box = np.array([p[PARAMS.index(k)] for k in ("box_x", "box_y", "box_z")])
         self._tension = chain_step(self._x, self._v, self._inv_m, self._rad, self._drag, self._stuck,
                                    self._seg_tension, p[0], p[1], int(p[2]), int(p[3]), p[4], p[5], a0, a1,
-                                   1e12, np.zeros((3, 3)), np.zeros(3), self._bar_c, self._bar_u, p[19], p[20],
-                                   p[21], p[22], int(p[23]), self._chain_out)
+                                   1e12, np.zeros((3, 3)), np.asarray(self._attach_b, dtype=np.float64),
+                                   self._bar_c, self._bar_u, p[19], p[20], p[21], p[22], int(p[23]), self._chain_out,
+                                   np.eye(3), box, int(p[PARAMS.index("box_skip")]))
         self.steps += 1
         self.t = self.steps * self.dt
         ab = self._attach_b
@@ -327,6 +329,10 @@ class PerchingWorld:
             tether_contact=self._tether_contact, drone_contact=self._drone_contact,
             armed=self.armed, thrust=self.controller.last_thrust if self.armed else 0.0, diverged=self.diverged,
         )
+
+    def tether_touches_drone(self) -> bool:
+        """Chain model: a cord node or the weight touched the drone's box in the last step."""
+        return self.chain and bool(self._chain_out[5, 2] > 0.0)
 
     def drone_in_contact(self) -> bool:
         """The drone's own body touches the branch or the ground (as of the last step)."""
@@ -473,6 +479,7 @@ class PerchingWorld:
                                        physicsClientId=self._cid)
             self._gui_weight = pb.createMultiBody(0.0, -1, vis, tuple(self._x[-1]), physicsClientId=self._cid)
         ii = cfg.vehicle.inertia_kg_m2
+        hb = [float(h) for h in cfg.vehicle.body_half_extents_m] if cfg.sim.tether_drone_contact else [0.0, 0.0, 0.0]
         values = {
             "seg_len": self._seg_len, "compliance": self._seg_len / tt.axial_stiffness_n,
             "substeps": cfg.sim.tether_substeps, "iterations": cfg.sim.tether_iterations, "dt": self.dt,
@@ -482,7 +489,11 @@ class PerchingWorld:
             "bar_x": b.position_m[0], "bar_y": b.position_m[1], "bar_z": b.position_m[2],
             "axis_x": self._bar_u[0], "axis_y": self._bar_u[1], "axis_z": self._bar_u[2],
             "bar_radius": b.radius_m, "bar_half_length": b.length_m / 2.0, "bar_friction": b.friction,
-            "ground_friction": GROUND_FRICTION, "static_friction": float(cfg.sim.tether_static_friction)}
+            "ground_friction": GROUND_FRICTION, "static_friction": float(cfg.sim.tether_static_friction),
+            # the cord and weight against the drone's collision box; the nodes within the first
+            # DRONE_CONTACT_SKIP_M of cord leave the attach point and are not tested
+            "box_x": hb[0], "box_y": hb[1], "box_z": hb[2],
+            "box_skip": int(math.ceil(DRONE_CONTACT_SKIP_M / self._seg_len))}
         self._chain_params = np.array([float(values[k]) for k in PARAMS])
         self._tension = (tt.mass_kg + w.mass_kg) * cfg.sim.gravity_mps2
 
@@ -558,6 +569,10 @@ class PerchingWorld:
 
 
 AIR_DENSITY_KGPM3 = 1.225  # ISA, sea level
+#: the cord's first this many metres leave the attach point (just under the box) and are not
+#: tested against the drone's box (a cord bending up at the attach point would otherwise be
+#: pushed out of the box it hangs from); 4 cm: two 2 cm segments
+DRONE_CONTACT_SKIP_M = 0.04
 
 
 def chain_drag(tether: Any, weight: Any, segments: int) -> np.ndarray:

@@ -36,8 +36,9 @@ the tether is solved by its own small integrator, compiled with numba:
   that keeps its length, so a drone hanging on the tether is as stable as the chain itself.
 
 All arrays are float64 and all loops run in a fixed order: the same inputs give the same outputs
-bit for bit. The cord does not collide with itself or with the drone's body, like the multibody
-before it (docs/world.md says what that leaves out).
+bit for bit. The cord and the weight collide with the drone's collision box (one-way,
+frictionless, ``_out_of_box``); the cord does not collide with itself (docs/world.md says what
+that leaves out).
 """
 
 from __future__ import annotations
@@ -106,7 +107,8 @@ def _w_dot(w, surf, stick, d, ca, cb):
 @njit(cache=True, fastmath=False)
 def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_sub, n_iter, dt, gravity,
                a0, a1, m_drone, inertia_inv, r_attach,
-               bar_c, bar_u, bar_r, bar_half_len, mu_bar, mu_ground, static_friction, out):
+               bar_c, bar_u, bar_r, bar_half_len, mu_bar, mu_ground, static_friction, out,
+               drone_rot, box_half, box_skip):
     """Advance the chain by ``dt`` in ``n_sub`` substeps; returns the mean tension at the drone (N).
 
     ``x, v`` (n+1, 3): node positions and velocities, node 0 the attach point, node n the weight;
@@ -123,7 +125,16 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
     ``out`` (6, 3): written with the drone's corrections: position, small rotation vector,
     velocity, angular rate (all world frame) and, in row 4, [any node on the bar in the last
     substep (0/1), the weight on the bar (0/1), the highest index of a node on the bar (-1: none)],
-    in row 5 [the most Newton steps a substep took, the largest relative length error left].
+    in row 5 [the most Newton steps a substep took, the largest relative length error left],
+    in row 5 col 2 whether a node touched the drone's box in the step (0/1).
+    ``drone_rot`` (3, 3): the drone's attitude (body to world), ``box_half`` (3,): its collision
+    box's half extents (all 0: no contact with the drone), ``box_skip``: the nodes 1 ..
+    ``box_skip`` next to the attach point are not tested (the cord leaves the attach point).
+    Contact with the drone (``_out_of_box``): a node of radius r inside the box grown by r is
+    moved out along the box's nearest face at the end of each substep, before the velocities are
+    taken from the positions (frictionless, one-way: the drone is not pushed, the cord's and the
+    weight's momentum against a 230 g drone is neglected), so the weight and cord cannot pass
+    through the drone.
     """
     n = x.shape[0] - 1
     h = dt / n_sub
@@ -153,6 +164,8 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
     tension_sum = 0.0
     most_iter = 0
     worst_viol = 0.0
+    use_box = box_half[0] > 0.0 and box_half[1] > 0.0 and box_half[2] > 0.0
+    drone_touch = 0.0
     for s in range(1, n_sub + 1):
         # ---- predict ----------------------------------------------------------------------
         for k in range(3):
@@ -395,6 +408,10 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
                     cn[i, 1] = nb1
                     cn[i, 2] = nb2
                 push[i] += depth
+            if use_box and i > box_skip:
+                if _out_of_box(x, i, rad[i], x[0, 0] - r_attach[0], x[0, 1] - r_attach[1], x[0, 2] - r_attach[2],
+                               drone_rot, box_half):
+                    drone_touch = 1.0
             for k in range(3):
                 v[i, k] = (x[i, k] - xp[i, k]) / h
             if surf[i] == FREE:
@@ -437,14 +454,39 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
     out[4, 2] = highest
     out[5, 0] = most_iter
     out[5, 1] = worst_viol / seg_len
+    out[5, 2] = drone_touch
     return tension_sum / n_sub
+
+
+@njit(cache=True, fastmath=False)
+def _out_of_box(x, i, r, c0, c1, c2, rot, half):
+    """Move node ``i`` (radius ``r``) out of the box centred at c with attitude ``rot`` and
+    half extents ``half`` grown by r, along the face it is nearest to; True if it was inside."""
+    d0 = x[i, 0] - c0
+    d1 = x[i, 1] - c1
+    d2 = x[i, 2] - c2
+    best = -1
+    best_pen = 1e9
+    sign = 1.0
+    for k in range(3):
+        q = rot[0, k] * d0 + rot[1, k] * d1 + rot[2, k] * d2  # body-frame coordinate
+        pen = half[k] + r - abs(q)
+        if pen <= 0.0:
+            return False
+        if pen < best_pen:
+            best_pen = pen
+            best = k
+            sign = 1.0 if q >= 0.0 else -1.0
+    for j in range(3):
+        x[i, j] += sign * best_pen * rot[j, best]
+    return True
 
 
 #: the layout of ``coupled_step``'s ``params`` (one float array, so a call unboxes one argument)
 PARAMS = ("seg_len", "compliance", "substeps", "iterations", "dt", "gravity", "drone_mass",
           "inv_ixx", "inv_iyy", "inv_izz", "attach_x", "attach_y", "attach_z",
           "bar_x", "bar_y", "bar_z", "axis_x", "axis_y", "axis_z", "bar_radius", "bar_half_length",
-          "bar_friction", "ground_friction", "static_friction")
+          "bar_friction", "ground_friction", "static_friction", "box_x", "box_y", "box_z", "box_skip")
 
 
 @njit(cache=True, fastmath=False)
@@ -489,8 +531,10 @@ def coupled_step(x, v, inv_m, rad, drag, stuck, tension, params, pos0, quat0, po
             inertia_inv[i, j] = r1m[i, 0] * p[7] * r1m[j, 0] + r1m[i, 1] * p[8] * r1m[j, 1] + r1m[i, 2] * p[9] * r1m[j, 2]
     bar_c = np.array([p[13], p[14], p[15]])
     bar_u = np.array([p[16], p[17], p[18]])
+    box = np.array([p[24], p[25], p[26]])
     t = chain_step(x, v, inv_m, rad, drag, stuck, tension, p[0], p[1], int(p[2]), int(p[3]), p[4], p[5],
-                   a0, a1, p[6], inertia_inv, r1, bar_c, bar_u, p[19], p[20], p[21], p[22], int(p[23]), out)
+                   a0, a1, p[6], inertia_inv, r1, bar_c, bar_u, p[19], p[20], p[21], p[22], int(p[23]), out,
+                   r1m, box, int(p[27]))
     # attitude: the small rotation out[1] (world frame) applied before the Bullet attitude
     rx, ry, rz = out[1, 0], out[1, 1], out[1, 2]
     ang = np.sqrt(rx * rx + ry * ry + rz * rz)
