@@ -54,13 +54,18 @@ def main() -> None:
         branch["friction"] = args.friction
     if args.model:
         sim["tether_model"] = args.model
+    if args.model == "multibody":  # air drag is the chain's only (the config refuses it otherwise)
+        tether["drag_coefficient"] = 0.0
+        weight_drag_off = True
+    else:
+        weight_drag_off = False
     if args.tether_substeps:
         sim["tether_substeps"] = args.tether_substeps
     if args.iterations:
         sim["tether_iterations"] = args.iterations
     if args.no_static_friction:
         sim["tether_static_friction"] = False
-    cfg = cfg.replace(tether=tether, sim=sim, branch=branch)
+    cfg = cfg.replace(tether=tether, sim=sim, branch=branch, **({"weight": {"drag_coefficient": 0.0}} if weight_drag_off else {}))
     wrapped = diverged = cells = hung = 0
     worst_stretch = worst_n = 0.0
     with PerchingWorld(cfg) as world:

@@ -77,8 +77,9 @@ class TetherConfig:
     radius_m: float = _f(0.004, 0.0002, 0.02, "m", "collision radius (thicker than the real cord: see docs/world.md)")
     axial_stiffness_n: float = _f(5000.0, 10.0, 1.0e7, "N", "EA of the cord (chain model): 5 kN stretches 1 m "
                                   "by 0.05 % under the hanging drone's 2.3 N")
-    drag_coefficient: float = _f(0.0, 0.0, 5.0, "", "air drag of the cord as a cylinder, chain model "
-                                 "(0: none, the default so far; a cord in cross-flow is about 1.2)")
+    drag_coefficient: float = _f(1.2, 0.0, 5.0, "", "air drag of the cord as a cylinder, chain model: 1.2, "
+                                 "a circular cylinder in cross-flow at Re 10^2..10^4 (textbook); 0: none "
+                                 "(the multibody tether needs 0)")
     drag_diameter_m: float = _f(0.002, 0.0001, 0.02, "m", "the cord's real diameter, for its drag (the collision "
                                 "radius is thicker)")
 
@@ -89,8 +90,8 @@ class WeightConfig:
 
     mass_kg: float = _f(0.010, 1e-5, 0.5, "kg")
     radius_m: float = _f(0.01, 0.001, 0.1, "m")
-    drag_coefficient: float = _f(0.0, 0.0, 5.0, "", "air drag of the weight as a sphere, chain model (0: none, "
-                                 "the default so far; a smooth sphere is about 0.47)")
+    drag_coefficient: float = _f(0.47, 0.0, 5.0, "", "air drag of the weight as a sphere, chain model: 0.47, a "
+                                 "smooth sphere at Re 10^3..10^5 (textbook); 0: none (the multibody tether needs 0)")
 
 
 @dataclass(frozen=True)
@@ -516,7 +517,8 @@ def _cross_checks(cfg: MissionConfig, src: str) -> None:
         for section, cd in (("tether", cfg.tether.drag_coefficient), ("weight", cfg.weight.drag_coefficient)):
             if cd > 0.0:
                 raise ConfigError(f"{src}: [{section}] drag_coefficient = {cd}: air drag is modelled on the chain "
-                                  f"tether only ([sim] tether_model = \"chain\"), the multibody one would ignore it")
+                                  f"tether only ([sim] tether_model = \"chain\"), the multibody one would ignore it: set it to 0 "
+                                  f"with the multibody tether (the defaults are 1.2 and 0.47)")
     validate_overrides(cfg.px4, src)
 
 

@@ -87,9 +87,16 @@ def test_air_drag_is_refused_on_the_multibody_tether():
     assert cfg.replace(tether={"drag_coefficient": 1.2}, weight={"drag_coefficient": 0.47}).tether.drag_coefficient == 1.2
     for section in ("tether", "weight"):
         with pytest.raises(ConfigError, match=rf"\[{section}\] drag_coefficient = 0.5: air drag is modelled on the chain"):
-            changes = {"sim": {"tether_model": "multibody"}, "tether": {"segments": 10}}
-            changes.setdefault(section, {})["drag_coefficient"] = 0.5
+            changes = {"sim": {"tether_model": "multibody"}, "tether": {"segments": 10, "drag_coefficient": 0.0},
+                       "weight": {"drag_coefficient": 0.0}}
+            changes[section]["drag_coefficient"] = 0.5
             cfg.replace(**changes)
+    # drag is on by default (the chain's): the multibody tether must turn it off
+    with pytest.raises(ConfigError, match=r"\[tether\] drag_coefficient = 1.2: air drag is modelled on the chain"):
+        cfg.replace(sim={"tether_model": "multibody"}, tether={"segments": 10})
+    mb = cfg.replace(sim={"tether_model": "multibody"}, tether={"segments": 10, "drag_coefficient": 0.0},
+                     weight={"drag_coefficient": 0.0})
+    assert mb.tether.drag_coefficient == 0.0
 
 
 # ---- --set overrides (flightstack.core.overrides) --------------------------------------------------

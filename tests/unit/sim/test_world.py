@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from flightstack.core.config import CONFIG_DIR, load_config
 from flightstack.core.frames import euler_to_quat, quat_to_euler
 from sim_px4_bridge.px4.control import AttitudeTarget, PositionTarget
 from sim_px4_bridge.world.scripted import fly_pass, fly_past
-from sim_px4_bridge.world.perching_world import PerchingWorld
+from sim_px4_bridge.world.perching_world import AIR_DENSITY_KGPM3, PerchingWorld, chain_drag
+from sim_px4_bridge.world.tether_chain import chain_step
 
 NOMINAL = load_config(CONFIG_DIR / "nominal.toml")
 G = NOMINAL.sim.gravity_mps2
@@ -195,10 +197,12 @@ def test_wrap_outcome_converges_with_half_the_time_step():
 
 def test_chain_drag_factors_by_hand():
     """0.5 rho Cd A per node: one 2 cm segment of the 2 mm cord each, the last node also the weight's
-    sphere (1 cm radius); off (all zero) by default."""
+    sphere (1 cm radius); on by default (textbook Cd 1.2 and 0.47), off at Cd 0."""
     from sim_px4_bridge.world.perching_world import AIR_DENSITY_KGPM3, chain_drag
 
-    assert not chain_drag(NOMINAL.tether, NOMINAL.weight, 50).any()
+    assert (NOMINAL.tether.drag_coefficient, NOMINAL.weight.drag_coefficient) == (1.2, 0.47)
+    off = NOMINAL.replace(tether={"drag_coefficient": 0.0}, weight={"drag_coefficient": 0.0})
+    assert not chain_drag(off.tether, off.weight, 50).any()
     cfg = NOMINAL.replace(tether={"drag_coefficient": 1.2}, weight={"drag_coefficient": 0.47})
     d = chain_drag(cfg.tether, cfg.weight, 50)
     cord = 0.5 * 1.225 * 1.2 * 0.002 * 0.02
@@ -227,3 +231,34 @@ def test_air_drag_damps_a_swing_and_the_cord_dominates():
     assert 0.35 < none < 0.45
     assert both < none - 0.025
     assert cord < weight < none
+
+
+def test_a_falling_weight_reaches_the_hand_computed_terminal_velocity():
+    """The weight alone (no cord drag, the chain's drag law on its sphere): dropped with the cord
+    slack, it falls at v_t = sqrt(m g / (0.5 rho Cd A)) = 32.9 m/s for the 10 g, 1 cm, Cd 0.47
+    sphere (12 s: 3.5 time constants v_t / g); ten times the drag (Cd 4.7) gives v_t / sqrt(10). Measured on the chain solver directly, the
+    weight's node far from any surface, the attach point falling with it at the same speed."""
+    for cd in (0.47, 4.7):
+        cfg = NOMINAL.replace(tether={"drag_coefficient": 0.0}, weight={"drag_coefficient": cd})
+        m = cfg.weight.mass_kg
+        k = 0.5 * AIR_DENSITY_KGPM3 * cd * math.pi * cfg.weight.radius_m ** 2
+        vt = math.sqrt(m * 9.81 / k)
+        d = chain_drag(cfg.tether, cfg.weight, 2)
+        assert d[2] == pytest.approx(k)
+        seg = cfg.tether.length_m / 2
+        x = np.array([[0.0, 0.0, 1000.0], [0.1, 0.0, 1000.0], [0.2, 0.0, 1000.0]])  # slack: 0.1 m links of 0.5 m
+        v = np.zeros_like(x)
+        inv_m = np.array([0.0, 1.0 / 5e-7, 1.0 / m])
+        dt, vz = 1.0 / 240.0, 0.0
+        out = np.zeros((6, 3))
+        for _ in range(int((12.0 if cd < 1 else 6.0) / dt)):
+            # the attach point keeps pace with the weight: the cord stays slack, carrying ~nothing
+            # (its one node of 0.5 mg against the 10 g weight)
+            a0 = x[0].copy()
+            a1 = a0 + np.array([0.0, 0.0, v[2, 2] * dt])
+            chain_step(x, v, inv_m, np.array([0.004, 0.004, 0.01]), np.array([0.0, 0.0, k]), np.zeros(3, np.int64),
+                       np.zeros(2), seg, 1e-9, 10, 2, dt, 9.81, a0, a1, 1e12, np.zeros((3, 3)), np.zeros(3),
+                       np.array([50.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), 0.01, 1.0, 0.3, 0.5, 1, out,
+                       np.eye(3), np.zeros(3), 0)
+            vz = v[2, 2]
+        assert -vz == pytest.approx(vt, rel=0.03)

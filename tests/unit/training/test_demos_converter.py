@@ -69,7 +69,7 @@ def test_converter_transitions_on_a_real_recording(recs):
 
 def test_replay_command_takes_config_changes(capsys):
     """``python -m sim_px4_bridge.training.demos --set ...`` replays in the changed world: with air
-    drag on, 17_00_56 no longer winds four turns the wrong way (docs/world.md)."""
+    drag off (the default is on), 17_00_56 winds over three turns the wrong way (docs/world.md)."""
     import json
 
     def end_wraps(argv):
@@ -77,8 +77,8 @@ def test_replay_command_takes_config_changes(capsys):
         rows = [json.loads(ln) for ln in capsys.readouterr().out.splitlines() if ln.startswith("{")]
         return {r["flight"]: r["sim_wraps_end"] for r in rows}
 
-    plain = end_wraps([])
-    drag = end_wraps(["--set", "tether.drag_coefficient=1.2", "--set", "weight.drag_coefficient=0.47"])
+    drag = end_wraps([])
+    plain = end_wraps(["--set", "tether.drag_coefficient=0", "--set", "weight.drag_coefficient=0"])
     assert plain["2024_05_22-17_00_56"] < -3.0 < 0.0 < drag["2024_05_22-17_00_56"] < 1.5
     with pytest.raises(SystemExit, match="SECTION.KEY=VALUE"):
         demos.main(["--set", "drag"])

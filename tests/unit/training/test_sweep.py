@@ -43,7 +43,8 @@ def test_cell_config_keeps_a_valid_discretisation():
     assert cell_config(base, 3.0, 0.01).tether.segments == 150  # 3 m at 50 would be refused
     assert cell_config(base, 0.5, 0.02).tether.segments == 25
     assert cell_config(base, 0.5, 0.02).weight.mass_kg == 0.02
-    mb = base.replace(sim={"tether_model": "multibody", "substeps": 8}, tether={"segments": 10})
+    mb = base.replace(sim={"tether_model": "multibody", "substeps": 8}, tether={"segments": 10, "drag_coefficient": 0.0},
+                          weight={"drag_coefficient": 0.0})
     assert cell_config(mb, 0.05, 0.01).tether.segments == 6  # 8.3 mm segments >= the 8 mm diameter
     assert cell_config(mb, 0.5, 0.02).tether.segments == 10
 
@@ -194,7 +195,8 @@ def _diverging_env(mass_pct: float = -75.0):
     base = default_config()
     if "tether_model" in SimConfig.__dataclass_fields__:
         # the multibody tether at its own settings (the chain tether does not diverge)
-        base = base.replace(sim={"tether_model": "multibody", "substeps": 8}, tether={"segments": 10})
+        base = base.replace(sim={"tether_model": "multibody", "substeps": 8}, tether={"segments": 10, "drag_coefficient": 0.0},
+                          weight={"drag_coefficient": 0.0})
     cfg = cell_config(base, 1.0, round(0.010 * (1.0 + mass_pct / 100.0), 9))
     env = PerchingEnv(cfg, training_overrides={"randomise_start": True})
     return env, *runner.agent_policy("baseline", env)

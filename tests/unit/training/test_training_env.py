@@ -170,7 +170,8 @@ def _random_until_done(env, seed, n=60):
 
 
 #: the multibody tether at its own settings: the world that diverges (the chain tether does not)
-MULTIBODY = {"sim": {"tether_model": "multibody", "substeps": 8}, "tether": {"segments": 10}}
+MULTIBODY = {"sim": {"tether_model": "multibody", "substeps": 8}, "tether": {"segments": 10, "drag_coefficient": 0.0},
+             "weight": {"drag_coefficient": 0.0}}
 
 
 def test_a_diverged_world_ends_the_episode_as_a_failure_without_shaped_reward():
