@@ -1,6 +1,6 @@
 """The cord and the weight against the drone's collision box (chain model): a weight dropped on
 the drone stops on it, a cord falling across it is kept out, and with the contact off both pass
-through (so the tests can fail)."""
+through (so the tests can fail). The contact is off by default ([sim] tether_drone_contact)."""
 
 from __future__ import annotations
 
