@@ -166,6 +166,10 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
     worst_viol = 0.0
     use_box = box_half[0] > 0.0 and box_half[1] > 0.0 and box_half[2] > 0.0
     drone_touch = 0.0
+    bh0, bh1, bh2 = box_half[0], box_half[1], box_half[2]
+    q00, q01, q02 = drone_rot[0, 0], drone_rot[0, 1], drone_rot[0, 2]
+    q10, q11, q12 = drone_rot[1, 0], drone_rot[1, 1], drone_rot[1, 2]
+    q20, q21, q22 = drone_rot[2, 0], drone_rot[2, 1], drone_rot[2, 2]
     for s in range(1, n_sub + 1):
         # ---- predict ----------------------------------------------------------------------
         for k in range(3):
@@ -409,8 +413,13 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
                     cn[i, 2] = nb2
                 push[i] += depth
             if use_box and i > box_skip:
-                if _out_of_box(x, i, rad[i], x[0, 0] - r_attach[0], x[0, 1] - r_attach[1], x[0, 2] - r_attach[2],
-                               drone_rot, box_half):
+                inside, m0, m1, m2 = _out_of_box(x[i, 0] - x[0, 0] + r_attach[0], x[i, 1] - x[0, 1] + r_attach[1],
+                                                 x[i, 2] - x[0, 2] + r_attach[2], rad[i], q00, q01, q02, q10, q11,
+                                                 q12, q20, q21, q22, bh0, bh1, bh2)
+                if inside:
+                    x[i, 0] += m0
+                    x[i, 1] += m1
+                    x[i, 2] += m2
                     drone_touch = 1.0
             for k in range(3):
                 v[i, k] = (x[i, k] - xp[i, k]) / h
@@ -459,27 +468,27 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
 
 
 @njit(cache=True, fastmath=False)
-def _out_of_box(x, i, r, c0, c1, c2, rot, half):
-    """Move node ``i`` (radius ``r``) out of the box centred at c with attitude ``rot`` and
-    half extents ``half`` grown by r, along the face it is nearest to; True if it was inside."""
-    d0 = x[i, 0] - c0
-    d1 = x[i, 1] - c1
-    d2 = x[i, 2] - c2
-    best = -1
-    best_pen = 1e9
-    sign = 1.0
-    for k in range(3):
-        q = rot[0, k] * d0 + rot[1, k] * d1 + rot[2, k] * d2  # body-frame coordinate
-        pen = half[k] + r - abs(q)
-        if pen <= 0.0:
-            return False
-        if pen < best_pen:
-            best_pen = pen
-            best = k
-            sign = 1.0 if q >= 0.0 else -1.0
-    for j in range(3):
-        x[i, j] += sign * best_pen * rot[j, best]
-    return True
+def _out_of_box(d0, d1, d2, r, r00, r01, r02, r10, r11, r12, r20, r21, r22, h0, h1, h2):
+    """How far to move a node of radius ``r`` at ``d`` from the box's centre (world frame) out of
+    the box (attitude ``r..``, body to world; half extents ``h..``) grown by r, along its nearest
+    face: (inside, move x, y, z). Scalars only, as ``_touch``: array arguments cost a reference
+    count per call."""
+    q0 = r00 * d0 + r10 * d1 + r20 * d2  # body-frame coordinates (R^T d)
+    q1 = r01 * d0 + r11 * d1 + r21 * d2
+    q2 = r02 * d0 + r12 * d1 + r22 * d2
+    p0 = h0 + r - abs(q0)
+    p1 = h1 + r - abs(q1)
+    p2 = h2 + r - abs(q2)
+    if p0 <= 0.0 or p1 <= 0.0 or p2 <= 0.0:
+        return False, 0.0, 0.0, 0.0
+    if p0 <= p1 and p0 <= p2:
+        sg = p0 if q0 >= 0.0 else -p0
+        return True, sg * r00, sg * r10, sg * r20
+    if p1 <= p2:
+        sg = p1 if q1 >= 0.0 else -p1
+        return True, sg * r01, sg * r11, sg * r21
+    sg = p2 if q2 >= 0.0 else -p2
+    return True, sg * r02, sg * r12, sg * r22
 
 
 #: the layout of ``coupled_step``'s ``params`` (one float array, so a call unboxes one argument)
