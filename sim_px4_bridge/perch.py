@@ -256,6 +256,10 @@ class PerchTracker:
         self.tether_length_m = float(tether_length_m)
         self.limit_m = clearance_limit_m(hull_radius_m, branch_radius_m)
         self.node_arc_m = np.arange(int(segments)) * (tether_length_m / int(segments))  # cord nodes, weight excluded
+        # the first node at least FOUL_CORD_SKIP_M along the cord (nodes are evenly spaced)
+        self._first_far = int(np.searchsorted(self.node_arc_m, FOUL_CORD_SKIP_M - 1e-12))
+        self._p = tuple(float(c) for c in self.p0)
+        self._u = tuple(float(c) for c in self.axis)
         self.min_hull_axis_m = math.inf
         self.fouled = False
 
@@ -273,11 +277,26 @@ class PerchTracker:
         return np.sqrt((r * r).sum(axis=1))
 
     def observe(self, drone_pos: Any, weight_pos: Any, tether_nodes: Any) -> None:
-        """One control step; ``tether_nodes``: attach point first, the weight's node last."""
-        self.min_hull_axis_m = min(self.min_hull_axis_m, float(self.axis_distance(drone_pos)[0]))
-        if not self.fouled:
-            nodes = np.asarray(tether_nodes, dtype=np.float64)[:-1]
-            self.fouled = fouls_drone(drone_pos, weight_pos, nodes, self.node_arc_m[:len(nodes)])
+        """One control step; ``tether_nodes``: (n+1, 3), attach point first, the weight's node last.
+
+        The same test as ``fouls_drone``, written for every 240 Hz step of training (scalars for
+        the hull and the weight, one vectorised distance for the cord)."""
+        p, u = self._p, self._u
+        r0, r1, r2 = drone_pos[0] - p[0], drone_pos[1] - p[1], drone_pos[2] - p[2]
+        a = r0 * u[0] + r1 * u[1] + r2 * u[2]
+        d = math.sqrt(max(0.0, r0 * r0 + r1 * r1 + r2 * r2 - a * a))
+        if d < self.min_hull_axis_m:
+            self.min_hull_axis_m = d
+        if self.fouled:
+            return
+        w0, w1, w2 = weight_pos[0] - drone_pos[0], weight_pos[1] - drone_pos[1], weight_pos[2] - drone_pos[2]
+        if w0 * w0 + w1 * w1 + w2 * w2 < FOUL_WEIGHT_M * FOUL_WEIGHT_M:
+            self.fouled = True
+            return
+        cord = np.asarray(tether_nodes)[self._first_far:-1]
+        if len(cord):
+            dd = cord - np.asarray(drone_pos, dtype=np.float64)
+            self.fouled = bool(np.einsum("ij,ij->i", dd, dd).min() < FOUL_CORD_M * FOUL_CORD_M)
 
     def verdict(self, final_wraps: float, tether_nodes: Any, weight_pos: Any, *, collision: bool,
                 physics_fault: bool, diverged: bool, descends: bool | None = None,

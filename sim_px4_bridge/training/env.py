@@ -199,7 +199,7 @@ class PerchingEnv(gym.Env):
         self._pos_hist = deque([np.asarray(s.drone_pos)] * (self._latency_steps + 1), maxlen=self._latency_steps + 1)
         self._peak = 0.0
         self._perch = PerchTracker.for_config(ep_cfg)
-        self._perch.observe(s.drone_pos, s.weight_pos, self.world.tether_points())
+        self._perch.observe(s.drone_pos, s.weight_pos, self.world.tether_positions())
         return self._obs(), {"wraps": 0.0, "start": start.tolist()}
 
     def step(self, action):
@@ -223,7 +223,7 @@ class PerchingEnv(gym.Env):
                 break
             contact |= s.tether_contact
             collision |= s.drone_contact
-            self._perch.observe(s.drone_pos, s.weight_pos, self.world.tether_points())
+            self._perch.observe(s.drone_pos, s.weight_pos, self.world.tether_positions())
             self._pos_hist.append(np.asarray(s.drone_pos))
             v = s.drone_vel
             if not (math.isfinite(v[0]) and math.isfinite(s.drone_pos[0])) or \

@@ -357,6 +357,14 @@ class PerchingWorld:
         states = pb.getLinkStates(body, list(range(self.n_links)), physicsClientId=cid)
         return [tuple(s[4]) for s in states]  # link frame origins are the joints
 
+    def tether_positions(self) -> np.ndarray:
+        """(n+1, 3) joint positions, attach point first, weight last: with the chain model the
+        solver's own array, not a copy (read it, do not change it; it is cheap enough to look at
+        every step, which the perch definition's fouling check does)."""
+        if self.chain:
+            return self._x
+        return np.asarray(self.tether_points(), dtype=np.float64)
+
     def tether_nodes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Chain model: (positions, velocities, masses) of the tether's nodes, drone attach point
         first (its mass entry 0: the drone's is the Bullet body's), weight last. Copies."""
