@@ -77,8 +77,9 @@ class TetherConfig:
     radius_m: float = _f(0.004, 0.0002, 0.02, "m", "collision radius (thicker than the real cord: see docs/world.md)")
     axial_stiffness_n: float = _f(5000.0, 10.0, 1.0e7, "N", "EA of the cord (chain model): 5 kN stretches 1 m "
                                   "by 0.05 % under the hanging drone's 2.3 N")
-    drag_coefficient: float = _f(0.0, 0.0, 5.0, "", "air drag of the cord as a cylinder, chain model "
-                                 "(0: none, the default so far; a cord in cross-flow is about 1.2)")
+    drag_coefficient: float = _f(1.2, 0.0, 5.0, "", "air drag of the cord as a cylinder, chain model: 1.2, "
+                                 "a circular cylinder in cross-flow at Re 10^2..10^4 (textbook); 0: none "
+                                 "(the multibody tether needs 0)")
     drag_diameter_m: float = _f(0.002, 0.0001, 0.02, "m", "the cord's real diameter, for its drag (the collision "
                                 "radius is thicker)")
 
@@ -89,8 +90,8 @@ class WeightConfig:
 
     mass_kg: float = _f(0.010, 1e-5, 0.5, "kg")
     radius_m: float = _f(0.01, 0.001, 0.1, "m")
-    drag_coefficient: float = _f(0.0, 0.0, 5.0, "", "air drag of the weight as a sphere, chain model (0: none, "
-                                 "the default so far; a smooth sphere is about 0.47)")
+    drag_coefficient: float = _f(0.47, 0.0, 5.0, "", "air drag of the weight as a sphere, chain model: 0.47, a "
+                                 "smooth sphere at Re 10^3..10^5 (textbook); 0: none (the multibody tether needs 0)")
 
 
 @dataclass(frozen=True)
@@ -122,6 +123,9 @@ class SimConfig:
                            choices=("chain", "multibody"))
     tether_substeps: int = _f(10, 1, 200, "", "chain model: tether substeps per step")
     tether_iterations: int = _f(2, 1, 50, "", "chain model: Newton steps of the chain solve per substep")
+    tether_drone_contact: bool = _f(False, doc="chain model: the cord and the weight collide with the drone's "
+                                    "collision box (one-way, frictionless), so they cannot pass through it; off by "
+                                    "default: one-way, it breaks the hang below the bar (docs/world.md)")
     tether_static_friction: bool = _f(True, doc="chain model: stick-slip friction on the bar and floor; "
                                       "off: kinetic friction only, a wrapped tether then slides off under load (docs/world.md)")
     substeps: int = _f(1, 1, 32, "", "Bullet substeps per step (the chain model's drone needs 1; the multibody tether 8)")
@@ -287,6 +291,9 @@ class TrainingConfig:
     scale_sampling: str = _f("uniform", doc="how the tether and mass scales are drawn: uniform, or log_uniform "
                              "(as many episodes below x1 as above it; needs scales > 0)",
                              choices=("uniform", "log_uniform"))
+    check_descent: bool = _f(False, doc="at an episode's end, fly the flight stack's descent from the end state and "
+                             "require a hang for success (sim_px4_bridge.perch; perch-eval and the sweep always do, "
+                             "training skips it for speed)")
     randomise_branch_radius: bool = _f(False)
     branch_radius_range_m: list[float] = _f([0.008, 0.02], 0.002, 0.3, "m", "", 2)
     # ---- added by the training issue (3); "chosen" = the paper leaves the value open ----
@@ -511,7 +518,8 @@ def _cross_checks(cfg: MissionConfig, src: str) -> None:
         for section, cd in (("tether", cfg.tether.drag_coefficient), ("weight", cfg.weight.drag_coefficient)):
             if cd > 0.0:
                 raise ConfigError(f"{src}: [{section}] drag_coefficient = {cd}: air drag is modelled on the chain "
-                                  f"tether only ([sim] tether_model = \"chain\"), the multibody one would ignore it")
+                                  f"tether only ([sim] tether_model = \"chain\"), the multibody one would ignore it: set it to 0 "
+                                  f"with the multibody tether (the defaults are 1.2 and 0.47)")
     validate_overrides(cfg.px4, src)
 
 

@@ -46,7 +46,7 @@ from flightstack.core.frames import Quat, Vec3, quat_conj, quat_from_xyzw, quat_
 from flightstack.core.px4_params import params_for
 from flightstack.core.wraps import BranchAxis, WrapCounter
 from sim_px4_bridge.px4.control import AttitudeTarget, MotorModel, PositionTarget, Px4Controller, fly
-from sim_px4_bridge.world.tether_chain import GROUND_FRICTION, PARAMS, coupled_step, warm_up
+from sim_px4_bridge.world.tether_chain import GROUND_FRICTION, PARAMS, chain_step, coupled_step, warm_up
 
 __all__ = ["PerchingWorld", "WorldState", "tether_of_length"]
 
@@ -235,6 +235,41 @@ class PerchingWorld:
         elif self._tether_contact:
             wc.update(self._weight_pos, True, self.t, self.weight_velocity())
 
+    def step_kinematic(self, attach_from: Sequence[float], attach_to: Sequence[float]) -> WorldState:
+        """Chain model: one step of ``dt`` with the tether's attach point moved exactly from
+        ``attach_from`` to ``attach_to`` (the drone's path prescribed, as if infinitely heavy: the
+        kinematic replay of a recorded flight) and the tether and weight simulated as in ``step``.
+        The drone's Bullet body is not stepped; the state reports it level under the attach point.
+        Contact, the wrap counter and the divergence flag are updated as in ``step``."""
+        if not self.chain:
+            raise RuntimeError("step_kinematic() needs [sim] tether_model = \"chain\"")
+        p = self._chain_params
+        a0 = np.asarray(attach_from, dtype=np.float64)
+        a1 = np.asarray(attach_to, dtype=np.float64)
+        prev = self._weight_pos
+        box = np.array([p[PARAMS.index(k)] for k in ("box_x", "box_y", "box_z")])
+        self._tension = chain_step(self._x, self._v, self._inv_m, self._rad, self._drag, self._stuck,
+                                   self._seg_tension, p[0], p[1], int(p[2]), int(p[3]), p[4], p[5], a0, a1,
+                                   1e12, np.zeros((3, 3)), np.asarray(self._attach_b, dtype=np.float64),
+                                   self._bar_c, self._bar_u, p[19], p[20], p[21], p[22], int(p[23]), self._chain_out,
+                                   np.eye(3), box, int(p[PARAMS.index("box_skip")]))
+        self.steps += 1
+        self.t = self.steps * self.dt
+        ab = self._attach_b
+        self._pos = (a1[0] - ab[0], a1[1] - ab[1], a1[2] - ab[2])
+        self._vel = tuple(float(x) for x in (a1 - a0) / self.dt)
+        xw = self._x[-1]
+        w = self._weight_pos = (float(xw[0]), float(xw[1]), float(xw[2]))
+        if (w[0] - prev[0]) ** 2 + (w[1] - prev[1]) ** 2 + (w[2] - prev[2]) ** 2 > self._max_step_sq:
+            self.diverged = True
+        self._tether_contact = self._chain_out[4, 0] > 0.0
+        wc = self.wrap_counter
+        if wc.started:
+            wc.update(w, self._tether_contact, self.t)
+        elif self._tether_contact:
+            wc.update(w, True, self.t, self.weight_velocity())
+        return self.state()
+
     def _physics(self) -> None:
         """One physics step of ``dt``: Bullet, then (chain model) the tether and its pull on the drone."""
         cid = self._cid
@@ -295,6 +330,10 @@ class PerchingWorld:
             armed=self.armed, thrust=self.controller.last_thrust if self.armed else 0.0, diverged=self.diverged,
         )
 
+    def tether_touches_drone(self) -> bool:
+        """Chain model: a cord node or the weight touched the drone's box in the last step."""
+        return self.chain and bool(self._chain_out[5, 2] > 0.0)
+
     def drone_in_contact(self) -> bool:
         """The drone's own body touches the branch or the ground (as of the last step)."""
         return self._drone_contact
@@ -317,6 +356,14 @@ class PerchingWorld:
         cid, body = self._cid, self._body
         states = pb.getLinkStates(body, list(range(self.n_links)), physicsClientId=cid)
         return [tuple(s[4]) for s in states]  # link frame origins are the joints
+
+    def tether_positions(self) -> np.ndarray:
+        """(n+1, 3) joint positions, attach point first, weight last: with the chain model the
+        solver's own array, not a copy (read it, do not change it; it is cheap enough to look at
+        every step, which the perch definition's fouling check does)."""
+        if self.chain:
+            return self._x
+        return np.asarray(self.tether_points(), dtype=np.float64)
 
     def tether_nodes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Chain model: (positions, velocities, masses) of the tether's nodes, drone attach point
@@ -440,6 +487,7 @@ class PerchingWorld:
                                        physicsClientId=self._cid)
             self._gui_weight = pb.createMultiBody(0.0, -1, vis, tuple(self._x[-1]), physicsClientId=self._cid)
         ii = cfg.vehicle.inertia_kg_m2
+        hb = [float(h) for h in cfg.vehicle.body_half_extents_m] if cfg.sim.tether_drone_contact else [0.0, 0.0, 0.0]
         values = {
             "seg_len": self._seg_len, "compliance": self._seg_len / tt.axial_stiffness_n,
             "substeps": cfg.sim.tether_substeps, "iterations": cfg.sim.tether_iterations, "dt": self.dt,
@@ -449,7 +497,11 @@ class PerchingWorld:
             "bar_x": b.position_m[0], "bar_y": b.position_m[1], "bar_z": b.position_m[2],
             "axis_x": self._bar_u[0], "axis_y": self._bar_u[1], "axis_z": self._bar_u[2],
             "bar_radius": b.radius_m, "bar_half_length": b.length_m / 2.0, "bar_friction": b.friction,
-            "ground_friction": GROUND_FRICTION, "static_friction": float(cfg.sim.tether_static_friction)}
+            "ground_friction": GROUND_FRICTION, "static_friction": float(cfg.sim.tether_static_friction),
+            # the cord and weight against the drone's collision box; the nodes within the first
+            # DRONE_CONTACT_SKIP_M of cord leave the attach point and are not tested
+            "box_x": hb[0], "box_y": hb[1], "box_z": hb[2],
+            "box_skip": int(math.ceil(DRONE_CONTACT_SKIP_M / self._seg_len))}
         self._chain_params = np.array([float(values[k]) for k in PARAMS])
         self._tension = (tt.mass_kg + w.mass_kg) * cfg.sim.gravity_mps2
 
@@ -525,6 +577,10 @@ class PerchingWorld:
 
 
 AIR_DENSITY_KGPM3 = 1.225  # ISA, sea level
+#: the cord's first this many metres leave the attach point (just under the box) and are not
+#: tested against the drone's box (a cord bending up at the attach point would otherwise be
+#: pushed out of the box it hangs from); 4 cm: two 2 cm segments
+DRONE_CONTACT_SKIP_M = 0.04
 
 
 def chain_drag(tether: Any, weight: Any, segments: int) -> np.ndarray:
