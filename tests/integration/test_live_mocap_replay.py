@@ -3,10 +3,11 @@ loopback) into the ingest, estimators and wrap counter (``flightstack.mission.re
 
 * the ROS 2 path (PoseStamped CDR under rmw_zenoh keys and under zenoh-bridge-ros2dds keys)
   gives the estimates the project's codec gives, sample for sample;
-* short windows of the six recordings (1.0 s before to 1.4 s after the first contact): the live
-  wrap count equals the offline count of the same frames within 0.1 turn, and the preflight's
-  mocap check passes on the window's first 0.9 s, before the wrap (the weight's occlusions while
-  it wraps fail it, rightly: a preflight is before a flight). The full flights:
+* short windows of the six recordings (a 1.2 s preflight, then 1.0 s before to 1.4 s after the
+  first contact): the live wrap count equals the offline count of the same frames within 0.1
+  turn, and the preflight's mocap check passes on the window's first 1.2 s, before the wrap (the
+  weight's occlusions while it wraps would fail it, rightly: a preflight is before a flight; a
+  0.5 s preflight read 122 Hz from bursty loopback delivery on a loaded machine). The full flights:
   ``experiments/live_mocap_replay.py``, ``results/live_mocap_replay``;
 * ``flightstack check --mocap-only`` and ``flightstack monitor`` against a replay.
 """
@@ -32,19 +33,21 @@ pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
 REC_DIR = ROOT / "sim_px4_bridge" / "training" / "data" / "recordings"
 LAB = CONFIG_DIR / "lab_vicon.toml"
-#: 1.0 s before to 1.4 s after the first contact of the full flight's offline count (17_00_56 has
-#: no straight-line contact: its window holds the weight's occlusion at 10.63 s)
-WINDOWS = {"17_00_56": (9.6, 12.0), "17_03_00": (6.15, 8.55), "17_20_43": (6.67, 9.07),
-           "17_26_15": (4.52, 6.92), "18_10_51": (7.73, 10.13), "18_16_45": (9.26, 11.66)}
-#: the ROS 2 against codec comparison: 17_20_43's fastest 1.5 s (its full wrap)
-FAST = (7.07, 8.57)
+#: the preflight's 1.2 s (its mocap wait before a flight, both bodies tracked throughout), then 1.0 s
+#: before to 1.4 s after the first contact of the full flight's offline count (17_00_56 has no
+#: straight-line contact: its window holds the weight's occlusion at 10.63 s)
+PREFLIGHT_S = 1.2
+WINDOWS = {"17_00_56": (8.4, 12.0), "17_03_00": (4.95, 8.55), "17_20_43": (5.47, 9.07),
+           "17_26_15": (3.32, 6.92), "18_10_51": (6.53, 10.13), "18_16_45": (8.06, 11.66)}
+#: the ROS 2 against codec comparison: a preflight, then 17_20_43's fastest 1.5 s (its full wrap)
+FAST = (5.87, 8.57)
 
 
 def rec_path(stamp: str) -> Path:
     return REC_DIR / f"rosbag2_2024_05_22-{stamp}_filtered_normalized.csv.gz"
 
 
-def live(stamp, fmt=None, keys=None, listeners=(), preflight_s=0.9, window=None):
+def live(stamp, fmt=None, keys=None, listeners=(), preflight_s=PREFLIGHT_S, window=None):
     a, b = window or WINDOWS[stamp]
     n = len(load_recording(rec_path(stamp)).window(a, b).frames)
     return asyncio.run(run_live(LAB, rec_path(stamp), fmt, a, b, ros2_keys=keys, listeners=listeners,
@@ -64,7 +67,7 @@ def test_ros2_path_gives_the_codecs_estimates():
         res = live("17_20_43", fmt, keys, listeners=[on], window=FAST)
         runs[(fmt, keys)] = (res, got)
     (ref, ref_got) = runs[("codec", None)]
-    assert len(ref_got) > 400  # 1.5 s of drone, weight and branch at 100 Hz
+    assert len(ref_got) > 700  # 2.7 s of drone and weight at 100 Hz (and the branch)
     for key in (("ros2", "rmw_zenoh"), ("ros2", "zenoh_bridge_ros2dds")):
         res, got = runs[key]
         assert [g[0] for g in got] == [g[0] for g in ref_got], key  # every sample, in the same order
