@@ -259,6 +259,19 @@ class DescentConfig:
     sink_rate_max_mps: float = _f(0.6, 0.01, 10.0, "m/s", "moving away from the branch axis faster than this: the tether is not holding")
     sink_time_s: float = _f(0.25, 0.0, 5.0, "s", "for this long (a transient as the tether takes the load is allowed)")
     timeout_s: float = _f(15.0, 0.5, 120.0, "s", "no end criterion by then: abort to hold")
+    # the perch check (flightstack.mission.phases.perch_check): the kill needs all of these to agree;
+    # the values and the missions they were measured on: docs/missions.md, "The perch check"
+    perch_taut_min_n: float = _f(0.4, 0.0, 50.0, "N", "the tether's vertical pull m (g + a_z) - T cos(tilt) at least this")
+    perch_accel_window_s: float = _f(0.1, 0.02, 2.0, "s", "the vertical acceleration is the vertical speed's slope over this")
+    perch_fall_vz_mps: float = _f(0.2, 0.0, 10.0, "m/s", "sinking faster than this: falling, not hanging")
+    perch_still_vz_mps: float = _f(0.5, 0.0, 10.0, "m/s", "vertical speed under this in size")
+    perch_level_margin_m: float = _f(0.05, -1.0, 2.0, "m", "the vehicle no higher than this above the branch axis")
+    perch_reach_margin_m: float = _f(0.3, 0.0, 5.0, "m", "and no farther from the axis than the tether and its attach offset plus this")
+    perch_wrap_drift_turns: float = _f(0.25, 0.0, 10.0, "turns", "the wrap count changed by at most this over perch_wrap_window_s")
+    perch_wrap_window_s: float = _f(0.5, 0.05, 10.0, "s")
+    perch_agree_s: float = _f(0.3, 0.0, 10.0, "s", "all signals agree for this long: the kill")
+    perch_latency_max_s: float = _f(0.05, 0.0, 1.0, "s", "mocap latency (measured) above this: the check does not confirm")
+    perch_confirm_timeout_s: float = _f(1.5, 0.0, 30.0, "s", "after the law's end criterion the thrust is held this long for the check to agree; then a position hold (no kill)")
 
 
 @dataclass(frozen=True)

@@ -45,15 +45,22 @@ class StepInputs:
     flight_mode: str = "UNKNOWN"  # by telemetry
     #: the MAVLink link's loss monitor, once the attitude stream it counts was requested; None before
     link: StreamLossMonitor | None = None
+    #: the drone's estimate predicted to ``now`` over its sample's age (latency included); None: ``drone``
+    drone_now: Estimate | None = None
 
 
 def guard_context(*, armed: bool, in_air: bool, flight_mode: str, wraps: float, target_wraps: float,
-                  drone: Estimate | None, branch: BranchAxis, sink_rate_max_mps: float) -> Context:
+                  drone: Estimate | None, branch: BranchAxis, sink_rate_max_mps: float,
+                  perch_confirmed: bool | None = None) -> Context:
     """The table's ``Context`` from the measured facts. The tether holds only with an estimate
-    that shows the vehicle not falling away from the branch (``descent.tether_holds``)."""
+    that shows the vehicle not falling away from the branch (``descent.tether_holds``) and, where
+    the descent's perch check has a verdict (``perch_confirmed`` not None), with that check
+    agreeing (``phases.perch_check``)."""
     holds = False
     if drone is not None:
         holds = tether_holds(wraps, target_wraps, speed_from_branch(branch, drone.position, drone.velocity),
                              sink_rate_max_mps)
+    if perch_confirmed is not None:
+        holds = holds and perch_confirmed
     return Context(armed=armed, in_air=in_air, offboard=flight_mode == "OFFBOARD",
                    wraps=wraps, target_wraps=target_wraps, tether_holds=holds)

@@ -182,7 +182,8 @@ class Mission:
         return guard_context(armed=bool(st.armed), in_air=self.launch.left, flight_mode=st.flight_mode,
                              wraps=self.tether.wraps, target_wraps=wraps_needed(self.cfg.wrapping, self.sm.phase),
                              drone=self.drone_estimate(), branch=self.branch,
-                             sink_rate_max_mps=self.cfg.descent.sink_rate_max_mps)
+                             sink_rate_max_mps=self.cfg.descent.sink_rate_max_mps,
+                             perch_confirmed=self.descent.confirmed if self.sm.phase is Phase.DESCENT else None)
 
     def _observe(self, now: float) -> None:
         """Every step: the newest sample's age per body, for the latency monitors."""
@@ -199,7 +200,8 @@ class Mission:
             mocap[b] = MocapHealth(e.age(now), e.rejected.get("not_finite", 0) - self._nan_base.get(b, 0), m.latency(now))
         link = self.vehicle.link if getattr(self.vehicle, "link_stream_hz", None) is not None else None
         return StepInputs(now=now, t_phase=self.t_phase, drone=self.drone_estimate(), wraps=self.tether.wraps,
-                          hold=self.hold_pos, mocap=mocap, flight_mode=self.vehicle.state.flight_mode, link=link)
+                          hold=self.hold_pos, mocap=mocap, flight_mode=self.vehicle.state.flight_mode, link=link,
+                          drone_now=self.ingest.est["drone"].estimate(now, predict_to_now=True))
 
     # ---------------------------------------------------------------- events and commands
     async def fire(self, event: Event, detail: str = "", hold: np.ndarray | None = None) -> None:

@@ -5,13 +5,27 @@ target less the slip margin (``wraps_needed``), or the vehicle keeps moving away
 axis faster than ``[descent] sink_rate_max_mps`` for ``sink_time_s`` (not a transient as the
 tether takes the load), the tether is not holding: a health failure, back to a position hold at
 once, not at the end of the descent. Otherwise the law gives the attitude and thrust (with the
-measured tilt for its tension estimate) and DESCENT_DONE fires at its end criterion; no end
-criterion within ``timeout_s`` is a health failure.
+measured tilt for its tension estimate); no end criterion within ``timeout_s`` is a health failure.
+
+**The kill** (DESCENT_DONE, whose table row cuts the motors) needs two things: the law's end
+criterion, and the perch check (``phases.perch_check``: taut, not falling, below the branch, wraps
+steady, mocap fresh) agreeing on the estimate predicted to now. The check's verdict is also what
+the runner gives the table's guard (``Descent.confirmed``). When the law has ended and the check
+disagrees there is no kill: the law's output is held where it ended (thrust and tilt; the pull
+direction follows the vehicle) for ``perch_confirm_timeout_s``, in which a vehicle still taking the
+load settles and the check agrees. Then a health failure, whose table row is a position hold in
+offboard: the vehicle climbs back to a hover where it is, with the tether still round the branch.
+Why a held thrust and then a hold rather than PX4's own answer: PX4 has no notion of a tether; a
+descent that does not end would, with the thrust this low, be taken by its land detector for a
+landing and disarmed (COM_DISARM_LAND) -- the very kill in the air this check exists to prevent --
+so the hold window stays under the detector's 1 s plus COM_DISARM_LAND's 2 s, and the hold that
+follows is at hover thrust, which the land detector never counts as landed.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from flightstack.core.frames import rotate
 from flightstack.core.wraps import BranchAxis
@@ -19,6 +33,7 @@ from flightstack.mission.descent import DescentController, DescentOutput, speed_
 from flightstack.mission.inputs import StepInputs
 from flightstack.mission.phases.health_checks import assess
 from flightstack.mission.phases.output import PhaseOutput
+from flightstack.mission.phases.perch_check import PerchCheck, PerchCheckSettings, PerchSignals
 from flightstack.mission.state_machine import Event, Phase
 from flightstack.planning.optimiser import Trajectory
 
@@ -50,6 +65,16 @@ class Descent:
         self.controller: DescentController | None = None
         self.last: DescentOutput | None = None  # the law's latest output (what the ATTITUDE stream sends)
         self._sink_since: float | None = None
+        self.check = PerchCheck(PerchCheckSettings.from_config(cfg), branch, cfg.vehicle.mass_kg + cfg.tether.mass_kg,
+                                cfg.sim.gravity_mps2)
+        self.signals: PerchSignals | None = None  # the perch check's latest verdict
+        self.law_done_at: float | None = None  # when the law's end criterion fired (its output held from then)
+        self.law_reason: str | None = None
+
+    @property
+    def confirmed(self) -> bool:
+        """The perch check agrees now (what the table's guard gets in the descent)."""
+        return self.signals is not None and self.signals.confirmed
 
     def start(self, now: float) -> None:
         """START_DESCENT: the law's clock starts."""
@@ -81,13 +106,41 @@ class Descent:
         if d is None:
             return PhaseOutput(observed=v.observed)
         tilt = tilt_of(d.quat)
-        out = self.controller.update(now, d.position, tilt, d.velocity)
+        t_law = now if self.law_done_at is None else self.law_done_at  # held where it ended
+        out = self.controller.update(t_law, d.position, tilt, d.velocity)
+        if self.law_done_at is not None:
+            out = replace(out, done=True, done_reason=self.law_reason, timed_out=False)
         self.last = out
+        dn = inp.drone_now if inp.drone_now is not None else d
+        health = inp.mocap.get("drone")
+        sig = self.check.update(now, dn, wraps, wraps_needed(self.cfg.wrapping, Phase.DESCENT), out.thrust_n,
+                                tilt if tilt is not None else out.tilt, health.latency_s if health is not None else None)
+        self.signals = sig
         log = (("/descent", {"thrust": out.thrust, "thrust_fraction": out.thrust_fraction, "tilt_cmd": out.tilt,
                              "tilt_meas": tilt, "tension_n": out.tension_n, "clearance_m": out.clearance_m,
-                             "direction": out.direction, "wraps": wraps}),)
+                             "direction": out.direction, "wraps": wraps, "law_done": out.done,
+                             "perch": sig.as_dict()}),)
         if out.done:
-            return PhaseOutput(Event.DESCENT_DONE, out.done_reason, log=log, observed=v.observed)
+            if self.law_done_at is None:
+                self.law_done_at, self.law_reason = now, out.done_reason
+            if sig.confirmed:
+                return PhaseOutput(Event.DESCENT_DONE,
+                                   f"{self.law_reason}; perch check: all signals agree for {sig.agree_for_s:.2f} s "
+                                   f"(tether pull {sig.tension_n:.2f} N, vertical speed {sig.vz_mps:+.2f} m/s, "
+                                   f"{-sig.height_m:.2f} m below the branch, {sig.wraps:.2f} turns)",
+                                   log=log, observed=v.observed)
+            waited = now - self.law_done_at
+            if waited >= dc.perch_confirm_timeout_s:
+                return PhaseOutput(Event.HEALTH_FAILED,
+                                   f"perch not confirmed {dc.perch_confirm_timeout_s} s after the descent law's end "
+                                   f"({self.law_reason}): {sig.disagreement() or 'signals agree too briefly'}",
+                                   log=log, observed=v.observed)
+            notice = None
+            if waited == 0.0:
+                notice = (f"descent law ended ({self.law_reason}) but the perch check does not agree "
+                          f"({sig.disagreement() or 'not yet for ' + str(dc.perch_agree_s) + ' s'}): no kill, "
+                          f"holding the thrust up to {dc.perch_confirm_timeout_s} s")
+            return PhaseOutput(log=log, notice=notice, observed=v.observed)
         if out.timed_out:
             return PhaseOutput(Event.HEALTH_FAILED, f"descent: no end criterion after {dc.timeout_s} s", log=log,
                                observed=v.observed)

@@ -343,9 +343,11 @@ def test_descent_step_logs_the_law_and_ends_on_its_criterion():
     out = ds.update(inputs(0.5, drone=est(hang), wraps=2.0))
     assert out.event is None and out.log[0][0] == "/descent" and out.log[0][1]["wraps"] == 2.0
     assert out.log[0][1]["tilt_meas"] == pytest.approx(0.0) and ds.last.t == pytest.approx(0.5)
-    touching = BP + np.array([0.2, 0.0, 0.0])  # inside clearance_min_m of the branch
+    touching = BP + np.array([0.2, 0.0, 0.0])  # inside clearance_min_m of the branch, level with it
     out = ds.update(inputs(0.6, drone=est(touching), wraps=2.0))
-    assert out.event is Event.DESCENT_DONE and out.reason.startswith("branch clearance")
+    # the law ended; the perch check has not agreed (no acceleration yet, wraps unsteady): no kill
+    assert out.event is None and "no kill" in out.notice and out.notice.startswith("descent law ended (branch clearance")
+    assert out.log[0][1]["law_done"] is True and out.log[0][1]["perch"]["confirmed"] is False
     assert ds.update(inputs(0.7, drone=None, wraps=2.0)).log == ()  # no estimate: nothing new
 
 

@@ -1,0 +1,174 @@
+"""The perch check: may the motors be cut? Pure; the descent decider asks it every step.
+
+Why more than one signal: the descent law's own end criteria (branch clearance, low thrust, hanging
+still) each read one number, and one number can be fooled. Flown closed loop with 15 ms of mocap
+latency, the descent began half a metre above the bar, the vehicle sank onto it at the law's
+0.70 T_hover and the clearance criterion fired 0.2 m above the bar while it fell at 1.4 m/s: a kill
+there drops the vehicle to the floor. A tether that holds shows on several independent signals at
+once, and the check disarms only when **all** of them agree, continuously, for ``agree_s``:
+
+* **taut**: the vertical pull the tether gives, by Newton from the measured vertical acceleration
+  and the thrust: ``F_z = m (g + a_z) - T cos(tilt)``, at least ``taut_min_n``. A falling vehicle
+  (whatever its thrust) has ``a_z = T cos(tilt) / m - g`` and so ``F_z = 0``; the old estimate
+  ``m g - T cos(tilt)`` assumed ``a_z = 0`` and read 0.6 N in that fall.
+* **not falling**: the vertical speed above ``-fall_vz_mps`` and its size under ``still_vz_mps``.
+* **below or level with the branch**: the vehicle no higher than ``level_margin_m`` above the
+  branch axis (a vehicle above the bar is not hanging from it) and no farther from the axis than
+  the tether reaches (``reach_m``).
+* **wraps steady**: at least the descent's wrap need, and changed by at most ``wrap_drift_turns``
+  over the last ``wrap_window_s`` (a slipping or still winding wrap is not a perch yet).
+* **fresh**: the mocap latency measured (``health.LatencyMonitor``) and at most ``latency_max_s``:
+  the estimate the check reads is predicted to the current time over the sample's age
+  (``BodyEstimator.estimate(now, predict_to_now=True)``), which is only as good as that bound.
+
+The thresholds, and the missions they were measured on, are in docs/missions.md ("The perch
+check"). What happens when the signals disagree is the descent decider's business
+(``flightstack.mission.phases.descent``): no kill.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+from flightstack.adapters.estimator import Estimate
+from flightstack.core.wraps import BranchAxis
+
+__all__ = ["PerchCheckSettings", "PerchSignals", "PerchCheck", "vertical_tether_pull"]
+
+
+@dataclass(frozen=True)
+class PerchCheckSettings:
+    taut_min_n: float
+    fall_vz_mps: float
+    still_vz_mps: float
+    level_margin_m: float
+    reach_m: float
+    wrap_drift_turns: float
+    wrap_window_s: float
+    accel_window_s: float
+    agree_s: float
+    latency_max_s: float
+
+    @staticmethod
+    def from_config(cfg) -> "PerchCheckSettings":
+        """From the mission config's ``[descent]`` (the ``perch_*`` keys) and the tether's reach."""
+        d = cfg.descent
+        reach = cfg.tether.length_m + abs(cfg.vehicle.tether_attach_m[2]) + d.perch_reach_margin_m
+        return PerchCheckSettings(d.perch_taut_min_n, d.perch_fall_vz_mps, d.perch_still_vz_mps,
+                                  d.perch_level_margin_m, reach, d.perch_wrap_drift_turns,
+                                  d.perch_wrap_window_s, d.perch_accel_window_s, d.perch_agree_s,
+                                  d.perch_latency_max_s)
+
+
+def vertical_tether_pull(mass_kg: float, g: float, accel_z: float, thrust_n: float, tilt: float) -> float:
+    """The tether's vertical pull on the vehicle (N, up positive): ``m (g + a_z) - T cos(tilt)``."""
+    return mass_kg * (g + accel_z) - thrust_n * math.cos(tilt)
+
+
+@dataclass(frozen=True)
+class PerchSignals:
+    """One step's sub-signals (each True: it says the perch holds) and their combination."""
+
+    tension_n: float | None  # vertical tether pull (None: no acceleration yet)
+    vz_mps: float
+    height_m: float  # above the branch axis
+    distance_m: float  # from the branch axis
+    wraps: float
+    wrap_drift: float | None  # turns over the wrap window (None: window not yet full)
+    latency_s: float | None
+    taut: bool
+    not_falling: bool
+    below_branch: bool
+    wraps_steady: bool
+    fresh: bool
+    agree_for_s: float  # how long all have agreed (0: not now)
+    confirmed: bool  # all agreed for ``agree_s``
+
+    @property
+    def agree(self) -> bool:
+        return self.taut and self.not_falling and self.below_branch and self.wraps_steady and self.fresh
+
+    def disagreement(self) -> str:
+        """The signals that say no, with their values (empty if none)."""
+        no = []
+        if not self.taut:
+            no.append("tether not taut (" + ("no acceleration yet" if self.tension_n is None
+                                              else f"{self.tension_n:.2f} N") + ")")
+        if not self.not_falling:
+            no.append(f"vertical speed {self.vz_mps:+.2f} m/s")
+        if not self.below_branch:
+            no.append(f"{self.height_m:+.2f} m above the branch, {self.distance_m:.2f} m from it")
+        if not self.wraps_steady:
+            no.append(f"wraps {self.wraps:.2f}" + ("" if self.wrap_drift is None else f" drifting {self.wrap_drift:+.2f}"))
+        if not self.fresh:
+            no.append("mocap latency " + ("unmeasured" if self.latency_s is None else f"{self.latency_s * 1e3:.1f} ms"))
+        return "; ".join(no)
+
+    def as_dict(self) -> dict:
+        return {"tension_n": self.tension_n, "vz_mps": self.vz_mps, "height_m": self.height_m,
+                "distance_m": self.distance_m, "wrap_drift": self.wrap_drift, "latency_s": self.latency_s,
+                "taut": self.taut, "not_falling": self.not_falling, "below_branch": self.below_branch,
+                "wraps_steady": self.wraps_steady, "fresh": self.fresh, "agree_for_s": self.agree_for_s,
+                "confirmed": self.confirmed}
+
+
+class PerchCheck:
+    """Keeps the short histories the signals need (vertical speed, wraps) and the agreement timer."""
+
+    def __init__(self, settings: PerchCheckSettings, branch: BranchAxis, mass_kg: float, g: float) -> None:
+        self.s = settings
+        self.branch = branch
+        self.mass_kg = float(mass_kg)
+        self.g = float(g)
+        self._vz: deque[tuple[float, float]] = deque()
+        self._wraps: deque[tuple[float, float]] = deque()
+        self._agree_since: float | None = None
+
+    def update(self, now: float, drone: Estimate, wraps: float, wraps_need: float, thrust_n: float,
+               tilt: float, latency_s: float | None) -> PerchSignals:
+        """One step. ``drone``: the estimate predicted to ``now``; ``thrust_n``: the thrust
+        commanded; ``tilt``: the thrust axis's measured angle from the vertical (rad)."""
+        s = self.s
+        vz = float(drone.velocity[2])
+        az = self._slope(self._vz, now, vz, s.accel_window_s)
+        drift = self._span(self._wraps, now, wraps, s.wrap_window_s)
+        tension = None if az is None else vertical_tether_pull(self.mass_kg, self.g, az, thrust_n, tilt)
+        height = float(self.branch.radial(drone.position)[2])  # above the axis (the radial's vertical part)
+        dist = self.branch.distance_to(drone.position)
+        taut = tension is not None and tension >= s.taut_min_n
+        not_falling = vz > -s.fall_vz_mps and abs(vz) < s.still_vz_mps
+        below = height <= s.level_margin_m and dist <= s.reach_m
+        steady = wraps >= wraps_need and drift is not None and abs(drift) <= s.wrap_drift_turns
+        fresh = latency_s is not None and latency_s <= s.latency_max_s
+        agree = taut and not_falling and below and steady and fresh
+        if agree:
+            self._agree_since = now if self._agree_since is None else self._agree_since
+        else:
+            self._agree_since = None
+        held = 0.0 if self._agree_since is None else now - self._agree_since
+        return PerchSignals(tension, vz, height, dist, wraps, drift, latency_s, taut, not_falling, below, steady,
+                            fresh, held, agree and held >= s.agree_s - 1e-9)
+
+    @staticmethod
+    def _slope(hist: deque, now: float, value: float, window: float) -> float | None:
+        """d value / dt over the last ``window`` s (None until the window is covered)."""
+        hist.append((now, value))
+        while len(hist) > 2 and hist[1][0] <= now - window:
+            hist.popleft()
+        t0, v0 = hist[0]
+        if now - t0 < window - 1e-9:
+            return None
+        return (value - v0) / (now - t0)
+
+    @staticmethod
+    def _span(hist: deque, now: float, value: float, window: float) -> float | None:
+        """value now less value ``window`` s ago (None until the window is covered)."""
+        hist.append((now, value))
+        while len(hist) > 2 and hist[1][0] <= now - window:
+            hist.popleft()
+        t0, v0 = hist[0]
+        if now - t0 < window - 1e-9:
+            return None
+        return value - v0

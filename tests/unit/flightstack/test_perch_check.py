@@ -1,0 +1,180 @@
+"""The perch check's sub-signals and their combination, and the descent decider's no-kill path,
+on constructed inputs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flightstack.adapters.estimator import Estimate
+from flightstack.core.config import CONFIG_DIR, load_config
+from flightstack.core.wraps import BranchAxis
+from flightstack.mission.health import LatencyMonitor
+from flightstack.mission.inputs import MocapHealth, StepInputs, guard_context
+from flightstack.mission.phases.descent import Descent
+from flightstack.mission.phases.perch_check import PerchCheck, PerchCheckSettings, vertical_tether_pull
+from flightstack.mission.state_machine import Event, Phase, StateMachine
+from flightstack.planning.planner import make_plan, scripted_policy
+
+CFG = load_config(CONFIG_DIR / "nominal.toml")
+D = CFG.descent
+BRANCH = BranchAxis.from_point_axis(CFG.branch.position_m, CFG.branch.axis)
+BP = np.asarray(CFG.branch.position_m, float)
+G = CFG.sim.gravity_mps2
+M = CFG.vehicle.mass_kg + CFG.tether.mass_kg
+HANG = BP + np.array([0.45, 0.0, -0.6])  # below the bar, within the tether's reach
+T_HANG = 0.55 * CFG.total_mass_kg * G  # thrust at the hang-still end (N)
+DT = 0.01
+
+
+def est(pos, vel=(0.0, 0.0, 0.0)) -> Estimate:
+    return Estimate("drone", 0.0, tuple(map(float, pos)), tuple(map(float, vel)), (1.0, 0.0, 0.0, 0.0), 100.0, 0.02)
+
+
+def check() -> PerchCheck:
+    return PerchCheck(PerchCheckSettings.from_config(CFG), BRANCH, M, G)
+
+
+def fly(pc: PerchCheck, t0: float, t1: float, *, pos=HANG, vz=lambda t: 0.0, wraps=lambda t: 2.0,
+        thrust=T_HANG, latency=0.015):
+    """Steps from t0 to t1 (DT apart); the last step's signals."""
+    sig = None
+    for t in np.arange(t0, t1 + DT / 2, DT):
+        p = np.asarray(pos(t) if callable(pos) else pos, float)
+        sig = pc.update(float(t), est(p, (0.0, 0.0, vz(t))), wraps(t), 0.75, thrust, 0.0, latency)
+    return sig
+
+
+def test_vertical_pull_is_zero_in_a_fall_and_the_deficit_when_still():
+    # falling under its own thrust: a_z = T/m - g, nothing pulls
+    assert vertical_tether_pull(M, G, T_HANG / M - G, T_HANG, 0.0) == pytest.approx(0.0, abs=1e-12)
+    assert vertical_tether_pull(M, G, 0.0, T_HANG, 0.0) == pytest.approx(M * G - T_HANG)
+    tilt = math.radians(20.0)
+    assert vertical_tether_pull(M, G, 0.0, T_HANG, tilt) == pytest.approx(M * G - T_HANG * math.cos(tilt))
+
+
+def test_a_steady_hang_is_confirmed_after_the_agreement_time_only():
+    pc = check()
+    first = fly(pc, 0.0, 0.0)
+    assert first.tension_n is None and not first.taut and not first.confirmed  # no acceleration yet
+    s = fly(pc, DT, D.perch_wrap_window_s)  # every window covered now: all agree, from here
+    assert s.agree and not s.confirmed and s.disagreement() == ""
+    s = fly(pc, D.perch_wrap_window_s + DT, D.perch_wrap_window_s + D.perch_agree_s - 2 * DT)
+    assert s.agree and not s.confirmed
+    s = fly(pc, D.perch_wrap_window_s + D.perch_agree_s - DT, D.perch_wrap_window_s + D.perch_agree_s + DT)
+    assert s.confirmed and s.tension_n == pytest.approx(M * G - T_HANG)
+    assert s.height_m == pytest.approx(-0.6) and s.distance_m == pytest.approx(math.hypot(0.45, 0.6))
+
+
+def test_a_fall_at_the_kill_the_missions_showed_is_refused_on_three_signals():
+    # the defect: 0.2 m above the bar, sinking at 1.4 m/s and speeding up (a_z = T/m - g)
+    pc = check()
+    az = T_HANG / M - G
+    s = fly(pc, 0.0, 1.0, pos=lambda t: BP + np.array([0.3, 0.0, 0.2]), vz=lambda t: -1.4 + az * (t - 1.0))
+    assert not s.taut and s.tension_n == pytest.approx(0.0, abs=1e-6)
+    assert not s.not_falling and not s.below_branch and s.wraps_steady and s.fresh and not s.confirmed
+    words = s.disagreement()
+    assert "not taut" in words and "vertical speed -1.40" in words and "+0.20 m above the branch" in words
+
+
+@pytest.mark.parametrize("kw, word", [
+    ({"vz": lambda t: -(D.perch_fall_vz_mps + 0.05)}, "vertical speed"),  # a steady sink (taut, not hanging)
+    ({"vz": lambda t: D.perch_still_vz_mps + 0.05}, "vertical speed"),  # swinging up fast
+    ({"pos": BP + np.array([0.45, 0.0, D.perch_level_margin_m + 0.02])}, "above the branch"),
+    ({"pos": BP + np.array([0.0, 0.0, -(CFG.tether.length_m + 0.025 + D.perch_reach_margin_m + 0.05)])},
+     "from it"),  # farther than the tether reaches: not on it
+    ({"wraps": lambda t: 2.0 - t}, "drifting"),  # slipping a turn a second
+    ({"wraps": lambda t: 0.7}, "wraps 0.70"),  # under the need
+    ({"thrust": M * G}, "not taut"),  # the thrust carries it all: the tether is slack
+    ({"latency": None}, "latency unmeasured"),
+    ({"latency": D.perch_latency_max_s + 0.01}, "latency 60.0 ms"),
+])
+def test_each_signal_alone_blocks_the_kill(kw, word):
+    s = fly(check(), 0.0, 2.0, **kw)
+    assert not s.agree and not s.confirmed and word in s.disagreement()
+    assert fly(check(), 0.0, 2.0).confirmed  # the same steps without that fault confirm
+
+
+def test_a_disagreement_restarts_the_agreement_time():
+    pc = check()
+    assert fly(pc, 0.0, 1.0).confirmed
+    fly(pc, 1.0 + DT, 1.0 + DT, latency=None)
+    assert not fly(pc, 1.0 + 2 * DT, 1.0 + D.perch_agree_s - DT).confirmed
+    assert fly(pc, 1.0 + D.perch_agree_s, 1.0 + D.perch_agree_s + 2 * DT).confirmed
+
+
+# ------------------------------------------------------------------------------ the descent decider
+FRESH = MocapHealth(age_s=0.02, non_finite=0, latency_s=0.015)
+TR = make_plan(scripted_policy(CFG), CFG).trajectory
+
+
+def descent() -> Descent:
+    ds = Descent(CFG, BRANCH, TR, CFG.hover_thrust_fraction, math.radians(CFG.start.yaw_deg))
+    ds.start(0.0)
+    return ds
+
+
+def step(ds: Descent, t: float, pos, vel=(0.0, 0.0, 0.0), wraps: float = 2.0, latency: float | None = 0.015):
+    h = MocapHealth(age_s=0.02, non_finite=0, latency_s=latency)
+    e = est(pos, vel)
+    return ds.update(StepInputs(now=t, t_phase=0.0, drone=e, wraps=wraps, hold=np.asarray(pos, float),
+                                mocap={"drone": h, "weight": FRESH}, flight_mode="OFFBOARD", drone_now=e))
+
+
+def test_the_kill_needs_the_law_s_end_and_the_check():
+    ds = descent()
+    events = [(t, step(ds, t, HANG)) for t in np.arange(0.0, 8.0, DT)]
+    fired = [(t, o) for t, o in events if o.event is not None]
+    t, out = fired[0]
+    assert out.event is Event.DESCENT_DONE
+    # the check agreed long before; the kill waits for the law's hang-still end (0.55 T_hover at 4.5 s + 0.5 s)
+    assert t == pytest.approx(D.hold_s + (D.thrust_hold_fraction - D.still_thrust_fraction) / 0.1 + D.still_s, abs=0.03)
+    assert out.reason.startswith("hanging still") and "perch check: all signals agree" in out.reason
+    assert ds.confirmed
+
+
+def test_no_kill_when_the_law_ends_on_a_fall_then_a_hold():
+    ds = descent()
+    fall = BP + np.array([0.2, 0.0, 0.15])  # inside the clearance, above the bar
+    thrusts, notices, out = [], [], None
+    for t in np.arange(0.0, 0.4, DT):
+        out = step(ds, t, fall, (0.0, 0.0, -1.0 - 3.0 * t))
+        thrusts.append(ds.last.thrust_fraction)
+        notices += [out.notice] if out.notice else []
+        assert out.event is None
+    assert ds.law_done_at == pytest.approx(0.0) and "no kill" in notices[0] and "above the branch" in notices[0]
+    assert set(thrusts) == {D.thrust_hold_fraction}  # the law's output held where it ended
+    ds2 = descent()
+    # the same, run on to the confirm timeout: a health failure (the table's position hold)
+    last = None
+    for t in np.arange(0.0, D.perch_confirm_timeout_s + 2 * DT, DT):
+        last = step(ds2, t, fall, (0.0, 0.0, -0.1))  # slow, but above the bar: never a perch
+        if last.event is not None:
+            break
+    assert last.event is Event.HEALTH_FAILED and last.reason.startswith("perch not confirmed 1.5 s after")
+    assert t == pytest.approx(D.perch_confirm_timeout_s, abs=DT)
+    sm = StateMachine(phase=Phase.DESCENT)
+    ctx = guard_context(armed=True, in_air=True, flight_mode="OFFBOARD", wraps=2.0, target_wraps=0.75,
+                        drone=est(fall), branch=BRANCH, sink_rate_max_mps=D.sink_rate_max_mps, perch_confirmed=False)
+    st = sm.handle(Event.HEALTH_FAILED, ctx, last.reason)
+    assert st.next is Phase.ABORT and st.commands[0].value == "hold_position"
+
+
+def test_the_guard_refuses_the_kill_without_the_check():
+    kw = dict(armed=True, in_air=True, flight_mode="OFFBOARD", wraps=2.0, target_wraps=0.75, drone=est(HANG),
+              branch=BRANCH, sink_rate_max_mps=D.sink_rate_max_mps)
+    assert guard_context(**kw).tether_holds and guard_context(**kw, perch_confirmed=True).tether_holds
+    ctx = guard_context(**kw, perch_confirmed=False)
+    assert not ctx.tether_holds
+    st = StateMachine(phase=Phase.DESCENT).handle(Event.DESCENT_DONE, ctx)
+    assert st.next is Phase.ABORT and "kill" not in [c.value for c in st.commands]
+
+
+def test_latency_monitor_feeds_the_check_its_bound():
+    m = LatencyMonitor(0.2)
+    for k in range(30):
+        m.on_step(k * DT, 0.06)
+    assert m.latency(0.29) == pytest.approx(0.06) and m.latency(0.29) > D.perch_latency_max_s
+    assert "latency 60.0 ms" in fly(check(), 0.0, 1.0, latency=m.latency(0.29)).disagreement()
