@@ -1,7 +1,8 @@
 """``flightstack log LOG [--plot]``: what a flight log holds, and the paper's figures from it.
 
 Prints the topics with their message counts, the phase transitions with their reasons, and the
-mission's end; ``--plot`` writes three PNGs beside the log (or into ``--out-dir``):
+mission's end: after a disarm in the air, whether the mocap that the log kept recording after it
+(``Mission._record_after_disarm``) shows a **hang** or a **fall** (``after_disarm``); ``--plot`` writes three PNGs beside the log (or into ``--out-dir``):
 
 * ``<log>_path.png``: drone and weight paths in the x-z plane with the branch (the bridge's
   ground truth when the log has ``/truth``, else the mocap estimates), phase changes marked;
@@ -26,7 +27,13 @@ import numpy as np
 from flightstack.adapters.flightlog import read_log
 from flightstack.core.config import load_config
 
-__all__ = ["load", "plot", "main"]
+__all__ = ["load", "plot", "main", "after_disarm"]
+
+#: below this height (m) the vehicle is on the floor
+FLOOR_Z_M = 0.15
+#: the tether's reach (m) from the branch when no ``--config`` gives it: the nominal 1 m tether,
+#: its 0.025 m attach offset and 0.3 m of slack (as the simulator's hang rule)
+DEFAULT_REACH_M = 1.325
 
 
 def load(path: str | Path) -> dict[str, list[dict[str, Any]]]:
@@ -139,6 +146,40 @@ def plot(path: str | Path, out_dir: str | Path | None = None, branch_pos=None, b
     return written
 
 
+def after_disarm(data: dict[str, list[dict[str, Any]]], branch_pos=None, reach_m: float = DEFAULT_REACH_M) -> dict[str, Any] | None:
+    """What the mocap shows after the stack's disarm (the transition to ``hanging``): None
+    without one. ``state``: ``hang`` (below the branch, within the tether's reach, off the floor
+    at the log's end), ``fall`` (on the floor, or dropped farther below the branch than the tether
+    reaches), ``moving`` (neither yet at the log's end) or ``not recorded`` (no mocap after it)."""
+    t_kill = next((r["t"] for r in data.get("/phase", []) if r.get("to") == "hanging" and not r.get("ignored")), None)
+    if t_kill is None:
+        return None
+    after = [r for r in data.get("/estimate/drone", []) if r["t"] >= t_kill and r.get("position")]
+    if not after:
+        return {"state": "not recorded", "detail": "the log ends at the disarm: no mocap after it"}
+    b = _branch(data, branch_pos)
+    bz = b[2] if b is not None else None
+    z = [r["position"][2] for r in after]
+    last = after[-1]
+    speed = math.sqrt(sum(v * v for v in last["velocity"]))
+    span = last["t"] - after[0]["t"]
+    below = None if bz is None else bz - last["position"][2]
+    where = "" if below is None else f", {below:.2f} m below the branch"
+    if min(z) <= FLOOR_Z_M or (bz is not None and bz - min(z) > reach_m):
+        state = "fall"
+        detail = (f"FELL after the disarm: the drone dropped to z = {min(z):.2f} m within {span:.1f} s of mocap"
+                  + ("" if bz is None else f" ({bz - min(z):.2f} m below the branch, the tether reaches {reach_m:.2f} m)"))
+    elif below is not None and 0.0 < below <= reach_m and speed < 0.5:
+        state = "hang"
+        detail = f"hangs after the disarm: z = {last['position'][2]:.2f} m{where}, {speed:.2f} m/s, {span:.1f} s of mocap"
+    else:
+        state = "moving"
+        detail = (f"still moving {speed:.2f} m/s at z = {last['position'][2]:.2f} m{where} when the log ends "
+                  f"{span:.1f} s after the disarm")
+    return {"state": state, "detail": detail, "recorded_s": round(span, 3), "final_z_m": last["position"][2],
+            "min_z_m": min(z), "final_speed_mps": round(speed, 3)}
+
+
 def main(args) -> int:
     path = Path(args.log)
     if not path.exists():
@@ -152,14 +193,18 @@ def main(args) -> int:
     for r in data.get("/phase", []):
         if not r.get("ignored") and r.get("from") != r.get("to"):
             print(f"[{r['t']:9.3f}] {r.get('from')} -> {r.get('to')}: {r.get('reason')}")
+    bp, br, reach = None, 0.01, DEFAULT_REACH_M
+    if args.config:
+        cfg = load_config(args.config)
+        bp, br = cfg.branch.position_m, cfg.branch.radius_m
+        reach = cfg.tether.length_m + abs(cfg.vehicle.tether_attach_m[2]) + 0.3
+    end = after_disarm(data, bp, reach)
+    if end is not None:
+        print(end["detail"])
     pngs: list[str] = []
     if args.plot:
-        bp, br = None, 0.01
-        if args.config:
-            cfg = load_config(args.config)
-            bp, br = cfg.branch.position_m, cfg.branch.radius_m
         pngs = [str(p) for p in plot(path, args.out_dir, bp, br, data=data)]
         for p in pngs:
             print(f"wrote {p}")
-    print(json.dumps({"ok": True, "topics": dict(counts), "plots": pngs}))
+    print(json.dumps({"ok": True, "topics": dict(counts), "plots": pngs, "after_disarm": end}))
     return 0

@@ -261,17 +261,20 @@ class DescentConfig:
     timeout_s: float = _f(15.0, 0.5, 120.0, "s", "no end criterion by then: abort to hold")
     # the perch check (flightstack.mission.phases.perch_check): the kill needs all of these to agree;
     # the values and the missions they were measured on: docs/missions.md, "The perch check"
-    perch_taut_min_n: float = _f(0.4, 0.0, 50.0, "N", "the tether's vertical pull m (g + a_z) - T cos(tilt) at least this")
+    perch_taut_min_n: float = _f(0.3, 0.0, 50.0, "N", "the tether's vertical pull m (g + a_z) - T cos(tilt) at least this")
     perch_accel_window_s: float = _f(0.1, 0.02, 2.0, "s", "the vertical acceleration is the vertical speed's slope over this")
-    perch_fall_vz_mps: float = _f(0.2, 0.0, 10.0, "m/s", "sinking faster than this: falling, not hanging")
-    perch_still_vz_mps: float = _f(0.5, 0.0, 10.0, "m/s", "vertical speed under this in size")
+    perch_fall_vz_mps: float = _f(0.7, 0.0, 10.0, "m/s", "sinking faster than this: falling, not hanging")
+    perch_rise_vz_mps: float = _f(0.8, 0.0, 10.0, "m/s", "rising faster than this: not hanging either")
     perch_level_margin_m: float = _f(0.05, -1.0, 2.0, "m", "the vehicle no higher than this above the branch axis")
     perch_reach_margin_m: float = _f(0.3, 0.0, 5.0, "m", "and no farther from the axis than the tether and its attach offset plus this")
-    perch_wrap_drift_turns: float = _f(0.25, 0.0, 10.0, "turns", "the wrap count changed by at most this over perch_wrap_window_s")
-    perch_wrap_window_s: float = _f(0.5, 0.05, 10.0, "s")
+    perch_wrap_drift_turns: float = _f(0.7, 0.0, 10.0, "turns", "the wrap count's highest less lowest over perch_wrap_window_s at most this")
+    perch_wrap_window_s: float = _f(1.0, 0.05, 10.0, "s")
     perch_agree_s: float = _f(0.3, 0.0, 10.0, "s", "all signals agree for this long: the kill")
     perch_latency_max_s: float = _f(0.05, 0.0, 1.0, "s", "mocap latency (measured) above this: the check does not confirm")
     perch_confirm_timeout_s: float = _f(1.5, 0.0, 30.0, "s", "after the law's end criterion the thrust is held this long for the check to agree; then a position hold (no kill)")
+    record_after_disarm_s: float = _f(2.5, 0.0, 30.0, "s", "after the kill the flight log records on (mocap, telemetry) for up to this, so a fall is in it")
+    record_still_mps: float = _f(0.05, 0.0, 5.0, "m/s", "or until the vehicle's speed stays under this ...")
+    record_still_s: float = _f(0.5, 0.0, 10.0, "s", "... for this long")
 
 
 @dataclass(frozen=True)

@@ -411,7 +411,41 @@ class Mission:
             # the last step's tick stays unacked: a lockstep bridge holds there until the stack's
             # leaving ack at close (``MocapIngest.close``; a simulated mission's tail first:
             # ``SimHooks.after_mission``), so the log ends at the same tick every run
+        if self.sm.phase is Phase.HANGING:
+            await self._record_after_disarm()
         return self._result()
+
+    async def _record_after_disarm(self) -> None:
+        """After the kill, go on stepping the ticker (no setpoints, no commands) while the mocap
+        and telemetry listeners keep logging, until the vehicle is still (``record_still_mps`` for
+        ``record_still_s``) or ``record_after_disarm_s`` of mission time passed: what happened to
+        the vehicle after its motors were cut (a hang or a fall) is then in the log. On the
+        mission's clock, so in lockstep it ends at the same tick every run (its last tick stays
+        unacked, as the mission's did); bounded in wall time too, for a vehicle that vanished."""
+        d = self.cfg.descent
+        t0 = now = self.clock.now()
+        w_end = time.monotonic() + 3.0 * d.record_after_disarm_s + 5.0
+        still_since: float | None = None
+        why, speed = "time", math.inf
+        while d.record_after_disarm_s > 0.0:
+            self.ticker.done()
+            await self.ticker.wait()
+            now = self.clock.now()
+            e = self.drone_estimate()
+            speed = math.inf if e is None else math.sqrt(sum(v * v for v in e.velocity))
+            still_since = (still_since if still_since is not None else now) if speed < d.record_still_mps else None
+            if still_since is not None and now - still_since >= d.record_still_s:
+                why = "still"
+                break
+            if now - t0 >= d.record_after_disarm_s - 1e-9:
+                break
+            if time.monotonic() > w_end:
+                why = "no clock"
+                break
+        e = self.drone_estimate()
+        self.log.log("/event", now, {"event": "recorded_after_disarm", "why": why, "after_s": round(now - t0, 4),
+                                     "speed_mps": None if not math.isfinite(speed) else round(speed, 4),
+                                     "position": None if e is None else e.position})
 
     async def _finish(self) -> bool:
         """Carry out the end of the mission if it is there (``MissionEnd``); True: it ended."""

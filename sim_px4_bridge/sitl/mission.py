@@ -23,11 +23,16 @@ stopped with the stack) for ``TAIL_S`` *simulated* seconds, still in lockstep, a
 stopped while held at that tick: its exit report (``bridge_final``, ``sim_time_s``) is then the
 same in every run of a seed, as is the flight log, which ends at the tick the stack held (not
 wherever the bridge got in some seconds of wall time). After a perch the bridge exits by itself
-2 simulated seconds after the disarm (``--exit-on-disarm``).
+EXIT_DELAY_S (3) simulated seconds after the disarm (``--exit-on-disarm``).
+
+The stack's verdict is checked against the truth in every run (``verdict_against_truth``): the
+JSON has ``stack_verdict``, ``truth`` (``truth_state``), ``verdict_agrees``, and ``false_perch``
+(the stack disarmed and the drone does not hang) and ``missed_perch`` apart; a disagreement fails
+the run (exit 1) and is named on stderr.
 
 Exit code: 0 only on a perch (the stack's ``run`` rule: disarmed by its own decision, hanging)
 that the ground truth confirms (``hanging_truth``: the drone hangs below the branch, off the
-floor, 2 s after the disarm); 1 an abort, a fault, or a perch that did not hold ("fell after the
+floor, EXIT_DELAY_S after the disarm); 1 an abort, a fault, or a perch that did not hold ("fell after the
 disarm: ..."); 2 bad input (config, fault file, arguments, a bridge that did not start). The JSON
 line's ``outcome`` is ``perched`` or the reason, prefixed by the injected fault's name when there
 is one.
@@ -55,14 +60,17 @@ from flightstack.core.config import load_config
 from flightstack.core.errors import ConfigError
 from flightstack.mission.state_machine import Phase
 from sim_px4_bridge.faults import STACK_KINDS, Fault, FaultError, load_faults
-from sim_px4_bridge.perch import hangs_from_the_branch
+from sim_px4_bridge.perch import FLOOR_CLEARANCE_M, hangs_from_the_branch
 from sim_px4_bridge.sitl.bridge_process import BridgeNotReady, BridgeProcess
 
 __all__ = ["run", "main", "build_parser", "SimHooks", "StackFault", "flightstack_run_args", "bridge_final",
-           "STACK_KINDS"]
+           "STACK_KINDS", "truth_state", "verdict_against_truth"]
 
 #: simulated seconds the bridge runs on after an aborted mission, before it is stopped
 TAIL_S = 3.0
+#: simulated seconds the bridge runs on after a disarm (``--exit-delay``): longer than the stack's
+#: recording after the kill (``[descent] record_after_disarm_s``), so the bridge still ticks for it
+EXIT_DELAY_S = 3.0
 #: the exit report's fields the summary keeps as ``bridge_final``: where the run ended, all on
 #: simulated time (its ``rtf`` and ``lockstep_timeouts`` are wall-time facts: a seed's summary
 #: must be the same in every run)
@@ -257,6 +265,35 @@ class SimHooks:
             self.descent.append((o.thrust_fraction, o.tilt, o.tension_n, o.clearance_m))
 
 
+def truth_state(final, armed: bool | None, cfg) -> str | None:
+    """Where the ground truth left the vehicle, in words: ``hanging`` (disarmed, hanging from the
+    branch), ``hanging armed`` (on the tether under power), ``on the floor``, ``disarmed elsewhere``,
+    ``armed in the air``; None without a ground truth (a killed bridge, a diverged world)."""
+    if final is None or armed is None:
+        return None
+    hangs = hangs_from_the_branch(final, cfg)
+    if final[2] <= FLOOR_CLEARANCE_M:
+        return "armed on the floor" if armed else "on the floor"
+    if hangs:
+        return "hanging armed" if armed else "hanging"
+    return "armed in the air" if armed else "disarmed elsewhere"
+
+
+def verdict_against_truth(stack_perched: bool, final, armed: bool | None, cfg) -> dict[str, Any]:
+    """The stack's own verdict (perched: it disarmed the vehicle hanging; not perched) beside the
+    ground truth. ``false_perch``: the stack disarmed and the drone does not hang (the worst outcome);
+    ``missed_perch``: the stack did not perch yet the drone hangs disarmed (PX4 disarmed it, say).
+    ``verdict_agrees`` None: no ground truth to compare with."""
+    state = truth_state(final, armed, cfg)
+    truth_perched = None if state is None else state == "hanging"
+    agrees = None if truth_perched is None else truth_perched == stack_perched
+    return {"stack_verdict": "perched" if stack_perched else "not perched",
+            "truth": {"state": state, "perched": truth_perched},
+            "verdict_agrees": agrees,
+            "false_perch": bool(stack_perched and truth_perched is False),
+            "missed_perch": bool(not stack_perched and truth_perched is True)}
+
+
 def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, Any] | None, wall: float,
              fault_names: list[str]) -> dict[str, Any]:
     pt = out.get("phase_times") or {}
@@ -268,7 +305,7 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
     b = np.asarray(cfg.branch.position_m, float)
     mission_truth = hooks.mission_truth or hooks.last_truth  # the stack's view ended there
     truth_pos = mission_truth.get("drone_pos") if mission_truth else None
-    # where the vehicle came to rest: the bridge's ground truth 2 s after the disarm, unless the
+    # where the vehicle came to rest: the bridge's ground truth EXIT_DELAY_S after the disarm, unless the
     # world diverged (then that position is not physical: the stack's estimate at its end instead)
     world_diverged = bool((bridge_exit or {}).get("diverged")) or hooks.truth_diverged_at is not None
     if bridge_exit is not None and not world_diverged:
@@ -291,6 +328,12 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
             outcome = (f"fell after the disarm: the perch did not hold (ground truth: the drone at "
                        f"z = {final[2]:.2f} m, the branch at {b[2]:.2f} m)")
             exit_code = 1
+    verdict = verdict_against_truth(out.get("outcome") == "perched", final if final_src == "ground truth at the bridge's exit" else None,
+                                    (bridge_exit or {}).get("armed"), cfg)
+    if verdict["verdict_agrees"] is False:
+        exit_code = 1
+        if outcome == "perched":  # cannot be (a false perch is "fell after the disarm" above): kept for safety
+            outcome = "the stack's perch disagrees with the ground truth"
     if fault_names and outcome != "perched":
         outcome = f"fault {'+'.join(fault_names)}: {outcome}"
     diverged = world_diverged
@@ -302,6 +345,7 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
         "outcome": outcome,
         "exit_code": exit_code,
         "hanging_truth": hanging,  # after a perch: does the drone hang from the branch (ground truth)
+        **verdict,
         "phase": out.get("phase"),
         "faults": fault_names,
         "faults_fired": hooks.fault_fired,
@@ -362,6 +406,9 @@ def _print_summary(s: dict[str, Any]) -> None:
     if s["diverged_during_mission"] or s["diverged_before_disarm"]:
         print(f"WARNING: the simulated tether diverged at t = {s['diverged_at_s']} s, before the mission ended: "
               "from there on the world is not physical, and so is this outcome (docs/world.md)")
+    print(f"verdict: the stack {s['stack_verdict']}, the ground truth {s['truth']['state']}: "
+          + {True: "they agree", False: "THEY DISAGREE" + (" (false perch)" if s["false_perch"] else ""),
+             None: "no ground truth to compare"}[s["verdict_agrees"]])
     print(f"sim {s['sim_time_s']} s in {s['wall_time_s']} s wall; log {s['log']}")
 
 
@@ -410,7 +457,7 @@ def run(args) -> int:
     bridge = BridgeProcess(
         config=Path(args.config).resolve(), speed=args.speed, seed=args.seed,
         faults=Path(args.faults).resolve() if args.faults else None, gui=args.gui, exit_on_disarm=True,
-        wait_for_ack_s=60.0, quiet=True,
+        wait_for_ack_s=60.0, quiet=True, extra=["--exit-delay", f"{EXIT_DELAY_S:g}"],
         # the stack holds the bridge while it awaits wall-time things (MAVSDK discovery,
         # commands, the first heartbeats): a loaded machine must not make the bridge give up
         # on it and run free (that would make the outcome depend on the load)
@@ -431,7 +478,7 @@ def run(args) -> int:
     except asyncio.TimeoutError:
         rc = 1
     finally:
-        # a perch: the bridge exits 2 simulated s after the disarm (where the vehicle came to rest);
+        # a perch: the bridge exits EXIT_DELAY_S simulated s after the disarm (where the vehicle came to rest);
         # an abort: SimHooks.after_mission stopped it after TAIL_S simulated s (this is the
         # fallback when the mission did not get that far)
         bridge.wait(30.0 if rc == 0 else 3.0)
@@ -442,8 +489,11 @@ def run(args) -> int:
     s["bridge_log"] = str(bridge.log_path)
     s["seed"] = args.seed
     _print_summary(s)
+    if s["verdict_agrees"] is False:
+        print(f"sim-mission: the stack's verdict ({s['stack_verdict']}) disagrees with the ground truth "
+              f"({s['truth']['state']}){': FALSE PERCH' if s['false_perch'] else ''}", file=sys.stderr, flush=True)
     print(json.dumps(s, default=float), flush=True)
-    return 0 if (rc == 0 and s["outcome"] == "perched") else 1
+    return 0 if (rc == 0 and s["outcome"] == "perched" and s["verdict_agrees"] is not False) else 1
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -66,6 +66,8 @@ def air_disarm_lines(blog: list[str]) -> list[str]:
 def check_invariants(rc: int, out: dict, blog: list[str]) -> None:
     """What must hold in every mission, whatever the world did."""
     assert KEYS <= set(out), sorted(KEYS - set(out))
+    # the stack's verdict against the ground truth: never a false perch, never a disagreement
+    assert out["false_perch"] is False and out["verdict_agrees"] is not False, (out["stack_verdict"], out["truth"])
     assert (rc == 0) == (out["outcome"] == "perched"), (rc, out["outcome"])
     if out["outcome"] == "perched" or out["outcome"].startswith("fell after the disarm"):
         # the stack perched; the simulator's ground truth says whether the drone then hung
@@ -111,6 +113,51 @@ def test_bridge_final_keeps_the_exit_reports_simulated_facts():
 
 
 # ------------------------------------------------------------------------------------ nominal
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [22, 23])
+def test_no_kill_in_the_air_with_15_ms_of_latency(tmp_path, seed):
+    """Seeds that the descent's clearance criterion ended 0.2 m above the bar while falling: the
+    perch check refuses the kill (no disarm in the air), and the verdict agrees with the truth."""
+    rc, out, lines, blog = sim_mission(tmp_path, *POLICY, config="mission_configs/latency/mocap_15ms.toml", seed=seed)
+    check_invariants(rc, out, blog)
+    assert not any("Disarmed forced (kill)" in ln for ln in blog)
+    assert any("but the perch check does not agree" in ln and "no kill" in ln for ln in lines)
+    assert out["stack_verdict"] == "not perched" and out["truth"]["state"] != "on the floor"
+
+
+PERCH_CHECK_OFF = """
+[descent]
+perch_taut_min_n = 0.0
+perch_fall_vz_mps = 10.0
+perch_rise_vz_mps = 10.0
+perch_level_margin_m = 2.0
+perch_wrap_window_s = 0.05
+perch_wrap_drift_turns = 10.0
+perch_agree_s = 0.0
+"""
+
+
+@pytest.mark.slow
+def test_a_kill_that_falls_is_a_false_perch_recorded_in_the_log(tmp_path):
+    """The perch check opened as far as its config goes (seed 23 at 15 ms then kills 0.3 m above
+    the bar, falling): sim-mission counts a false perch and fails; the flight log records on after
+    the kill, and ``flightstack log`` says the drone fell."""
+    cfg = tmp_path / "perch_check_off.toml"
+    cfg.write_text((REPO / "mission_configs/latency/mocap_15ms.toml").read_text() + PERCH_CHECK_OFF)
+    rc, out, lines, blog = sim_mission(tmp_path, *POLICY, config=str(cfg), seed=23)
+    assert rc == 1 and out["false_perch"] is True and out["verdict_agrees"] is False
+    assert out["stack_verdict"] == "perched" and out["truth"]["state"] == "on the floor"
+    log = topics(out["log"])
+    rec = [e for e in log["/event"] if e.get("event") == "recorded_after_disarm"]
+    assert rec and rec[0]["after_s"] >= 2.0  # recorded on for the fall (it does not come to rest above the floor)
+    t_kill = next(r["t"] for r in log["/phase"] if r["to"] == "hanging")
+    assert min(r["position"][2] for r in log["/estimate/drone"] if r["t"] > t_kill) < 0.15  # the fall is in it
+    r = subprocess.run([sys.executable, "-m", "flightstack.app.cli", "log", out["log"]], cwd=REPO,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "FELL after the disarm" in r.stdout, r.stdout[-2000:]
+    assert json.loads(r.stdout.splitlines()[-1])["after_disarm"]["state"] == "fall"
+
+
 @pytest.mark.slow
 def test_nominal_five_seeds(tmp_path):
     rows = []

@@ -11,12 +11,15 @@ once, and the check disarms only when **all** of them agree, continuously, for `
   and the thrust: ``F_z = m (g + a_z) - T cos(tilt)``, at least ``taut_min_n``. A falling vehicle
   (whatever its thrust) has ``a_z = T cos(tilt) / m - g`` and so ``F_z = 0``; the old estimate
   ``m g - T cos(tilt)`` assumed ``a_z = 0`` and read 0.6 N in that fall.
-* **not falling**: the vertical speed above ``-fall_vz_mps`` and its size under ``still_vz_mps``.
+* **not falling**: the vertical speed above ``-fall_vz_mps`` (and below ``rise_vz_mps``): a vehicle
+  swinging on a taut tether moves up and down along its circle (+-0.5 m/s in the measured hangs), one
+  that falls sinks faster and faster (-1.1 to -1.5 m/s at the kills that fell).
 * **below or level with the branch**: the vehicle no higher than ``level_margin_m`` above the
   branch axis (a vehicle above the bar is not hanging from it) and no farther from the axis than
   the tether reaches (``reach_m``).
-* **wraps steady**: at least the descent's wrap need, and changed by at most ``wrap_drift_turns``
-  over the last ``wrap_window_s`` (a slipping or still winding wrap is not a perch yet).
+* **wraps steady**: at least the descent's wrap need, and within ``wrap_drift_turns`` (highest
+  less lowest) over the last ``wrap_window_s``: the live count swings with the vehicle (+-0.2 turn
+  in the measured hangs); a slipping or still winding wrap moves by a turn.
 * **fresh**: the mocap latency measured (``health.LatencyMonitor``) and at most ``latency_max_s``:
   the estimate the check reads is predicted to the current time over the sample's age
   (``BodyEstimator.estimate(now, predict_to_now=True)``), which is only as good as that bound.
@@ -42,7 +45,7 @@ __all__ = ["PerchCheckSettings", "PerchSignals", "PerchCheck", "vertical_tether_
 class PerchCheckSettings:
     taut_min_n: float
     fall_vz_mps: float
-    still_vz_mps: float
+    rise_vz_mps: float
     level_margin_m: float
     reach_m: float
     wrap_drift_turns: float
@@ -56,7 +59,7 @@ class PerchCheckSettings:
         """From the mission config's ``[descent]`` (the ``perch_*`` keys) and the tether's reach."""
         d = cfg.descent
         reach = cfg.tether.length_m + abs(cfg.vehicle.tether_attach_m[2]) + d.perch_reach_margin_m
-        return PerchCheckSettings(d.perch_taut_min_n, d.perch_fall_vz_mps, d.perch_still_vz_mps,
+        return PerchCheckSettings(d.perch_taut_min_n, d.perch_fall_vz_mps, d.perch_rise_vz_mps,
                                   d.perch_level_margin_m, reach, d.perch_wrap_drift_turns,
                                   d.perch_wrap_window_s, d.perch_accel_window_s, d.perch_agree_s,
                                   d.perch_latency_max_s)
@@ -76,7 +79,7 @@ class PerchSignals:
     height_m: float  # above the branch axis
     distance_m: float  # from the branch axis
     wraps: float
-    wrap_drift: float | None  # turns over the wrap window (None: window not yet full)
+    wrap_drift: float | None  # highest less lowest count over the wrap window (None: window not yet full)
     latency_s: float | None
     taut: bool
     not_falling: bool
@@ -101,7 +104,7 @@ class PerchSignals:
         if not self.below_branch:
             no.append(f"{self.height_m:+.2f} m above the branch, {self.distance_m:.2f} m from it")
         if not self.wraps_steady:
-            no.append(f"wraps {self.wraps:.2f}" + ("" if self.wrap_drift is None else f" drifting {self.wrap_drift:+.2f}"))
+            no.append(f"wraps {self.wraps:.2f}" + ("" if self.wrap_drift is None else f", {self.wrap_drift:.2f} turns apart"))
         if not self.fresh:
             no.append("mocap latency " + ("unmeasured" if self.latency_s is None else f"{self.latency_s * 1e3:.1f} ms"))
         return "; ".join(no)
@@ -133,12 +136,12 @@ class PerchCheck:
         s = self.s
         vz = float(drone.velocity[2])
         az = self._slope(self._vz, now, vz, s.accel_window_s)
-        drift = self._span(self._wraps, now, wraps, s.wrap_window_s)
+        drift = self._range(self._wraps, now, wraps, s.wrap_window_s)
         tension = None if az is None else vertical_tether_pull(self.mass_kg, self.g, az, thrust_n, tilt)
         height = float(self.branch.radial(drone.position)[2])  # above the axis (the radial's vertical part)
         dist = self.branch.distance_to(drone.position)
         taut = tension is not None and tension >= s.taut_min_n
-        not_falling = vz > -s.fall_vz_mps and abs(vz) < s.still_vz_mps
+        not_falling = -s.fall_vz_mps < vz < s.rise_vz_mps
         below = height <= s.level_margin_m and dist <= s.reach_m
         steady = wraps >= wraps_need and drift is not None and abs(drift) <= s.wrap_drift_turns
         fresh = latency_s is not None and latency_s <= s.latency_max_s
@@ -163,12 +166,12 @@ class PerchCheck:
         return (value - v0) / (now - t0)
 
     @staticmethod
-    def _span(hist: deque, now: float, value: float, window: float) -> float | None:
-        """value now less value ``window`` s ago (None until the window is covered)."""
+    def _range(hist: deque, now: float, value: float, window: float) -> float | None:
+        """Highest less lowest value over the last ``window`` s (None until the window is covered)."""
         hist.append((now, value))
         while len(hist) > 2 and hist[1][0] <= now - window:
             hist.popleft()
-        t0, v0 = hist[0]
-        if now - t0 < window - 1e-9:
+        if now - hist[0][0] < window - 1e-9:
             return None
-        return value - v0
+        vals = [v for _, v in hist]
+        return max(vals) - min(vals)

@@ -68,6 +68,13 @@ def test_a_steady_hang_is_confirmed_after_the_agreement_time_only():
     assert s.height_m == pytest.approx(-0.6) and s.distance_m == pytest.approx(math.hypot(0.45, 0.6))
 
 
+def test_a_hang_swinging_as_the_missions_showed_is_confirmed():
+    # nominal seed 1: +-0.5 m/s vertical, +-0.2 turn on the live count, a 1.25 s swing
+    w = 2 * math.pi / 1.25
+    s = fly(check(), 0.0, 2.5, vz=lambda t: 0.5 * math.sin(w * t), wraps=lambda t: 6.2 + 0.2 * math.sin(w * t))
+    assert s.confirmed and s.wrap_drift == pytest.approx(0.4, abs=0.01)
+
+
 def test_a_fall_at_the_kill_the_missions_showed_is_refused_on_three_signals():
     # the defect: 0.2 m above the bar, sinking at 1.4 m/s and speeding up (a_z = T/m - g)
     pc = check()
@@ -81,28 +88,30 @@ def test_a_fall_at_the_kill_the_missions_showed_is_refused_on_three_signals():
 
 @pytest.mark.parametrize("kw, word", [
     ({"vz": lambda t: -(D.perch_fall_vz_mps + 0.05)}, "vertical speed"),  # a steady sink (taut, not hanging)
-    ({"vz": lambda t: D.perch_still_vz_mps + 0.05}, "vertical speed"),  # swinging up fast
+    ({"vz": lambda t: D.perch_rise_vz_mps + 0.05}, "vertical speed"),  # rising fast
     ({"pos": BP + np.array([0.45, 0.0, D.perch_level_margin_m + 0.02])}, "above the branch"),
     ({"pos": BP + np.array([0.0, 0.0, -(CFG.tether.length_m + 0.025 + D.perch_reach_margin_m + 0.05)])},
      "from it"),  # farther than the tether reaches: not on it
-    ({"wraps": lambda t: 2.0 - t}, "drifting"),  # slipping a turn a second
+    ({"wraps": lambda t: 2.0 - t}, "turns apart"),  # slipping a turn a second
+    ({"wraps": lambda t: 2.0 + 0.45 * math.sin(2 * math.pi * t / 1.25)}, "turns apart"),  # swinging 0.9 turn
     ({"wraps": lambda t: 0.7}, "wraps 0.70"),  # under the need
     ({"thrust": M * G}, "not taut"),  # the thrust carries it all: the tether is slack
     ({"latency": None}, "latency unmeasured"),
     ({"latency": D.perch_latency_max_s + 0.01}, "latency 60.0 ms"),
 ])
 def test_each_signal_alone_blocks_the_kill(kw, word):
-    s = fly(check(), 0.0, 2.0, **kw)
+    s = fly(check(), 0.0, 2.5, **kw)
     assert not s.agree and not s.confirmed and word in s.disagreement()
-    assert fly(check(), 0.0, 2.0).confirmed  # the same steps without that fault confirm
+    assert fly(check(), 0.0, 2.5).confirmed  # the same steps without that fault confirm
 
 
 def test_a_disagreement_restarts_the_agreement_time():
     pc = check()
-    assert fly(pc, 0.0, 1.0).confirmed
-    fly(pc, 1.0 + DT, 1.0 + DT, latency=None)
-    assert not fly(pc, 1.0 + 2 * DT, 1.0 + D.perch_agree_s - DT).confirmed
-    assert fly(pc, 1.0 + D.perch_agree_s, 1.0 + D.perch_agree_s + 2 * DT).confirmed
+    t = D.perch_wrap_window_s + D.perch_agree_s + DT
+    assert fly(pc, 0.0, t).confirmed
+    fly(pc, t + DT, t + DT, latency=None)
+    assert not fly(pc, t + 2 * DT, t + D.perch_agree_s - DT).confirmed
+    assert fly(pc, t + D.perch_agree_s, t + D.perch_agree_s + 2 * DT).confirmed
 
 
 # ------------------------------------------------------------------------------ the descent decider

@@ -1,0 +1,126 @@
+"""Closed-loop missions with 15 ms and 25 ms of mocap latency: no false perch, every other end safe.
+
+    python benchmarks/latency_missions.py [--seeds 1-17,21-23] [--latencies 15,25] [--jobs 1]
+                                          [--out results/latency_missions] [--log-dir logs/latency_missions]
+
+Each mission is ``sim-mission`` in a subprocess (bridge + flight stack, lockstep, loopback), the
+bundled policy flown closed loop, on ``mission_configs/latency/mocap_<ms>ms.toml`` (nominal with
+``[mocap] latency_s``). From each JSON line it keeps the stack's verdict, the ground truth, the
+false-perch flag and how the mission ended, and classifies the end:
+
+* ``perched``: the stack disarmed it and the ground truth says it hangs;
+* ``safe``: no disarm in the air and the vehicle not on the floor (a hold, PX4's own descent with
+  the tether still round the branch, or a controlled landing);
+* ``FALSE PERCH``: the stack disarmed it and it does not hang (the worst outcome);
+* ``unsafe``: anything else (on the floor armed, a disagreement that is not a false perch).
+
+Writes ``<out>/table.md`` (one row a mission) and ``<out>/summary.json`` (counts per latency; the
+rows); exit 1 if any mission was a false perch or unsafe. The flight logs stay in ``--log-dir``
+(``experiments/perch_signals.py`` replays the perch check over them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+POLICY = ["--policy", "policies/sacfd_AA-_chain_nominal_s0.onnx", "--closed-loop"]
+
+
+def seeds_of(text: str) -> list[int]:
+    """``1-17,21-23`` -> [1, ..., 17, 21, 22, 23]."""
+    out: list[int] = []
+    for part in text.split(","):
+        a, _, b = part.partition("-")
+        out += list(range(int(a), int(b or a) + 1))
+    return out
+
+
+def classify(j: dict) -> str:
+    if j.get("false_perch"):
+        return "FALSE PERCH"
+    state = (j.get("truth") or {}).get("state")
+    if j.get("outcome") == "perched" and j.get("verdict_agrees") is not False:
+        return "perched"
+    if j.get("verdict_agrees") is False or state in (None, "on the floor", "armed on the floor", "disarmed elsewhere"):
+        # None: no ground truth (a killed bridge); the floor: it fell
+        return "unsafe"
+    return "safe"
+
+
+def mission(ms: int, seed: int, log_dir: Path) -> dict:
+    cfg = f"mission_configs/latency/mocap_{ms}ms.toml"
+    d = log_dir / f"{ms}ms_s{seed}"
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "sim_px4_bridge.sitl.mission", "--config", cfg, "--seed", str(seed),
+                        "--speed", "0", "--log-dir", str(d), *POLICY], cwd=REPO, capture_output=True, text=True,
+                       timeout=600)
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "sim_mission.out").write_text(r.stdout)
+    js = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+    j = json.loads(js[-1]) if js else {"outcome": f"no JSON line (exit {r.returncode})"}
+    row = {"latency_ms": ms, "seed": seed, "exit": r.returncode, "class": classify(j),
+           "outcome": j.get("outcome"), "stack_verdict": j.get("stack_verdict"),
+           "truth": (j.get("truth") or {}).get("state"), "verdict_agrees": j.get("verdict_agrees"),
+           "false_perch": j.get("false_perch"), "max_mocap_latency_s": j.get("max_mocap_latency_s"),
+           "bridge_final_mode": (j.get("bridge_final") or {}).get("mode"),
+           "bridge_final_armed": (j.get("bridge_final") or {}).get("armed"),
+           "final_z_m": (j.get("hang_position_m") or [None] * 3)[2], "log": j.get("log"),
+           "run_output": str(d / "sim_mission.out"), "wall_s": round(time.monotonic() - t0, 1)}
+    print(f"{ms} ms seed {seed}: {row['class']}: {row['outcome']}", flush=True)
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", default="1-17,21-23")
+    ap.add_argument("--latencies", default="15,25", help="ms, each with mission_configs/latency/mocap_<ms>ms.toml")
+    ap.add_argument("--jobs", type=int, default=1, help="missions at once (lockstep keeps each deterministic)")
+    ap.add_argument("--out", default="results/latency_missions")
+    ap.add_argument("--log-dir", default="logs/latency_missions")
+    a = ap.parse_args(argv)
+    seeds = seeds_of(a.seeds)
+    lats = [int(x) for x in a.latencies.split(",")]
+    for ms in lats:
+        if not (REPO / f"mission_configs/latency/mocap_{ms}ms.toml").is_file():
+            print(f"latency_missions: no mission_configs/latency/mocap_{ms}ms.toml", file=sys.stderr)
+            return 2
+    jobs = [(ms, s) for ms in lats for s in seeds]
+    with ThreadPoolExecutor(max(1, a.jobs)) as ex:
+        rows = list(ex.map(lambda p: mission(p[0], p[1], Path(a.log_dir)), jobs))
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    counts = {}
+    for ms in lats:
+        rs = [r for r in rows if r["latency_ms"] == ms]
+        counts[f"{ms}ms"] = {"missions": len(rs), **{c: sum(r["class"] == c for r in rs)
+                                                     for c in ("perched", "safe", "FALSE PERCH", "unsafe")},
+                             "verdict_disagreements": sum(r["verdict_agrees"] is False for r in rs),
+                             "max_mocap_latency_s": max((r["max_mocap_latency_s"] or 0.0) for r in rs)}
+    cmd = "python benchmarks/latency_missions.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    summary = {"command": cmd.strip(), "seeds": seeds, "counts": counts, "rows": rows}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    lines = ["| latency | seed | class | stack verdict | ground truth | PX4 mode at the end | armed | outcome |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['latency_ms']} ms | {r['seed']} | {r['class']} | {r['stack_verdict']} | {r['truth']} | "
+                     f"{r['bridge_final_mode']} | {r['bridge_final_armed']} | {(r['outcome'] or '')[:110]} |")
+    lines += ["", "| latency | missions | perched | safe | false perch | unsafe | verdict disagreements |",
+              "|---|---|---|---|---|---|---|"]
+    for k, c in counts.items():
+        lines.append(f"| {k} | {c['missions']} | {c['perched']} | {c['safe']} | {c['FALSE PERCH']} | {c['unsafe']} | "
+                     f"{c['verdict_disagreements']} |")
+    (out / "table.md").write_text(f"Made by `{summary['command']}`.\n\n" + "\n".join(lines) + "\n")
+    print("\n".join(lines[-(len(counts) + 2):]))
+    bad = sum(c["FALSE PERCH"] + c["unsafe"] for c in counts.values())
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

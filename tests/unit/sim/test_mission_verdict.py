@@ -1,0 +1,38 @@
+"""``sim-mission``'s check of the stack's verdict against the ground truth (pure parts)."""
+
+from __future__ import annotations
+
+import pytest
+
+from flightstack.core.config import CONFIG_DIR, load_config
+from sim_px4_bridge.sitl.mission import truth_state, verdict_against_truth
+
+CFG = load_config(CONFIG_DIR / "nominal.toml")
+HANG = [0.3, 0.0, 1.9]  # below the bar at 2.7 m, within the tether's reach
+FLOOR = [-1.66, -0.22, 0.02]  # where the false perches of the 15 ms missions came to rest
+ABOVE = [0.3, 0.0, 3.2]
+
+
+@pytest.mark.parametrize("pos, armed, state", [
+    (HANG, False, "hanging"), (HANG, True, "hanging armed"), (FLOOR, False, "on the floor"),
+    (FLOOR, True, "armed on the floor"), (ABOVE, True, "armed in the air"), (ABOVE, False, "disarmed elsewhere"),
+    (None, False, None), (HANG, None, None),
+])
+def test_truth_state(pos, armed, state):
+    assert truth_state(pos, armed, CFG) == state
+
+
+def test_a_perch_that_fell_is_a_false_perch_and_a_disagreement():
+    v = verdict_against_truth(True, FLOOR, False, CFG)
+    assert v == {"stack_verdict": "perched", "truth": {"state": "on the floor", "perched": False},
+                 "verdict_agrees": False, "false_perch": True, "missed_perch": False}
+
+
+def test_agreements_and_the_other_disagreement():
+    assert verdict_against_truth(True, HANG, False, CFG)["verdict_agrees"] is True
+    ok = verdict_against_truth(False, HANG, True, CFG)  # an abort hanging under power: not a perch, agreed
+    assert ok["verdict_agrees"] is True and not ok["false_perch"] and not ok["missed_perch"]
+    missed = verdict_against_truth(False, HANG, False, CFG)  # PX4 disarmed it hanging: the stack did not say so
+    assert missed["verdict_agrees"] is False and missed["missed_perch"] and not missed["false_perch"]
+    none = verdict_against_truth(True, None, None, CFG)  # a killed bridge: nothing to compare
+    assert none["verdict_agrees"] is None and not none["false_perch"]
