@@ -9,13 +9,17 @@ bundled policy flown closed loop, on ``mission_configs/latency/mocap_<ms>ms.toml
 false-perch flag and how the mission ended, and classifies the end:
 
 * ``perched``: the stack disarmed it and the ground truth says it hangs;
-* ``safe``: no disarm in the air and the vehicle not on the floor (a hold, PX4's own descent with
-  the tether still round the branch, or a controlled landing);
+* ``safe``: no kill that fell, the stack's word on the end agrees with the ground truth, and the
+  vehicle ended on the launch stand (never flew), hanging or on the floor disarmed by PX4's LAND
+  after a tethered abort (``flightstack/mission/phases/abort.py``), or held by PX4 (an abort
+  without the tether round the branch);
 * ``FALSE PERCH``: the stack disarmed it and it does not hang (the worst outcome);
-* ``unsafe``: anything else (on the floor armed, a disagreement that is not a false perch).
+* ``unsafe``: anything else (armed on the floor, disarmed off the branch, armed with the tether
+  round the branch, a disagreement with the truth, no ground truth).
 
 Writes ``<out>/table.md`` (one row a mission) and ``<out>/summary.json`` (counts per latency; the
-rows); exit 1 if any mission was a false perch or unsafe. The flight logs stay in ``--log-dir``
+rows); the last line is ``missions=<n> perched=<p> safe=<s> false_perches=<f> unsafe=<u>
+verdict_disagreements=<d>``; exit 1 if any mission was a false perch or unsafe. The flight logs stay in ``--log-dir``
 (``experiments/perch_signals.py`` replays the perch check over them).
 """
 
@@ -30,6 +34,9 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+#: the tethered abort's threshold ([approach] tethered_wraps): armed at the end with the world's
+#: wrap count at or above it is tied to the branch
+TETHERED_WRAPS = 0.5
 POLICY = ["--policy", "policies/sacfd_AA-_chain_nominal_s0.onnx", "--closed-loop"]
 
 
@@ -48,9 +55,12 @@ def classify(j: dict) -> str:
     state = (j.get("truth") or {}).get("state")
     if j.get("outcome") == "perched" and j.get("verdict_agrees") is not False:
         return "perched"
-    if j.get("verdict_agrees") is False or state in (None, "on the floor", "armed on the floor", "disarmed elsewhere"):
-        # None: no ground truth (a killed bridge); the floor: it fell
+    if j.get("verdict_agrees") is False or state in (None, "armed on the floor", "disarmed elsewhere", "hanging armed"):
+        # None: no ground truth (a killed bridge); armed on the floor, disarmed off the branch or
+        # armed on the tether: not an end
         return "unsafe"
+    if (j.get("bridge_final") or {}).get("armed") and (j.get("wraps_truth_final") or 0.0) >= TETHERED_WRAPS:
+        return "unsafe"  # armed in the air with the tether round the branch: what the tethered end replaces
     return "safe"
 
 
@@ -69,6 +79,7 @@ def mission(ms: int, seed: int, log_dir: Path) -> dict:
            "outcome": j.get("outcome"), "stack_verdict": j.get("stack_verdict"),
            "truth": (j.get("truth") or {}).get("state"), "verdict_agrees": j.get("verdict_agrees"),
            "false_perch": j.get("false_perch"), "max_mocap_latency_s": j.get("max_mocap_latency_s"),
+           "stack_end": j.get("stack_end"), "tethered_land": j.get("safe_end"),
            "bridge_final_mode": (j.get("bridge_final") or {}).get("mode"),
            "bridge_final_armed": (j.get("bridge_final") or {}).get("armed"),
            "final_z_m": (j.get("hang_position_m") or [None] * 3)[2], "log": j.get("log"),
@@ -106,10 +117,10 @@ def main(argv: list[str] | None = None) -> int:
     cmd = "python benchmarks/latency_missions.py " + " ".join(argv if argv is not None else sys.argv[1:])
     summary = {"command": cmd.strip(), "seeds": seeds, "counts": counts, "rows": rows}
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
-    lines = ["| latency | seed | class | stack verdict | ground truth | PX4 mode at the end | armed | outcome |",
+    lines = ["| latency | seed | class | stack's end | ground truth | PX4 mode at the end | armed | outcome |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['latency_ms']} ms | {r['seed']} | {r['class']} | {r['stack_verdict']} | {r['truth']} | "
+        lines.append(f"| {r['latency_ms']} ms | {r['seed']} | {r['class']} | {r['stack_end']} | {r['truth']} | "
                      f"{r['bridge_final_mode']} | {r['bridge_final_armed']} | {(r['outcome'] or '')[:110]} |")
     lines += ["", "| latency | missions | perched | safe | false perch | unsafe | verdict disagreements |",
               "|---|---|---|---|---|---|---|"]
@@ -119,6 +130,10 @@ def main(argv: list[str] | None = None) -> int:
     (out / "table.md").write_text(f"Made by `{summary['command']}`.\n\n" + "\n".join(lines) + "\n")
     print("\n".join(lines[-(len(counts) + 2):]))
     bad = sum(c["FALSE PERCH"] + c["unsafe"] for c in counts.values())
+    tot = {k: sum(c[k] for c in counts.values()) for k in ("missions", "perched", "safe", "FALSE PERCH", "unsafe",
+                                                           "verdict_disagreements")}
+    print(f"missions={tot['missions']} perched={tot['perched']} safe={tot['safe']} false_perches={tot['FALSE PERCH']} "
+          f"unsafe={tot['unsafe']} verdict_disagreements={tot['verdict_disagreements']}")
     return 1 if bad else 0
 
 

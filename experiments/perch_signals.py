@@ -84,7 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         if not p.endswith(".mcap"):  # sim-mission's stdout: its JSON line names the log and the truth
             line = [ln for ln in Path(p).read_text().splitlines() if ln.startswith("{")][-1]
             j = json.loads(line)
-            p, truth = j.get("log"), j.get("hanging_truth")
+            p = j.get("log")
+            state = (j.get("truth") or {}).get("state")
+            truth = (state == "hanging") if state else j.get("hanging_truth")
             if not p:
                 continue
         r = replay(Path(p), cfg)
@@ -97,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         row = {"log": p, "hung": r["hung"], "end": (r["end"] or {}).get("to"), "at_end": sig.as_dict(),
                "disagreement": sig.disagreement()}
         rows.append(row)
-        print(f"{Path(p).name}: truth {'hangs' if r['hung'] else 'fell' if r['hung'] is False else 'armed'}; "
+        print(f"{Path(p).name}: truth {'hangs' if r['hung'] else 'does not hang' if r['hung'] is False else 'unknown'}; "
               f"descent -> {row['end']}; at its end: pull {sig.tension_n}, vz {sig.vz_mps:+.2f}, height "
               f"{sig.height_m:+.2f}, drift {sig.wrap_drift}; disagree: {row['disagreement'] or 'none'}")
         if r["hung"]:
@@ -107,6 +109,12 @@ def main(argv: list[str] | None = None) -> int:
                         v = getattr(s, k)
                         if v is not None:
                             held[k].append(v)
+    fell = [r for r in rows if r["hung"] is False and r["end"] == "hanging"]
+    print(f"kills whose vehicle did not hang: {len(fell)}")
+    for k in ("tension_n", "vz_mps", "height_m"):
+        v = [r["at_end"][k] for r in fell if r["at_end"][k] is not None]
+        if v:
+            print(f"  {k} at the kill: min {min(v):+.3f}, max {max(v):+.3f}")
     print("over the descents that hung, last", a.window, "s before the end:")
     for k, v in held.items():
         if v:

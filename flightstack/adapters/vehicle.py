@@ -465,6 +465,11 @@ class Vehicle:
         """PX4's forced disarm (MAV_CMD_COMPONENT_ARM_DISARM p2=21196): motors off, in the air too."""
         await self._command("kill (forced disarm)", lambda: self._plugins["action"].kill())
 
+    async def land(self) -> None:
+        """PX4's AUTO.LAND: descend at MPC_LAND_SPEED until its land detector declares landed, then
+        disarm after COM_DISARM_LAND (needs a local position: the vision stream must go on)."""
+        await self._command("land", lambda: self._plugins["action"].land())
+
     async def offboard_start(self) -> None:
         await self._command("offboard start", lambda: self._plugins["offboard"].start())
 

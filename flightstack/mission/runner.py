@@ -53,9 +53,11 @@ from flightstack.mission.closed_loop import ClosedLoopApproach
 from flightstack.mission.descent import DescentOutput
 from flightstack.mission.health import LatencyMonitor
 from flightstack.mission.inputs import MocapHealth, StepInputs, guard_context
-from flightstack.mission.phases.abort import Ending, MissionEnd, armed_on_the_stand, disarm_on_the_stand, interrupt
+from flightstack.mission.phases.abort import (Ending, MissionEnd, armed_on_the_stand, disarm_on_the_stand, interrupt,
+                                              letdown_point)
 from flightstack.mission.phases.approach import ClosedLoopPhase, OpenLoopApproach
 from flightstack.mission.phases.descent import Descent, wraps_needed
+from flightstack.mission.phases.motion import move_toward
 from flightstack.mission.phases.output import PhaseDecider, PhaseOutput
 from flightstack.mission.phases.takeoff import LaunchWatch, Takeoff
 from flightstack.mission.phases.wrapping import WrapTracker, Wrapping
@@ -138,12 +140,22 @@ class Mission:
         self.max_latency_s = 0.0  # mocap latency (health.LatencyMonitor), worst body, in flight
         self.max_link_loss = 0.0  # MAVLink attitude stream lost (health.StreamLossMonitor), in flight
         self.disarmed = False
+        self._clear_move: tuple[float, np.ndarray, np.ndarray] | None = None  # a tethered abort's move clear of the branch
+        #: how a tethered abort ended (``_land_tethered``): None if none did
+        self.safe_end: dict[str, Any] | None = None
         ingest.listeners.append(self._on_mocap)
 
     @property
     def closed_loop(self) -> ClosedLoopApproach | None:
         """The closed-loop approach flown, or None (the open-loop path)."""
         return self.approach.loop if isinstance(self.approach, ClosedLoopPhase) else None
+
+    @property
+    def tethered(self) -> bool:
+        """In the air with the tether round the branch (``approach.tethered_wraps``): an abort's
+        safe end is then PX4's LAND on the tether, not its HOLD (``phases.abort``)."""
+        return bool(self.launch.left and self.vehicle.state.armed is not False
+                    and self.tether.wraps >= self.cfg.approach.tethered_wraps)
 
     # ---------------------------------------------------------------- measurements
     @property
@@ -311,9 +323,25 @@ class Mission:
         decider = self._deciders.get(self.sm.phase)
         if decider is not None:
             await self._carry_out(now, decider.update(self._inputs(now)))
+        if self.sm.phase is Phase.ABORT and self.sm.stream is Stream.POSITION and self.tethered:
+            self._move_clear_of_the_branch(now)
         await self._send_setpoint(now)
         if self.on_step is not None:
             self.on_step(self)
+
+    def _move_clear_of_the_branch(self, now: float) -> None:
+        """A tethered abort's hold moves, at the descent entry speed, to ``letdown_point``: where
+        PX4's LAND can let it down without landing on the branch."""
+        if self._clear_move is None:
+            w = self.cfg.wrapping
+            start = np.asarray(self.hold_pos, float).copy()
+            end = letdown_point(self.branch, start, w.entry_distance_fraction * self.cfg.tether.length_m,
+                                self.descent.approach_dir)
+            self._clear_move = (now, start, end)
+            self.log.log("/event", now, {"event": "tethered_abort_move", "from": start, "to": end,
+                                         "wraps": self.tether.wraps})
+        t0, start, end = self._clear_move
+        self.hold_pos = move_toward(start, end, self.cfg.wrapping.entry_speed_mps, now - t0)
 
     async def _carry_out(self, now: float, out: PhaseOutput) -> None:
         """A decider's output, in the order ``PhaseOutput`` states."""
@@ -415,47 +443,115 @@ class Mission:
             await self._record_after_disarm()
         return self._result()
 
-    async def _record_after_disarm(self) -> None:
-        """After the kill, go on stepping the ticker (no setpoints, no commands) while the mocap
-        and telemetry listeners keep logging, until the vehicle is still (``record_still_mps`` for
-        ``record_still_s``) or ``record_after_disarm_s`` of mission time passed: what happened to
-        the vehicle after its motors were cut (a hang or a fall) is then in the log. On the
-        mission's clock, so in lockstep it ends at the same tick every run (its last tick stays
-        unacked, as the mission's did); bounded in wall time too, for a vehicle that vanished."""
-        d = self.cfg.descent
+    async def _tick_until(self, done: Callable[[float], str | None], max_s: float) -> tuple[str, float]:
+        """Step the ticker on (no setpoints, no commands; the listeners go on logging the mocap and
+        telemetry, and the vision stream goes on to PX4) until ``done(now)`` names a reason or
+        ``max_s`` of mission time passed ("time"). On the mission's clock, so in lockstep it ends
+        at the same tick every run (its last tick stays unacked, as the mission's did); bounded
+        in wall time too ("no clock"), for a bridge that stopped ticking. (reason, mission time)."""
         t0 = now = self.clock.now()
-        w_end = time.monotonic() + 3.0 * d.record_after_disarm_s + 5.0
-        still_since: float | None = None
-        why, speed = "time", math.inf
-        while d.record_after_disarm_s > 0.0:
+        w_end = time.monotonic() + 3.0 * max_s + 5.0
+        while max_s > 0.0:
             self.ticker.done()
             await self.ticker.wait()
             now = self.clock.now()
-            e = self.drone_estimate()
-            speed = math.inf if e is None else math.sqrt(sum(v * v for v in e.velocity))
-            still_since = (still_since if still_since is not None else now) if speed < d.record_still_mps else None
-            if still_since is not None and now - still_since >= d.record_still_s:
-                why = "still"
-                break
-            if now - t0 >= d.record_after_disarm_s - 1e-9:
+            why = done(now)
+            if why:
+                return why, now
+            if now - t0 >= max_s - 1e-9:
                 break
             if time.monotonic() > w_end:
-                why = "no clock"
-                break
+                return "no clock", now
+        return "time", now
+
+    def _speed(self) -> float:
         e = self.drone_estimate()
+        return math.inf if e is None else math.sqrt(sum(v * v for v in e.velocity))
+
+    async def _record_after_disarm(self) -> None:
+        """After the kill the log records on until the vehicle is still (``record_still_mps`` for
+        ``record_still_s``) or ``record_after_disarm_s`` passed: what happened to the vehicle after
+        its motors were cut (a hang or a fall) is then in the log."""
+        d = self.cfg.descent
+        t0 = self.clock.now()
+        still: list[float] = []
+
+        def is_still(now: float) -> str | None:
+            if self._speed() >= d.record_still_mps:
+                still.clear()
+                return None
+            still.append(now)
+            return "still" if now - still[0] >= d.record_still_s else None
+
+        why, now = await self._tick_until(is_still, d.record_after_disarm_s)
+        e = self.drone_estimate()
+        sp = self._speed()
         self.log.log("/event", now, {"event": "recorded_after_disarm", "why": why, "after_s": round(now - t0, 4),
-                                     "speed_mps": None if not math.isfinite(speed) else round(speed, 4),
+                                     "speed_mps": round(sp, 4) if math.isfinite(sp) else None,
                                      "position": None if e is None else e.position})
+
+    def _where(self) -> str:
+        """Where the stack's own estimate has the vehicle: hanging (below the branch, within the
+        tether's reach, off the floor), on the ground, or elsewhere."""
+        e = self.drone_estimate()
+        if e is None:
+            return "unknown"
+        if e.position[2] <= 0.15:
+            return "on the ground"
+        c = self.cfg
+        reach = c.tether.length_m + abs(c.vehicle.tether_attach_m[2]) + c.descent.perch_reach_margin_m
+        if self.branch.radial(e.position)[2] < 0.0 and self.branch.distance_to(e.position) <= reach:
+            return "hanging"
+        return "elsewhere"
+
+    async def _land_tethered(self) -> None:
+        """The safe end of a tethered abort (``phases.abort``): PX4's LAND, the vision stream going
+        on, until PX4 disarms it (on the tether or the floor) or ``tethered_land_timeout_s``; then
+        PX4's HOLD. Offboard is left first (MAVSDK's stop asks for HOLD), then LAND is asked for."""
+        a = self.cfg.approach
+        now = self.clock.now()
+        wraps = self.tether.wraps
+        print(f"[{now:9.3f}] tethered abort ({wraps:.2f} turns round the branch): PX4 LAND lets it down on the "
+              f"tether until PX4 disarms it", flush=True)
+        self.log.log("/event", now, {"event": "tethered_land", "wraps": wraps, "position": self.drone_estimate().position
+                                     if self.drone_estimate() is not None else None})
+        if self._offboard_started:
+            try:
+                await self.vehicle.offboard_stop()
+            except Exception as exc:
+                self.log.log("/event", now, {"event": "offboard_stop_failed", "error": str(exc)})
+            self._offboard_started = False
+        try:
+            await self.vehicle.land()
+        except Exception as exc:
+            self.log.log("/event", now, {"event": "land_failed", "error": str(exc)})
+            self.safe_end = {"kind": "tethered land", "landed": False, "error": str(exc)}
+            await self._hand_over_to_px4_hold()
+            return
+        why, t_end = await self._tick_until(lambda t: "disarmed" if self.vehicle.state.armed is False else None,
+                                            a.tethered_land_timeout_s)
+        where = self._where()
+        self.safe_end = {"kind": "tethered land", "disarmed": why == "disarmed", "where": where,
+                         "after_s": round(t_end - now, 3), "wraps": round(self.tether.wraps, 3),
+                         "flight_mode": self.vehicle.state.flight_mode}
+        self.log.log("/event", t_end, {"event": "tethered_land_end", **self.safe_end})
+        print(f"[{t_end:9.3f}] tethered land: " + (f"disarmed by PX4, {where}" if why == "disarmed"
+                                                   else f"not disarmed after {a.tethered_land_timeout_s} s ({where})"),
+              flush=True)
+        if why != "disarmed":
+            await self._hand_over_to_px4_hold()
 
     async def _finish(self) -> bool:
         """Carry out the end of the mission if it is there (``MissionEnd``); True: it ended."""
-        ending = self.end.update(self.sm.phase, self.sm.stream, self.clock.now())
+        ending = self.end.update(self.sm.phase, self.sm.stream, self.clock.now(), self.tethered)
         if ending is Ending.CONFIRM_DISARM:
             await self._confirm_disarm()
         elif ending is Ending.DISARM_ON_THE_STAND:
             await self._disarm_on_the_stand()
         elif ending is Ending.HAND_OVER_TO_PX4:
             await self._hand_over_to_px4_hold()
+        elif ending is Ending.LAND_TETHERED:
+            await self._land_tethered()
         return ending is not None
 
     def _release_preflight_hold(self) -> None:
@@ -515,4 +611,9 @@ class Mission:
                     "setpoints_sent": self.vehicle.setpoints_sent,
                     "setpoints_unconfirmed": getattr(self.vehicle, "setpoints_unconfirmed", 0),
                     "max_mocap_latency_s": round(self.max_latency_s, 4),
-                    "max_link_loss": round(self.max_link_loss, 3)})
+                    "max_link_loss": round(self.max_link_loss, 3),
+                    # the stack's own verdict on where the vehicle ended (sim-mission checks it against the truth)
+                    "stack_end": "perched" if perched else (
+                        f"{self.safe_end['where']}, disarmed by PX4" if self.safe_end and self.safe_end.get("disarmed")
+                        else "armed" if self.vehicle.state.armed else "disarmed"),
+                    "safe_end": self.safe_end})

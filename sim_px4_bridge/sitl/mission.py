@@ -265,12 +265,15 @@ class SimHooks:
             self.descent.append((o.thrust_fraction, o.tilt, o.tension_n, o.clearance_m))
 
 
-def truth_state(final, armed: bool | None, cfg) -> str | None:
-    """Where the ground truth left the vehicle, in words: ``hanging`` (disarmed, hanging from the
-    branch), ``hanging armed`` (on the tether under power), ``on the floor``, ``disarmed elsewhere``,
-    ``armed in the air``; None without a ground truth (a killed bridge, a diverged world)."""
+def truth_state(final, armed: bool | None, cfg, on_stand: bool = False) -> str | None:
+    """Where the ground truth left the vehicle, in words: ``on the launch stand`` (it never left
+    it), ``hanging`` (disarmed, hanging from the branch), ``hanging armed`` (on the tether under
+    power), ``on the floor``, ``disarmed elsewhere``, ``armed in the air``; None without a ground
+    truth (a killed bridge, a diverged world)."""
     if final is None or armed is None:
         return None
+    if on_stand:
+        return "on the launch stand" + (", armed" if armed else "")
     hangs = hangs_from_the_branch(final, cfg)
     if final[2] <= FLOOR_CLEARANCE_M:
         return "armed on the floor" if armed else "on the floor"
@@ -279,19 +282,25 @@ def truth_state(final, armed: bool | None, cfg) -> str | None:
     return "armed in the air" if armed else "disarmed elsewhere"
 
 
-def verdict_against_truth(stack_perched: bool, final, armed: bool | None, cfg) -> dict[str, Any]:
-    """The stack's own verdict (perched: it disarmed the vehicle hanging; not perched) beside the
-    ground truth. ``false_perch``: the stack disarmed and the drone does not hang (the worst outcome);
-    ``missed_perch``: the stack did not perch yet the drone hangs disarmed (PX4 disarmed it, say).
+def verdict_against_truth(stack_perched: bool, final, armed: bool | None, cfg, on_stand: bool = False,
+                          stack_end: str | None = None) -> dict[str, Any]:
+    """The stack's own verdict beside the ground truth. ``stack_perched``: it disarmed the vehicle
+    hanging (its kill); ``stack_end``: its words for where the vehicle ended (``MissionResult``'s;
+    ``hanging, disarmed by PX4`` after a tethered abort's LAND). The vehicle hangs disarmed by
+    the stack's account when it perched or said so; that is compared with the truth's hang.
+    ``false_perch``: the stack disarmed and the drone does not hang (the worst outcome);
+    ``missed_perch``: the drone hangs disarmed and the stack did not say so (PX4 disarmed it, say).
     ``verdict_agrees`` None: no ground truth to compare with."""
-    state = truth_state(final, armed, cfg)
+    state = truth_state(final, armed, cfg, on_stand)
     truth_perched = None if state is None else state == "hanging"
-    agrees = None if truth_perched is None else truth_perched == stack_perched
-    return {"stack_verdict": "perched" if stack_perched else "not perched",
+    stack_hangs = stack_perched or stack_end == "hanging, disarmed by PX4"
+    agrees = None if truth_perched is None else truth_perched == stack_hangs
+    return {"stack_verdict": "perched" if stack_perched else (stack_end or "not perched") if stack_hangs else "not perched",
+            "stack_end": stack_end,
             "truth": {"state": state, "perched": truth_perched},
             "verdict_agrees": agrees,
             "false_perch": bool(stack_perched and truth_perched is False),
-            "missed_perch": bool(not stack_perched and truth_perched is True)}
+            "missed_perch": bool(not stack_hangs and truth_perched is True)}
 
 
 def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, Any] | None, wall: float,
@@ -329,7 +338,8 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
                        f"z = {final[2]:.2f} m, the branch at {b[2]:.2f} m)")
             exit_code = 1
     verdict = verdict_against_truth(out.get("outcome") == "perched", final if final_src == "ground truth at the bridge's exit" else None,
-                                    (bridge_exit or {}).get("armed"), cfg)
+                                    (bridge_exit or {}).get("armed"), cfg, bool((hooks.last_truth or {}).get("on_stand")),
+                                    out.get("stack_end"))
     if verdict["verdict_agrees"] is False:
         exit_code = 1
         if outcome == "perched":  # cannot be (a false perch is "fell after the disarm" above): kept for safety
@@ -346,6 +356,7 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
         "exit_code": exit_code,
         "hanging_truth": hanging,  # after a perch: does the drone hang from the branch (ground truth)
         **verdict,
+        "safe_end": out.get("safe_end"),  # a tethered abort's end (PX4 LAND on the tether), or None
         "phase": out.get("phase"),
         "faults": fault_names,
         "faults_fired": hooks.fault_fired,

@@ -195,6 +195,8 @@ def test_robustness_case(tmp_path, case):
 # scenario -> (regex the stack's reason must match, what the vehicle's end state must be)
 #   "ground": never armed or disarmed on the ground; "air": armed in the air at the end (the
 #   stack's hold, then PX4's HOLD, or the bridge's failsafe); "gone": the bridge was killed;
+#   "tethered": an abort with the tether round the branch: hold clear of it, then PX4 LAND until
+#   PX4's land detector disarms it (on the tether here), never a kill in the air;
 #   "ground or air": the phase the stack detects it in is chance (20 % random loss from t = 0:
 #   the preflight's 1 s window reads above the 10 % limit in about 95 % of runs, else the
 #   in-flight monitor does), the safe state of that phase either way.
@@ -214,7 +216,8 @@ FAULTS = {
     "sigterm_preflight": (r"signal", "ground"),
     "sigterm_takeoff": (r"signal", "air"),
     "sigterm_approach": (r"signal", "air"),
-    "sigterm_wrapping": (r"signal", "air"),
+    "sigterm_wrapping": (r"signal", "tethered"),
+    "tethered_abort_wrapping": (r"signal", "tethered"),
 }
 
 
@@ -243,6 +246,12 @@ def test_fault_scenario_ends_safe_and_named(tmp_path, scenario):
         landed = any("after landing" in ln for ln in disarm_lines(blog))
         assert bf is not None and (bf["armed"] or landed) and not air_disarm_lines(blog), (bf, disarm_lines(blog))
         assert bf["mode"] in ("HOLD", "DESCEND", "LAND", "OFFBOARD"), bf
+    elif end == "tethered":
+        assert any("tethered abort" in ln and "PX4 LAND" in ln for ln in lines), lines[-8:]
+        assert not any("Disarmed forced (kill)" in ln for ln in blog) and not air_disarm_lines(blog)
+        assert any("Disarmed after landing" in ln for ln in blog), blog[-8:]  # PX4's own disarm
+        assert bf is not None and not bf["armed"] and bf["mode"] == "LAND", bf
+        assert out["stack_end"] == "hanging, disarmed by PX4" and out["truth"]["state"] == "hanging", out["truth"]
     else:  # the vehicle vanished: the stack must still end in its own hold and say so
         assert bf is None
     log = topics(out["log"])

@@ -22,6 +22,7 @@ from flightstack.mission.phases.abort import (
     armed_on_the_stand,
     disarm_on_the_stand,
     interrupt,
+    letdown_point,
 )
 from flightstack.mission.phases.approach import ClosedLoopPhase, OpenLoopApproach
 from flightstack.mission.phases.descent import Descent, tilt_of, wraps_needed
@@ -429,3 +430,25 @@ def test_the_deciders_import_no_framework():
             "print(sorted(m for m in ('asyncio', 'mavsdk', 'zenoh', 'pybullet', 'torch') if m in sys.modules))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+# ------------------------------------------------------------------------------ the tethered abort
+def test_a_tethered_abort_ends_in_px4_land_after_its_hold():
+    end = MissionEnd(2.0)
+    assert end.update(Phase.ABORT, Stream.POSITION, 10.0, tethered=True) is None
+    assert end.update(Phase.ABORT, Stream.POSITION, 12.0, tethered=True) is Ending.LAND_TETHERED
+    assert MissionEnd(2.0).update(Phase.ABORT, Stream.POSITION, 12.0) is None  # the hold starts at the first step
+    untethered = MissionEnd(2.0)
+    untethered.update(Phase.ABORT, Stream.POSITION, 10.0)
+    assert untethered.update(Phase.ABORT, Stream.POSITION, 12.0) is Ending.HAND_OVER_TO_PX4
+
+
+def test_the_letdown_point_clears_the_branch():
+    dist = W.entry_distance_fraction * CFG.tether.length_m
+    above = BP + np.array([0.1, 0.0, 0.4])  # over the bar: a vertical letdown would land on it
+    p = letdown_point(BRANCH, above, dist, (-1.0, 0.0, 0.0))
+    assert p == pytest.approx(BP + np.array([dist, 0.0, 0.4]))  # same height, on its side, clear
+    right_above = BP + np.array([0.0, 0.0, 0.5])
+    assert letdown_point(BRANCH, right_above, dist, (-1.0, 0.0, 0.0)) == pytest.approx(BP + np.array([-dist, 0.0, 0.5]))
+    clear = BP + np.array([-0.8, 0.0, -0.3])  # already clear: stays
+    assert letdown_point(BRANCH, clear, dist, (1.0, 0.0, 0.0)) == pytest.approx(clear)

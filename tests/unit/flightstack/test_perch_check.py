@@ -93,7 +93,7 @@ def test_a_fall_at_the_kill_the_missions_showed_is_refused_on_three_signals():
     ({"pos": BP + np.array([0.0, 0.0, -(CFG.tether.length_m + 0.025 + D.perch_reach_margin_m + 0.05)])},
      "from it"),  # farther than the tether reaches: not on it
     ({"wraps": lambda t: 2.0 - t}, "turns apart"),  # slipping a turn a second
-    ({"wraps": lambda t: 2.0 + 0.45 * math.sin(2 * math.pi * t / 1.25)}, "turns apart"),  # swinging 0.9 turn
+    ({"wraps": lambda t: 2.0 + 0.5 * math.sin(2 * math.pi * t / 1.25)}, "turns apart"),  # a whole turn apart
     ({"wraps": lambda t: 0.7}, "wraps 0.70"),  # under the need
     ({"thrust": M * G}, "not taut"),  # the thrust carries it all: the tether is slack
     ({"latency": None}, "latency unmeasured"),

@@ -22,9 +22,16 @@ def test_truth_state(pos, armed, state):
     assert truth_state(pos, armed, CFG) == state
 
 
+def test_a_vehicle_that_never_left_the_stand_is_on_it():
+    stand = CFG.start.position_m  # the stand holds it up there
+    assert truth_state(stand, False, CFG, on_stand=True) == "on the launch stand"
+    v = verdict_against_truth(False, stand, False, CFG, on_stand=True)
+    assert v["verdict_agrees"] is True and not v["false_perch"]
+
+
 def test_a_perch_that_fell_is_a_false_perch_and_a_disagreement():
     v = verdict_against_truth(True, FLOOR, False, CFG)
-    assert v == {"stack_verdict": "perched", "truth": {"state": "on the floor", "perched": False},
+    assert v == {"stack_verdict": "perched", "stack_end": None, "truth": {"state": "on the floor", "perched": False},
                  "verdict_agrees": False, "false_perch": True, "missed_perch": False}
 
 
@@ -36,3 +43,12 @@ def test_agreements_and_the_other_disagreement():
     assert missed["verdict_agrees"] is False and missed["missed_perch"] and not missed["false_perch"]
     none = verdict_against_truth(True, None, None, CFG)  # a killed bridge: nothing to compare
     assert none["verdict_agrees"] is None and not none["false_perch"]
+
+
+def test_a_tethered_land_that_hangs_is_the_stack_s_word_against_the_truth():
+    said = "hanging, disarmed by PX4"
+    ok = verdict_against_truth(False, HANG, False, CFG, stack_end=said)
+    assert ok["verdict_agrees"] is True and not ok["missed_perch"] and not ok["false_perch"]
+    assert ok["stack_verdict"] == said
+    wrong = verdict_against_truth(False, FLOOR, False, CFG, stack_end=said)  # it said hanging; it is on the floor
+    assert wrong["verdict_agrees"] is False and not wrong["false_perch"]  # not the stack's kill
