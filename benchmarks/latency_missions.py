@@ -82,8 +82,10 @@ def mission(ms: int, seed: int, log_dir: Path) -> dict:
            "stack_end": j.get("stack_end"), "tethered_land": j.get("safe_end"),
            "bridge_final_mode": (j.get("bridge_final") or {}).get("mode"),
            "bridge_final_armed": (j.get("bridge_final") or {}).get("armed"),
-           "final_z_m": (j.get("hang_position_m") or [None] * 3)[2], "log": j.get("log"),
-           "run_output": str(d / "sim_mission.out"), "wall_s": round(time.monotonic() - t0, 1)}
+           "final_z_m": (j.get("hang_position_m") or [None] * 3)[2],
+           # relative to --log-dir: the results name no machine's paths
+           "log": Path(j["log"]).name if j.get("log") else None,
+           "run_output": f"{d.name}/sim_mission.out", "wall_s": round(time.monotonic() - t0, 1)}
     print(f"{ms} ms seed {seed}: {row['class']}: {row['outcome']}", flush=True)
     return row
 

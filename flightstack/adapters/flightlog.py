@@ -13,7 +13,8 @@ the order it was logged, and ``close`` returns only after the last one is in the
 Topics: ``/mocap/<body>`` (raw samples), ``/estimate/<body>``, ``/setpoint`` (every setpoint
 sent: kind position/attitude), ``/telemetry`` (PX4 state updates), ``/phase`` (transitions with
 their reasons), ``/descent`` (thrust, tilt, tension, clearance), ``/health``, ``/event``.
-``read_log`` reads one back (tests, ``flightstack log``).
+``read_log`` reads one back (tests); ``read_log_salvage`` reads what a crashed flight left (a
+log cut short: every record up to the cut, and what is wrong, never an exception).
 """
 
 from __future__ import annotations
@@ -25,12 +26,15 @@ import threading
 from pathlib import Path
 from typing import Any, Iterator
 
-__all__ = ["FlightLog", "read_log", "NullLog"]
+__all__ = ["FlightLog", "read_log", "read_log_salvage", "NullLog", "LogUnreadable"]
 
 #: the writer drains the queue this often (seconds) ...
 WAKE_EVERY_S = 0.02
 #: ... or as soon as this many records wait
 WAKE_AT = 256
+
+#: the first bytes of every MCAP file
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 _SCHEMA = json.dumps({"type": "object", "properties": {"t": {"type": "number"}}, "additionalProperties": True}).encode()
 
@@ -131,3 +135,38 @@ def read_log(path: str | Path) -> Iterator[tuple[str, dict[str, Any]]]:
         reader = make_reader(f)
         for _schema, channel, message in reader.iter_messages(log_time_order=True):
             yield channel.topic, json.loads(message.data)
+
+
+class LogUnreadable(ValueError):
+    """Not an MCAP flight log at all (nothing could be read from it)."""
+
+
+def read_log_salvage(path: str | Path) -> tuple[list[tuple[str, dict[str, Any]]], str | None]:
+    """(topic, record) for every message up to the end or the first damage, in file order, and
+    None or what stopped the read (a truncated or damaged log: what a crashed flight leaves).
+    Raises ``LogUnreadable`` if not one record could be read (not an MCAP file) and OSError if
+    the file cannot be opened. Streamed, so it needs neither the summary nor the index a log
+    gets only when it is closed."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    out: list[tuple[str, dict[str, Any]]] = []
+    topics: dict[int, str] = {}
+    n_records = 0
+    problem: str | None = None
+    with open(path, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise LogUnreadable("not an MCAP flight log (it does not begin with the MCAP magic bytes)")
+        f.seek(0)
+        try:
+            for rec in StreamReader(f, validate_crcs=True).records:
+                n_records += 1
+                if isinstance(rec, Channel):
+                    topics[rec.id] = rec.topic
+                elif isinstance(rec, Message):
+                    out.append((topics.get(rec.channel_id, f"channel {rec.channel_id}"), json.loads(rec.data)))
+        except Exception as exc:  # every way a cut or damaged file can end the stream
+            problem = f"{type(exc).__name__}: {exc}".strip().rstrip(":") or type(exc).__name__
+    if problem is not None and n_records == 0:
+        raise LogUnreadable(f"not an MCAP flight log ({problem})")
+    return out, problem

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from flightstack.adapters.flightlog import read_log
+from flightstack.adapters.flightlog import LogUnreadable, read_log, read_log_salvage
 from flightstack.core.config import load_config
 
 __all__ = ["load", "plot", "main", "after_disarm"]
@@ -186,7 +186,17 @@ def main(args) -> int:
         print(f"flightstack log: {path}: no such file")
         print(json.dumps({"ok": False, "error": f"{path}: no such file"}))
         return 2
-    data = load(path)
+    try:
+        records, damage = read_log_salvage(path)
+    except (LogUnreadable, OSError) as exc:
+        print(f"flightstack log: {path}: {exc}")
+        print(json.dumps({"ok": False, "error": f"{path}: {exc}"}))
+        return 2
+    data: dict[str, list[dict[str, Any]]] = {}
+    for topic, rec in records:
+        data.setdefault(topic, []).append(rec)
+    if damage is not None:  # what a crashed flight leaves: show what was recorded, and say so
+        print(f"flightstack log: {path}: the log ends early ({damage}); {len(records)} messages read up to there")
     counts = Counter({k: len(v) for k, v in data.items()})
     for topic, n in sorted(counts.items()):
         print(f"{topic:24s} {n:7d}")
@@ -206,5 +216,5 @@ def main(args) -> int:
         pngs = [str(p) for p in plot(path, args.out_dir, bp, br, data=data)]
         for p in pngs:
             print(f"wrote {p}")
-    print(json.dumps({"ok": True, "topics": dict(counts), "plots": pngs, "after_disarm": end}))
+    print(json.dumps({"ok": True, "topics": dict(counts), "plots": pngs, "after_disarm": end, "damaged": damage}))
     return 0

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import random
+import subprocess
+import sys
 import threading
 import time
+
+import pytest
 
 from mcap.reader import make_reader
 
 from flightstack.adapters import flightlog
-from flightstack.adapters.flightlog import FlightLog, read_log
+from flightstack.adapters.flightlog import FlightLog, LogUnreadable, read_log, read_log_salvage
 
 
 def file_order(path) -> list[tuple[str, dict]]:
@@ -68,3 +73,51 @@ def test_a_trickle_is_written_within_the_batch_period_and_complete_at_close(tmp_
     recs = file_order(path)
     assert [r.get("i") for _t, r in recs[:30]] == list(range(30))
     assert recs[-1] == ("/phase", {"t": 1.0, "event": "end"})
+
+
+# ------------------------------------------------------------------------------ what a crashed flight leaves
+N_RECS = 30000
+def _a_log(path):
+    """Enough records, hard to compress, for several of the writer's chunks (a crash loses the last)."""
+    rng = random.Random(0)
+    log = FlightLog(path)
+    for k in range(N_RECS):
+        log.log("/estimate/drone", 0.01 * k, {"position": [rng.random(), rng.random(), rng.random()],
+                                               "note": "%032x" % rng.getrandbits(128)})
+    log.close()
+    return path
+
+
+def test_salvage_reads_a_truncated_log_up_to_the_cut(tmp_path):
+    whole = _a_log(tmp_path / "f.mcap")
+    recs, damage = read_log_salvage(whole)
+    assert len(recs) == N_RECS and damage is None
+    data = whole.read_bytes()
+    for frac in (0.5, 0.9):  # cut inside the data, as a crash leaves it
+        cut = tmp_path / f"cut{frac}.mcap"
+        cut.write_bytes(data[: int(len(data) * frac)])
+        recs, damage = read_log_salvage(cut)
+        assert damage is not None and 0 < len(recs) < N_RECS  # the chunks before the cut
+        assert [r["t"] for _, r in recs] == [0.01 * k for k in range(len(recs))]
+        assert all(t == "/estimate/drone" for t, _ in recs)
+
+
+def test_salvage_refuses_a_file_that_is_not_mcap(tmp_path):
+    bad = tmp_path / "notes.mcap"
+    bad.write_text("hello")
+    with pytest.raises(LogUnreadable, match="MCAP magic"):
+        read_log_salvage(bad)
+
+
+def test_flightstack_log_on_bad_and_cut_logs_prints_one_line_not_a_traceback(tmp_path):
+    whole = _a_log(tmp_path / "f.mcap")
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
+    bad = tmp_path / "notes.mcap"
+    bad.write_text("hello")
+    for path, rc, words in ((bad, 2, "not an MCAP flight log"), (tmp_path / "none.mcap", 2, "no such file"),
+                            (cut, 0, "the log ends early")):
+        r = subprocess.run([sys.executable, "-m", "flightstack.app.cli", "log", str(path)], capture_output=True,
+                           text=True, timeout=60)
+        assert r.returncode == rc and "Traceback" not in r.stdout + r.stderr, r.stderr[-2000:]
+        assert words in r.stdout and str(path) in r.stdout
