@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from flightstack.core.cli_errors import run_cli
 from flightstack.core.config import load_config
 from flightstack.core.errors import ConfigError, PolicyError
 from flightstack.planning.policy import load_policy
@@ -107,7 +108,7 @@ def _export(argv: Sequence[str]) -> int:
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def _main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "inspect":
         return _inspect(argv[1:])
@@ -115,6 +116,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv = argv[1:]
     return _export(argv)
 
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The console script ``policy-export``: bad input is one line naming it, exit 2 (``flightstack.core.cli_errors``)."""
+    return run_cli("policy-export", _main, argv)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -57,7 +57,8 @@ import numpy as np
 from flightstack.app.cli import build_parser as flightstack_parser
 from flightstack.app.commands import run_mission
 from flightstack.core.config import load_config
-from flightstack.core.errors import ConfigError
+from flightstack.core.errors import ConfigError, PolicyError
+from flightstack.planning.policy import read_contract
 from flightstack.mission.state_machine import Phase
 from sim_px4_bridge.faults import STACK_KINDS, Fault, FaultError, load_faults
 from sim_px4_bridge.perch import FLOOR_CLEARANCE_M, hangs_from_the_branch
@@ -460,6 +461,13 @@ def run(args) -> int:
         print("sim-mission: give --policy FILE.onnx or --scripted", file=sys.stderr)
         return 2
     cfg = load_config(args.config)
+    if args.policy:  # before the bridge starts: a policy file that is not one is bad input (exit 2)
+        if not Path(args.policy).is_file():
+            raise ConfigError(f"--policy {args.policy}: no such file")
+        try:
+            read_contract(args.policy)
+        except PolicyError as exc:
+            raise ConfigError(f"--policy {args.policy}: {exc}") from None
     scenario = load_faults(args.faults) if args.faults else None
     faults = [StackFault(f) for f in scenario.stack_side()] if scenario else []
     fault_names = [f.kind for f in scenario.faults] if scenario else []

@@ -20,13 +20,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from flightstack.core.cli_errors import run_cli
+from flightstack.core.errors import ConfigError
 from flightstack.core.overrides import mission_config, parse_sets
 from sim_px4_bridge.training.env import PerchingEnv
-from sim_px4_bridge.training.policies import Predict, load_policy
+from sim_px4_bridge.training.policies import RANDOM, Predict, load_policy
 from sim_px4_bridge.training.rollout import Episode, rollout
 
 __all__ = ["evaluate", "episode_row", "load_policy", "main"]  # load_policy: the loader perch-eval flies
@@ -56,18 +59,44 @@ def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: Any = 
             "diverged_rate": sum(r["diverged"] for r in rows) / n, "episodes": n, "seed": seed, "random_start": random_start, "per_episode": rows}
 
 
-def main(argv: list[str] | None = None) -> int:
+def _positive_int(text: str) -> int:
+    """argparse type: an integer of at least 1 (an evaluation of no episode has no rate)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n}: at least 1 episode")
+    return n
+
+
+def _main(argv: list[str] | None = None) -> int:
+    """The console script: bad input (a config, a --set, a policy file that is missing, is not a
+    policy or does not fit the mission) is one line naming it, exit 2; never a traceback."""
     ap = argparse.ArgumentParser(prog="perch-eval", description="Evaluate a perching policy (SB3 zip or ONNX).")
     ap.add_argument("--policy", required=True, help="SB3 .zip, .onnx, or random (seeded uniform actions)")
-    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--episodes", type=_positive_int, default=10)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--config", default=None)
     ap.add_argument("--nominal-start", action="store_true", help="every episode from the nominal start")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="change a mission-config value (repeatable), as perch-train --set")
     a = ap.parse_args(argv)
-    cfg = mission_config(a.config, parse_sets(a.set))
-    res = evaluate(load_policy(a.policy, cfg), a.episodes, a.seed, cfg, not a.nominal_start)
+    try:
+        cfg = mission_config(a.config, parse_sets(a.set))
+    except (ConfigError, OSError, ValueError) as exc:
+        print(f"perch-eval: {'--config ' + str(a.config) if a.config else '--set'}: {exc}", file=sys.stderr)
+        return 2
+    if str(a.policy) != RANDOM and not Path(a.policy).is_file():
+        print(f"perch-eval: --policy {a.policy}: no such file", file=sys.stderr)
+        return 2
+    try:
+        predict = load_policy(a.policy, cfg)
+    except Exception as exc:  # whatever a file that is not a fitting policy makes the loaders raise
+        print(f"perch-eval: --policy {a.policy}: not a policy for this mission ({type(exc).__name__}: {exc})".replace("\n", " "),
+              file=sys.stderr)
+        return 2
+    res = evaluate(predict, a.episodes, a.seed, cfg, not a.nominal_start)
     for r in res["per_episode"]:
         print(f"episode seed={r['seed']} start={r['start']} return={r['return']:.1f} wraps={r['wraps']:.2f} "
               f"peak={r['peak_wraps']:.2f} success={r['success']} collision={r['collision']} diverged={r['diverged']}")
@@ -76,6 +105,11 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(summary))
     return 0
 
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The console script ``perch-eval``: bad input is one line naming it, exit 2 (``flightstack.core.cli_errors``)."""
+    return run_cli("perch-eval", _main, argv)
 
 if __name__ == "__main__":
     raise SystemExit(main(sys.argv[1:]))

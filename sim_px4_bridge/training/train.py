@@ -43,6 +43,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+from flightstack.core.cli_errors import run_cli
 from flightstack.core.config import to_dict
 from flightstack.core.overrides import mission_config, parse_sets
 from sim_px4_bridge.training.agents import AGENTS, DEFAULT_AGENT
@@ -203,7 +204,7 @@ def anchor_if_asked(model: Any, hyper: Hyper):
     return PolicyAnchor(model, hyper.anchor_weight)
 
 
-def main(argv: list[str] | None = None) -> int:
+def _main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ap = argparse.ArgumentParser(prog="perch-train", description=__doc__.split("\n")[0])
     ap.add_argument("--agent", choices=sorted(AGENTS), default=DEFAULT_AGENT)
@@ -289,6 +290,11 @@ def main(argv: list[str] | None = None) -> int:
                       "best_success_rate": run["best_success_rate"]}))
     return 0
 
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The console script ``perch-train``: bad input is one line naming it, exit 2 (``flightstack.core.cli_errors``)."""
+    return run_cli("perch-train", _main, argv)
 
 if __name__ == "__main__":
     raise SystemExit(main())

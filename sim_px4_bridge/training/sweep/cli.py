@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from flightstack.core.cli_errors import run_cli
 from flightstack.core.errors import ConfigError
 from flightstack.core.overrides import mission_config, parse_sets
 from sim_px4_bridge.training.agents import REFERENCE_AGENTS
@@ -53,7 +54,7 @@ def parse_agents(specs: list[str]) -> dict[str, str]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="perch-sweep", description=__doc__.split("\n")[0])
     ap.add_argument("--agent", action="append", default=[], help="baseline, random (seeded uniform actions), PATH (.zip/.onnx) or NAME=PATH; repeatable")
     ap.add_argument("--episodes", type=int, default=5)
@@ -116,6 +117,11 @@ def main(argv: list[str] | None = None) -> int:
                       "sets": {n: v for n, v in agent_sets.items() if v}}))
     return 0
 
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The console script ``perch-sweep``: bad input is one line naming it, exit 2 (``flightstack.core.cli_errors``)."""
+    return run_cli("perch-sweep", _main, argv)
 
 if __name__ == "__main__":
     raise SystemExit(main(sys.argv[1:]))
