@@ -55,6 +55,8 @@ def classify(j: dict) -> str:
     state = (j.get("truth") or {}).get("state")
     if j.get("outcome") == "perched" and j.get("verdict_agrees") is not False:
         return "perched"
+    if "fell" in (j.get("stack_end") or ""):
+        return "unsafe"  # the stack's own word: it fell after PX4 disarmed it (a tethered land's hold gave way)
     if j.get("verdict_agrees") is False or state in (None, "armed on the floor", "disarmed elsewhere", "hanging armed"):
         # None: no ground truth (a killed bridge); armed on the floor, disarmed off the branch or
         # armed on the tether: not an end

@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{Path(p).name}: truth {'hangs' if r['hung'] else 'does not hang' if r['hung'] is False else 'unknown'}; "
               f"descent -> {row['end']}; at its end: pull {sig.tension_n}, vz {sig.vz_mps:+.2f}, height "
               f"{sig.height_m:+.2f}, drift {sig.wrap_drift}; disagree: {row['disagreement'] or 'none'}")
-        if r["hung"]:
+        if r["hung"] and row["end"] == "hanging":  # the stack's kill, and the vehicle then hung
             for t, s, _ in r["steps"]:
                 if t >= t_end - a.window:
                     for k in held:
@@ -115,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
         v = [r["at_end"][k] for r in fell if r["at_end"][k] is not None]
         if v:
             print(f"  {k} at the kill: min {min(v):+.3f}, max {max(v):+.3f}")
-    print("over the descents that hung, last", a.window, "s before the end:")
+    print("over the descents the stack ended with its kill and whose vehicle then hung, last", a.window,
+          "s before the kill:")
     for k, v in held.items():
         if v:
             print(f"  {k}: min {min(v):+.3f}, max {max(v):+.3f} ({len(v)} steps)")

@@ -530,10 +530,17 @@ class Mission:
             return
         why, t_end = await self._tick_until(lambda t: "disarmed" if self.vehicle.state.armed is False else None,
                                             a.tethered_land_timeout_s)
-        where = self._where()
+        where = at_disarm = self._where()
+        if why == "disarmed":
+            # as after a kill: record on until it is still, and say where it is then (a hold that
+            # gave way once the motors stopped drops it: measured once in 40 latency missions)
+            await self._record_after_disarm()
+            where = self._where()
+            if at_disarm == "hanging" and where != "hanging":
+                where = f"fell after PX4's disarm ({where})"
         self.safe_end = {"kind": "tethered land", "disarmed": why == "disarmed", "where": where,
-                         "after_s": round(t_end - now, 3), "wraps": round(self.tether.wraps, 3),
-                         "flight_mode": self.vehicle.state.flight_mode}
+                         "where_at_disarm": at_disarm, "after_s": round(t_end - now, 3),
+                         "wraps": round(self.tether.wraps, 3), "flight_mode": self.vehicle.state.flight_mode}
         self.log.log("/event", t_end, {"event": "tethered_land_end", **self.safe_end})
         print(f"[{t_end:9.3f}] tethered land: " + (f"disarmed by PX4, {where}" if why == "disarmed"
                                                    else f"not disarmed after {a.tethered_land_timeout_s} s ({where})"),
