@@ -117,12 +117,16 @@ def test_bridge_final_keeps_the_exit_reports_simulated_facts():
 @pytest.mark.parametrize("seed", [22, 23])
 def test_no_kill_in_the_air_with_15_ms_of_latency(tmp_path, seed):
     """Seeds that the descent's clearance criterion ended 0.2 m above the bar while falling: the
-    perch check refuses the kill (no disarm in the air), and the verdict agrees with the truth."""
+    perch check refuses the kill (no disarm in the air by the stack), the sink watch aborts, the
+    tethered end hands the vehicle to PX4 LAND, and the stack's word on the end agrees with the
+    truth (seed 22: hanging, disarmed by PX4; seed 23: the wrap gave way after PX4's disarm and
+    the stack says it fell: results/latency_missions/README.md)."""
     rc, out, lines, blog = sim_mission(tmp_path, *POLICY, config="mission_configs/latency/mocap_15ms.toml", seed=seed)
     check_invariants(rc, out, blog)
     assert not any("Disarmed forced (kill)" in ln for ln in blog)
     assert any("but the perch check does not agree" in ln and "no kill" in ln for ln in lines)
-    assert out["stack_verdict"] == "not perched" and out["truth"]["state"] != "on the floor"
+    assert out["stack_verdict"] != "perched" and out["safe_end"]["kind"] == "tethered land"
+    assert out["verdict_agrees"] is True
 
 
 PERCH_CHECK_OFF = """
