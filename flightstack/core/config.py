@@ -218,6 +218,8 @@ class ApproachConfig:
     tilt_accel_margin: float = _f(0.7, 0.1, 1.0, "", "path acceleration <= this x g tan(MPC_TILTMAX_AIR): the rest is for tracking")
     takeoff_speed_mps: float = _f(0.8, 0.05, 5.0, "m/s", "setpoint speed towards the start point")
     abort_hold_s: float = _f(2.0, 0.0, 600.0, "s", "offboard hold streamed after an abort before handing PX4 its HOLD mode")
+    tethered_wraps: float = _f(0.5, 0.0, 10.0, "turns", "an abort in the air with at least this many wraps is tethered: its hold moves clear of the branch, then PX4 LAND lets it down on the tether (flightstack/mission/phases/abort.py)")
+    tethered_land_timeout_s: float = _f(20.0, 1.0, 600.0, "s", "PX4 LAND has this long to disarm a tethered vehicle (on the tether or the floor); then PX4's HOLD")
     kf_accel_std_mps2: float = _f(8.0, 0.1, 500.0, "m/s^2", "Kalman process noise (white acceleration)")
     mocap_latency_max_s: float = _f(0.03, 0.001, 1.0, "s", "mocap latency (freshest sample age over mocap_latency_window_s, flightstack/mission/health.py) above this: health fails; 0.03 s is above the 0.02 s the policy was trained with ([training] mocap_latency_range_s) and 6 cm of lag at the 2 m/s approach")
     mocap_latency_window_s: float = _f(0.2, 0.02, 5.0, "s", "window of the latency minimum: a late sample or short gap does not count, a stream late for this long does")
@@ -263,6 +265,22 @@ class DescentConfig:
     sink_rate_max_mps: float = _f(0.6, 0.01, 10.0, "m/s", "moving away from the branch axis faster than this: the tether is not holding")
     sink_time_s: float = _f(0.25, 0.0, 5.0, "s", "for this long (a transient as the tether takes the load is allowed)")
     timeout_s: float = _f(15.0, 0.5, 120.0, "s", "no end criterion by then: abort to hold")
+    # the perch check (flightstack.mission.phases.perch_check): the kill needs all of these to agree;
+    # the values and the missions they were measured on: docs/missions.md, "The perch check"
+    perch_taut_min_n: float = _f(0.3, 0.0, 50.0, "N", "the tether's vertical pull m (g + a_z) - T cos(tilt) at least this")
+    perch_accel_window_s: float = _f(0.1, 0.02, 2.0, "s", "the vertical acceleration is the vertical speed's slope over this")
+    perch_fall_vz_mps: float = _f(0.9, 0.0, 10.0, "m/s", "sinking faster than this: falling, not hanging")
+    perch_rise_vz_mps: float = _f(0.8, 0.0, 10.0, "m/s", "rising faster than this: not hanging either")
+    perch_level_margin_m: float = _f(0.05, -1.0, 2.0, "m", "the vehicle no higher than this above the branch axis")
+    perch_reach_margin_m: float = _f(0.3, 0.0, 5.0, "m", "and no farther from the axis than the tether and its attach offset plus this")
+    perch_wrap_drift_turns: float = _f(0.9, 0.0, 10.0, "turns", "the wrap count's highest less lowest over perch_wrap_window_s at most this")
+    perch_wrap_window_s: float = _f(1.0, 0.05, 10.0, "s")
+    perch_agree_s: float = _f(0.3, 0.0, 10.0, "s", "all signals agree for this long: the kill")
+    perch_latency_max_s: float = _f(0.05, 0.0, 1.0, "s", "mocap latency (measured) above this: the check does not confirm")
+    perch_confirm_timeout_s: float = _f(1.5, 0.0, 30.0, "s", "after the law's end criterion the thrust is held this long for the check to agree; then a position hold (no kill)")
+    record_after_disarm_s: float = _f(2.5, 0.0, 30.0, "s", "after the kill the flight log records on (mocap, telemetry) for up to this, so a fall is in it")
+    record_still_mps: float = _f(0.05, 0.0, 5.0, "m/s", "or until the vehicle's speed stays under this ...")
+    record_still_s: float = _f(0.5, 0.0, 10.0, "s", "... for this long")
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from flightstack.mission.phases.abort import (
     armed_on_the_stand,
     disarm_on_the_stand,
     interrupt,
+    letdown_point,
 )
 from flightstack.mission.phases.approach import ClosedLoopPhase, OpenLoopApproach
 from flightstack.mission.phases.descent import Descent, tilt_of, wraps_needed
@@ -343,9 +344,11 @@ def test_descent_step_logs_the_law_and_ends_on_its_criterion():
     out = ds.update(inputs(0.5, drone=est(hang), wraps=2.0))
     assert out.event is None and out.log[0][0] == "/descent" and out.log[0][1]["wraps"] == 2.0
     assert out.log[0][1]["tilt_meas"] == pytest.approx(0.0) and ds.last.t == pytest.approx(0.5)
-    touching = BP + np.array([0.2, 0.0, 0.0])  # inside clearance_min_m of the branch
+    touching = BP + np.array([0.2, 0.0, 0.0])  # inside clearance_min_m of the branch, level with it
     out = ds.update(inputs(0.6, drone=est(touching), wraps=2.0))
-    assert out.event is Event.DESCENT_DONE and out.reason.startswith("branch clearance")
+    # the law ended; the perch check has not agreed (no acceleration yet, wraps unsteady): no kill
+    assert out.event is None and "no kill" in out.notice and out.notice.startswith("descent law ended (branch clearance")
+    assert out.log[0][1]["law_done"] is True and out.log[0][1]["perch"]["confirmed"] is False
     assert ds.update(inputs(0.7, drone=None, wraps=2.0)).log == ()  # no estimate: nothing new
 
 
@@ -427,3 +430,25 @@ def test_the_deciders_import_no_framework():
             "print(sorted(m for m in ('asyncio', 'mavsdk', 'zenoh', 'pybullet', 'torch') if m in sys.modules))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+# ------------------------------------------------------------------------------ the tethered abort
+def test_a_tethered_abort_ends_in_px4_land_after_its_hold():
+    end = MissionEnd(2.0)
+    assert end.update(Phase.ABORT, Stream.POSITION, 10.0, tethered=True) is None
+    assert end.update(Phase.ABORT, Stream.POSITION, 12.0, tethered=True) is Ending.LAND_TETHERED
+    assert MissionEnd(2.0).update(Phase.ABORT, Stream.POSITION, 12.0) is None  # the hold starts at the first step
+    untethered = MissionEnd(2.0)
+    untethered.update(Phase.ABORT, Stream.POSITION, 10.0)
+    assert untethered.update(Phase.ABORT, Stream.POSITION, 12.0) is Ending.HAND_OVER_TO_PX4
+
+
+def test_the_letdown_point_clears_the_branch():
+    dist = W.entry_distance_fraction * CFG.tether.length_m
+    above = BP + np.array([0.1, 0.0, 0.4])  # over the bar: a vertical letdown would land on it
+    p = letdown_point(BRANCH, above, dist, (-1.0, 0.0, 0.0))
+    assert p == pytest.approx(BP + np.array([dist, 0.0, 0.4]))  # same height, on its side, clear
+    right_above = BP + np.array([0.0, 0.0, 0.5])
+    assert letdown_point(BRANCH, right_above, dist, (-1.0, 0.0, 0.0)) == pytest.approx(BP + np.array([-dist, 0.0, 0.5]))
+    clear = BP + np.array([-0.8, 0.0, -0.3])  # already clear: stays
+    assert letdown_point(BRANCH, clear, dist, (1.0, 0.0, 0.0)) == pytest.approx(clear)
