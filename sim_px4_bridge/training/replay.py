@@ -41,6 +41,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from flightstack.core.cli_errors import run_cli
 from flightstack.core.config import MissionConfig
 from flightstack.core.overrides import mission_config, parse_sets
 from flightstack.core.wraps import BranchAxis, WrapCounter, tether_line_contact
@@ -198,6 +199,11 @@ def _row(kind: str, r: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``perch-replay``: bad input (a config, a ``--set``) is one line and exit 2."""
+    return run_cli("perch-replay", _main, argv)
+
+
+def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="perch-replay", description=__doc__.splitlines()[0])
     ap.add_argument("--kinematic", action="store_true", help="the attach point moved along the recorded track")
     ap.add_argument("--flown", action="store_true", help="the PX4-like controller flies the recorded path")

@@ -76,6 +76,9 @@ CASES = [
     ("policy-export", ["/nonexistent/m.zip", "-o", "out.onnx"], "/nonexistent/m.zip"),
     ("policy-export", ["{notsb3}", "-o", "out.onnx"], "not a stable-baselines3 model"),
     ("perch-demo", ["--config", "{cfg}"], "mass_kg"),
+    ("perch-replay", ["--config", "/nonexistent/m.toml"], "/nonexistent/m.toml"),
+    ("perch-replay", ["--set", "nonsense"], "--set"),
+    ("perch-replay", ["--flight", "no-such-flight"], "no recording matches"),
 ]
 
 
