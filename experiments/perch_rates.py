@@ -17,24 +17,14 @@ import argparse
 import json
 from pathlib import Path
 
-from stable_baselines3.common.vec_env import DummyVecEnv
 
 from flightstack.core.overrides import mission_config
-from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.evaluate import evaluate
 from sim_px4_bridge.training.policies import load_policy
-from sim_px4_bridge.training.train import Hyper, build_model
+from sim_px4_bridge.training.train import untrained_sac
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 KEYS = ("on_bar_rate", "clearance_rate", "no_fouling_rate", "descends_rate", "success_rate")
-
-
-def untrained(cfg, seed: int):
-    """perch-train's plain SAC for ``seed`` before any update, as a deterministic policy."""
-    venv = DummyVecEnv([lambda: PerchingEnv(cfg)])
-    model, _ = build_model("sac", venv, Hyper(buffer_size=1000), seed, None, cfg, {})
-    venv.close()
-    return lambda o: model.predict(o, deterministic=True)[0]
 
 
 def main() -> int:
@@ -46,7 +36,7 @@ def main() -> int:
     a = ap.parse_args()
     base = mission_config(None)
     agents = [("random", base, lambda cfg: load_policy("random", cfg))]
-    agents += [(f"untrained_s{s}", base, lambda cfg, s=s: untrained(cfg, s)) for s in a.untrained_seeds]
+    agents += [(f"untrained_s{s}", base, lambda cfg, s=s: untrained_sac(cfg, s)) for s in a.untrained_seeds]
     for z in (a.models if a.models is not None else sorted(str(p) for p in MODELS.glob("*.zip"))):
         card = Path(z).with_suffix(".json")
         sets = json.loads(card.read_text()).get("sets") or {} if card.exists() else {}

@@ -22,22 +22,13 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from stable_baselines3.common.vec_env import DummyVecEnv
 
 from finetune_drift import arc_starts, fly  # this folder: the same starts and successes
 from flightstack.core.overrides import mission_config, parse_sets
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.evaluate import evaluate
 from sim_px4_bridge.training.rollout import rollout
-from sim_px4_bridge.training.train import Hyper, build_model
-
-
-def untrained(cfg, seed: int):
-    """perch-train's plain SAC for ``seed`` before any update, as a deterministic policy."""
-    venv = DummyVecEnv([lambda: PerchingEnv(cfg)])
-    model, _ = build_model("sac", venv, Hyper(buffer_size=1000), seed, None, cfg, {})
-    venv.close()
-    return lambda o: model.predict(o, deterministic=True)[0]
+from sim_px4_bridge.training.train import untrained_sac
 
 
 def main() -> int:
@@ -69,7 +60,7 @@ def main() -> int:
     for j in range(a.nz - 1, -1, -1):
         print(f"z={zs[j]:5.2f} " + " ".join(f"{v:2d}" for v in grid[j]))
     for seed in a.untrained_seeds:
-        pol = untrained(cfg, seed)
+        pol = untrained_sac(cfg, seed)
         ep = rollout(env, pol, seed=0, options={"start": env.start_on_arc(0.0)})
         info = ep.info
         w = np.array([env.action_to_waypoint(s.action) for s in ep.steps])

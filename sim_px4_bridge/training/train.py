@@ -55,6 +55,7 @@ from sim_px4_bridge.training.provenance import command_line, utc_now, versions, 
 from sim_px4_bridge.training.sacfd import SACfD, DualReplayBuffer, demos_to_buffer_dict
 
 __all__ = ["Hyper", "add_hyper_arguments", "hyper_from_args", "make_env_fn", "demo_overrides", "build_model",
+           "untrained_sac",
            "init_from", "anchor_if_asked", "main"]
 
 
@@ -174,6 +175,15 @@ def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | Non
         model = SACfD("MlpPolicy", env, n_steps=hyper.n_steps, **kw)  # SACfD without demonstrations is SB3's SAC
     return model, info
 
+
+
+def untrained_sac(cfg: Any, seed: int) -> Any:
+    """perch-train's plain SAC for ``seed`` before any update, as a deterministic policy: the
+    reference a short run must beat (its actor starts near one waypoint beside the bar)."""
+    venv = DummyVecEnv([lambda: PerchingEnv(cfg)])
+    model, _ = build_model("sac", venv, Hyper(buffer_size=1000), seed, None, cfg, {})
+    venv.close()
+    return lambda o: model.predict(o, deterministic=True)[0]
 
 def init_from(model: Any, path: Path) -> dict[str, str]:
     """Copy a trained SAC model's networks (actor, critics, target critics) and its entropy
