@@ -64,6 +64,8 @@ class VehicleConfig:
     rotor_drag_per_s: float = _f(0.15, 0.0, 2.0, "1/s", "rotor momentum drag: in-plane specific force per m/s "
                                  "(PX4's EKF2_MCOEF default)")
     body_half_extents_m: list[float] = _f([0.065, 0.065, 0.02], 0.001, 1.0, "m", "collision box", 3)
+    body_drag_coefficient: float = _f(1.05, 0.0, 5.0, "", "the hull's air drag on the box's projected area along "
+                                      "the velocity: 1.05, a cube face-on (Hoerner, Fluid-Dynamic Drag, 1965); 0: none")
     tether_attach_m: list[float] = _f([0.0, 0.0, -0.025], -1.0, 1.0, "m", "body-frame attach point", 3)
 
 

@@ -86,6 +86,12 @@ class PerchingWorld:
         self.controller = Px4Controller(self.params, config.sim.gravity_mps2)
         v = config.vehicle
         self._drag_per_s_kg = config.vehicle.rotor_drag_per_s * config.vehicle.mass_kg
+        # the hull's quadratic drag, 0.5 rho Cd A(v) |v| v, with A(v) the box's area projected along v:
+        # sum over the body axes of |v_body,i| / |v| times the face normal to axis i. It bounds what
+        # any command can do (full thrust climbs to a terminal speed instead of without limit)
+        hx, hy, hz = v.body_half_extents_m
+        self._hull_faces_m2 = (4.0 * hy * hz, 4.0 * hx * hz, 4.0 * hx * hy)
+        self._hull_drag_k = 0.5 * AIR_DENSITY_KGPM3 * v.body_drag_coefficient
         self.motors = MotorModel(v.max_thrust_n, v.arm_length_m, v.motor_time_constant_s, v.yaw_moment_coeff_m)
         b = config.branch
         self.branch_axis = BranchAxis.from_point_axis(b.position_m, b.axis)
@@ -105,7 +111,7 @@ class PerchingWorld:
         # Divergence guard: a tightly wound rigid-segment tether can wedge on the branch and Bullet's
         # contact solver then blows it up (measured: after most wraps beyond ~1.3 turns, and after
         # every disarm with the tether wrapped: docs/world.md). A weight moving
-        # faster than MAX_WEIGHT_SPEED (far above anything a 3 m/s fly-past can give it) is flagged
+        # faster than MAX_WEIGHT_SPEED relative to the drone (far above anything a fly-past gives it) is flagged
         # so callers end the episode instead of learning from, or reporting, a non-physical state.
         self._max_step_sq = (self.MAX_WEIGHT_SPEED_MPS * self.dt) ** 2
         self.diverged = False
@@ -201,7 +207,10 @@ class PerchingWorld:
         vz = vel[0] * zb[0] + vel[1] * zb[1] + vel[2] * zb[2]
         kd = self._drag_per_s_kg
         e = self.external_force
-        f = tuple(fz * zb[i] - kd * (vel[i] - vz * zb[i]) + e[i] for i in range(3))
+        vb = rotate(quat_conj(q), vel)
+        ax, ay, az = self._hull_faces_m2
+        kh = self._hull_drag_k * (abs(vb[0]) * ax + abs(vb[1]) * ay + abs(vb[2]) * az)  # 0.5 rho Cd A |v|
+        f = tuple(fz * zb[i] - kd * (vel[i] - vz * zb[i]) - kh * vel[i] + e[i] for i in range(3))
         pb.applyExternalForce(body, -1, f, pos, pb.WORLD_FRAME, physicsClientId=cid)
         # LINK_FRAME torques are applied in the world frame by PyBullet: rotate them ourselves.
         tau_w = rotate(q, tau_b)
@@ -211,10 +220,13 @@ class PerchingWorld:
         self.last_wrench = (f, tau_w)
         self.steps += 1
         self.t = self.steps * dt
-        prev_weight = self._weight_pos
+        prev_weight, prev_pos = self._weight_pos, self._pos
         self._physics()
-        w = self._weight_pos
-        if (w[0] - prev_weight[0]) ** 2 + (w[1] - prev_weight[1]) ** 2 + (w[2] - prev_weight[2]) ** 2 > self._max_step_sq:
+        w, p = self._weight_pos, self._pos
+        # the weight's step relative to the drone's: a tether blown up by the solver whips the
+        # weight away from the attach point; a vehicle that is merely fast carries it along
+        dx, dy, dz = ((w[i] - prev_weight[i]) - (p[i] - prev_pos[i]) for i in range(3))
+        if dx * dx + dy * dy + dz * dz > self._max_step_sq:
             self.diverged = True
         if self.chain:
             self._tether_contact = self._chain_out[4, 0] > 0.0

@@ -262,3 +262,27 @@ def test_a_falling_weight_reaches_the_hand_computed_terminal_velocity():
                        np.eye(3), np.zeros(3), 0)
             vz = v[2, 2]
         assert -vz == pytest.approx(vt, rel=0.03)
+
+
+def test_full_thrust_attitude_for_five_seconds_stays_physical():
+    """Any command a client can send leaves the world physical: a level full-thrust attitude
+    setpoint for 5 s (MAVSDK's offboard_attitude example sends 70 %, hover is 26.5 %) climbs to
+    the hull's drag-limited terminal speed, the weight stays a tether length from the drone, and
+    the divergence guard stays quiet."""
+    v = NOMINAL.vehicle
+    hx, hy, _ = v.body_half_extents_m
+    k_hull = 0.5 * AIR_DENSITY_KGPM3 * v.body_drag_coefficient * (4.0 * hx * hy)  # level climb: the top face
+    m = v.mass_kg + NOMINAL.tether.mass_kg + NOMINAL.weight.mass_kg
+    v_terminal = math.sqrt((v.max_thrust_n - m * NOMINAL.sim.gravity_mps2) / k_hull)  # the hull's drag alone
+    reach = NOMINAL.tether.length_m + abs(v.tether_attach_m[2]) + 0.01
+    with PerchingWorld(NOMINAL, seed=0) as world:
+        world.reset()
+        world.set_target(AttitudeTarget((1.0, 0.0, 0.0, 0.0), 1.0))
+        far = 0.0
+        for _ in range(int(5.0 / world.dt)):
+            s = world.step()
+            far = max(far, float(np.linalg.norm(np.subtract(s.weight_pos, s.drone_pos))))
+        assert not s.diverged
+        assert far <= reach, far
+        # the tether's and weight's drag add to the hull's: a little below the hull-only speed
+        assert 0.8 * v_terminal <= s.drone_vel[2] <= 1.01 * v_terminal, (s.drone_vel[2], v_terminal)
