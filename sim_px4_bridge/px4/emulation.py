@@ -51,6 +51,12 @@ COM_DISARM_PRFLT, COM_POS_FS_DELAY, EKF2_EV_CTRL. Stored and served but without 
 COM_ARM_WO_GPS, EKF2_EV_DELAY, EKF2_EVP_NOISE, EKF2_HGT_REF, MAV_SYS_ID (PX4 needs a reboot),
 MPC_MAN_Y_MAX (no RC), MPC_ACC_HOR_MAX (the flight stack's planner reads it; the controller does not).
 
+HOLD's estimate: PX4 runs AUTO.LOITER only with a global position (``mode_requirements.cpp``:
+mode_req_global_position), which a vision-only EKF2 has once its origin is set (SET_GPS_GLOBAL_ORIGIN
+or a configured origin). The emulation takes the origin as set (``MavlinkConfig.origin_*``, as the
+bridge reports it in GPS_GLOBAL_ORIGIN), so HOLD needs the fused vision alone; a real vision-only
+vehicle needs the origin set before its HOLD (and the flight stack's abort to it) is available.
+
 Start state (the bridge's decision, see ``sim_px4_bridge.cli``): the vehicle rests on a
 *launch stand* at the mission's start point, disarmed, in HOLD, landed. The stand holds it
 (physics frozen) until it is armed and in OFFBOARD or TAKEOFF; then ``on_stand`` turns False
