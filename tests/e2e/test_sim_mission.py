@@ -23,6 +23,7 @@ from pathlib import Path
 import pytest
 
 from flightstack.app.logplot import load as load_log
+from flightstack.core.config import load_config
 from sim_px4_bridge.sitl.bridge_process import BridgePorts, BridgeProcess
 from sim_px4_bridge.sitl.mission import TAIL_S, bridge_final, build_parser, flightstack_run_args
 
@@ -116,17 +117,23 @@ def test_bridge_final_keeps_the_exit_reports_simulated_facts():
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [22, 23])
 def test_no_kill_in_the_air_with_15_ms_of_latency(tmp_path, seed):
-    """Seeds that the descent's clearance criterion ended 0.2 m above the bar while falling: the
-    perch check refuses the kill (no disarm in the air by the stack), the sink watch aborts, the
-    tethered end hands the vehicle to PX4 LAND, and the stack's word on the end agrees with the
-    truth (seed 22: hanging, disarmed by PX4; seed 23: the wrap gave way after PX4's disarm and
-    the stack says it fell: results/latency_missions/README.md)."""
+    """Seeds whose descent the clearance criterion alone once ended 0.2 m above the bar while
+    falling: the stack kills only on a perch its own check agrees on. If it kills, the drone was
+    at or below the branch and not falling at the kill, and it hangs; if it does not, it ends in
+    the tethered land; either way its word agrees with the truth."""
     rc, out, lines, blog = sim_mission(tmp_path, *POLICY, config="mission_configs/latency/mocap_15ms.toml", seed=seed)
     check_invariants(rc, out, blog)
-    assert not any("Disarmed forced (kill)" in ln for ln in blog)
-    assert any("but the perch check does not agree" in ln and "no kill" in ln for ln in lines)
-    assert out["stack_verdict"] != "perched" and out["safe_end"]["kind"] == "tethered land"
-    assert out["verdict_agrees"] is True
+    assert out["verdict_agrees"] is True and out["false_perch"] is False
+    if any("Disarmed forced (kill)" in ln for ln in blog):
+        log = topics(out["log"])
+        t_kill = next(r["t"] for r in log["/phase"] if r["to"] == "hanging")
+        at_kill = min(log["/estimate/drone"], key=lambda r: abs(r["t"] - t_kill))
+        branch_z = load_config(REPO / "mission_configs/latency/mocap_15ms.toml").branch.position_m[2]
+        assert at_kill["position"][2] <= branch_z + 0.05 and at_kill["velocity"][2] >= -0.9, at_kill
+        assert out["stack_verdict"] == "perched" and out["hanging_truth"] is True
+    else:
+        assert any("but the perch check does not agree" in ln and "no kill" in ln for ln in lines)
+        assert out["stack_verdict"] != "perched" and out["safe_end"]["kind"] == "tethered land"
 
 
 PERCH_CHECK_OFF = """
@@ -143,12 +150,12 @@ perch_agree_s = 0.0
 
 @pytest.mark.slow
 def test_a_kill_that_falls_is_a_false_perch_recorded_in_the_log(tmp_path):
-    """The perch check opened as far as its config goes (seed 23 at 15 ms then kills 0.3 m above
-    the bar, falling): sim-mission counts a false perch and fails; the flight log records on after
-    the kill, and ``flightstack log`` says the drone fell."""
+    """The perch check opened as far as its config goes (seed 2 at 15 ms then kills a perch that
+    does not hold: the drone ends on the floor): sim-mission counts a false perch and fails; the
+    flight log records on after the kill, and ``flightstack log`` says the drone fell."""
     cfg = tmp_path / "perch_check_off.toml"
     cfg.write_text((REPO / "mission_configs/latency/mocap_15ms.toml").read_text() + PERCH_CHECK_OFF)
-    rc, out, lines, blog = sim_mission(tmp_path, *POLICY, config=str(cfg), seed=23)
+    rc, out, lines, blog = sim_mission(tmp_path, *POLICY, config=str(cfg), seed=2)
     assert rc == 1 and out["false_perch"] is True and out["verdict_agrees"] is False
     assert out["stack_verdict"] == "perched" and out["truth"]["state"] == "on the floor"
     log = topics(out["log"])

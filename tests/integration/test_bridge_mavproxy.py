@@ -51,11 +51,12 @@ class Console:
         end = time.monotonic() + timeout
         seen = 0
         while time.monotonic() < end:
-            for line in self.lines[seen:]:
+            fresh = self.lines[seen:]  # a snapshot: lines the reader adds meanwhile come next round
+            seen += len(fresh)
+            for line in fresh:
                 m = rx.search(line)
                 if m:
                     return m
-            seen = max(0, len(self.lines) - 1)
             time.sleep(0.05)
         raise AssertionError(f"MAVProxy never printed {pattern!r}; last lines:\n" + "\n".join(self.lines[-25:]))
 
