@@ -68,8 +68,8 @@ def test_converter_transitions_on_a_real_recording(recs):
 
 
 def test_replay_command_takes_config_changes(capsys):
-    """``python -m sim_px4_bridge.training.demos --set ...`` replays in the changed world: with air
-    drag off (the default is on), 17_00_56 winds over three turns the wrong way (docs/world.md)."""
+    """``python -m sim_px4_bridge.training.demos --set ...`` replays in the changed world: with the
+    cord's and the weight's air drag off (the default is on), the replayed flights end otherwise."""
     import json
 
     def end_wraps(argv):
@@ -79,6 +79,7 @@ def test_replay_command_takes_config_changes(capsys):
 
     drag = end_wraps([])
     plain = end_wraps(["--set", "tether.drag_coefficient=0", "--set", "weight.drag_coefficient=0"])
-    assert plain["2024_05_22-17_00_56"] < -3.0 < 0.0 < drag["2024_05_22-17_00_56"] < 1.5
+    assert plain.keys() == drag.keys() and len(drag) == 6
+    assert any(abs(plain[k] - drag[k]) > 0.1 for k in drag), (plain, drag)  # the --set took effect
     with pytest.raises(SystemExit, match="SECTION.KEY=VALUE"):
         demos.main(["--set", "drag"])

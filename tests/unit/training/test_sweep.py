@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -196,7 +197,7 @@ def _diverging_env(mass_pct: float = -75.0):
     if "tether_model" in SimConfig.__dataclass_fields__:
         # the multibody tether at its own settings (the chain tether does not diverge)
         base = base.replace(sim={"tether_model": "multibody", "substeps": 8}, tether={"segments": 10, "drag_coefficient": 0.0},
-                          weight={"drag_coefficient": 0.0})
+                          weight={"drag_coefficient": 0.0}, vehicle={"body_drag_coefficient": 0.0})
     cfg = cell_config(base, 1.0, round(0.010 * (1.0 + mass_pct / 100.0), 9))
     env = PerchingEnv(cfg, training_overrides={"randomise_start": True})
     return env, *runner.agent_policy("baseline", env)
@@ -258,14 +259,12 @@ def test_diverged_episode_records_the_last_physical_wraps(force_at):
 
 
 # ---- --set and the model's recorded overrides ---------------------------------------------------------
-def test_set_is_parsed_and_validated_as_perch_train(tmp_path):
+def test_set_is_parsed_and_validated_as_perch_train(tmp_path, capsys):
     base = ["--agent", "baseline", "--out", str(tmp_path), "--no-plot", "--no-trajectories"]
-    with pytest.raises(SystemExit, match="expected SECTION.KEY=VALUE"):
-        cli.main(base + ["--set", "substeps=4"])
-    with pytest.raises(SystemExit, match=r"\[sim\] nope: unknown key"):
-        cli.main(base + ["--set", "sim.nope=1"])
-    with pytest.raises(SystemExit, match=r"substeps = 99: allowed range"):
-        cli.main(base + ["--set", "sim.substeps=99"])
+    for sets, message in [("substeps=4", r"expected SECTION.KEY=VALUE"), ("sim.nope=1", r"\[sim\] nope: unknown key"),
+                          ("sim.substeps=99", r"substeps = 99: allowed range")]:
+        assert cli.main(base + ["--set", sets]) == 2  # one line, exit 2
+        assert re.search(message, capsys.readouterr().err), sets
     assert not (tmp_path / "episodes.jsonl").exists()  # refused before anything ran
 
 

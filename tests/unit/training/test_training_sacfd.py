@@ -168,12 +168,12 @@ def test_demonstrations_replay_in_the_nominal_world_under_randomisation():
     (["--agent", "sac", "--anchor-weight", "nan"], "--anchor-weight nan: must be a finite number >= 0"),
     (["--agent", "sac", "--anchor-weight", "inf"], "--anchor-weight inf: must be a finite number >= 0"),
 ])
-def test_bad_hyper_option_fails_before_the_run_folder(tmp_path, args, message):
+def test_bad_hyper_option_fails_before_the_run_folder(tmp_path, capsys, args, message):
     from sim_px4_bridge.training.train import main
 
     out = tmp_path / "run"
-    with pytest.raises(SystemExit, match=message):
-        main([*args, "--timesteps", "10", "--out", str(out)])
+    assert main([*args, "--timesteps", "10", "--out", str(out)]) == 2  # one line, exit 2
+    assert message in capsys.readouterr().err
     assert not out.exists()
 
 
