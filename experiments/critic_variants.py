@@ -1,5 +1,5 @@
 """Does a better-informed critic, or TD3, keep the policy SAC starts with? The measurement behind
-"actor-critic updates here follow noise" (models/README.md).
+"actor-critic updates here follow noise" (docs/training.md).
 
 SAC's untrained actor perches from most arc starts (its waypoints stay near one point beside the
 bar, ``finetune_drift.py --from-scratch``), and a few hundred updates lose that. One reading: the

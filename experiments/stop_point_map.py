@@ -1,7 +1,7 @@
 """Where does "fly to one point and stop" perch? The policy SAC starts with, mapped over the box.
 
 A constant action is a constant waypoint: the drone flies there at the feed-forward's speed and
-stops. SAC's untrained actor is nearly such a policy and perches 9/10 (models/README.md). This flies every point of an x-z grid over the config's waypoint box (y = the
+stops. SAC's untrained actor is nearly such a policy and perches 9/10 (docs/training.md). This flies every point of an x-z grid over the config's waypoint box (y = the
 branch's) from the same arc starts as ``finetune_drift.py`` and counts the perches, so the size of
 the region that a three-number policy solves is on record.
 

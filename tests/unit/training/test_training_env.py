@@ -309,7 +309,7 @@ def test_each_waypoint_flies_with_the_flight_stacks_feed_forward(monkeypatch, mo
 
 def test_the_random_policy_is_seeded_uniform_actions_and_reproducible():
     """perch-eval --policy random: the reference the trained agents are measured against
-    (models/README.md) is uniform actions from default_rng(0), the same episodes every time."""
+    (docs/training.md) is uniform actions from default_rng(0), the same episodes every time."""
     from sim_px4_bridge.training.evaluate import evaluate, load_policy
 
     env = PerchingEnv(training_overrides={"randomise_start": True})

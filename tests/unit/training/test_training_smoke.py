@@ -42,7 +42,7 @@ def test_short_sacfd_run_writes_its_record(short_run):
                    "half the episodes (80.5 on seed 100's 10 episodes), and SAC's untrained actor, waypoints near one "
                    "point beside the bar, perches 9/10 and loses it within 100 updates; no variant measured (SAC, TD3, "
                    "n-step returns, one or five critics, critics that see the tether's state, learning rates, entropy, "
-                   "boxes) reliably beats either in a few thousand steps (models/README.md; python "
+                   "boxes) reliably beats either in a few thousand steps (docs/training.md; python "
                    "experiments/smoke_vs_random.py, experiments/finetune_drift.py --from-scratch)")
 def test_short_sacfd_run_beats_random(short_run):
     from flightstack.core.overrides import mission_config, parse_sets
