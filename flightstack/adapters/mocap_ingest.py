@@ -106,26 +106,21 @@ class MocapIngest:
             self._ack_pub = self._session.declare_publisher(ack_key(ck))
 
     def _handler(self, body: str):
-        loop = self._loop
-
-        def on_sample(sample) -> None:  # Zenoh thread: copy and hand over, nothing else
-            raw = sample.payload.to_bytes()
-            perf = time.perf_counter()
-            try:
-                loop.call_soon_threadsafe(self._on_raw, body, raw, perf)
-            except RuntimeError:
-                pass  # the loop is closed: shutting down
-
-        return on_sample
+        return self._hand_over(self._on_raw, body)
 
     def _ros2_handler(self, route: ros2_mocap.Ros2Route):
+        return self._hand_over(self._on_ros2, route)
+
+    def _hand_over(self, consume: Callable, key: object):
+        """A Zenoh callback that copies the payload and hands it to ``consume(key, raw, perf)`` on
+        the asyncio loop: the Zenoh thread does nothing else."""
         loop = self._loop
 
-        def on_sample(sample) -> None:  # Zenoh thread: copy and hand over, nothing else
+        def on_sample(sample) -> None:
             raw = sample.payload.to_bytes()
             perf = time.perf_counter()
             try:
-                loop.call_soon_threadsafe(self._on_ros2, route, raw, perf)
+                loop.call_soon_threadsafe(consume, key, raw, perf)
             except RuntimeError:
                 pass  # the loop is closed: shutting down
 

@@ -142,12 +142,17 @@ def test_project_imports_are_at_module_level() -> None:
 def _tracked_text_files() -> list[Path]:
     out = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
     keep = (".py", ".md", ".toml", ".sh", ".txt")
-    this = Path(__file__).resolve()
+    this = Path(__file__).resolve()  # it spells the patterns it looks for
     return [REPO / f for f in out if (f.endswith(keep) or f in ("run", ".ci/run")) and (REPO / f).exists()
             and (REPO / f).resolve() != this]
 
 
-@pytest.mark.parametrize("pattern", [r"\.\./shared\b", r"/work/"])
+#: a sibling folder of the checkout, and the development machine's root (spelled in pieces, so this
+#: file does not name them itself)
+OUTSIDE = [r"\.\." + "/" + r"shared\b", "/" + "work" + "/"]
+
+
+@pytest.mark.parametrize("pattern", OUTSIDE)
 def test_nothing_points_outside_the_repository(pattern: str) -> None:
     rx = re.compile(pattern)
     bad = [f"{p.relative_to(REPO)}:{n}" for p in _tracked_text_files()
@@ -155,7 +160,7 @@ def test_nothing_points_outside_the_repository(pattern: str) -> None:
     assert not bad, f"{pattern!r} (a path outside the repository) in:\n" + "\n".join(bad)
 
 
-#: how a work period or team process shows up in text ("session 4's ...", "issue 8", team notes,
+#: how a work period or team process shows up in text (numbered sessions or issues, team notes,
 #: the dates the work was done; the recordings' own flight dates, 2024, are data and stay)
 HISTORY = re.compile(r"\b[Ss]essions? \d+|\b[Ss]ession-\d+|\b(first|second|third|last|earlier|later) session\b"
                      r"|\b[Ii]ssues? #?\d+|TEAM_NOTES|work period|parallel workers|\b202[5-9]-\d\d-\d\d\b")
