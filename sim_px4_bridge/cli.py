@@ -140,8 +140,6 @@ class Bridge:
         self.pending_tick: int | None = None
         self.stop = False
         self._target: Any = None
-        self._was_armed = False
-        self._disarmed_at: float | None = None
         self._diverged_at: float | None = None
         self._wall0 = time.monotonic()
         self._next_summary = self._wall0 + 1.0
@@ -194,11 +192,6 @@ class Bridge:
             world.arm()
         elif not emu.armed and world.armed:
             world.disarm()
-        if emu.armed:
-            self._was_armed = True
-            self._disarmed_at = None
-        elif self._was_armed and self._disarmed_at is None:
-            self._disarmed_at = self.t
         if target is not self._target:
             world.set_target(target)
             self._target = target
@@ -311,8 +304,8 @@ class Bridge:
                     _log(self.summary_line(now))
             if duration is not None and self.t >= duration - 1e-9:
                 break
-            if exit_on_disarm and self._disarmed_at is not None and self.t - self._disarmed_at >= exit_delay:
-                _log(f"mission end: disarmed at t={self._disarmed_at:.2f} s")
+            if exit_on_disarm and self.emu.disarmed_at is not None and self.t - self.emu.disarmed_at >= exit_delay:
+                _log(f"mission end: disarmed at t={self.emu.disarmed_at:.2f} s")
                 break
             if self.pending_tick is not None and self.lockstep.must_wait(self.pending_tick, now):
                 self._wait(0.05)
@@ -339,7 +332,7 @@ class Bridge:
                 "armed": bool(self.emu.armed), "mode": self.emu.mode.value,
                 "diverged": self._diverged_at is not None,
                 "diverged_at": None if self._diverged_at is None else round(self._diverged_at, 3),
-                "disarmed_at": None if self._disarmed_at is None else round(self._disarmed_at, 3),
+                "disarmed_at": None if self.emu.disarmed_at is None else round(self.emu.disarmed_at, 3),
                 "steps": self.step_n, "rtf": round(self.t / wall if wall > 0 else 0.0, 2),
                 "lockstep_timeouts": self.lockstep.timeouts}
 

@@ -198,6 +198,9 @@ class Px4Emulation:
         self._takeoff_timer = 0.0
         self._landed_since: float | None = 0.0
         self._armed_at = -math.inf
+        #: simulated time of the last disarm, None while armed or never armed; kept here, where
+        #: the command lands, because an arm and a disarm can both arrive between two physics steps
+        self.disarmed_at: float | None = None
         self._took_off = False
         self._said: set[str] = set()
         self.status_texts: list[tuple[int, str]] = []  # (MAV_SEVERITY, text) for STATUSTEXT
@@ -310,6 +313,7 @@ class Px4Emulation:
             return Result.TEMPORARILY_REJECTED
         self.armed = True
         self._armed_at = t
+        self.disarmed_at = None
         self._took_off = False
         self._landed_since = t
         self._say("Armed")
@@ -326,6 +330,7 @@ class Px4Emulation:
 
     def _disarm(self, t: float, why: str) -> None:
         self.armed = False
+        self.disarmed_at = t
         self.landed = True if self.on_stand else self.landed
         self._say(f"Disarmed {why}")
 

@@ -411,3 +411,17 @@ def test_offboard_denied_by_fault_scenario():
     assert any("OFFBOARD denied: denied by fault scenario" in e for e in emu.events)
     emu.offboard_block = None
     assert emu.set_mode(t, NavMode.OFFBOARD) is Result.ACCEPTED
+
+
+def test_a_disarm_is_recorded_where_the_command_lands():
+    """An arm and a disarm that both arrive between two physics steps still leave the disarm's
+    time: the bridge's --exit-on-disarm reads it, and sampling ``armed`` per step missed it."""
+    emu = make()
+    t, _ = run(emu, 0.0, 0.2, hover(thrust=0.0))
+    assert emu.disarmed_at is None  # never armed
+    assert emu.arm(t) is Result.ACCEPTED
+    assert emu.disarmed_at is None
+    assert emu.disarm(t) is Result.ACCEPTED
+    assert emu.disarmed_at == t
+    assert emu.arm(t + 0.1) is Result.ACCEPTED
+    assert emu.disarmed_at is None  # armed again: no disarm pending
