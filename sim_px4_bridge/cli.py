@@ -153,6 +153,7 @@ class Bridge:
         self._publish_tick()
 
     def _reset_world(self, armed: bool):
+        self._bar_friction = None  # the rebuilt world has the config's
         return self.world.reset(seed=self.seed, drone_pos=self.stand, yaw=self.stand_yaw, armed=armed, hold=False)
 
     def _publish_tick(self) -> None:
@@ -179,6 +180,10 @@ class Bridge:
         self.link.drop_rate = self.faults.mavlink_drop_rate(self.t)
         emu.arming_block = self.faults.arming_denied(self.t)
         emu.offboard_block = self.faults.offboard_denied(self.t)
+        mu = self.faults.bar_friction(self.t)
+        if mu != self._bar_friction:
+            world.set_bar_friction(mu)
+            self._bar_friction = mu
         thrust = world.controller.last_thrust if (world.armed and self._target is not None) else 0.0
         vs = VehicleState(ws.drone_pos, ws.drone_vel, quat_to_euler(ws.drone_quat)[2], thrust)
         on_stand = emu.on_stand

@@ -33,9 +33,15 @@ Kinds:
 * ``mocap_half_rate``: every other sample is dropped.
 * ``mocap_latency``: ``latency_s`` extra seconds between capture and publication.
 * ``mocap_nan``: samples carry NaN positions (still flagged valid: a broken sensor).
+* ``mocap_freeze``: the body's samples repeat the pose of the window's first sample, bit for
+  bit and without noise, with fresh capture times and sequence numbers: a tracker that lost the
+  body and keeps sending its last pose, which no timeout sees.
 * ``mavlink_drop``: ``percent`` of MAVLink packets lost both ways.
 * ``offboard_denied``: MAV_CMD_DO_SET_MODE to OFFBOARD is DENIED in the window.
 * ``arming_denied``: arming is DENIED in the window (a failing preflight check).
+* ``branch_slip``: the bar's friction is ``friction`` (default 0) in the window: a wet or
+  polished bar, on which the wraps slide under the vehicle's pull and the weight is hoisted (the
+  descent's slipped turn).
 * ``branch_moved``: the world's branch (what mocap reports and the tether hits) is offset by
   ``offset_m`` from ``[branch] position_m`` for the whole run (``start_s`` must be 0).
 
@@ -67,12 +73,12 @@ STACK_KINDS = ("bridge_kill", "sigterm", "policy_out_of_volume")
 
 __all__ = ["Fault", "FaultSchedule", "load_faults", "parse_faults", "KINDS", "STACK_KINDS", "FaultError"]
 
-KINDS = ("mocap_dropout", "mocap_stop", "mocap_half_rate", "mocap_latency", "mocap_nan", "mavlink_drop",
-         "offboard_denied", "arming_denied", "branch_moved")
+KINDS = ("mocap_dropout", "mocap_stop", "mocap_half_rate", "mocap_latency", "mocap_nan", "mocap_freeze", "mavlink_drop",
+         "offboard_denied", "arming_denied", "branch_moved", "branch_slip")
 PHASES = ("preflight", "takeoff", "approach", "wrapping", "descent")
 BODIES = ("drone", "weight", "branch", "all")
 _KEYS = {"kind", "start_s", "duration_s", "body", "latency_s", "percent", "offset_m", "phase", "delay_s",
-         "from_release"}
+         "from_release", "friction"}
 #: the format's defaults that depend on the kind (the rest are ``Fault``'s): the policy's
 #: waypoints move from the 10th on, 5 m up
 _KIND_DEFAULTS: dict[str, dict[str, Any]] = {"policy_out_of_volume": {"start_s": 10.0, "offset_m": [0.0, 0.0, 5.0]}}
@@ -94,6 +100,7 @@ class Fault:
     phase: str | None = None
     delay_s: float = 0.0
     from_release: bool = False  # start_s counts from the release from the launch stand, not t = 0
+    friction: float = 0.0  # branch_slip: the bar's friction coefficient in the window
 
     def active(self, t: float) -> bool:
         end = math.inf if self.kind == "mocap_stop" else self.start_s + self.duration_s
@@ -135,6 +142,15 @@ class FaultSchedule:
 
     def mocap_nan(self, body: str, t: float) -> bool:
         return bool(self._active("mocap_nan", t, body))
+
+    def mocap_frozen(self, body: str, t: float) -> bool:
+        return bool(self._active("mocap_freeze", t, body))
+
+    def bar_friction(self, t: float) -> float | None:
+        """The bar's friction at ``t`` under a ``branch_slip`` fault (the lowest if several), or
+        None: the config's."""
+        active = self._active("branch_slip", t)
+        return min(f.friction for f in active) if active else None
 
     def mavlink_drop_rate(self, t: float) -> float:
         p = 1.0
@@ -207,7 +223,8 @@ def parse_faults(data: dict[str, Any], source: str = "<dict>") -> FaultSchedule:
                   percent=_num(raw, "percent", where, 0.0, 0.0, 100.0),
                   offset_m=(float(off[0]), float(off[1]), float(off[2])), phase=phase,
                   delay_s=_num(raw, "delay_s", where, 0.0, 0.0, 1e6),
-                  from_release=bool(raw.get("from_release", False)))
+                  from_release=bool(raw.get("from_release", False)),
+                  friction=_num(raw, "friction", where, 0.0, 0.0, 2.0))
         if kind == "branch_moved" and f.start_s != 0.0:
             raise FaultError(f"{where}: branch_moved applies to the whole run (start_s must be 0)")
         out.append(f)

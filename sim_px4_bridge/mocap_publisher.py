@@ -14,7 +14,7 @@ Keys (from ``MocapConfig``): ``drone_key`` (``mocap/drone/pose``) and ``weight_k
 ``noise_std_m`` per axis (orientation is not perturbed), from a generator seeded by the
 bridge's seed, so runs repeat. ``dropout_prob``: each sample is independently not published
 (its sequence number is still used, so the gap is visible). Fault scenarios add dropouts,
-stops, half rate, latency and NaNs (``sim_px4_bridge.faults``).
+stops, half rate, latency, NaNs and frozen poses (``sim_px4_bridge.faults``).
 
 ``MocapStream`` is the pure part (testable without Zenoh); ``ZenohMocapPublisher`` puts its
 output on a Zenoh session.
@@ -78,6 +78,8 @@ class MocapStream:
         self._prev: BodyPoses | None = None
         self.published = {"drone": 0, "weight": 0, "branch": 0}
         self.suppressed = 0
+        #: per body, the pose a ``mocap_freeze`` fault repeats (None: not frozen)
+        self._frozen: dict[str, tuple[tuple[float, ...], tuple[float, ...]] | None] = {}
 
     def _keys(self) -> dict[str, str]:
         c = self.cfg
@@ -91,12 +93,19 @@ class MocapStream:
             self.suppressed += 1
             return
         sd = self.cfg.noise_std_m
-        if self.faults.mocap_nan(body, t_cap):
+        if self.faults.mocap_frozen(body, t_cap):  # the window's first pose, repeated without noise
+            frozen = self._frozen.get(body)
+            if frozen is None:
+                frozen = self._frozen[body] = (tuple(float(v) for v in pos), tuple(float(v) for v in quat))
+            p, quat = frozen
+        elif self.faults.mocap_nan(body, t_cap):
             p = (math.nan, math.nan, math.nan)
         elif sd > 0.0:
             p = tuple(v + self.rng.gauss(0.0, sd) for v in pos)
         else:
             p = tuple(float(v) for v in pos)
+        if body in self._frozen and not self.faults.mocap_frozen(body, t_cap):
+            self._frozen[body] = None  # the window ended: a later one freezes its own first pose
         s = MocapSample(t_capture=t_cap, position=p, quat=tuple(quat), seq=seq)  # type: ignore[arg-type]
         release = t_cap + self.cfg.latency_s + self.faults.mocap_extra_latency(body, t_cap)
         self._n += 1

@@ -416,6 +416,15 @@ class PerchingWorld:
         f = pb.getJointState(self._body, 0, physicsClientId=self._cid)[2]
         return math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
 
+    def set_bar_friction(self, mu: float | None) -> None:
+        """The bar's friction coefficient from now on (None: the config's): a fault scenario's wet
+        or polished bar (``sim_px4_bridge.faults``' ``branch_slip``), on which the wraps slide."""
+        m = self.config.branch.friction if mu is None else float(mu)
+        if self.chain:
+            self._chain_params[PARAMS.index("bar_friction")] = m
+        else:
+            pb.changeDynamics(self._branch, -1, lateralFriction=m, physicsClientId=self._cid)
+
     @property
     def body_id(self) -> int:
         return self._body

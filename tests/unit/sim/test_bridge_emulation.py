@@ -425,3 +425,33 @@ def test_a_disarm_is_recorded_where_the_command_lands():
     assert emu.disarmed_at == t
     assert emu.arm(t + 0.1) is Result.ACCEPTED
     assert emu.disarmed_at is None  # armed again: no disarm pending
+
+
+def test_a_frozen_tracker_repeats_its_first_pose_with_fresh_stamps():
+    """``mocap_freeze``: inside the window the body's samples repeat the window's first pose bit
+    for bit (no noise), with capture times and sequence numbers going on; outside it, the track."""
+    cfg = MocapConfig(noise_std_m=0.001)
+    faults = parse_faults({"fault": [{"kind": "mocap_freeze", "start_s": 0.5, "duration_s": 0.3, "body": "drone"}]})
+    s = MocapStream(cfg, (0.0, 0.0, 2.7), (0.0, 1.0, 0.0), seed=1, faults=faults)
+    out = []
+    for k in range(int(1.2 / DT)):
+        t = k * DT
+        p, _ = s.step(poses(t, t))  # x moves at 1 m/s
+        out += p
+    drone = [decode(b) for key, b in out if key == cfg.drone_key]
+    inside = [d for d in drone if 0.5 <= d.t_capture < 0.8 - 1e-9]
+    assert len(inside) == 30 and len({d.position for d in inside}) == 1
+    assert inside[0].position[0] == pytest.approx(0.5, abs=0.01)  # the window's first pose
+    assert [d.seq for d in drone] == list(range(len(drone)))  # stamps and numbers go on
+    after = [d for d in drone if d.t_capture >= 0.8]
+    assert after and all(abs(d.position[0] - d.t_capture) < 0.01 for d in after)  # the track again
+    weight = [decode(b) for key, b in out if key == cfg.weight_key]
+    assert len({w.position for w in weight}) == len(weight)  # another body: not frozen
+
+
+def test_a_slippery_bar_in_its_window_only():
+    fs = parse_faults({"fault": [{"kind": "branch_slip", "start_s": 2.0, "duration_s": 0.5, "friction": 0.05}]})
+    assert fs.bar_friction(1.9) is None and fs.bar_friction(2.0) == 0.05 and fs.bar_friction(2.6) is None
+    assert parse_faults({"fault": [{"kind": "branch_slip"}]}).bar_friction(0.0) == 0.0  # frictionless by default
+    with pytest.raises(FaultError, match="friction"):
+        parse_faults({"fault": [{"kind": "branch_slip", "friction": -1}]})
