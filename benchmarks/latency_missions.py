@@ -1,11 +1,15 @@
 """Closed-loop missions with 15 ms and 25 ms of mocap latency: no false perch, every other end safe.
 
     python benchmarks/latency_missions.py [--seeds 1-17,21-23] [--latencies 15,25] [--jobs 1]
+                                          [--set SECTION.KEY=VALUE ...]
                                           [--out results/latency_missions] [--log-dir logs/latency_missions]
 
 Each mission is ``sim-mission`` in a subprocess (bridge + flight stack, lockstep, loopback), the
 bundled policy flown closed loop, on ``mission_configs/latency/mocap_<ms>ms.toml`` (nominal with
-``[mocap] latency_s``). From each JSON line it keeps the stack's verdict, the ground truth, the
+``[mocap] latency_s``; 0 ms is ``mission_configs/nominal.toml``). ``--set`` changes the config
+every mission flies (written to a copy in the mission's log folder, which the bridge and the stack
+both read): ``--set approach.tracking_error_max_m=5 --set wrapping.tracking_error_max_m=5`` flies
+with the tracking checks out of the way, to measure the errors the limits are set from. From each JSON line it keeps the stack's verdict, the ground truth, the
 false-perch flag and how the mission ended, and classifies the end:
 
 * ``perched``: the stack disarmed it and the ground truth says it hangs;
@@ -17,8 +21,8 @@ false-perch flag and how the mission ended, and classifies the end:
 * ``unsafe``: anything else (armed on the floor, disarmed off the branch, armed with the tether
   round the branch, a disagreement with the truth, no ground truth).
 
-Writes ``<out>/table.md`` (one row a mission) and ``<out>/summary.json`` (counts per latency; the
-rows); the last line is ``missions=<n> perched=<p> safe=<s> false_perches=<f> unsafe=<u>
+Writes ``<out>/table.md`` (one row a mission; the counts; the largest tracking error per phase
+over the missions of each class) and ``<out>/summary.json`` (counts per latency; the rows); the last line is ``missions=<n> perched=<p> safe=<s> false_perches=<f> unsafe=<u>
 verdict_disagreements=<d>``; exit 1 if any mission was a false perch or unsafe. The flight logs stay in ``--log-dir``
 (``experiments/perch_signals.py`` replays the perch check over them).
 """
@@ -30,14 +34,46 @@ import json
 import subprocess
 import sys
 import time
+import tomllib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+from flightstack.core.config import ConfigError
+from flightstack.core.overrides import mission_config, parse_sets
 
 REPO = Path(__file__).resolve().parent.parent
 #: the tethered abort's threshold ([approach] tethered_wraps): armed at the end with the world's
 #: wrap count at or above it is tied to the branch
 TETHERED_WRAPS = 0.5
 POLICY = ["--policy", "policies/sacfd_AA-_chain_nominal_s0.onnx", "--closed-loop"]
+#: the phases whose tracking error the stack checks (flightstack/mission/phases/health_checks.py)
+TRACKED_PHASES = ("takeoff", "approach", "wrapping")
+
+
+def config_of(ms: int) -> Path:
+    return REPO / ("mission_configs/nominal.toml" if ms == 0 else f"mission_configs/latency/mocap_{ms}ms.toml")
+
+
+def toml_of(doc: dict) -> str:
+    """A config dict back to TOML: scalars first, then one table a section (the configs hold only
+    numbers, strings, booleans and flat lists, which JSON writes as TOML does)."""
+    top = [f"{k} = {json.dumps(v)}" for k, v in doc.items() if not isinstance(v, dict)]
+    tables = [f"\n[{k}]\n" + "\n".join(f"{kk} = {json.dumps(vv)}" for kk, vv in v.items())
+              for k, v in doc.items() if isinstance(v, dict)]
+    return "\n".join(top) + "\n" + "\n".join(tables) + "\n"
+
+
+def with_sets(base: Path, sets: dict, where: Path) -> Path:
+    """``base`` with ``sets`` applied, as a file in ``where`` (``base`` itself when there are none)."""
+    if not sets:
+        return base
+    doc = tomllib.loads(base.read_text())
+    for section, kv in sets.items():
+        doc.setdefault(section, {}).update(kv)
+    where.mkdir(parents=True, exist_ok=True)
+    out = where / f"{base.stem}+sets.toml"
+    out.write_text(toml_of(doc))
+    return out
 
 
 def seeds_of(text: str) -> list[int]:
@@ -66,11 +102,11 @@ def classify(j: dict) -> str:
     return "safe"
 
 
-def mission(ms: int, seed: int, log_dir: Path) -> dict:
-    cfg = f"mission_configs/latency/mocap_{ms}ms.toml"
+def mission(ms: int, seed: int, log_dir: Path, sets: dict) -> dict:
     d = log_dir / f"{ms}ms_s{seed}"
+    cfg = with_sets(config_of(ms), sets, d)
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "sim_px4_bridge.sitl.mission", "--config", cfg, "--seed", str(seed),
+    r = subprocess.run([sys.executable, "-m", "sim_px4_bridge.sitl.mission", "--config", str(cfg), "--seed", str(seed),
                         "--speed", "0", "--log-dir", str(d), *POLICY], cwd=REPO, capture_output=True, text=True,
                        timeout=600)
     d.mkdir(parents=True, exist_ok=True)
@@ -85,6 +121,7 @@ def mission(ms: int, seed: int, log_dir: Path) -> dict:
            "bridge_final_mode": (j.get("bridge_final") or {}).get("mode"),
            "bridge_final_armed": (j.get("bridge_final") or {}).get("armed"),
            "final_z_m": (j.get("hang_position_m") or [None] * 3)[2],
+           "max_tracking_error_by_phase_m": j.get("max_tracking_error_by_phase_m") or {},
            # relative to --log-dir: the results name no machine's paths
            "log": Path(j["log"]).name if j.get("log") else None,
            "run_output": f"{d.name}/sim_mission.out", "wall_s": round(time.monotonic() - t0, 1)}
@@ -92,23 +129,43 @@ def mission(ms: int, seed: int, log_dir: Path) -> dict:
     return row
 
 
+def tracking_by_class(rows: list[dict]) -> dict[str, dict]:
+    """Per class, the largest tracking error each tracked phase saw over its missions."""
+    out: dict[str, dict] = {}
+    for c in ("perched", "safe", "FALSE PERCH", "unsafe"):
+        rs = [r for r in rows if r["class"] == c]
+        if rs:
+            out[c] = {"missions": len(rs), **{p: max((r["max_tracking_error_by_phase_m"].get(p) for r in rs
+                                                      if p in r["max_tracking_error_by_phase_m"]), default=None)
+                                             for p in TRACKED_PHASES}}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", default="1-17,21-23")
-    ap.add_argument("--latencies", default="15,25", help="ms, each with mission_configs/latency/mocap_<ms>ms.toml")
+    ap.add_argument("--latencies", default="15,25", help="ms, each with mission_configs/latency/mocap_<ms>ms.toml (0: nominal.toml)")
     ap.add_argument("--jobs", type=int, default=1, help="missions at once (lockstep keeps each deterministic)")
     ap.add_argument("--out", default="results/latency_missions")
     ap.add_argument("--log-dir", default="logs/latency_missions")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="config change for every mission (TOML value), repeatable")
     a = ap.parse_args(argv)
+    sets = parse_sets(a.set)
     seeds = seeds_of(a.seeds)
     lats = [int(x) for x in a.latencies.split(",")]
     for ms in lats:
-        if not (REPO / f"mission_configs/latency/mocap_{ms}ms.toml").is_file():
-            print(f"latency_missions: no mission_configs/latency/mocap_{ms}ms.toml", file=sys.stderr)
+        if not config_of(ms).is_file():
+            print(f"latency_missions: no {config_of(ms).relative_to(REPO)}", file=sys.stderr)
             return 2
+    try:
+        mission_config(config_of(lats[0]), sets)  # a bad --set fails here, before any mission
+    except ConfigError as exc:
+        print(f"latency_missions: --set: {exc}", file=sys.stderr)
+        return 2
     jobs = [(ms, s) for ms in lats for s in seeds]
     with ThreadPoolExecutor(max(1, a.jobs)) as ex:
-        rows = list(ex.map(lambda p: mission(p[0], p[1], Path(a.log_dir)), jobs))
+        rows = list(ex.map(lambda p: mission(p[0], p[1], Path(a.log_dir), sets), jobs))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     counts = {}
@@ -120,7 +177,6 @@ def main(argv: list[str] | None = None) -> int:
                              "max_mocap_latency_s": max((r["max_mocap_latency_s"] or 0.0) for r in rs)}
     cmd = "python benchmarks/latency_missions.py " + " ".join(argv if argv is not None else sys.argv[1:])
     summary = {"command": cmd.strip(), "seeds": seeds, "counts": counts, "rows": rows}
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
     lines = ["| latency | seed | class | stack's end | ground truth | PX4 mode at the end | armed | outcome |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -131,8 +187,16 @@ def main(argv: list[str] | None = None) -> int:
     for k, c in counts.items():
         lines.append(f"| {k} | {c['missions']} | {c['perched']} | {c['safe']} | {c['FALSE PERCH']} | {c['unsafe']} | "
                      f"{c['verdict_disagreements']} |")
+    tracking = tracking_by_class(rows)
+    summary["max_tracking_error_by_class_m"] = tracking
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    lines += ["", "largest tracking error (m) per phase over the missions of each class (missions that reached the phase):",
+              "", "| class | missions | " + " | ".join(TRACKED_PHASES) + " |", "|---|---|" + "---|" * len(TRACKED_PHASES)]
+    for c, per in tracking.items():
+        lines.append(f"| {c} | {per['missions']} | " + " | ".join(
+            "-" if per[p] is None else f"{per[p]:.3f}" for p in TRACKED_PHASES) + " |")
     (out / "table.md").write_text(f"Made by `{summary['command']}`.\n\n" + "\n".join(lines) + "\n")
-    print("\n".join(lines[-(len(counts) + 2):]))
+    print("\n".join(lines[-(len(counts) + 2 + 4 + len(tracking)):]))
     bad = sum(c["FALSE PERCH"] + c["unsafe"] for c in counts.values())
     tot = {k: sum(c[k] for c in counts.values()) for k in ("missions", "perched", "safe", "FALSE PERCH", "unsafe",
                                                            "verdict_disagreements")}

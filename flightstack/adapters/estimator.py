@@ -11,6 +11,13 @@ Validation, before a sample touches the filter:
   ``BodyEstimator.ingest_bytes`` turns that into a counted rejection, never an exception;
 * finite: occluded (flag clear) or NaN samples are rejected;
 * time: a sample not newer than the last accepted one is rejected (duplicates, reordering);
+* frozen: once ``freeze_check`` is on (the vehicle has left the stand), a pose bit-identical to
+  the last accepted one for longer than ``frozen_after_s`` is rejected. A tracker that lost the
+  body and repeats its last pose with fresh stamps (``sim_px4_bridge.faults``' ``mocap_freeze``)
+  would otherwise look healthy; real mocap always carries sub-millimetre noise, so a moving
+  vehicle never repeats a pose. Rejected, the frozen samples age the stream as a stop does: the
+  stale check fires and nothing frozen reaches PX4. Off on the stand, where a noise-free
+  simulated body is still to the bit;
 * plausible jumps: a sample further from the filter's prediction than ``max_speed * dt`` (plus a
   noise margin) is rejected; after ``reinit_after`` rejections in a row the filter restarts on the
   new data (the marker really moved, e.g. the tracking jumps in recording 18_10_51).
@@ -42,6 +49,7 @@ class EstimatorSettings:
     max_speed_mps: float = 15.0
     reinit_after: int = 5
     rate_window_s: float = 1.0
+    frozen_after_s: float = 0.05
 
     @staticmethod
     def from_config(cfg) -> "EstimatorSettings":
@@ -95,8 +103,11 @@ class BodyEstimator:
     body: str
     settings: EstimatorSettings = field(default_factory=EstimatorSettings)
     accepted: int = 0
-    rejected: dict = field(default_factory=lambda: {"decode": 0, "not_finite": 0, "stale": 0, "jump": 0})
+    rejected: dict = field(default_factory=lambda: {"decode": 0, "not_finite": 0, "stale": 0, "jump": 0,
+                                                    "frozen": 0})
     last_reject: str | None = None
+    #: reject a pose repeated bit for bit (see the module doc); the mission turns it on at launch
+    freeze_check: bool = False
 
     def __post_init__(self) -> None:
         self.kf: KalmanFilter | None = None
@@ -107,6 +118,7 @@ class BodyEstimator:
         self._jumps = 0
         self._dt_cache: float | None = None
         self.last_sample: MocapSample | None = None
+        self._same_since: float | None = None  # capture time of the first of the repeated poses
 
     # ---------------------------------------------------------------- ingest
     def ingest_bytes(self, data: bytes, now: float) -> bool:
@@ -124,6 +136,15 @@ class BodyEstimator:
         """Feed one sample; ``now`` (injected clock) is its arrival time. True if accepted."""
         if not s.is_finite:
             return self._reject("not_finite", f"{self.body}: sample {s.seq} not tracked or not finite")
+        last = self.last_sample
+        if last is not None and s.position == last.position and s.quat == last.quat:
+            if self._same_since is None:
+                self._same_since = last.t_capture
+            if self.freeze_check and s.t_capture - self._same_since > self.settings.frozen_after_s + 1e-9:
+                return self._reject("frozen", f"{self.body}: sample {s.seq} repeats the pose of "
+                                              f"{self._same_since:.4f} s bit for bit: frozen tracker")
+        else:
+            self._same_since = None
         z = np.asarray(s.position, dtype=float)
         if self.kf is None:
             self._init(z, s)

@@ -243,6 +243,7 @@ class WrappingConfig:
     entry_distance_fraction: float = _f(0.45, 0.05, 1.0, "x tether length", "the descent entry: level with the branch, this far from its axis (flightstack/mission/descent.py)")
     entry_speed_mps: float = _f(0.6, 0.05, 5.0, "m/s", "speed of the move to the descent entry")
     hold_brake_mps2: float = _f(4.0, 0.5, 50.0, "m/s^2", "a closed-loop approach ends at speed: the hold is where the vehicle stops braking this hard (as PX4's own hold)")
+    tracking_error_max_m: float = _f(0.6, 0.01, 5.0, "m", "distance to the wrapping hold's setpoint that aborts (the approach's speed is still being braked off)")
 
 
 @dataclass(frozen=True)
@@ -277,6 +278,8 @@ class DescentConfig:
     perch_reach_margin_m: float = _f(0.3, 0.0, 5.0, "m", "and no farther from the axis than the tether and its attach offset plus this")
     perch_wrap_drift_turns: float = _f(0.9, 0.0, 10.0, "turns", "the wrap count's highest less lowest over perch_wrap_window_s at most this")
     perch_wrap_window_s: float = _f(1.0, 0.05, 10.0, "s")
+    perch_unwound_max_turns: float = _f(1.2, 0.0, 10.0, "turns", "the wrap count at most this below its highest since the descent began: a wrap that gave back more is unwinding")
+    perch_payout_max_m: float = _f(0.03, 0.0, 5.0, "m", "the distance from the branch axis grew at most this over perch_wrap_window_s: a cord that pays out is sliding round the bar")
     perch_agree_s: float = _f(0.3, 0.0, 10.0, "s", "all signals agree for this long: the kill")
     perch_latency_max_s: float = _f(0.05, 0.0, 1.0, "s", "mocap latency (measured) above this: the check does not confirm")
     perch_confirm_timeout_s: float = _f(1.5, 0.0, 30.0, "s", "after the law's end criterion the thrust is held this long for the check to agree; then a position hold (no kill)")

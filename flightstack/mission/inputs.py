@@ -30,6 +30,7 @@ class MocapHealth:
     age_s: float  # the newest sample's age (inf: none yet)
     non_finite: int  # samples flagged valid but not finite, rejected since the mission began
     latency_s: float | None = None  # ``LatencyMonitor.latency``: None until a whole window was seen
+    frozen: int = 0  # samples rejected as a repeated pose (a frozen tracker), since the launch
 
 
 @dataclass(frozen=True)

@@ -53,8 +53,8 @@ from flightstack.mission.closed_loop import ClosedLoopApproach
 from flightstack.mission.descent import DescentOutput
 from flightstack.mission.health import LatencyMonitor
 from flightstack.mission.inputs import MocapHealth, StepInputs, guard_context
-from flightstack.mission.phases.abort import (Ending, MissionEnd, armed_on_the_stand, disarm_on_the_stand, interrupt,
-                                              letdown_point)
+from flightstack.mission.phases.abort import (UNKNOWN_NO_MOCAP, Ending, MissionEnd, armed_on_the_stand,
+                                              disarm_on_the_stand, interrupt, letdown_point)
 from flightstack.mission.phases.approach import ClosedLoopPhase, OpenLoopApproach
 from flightstack.mission.phases.descent import Descent, wraps_needed
 from flightstack.mission.phases.motion import move_toward
@@ -137,6 +137,8 @@ class Mission:
         self.phase_times: dict[str, float] = {}
         self.latencies_ms: list[float] = []
         self.max_tracking_error = 0.0
+        #: the largest tracking error each phase saw (the per-phase limits are set from these)
+        self.max_tracking_error_by_phase: dict[str, float] = {}
         self.max_latency_s = 0.0  # mocap latency (health.LatencyMonitor), worst body, in flight
         self.max_link_loss = 0.0  # MAVLink attitude stream lost (health.StreamLossMonitor), in flight
         self.disarmed = False
@@ -186,6 +188,9 @@ class Mission:
                 self.log.log("/event", now, {"event": "tether_contact", "drone": d.position, "weight": e.position})
         if body == "drone":
             self.launch.on_drone(e.position)
+            if self.launch.left and not est.freeze_check:
+                for b in self.ingest.est.values():  # off the stand no body is still to the bit
+                    b.freeze_check = True
 
     def context(self) -> Context:
         """The guards' facts, measured now."""
@@ -209,7 +214,8 @@ class Mission:
         mocap = {}
         for b, m in self._latency.items():
             e = self.ingest.est[b]
-            mocap[b] = MocapHealth(e.age(now), e.rejected.get("not_finite", 0) - self._nan_base.get(b, 0), m.latency(now))
+            mocap[b] = MocapHealth(e.age(now), e.rejected.get("not_finite", 0) - self._nan_base.get(b, 0), m.latency(now),
+                                   e.rejected.get("frozen", 0))
         link = self.vehicle.link if getattr(self.vehicle, "link_stream_hz", None) is not None else None
         return StepInputs(now=now, t_phase=self.t_phase, drone=self.drone_estimate(), wraps=self.tether.wraps,
                           hold=self.hold_pos, mocap=mocap, flight_mode=self.vehicle.state.flight_mode, link=link,
@@ -351,7 +357,11 @@ class Mission:
         if o.link_loss is not None:
             self.max_link_loss = max(self.max_link_loss, o.link_loss)
         if o.tracking_error_m is not None:
-            self.max_tracking_error = max(self.max_tracking_error, o.tracking_error_m)
+            ph = self.sm.phase.value
+            if self.sm.phase is not Phase.TAKEOFF:  # the mission's figure: the approach and the wrapping
+                self.max_tracking_error = max(self.max_tracking_error, o.tracking_error_m)
+            self.max_tracking_error_by_phase[ph] = max(self.max_tracking_error_by_phase.get(ph, 0.0),
+                                                       o.tracking_error_m)
         if out.move_hold_to is not None:
             self.hold_pos = out.move_hold_to
         for topic, record in out.log:
@@ -464,9 +474,14 @@ class Mission:
                 return "no clock", now
         return "time", now
 
+    def _drone_fresh(self) -> bool:
+        """The drone's newest sample is within ``approach.mocap_timeout_s``: the estimate says
+        where the vehicle is now, not where it was when the mocap stopped."""
+        return self.ingest.est["drone"].age(self.clock.now()) <= self.cfg.approach.mocap_timeout_s
+
     def _speed(self) -> float:
         e = self.drone_estimate()
-        return math.inf if e is None else math.sqrt(sum(v * v for v in e.velocity))
+        return math.inf if e is None or not self._drone_fresh() else math.sqrt(sum(v * v for v in e.velocity))
 
     async def _record_after_disarm(self) -> None:
         """After the kill the log records on until the vehicle is still (``record_still_mps`` for
@@ -496,6 +511,8 @@ class Mission:
         e = self.drone_estimate()
         if e is None:
             return "unknown"
+        if not self._drone_fresh():
+            return UNKNOWN_NO_MOCAP
         if e.position[2] <= 0.15:
             return "on the ground"
         c = self.cfg
@@ -521,13 +538,22 @@ class Mission:
             except Exception as exc:
                 self.log.log("/event", now, {"event": "offboard_stop_failed", "error": str(exc)})
             self._offboard_started = False
+        letdown = "PX4 LAND"
         try:
             await self.vehicle.land()
         except Exception as exc:
-            self.log.log("/event", now, {"event": "land_failed", "error": str(exc)})
-            self.safe_end = {"kind": "tethered land", "landed": False, "error": str(exc)}
-            await self._hand_over_to_px4_hold()
-            return
+            self.log.log("/event", now, {"event": "land_failed", "error": str(exc),
+                                         "flight_mode": self.vehicle.state.flight_mode})
+            if self.vehicle.state.flight_mode not in ("LAND", "DESCEND"):
+                self.safe_end = {"kind": "tethered land", "landed": False, "error": str(exc)}
+                await self._hand_over_to_px4_hold()
+                return
+            # PX4 refuses LAND without a position estimate (the mocap stopped) and is already in
+            # its own failsafe descent, DESCEND (which PX4 reports as AUTO.LAND: MAVSDK says LAND):
+            # the same letdown without position, ended by the same land detector; waiting for its
+            # disarm is the safe end, a HOLD would be refused
+            letdown = "PX4 DESCEND (failsafe: no position estimate)"
+            print(f"[{now:9.3f}] PX4 refused LAND ({exc}); its failsafe DESCEND lets it down instead", flush=True)
         why, t_end = await self._tick_until(lambda t: "disarmed" if self.vehicle.state.armed is False else None,
                                             a.tethered_land_timeout_s)
         where = at_disarm = self._where()
@@ -536,9 +562,9 @@ class Mission:
             # gave way once the motors stopped drops it: measured once in 40 latency missions)
             await self._record_after_disarm()
             where = self._where()
-            if at_disarm == "hanging" and where != "hanging":
+            if at_disarm == "hanging" and where not in ("hanging", UNKNOWN_NO_MOCAP):
                 where = f"fell after PX4's disarm ({where})"
-        self.safe_end = {"kind": "tethered land", "disarmed": why == "disarmed", "where": where,
+        self.safe_end = {"kind": "tethered land", "letdown": letdown, "disarmed": why == "disarmed", "where": where,
                          "where_at_disarm": at_disarm, "after_s": round(t_end - now, 3),
                          "wraps": round(self.tether.wraps, 3), "flight_mode": self.vehicle.state.flight_mode}
         self.log.log("/event", t_end, {"event": "tethered_land_end", **self.safe_end})
@@ -615,6 +641,8 @@ class Mission:
             approach_mean_speed=self.plan.trajectory.mean_speed,
             hang_position=list(d.position) if d is not None else None,
             detail={"max_tracking_error_m": self.max_tracking_error,
+                    "max_tracking_error_by_phase_m": {k: round(v, 4) for k, v in
+                                                      self.max_tracking_error_by_phase.items()},
                     "setpoints_sent": self.vehicle.setpoints_sent,
                     "setpoints_unconfirmed": getattr(self.vehicle, "setpoints_unconfirmed", 0),
                     "max_mocap_latency_s": round(self.max_latency_s, 4),

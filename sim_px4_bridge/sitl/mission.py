@@ -60,6 +60,7 @@ from flightstack.core.config import load_config
 from flightstack.core.errors import ConfigError, PolicyError
 from flightstack.planning.policy import read_contract
 from flightstack.mission.state_machine import Phase
+from flightstack.mission.phases.abort import UNKNOWN_NO_MOCAP
 from sim_px4_bridge.faults import STACK_KINDS, Fault, FaultError, load_faults
 from sim_px4_bridge.perch import FLOOR_CLEARANCE_M, hangs_from_the_branch
 from sim_px4_bridge.sitl.bridge_process import BridgeNotReady, BridgeProcess
@@ -291,17 +292,21 @@ def verdict_against_truth(stack_perched: bool, final, armed: bool | None, cfg, o
     the stack's account when it perched or said so; that is compared with the truth's hang.
     ``false_perch``: the stack disarmed and the drone does not hang (the worst outcome);
     ``missed_perch``: the drone hangs disarmed and the stack did not say so (PX4 disarmed it, say).
-    ``verdict_agrees`` None: no ground truth to compare with."""
+    ``verdict_agrees`` None: no ground truth to compare with, or no verdict (``stack_blind``: the
+    stack's mocap had stopped and it says it does not know where the vehicle ended)."""
     state = truth_state(final, armed, cfg, on_stand)
     truth_perched = None if state is None else state == "hanging"
     stack_hangs = stack_perched or stack_end == "hanging, disarmed by PX4"
-    agrees = None if truth_perched is None else truth_perched == stack_hangs
+    # a stack whose mocap had stopped says it does not know where the vehicle is: no verdict to compare
+    blind = not stack_perched and bool(stack_end) and stack_end.startswith(UNKNOWN_NO_MOCAP)
+    agrees = None if truth_perched is None or blind else truth_perched == stack_hangs
     return {"stack_verdict": "perched" if stack_perched else (stack_end or "not perched") if stack_hangs else "not perched",
             "stack_end": stack_end,
             "truth": {"state": state, "perched": truth_perched},
             "verdict_agrees": agrees,
             "false_perch": bool(stack_perched and truth_perched is False),
-            "missed_perch": bool(not stack_hangs and truth_perched is True)}
+            "missed_perch": bool(not stack_hangs and not blind and truth_perched is True),
+            "stack_blind": blind}
 
 
 def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, Any] | None, wall: float,
@@ -379,6 +384,7 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
         "descent_tension_n_mean": round(float(de[:, 2].mean()), 3) if de is not None else None,
         "descent_tension_n_max": round(float(de[:, 2].max()), 3) if de is not None else None,
         "max_tracking_error_m": out.get("max_tracking_error_m"),
+        "max_tracking_error_by_phase_m": out.get("max_tracking_error_by_phase_m"),
         "max_mocap_latency_s": out.get("max_mocap_latency_s"),
         "max_link_loss": out.get("max_link_loss"),
         "setpoints_unconfirmed": out.get("setpoints_unconfirmed"),
@@ -420,7 +426,8 @@ def _print_summary(s: dict[str, Any]) -> None:
               "from there on the world is not physical, and so is this outcome (docs/world.md)")
     print(f"verdict: the stack {s['stack_verdict']}, the ground truth {s['truth']['state']}: "
           + {True: "they agree", False: "THEY DISAGREE" + (" (false perch)" if s["false_perch"] else ""),
-             None: "no ground truth to compare"}[s["verdict_agrees"]])
+             None: "the stack does not know where it ended (its mocap had stopped)" if s.get("stack_blind")
+             else "no ground truth to compare"}[s["verdict_agrees"]])
     print(f"sim {s['sim_time_s']} s in {s['wall_time_s']} s wall; log {s['log']}")
 
 

@@ -275,6 +275,52 @@ def test_fault_scenario_ends_safe_and_named(tmp_path, scenario):
         assert log["/setpoint"][-1]["t"] >= ends[0]["t"]
 
 
+# descent faults -> how the scripted mission must end. Each fault begins about 1.5 s into the
+# descent (from_release 5.0 s; the descent runs 3.6 to 8.6 s after the release).
+#   "blind": the mocap stops or freezes: the stack aborts (stale), PX4's failsafe DESCEND lets the
+#   vehicle down and its land detector disarms it; the stack says it does not know where it ended;
+#   "let down": the cord slid off the bar: the stack sees the vehicle fall away, aborts, and PX4's
+#   LAND lets it down until PX4 disarms it;
+#   "hang": the wraps slid and held again: the perch check waits for the hold, then the kill.
+DESCENT_FAULTS = {
+    "mocap_stopped_descent": (r"in descent: .*mocap drone stale", "blind"),
+    "mocap_freeze_descent": (r"in descent: .*frozen tracker", "blind"),
+    "branch_slip_descent": (r"in descent: .*tether not holding", "let down"),
+    "branch_slip_partial_descent": (None, "hang"),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", sorted(DESCENT_FAULTS))
+def test_a_descent_fault_ends_safe_with_nothing_lost(tmp_path, scenario):
+    pattern, end = DESCENT_FAULTS[scenario]
+    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", "--faults", f"mission_configs/faults/{scenario}.toml",
+                                       timeout=150.0)
+    check_invariants(rc, out, blog)
+    assert out["phase_durations_s"].get("descent"), out["phase_durations_s"]  # it reached the descent
+    bf = out["bridge_final"]
+    assert bf is not None and not bf["armed"], bf  # never left armed
+    if end == "hang":
+        assert rc == 0 and out["outcome"] == "perched" and out["truth"]["state"] == "hanging", out["outcome"]
+        assert out["verdict_agrees"] is True
+        return
+    assert rc == 1 and re.search(pattern, out["outcome"]), out["outcome"]
+    assert not any("Disarmed forced (kill)" in ln for ln in blog)  # no kill by the stack
+    assert any("Disarmed after landing" in ln for ln in blog), blog[-8:]  # PX4's own disarm
+    se = out["safe_end"]
+    assert se and se["kind"] == "tethered land" and se["disarmed"], se
+    if end == "blind":
+        assert se["letdown"].startswith("PX4 DESCEND") and out["stack_blind"] is True
+        assert out["stack_end"] == "unknown (no fresh mocap), disarmed by PX4"
+        assert out["truth"]["state"] in ("hanging", "on the floor"), out["truth"]
+    else:
+        assert se["letdown"] == "PX4 LAND" and out["verdict_agrees"] is True
+        assert out["truth"]["state"] in ("hanging", "on the floor") and "fell" not in out["stack_end"], out
+    # the log keeps what happened after the abort
+    log = topics(out["log"])
+    assert any(r.get("event") == "tethered_land_end" for r in log["/event"])
+
+
 def _sim_records(log: str) -> dict[str, list[dict]]:
     """The flight log's records that are on simulated time: all but ``/telemetry`` (stamped when
     MAVSDK's callback reached the loop, a wall-time arrival) and the vehicle check's URL (the

@@ -233,8 +233,11 @@ class KinematicWorld:
         elif tg is not None and hasattr(tg, "thrust"):
             self.vel = np.array([0.0, 0.0, -self.sink])
             self.drone = self.drone + self.vel * self.dt
-        return SimpleNamespace(t=self.t, drone_pos=tuple(self.drone), drone_quat=(1.0, 0.0, 0.0, 0.0),
-                               weight_pos=tuple(self.weight()), wraps=0.0)
+        # a micrometre of jitter, as a real tracker's noise: a drone exactly on a held setpoint
+        # would repeat its pose bit for bit, which the stack takes for a frozen tracker
+        jitter = np.array([1e-6 * np.sin(997.0 * self.t), 0.0, 0.0])
+        return SimpleNamespace(t=self.t, drone_pos=tuple(self.drone + jitter), drone_quat=(1.0, 0.0, 0.0, 0.0),
+                               weight_pos=tuple(self.weight() + jitter), wraps=0.0)
 
     def state(self):
         return SimpleNamespace(t=self.t, drone_pos=tuple(self.drone))

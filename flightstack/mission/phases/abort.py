@@ -33,7 +33,11 @@ from flightstack.mission.descent import pull_direction
 from flightstack.mission.state_machine import TERMINAL, Event, Phase, Stream
 
 __all__ = ["FLYING_PHASES", "Ending", "MissionEnd", "interrupt", "disarm_on_the_stand", "armed_on_the_stand",
-           "letdown_point"]
+           "letdown_point", "UNKNOWN_NO_MOCAP"]
+
+#: where the stack says the vehicle ended when its mocap had stopped: it does not know, and claims
+#: neither a hang nor a fall (the simulated mission then has no verdict to compare with the truth)
+UNKNOWN_NO_MOCAP = "unknown (no fresh mocap)"
 
 #: the phases a lost vehicle link aborts
 FLYING_PHASES = frozenset({Phase.TAKEOFF, Phase.APPROACH, Phase.WRAPPING, Phase.DESCENT})

@@ -50,7 +50,8 @@ def stream_problem(body: str, m: MocapHealth, approach) -> str | None:
         return f"mocap {body}: {m.non_finite} non-finite (NaN) sample(s) rejected since the mission began: sensor fault"
     lim = approach.mocap_timeout_s
     if m.age_s > lim:
-        return f"mocap {body} stale: last sample {m.age_s:.3f} s old (limit {lim} s)"
+        frozen = f"; {m.frozen} samples repeating one pose rejected: frozen tracker" if m.frozen else ""
+        return f"mocap {body} stale: last sample {m.age_s:.3f} s old (limit {lim} s){frozen}"
     return None
 
 
@@ -78,10 +79,12 @@ def path_tracking_error(pos: np.ndarray, sp: np.ndarray, path: PathWindow | None
 
 
 def assess(inp: StepInputs, approach, bodies: tuple[str, ...], offboard: bool,
-           setpoint: np.ndarray | None = None, path: PathWindow | None = None) -> HealthVerdict:
+           setpoint: np.ndarray | None = None, path: PathWindow | None = None,
+           tracking_limit_m: float | None = None) -> HealthVerdict:
     """The step's health verdict (module doc). ``approach``: the config's ``[approach]``;
     ``offboard``: the phase flies offboard (telemetry must say so); ``setpoint``: the position
-    the vehicle should be at (None: no tracking check)."""
+    the vehicle should be at (None: no tracking check); ``tracking_limit_m``: the phase's own
+    limit on the tracking error (None: ``approach.tracking_error_max_m``)."""
     latency: float | None = None
     link_loss: float | None = None
 
@@ -106,6 +109,6 @@ def assess(inp: StepInputs, approach, bodies: tuple[str, ...], offboard: bool,
         return verdict(f"vehicle not in offboard by telemetry (flight mode {inp.flight_mode})")
     if setpoint is not None and inp.drone is not None:
         err = path_tracking_error(np.asarray(inp.drone.position), setpoint, path)
-        lim = approach.tracking_error_max_m
+        lim = approach.tracking_error_max_m if tracking_limit_m is None else tracking_limit_m
         return verdict(f"tracking error {err:.3f} m > {lim} m" if err > lim else None, err)
     return verdict(None)

@@ -19,7 +19,15 @@ once, and the check disarms only when **all** of them agree, continuously, for `
   the tether reaches (``reach_m``).
 * **wraps steady**: at least the descent's wrap need, and within ``wrap_drift_turns`` (highest
   less lowest) over the last ``wrap_window_s``: the live count swings with the vehicle (+-0.2 turn
-  in the measured hangs); a slipping or still winding wrap moves by a turn.
+  in the measured hangs); a slipping or still winding wrap moves by a turn. And not unwound: at
+  most ``unwound_max_turns`` below the highest count since the descent began. A wrap that slides
+  slowly under the swinging vehicle looks steady over any short window, yet one that has given
+  back a turn is unwinding, and the kill's last share of the load finishes it (measured: the one
+  kill that fell had lost 1.95 turns from its peak; the hangs at most 0.93).
+* **not paying out**: the vehicle's distance from the branch axis grew by at most
+  ``payout_max_m`` over the last ``wrap_window_s`` (now less the window's least). On a cord that
+  holds, the vehicle swings on a circle about the bar (within 2 cm in the measured hangs); a cord
+  that slides round the bar lets it out (5 cm in the last second of a kill that fell).
 * **fresh**: the mocap latency measured (``health.LatencyMonitor``) and at most ``latency_max_s``:
   the estimate the check reads is predicted to the current time over the sample's age
   (``BodyEstimator.estimate(now, predict_to_now=True)``), which is only as good as that bound.
@@ -50,6 +58,8 @@ class PerchCheckSettings:
     reach_m: float
     wrap_drift_turns: float
     wrap_window_s: float
+    unwound_max_turns: float
+    payout_max_m: float
     accel_window_s: float
     agree_s: float
     latency_max_s: float
@@ -61,7 +71,9 @@ class PerchCheckSettings:
         reach = cfg.tether.length_m + abs(cfg.vehicle.tether_attach_m[2]) + d.perch_reach_margin_m
         return PerchCheckSettings(d.perch_taut_min_n, d.perch_fall_vz_mps, d.perch_rise_vz_mps,
                                   d.perch_level_margin_m, reach, d.perch_wrap_drift_turns,
-                                  d.perch_wrap_window_s, d.perch_accel_window_s, d.perch_agree_s,
+                                  d.perch_wrap_window_s, d.perch_unwound_max_turns, d.perch_payout_max_m,
+                                  d.perch_accel_window_s,
+                                  d.perch_agree_s,
                                   d.perch_latency_max_s)
 
 
@@ -80,18 +92,23 @@ class PerchSignals:
     distance_m: float  # from the branch axis
     wraps: float
     wrap_drift: float | None  # highest less lowest count over the wrap window (None: window not yet full)
+    unwound: float  # the highest count since the descent began less the count now
+    payout_m: float | None  # distance from the axis now less its least over the wrap window (None: not yet full)
     latency_s: float | None
     taut: bool
     not_falling: bool
     below_branch: bool
+    holding_length: bool  # not paying out
     wraps_steady: bool
     fresh: bool
     agree_for_s: float  # how long all have agreed (0: not now)
     confirmed: bool  # all agreed for ``agree_s``
+    payout_window_s: float = 1.0
 
     @property
     def agree(self) -> bool:
-        return self.taut and self.not_falling and self.below_branch and self.wraps_steady and self.fresh
+        return (self.taut and self.not_falling and self.below_branch and self.holding_length and self.wraps_steady
+                and self.fresh)
 
     def disagreement(self) -> str:
         """The signals that say no, with their values (empty if none)."""
@@ -103,16 +120,21 @@ class PerchSignals:
             no.append(f"vertical speed {self.vz_mps:+.2f} m/s")
         if not self.below_branch:
             no.append(f"{self.height_m:+.2f} m above the branch, {self.distance_m:.2f} m from it")
+        if not self.holding_length:
+            no.append(f"paying out: {self.payout_m:+.3f} m from the branch in {self.payout_window_s:g} s"
+                      if self.payout_m is not None else "paying out: not yet measured")
         if not self.wraps_steady:
-            no.append(f"wraps {self.wraps:.2f}" + ("" if self.wrap_drift is None else f", {self.wrap_drift:.2f} turns apart"))
+            no.append(f"wraps {self.wraps:.2f}" + ("" if self.wrap_drift is None else f", {self.wrap_drift:.2f} turns apart")
+                      + (f", {self.unwound:.2f} turns below their peak" if self.unwound > 0.0 else ""))
         if not self.fresh:
             no.append("mocap latency " + ("unmeasured" if self.latency_s is None else f"{self.latency_s * 1e3:.1f} ms"))
         return "; ".join(no)
 
     def as_dict(self) -> dict:
         return {"tension_n": self.tension_n, "vz_mps": self.vz_mps, "height_m": self.height_m,
-                "distance_m": self.distance_m, "wrap_drift": self.wrap_drift, "latency_s": self.latency_s,
-                "taut": self.taut, "not_falling": self.not_falling, "below_branch": self.below_branch,
+                "distance_m": self.distance_m, "wrap_drift": self.wrap_drift, "unwound": self.unwound, "payout_m": self.payout_m,
+                "latency_s": self.latency_s,
+                "taut": self.taut, "not_falling": self.not_falling, "below_branch": self.below_branch, "holding_length": self.holding_length,
                 "wraps_steady": self.wraps_steady, "fresh": self.fresh, "agree_for_s": self.agree_for_s,
                 "confirmed": self.confirmed}
 
@@ -127,7 +149,9 @@ class PerchCheck:
         self.g = float(g)
         self._vz: deque[tuple[float, float]] = deque()
         self._wraps: deque[tuple[float, float]] = deque()
+        self._dist: deque[tuple[float, float]] = deque()
         self._agree_since: float | None = None
+        self._peak = -math.inf  # the highest wrap count seen
 
     def update(self, now: float, drone: Estimate, wraps: float, wraps_need: float, thrust_n: float,
                tilt: float, latency_s: float | None) -> PerchSignals:
@@ -143,16 +167,23 @@ class PerchCheck:
         taut = tension is not None and tension >= s.taut_min_n
         not_falling = -s.fall_vz_mps < vz < s.rise_vz_mps
         below = height <= s.level_margin_m and dist <= s.reach_m
-        steady = wraps >= wraps_need and drift is not None and abs(drift) <= s.wrap_drift_turns
+        least = self._least(self._dist, now, dist, s.wrap_window_s)
+        payout = None if least is None else dist - least
+        holding = payout is not None and payout <= s.payout_max_m
+        self._peak = max(self._peak, wraps)
+        unwound = self._peak - wraps
+        steady = (wraps >= wraps_need and drift is not None and abs(drift) <= s.wrap_drift_turns
+                  and unwound <= s.unwound_max_turns)
         fresh = latency_s is not None and latency_s <= s.latency_max_s
-        agree = taut and not_falling and below and steady and fresh
+        agree = taut and not_falling and below and holding and steady and fresh
         if agree:
             self._agree_since = now if self._agree_since is None else self._agree_since
         else:
             self._agree_since = None
         held = 0.0 if self._agree_since is None else now - self._agree_since
-        return PerchSignals(tension, vz, height, dist, wraps, drift, latency_s, taut, not_falling, below, steady,
-                            fresh, held, agree and held >= s.agree_s - 1e-9)
+        return PerchSignals(tension, vz, height, dist, wraps, drift, unwound, payout, latency_s, taut, not_falling,
+                            below, holding, steady, fresh, held, agree and held >= s.agree_s - 1e-9,
+                            payout_window_s=s.wrap_window_s)
 
     @staticmethod
     def _slope(hist: deque, now: float, value: float, window: float) -> float | None:
@@ -164,6 +195,16 @@ class PerchCheck:
         if now - t0 < window - 1e-9:
             return None
         return (value - v0) / (now - t0)
+
+    @staticmethod
+    def _least(hist: deque, now: float, value: float, window: float) -> float | None:
+        """The lowest value over the last ``window`` s (None until the window is covered)."""
+        hist.append((now, value))
+        while len(hist) > 2 and hist[1][0] <= now - window:
+            hist.popleft()
+        if now - hist[0][0] < window - 1e-9:
+            return None
+        return min(v for _, v in hist)
 
     @staticmethod
     def _range(hist: deque, now: float, value: float, window: float) -> float | None:

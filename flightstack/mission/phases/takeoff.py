@@ -21,7 +21,7 @@ import numpy as np
 from flightstack.mission.inputs import StepInputs
 from flightstack.mission.phases.health_checks import assess
 from flightstack.mission.phases.motion import move_toward
-from flightstack.mission.phases.output import Observed, PhaseOutput
+from flightstack.mission.phases.output import PhaseOutput
 from flightstack.mission.state_machine import Event
 
 __all__ = ["TakeoffStage", "Takeoff", "LaunchWatch"]
@@ -83,7 +83,7 @@ class Takeoff:
         flying = self.stage is TakeoffStage.CLIMB
         sp = self.setpoint(now, inp.hold)
         v = assess(inp, a, ("drone",), flying, sp if flying else None)
-        observed = Observed(v.observed.latency_s, v.observed.link_loss)  # the climb's error is not recorded
+        observed = v.observed  # the climb's tracking error counts only in the per-phase record
         if v.problem:
             return PhaseOutput(Event.HEALTH_FAILED, v.problem, observed=observed)
         if flying:

@@ -4,8 +4,9 @@
 ``settle_s`` while the weight winds on, moving at ``entry_speed_mps`` to the descent entry (level
 with the branch, ``flightstack.mission.descent.descent_entry_point``); only then does
 WRAPS_REACHED fire. A wrap that slips under the target meanwhile is a wrap timeout (hold), as is
-a target not reached within ``timeout_s``. The hold is tracked (``tracking_error_max_m``) under
-the full health check.
+a target not reached within ``timeout_s``. The hold is tracked under the full health check, to
+its own limit (``[wrapping] tracking_error_max_m``: the approach's speed is still being braked
+off, docs/missions.md says how the limit was set).
 
 ``WrapTracker``: the wrap count itself, fed by the weight's mocap samples from the approach on
 (``flightstack.core.wraps``: counted from the first contact of the drone-weight line with the
@@ -42,7 +43,8 @@ class Wrapping:
     def update(self, inp: StepInputs) -> PhaseOutput:
         now, wraps = inp.now, inp.wraps
         w = self.cfg.wrapping
-        v = assess(inp, self.cfg.approach, ("drone", "weight"), True, inp.hold)
+        v = assess(inp, self.cfg.approach, ("drone", "weight"), True, inp.hold,
+                   tracking_limit_m=w.tracking_error_max_m)
         if v.problem:
             return PhaseOutput(Event.HEALTH_FAILED, v.problem, observed=v.observed)
         if self.wrapped_at is None and wraps >= w.target_wraps:

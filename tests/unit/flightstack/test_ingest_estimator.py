@@ -41,7 +41,7 @@ def test_rejects_nan_occluded_stale_and_bad_version():
     raw = bytearray(encode(MocapSample(0.3, (0, 0, 2))))
     raw[2] = 9  # version byte
     assert not est.ingest_bytes(bytes(raw), 0.3)
-    assert est.rejected == {"decode": 1, "not_finite": 2, "stale": 1, "jump": 0}
+    assert est.rejected == {"decode": 1, "not_finite": 2, "stale": 1, "jump": 0, "frozen": 0}
     assert "version 9" in est.last_reject
     assert est.ingest_bytes(encode(MocapSample(0.3, (0, 0, 2))), 0.3)
 
@@ -76,3 +76,29 @@ def test_estimate_dict_is_json_ready():
     d = est.estimate(t).as_dict()
     json.dumps(d)
     assert d["body"] == "drone" and len(d["velocity"]) == 3
+
+
+@pytest.mark.parametrize("check", [True, False])
+def test_a_pose_repeated_bit_for_bit_in_flight_is_a_frozen_tracker(check):
+    """A tracker that lost the body and repeats its last pose with fresh stamps: with the check
+    on (the vehicle has left the stand) the repeats are rejected after ``frozen_after_s`` and the
+    stream ages as a stopped one does; off (on the stand, where a noise-free simulated body is
+    still to the bit) they are accepted. Real noise never repeats a pose."""
+    est = BodyEstimator("drone", EstimatorSettings(noise_std_m=0.0005))
+    est.freeze_check = check
+    t = feed(est, lambda t: np.array([2.0, 0.0, 3.15]) + np.array([1.0, 0.0, 0.0]) * t, n=50, noise=0.0005)
+    frozen = est.last_sample
+    for k in range(1, 31):  # 0.3 s of the same pose, fresh capture times and sequence numbers
+        tk = t + k / 100.0
+        est.ingest(MocapSample(tk, frozen.position, frozen.quat, seq=frozen.seq + k), now=tk)
+    end = t + 0.3
+    if check:
+        limit = est.settings.frozen_after_s
+        assert est.rejected["frozen"] == 30 - round(limit * 100)  # the first 50 ms pass
+        assert est.age(end) == pytest.approx(0.3 - limit, abs=1e-9)  # ageing: the stale check fires
+        assert "frozen tracker" in est.last_reject
+    else:
+        assert est.rejected["frozen"] == 0 and est.age(end) == 0.0
+    # the tracker recovers: a moving pose is accepted again
+    est.ingest(MocapSample(end + 0.01, (2.6, 0.0, 3.15), frozen.quat, seq=frozen.seq + 40), now=end + 0.01)
+    assert est.age(end + 0.01) == 0.0 or est.rejected["jump"] > 0

@@ -160,13 +160,15 @@ def test_settled_at_the_start_point_fires_at_start_after_settle_time():
     assert tk.update(inputs(2.0 + A.settle_time_s, drone=est(START))).event is None
 
 
-def test_takeoff_times_out_and_its_climb_error_is_not_recorded():
+def test_takeoff_times_out_and_reports_its_climb_error():
+    """The climb's tracking error is observed (the per-phase record the limits are set from); the
+    mission's overall figure leaves it out (the runner)."""
     tk = Takeoff(A, START)
     tk.begin(0.0)
     tk.climb_from(1.0, START)
     off = START + np.array([0.0, 0.3, 0.0])
     out = tk.update(inputs(5.0, drone=est(off)))
-    assert out.event is None and out.observed.tracking_error_m is None
+    assert out.event is None and out.observed.tracking_error_m == pytest.approx(0.3)
     out = tk.update(inputs(A.takeoff_timeout_s + 0.1, drone=est(off)))
     assert out.event is Event.TAKEOFF_TIMEOUT and out.reason == f"{A.takeoff_timeout_s} s"
 
@@ -291,11 +293,20 @@ def test_a_wrap_that_slips_while_settling_is_a_wrap_timeout():
     assert wr.wraps_at_end == 0.8
 
 
-def test_wrapping_tracks_the_hold():
+def test_wrapping_tracks_the_hold_to_its_own_limit():
+    off = W.tracking_error_max_m + 0.05
     wr = Wrapping(CFG, BRANCH, TR)
-    out = wr.update(inputs(1.0, drone=est(END + np.array([0.0, 0.0, 0.7])), hold=END))
-    assert out.event is Event.HEALTH_FAILED and out.reason.startswith("tracking error 0.700 m")
-    assert out.observed.tracking_error_m == pytest.approx(0.7)
+    out = wr.update(inputs(1.0, drone=est(END + np.array([0.0, 0.0, off])), hold=END))
+    assert out.event is Event.HEALTH_FAILED and out.reason.startswith(f"tracking error {off:.3f} m > {W.tracking_error_max_m} m")
+    assert out.observed.tracking_error_m == pytest.approx(off)
+    # the wrapping's limit, not the approach's: raised, the same error passes; the approach's is untouched
+    cfg = CFG.replace(wrapping={"tracking_error_max_m": off + 0.1})
+    wr = Wrapping(cfg, BRANCH, TR)
+    out = wr.update(inputs(1.0, drone=est(END + np.array([0.0, 0.0, off])), hold=END))
+    assert out.event is None and out.observed.tracking_error_m == pytest.approx(off)
+    cfg = CFG.replace(approach={"tracking_error_max_m": off + 0.1})
+    out = Wrapping(cfg, BRANCH, TR).update(inputs(1.0, drone=est(END + np.array([0.0, 0.0, off])), hold=END))
+    assert out.event is Event.HEALTH_FAILED
 
 
 def test_wrap_tracker_counts_from_the_first_contact():

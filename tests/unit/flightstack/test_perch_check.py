@@ -92,6 +92,7 @@ def test_a_fall_at_the_kill_the_missions_showed_is_refused_on_three_signals():
     ({"pos": BP + np.array([0.45, 0.0, D.perch_level_margin_m + 0.02])}, "above the branch"),
     ({"pos": BP + np.array([0.0, 0.0, -(CFG.tether.length_m + 0.025 + D.perch_reach_margin_m + 0.05)])},
      "from it"),  # farther than the tether reaches: not on it
+    ({"pos": lambda t: HANG + np.array([0.0, 0.0, -0.05 * t])}, "paying out"),  # the cord slides out 5 cm/s
     ({"wraps": lambda t: 2.0 - t}, "turns apart"),  # slipping a turn a second
     ({"wraps": lambda t: 2.0 + 0.5 * math.sin(2 * math.pi * t / 1.25)}, "turns apart"),  # a whole turn apart
     ({"wraps": lambda t: 0.7}, "wraps 0.70"),  # under the need
@@ -103,6 +104,20 @@ def test_each_signal_alone_blocks_the_kill(kw, word):
     s = fly(check(), 0.0, 2.5, **kw)
     assert not s.agree and not s.confirmed and word in s.disagreement()
     assert fly(check(), 0.0, 2.5).confirmed  # the same steps without that fault confirm
+
+
+def test_a_wrap_that_unwound_a_turn_since_the_descent_began_is_refused_however_steady_now():
+    """The kill that fell in the latency missions (10 ms, seed 11): the wrap slid from 5.16 turns
+    to 3.21 over the descent, steady over the last seconds; the hangs lost at most 0.76."""
+    pc = check()
+    lost = D.perch_unwound_max_turns + 0.2
+    # from 5 turns, sliding down over 3 s, then steady for 2 s: every short window agrees
+    s = fly(pc, 0.0, 5.0, wraps=lambda t: 5.0 - lost * min(t, 3.0) / 3.0)
+    assert s.wrap_drift == pytest.approx(0.0) and s.unwound == pytest.approx(lost)
+    assert not s.wraps_steady and not s.confirmed and "below their peak" in s.disagreement()
+    # the same slide by less than the limit confirms
+    s = fly(check(), 0.0, 5.0, wraps=lambda t: 5.0 - 0.8 * min(t, 3.0) / 3.0)
+    assert s.confirmed and s.unwound == pytest.approx(0.8)
 
 
 def test_a_disagreement_restarts_the_agreement_time():

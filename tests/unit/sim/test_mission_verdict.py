@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from flightstack.core.config import CONFIG_DIR, load_config
+from flightstack.mission.phases.abort import UNKNOWN_NO_MOCAP
 from sim_px4_bridge.sitl.mission import truth_state, verdict_against_truth
 
 CFG = load_config(CONFIG_DIR / "nominal.toml")
@@ -32,7 +33,7 @@ def test_a_vehicle_that_never_left_the_stand_is_on_it():
 def test_a_perch_that_fell_is_a_false_perch_and_a_disagreement():
     v = verdict_against_truth(True, FLOOR, False, CFG)
     assert v == {"stack_verdict": "perched", "stack_end": None, "truth": {"state": "on the floor", "perched": False},
-                 "verdict_agrees": False, "false_perch": True, "missed_perch": False}
+                 "verdict_agrees": False, "false_perch": True, "missed_perch": False, "stack_blind": False}
 
 
 def test_agreements_and_the_other_disagreement():
@@ -52,3 +53,17 @@ def test_a_tethered_land_that_hangs_is_the_stack_s_word_against_the_truth():
     assert ok["stack_verdict"] == said
     wrong = verdict_against_truth(False, FLOOR, False, CFG, stack_end=said)  # it said hanging; it is on the floor
     assert wrong["verdict_agrees"] is False and not wrong["false_perch"]  # not the stack's kill
+
+
+def test_a_stack_whose_mocap_stopped_says_it_does_not_know_and_claims_nothing():
+    """After a mocap stop or freeze PX4's failsafe lets the vehicle down and disarms it; the stack
+    cannot see where it ended and says so: no verdict to compare (neither a hang nor a fall
+    claimed), never a false or a missed perch."""
+    said = f"{UNKNOWN_NO_MOCAP}, disarmed by PX4"
+    for where in (HANG, FLOOR):
+        v = verdict_against_truth(False, where, False, CFG, stack_end=said)
+        assert v["verdict_agrees"] is None and v["stack_blind"] is True
+        assert not v["false_perch"] and not v["missed_perch"] and v["stack_verdict"] == "not perched"
+    # a kill is the stack's claim whatever it says afterwards: compared as ever
+    v = verdict_against_truth(True, FLOOR, False, CFG, stack_end=said)
+    assert v["verdict_agrees"] is False and v["false_perch"] and not v["stack_blind"]
