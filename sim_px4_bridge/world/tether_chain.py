@@ -413,14 +413,57 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
                     cn[i, 2] = nb2
                 push[i] += depth
             if use_box and i > box_skip:
-                inside, m0, m1, m2 = _out_of_box(x[i, 0] - x[0, 0] + r_attach[0], x[i, 1] - x[0, 1] + r_attach[1],
-                                                 x[i, 2] - x[0, 2] + r_attach[2], rad[i], q00, q01, q02, q10, q11,
+                # the node from the drone's centre, both as corrected so far: the centre is the
+                # attach point less its lever arm turned by dth, the attitude R turned by dth
+                # (to first order, as node 0 is), so the body frame is R^T (e - dth x e)
+                e0 = x[i, 0] - x[0, 0] + r_attach[0] + (dth[1] * r_attach[2] - dth[2] * r_attach[1])
+                e1 = x[i, 1] - x[0, 1] + r_attach[1] + (dth[2] * r_attach[0] - dth[0] * r_attach[2])
+                e2 = x[i, 2] - x[0, 2] + r_attach[2] + (dth[0] * r_attach[1] - dth[1] * r_attach[0])
+                inside, m0, m1, m2 = _out_of_box(e0 - (dth[1] * e2 - dth[2] * e1), e1 - (dth[2] * e0 - dth[0] * e2),
+                                                 e2 - (dth[0] * e1 - dth[1] * e0), rad[i], q00, q01, q02, q10, q11,
                                                  q12, q20, q21, q22, bh0, bh1, bh2)
                 if inside:
-                    x[i, 0] += m0
-                    x[i, 1] += m1
-                    x[i, 2] += m2
                     drone_touch = 1.0
+                    # the move back in the world frame, (I + [dth]x) m
+                    n0 = m0 + (dth[1] * m2 - dth[2] * m1)
+                    n1 = m1 + (dth[2] * m0 - dth[0] * m2)
+                    n2 = m2 + (dth[0] * m1 - dth[1] * m0)
+                    depth = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+                    n0 /= depth
+                    n1 /= depth
+                    n2 /= depth
+                    # two-way: one position-level contact between the node and the drone's rigid
+                    # body at e, along n, as the attach point's coupling (Mueller et al. 2020):
+                    # lam = depth / (w_node + 1/m + (e x n)^T I^-1 (e x n)); the node moves
+                    # w_node lam n, the drone takes the impulse (times h) -lam n at e
+                    c0 = e1 * n2 - e2 * n1
+                    c1 = e2 * n0 - e0 * n2
+                    c2 = e0 * n1 - e1 * n0
+                    ic0 = inertia_inv[0, 0] * c0 + inertia_inv[0, 1] * c1 + inertia_inv[0, 2] * c2
+                    ic1 = inertia_inv[1, 0] * c0 + inertia_inv[1, 1] * c1 + inertia_inv[1, 2] * c2
+                    ic2 = inertia_inv[2, 0] * c0 + inertia_inv[2, 1] * c1 + inertia_inv[2, 2] * c2
+                    lc = depth / (inv_m[i] + inv_md + c0 * ic0 + c1 * ic1 + c2 * ic2)
+                    x[i, 0] += inv_m[i] * lc * n0
+                    x[i, 1] += inv_m[i] * lc * n1
+                    x[i, 2] += inv_m[i] * lc * n2
+                    th0 = -lc * ic0
+                    th1 = -lc * ic1
+                    th2 = -lc * ic2
+                    dp[0] -= lc * n0 * inv_md
+                    dp[1] -= lc * n1 * inv_md
+                    dp[2] -= lc * n2 * inv_md
+                    dv[0] -= lc * n0 * inv_md / h
+                    dv[1] -= lc * n1 * inv_md / h
+                    dv[2] -= lc * n2 * inv_md / h
+                    dth[0] += th0
+                    dth[1] += th1
+                    dth[2] += th2
+                    dw[0] += th0 / h
+                    dw[1] += th1 / h
+                    dw[2] += th2 / h
+                    x[0, 0] += -lc * n0 * inv_md + (th1 * r_attach[2] - th2 * r_attach[1])
+                    x[0, 1] += -lc * n1 * inv_md + (th2 * r_attach[0] - th0 * r_attach[2])
+                    x[0, 2] += -lc * n2 * inv_md + (th0 * r_attach[1] - th1 * r_attach[0])
             for k in range(3):
                 v[i, k] = (x[i, k] - xp[i, k]) / h
             if surf[i] == FREE:
