@@ -126,8 +126,8 @@ class SimConfig:
     tether_substeps: int = _f(10, 1, 200, "", "chain model: tether substeps per step")
     tether_iterations: int = _f(2, 1, 50, "", "chain model: Newton steps of the chain solve per substep")
     tether_drone_contact: bool = _f(False, doc="chain model: the cord and the weight collide with the drone's "
-                                    "collision box (one-way, frictionless), so they cannot pass through it; off by "
-                                    "default: one-way, it breaks the hang below the bar (docs/world.md)")
+                                    "collision box (two-way: the drone takes the reaction, force and torque; "
+                                    "frictionless), so they cannot pass through it; off by default (docs/world.md)")
     tether_static_friction: bool = _f(True, doc="chain model: stick-slip friction on the bar and floor; "
                                       "off: kinetic friction only, a wrapped tether then slides off under load (docs/world.md)")
     substeps: int = _f(1, 1, 32, "", "Bullet substeps per step (the chain model's drone needs 1; the multibody tether 8)")

@@ -35,10 +35,15 @@ the tether is solved by its own small integrator, compiled with numba:
   velocity, rate) to the drone: the tether's pull acts on the drone in the same implicit solve
   that keeps its length, so a drone hanging on the tether is as stable as the chain itself.
 
+* **Two-way contact with the drone's box** (``[sim] tether_drone_contact``): a cord node or the
+  weight inside the drone's collision box is moved out along the nearest face by a position-level
+  contact between the node and the drone's rigid body, as the attach point's coupling: the node's
+  inverse mass against the drone's at the contact point (``1/m + (e x n)^T I^-1 (e x n)``), the
+  drone taking the equal and opposite impulse, force and torque, in the same corrections the
+  caller applies. Frictionless.
+
 All arrays are float64 and all loops run in a fixed order: the same inputs give the same outputs
-bit for bit. The cord and the weight collide with the drone's collision box (one-way,
-frictionless, ``_out_of_box``); the cord does not collide with itself (docs/world.md says what
-that leaves out).
+bit for bit. The cord does not collide with itself (docs/world.md says what that leaves out).
 """
 
 from __future__ import annotations
@@ -132,9 +137,13 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
     ``box_skip`` next to the attach point are not tested (the cord leaves the attach point).
     Contact with the drone (``_out_of_box``): a node of radius r inside the box grown by r is
     moved out along the box's nearest face at the end of each substep, before the velocities are
-    taken from the positions (frictionless, one-way: the drone is not pushed, the cord's and the
-    weight's momentum against a 230 g drone is neglected), so the weight and cord cannot pass
-    through the drone.
+    taken from the positions, so the weight and cord cannot pass through the drone. Two-way and
+    frictionless: the depth is shared between the node and the drone by their inverse masses
+    along the face's normal (the drone's at the contact point, translation and rotation), and
+    the drone's share goes into the corrections of ``out`` (rows 0 to 3) with the attach
+    point's, so it reaches Bullet the same way. The box is taken where the drone is with the
+    corrections so far (its attitude turned by the small rotation, to first order, as node 0).
+    A drone of ``m_drone`` 1e12 and ``inertia_inv`` 0 (``step_kinematic``) is not moved.
     """
     n = x.shape[0] - 1
     h = dt / n_sub
@@ -419,9 +428,17 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
                 e0 = x[i, 0] - x[0, 0] + r_attach[0] + (dth[1] * r_attach[2] - dth[2] * r_attach[1])
                 e1 = x[i, 1] - x[0, 1] + r_attach[1] + (dth[2] * r_attach[0] - dth[0] * r_attach[2])
                 e2 = x[i, 2] - x[0, 2] + r_attach[2] + (dth[0] * r_attach[1] - dth[1] * r_attach[0])
-                inside, m0, m1, m2 = _out_of_box(e0 - (dth[1] * e2 - dth[2] * e1), e1 - (dth[2] * e0 - dth[0] * e2),
-                                                 e2 - (dth[0] * e1 - dth[1] * e0), rad[i], q00, q01, q02, q10, q11,
-                                                 q12, q20, q21, q22, bh0, bh1, bh2)
+                # beyond the sphere through the corners of the box grown by r the node cannot
+                # touch it: most of the cord, most of the time, skips the box test
+                gb0 = bh0 + rad[i]
+                gb1 = bh1 + rad[i]
+                gb2 = bh2 + rad[i]
+                if e0 * e0 + e1 * e1 + e2 * e2 >= gb0 * gb0 + gb1 * gb1 + gb2 * gb2:
+                    inside, m0, m1, m2 = False, 0.0, 0.0, 0.0
+                else:
+                    inside, m0, m1, m2 = _out_of_box(e0 - (dth[1] * e2 - dth[2] * e1), e1 - (dth[2] * e0 - dth[0] * e2),
+                                                     e2 - (dth[0] * e1 - dth[1] * e0), rad[i], q00, q01, q02, q10, q11,
+                                                     q12, q20, q21, q22, bh0, bh1, bh2)
                 if inside:
                     drone_touch = 1.0
                     # the move back in the world frame, (I + [dth]x) m
