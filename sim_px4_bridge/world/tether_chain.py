@@ -35,10 +35,15 @@ the tether is solved by its own small integrator, compiled with numba:
   velocity, rate) to the drone: the tether's pull acts on the drone in the same implicit solve
   that keeps its length, so a drone hanging on the tether is as stable as the chain itself.
 
+* **Two-way contact with the drone's box** (``[sim] tether_drone_contact``): a cord node or the
+  weight inside the drone's collision box is moved out along the nearest face by a position-level
+  contact between the node and the drone's rigid body, as the attach point's coupling: the node's
+  inverse mass against the drone's at the contact point (``1/m + (e x n)^T I^-1 (e x n)``), the
+  drone taking the equal and opposite impulse, force and torque, in the same corrections the
+  caller applies. Frictionless.
+
 All arrays are float64 and all loops run in a fixed order: the same inputs give the same outputs
-bit for bit. The cord and the weight collide with the drone's collision box (one-way,
-frictionless, ``_out_of_box``); the cord does not collide with itself (docs/world.md says what
-that leaves out).
+bit for bit. The cord does not collide with itself (docs/world.md says what that leaves out).
 """
 
 from __future__ import annotations
@@ -132,9 +137,13 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
     ``box_skip`` next to the attach point are not tested (the cord leaves the attach point).
     Contact with the drone (``_out_of_box``): a node of radius r inside the box grown by r is
     moved out along the box's nearest face at the end of each substep, before the velocities are
-    taken from the positions (frictionless, one-way: the drone is not pushed, the cord's and the
-    weight's momentum against a 230 g drone is neglected), so the weight and cord cannot pass
-    through the drone.
+    taken from the positions, so the weight and cord cannot pass through the drone. Two-way and
+    frictionless: the depth is shared between the node and the drone by their inverse masses
+    along the face's normal (the drone's at the contact point, translation and rotation), and
+    the drone's share goes into the corrections of ``out`` (rows 0 to 3) with the attach
+    point's, so it reaches Bullet the same way. The box is taken where the drone is with the
+    corrections so far (its attitude turned by the small rotation, to first order, as node 0).
+    A drone of ``m_drone`` 1e12 and ``inertia_inv`` 0 (``step_kinematic``) is not moved.
     """
     n = x.shape[0] - 1
     h = dt / n_sub
@@ -413,14 +422,65 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
                     cn[i, 2] = nb2
                 push[i] += depth
             if use_box and i > box_skip:
-                inside, m0, m1, m2 = _out_of_box(x[i, 0] - x[0, 0] + r_attach[0], x[i, 1] - x[0, 1] + r_attach[1],
-                                                 x[i, 2] - x[0, 2] + r_attach[2], rad[i], q00, q01, q02, q10, q11,
-                                                 q12, q20, q21, q22, bh0, bh1, bh2)
+                # the node from the drone's centre, both as corrected so far: the centre is the
+                # attach point less its lever arm turned by dth, the attitude R turned by dth
+                # (to first order, as node 0 is), so the body frame is R^T (e - dth x e)
+                e0 = x[i, 0] - x[0, 0] + r_attach[0] + (dth[1] * r_attach[2] - dth[2] * r_attach[1])
+                e1 = x[i, 1] - x[0, 1] + r_attach[1] + (dth[2] * r_attach[0] - dth[0] * r_attach[2])
+                e2 = x[i, 2] - x[0, 2] + r_attach[2] + (dth[0] * r_attach[1] - dth[1] * r_attach[0])
+                # beyond the sphere through the corners of the box grown by r the node cannot
+                # touch it: most of the cord, most of the time, skips the box test
+                gb0 = bh0 + rad[i]
+                gb1 = bh1 + rad[i]
+                gb2 = bh2 + rad[i]
+                if e0 * e0 + e1 * e1 + e2 * e2 >= gb0 * gb0 + gb1 * gb1 + gb2 * gb2:
+                    inside, m0, m1, m2 = False, 0.0, 0.0, 0.0
+                else:
+                    inside, m0, m1, m2 = _out_of_box(e0 - (dth[1] * e2 - dth[2] * e1), e1 - (dth[2] * e0 - dth[0] * e2),
+                                                     e2 - (dth[0] * e1 - dth[1] * e0), rad[i], q00, q01, q02, q10, q11,
+                                                     q12, q20, q21, q22, bh0, bh1, bh2)
                 if inside:
-                    x[i, 0] += m0
-                    x[i, 1] += m1
-                    x[i, 2] += m2
                     drone_touch = 1.0
+                    # the move back in the world frame, (I + [dth]x) m
+                    n0 = m0 + (dth[1] * m2 - dth[2] * m1)
+                    n1 = m1 + (dth[2] * m0 - dth[0] * m2)
+                    n2 = m2 + (dth[0] * m1 - dth[1] * m0)
+                    depth = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+                    n0 /= depth
+                    n1 /= depth
+                    n2 /= depth
+                    # two-way: one position-level contact between the node and the drone's rigid
+                    # body at e, along n, as the attach point's coupling (Mueller et al. 2020):
+                    # lam = depth / (w_node + 1/m + (e x n)^T I^-1 (e x n)); the node moves
+                    # w_node lam n, the drone takes the impulse (times h) -lam n at e
+                    c0 = e1 * n2 - e2 * n1
+                    c1 = e2 * n0 - e0 * n2
+                    c2 = e0 * n1 - e1 * n0
+                    ic0 = inertia_inv[0, 0] * c0 + inertia_inv[0, 1] * c1 + inertia_inv[0, 2] * c2
+                    ic1 = inertia_inv[1, 0] * c0 + inertia_inv[1, 1] * c1 + inertia_inv[1, 2] * c2
+                    ic2 = inertia_inv[2, 0] * c0 + inertia_inv[2, 1] * c1 + inertia_inv[2, 2] * c2
+                    lc = depth / (inv_m[i] + inv_md + c0 * ic0 + c1 * ic1 + c2 * ic2)
+                    x[i, 0] += inv_m[i] * lc * n0
+                    x[i, 1] += inv_m[i] * lc * n1
+                    x[i, 2] += inv_m[i] * lc * n2
+                    th0 = -lc * ic0
+                    th1 = -lc * ic1
+                    th2 = -lc * ic2
+                    dp[0] -= lc * n0 * inv_md
+                    dp[1] -= lc * n1 * inv_md
+                    dp[2] -= lc * n2 * inv_md
+                    dv[0] -= lc * n0 * inv_md / h
+                    dv[1] -= lc * n1 * inv_md / h
+                    dv[2] -= lc * n2 * inv_md / h
+                    dth[0] += th0
+                    dth[1] += th1
+                    dth[2] += th2
+                    dw[0] += th0 / h
+                    dw[1] += th1 / h
+                    dw[2] += th2 / h
+                    x[0, 0] += -lc * n0 * inv_md + (th1 * r_attach[2] - th2 * r_attach[1])
+                    x[0, 1] += -lc * n1 * inv_md + (th2 * r_attach[0] - th0 * r_attach[2])
+                    x[0, 2] += -lc * n2 * inv_md + (th0 * r_attach[1] - th1 * r_attach[0])
             for k in range(3):
                 v[i, k] = (x[i, k] - xp[i, k]) / h
             if surf[i] == FREE:
