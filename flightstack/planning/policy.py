@@ -88,7 +88,10 @@ def _session(path: Path, threads: int) -> ort.InferenceSession:
 
 
 def _dims(shape: Sequence[Any]) -> list[Any]:
-    return [d if isinstance(d, int) else "batch" for d in shape]
+    """A graph tensor's shape as onnxruntime reports it: fixed sizes as numbers, symbolic ones
+    by their own symbol (``dim_param``, e.g. ``'N'``), and ``'?'`` for a dimension the graph
+    leaves unnamed and unknown."""
+    return [d if isinstance(d, int) else (d if isinstance(d, str) and d else "?") for d in shape]
 
 
 def _check_graph(sess: ort.InferenceSession, c: PolicyContract, where: str) -> None:
@@ -102,7 +105,8 @@ def _check_graph(sess: ort.InferenceSession, c: PolicyContract, where: str) -> N
     ):
         raise PolicyError(
             f"{where}: graph input {c.input_name!r} is {ins[0].type} {_dims(shape)}: the flight stack "
-            f"feeds float32 [batch, {N_OBS}] ({', '.join(f.name for f in OBSERVATION_LAYOUT)})"
+            f"feeds float32 [batch, {N_OBS}] ({', '.join(f.name for f in OBSERVATION_LAYOUT)}); "
+            f"expected tensor(float) of 2 dimensions: the batch (symbolic or 1) and {N_OBS}"
         )
     outs = {o.name: o for o in sess.get_outputs()}
     for name in (c.output_waypoint, c.output_action):
@@ -112,7 +116,8 @@ def _check_graph(sess: ort.InferenceSession, c: PolicyContract, where: str) -> N
         if o.type != "tensor(float)" or len(o.shape) != 2 or o.shape[1] != N_ACT:
             raise PolicyError(
                 f"{where}: graph output {name!r} is {o.type} {_dims(o.shape)}: the flight stack reads "
-                f"float32 [batch, {N_ACT}] ({', '.join(f.name for f in ACTION_LAYOUT)})"
+                f"float32 [batch, {N_ACT}] ({', '.join(f.name for f in ACTION_LAYOUT)}); "
+                f"expected tensor(float) of 2 dimensions: the batch (any size) and {N_ACT}"
             )
 
 
