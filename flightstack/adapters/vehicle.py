@@ -207,6 +207,8 @@ class DaemonExecutor(Executor):
 
 
 _LOG_ROUTED = False
+#: MAVSDK's warning when the raw bytes' subscriber comes before the ``raw://`` connection
+_RAW_SUBSCRIBED_FIRST = "No raw connection available. Subscription will only receive bytes after"
 
 
 def _route_mavsdk_log() -> None:
@@ -220,6 +222,8 @@ def _route_mavsdk_log() -> None:
     from mavsdk.logging import LogLevel, log_subscribe
 
     def handler(level, message, file, line) -> bool:
+        if message.startswith(_RAW_SUBSCRIBED_FIRST):
+            return True  # the order ``Vehicle.connect`` chose on purpose (the raw link's subscriber first)
         if level >= LogLevel.WARN:
             print(f"mavsdk {level.name.lower()}: {message}", file=sys.stderr, flush=True)
         return True
@@ -304,8 +308,12 @@ class Vehicle:
                     self._raw = _RawUdpLink(*udpin)
                 except OSError as exc:
                     raise VehicleError(f"vehicle: cannot open {self.url}: {exc}") from None
-                await self._mavsdk.add_any_connection("raw://")
+                # the outgoing bytes' subscriber first, then the connection: MAVSDK sends its
+                # first heartbeat as the raw connection is added, and with no subscriber yet that
+                # send fails ("mavsdk error: Sending message failed" on stderr, every run). MAVSDK
+                # notes the order with a warning, which ``_route_mavsdk_log`` leaves out
                 native.subscribe_raw_bytes_to_be_sent(self._raw.send)
+                await self._mavsdk.add_any_connection("raw://")
                 self._raw.start(native.pass_received_raw_bytes)
             else:
                 await self._mavsdk.add_any_connection(self.url)

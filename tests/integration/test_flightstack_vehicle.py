@@ -113,6 +113,39 @@ def test_no_vehicle_is_a_named_error():
     asyncio.run(go())
 
 
+def test_connecting_prints_no_mavsdk_send_error():
+    """Every mission printed ``mavsdk error: Sending message failed``: MAVSDK sent its first
+    heartbeat as the ``raw://`` connection was added, before the adapter subscribed to the bytes
+    it sends (a race: about 4 connects in 5 printed it). Real MAVSDK, in a process of its own,
+    connected several times to a port where nothing answers: stderr holds only our own words."""
+    import subprocess
+    import sys
+    import textwrap
+
+    from sim_px4_bridge.sitl.ports import free_ports
+
+    (port,) = free_ports(1)
+    script = textwrap.dedent(f"""
+        import asyncio
+        from flightstack.adapters.clock import ManualClock
+        from flightstack.adapters.vehicle import Vehicle, VehicleError
+        async def main():
+            for _ in range(6):
+                v = Vehicle("udpin://127.0.0.1:{port}", ManualClock())
+                try:
+                    await v.connect(0.3)
+                except VehicleError as exc:
+                    print(exc, flush=True)
+                finally:
+                    await v.close()
+        asyncio.run(main())
+    """)
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count(f"no vehicle answered on udpin://127.0.0.1:{port}") == 6
+    assert "mavsdk" not in r.stderr, r.stderr
+
+
 def test_a_setpoint_call_returns_once_its_datagram_left_and_the_match_reads_the_wire_format():
     """The adapter's own socket under MAVSDK: the matcher finds *this* setpoint's values in the
     bytes MAVSDK hands out (MAVLink 2, trailing zeros trimmed), not an older re-send."""
