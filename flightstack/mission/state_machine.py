@@ -189,7 +189,7 @@ def _build_table() -> tuple[Transition, ...]:
         Transition(P.TAKEOFF, E.AT_START, always, P.APPROACH, (C.FOLLOW_PATH,), "settled at the start point"),
         Transition(P.APPROACH, E.PATH_DONE, always, P.WRAPPING, (C.HOLD_POSITION,), "path flown: hold at its end"),
         Transition(P.WRAPPING, E.WRAPS_REACHED, wraps_reached, P.DESCENT, (C.START_DESCENT,),
-                   "wrap target reached and settled at the descent entry"),
+                   "wrap target reached and the settle time over"),
         Transition(P.DESCENT, E.DESCENT_DONE, tether_holds, P.HANGING, (C.KILL, C.STOP_STREAM),
                    "descent done with the tether holding: forced disarm"),
         Transition(P.DESCENT, E.DESCENT_DONE, always, P.ABORT, (C.HOLD_POSITION,),

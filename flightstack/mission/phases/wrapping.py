@@ -3,7 +3,8 @@
 ``Wrapping``: when the wrap count reaches ``[wrapping] target_wraps`` the hold is kept
 ``settle_s`` while the weight winds on, moving at ``entry_speed_mps`` to the descent entry (level
 with the branch, ``flightstack.mission.descent.descent_entry_point``); only then does
-WRAPS_REACHED fire. A wrap that slips under the target meanwhile is a wrap timeout (hold), as is
+WRAPS_REACHED fire: a timed settle, with the hold at the entry and the drone still following it
+(the event's detail says how far from the entry the drone is). A wrap that slips under the target meanwhile is a wrap timeout (hold), as is
 a target not reached within ``timeout_s``. The hold is tracked (``tracking_error_max_m``) under
 the full health check.
 
@@ -64,8 +65,14 @@ class Wrapping:
                 return PhaseOutput(move_hold_to=hold, observed=v.observed)
             self.wraps_at_end = wraps
             if wraps >= w.target_wraps:
-                return PhaseOutput(Event.WRAPS_REACHED, f"{wraps:.2f} turns after settling "
-                                                        f"{now - self.wrapped_at:.2f} s at the descent entry",
+                # the settle is timed, not a position reached: the hold is at the entry by now,
+                # the drone follows it (0.36 to 0.54 m behind in the nominal missions), so the
+                # detail says how far it is, measured at this step
+                d = inp.drone
+                where = ("the drone's distance to it unknown (no estimate)" if d is None else
+                         f"the drone {float(np.linalg.norm(np.asarray(d.position, float) - self.entry_to)):.2f} m from it")
+                return PhaseOutput(Event.WRAPS_REACHED, f"{wraps:.2f} turns after settling {now - self.wrapped_at:.2f} s; "
+                                                        f"the hold is at the descent entry, {where}",
                                    move_hold_to=hold, observed=v.observed)
             return PhaseOutput(Event.WRAP_TIMEOUT, f"the wrap slipped to {wraps:.2f} turns while settling",
                                move_hold_to=hold, observed=v.observed)

@@ -278,9 +278,11 @@ def test_wrapping_settles_moving_to_the_descent_entry_then_fires_wraps_reached()
     out = wr.update(inputs(1.5, drone=est(END), hold=END, wraps=2.0))
     assert out.event is None and np.allclose(out.move_hold_to, move_toward(END, entry, W.entry_speed_mps, 0.5))
     t_end = 1.0 + max(W.settle_s, wr.entry_s)
-    out = wr.update(inputs(t_end, drone=est(entry), hold=entry, wraps=2.5))
+    behind = entry + np.array([0.3, 0.0, 0.4])  # the drone still following its hold
+    out = wr.update(inputs(t_end, drone=est(behind), hold=entry, wraps=2.5))
     assert out.event is Event.WRAPS_REACHED and wr.wraps_at_end == 2.5
-    assert out.reason.startswith("2.50 turns after settling") and np.allclose(out.move_hold_to, entry)
+    assert out.reason == (f"2.50 turns after settling {t_end - 1.0:.2f} s; the hold is at the descent entry, "
+                          "the drone 0.50 m from it") and np.allclose(out.move_hold_to, entry)
 
 
 def test_a_wrap_that_slips_while_settling_is_a_wrap_timeout():
