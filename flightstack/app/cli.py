@@ -33,6 +33,12 @@ def _add_common(p: argparse.ArgumentParser, policy: bool = True, vehicle: bool =
 
 
 
+def _add_allow_untrained(p: argparse.ArgumentParser, verb: str) -> None:
+    p.add_argument("--allow-untrained-mission", action="store_true",
+                   help=f"{verb} the policy on mission values it was not trained for (robustness studies): "
+                        "each mismatch becomes a WARN line instead of a failure")
+
+
 # ------------------------------------------------------------------------------------ main
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="flightstack", description="Onboard flight stack for tethered perching")
@@ -44,11 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--closed-loop", action="store_true",
                    help="approach: query the policy each waypoint interval on the live estimate and fly its "
                         "waypoint (default: the open-loop rollout, timed by the optimiser)")
-    p.add_argument("--allow-untrained-mission", action="store_true",
-                   help="fly the policy on mission values it was not trained for (robustness studies): "
-                        "each mismatch becomes a WARN line instead of a preflight failure")
+    _add_allow_untrained(p, "fly")
     p = sub.add_parser("check", help="the preflight checks alone")
     _add_common(p)
+    _add_allow_untrained(p, "check")
     p.add_argument("--mocap-only", action="store_true",
                    help="only the config and the mocap items (no policy, no vehicle): the stream before a flight")
     p.add_argument("--mocap-wait", type=float, default=1.2, help="seconds of mocap the mocap items judge")
@@ -57,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy")
     p.add_argument("--scripted", action="store_true")
     p.add_argument("--plot", metavar="FILE.png")
+    _add_allow_untrained(p, "plan")
     p = sub.add_parser("log", help="summarise a flight log (MCAP); --plot writes PNGs")
     p.add_argument("log", help="flight log (.mcap)")
     p.add_argument("--plot", action="store_true", help="write the path, speed heatmap and descent PNGs")

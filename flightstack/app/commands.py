@@ -35,6 +35,7 @@ from flightstack.mission.preflight import (
     check_plan,
     check_policy,
     check_vehicle,
+    untrained_refusal,
 )
 from flightstack.mission.runner import Mission
 from flightstack.mission.tickers import LockstepTicker
@@ -294,8 +295,14 @@ def plan(args) -> int:
     if args.scripted:
         policy = scripted_policy(cfg)
     elif args.policy:
-        policy = load_policy(args.policy, cfg)
+        policy = load_policy(args.policy)  # an unreadable file or graph: PolicyError, as before
+        off = policy.mission_mismatches(cfg)
+        if off and not getattr(args, "allow_untrained_mission", False):
+            raise PolicyError(untrained_refusal(args.policy, cfg, off))
         res = PreflightResult(policy=policy)
+        if off:
+            print(f"[WARN] policy: planned OUTSIDE what it was trained for (--allow-untrained-mission): "
+                  + "; ".join(off), file=sys.stderr)
         check_policy_world(cfg, res)
         for item in res.items:
             if item.warning:

@@ -34,7 +34,7 @@ from flightstack.mission.health import LatencyMonitor, link_problem
 from flightstack.planning.planner import Plan, PlanError, make_plan, scripted_policy
 from flightstack.planning.policy import load_policy
 
-__all__ = ["CheckItem", "PreflightResult", "check_policy", "check_mocap", "check_vehicle", "check_arming",
+__all__ = ["CheckItem", "PreflightResult", "check_policy", "untrained_refusal", "check_mocap", "check_vehicle", "check_arming",
            "check_plan", "link_verdict", "LockstepPreflight"]
 
 
@@ -70,6 +70,13 @@ class PreflightResult:
         return ok
 
 
+def untrained_refusal(policy_path, cfg, mismatches) -> str:
+    """The one wording of a policy refused for a mission it was not trained for, naming the
+    option that flies it anyway."""
+    return (f"{policy_path}: not trained for the mission {cfg.source}: " + "; ".join(mismatches)
+            + ". To fly it anyway (a robustness study), pass --allow-untrained-mission")
+
+
 def check_policy(cfg, policy_path: str | None, scripted: bool, res: PreflightResult,
                  allow_untrained_mission: bool = False) -> None:
     if scripted:
@@ -80,14 +87,17 @@ def check_policy(cfg, policy_path: str | None, scripted: bool, res: PreflightRes
         res.add("policy", False, "no --policy given")
         return
     try:
-        # allow_untrained_mission (robustness studies, ``--allow-untrained-mission``): the file and
-        # its graph are checked as always; the mission values it was not trained for are WARN lines
-        pol = load_policy(policy_path, None if allow_untrained_mission else cfg)
+        # the file and its graph are checked as always; the mission values it was not trained
+        # for refuse it, or (``--allow-untrained-mission``, robustness studies) are a WARN line
+        pol = load_policy(policy_path, None)
     except PolicyError as exc:
         res.add("policy", False, f"contract mismatch or unreadable: {str(exc).replace(chr(10), ' ')}")
         return
+    off = pol.mission_mismatches(cfg)
+    if off and not allow_untrained_mission:
+        res.add("policy", False, untrained_refusal(policy_path, cfg, off))
+        return
     res.policy = pol
-    off = pol.mission_mismatches(cfg) if allow_untrained_mission else []
     if off:
         res.items.append(CheckItem("policy", True, f"{policy_path}: {pol.contract.algorithm}, flown OUTSIDE what it "
                                                    f"was trained for (--allow-untrained-mission): " + "; ".join(off),

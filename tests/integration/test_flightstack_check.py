@@ -84,6 +84,7 @@ def test_check_fails_when_the_policy_does_not_match_the_config(bridge, standin_p
     rc, lines, verdict = check(bridge, "--policy", str(standin_policy), config=str(cfg))
     assert rc == 1 and "policy" in verdict["failed"], lines
     assert "tether" in verdict["reasons"]["policy"]
+    assert "pass --allow-untrained-mission" in verdict["reasons"]["policy"]
     # the same file passes the policy item against the config it was made for
     rc, lines, verdict = check(bridge, "--policy", str(standin_policy))
     assert "policy" not in verdict["failed"], lines

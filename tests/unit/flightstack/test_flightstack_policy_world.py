@@ -125,3 +125,31 @@ def test_plan_with_the_bundled_policy_in_another_world_warns(tmp_path):
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "[WARN] policy world:" in r.stderr
     assert "sim.physics_hz = 480.0 in the mission, the policy was trained with 240.0" in r.stderr
+
+
+def test_a_mission_the_policy_was_not_trained_for_is_refused_naming_the_option_that_flies_it(tmp_path):
+    """``check`` / ``run`` (the preflight's policy item) and ``plan`` refuse the bundled policy on a
+    1.3 m tether, each naming ``--allow-untrained-mission``; with it, a WARN line."""
+    pytest.importorskip("onnxruntime")
+    from flightstack.mission.preflight import check_policy
+
+    policy = "policies/sacfd_AA-_chain_nominal_s0.onnx"
+    long_tether = load_config(CONFIG_DIR / "nominal.toml").replace(tether={"length_m": 1.3})
+    res = PreflightResult()
+    check_policy(long_tether, str(REPO / policy), False, res)
+    (item,) = res.items
+    assert not item.ok and res.policy is None
+    assert "not trained for the mission" in item.detail and "tether.length_m = 1.3" in item.detail
+    assert item.detail.endswith("pass --allow-untrained-mission")
+    allowed = PreflightResult()
+    check_policy(long_tether, str(REPO / policy), False, allowed, allow_untrained_mission=True)
+    (item,) = allowed.items
+    assert item.ok and item.warning and "--allow-untrained-mission" in item.detail and allowed.policy is not None
+
+    cfg_path = tmp_path / "long_tether.toml"
+    cfg_path.write_text((REPO / "mission_configs/nominal.toml").read_text().replace("length_m = 1.0", "length_m = 1.3"))
+    cli = [sys.executable, "-m", "flightstack.app.cli", "plan", "--config", str(cfg_path), "--policy", policy]
+    r = subprocess.run(cli, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "tether.length_m = 1.3" in r.stderr and "--allow-untrained-mission" in r.stderr, r.stderr
+    r = subprocess.run(cli + ["--allow-untrained-mission"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "[WARN] policy: planned OUTSIDE what it was trained for" in r.stderr, r.stderr
