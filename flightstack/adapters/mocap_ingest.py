@@ -26,6 +26,7 @@ estimate decided before it is still being sent (``MocapIngest.gate_acks``).
 from __future__ import annotations
 
 import asyncio
+import re
 import time
 from typing import Callable
 
@@ -87,13 +88,27 @@ class MocapIngest:
         self.first_tick_t: float | None = None
 
     # ---------------------------------------------------------------- lifecycle
+    def _connect_problem(self, exc: BaseException) -> str:
+        """One line for a Zenoh session that did not open: the endpoint and the keys this ingest
+        wanted, and Zenoh's reason without the Rust source location it appends."""
+        keys = list(dict.fromkeys(self.keys[b] for b in self.bodies))
+        if self.sim_clock is not None:
+            keys.append(self.cfg.mocap.clock_key)
+        want = f"(keys {', '.join(keys)})"
+        endpoint = self.cfg.mocap.zenoh_endpoint
+        reason = re.sub(r"\s+at \S+\.rs:\d+\.?\s*$", "", str(exc).strip())
+        if "Timeout" in reason or "Unable to connect" in reason:
+            return (f"nothing answers on Zenoh {endpoint} within {self.connect_timeout_ms / 1000:g} s {want}: "
+                    "is the bridge or the mocap publisher running?")
+        return f"cannot open a Zenoh session to {endpoint} {want}: {reason}"
+
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
         conf = connect_config(self.cfg.mocap.zenoh_endpoint, self.connect_timeout_ms)
         try:
             self._session = await self._loop.run_in_executor(None, open_session, conf)
         except Exception as exc:
-            raise ConnectionError(f"mocap: cannot connect to zenoh at {self.cfg.mocap.zenoh_endpoint}: {exc}") from None
+            raise ConnectionError(self._connect_problem(exc)) from None
         if self.routes:
             for r in self.routes:
                 self._subs.append(self._session.declare_subscriber(r.key, in_order(self._ros2_handler(r))))

@@ -323,7 +323,8 @@ class Vehicle:
             raise VehicleError(f"vehicle: cannot open {self.url}: {exc}") from None
         system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
         if system is None:
-            raise VehicleError(f"vehicle: no vehicle answered on {self.url} within {timeout_s:g} s")
+            raise VehicleError(f"vehicle: no vehicle answered on {self.url} within {timeout_s:g} s "
+                               "(no autopilot heartbeat: is the bridge or PX4 running, on that port?)")
         self._system = system._system  # the native system: plugins below are the native ones
         from mavsdk.plugins.action import Action
         from mavsdk.plugins.mocap import Mocap

@@ -115,29 +115,32 @@ async def _preflight(args, cfg, log=None, hooks=None):
     try:
         ingest = await _open_ingest(cfg, args.clock, auto_ack=bool(getattr(args, "lockstep", False)))
     except ConnectionError as exc:
-        res.add("mocap", False, str(exc))
-        return res, ingest, vehicle, fwd_task
-    if log is not None:  # raw samples to the log from the start; the mission logs its own from its start
-        def log_sample(body, est, ok, perf, _log=log, _ingest=ingest):
-            s = est.last_sample
-            if s is not None and not getattr(_ingest, "mission_logging", False):
-                _log.log(f"/mocap/{body}", _ingest.clock.now(), {"accepted": ok, "seq": s.seq, "t_capture": s.t_capture,
-                                                                "position": s.position, "quat": s.quat,
-                                                                "reject": None if ok else est.last_reject})
-        ingest.listeners.append(log_sample)
-    if hooks is not None:
-        hooks.attach_ingest(ingest, log)
-    mocap_ok = await check_mocap(cfg, ingest, res, wait_s=1.2)
+        res.add("mocap", False, str(exc))  # and on to the vehicle: every missing part is named
+    mocap_ok = False
+    if ingest is not None:
+        if log is not None:  # raw samples to the log from the start; the mission logs its own from its start
+            def log_sample(body, est, ok, perf, _log=log, _ingest=ingest):
+                s = est.last_sample
+                if s is not None and not getattr(_ingest, "mission_logging", False):
+                    _log.log(f"/mocap/{body}", _ingest.clock.now(), {"accepted": ok, "seq": s.seq, "t_capture": s.t_capture,
+                                                                    "position": s.position, "quat": s.quat,
+                                                                    "reject": None if ok else est.last_reject})
+            ingest.listeners.append(log_sample)
+        if hooks is not None:
+            hooks.attach_ingest(ingest, log)
+        mocap_ok = await check_mocap(cfg, ingest, res, wait_s=1.2)
     url = args.connect or cfg.mavlink.connect_url
+    clock = ingest.clock if ingest is not None else MonotonicClock()
 
     def on_tel(key, values):
         if log is not None:
-            log.log("/telemetry", ingest.clock.now(), {"key": key, **values})
+            log.log("/telemetry", clock.now(), {"key": key, **values})
 
-    vehicle = Vehicle(url, ingest.clock, on_telemetry=on_tel, inline_setpoints=cfg.approach.setpoint_inline)
+    vehicle = Vehicle(url, clock, on_telemetry=on_tel, inline_setpoints=cfg.approach.setpoint_inline)
     if await check_vehicle(cfg, vehicle, res, args.vehicle_timeout):
-        fwd = VisionForwarder(ingest, vehicle, cfg.approach.vision_hz)
-        fwd_task = asyncio.create_task(fwd.run())
+        if ingest is not None:
+            fwd = VisionForwarder(ingest, vehicle, cfg.approach.vision_hz)
+            fwd_task = asyncio.create_task(fwd.run())
         if mocap_ok:
             await check_arming(cfg, vehicle, ingest, res, wait_s=2.5)
         else:

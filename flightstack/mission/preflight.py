@@ -227,7 +227,7 @@ async def check_vehicle(cfg, vehicle, res: PreflightResult, timeout_s: float) ->
     try:
         await vehicle.connect(timeout_s)
     except VehicleError as exc:
-        res.add("vehicle", False, str(exc))
+        res.add("vehicle", False, str(exc).removeprefix("vehicle: "))  # the item's name says it
         return False
     res.add("vehicle", True, f"autopilot found on {vehicle.url}")
     try:

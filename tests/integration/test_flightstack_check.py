@@ -98,3 +98,20 @@ def test_check_fails_when_mocap_is_stopped(tmp_path):
     assert rc == 1
     assert "mocap drone" in verdict["failed"] and "mocap weight" in verdict["failed"]
     assert "no valid samples" in verdict["reasons"]["mocap drone"]
+
+
+def test_check_with_nothing_running_names_each_missing_part_once():
+    """No bridge at all: one line per problem, each naming what is missing and where (the Zenoh
+    endpoint and keys, the MAVSDK URL), not Zenoh's Rust source path or the item's name twice."""
+    zport, mport = free_ports(2)
+    endpoint, url = f"tcp/127.0.0.1:{zport}", f"udpin://127.0.0.1:{mport}"
+    rc, lines, verdict = check(None, "--scripted", connect=url, zenoh=endpoint)
+    assert rc == 1 and verdict["failed"] == ["mocap", "vehicle"], lines
+    mocap, vehicle = verdict["reasons"]["mocap"], verdict["reasons"]["vehicle"]
+    assert mocap.startswith(f"nothing answers on Zenoh {endpoint} within 3 s (keys mocap/drone/pose, "
+                            "mocap/weight/pose, mocap/branch/pose, sim/clock)"), mocap
+    assert vehicle.startswith(f"no vehicle answered on {url} within 3 s"), vehicle
+    assert [ln for ln in lines if ln.startswith("[FAIL]")] == [f"[FAIL] mocap: {mocap}", f"[FAIL] vehicle: {vehicle}"]
+    for text in (mocap, vehicle):
+        assert ".rs:" not in text and "cargo" not in text and "\n" not in text
+    assert "mocap:" not in mocap and "vehicle:" not in vehicle
