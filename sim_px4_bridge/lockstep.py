@@ -2,8 +2,9 @@
 
 The bridge owns time. Physics, the PX4 emulation, MAVLink telemetry and mocap advance together
 in fixed steps of ``1 / physics_hz`` simulated seconds. Each mocap frame (every capture time of
-``[mocap] rate_hz``, 100 Hz nominal) the bridge publishes a *tick* on ``[mocap] clock_key``
-(``sim/clock``), after that frame's mocap samples, on the same Zenoh session.
+``[mocap] rate_hz``, 100 Hz nominal, plus ``[mocap] latency_s``: the step its samples are
+released, ``sim_px4_bridge.mocap_publisher.MocapStream.step``) the bridge publishes a *tick* on
+``[mocap] clock_key`` (``sim/clock``), after that frame's mocap samples, on the same Zenoh session.
 
 Protocol (the client side, payload formats and a helper are in ``flightstack/core/sim_clock.py``):
 

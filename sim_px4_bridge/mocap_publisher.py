@@ -6,7 +6,9 @@ each sample's pose is interpolated between the two physics steps around its capt
 ``k / rate_hz`` (linear for positions, normalised linear for quaternions: steps are 4 ms apart).
 The capture time in the payload is that exact time; a sample leaves ``latency_s`` (plus any
 fault latency) later, on the first physics step at or after its release time, stamped with
-that step's time as ``t_publish``.
+that step's time as ``t_publish``. The frame (the bridge's clock tick, ``MocapStream.step``) is
+that step of each sample index's configured release, so a stack stepping on ticks sees a
+sample ``latency_s`` old, to one physics step, when it arrives.
 
 Keys (from ``MocapConfig``): ``drone_key`` (``mocap/drone/pose``) and ``weight_key``
 (``mocap/weight/pose``) at ``rate_hz``; ``branch_key`` (``mocap/branch/pose``) at 1 Hz. Payload:
@@ -71,6 +73,7 @@ class MocapStream:
         self.branch_pos = tuple(float(v) for v in branch_pos)
         self.branch_quat = quat_for_branch_axis(tuple(branch_axis))
         self._k = 0  # next body sample index (capture time k * period)
+        self._kf = 0  # next frame index (frame k: body sample k's release, k * period + latency_s)
         self._kb = 0  # next branch sample index
         self._seq = {"drone": 0, "weight": 0, "branch": 0}
         self._queue: list[tuple[float, int, str, MocapSample]] = []
@@ -105,13 +108,21 @@ class MocapStream:
     def step(self, now: BodyPoses) -> tuple[list[tuple[str, bytes]], bool]:
         """Samples captured since the previous step, and those released by now.
 
-        Returns ``(payloads, frame)``: ``frame`` is True when a body capture time was crossed in
-        this step (the bridge publishes a clock tick after these payloads).
+        Returns ``(payloads, frame)``: ``frame`` is True when a frame's release time (a body
+        capture time plus ``latency_s``) was crossed in this step: the bridge publishes a clock
+        tick after these payloads, so a flight stack stepping on the ticks gets each sample at
+        the step it is published, ``latency_s`` (to one physics step) after its capture. (With
+        the tick at the capture instead, a sample released between two ticks waited for the
+        next one: 15 ms was seen as 20 to 22.5 ms, 25 ms as 30 to 32.5 ms.) Without latency the
+        release is the capture: the frame is the step a capture time was crossed, as before.
         """
         prev = self._prev if self._prev is not None else now
         self._prev = now
         frame = False
         eps = 1e-9
+        while self._kf / self.cfg.rate_hz + self.cfg.latency_s <= now.t + eps:
+            self._kf += 1
+            frame = True
         while self._k / self.cfg.rate_hz <= now.t + eps:
             tk = self._k / self.cfg.rate_hz
             span = now.t - prev.t
@@ -120,7 +131,6 @@ class MocapStream:
                           _nlerp(prev.drone_quat, now.drone_quat, u), self._k)
             self._capture("weight", tk, _lerp(prev.weight_pos, now.weight_pos, u), (1.0, 0.0, 0.0, 0.0), self._k)
             self._k += 1
-            frame = True
         while self._kb / BRANCH_RATE_HZ <= now.t + eps:
             self._capture("branch", self._kb / BRANCH_RATE_HZ, self.branch_pos, self.branch_quat, self._kb)
             self._kb += 1

@@ -299,3 +299,29 @@ def test_exit_on_disarm_after_a_landed_disarm():
             assert bridge.proc.wait(10) == 0
         finally:
             c.close()
+
+
+def test_a_configured_mocap_latency_is_what_a_stack_on_the_ticks_sees():
+    """15 ms of ``[mocap] latency_s``: at every tick the newest drone sample that came before it
+    is 15 ms old, to one physics step (the bridge ticks at the samples' release; ticking at the
+    capture, a sample released between two ticks waited for the next: 20 to 22.5 ms)."""
+    latency, dt = 0.015, 1.0 / 240.0
+    with BridgeProcess(config="mission_configs/latency/mocap_15ms.toml", speed=1.0, extra=["--quiet"]) as bridge:
+        z = ZenohClient(bridge.ports.zenoh_endpoint)
+        try:
+            newest = -math.inf
+            ages = []
+
+            def on_sample(kind, v):
+                nonlocal newest
+                if kind == "mocap/drone/pose":
+                    assert latency - 1e-9 <= v.t_publish - v.t_capture <= latency + dt + 1e-9, v
+                    newest = max(newest, v.t_capture)
+
+            while len(ages) < 150:  # about 1.5 s of frames
+                tick = z.next_tick(on_sample=on_sample)
+                if math.isfinite(newest):
+                    ages.append(round(tick.t - newest, 6))
+        finally:
+            z.close()
+    assert min(ages) >= latency - 1e-6 and max(ages) <= latency + dt + 1e-6, sorted(set(ages))

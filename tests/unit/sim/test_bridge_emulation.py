@@ -316,6 +316,42 @@ def test_mocap_latency_noise_dropout_and_faults():
     assert [b for _, b in out2] == [b for _, b in out]
 
 
+@pytest.mark.parametrize("latency", [0.0, 0.015, 0.025, 0.05])
+def test_mocap_latency_realised_at_the_ticks_is_the_configured_one(latency):
+    """What a flight stack stepping on the bridge's ticks sees (``LockstepTicker``: every frame
+    tick at least 1 / setpoint_hz after the last step; ``LatencyMonitor`` over the newest drone
+    sample's age at each step): the configured latency, to one physics step. With the tick at
+    the capture, 15 ms was seen as 20 to 22.5 ms and 25 ms as 30 to 32.5 ms."""
+    from flightstack.adapters.clock import sample_age
+    from flightstack.mission.health import LatencyMonitor
+
+    cfg = MocapConfig(noise_std_m=0.0, latency_s=latency)
+    s = MocapStream(cfg, (0.0, 0.0, 2.7), (0.0, 1.0, 0.0))
+    newest, last_step, ages, lat, at_arrival = -math.inf, -math.inf, [], [], []
+    mon = LatencyMonitor(0.2)
+    for k in range(int(3.0 / DT)):
+        t = k * DT
+        payloads, frame = s.step(poses(t, 0.0))
+        for key, b in payloads:
+            if key == cfg.drone_key:
+                d = decode(b)
+                newest = max(newest, d.t_capture)
+                at_arrival.append((d, frame))
+        if frame and t - last_step >= 1.0 / 50.0 - 1e-6:  # a control step on this tick
+            last_step = t
+            if math.isfinite(newest):
+                ages.append(sample_age(t, newest))
+                mon.on_step(t, ages[-1])
+                if mon.latency(t) is not None:
+                    lat.append(mon.latency(t))
+    assert len(ages) > 100 and lat
+    assert min(ages) >= latency - 1e-9 and max(ages) <= latency + DT + 1e-9
+    assert min(lat) >= latency - 1e-9 and max(lat) <= latency + DT + 1e-9
+    # each sample leaves with a tick (the step its frame is published), latency_s after its capture
+    assert all(f for _, f in at_arrival)
+    assert all(latency - 1e-9 <= d.t_publish - d.t_capture <= latency + DT + 1e-9 for d, _ in at_arrival)
+
+
 def test_fault_files_parse_and_reject(tmp_path):
     f = tmp_path / "f.toml"
     f.write_text('[[fault]]\nkind = "mavlink_drop"\npercent = 20\nstart_s = 1\nduration_s = 2\n'
