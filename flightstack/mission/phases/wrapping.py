@@ -66,7 +66,7 @@ class Wrapping:
             self.wraps_at_end = wraps
             if wraps >= w.target_wraps:
                 # the settle is timed, not a position reached: the hold is at the entry by now,
-                # the drone follows it (0.36 to 0.54 m behind in the nominal missions), so the
+                # the drone follows it (0.28 m behind in the nominal mission, seed 0), so the
                 # detail says how far it is, measured at this step
                 d = inp.drone
                 where = ("the drone's distance to it unknown (no estimate)" if d is None else
