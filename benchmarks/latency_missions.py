@@ -9,22 +9,25 @@ bundled policy flown closed loop, on ``mission_configs/latency/mocap_<ms>ms.toml
 ``[mocap] latency_s``; 0 ms is ``mission_configs/nominal.toml``). ``--set`` changes the config
 every mission flies (written to a copy in the mission's log folder, which the bridge and the stack
 both read): ``--set approach.tracking_error_max_m=5 --set wrapping.tracking_error_max_m=5`` flies
-with the tracking checks out of the way, to measure the errors the limits are set from. From each JSON line it keeps the stack's verdict, the ground truth, the
-false-perch flag and how the mission ended, and classifies the end:
+with the tracking checks out of the way, to measure the errors the limits are set from. From
+each JSON line it keeps the stack's verdict, the ground truth, the false-perch flag and how the
+mission ended, and classifies the end:
 
 * ``perched``: the stack disarmed it and the ground truth says it hangs;
 * ``safe``: no kill that fell, the stack's word on the end agrees with the ground truth, and the
-  vehicle ended on the launch stand (never flew), hanging or on the floor disarmed by PX4's LAND
-  after a tethered abort (``flightstack/mission/phases/abort.py``), or held by PX4 (an abort
-  without the tether round the branch);
+  vehicle ended on the launch stand (never flew), disarmed after a tethered abort's letdown
+  (``flightstack/mission/phases/abort.py``: on the floor, or hanging after the load test; PX4's
+  failsafe descent when the mocap had gone), or held by PX4 (an abort without the tether round
+  the branch);
 * ``FALSE PERCH``: the stack disarmed it and it does not hang (the worst outcome);
 * ``unsafe``: anything else (armed on the floor, disarmed off the branch, armed with the tether
   round the branch, a disagreement with the truth, no ground truth).
 
 Writes ``<out>/table.md`` (one row a mission; the counts; the largest tracking error per phase
-over the missions of each class) and ``<out>/summary.json`` (counts per latency; the rows); the last line is ``missions=<n> perched=<p> safe=<s> false_perches=<f> unsafe=<u>
-verdict_disagreements=<d>``; exit 1 if any mission was a false perch or unsafe. The flight logs stay in ``--log-dir``
-(``experiments/perch_signals.py`` replays the perch check over them).
+over the missions of each class) and ``<out>/summary.json`` (counts per latency; the rows); the
+last line is ``missions=<n> perched=<p> safe=<s> false_perches=<f> unsafe=<u>
+verdict_disagreements=<d>``; exit 1 if any mission was a false perch or unsafe. The flight logs
+stay in ``--log-dir`` (``experiments/perch_signals.py`` replays the perch check over them).
 """
 
 from __future__ import annotations
@@ -92,7 +95,7 @@ def classify(j: dict) -> str:
     if j.get("outcome") == "perched" and j.get("verdict_agrees") is not False:
         return "perched"
     if "fell" in (j.get("stack_end") or ""):
-        return "unsafe"  # the stack's own word: it fell after PX4 disarmed it (a tethered land's hold gave way)
+        return "unsafe"  # the stack's own word: it fell after a disarm in a tethered end (the hold gave way)
     if j.get("verdict_agrees") is False or state in (None, "armed on the floor", "disarmed elsewhere", "hanging armed"):
         # None: no ground truth (a killed bridge); armed on the floor, disarmed off the branch or
         # armed on the tether: not an end

@@ -461,6 +461,9 @@ class Vehicle:
     async def get_param_float(self, name: str) -> float:
         return float(await self._command(f"reading parameter {name}", lambda: self._plugins["param"].get_param_float(name)))
 
+    async def set_param_float(self, name: str, value: float) -> None:
+        await self._command(f"setting parameter {name}", lambda: self._plugins["param"].set_param_float(name, float(value)))
+
     async def get_param_int(self, name: str) -> int:
         return int(await self._command(f"reading parameter {name}", lambda: self._plugins["param"].get_param_int(name)))
 

@@ -48,17 +48,19 @@ import numpy as np
 
 from flightstack.adapters.clock import Clock, held, sample_age
 from flightstack.adapters.estimator import Estimate
+from flightstack.core.frames import euler_to_quat
 from flightstack.core.wraps import BranchAxis
 from flightstack.mission.closed_loop import ClosedLoopApproach
 from flightstack.mission.descent import DescentOutput
 from flightstack.mission.health import LatencyMonitor
 from flightstack.mission.inputs import MocapHealth, StepInputs, guard_context
-from flightstack.mission.phases.abort import (UNKNOWN_NO_MOCAP, Ending, MissionEnd, armed_on_the_stand,
-                                              disarm_on_the_stand, interrupt, letdown_point)
+from flightstack.mission.phases.abort import (UNKNOWN_NO_MOCAP, Ending, LetdownEnd, MissionEnd, TetheredLetdown,
+                                              armed_on_the_stand, disarm_on_the_stand, interrupt, letdown_point)
 from flightstack.mission.phases.approach import ClosedLoopPhase, OpenLoopApproach
-from flightstack.mission.phases.descent import Descent, wraps_needed
+from flightstack.mission.phases.descent import Descent, tilt_of, wraps_needed
 from flightstack.mission.phases.motion import move_toward
 from flightstack.mission.phases.output import PhaseDecider, PhaseOutput
+from flightstack.mission.phases.perch_check import PerchCheck, PerchCheckSettings
 from flightstack.mission.phases.takeoff import LaunchWatch, Takeoff
 from flightstack.mission.phases.wrapping import WrapTracker, Wrapping
 from flightstack.mission.preflight import CheckItem
@@ -67,6 +69,9 @@ from flightstack.mission.tickers import MocapTicker
 from flightstack.planning.planner import Plan
 
 __all__ = ["Mission", "MissionResult"]
+
+#: below this height (m, world z) the vehicle is on the floor, as far as the stack's ends go
+GROUND_Z_M = 0.15
 
 
 @dataclass
@@ -513,7 +518,7 @@ class Mission:
             return "unknown"
         if not self._drone_fresh():
             return UNKNOWN_NO_MOCAP
-        if e.position[2] <= 0.15:
+        if e.position[2] <= GROUND_Z_M:
             return "on the ground"
         c = self.cfg
         reach = c.tether.length_m + abs(c.vehicle.tether_attach_m[2]) + c.descent.perch_reach_margin_m
@@ -522,9 +527,114 @@ class Mission:
         return "elsewhere"
 
     async def _land_tethered(self) -> None:
-        """The safe end of a tethered abort (``phases.abort``): PX4's LAND, the vision stream going
-        on, until PX4 disarms it (on the tether or the floor) or ``tethered_land_timeout_s``; then
-        PX4's HOLD. Offboard is left first (MAVSDK's stop asks for HOLD), then LAND is asked for."""
+        """The safe end of a tethered abort (``phases.abort``): with a fresh estimate, the stack's
+        own letdown (``_let_down``); without one, or if PX4 will not hand it the disarm, PX4's
+        LAND (or its failsafe DESCEND), the vision stream going on, until PX4 disarms it."""
+        if self._drone_fresh() and self._offboard_started and await self._let_down():
+            return
+        await self._px4_lands_tethered()
+
+    async def _let_down(self) -> bool:
+        """The stack's letdown (``phases.abort.TetheredLetdown``) until it disarms the vehicle (on
+        the floor, or held by a tether the perch check confirms) or ``tethered_land_timeout_s``,
+        then PX4's HOLD. PX4's auto-disarm is off meanwhile and restored after. False: PX4 would
+        not take the parameter (nothing was changed; PX4's LAND goes on from there)."""
+        a = self.cfg.approach
+        now = self.clock.now()
+        try:
+            old = await self.vehicle.get_param_float("COM_DISARM_LAND")
+            thr_min = await self.vehicle.get_param_float("MPC_THR_MIN")
+            await self.vehicle.set_param_float("COM_DISARM_LAND", -1.0)
+        except Exception as exc:
+            self.log.log("/event", now, {"event": "letdown_refused", "error": str(exc)})
+            return False
+        e = self.drone_estimate()
+        wraps = self.tether.wraps
+        print(f"[{now:9.3f}] tethered abort ({wraps:.2f} turns round the branch): the stack lets it down on the "
+              f"tether at {a.tethered_letdown_mps:g} m/s (PX4's auto-disarm off until it ends)", flush=True)
+        self.log.log("/event", now, {"event": "tethered_letdown", "wraps": wraps, "position": e.position,
+                                     "com_disarm_land": old})
+        letdown = TetheredLetdown(np.asarray(self.hold_pos, float), a.tethered_letdown_mps, a.tethered_letdown_lead_m,
+                                  a.tethered_held_s, GROUND_Z_M, thr_min, self.hover_thrust)
+        # a check of its own: the load test, not the descent's history, says whether the wrap holds now
+        check = PerchCheck(PerchCheckSettings.from_config(self.cfg), self.branch,
+                           self.cfg.vehicle.mass_kg + self.cfg.tether.mass_kg, self.cfg.sim.gravity_mps2)
+        newtons = self.cfg.total_mass_kg * self.cfg.sim.gravity_mps2 / self.hover_thrust  # per unit of PX4 thrust
+        level = euler_to_quat(0.0, 0.0, self.yaw)
+        need = wraps_needed(self.cfg.wrapping, Phase.DESCENT)
+        t0, end, why = now, None, ""
+        w_end = time.monotonic() + 3.0 * a.tethered_land_timeout_s + 5.0
+        while now - t0 < a.tethered_land_timeout_s - 1e-9 and time.monotonic() < w_end:
+            self.ticker.done()
+            await self.ticker.wait()
+            now = self.clock.now()
+            self._observe(now)  # the latency monitors, as every mission step
+            if not self._drone_fresh():
+                why = "the mocap went stale in the letdown"
+                break
+            d = self.ingest.est["drone"].estimate(now, predict_to_now=True)
+            lat = self._latency["drone"].latency(now)
+            # the thrust the check's pull assumes: the load test's, else the least PX4's position control gives
+            testing = letdown.test_t0 is not None
+            thrust = letdown.thrust(now) if testing else thr_min
+            sig = check.update(now, d, self.tether.wraps, need, thrust * newtons, tilt_of(d.quat) or 0.0, lat)
+            step = letdown.update(now, d.position, d.velocity, self.vehicle.state.in_air,
+                                  sig.agree if testing else sig.confirmed)
+            self.log.log("/letdown", now, {"setpoint": step.setpoint, "thrust": step.thrust, "testing": testing,
+                                           "perch": sig.as_dict()})
+            if step.notice:
+                print(f"[{now:9.3f}] {step.notice}", flush=True)
+                self.log.log("/event", now, {"event": "letdown", "notice": step.notice, "perch": sig.as_dict()})
+            if step.thrust is not None:
+                await self._try(now, "setpoint", self.vehicle.set_attitude(level, step.thrust))
+                self.log.log("/setpoint", now, {"kind": "attitude", "thrust": step.thrust, "phase": self.sm.phase.value})
+            else:
+                await self._send_position(now, step.setpoint, step.velocity)
+            if step.end is not None:
+                end, why = step.end, step.why
+                break
+        at = self._where()
+        if end is LetdownEnd.ON_THE_GROUND:
+            await self._try(now, "disarm", self.vehicle.disarm())
+        elif end is LetdownEnd.HANGS:
+            await self._try(now, "kill", self.vehicle.kill())
+        disarmed = end is not None and await self._wait_wall(lambda: self.vehicle.state.armed is False, 5.0)
+        where = at_disarm = at
+        if disarmed:
+            await self._record_after_disarm()
+            where = self._where()
+            if at_disarm == "hanging" and where not in ("hanging", UNKNOWN_NO_MOCAP):
+                where = f"fell after the stack's disarm ({where})"
+        self.safe_end = {"kind": "tethered letdown", "letdown": "stack (offboard position)", "disarmed": disarmed,
+                         "by": "the stack", "end": end.value if end else why or "time", "why": why,
+                         "where": where, "where_at_disarm": at_disarm, "after_s": round(now - t0, 3),
+                         "wraps": round(self.tether.wraps, 3), "flight_mode": self.vehicle.state.flight_mode}
+        if disarmed:  # else PX4 would take the hanging vehicle for landed and disarm it (phases.abort)
+            await self._try(self.clock.now(), "restore COM_DISARM_LAND", self.vehicle.set_param_float("COM_DISARM_LAND", old))
+        self.safe_end["com_disarm_land_restored"] = disarmed
+        self.safe_end["load_tests_failed"] = letdown.caught
+        self.log.log("/event", now, {"event": "tethered_land_end", **self.safe_end})
+        print(f"[{now:9.3f}] tethered letdown: " + (f"disarmed by the stack ({why}), {where}" if disarmed else
+                                                    f"not disarmed after {now - t0:.1f} s ({why or 'time'}; {where}): "
+                                                    "PX4's HOLD, PX4's auto-disarm left off"),
+              flush=True)
+        if not disarmed:
+            await self._hand_over_to_px4_hold()
+        return True
+
+    async def _try(self, now: float, what: str, coro) -> bool:
+        """A vehicle command whose failure is logged, not raised (the end of a mission goes on)."""
+        try:
+            await coro
+        except Exception as exc:
+            self.log.log("/event", now, {"event": f"{what}_failed", "error": str(exc)})
+            return False
+        return True
+
+    async def _px4_lands_tethered(self) -> None:
+        """PX4's LAND, the vision stream going on, until PX4 disarms it (on the tether or the
+        floor) or ``tethered_land_timeout_s``; then PX4's HOLD. Offboard is left first (MAVSDK's
+        stop asks for HOLD), then LAND is asked for."""
         a = self.cfg.approach
         now = self.clock.now()
         wraps = self.tether.wraps
@@ -649,6 +759,7 @@ class Mission:
                     "max_link_loss": round(self.max_link_loss, 3),
                     # the stack's own verdict on where the vehicle ended (sim-mission checks it against the truth)
                     "stack_end": "perched" if perched else (
-                        f"{self.safe_end['where']}, disarmed by PX4" if self.safe_end and self.safe_end.get("disarmed")
+                        f"{self.safe_end['where']}, disarmed by {self.safe_end.get('by', 'PX4')}"
+                        if self.safe_end and self.safe_end.get("disarmed")
                         else "armed" if self.vehicle.state.armed else "disarmed"),
                     "safe_end": self.safe_end})

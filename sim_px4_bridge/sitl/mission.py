@@ -288,15 +288,20 @@ def verdict_against_truth(stack_perched: bool, final, armed: bool | None, cfg, o
                           stack_end: str | None = None) -> dict[str, Any]:
     """The stack's own verdict beside the ground truth. ``stack_perched``: it disarmed the vehicle
     hanging (its kill); ``stack_end``: its words for where the vehicle ended (``MissionResult``'s;
-    ``hanging, disarmed by PX4`` after a tethered abort's LAND). The vehicle hangs disarmed by
+    ``hanging, disarmed by the stack`` after a tethered letdown's kill, ``hanging, disarmed by
+    PX4`` after PX4's LAND without an estimate). The vehicle hangs disarmed by
     the stack's account when it perched or said so; that is compared with the truth's hang.
-    ``false_perch``: the stack disarmed and the drone does not hang (the worst outcome);
+    ``false_perch``: the stack cut the motors in the air (its perch, or the letdown's kill) and the
+    drone does not hang (the worst outcome);
     ``missed_perch``: the drone hangs disarmed and the stack did not say so (PX4 disarmed it, say).
     ``verdict_agrees`` None: no ground truth to compare with, or no verdict (``stack_blind``: the
     stack's mocap had stopped and it says it does not know where the vehicle ended)."""
     state = truth_state(final, armed, cfg, on_stand)
     truth_perched = None if state is None else state == "hanging"
-    stack_hangs = stack_perched or stack_end == "hanging, disarmed by PX4"
+    said = stack_end or ""
+    stack_hangs = stack_perched or said in ("hanging, disarmed by PX4", "hanging, disarmed by the stack")
+    # the stack cut the motors in the air itself: its perch, or a tethered letdown's kill
+    stack_killed = stack_perched or said == "hanging, disarmed by the stack" or said.startswith("fell after the stack's")
     # a stack whose mocap had stopped says it does not know where the vehicle is: no verdict to compare
     blind = not stack_perched and bool(stack_end) and stack_end.startswith(UNKNOWN_NO_MOCAP)
     agrees = None if truth_perched is None or blind else truth_perched == stack_hangs
@@ -304,7 +309,7 @@ def verdict_against_truth(stack_perched: bool, final, armed: bool | None, cfg, o
             "stack_end": stack_end,
             "truth": {"state": state, "perched": truth_perched},
             "verdict_agrees": agrees,
-            "false_perch": bool(stack_perched and truth_perched is False),
+            "false_perch": bool(stack_killed and truth_perched is False),
             "missed_perch": bool(not stack_hangs and not blind and truth_perched is True),
             "stack_blind": blind}
 

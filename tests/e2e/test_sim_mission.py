@@ -60,8 +60,9 @@ def disarm_lines(blog: list[str]) -> list[str]:
 
 def air_disarm_lines(blog: list[str]) -> list[str]:
     """Disarms that were not on the ground: PX4's auto-disarm after the failsafe landed the
-    vehicle (COM_DISARM_LAND) is the safe end, and a fast run reaches it before the bridge stops."""
-    return [ln for ln in disarm_lines(blog) if "after landing" not in ln]
+    vehicle (COM_DISARM_LAND) is the safe end, and a fast run reaches it before the bridge stops;
+    a plain disarm "by command" PX4 accepts only landed (the stack's, on the floor)."""
+    return [ln for ln in disarm_lines(blog) if "after landing" not in ln and "by command" not in ln]
 
 
 def check_invariants(rc: int, out: dict, blog: list[str]) -> None:
@@ -79,9 +80,16 @@ def check_invariants(rc: int, out: dict, blog: list[str]) -> None:
         if out["hanging_truth"] is False:
             assert out["hang_position_m"][2] <= 0.15 or out["hang_position_m"][2] >= 2.7  # what "fell" means
     else:
-        # an abort: never a disarm in the air (a disarm on the ground before take-off is allowed)
+        # an abort: never a disarm in the air (a disarm on the ground before take-off is allowed),
+        # but the tethered letdown's kill after its load test, which must then hang
         took_off = any("Released from the launch stand" in ln for ln in blog)
-        assert not (took_off and air_disarm_lines(blog)), disarm_lines(blog)
+        se = out.get("safe_end") or {}
+        letdown_kill = se.get("kind") == "tethered letdown" and se.get("end") == "hangs"
+        if letdown_kill:
+            assert out["truth"]["state"] == "hanging", (out["stack_end"], out["truth"])
+            assert [ln for ln in air_disarm_lines(blog) if "kill" not in ln] == [], disarm_lines(blog)
+        else:
+            assert not (took_off and air_disarm_lines(blog)), disarm_lines(blog)
         assert out["outcome"] and out["outcome"] != "perched"
 
 
@@ -209,8 +217,9 @@ def test_robustness_case(tmp_path, case):
 # scenario -> (regex the stack's reason must match, what the vehicle's end state must be)
 #   "ground": never armed or disarmed on the ground; "air": armed in the air at the end (the
 #   stack's hold, then PX4's HOLD, or the bridge's failsafe); "gone": the bridge was killed;
-#   "tethered": an abort with the tether round the branch: hold clear of it, then PX4 LAND until
-#   PX4's land detector disarms it (on the tether here), never a kill in the air;
+#   "tethered": an abort with the tether round the branch: hold clear of it, then the stack's
+#   letdown (PX4's auto-disarm off) until the load test shows the tether carries it and the
+#   stack's kill (a hang here); never PX4's land-detector disarm on the tether;
 #   "ground or air": the phase the stack detects it in is chance (20 % random loss from t = 0:
 #   the preflight's 1 s window reads above the 10 % limit in about 95 % of runs, else the
 #   in-flight monitor does), the safe state of that phase either way.
@@ -261,11 +270,15 @@ def test_fault_scenario_ends_safe_and_named(tmp_path, scenario):
         assert bf is not None and (bf["armed"] or landed) and not air_disarm_lines(blog), (bf, disarm_lines(blog))
         assert bf["mode"] in ("HOLD", "DESCEND", "LAND", "OFFBOARD"), bf
     elif end == "tethered":
-        assert any("tethered abort" in ln and "PX4 LAND" in ln for ln in lines), lines[-8:]
-        assert not any("Disarmed forced (kill)" in ln for ln in blog) and not air_disarm_lines(blog)
-        assert any("Disarmed after landing" in ln for ln in blog), blog[-8:]  # PX4's own disarm
-        assert bf is not None and not bf["armed"] and bf["mode"] == "LAND", bf
-        assert out["stack_end"] == "hanging, disarmed by PX4" and out["truth"]["state"] == "hanging", out["truth"]
+        assert any("tethered abort" in ln and "the stack lets it down" in ln for ln in lines), lines[-8:]
+        assert any("load test" in ln for ln in lines), lines[-8:]
+        assert not any("after landing" in ln for ln in blog)  # PX4's auto-disarm was off
+        params = [i for i, ln in enumerate(blog) if "param COM_DISARM_LAND" in ln]
+        kill = next(i for i, ln in enumerate(blog) if "Disarmed forced (kill)" in ln)
+        assert [blog[i].split("= ")[-1] for i in params] == ["-1", "2"] and params[0] < kill < params[1], blog[-8:]
+        assert bf is not None and not bf["armed"], bf
+        assert out["safe_end"]["end"] == "hangs" and out["safe_end"]["com_disarm_land_restored"]
+        assert out["stack_end"] == "hanging, disarmed by the stack" and out["truth"]["state"] == "hanging", out["truth"]
     else:  # the vehicle vanished: the stack must still end in its own hold and say so
         assert bf is None
     log = topics(out["log"])
@@ -282,8 +295,8 @@ def test_fault_scenario_ends_safe_and_named(tmp_path, scenario):
 # descent (from_release 5.0 s; the descent runs 3.6 to 8.6 s after the release).
 #   "blind": the mocap stops or freezes: the stack aborts (stale), PX4's failsafe DESCEND lets the
 #   vehicle down and its land detector disarms it; the stack says it does not know where it ended;
-#   "let down": the cord slid off the bar: the stack sees the vehicle fall away, aborts, and PX4's
-#   LAND lets it down until PX4 disarms it;
+#   "let down": the cord slid off the bar: the stack sees the vehicle fall away, aborts, and its
+#   letdown takes it to the floor (or to a wrap the load test shows holding) and disarms it;
 #   "hang": the wraps slid and held again: the perch check waits for the hold, then the kill.
 DESCENT_FAULTS = {
     "mocap_stopped_descent": (r"in descent: .*mocap drone stale", "blind"),
@@ -308,17 +321,19 @@ def test_a_descent_fault_ends_safe_with_nothing_lost(tmp_path, scenario):
         assert out["verdict_agrees"] is True
         return
     assert rc == 1 and re.search(pattern, out["outcome"]), out["outcome"]
-    assert not any("Disarmed forced (kill)" in ln for ln in blog)  # no kill by the stack
-    assert any("Disarmed after landing" in ln for ln in blog), blog[-8:]  # PX4's own disarm
     se = out["safe_end"]
-    assert se and se["kind"] == "tethered land" and se["disarmed"], se
-    if end == "blind":
-        assert se["letdown"].startswith("PX4 DESCEND") and out["stack_blind"] is True
+    assert se and se["disarmed"], se
+    if end == "blind":  # no estimate: PX4's failsafe lets it down and PX4's land detector disarms it
+        assert not any("Disarmed forced (kill)" in ln for ln in blog)  # no kill by the stack
+        assert any("Disarmed after landing" in ln for ln in blog), blog[-8:]
+        assert se["kind"] == "tethered land" and se["letdown"].startswith("PX4 DESCEND") and out["stack_blind"] is True
         assert out["stack_end"] == "unknown (no fresh mocap), disarmed by PX4"
         assert out["truth"]["state"] in ("hanging", "on the floor"), out["truth"]
-    else:
-        assert se["letdown"] == "PX4 LAND" and out["verdict_agrees"] is True
-        assert out["truth"]["state"] in ("hanging", "on the floor") and "fell" not in out["stack_end"], out
+    else:  # the stack's letdown: its disarm on the floor, or its kill after the load test
+        assert not any("after landing" in ln for ln in blog)  # PX4's auto-disarm was off
+        assert se["kind"] == "tethered letdown" and se["end"] in ("on_the_ground", "hangs") and out["verdict_agrees"] is True
+        assert out["truth"]["state"] == ("on the floor" if se["end"] == "on_the_ground" else "hanging"), out["truth"]
+        assert "fell" not in out["stack_end"] and se["com_disarm_land_restored"], out
     # the log keeps what happened after the abort
     log = topics(out["log"])
     assert any(r.get("event") == "tethered_land_end" for r in log["/event"])

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import enum
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,7 +34,7 @@ from flightstack.mission.descent import pull_direction
 from flightstack.mission.state_machine import TERMINAL, Event, Phase, Stream
 
 __all__ = ["FLYING_PHASES", "Ending", "MissionEnd", "interrupt", "disarm_on_the_stand", "armed_on_the_stand",
-           "letdown_point", "UNKNOWN_NO_MOCAP"]
+           "letdown_point", "UNKNOWN_NO_MOCAP", "TetheredLetdown", "LetdownStep", "LetdownEnd"]
 
 #: where the stack says the vehicle ended when its mocap had stopped: it does not know, and claims
 #: neither a hang nor a fall (the simulated mission then has no verdict to compare with the truth)
@@ -103,3 +104,109 @@ def disarm_on_the_stand(arm_accepted: bool, left_stand: bool, in_air: bool | Non
 def armed_on_the_stand(left_stand: bool, in_air: bool | None, armed: bool | None) -> bool:
     """Armed on the ground at the end of an abort hold: disarm before the hand-over."""
     return bool(armed) and not left_stand and not in_air
+
+
+class LetdownEnd(enum.Enum):
+    ON_THE_GROUND = "on_the_ground"  # landed on the floor (PX4 says landed): a plain disarm
+    HANGS = "hangs"  # the tether carried the whole vehicle through the load test: the kill
+
+
+@dataclass
+class LetdownStep:
+    """One step of the tethered letdown: a position setpoint (``thrust`` None) or the load
+    test's level attitude at ``thrust`` (normalised, PX4's), and the end if it is there."""
+
+    setpoint: np.ndarray
+    velocity: tuple[float, float, float]
+    thrust: float | None = None
+    end: LetdownEnd | None = None
+    why: str = ""
+    notice: str = ""
+
+
+class TetheredLetdown:
+    """The stack's own letdown of a tethered vehicle, in offboard (pure).
+
+    Why not PX4's LAND (what the tethered end first was): PX4's land detector takes a vehicle the
+    tether stops for landed (low thrust, vertical speed under LNDMC_Z_VEL_MAX = 0.5 m/s: a cord
+    sliding round the bar at 6 cm/s is "still") and, with the motors at idle, disarms it
+    COM_DISARM_LAND later whether the wrap holds or not; measured, a vehicle disarmed so hanging
+    on a sliding wrap fell 1.7 m. The runner turns PX4's auto-disarm off for the letdown
+    (COM_DISARM_LAND < 0) and restores it after; the disarm is decided here:
+
+    * **Lowering**, position control: the setpoint goes down at ``speed_mps`` but never more
+      than ``lead_m`` below the vehicle, so PX4's controller is in charge the whole way: a wrap
+      that slides lets the vehicle down under control, one that gives way is caught within
+      ``lead_m``. On the floor (below ``ground_z_m``) with PX4 saying landed: a plain disarm.
+    * **Held** by the tether (setpoint at its lead, the vehicle not going down) for ``held_s``
+      with the perch check agreeing: the **load test**. Even held, PX4's position control still
+      gives MPC_THR_MIN (about half the hover thrust here), and a wrap that holds half the weight
+      may not hold all of it: measured, such kills fell. So the stack takes the thrust itself
+      (level attitude) from there down to ``test_thrust_fraction`` of hover over ``test_ramp_s``
+      and holds it ``test_hold_s``: the tether then carries all but that share. Sinking faster
+      than ``test_sink_mps`` or the perch check disagreeing is a **catch**: back to position
+      control where the vehicle is, and the lowering goes on; held again, another test. Each
+      failed test lets out a little cord under control: the controlled descent with the tether
+      paying out ends on the floor or on a wrap that holds. Through a test: the kill, which
+      changes almost nothing the tether has not already carried.
+    * Neither within the runner's timeout: PX4's HOLD, armed, where it is, with PX4's
+      auto-disarm left off (restored only once the vehicle is disarmed): PX4 would otherwise take
+      a hanging vehicle for landed and disarm it, the fall this letdown exists to prevent.
+    """
+
+    def __init__(self, start: np.ndarray, speed_mps: float, lead_m: float, held_s: float, ground_z_m: float,
+                 thrust_min: float, hover_thrust: float, test_thrust_fraction: float = 0.05,
+                 test_ramp_s: float = 1.5, test_hold_s: float = 1.0, test_sink_mps: float = 0.25) -> None:
+        self.sp = np.asarray(start, float).copy()
+        self.speed, self.lead, self.held_s, self.ground_z = float(speed_mps), float(lead_m), float(held_s), float(ground_z_m)
+        self.thrust_min, self.hover = float(thrust_min), float(hover_thrust)
+        self.test_fraction, self.test_ramp_s, self.test_hold_s = test_thrust_fraction, test_ramp_s, test_hold_s
+        self.test_sink = test_sink_mps
+        self._t: float | None = None
+        self._held_since: float | None = None
+        self.test_t0: float | None = None  # the load test under way since
+        self.caught = 0  # load tests the wrap failed
+
+    def thrust(self, now: float) -> float | None:
+        """The load test's thrust now (normalised), None outside the test."""
+        if self.test_t0 is None:
+            return None
+        u = min(1.0, (now - self.test_t0) / self.test_ramp_s) if self.test_ramp_s > 0 else 1.0
+        return self.thrust_min + (self.test_fraction * self.hover - self.thrust_min) * u
+
+    def update(self, now: float, position, velocity, px4_in_air: bool | None, perch_agrees: bool) -> LetdownStep:
+        dt = 0.0 if self._t is None else max(0.0, now - self._t)
+        self._t = now
+        p = np.asarray(position, float)
+        vz = float(velocity[2])
+        if self.test_t0 is not None:  # the load test
+            if vz < -self.test_sink or not perch_agrees:
+                self.test_t0, self._held_since = None, None
+                self.caught += 1
+                self.sp = p.copy()
+                return LetdownStep(self.sp.copy(), (0.0, 0.0, 0.0),
+                                   notice=f"load test failed ({'sinking at %.2f m/s' % vz if vz < -self.test_sink else 'perch check disagrees'}): "
+                                          "caught in position control, lowering on")
+            if now - self.test_t0 >= self.test_ramp_s + self.test_hold_s:
+                return LetdownStep(self.sp.copy(), (0.0, 0.0, 0.0), self.thrust(now), LetdownEnd.HANGS,
+                                   f"the tether carried it at {self.test_fraction:g} T_hover for {self.test_hold_s:g} s "
+                                   "and the perch check agrees")
+            return LetdownStep(self.sp.copy(), (0.0, 0.0, 0.0), self.thrust(now))
+        self.sp[2] = max(self.sp[2] - self.speed * dt, p[2] - self.lead)
+        at_lead = self.sp[2] <= p[2] - self.lead + 0.01  # within a centimetre: mocap jitter is not a release
+        vel = (0.0, 0.0, 0.0 if at_lead else -self.speed)
+        if p[2] <= self.ground_z:
+            self._held_since = None
+            if px4_in_air is False:
+                return LetdownStep(self.sp.copy(), vel, end=LetdownEnd.ON_THE_GROUND,
+                                   why=f"on the floor ({p[2]:.2f} m) and PX4 says landed")
+            return LetdownStep(self.sp.copy(), vel)
+        # pulled down and not going (a hang swings at +-0.15 m/s; a slow slide is the check's payout)
+        held = at_lead and vz > -self.test_sink
+        self._held_since = (self._held_since if self._held_since is not None else now) if held else None
+        if self._held_since is not None and now - self._held_since >= self.held_s and perch_agrees:
+            self.test_t0 = now
+            return LetdownStep(self.sp.copy(), vel, self.thrust(now),
+                               notice=f"held by the tether {now - self._held_since:.2f} s: load test, thrust down to "
+                                      f"{self.test_fraction:g} T_hover over {self.test_ramp_s:g} s")
+        return LetdownStep(self.sp.copy(), vel)

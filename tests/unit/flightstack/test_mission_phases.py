@@ -18,7 +18,9 @@ from flightstack.mission.health import StreamLossMonitor
 from flightstack.mission.inputs import MocapHealth, StepInputs, guard_context
 from flightstack.mission.phases.abort import (
     Ending,
+    LetdownEnd,
     MissionEnd,
+    TetheredLetdown,
     armed_on_the_stand,
     disarm_on_the_stand,
     interrupt,
@@ -446,7 +448,7 @@ def test_the_deciders_import_no_framework():
 
 
 # ------------------------------------------------------------------------------ the tethered abort
-def test_a_tethered_abort_ends_in_px4_land_after_its_hold():
+def test_a_tethered_abort_ends_in_its_letdown_after_its_hold():
     end = MissionEnd(2.0)
     assert end.update(Phase.ABORT, Stream.POSITION, 10.0, tethered=True) is None
     assert end.update(Phase.ABORT, Stream.POSITION, 12.0, tethered=True) is Ending.LAND_TETHERED
@@ -465,3 +467,71 @@ def test_the_letdown_point_clears_the_branch():
     assert letdown_point(BRANCH, right_above, dist, (-1.0, 0.0, 0.0)) == pytest.approx(BP + np.array([-dist, 0.0, 0.5]))
     clear = BP + np.array([-0.8, 0.0, -0.3])  # already clear: stays
     assert letdown_point(BRANCH, clear, dist, (1.0, 0.0, 0.0)) == pytest.approx(clear)
+
+
+THR_MIN, HOVER = 0.12, 0.265
+
+
+def _letdown() -> TetheredLetdown:
+    return TetheredLetdown(np.array([0.5, 0.0, 2.4]), 0.3, 0.3, 2.0, 0.15, THR_MIN, HOVER)
+
+
+def test_the_letdown_goes_down_at_its_speed_and_never_more_than_its_lead_below():
+    ld = _letdown()
+    s = ld.update(0.0, (0.5, 0.0, 2.4), (0.0, 0.0, 0.0), True, False)
+    assert s.thrust is None and s.end is None and s.velocity == (0.0, 0.0, -0.3)
+    s = ld.update(0.5, (0.5, 0.0, 2.3), (0.0, 0.0, -0.2), True, False)  # following: 0.15 m lower
+    assert s.setpoint[2] == pytest.approx(2.25)
+    for k in range(1, 11):  # the vehicle stopped at 2.3 (the tether): the setpoint stops 0.3 m under it
+        s = ld.update(0.5 + 0.5 * k, (0.5, 0.0, 2.3), (0.0, 0.0, 0.0), True, False)
+    assert s.setpoint[2] == pytest.approx(2.0) and s.velocity == (0.0, 0.0, 0.0) and s.end is None
+    # on the floor, landed by PX4: the disarm
+    s = ld.update(9.0, (0.5, 0.0, 0.05), (0.0, 0.0, 0.0), False, False)
+    assert s.end is LetdownEnd.ON_THE_GROUND and "PX4 says landed" in s.why
+    assert _letdown().update(0.0, (0.5, 0.0, 0.05), (0.0, 0.0, 0.0), True, False).end is None  # not landed yet
+
+
+def _held(ld: TetheredLetdown, t0: float, t1: float, agrees: bool = True, vz=lambda t: 0.0):
+    s = None
+    for t in np.arange(t0, t1 + 1e-9, 0.02):
+        s = ld.update(float(t), (0.5, 0.0, 2.3), (0.0, 0.0, vz(t)), True, agrees)
+    return s
+
+
+def test_a_held_vehicle_is_load_tested_before_the_kill():
+    ld = _letdown()
+    _held(ld, 0.0, 1.0)  # the setpoint on its way to its lead
+    start = None
+    for t in np.arange(1.02, 3.5, 0.02):  # held 2 s with the check agreeing: the load test starts
+        s = ld.update(float(t), (0.5, 0.0, 2.3), (0.0, 0.0, 0.0), True, True)
+        start = start or (s if s.notice else None)
+    assert start is not None and "load test" in start.notice and start.thrust == pytest.approx(THR_MIN)
+    t = ld.test_t0
+    # held from when the setpoint reached its lead, to a centimetre (2.4 m down to 2.3 - 0.3 at
+    # 0.3 m/s), then 2 s
+    assert t == pytest.approx(0.39 / 0.3 + 2.0, abs=0.03)
+    s = _held(ld, t + 0.02, t + 0.75)  # the thrust ramps from PX4's least towards 5 % of hover
+    assert 0.05 * HOVER < s.thrust < THR_MIN and s.end is None
+    s = _held(ld, t + 0.77, t + 2.6)
+    assert s.end is LetdownEnd.HANGS and s.thrust == pytest.approx(0.05 * HOVER) and ld.caught == 0
+    # no test while the perch check disagrees
+    ld = _letdown()
+    s = _held(ld, 0.0, 6.0, agrees=False)
+    assert ld.test_t0 is None and s.thrust is None and s.end is None
+
+
+def test_a_wrap_that_gives_way_in_the_load_test_is_caught_and_lowered_on():
+    ld = _letdown()
+    _held(ld, 0.0, 3.5)
+    t = ld.test_t0
+    assert t is not None
+    s = ld.update(t + 0.5, (0.5, 0.0, 2.25), (0.0, 0.0, -0.4), True, True)  # sinking: the wrap slides
+    assert s.thrust is None and s.end is None and "caught" in s.notice and ld.caught == 1
+    assert s.setpoint == pytest.approx(np.array([0.5, 0.0, 2.25]))  # position control where it is
+    s = ld.update(t + 0.52, (0.5, 0.0, 2.25), (0.0, 0.0, -0.1), True, True)
+    assert s.thrust is None and s.velocity == (0.0, 0.0, -0.3)  # lowering on
+    # the perch check disagreeing in the test is a catch too
+    ld = _letdown()
+    _held(ld, 0.0, 3.5)
+    s = ld.update(ld.test_t0 + 0.3, (0.5, 0.0, 2.3), (0.0, 0.0, 0.0), True, False)
+    assert s.thrust is None and ld.caught == 1 and "perch check disagrees" in s.notice
