@@ -160,7 +160,7 @@ class Mission:
     @property
     def tethered(self) -> bool:
         """In the air with the tether round the branch (``approach.tethered_wraps``): an abort's
-        safe end is then PX4's LAND on the tether, not its HOLD (``phases.abort``)."""
+        safe end is then the tethered letdown, not PX4's HOLD (``phases.abort``)."""
         return bool(self.launch.left and self.vehicle.state.armed is not False
                     and self.tether.wraps >= self.cfg.approach.tethered_wraps)
 

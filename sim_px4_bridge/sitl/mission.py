@@ -367,7 +367,7 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
         "exit_code": exit_code,
         "hanging_truth": hanging,  # after a perch: does the drone hang from the branch (ground truth)
         **verdict,
-        "safe_end": out.get("safe_end"),  # a tethered abort's end (PX4 LAND on the tether), or None
+        "safe_end": out.get("safe_end"),  # a tethered abort's end (the letdown, or PX4's without an estimate), or None
         "phase": out.get("phase"),
         "faults": fault_names,
         "faults_fired": hooks.fault_fired,

@@ -128,11 +128,11 @@ def test_no_kill_in_the_air_with_15_ms_of_latency(tmp_path, seed):
     """Seeds whose descent the clearance criterion alone once ended 0.2 m above the bar while
     falling: the stack kills only on a perch its own check agrees on. If it kills, the drone was
     at or below the branch and not falling at the kill, and it hangs; if it does not, it ends in
-    the tethered land; either way its word agrees with the truth."""
+    the tethered letdown; either way its word agrees with the truth."""
     rc, out, lines, blog = sim_mission(tmp_path, *POLICY, config="mission_configs/latency/mocap_15ms.toml", seed=seed)
     check_invariants(rc, out, blog)
     assert out["verdict_agrees"] is True and out["false_perch"] is False
-    if any("Disarmed forced (kill)" in ln for ln in blog):
+    if out["outcome"] == "perched":
         log = topics(out["log"])
         t_kill = next(r["t"] for r in log["/phase"] if r["to"] == "hanging")
         at_kill = min(log["/estimate/drone"], key=lambda r: abs(r["t"] - t_kill))
@@ -141,7 +141,9 @@ def test_no_kill_in_the_air_with_15_ms_of_latency(tmp_path, seed):
         assert out["stack_verdict"] == "perched" and out["hanging_truth"] is True
     else:
         assert any("but the perch check does not agree" in ln and "no kill" in ln for ln in lines)
-        assert out["stack_verdict"] != "perched" and out["safe_end"]["kind"] == "tethered land"
+        se = out["safe_end"]
+        assert out["stack_verdict"] != "perched" and se["kind"] == "tethered letdown" and se["disarmed"], se
+        assert out["truth"]["state"] == ("hanging" if se["end"] == "hangs" else "on the floor"), out["truth"]
 
 
 PERCH_CHECK_OFF = """
@@ -152,6 +154,8 @@ perch_rise_vz_mps = 10.0
 perch_level_margin_m = 2.0
 perch_wrap_window_s = 0.05
 perch_wrap_drift_turns = 10.0
+perch_unwound_max_turns = 10.0
+perch_payout_max_m = 5.0
 perch_agree_s = 0.0
 """
 

@@ -11,13 +11,11 @@
   hover for ever (PX4 would sit in HOLD, or in DESCEND once the vision stream stopped with the
   stack, armed, until its battery is gone), and it must not be dropped. So: its abort hold moves
   clear of the branch (``letdown_point``: at its height, at least the descent entry's distance
-  from the axis, on its side), holds there for ``abort_hold_s``, and then the stack hands it to
-  **PX4's AUTO.LAND** with the vision stream still going (``Ending.LAND_TETHERED``): PX4 descends
-  at MPC_LAND_SPEED; either it reaches the floor (the wrap slid) or the tether takes its weight
-  and stops it, and in both cases its land detector sees low thrust and no vertical motion,
-  declares it landed and disarms it COM_DISARM_LAND later. That is PX4's own disarm, for the
-  reason PX4 disarms any landed vehicle; the stack never kills it in the air here. The stack waits
-  up to ``tethered_land_timeout_s`` for the disarm, then hands over to HOLD.
+  from the axis, on its side), holds there for ``abort_hold_s``, and then (``Ending.LAND_TETHERED``)
+  the stack lets it down itself, ``TetheredLetdown``: lowered under PX4's position control to the
+  floor, or held by the tether and load-tested before the kill. With no fresh estimate the
+  runner leaves the letdown to PX4 (its LAND, or the failsafe DESCEND it is already in) and
+  waits for PX4's disarm.
 * ``disarm_on_the_stand`` / ``armed_on_the_stand``: the ground disarms those endings do.
 """
 
@@ -58,7 +56,7 @@ class Ending(enum.Enum):
     CONFIRM_DISARM = "confirm_disarm"  # hanging: the kill was sent, telemetry must show it disarmed
     DISARM_ON_THE_STAND = "disarm_on_the_stand"  # aborted without streaming: it never flew
     HAND_OVER_TO_PX4 = "hand_over_to_px4"  # the abort hold has lasted: PX4's HOLD takes over
-    LAND_TETHERED = "land_tethered"  # the abort hold of a tethered vehicle has lasted: PX4's LAND lets it down
+    LAND_TETHERED = "land_tethered"  # the abort hold of a tethered vehicle has lasted: the letdown
 
 
 class MissionEnd:
