@@ -72,6 +72,7 @@ __all__ = ["Mission", "MissionResult"]
 
 #: below this height (m, world z) the vehicle is on the floor, as far as the stack's ends go
 GROUND_Z_M = 0.15
+STALE_IN_LETDOWN = "the mocap went stale in the letdown"
 
 
 @dataclass
@@ -150,6 +151,8 @@ class Mission:
         self._clear_move: tuple[float, np.ndarray, np.ndarray] | None = None  # a tethered abort's move clear of the branch
         #: how a tethered abort ended (``_land_tethered``): None if none did
         self.safe_end: dict[str, Any] | None = None
+        #: PX4's COM_DISARM_LAND while the stack holds its auto-disarm off (None: PX4's own)
+        self._com_disarm_land: float | None = None
         ingest.listeners.append(self._on_mocap)
 
     @property
@@ -261,6 +264,9 @@ class Mission:
         elif cmd is Command.HOLD_POSITION:
             self.hold_pos = np.asarray(hold, float).copy() if hold is not None else here.copy()
         elif cmd is Command.START_DESCENT:
+            # the descent's end is the stack's call (the load test, then its kill): PX4's land
+            # detector would take the vehicle hanging at low thrust for landed and disarm it first
+            await self._px4_auto_disarm(False)
             self.descent.start(now)
         elif cmd is Command.KILL:
             try:
@@ -542,12 +548,13 @@ class Mission:
         a = self.cfg.approach
         now = self.clock.now()
         try:
-            old = await self.vehicle.get_param_float("COM_DISARM_LAND")
             thr_min = await self.vehicle.get_param_float("MPC_THR_MIN")
-            await self.vehicle.set_param_float("COM_DISARM_LAND", -1.0)
         except Exception as exc:
             self.log.log("/event", now, {"event": "letdown_refused", "error": str(exc)})
             return False
+        if not await self._px4_auto_disarm(False):
+            return False
+        old = self._com_disarm_land
         e = self.drone_estimate()
         wraps = self.tether.wraps
         print(f"[{now:9.3f}] tethered abort ({wraps:.2f} turns round the branch): the stack lets it down on the "
@@ -570,7 +577,7 @@ class Mission:
             now = self.clock.now()
             self._observe(now)  # the latency monitors, as every mission step
             if not self._drone_fresh():
-                why = "the mocap went stale in the letdown"
+                why = STALE_IN_LETDOWN
                 break
             d = self.ingest.est["drone"].estimate(now, predict_to_now=True)
             lat = self._latency["drone"].latency(now)
@@ -594,8 +601,10 @@ class Mission:
                 end, why = step.end, step.why
                 break
         at = self._where()
-        if end is LetdownEnd.ON_THE_GROUND:
+        if end is LetdownEnd.ON_THE_GROUND and self.vehicle.state.in_air is False:
             await self._try(now, "disarm", self.vehicle.disarm())
+        elif end is LetdownEnd.ON_THE_GROUND:  # on the floor, still, and PX4 does not see it landed
+            await self._try(now, "kill", self.vehicle.kill())
         elif end is LetdownEnd.HANGS:
             await self._try(now, "kill", self.vehicle.kill())
         disarmed = end is not None and await self._wait_wall(lambda: self.vehicle.state.armed is False, 5.0)
@@ -610,7 +619,7 @@ class Mission:
                          "where": where, "where_at_disarm": at_disarm, "after_s": round(now - t0, 3),
                          "wraps": round(self.tether.wraps, 3), "flight_mode": self.vehicle.state.flight_mode}
         if disarmed:  # else PX4 would take the hanging vehicle for landed and disarm it (phases.abort)
-            await self._try(self.clock.now(), "restore COM_DISARM_LAND", self.vehicle.set_param_float("COM_DISARM_LAND", old))
+            await self._px4_auto_disarm(True)
         self.safe_end["com_disarm_land_restored"] = disarmed
         self.safe_end["load_tests_failed"] = letdown.caught
         self.log.log("/event", now, {"event": "tethered_land_end", **self.safe_end})
@@ -618,8 +627,29 @@ class Mission:
                                                     f"not disarmed after {now - t0:.1f} s ({why or 'time'}; {where}): "
                                                     "PX4's HOLD, PX4's auto-disarm left off"),
               flush=True)
-        if not disarmed:
-            await self._hand_over_to_px4_hold()
+        if not disarmed and why == STALE_IN_LETDOWN:
+            await self._px4_lands_tethered()  # no estimate: as if there had been none from the start
+        elif not disarmed:
+            await self._hand_over_to_px4_hold(keep_auto_disarm_off=True)
+        return True
+
+    async def _px4_auto_disarm(self, on: bool) -> bool:
+        """PX4's auto-disarm after landing (COM_DISARM_LAND) off (-1, the value kept) or back on.
+        Off while the stack decides the disarm of a vehicle that PX4's land detector would take
+        for landed on the tether (the descent's end, the tethered letdown). False: not done."""
+        now = self.clock.now()
+        try:
+            if not on and self._com_disarm_land is None:
+                old = await self.vehicle.get_param_float("COM_DISARM_LAND")
+                await self.vehicle.set_param_float("COM_DISARM_LAND", -1.0)
+                self._com_disarm_land = old
+            elif on and self._com_disarm_land is not None:
+                await self.vehicle.set_param_float("COM_DISARM_LAND", self._com_disarm_land)
+                self._com_disarm_land = None
+        except Exception as exc:
+            self.log.log("/event", now, {"event": "com_disarm_land_failed", "on": on, "error": str(exc)})
+            return False
+        self.log.log("/event", now, {"event": "px4_auto_disarm", "on": on})
         return True
 
     async def _try(self, now: float, what: str, coro) -> bool:
@@ -636,6 +666,7 @@ class Mission:
         floor) or ``tethered_land_timeout_s``; then PX4's HOLD. Offboard is left first (MAVSDK's
         stop asks for HOLD), then LAND is asked for."""
         a = self.cfg.approach
+        await self._px4_auto_disarm(True)  # PX4's land detector ends this letdown: its disarm must be on
         now = self.clock.now()
         wraps = self.tether.wraps
         print(f"[{now:9.3f}] tethered abort ({wraps:.2f} turns round the branch): PX4 LAND lets it down on the "
@@ -710,6 +741,8 @@ class Mission:
         await self._wait_wall(lambda: self.vehicle.state.armed is False, 5.0)
         self.disarmed = self.vehicle.state.armed is False
         self.log.log("/event", self.clock.now(), {"event": "disarm_confirmed" if self.disarmed else "disarm_unconfirmed"})
+        if self.disarmed:
+            await self._px4_auto_disarm(True)
 
     async def _disarm_on_the_stand(self) -> None:
         st = self.vehicle.state
@@ -721,7 +754,11 @@ class Mission:
             except Exception as exc:
                 self.log.log("/event", self.clock.now(), {"event": "disarm_failed", "error": str(exc)})
 
-    async def _hand_over_to_px4_hold(self) -> None:
+    async def _hand_over_to_px4_hold(self, keep_auto_disarm_off: bool = False) -> None:
+        """PX4's HOLD from here; its auto-disarm back on unless ``keep_auto_disarm_off`` (a
+        tethered vehicle the letdown could not end: PX4 would disarm it hanging)."""
+        if not keep_auto_disarm_off:
+            await self._px4_auto_disarm(True)
         now = self.clock.now()
         st = self.vehicle.state
         if armed_on_the_stand(self.launch.left, st.in_air, st.armed):

@@ -135,7 +135,8 @@ class TetheredLetdown:
     * **Lowering**, position control: the setpoint goes down at ``speed_mps`` but never more
       than ``lead_m`` below the vehicle, so PX4's controller is in charge the whole way: a wrap
       that slides lets the vehicle down under control, one that gives way is caught within
-      ``lead_m``. On the floor (below ``ground_z_m``) with PX4 saying landed: a plain disarm.
+      ``lead_m``. On the floor (below ``ground_z_m``) with PX4 saying landed: a plain disarm;
+      still on the floor for a second without PX4 saying so: the kill, which drops nothing there.
     * **Held** by the tether (setpoint at its lead, the vehicle not going down) for ``held_s``
       with the perch check agreeing: the **load test**. Even held, PX4's position control still
       gives MPC_THR_MIN (about half the hover thrust here), and a wrap that holds half the weight
@@ -163,6 +164,8 @@ class TetheredLetdown:
         self._t: float | None = None
         self._held_since: float | None = None
         self.test_t0: float | None = None  # the load test under way since
+        self.floor_still_s = 1.0
+        self._floor_since: float | None = None
         self.caught = 0  # load tests the wrap failed
 
     def thrust(self, now: float) -> float | None:
@@ -195,10 +198,18 @@ class TetheredLetdown:
         vel = (0.0, 0.0, 0.0 if at_lead else -self.speed)
         if p[2] <= self.ground_z:
             self._held_since = None
+            still = math.hypot(float(velocity[0]), float(velocity[1]), vz) < 0.25  # pushed about by the tether
+            self._floor_since = (self._floor_since if self._floor_since is not None else now) if still else None
             if px4_in_air is False:
                 return LetdownStep(self.sp.copy(), vel, end=LetdownEnd.ON_THE_GROUND,
                                    why=f"on the floor ({p[2]:.2f} m) and PX4 says landed")
+            if self._floor_since is not None and now - self._floor_since >= self.floor_still_s:
+                # PX4's land detector has not seen it (the tether's pull keeps the thrust up, say):
+                # still on the floor is landed, and a kill there drops nothing
+                return LetdownStep(self.sp.copy(), vel, end=LetdownEnd.ON_THE_GROUND,
+                                   why=f"still on the floor ({p[2]:.2f} m) for {self.floor_still_s:g} s")
             return LetdownStep(self.sp.copy(), vel)
+        self._floor_since = None
         # pulled down and not going (a hang swings at +-0.15 m/s; a slow slide is the check's payout)
         held = at_lead and vz > -self.test_sink
         self._held_since = (self._held_since if self._held_since is not None else now) if held else None

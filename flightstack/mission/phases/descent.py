@@ -7,10 +7,17 @@ tether takes the load), the tether is not holding: a health failure, back to a p
 once, not at the end of the descent. Otherwise the law gives the attitude and thrust (with the
 measured tilt for its tension estimate); no end criterion within ``timeout_s`` is a health failure.
 
-**The kill** (DESCENT_DONE, whose table row cuts the motors) needs two things: the law's end
-criterion, and the perch check (``phases.perch_check``: taut, not falling, below the branch, wraps
-steady, mocap fresh) agreeing on the estimate predicted to now. The check's verdict is also what
-the runner gives the table's guard (``Descent.confirmed``). When the law has ended and the check
+**The kill** (DESCENT_DONE, whose table row cuts the motors) needs three things: the law's end
+criterion, the perch check (``phases.perch_check``: taut, not falling, below the branch, not
+paying out, wraps steady and not unwound, mocap fresh) agreeing on the estimate predicted to now,
+and then the **load test**: the law ends with the vehicle at 0.14 to 0.5 T_hover, so the tether
+has carried only the rest of its weight, and measured, a wrap that held 86 % of it gave way at the
+kill. So the thrust goes from the law's end down to ``load_test_fraction`` (0.05) T_hover over
+``load_test_ramp_s`` and stays there ``load_test_hold_s``, the law's attitude kept, the check
+agreeing every step; sinking faster than ``load_test_sink_mps`` or any signal saying no is a
+health failure (the position hold at hover thrust catches the vehicle), not a kill. Through the
+test, the kill removes only the last 5 % of the load. The check's verdict is also what the
+runner gives the table's guard (``Descent.confirmed``). When the law has ended and the check
 disagrees there is no kill: the law's output is held where it ended (thrust and tilt; the pull
 direction follows the vehicle) for ``perch_confirm_timeout_s``, in which a vehicle still taking the
 load settles and the check agrees. Then a health failure, whose table row is a position hold in
@@ -70,6 +77,8 @@ class Descent:
         self.signals: PerchSignals | None = None  # the perch check's latest verdict
         self.law_done_at: float | None = None  # when the law's end criterion fired (its output held from then)
         self.law_reason: str | None = None
+        self.test_t0: float | None = None  # the load test under way since
+        self._test_from = 0.0  # its ramp's start thrust (normalised)
 
     @property
     def confirmed(self) -> bool:
@@ -80,6 +89,14 @@ class Descent:
         """START_DESCENT: the law's clock starts."""
         self.controller = DescentController(self.cfg, self.hover_thrust, self.yaw, self.approach_dir)
         self.controller.start(now)
+
+    def load_test_thrust(self, now: float) -> float:
+        """The load test's thrust now (normalised): from the law's end thrust down to
+        ``load_test_fraction`` of hover over ``load_test_ramp_s``."""
+        dc = self.cfg.descent
+        end = dc.load_test_fraction * self.hover_thrust
+        u = 1.0 if dc.load_test_ramp_s <= 0 else min(1.0, (now - self.test_t0) / dc.load_test_ramp_s)
+        return self._test_from + (min(end, self._test_from) - self._test_from) * u
 
     def setpoint(self, now: float, position) -> DescentOutput | None:
         """The attitude setpoint: the latest output, or (before the first descent step) the law at
@@ -110,6 +127,10 @@ class Descent:
         out = self.controller.update(t_law, d.position, tilt, d.velocity)
         if self.law_done_at is not None:
             out = replace(out, done=True, done_reason=self.law_reason, timed_out=False)
+        if self.test_t0 is not None:  # the load test: the law's attitude, the test's thrust
+            thrust = self.load_test_thrust(now)
+            out = replace(out, thrust=thrust, thrust_fraction=thrust / self.hover_thrust,
+                          thrust_n=out.thrust_n * thrust / out.thrust if out.thrust > 0 else 0.0)
         self.last = out
         dn = inp.drone_now if inp.drone_now is not None else d
         health = inp.mocap.get("drone")
@@ -123,12 +144,27 @@ class Descent:
         if out.done:
             if self.law_done_at is None:
                 self.law_done_at, self.law_reason = now, out.done_reason
+            if self.test_t0 is not None:
+                vz = float(dn.velocity[2])
+                if not sig.agree or vz < -dc.load_test_sink_mps:
+                    why = sig.disagreement() or f"sinking at {vz:+.2f} m/s"
+                    return PhaseOutput(Event.HEALTH_FAILED,
+                                       f"load test failed at {out.thrust_fraction:.2f} T_hover ({why}): the tether "
+                                       "does not carry the vehicle, no kill", log=log, observed=v.observed)
+                if now - self.test_t0 >= dc.load_test_ramp_s + dc.load_test_hold_s - 1e-9:
+                    return PhaseOutput(Event.DESCENT_DONE,
+                                       f"{self.law_reason}; load test: the tether carried it at "
+                                       f"{dc.load_test_fraction:g} T_hover for {dc.load_test_hold_s:g} s; perch check: "
+                                       f"all signals agree for {sig.agree_for_s:.2f} s (tether pull {sig.tension_n:.2f} N, "
+                                       f"vertical speed {sig.vz_mps:+.2f} m/s, {-sig.height_m:.2f} m below the branch, "
+                                       f"{sig.wraps:.2f} turns)", log=log, observed=v.observed)
+                return PhaseOutput(log=log, observed=v.observed)
             if sig.confirmed:
-                return PhaseOutput(Event.DESCENT_DONE,
-                                   f"{self.law_reason}; perch check: all signals agree for {sig.agree_for_s:.2f} s "
-                                   f"(tether pull {sig.tension_n:.2f} N, vertical speed {sig.vz_mps:+.2f} m/s, "
-                                   f"{-sig.height_m:.2f} m below the branch, {sig.wraps:.2f} turns)",
-                                   log=log, observed=v.observed)
+                self.test_t0, self._test_from = now, out.thrust
+                return PhaseOutput(log=log, observed=v.observed,
+                                   notice=(f"descent law ended ({self.law_reason}) and the perch check agrees: load test, "
+                                           f"thrust from {out.thrust_fraction:.2f} down to {dc.load_test_fraction:g} "
+                                           f"T_hover over {dc.load_test_ramp_s:g} s, then {dc.load_test_hold_s:g} s"))
             waited = now - self.law_done_at
             if waited >= dc.perch_confirm_timeout_s:
                 return PhaseOutput(Event.HEALTH_FAILED,

@@ -121,7 +121,7 @@ def test_wraps_from_the_weight_track_lead_to_descent_kill_and_hanging():
     """Scripted weight circling the branch 2 turns (counted from contact): descent, forced disarm, exit 0."""
     from flightstack_harness import make_kinematic_mission
 
-    mission, world, vehicle, ingest, ticker = make_kinematic_mission(CFG, PLAN, turns=2.0, sink_mps=0.05)
+    mission, world, vehicle, ingest, ticker = make_kinematic_mission(CFG, PLAN, turns=2.0, sink_mps=0.01)  # held: a slow settle, no payout
     res = run(mission)
     phases = [s.next.value for s in mission.sm.history if not s.ignored]
     assert phases == ["takeoff", "approach", "wrapping", "descent", "hanging"], (phases, res.outcome)

@@ -535,3 +535,19 @@ def test_a_wrap_that_gives_way_in_the_load_test_is_caught_and_lowered_on():
     _held(ld, 0.0, 3.5)
     s = ld.update(ld.test_t0 + 0.3, (0.5, 0.0, 2.3), (0.0, 0.0, 0.0), True, False)
     assert s.thrust is None and ld.caught == 1 and "perch check disagrees" in s.notice
+
+
+def test_still_on_the_floor_without_px4_s_landed_is_the_end_too():
+    """The tether's pull can keep PX4's thrust above its land detector's: a vehicle still on the
+    floor for a second is landed all the same (the runner then kills it there, which drops
+    nothing)."""
+    ld = _letdown()
+    assert ld.update(0.0, (0.5, 0.0, 0.05), (0.2, 0.0, 0.0), True, False).end is None
+    s = ld.update(0.5, (0.5, 0.0, 0.05), (0.1, 0.0, 0.05), True, False)
+    assert s.end is None
+    s = ld.update(1.0, (0.5, 0.0, 0.05), (0.1, 0.0, 0.05), True, False)
+    assert s.end is LetdownEnd.ON_THE_GROUND and "still on the floor" in s.why
+    moving = _letdown()
+    for t in np.arange(0.0, 2.0, 0.1):  # dragged along the floor by the tether: not an end
+        s = moving.update(float(t), (0.5 + 0.05 * t, 0.0, 0.05), (0.5, 0.0, 0.0), True, False)
+    assert s.end is None

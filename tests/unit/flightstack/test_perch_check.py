@@ -147,16 +147,36 @@ def step(ds: Descent, t: float, pos, vel=(0.0, 0.0, 0.0), wraps: float = 2.0, la
                                 mocap={"drone": h, "weight": FRESH}, flight_mode="OFFBOARD", drone_now=e))
 
 
-def test_the_kill_needs_the_law_s_end_and_the_check():
+def test_the_kill_needs_the_law_s_end_the_check_and_the_load_test():
     ds = descent()
-    events = [(t, step(ds, t, HANG)) for t in np.arange(0.0, 8.0, DT)]
+    events = [(t, step(ds, t, HANG)) for t in np.arange(0.0, 12.0, DT)]
     fired = [(t, o) for t, o in events if o.event is not None]
     t, out = fired[0]
     assert out.event is Event.DESCENT_DONE
-    # the check agreed long before; the kill waits for the law's hang-still end (0.55 T_hover at 4.5 s + 0.5 s)
-    assert t == pytest.approx(D.hold_s + (D.thrust_hold_fraction - D.still_thrust_fraction) / 0.1 + D.still_s, abs=0.03)
-    assert out.reason.startswith("hanging still") and "perch check: all signals agree" in out.reason
+    # the check agreed long before; the law's hang-still end (0.55 T_hover at 4.5 s + 0.5 s) starts
+    # the load test, and the kill comes after its ramp and hold
+    law_end = D.hold_s + (D.thrust_hold_fraction - D.still_thrust_fraction) / 0.1 + D.still_s
+    started = [t for t, o in events if o.notice and "load test" in o.notice]
+    assert started and started[0] == pytest.approx(law_end, abs=0.03)
+    assert t == pytest.approx(law_end + D.load_test_ramp_s + D.load_test_hold_s, abs=0.03)
+    assert out.reason.startswith("hanging still") and "load test: the tether carried it" in out.reason
+    assert ds.last.thrust_fraction == pytest.approx(D.load_test_fraction)  # the kill comes from 5 % of hover
     assert ds.confirmed
+
+
+def test_a_wrap_that_slides_in_the_load_test_is_a_health_failure_not_a_kill():
+    ds = descent()
+    events = []
+    for t in np.arange(0.0, 12.0, DT):
+        # held until the test is half way down its ramp, then the vehicle sinks on the sliding cord
+        sinking = ds.test_t0 is not None and t >= ds.test_t0 + D.load_test_ramp_s / 2
+        o = step(ds, t, HANG, vel=(0.0, 0.0, -(D.load_test_sink_mps + 0.05)) if sinking else (0.0, 0.0, 0.0))
+        events.append((t, o))
+        if o.event is not None:
+            break
+    t, out = events[-1]
+    assert out.event is Event.HEALTH_FAILED and out.reason.startswith("load test failed")
+    assert "no kill" in out.reason
 
 
 def test_no_kill_when_the_law_ends_on_a_fall_then_a_hold():
