@@ -562,7 +562,10 @@ class Mission:
         self.log.log("/event", now, {"event": "tethered_letdown", "wraps": wraps, "position": e.position,
                                      "com_disarm_land": old})
         letdown = TetheredLetdown(np.asarray(self.hold_pos, float), a.tethered_letdown_mps, a.tethered_letdown_lead_m,
-                                  a.tethered_held_s, GROUND_Z_M, thr_min, self.hover_thrust)
+                                  a.tethered_held_s, GROUND_Z_M, thr_min, self.hover_thrust,
+                                  test_thrust_fraction=self.cfg.descent.load_test_fraction,
+                                  test_ramp_s=self.cfg.descent.load_test_ramp_s,
+                                  test_hold_s=self.cfg.descent.load_test_hold_s)
         # a check of its own: the load test, not the descent's history, says whether the wrap holds now
         check = PerchCheck(PerchCheckSettings.from_config(self.cfg), self.branch,
                            self.cfg.vehicle.mass_kg + self.cfg.tether.mass_kg, self.cfg.sim.gravity_mps2)

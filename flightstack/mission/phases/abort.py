@@ -142,8 +142,8 @@ class TetheredLetdown:
       gives MPC_THR_MIN (about half the hover thrust here), and a wrap that holds half the weight
       may not hold all of it: measured, such kills fell. So the stack takes the thrust itself
       (level attitude) from there down to ``test_thrust_fraction`` of hover over ``test_ramp_s``
-      and holds it ``test_hold_s``: the tether then carries all but that share. Sinking faster
-      than ``test_sink_mps`` or the perch check disagreeing is a **catch**: back to position
+      and holds it ``test_hold_s``: the tether then carries all but that share. The perch check
+      disagreeing (a slide pays out cord, a fall is falling) is a **catch**: back to position
       control where the vehicle is, and the lowering goes on; held again, another test. Each
       failed test lets out a little cord under control: the controlled descent with the tether
       paying out ends on the floor or on a wrap that holds. Through a test: the kill, which
@@ -154,13 +154,13 @@ class TetheredLetdown:
     """
 
     def __init__(self, start: np.ndarray, speed_mps: float, lead_m: float, held_s: float, ground_z_m: float,
-                 thrust_min: float, hover_thrust: float, test_thrust_fraction: float = 0.05,
-                 test_ramp_s: float = 1.5, test_hold_s: float = 1.0, test_sink_mps: float = 0.25) -> None:
+                 thrust_min: float, hover_thrust: float, test_thrust_fraction: float = 0.0,
+                 test_ramp_s: float = 1.5, test_hold_s: float = 1.0, held_sink_mps: float = 0.25) -> None:
         self.sp = np.asarray(start, float).copy()
         self.speed, self.lead, self.held_s, self.ground_z = float(speed_mps), float(lead_m), float(held_s), float(ground_z_m)
         self.thrust_min, self.hover = float(thrust_min), float(hover_thrust)
         self.test_fraction, self.test_ramp_s, self.test_hold_s = test_thrust_fraction, test_ramp_s, test_hold_s
-        self.test_sink = test_sink_mps
+        self.held_sink = held_sink_mps  # sinking faster than this is not held
         self._t: float | None = None
         self._held_since: float | None = None
         self.test_t0: float | None = None  # the load test under way since
@@ -180,14 +180,14 @@ class TetheredLetdown:
         self._t = now
         p = np.asarray(position, float)
         vz = float(velocity[2])
-        if self.test_t0 is not None:  # the load test
-            if vz < -self.test_sink or not perch_agrees:
+        if self.test_t0 is not None:  # the load test: a slide shows as the check's payout, a fall as falling
+            if not perch_agrees:
                 self.test_t0, self._held_since = None, None
                 self.caught += 1
                 self.sp = p.copy()
                 return LetdownStep(self.sp.copy(), (0.0, 0.0, 0.0),
-                                   notice=f"load test failed ({'sinking at %.2f m/s' % vz if vz < -self.test_sink else 'perch check disagrees'}): "
-                                          "caught in position control, lowering on")
+                                   notice="load test failed (the perch check disagrees): caught in position control, "
+                                          "lowering on")
             if now - self.test_t0 >= self.test_ramp_s + self.test_hold_s:
                 return LetdownStep(self.sp.copy(), (0.0, 0.0, 0.0), self.thrust(now), LetdownEnd.HANGS,
                                    f"the tether carried it at {self.test_fraction:g} T_hover for {self.test_hold_s:g} s "
@@ -211,7 +211,7 @@ class TetheredLetdown:
             return LetdownStep(self.sp.copy(), vel)
         self._floor_since = None
         # pulled down and not going (a hang swings at +-0.15 m/s; a slow slide is the check's payout)
-        held = at_lead and vz > -self.test_sink
+        held = at_lead and vz > -self.held_sink
         self._held_since = (self._held_since if self._held_since is not None else now) if held else None
         if self._held_since is not None and now - self._held_since >= self.held_s and perch_agrees:
             self.test_t0 = now

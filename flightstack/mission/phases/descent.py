@@ -12,11 +12,13 @@ criterion, the perch check (``phases.perch_check``: taut, not falling, below the
 paying out, wraps steady and not unwound, mocap fresh) agreeing on the estimate predicted to now,
 and then the **load test**: the law ends with the vehicle at 0.14 to 0.5 T_hover, so the tether
 has carried only the rest of its weight, and measured, a wrap that held 86 % of it gave way at the
-kill. So the thrust goes from the law's end down to ``load_test_fraction`` (0.05) T_hover over
+kill. So the thrust goes from the law's end down to ``load_test_fraction`` (0) T_hover over
 ``load_test_ramp_s`` and stays there ``load_test_hold_s``, the law's attitude kept, the check
-agreeing every step; sinking faster than ``load_test_sink_mps`` or any signal saying no is a
-health failure (the position hold at hover thrust catches the vehicle), not a kill. Through the
-test, the kill removes only the last 5 % of the load. The check's verdict is also what the
+agreeing every step (a wrap that slides shows as the cord paying out, a fall as not falling);
+any signal saying no is a health failure (the position hold at hover thrust catches the
+vehicle), not a kill. Through the
+test the tether has carried the whole vehicle for a second, armed, and the kill changes nothing
+but the motors' idle. The check's verdict is also what the
 runner gives the table's guard (``Descent.confirmed``). When the law has ended and the check
 disagrees there is no kill: the law's output is held where it ended (thrust and tilt; the pull
 direction follows the vehicle) for ``perch_confirm_timeout_s``, in which a vehicle still taking the
@@ -145,12 +147,10 @@ class Descent:
             if self.law_done_at is None:
                 self.law_done_at, self.law_reason = now, out.done_reason
             if self.test_t0 is not None:
-                vz = float(dn.velocity[2])
-                if not sig.agree or vz < -dc.load_test_sink_mps:
-                    why = sig.disagreement() or f"sinking at {vz:+.2f} m/s"
+                if not sig.agree:  # the check sees a slide as the cord paying out, a fall as one
                     return PhaseOutput(Event.HEALTH_FAILED,
-                                       f"load test failed at {out.thrust_fraction:.2f} T_hover ({why}): the tether "
-                                       "does not carry the vehicle, no kill", log=log, observed=v.observed)
+                                       f"load test failed at {out.thrust_fraction:.2f} T_hover ({sig.disagreement()}): "
+                                       "the tether does not carry the vehicle, no kill", log=log, observed=v.observed)
                 if now - self.test_t0 >= dc.load_test_ramp_s + dc.load_test_hold_s - 1e-9:
                     return PhaseOutput(Event.DESCENT_DONE,
                                        f"{self.law_reason}; load test: the tether carried it at "

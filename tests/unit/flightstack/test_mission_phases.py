@@ -473,7 +473,7 @@ THR_MIN, HOVER = 0.12, 0.265
 
 
 def _letdown() -> TetheredLetdown:
-    return TetheredLetdown(np.array([0.5, 0.0, 2.4]), 0.3, 0.3, 2.0, 0.15, THR_MIN, HOVER)
+    return TetheredLetdown(np.array([0.5, 0.0, 2.4]), 0.3, 0.3, 2.0, 0.15, THR_MIN, HOVER, test_thrust_fraction=0.05)
 
 
 def test_the_letdown_goes_down_at_its_speed_and_never_more_than_its_lead_below():
@@ -510,7 +510,7 @@ def test_a_held_vehicle_is_load_tested_before_the_kill():
     # held from when the setpoint reached its lead, to a centimetre (2.4 m down to 2.3 - 0.3 at
     # 0.3 m/s), then 2 s
     assert t == pytest.approx(0.39 / 0.3 + 2.0, abs=0.03)
-    s = _held(ld, t + 0.02, t + 0.75)  # the thrust ramps from PX4's least towards 5 % of hover
+    s = _held(ld, t + 0.02, t + 0.75)  # the thrust ramps from PX4's least towards 5 % of hover (this letdown's)
     assert 0.05 * HOVER < s.thrust < THR_MIN and s.end is None
     s = _held(ld, t + 0.77, t + 2.6)
     assert s.end is LetdownEnd.HANGS and s.thrust == pytest.approx(0.05 * HOVER) and ld.caught == 0
@@ -525,16 +525,15 @@ def test_a_wrap_that_gives_way_in_the_load_test_is_caught_and_lowered_on():
     _held(ld, 0.0, 3.5)
     t = ld.test_t0
     assert t is not None
-    s = ld.update(t + 0.5, (0.5, 0.0, 2.25), (0.0, 0.0, -0.4), True, True)  # sinking: the wrap slides
+    # sinking on the sliding wrap: the runner's perch check says so (paying out, or falling)
+    s = ld.update(t + 0.5, (0.5, 0.0, 2.25), (0.0, 0.0, -0.4), True, False)
     assert s.thrust is None and s.end is None and "caught" in s.notice and ld.caught == 1
     assert s.setpoint == pytest.approx(np.array([0.5, 0.0, 2.25]))  # position control where it is
     s = ld.update(t + 0.52, (0.5, 0.0, 2.25), (0.0, 0.0, -0.1), True, True)
     assert s.thrust is None and s.velocity == (0.0, 0.0, -0.3)  # lowering on
-    # the perch check disagreeing in the test is a catch too
-    ld = _letdown()
-    _held(ld, 0.0, 3.5)
-    s = ld.update(ld.test_t0 + 0.3, (0.5, 0.0, 2.3), (0.0, 0.0, 0.0), True, False)
-    assert s.thrust is None and ld.caught == 1 and "perch check disagrees" in s.notice
+    # held again after the catch: another test
+    _held(ld, t + 0.54, t + 4.5)
+    assert ld.test_t0 is not None and ld.test_t0 > t + 0.54 and ld.caught == 1
 
 
 def test_still_on_the_floor_without_px4_s_landed_is_the_end_too():

@@ -160,7 +160,7 @@ def test_the_kill_needs_the_law_s_end_the_check_and_the_load_test():
     assert started and started[0] == pytest.approx(law_end, abs=0.03)
     assert t == pytest.approx(law_end + D.load_test_ramp_s + D.load_test_hold_s, abs=0.03)
     assert out.reason.startswith("hanging still") and "load test: the tether carried it" in out.reason
-    assert ds.last.thrust_fraction == pytest.approx(D.load_test_fraction)  # the kill comes from 5 % of hover
+    assert ds.last.thrust_fraction == pytest.approx(D.load_test_fraction)  # the kill comes from the test's thrust
     assert ds.confirmed
 
 
@@ -168,15 +168,15 @@ def test_a_wrap_that_slides_in_the_load_test_is_a_health_failure_not_a_kill():
     ds = descent()
     events = []
     for t in np.arange(0.0, 12.0, DT):
-        # held until the test is half way down its ramp, then the vehicle sinks on the sliding cord
-        sinking = ds.test_t0 is not None and t >= ds.test_t0 + D.load_test_ramp_s / 2
-        o = step(ds, t, HANG, vel=(0.0, 0.0, -(D.load_test_sink_mps + 0.05)) if sinking else (0.0, 0.0, 0.0))
+        # held until the test is half way down its ramp, then the cord slides out at 5 cm/s
+        slide = 0.0 if ds.test_t0 is None else max(0.0, t - ds.test_t0 - D.load_test_ramp_s / 2)
+        o = step(ds, t, HANG + np.array([0.0, 0.0, -0.05 * slide]))
         events.append((t, o))
         if o.event is not None:
             break
     t, out = events[-1]
     assert out.event is Event.HEALTH_FAILED and out.reason.startswith("load test failed")
-    assert "no kill" in out.reason
+    assert "paying out" in out.reason and "no kill" in out.reason
 
 
 def test_no_kill_when_the_law_ends_on_a_fall_then_a_hold():
