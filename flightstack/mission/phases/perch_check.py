@@ -186,33 +186,31 @@ class PerchCheck:
                             payout_window_s=s.wrap_window_s)
 
     @staticmethod
-    def _slope(hist: deque, now: float, value: float, window: float) -> float | None:
-        """d value / dt over the last ``window`` s (None until the window is covered)."""
+    def _window(hist: deque, now: float, value: float, window: float) -> deque | None:
+        """``hist`` with ``(now, value)`` added, trimmed to the last ``window`` s (the oldest kept
+        at or before its start); None until the window is covered."""
         hist.append((now, value))
         while len(hist) > 2 and hist[1][0] <= now - window:
             hist.popleft()
-        t0, v0 = hist[0]
-        if now - t0 < window - 1e-9:
+        return None if now - hist[0][0] < window - 1e-9 else hist
+
+    @classmethod
+    def _slope(cls, hist: deque, now: float, value: float, window: float) -> float | None:
+        """d value / dt over the last ``window`` s (None until the window is covered)."""
+        h = cls._window(hist, now, value, window)
+        if h is None:
             return None
+        t0, v0 = h[0]
         return (value - v0) / (now - t0)
 
-    @staticmethod
-    def _least(hist: deque, now: float, value: float, window: float) -> float | None:
+    @classmethod
+    def _least(cls, hist: deque, now: float, value: float, window: float) -> float | None:
         """The lowest value over the last ``window`` s (None until the window is covered)."""
-        hist.append((now, value))
-        while len(hist) > 2 and hist[1][0] <= now - window:
-            hist.popleft()
-        if now - hist[0][0] < window - 1e-9:
-            return None
-        return min(v for _, v in hist)
+        h = cls._window(hist, now, value, window)
+        return None if h is None else min(v for _, v in h)
 
-    @staticmethod
-    def _range(hist: deque, now: float, value: float, window: float) -> float | None:
+    @classmethod
+    def _range(cls, hist: deque, now: float, value: float, window: float) -> float | None:
         """Highest less lowest value over the last ``window`` s (None until the window is covered)."""
-        hist.append((now, value))
-        while len(hist) > 2 and hist[1][0] <= now - window:
-            hist.popleft()
-        if now - hist[0][0] < window - 1e-9:
-            return None
-        vals = [v for _, v in hist]
-        return max(vals) - min(vals)
+        h = cls._window(hist, now, value, window)
+        return None if h is None else max(v for _, v in h) - min(v for _, v in h)
