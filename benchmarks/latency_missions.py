@@ -178,7 +178,12 @@ def main(argv: list[str] | None = None) -> int:
                                                      for c in ("perched", "safe", "FALSE PERCH", "unsafe")},
                              "verdict_disagreements": sum(r["verdict_agrees"] is False for r in rs),
                              "max_mocap_latency_s": max((r["max_mocap_latency_s"] or 0.0) for r in rs)}
-    cmd = "python benchmarks/latency_missions.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    args = list(argv if argv is not None else sys.argv[1:])
+    for i, x in enumerate(args):  # where the logs went is this machine's business, not the result's
+        if x == "--log-dir" and i + 1 < len(args):
+            del args[i:i + 2]
+            break
+    cmd = "python benchmarks/latency_missions.py " + " ".join(a for a in args if not a.startswith("--log-dir="))
     summary = {"command": cmd.strip(), "seeds": seeds, "counts": counts, "rows": rows}
     lines = ["| latency | seed | class | stack's end | ground truth | PX4 mode at the end | armed | outcome |",
              "|---|---|---|---|---|---|---|---|"]

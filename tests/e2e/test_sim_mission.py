@@ -33,7 +33,7 @@ REPO = Path(__file__).resolve().parents[2]
 POLICY = ("--policy", "policies/sacfd_AA-_chain_nominal_s0.onnx", "--closed-loop")
 KEYS = {"outcome", "wraps_final", "disarmed", "hang_offset_m", "approach_mean_speed", "sim_time_s", "wall_time_s",
         "diverged", "phase_durations_s", "wraps_end_of_wrapping", "approach_peak_speed", "disarm_time_s"}
-TRACKING_BOUND_M = 0.6  # [approach] tracking_error_max_m: the stack aborts above it
+TRACKING_BOUND_M = 0.75  # [wrapping] tracking_error_max_m, the larger of the two limits: the stack aborts above it
 
 
 def sim_mission(tmp_path: Path, *extra: str, config: str = "mission_configs/nominal.toml", seed: int = 0,
@@ -193,12 +193,21 @@ def test_nominal_five_seeds(tmp_path):
         rows.append((seed, out["outcome"][:70], out["wraps_end_of_wrapping"], out["wraps_final"],
                      out["wraps_truth_final"], out["disarm_time_s"], out["hang_offset_m"], out["max_tracking_error_m"],
                      out["wall_time_s"]))
-        # every seed perches and hangs: the stack's decision, then the ground truth 2 s later
-        assert rc == 0 and out["outcome"] == "perched" and out["hanging_truth"] is True, out["outcome"]
+        # every seed ends hanging: perched (the stack's kill after its load test, then the ground
+        # truth 3 s later), or, where the descent's load test refused, the tethered letdown's kill
+        # after its own load test
+        se = out.get("safe_end") or {}
+        if out["outcome"] == "perched":
+            assert rc == 0 and out["hanging_truth"] is True, out["outcome"]
+        else:
+            assert out["outcome"].startswith("health check failed in descent: hold position in the air: load test failed")
+            assert se.get("kind") == "tethered letdown" and se.get("end") == "hangs", se
+            assert out["truth"]["state"] == "hanging" and out["verdict_agrees"] is True
         assert not out["diverged"]
         assert out["max_tracking_error_m"] <= TRACKING_BOUND_M
         off = out["hang_offset_m"]
         assert off[2] < -0.2 and abs(off[0]) < abs(off[2]), off  # below the branch (swinging), not beside it
+    assert sum(r[1] == "perched" for r in rows) >= 4, rows  # the load test refuses the odd one
     print("\nseed | outcome | wraps end of wrapping | wraps final (stack) | wraps final (truth) | disarm t | "
           "hang offset | max tracking error | wall s")
     for r in rows:
