@@ -84,9 +84,10 @@ def check_invariants(rc: int, out: dict, blog: list[str]) -> None:
         # but the tethered letdown's kill after its load test, which must then hang
         took_off = any("Released from the launch stand" in ln for ln in blog)
         se = out.get("safe_end") or {}
-        letdown_kill = se.get("kind") == "tethered letdown" and se.get("end") == "hangs"
-        if letdown_kill:
-            assert out["truth"]["state"] == "hanging", (out["stack_end"], out["truth"])
+        letdown_kill = se.get("kind") == "tethered letdown" and se.get("end") in ("hangs", "on_the_ground")
+        if letdown_kill:  # its kill after the load test, or on the floor where PX4 did not see it land
+            want = "hanging" if se["end"] == "hangs" else "on the floor"
+            assert out["truth"]["state"] == want, (out["stack_end"], out["truth"])
             assert [ln for ln in air_disarm_lines(blog) if "kill" not in ln] == [], disarm_lines(blog)
         else:
             assert not (took_off and air_disarm_lines(blog)), disarm_lines(blog)
@@ -139,8 +140,9 @@ def test_no_kill_in_the_air_with_15_ms_of_latency(tmp_path, seed):
         branch_z = load_config(REPO / "mission_configs/latency/mocap_15ms.toml").branch.position_m[2]
         assert at_kill["position"][2] <= branch_z + 0.05 and at_kill["velocity"][2] >= -0.9, at_kill
         assert out["stack_verdict"] == "perched" and out["hanging_truth"] is True
-    else:
-        assert any("but the perch check does not agree" in ln and "no kill" in ln for ln in lines)
+    else:  # no kill in the descent (the check or its load test refused, or the tether let go)
+        assert out["outcome"].startswith("health check failed in descent"), out["outcome"]
+        assert not any("descent -> hanging" in ln for ln in lines)
         se = out["safe_end"]
         assert out["stack_verdict"] != "perched" and se["kind"] == "tethered letdown" and se["disarmed"], se
         assert out["truth"]["state"] == ("hanging" if se["end"] == "hangs" else "on the floor"), out["truth"]
@@ -157,12 +159,15 @@ perch_wrap_drift_turns = 10.0
 perch_unwound_max_turns = 10.0
 perch_payout_max_m = 5.0
 perch_agree_s = 0.0
+load_test_fraction = 1.0
+load_test_ramp_s = 0.0
+load_test_hold_s = 0.0
 """
 
 
 @pytest.mark.slow
 def test_a_kill_that_falls_is_a_false_perch_recorded_in_the_log(tmp_path):
-    """The perch check opened as far as its config goes (seed 17 at 15 ms then kills a perch that
+    """The perch check and its load test opened as far as the config goes (seed 17 at 15 ms then kills a perch that
     does not hold: the drone ends on the floor): sim-mission counts a false perch and fails; the
     flight log records on after the kill, and ``flightstack log`` says the drone fell. (Seed 2 was
     the one while the bridge ticked at the capture, which made 15 ms look like 20 to 22.5 ms; at

@@ -159,6 +159,10 @@ class Descent:
                                        f"vertical speed {sig.vz_mps:+.2f} m/s, {-sig.height_m:.2f} m below the branch, "
                                        f"{sig.wraps:.2f} turns)", log=log, observed=v.observed)
                 return PhaseOutput(log=log, observed=v.observed)
+            if sig.confirmed and dc.load_test_ramp_s + dc.load_test_hold_s <= 0.0:  # configured without one
+                return PhaseOutput(Event.DESCENT_DONE,
+                                   f"{self.law_reason}; no load test (configured off); perch check: all signals "
+                                   f"agree for {sig.agree_for_s:.2f} s", log=log, observed=v.observed)
             if sig.confirmed:
                 self.test_t0, self._test_from = now, out.thrust
                 return PhaseOutput(log=log, observed=v.observed,

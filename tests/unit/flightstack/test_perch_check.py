@@ -222,3 +222,14 @@ def test_latency_monitor_feeds_the_check_its_bound():
         m.on_step(k * DT, 0.06)
     assert m.latency(0.29) == pytest.approx(0.06) and m.latency(0.29) > D.perch_latency_max_s
     assert "latency 60.0 ms" in fly(check(), 0.0, 1.0, latency=m.latency(0.29)).disagreement()
+
+
+def test_a_load_test_configured_off_kills_at_the_law_s_end():
+    cfg = CFG.replace(descent={"load_test_ramp_s": 0.0, "load_test_hold_s": 0.0})
+    ds = Descent(cfg, BRANCH, TR, cfg.hover_thrust_fraction, math.radians(cfg.start.yaw_deg))
+    ds.start(0.0)
+    fired = [(t, o) for t, o in ((t, step(ds, t, HANG)) for t in np.arange(0.0, 8.0, DT)) if o.event is not None]
+    t, out = fired[0]
+    law_end = D.hold_s + (D.thrust_hold_fraction - D.still_thrust_fraction) / 0.1 + D.still_s
+    assert out.event is Event.DESCENT_DONE and "no load test" in out.reason
+    assert t == pytest.approx(law_end, abs=0.03)
