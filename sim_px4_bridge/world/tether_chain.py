@@ -88,6 +88,29 @@ def _touch(p0, p1, p2, r_i, c0, c1, c2, u0, u1, u2, bar_reach, bar_half_len, mar
 
 
 @njit(cache=True, fastmath=False)
+def _to_drone(q0, q1, q2, th0, th1, th2, inv_md, h, dp, dv, dth, dw, x, r_attach):
+    """An impulse (times h) ``q`` on the drone and the rotation ``th`` it gives: into the drone's
+    accumulated corrections (position ``dp``, velocity ``dv``, rotation ``dth``, rate ``dw``) and
+    onto the attach node ``x[0]``, which moves with the drone. The attach point's pull and the
+    box contact's push reach the drone the same way."""
+    dp[0] += q0 * inv_md
+    dp[1] += q1 * inv_md
+    dp[2] += q2 * inv_md
+    dv[0] += q0 * inv_md / h
+    dv[1] += q1 * inv_md / h
+    dv[2] += q2 * inv_md / h
+    dth[0] += th0
+    dth[1] += th1
+    dth[2] += th2
+    dw[0] += th0 / h
+    dw[1] += th1 / h
+    dw[2] += th2 / h
+    x[0, 0] += q0 * inv_md + (th1 * r_attach[2] - th2 * r_attach[1])
+    x[0, 1] += q1 * inv_md + (th2 * r_attach[0] - th0 * r_attach[2])
+    x[0, 2] += q2 * inv_md + (th0 * r_attach[1] - th1 * r_attach[0])
+
+
+@njit(cache=True, fastmath=False)
 def _normal_to(u0, u1, u2):
     """A unit vector normal to the unit vector u (a fixed choice, so angles about u are comparable)."""
     if abs(u0) < 0.9:
@@ -380,18 +403,7 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
             th0 = inertia_inv[0, 0] * t0 + inertia_inv[0, 1] * t1 + inertia_inv[0, 2] * t2
             th1 = inertia_inv[1, 0] * t0 + inertia_inv[1, 1] * t1 + inertia_inv[1, 2] * t2
             th2 = inertia_inv[2, 0] * t0 + inertia_inv[2, 1] * t1 + inertia_inv[2, 2] * t2
-            for c in range(3):
-                dp[c] += iq[c] * inv_md
-                dv[c] += iq[c] * inv_md / h
-            dth[0] += th0
-            dth[1] += th1
-            dth[2] += th2
-            dw[0] += th0 / h
-            dw[1] += th1 / h
-            dw[2] += th2 / h
-            x[0, 0] += iq[0] * inv_md + (th1 * r_attach[2] - th2 * r_attach[1])
-            x[0, 1] += iq[1] * inv_md + (th2 * r_attach[0] - th0 * r_attach[2])
-            x[0, 2] += iq[2] * inv_md + (th0 * r_attach[1] - th1 * r_attach[0])
+            _to_drone(iq[0], iq[1], iq[2], th0, th1, th2, inv_md, h, dp, dv, dth, dw, x, r_attach)
             # ---- a contact the chain pulls off its surface is free from the next iteration on ----
             for k in range(1, n + 1):
                 if surf[k] == FREE:
@@ -463,24 +475,8 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
                     x[i, 0] += inv_m[i] * lc * n0
                     x[i, 1] += inv_m[i] * lc * n1
                     x[i, 2] += inv_m[i] * lc * n2
-                    th0 = -lc * ic0
-                    th1 = -lc * ic1
-                    th2 = -lc * ic2
-                    dp[0] -= lc * n0 * inv_md
-                    dp[1] -= lc * n1 * inv_md
-                    dp[2] -= lc * n2 * inv_md
-                    dv[0] -= lc * n0 * inv_md / h
-                    dv[1] -= lc * n1 * inv_md / h
-                    dv[2] -= lc * n2 * inv_md / h
-                    dth[0] += th0
-                    dth[1] += th1
-                    dth[2] += th2
-                    dw[0] += th0 / h
-                    dw[1] += th1 / h
-                    dw[2] += th2 / h
-                    x[0, 0] += -lc * n0 * inv_md + (th1 * r_attach[2] - th2 * r_attach[1])
-                    x[0, 1] += -lc * n1 * inv_md + (th2 * r_attach[0] - th0 * r_attach[2])
-                    x[0, 2] += -lc * n2 * inv_md + (th0 * r_attach[1] - th1 * r_attach[0])
+                    _to_drone(-lc * n0, -lc * n1, -lc * n2, -lc * ic0, -lc * ic1, -lc * ic2, inv_md, h,
+                              dp, dv, dth, dw, x, r_attach)
             for k in range(3):
                 v[i, k] = (x[i, k] - xp[i, k]) / h
             if surf[i] == FREE:
