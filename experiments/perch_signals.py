@@ -31,7 +31,7 @@ from flightstack.adapters.flightlog import read_log
 from flightstack.core.config import load_config
 from flightstack.core.wraps import BranchAxis
 from flightstack.mission.phases.descent import wraps_needed
-from flightstack.mission.phases.perch_check import PerchCheck, PerchCheckSettings
+from flightstack.mission.phases.perch_check import PerchCheck
 from flightstack.mission.state_machine import Phase
 from sim_px4_bridge.perch import hangs_from_the_branch
 
@@ -39,8 +39,7 @@ from sim_px4_bridge.perch import hangs_from_the_branch
 def replay(path: Path, cfg) -> dict:
     """The check's signals at every descent step of one log, and the log's ground truth at its end."""
     branch = BranchAxis.from_point_axis(cfg.branch.position_m, cfg.branch.axis)
-    check = PerchCheck(PerchCheckSettings.from_config(cfg), branch, cfg.vehicle.mass_kg + cfg.tether.mass_kg,
-                       cfg.sim.gravity_mps2)
+    check = PerchCheck.for_mission(cfg, branch)
     hover_n = cfg.total_mass_kg * cfg.sim.gravity_mps2
     need = wraps_needed(cfg.wrapping, Phase.DESCENT)
     last_est, ages, truth, steps, end = None, [], None, [], None

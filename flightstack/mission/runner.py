@@ -60,7 +60,7 @@ from flightstack.mission.phases.approach import ClosedLoopPhase, OpenLoopApproac
 from flightstack.mission.phases.descent import Descent, tilt_of, wraps_needed
 from flightstack.mission.phases.motion import move_toward
 from flightstack.mission.phases.output import PhaseDecider, PhaseOutput
-from flightstack.mission.phases.perch_check import PerchCheck, PerchCheckSettings
+from flightstack.mission.phases.perch_check import PerchCheck
 from flightstack.mission.phases.takeoff import LaunchWatch, Takeoff
 from flightstack.mission.phases.wrapping import WrapTracker, Wrapping
 from flightstack.mission.preflight import CheckItem
@@ -269,21 +269,12 @@ class Mission:
             await self._px4_auto_disarm(False)
             self.descent.start(now)
         elif cmd is Command.KILL:
-            try:
-                await self.vehicle.kill()
-            except Exception as exc:
-                self.log.log("/event", now, {"event": "kill_failed", "error": str(exc)})
+            await self._try(now, "kill", lambda: self.vehicle.kill())
         elif cmd is Command.DISARM:
-            try:
-                await self.vehicle.disarm()
-            except Exception as exc:
-                self.log.log("/event", now, {"event": "disarm_failed", "error": str(exc)})
+            await self._try(now, "disarm", lambda: self.vehicle.disarm())
         elif cmd is Command.STOP_STREAM:
             if self._offboard_started:
-                try:
-                    await self.vehicle.offboard_stop()  # stops MAVSDK's 20 Hz re-send too
-                except Exception as exc:
-                    self.log.log("/event", now, {"event": "offboard_stop_failed", "error": str(exc)})
+                await self._try(now, "offboard_stop", lambda: self.vehicle.offboard_stop())  # stops MAVSDK's 20 Hz re-send too
         self.log.log("/event", now, {"event": "command", "command": cmd.value})
 
     async def _launch(self, now: float) -> None:
@@ -567,8 +558,7 @@ class Mission:
                                   test_ramp_s=self.cfg.descent.load_test_ramp_s,
                                   test_hold_s=self.cfg.descent.load_test_hold_s)
         # a check of its own: the load test, not the descent's history, says whether the wrap holds now
-        check = PerchCheck(PerchCheckSettings.from_config(self.cfg), self.branch,
-                           self.cfg.vehicle.mass_kg + self.cfg.tether.mass_kg, self.cfg.sim.gravity_mps2)
+        check = PerchCheck.for_mission(self.cfg, self.branch)
         newtons = self.cfg.total_mass_kg * self.cfg.sim.gravity_mps2 / self.hover_thrust  # per unit of PX4 thrust
         level = euler_to_quat(0.0, 0.0, self.yaw)
         need = wraps_needed(self.cfg.wrapping, Phase.DESCENT)
@@ -596,43 +586,39 @@ class Mission:
                 print(f"[{now:9.3f}] {step.notice}", flush=True)
                 self.log.log("/event", now, {"event": "letdown", "notice": step.notice, "perch": sig.as_dict()})
             if step.thrust is not None:
-                await self._try(now, "setpoint", self.vehicle.set_attitude(level, step.thrust))
+                await self._try(now, "setpoint", lambda: self.vehicle.set_attitude(level, step.thrust))
                 self.log.log("/setpoint", now, {"kind": "attitude", "thrust": step.thrust, "phase": self.sm.phase.value})
             else:
                 await self._send_position(now, step.setpoint, step.velocity)
             if step.end is not None:
                 end, why = step.end, step.why
                 break
-        at = self._where()
+        where = at_disarm = self._where()
         if end is LetdownEnd.ON_THE_GROUND and self.vehicle.state.in_air is False:
-            await self._try(now, "disarm", self.vehicle.disarm())
-        elif end is LetdownEnd.ON_THE_GROUND:  # on the floor, still, and PX4 does not see it landed
-            await self._try(now, "kill", self.vehicle.kill())
-        elif end is LetdownEnd.HANGS:
-            await self._try(now, "kill", self.vehicle.kill())
+            await self._try(now, "disarm", lambda: self.vehicle.disarm())
+        elif end is not None:  # a load-tested hang, or still on the floor where PX4 did not see it land
+            await self._try(now, "kill", lambda: self.vehicle.kill())
         disarmed = end is not None and await self._wait_wall(lambda: self.vehicle.state.armed is False, 5.0)
-        where = at_disarm = at
         if disarmed:
             await self._record_after_disarm()
             where = self._where()
             if at_disarm == "hanging" and where not in ("hanging", UNKNOWN_NO_MOCAP):
                 where = f"fell after the stack's disarm ({where})"
+            await self._px4_auto_disarm(True)  # else PX4 would take the hanging vehicle for landed (phases.abort)
         self.safe_end = {"kind": "tethered letdown", "letdown": "stack (offboard position)", "disarmed": disarmed,
                          "by": "the stack", "end": end.value if end else why or "time", "why": why,
                          "where": where, "where_at_disarm": at_disarm, "after_s": round(now - t0, 3),
-                         "wraps": round(self.tether.wraps, 3), "flight_mode": self.vehicle.state.flight_mode}
-        if disarmed:  # else PX4 would take the hanging vehicle for landed and disarm it (phases.abort)
-            await self._px4_auto_disarm(True)
-        self.safe_end["com_disarm_land_restored"] = disarmed
-        self.safe_end["load_tests_failed"] = letdown.caught
+                         "wraps": round(self.tether.wraps, 3), "flight_mode": self.vehicle.state.flight_mode,
+                         "com_disarm_land_restored": disarmed, "load_tests_failed": letdown.caught}
         self.log.log("/event", now, {"event": "tethered_land_end", **self.safe_end})
-        print(f"[{now:9.3f}] tethered letdown: " + (f"disarmed by the stack ({why}), {where}" if disarmed else
-                                                    f"not disarmed after {now - t0:.1f} s ({why or 'time'}; {where}): "
-                                                    "PX4's HOLD, PX4's auto-disarm left off"),
-              flush=True)
-        if not disarmed and why == STALE_IN_LETDOWN:
+        if disarmed:
+            print(f"[{now:9.3f}] tethered letdown: disarmed by the stack ({why}), {where}", flush=True)
+        elif why == STALE_IN_LETDOWN:
+            print(f"[{now:9.3f}] tethered letdown: {why} ({where}): PX4's own letdown", flush=True)
             await self._px4_lands_tethered()  # no estimate: as if there had been none from the start
-        elif not disarmed:
+        else:
+            print(f"[{now:9.3f}] tethered letdown: not disarmed after {now - t0:.1f} s ({where}): PX4's HOLD, "
+                  "PX4's auto-disarm left off", flush=True)
             await self._hand_over_to_px4_hold(keep_auto_disarm_off=True)
         return True
 
@@ -655,10 +641,11 @@ class Mission:
         self.log.log("/event", now, {"event": "px4_auto_disarm", "on": on})
         return True
 
-    async def _try(self, now: float, what: str, coro) -> bool:
-        """A vehicle command whose failure is logged, not raised (the end of a mission goes on)."""
+    async def _try(self, now: float, what: str, command: Callable[[], Any]) -> bool:
+        """A vehicle command whose failure is logged as ``<what>_failed``, not raised: the step or
+        the end of a mission goes on (the command is made inside, so a missing one is a failure too)."""
         try:
-            await coro
+            await command()
         except Exception as exc:
             self.log.log("/event", now, {"event": f"{what}_failed", "error": str(exc)})
             return False
@@ -677,10 +664,7 @@ class Mission:
         self.log.log("/event", now, {"event": "tethered_land", "wraps": wraps, "position": self.drone_estimate().position
                                      if self.drone_estimate() is not None else None})
         if self._offboard_started:
-            try:
-                await self.vehicle.offboard_stop()
-            except Exception as exc:
-                self.log.log("/event", now, {"event": "offboard_stop_failed", "error": str(exc)})
+            await self._try(now, "offboard_stop", lambda: self.vehicle.offboard_stop())
             self._offboard_started = False
         letdown = "PX4 LAND"
         try:
@@ -752,10 +736,7 @@ class Mission:
         if disarm_on_the_stand(self._arm_accepted, self.launch.left, st.in_air, st.armed):
             if await self._wait_wall(lambda: self.vehicle.state.armed is False, 1.0):
                 return
-            try:
-                await self.vehicle.disarm()
-            except Exception as exc:
-                self.log.log("/event", self.clock.now(), {"event": "disarm_failed", "error": str(exc)})
+            await self._try(self.clock.now(), "disarm", lambda: self.vehicle.disarm())
 
     async def _hand_over_to_px4_hold(self, keep_auto_disarm_off: bool = False) -> None:
         """PX4's HOLD from here; its auto-disarm back on unless ``keep_auto_disarm_off`` (a
@@ -765,15 +746,9 @@ class Mission:
         now = self.clock.now()
         st = self.vehicle.state
         if armed_on_the_stand(self.launch.left, st.in_air, st.armed):
-            try:
-                await self.vehicle.disarm()
-            except Exception as exc:
-                self.log.log("/event", now, {"event": "disarm_failed", "error": str(exc)})
+            await self._try(now, "disarm", lambda: self.vehicle.disarm())
         if self._offboard_started:
-            try:
-                await self.vehicle.offboard_stop()
-            except Exception as exc:
-                self.log.log("/event", now, {"event": "offboard_stop_failed", "error": str(exc)})
+            await self._try(now, "offboard_stop", lambda: self.vehicle.offboard_stop())
             w0 = time.monotonic()
             while self.vehicle.state.flight_mode == "OFFBOARD" and time.monotonic() - w0 < 3.0:
                 await asyncio.sleep(0.05)

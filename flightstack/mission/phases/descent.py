@@ -42,7 +42,7 @@ from flightstack.mission.descent import DescentController, DescentOutput, speed_
 from flightstack.mission.inputs import StepInputs
 from flightstack.mission.phases.health_checks import assess
 from flightstack.mission.phases.output import PhaseOutput
-from flightstack.mission.phases.perch_check import PerchCheck, PerchCheckSettings, PerchSignals
+from flightstack.mission.phases.perch_check import PerchCheck, PerchSignals
 from flightstack.mission.state_machine import Event, Phase
 from flightstack.planning.optimiser import Trajectory
 
@@ -74,8 +74,7 @@ class Descent:
         self.controller: DescentController | None = None
         self.last: DescentOutput | None = None  # the law's latest output (what the ATTITUDE stream sends)
         self._sink_since: float | None = None
-        self.check = PerchCheck(PerchCheckSettings.from_config(cfg), branch, cfg.vehicle.mass_kg + cfg.tether.mass_kg,
-                                cfg.sim.gravity_mps2)
+        self.check = PerchCheck.for_mission(cfg, branch)
         self.signals: PerchSignals | None = None  # the perch check's latest verdict
         self.law_done_at: float | None = None  # when the law's end criterion fired (its output held from then)
         self.law_reason: str | None = None

@@ -142,6 +142,13 @@ class PerchSignals:
 class PerchCheck:
     """Keeps the short histories the signals need (vertical speed, wraps) and the agreement timer."""
 
+    @classmethod
+    def for_mission(cls, cfg, branch: BranchAxis) -> "PerchCheck":
+        """The check a mission's descent and letdown run: its config's thresholds, the vehicle and
+        tether's mass (what hangs on the tether), its gravity."""
+        return cls(PerchCheckSettings.from_config(cfg), branch, cfg.vehicle.mass_kg + cfg.tether.mass_kg,
+                   cfg.sim.gravity_mps2)
+
     def __init__(self, settings: PerchCheckSettings, branch: BranchAxis, mass_kg: float, g: float) -> None:
         self.s = settings
         self.branch = branch
