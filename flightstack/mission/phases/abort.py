@@ -29,6 +29,7 @@ import numpy as np
 
 from flightstack.core.wraps import BranchAxis
 from flightstack.mission.descent import pull_direction
+from flightstack.mission.phases.perch_check import load_test_thrust
 from flightstack.mission.state_machine import TERMINAL, Event, Phase, Stream
 
 __all__ = ["FLYING_PHASES", "Ending", "MissionEnd", "interrupt", "disarm_on_the_stand", "armed_on_the_stand",
@@ -172,8 +173,7 @@ class TetheredLetdown:
         """The load test's thrust now (normalised), None outside the test."""
         if self.test_t0 is None:
             return None
-        u = min(1.0, (now - self.test_t0) / self.test_ramp_s) if self.test_ramp_s > 0 else 1.0
-        return self.thrust_min + (self.test_fraction * self.hover - self.thrust_min) * u
+        return load_test_thrust(self.thrust_min, self.test_fraction * self.hover, self.test_ramp_s, now - self.test_t0)
 
     def update(self, now: float, position, velocity, px4_in_air: bool | None, perch_agrees: bool) -> LetdownStep:
         dt = 0.0 if self._t is None else max(0.0, now - self._t)

@@ -42,7 +42,7 @@ from flightstack.mission.descent import DescentController, DescentOutput, speed_
 from flightstack.mission.inputs import StepInputs
 from flightstack.mission.phases.health_checks import assess
 from flightstack.mission.phases.output import PhaseOutput
-from flightstack.mission.phases.perch_check import PerchCheck, PerchSignals
+from flightstack.mission.phases.perch_check import PerchCheck, PerchSignals, load_test_thrust
 from flightstack.mission.state_machine import Event, Phase
 from flightstack.planning.optimiser import Trajectory
 
@@ -95,9 +95,8 @@ class Descent:
         """The load test's thrust now (normalised): from the law's end thrust down to
         ``load_test_fraction`` of hover over ``load_test_ramp_s``."""
         dc = self.cfg.descent
-        end = dc.load_test_fraction * self.hover_thrust
-        u = 1.0 if dc.load_test_ramp_s <= 0 else min(1.0, (now - self.test_t0) / dc.load_test_ramp_s)
-        return self._test_from + (min(end, self._test_from) - self._test_from) * u
+        return load_test_thrust(self._test_from, dc.load_test_fraction * self.hover_thrust, dc.load_test_ramp_s,
+                                now - self.test_t0)
 
     def setpoint(self, now: float, position) -> DescentOutput | None:
         """The attitude setpoint: the latest output, or (before the first descent step) the law at

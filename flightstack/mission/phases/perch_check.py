@@ -46,7 +46,7 @@ from dataclasses import dataclass
 from flightstack.adapters.estimator import Estimate
 from flightstack.core.wraps import BranchAxis
 
-__all__ = ["PerchCheckSettings", "PerchSignals", "PerchCheck", "vertical_tether_pull"]
+__all__ = ["PerchCheckSettings", "PerchSignals", "PerchCheck", "load_test_thrust", "vertical_tether_pull"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,13 @@ class PerchCheckSettings:
                                   d.perch_accel_window_s,
                                   d.perch_agree_s,
                                   d.perch_latency_max_s)
+
+
+def load_test_thrust(start: float, end: float, ramp_s: float, elapsed_s: float) -> float:
+    """The load test's thrust (normalised) ``elapsed_s`` into it: from ``start`` down to ``end``
+    (never up) over ``ramp_s``, then held. The descent's test and the letdown's are the same ramp."""
+    u = 1.0 if ramp_s <= 0 else min(1.0, elapsed_s / ramp_s)
+    return start + (min(end, start) - start) * u
 
 
 def vertical_tether_pull(mass_kg: float, g: float, accel_z: float, thrust_n: float, tilt: float) -> float:
