@@ -2,8 +2,9 @@
 
 Why a filter at all: the approach is flown at 2 m/s and the health checks, the wrap counter and
 the descent need velocity, which a raw finite difference of 100 Hz mocap makes noisy; a
-constant-velocity Kalman filter (filterpy) per body gives position and velocity with a known
-covariance and copes with a variable sample interval (dropouts, halved rates).
+constant-velocity Kalman filter per body (``flightstack.core.cv_kalman``: per axis in closed form)
+gives position and velocity with a known covariance and copes with a variable sample interval
+(dropouts, halved rates).
 
 Validation, before a sample touches the filter:
 
@@ -32,12 +33,10 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-import numpy as np
-from filterpy.kalman import KalmanFilter
-
+from flightstack.core.cv_kalman import CvKalman
 from flightstack.core.mocap_codec import MocapDecodeError, MocapSample, decode
 
-__all__ = ["BodyEstimator", "Estimate", "EstimatorSettings", "transition"]
+__all__ = ["BodyEstimator", "Estimate", "EstimatorSettings"]
 
 
 @dataclass(frozen=True)
@@ -60,26 +59,6 @@ class EstimatorSettings:
             accel_std_mps2=cfg.approach.kf_accel_std_mps2,
             max_speed_mps=cfg.approach.mocap_max_speed_mps,
         )
-
-
-def transition(dt: float, accel_var: float) -> tuple[np.ndarray, np.ndarray]:
-    """F and Q of the constant-velocity model, state ``[x, vx, y, vy, z, vz]``, for one ``dt``.
-
-    Why not ``filterpy.common.Q_discrete_white_noise`` on every sample: it builds the block
-    matrix through scipy's ``block_diag`` (about 0.1 ms), and the sample interval is a float
-    that differs by an ulp from one sample to the next (capture times are sums), so a cache on
-    ``dt`` missed most of the time: 0.25 ms of the loop per sample, three bodies at 100 Hz. This
-    is the same matrix in closed form (per axis ``var * [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]``,
-    tested equal to filterpy's), a few microseconds.
-    """
-    F = np.eye(6)
-    Q = np.zeros((6, 6))
-    d2 = dt * dt
-    q11, q12, q22 = 0.25 * d2 * d2 * accel_var, 0.5 * d2 * dt * accel_var, d2 * accel_var
-    for i in (0, 2, 4):
-        F[i, i + 1] = dt
-        Q[i, i], Q[i, i + 1], Q[i + 1, i], Q[i + 1, i + 1] = q11, q12, q12, q22
-    return F, Q
 
 
 @dataclass(frozen=True)
@@ -110,13 +89,12 @@ class BodyEstimator:
     freeze_check: bool = False
 
     def __post_init__(self) -> None:
-        self.kf: KalmanFilter | None = None
+        self.kf: CvKalman | None = None
         self.t_last: float | None = None
         self.quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
         self._arrivals: deque[float] = deque()
         self._first_arrival: float | None = None
         self._jumps = 0
-        self._dt_cache: float | None = None
         self.last_sample: MocapSample | None = None
         self._same_since: float | None = None  # capture time of the first of the repeated poses
 
@@ -145,26 +123,27 @@ class BodyEstimator:
                                               f"{self._same_since:.4f} s bit for bit: frozen tracker")
         else:
             self._same_since = None
-        z = np.asarray(s.position, dtype=float)
+        z = s.position
         if self.kf is None:
             self._init(z, s)
             return self._accept(s, now)
         dt = s.t_capture - self.t_last
         if dt <= 0.0:
             return self._reject("stale", f"{self.body}: sample {s.seq} at {s.t_capture:.4f} s not after {self.t_last:.4f} s")
-        self._predict(dt)
-        pred = self.kf.x[[0, 2, 4]]
+        kf = self.kf
+        kf.save()
+        kf.predict(dt)
         gate = self.settings.max_speed_mps * dt + 6.0 * self.settings.noise_std_m + 0.01
-        err = float(np.linalg.norm(z - pred))
+        err = kf.predicted_distance(z)
         if err > gate:
             self._jumps += 1
             if self._jumps >= self.settings.reinit_after:
                 self._init(z, s)
                 return self._accept(s, now)
             # keep the prediction's time so the next sample's dt is from the last accepted one
-            self._undo_predict()
+            kf.restore()
             return self._reject("jump", f"{self.body}: jump of {err:.3f} m in {dt * 1e3:.1f} ms (gate {gate:.3f} m)")
-        self.kf.update(z)
+        kf.update(z)
         self.t_last = s.t_capture
         return self._accept(s, now)
 
@@ -197,37 +176,20 @@ class BodyEstimator:
         """The latest estimate; optionally extrapolated (constant velocity) to ``now``."""
         if self.kf is None:
             return None
-        x = self.kf.x
-        p = np.array([x[0], x[2], x[4]])
-        v = np.array([x[1], x[3], x[5]])
+        kf = self.kf
+        p, v = kf.pos, kf.vel
         if predict_to_now:
-            p = p + v * max(0.0, now - self.t_last)
-        return Estimate(self.body, self.t_last, tuple(map(float, p)), tuple(map(float, v)), self.quat,
+            h = max(0.0, now - self.t_last)
+            p = [p[0] + v[0] * h, p[1] + v[1] * h, p[2] + v[2] * h]
+        return Estimate(self.body, self.t_last, (p[0], p[1], p[2]), (v[0], v[1], v[2]), self.quat,
                         self.rate(now), self.age(now))
 
     # ---------------------------------------------------------------- internals
-    def _init(self, z: np.ndarray, s: MocapSample) -> None:
-        kf = KalmanFilter(dim_x=6, dim_z=3)
-        kf.x = np.array([z[0], 0.0, z[1], 0.0, z[2], 0.0])
-        kf.H = np.zeros((3, 6))
-        kf.H[0, 0] = kf.H[1, 2] = kf.H[2, 4] = 1.0
-        kf.R = np.eye(3) * self.settings.noise_std_m ** 2
-        kf.P = np.diag([self.settings.noise_std_m ** 2, 4.0] * 3)
-        self.kf = kf
+    def _init(self, z: tuple[float, float, float], s: MocapSample) -> None:
+        st = self.settings
+        self.kf = CvKalman(z, meas_var=st.noise_std_m ** 2, vel_var=4.0, accel_var=st.accel_std_mps2 ** 2)
         self.t_last = s.t_capture
         self._jumps = 0
-        self._dt_cache = None
-
-    def _predict(self, dt: float) -> None:
-        kf = self.kf
-        if self._dt_cache != dt:
-            self._F, self._Q = transition(dt, self.settings.accel_std_mps2 ** 2)
-            self._dt_cache = dt
-        self._saved = (kf.x.copy(), kf.P.copy())
-        kf.predict(F=self._F, Q=self._Q)
-
-    def _undo_predict(self) -> None:
-        self.kf.x, self.kf.P = self._saved
 
     def _accept(self, s: MocapSample, now: float) -> bool:
         self._jumps = 0

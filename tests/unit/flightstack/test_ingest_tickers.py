@@ -1,4 +1,4 @@
-"""The ingest's hand-over to the control step: ``MocapTicker``, ``LockstepTicker`` and the Kalman model.
+"""The ingest's hand-over to the control step: ``MocapTicker`` and ``LockstepTicker``.
 
 The tickers are driven here by a minimal stand-in for ``MocapIngest`` (listener lists, an ack
 log): what is tested is their own scheduling logic on a real asyncio loop.
@@ -10,11 +10,6 @@ import asyncio
 import time
 from types import SimpleNamespace
 
-import numpy as np
-import pytest
-from filterpy.common import Q_discrete_white_noise
-
-from flightstack.adapters.estimator import transition
 from flightstack.mission.tickers import LockstepTicker, MocapTicker
 
 
@@ -144,9 +139,3 @@ def test_lockstep_ticker_times_out_when_the_bridge_stops(monkeypatch):
     trig, acked = asyncio.run(go())
     assert trig is None and acked == []
 
-
-@pytest.mark.parametrize("dt", [0.01, 0.01 + 1e-15, 1 / 240, 0.0371])
-def test_kalman_transition_is_filterpys_model(dt):
-    F, Q = transition(dt, 8.0 ** 2)
-    np.testing.assert_array_equal(F, np.kron(np.eye(3), np.array([[1.0, dt], [0.0, 1.0]])))
-    np.testing.assert_allclose(Q, Q_discrete_white_noise(dim=2, dt=dt, var=64.0, block_size=3), rtol=1e-12, atol=0)
