@@ -1,9 +1,12 @@
 """Mocap over Zenoh into the asyncio loop, and the drone's pose on to PX4 as a vision estimate.
 
 Why this shape: Zenoh 1.10's Python API has no asyncio; a subscriber's callback runs on a Zenoh
-thread. That callback does the least possible (copy the bytes, read the arrival time) and hands
-the sample to the loop with ``call_soon_threadsafe``; decoding, validation and the Kalman filter
-run on the loop, so the estimators need no locks. The session is loopback-only (the bridge's
+thread. That callback does the least possible (copy the bytes, read the arrival time) and puts
+the sample in the ingest's one inbox, waking the loop with ``call_soon_threadsafe`` only when the
+inbox was empty; decoding, validation and the Kalman filter run on the loop, so the estimators
+need no locks. One inbox for every key (the bodies, the clock ticks, the ground truth) keeps their
+arrival order, and a frame's samples and its tick, published together, cost the loop one wake-up
+instead of one each. The session is loopback-only (the bridge's
 ``flightstack.core.zenoh_config``): peer mode, no scouting, connect to the one endpoint.
 
 The payload format and the lockstep clock protocol belong to the bridge
@@ -27,8 +30,10 @@ from __future__ import annotations
 
 import asyncio
 import re
+import threading
 import time
-from typing import Callable
+from collections import deque
+from typing import Any, Callable
 
 from flightstack.adapters import ros2_mocap
 from flightstack.adapters.clock import Clock
@@ -69,6 +74,11 @@ class MocapIngest:
         self._subs: list = []
         self._ack_pub = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        #: what the Zenoh threads handed over, ``(consume, args)`` in arrival order, and whether a
+        #: drain of it is already scheduled on the loop (``_post``)
+        self._inbox: deque[tuple[Callable, tuple]] = deque()
+        self._inbox_lock = threading.Lock()
+        self._drain_scheduled = False
         #: wall-clock (perf_counter) arrival of each body's latest sample on the Zenoh thread
         self.last_arrival_perf: dict[str, float] = {}
         #: when the loop picked that sample up (the thread hand-off ends) and when its filter
@@ -126,41 +136,55 @@ class MocapIngest:
     def _ros2_handler(self, route: ros2_mocap.Ros2Route):
         return self._hand_over(self._on_ros2, route)
 
+    def _post(self, consume: Callable, *args: Any) -> None:
+        """(A Zenoh thread.) ``consume(*args)`` to run on the loop, after everything posted before it."""
+        with self._inbox_lock:
+            self._inbox.append((consume, args))
+            if self._drain_scheduled:
+                return
+            self._drain_scheduled = True
+        try:
+            self._loop.call_soon_threadsafe(self._drain)
+        except RuntimeError:
+            pass  # the loop is closed: shutting down
+
+    def _drain(self) -> None:
+        """(The loop.) Everything in the inbox, in order; what arrives meanwhile is taken too."""
+        with self._inbox_lock:
+            self._drain_scheduled = False
+        inbox = self._inbox
+        while inbox:
+            consume, args = inbox.popleft()
+            consume(*args)
+
     def _hand_over(self, consume: Callable, key: object):
-        """A Zenoh callback that copies the payload and hands it to ``consume(key, raw, perf)`` on
-        the asyncio loop: the Zenoh thread does nothing else."""
-        loop = self._loop
+        """A Zenoh callback that copies the payload and posts ``consume(key, raw, perf)`` to the
+        loop: the Zenoh thread does nothing else."""
+        post = self._post
 
         def on_sample(sample) -> None:
             raw = sample.payload.to_bytes()
-            perf = time.perf_counter()
-            try:
-                loop.call_soon_threadsafe(consume, key, raw, perf)
-            except RuntimeError:
-                pass  # the loop is closed: shutting down
+            post(consume, key, raw, time.perf_counter())
 
         return on_sample
 
     def subscribe_truth(self, callback: Callable[[dict], None]) -> None:
         """Simulation only: the bridge's ground truth (``sim/truth``) to ``callback`` on the loop."""
-        loop = self._loop
+        def deliver(raw: bytes) -> None:
+            try:
+                rec = decode_truth(raw)
+            except ValueError:
+                return
+            callback(rec)
 
         def on_truth(sample) -> None:  # Zenoh thread
-            raw = sample.payload.to_bytes()
-            try:
-                loop.call_soon_threadsafe(lambda: callback(decode_truth(raw)))
-            except (RuntimeError, ValueError):
-                pass
+            self._post(deliver, sample.payload.to_bytes())
 
         if self._session is not None:
             self._subs.append(self._session.declare_subscriber(truth_key(self.cfg.mocap.clock_key), in_order(on_truth)))
 
     def _tick_handler(self, sample) -> None:
-        raw = sample.payload.to_bytes()
-        try:
-            self._loop.call_soon_threadsafe(self._on_tick, raw)
-        except RuntimeError:
-            pass
+        self._post(self._on_tick, sample.payload.to_bytes())
 
     def _on_tick(self, raw: bytes) -> None:
         try:
