@@ -68,6 +68,7 @@ from flightstack.adapters.clock import BridgeClock  # noqa: E402
 from flightstack.core.config import CONFIG_DIR, load_config  # noqa: E402
 from flightstack.adapters.flightlog import FlightLog, NullLog  # noqa: E402
 from flightstack.core.frames import enu_to_ned  # noqa: E402
+from flightstack.mission.phases.health_checks import PathWindow, path_tracking_error  # noqa: E402
 from flightstack.mission.tickers import MocapTicker  # noqa: E402
 from flightstack.adapters.mocap_ingest import MocapIngest, VisionForwarder  # noqa: E402
 from flightstack.planning.optimiser import Limits, optimise  # noqa: E402
@@ -170,6 +171,12 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind
     vehicle = Vehicle(br.ports.mavsdk_url, clock, on_telemetry=lambda k, v: log.log("/telemetry", clock.now(), v),
                       inline_setpoints=inline)
     await vehicle.connect(10.0)
+    # what the preflight does once connected: the link's attitude stream at its rate, and the
+    # streams the stack does not read off
+    await vehicle.request_link_stream(cfg.approach.link_stream_hz, cfg.approach.link_loss_window_s)
+    refused = await vehicle.stop_unread_streams()
+    if refused:
+        print(f"streams left on: {refused}")
     raw = getattr(vehicle, "_raw", None)
     if raw is not None:  # the adapter owns the socket: stamp the datagram itself
         stamped = _StampedSocket(raw.sock)
@@ -226,7 +233,7 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind
         stale = [b for b in ("drone", "weight") if ingest.est[b].age(now) > lim]
         pos = np.asarray(e.position)
         tp = (steps * 0.02) % path.duration
-        err = min(float(np.linalg.norm(pos - path.sample(s)[0])) for s in np.linspace(max(0.0, tp - 0.3), tp, 16))
+        err = path_tracking_error(pos, path.sample(tp)[0], PathWindow(path, tp, 0.3))
         stamped.sent_perf = None
         if raw is not None:
             stamped.want = tuple(float(np.float32(x)) for x in enu_to_ned(e.position))
@@ -264,6 +271,77 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind
             else "MAVSDK's setpoint call returned (MAVSDK owns the socket: may be before the datagram left)"}
 
 
+def floor_child(endpoint: str, key: str, seconds: float, every: int) -> int:
+    """The floor (``--floor-child``, a process of its own): the least a mocap-to-setpoint loop can
+    do in Python. On the Zenoh callback thread itself, every ``every``-th sample of ``key``: copy
+    the payload, stamp it (where the stack stamps its arrival), decode it, encode a
+    SET_POSITION_TARGET_LOCAL_NED (position + velocity + yaw, as the stack's setpoint) made from it
+    with pymavlink and ``sendto`` it to a local sink. No loop, no filter, no log, no MAVSDK.
+    Prints one JSON line: latency median and p99 (ms), CPU (% of one core), setpoints."""
+    import json
+    import socket
+    import threading
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mav2
+
+    from flightstack.core.mocap_codec import decode
+    from flightstack.core.zenoh_config import connect_config, open_session
+
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer = sink.getsockname()
+    mav = mav2.MAVLink(None, 245, 191)
+    lat: list[float] = []
+    state = {"n": 0, "on": False}
+    lock = threading.Lock()
+
+    def on_sample(sample) -> None:
+        raw = sample.payload.to_bytes()
+        t0 = time.perf_counter()
+        state["n"] += 1
+        if state["n"] % every:
+            return
+        m = decode(raw)
+        n, e, d = enu_to_ned(m.position)
+        msg = mav.set_position_target_local_ned_encode(0, 1, 1, 1, 0x9C0, n, e, d, 0.0, 0.0, 0.0,
+                                                       0.0, 0.0, 0.0, 0.0, 0.0)
+        out.sendto(msg.pack(mav), peer)
+        if state["on"]:
+            with lock:
+                lat.append(time.perf_counter() - t0)
+
+    session = open_session(connect_config(endpoint))
+    sub = session.declare_subscriber(key, on_sample)
+    time.sleep(1.0)  # as the stack's warm-up
+    state["on"] = True
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    time.sleep(seconds)
+    cpu = (time.process_time() - cpu0) / (time.perf_counter() - wall0) * 100.0
+    state["on"] = False
+    sub.undeclare()
+    session.close()
+    a = np.array(lat) * 1e3
+    print(json.dumps({"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)), "cpu_percent": cpu,
+                      "setpoints": len(a)}))
+    return 0
+
+
+def measure_floor(cfg, br: BridgeProcess, seconds: float) -> dict:
+    """The floor on the same bridge's sample stream, in its own process (so its CPU is its own)."""
+    import json
+
+    every = max(1, round(cfg.mocap.rate_hz / cfg.approach.setpoint_hz))
+    r = subprocess.run([sys.executable, __file__, "--floor-child", br.ports.zenoh_endpoint, "--seconds", str(seconds),
+                        "--floor-every", str(every), "--floor-key", cfg.mocap.drone_key],
+                       capture_output=True, text=True, timeout=seconds + 60)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+    if r.returncode != 0 or not lines:
+        raise RuntimeError(f"the floor loop failed (exit {r.returncode}): {r.stderr[-2000:]}")
+    return json.loads(lines[-1])
+
+
 def set_sched(how: str) -> None:
     """Raise this process's priority before any thread starts (Zenoh's, MAVSDK's and the pools'
     threads inherit it), as a companion computer would start its flight stack (``nice -n -10
@@ -273,10 +351,15 @@ def set_sched(how: str) -> None:
         os.nice(-10)
 
 
-def run_once(args, base, inline: bool) -> dict:
+def run_once(args, base, inline: bool, floor: bool = False) -> dict:
+    """The stack's parts against a bridge of their own; with ``floor``, the floor loop first, on
+    the same bridge (its result under the key ``floor``)."""
     with BridgeProcess(config=Path(args.config).resolve(), quiet=True, extra=["--no-lockstep"]) as br:
         cfg = base.replace(mocap={"zenoh_endpoint": br.ports.zenoh_endpoint})
-        return asyncio.run(measure(cfg, br, args.seconds, inline, args.log))
+        fl = measure_floor(cfg, br, args.seconds) if floor else None
+        r = asyncio.run(measure(cfg, br, args.seconds, inline, args.log))
+        r["floor"] = fl
+        return r
 
 
 def report(r: dict, hz: float) -> None:
@@ -309,7 +392,12 @@ def main() -> int:
                     help="the flight log as the stack has it, a writer drained every 20 ms (diagnostic), or none")
     ap.add_argument("--compare", "--compare-inline", action="store_true",
                     help="measure setpoints on their executor and inline, back to back")
+    ap.add_argument("--floor-child", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    ap.add_argument("--floor-every", type=int, default=2, help=argparse.SUPPRESS)
+    ap.add_argument("--floor-key", default="mocap/drone/pose", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.floor_child:
+        return floor_child(args.floor_child, args.floor_key, args.seconds, args.floor_every)
     base = load_config(args.config)
     set_sched(args.sched)
     opt = optimiser_ms(base)
@@ -322,7 +410,7 @@ def main() -> int:
         if args.compare:
             other = run_once(args, base, not base.approach.setpoint_inline)
             results.append(other)
-        r = run_once(args, base, base.approach.setpoint_inline)
+        r = run_once(args, base, base.approach.setpoint_inline, floor=True)
         results.append(r)
     finally:
         for h in hogs:
@@ -331,9 +419,17 @@ def main() -> int:
     for x in results:
         report(x, base.approach.setpoint_hz)
     print(f"optimiser (20 waypoints): {opt:.3f} ms median")
-    lat, lags = r["st"]["total"], r["lags"]
-    print(f"mocap_to_setpoint_median_ms={np.median(lat):.3f} mocap_to_setpoint_p99_ms={np.percentile(lat, 99):.3f} "
-          f"loop_lag_p99_ms={np.percentile(lags, 99):.3f} cpu_percent={r['cpu']:.1f} optimiser_ms={opt:.3f}")
+    lat, lags, fl = r["st"]["total"], r["lags"], r["floor"]
+    med, p99 = float(np.median(lat)), float(np.percentile(lat, 99))
+    print(f"[floor] Zenoh callback -> pymavlink encode -> sendto, its own process, the same sample stream before the "
+          f"stack's run: {fl['setpoints']} setpoints, median {fl['median_ms']:.3f} ms, p99 {fl['p99_ms']:.3f} ms, "
+          f"CPU {fl['cpu_percent']:.1f} %; the stack against it: median x{med / fl['median_ms']:.1f}, "
+          f"p99 x{p99 / fl['p99_ms']:.1f}, CPU x{r['cpu'] / max(fl['cpu_percent'], 1e-9):.1f}")
+    print(f"mocap_to_setpoint_median_ms={med:.3f} mocap_to_setpoint_p99_ms={p99:.3f} "
+          f"loop_lag_p99_ms={np.percentile(lags, 99):.3f} cpu_percent={r['cpu']:.1f} optimiser_ms={opt:.3f} "
+          f"floor_median_ms={fl['median_ms']:.3f} floor_p99_ms={fl['p99_ms']:.3f} floor_cpu_percent={fl['cpu_percent']:.1f} "
+          f"ratio_median={med / fl['median_ms']:.2f} ratio_p99={p99 / fl['p99_ms']:.2f} "
+          f"ratio_cpu={r['cpu'] / max(fl['cpu_percent'], 1e-9):.2f}")
     return 0
 
 

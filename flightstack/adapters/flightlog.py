@@ -103,7 +103,11 @@ class FlightLog:
             self._channels[topic] = ch
         rec = {"t": t, **data}
         ns = max(0, int(t * 1e9)) if math.isfinite(t) else 0
-        self._w.add_message(ch, log_time=ns, publish_time=ns, data=json.dumps(_clean(rec)).encode())
+        try:  # plain floats, ints, strings, lists and dicts: as they are (most records)
+            text = json.dumps(rec, allow_nan=False)
+        except (ValueError, TypeError):  # NaN or inf (JSON has none: null), numpy arrays, enums
+            text = json.dumps(_clean(rec))
+        self._w.add_message(ch, log_time=ns, publish_time=ns, data=text.encode())
         self.count += 1
 
     def close(self) -> None:

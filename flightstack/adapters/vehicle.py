@@ -22,6 +22,10 @@ What it does and why (see docs/mavlink-zenoh-notes.md for the measured facts):
   the same datagrams on the same port as MAVSDK's own udpin), sees each outgoing
   SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET, and a setpoint call returns only once the
   datagram carrying *its* values was sent (at most ``SETPOINT_SENT_TIMEOUT_S``; counted if not).
+* Telemetry the stack does not read is turned off (``stop_unread_streams``: MAV_CMD_SET_MESSAGE_INTERVAL
+  -1 through MAVSDK's ``set_rate_*(-1)``; a rate of 0 leaves PX4's default on): PX4's onboard link
+  sends ATTITUDE at 100 Hz, HIGHRES_IMU and GLOBAL_POSITION_INT at 50, ODOMETRY at 30 and VFR_HUD at
+  10, two thirds of its messages, and MAVSDK parses every one on the companion computer's CPU.
 * Link quality: the stack requests ATTITUDE_QUATERNION at a known rate
   (``request_link_stream``) and counts it by the autopilot's own timestamps
   (``flightstack.mission.health.StreamLossMonitor``): ``link_loss()`` is the fraction lost.
@@ -59,7 +63,7 @@ from flightstack.core.frames import (
     yaw_enu_to_ned,
 )
 
-__all__ = ["Vehicle", "VehicleError", "VehicleState", "DaemonExecutor", "COMMAND_TIMEOUT_S"]
+__all__ = ["Vehicle", "VehicleError", "VehicleState", "DaemonExecutor", "COMMAND_TIMEOUT_S", "UNREAD_STREAMS"]
 
 #: wall seconds a MAVSDK command may take (MAVSDK's own ack timeout and retries are shorter);
 #: past it the call is abandoned (its daemon thread cannot keep the process alive)
@@ -68,6 +72,15 @@ COMMAND_TIMEOUT_S = 10.0
 CLOSE_WAIT_S = 8.0
 #: wall seconds a setpoint call waits for its datagram to leave (past it: counted, not an error)
 SETPOINT_SENT_TIMEOUT_S = 0.2
+#: PX4 streams nobody here reads, and the MAVSDK telemetry calls that set each one's rate (MAVSDK
+#: asks for GLOBAL_POSITION_INT at the larger of its position and velocity_ned rates: both go)
+UNREAD_STREAMS: dict[str, tuple[str, ...]] = {
+    "ATTITUDE": ("set_rate_attitude_euler",),
+    "HIGHRES_IMU": ("set_rate_imu",),
+    "GLOBAL_POSITION_INT": ("set_rate_velocity_ned", "set_rate_position"),
+    "ODOMETRY": ("set_rate_odometry",),
+    "VFR_HUD": ("set_rate_fixedwing_metrics",),
+}
 _MSG_SET_ATTITUDE_TARGET = 82
 _MSG_SET_POSITION_TARGET_LOCAL_NED = 84
 
@@ -453,6 +466,22 @@ class Vehicle:
                             lambda: self._plugins["telemetry"].set_rate_attitude_quaternion(float(hz)))
         self.link = StreamLossMonitor(hz, window_s)
         self.link_stream_hz = float(hz)
+
+    async def stop_unread_streams(self) -> list[str]:
+        """Turn off every stream of ``UNREAD_STREAMS``; returns the ones the autopilot refused
+        (each with PX4's answer). Not a safety matter: a refusal only costs CPU and bandwidth."""
+        tel = self._plugins["telemetry"]
+
+        async def stop(name: str, calls: tuple[str, ...]) -> str | None:
+            try:
+                for call in calls:
+                    await self._command(f"turning off {name}", lambda c=call: getattr(tel, c)(-1.0))
+            except VehicleError as exc:
+                return f"{name}: {str(exc).removeprefix('vehicle: ')}"
+            return None
+
+        refused = await asyncio.gather(*(stop(n, c) for n, c in UNREAD_STREAMS.items()))
+        return [r for r in refused if r is not None]
 
     def link_loss(self) -> float | None:
         """Fraction of the requested attitude stream lost over the last window (None: too early)."""

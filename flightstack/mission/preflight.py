@@ -4,7 +4,8 @@ Checks, in order (later ones are skipped with a reason when an earlier one they 
 config, policy contract against the config, the plan (rollout + optimiser), mocap per body
 (samples, age, rate, rejections), the branch where the config says, vehicle connected,
 parameters read (MPC_THR_HOVER, MPC_XY_VEL_MAX), the MAVLink link (the attitude stream requested
-at ``approach.link_stream_hz`` and its loss by the autopilot's timestamps), arming state
+at ``approach.link_stream_hz`` and its loss by the autopilot's timestamps), the telemetry
+streams the stack does not read turned off (a refusal is a warning), arming state
 (disarmed, landed, flight mode known) and PX4's position estimate agreeing with mocap (vision
 fusion works, frames agree).
 
@@ -28,7 +29,7 @@ from typing import Any, Callable
 import numpy as np
 
 from flightstack.adapters.clock import sample_age
-from flightstack.adapters.vehicle import VehicleError
+from flightstack.adapters.vehicle import UNREAD_STREAMS, VehicleError
 from flightstack.core.errors import PolicyError
 from flightstack.mission.health import LatencyMonitor, link_problem
 from flightstack.planning.planner import Plan, PlanError, make_plan, scripted_policy
@@ -251,6 +252,10 @@ async def check_vehicle(cfg, vehicle, res: PreflightResult, timeout_s: float) ->
         await vehicle.request_link_stream(a.link_stream_hz, a.link_loss_window_s)
     except VehicleError as exc:
         res.add("mavlink link", False, f"MAVLink link: {exc}")
+    if hasattr(vehicle, "stop_unread_streams"):
+        refused = await vehicle.stop_unread_streams()
+        res.add("telemetry", True, ("unread streams off: " + ", ".join(UNREAD_STREAMS)) if not refused else
+                f"left on (costs CPU, not safety): {'; '.join(refused)}", warning=bool(refused))
     return True
 
 

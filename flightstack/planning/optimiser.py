@@ -116,6 +116,15 @@ class Trajectory:
         v = self.grid_vel[i] * (1 - w) + self.grid_vel[i + 1] * w
         return p, v
 
+    def positions(self, ts: np.ndarray) -> np.ndarray:
+        """Positions at the times ``ts`` (clamped to the ends), one row each: ``sample``'s
+        interpolation for many times in one call (the health check's path window, every step)."""
+        g = self.grid_t
+        t = np.clip(np.asarray(ts, float), 0.0, g[-1])
+        i = np.clip(np.searchsorted(g, t) - 1, 0, len(g) - 2)
+        w = ((t - g[i]) / (g[i + 1] - g[i]))[:, None]
+        return self.grid_pos[i] * (1 - w) + self.grid_pos[i + 1] * w
+
     def acceleration(self, t: float) -> np.ndarray:
         """Acceleration at time ``t`` (PX4's feed-forward), zero outside the path."""
         g = self.grid_t

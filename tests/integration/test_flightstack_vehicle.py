@@ -236,3 +236,57 @@ def test_close_waits_for_a_command_in_flight_and_a_stuck_one_cannot_keep_the_pro
     out = r.stdout.strip().splitlines()[-1]
     assert "no answer within 0.3 s" in out
     assert out.index("stop returned") < out.index("destroy")  # close() waited for the call in flight
+
+
+def test_the_streams_nobody_reads_are_turned_off_on_a_real_bridge():
+    """PX4's onboard link sends ATTITUDE at 100 Hz, HIGHRES_IMU and GLOBAL_POSITION_INT at 50,
+    ODOMETRY at 30, VFR_HUD at 10 (the bridge as PX4): counted through MAVSDK's own subscriptions
+    before and after ``stop_unread_streams``, with vision on so the position streams flow; the
+    streams the stack reads keep coming."""
+    from pathlib import Path
+
+    from flightstack.adapters.clock import MonotonicClock
+    from flightstack.adapters.mocap_ingest import MocapIngest, VisionForwarder
+    from flightstack.adapters.vehicle import UNREAD_STREAMS
+    from flightstack.core.config import CONFIG_DIR, load_config
+    from sim_px4_bridge.sitl.bridge_process import BridgeProcess
+
+    names = {"ATTITUDE": "attitude_euler", "HIGHRES_IMU": "imu", "GLOBAL_POSITION_INT": "position",
+             "ODOMETRY": "odometry", "VFR_HUD": "fixedwing_metrics", "read: ATTITUDE_QUATERNION": "attitude_quaternion",
+             "read: LOCAL_POSITION_NED": "position_velocity_ned"}
+    assert set(UNREAD_STREAMS) == {k for k in names if not k.startswith("read")}
+
+    async def go(br) -> tuple[dict, dict, list]:
+        cfg = load_config(CONFIG_DIR / "nominal.toml").replace(mocap={"zenoh_endpoint": br.ports.zenoh_endpoint})
+        clock = MonotonicClock()
+        ingest = MocapIngest(cfg, clock, bodies=("drone",))
+        await ingest.start()
+        v = Vehicle(br.ports.mavsdk_url, clock)
+        await v.connect(10.0)
+        fwd = VisionForwarder(ingest, v, cfg.approach.vision_hz)
+        task = asyncio.create_task(fwd.run())
+        tel = v._plugins["telemetry"]
+        n = dict.fromkeys(names, 0)
+        handles = [(key, getattr(tel, f"subscribe_{sub}")(lambda d, u=None, k=key: n.__setitem__(k, n[k] + 1)))
+                   for key, sub in names.items()]
+        try:
+            await asyncio.sleep(2.0)  # vision fused: the position streams flow
+            before = dict(n)
+            refused = await v.stop_unread_streams()
+            await asyncio.sleep(0.3)  # what was already on its way
+            n.update(dict.fromkeys(n, 0))
+            await asyncio.sleep(1.0)
+            return before, dict(n), refused
+        finally:
+            for key, h in handles:
+                getattr(tel, f"unsubscribe_{names[key]}")(h)
+            task.cancel()
+            await v.close()
+            await ingest.close()
+
+    with BridgeProcess(config=Path("mission_configs/nominal.toml").resolve(), quiet=True, extra=["--no-lockstep"]) as br:
+        before, after, refused = asyncio.run(go(br))
+    assert refused == []
+    assert all(before[k] > 5 for k in names), before
+    assert all(after[k] == 0 for k in UNREAD_STREAMS), after
+    assert after["read: ATTITUDE_QUATERNION"] >= 40 and after["read: LOCAL_POSITION_NED"] >= 20, after

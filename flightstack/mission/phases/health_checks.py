@@ -72,9 +72,8 @@ def path_tracking_error(pos: np.ndarray, sp: np.ndarray, path: PathWindow | None
     err = float(np.linalg.norm(pos - sp))
     if path is not None and path.lag_s > 0:
         lo = max(0.0, path.t - path.lag_s)
-        for s in np.linspace(lo, max(lo, path.t), 16):
-            p, _ = path.trajectory.sample(s)
-            err = min(err, float(np.linalg.norm(pos - p)))
+        d = path.trajectory.positions(np.linspace(lo, max(lo, path.t), 16)) - pos
+        err = min(err, float(np.sqrt(np.min(np.einsum("ij,ij->i", d, d)))))
     return err
 
 

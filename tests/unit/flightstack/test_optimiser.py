@@ -128,3 +128,14 @@ def test_solve_time_20_waypoints():
         ts.append(time.perf_counter() - t0)
     # target 5 ms; the bound leaves room for the shared 2-core machine
     assert np.median(ts) < 0.015, f"median solve {np.median(ts) * 1e3:.2f} ms"
+
+
+def test_positions_of_many_times_are_sample_of_each_bit_for_bit():
+    """The health check's path window samples 16 times every step in one call: the same numbers
+    as ``sample`` one by one, before, on and after the path."""
+    from flightstack.planning.planner import make_plan, scripted_policy
+
+    cfg = load_config(CONFIG_DIR / "nominal.toml")
+    tr = make_plan(scripted_policy(cfg), cfg).trajectory
+    ts = np.concatenate([[-1.0, 0.0], tr.grid_t[:7], np.linspace(0.0, tr.duration, 301), [tr.duration, tr.duration + 2.0]])
+    assert np.array_equal(tr.positions(ts), np.array([tr.sample(t)[0] for t in ts]))
