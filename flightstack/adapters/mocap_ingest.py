@@ -364,7 +364,7 @@ class VisionForwarder:
         self.failed = 0
         self._last_seq: int | None = None
         self._next_t: float | None = None
-        self._sending: set[asyncio.Task] = set()
+        self._sending: set[asyncio.Future] = set()
         self._attached = False
 
     def due(self, now: float) -> bool:
@@ -387,17 +387,35 @@ class VisionForwarder:
         if not self.due(self.ingest.clock.now()):
             return
         self._last_seq = s.seq
-        task = asyncio.get_running_loop().create_task(self._send(s.position, s.quat))
-        self._sending.add(task)
-        task.add_done_callback(self._sending.discard)
-        self.ingest.gate_acks(task)
+        self._send(s.position, s.quat)
 
-    async def _send(self, position, quat) -> None:
-        try:
-            await asyncio.wait_for(self.vehicle.send_vision(position, quat), VISION_SEND_TIMEOUT_S)
-            self.sent += 1
-        except Exception:  # noqa: BLE001 - a refused estimate: the next sample is the retry,
-            self.failed += 1  # and the health checks see the rest
+    def _send(self, position, quat) -> None:
+        """Start one send; its end (done, refused, or ``VISION_SEND_TIMEOUT_S`` of wall time)
+        releases the acks it holds back. No task of its own: the vehicle's send is awaited as a
+        future (the adapter's executor future is one already), its end seen by a callback."""
+        loop = asyncio.get_running_loop()
+        send = self.vehicle.send_vision(position, quat)
+        fut = send if isinstance(send, asyncio.Future) else asyncio.ensure_future(send)
+        end = loop.create_future()  # what the acks and ``detach`` wait for
+
+        def finish(ok: bool) -> None:
+            if end.done():
+                return
+            if ok:
+                self.sent += 1
+            else:  # a refused or late estimate: the next sample is the retry, and the health
+                self.failed += 1  # checks see the rest
+            end.set_result(None)
+
+        def done(f: asyncio.Future) -> None:
+            timer.cancel()
+            finish(not f.cancelled() and f.exception() is None)
+
+        timer = loop.call_later(VISION_SEND_TIMEOUT_S, finish, False)
+        fut.add_done_callback(done)
+        self._sending.add(end)
+        end.add_done_callback(self._sending.discard)
+        self.ingest.gate_acks(end)
 
     def attach(self) -> None:
         if not self._attached:

@@ -572,21 +572,27 @@ class Vehicle:
             if waiter is not None:
                 raw.cancel()
             raise VehicleError(f"vehicle: setpoint refused: {exc}") from None
-        if waiter is not None:
+        if waiter is not None and not waiter.done():
+            # bounded by a timer on the waiter itself (``wait_for`` would make a task per setpoint)
+            timer = asyncio.get_running_loop().call_later(SETPOINT_SENT_TIMEOUT_S,
+                                                          lambda: waiter.done() or waiter.set_result(False))
             try:
-                await asyncio.wait_for(waiter, SETPOINT_SENT_TIMEOUT_S)
-            except asyncio.TimeoutError:
+                seen = await waiter
+            finally:
+                timer.cancel()
+            if not seen:
                 raw.cancel()
                 self.setpoints_unconfirmed += 1
         self.setpoints_sent += 1
 
-    async def send_vision(self, pos_enu: Sequence[float], quat_enu_flu: Sequence[float]) -> None:
-        """Forward a mocap pose as VISION_POSITION_ESTIMATE (EKF2 fuses it; MOCAP-marked odometry it does not)."""
+    def send_vision(self, pos_enu: Sequence[float], quat_enu_flu: Sequence[float]) -> asyncio.Future:
+        """Forward a mocap pose as VISION_POSITION_ESTIMATE (EKF2 fuses it; MOCAP-marked odometry it
+        does not), on the vision executor; returns the call's future (await it, or watch it: the
+        forwarder does, 40 times a second, without a task per send)."""
         from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
 
         n, e, d = enu_to_ned(pos_enu)
         roll, pitch, yaw = quat_to_euler(quat_enu_flu_to_ned_frd(quat_enu_flu))
         msg = VisionPositionEstimate(0, PositionBody(n, e, d), AngleBody(roll, pitch, yaw), Covariance([math.nan]))
         mocap = self._plugins["mocap"]
-        loop = asyncio.get_running_loop()
-        await loop.run_in_executor(self._vision_pool, lambda: mocap.set_vision_position_estimate(msg))
+        return asyncio.get_running_loop().run_in_executor(self._vision_pool, lambda: mocap.set_vision_position_estimate(msg))

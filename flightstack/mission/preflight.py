@@ -66,8 +66,8 @@ class PreflightResult:
     def ok(self) -> bool:
         return all(i.ok for i in self.items)
 
-    def add(self, name: str, ok: bool, detail: str) -> bool:
-        self.items.append(CheckItem(name, ok, detail))
+    def add(self, name: str, ok: bool, detail: str, warning: bool = False) -> bool:
+        self.items.append(CheckItem(name, ok, detail, warning))
         return ok
 
 

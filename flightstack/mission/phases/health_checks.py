@@ -73,7 +73,8 @@ def path_tracking_error(pos: np.ndarray, sp: np.ndarray, path: PathWindow | None
     if path is not None and path.lag_s > 0:
         lo = max(0.0, path.t - path.lag_s)
         d = path.trajectory.positions(np.linspace(lo, max(lo, path.t), 16)) - pos
-        err = min(err, float(np.sqrt(np.min(np.einsum("ij,ij->i", d, d)))))
+        # each row's dot with itself, as ``np.linalg.norm`` takes it (the same bits as before)
+        err = min(err, float(np.sqrt(min(r.dot(r) for r in d))))
     return err
 
 
