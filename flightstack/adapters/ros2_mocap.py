@@ -49,11 +49,10 @@ sample without orientation is not tracked. Frames: ``flightstack.core.frames.pos
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
-
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from flightstack.core.frames import pose_from_ros, pose_to_ros
 from flightstack.core.mocap_codec import MocapSample
@@ -82,7 +81,12 @@ _EXTRA_MSGS = {
 }
 
 
-def _typestore():
+@functools.cache
+def _store():
+    """rosbags' type store with the extra definitions, built on first use: a mission on the
+    project's own mocap codec never imports rosbags (0.1 s of start-up)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
     store = get_typestore(Stores.ROS2_JAZZY)
     types: dict = {}
     for name, text in _EXTRA_MSGS.items():
@@ -90,8 +94,6 @@ def _typestore():
     store.register(types)
     return store
 
-
-_STORE = _typestore()
 
 #: the QoS chunk of a liveliness token for rmw_zenoh's default profile (it writes only the
 #: components that differ from its default, so every component is empty)
@@ -132,7 +134,7 @@ def dds_type_name(ros_type: str) -> str:
 
 def type_hash(ros_type: str) -> str:
     """The type's ``RIHS01_...`` hash (REP 2011), as a Jazzy-or-later publisher puts in its key."""
-    return _STORE.hash_rihs01(ros_type)
+    return _store().hash_rihs01(ros_type)
 
 
 def _strip_slashes(name: str) -> str:
@@ -214,7 +216,7 @@ def decode(raw: bytes | bytearray | memoryview, message: str) -> list[RosPose]:
     ``Ros2DecodeError`` on anything that is not such a message."""
     ros_type = MESSAGES[message]
     try:
-        msg = _STORE.deserialize_cdr(bytes(raw), ros_type)
+        msg = _store().deserialize_cdr(bytes(raw), ros_type)
     except Exception as exc:  # rosbags raises struct, index and its own errors on foreign bytes
         raise Ros2DecodeError(f"not a CDR {ros_type} ({len(raw)} bytes): {exc}") from None
     if message == "PoseStamped":
@@ -229,14 +231,14 @@ def encode_pose_stamped(stamp_ns: int, position: Sequence[float], quat: Sequence
                         frame_id: str = "world") -> bytes:
     """A ``geometry_msgs/msg/PoseStamped`` as CDR (with its encapsulation header), from the
     project's position and (w, x, y, z) quaternion; what a driver publishes for one body."""
-    t = _STORE.types
+    t = _store().types
     (px, py, pz), (qx, qy, qz, qw) = pose_to_ros(position, quat)
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     msg = t[POSE_STAMPED](
         header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=frame_id),
         pose=t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=px, y=py, z=pz),
                                          orientation=t["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw)))
-    return bytes(_STORE.serialize_cdr(msg, POSE_STAMPED))
+    return bytes(_store().serialize_cdr(msg, POSE_STAMPED))
 
 
 def to_sample(pose: RosPose, now_stack: float, now_system_ns: int, seq: int, body: str) -> MocapSample:

@@ -54,7 +54,7 @@ def test_big_endian_cdr_decodes_too():
 
 
 def test_array_messages_decode_by_name():
-    st = r2._STORE  # the two array types are registered there (not in rosbags' stores)
+    st = r2._store()  # the two array types are registered there (not in rosbags' stores)
     tt = st.types
     hdr = tt["std_msgs/msg/Header"](stamp=tt["builtin_interfaces/msg/Time"](sec=7, nanosec=8), frame_id="world")
 
