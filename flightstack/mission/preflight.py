@@ -275,14 +275,23 @@ async def check_arming(cfg, vehicle, ingest, res: PreflightResult, wait_s: float
     st = vehicle.state
     lock = LockstepPreflight(ingest)
     if lock.active:
-        # held: armed state and flight mode come with heartbeats (wall clock, 1 Hz), so wait for
-        # them in wall time while simulated time stands still; then the link window in simulated
-        # time (the position estimate and the attitude stream are sim-time streams), held at its end
-        w0 = time.monotonic()
-        while time.monotonic() - w0 < wait_s and (st.armed is None or st.flight_mode == "UNKNOWN"):
-            await asyncio.sleep(0.01)
+        # the link window in simulated time (the position estimate and the attitude stream are
+        # sim-time streams), held at its end; armed state and flight mode come with heartbeats
+        # (wall clock, 1 Hz), awaited in wall time meanwhile and, if they are not in by the
+        # window's end, on with simulated time standing still. The window starts at the tick
+        # held now and ends at a fixed tick whenever a heartbeat comes: the same run every time
+        async def heard() -> None:
+            w0 = time.monotonic()
+            while time.monotonic() - w0 < wait_s and (st.armed is None or st.flight_mode == "UNKNOWN"):
+                await asyncio.sleep(0.01)
+
+        heartbeat = asyncio.ensure_future(heard())
         window = max(cfg.approach.link_loss_window_s + 0.2, 0.5)
-        await lock.run_to(ingest.clock.now() + window, 10.0 * window + 5.0)
+        try:
+            await lock.run_to(ingest.clock.now() + window, 10.0 * window + 5.0)
+            await heartbeat
+        finally:
+            heartbeat.cancel()
     else:
         # the injected clock (onboard: monotonic), bounded by wall time
         t0, w0 = ingest.clock.now(), time.monotonic()
