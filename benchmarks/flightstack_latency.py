@@ -79,6 +79,35 @@ from sim_px4_bridge.sitl.bridge_process import BridgeProcess  # noqa: E402
 STAGES = ("handoff", "ingest", "wake", "step", "call", "total", "total_loop")
 
 
+def thread_cpu() -> dict[int, tuple[str, float]]:
+    """CPU seconds of each thread of this process so far, by native id, with a name: Python's for
+    its own threads, the kernel's for native ones (Zenoh names its threads rx-N, tx-N, app-N;
+    MAVSDK's are unnamed and show as ``native``)."""
+    import threading
+
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    tick = os.sysconf("SC_CLK_TCK")
+    out: dict[int, tuple[str, float]] = {}
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            comm = Path(f"/proc/self/task/{tid}/comm").read_text().strip()
+            fields = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        name = names.get(int(tid)) or ("native" if comm == Path("/proc/self/comm").read_text().strip() else comm)
+        out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / tick)
+    return out
+
+
+def cpu_by_thread(before: dict, after: dict, wall: float) -> list[tuple[str, float]]:
+    """Per-thread CPU over a window (% of one core), threads of one kind summed (rx-0 + rx-1 ...)."""
+    acc: dict[str, float] = {}
+    for tid, (name, t) in after.items():
+        kind = name.rstrip("0123456789").rstrip("-_") or name
+        acc[kind] = acc.get(kind, 0.0) + (t - before.get(tid, (name, 0.0))[1]) / wall * 100.0
+    return sorted(acc.items(), key=lambda kv: -kv[1])
+
+
 def optimiser_ms(cfg, n: int = 50) -> float:
     plan = make_plan(scripted_policy(cfg), cfg)
     wps = plan.waypoints
@@ -212,7 +241,7 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind
     probe = asyncio.create_task(lag_probe())
     await asyncio.sleep(1.0)  # warm up: filters, discovery, telemetry
     lags.clear()
-    cpu0, wall0 = time.process_time(), time.perf_counter()
+    cpu0, wall0, threads0 = time.process_time(), time.perf_counter(), thread_cpu()
     steps = 0
     n_drone0 = ingest.est["drone"].accepted
     unmatched = 0
@@ -253,6 +282,7 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind
         steps += 1
     wall = time.perf_counter() - wall0
     cpu = (time.process_time() - cpu0) / wall * 100.0
+    by_thread = cpu_by_thread(threads0, thread_cpu(), wall)
     mocap_hz = (ingest.est["drone"].accepted - n_drone0) / wall
     stop.set()
     await probe
@@ -266,7 +296,7 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind
     log.close()
     return {"st": {k: np.array(v) for k, v in st.items()}, "lags": np.array(lags), "cpu": cpu, "steps": steps,
             "seconds": wall, "vision": fwd.sent, "mocap_hz": mocap_hz, "inline": inline,
-            "load": os.getloadavg()[0], "unmatched": unmatched,
+            "load": os.getloadavg()[0], "unmatched": unmatched, "by_thread": by_thread,
             "stamp": "the datagram's sendto on the adapter's socket" if raw is not None
             else "MAVSDK's setpoint call returned (MAVSDK owns the socket: may be before the datagram left)"}
 
@@ -379,6 +409,9 @@ def report(r: dict, hz: float) -> None:
     g = r["lags"]
     print(f"  event-loop lag (5 ms sleeps): median {np.median(g):.3f} ms, p99 {np.percentile(g, 99):.3f} ms; "
           f"CPU {r['cpu']:.1f} % of one core")
+    print("  CPU by thread (% of one core): " + ", ".join(f"{k} {v:.1f}" for k, v in r["by_thread"] if v >= 0.05)
+          + " (MainThread: the asyncio loop; rx/tx/app: Zenoh; native: MAVSDK's; fs-mavlink-rx: the adapter's "
+          "MAVLink socket; fs-log: the flight log's writer; fs-setpoint/fs-vision: the MAVSDK call executors)")
 
 
 def main() -> int:

@@ -85,8 +85,8 @@ class MocapTicker:
 class LockstepTicker:
     """Steps on the bridge's clock ticks (every ``k``-th tick for the setpoint rate), acks each tick.
 
-    A tick that is not a step is acked at once; a step's ticks are acked in ``done()``, after
-    its setpoints were sent. Ticks are handed over by a bare future (see ``MocapTicker``), and
+    A tick that is not a step is acked at once (on arrival, when the step task is waiting with
+    nothing unacked); a step's ticks are acked in ``done()``, after its setpoints were sent. Ticks are handed over by a bare future (see ``MocapTicker``), and
     the wait for one is bounded: after 2 s without a tick the step runs on wall time, so the
     health checks see a bridge that stopped.
     """
@@ -102,10 +102,19 @@ class LockstepTicker:
         ingest.tick_listeners.append(self._on_tick)
 
     def _on_tick(self, tick) -> None:
-        self._ticks.append(tick)
         w = self._waiter
+        if (w is not None and not w.done() and not self._ticks and not self._pending
+                and not self._is_step(tick)):
+            # the step task waits with nothing queued or unacked, and this tick is no step: ack it
+            # here, without waking the task (half the ticks at 100 Hz mocap and 50 Hz setpoints)
+            self.ingest.ack(tick)
+            return
+        self._ticks.append(tick)
         if w is not None and not w.done():
             w.set_result(True)
+
+    def _is_step(self, tick) -> bool:
+        return tick.t - self._last_t >= 1.0 / self.hz - 1e-6
 
     @staticmethod
     def _timeout(w: asyncio.Future) -> None:
@@ -129,7 +138,7 @@ class LockstepTicker:
                     return  # the bridge stopped ticking: step on wall time so health sees it
             tick = self._ticks.pop(0)
             self._pending.append(tick)
-            if tick.t - self._last_t >= 1.0 / self.hz - 1e-6:
+            if self._is_step(tick):
                 self._last_t = tick.t
                 self.trigger_perf = self.ingest.last_arrival_perf.get("drone")
                 return
