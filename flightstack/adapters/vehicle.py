@@ -467,6 +467,31 @@ class Vehicle:
         self.link = StreamLossMonitor(hz, window_s)
         self.link_stream_hz = float(hz)
 
+    async def request_heartbeat(self) -> bool:
+        """Ask the autopilot for a HEARTBEAT now (MAV_CMD_REQUEST_MESSAGE 0, through MAVSDK's
+        MAVLink-direct plugin): armed state and flight mode come only with heartbeats, 1 Hz on
+        PX4, and the preflight need not wait up to a second for the first one after its
+        subscriptions. True if the autopilot accepted; best effort (the 1 Hz one comes anyway)."""
+        import json
+
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
+
+        if "mavlink_direct" not in self._plugins:
+            self._plugins["mavlink_direct"] = MavlinkDirect(self._system)
+        md = self._plugins["mavlink_direct"]
+        sysid = int(self._system.get_system_id())
+        fields = {"target_system": sysid, "target_component": 1, "command": 512, "confirmation": 0,
+                  "param1": 0.0, "param2": 0.0, "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
+        try:
+            ack = await self._command("requesting a heartbeat", lambda: md.send_command(
+                MavlinkMessage("COMMAND_LONG", 0, 0, sysid, 1, json.dumps(fields))), timeout_s=2.0)
+        except VehicleError:
+            return False
+        try:
+            return int(json.loads(ack.fields_json).get("result", -1)) == 0
+        except (ValueError, TypeError, AttributeError):
+            return False
+
     async def stop_unread_streams(self) -> list[str]:
         """Turn off every stream of ``UNREAD_STREAMS``; returns the ones the autopilot refused
         (each with PX4's answer). Not a safety matter: a refusal only costs CPU and bandwidth."""

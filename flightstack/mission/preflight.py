@@ -252,6 +252,9 @@ async def check_vehicle(cfg, vehicle, res: PreflightResult, timeout_s: float) ->
         await vehicle.request_link_stream(a.link_stream_hz, a.link_loss_window_s)
     except VehicleError as exc:
         res.add("mavlink link", False, f"MAVLink link: {exc}")
+    if hasattr(vehicle, "request_heartbeat"):
+        # armed state and flight mode come with heartbeats (1 Hz): one now, for the arming check
+        await vehicle.request_heartbeat()
     if hasattr(vehicle, "stop_unread_streams"):
         refused = await vehicle.stop_unread_streams()
         res.add("telemetry", True, ("unread streams off: " + ", ".join(UNREAD_STREAMS)) if not refused else

@@ -290,3 +290,31 @@ def test_the_streams_nobody_reads_are_turned_off_on_a_real_bridge():
     assert all(before[k] > 5 for k in names), before
     assert all(after[k] == 0 for k in UNREAD_STREAMS), after
     assert after["read: ATTITUDE_QUATERNION"] >= 40 and after["read: LOCAL_POSITION_NED"] >= 20, after
+
+
+def test_a_heartbeat_is_there_when_asked_for():
+    """Armed state and flight mode come only with HEARTBEATs (1 Hz): MAV_CMD_REQUEST_MESSAGE 0
+    through MAVSDK's MAVLink-direct plugin is accepted by the bridge as by PX4, and the state
+    it brings is in the adapter's snapshot within the command's round trip."""
+    import time
+    from pathlib import Path
+
+    from flightstack.adapters.clock import MonotonicClock
+    from sim_px4_bridge.sitl.bridge_process import BridgeProcess
+
+    async def go(br):
+        v = Vehicle(br.ports.mavsdk_url, MonotonicClock())
+        await v.connect(10.0)
+        try:
+            v.state.armed, v.state.flight_mode = None, "UNKNOWN"  # forget what discovery brought
+            w0 = time.monotonic()
+            ok = await v.request_heartbeat()
+            while v.state.armed is None and time.monotonic() - w0 < 0.5:
+                await asyncio.sleep(0.005)
+            return ok, v.state.armed, v.state.flight_mode
+        finally:
+            await v.close()
+
+    with BridgeProcess(config=Path("mission_configs/nominal.toml").resolve(), quiet=True, extra=["--no-lockstep"]) as br:
+        ok, armed, mode = asyncio.run(go(br))
+    assert ok and armed is False and mode == "HOLD"
