@@ -14,14 +14,19 @@ What it does and why (see docs/mavlink-zenoh-notes.md for the measured facts):
   joined at interpreter exit, so the process printed its result and then hung for ever (the
   ``offboard_denied`` scenario's 240 s CI hang: the offboard stop after the denied start was
   still in flight when the mission ended).
-* Setpoints are confirmed *sent*: MAVSDK 4.1's setpoint call returns before the datagram is on
-  the wire (measured here: 150 of 500 calls had not sent it yet when they returned), so in
-  lockstep an ack right after the call could overtake the setpoint and the bridge stepped a frame
-  on the old one (a load-dependent outcome). For ``udpin://`` URLs the adapter therefore owns the
-  UDP socket (``_RawUdpLink``: MAVSDK on a ``raw://`` connection, bytes in and out through it,
-  the same datagrams on the same port as MAVSDK's own udpin), sees each outgoing
-  SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET, and a setpoint call returns only once the
-  datagram carrying *its* values was sent (at most ``SETPOINT_SENT_TIMEOUT_S``; counted if not).
+* For ``udpin://`` URLs the adapter owns the UDP socket (``_RawUdpLink``: MAVSDK on a ``raw://``
+  connection, bytes in and out through it, the same datagrams on the same port as MAVSDK's own
+  udpin), and the setpoint and vision streams are the stack's own frames
+  (``flightstack.core.mavlink_wire``: the bytes MAVSDK would send, from the stack's component),
+  sent on the loop thread with one ``sendto``: a setpoint has left when its call returns, with
+  no executor hop, native call or MAVSDK send thread in between (50 setpoints and 40 vision
+  estimates a second). MAVSDK's own re-sends of its last offboard setpoint (20 Hz) are dropped
+  at the socket, so PX4's offboard-loss failsafe sees the stack's stream alone; MAVSDK still gets
+  the current setpoint before its offboard start, which it requires.
+* Where MAVSDK owns the socket (other URLs) setpoints go through MAVSDK on their executor and are
+  confirmed *sent* when the adapter can see them: MAVSDK 4.1's setpoint call returns before the
+  datagram is on the wire (measured: 150 of 500 calls had not sent it yet when they returned), so
+  in lockstep an ack right after the call could overtake the setpoint.
 * Telemetry the stack does not read is turned off (``stop_unread_streams``: MAV_CMD_SET_MESSAGE_INTERVAL
   -1 through MAVSDK's ``set_rate_*(-1)``; a rate of 0 leaves PX4's default on): PX4's onboard link
   sends ATTITUDE at 100 Hz, HIGHRES_IMU and GLOBAL_POSITION_INT at 50, ODOMETRY at 30 and VFR_HUD at
@@ -48,11 +53,13 @@ import queue
 import socket
 import struct
 import threading
+import time
 from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 from flightstack.adapters.clock import Clock
+from flightstack.core.mavlink_wire import SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED, Mav2Frames
 from flightstack.mission.health import StreamLossMonitor
 from flightstack.core.frames import (
     enu_to_ned,
@@ -97,6 +104,18 @@ class _RawUdpLink:
         self._expect: tuple[int, Callable[[bytes], bool], asyncio.AbstractEventLoop, asyncio.Future] | None = None
         self._thread: threading.Thread | None = None
         self.closed = False
+        #: MAVSDK's own SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET are dropped (the
+        #: stack streams its own), counted in ``dropped_mavsdk_setpoints``
+        self.drop_mavsdk_setpoints = False
+        self.dropped_mavsdk_setpoints = 0
+
+    def send_own(self, data: bytes) -> bool:
+        """The stack's own frame, on the caller's thread; False if there is nobody to send to."""
+        peer = self.peer
+        if peer is None or self.closed:
+            return False
+        self.sock.sendto(data, peer)
+        return True
 
     def start(self, deliver: Callable[[bytes], None]) -> None:
         def rx() -> None:
@@ -117,9 +136,13 @@ class _RawUdpLink:
         self._thread.start()
 
     def send(self, data: bytes) -> None:
-        """MAVSDK's thread: put the bytes on the wire, then tell a waiting setpoint call."""
+        """MAVSDK's thread: put the bytes on the wire (not its setpoints while the stack streams
+        its own), then tell a waiting setpoint call."""
         peer = self.peer
         if peer is None or self.closed:
+            return
+        if self.drop_mavsdk_setpoints and _msgid(data) in (SET_POSITION_TARGET_LOCAL_NED, SET_ATTITUDE_TARGET):
+            self.dropped_mavsdk_setpoints += 1
             return
         try:
             self.sock.sendto(data, peer)
@@ -168,6 +191,15 @@ class _RawUdpLink:
             pass
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(2.0)
+
+
+def _msgid(data: bytes) -> int | None:
+    """The message id of one MAVLink 2 or 1 frame (None: not a frame)."""
+    if len(data) >= 10 and data[0] == 0xFD:
+        return data[7] | (data[8] << 8) | (data[9] << 16)
+    if len(data) >= 6 and data[0] == 0xFE:
+        return data[5]
+    return None
 
 
 def _parse_udpin(url: str) -> tuple[str, int] | None:
@@ -303,6 +335,12 @@ class Vehicle:
         self._subs: list[tuple[Any, str, Any]] = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self.setpoints_sent = 0
+        #: the stack's own frames (where the adapter owns the socket), their target and time base
+        self._frames: Mav2Frames | None = None
+        self._target: tuple[int, int] = (1, 1)
+        self._boot = time.monotonic()
+        #: the last setpoint as a MAVSDK call: given to MAVSDK before its offboard start
+        self._last_setpoint_call: Callable[[], Any] | None = None
 
     # ---------------------------------------------------------------- connection
     async def connect(self, timeout_s: float = 5.0) -> None:
@@ -339,6 +377,10 @@ class Vehicle:
             raise VehicleError(f"vehicle: no vehicle answered on {self.url} within {timeout_s:g} s "
                                "(no autopilot heartbeat: is the bridge or PX4 running, on that port?)")
         self._system = system._system  # the native system: plugins below are the native ones
+        if self._raw is not None:
+            sysid = int(self._system.get_system_id())
+            self._target = (sysid, 1)  # the autopilot (MAV_COMP_ID_AUTOPILOT1)
+            self._frames = Mav2Frames(sysid)  # the companion computer is a component of that system
         from mavsdk.plugins.action import Action
         from mavsdk.plugins.mocap import Mocap
         from mavsdk.plugins.offboard import Offboard
@@ -537,6 +579,11 @@ class Vehicle:
         await self._command("land", lambda: self._plugins["action"].land())
 
     async def offboard_start(self) -> None:
+        last = self._last_setpoint_call
+        if self._frames is not None and last is not None:
+            # MAVSDK starts offboard only once it has a setpoint of its own: the stack's last one
+            # (its re-sends are dropped at the socket)
+            await self._command("offboard start (MAVSDK's setpoint)", last)
         await self._command("offboard start", lambda: self._plugins["offboard"].start())
 
     async def offboard_stop(self) -> None:
@@ -555,17 +602,22 @@ class Vehicle:
         p = PositionNedYaw(n, e, d, yaw_deg)
         v = VelocityNedYaw(vn, ve, vd, yaw_deg)
         off = self._plugins["offboard"]
+        acc = enu_to_ned(acc_enu) if acc_enu is not None else None
+        if acc is None:
+            call = (lambda: off.set_position_velocity_ned(p, v))
+        else:
+            a = AccelerationNed(*acc)
+            call = (lambda: off.set_position_velocity_acceleration_ned(p, v, a))
+        if self._frames is not None:
+            self._own_setpoint(self._frames.position_target(self._boot_ms(), self._target, (n, e, d), (vn, ve, vd),
+                                                            math.radians(yaw_deg), acc), call)
+            return
         want = struct.pack("<6f", n, e, d, vn, ve, vd)  # x y z vx vy vz, as the message carries them
 
         def match(payload: bytes) -> bool:
             return payload[4:28] == want
 
-        if acc_enu is None:
-            await self._setpoint(lambda: off.set_position_velocity_ned(p, v), (_MSG_SET_POSITION_TARGET_LOCAL_NED, match))
-        else:
-            a = AccelerationNed(*enu_to_ned(acc_enu))
-            await self._setpoint(lambda: off.set_position_velocity_acceleration_ned(p, v, a),
-                                 (_MSG_SET_POSITION_TARGET_LOCAL_NED, match))
+        await self._setpoint(call, (_MSG_SET_POSITION_TARGET_LOCAL_NED, match))
 
     async def set_attitude(self, quat_enu_flu: Sequence[float], thrust: float) -> None:
         from mavsdk.plugins.offboard import Attitude
@@ -574,6 +626,11 @@ class Vehicle:
         roll, pitch, yaw = quat_to_euler(q_ned)
         a = Attitude(math.degrees(roll), math.degrees(pitch), math.degrees(yaw), float(min(1.0, max(0.0, thrust))))
         off = self._plugins["offboard"]
+        if self._frames is not None:
+            q_wire = q_ned if q_ned[0] >= 0.0 else tuple(-c for c in q_ned)  # one hemisphere, as MAVSDK's
+            self._own_setpoint(self._frames.attitude_target(self._boot_ms(), self._target, q_wire, a.thrust_value),
+                               lambda: off.set_attitude(a))
+            return
         want_thrust = struct.pack("<f", a.thrust_value)
 
         def match(payload: bytes) -> bool:  # q[4] then three rates, then thrust
@@ -583,6 +640,23 @@ class Vehicle:
             return abs(sum(x * y for x, y in zip(q, q_ned))) > 1.0 - 1e-4  # MAVSDK re-derives q from Euler
 
         await self._setpoint(lambda: off.set_attitude(a), (_MSG_SET_ATTITUDE_TARGET, match))
+
+    def _boot_ms(self) -> int:
+        return int((time.monotonic() - self._boot) * 1000.0)
+
+    def _own_setpoint(self, frame: bytes, mavsdk_call: Callable[[], Any]) -> None:
+        """One of the stack's own setpoint frames out now (``mavsdk_call``: the same setpoint for
+        MAVSDK, kept for its offboard start)."""
+        raw = self._raw
+        try:
+            sent = raw.send_own(frame)
+        except OSError as exc:
+            raise VehicleError(f"vehicle: setpoint not sent: {exc}") from None
+        if not sent:
+            raise VehicleError("vehicle: setpoint not sent: no autopilot heard on the link yet")
+        raw.drop_mavsdk_setpoints = True
+        self._last_setpoint_call = mavsdk_call
+        self.setpoints_sent += 1
 
     async def _setpoint(self, fn: Callable[[], Any], sent: tuple[int, Callable[[bytes], bool]] | None = None) -> None:
         """One setpoint; with the adapter's own socket, returns once the datagram with these values left."""
@@ -618,6 +692,17 @@ class Vehicle:
 
         n, e, d = enu_to_ned(pos_enu)
         roll, pitch, yaw = quat_to_euler(quat_enu_flu_to_ned_frd(quat_enu_flu))
+        loop = asyncio.get_running_loop()
+        if self._frames is not None:  # the stack's own frame, sent now: a future already done
+            fut = loop.create_future()
+            try:
+                if self._raw.send_own(self._frames.vision_position(time.time_ns() // 1000, (n, e, d), roll, pitch, yaw)):
+                    fut.set_result(None)
+                else:
+                    fut.set_exception(VehicleError("vehicle: vision estimate not sent: no autopilot heard yet"))
+            except OSError as exc:
+                fut.set_exception(VehicleError(f"vehicle: vision estimate not sent: {exc}"))
+            return fut
         msg = VisionPositionEstimate(0, PositionBody(n, e, d), AngleBody(roll, pitch, yaw), Covariance([math.nan]))
         mocap = self._plugins["mocap"]
-        return asyncio.get_running_loop().run_in_executor(self._vision_pool, lambda: mocap.set_vision_position_estimate(msg))
+        return loop.run_in_executor(self._vision_pool, lambda: mocap.set_vision_position_estimate(msg))

@@ -1,0 +1,93 @@
+"""MAVLink 2 frames of the three messages the stack streams itself: setpoints and vision. Pure.
+
+Why the stack packs these itself instead of asking MAVSDK (which stays the vehicle interface for
+everything else: discovery, telemetry, commands, parameters, offboard start and stop): a setpoint
+through MAVSDK is an executor hop, a native call, MAVSDK's own send queue and thread, and a
+callback back into Python before the datagram leaves, about 50 times a second, plus a vision
+estimate 40 times a second the same way. Where the adapter owns the UDP socket under MAVSDK
+(``flightstack.adapters.vehicle``), a frame packed here leaves on the loop thread with one
+``sendto``, the same bytes MAVSDK would send for the same values (tested against pymavlink's
+encoder). MAVSDK also re-sends its last offboard setpoint at 20 Hz on its own; the adapter drops
+those, so PX4's offboard-loss failsafe sees the stack's own stream, and a stack that stops
+streaming is a loss PX4 acts on, not a stale setpoint repeated for it.
+
+The frames carry their own component id (``STACK_COMPONENT``, MAV_COMP_ID_ONBOARD_COMPUTER) with
+its own sequence numbers, so a receiver's per-component loss count sees two clean streams, MAVSDK's
+and the stack's. MAVLink 2 drops trailing zero bytes of the payload (as pymavlink does).
+"""
+
+from __future__ import annotations
+
+import struct
+
+__all__ = ["Mav2Frames", "STACK_COMPONENT", "SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET",
+           "VISION_POSITION_ESTIMATE", "TYPE_MASK_POS_VEL_YAW", "TYPE_MASK_POS_VEL_ACC_YAW", "crc_x25"]
+
+#: MAV_COMP_ID_ONBOARD_COMPUTER: the stack's stream, beside MAVSDK's own component
+STACK_COMPONENT = 191
+SET_ATTITUDE_TARGET = 82
+SET_POSITION_TARGET_LOCAL_NED = 84
+VISION_POSITION_ESTIMATE = 102
+#: per message id: (CRC_EXTRA of the message definition, the payload's struct in wire order)
+_DEFS: dict[int, tuple[int, struct.Struct]] = {
+    # time_boot_ms, x y z vx vy vz afx afy afz yaw yaw_rate, type_mask, target sys/comp, frame
+    SET_POSITION_TARGET_LOCAL_NED: (143, struct.Struct("<I11fHBBB")),
+    # time_boot_ms, q[4], body roll/pitch/yaw rate, thrust, target sys/comp, type_mask (the
+    # thrust_body extension is left out: all zero, MAVLink 2 would drop it)
+    SET_ATTITUDE_TARGET: (49, struct.Struct("<I4f4fBBB")),
+    # usec, x y z roll pitch yaw, covariance[21], reset_counter
+    VISION_POSITION_ESTIMATE: (158, struct.Struct("<Q6f21fB")),
+}
+#: SET_POSITION_TARGET_LOCAL_NED type masks as MAVSDK sets them: acceleration and yaw rate
+#: ignored, or yaw rate only
+TYPE_MASK_POS_VEL_YAW = 0x9C0
+TYPE_MASK_POS_VEL_ACC_YAW = 0x800
+#: SET_ATTITUDE_TARGET: body rates ignored
+_ATT_IGNORE_RATES = 0x07
+MAV_FRAME_LOCAL_NED = 1
+_NAN = float("nan")
+
+
+def crc_x25(data: bytes, crc: int = 0xFFFF) -> int:
+    """MAVLink's CRC-16/MCRF4XX over ``data``."""
+    for b in data:
+        tmp = b ^ (crc & 0xFF)
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc
+
+
+class Mav2Frames:
+    """Packs the stack's frames as ``sysid``/``compid`` with one sequence counter."""
+
+    def __init__(self, sysid: int, compid: int = STACK_COMPONENT) -> None:
+        self.sysid = sysid
+        self.compid = compid
+        self.seq = 0
+
+    def frame(self, msgid: int, *fields) -> bytes:
+        extra, fmt = _DEFS[msgid]
+        payload = fmt.pack(*fields).rstrip(b"\0") or b"\0"
+        header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, self.seq, self.sysid, self.compid,
+                             msgid & 0xFFFF, msgid >> 16)
+        self.seq = (self.seq + 1) & 0xFF
+        crc = crc_x25(bytes([extra]), crc_x25(header[1:] + payload))
+        return header + payload + struct.pack("<H", crc)
+
+    def position_target(self, time_boot_ms: int, target: tuple[int, int], pos_ned, vel_ned, yaw_rad: float,
+                        acc_ned=None) -> bytes:
+        """SET_POSITION_TARGET_LOCAL_NED: position, velocity (and acceleration) and yaw, NED."""
+        a = acc_ned if acc_ned is not None else (0.0, 0.0, 0.0)
+        mask = TYPE_MASK_POS_VEL_YAW if acc_ned is None else TYPE_MASK_POS_VEL_ACC_YAW
+        return self.frame(SET_POSITION_TARGET_LOCAL_NED, time_boot_ms & 0xFFFFFFFF, *pos_ned, *vel_ned, *a,
+                          yaw_rad, 0.0, mask, target[0], target[1], MAV_FRAME_LOCAL_NED)
+
+    def attitude_target(self, time_boot_ms: int, target: tuple[int, int], q_ned_frd, thrust: float) -> bytes:
+        """SET_ATTITUDE_TARGET: attitude quaternion (w, x, y, z; NED to FRD) and thrust 0..1."""
+        return self.frame(SET_ATTITUDE_TARGET, time_boot_ms & 0xFFFFFFFF, *q_ned_frd, 0.0, 0.0, 0.0, thrust,
+                          target[0], target[1], _ATT_IGNORE_RATES)
+
+    def vision_position(self, usec: int, pos_ned, roll: float, pitch: float, yaw: float) -> bytes:
+        """VISION_POSITION_ESTIMATE with an unknown covariance (NaN first: PX4 then takes its
+        EKF2_EV noise parameters), as MAVSDK sends it."""
+        return self.frame(VISION_POSITION_ESTIMATE, usec, *pos_ned, roll, pitch, yaw, _NAN, *([0.0] * 20), 0)
