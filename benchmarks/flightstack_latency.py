@@ -40,11 +40,21 @@ Load: by default the machine as it is (other work shares its 2 cores: the load a
 printed); ``--hogs N`` starts N busy-looping processes for the run (one = a training job on one
 core; two = both cores saturated). ``--compare`` measures setpoints on their own executor and
 inline (on the loop thread, ``approach.setpoint_inline``) back to back, each against its own
-bridge, and prints both; the last line is for what the config selects.
+bridge, and prints both; the last line is for what the config selects. (That choice applies only
+where MAVSDK owns the socket; on the bridge's ``udpin://`` link the adapter owns it and sends the
+stack's own frames from the loop thread either way.)
+
+The floor, measured in the same run on the same bridge before the stack's window: a process of
+its own doing the least a mocap-to-setpoint loop can do in Python (the Zenoh callback decodes the
+sample, packs a SET_POSITION_TARGET_LOCAL_NED with pymavlink and ``sendto``s it, every second
+sample); the stack's latency and CPU are printed as ratios to it. ``CPU by thread`` splits the
+stack's CPU by thread kind (the asyncio loop, Zenoh's threads, MAVSDK's native threads, the
+adapter's MAVLink receiver, the log writer, the executors).
 
 Run: ``python benchmarks/flightstack_latency.py [--seconds 10] [--hogs N] [--compare]``; the
 last line is ``mocap_to_setpoint_median_ms=<m> mocap_to_setpoint_p99_ms=<p> loop_lag_p99_ms=<l>
-cpu_percent=<c> optimiser_ms=<o>``.
+cpu_percent=<c> optimiser_ms=<o> floor_median_ms=<fm> floor_p99_ms=<fp> floor_cpu_percent=<fc>
+ratio_median=<x> ratio_p99=<y> ratio_cpu=<z>``.
 """
 
 from __future__ import annotations

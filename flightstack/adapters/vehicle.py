@@ -313,9 +313,9 @@ class Vehicle:
     def __init__(self, url: str, clock: Clock, on_telemetry: Callable[[str, dict], None] | None = None,
                  inline_setpoints: bool = False) -> None:
         self.url = url
-        #: MAVSDK's setpoint calls encode and send one datagram and wait for no answer (measured
-        #: here: 0.05 ms median, 0.4 ms p99); inline, they skip the executor's thread hop, which
-        #: is what costs the latency tail on a loaded machine. Off by default (own executor).
+        #: where MAVSDK owns the socket: its setpoint calls encode and send one datagram and wait
+        #: for no answer; inline, they skip the executor's thread hop. Off by default (own
+        #: executor). Where the adapter owns the socket the stack sends its own frames instead.
         self.inline_setpoints = inline_setpoints
         self.clock = clock
         self.state = VehicleState()

@@ -214,7 +214,7 @@ class ApproachConfig:
     prestream_s: float = _f(1.2, 0.5, 10.0, "s", "setpoints streamed before the switch to offboard")
     mocap_timeout_s: float = _f(0.1, 0.01, 5.0, "s", "drone or weight sample older than this: health fails")
     vision_hz: float = _f(40.0, 30.0, 50.0, "Hz", "vision estimate rate forwarded to PX4")
-    setpoint_inline: bool = _f(False, doc="call MAVSDK's setpoint on the loop thread (0.05 ms, no ack wait) instead of its own executor")
+    setpoint_inline: bool = _f(False, doc="where MAVSDK owns the link (not udpin://, whose setpoints are the stack's own frames): call MAVSDK's setpoint on the loop thread instead of its own executor")
     mocap_max_speed_mps: float = _f(15.0, 0.5, 100.0, "m/s", "a sample implying a faster jump is rejected")
     mocap_rate_tolerance: float = _f(0.2, 0.01, 0.9, "", "warn when a body's rate leaves rate_hz x (1 +- this)")
     tilt_accel_margin: float = _f(0.7, 0.1, 1.0, "", "path acceleration <= this x g tan(MPC_TILTMAX_AIR): the rest is for tracking")
