@@ -16,13 +16,16 @@ What it does and why (see docs/mavlink-zenoh-notes.md for the measured facts):
   still in flight when the mission ended).
 * For ``udpin://`` URLs the adapter owns the UDP socket (``_RawUdpLink``: MAVSDK on a ``raw://``
   connection, bytes in and out through it, the same datagrams on the same port as MAVSDK's own
-  udpin), and the setpoint and vision streams are the stack's own frames
+  udpin), and the position setpoint and vision streams are the stack's own frames
   (``flightstack.core.mavlink_wire``: the bytes MAVSDK would send, from the stack's component),
   sent on the loop thread with one ``sendto``: a setpoint has left when its call returns, with
   no executor hop, native call or MAVSDK send thread in between (50 setpoints and 40 vision
   estimates a second). MAVSDK's own re-sends of its last offboard setpoint (20 Hz) are dropped
-  at the socket, so PX4's offboard-loss failsafe sees the stack's stream alone; MAVSDK still gets
-  the current setpoint before its offboard start, which it requires.
+  at the socket while the stack streams position, so PX4's offboard-loss failsafe sees the
+  stack's stream; MAVSDK still gets the current setpoint before its offboard start, which it
+  requires. Attitude setpoints (the descent) still go through MAVSDK, confirmed sent as below:
+  MAVSDK derives their quaternion from Euler angles, and the simulated descents and their
+  fault scenarios were measured with exactly those bytes.
 * Where MAVSDK owns the socket (other URLs) setpoints go through MAVSDK on their executor and are
   confirmed *sent* when the adapter can see them: MAVSDK 4.1's setpoint call returns before the
   datagram is on the wire (measured: 150 of 500 calls had not sent it yet when they returned), so
@@ -104,9 +107,9 @@ class _RawUdpLink:
         self._expect: tuple[int, Callable[[bytes], bool], asyncio.AbstractEventLoop, asyncio.Future] | None = None
         self._thread: threading.Thread | None = None
         self.closed = False
-        #: MAVSDK's own SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET are dropped (the
-        #: stack streams its own), counted in ``dropped_mavsdk_setpoints``
-        self.drop_mavsdk_setpoints = False
+        #: MAVSDK's own setpoint messages dropped here (the stack streams its position setpoints
+        #: itself; its attitude setpoints go through MAVSDK), counted in ``dropped_mavsdk_setpoints``
+        self.drop_mavsdk: frozenset[int] = frozenset()
         self.dropped_mavsdk_setpoints = 0
 
     def send_own(self, data: bytes) -> bool:
@@ -141,7 +144,7 @@ class _RawUdpLink:
         peer = self.peer
         if peer is None or self.closed:
             return
-        if self.drop_mavsdk_setpoints and _msgid(data) in (SET_POSITION_TARGET_LOCAL_NED, SET_ATTITUDE_TARGET):
+        if self.drop_mavsdk and _msgid(data) in self.drop_mavsdk:
             self.dropped_mavsdk_setpoints += 1
             return
         try:
@@ -626,11 +629,12 @@ class Vehicle:
         roll, pitch, yaw = quat_to_euler(q_ned)
         a = Attitude(math.degrees(roll), math.degrees(pitch), math.degrees(yaw), float(min(1.0, max(0.0, thrust))))
         off = self._plugins["offboard"]
-        if self._frames is not None:
-            q_wire = q_ned if q_ned[0] >= 0.0 else tuple(-c for c in q_ned)  # one hemisphere, as MAVSDK's
-            self._own_setpoint(self._frames.attitude_target(self._boot_ms(), self._target, q_wire, a.thrust_value),
-                               lambda: off.set_attitude(a))
-            return
+        if self._raw is not None:
+            # attitude setpoints go through MAVSDK (its Euler round trip is what the missions were
+            # flown with); its re-sends of them pass while they are what the stack flies, its
+            # stale position setpoint does not
+            self._raw.drop_mavsdk = frozenset({SET_POSITION_TARGET_LOCAL_NED})
+            self._last_setpoint_call = lambda: off.set_attitude(a)
         want_thrust = struct.pack("<f", a.thrust_value)
 
         def match(payload: bytes) -> bool:  # q[4] then three rates, then thrust
@@ -654,7 +658,7 @@ class Vehicle:
             raise VehicleError(f"vehicle: setpoint not sent: {exc}") from None
         if not sent:
             raise VehicleError("vehicle: setpoint not sent: no autopilot heard on the link yet")
-        raw.drop_mavsdk_setpoints = True
+        raw.drop_mavsdk = frozenset({SET_POSITION_TARGET_LOCAL_NED, SET_ATTITUDE_TARGET})
         self._last_setpoint_call = mavsdk_call
         self.setpoints_sent += 1
 

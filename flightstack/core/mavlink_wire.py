@@ -1,4 +1,4 @@
-"""MAVLink 2 frames of the three messages the stack streams itself: setpoints and vision. Pure.
+"""MAVLink 2 frames of the messages the stack can stream itself: setpoints and vision. Pure.
 
 Why the stack packs these itself instead of asking MAVSDK (which stays the vehicle interface for
 everything else: discovery, telemetry, commands, parameters, offboard start and stop): a setpoint
