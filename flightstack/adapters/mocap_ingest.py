@@ -1,12 +1,11 @@
 """Mocap over Zenoh into the asyncio loop, and the drone's pose on to PX4 as a vision estimate.
 
 Why this shape: Zenoh 1.10's Python API has no asyncio; a subscriber's callback runs on a Zenoh
-thread. That callback does the least possible (copy the bytes, read the arrival time) and puts
-the sample in the ingest's one inbox, waking the loop with ``call_soon_threadsafe`` only when the
-inbox was empty; decoding, validation and the Kalman filter run on the loop, so the estimators
-need no locks. One inbox for every key (the bodies, the clock ticks, the ground truth) keeps their
-arrival order, and a frame's samples and its tick, published together, cost the loop one wake-up
-instead of one each. The session is loopback-only (the bridge's
+thread. That callback does the least possible (copy the bytes, read the arrival time) and posts
+the sample to the ingest's one inbox (``flightstack.adapters.loop_inbox``); decoding, validation
+and the Kalman filter run on the loop, so the estimators need no locks. One inbox for every key
+(the bodies, the clock ticks, the ground truth) keeps their arrival order, and a frame's samples
+and its tick, published together, cost the loop one wake-up instead of one each. The session is loopback-only (the bridge's
 ``flightstack.core.zenoh_config``): peer mode, no scouting, connect to the one endpoint.
 
 The payload format and the lockstep clock protocol belong to the bridge
@@ -30,14 +29,13 @@ from __future__ import annotations
 
 import asyncio
 import re
-import threading
 import time
-from collections import deque
-from typing import Any, Callable
+from typing import Callable
 
 from flightstack.adapters import ros2_mocap
 from flightstack.adapters.clock import Clock
 from flightstack.adapters.estimator import BodyEstimator, EstimatorSettings
+from flightstack.adapters.loop_inbox import LoopInbox
 from flightstack.core.mocap_codec import MocapDecodeError, decode
 from flightstack.core.sim_clock import ClockTick, SimClock, ack_key, decode_tick, decode_truth, encode_ack, truth_key
 from flightstack.core.zenoh_config import connect_config, in_order, open_session
@@ -74,11 +72,8 @@ class MocapIngest:
         self._subs: list = []
         self._ack_pub = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        #: what the Zenoh threads handed over, ``(consume, args)`` in arrival order, and whether a
-        #: drain of it is already scheduled on the loop (``_post``)
-        self._inbox: deque[tuple[Callable, tuple]] = deque()
-        self._inbox_lock = threading.Lock()
-        self._drain_scheduled = False
+        #: what the Zenoh threads hand over, in arrival order (made with the loop, in ``start``)
+        self.inbox: LoopInbox | None = None
         #: wall-clock (perf_counter) arrival of each body's latest sample on the Zenoh thread
         self.last_arrival_perf: dict[str, float] = {}
         #: when the loop picked that sample up (the thread hand-off ends) and when its filter
@@ -114,6 +109,7 @@ class MocapIngest:
 
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
+        self.inbox = LoopInbox(self._loop)
         conf = connect_config(self.cfg.mocap.zenoh_endpoint, self.connect_timeout_ms)
         try:
             self._session = await self._loop.run_in_executor(None, open_session, conf)
@@ -136,31 +132,10 @@ class MocapIngest:
     def _ros2_handler(self, route: ros2_mocap.Ros2Route):
         return self._hand_over(self._on_ros2, route)
 
-    def _post(self, consume: Callable, *args: Any) -> None:
-        """(A Zenoh thread.) ``consume(*args)`` to run on the loop, after everything posted before it."""
-        with self._inbox_lock:
-            self._inbox.append((consume, args))
-            if self._drain_scheduled:
-                return
-            self._drain_scheduled = True
-        try:
-            self._loop.call_soon_threadsafe(self._drain)
-        except RuntimeError:
-            pass  # the loop is closed: shutting down
-
-    def _drain(self) -> None:
-        """(The loop.) Everything in the inbox, in order; what arrives meanwhile is taken too."""
-        with self._inbox_lock:
-            self._drain_scheduled = False
-        inbox = self._inbox
-        while inbox:
-            consume, args = inbox.popleft()
-            consume(*args)
-
     def _hand_over(self, consume: Callable, key: object):
         """A Zenoh callback that copies the payload and posts ``consume(key, raw, perf)`` to the
         loop: the Zenoh thread does nothing else."""
-        post = self._post
+        post = self.inbox.post
 
         def on_sample(sample) -> None:
             raw = sample.payload.to_bytes()
@@ -178,13 +153,13 @@ class MocapIngest:
             callback(rec)
 
         def on_truth(sample) -> None:  # Zenoh thread
-            self._post(deliver, sample.payload.to_bytes())
+            self.inbox.post(deliver, sample.payload.to_bytes())
 
         if self._session is not None:
             self._subs.append(self._session.declare_subscriber(truth_key(self.cfg.mocap.clock_key), in_order(on_truth)))
 
     def _tick_handler(self, sample) -> None:
-        self._post(self._on_tick, sample.payload.to_bytes())
+        self.inbox.post(self._on_tick, sample.payload.to_bytes())
 
     def _on_tick(self, raw: bytes) -> None:
         try:

@@ -37,8 +37,8 @@ What it does and why (see docs/mavlink-zenoh-notes.md for the measured facts):
 * Link quality: the stack requests ATTITUDE_QUATERNION at a known rate
   (``request_link_stream``) and counts it by the autopilot's own timestamps
   (``flightstack.mission.health.StreamLossMonitor``): ``link_loss()`` is the fraction lost.
-* Telemetry arrives by the plugins' callbacks on MAVSDK's thread and is handed to the loop with
-  ``call_soon_threadsafe``; ``state`` is a plain snapshot with the time of each update on the
+* Telemetry arrives by the plugins' callbacks on MAVSDK's thread and is handed to the loop through
+  a ``LoopInbox`` (in order, one wake-up a burst); ``state`` is a plain snapshot with the time of each update on the
   injected clock, so health checks can ask "how old is the flight mode".
 * Flight mode comes from telemetry (heartbeats), never from ``offboard.is_active()``, which stays
   True for seconds after a refused start.
@@ -62,6 +62,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 from flightstack.adapters.clock import Clock
+from flightstack.adapters.loop_inbox import LoopInbox
 from flightstack.core.mavlink_wire import SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED, Mav2Frames
 from flightstack.mission.health import StreamLossMonitor
 from flightstack.core.frames import (
@@ -399,7 +400,7 @@ class Vehicle:
 
     def _subscribe(self) -> None:
         tel = self._plugins["telemetry"]
-        loop = self._loop
+        inbox = LoopInbox(self._loop)  # a telemetry burst (one bridge or PX4 cycle) wakes the loop once
 
         def hand(key: str, convert: Callable[[Any], dict]):
             def cb(data, _ud=None):
@@ -407,7 +408,7 @@ class Vehicle:
                     values = convert(data)
                 except Exception:  # a conversion bug must not kill MAVSDK's thread
                     return
-                loop.call_soon_threadsafe(self._update, key, values)
+                inbox.post(self._update, key, values)
             return cb
 
         def pv(d):
