@@ -14,7 +14,9 @@ ground station use (measured facts in ``docs/mavlink-zenoh-notes.md``):
 
 * HEARTBEAT (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base mode flags, custom mode main << 16 |
   sub << 24) at 1 Hz of *wall* time whatever the simulation speed (MAVSDK drops the link 3 s of
-  wall time after the last one) and at once when the mode, arming or system status changes.
+  wall time after the last one), at once when the mode, arming or system status changes, and
+  at once to a peer heard for the first time (so MAVSDK's discovery, ``first_autopilot``, does
+  not wait for the next 1 Hz one).
   SYS_STATUS (sensor present/enabled/health bits, vision position health from the estimator) at
   5 Hz wall, PX4's onboard-mode rate. Every other stream runs on *simulated* time at the rates of
   PX4's onboard link mode (``DEFAULT_RATES_HZ``: ATTITUDE 100 Hz, HIGHRES_IMU, ATTITUDE_QUATERNION
@@ -206,6 +208,9 @@ class UdpLink:
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._parsers: dict[tuple[str, int], mavlink2.MAVLink] = {}
         self._peer_seen: dict[tuple[str, int], float] = {}
+        #: peers heard for the first time (or again after ``PEER_TIMEOUT_S`` of silence) since
+        #: the server last looked (``Px4MavlinkServer.poll`` greets each with a HEARTBEAT)
+        self.new_peers: list[tuple[str, int]] = []
         self.drop_rate = drop_rate
         self._rng = random.Random(seed ^ 0x5A5A)
         self.rx_packets = self.rx_messages = self.rx_bad = self.tx_messages = self.dropped = 0
@@ -231,6 +236,8 @@ class UdpLink:
             if self.drop_rate > 0.0 and self._rng.random() < self.drop_rate:
                 self.dropped += 1
                 continue
+            if addr not in self._peer_seen:
+                self.new_peers.append(addr)
             self._peer_seen[addr] = now
             parser = self._parsers.get(addr)
             if parser is None:
@@ -375,7 +382,7 @@ class Px4MavlinkServer:
             if landed_changed:
                 self.send_message("EXTENDED_SYS_STATE")
 
-    def send_heartbeat(self) -> None:
+    def send_heartbeat(self, to: Iterable[tuple[str, int]] | None = None) -> None:
         e = self.emu
         base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if e.armed:
@@ -398,7 +405,7 @@ class Px4MavlinkServer:
         else:
             status = mavlink2.MAV_STATE_STANDBY
         self.link.send(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
-                                                 base, custom_mode(e.mode), status))
+                                                 base, custom_mode(e.mode), status), to=to)
 
     def send_sys_status(self) -> None:
         present = _SENSORS_ALWAYS | _SENSOR_VISION | _SENSOR_PREARM
@@ -547,6 +554,8 @@ class Px4MavlinkServer:
     def poll(self, t: float) -> int:
         """Handle every message waiting in the socket at simulated time ``t``; returns how many."""
         msgs = self.link.receive()
+        while self.link.new_peers:  # a new peer hears the autopilot at once, not up to 1 s later
+            self.send_heartbeat(to=[self.link.new_peers.pop(0)])
         for msg, addr in msgs:
             try:
                 self.handle(msg, addr, t)
