@@ -23,15 +23,16 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Sequence
+from typing import IO, TYPE_CHECKING, Any, Sequence
 
-from flightstack.adapters.clock import MonotonicClock
-from flightstack.adapters.mocap_ingest import MocapIngest, VisionForwarder
 from flightstack.core.frames import enu_to_ned, quat_enu_flu_to_ned_frd, quat_to_euler
 from flightstack.core.mocap_codec import decode
 from flightstack.core.zenoh_config import connect_config, open_session
 from sim_px4_bridge.report import parse_report
 from sim_px4_bridge.sitl.ports import free_ports  # re-exported for the tests (in __all__)
+
+if TYPE_CHECKING:  # the ingest pulls in the stack's estimators (seconds of imports): a launcher needs none
+    from flightstack.adapters.mocap_ingest import MocapIngest, VisionForwarder
 
 __all__ = ["free_ports", "BridgePorts", "BridgeProcess", "BridgeNotReady", "MavsdkVision", "VisionLink",
            "start_vision", "PymavlinkVision", "REPO_ROOT"]
@@ -123,6 +124,11 @@ class BridgeProcess:
     def start(self, timeout: float = 30.0) -> "BridgeProcess":
         """Start the bridge and return once it reported ``ready``; on failure stop it and raise
         ``BridgeNotReady``."""
+        return self.spawn().wait_ready(timeout)
+
+    def spawn(self) -> "BridgeProcess":
+        """Start the bridge process and return at once (its boot takes about a second: a caller
+        can prepare its own side meanwhile); ``wait_ready`` then waits for its ``ready`` report."""
         if self.log_path is not None:
             Path(self.log_path).parent.mkdir(parents=True, exist_ok=True)
             self._log = open(self.log_path, "w", encoding="utf-8")
@@ -131,6 +137,11 @@ class BridgeProcess:
                                      start_new_session=self.own_session)
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
+        return self
+
+    def wait_ready(self, timeout: float = 30.0) -> "BridgeProcess":
+        """Return once the spawned bridge reported ``ready``; if it exits or sends no such
+        report within ``timeout`` s, stop it and raise ``BridgeNotReady``."""
         self._ready.wait(timeout)
         if self.ready is None:
             self.stop()
@@ -204,10 +215,11 @@ class BridgeProcess:
     def wait(self, timeout: float) -> int | None:
         """Wait up to ``timeout`` s for the bridge to exit by itself (``--duration``,
         ``--exit-on-disarm``); its return code, with all its output read, or None if it still runs."""
-        end = time.monotonic() + timeout
-        while self.running and time.monotonic() < end:
-            time.sleep(0.05)
-        if self.running:
+        if self.proc is None:
+            return None
+        try:
+            self.proc.wait(max(0.0, timeout))
+        except subprocess.TimeoutExpired:
             return None
         self._finish_reading()
         return self.proc.returncode if self.proc is not None else None
@@ -293,6 +305,9 @@ async def start_vision(cfg: Any, system: Any, zenoh_endpoint: str, hz: float = 5
     """Forward the bridge's drone mocap to ``system`` as the flight stack does: ``MocapIngest``
     (validated samples) into ``VisionForwarder`` at ``hz``, on the monotonic clock (the bridge
     is not held in lockstep: nothing acks its ticks)."""
+    from flightstack.adapters.clock import MonotonicClock
+    from flightstack.adapters.mocap_ingest import MocapIngest, VisionForwarder
+
     ingest = MocapIngest(cfg.replace(mocap={"zenoh_endpoint": zenoh_endpoint}), MonotonicClock(), bodies=("drone",))
     await ingest.start()
     fwd = VisionForwarder(ingest, MavsdkVision(system), hz)

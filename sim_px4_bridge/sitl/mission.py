@@ -2,10 +2,12 @@
 
 What it does: starts ``sim-px4-bridge`` as a subprocess on free loopback ports (``--wait-for-ack``,
 ``--exit-on-disarm``, the given seed, speed and fault file) with the one bridge launcher
-(``sim_px4_bridge.sitl.bridge_process.BridgeProcess``), waits for its ``ready`` report, runs
-``flightstack run --lockstep`` in this process against it (``flightstack.app.commands.run_mission``
-with the arguments a user would type, ``flightstack_run_args``: the same code path as onboard,
-MAVSDK over UDP, mocap over Zenoh, the bridge's clock), logs the bridge's ground truth
+(``sim_px4_bridge.sitl.bridge_process.BridgeProcess``), imports the flight stack while the
+bridge boots (this module imports none of the stack's heavy parts itself), waits for its
+``ready`` report, runs ``flightstack run --lockstep`` in this process against it
+(``flightstack.app.commands.run_mission`` with the arguments a user would type,
+``flightstack_run_args``: the same code path as onboard, MAVSDK over UDP, mocap over Zenoh,
+the bridge's clock), logs the bridge's ground truth
 (``sim/truth``) into the same MCAP, reads where the vehicle ended from the bridge's ``exit``
 report, then prints a summary and, last, one JSON line.
 
@@ -54,19 +56,16 @@ from typing import Any
 
 import numpy as np
 
-from flightstack.app.cli import build_parser as flightstack_parser
-from flightstack.app.commands import run_mission
 from flightstack.core.config import load_config
 from flightstack.core.errors import ConfigError, PolicyError
 from flightstack.planning.policy import read_contract
 from flightstack.mission.state_machine import Phase
-from flightstack.mission.phases.abort import UNKNOWN_NO_MOCAP
 from sim_px4_bridge.faults import STACK_KINDS, Fault, FaultError, load_faults
 from sim_px4_bridge.perch import FLOOR_CLEARANCE_M, hangs_from_the_branch
 from sim_px4_bridge.sitl.bridge_process import BridgeNotReady, BridgeProcess
 
 __all__ = ["run", "main", "build_parser", "SimHooks", "StackFault", "flightstack_run_args", "bridge_final",
-           "STACK_KINDS", "truth_state", "verdict_against_truth"]
+           "STACK_KINDS", "truth_state", "verdict_against_truth", "WALL_MARKS"]
 
 #: simulated seconds the bridge runs on after an aborted mission, before it is stopped
 TAIL_S = 3.0
@@ -77,6 +76,13 @@ EXIT_DELAY_S = 3.0
 #: simulated time (its ``rtf`` and ``lockstep_timeouts`` are wall-time facts: a seed's summary
 #: must be the same in every run)
 BRIDGE_FINAL_KEYS = ("t", "pos", "wraps", "armed", "mode", "diverged", "diverged_at")
+#: the summary's ``wall_marks_s``: wall seconds from the start of ``run`` to each of these (None:
+#: the run did not get there). ``bridge_ready``: its ready report; ``first_tick``: the stack's
+#: first clock tick; ``preflight_end``, ``disarm``: the first tick at or after the simulated time
+#: the mission's phases started (``phase_times``' ``preflight``) and the disarm (``hanging``);
+#: ``mission_end``: ``flightstack run`` returned; ``bridge_exit``: the bridge process ended;
+#: ``end``: the summary. Wall-time facts, like ``wall_time_s``: they differ from run to run.
+WALL_MARKS = ("bridge_ready", "first_tick", "preflight_end", "disarm", "mission_end", "bridge_exit", "end")
 
 
 @dataclass
@@ -106,6 +112,8 @@ def bridge_final(exit_report: dict[str, Any] | None) -> dict[str, Any] | None:
 def flightstack_run_args(args: argparse.Namespace, bridge: BridgeProcess) -> argparse.Namespace:
     """``flightstack run``'s arguments for this mission, parsed by its own parser from the
     command line a user would type against this bridge (``--lockstep --clock sim``)."""
+    from flightstack.app.cli import build_parser as flightstack_parser
+
     argv = ["run", "--config", str(args.config), "--zenoh", bridge.ports.zenoh_endpoint,
             "--connect", bridge.ports.mavsdk_url, "--vehicle-timeout", "10", "--clock", "sim",
             "--log-dir", str(Path(args.log_dir)), "--lockstep"]
@@ -153,6 +161,8 @@ class SimHooks:
         self._clock = None
         self._log = None
         self._t_pre = 0.0
+        #: (simulated t, wall time.monotonic()) of each new tick the stack saw, for ``wall_marks_s``
+        self.tick_walls: list[tuple[float, float]] = []
 
     # ---- preflight
     def wrap_policy(self, policy):
@@ -179,10 +189,24 @@ class SimHooks:
             elif f.fault.phase is None and tick.t >= f.fault.start_s and tick.t > 0:
                 self._fire(f)
 
+    def _tick_wall(self, tick) -> None:
+        if not self.tick_walls or tick.t > self.tick_walls[-1][0]:
+            self.tick_walls.append((tick.t, time.monotonic()))
+
+    def wall_at(self, t: float | None) -> float | None:
+        """Wall time of the first tick the stack saw at or after simulated time ``t``."""
+        if t is None:
+            return None
+        for t_tick, wall in self.tick_walls:
+            if t_tick >= t - 1e-9:
+                return wall
+        return None
+
     def attach_ingest(self, ingest, log) -> None:
         self._clock = ingest.clock
         self._log = log
         if ingest.sim_clock is not None:
+            ingest.tick_listeners.append(self._tick_wall)
             ingest.subscribe_truth(self._on_truth)
             if any(f.fault.phase == "preflight" or (f.fault.phase is None and f.kind in ("bridge_kill", "sigterm")) for f in self.faults):
                 ingest.tick_listeners.append(self._preflight_tick)
@@ -296,6 +320,8 @@ def verdict_against_truth(stack_perched: bool, final, armed: bool | None, cfg, o
     ``missed_perch``: the drone hangs disarmed and the stack did not say so (PX4 disarmed it, say).
     ``verdict_agrees`` None: no ground truth to compare with, or no verdict (``stack_blind``: the
     stack's mocap had stopped and it says it does not know where the vehicle ended)."""
+    from flightstack.mission.phases.abort import UNKNOWN_NO_MOCAP  # the stack's estimators: seconds of imports
+
     state = truth_state(final, armed, cfg, on_stand)
     truth_perched = None if state is None else state == "hanging"
     said = stack_end or ""
@@ -453,10 +479,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-async def _fly(args, cfg, faults, bridge) -> tuple[int, SimHooks]:
-    hooks = SimHooks(cfg, faults, bridge)
-    rc = await run_mission(args, hooks)
-    return rc, hooks
+def _prepare_stack() -> None:
+    """Import the flight stack (``flightstack run`` and everything it loads: about a second),
+    while the bridge boots in its own process."""
+    import flightstack.app.cli  # noqa: F401
+    import flightstack.app.commands  # noqa: F401
+
+
+async def _fly(args, cfg, faults, bridge, hooks: SimHooks) -> int:
+    from flightstack.app.commands import run_mission
+
+    return await run_mission(args, hooks)
 
 
 def _bridge_did_not_start(bridge: BridgeProcess, why: str) -> int:
@@ -495,28 +528,45 @@ def run(args) -> int:
         lockstep_timeout_s=30.0,
         log_path=log_dir / f"bridge_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid()}.log", own_session=True)
     cfg = cfg.replace(mocap={"zenoh_endpoint": bridge.ports.zenoh_endpoint})
+    marks: dict[str, float | None] = dict.fromkeys(WALL_MARKS)
+    bridge.spawn()  # it boots (imports, world, kernels) while this process imports the stack
     try:
-        bridge.start(timeout=60.0)
+        _prepare_stack()
+        stack_args = flightstack_run_args(args, bridge)
+        bridge.wait_ready(timeout=60.0)
     except BridgeNotReady:
         return _bridge_did_not_start(bridge, f"exit {bridge.proc.returncode if bridge.proc else None}")
+    except BaseException:
+        bridge.stop()
+        raise
     if not bridge.running:
         return _bridge_did_not_start(bridge, f"exit {bridge.proc.returncode}")
-    stack_args = flightstack_run_args(args, bridge)
-    hooks: SimHooks | None = None
+    marks["bridge_ready"] = time.monotonic()
+    hooks = SimHooks(cfg, faults, bridge)
     rc = 1  # also what the finally below sees if _fly raises
+    result_seen = False
     try:
-        rc, hooks = asyncio.run(asyncio.wait_for(_fly(stack_args, cfg, faults, bridge), args.timeout))
+        rc = asyncio.run(asyncio.wait_for(_fly(stack_args, cfg, faults, bridge, hooks), args.timeout))
+        result_seen = True
     except asyncio.TimeoutError:
         rc = 1
     finally:
+        marks["mission_end"] = time.monotonic()
         # a perch: the bridge exits EXIT_DELAY_S simulated s after the disarm (where the vehicle came to rest);
         # an abort: SimHooks.after_mission stopped it after TAIL_S simulated s (this is the
         # fallback when the mission did not get that far)
         bridge.wait(30.0 if rc == 0 else 3.0)
         bridge.stop()
+        marks["bridge_exit"] = time.monotonic()
     final = bridge_final(bridge.exit_report)
-    out = (hooks.result if hooks is not None else None) or {"outcome": f"no result within {args.timeout} s", "exit_code": 1}
-    s = _summary(cfg, out, hooks or SimHooks(cfg, [], bridge), final, time.monotonic() - t0, fault_names)
+    out = (hooks.result if result_seen else None) or {"outcome": f"no result within {args.timeout} s", "exit_code": 1}
+    pt = out.get("phase_times") or {}
+    marks["first_tick"] = hooks.tick_walls[0][1] if hooks.tick_walls else None
+    marks["preflight_end"] = hooks.wall_at(pt.get("preflight"))
+    marks["disarm"] = hooks.wall_at(pt.get("hanging"))
+    marks["end"] = time.monotonic()
+    s = _summary(cfg, out, hooks if result_seen else SimHooks(cfg, [], bridge), final, marks["end"] - t0, fault_names)
+    s["wall_marks_s"] = {k: None if v is None else round(v - t0, 3) for k, v in marks.items()}
     s["bridge_log"] = str(bridge.log_path)
     s["seed"] = args.seed
     _print_summary(s)
