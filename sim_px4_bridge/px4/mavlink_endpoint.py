@@ -15,8 +15,8 @@ ground station use (measured facts in ``docs/mavlink-zenoh-notes.md``):
 * HEARTBEAT (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base mode flags, custom mode main << 16 |
   sub << 24) at 1 Hz of *wall* time whatever the simulation speed (MAVSDK drops the link 3 s of
   wall time after the last one), at once when the mode, arming or system status changes, and
-  at once to a peer heard for the first time (so MAVSDK's discovery, ``first_autopilot``, does
-  not wait for the next 1 Hz one).
+  at once (to every peer) when a peer is heard for the first time (so MAVSDK's discovery,
+  ``first_autopilot``, does not wait for the next 1 Hz one).
   SYS_STATUS (sensor present/enabled/health bits, vision position health from the estimator) at
   5 Hz wall, PX4's onboard-mode rate. Every other stream runs on *simulated* time at the rates of
   PX4's onboard link mode (``DEFAULT_RATES_HZ``: ATTITUDE 100 Hz, HIGHRES_IMU, ATTITUDE_QUATERNION
@@ -51,6 +51,10 @@ ground station use (measured facts in ``docs/mavlink-zenoh-notes.md``):
   ATT_POS_MOCAP go to the emulation (``px4_emulation``), NED converted to ENU with
   ``flightstack.core.frames`` only.
 * Any other message type is logged once and otherwise ignored.
+
+The streams sent at every step or often are packed by ``FramePacker`` (the bytes pymavlink packs,
+without its message objects: a step's telemetry is most of the bridge's own work per step); the
+rest through pymavlink's ``*_encode(...).pack``.
 
 The local NED origin is the world's origin (the lab floor under the branch, ENU (0, 0, 0)); the
 global origin is ``MavlinkConfig.origin_*``; home is the launch stand.
@@ -195,6 +199,67 @@ def _i32(v: float) -> int:
     return int(min(max(round(v), -2**31), 2**31 - 1)) if math.isfinite(v) else 0
 
 
+_HEADER = struct.Struct("<BBBBBBBHB")
+
+
+def _crc(data: bytes) -> int:
+    """X.25 CRC (CRC-16/MCRF4XX) of ``data``, as pymavlink computes it (``x25crc``)."""
+    return mavlink2.x25crc(data).crc
+
+
+_MCRF4XX = getattr(mavlink2, "mcrf4xx", None)
+if _MCRF4XX is not None:  # pymavlink's own fast path (fastcrc)
+    def _crc(data: bytes) -> int:  # noqa: F811
+        return _MCRF4XX(data, 0xFFFF)
+
+
+class FramePacker:
+    """One message type's MAVLink 2 frame, byte for byte what pymavlink's ``<name>_encode(...)``
+    then ``pack(mav)`` gives, without building a message object: the payload's ``struct`` and the
+    field order are taken from pymavlink's message class once, here. Called with the sequence
+    number, the sender's system and component, then the fields in ``<name>_encode``'s order
+    (trailing extension fields may be left out: pymavlink's defaults). Unsigned frames only (this
+    link never signs)."""
+
+    def __init__(self, name: str) -> None:
+        cls = getattr(mavlink2, f"MAVLink_{name.lower()}_message")
+        enc = getattr(mavlink2.MAVLink, f"{name.lower()}_encode")
+        self.name, self.msg_id, self.crc_extra = name, cls.id, bytes([cls.crc_extra])
+        import inspect
+
+        params = list(inspect.signature(enc).parameters.values())[1:]
+        assert [q.name for q in params] == list(cls.fieldnames), name
+        args, defaults = [], {}
+        for q in params:
+            if q.default is inspect.Parameter.empty:
+                args.append(f"a_{q.name}")
+            else:
+                defaults[f"d_{q.name}"] = q.default
+                args.append(f"a_{q.name}=d_{q.name}")
+        wire = []
+        for k, fname in enumerate(cls.ordered_fieldnames):
+            n = cls.array_lengths[k]
+            if n and cls.fieldtypes[cls.fieldnames.index(fname)] != "char":
+                wire += [f"a_{fname}[{i}]" for i in range(n)]
+            else:
+                wire.append(f"a_{fname}")
+        src = (f"def pack(seq, sysid, compid, {', '.join(args)}):\n"
+               f"    p = S({', '.join(wire)})\n"
+               "    p = p.rstrip(b'\\0') or p[:1]\n"
+               "    f = H(253, len(p), 0, 0, seq, sysid, compid, MID & 0xFFFF, MID >> 16) + p\n"
+               "    return f + (CRC(f[1:] + X) & 0xFFFF).to_bytes(2, 'little')\n")
+        ns = {"S": cls.unpacker.pack, "H": _HEADER.pack, "MID": cls.id, "CRC": _crc, "X": self.crc_extra, **defaults}
+        exec(compile(src, f"<FramePacker {name}>", "exec"), ns)
+        self.pack = ns["pack"]
+
+
+#: the packers of the streams sent at every step or often (the others go through pymavlink's objects)
+_PACK = {name: FramePacker(name) for name in
+         ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ODOMETRY", "HIGHRES_IMU",
+          "VFR_HUD", "BATTERY_STATUS", "ESTIMATOR_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "SYSTEM_TIME",
+          "TIMESYNC", "HEARTBEAT", "SYS_STATUS")}
+
+
 class UdpLink:
     """A UDP socket on loopback that parses MAVLink per peer and sends to the target and peers."""
 
@@ -211,6 +276,8 @@ class UdpLink:
         #: peers heard for the first time (or again after ``PEER_TIMEOUT_S`` of silence) since
         #: the server last looked (``Px4MavlinkServer.poll`` greets each with a HEARTBEAT)
         self.new_peers: list[tuple[str, int]] = []
+        self._peer_list: list[tuple[str, int]] | None = None  # peers() until _peer_list_until
+        self._peer_list_until = 0.0
         self.drop_rate = drop_rate
         self._rng = random.Random(seed ^ 0x5A5A)
         self.rx_packets = self.rx_messages = self.rx_bad = self.tx_messages = self.dropped = 0
@@ -238,6 +305,7 @@ class UdpLink:
                 continue
             if addr not in self._peer_seen:
                 self.new_peers.append(addr)
+                self._peer_list = None
             self._peer_seen[addr] = now
             parser = self._parsers.get(addr)
             if parser is None:
@@ -262,18 +330,31 @@ class UdpLink:
         return out
 
     def peers(self) -> list[tuple[str, int]]:
+        """The send port and every peer heard within ``PEER_TIMEOUT_S``. The list is kept until a
+        new peer is heard or the first of them could expire (a peer heard since only expires later)."""
         now = time.monotonic()
+        if self._peer_list is not None and now <= self._peer_list_until:
+            return self._peer_list
         for addr, seen in list(self._peer_seen.items()):
             if now - seen > PEER_TIMEOUT_S:
                 del self._peer_seen[addr]
                 self._parsers.pop(addr, None)
-        return [self.target] + [a for a in self._peer_seen if a != self.target]
+        self._peer_list = [self.target] + [a for a in self._peer_seen if a != self.target]
+        self._peer_list_until = min(self._peer_seen.values(), default=math.inf) + PEER_TIMEOUT_S
+        return self._peer_list
 
     def send(self, msg: object, to: Iterable[tuple[str, int]] | None = None) -> None:
         """Pack with the link's sequence number and advance it, as PX4 does per channel
         (pymavlink advances it only inside ``MAVLink.send``, which this link does not use: every
         frame went out as 0 and a ground station counted 99 % loss)."""
-        buf = msg.pack(self.mav)  # type: ignore[attr-defined]
+        self._send_frame(msg.pack(self.mav), to)  # type: ignore[attr-defined]
+
+    def send_packed(self, packer: "FramePacker", *fields, to: Iterable[tuple[str, int]] | None = None) -> None:
+        """``send`` of the message ``packer`` packs from ``fields`` (the same bytes, faster)."""
+        mav = self.mav
+        self._send_frame(packer.pack(mav.seq, mav.srcSystem, mav.srcComponent, *fields), to)
+
+    def _send_frame(self, buf: bytes, to: Iterable[tuple[str, int]] | None) -> None:
         self.mav.seq = (self.mav.seq + 1) % 256
         self.tx_messages += 1
         if self.drop_rate > 0.0 and self._rng.random() < self.drop_rate:
@@ -316,6 +397,8 @@ class Px4MavlinkServer:
         self.param_names = sorted(PX4_PARAMS)
         self.intervals: dict[str, float] = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
         self._next_due: dict[str, float] = {k: 0.0 for k in DEFAULT_RATES_HZ}
+        #: the earliest ``_next_due`` of a stream that is on (a step before it sends nothing)
+        self._first_due = 0.0
         self._next_heartbeat = 0.0
         self._next_sys_status = 0.0
         self._last_status: tuple | None = None
@@ -404,8 +487,8 @@ class Px4MavlinkServer:
             status = mavlink2.MAV_STATE_ACTIVE
         else:
             status = mavlink2.MAV_STATE_STANDBY
-        self.link.send(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
-                                                 base, custom_mode(e.mode), status), to=to)
+        self.link.send_packed(_PACK["HEARTBEAT"], mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
+                              base, custom_mode(e.mode), status, to=to)
 
     def send_sys_status(self) -> None:
         present = _SENSORS_ALWAYS | _SENSOR_VISION | _SENSOR_PREARM
@@ -415,7 +498,7 @@ class Px4MavlinkServer:
             health |= _SENSOR_VISION
         if self.emu.preflight_ok():
             health |= _SENSOR_PREARM
-        self.link.send(self.mav.sys_status_encode(present, enabled, health, 250, 16800, 500, 90, 0, 0, 0, 0, 0, 0))
+        self.link.send_packed(_PACK["SYS_STATUS"], present, enabled, health, 250, 16800, 500, 90, 0, 0, 0, 0, 0, 0)
 
     # ---- streams on simulated time -------------------------------------------------------------
     def sim_tick(self, t: float) -> None:
@@ -423,12 +506,18 @@ class Px4MavlinkServer:
         self._home_set = self._home_set or self.emu.pos_valid()
         self.tel.thrust = self.emu.thrust
         self._update_acceleration()
+        if t + 1e-9 < self._first_due:
+            return
+        first = math.inf
         for name, interval in self.intervals.items():
             if interval <= 0.0:
                 continue
             due = self._next_due[name]
-            if t + 1e-9 >= due:
-                self._next_due[name] = due + interval if t - due < interval else t + interval
+            if t + 1e-9 < due:
+                first = min(first, due)
+            else:
+                due = self._next_due[name] = due + interval if t - due < interval else t + interval
+                first = min(first, due)
                 if name in _NEEDS_ESTIMATE and not self.emu.pos_valid():
                     continue  # PX4 streams a position only while the estimator says it is valid
                 if name in _NEEDS_HOME and not self._home_set:
@@ -437,6 +526,7 @@ class Px4MavlinkServer:
                     self.send_message(name)
                 except (struct.error, ValueError, OverflowError) as exc:  # a value out of its field's range
                     self._once(f"tx:{name}", f"mavlink: could not send {name}: {exc}")
+        self._first_due = first
 
     def _update_acceleration(self) -> None:
         """World ENU acceleration from the velocity between two ticks (for HIGHRES_IMU)."""
@@ -456,48 +546,47 @@ class Px4MavlinkServer:
             q = quat_enu_flu_to_ned_frd(tel.quat)
             r, p, y = quat_to_euler(q)
             wr = flu_to_frd(tel.rate)
-            msg = mav.attitude_encode(ms, r, p, y, *wr)
+            msg = (_PACK["ATTITUDE"], ms, r, p, y, *wr)
         elif name == "ATTITUDE_QUATERNION":
             q = quat_enu_flu_to_ned_frd(tel.quat)
             wr = flu_to_frd(tel.rate)
-            msg = mav.attitude_quaternion_encode(ms, *q, *wr)
+            msg = (_PACK["ATTITUDE_QUATERNION"], ms, *q, *wr)
         elif name == "LOCAL_POSITION_NED":
-            msg = mav.local_position_ned_encode(ms, *enu_to_ned(tel.pos), *enu_to_ned(tel.vel))
+            msg = (_PACK["LOCAL_POSITION_NED"], ms, *enu_to_ned(tel.pos), *enu_to_ned(tel.vel))
         elif name == "GLOBAL_POSITION_INT":
             lat, lon, alt = self._global(tel.pos)
             vn, ve, vd = enu_to_ned(tel.vel)
             yaw = quat_to_euler(quat_enu_flu_to_ned_frd(tel.quat))[2]
             hdg = int(round(math.degrees(yaw) % 360.0 * 100.0)) % 36000
             rel = (tel.pos[2] - self.emu.home[2]) * 1000.0
-            msg = mav.global_position_int_encode(ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                                 _i32(alt * 1000.0), _i32(rel), _i16(vn * 100), _i16(ve * 100),
-                                                 _i16(vd * 100), hdg)
+            msg = (_PACK["GLOBAL_POSITION_INT"], ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                   _i32(alt * 1000.0), _i32(rel), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), hdg)
         elif name == "ODOMETRY":
             q = quat_enu_flu_to_ned_frd(tel.quat)
             v_body = flu_to_frd(rotate(quat_conj(tel.quat), tel.vel))
             nan21 = [math.nan] + [0.0] * 20
-            msg = mav.odometry_encode(int(tel.t * 1e6), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
-                                      *enu_to_ned(tel.pos), q, *v_body, *flu_to_frd(tel.rate), nan21, nan21,
-                                      0, mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100 if self.emu.pos_valid() else 0)
+            msg = (_PACK["ODOMETRY"], int(tel.t * 1e6), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
+                   *enu_to_ned(tel.pos), q, *v_body, *flu_to_frd(tel.rate), nan21, nan21,
+                   0, mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100 if self.emu.pos_valid() else 0)
         elif name == "HIGHRES_IMU":
             # an ideal IMU: specific force and rates in body FRD, the altitude's ISA pressure
             f_enu = (self._accel[0], self._accel[1], self._accel[2] + _GRAVITY)
             f_frd = flu_to_frd(rotate(quat_conj(tel.quat), f_enu))
             alt = self._global(tel.pos)[2]
             p_hpa = _STANDARD_PRESSURE_HPA * (1.0 - 2.25577e-5 * alt) ** 5.25588
-            msg = mav.highres_imu_encode(int(tel.t * 1e6), *f_frd, *flu_to_frd(tel.rate), 0.2, 0.0, 0.4,
-                                         p_hpa, 0.0, alt, 20.0, 0b1_1111_1111_1111)
+            msg = (_PACK["HIGHRES_IMU"], int(tel.t * 1e6), *f_frd, *flu_to_frd(tel.rate), 0.2, 0.0, 0.4,
+                   p_hpa, 0.0, alt, 20.0, 0b1_1111_1111_1111)
         elif name == "VFR_HUD":
             vn, ve, vd = enu_to_ned(tel.vel)
             yaw = quat_to_euler(quat_enu_flu_to_ned_frd(tel.quat))[2]
             ground = math.hypot(vn, ve)
-            msg = mav.vfr_hud_encode(ground, ground, int(round(math.degrees(yaw))) % 360,
-                                     int(round(100.0 * min(max(tel.thrust, 0.0), 1.0))), self._global(tel.pos)[2], -vd)
+            msg = (_PACK["VFR_HUD"], ground, ground, int(round(math.degrees(yaw))) % 360,
+                   int(round(100.0 * min(max(tel.thrust, 0.0), 1.0))), self._global(tel.pos)[2], -vd)
         elif name == "BATTERY_STATUS":
             # the same 4S pack SYS_STATUS reports (16.8 V, 5 A, 90 %): the simulation has no battery model
             cells = [4200] * 4 + [65535] * 6
-            msg = mav.battery_status_encode(0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO,
-                                            32767, cells, 500, -1, -1, 90)
+            msg = (_PACK["BATTERY_STATUS"], 0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO,
+                   32767, cells, 500, -1, -1, 90)
         elif name == "ESTIMATOR_STATUS":
             ok = self.emu.pos_valid()
             flags = (mavlink2.ESTIMATOR_ATTITUDE | mavlink2.ESTIMATOR_VELOCITY_VERT | mavlink2.ESTIMATOR_POS_VERT_ABS
@@ -505,23 +594,23 @@ class Px4MavlinkServer:
             if ok:
                 flags |= (mavlink2.ESTIMATOR_VELOCITY_HORIZ | mavlink2.ESTIMATOR_POS_HORIZ_REL
                           | mavlink2.ESTIMATOR_POS_VERT_AGL)
-            msg = mav.estimator_status_encode(int(tel.t * 1e6), flags, 0.0, 0.0 if ok else 1.0, 0.0, 0.0, 0.0, 0.0,
-                                              0.01 if ok else 0.0, 0.01 if ok else 0.0)
+            msg = (_PACK["ESTIMATOR_STATUS"], int(tel.t * 1e6), flags, 0.0, 0.0 if ok else 1.0, 0.0, 0.0, 0.0, 0.0,
+                   0.01 if ok else 0.0, 0.01 if ok else 0.0)
         elif name == "EXTENDED_SYS_STATE":
-            msg = mav.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, int(self.emu.landed_state))
+            msg = (_PACK["EXTENDED_SYS_STATE"], mavlink2.MAV_VTOL_STATE_UNDEFINED, int(self.emu.landed_state))
         elif name == "HOME_POSITION":
             h = self.emu.home
             lat, lon, alt = self._global(h)
-            msg = mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                                           *enu_to_ned(h), (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, int(tel.t * 1e6))
+            msg = (_PACK["HOME_POSITION"], int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                   *enu_to_ned(h), (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, int(tel.t * 1e6))
         elif name == "GPS_GLOBAL_ORIGIN":
             lat, lon, alt = self.origin
             msg = mav.gps_global_origin_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
                                                int(tel.t * 1e6))
         elif name == "SYSTEM_TIME":
-            msg = mav.system_time_encode(int(time.time() * 1e6), ms)
+            msg = (_PACK["SYSTEM_TIME"], int(time.time() * 1e6), ms)
         elif name == "TIMESYNC":
-            msg = mav.timesync_encode(0, int(tel.t * 1e9))
+            msg = (_PACK["TIMESYNC"], 0, int(tel.t * 1e9))
         elif name == "AUTOPILOT_VERSION":
             msg = mav.autopilot_version_encode(_CAPABILITIES, _PX4_VERSION, _PX4_VERSION, 0, 0,
                                                list(_FIRMWARE_HASH), [0] * 8, [0] * 8, 0, 0, 0x5349_4D50_5834)  # "SIMPX4"
@@ -535,7 +624,10 @@ class Px4MavlinkServer:
             return True
         else:
             return False
-        self.link.send(msg)
+        if isinstance(msg, tuple):
+            self.link.send_packed(*msg)
+        else:
+            self.link.send(msg)
         return True
 
     def _global(self, p: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -554,8 +646,10 @@ class Px4MavlinkServer:
     def poll(self, t: float) -> int:
         """Handle every message waiting in the socket at simulated time ``t``; returns how many."""
         msgs = self.link.receive()
-        while self.link.new_peers:  # a new peer hears the autopilot at once, not up to 1 s later
-            self.send_heartbeat(to=[self.link.new_peers.pop(0)])
+        if self.link.new_peers:  # a new peer hears the autopilot at once, not up to 1 s later
+            self.link.new_peers.clear()
+            # to every peer: a frame to the new one alone would be a gap in the others' sequence numbers
+            self.send_heartbeat()
         for msg, addr in msgs:
             try:
                 self.handle(msg, addr, t)
@@ -688,6 +782,7 @@ class Px4MavlinkServer:
         else:
             self.intervals[name] = interval_us / 1e6
         self._next_due[name] = self.tel.t
+        self._first_due = min(self._first_due, self.tel.t)
         return Result.ACCEPTED
 
     # mission protocol: PX4 with nothing uploaded (mission, fence and rally alike)

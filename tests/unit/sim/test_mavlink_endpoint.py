@@ -77,8 +77,8 @@ def test_a_new_peer_gets_a_heartbeat_at_once(ep):
     hb = got[0]
     assert hb.get_srcSystem() == 1 and hb.autopilot == mav2.MAV_AUTOPILOT_PX4
     assert hb.type == mav2.MAV_TYPE_QUADROTOR and hb.system_status == mav2.MAV_STATE_STANDBY
-    # the greeting went to the new peer only, not to the send port as well
-    assert [m for m in ep.recv_all(ep.target) if m.get_type() == "HEARTBEAT"] == []
+    # to every peer (the send port too): a frame to one alone is a gap in the others' sequence numbers
+    assert len([m for m in ep.recv_all(ep.target) if m.get_type() == "HEARTBEAT"]) == 1
     s.close()
 
 
@@ -115,3 +115,74 @@ def test_request_message_heartbeat_answers_a_heartbeat_then_the_ack(ep):
     kinds = [(x.get_type(), getattr(x, "result", None)) for x in ep.recv_all(s)]
     assert kinds == [("HEARTBEAT", None), ("COMMAND_ACK", mav2.MAV_RESULT_ACCEPTED)]
     s.close()
+
+
+# ---- FramePacker: the bytes pymavlink packs ----------------------------------------------------
+
+_RANGES = {"uint8_t": (0, 255), "int8_t": (-128, 127), "uint16_t": (0, 65535), "int16_t": (-32768, 32767),
+           "uint32_t": (0, 2**32 - 1), "int32_t": (-2**31, 2**31 - 1), "uint64_t": (0, 2**64 - 1),
+           "int64_t": (-2**63, 2**63 - 1)}
+
+
+def _sample(cls, rng, zero: bool = False, leave_out_extensions: bool = False):
+    """Arguments for ``<name>_encode`` of message class ``cls``: random, or all zero."""
+    import inspect
+
+    enc = getattr(mav2.MAVLink, f"{cls.msgname.lower()}_encode")
+    params = list(inspect.signature(enc).parameters.values())[1:]
+    out = []
+    for q in params:
+        if leave_out_extensions and q.default is not inspect.Parameter.empty:
+            break
+        j = cls.ordered_fieldnames.index(q.name)
+        n, kind = cls.array_lengths[j], cls.fieldtypes[cls.fieldnames.index(q.name)]
+
+        def one():
+            if kind in ("float", "double"):
+                return 0.0 if zero else rng.uniform(-1e3, 1e3)
+            lo, hi = _RANGES[kind]
+            return 0 if zero else rng.randint(lo, hi)
+
+        if kind == "char":
+            out.append(b"" if zero else bytes(rng.randint(65, 90) for _ in range(rng.randint(1, n))))
+        elif n:
+            out.append([one() for _ in range(n)])
+        else:
+            out.append(one())
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(__import__("sim_px4_bridge.px4.mavlink_endpoint", fromlist=["_PACK"])._PACK))
+def test_frame_packer_gives_pymavlinks_bytes(name):
+    import random
+
+    from sim_px4_bridge.px4.mavlink_endpoint import FramePacker
+
+    cls = getattr(mav2, f"MAVLink_{name.lower()}_message")
+    packer = FramePacker(name)
+    rng = random.Random(name)
+    mav = mav2.MAVLink(None, srcSystem=1, srcComponent=1)
+    cases = [_sample(cls, rng) for _ in range(20)] + [_sample(cls, rng, zero=True),
+                                                      _sample(cls, rng, leave_out_extensions=True)]
+    for k, args in enumerate(cases):
+        mav.seq = (k * 37) % 256
+        expected = getattr(mav, f"{name.lower()}_encode")(*args).pack(mav)
+        assert packer.pack(mav.seq, 1, 1, *args) == expected, (name, args)
+        # and pymavlink reads it back
+        assert mav2.MAVLink(None).parse_buffer(expected)[0].get_type() == name
+
+
+def test_send_packed_advances_the_sequence_like_send(ep):
+    from sim_px4_bridge.px4.mavlink_endpoint import _PACK
+
+    for _ in range(3):
+        ep.link.send(ep.link.mav.timesync_encode(0, 5))
+        ep.link.send_packed(_PACK["TIMESYNC"], 0, 5)
+    frames = []
+    while True:
+        try:
+            frames.append(ep.target.recv(65535))
+        except socket.timeout:
+            break
+    assert [f[4] for f in frames] == list(range(6))
+    assert all(f[:4] == frames[0][:4] and f[5:-2] == frames[0][5:-2] for f in frames)  # only seq (and CRC) differ
