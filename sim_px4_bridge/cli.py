@@ -72,7 +72,7 @@ from typing import Any, Sequence
 from flightstack.core.config import MissionConfig, load_config
 from flightstack.core.errors import ConfigError
 from flightstack.core.frames import quat_to_euler
-from flightstack.core.sim_clock import encode_truth, truth_key
+from flightstack.core.sim_clock import truth_key
 from flightstack.core.zenoh_config import listen_config, open_session
 from sim_px4_bridge.faults import FaultError, FaultSchedule, load_faults
 from sim_px4_bridge.lockstep import LockstepServer, Pacer, subscribe_acks
@@ -82,6 +82,18 @@ from sim_px4_bridge.px4.emulation import Px4Emulation, VehicleState
 from sim_px4_bridge.report import report_line
 
 __all__ = ["Bridge", "main", "build_parser"]
+
+#: ``flightstack.core.sim_clock.encode_truth``'s JSON encoder, built once (``json.dumps`` with
+#: separators builds one per call: most of a truth record's cost)
+_TRUTH_JSON = json.JSONEncoder(separators=(",", ":")).encode
+
+
+def encode_truth(rec: dict[str, Any]) -> bytes:
+    """The bytes ``flightstack.core.sim_clock.encode_truth`` gives for ``rec`` (sequences as
+    lists of floats), with one encoder for every record."""
+    return _TRUTH_JSON({k: [float(x) for x in v] if isinstance(v, (list, tuple)) else v
+                        for k, v in rec.items()}).encode()
+
 
 def _log(msg: str) -> None:
     print(f"sim-px4-bridge: {msg}", flush=True)

@@ -186,3 +186,4 @@ def test_send_packed_advances_the_sequence_like_send(ep):
             break
     assert [f[4] for f in frames] == list(range(6))
     assert all(f[:4] == frames[0][:4] and f[5:-2] == frames[0][5:-2] for f in frames)  # only seq (and CRC) differ
+
