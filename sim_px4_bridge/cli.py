@@ -62,6 +62,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import select
 import signal
 import sys
@@ -475,5 +476,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     return rc
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def _exit(rc: int) -> None:
+    """Leave at once once everything is written and closed: the interpreter's own finalization
+    (numba, PyBullet, Zenoh's runtime) takes about 0.3 s, which a launcher waiting for the
+    process to end (``BridgeProcess.wait``) would spend at the end of every mission."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
+
+
+if __name__ == "__main__":  # ``python -m sim_px4_bridge.cli``, as BridgeProcess starts it
+    _exit(main())

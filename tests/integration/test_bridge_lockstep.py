@@ -325,3 +325,15 @@ def test_a_configured_mocap_latency_is_what_a_stack_on_the_ticks_sees():
         finally:
             z.close()
     assert min(ages) >= latency - 1e-6 and max(ages) <= latency + dt + 1e-6, sorted(set(ages))
+
+
+def test_a_bridge_that_ends_by_itself_has_written_everything_when_its_process_ends(tmp_path):
+    """``python -m sim_px4_bridge.cli`` leaves without the interpreter's finalization: by then its
+    exit report, final line and stats file are complete, and its exit code is the run's."""
+    stats = tmp_path / "stats.json"
+    b = BridgeProcess(speed=0, extra=["--duration", "0.5", "--quiet", "--stats-out", str(stats)])
+    with b:
+        assert b.wait(30.0) == 0
+    assert b.exit_report is not None and b.exit_report["t"] == pytest.approx(0.5, abs=0.01)
+    assert b.lines[-2].startswith("sim-px4-bridge: exit t=")
+    assert json.loads(stats.read_text())["steps"] == b.exit_report["steps"]
