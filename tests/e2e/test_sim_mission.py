@@ -390,7 +390,7 @@ def test_fault_run_is_reproducible_with_a_cpu_hog(tmp_path):
     (a, la, ba), (b, lb, bb) = runs
     assert re.search(r"mocap \w+ stale", a["outcome"]), a["outcome"]
     assert any("Mode DESCEND (failsafe" in ln for ln in ba), ba[-8:]  # the vision loss reached PX4
-    volatile = {"wall_time_s", "log", "bridge_log"}
+    volatile = {"wall_time_s", "wall_marks_s", "log", "bridge_log"}
     assert {k: v for k, v in a.items() if k not in volatile} == {k: v for k, v in b.items() if k not in volatile}
     # the bridge was stopped TAIL_S simulated seconds after the hand-over to PX4, held at a tick
     handed = [r for r in la["/event"] if r.get("event") == "handed_to_px4"]
