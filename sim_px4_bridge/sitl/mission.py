@@ -486,7 +486,7 @@ def _prepare_stack() -> None:
     import flightstack.app.commands  # noqa: F401
 
 
-async def _fly(args, cfg, faults, bridge, hooks: SimHooks) -> int:
+async def _fly(args, hooks: SimHooks) -> int:
     from flightstack.app.commands import run_mission
 
     return await run_mission(args, hooks)
@@ -546,7 +546,7 @@ def run(args) -> int:
     rc = 1  # also what the finally below sees if _fly raises
     result_seen = False
     try:
-        rc = asyncio.run(asyncio.wait_for(_fly(stack_args, cfg, faults, bridge, hooks), args.timeout))
+        rc = asyncio.run(asyncio.wait_for(_fly(stack_args, hooks), args.timeout))
         result_seen = True
     except asyncio.TimeoutError:
         rc = 1
