@@ -60,6 +60,7 @@ and the MAVLink drop faults.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -94,6 +95,25 @@ def encode_truth(rec: dict[str, Any]) -> bytes:
     lists of floats), with one encoder for every record."""
     return _TRUTH_JSON({k: [float(x) for x in v] if isinstance(v, (list, tuple)) else v
                         for k, v in rec.items()}).encode()
+
+
+@contextlib.contextmanager
+def _without_scipy_linalg():
+    """``scipy.linalg`` cannot be imported inside (when no one has imported it yet). numba's first
+    compile or cache load (the world's kernel warm-up, in ``Bridge``) checks for a BLAS by
+    importing ``scipy.linalg``: 0.2 to 0.3 s of the bridge's boot, for kernels that use no linear
+    algebra. Without it numba notes "no BLAS" and loads the same kernels; a kernel that did call
+    ``np.dot`` or ``np.linalg`` would fail to compile with numba's "scipy 0.16+ is required for
+    linear algebra"."""
+    if "scipy.linalg" in sys.modules:
+        yield
+        return
+    sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # import scipy.linalg -> ImportError
+    try:
+        yield
+    finally:
+        if sys.modules.get("scipy.linalg", 0) is None:
+            del sys.modules["scipy.linalg"]
 
 
 def _log(msg: str) -> None:
@@ -443,10 +463,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("sim-px4-bridge: --speed must be >= 0 (0 = as fast as possible)", file=sys.stderr)
         return 2
     try:
-        bridge = Bridge(cfg, speed=args.speed, seed=args.seed, gui=args.gui, faults=faults,
-                        listen_port=args.mavlink_listen_port, send_port=args.mavlink_send_port,
-                        zenoh_endpoint=args.zenoh_endpoint, lockstep_timeout=args.lockstep_timeout,
-                        lockstep=not args.no_lockstep, quiet=args.quiet, record_setpoints=bool(args.stats_out))
+        with _without_scipy_linalg():
+            bridge = Bridge(cfg, speed=args.speed, seed=args.seed, gui=args.gui, faults=faults,
+                            listen_port=args.mavlink_listen_port, send_port=args.mavlink_send_port,
+                            zenoh_endpoint=args.zenoh_endpoint, lockstep_timeout=args.lockstep_timeout,
+                            lockstep=not args.no_lockstep, quiet=args.quiet, record_setpoints=bool(args.stats_out))
     except (OSError, ValueError) as exc:
         print(f"sim-px4-bridge: cannot start: {exc}", file=sys.stderr)
         return 2
