@@ -44,8 +44,8 @@ Where things are (defaults from the mission config, overridable on the command l
   for the flight log.
 * Time: ``--speed 1`` (default) paces to the wall clock, ``--speed 4`` runs 4x, ``--speed 0``
   as fast as possible; a flight stack that acks ticks holds the bridge in lockstep. With
-  ``--wait-for-ack S`` simulated time stays at 0 (tick 0 re-announced every 0.25 s) until the
-  flight stack's first ack, so a mission starts at the same simulated instant in every run:
+  ``--wait-for-ack S`` simulated time stays at 0 (tick 0 re-announced every 0.25 s, and at once
+  when a clock subscriber appears) until the flight stack's first ack, so a mission starts at the same simulated instant in every run:
   use it for reproducible runs.
 
 Start state: the vehicle rests on a *launch stand* at ``[start] position_m`` with its tether
@@ -163,10 +163,14 @@ class Bridge:
         self.mocap = MocapStream(m, cfg.branch.position_m, cfg.branch.axis, seed=self.seed, faults=self.faults)
         self.publisher = ZenohMocapPublisher(self.session, [m.drone_key, m.weight_key, m.branch_key])
         self.clock_pub = self.session.declare_publisher(m.clock_key)
+        #: a clock subscriber appeared (Zenoh matching status): while held at t = 0 (``--wait-for-ack``)
+        #: frame 0 is announced again at once, not at the next 0.25 s re-announcement
+        self._clock_matched = False
         # ground truth for the flight log (sim only: flightstack logs it on /truth when present)
         self.truth_pub = self.session.declare_publisher(truth_key(m.clock_key))
         self.lockstep = LockstepServer(timeout_s=lockstep_timeout, enabled=lockstep, log=_log)
         self.ack_sub = subscribe_acks(self.session, m.clock_key, self.lockstep)
+        self.clock_match = self.clock_pub.declare_matching_listener(self._on_clock_match)
         self.pacer = Pacer(speed)
         self.step_n = 0
         self.t = 0.0
@@ -188,6 +192,12 @@ class Bridge:
     def _reset_world(self, armed: bool):
         self._bar_friction = None  # the rebuilt world has the config's
         return self.world.reset(seed=self.seed, drone_pos=self.stand, yaw=self.stand_yaw, armed=armed, hold=False)
+
+    def _on_clock_match(self, status: Any) -> None:
+        """Zenoh's thread: a subscriber on the clock key appeared (or the last one left)."""
+        if status.matching:
+            self._clock_matched = True
+            self.lockstep.wake()
 
     def _publish_tick(self) -> None:
         self.clock_pub.put(self.lockstep.tick_payload(self.step_n, self.t, self.speed))
@@ -311,8 +321,8 @@ class Bridge:
     def run(self, duration: float | None = None, exit_on_disarm: bool = False, exit_delay: float = 2.0,
             wait_for_ack_s: float = 0.0) -> int:
         """The loop; ``wait_for_ack_s`` > 0 holds simulated time at 0 until a flight stack acks
-        tick 0 (re-announced every 0.25 s with the mocap of t = 0, the same samples and sequence
-        numbers), at most that many wall seconds."""
+        tick 0 (re-announced every 0.25 s, and at once when a clock subscriber appears, with the
+        mocap of t = 0, the same samples and sequence numbers), at most that many wall seconds."""
         self.banner()
         _report("ready", {**self.ready_report(), "wait_for_ack_s": wait_for_ack_s})
         if wait_for_ack_s > 0.0:
@@ -322,7 +332,10 @@ class Bridge:
             next_announce = 0.0
             while not self.stop and not self.lockstep.engaged and time.monotonic() < end:
                 now = time.monotonic()
-                if now >= next_announce:  # late subscribers: frame 0 again (same samples, same seq)
+                # late subscribers: frame 0 again (same samples, same seq), every 0.25 s and at
+                # once when one appears
+                if now >= next_announce or self._clock_matched:
+                    self._clock_matched = False
                     next_announce = now + 0.25
                     self.publisher.put(self._frame0)
                     self._publish_tick()
@@ -399,7 +412,7 @@ class Bridge:
         }
 
     def close(self) -> None:
-        for obj in (self.ack_sub, self.clock_pub, self.truth_pub):
+        for obj in (self.clock_match, self.ack_sub, self.clock_pub, self.truth_pub):
             try:
                 obj.undeclare()
             except Exception:

@@ -11,8 +11,9 @@ Protocol (the client side, payload formats and a helper are in ``flightstack/cor
 1. *Free running.* Until a flight stack acks, the bridge runs paced by ``--speed`` and ticks
    carry ``lockstep = False``. A MAVSDK script that never acks is never waited for. Tick 0
    (t = 0, with the mocap of t = 0) is published before the first step; with
-   ``--wait-for-ack S`` the bridge holds at t = 0, re-announcing tick 0 every 0.25 s, until
-   the first ack (or S wall seconds): then every run starts at the same simulated instant.
+   ``--wait-for-ack S`` the bridge holds at t = 0, re-announcing tick 0 every 0.25 s and at
+   once when a subscriber on the clock key appears (Zenoh's matching status), until the first
+   ack (or S wall seconds): then every run starts at the same simulated instant.
 2. *Engaged.* The first ack on ``<clock_key>/ack`` (``sim/clock/ack``) engages lockstep. From
    then on, after publishing tick N the bridge does not step physics until it holds an ack with
    ``step >= N``. The flight stack acks a tick only after it has sent the MAVLink setpoints that
@@ -130,8 +131,12 @@ class LockstepServer:
                     self.engaged = True
                     self.log(f"lockstep: engaged (first ack for step {ack.step}, t={ack.t:.3f} s)")
                 self.acked_step = max(self.acked_step, ack.step)
+        self.wake()
+
+    def wake(self) -> None:
+        """Make ``wake_fd`` readable (from any thread): the bridge's ``select`` returns at once."""
         try:
-            os.write(self._w, b"a")
+            os.write(self._w, b"w")
         except (BlockingIOError, OSError):
             pass
 

@@ -42,3 +42,46 @@ def test_it_changes_nothing_once_scipy_linalg_is_imported():
     with _without_scipy_linalg():
         assert sys.modules["scipy.linalg"] is before
     assert sys.modules["scipy.linalg"] is before
+
+
+def test_lockstep_wake_makes_the_wake_fd_readable():
+    import select
+
+    from sim_px4_bridge.lockstep import LockstepServer
+
+    ls = LockstepServer(log=lambda msg: None)
+    try:
+        assert select.select([ls.wake_fd], [], [], 0.0)[0] == []
+        ls.wake()
+        assert select.select([ls.wake_fd], [], [], 1.0)[0] == [ls.wake_fd]
+        ls.drain_wake()
+        assert select.select([ls.wake_fd], [], [], 0.0)[0] == []
+    finally:
+        ls.close()
+
+
+def test_a_clock_subscriber_is_noticed_for_the_frame_0_announcement():
+    """A subscriber on the clock key sets ``Bridge._clock_matched`` (Zenoh's matching status),
+    which the ``--wait-for-ack`` loop turns into an announcement of frame 0 at once."""
+    import time
+
+    from flightstack.core.config import load_config
+    from flightstack.core.zenoh_config import connect_config, open_session
+    from sim_px4_bridge.cli import Bridge
+    from sim_px4_bridge.sitl.ports import free_ports
+
+    a, b, z = free_ports(3)
+    br = Bridge(load_config("mission_configs/nominal.toml"), speed=0.0, listen_port=a, send_port=b,
+                zenoh_endpoint=f"tcp/127.0.0.1:{z}", quiet=True)
+    client = open_session(connect_config(f"tcp/127.0.0.1:{z}"))
+    try:
+        assert br._clock_matched is False
+        sub = client.declare_subscriber(br.cfg.mocap.clock_key, lambda sample: None)
+        end = time.monotonic() + 10.0
+        while not br._clock_matched and time.monotonic() < end:
+            time.sleep(0.01)
+        assert br._clock_matched
+        sub.undeclare()
+    finally:
+        client.close()
+        br.close()
