@@ -62,6 +62,7 @@ global origin is ``MavlinkConfig.origin_*``; home is the launch stand.
 
 from __future__ import annotations
 
+import inspect
 import math
 import random
 import socket
@@ -202,15 +203,12 @@ def _i32(v: float) -> int:
 _HEADER = struct.Struct("<BBBBBBBHB")
 
 
+_MCRF4XX = getattr(mavlink2, "mcrf4xx", None)  # pymavlink's fast path (fastcrc), when installed
+
+
 def _crc(data: bytes) -> int:
     """X.25 CRC (CRC-16/MCRF4XX) of ``data``, as pymavlink computes it (``x25crc``)."""
-    return mavlink2.x25crc(data).crc
-
-
-_MCRF4XX = getattr(mavlink2, "mcrf4xx", None)
-if _MCRF4XX is not None:  # pymavlink's own fast path (fastcrc)
-    def _crc(data: bytes) -> int:  # noqa: F811
-        return _MCRF4XX(data, 0xFFFF)
+    return _MCRF4XX(data, 0xFFFF) if _MCRF4XX is not None else mavlink2.x25crc(data).crc
 
 
 class FramePacker:
@@ -225,8 +223,6 @@ class FramePacker:
         cls = getattr(mavlink2, f"MAVLink_{name.lower()}_message")
         enc = getattr(mavlink2.MAVLink, f"{name.lower()}_encode")
         self.name, self.msg_id, self.crc_extra = name, cls.id, bytes([cls.crc_extra])
-        import inspect
-
         params = list(inspect.signature(enc).parameters.values())[1:]
         assert [q.name for q in params] == list(cls.fieldnames), name
         args, defaults = [], {}
