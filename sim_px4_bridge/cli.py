@@ -44,8 +44,8 @@ Where things are (defaults from the mission config, overridable on the command l
   for the flight log.
 * Time: ``--speed 1`` (default) paces to the wall clock, ``--speed 4`` runs 4x, ``--speed 0``
   as fast as possible; a flight stack that acks ticks holds the bridge in lockstep. With
-  ``--wait-for-ack S`` simulated time stays at 0 (tick 0 re-announced every 0.25 s) until the
-  flight stack's first ack, so a mission starts at the same simulated instant in every run:
+  ``--wait-for-ack S`` simulated time stays at 0 (tick 0 re-announced every 0.25 s, and at once
+  when a clock subscriber appears) until the flight stack's first ack, so a mission starts at the same simulated instant in every run:
   use it for reproducible runs.
 
 Start state: the vehicle rests on a *launch stand* at ``[start] position_m`` with its tether
@@ -60,8 +60,10 @@ and the MAVLink drop faults.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import select
 import signal
 import sys
@@ -72,7 +74,7 @@ from typing import Any, Sequence
 from flightstack.core.config import MissionConfig, load_config
 from flightstack.core.errors import ConfigError
 from flightstack.core.frames import quat_to_euler
-from flightstack.core.sim_clock import encode_truth, truth_key
+from flightstack.core.sim_clock import truth_key
 from flightstack.core.zenoh_config import listen_config, open_session
 from sim_px4_bridge.faults import FaultError, FaultSchedule, load_faults
 from sim_px4_bridge.lockstep import LockstepServer, Pacer, subscribe_acks
@@ -82,6 +84,37 @@ from sim_px4_bridge.px4.emulation import Px4Emulation, VehicleState
 from sim_px4_bridge.report import report_line
 
 __all__ = ["Bridge", "main", "build_parser"]
+
+#: ``flightstack.core.sim_clock.encode_truth``'s JSON encoder, built once (``json.dumps`` with
+#: separators builds one per call: most of a truth record's cost)
+_TRUTH_JSON = json.JSONEncoder(separators=(",", ":")).encode
+
+
+def encode_truth(rec: dict[str, Any]) -> bytes:
+    """The bytes ``flightstack.core.sim_clock.encode_truth`` gives for ``rec`` (sequences as
+    lists of floats), with one encoder for every record."""
+    return _TRUTH_JSON({k: [float(x) for x in v] if isinstance(v, (list, tuple)) else v
+                        for k, v in rec.items()}).encode()
+
+
+@contextlib.contextmanager
+def _without_scipy_linalg():
+    """``scipy.linalg`` cannot be imported inside (when no one has imported it yet). numba's first
+    compile or cache load (the world's kernel warm-up, in ``Bridge``) checks for a BLAS by
+    importing ``scipy.linalg``: 0.2 to 0.3 s of the bridge's boot, for kernels that use no linear
+    algebra. Without it numba notes "no BLAS" and loads the same kernels; a kernel that did call
+    ``np.dot`` or ``np.linalg`` would fail to compile with numba's "scipy 0.16+ is required for
+    linear algebra"."""
+    if "scipy.linalg" in sys.modules:
+        yield
+        return
+    sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # import scipy.linalg -> ImportError
+    try:
+        yield
+    finally:
+        if sys.modules.get("scipy.linalg", 0) is None:
+            del sys.modules["scipy.linalg"]
+
 
 def _log(msg: str) -> None:
     print(f"sim-px4-bridge: {msg}", flush=True)
@@ -130,10 +163,14 @@ class Bridge:
         self.mocap = MocapStream(m, cfg.branch.position_m, cfg.branch.axis, seed=self.seed, faults=self.faults)
         self.publisher = ZenohMocapPublisher(self.session, [m.drone_key, m.weight_key, m.branch_key])
         self.clock_pub = self.session.declare_publisher(m.clock_key)
+        #: a clock subscriber appeared (Zenoh matching status): while held at t = 0 (``--wait-for-ack``)
+        #: frame 0 is announced again at once, not at the next 0.25 s re-announcement
+        self._clock_matched = False
         # ground truth for the flight log (sim only: flightstack logs it on /truth when present)
         self.truth_pub = self.session.declare_publisher(truth_key(m.clock_key))
         self.lockstep = LockstepServer(timeout_s=lockstep_timeout, enabled=lockstep, log=_log)
         self.ack_sub = subscribe_acks(self.session, m.clock_key, self.lockstep)
+        self.clock_match = self.clock_pub.declare_matching_listener(self._on_clock_match)
         self.pacer = Pacer(speed)
         self.step_n = 0
         self.t = 0.0
@@ -155,6 +192,12 @@ class Bridge:
     def _reset_world(self, armed: bool):
         self._bar_friction = None  # the rebuilt world has the config's
         return self.world.reset(seed=self.seed, drone_pos=self.stand, yaw=self.stand_yaw, armed=armed, hold=False)
+
+    def _on_clock_match(self, status: Any) -> None:
+        """Zenoh's thread: a subscriber on the clock key appeared (or the last one left)."""
+        if status.matching:
+            self._clock_matched = True
+            self.lockstep.wake()
 
     def _publish_tick(self) -> None:
         self.clock_pub.put(self.lockstep.tick_payload(self.step_n, self.t, self.speed))
@@ -278,8 +321,8 @@ class Bridge:
     def run(self, duration: float | None = None, exit_on_disarm: bool = False, exit_delay: float = 2.0,
             wait_for_ack_s: float = 0.0) -> int:
         """The loop; ``wait_for_ack_s`` > 0 holds simulated time at 0 until a flight stack acks
-        tick 0 (re-announced every 0.25 s with the mocap of t = 0, the same samples and sequence
-        numbers), at most that many wall seconds."""
+        tick 0 (re-announced every 0.25 s, and at once when a clock subscriber appears, with the
+        mocap of t = 0, the same samples and sequence numbers), at most that many wall seconds."""
         self.banner()
         _report("ready", {**self.ready_report(), "wait_for_ack_s": wait_for_ack_s})
         if wait_for_ack_s > 0.0:
@@ -289,7 +332,10 @@ class Bridge:
             next_announce = 0.0
             while not self.stop and not self.lockstep.engaged and time.monotonic() < end:
                 now = time.monotonic()
-                if now >= next_announce:  # late subscribers: frame 0 again (same samples, same seq)
+                # late subscribers: frame 0 again (same samples, same seq), every 0.25 s and at
+                # once when one appears
+                if now >= next_announce or self._clock_matched:
+                    self._clock_matched = False
                     next_announce = now + 0.25
                     self.publisher.put(self._frame0)
                     self._publish_tick()
@@ -366,7 +412,7 @@ class Bridge:
         }
 
     def close(self) -> None:
-        for obj in (self.ack_sub, self.clock_pub, self.truth_pub):
+        for obj in (self.clock_match, self.ack_sub, self.clock_pub, self.truth_pub):
             try:
                 obj.undeclare()
             except Exception:
@@ -430,10 +476,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("sim-px4-bridge: --speed must be >= 0 (0 = as fast as possible)", file=sys.stderr)
         return 2
     try:
-        bridge = Bridge(cfg, speed=args.speed, seed=args.seed, gui=args.gui, faults=faults,
-                        listen_port=args.mavlink_listen_port, send_port=args.mavlink_send_port,
-                        zenoh_endpoint=args.zenoh_endpoint, lockstep_timeout=args.lockstep_timeout,
-                        lockstep=not args.no_lockstep, quiet=args.quiet, record_setpoints=bool(args.stats_out))
+        with _without_scipy_linalg():
+            bridge = Bridge(cfg, speed=args.speed, seed=args.seed, gui=args.gui, faults=faults,
+                            listen_port=args.mavlink_listen_port, send_port=args.mavlink_send_port,
+                            zenoh_endpoint=args.zenoh_endpoint, lockstep_timeout=args.lockstep_timeout,
+                            lockstep=not args.no_lockstep, quiet=args.quiet, record_setpoints=bool(args.stats_out))
     except (OSError, ValueError) as exc:
         print(f"sim-px4-bridge: cannot start: {exc}", file=sys.stderr)
         return 2
@@ -463,5 +510,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     return rc
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def _exit(rc: int) -> None:
+    """Leave at once once everything is written and closed: the interpreter's own finalization
+    (numba, PyBullet, Zenoh's runtime) takes about 0.3 s, which a launcher waiting for the
+    process to end (``BridgeProcess.wait``) would spend at the end of every mission."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
+
+
+if __name__ == "__main__":  # ``python -m sim_px4_bridge.cli``, as BridgeProcess starts it
+    _exit(main())
