@@ -111,6 +111,8 @@ class _RawUdpLink:
         #: MAVSDK's own setpoint messages dropped here (the stack streams its position setpoints
         #: itself; its attitude setpoints go through MAVSDK), counted in ``dropped_mavsdk_setpoints``
         self.drop_mavsdk: frozenset[int] = frozenset()
+        #: the last datagram MAVSDK sent before any peer was heard (sent to the first one)
+        self._held: bytes | None = None
         self.dropped_mavsdk_setpoints = 0
 
     def send_own(self, data: bytes) -> bool:
@@ -128,7 +130,19 @@ class _RawUdpLink:
                     data, addr = self.sock.recvfrom(65535)
                 except OSError:
                     return
-                self.peer = addr
+                if addr is None:  # the socket was shut down (close)
+                    return
+                if self.peer is None:
+                    self.peer = addr
+                    with self._lock:
+                        held, self._held = self._held, None
+                    if held is not None:  # MAVSDK's last word before anyone answered (its heartbeat)
+                        try:
+                            self.sock.sendto(held, addr)
+                        except OSError:
+                            pass
+                else:
+                    self.peer = addr
                 if self.closed:
                     return
                 try:
@@ -144,6 +158,12 @@ class _RawUdpLink:
         its own), then tell a waiting setpoint call."""
         peer = self.peer
         if peer is None or self.closed:
+            if not self.closed:
+                with self._lock:
+                    # kept until the autopilot is heard: a udpin socket has nobody to send to yet,
+                    # and MAVSDK's next heartbeat would come a second later (the autopilot greets a
+                    # new peer at once: discovery in milliseconds)
+                    self._held = bytes(data)
             return
         if self.drop_mavsdk and _msgid(data) in self.drop_mavsdk:
             self.dropped_mavsdk_setpoints += 1
