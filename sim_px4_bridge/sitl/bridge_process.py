@@ -305,8 +305,8 @@ async def start_vision(cfg: Any, system: Any, zenoh_endpoint: str, hz: float = 5
     """Forward the bridge's drone mocap to ``system`` as the flight stack does: ``MocapIngest``
     (validated samples) into ``VisionForwarder`` at ``hz``, on the monotonic clock (the bridge
     is not held in lockstep: nothing acks its ticks)."""
-    from flightstack.adapters.clock import MonotonicClock
-    from flightstack.adapters.mocap_ingest import MocapIngest, VisionForwarder
+    from flightstack.adapters.clock import MonotonicClock  # deferred: the launcher loads no flight-stack module
+    from flightstack.adapters.mocap_ingest import MocapIngest, VisionForwarder  # deferred: as above
 
     ingest = MocapIngest(cfg.replace(mocap={"zenoh_endpoint": zenoh_endpoint}), MonotonicClock(), bodies=("drone",))
     await ingest.start()

@@ -112,7 +112,7 @@ def bridge_final(exit_report: dict[str, Any] | None) -> dict[str, Any] | None:
 def flightstack_run_args(args: argparse.Namespace, bridge: BridgeProcess) -> argparse.Namespace:
     """``flightstack run``'s arguments for this mission, parsed by its own parser from the
     command line a user would type against this bridge (``--lockstep --clock sim``)."""
-    from flightstack.app.cli import build_parser as flightstack_parser
+    from flightstack.app.cli import build_parser as flightstack_parser  # deferred: after the bridge is spawned
 
     argv = ["run", "--config", str(args.config), "--zenoh", bridge.ports.zenoh_endpoint,
             "--connect", bridge.ports.mavsdk_url, "--vehicle-timeout", "10", "--clock", "sim",
@@ -320,7 +320,7 @@ def verdict_against_truth(stack_perched: bool, final, armed: bool | None, cfg, o
     ``missed_perch``: the drone hangs disarmed and the stack did not say so (PX4 disarmed it, say).
     ``verdict_agrees`` None: no ground truth to compare with, or no verdict (``stack_blind``: the
     stack's mocap had stopped and it says it does not know where the vehicle ended)."""
-    from flightstack.mission.phases.abort import UNKNOWN_NO_MOCAP  # the stack's estimators: seconds of imports
+    from flightstack.mission.phases.abort import UNKNOWN_NO_MOCAP  # deferred: the stack loads after the bridge is spawned
 
     state = truth_state(final, armed, cfg, on_stand)
     truth_perched = None if state is None else state == "hanging"
@@ -482,12 +482,12 @@ def build_parser() -> argparse.ArgumentParser:
 def _prepare_stack() -> None:
     """Import the flight stack (``flightstack run`` and everything it loads: about a second),
     while the bridge boots in its own process."""
-    import flightstack.app.cli  # noqa: F401
-    import flightstack.app.commands  # noqa: F401
+    import flightstack.app.cli  # noqa: F401  (deferred: this is where the stack loads)
+    import flightstack.app.commands  # noqa: F401  (deferred: as above)
 
 
 async def _fly(args, hooks: SimHooks) -> int:
-    from flightstack.app.commands import run_mission
+    from flightstack.app.commands import run_mission  # deferred: loaded by _prepare_stack
 
     return await run_mission(args, hooks)
 

@@ -134,9 +134,10 @@ def test_core_imports_nothing_of_the_onboard_application() -> None:
 
 
 def test_project_imports_are_at_module_level() -> None:
-    bad = [_where(i) for i in IMPORTS if i.local and _is_project(i.target) and "optional" not in i.text]
+    bad = [_where(i) for i in IMPORTS if i.local and _is_project(i.target)
+           and "optional" not in i.text and "deferred" not in i.text]
     assert not bad, ("function-level project imports (hoist them, or say in a comment which optional "
-                     "dependency forces them):\n" + "\n".join(bad))
+                     "dependency forces them, or why the import is deferred):\n" + "\n".join(bad))
 
 
 def _tracked_text_files() -> list[Path]:
