@@ -116,6 +116,7 @@ class MocapIngest:
         except Exception as exc:
             raise ConnectionError(self._connect_problem(exc)) from None
         if self.routes:
+            ros2_mocap.prepare()  # before the first sample: its decode would otherwise build the type store
             for r in self.routes:
                 self._subs.append(self._session.declare_subscriber(r.key, in_order(self._ros2_handler(r))))
         else:

@@ -71,6 +71,8 @@ class ReplayPublisher:
                 raise ValueError(f"ros2 keys {ros2_keys!r}: expected one of {', '.join(ROS2_KEYS)}")
             cfg = cfg.replace(mocap={"ros2_keys": ros2_keys})
             m = cfg.mocap
+        if fmt == "ros2":
+            ros2_mocap.prepare()  # the type store now, not in the first frame's time slot
         if fmt == "ros2" and m.ros2_message != "PoseStamped":
             raise ValueError(f"{cfg.source}: [mocap] ros2_message = {m.ros2_message!r}: the replayer publishes "
                              "PoseStamped (one topic per body); replay against a config with ros2_message = \"PoseStamped\"")

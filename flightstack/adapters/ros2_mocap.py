@@ -58,6 +58,7 @@ from flightstack.core.frames import pose_from_ros, pose_to_ros
 from flightstack.core.mocap_codec import MocapSample
 
 __all__ = [
+    "prepare",
     "MESSAGES", "POSE_STAMPED", "Ros2DecodeError", "RosPose", "Ros2Route", "dds_type_name", "type_hash",
     "rmw_zenoh_key", "ros2dds_key", "topic_key", "routes", "decode", "encode_pose_stamped", "to_sample",
     "node_token", "publisher_token", "attachment", "RELIABLE_QOS",
@@ -84,7 +85,8 @@ _EXTRA_MSGS = {
 @functools.cache
 def _store():
     """rosbags' type store with the extra definitions, built on first use: a mission on the
-    project's own mocap codec never imports rosbags (0.1 s of start-up)."""
+    project's own mocap codec never imports rosbags (0.1 s of start-up). Whoever decodes or
+    encodes on a clock calls ``prepare()`` first, so the build does not stall the first sample."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
@@ -126,6 +128,12 @@ class Ros2Route:
 
 
 # ----------------------------------------------------------------------------- key expressions
+def prepare() -> None:
+    """Build the type store now (imports rosbags): before a replay's timing starts, before a
+    subscription's first sample."""
+    _store()
+
+
 def dds_type_name(ros_type: str) -> str:
     """``pkg/msg/Name`` in its DDS spelling ``pkg::msg::dds_::Name_`` (rmw's type-support name)."""
     pkg, kind, name = ros_type.split("/")

@@ -153,7 +153,12 @@ def test_a_long_status_text_arrives_whole_in_chunks(bridge):
     chunks: dict[int, dict[int, str]] = {}
     whole: list[str] = []
     end = time.monotonic() + 4.0
-    while time.monotonic() < end and len(whole) < 2:
+
+    def both() -> bool:  # texts of the module's earlier tests may still be on their way: read past them
+        return ("Arming denied: Resolve system health failures first" in whole
+                and any(t.startswith("Preflight Fail: ") and len(t) > 50 for t in whole))
+
+    while time.monotonic() < end and not both():
         m = c.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
         if m is None:
             continue
