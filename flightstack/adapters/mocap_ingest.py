@@ -5,7 +5,8 @@ thread. That callback does the least possible (copy the bytes, read the arrival 
 the sample to the ingest's one inbox (``flightstack.adapters.loop_inbox``); decoding, validation
 and the Kalman filter run on the loop, so the estimators need no locks. One inbox for every key
 (the bodies, the clock ticks, the ground truth) keeps their arrival order, and a frame's samples
-and its tick, published together, cost the loop one wake-up instead of one each. The session is loopback-only (the bridge's
+and its tick, published together, cost the loop one wake-up instead of one each. The session is
+loopback-only (the bridge's
 ``flightstack.core.zenoh_config``): peer mode, no scouting, connect to the one endpoint.
 
 The payload format and the lockstep clock protocol belong to the bridge
@@ -367,21 +368,19 @@ class VisionForwarder:
 
     def _send(self, position, quat) -> None:
         """Start one send; its end (done, refused, or ``VISION_SEND_TIMEOUT_S`` of wall time)
-        releases the acks it holds back. No task of its own: the vehicle's send is awaited as a
-        future (the adapter's executor future is one already), its end seen by a callback."""
+        releases the acks it holds back. No task of its own: the vehicle's send is a future (the
+        adapter's: done already, or its executor's), its end seen by a callback."""
+        fut = asyncio.ensure_future(self.vehicle.send_vision(position, quat))  # a future stays itself
+        if fut.done():  # sent already (the adapter's own frame): nothing to hold the acks for
+            self._count(not fut.cancelled() and fut.exception() is None)
+            return
         loop = asyncio.get_running_loop()
-        send = self.vehicle.send_vision(position, quat)
-        fut = send if isinstance(send, asyncio.Future) else asyncio.ensure_future(send)
         end = loop.create_future()  # what the acks and ``detach`` wait for
 
         def finish(ok: bool) -> None:
-            if end.done():
-                return
-            if ok:
-                self.sent += 1
-            else:  # a refused or late estimate: the next sample is the retry, and the health
-                self.failed += 1  # checks see the rest
-            end.set_result(None)
+            if not end.done():
+                self._count(ok)
+                end.set_result(None)
 
         def done(f: asyncio.Future) -> None:
             timer.cancel()
@@ -392,6 +391,12 @@ class VisionForwarder:
         self._sending.add(end)
         end.add_done_callback(self._sending.discard)
         self.ingest.gate_acks(end)
+
+    def _count(self, ok: bool) -> None:
+        if ok:
+            self.sent += 1
+        else:  # a refused or late estimate: the next sample is the retry, and the health checks
+            self.failed += 1  # see the rest
 
     def attach(self) -> None:
         if not self._attached:

@@ -30,16 +30,17 @@ What it does and why (see docs/mavlink-zenoh-notes.md for the measured facts):
   confirmed *sent* when the adapter can see them: MAVSDK 4.1's setpoint call returns before the
   datagram is on the wire (measured: 150 of 500 calls had not sent it yet when they returned), so
   in lockstep an ack right after the call could overtake the setpoint.
-* Telemetry the stack does not read is turned off (``stop_unread_streams``: MAV_CMD_SET_MESSAGE_INTERVAL
-  -1 through MAVSDK's ``set_rate_*(-1)``; a rate of 0 leaves PX4's default on): PX4's onboard link
-  sends ATTITUDE at 100 Hz, HIGHRES_IMU and GLOBAL_POSITION_INT at 50, ODOMETRY at 30 and VFR_HUD at
-  10, two thirds of its messages, and MAVSDK parses every one on the companion computer's CPU.
+* Telemetry the stack does not read is turned off (``stop_unread_streams``:
+  MAV_CMD_SET_MESSAGE_INTERVAL -1 through MAVSDK's ``set_rate_*(-1)``; a rate of 0 leaves PX4's
+  default on): PX4's onboard link sends ATTITUDE at 100 Hz, HIGHRES_IMU and GLOBAL_POSITION_INT at
+  50, ODOMETRY at 30 and VFR_HUD at 10, two thirds of its messages, and MAVSDK parses every one on
+  the companion computer's CPU.
 * Link quality: the stack requests ATTITUDE_QUATERNION at a known rate
   (``request_link_stream``) and counts it by the autopilot's own timestamps
   (``flightstack.mission.health.StreamLossMonitor``): ``link_loss()`` is the fraction lost.
 * Telemetry arrives by the plugins' callbacks on MAVSDK's thread and is handed to the loop through
-  a ``LoopInbox`` (in order, one wake-up a burst); ``state`` is a plain snapshot with the time of each update on the
-  injected clock, so health checks can ask "how old is the flight mode".
+  a ``LoopInbox`` (in order, one wake-up a burst); ``state`` is a plain snapshot with the time of
+  each update on the injected clock, so health checks can ask "how old is the flight mode".
 * Flight mode comes from telemetry (heartbeats), never from ``offboard.is_active()``, which stays
   True for seconds after a refused start.
 * ``action.arm_force()`` is never used: in 4.1.0 it sends the kill command. The forced disarm of a
@@ -92,8 +93,6 @@ UNREAD_STREAMS: dict[str, tuple[str, ...]] = {
     "ODOMETRY": ("set_rate_odometry",),
     "VFR_HUD": ("set_rate_fixedwing_metrics",),
 }
-_MSG_SET_ATTITUDE_TARGET = 82
-_MSG_SET_POSITION_TARGET_LOCAL_NED = 84
 
 
 class _RawUdpLink:
@@ -132,8 +131,9 @@ class _RawUdpLink:
                     return
                 if addr is None:  # the socket was shut down (close)
                     return
-                if self.peer is None:
-                    self.peer = addr
+                first = self.peer is None
+                self.peer = addr
+                if first:
                     with self._lock:
                         held, self._held = self._held, None
                     if held is not None:  # MAVSDK's last word before anyone answered (its heartbeat)
@@ -141,8 +141,6 @@ class _RawUdpLink:
                             self.sock.sendto(held, addr)
                         except OSError:
                             pass
-                else:
-                    self.peer = addr
                 if self.closed:
                     return
                 try:
@@ -165,20 +163,15 @@ class _RawUdpLink:
                     # new peer at once: discovery in milliseconds)
                     self._held = bytes(data)
             return
-        if self.drop_mavsdk and _msgid(data) in self.drop_mavsdk:
+        msgid, payload = _frame(data)
+        if msgid in self.drop_mavsdk:
             self.dropped_mavsdk_setpoints += 1
             return
         try:
             self.sock.sendto(data, peer)
         except OSError:
             return
-        if self._expect is None or len(data) < 8:
-            return
-        if data[0] == 0xFD and len(data) >= 10:
-            msgid, payload = data[7] | (data[8] << 8) | (data[9] << 16), data[10:10 + data[1]]
-        elif data[0] == 0xFE:
-            msgid, payload = data[5], data[6:6 + data[1]]
-        else:
+        if self._expect is None or msgid is None:
             return
         with self._lock:
             exp = self._expect
@@ -217,13 +210,13 @@ class _RawUdpLink:
             self._thread.join(2.0)
 
 
-def _msgid(data: bytes) -> int | None:
-    """The message id of one MAVLink 2 or 1 frame (None: not a frame)."""
+def _frame(data: bytes) -> tuple[int | None, bytes]:
+    """The message id and payload of one MAVLink 2 or 1 frame ((None, b"") if it is not one)."""
     if len(data) >= 10 and data[0] == 0xFD:
-        return data[7] | (data[8] << 8) | (data[9] << 16)
-    if len(data) >= 6 and data[0] == 0xFE:
-        return data[5]
-    return None
+        return data[7] | (data[8] << 8) | (data[9] << 16), data[10:10 + data[1]]
+    if len(data) >= 8 and data[0] == 0xFE:
+        return data[5], data[6:6 + data[1]]
+    return None, b""
 
 
 def _parse_udpin(url: str) -> tuple[str, int] | None:
@@ -401,9 +394,9 @@ class Vehicle:
             raise VehicleError(f"vehicle: no vehicle answered on {self.url} within {timeout_s:g} s "
                                "(no autopilot heartbeat: is the bridge or PX4 running, on that port?)")
         self._system = system._system  # the native system: plugins below are the native ones
+        sysid = int(self._system.get_system_id())
+        self._target = (sysid, 1)  # the autopilot (MAV_COMP_ID_AUTOPILOT1)
         if self._raw is not None:
-            sysid = int(self._system.get_system_id())
-            self._target = (sysid, 1)  # the autopilot (MAV_COMP_ID_AUTOPILOT1)
             self._frames = Mav2Frames(sysid)  # the companion computer is a component of that system
         from mavsdk.plugins.action import Action
         from mavsdk.plugins.mocap import Mocap
@@ -545,12 +538,12 @@ class Vehicle:
         if "mavlink_direct" not in self._plugins:
             self._plugins["mavlink_direct"] = MavlinkDirect(self._system)
         md = self._plugins["mavlink_direct"]
-        sysid = int(self._system.get_system_id())
-        fields = {"target_system": sysid, "target_component": 1, "command": 512, "confirmation": 0,
+        sysid, compid = self._target
+        fields = {"target_system": sysid, "target_component": compid, "command": 512, "confirmation": 0,
                   "param1": 0.0, "param2": 0.0, "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
         try:
             ack = await self._command("requesting a heartbeat", lambda: md.send_command(
-                MavlinkMessage("COMMAND_LONG", 0, 0, sysid, 1, json.dumps(fields))), timeout_s=2.0)
+                MavlinkMessage("COMMAND_LONG", 0, 0, sysid, compid, json.dumps(fields))), timeout_s=2.0)
         except VehicleError:
             return False
         try:
@@ -641,7 +634,7 @@ class Vehicle:
         def match(payload: bytes) -> bool:
             return payload[4:28] == want
 
-        await self._setpoint(call, (_MSG_SET_POSITION_TARGET_LOCAL_NED, match))
+        await self._setpoint(call, (SET_POSITION_TARGET_LOCAL_NED, match))
 
     async def set_attitude(self, quat_enu_flu: Sequence[float], thrust: float) -> None:
         from mavsdk.plugins.offboard import Attitude
@@ -650,7 +643,7 @@ class Vehicle:
         roll, pitch, yaw = quat_to_euler(q_ned)
         a = Attitude(math.degrees(roll), math.degrees(pitch), math.degrees(yaw), float(min(1.0, max(0.0, thrust))))
         off = self._plugins["offboard"]
-        if self._raw is not None:
+        if self._frames is not None:
             # attitude setpoints go through MAVSDK (its Euler round trip is what the missions were
             # flown with); its re-sends of them pass while they are what the stack flies, its
             # stale position setpoint does not
@@ -664,22 +657,25 @@ class Vehicle:
             q = struct.unpack_from("<4f", payload, 4)
             return abs(sum(x * y for x, y in zip(q, q_ned))) > 1.0 - 1e-4  # MAVSDK re-derives q from Euler
 
-        await self._setpoint(lambda: off.set_attitude(a), (_MSG_SET_ATTITUDE_TARGET, match))
+        await self._setpoint(lambda: off.set_attitude(a), (SET_ATTITUDE_TARGET, match))
 
     def _boot_ms(self) -> int:
         return int((time.monotonic() - self._boot) * 1000.0)
 
+    def _send_own(self, frame: bytes, what: str) -> None:
+        """One of the stack's own frames out now, or ``VehicleError`` naming ``what`` was not sent."""
+        try:
+            sent = self._raw.send_own(frame)
+        except OSError as exc:
+            raise VehicleError(f"vehicle: {what} not sent: {exc}") from None
+        if not sent:
+            raise VehicleError(f"vehicle: {what} not sent: no autopilot heard on the link yet")
+
     def _own_setpoint(self, frame: bytes, mavsdk_call: Callable[[], Any]) -> None:
         """One of the stack's own setpoint frames out now (``mavsdk_call``: the same setpoint for
         MAVSDK, kept for its offboard start)."""
-        raw = self._raw
-        try:
-            sent = raw.send_own(frame)
-        except OSError as exc:
-            raise VehicleError(f"vehicle: setpoint not sent: {exc}") from None
-        if not sent:
-            raise VehicleError("vehicle: setpoint not sent: no autopilot heard on the link yet")
-        raw.drop_mavsdk = frozenset({SET_POSITION_TARGET_LOCAL_NED, SET_ATTITUDE_TARGET})
+        self._send_own(frame, "setpoint")
+        self._raw.drop_mavsdk = frozenset({SET_POSITION_TARGET_LOCAL_NED, SET_ATTITUDE_TARGET})
         self._last_setpoint_call = mavsdk_call
         self.setpoints_sent += 1
 
@@ -711,8 +707,9 @@ class Vehicle:
 
     def send_vision(self, pos_enu: Sequence[float], quat_enu_flu: Sequence[float]) -> asyncio.Future:
         """Forward a mocap pose as VISION_POSITION_ESTIMATE (EKF2 fuses it; MOCAP-marked odometry it
-        does not), on the vision executor; returns the call's future (await it, or watch it: the
-        forwarder does, 40 times a second, without a task per send)."""
+        does not): the stack's own frame, sent now, where the adapter owns the socket, else
+        MAVSDK's call on the vision executor. Returns a future of the send (already done for the
+        own frame): await it, or watch it as the forwarder does, without a task per send."""
         from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
 
         n, e, d = enu_to_ned(pos_enu)
@@ -721,12 +718,11 @@ class Vehicle:
         if self._frames is not None:  # the stack's own frame, sent now: a future already done
             fut = loop.create_future()
             try:
-                if self._raw.send_own(self._frames.vision_position(time.time_ns() // 1000, (n, e, d), roll, pitch, yaw)):
-                    fut.set_result(None)
-                else:
-                    fut.set_exception(VehicleError("vehicle: vision estimate not sent: no autopilot heard yet"))
-            except OSError as exc:
-                fut.set_exception(VehicleError(f"vehicle: vision estimate not sent: {exc}"))
+                self._send_own(self._frames.vision_position(time.time_ns() // 1000, (n, e, d), roll, pitch, yaw),
+                               "vision estimate")
+                fut.set_result(None)
+            except VehicleError as exc:
+                fut.set_exception(exc)
             return fut
         msg = VisionPositionEstimate(0, PositionBody(n, e, d), AngleBody(roll, pitch, yaw), Covariance([math.nan]))
         mocap = self._plugins["mocap"]

@@ -86,7 +86,8 @@ class LockstepTicker:
     """Steps on the bridge's clock ticks (every ``k``-th tick for the setpoint rate), acks each tick.
 
     A tick that is not a step is acked at once (on arrival, when the step task is waiting with
-    nothing unacked); a step's ticks are acked in ``done()``, after its setpoints were sent. Ticks are handed over by a bare future (see ``MocapTicker``), and
+    nothing unacked); a step's ticks are acked in ``done()``, after its setpoints were sent.
+    Ticks are handed over by a bare future (see ``MocapTicker``), and
     the wait for one is bounded: after 2 s without a tick the step runs on wall time, so the
     health checks see a bridge that stopped.
     """

@@ -157,7 +157,8 @@ def test_a_setpoint_call_returns_once_its_datagram_left_and_the_match_reads_the_
     from pymavlink.dialects.v20 import common as mav2
 
     from sim_px4_bridge.sitl.ports import free_ports
-    from flightstack.adapters.vehicle import _MSG_SET_ATTITUDE_TARGET, _MSG_SET_POSITION_TARGET_LOCAL_NED, _RawUdpLink
+    from flightstack.adapters.vehicle import _RawUdpLink
+    from flightstack.core.mavlink_wire import SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED
 
     port, peer_port = free_ports(2)
     peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -172,13 +173,13 @@ def test_a_setpoint_call_returns_once_its_datagram_left_and_the_match_reads_the_
     att = mav.set_attitude_target_encode(0, 1, 1, 0x07, [0.9, 0.0, -0.2, 0.1], 0.0, 0.0, 0.0, 0.35).pack(mav)
 
     async def go():
-        fut = link.expect(_MSG_SET_POSITION_TARGET_LOCAL_NED, lambda p: p[4:28] == want)
+        fut = link.expect(SET_POSITION_TARGET_LOCAL_NED, lambda p: p[4:28] == want)
         link.send(old)  # MAVSDK's re-send of the previous value: not this setpoint
         await asyncio.sleep(0.01)
         assert not fut.done()
         link.send(new)
         assert await asyncio.wait_for(fut, 1.0)
-        fut = link.expect(_MSG_SET_ATTITUDE_TARGET, lambda p: p[32:36] == struct.pack("<f", 0.35)
+        fut = link.expect(SET_ATTITUDE_TARGET, lambda p: p[32:36] == struct.pack("<f", 0.35)
                           and struct.unpack_from("<4f", p, 4)[2] == struct.unpack("<f", struct.pack("<f", -0.2))[0])
         link.send(att)
         assert await asyncio.wait_for(fut, 1.0)
