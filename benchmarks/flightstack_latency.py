@@ -21,13 +21,10 @@ What is measured, per control step, all on ``time.perf_counter`` (CLOCK_MONOTONI
   Python callback ran (socket -> Rust -> waiting for the GIL) is *not* included: the transport
   itself is about 0.6 ms median, 2 ms p99 between two processes here (shared notes).
 * ``sent``: the SET_POSITION_TARGET_LOCAL_NED datagram carrying this setpoint's position left
-  the process: stamped at its ``sendto`` on the vehicle adapter's own UDP socket (where the
-  adapter owns it, ``Vehicle._raw``; MAVSDK's setpoint call can return before the datagram is
-  sent, so the call's return is not the packet leaving). Where MAVSDK owns the socket, the
-  stamp falls back to the native call's return, and the output says which it was.
-* ``mocap_to_setpoint`` = sent - arrival (the number of the last line). ``... -> loop`` adds
-  the hop back to the loop when the call went through an executor (what ``Mission`` records
-  in ``latencies_ms``: the time its own step learnt the call had returned).
+  the process: stamped at its ``sendto`` on the vehicle adapter's own UDP socket
+  (``Vehicle._raw``, which the adapter owns on the bridge's ``udpin://`` link).
+* ``mocap_to_setpoint`` = sent - arrival (the number of the last line). ``... -> loop``: until
+  the step resumes after the call (what ``Mission`` records in ``latencies_ms``).
 * The breakdown: hand-off (Zenoh thread -> the loop running ``_on_raw``), ingest (decode +
   Kalman), wake (ingest done -> the control step runs: listeners, the ticker, other
   callbacks queued on the loop), step (the step's own work up to the call), call (the MAVSDK
@@ -38,11 +35,9 @@ What is measured, per control step, all on ``time.perf_counter`` (CLOCK_MONOTONI
 
 Load: by default the machine as it is (other work shares its 2 cores: the load average is
 printed); ``--hogs N`` starts N busy-looping processes for the run (one = a training job on one
-core; two = both cores saturated). ``--compare`` measures setpoints on their own executor and
-inline (on the loop thread, ``approach.setpoint_inline``) back to back, each against its own
-bridge, and prints both; the last line is for what the config selects. (That choice applies only
-where MAVSDK owns the socket; on the bridge's ``udpin://`` link the adapter owns it and sends the
-stack's own frames from the loop thread either way.)
+core; two = both cores saturated). On the bridge's ``udpin://`` link the adapter owns the socket
+and sends the stack's own setpoint frames from the loop thread (``approach.setpoint_inline``
+applies only where MAVSDK owns it).
 
 The floor, measured in the same run on the same bridge before the stack's window: a process of
 its own doing the least a mocap-to-setpoint loop can do in Python (the Zenoh callback decodes the
@@ -51,7 +46,7 @@ sample); the stack's latency and CPU are printed as ratios to it. ``CPU by threa
 stack's CPU by thread kind (the asyncio loop, Zenoh's threads, MAVSDK's native threads, the
 adapter's MAVLink receiver, the log writer, the executors).
 
-Run: ``python benchmarks/flightstack_latency.py [--seconds 10] [--hogs N] [--compare]``; the
+Run: ``python benchmarks/flightstack_latency.py [--seconds 10] [--hogs N]``; the
 last line is ``mocap_to_setpoint_median_ms=<m> mocap_to_setpoint_p99_ms=<p> loop_lag_p99_ms=<l>
 cpu_percent=<c> optimiser_ms=<o> floor_median_ms=<fm> floor_p99_ms=<fp> floor_cpu_percent=<fc>
 ratio_median=<x> ratio_p99=<y> ratio_cpu=<z>``.
@@ -131,50 +126,6 @@ def optimiser_ms(cfg, n: int = 50) -> float:
     return float(np.median(ts) * 1e3)
 
 
-class BatchedFlightLog(FlightLog):
-    """Diagnostic variant (``--log batched``): the writer drains the queue every 20 ms instead of
-    blocking in ``get()``. With ``FlightLog`` as it is, every ``log()`` from the loop wakes the
-    writer thread, which then takes the GIL to serialise that one record while the loop waits
-    for it (a GIL hand-off per record, about 800 records/s here). Drained on a timer, a ``put``
-    wakes nobody and the writer takes the GIL 50 times a second."""
-
-    def _run(self) -> None:
-        import queue
-
-        while True:
-            time.sleep(0.02)
-            items = []
-            try:
-                while True:
-                    items.append(self._q.get_nowait())
-            except queue.Empty:
-                pass
-            for item in items:
-                if item is None:
-                    return
-                self._write(*item)
-
-
-class _StampedOffboard:
-    """The offboard plugin, stamping the moment each setpoint call returned.
-
-    Used only where MAVSDK owns the UDP socket: its setpoint call can return before the datagram
-    is on the wire (measured by the vehicle adapter's owner: 150 of 500 calls), so this stamp can
-    be early; the socket stamp below is the honest one."""
-
-    def __init__(self, real) -> None:
-        self._real = real
-        self.sent_perf: float | None = None
-
-    def set_position_velocity_ned(self, p, v):
-        r = self._real.set_position_velocity_ned(p, v)
-        self.sent_perf = time.perf_counter()
-        return r
-
-    def __getattr__(self, name):
-        return getattr(self._real, name)
-
-
 class _StampedSocket:
     """The adapter's own UDP socket (``Vehicle._raw.sock``, where the adapter owns it), stamping the
     ``sendto`` of the SET_POSITION_TARGET_LOCAL_NED datagram that carries the expected position
@@ -200,15 +151,15 @@ class _StampedSocket:
         return getattr(self._sock, name)
 
 
-async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind: str = "flightlog") -> dict:
+async def measure(cfg, br: BridgeProcess, seconds: float, log_kind: str = "flightlog") -> dict:
     bridge_clock = BridgeClock()
     ingest = MocapIngest(cfg, bridge_clock, sim_clock=bridge_clock)
     await ingest.start()
     clock = ingest.clock
     path = Path(tempfile.mkdtemp()) / "bench.mcap"
-    log = {"flightlog": FlightLog, "batched": BatchedFlightLog}[log_kind](path) if log_kind != "none" else NullLog()
+    log = FlightLog(path) if log_kind == "flightlog" else NullLog()
     vehicle = Vehicle(br.ports.mavsdk_url, clock, on_telemetry=lambda k, v: log.log("/telemetry", clock.now(), v),
-                      inline_setpoints=inline)
+)
     await vehicle.connect(10.0)
     # what the preflight does once connected: the link's attitude stream at its rate, and the
     # streams the stack does not read off
@@ -216,13 +167,9 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind
     refused = await vehicle.stop_unread_streams()
     if refused:
         print(f"streams left on: {refused}")
-    raw = getattr(vehicle, "_raw", None)
-    if raw is not None:  # the adapter owns the socket: stamp the datagram itself
-        stamped = _StampedSocket(raw.sock)
-        raw.sock = stamped
-    else:  # MAVSDK owns it: the call's return is the best there is
-        stamped = _StampedOffboard(vehicle._plugins["offboard"])
-        vehicle._plugins["offboard"] = stamped
+    raw = vehicle._raw  # the adapter owns the socket on the bridge's udpin:// link: stamp the datagram
+    stamped = _StampedSocket(raw.sock)
+    raw.sock = stamped
     fwd = VisionForwarder(ingest, vehicle, cfg.approach.vision_hz)
     fwd_task = asyncio.create_task(fwd.run())
 
@@ -274,8 +221,7 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind
         tp = (steps * 0.02) % path.duration
         err = path_tracking_error(pos, path.sample(tp)[0], PathWindow(path, tp, 0.3))
         stamped.sent_perf = None
-        if raw is not None:
-            stamped.want = tuple(float(np.float32(x)) for x in enu_to_ned(e.position))
+        stamped.want = tuple(float(np.float32(x)) for x in enu_to_ned(e.position))
         t_call = time.perf_counter()
         await vehicle.set_position_velocity(e.position, (0.0, 0.0, 0.0), np.pi)
         t_back = time.perf_counter()
@@ -305,10 +251,8 @@ async def measure(cfg, br: BridgeProcess, seconds: float, inline: bool, log_kind
     await ingest.close()
     log.close()
     return {"st": {k: np.array(v) for k, v in st.items()}, "lags": np.array(lags), "cpu": cpu, "steps": steps,
-            "seconds": wall, "vision": fwd.sent, "mocap_hz": mocap_hz, "inline": inline,
-            "load": os.getloadavg()[0], "unmatched": unmatched, "by_thread": by_thread,
-            "stamp": "the datagram's sendto on the adapter's socket" if raw is not None
-            else "MAVSDK's setpoint call returned (MAVSDK owns the socket: may be before the datagram left)"}
+            "seconds": wall, "vision": fwd.sent, "mocap_hz": mocap_hz,
+            "load": os.getloadavg()[0], "unmatched": unmatched, "by_thread": by_thread}
 
 
 def floor_child(endpoint: str, key: str, seconds: float, every: int) -> int:
@@ -391,24 +335,24 @@ def set_sched(how: str) -> None:
         os.nice(-10)
 
 
-def run_once(args, base, inline: bool, floor: bool = False) -> dict:
-    """The stack's parts against a bridge of their own; with ``floor``, the floor loop first, on
-    the same bridge (its result under the key ``floor``)."""
+def run_once(args, base) -> dict:
+    """The floor loop, then the stack's parts, against one bridge (the floor's result under the
+    key ``floor``)."""
     with BridgeProcess(config=Path(args.config).resolve(), quiet=True, extra=["--no-lockstep"]) as br:
         cfg = base.replace(mocap={"zenoh_endpoint": br.ports.zenoh_endpoint})
-        fl = measure_floor(cfg, br, args.seconds) if floor else None
-        r = asyncio.run(measure(cfg, br, args.seconds, inline, args.log))
+        fl = measure_floor(cfg, br, args.seconds)
+        r = asyncio.run(measure(cfg, br, args.seconds, args.log))
         r["floor"] = fl
         return r
 
 
 def report(r: dict, hz: float) -> None:
     st = r["st"]
-    name = "inline (on the loop thread)" if r["inline"] else "on their own executor"
-    print(f"[setpoints {name}] control steps: {r['steps']} in {r['seconds']:.1f} s ({r['steps'] / r['seconds']:.1f} Hz, "
+    print(f"[the stack] control steps: {r['steps']} in {r['seconds']:.1f} s ({r['steps'] / r['seconds']:.1f} Hz, "
           f"target {hz:g}); drone mocap at {r['mocap_hz']:.1f} Hz; vision estimates sent: {r['vision']}; "
           f"load average {r['load']:.2f}")
-    print(f"  'sent' = {r['stamp']}; steps whose datagram was not seen: {r['unmatched']}")
+    print(f"  'sent' = the datagram's sendto on the adapter's socket; steps whose datagram was not seen: "
+          f"{r['unmatched']}")
     labels = {"handoff": "hand-off (Zenoh thread -> loop)", "ingest": "ingest (decode + Kalman)",
               "wake": "wake (ingest done -> step runs)", "step": "step's own work", "call": "setpoint call (packet out)",
               "total": "mocap -> setpoint sent", "total_loop": "mocap -> step resumes after the call"}
@@ -431,10 +375,8 @@ def main() -> int:
     ap.add_argument("--hogs", type=int, default=0, help="busy-looping processes to run alongside (0: the machine as it is)")
     ap.add_argument("--sched", choices=("normal", "nice"), default="normal",
                     help="this process's scheduling: as started, or nice -10 (root)")
-    ap.add_argument("--log", choices=("flightlog", "batched", "none"), default="flightlog",
-                    help="the flight log as the stack has it, a writer drained every 20 ms (diagnostic), or none")
-    ap.add_argument("--compare", "--compare-inline", action="store_true",
-                    help="measure setpoints on their executor and inline, back to back")
+    ap.add_argument("--log", choices=("flightlog", "none"), default="flightlog",
+                    help="the flight log as the stack has it, or none")
     ap.add_argument("--floor-child", metavar="ENDPOINT", help=argparse.SUPPRESS)
     ap.add_argument("--floor-every", type=int, default=2, help=argparse.SUPPRESS)
     ap.add_argument("--floor-key", default="mocap/drone/pose", help=argparse.SUPPRESS)
@@ -449,18 +391,12 @@ def main() -> int:
         print(f"load: {args.hogs} busy-loop hog process(es) added; load average before {os.getloadavg()[0]:.2f} "
               f"on {os.cpu_count()} cores (shared with other work); scheduling of this process: {args.sched}; "
               f"flight log: {args.log}")
-        results = []
-        if args.compare:
-            other = run_once(args, base, not base.approach.setpoint_inline)
-            results.append(other)
-        r = run_once(args, base, base.approach.setpoint_inline, floor=True)
-        results.append(r)
+        r = run_once(args, base)
     finally:
         for h in hogs:
             h.kill()
             h.wait()
-    for x in results:
-        report(x, base.approach.setpoint_hz)
+    report(r, base.approach.setpoint_hz)
     print(f"optimiser (20 waypoints): {opt:.3f} ms median")
     lat, lags, fl = r["st"]["total"], r["lags"], r["floor"]
     med, p99 = float(np.median(lat)), float(np.percentile(lat, 99))
