@@ -6,13 +6,15 @@ with ``torch.onnx.export`` at the exporter's current opset) computes, for observ
 
     obs      = clip(observation, obs_low, obs_high)    # the env clips its observations the same way
     action   = policy(obs, deterministic=True)         # tanh-squashed, in [-1, 1]^3 (SB3's actor)
-    waypoint = action * scale + offset                 # the env's own affine map to the box
+    waypoint = action * scale + offset                 # the env's own affine map (env.action_output)
 
-and returns ``waypoint_m`` (world ENU, m) and ``action``. The rescaling is inside the graph, so
-``flightstack.planning.policy`` applies nothing; the box, the formula and reference probes are in the
-metadata too (``flightstack.core.policy_contract``). The box is not re-derived from the config here:
-it is read from the env the model was trained in (``env.action_to_waypoint`` at -1, 0 and +1),
-so the exported map is the env's map whatever the env does with the config.
+and returns ``waypoint_m`` (m) and ``action``. For a ``"box"`` policy ``waypoint_m`` is the
+waypoint (world ENU) and ``flightstack.planning.policy`` applies nothing; for an ``"offset"``
+policy it is the requested step, and the flight stack makes the waypoint with the step rule
+(``flightstack.core.waypoint_step``, the env's own). The mode, the box, the formula and reference
+probes are in the metadata too (``flightstack.core.policy_contract``). The map is not re-derived
+from the config here: it is read from the env the model was trained in (``env.action_output`` at
+-1, 0 and +1), so the exported map is the env's map whatever the env does with the config.
 
 The export checks itself before it writes anything: ONNX (through onnxruntime, from the bytes
 that will be written) against the torch actor on ``n_random`` (default 10,000) observations drawn
@@ -43,6 +45,8 @@ from flightstack.core.policy_contract import (
     ACTION_LAYOUT,
     INPUT_NAME,
     OBSERVATION_LAYOUT,
+    OFFSET_FORMULA,
+    RESCALING_FORMULA,
     OUTPUT_ACTION,
     OUTPUT_WAYPOINT,
     PARITY_TOLERANCE,
@@ -171,6 +175,7 @@ def fly_episode(env: Any, act: Callable[[np.ndarray], np.ndarray], seed: int) ->
         waypoints.append(np.asarray(wp if wp is not None else env.action_to_waypoint(st.action), dtype=np.float64))
     return {"seed": seed, "observations": np.array([st.obs for st in ep.steps], dtype=np.float32),
             "actions": np.array([st.action for st in ep.steps]), "waypoints": np.array(waypoints),
+            "outputs": np.array([_graph_output(env, st.action) for st in ep.steps]),
             "return": ep.total_return, "wraps": float(ep.info.get("wraps", float("nan"))), "steps": len(waypoints)}
 
 
@@ -179,15 +184,27 @@ def fly_episode(env: Any, act: Callable[[np.ndarray], np.ndarray], seed: int) ->
 # --------------------------------------------------------------------------------------------
 
 
-def _box_of(env: Any, where: str) -> tuple[np.ndarray, np.ndarray]:
-    """The env's own action -> waypoint map, read at -1, +1 and checked affine at 0."""
-    if not hasattr(env, "action_to_waypoint"):
-        raise ExportError(f"{where}: the env has no action_to_waypoint(action): cannot read its waypoint box")
-    lo = np.asarray(env.action_to_waypoint(-np.ones(N_ACT)), dtype=np.float64)
-    hi = np.asarray(env.action_to_waypoint(np.ones(N_ACT)), dtype=np.float64)
-    mid = np.asarray(env.action_to_waypoint(np.zeros(N_ACT)), dtype=np.float64)
+def _action_mode(env: Any) -> str:
+    """The env's action mode (``[training] action_mode``; an env without one is a box env)."""
+    tc = getattr(getattr(env, "config", None), "training", None)
+    return str(getattr(tc, "action_mode", "box"))
+
+
+def _graph_output(env: Any, action: np.ndarray) -> np.ndarray:
+    """What the graph's ``waypoint_m`` must give for ``action``: the env's ``action_output``
+    (the waypoint for a box env, the requested step for an offset one)."""
+    return np.asarray(env.action_output(action), dtype=np.float64)
+
+
+def _output_map_of(env: Any, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """The env's own action -> graph output map, read at -1, +1 and checked affine at 0."""
+    if not hasattr(env, "action_output"):
+        raise ExportError(f"{where}: the env has no action_output(action): cannot read what the graph must output")
+    lo = _graph_output(env, -np.ones(N_ACT))
+    hi = _graph_output(env, np.ones(N_ACT))
+    mid = _graph_output(env, np.zeros(N_ACT))
     if lo.shape != (N_ACT,) or not np.all(lo < hi) or not np.allclose(mid, (lo + hi) / 2, atol=1e-12):
-        raise ExportError(f"{where}: the env's action_to_waypoint is not an affine map of [-1, 1]^3 onto a box "
+        raise ExportError(f"{where}: the env's action_output is not an affine map of [-1, 1]^3 onto a box "
                           f"(-1 -> {lo.tolist()}, 0 -> {mid.tolist()}, +1 -> {hi.tolist()})")
     return lo, hi
 
@@ -288,7 +305,13 @@ def export_policy(
     env = (env_factory or default_env_factory)(cfg)
     try:
         obs_lo, obs_hi = _check_spaces(model, env, where)
-        box_min, box_max = _box_of(env, where)
+        out_min, out_max = _output_map_of(env, where)
+        mode = _action_mode(env)
+        if mode == "offset":  # the waypoints stay in the env's box; the graph gives the step
+            box_min = np.asarray(cfg.training.action_min_m, np.float64)
+            box_max = np.asarray(cfg.training.action_max_m, np.float64)
+        else:
+            box_min, box_max = out_min, out_max
         interval = float(getattr(env, "interval", cfg.training.waypoint_interval_s))
         max_steps = int(getattr(env, "max_steps", cfg.training.max_steps))
         say(f"model {info.path.name}: {name}, {info.num_timesteps} timesteps, seed {prov['seed']}; "
@@ -297,7 +320,7 @@ def export_policy(
             say(f"note: changed since the model was trained (the parity episodes fly today's code): "
                 f"{', '.join(prov['code_changed_since_training'])}")
 
-        module = build_actor_module(model.policy, obs_lo, obs_hi, box_min, box_max)
+        module = build_actor_module(model.policy, obs_lo, obs_hi, out_min, out_max)
 
         def torch_action(x: np.ndarray) -> np.ndarray:
             with th.no_grad():
@@ -319,7 +342,7 @@ def export_policy(
 
         # --- probes: torch reference pairs the flight stack re-checks at load
         pick = np.concatenate([real_obs[np.linspace(0, len(real_obs) - 1, 6).astype(int)], rand_obs[:4]])
-        pick_wp = np.array([env.action_to_waypoint(a) for a in torch_action(pick)])
+        pick_wp = np.array([_graph_output(env, a) for a in torch_action(pick)])
         probes = tuple(Probe(tuple(float(v) for v in o), tuple(float(v) for v in w)) for o, w in zip(pick, pick_wp))
 
         obs_fields = tuple(FieldSpec(f.name, f.unit, float(lo), float(hi), f.doc)
@@ -343,6 +366,8 @@ def export_policy(
             box_max_m=tuple(map(float, box_max)),
             waypoint_interval_s=interval,
             max_steps=max_steps,
+            action_mode=mode,
+            rescaling_formula=OFFSET_FORMULA if mode == "offset" else RESCALING_FORMULA,
             trained=trained,
             accepted=accepted_ranges_for(trained),
             provenance=prov,
@@ -404,7 +429,7 @@ def _parity(policy: Any, torch_action: Callable[[np.ndarray], np.ndarray], env: 
     allobs = np.concatenate([rand_obs, real_obs])
     wp_onnx, act_onnx = policy.run(allobs)
     act_torch = torch_action(allobs)
-    wp_torch = np.array([env.action_to_waypoint(a) for a in act_torch])
+    wp_torch = np.array([_graph_output(env, a) for a in act_torch])
     err_act = float(np.max(np.abs(act_onnx.astype(np.float64) - act_torch)))
     err_wp = float(np.max(np.abs(wp_onnx.astype(np.float64) - wp_torch)))
     err_real = float(np.max(np.abs(act_onnx[len(rand_obs):].astype(np.float64) - act_torch[len(rand_obs):]))) \
@@ -464,7 +489,7 @@ def _episode_parity(policy: Any, env: Any, ref: dict[str, Any], where: str) -> d
     """
     seed = ref["seed"]
     wp_tf, _ = policy.run(ref["observations"])
-    tf_err = float(np.max(np.abs(wp_tf.astype(np.float64) - ref["waypoints"])))
+    tf_err = float(np.max(np.abs(wp_tf.astype(np.float64) - ref["outputs"])))
     if not tf_err <= PARITY_TOLERANCE:
         raise ExportError(f"{where}: episode seed {seed}: on the SB3 episode's observations the ONNX waypoints "
                           f"differ from SB3's by {tf_err:.3g} m > {PARITY_TOLERANCE:g}; no file written")

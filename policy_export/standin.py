@@ -47,6 +47,8 @@ class StandInPerchingEnv(gym.Env):
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         return self.act_lo + (a + 1.0) * 0.5 * (self.act_hi - self.act_lo)
 
+    action_output = action_to_waypoint  # a box policy: the graph's waypoint_m is the waypoint
+
     def _obs(self) -> np.ndarray:
         o = np.array([*self._p, self._w, self._k / self.max_steps], dtype=np.float32)
         return np.clip(o, self.obs_lo, self.obs_hi)

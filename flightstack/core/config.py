@@ -354,6 +354,14 @@ class TrainingConfig:
     mocap_noise: bool = _f(False, doc="add mocap noise and latency (the [mocap] section's values) to the observation")
     mocap_latency_range_s: list[float] = _f([0.0, 0.02], 0.0, 1.0, "s", "latency drawn per episode when mocap_noise", 2)
     waypoint_ff_mode: str = _f("reach", doc="velocity feed-forward: reach = (waypoint - position) / interval, difference = (waypoint - previous) / interval", choices=("reach", "difference"))
+    action_mode: str = _f("offset", doc="what an action is (flightstack.core.waypoint_step): box = a waypoint anywhere in "
+                          "action_min_m .. action_max_m; offset = a bounded step from the previous waypoint, so the "
+                          "waypoints are a path", choices=("box", "offset"))
+    waypoint_step_max_m: float = _f(0.2, 0.001, 10.0, "m", "offset action: the longest step between waypoints, in norm "
+                                    "(4 m/s at 0.05 s; the real flights' longest step is 0.12 m, and in this world they "
+                                    "wrap only flown about 1.5x as fast: docs/training.md)")
+    waypoint_accel_max_mps2: float = _f(38.0, 0.1, 1000.0, "m/s^2", "offset action: the largest change of the step "
+                                        "per interval, over interval^2 (below the paper's real flights' 40 m/s^2 peak)")
     terminal_penalty_per_remaining_step: float = _f(-2.5, -100.0, 0.0, "", "charged per step an early termination cuts off (chosen: below phase I's worst step)")
 
 

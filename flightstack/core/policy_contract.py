@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping, Sequence
 
 from flightstack.core.errors import PolicyError
+from flightstack.core.waypoint_step import ACTION_MODES, StepLimits
 
 __all__ = [
     "SCHEMA_NAME",
@@ -98,6 +99,12 @@ ACTION_LAYOUT: tuple[FieldSpec, ...] = (
 OBSERVATION_FRAME = "world ENU, z up, absolute (the branch at trained.branch.position_m)"
 RESCALING = "in_graph"
 RESCALING_FORMULA = "waypoint_m = box_min_m + (action + 1) / 2 * (box_max_m - box_min_m)"
+#: ``action_mode = "offset"``: the graph's ``waypoint_m`` is the requested step, and the flight
+#: stack makes the waypoint of it with the step rule (``flightstack.core.waypoint_step``)
+OFFSET_FORMULA = ("waypoint_m = action * step_max_m: the requested step; waypoint = previous waypoint + "
+                  "flightstack.core.waypoint_step.next_step(action, previous step), inside box_min_m .. box_max_m")
+#: a file written before the action modes existed holds a box policy
+LEGACY_ACTION_MODE = "box"
 
 
 @dataclass(frozen=True)
@@ -139,11 +146,20 @@ class PolicyContract:
     output_action: str = OUTPUT_ACTION
     schema: str = SCHEMA_NAME
     schema_version: int = SCHEMA_VERSION
+    action_mode: str = LEGACY_ACTION_MODE  # "box" or "offset" (flightstack.core.waypoint_step)
 
     @property
     def horizon_s(self) -> float:
         """Episode length the policy was trained for, in seconds."""
         return self.waypoint_interval_s * self.max_steps
+
+    @property
+    def step_limits(self) -> StepLimits | None:
+        """The step rule's bounds for an ``"offset"`` policy (from its recorded ``[training]``),
+        None for a ``"box"`` one."""
+        if self.action_mode != "offset":
+            return None
+        return StepLimits.from_training(self.trained["training"], self.waypoint_interval_s)
 
     @property
     def training_command(self) -> str:
@@ -186,6 +202,17 @@ class PolicyContract:
             raise PolicyError(f"{where}: metadata waypoint_interval_s = {self.waypoint_interval_s}: must be > 0")
         if self.max_steps < 1:
             raise PolicyError(f"{where}: metadata max_steps = {self.max_steps}: must be >= 1")
+        if self.action_mode not in ACTION_MODES:
+            raise PolicyError(f"{where}: metadata action_mode = {self.action_mode!r}: this flight stack knows "
+                              f"{', '.join(ACTION_MODES)}")
+        if self.action_mode == "offset":
+            tr = self.trained.get("training")
+            try:
+                self.step_limits
+            except (KeyError, TypeError, ValueError) as exc:
+                raise PolicyError(f"{where}: metadata trained.training has no valid waypoint_step_max_m and "
+                                  f"waypoint_accel_max_mps2 for an offset policy ({type(exc).__name__}: {exc}; "
+                                  f"recorded: {sorted(tr) if isinstance(tr, dict) else tr!r})") from None
         if self.rescaling != RESCALING:
             raise PolicyError(f"{where}: metadata rescaling = {self.rescaling!r}: this flight stack only "
                               f"knows {RESCALING!r} (the waypoint box applied inside the graph)")
@@ -336,6 +363,7 @@ def contract_from_metadata(meta: Mapping[str, str], where: str) -> PolicyContrac
         output_action=_req(d, "output_action", str, where),
         schema=d["schema"],
         schema_version=d["schema_version"],
+        action_mode=str(d.get("action_mode", LEGACY_ACTION_MODE)),
     )
     return c.validate(where)
 
@@ -359,6 +387,7 @@ CHECKED_KEYS: tuple[tuple[str, str], ...] = (
     ("training", "action_max_m"),
     ("training", "waypoint_interval_s"),
     ("training", "max_steps"),
+    ("training", "action_mode"),
 )
 
 _REL_TOL = 1e-6

@@ -25,6 +25,13 @@ What it does, per control step (``ClosedLoopApproach.update``):
   (``flightstack.core.waypoint_ff``, which the env imports), with the mode and clip the policy was
   trained with (its metadata's ``trained.training``; the mission config's ``[training]`` only
   for a policy without one, e.g. the scripted stand-in).
+* with an ``"offset"`` policy (its metadata's ``action_mode``; ``flightstack.core.waypoint_step``)
+  the policy's output is an action, not a place: the waypoint is the previous one (the approach's
+  start for the first) plus the bounded step the env's rule makes of it, kept inside the policy's
+  box, and the setpoint carries the path's own velocity (step / interval) and acceleration
+  (change of step / interval^2) as feed-forward, exactly what the env flew. One step per query:
+  a stalled loop slows the path down, it never makes a longer step. The callable is asked for the
+  action (``OnnxPolicy.action``; a plain callable must return the action itself).
 * it is done after ``n_waypoints`` intervals (by default the policy's horizon, ``max_steps``),
   or as soon as the wrap count reaches ``target_wraps`` (the wrapping phase takes over from
   there). The mission then holds where the drone is, not at the last waypoint, which can be
@@ -50,6 +57,7 @@ import numpy as np
 
 from flightstack.planning.planner import PlanError, check_waypoint
 from flightstack.core.waypoint_ff import FF_MODES, feedforward_settings, waypoint_feedforward
+from flightstack.core.waypoint_step import ACTION_MODES, StepLimits, next_step
 
 __all__ = ["ClosedLoopSettings", "ClosedLoopApproach", "ClosedLoopSetpoint", "braking_point", "distance_to_polyline"]
 
@@ -80,6 +88,10 @@ class ClosedLoopSettings:
     volume_max: tuple[float, float, float] = (math.inf,) * 3
     target_wraps: float | None = None  # end the approach early at this wrap count
     lag_s: float = 0.3
+    action_mode: str = "box"  # "offset": the policy's output is a step action (module doc)
+    step_limits: StepLimits | None = None  # the step rule's bounds (offset)
+    box_min: tuple[float, float, float] = (-math.inf,) * 3  # offset: the waypoints stay in the policy's box
+    box_max: tuple[float, float, float] = (math.inf,) * 3
 
     def __post_init__(self) -> None:
         if not (self.interval_s > 0 and self.max_steps >= 1 and self.n_waypoints >= 1):
@@ -87,6 +99,11 @@ class ClosedLoopSettings:
                              f"n_waypoints {self.n_waypoints}: all must be positive")
         if self.ff_mode not in FF_MODES:
             raise ValueError(f"closed loop: feed-forward mode {self.ff_mode!r}: one of {', '.join(FF_MODES)}")
+        if self.action_mode not in ACTION_MODES:
+            raise ValueError(f"closed loop: action mode {self.action_mode!r}: one of {', '.join(ACTION_MODES)}")
+        if self.action_mode == "offset" and self.step_limits is None:
+            raise ValueError("closed loop: an offset policy needs its step limits (waypoint_step_max_m, "
+                             "waypoint_accel_max_mps2)")
 
     @staticmethod
     def from_config(cfg, policy=None, n_waypoints: int | None = None) -> "ClosedLoopSettings":
@@ -97,11 +114,20 @@ class ClosedLoopSettings:
         interval = contract.waypoint_interval_s if contract is not None else cfg.training.waypoint_interval_s
         horizon = contract.max_steps if contract is not None else cfg.training.max_steps
         ff_mode, ff_max, _src = feedforward_settings(cfg, contract)
+        if contract is not None:
+            mode, limits = contract.action_mode, contract.step_limits
+            box = (tuple(contract.box_min_m), tuple(contract.box_max_m))
+        else:  # a policy without a contract says what it names (scripted_policy: places), else the config
+            tc = cfg.training
+            mode = str(getattr(policy, "action_mode", tc.action_mode))
+            limits = StepLimits.from_training(tc, float(interval)) if mode == "offset" else None
+            box = (tuple(tc.action_min_m), tuple(tc.action_max_m))
         return ClosedLoopSettings(
             interval_s=float(interval), max_steps=int(horizon), n_waypoints=int(n_waypoints or horizon),
             ff_mode=ff_mode, ff_max_mps=ff_max,
             volume_min=tuple(cfg.flight_volume.min_m), volume_max=tuple(cfg.flight_volume.max_m),
-            target_wraps=float(cfg.wrapping.target_wraps), lag_s=float(cfg.approach.tracking_lag_s))
+            target_wraps=float(cfg.wrapping.target_wraps), lag_s=float(cfg.approach.tracking_lag_s),
+            action_mode=mode, step_limits=limits, box_min=box[0], box_max=box[1])
 
 
 @dataclass(frozen=True)
@@ -114,10 +140,14 @@ class ClosedLoopSetpoint:
     position: tuple[float, float, float]  # the policy's waypoint
     velocity: tuple[float, float, float]  # the feed-forward sent with it
     skipped: int = 0  # indices passed over since the previous query (late steps)
+    acceleration: tuple[float, float, float] | None = None  # offset: the path's acceleration feed-forward
 
     def as_dict(self) -> dict:
-        return {"k": self.k, "t": self.t, "observation": list(self.observation), "waypoint": list(self.position),
-                "velocity": list(self.velocity), "skipped": self.skipped}
+        d = {"k": self.k, "t": self.t, "observation": list(self.observation), "waypoint": list(self.position),
+             "velocity": list(self.velocity), "skipped": self.skipped}
+        if self.acceleration is not None:
+            d["acceleration"] = list(self.acceleration)
+        return d
 
 
 @dataclass
@@ -131,6 +161,11 @@ class ClosedLoopApproach:
     history: list[ClosedLoopSetpoint] = field(default_factory=list)
     done: bool = False
     done_reason: str = ""
+    step: tuple[float, float, float] = (0.0, 0.0, 0.0)  # offset: the last step of the path (zero: at rest)
+
+    def __post_init__(self) -> None:
+        offset = self.settings.action_mode == "offset"
+        self._query: PolicyFn = getattr(self.policy, "action", self.policy) if offset else self.policy
 
     def update(self, t: float, position: Sequence[float] | None, wraps: float) -> tuple[ClosedLoopSetpoint | None, bool]:
         """(the current setpoint, whether it is new this step); ``done`` says the approach ended.
@@ -157,12 +192,27 @@ class ClosedLoopApproach:
         if self.start is None:
             self.start = tuple(float(v) for v in pos)
         obs = np.array([pos[0], pos[1], pos[2], float(wraps), min(1.0, k / s.max_steps)])
-        wp = check_waypoint(self.policy(obs), k + 1, s.volume_min, s.volume_max)
         prev = self.current.position if self.current is not None else self.start
-        vff = waypoint_feedforward(wp, pos, prev, s.interval_s, s.ff_mode, s.ff_max_mps)
+        acc = None
+        if s.action_mode == "offset":
+            # the env's rule (PerchingEnv.action_to_waypoint and its feed-forward), on the live estimate
+            raw = np.asarray(self._query(obs), dtype=float).reshape(-1)
+            if raw.shape != (3,) or not np.all(np.isfinite(raw)):
+                raise PlanError(f"policy action {k + 1} is not three finite numbers: {raw.tolist()}")
+            step = next_step(raw, self.step, s.step_limits)
+            wp = np.clip(np.asarray(prev, float) + step, s.box_min, s.box_max)
+            wp = check_waypoint(wp, k + 1, s.volume_min, s.volume_max)
+            step_now = wp - np.asarray(prev, float)
+            dt = s.interval_s
+            vff = step_now / dt
+            acc = tuple(float(v) for v in (step_now - np.asarray(self.step)) / (dt * dt))
+            self.step = (float(step_now[0]), float(step_now[1]), float(step_now[2]))
+        else:
+            wp = check_waypoint(self.policy(obs), k + 1, s.volume_min, s.volume_max)
+            vff = waypoint_feedforward(wp, pos, prev, s.interval_s, s.ff_mode, s.ff_max_mps)
         skipped = k - (self.current.k + 1) if self.current is not None else k
         sp = ClosedLoopSetpoint(k, float(t), tuple(float(v) for v in obs), tuple(float(v) for v in wp),
-                                tuple(float(v) for v in vff), int(skipped))
+                                tuple(float(v) for v in vff), int(skipped), acc)
         self.current = sp
         self.history.append(sp)
         return sp, True

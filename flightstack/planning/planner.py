@@ -19,6 +19,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from flightstack.core.waypoint_step import StepLimits, next_step
 from flightstack.planning.optimiser import Limits, OptimiserError, Trajectory, optimise
 
 __all__ = ["Plan", "PlanError", "check_waypoint", "make_plan", "rollout", "scripted_policy"]
@@ -58,13 +59,30 @@ def check_waypoint(wp, index: int, lo: Sequence[float], hi: Sequence[float]) -> 
 
 
 def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
-            volume: tuple[Sequence[float], Sequence[float]]) -> np.ndarray:
-    """Start point plus ``n - 1`` policy waypoints; refuses non-finite or out-of-volume outputs."""
+            volume: tuple[Sequence[float], Sequence[float]], step_limits: StepLimits | None = None,
+            box: tuple[Sequence[float], Sequence[float]] | None = None) -> np.ndarray:
+    """Start point plus ``n - 1`` policy waypoints; refuses non-finite or out-of-volume outputs.
+
+    With ``step_limits`` (an ``"offset"`` policy) ``policy`` returns the action and each waypoint
+    is the previous one plus the step the env's rule makes of it (``flightstack.core.waypoint_step``),
+    inside ``box``: the rollout is then the env's own path for a vehicle that is where its
+    waypoint is."""
     p = np.asarray(start, dtype=float)
     path = [p.copy()]
+    step = (0.0, 0.0, 0.0)
     for k in range(n - 1):
         obs = np.array([p[0], p[1], p[2], 0.0, min(1.0, k / max(1, max_steps))])
-        wp = check_waypoint(policy(obs), k + 1, volume[0], volume[1])
+        if step_limits is None:
+            wp = check_waypoint(policy(obs), k + 1, volume[0], volume[1])
+        else:
+            raw = np.asarray(policy(obs), dtype=float).reshape(-1)
+            if raw.shape != (3,) or not np.all(np.isfinite(raw)):
+                raise PlanError(f"policy action {k + 1} is not three finite numbers: {raw.tolist()}")
+            wp = p + next_step(raw, step, step_limits)
+            if box is not None:
+                wp = np.clip(wp, box[0], box[1])
+            wp = check_waypoint(wp, k + 1, volume[0], volume[1])
+            step = tuple(float(v) for v in wp - p)
         path.append(wp)
         p = wp
     return np.array(path)
@@ -77,7 +95,11 @@ def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_s
     n = cfg.approach.waypoints
     contract = getattr(policy, "contract", None)  # an OnnxPolicy knows its own horizon
     horizon = max_steps or (contract.max_steps if contract is not None else cfg.training.max_steps)
-    wps = rollout(policy, start, n, horizon, volume)
+    if contract is not None and contract.action_mode == "offset":
+        wps = rollout(policy.action, start, n, horizon, volume, contract.step_limits,
+                      (contract.box_min_m, contract.box_max_m))
+    else:
+        wps = rollout(policy, start, n, horizon, volume)
     try:
         tr = optimise(wps, Limits.from_config(cfg, px4_params), volume, cfg.branch.position_m, cfg.branch.axis)
     except OptimiserError as exc:
@@ -103,4 +125,5 @@ def scripted_policy(cfg) -> PolicyFn:
         p[2] -= 0.25 * np.sin(np.pi * s)
         return p
 
+    f.action_mode = "box"  # type: ignore[attr-defined]  # it names places: the closed loop must not step them
     return f

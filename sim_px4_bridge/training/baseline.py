@@ -20,7 +20,7 @@ The agent is stateless: the env step index is read from the observation's task p
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -40,18 +40,23 @@ class BaselineAgent:
     """Time-indexed open-loop waypoint follower of the baseline trajectory."""
 
     def __init__(self, interval_s: float, max_steps: int, act_lo: Sequence[float], act_hi: Sequence[float],
-                 waypoints: np.ndarray | None = None, rate_hz: float = BASELINE_RATE_HZ) -> None:
+                 waypoints: np.ndarray | None = None, rate_hz: float = BASELINE_RATE_HZ,
+                 to_action: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         self.waypoints = load_baseline() if waypoints is None else np.asarray(waypoints, dtype=np.float64)
         self.times = np.arange(len(self.waypoints)) / float(rate_hz)
         self.interval_s = float(interval_s)
         self.max_steps = int(max_steps)
         self.act_lo = np.asarray(act_lo, dtype=np.float64)
         self.act_hi = np.asarray(act_hi, dtype=np.float64)
+        # the env's own waypoint -> action map (``PerchingEnv.waypoint_to_action``: with the offset
+        # action the step from the waypoint flown last, so it must be asked right before each step);
+        # without an env, the box map
+        self.to_action = to_action
 
     @classmethod
     def for_env(cls, env: Any, **kw: Any) -> "BaselineAgent":
         base = env.unwrapped if hasattr(env, "unwrapped") else env
-        return cls(base.interval, base.max_steps, base.act_lo, base.act_hi, **kw)
+        return cls(base.interval, base.max_steps, base.act_lo, base.act_hi, to_action=base.waypoint_to_action, **kw)
 
     def start(self) -> np.ndarray:
         """Where the episode starts: the trajectory's first waypoint."""
@@ -71,6 +76,8 @@ class BaselineAgent:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         wp = self.waypoint_for_step(self.step_index(obs))
+        if self.to_action is not None:
+            return np.asarray(self.to_action(wp), dtype=np.float32)
         a = 2.0 * (wp - self.act_lo) / (self.act_hi - self.act_lo) - 1.0
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 

@@ -12,9 +12,20 @@ the authors' simulator, not ours, so their states and rewards would not match th
    Ramer-Douglas-Peucker (``rdp_epsilon_m``), and re-time it: the kept vertices keep their
    recorded times and the polyline is resampled at the env's waypoint interval (linear in
    time between vertices; the paper re-timed with TOPP-RA, the human's own timing is kept here);
-4. replay the waypoints through the env (the env's actions are exactly the waypoints) to get
-   the env's own observations, rewards and terminations. An episode shorter than ``max_steps``
-   holds its last waypoint to the end.
+4. replay the waypoints through the env to get the env's own observations, rewards and
+   terminations. With the ``"box"`` action the actions are exactly the waypoints; with
+   ``"offset"`` each action is the step to the next recorded waypoint from the one flown, and
+   where a recorded corner is sharper than the step rule allows (``flightstack.core.waypoint_step``)
+   the env flies the rule's nearest step: every demonstration step is a valid action, and the
+   replay's ``max_path_deviation_m`` says how far the flown path came from the recording. An
+   episode shorter than ``max_steps`` holds its last waypoint to the end.
+
+The approach window starts where the drone leaves its hover before the crossing (every env
+episode starts at rest) and lasts ``max_steps`` waypoints. ``time_scale`` (perch-train's
+``--demo-time-scale``, default 1.5) flies the recorded path that much faster: in this world the
+recorded paths at their own speed wrap in none of the six replays, at 1.5x in five
+(``python -m sim_px4_bridge.training.demos --time-scale 1.5``), which is what makes them
+demonstrations of a perch here; docs/world.md has why the world needs the extra energy.
 
 Labels (the paper's sets: A two optimal, A- three sub-optimal, F one failed) by a measured
 criterion, printed per flight by ``python -m sim_px4_bridge.training.demos``:
@@ -228,21 +239,34 @@ def crossing_time(rec: Recording) -> float:
     return float(rec.t_drone[idx[0] + 1])
 
 
-def demo_waypoints(rec: Recording, branch_m: Sequence[float], interval_s: float, *,
-                   window_before_s: float = 1.0, window_after_s: float = 1.95,
+def demo_waypoints(rec: Recording, branch_m: Sequence[float], interval_s: float, n_waypoints: int = 60, *,
+                   time_scale: float = 1.0, search_before_s: float = 3.0, departure_speed_mps: float = 0.25,
                    rdp_epsilon_m: float = 0.01) -> np.ndarray:
-    """The recording's approach as env waypoints (world frame), first row the start point."""
+    """The recording's approach as env waypoints (world frame), first row the start point.
+
+    The approach starts where the drone leaves its hover (the path's speed first above
+    ``departure_speed_mps`` in the ``search_before_s`` before the crossing, two waypoints
+    earlier), so that it begins at rest as every env episode does, and runs for ``n_waypoints``
+    intervals. ``time_scale`` > 1 flies the recorded path that much faster (waypoint k is the
+    recorded position at ``k * interval_s * time_scale``)."""
     assert rec.bar is not None
     tc = crossing_time(rec)
-    m = (rec.t_drone >= tc - window_before_s - 0.1) & (rec.t_drone <= tc + window_after_s + 0.1)
+    dt_rec = interval_s * time_scale
+    t0 = tc - search_before_s
+    m = (rec.t_drone >= t0 - 0.1) & (rec.t_drone <= t0 + (n_waypoints + 4) * dt_rec + search_before_s + 0.1)
     t, p = rec.t_drone[m], rec.drone[m] - rec.bar + np.asarray(branch_m)
     # tracking jumps would survive the RDP as vertices: drop samples that jump
     good = np.r_[True, np.linalg.norm(np.diff(p, axis=0), axis=1) <= JUMP_M]
     t, p = t[good], p[good]
     keep = rdp(p, rdp_epsilon_m)
     tk, pk = t[keep], p[keep]
-    ts = tc - window_before_s + interval_s * np.arange(int(round((window_before_s + window_after_s) / interval_s)) + 1)
-    return np.stack([np.interp(ts, tk, pk[:, k]) for k in range(3)], 1)
+    ts = t0 + dt_rec * np.arange(int(round(search_before_s / dt_rec)) + n_waypoints + 1)
+    path = np.stack([np.interp(ts, tk, pk[:, k]) for k in range(3)], 1)
+    moving = np.flatnonzero(np.linalg.norm(np.diff(path, axis=0), axis=1) > departure_speed_mps * interval_s)
+    if len(moving) == 0:
+        raise ValueError(f"{rec.name}: the drone never leaves its hover in the {search_before_s} s before the crossing")
+    k0 = max(0, int(moving[0]) - 2)
+    return path[k0:k0 + n_waypoints + 1]
 
 
 @dataclass
@@ -279,14 +303,20 @@ def replay_waypoints(env: Any, waypoints: np.ndarray) -> tuple[list[tuple], dict
     ep = rollout(env, waypoint_actions(env, waypoints), seed=0, options={"start": waypoints[0]})
     out = [(st.obs, st.action, st.reward, st.next_obs, st.terminated, st.truncated) for st in ep.steps]
     info = ep.info
+    # with the offset action a recorded corner sharper than the step rule allows is flown as the
+    # rule's nearest path (every step a valid action); how far that is from the recording:
+    flown = np.array([st.info["waypoint"] for st in ep.steps])
+    rec = np.asarray(waypoints)[1:len(flown) + 1]
     summary = {"transitions": len(out), "return": float(sum(t[2] for t in out)),
+               "max_path_deviation_m": float(np.max(np.linalg.norm(flown[:len(rec)] - rec, axis=1))) if len(rec) else 0.0,
                "sim_wraps_end": info.get("wraps", 0.0), "sim_peak_wraps": info.get("peak_wraps", 0.0),
                "sim_success": bool(info.get("success", False)), "collision": bool(info.get("collision", False)),
                "diverged": bool(info.get("diverged", False))}
     return out, summary
 
 
-def build_demos(sets: Sequence[str], env: Any = None, recordings: list[Recording] | None = None) -> DemoSet:
+def build_demos(sets: Sequence[str], env: Any = None, recordings: list[Recording] | None = None,
+                time_scale: float = 1.0) -> DemoSet:
     """Transitions of the flights labelled in ``sets`` (e.g. ``("A", "A-")``), replayed in ``env``."""
     own = env is None
     env = env if env is not None else PerchingEnv()
@@ -299,7 +329,7 @@ def build_demos(sets: Sequence[str], env: Any = None, recordings: list[Recording
     for r, m in zip(recs, measures):
         if labels[r.name] not in sets:
             continue
-        wps = demo_waypoints(r, base.config.branch.position_m, base.interval)
+        wps = demo_waypoints(r, base.config.branch.position_m, base.interval, base.max_steps, time_scale=time_scale)
         tr, summ = replay_waypoints(base, wps)
         rows.extend(tr)
         flights.append({"name": r.name, "label": labels[r.name], **summ})
@@ -318,6 +348,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-replay", action="store_true")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="change a mission-config value for the replay (repeatable), as perch-train's --set")
+    ap.add_argument("--time-scale", type=float, default=1.0, help="fly the recorded paths this much faster")
     a = ap.parse_args(argv)
     recs = load_all()
     ms = [measure_flight(r) for r in recs]
@@ -329,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     if not a.no_replay:
         env = PerchingEnv(mission_config(a.config, parse_sets(a.set)))
         for r, m in zip(recs, ms):
-            wps = demo_waypoints(r, env.config.branch.position_m, env.interval)
+            wps = demo_waypoints(r, env.config.branch.position_m, env.interval, env.max_steps, time_scale=a.time_scale)
             _, s = replay_waypoints(env, wps)
             print(json.dumps({"flight": r.name, "label": m.label, "waypoints": len(wps), **s}))
         env.close()

@@ -62,6 +62,7 @@ from gymnasium import spaces
 from flightstack.core.config import MissionConfig
 from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
 from flightstack.core.waypoint_ff import waypoint_feedforward
+from flightstack.core.waypoint_step import StepLimits, next_step
 from sim_px4_bridge.perch import TWO_WRAPS, PerchTracker
 from sim_px4_bridge.px4.control import PositionTarget
 from sim_px4_bridge.training.registration import ENV_ID, register_envs
@@ -98,6 +99,8 @@ class PerchingEnv(gym.Env):
         self.act_hi = np.asarray(tc.action_max_m, dtype=np.float64)
         self.n_sub = max(1, int(round(tc.waypoint_interval_s / self.world.dt)))
         self.interval = self.n_sub * self.world.dt
+        self.offset_action = tc.action_mode == "offset"
+        self.step_limits = StepLimits.from_training(tc, self.interval)
         self.max_steps = int(tc.max_steps)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         fv_lo = np.minimum(np.asarray(cfg.flight_volume.min_m), self.branch - tc.early_stop_distance_m) - 1.0
@@ -110,6 +113,7 @@ class PerchingEnv(gym.Env):
         self._steps = 0
         self._streak = 0
         self._prev_wp = self._nominal_start.copy()
+        self._prev_step = np.zeros(3)
         self._pos_hist: deque[np.ndarray] = deque(maxlen=1)
         self._latency_steps = 0
         self._state = None
@@ -119,13 +123,34 @@ class PerchingEnv(gym.Env):
 
     # ---- helpers --------------------------------------------------------------------------
     def action_to_waypoint(self, action: np.ndarray) -> np.ndarray:
-        """[-1, 1]^3 -> world waypoint in the config's box."""
+        """The waypoint ``action`` makes now: with ``"offset"`` the previous waypoint plus the
+        bounded step (``flightstack.core.waypoint_step``; a waypoint outside the box ends the
+        episode as a failure, see ``step``); with ``"box"`` the
+        [-1, 1]^3 action scaled to the config's box. Pure: the env's state is not changed."""
+        if self.offset_action:
+            return self._prev_wp + np.asarray(next_step(action, self._prev_step, self.step_limits))
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         return self.act_lo + (a + 1.0) * 0.5 * (self.act_hi - self.act_lo)
 
+    def action_output(self, action: np.ndarray) -> np.ndarray:
+        """What the exported graph's ``waypoint_m`` gives for ``action`` (an affine map of it, so
+        the exporter can put it in the graph): with ``"box"`` the waypoint, with ``"offset"`` the
+        requested step ``action * waypoint_step_max_m``, which the flight stack turns into the
+        waypoint with the same rule as ``action_to_waypoint`` (``policy_contract.OFFSET_FORMULA``)."""
+        if self.offset_action:
+            return np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) * self.step_limits.step_max_m
+        return self.action_to_waypoint(action)
+
     def waypoint_to_action(self, wp: np.ndarray) -> np.ndarray:
-        """World waypoint -> [-1, 1]^3 (clipped to the box), for demonstrations."""
-        a = 2.0 * (np.asarray(wp, dtype=np.float64) - self.act_lo) / (self.act_hi - self.act_lo) - 1.0
+        """The action that flies to ``wp`` from the current state, for demonstrations: with
+        ``"offset"`` the step from the previous waypoint over the step bound (exact for a path
+        within the limits, ``waypoint_step.path_limits_exceeded``), with ``"box"`` the waypoint's
+        place in the box; clipped to [-1, 1]."""
+        wp = np.asarray(wp, dtype=np.float64)
+        if self.offset_action:
+            a = (wp - self._prev_wp) / self.step_limits.step_max_m
+        else:
+            a = 2.0 * (wp - self.act_lo) / (self.act_hi - self.act_lo) - 1.0
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
     def sample_start(self) -> np.ndarray:
@@ -192,6 +217,7 @@ class PerchingEnv(gym.Env):
         self._steps = 0
         self._streak = 0
         self._prev_wp = start.copy()
+        self._prev_step = np.zeros(3)
         lat = 0.0
         if self.tcfg.mocap_noise:
             lat = self.config.mocap.latency_s + float(self.np_random.uniform(*self.tcfg.mocap_latency_range_s))
@@ -205,16 +231,29 @@ class PerchingEnv(gym.Env):
     def step(self, action):
         tc = self.tcfg
         wp = self.action_to_waypoint(action)
-        # the flight stack's closed loop sends the same feed-forward with the same waypoint (one rule)
-        vff = waypoint_feedforward(wp, self._state.drone_pos, self._prev_wp, self.interval, tc.waypoint_ff_mode,
-                                   tc.waypoint_velocity_ff_max_mps)
+        # an offset path that leaves the box is refused, not flown: the flight stack refuses a
+        # waypoint outside its volume and holds (an abort), and clamping it instead would turn the
+        # path's step into a jerk beyond the acceleration bound
+        left_box = bool(self.offset_action and (np.any(wp < self.act_lo) or np.any(wp > self.act_hi)))
+        if self.offset_action:
+            # the path's own velocity and acceleration (what the optimiser would command), the
+            # same in flight (flightstack.mission.closed_loop)
+            step = wp - self._prev_wp
+            vff = step / self.interval
+            aff = (step - self._prev_step) / (self.interval * self.interval)
+            self._prev_step = step
+        else:
+            # the flight stack's closed loop sends the same feed-forward with the same waypoint (one rule)
+            vff = waypoint_feedforward(wp, self._state.drone_pos, self._prev_wp, self.interval, tc.waypoint_ff_mode,
+                                       tc.waypoint_velocity_ff_max_mps)
         self._prev_wp = wp
-        self.world.set_target(PositionTarget(position=tuple(wp), velocity=tuple(vff), yaw=self.yaw))
+        self.world.set_target(PositionTarget(position=tuple(wp), velocity=tuple(vff),
+                                             acceleration=tuple(aff) if self.offset_action else None, yaw=self.yaw))
         contact = collision = fault = diverged = False
         s = self._state
         wraps_before = float(s.wraps)
         hook = self.world_step_hook
-        for _ in range(self.n_sub):
+        for _ in range(0 if left_box else self.n_sub):
             s = self.world.step(1)
             if hook is not None:
                 hook(s)
@@ -234,8 +273,8 @@ class PerchingEnv(gym.Env):
         self._steps += 1
         self._streak = self._streak + 1 if contact else 0
         rel = np.asarray(s.drone_pos) - self.branch
-        if diverged:
-            # no shaped reward from a non-physical state: the failure's penalty only
+        if diverged or left_box:
+            # no shaped reward from a non-physical state or a refused waypoint: the failure's penalty only
             reward, terms = float(tc.collision_penalty), {"p_collision": float(tc.collision_penalty)}
             far = False
         else:
@@ -245,7 +284,7 @@ class PerchingEnv(gym.Env):
                                contact_streak=self._streak, contact_fraction=frac, collision=collision or fault)
             reward, terms = total_reward(inp, tc)
             far = math.hypot(rel[0], rel[2]) > tc.early_stop_distance_m
-        terminated = bool(collision or fault or far or diverged)
+        terminated = bool(collision or fault or far or diverged or left_box)
         if terminated:
             # Ending early must never pay: every step the episode loses is charged at the worst
             # phase-I rate, so a crash or a fly-away is worse than any flight that stays.
@@ -257,12 +296,13 @@ class PerchingEnv(gym.Env):
         # physical count (the step before), which the success test then never counts anyway
         wraps = wraps_before if diverged else float(s.wraps)
         info: dict[str, Any] = {"wraps": wraps, "peak_wraps": self._peak, "tether_contact": contact,
-                                "collision": collision, "physics_fault": fault, "diverged": diverged, "waypoint": wp.tolist(), **terms}
+                                "collision": collision, "physics_fault": fault, "diverged": diverged, "left_box": left_box,
+                                "waypoint": wp.tolist(), **terms}
         if terminated or truncated:
-            info.update(self._verdict(wraps, collision, fault, diverged))
+            info.update(self._verdict(wraps, collision, fault, diverged, left_box))
         return self._obs(), float(reward), terminated, truncated, info
 
-    def _verdict(self, wraps: float, collision: bool, fault: bool, diverged: bool) -> dict[str, Any]:
+    def _verdict(self, wraps: float, collision: bool, fault: bool, diverged: bool, left_box: bool = False) -> dict[str, Any]:
         """The perch definition's sub-criteria at the episode's end (``sim_px4_bridge.perch``); with
         ``check_descent`` the descent is flown from here (the world is changed: the episode is over)."""
         world = self.world
@@ -278,7 +318,8 @@ class PerchingEnv(gym.Env):
         d = v.to_dict()
         d["descends"] = descends
         d["descent_end"] = descent_end
-        d["success"] = v.on_bar and v.clearance and v.no_fouling and descends is not False
+        # a path the flight stack refused (left the box) is an aborted approach, whatever the cord did
+        d["success"] = v.on_bar and v.clearance and v.no_fouling and descends is not False and not left_box
         d["two_wraps"] = bool(d["success"] and two.on_bar)
         return d
 

@@ -29,6 +29,7 @@ import numpy as np
 from flightstack.core.cli_errors import run_cli
 from flightstack.core.errors import ConfigError
 from flightstack.core.overrides import mission_config, parse_sets
+from flightstack.core.waypoint_step import path_extremes
 from sim_px4_bridge.perch import CRITERIA, perch_rates
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import RANDOM, Predict, load_policy
@@ -37,14 +38,18 @@ from sim_px4_bridge.training.rollout import Episode, rollout
 __all__ = ["evaluate", "episode_row", "load_policy", "main"]  # load_policy: the loader perch-eval flies
 
 
-def episode_row(ep: Episode) -> dict[str, Any]:
-    """perch-eval's record of one episode."""
+def episode_row(ep: Episode, interval_s: float) -> dict[str, Any]:
+    """perch-eval's record of one episode; ``interval_s``: the env's waypoint interval, for the
+    path's largest step and implied acceleration (``waypoint_step.path_extremes``)."""
     info = ep.info
+    path = [ep.reset_info["start"]] + [s.info["waypoint"] for s in ep.steps]
+    step_m, accel = path_extremes(np.asarray(path), interval_s)
     return {"seed": ep.seed, "start": [round(x, 3) for x in ep.reset_info["start"]], "return": ep.total_return,
             "steps": len(ep), "wraps": info["wraps"], "peak_wraps": info["peak_wraps"], "success": bool(info["success"]),
             "two_wraps": bool(info["two_wraps"]), "collision": bool(info["collision"]),
             "diverged": bool(info.get("diverged", False)), "min_hull_axis_m": info["min_hull_axis_m"],
-            "descent_end": info.get("descent_end"), **{k: info[k] for k in CRITERIA}}
+            "descent_end": info.get("descent_end"), "max_waypoint_step_m": step_m, "max_implied_accel_mps2": accel,
+            **{k: info[k] for k in CRITERIA}}
 
 
 def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: Any = None,
@@ -53,13 +58,16 @@ def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: Any = 
     own = env is None
     if own:
         env = PerchingEnv(config, training_overrides={"randomise_start": random_start, "check_descent": True})
-    rows = [episode_row(rollout(env, predict, seed=seed + k)) for k in range(episodes)]
+    interval = env.unwrapped.interval if hasattr(env, "unwrapped") else env.interval
+    rows = [episode_row(rollout(env, predict, seed=seed + k), interval) for k in range(episodes)]
     if own:
         env.close()
     n = len(rows)
     return {**perch_rates(rows), "two_wrap_rate": sum(r["two_wraps"] for r in rows) / n,
             "mean_wraps": float(np.mean([r["wraps"] for r in rows])), "mean_reward": float(np.mean([r["return"] for r in rows])),
-            "diverged_rate": sum(r["diverged"] for r in rows) / n, "episodes": n, "seed": seed, "random_start": random_start, "per_episode": rows}
+            "diverged_rate": sum(r["diverged"] for r in rows) / n,
+            "max_waypoint_step_m": max(r["max_waypoint_step_m"] for r in rows),
+            "max_implied_accel_mps2": max(r["max_implied_accel_mps2"] for r in rows), "episodes": n, "seed": seed, "random_start": random_start, "per_episode": rows}
 
 
 def _positive_int(text: str) -> int:

@@ -79,6 +79,9 @@ class Hyper:
     pretrain_steps: int = 3000  # SACfD: gradient steps on the demonstrations before interacting
     demo_copies: int = 1  # demonstrations replayed this many times (identical: 1 is enough)
     anchor_weight: float = 0.0  # > 0: pull the actor back towards the policy learning starts from (anchor.py)
+    # SACfD: the recorded paths flown this much faster (demos.demo_waypoints): at 1.0 none of the six
+    # wraps in this world, at 1.5 five do (python -m sim_px4_bridge.training.demos --time-scale 1.5)
+    demo_time_scale: float = 1.5
 
 
 def make_env_fn(config: Any, overrides: dict[str, Any], seed: int, monitor_file: str | None = None):
@@ -161,7 +164,7 @@ def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | Non
     info: dict[str, Any] = {"demo_sets": list(sets)}
     if sets:
         denv = PerchingEnv(config, training_overrides=demo_overrides(overrides))
-        demo = build_demos(sets, env=denv)
+        demo = build_demos(sets, env=denv, time_scale=hyper.demo_time_scale)
         denv.close()
         off = demos_to_buffer_dict(demo)
         if hyper.demo_copies > 1:
@@ -254,7 +257,8 @@ def _main(argv: list[str] | None = None) -> int:
     fns = [make_env_fn(cfg, overrides, a.seed * 1000 + i, str(out / f"monitor_{i}" if a.n_envs > 1 else out / "monitor"))
            for i in range(a.n_envs)]
     venv = SubprocVecEnv(fns) if a.n_envs > 1 else DummyVecEnv(fns)
-    eval_env = DummyVecEnv([lambda: Monitor(SuccessEnv(PerchingEnv(cfg)))])
+    # validation by the whole perch definition, the descent flown (training itself skips it for speed)
+    eval_env = DummyVecEnv([lambda: Monitor(SuccessEnv(PerchingEnv(cfg, training_overrides={"check_descent": True})))])
     eval_env.seed(10_000 + a.seed)
     model, info = build_model(a.agent, venv, hyper, a.seed, str(out / "tb"), cfg, overrides)
     run.update(info)

@@ -71,11 +71,12 @@ class ClosedLoopPhase:
     def begin(self, now: float) -> None:
         self.t0 = now
 
-    def setpoint(self, now: float, hold: np.ndarray) -> tuple[np.ndarray, np.ndarray, None]:
+    def setpoint(self, now: float, hold: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         sp = self.loop.current
         if sp is None:  # not queried yet (no estimate): hold where the approach began
             return hold, np.zeros(3), None
-        return np.asarray(sp.position), np.asarray(sp.velocity), None
+        acc = None if sp.acceleration is None else np.asarray(sp.acceleration)
+        return np.asarray(sp.position), np.asarray(sp.velocity), acc
 
     def update(self, inp: StepInputs) -> PhaseOutput:
         cl = self.loop

@@ -10,26 +10,29 @@ from __future__ import annotations
 
 import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from typing import Callable
+from typing import Any, Callable
 
 from sim_px4_bridge.training.sweep.runner import run_cell
 
 __all__ = ["run_pool", "run_ray"]
 
 
-def run_pool(tasks: list[dict], workers: int, on_result: Callable[[dict], None]) -> None:
-    """Serial for ``workers`` <= 1, else a spawn-started process pool; results as they finish."""
+def run_pool(tasks: list[dict], workers: int, on_result: Callable[[dict], None],
+             fn: Callable[[dict], Any] = run_cell) -> None:
+    """Serial for ``workers`` <= 1, else a spawn-started process pool; results as they finish.
+    ``fn`` (a sweep cell by default; ``perch-campaign`` passes its training run) must not raise."""
     if workers <= 1:
         for t in tasks:
-            on_result(run_cell(t))
+            on_result(fn(t))
         return
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-        futs = [ex.submit(run_cell, t) for t in tasks]
+        futs = [ex.submit(fn, t) for t in tasks]
         for f in as_completed(futs):
-            on_result(f.result())  # run_cell catches its own errors: a failed cell never stops the sweep
+            on_result(f.result())  # fn catches its own errors: a failed cell never stops the sweep
 
 
-def run_ray(tasks: list[dict], address: str, workers: int, on_result: Callable[[dict], None]) -> None:
+def run_ray(tasks: list[dict], address: str, workers: int, on_result: Callable[[dict], None],
+            fn: Callable[[dict], Any] = run_cell) -> None:
     """On Ray: ``address`` "local" starts one here (``workers`` CPUs), else joins that cluster."""
     import ray  # the optional [train] dependency: only a Ray sweep needs it
 
@@ -42,7 +45,7 @@ def run_ray(tasks: list[dict], address: str, workers: int, on_result: Callable[[
             ray.init(address=address, log_to_driver=False, configure_logging=False)
         started = True
     try:
-        remote = ray.remote(num_cpus=1)(run_cell)
+        remote = ray.remote(num_cpus=1)(fn)
         pending = [remote.remote(t) for t in tasks]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)

@@ -1,0 +1,132 @@
+"""A policy action as the next waypoint of a path: ONE definition for training and for flight. Pure.
+
+Why the action is a step and not a place: the paper's policy generates a position *path* that an
+optimiser times and PX4 flies. An action that names any point of a 5 m box (``"box"``) lets a
+policy jump metres between waypoints, which a vehicle flies only as "full speed toward there"
+(the feed-forward clip binds) and no optimiser can time. With ``"offset"`` each action moves the
+previous waypoint by a bounded step, so consecutive waypoints are a path:
+
+* ``step = waypoint_step_max_m * a`` for the action ``a`` in ``[-1, 1]^3``, shortened to
+  ``waypoint_step_max_m`` in norm (a ball, so the bound is the path's speed in any direction:
+  0.15 m per 0.05 s = 3 m/s; the six real flights' largest step at that interval is 0.12 m);
+* the change from the previous step is limited to ``waypoint_accel_max_mps2 * interval^2`` in
+  norm (the path's acceleration: 38 m/s^2 keeps it under the 40 m/s^2 the paper's real flights
+  peaked at; the real flights' own is about 17 m/s^2), so a reversal is flown as a turn, not as a
+  jump the vehicle cannot follow;
+* the waypoint is the previous waypoint plus that step, and its velocity feed-forward is the
+  step over the interval: the path's own velocity, what the optimiser would command.
+
+The first step of an episode or an approach starts from a zero step (the vehicle at rest). The
+env (``sim_px4_bridge.training.env``) imports this module; the flight stack's closed loop and the
+open-loop rollout apply it to the ONNX actor's raw action with the values in the policy's
+metadata, so the vehicle flies the path the policy learnt to make.
+
+Plain Python (``math`` only): the policy contract, which is kept free of numpy, reads its limits
+from here, and the 100 Hz closed loop calls ``next_step`` on three numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+__all__ = ["ACTION_MODES", "StepLimits", "next_step", "path_limits_exceeded", "path_extremes"]
+
+ACTION_MODES = ("box", "offset")
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class StepLimits:
+    """The bounds of one path step: its length and its change per interval."""
+
+    step_max_m: float
+    accel_max_mps2: float
+    interval_s: float
+
+    def __post_init__(self) -> None:
+        if not (self.step_max_m > 0.0 and self.accel_max_mps2 > 0.0 and self.interval_s > 0.0):
+            raise ValueError(f"waypoint step limits: step {self.step_max_m} m, acceleration {self.accel_max_mps2} "
+                             f"m/s^2, interval {self.interval_s} s: all must be positive")
+
+    @property
+    def change_max_m(self) -> float:
+        """The largest change of the step between consecutive waypoints."""
+        return self.accel_max_mps2 * self.interval_s * self.interval_s
+
+    @staticmethod
+    def from_training(tc: Any, interval_s: float | None = None) -> "StepLimits":
+        """From a ``[training]`` section (a ``TrainingConfig`` or a recorded dict)."""
+        get = (lambda k: tc[k]) if isinstance(tc, dict) else (lambda k: getattr(tc, k))
+        return StepLimits(float(get("waypoint_step_max_m")), float(get("waypoint_accel_max_mps2")),
+                          float(interval_s if interval_s is not None else get("waypoint_interval_s")))
+
+
+def _norm(v: Sequence[float]) -> float:
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+def _shorten(v: Vec3, max_norm: float) -> Vec3:
+    n = _norm(v)
+    if n <= max_norm:
+        return v
+    k = max_norm / n
+    return (v[0] * k, v[1] * k, v[2] * k)
+
+
+def next_step(action: Sequence[float], previous_step: Sequence[float], limits: StepLimits) -> Vec3:
+    """The step (world ENU, m) from the previous waypoint to the next, for ``action`` in [-1, 1]^3.
+
+    The action is clipped to [-1, 1] per axis, scaled and shortened to the step bound, and the
+    change from ``previous_step`` is shortened to ``limits.change_max_m`` (module doc). A
+    non-finite action gives a non-finite step, which the waypoint check refuses."""
+    b = limits.step_max_m
+    want = _shorten(tuple(min(1.0, max(-1.0, float(a))) * b for a in action), b)  # type: ignore[arg-type]
+    p0, p1, p2 = (float(x) for x in previous_step)
+    d = _shorten((want[0] - p0, want[1] - p1, want[2] - p2), limits.change_max_m)
+    return (p0 + d[0], p1 + d[1], p2 + d[2])
+
+
+def _steps(waypoints: Sequence[Sequence[float]]) -> list[Vec3]:
+    pts = [tuple(float(x) for x in p) for p in waypoints]
+    return [(b[0] - a[0], b[1] - a[1], b[2] - a[2]) for a, b in zip(pts[:-1], pts[1:])]
+
+
+def _changes(steps: list[Vec3]) -> list[float]:
+    prev: Vec3 = (0.0, 0.0, 0.0)
+    out = []
+    for s in steps:
+        out.append(_norm((s[0] - prev[0], s[1] - prev[1], s[2] - prev[2])))
+        prev = s
+    return out
+
+
+def path_limits_exceeded(waypoints: Sequence[Sequence[float]], limits: StepLimits, tol: float = 1e-9) -> list[str]:
+    """What of a waypoint path (rows, the first the start, flown from rest) breaks ``limits``:
+    empty when none. For a path made by ``next_step`` this is always empty; it is how a
+    demonstration is checked to be a sequence of valid actions."""
+    steps = _steps(waypoints)
+    out = []
+    lengths = [_norm(s) for s in steps]
+    if lengths and max(lengths) > limits.step_max_m + tol:
+        k = lengths.index(max(lengths))
+        out.append(f"step {k + 1} is {lengths[k]:.4f} m > {limits.step_max_m} m")
+    change = _changes(steps)
+    if change and max(change) > limits.change_max_m + tol:
+        k = change.index(max(change))
+        out.append(f"step {k + 1} changes by {change[k]:.4f} m > {limits.change_max_m:.4f} m "
+                   f"({limits.accel_max_mps2} m/s^2 at {limits.interval_s} s)")
+    return out
+
+
+def path_extremes(waypoints: Sequence[Sequence[float]], interval_s: float) -> tuple[float, float]:
+    """(largest step between consecutive waypoints in m, largest implied acceleration in m/s^2)
+    of a path whose first row is its start, flown from rest: the acceleration of waypoint k is
+    ``(step_k - step_(k-1)) / interval^2`` with a zero step before the first. What a vehicle must
+    do to fly the path at ``interval_s`` per waypoint, whatever made it."""
+    steps = _steps(waypoints)
+    if not steps:
+        return 0.0, 0.0
+    return max(_norm(s) for s in steps), max(_changes(steps)) / (interval_s * interval_s)
