@@ -114,9 +114,11 @@ class ClosedLoopSettings:
         interval = contract.waypoint_interval_s if contract is not None else cfg.training.waypoint_interval_s
         horizon = contract.max_steps if contract is not None else cfg.training.max_steps
         ff_mode, ff_max, _src = feedforward_settings(cfg, contract)
-        if contract is not None:
-            mode, limits = contract.action_mode, contract.step_limits
-            box = (tuple(contract.box_min_m), tuple(contract.box_max_m))
+        if contract is not None:  # a contract of before the action modes holds a box policy
+            mode = getattr(contract, "action_mode", "box")
+            limits = contract.step_limits if mode == "offset" else None
+            box = ((tuple(contract.box_min_m), tuple(contract.box_max_m)) if mode == "offset"
+                   else ((-math.inf,) * 3, (math.inf,) * 3))
         else:  # a policy without a contract says what it names (scripted_policy: places), else the config
             tc = cfg.training
             mode = str(getattr(policy, "action_mode", tc.action_mode))

@@ -59,10 +59,13 @@ from sim_px4_bridge.training.rollout import Act, rollout
 
 __all__ = [
     "RECORDINGS_DIR", "Recording", "FlightMeasures", "load_recording", "load_all", "measure_flight",
-    "label_flights", "rdp", "demo_waypoints", "waypoint_actions", "replay_waypoints", "DemoSet", "build_demos",
+    "label_flights", "rdp", "demo_waypoints", "DEMO_TIME_SCALE", "waypoint_actions", "replay_waypoints", "DemoSet", "build_demos",
 ]
 
 RECORDINGS_DIR = Path(__file__).resolve().parent / "data" / "recordings"
+#: how much faster than recorded the demonstrations are flown (module doc: at 1.0 none of the six
+#: wraps in this world, at 1.5 five do)
+DEMO_TIME_SCALE = 1.5
 JUMP_M = 0.05  # a drone mocap step this large between ~300 Hz samples (15 m/s) is a tracking jump
 CONTACT_MARGIN_M = 0.02  # tether-line contact margin (mocap's inference)
 TETHER_LENGTH_M = 1.0  # the real tether
@@ -241,14 +244,16 @@ def crossing_time(rec: Recording) -> float:
 
 def demo_waypoints(rec: Recording, branch_m: Sequence[float], interval_s: float, n_waypoints: int = 60, *,
                    time_scale: float = 1.0, search_before_s: float = 3.0, departure_speed_mps: float = 0.25,
-                   rdp_epsilon_m: float = 0.01) -> np.ndarray:
+                   window_before_s: float | None = None, rdp_epsilon_m: float = 0.01) -> np.ndarray:
     """The recording's approach as env waypoints (world frame), first row the start point.
 
     The approach starts where the drone leaves its hover (the path's speed first above
     ``departure_speed_mps`` in the ``search_before_s`` before the crossing, two waypoints
     earlier), so that it begins at rest as every env episode does, and runs for ``n_waypoints``
     intervals. ``time_scale`` > 1 flies the recorded path that much faster (waypoint k is the
-    recorded position at ``k * interval_s * time_scale``)."""
+    recorded position at ``k * interval_s * time_scale``). ``window_before_s`` starts it that long
+    before the crossing instead, wherever the drone is (the flown replay's window, which starts the
+    simulated drone with the recorded one's speed)."""
     assert rec.bar is not None
     tc = crossing_time(rec)
     dt_rec = interval_s * time_scale
@@ -266,6 +271,8 @@ def demo_waypoints(rec: Recording, branch_m: Sequence[float], interval_s: float,
     if len(moving) == 0:
         raise ValueError(f"{rec.name}: the drone never leaves its hover in the {search_before_s} s before the crossing")
     k0 = max(0, int(moving[0]) - 2)
+    if window_before_s is not None:
+        k0 = max(0, int(round((search_before_s - window_before_s) / dt_rec)))
     return path[k0:k0 + n_waypoints + 1]
 
 
@@ -316,7 +323,7 @@ def replay_waypoints(env: Any, waypoints: np.ndarray) -> tuple[list[tuple], dict
 
 
 def build_demos(sets: Sequence[str], env: Any = None, recordings: list[Recording] | None = None,
-                time_scale: float = 1.0) -> DemoSet:
+                time_scale: float = DEMO_TIME_SCALE) -> DemoSet:
     """Transitions of the flights labelled in ``sets`` (e.g. ``("A", "A-")``), replayed in ``env``."""
     own = env is None
     env = env if env is not None else PerchingEnv()
@@ -348,7 +355,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-replay", action="store_true")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="change a mission-config value for the replay (repeatable), as perch-train's --set")
-    ap.add_argument("--time-scale", type=float, default=1.0, help="fly the recorded paths this much faster")
+    ap.add_argument("--time-scale", type=float, default=DEMO_TIME_SCALE,
+                    help=f"fly the recorded paths this much faster (default {DEMO_TIME_SCALE}, as perch-train)")
     a = ap.parse_args(argv)
     recs = load_all()
     ms = [measure_flight(r) for r in recs]

@@ -124,11 +124,13 @@ class PerchingEnv(gym.Env):
     # ---- helpers --------------------------------------------------------------------------
     def action_to_waypoint(self, action: np.ndarray) -> np.ndarray:
         """The waypoint ``action`` makes now: with ``"offset"`` the previous waypoint plus the
-        bounded step (``flightstack.core.waypoint_step``; a waypoint outside the box ends the
-        episode as a failure, see ``step``); with ``"box"`` the
+        bounded step (``flightstack.core.waypoint_step``), held inside the box (a geofence: a
+        path that meets it stops there, the one place where such a path can step harder than
+        the acceleration bound); with ``"box"`` the
         [-1, 1]^3 action scaled to the config's box. Pure: the env's state is not changed."""
         if self.offset_action:
-            return self._prev_wp + np.asarray(next_step(action, self._prev_step, self.step_limits))
+            step = np.asarray(next_step(action, self._prev_step, self.step_limits))
+            return np.clip(self._prev_wp + step, self.act_lo, self.act_hi)
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         return self.act_lo + (a + 1.0) * 0.5 * (self.act_hi - self.act_lo)
 
@@ -231,10 +233,6 @@ class PerchingEnv(gym.Env):
     def step(self, action):
         tc = self.tcfg
         wp = self.action_to_waypoint(action)
-        # an offset path that leaves the box is refused, not flown: the flight stack refuses a
-        # waypoint outside its volume and holds (an abort), and clamping it instead would turn the
-        # path's step into a jerk beyond the acceleration bound
-        left_box = bool(self.offset_action and (np.any(wp < self.act_lo) or np.any(wp > self.act_hi)))
         if self.offset_action:
             # the path's own velocity and acceleration (what the optimiser would command), the
             # same in flight (flightstack.mission.closed_loop)
@@ -253,7 +251,7 @@ class PerchingEnv(gym.Env):
         s = self._state
         wraps_before = float(s.wraps)
         hook = self.world_step_hook
-        for _ in range(0 if left_box else self.n_sub):
+        for _ in range(self.n_sub):
             s = self.world.step(1)
             if hook is not None:
                 hook(s)
@@ -273,8 +271,8 @@ class PerchingEnv(gym.Env):
         self._steps += 1
         self._streak = self._streak + 1 if contact else 0
         rel = np.asarray(s.drone_pos) - self.branch
-        if diverged or left_box:
-            # no shaped reward from a non-physical state or a refused waypoint: the failure's penalty only
+        if diverged:
+            # no shaped reward from a non-physical state: the failure's penalty only
             reward, terms = float(tc.collision_penalty), {"p_collision": float(tc.collision_penalty)}
             far = False
         else:
@@ -284,7 +282,7 @@ class PerchingEnv(gym.Env):
                                contact_streak=self._streak, contact_fraction=frac, collision=collision or fault)
             reward, terms = total_reward(inp, tc)
             far = math.hypot(rel[0], rel[2]) > tc.early_stop_distance_m
-        terminated = bool(collision or fault or far or diverged or left_box)
+        terminated = bool(collision or fault or far or diverged)
         if terminated:
             # Ending early must never pay: every step the episode loses is charged at the worst
             # phase-I rate, so a crash or a fly-away is worse than any flight that stays.
@@ -296,13 +294,13 @@ class PerchingEnv(gym.Env):
         # physical count (the step before), which the success test then never counts anyway
         wraps = wraps_before if diverged else float(s.wraps)
         info: dict[str, Any] = {"wraps": wraps, "peak_wraps": self._peak, "tether_contact": contact,
-                                "collision": collision, "physics_fault": fault, "diverged": diverged, "left_box": left_box,
+                                "collision": collision, "physics_fault": fault, "diverged": diverged,
                                 "waypoint": wp.tolist(), **terms}
         if terminated or truncated:
-            info.update(self._verdict(wraps, collision, fault, diverged, left_box))
+            info.update(self._verdict(wraps, collision, fault, diverged))
         return self._obs(), float(reward), terminated, truncated, info
 
-    def _verdict(self, wraps: float, collision: bool, fault: bool, diverged: bool, left_box: bool = False) -> dict[str, Any]:
+    def _verdict(self, wraps: float, collision: bool, fault: bool, diverged: bool) -> dict[str, Any]:
         """The perch definition's sub-criteria at the episode's end (``sim_px4_bridge.perch``); with
         ``check_descent`` the descent is flown from here (the world is changed: the episode is over)."""
         world = self.world
@@ -318,8 +316,7 @@ class PerchingEnv(gym.Env):
         d = v.to_dict()
         d["descends"] = descends
         d["descent_end"] = descent_end
-        # a path the flight stack refused (left the box) is an aborted approach, whatever the cord did
-        d["success"] = v.on_bar and v.clearance and v.no_fouling and descends is not False and not left_box
+        d["success"] = v.on_bar and v.clearance and v.no_fouling and descends is not False
         d["two_wraps"] = bool(d["success"] and two.on_bar)
         return d
 

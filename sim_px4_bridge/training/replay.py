@@ -559,7 +559,7 @@ def _main(argv: list[str] | None = None) -> int:
             print(_row("flown", r), flush=True)
         parts.append(summary_line("flown", frows, "drone_rmse_m"))
     if a.flown_waypoints:
-        env = PerchingEnv(cfg)
+        env = PerchingEnv(cfg, training_overrides=sim_vs_real.LEGACY_WAYPOINT_REPLAY)
         try:
             wrows = [flown_waypoints_replay(r, env) for r in recs]
         finally:

@@ -50,6 +50,10 @@ from sim_px4_bridge.world.perching_world import PerchingWorld
 __all__ = ["error_metrics", "replay_flight", "compare_flight", "main"]
 
 AXES = ("x", "y", "z")
+#: the env this replay flies the recorded waypoints in: the box action with the "reach"
+#: feed-forward, which starts a drone at rest on a path already at speed (the offset action's
+#: rule starts every path at rest, and this window starts mid-flight)
+LEGACY_WAYPOINT_REPLAY = {"action_mode": "box"}
 WINDOW_BEFORE_S = 1.0  # replay from this long before the crossing (demos.demo_waypoints' default)
 
 
@@ -165,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"no recording matches {a.flight}")
     rows = []
     if a.waypoints:
-        env = PerchingEnv(a.config)
+        env = PerchingEnv(a.config, training_overrides=LEGACY_WAYPOINT_REPLAY)
         try:
             for r in recs:
                 rows.append(compare_flight(r, env))

@@ -49,7 +49,7 @@ from flightstack.core.overrides import mission_config, parse_sets
 from sim_px4_bridge.training.agents import AGENTS, DEFAULT_AGENT
 from sim_px4_bridge.training.anchor import PolicyAnchor
 from sim_px4_bridge.training.callbacks import SuccessEnv, SuccessEvalCallback, WallClockStop
-from sim_px4_bridge.training.demos import build_demos
+from sim_px4_bridge.training.demos import DEMO_TIME_SCALE, build_demos
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.provenance import command_line, utc_now, versions, write_run_record
 from sim_px4_bridge.training.sacfd import SACfD, DualReplayBuffer, demos_to_buffer_dict
@@ -79,9 +79,7 @@ class Hyper:
     pretrain_steps: int = 3000  # SACfD: gradient steps on the demonstrations before interacting
     demo_copies: int = 1  # demonstrations replayed this many times (identical: 1 is enough)
     anchor_weight: float = 0.0  # > 0: pull the actor back towards the policy learning starts from (anchor.py)
-    # SACfD: the recorded paths flown this much faster (demos.demo_waypoints): at 1.0 none of the six
-    # wraps in this world, at 1.5 five do (python -m sim_px4_bridge.training.demos --time-scale 1.5)
-    demo_time_scale: float = 1.5
+    demo_time_scale: float = DEMO_TIME_SCALE  # SACfD: the recorded paths flown this much faster (demos)
 
 
 def make_env_fn(config: Any, overrides: dict[str, Any], seed: int, monitor_file: str | None = None):

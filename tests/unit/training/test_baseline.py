@@ -54,7 +54,7 @@ def test_flown_in_the_env_at_about_two_mps():
     """20 env steps (1 s) in the real env: the drone covers the 1.9 m arc at the intended speed."""
     from sim_px4_bridge.training.env import PerchingEnv
 
-    env = PerchingEnv()
+    env = PerchingEnv(training_overrides={"action_mode": "box"})  # the speed of its own trajectory
     try:
         ag = BaselineAgent.for_env(env)
         assert env.interval == pytest.approx(1.0 / BASELINE_RATE_HZ)

@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from flightstack.core.waypoint_step import path_limits_exceeded
+
 from sim_px4_bridge.training import demos
 
 
@@ -47,12 +49,17 @@ def test_converter_transitions_on_a_real_recording(recs):
 
     env = PerchingEnv()
     r = recs[5]
-    wps = demos.demo_waypoints(r, env.config.branch.position_m, env.interval)
-    assert wps.shape == (60, 3)  # 1.0 s before + 1.95 s after the crossing at 0.05 s, start included
+    wps = demos.demo_waypoints(r, env.config.branch.position_m, env.interval, env.max_steps, time_scale=1.5)
+    assert wps.shape == (61, 3)  # the start and one waypoint per env step
+    # it starts at rest, at the hover the drone left: the first steps are below the departure speed
+    assert np.linalg.norm(wps[1] - wps[0]) <= 0.25 * env.interval
     # aligned: the crossing waypoint is over the env's branch at the real ~0.57 m height
     k = int(np.argmin(np.abs(wps[:, 0])))
     assert wps[k, 2] - 2.7 == pytest.approx(0.57, abs=0.05)
+    # every step of it is a valid offset action: the replay flies the recording exactly
+    assert path_limits_exceeded(wps, env.step_limits) == []
     tr, summary = demos.replay_waypoints(env, wps)
+    assert summary["max_path_deviation_m"] < 1e-6
     assert summary["transitions"] == len(tr)
     if summary["diverged"]:  # the world's tether blew up: the replay ends there, as a termination
         assert len(tr) < env.max_steps and tr[-1][4] and not tr[-1][5]
@@ -78,7 +85,7 @@ def test_replay_command_takes_config_changes(capsys):
         return {r["flight"]: r["sim_wraps_end"] for r in rows}
 
     drag = end_wraps([])
-    plain = end_wraps(["--set", "tether.drag_coefficient=0", "--set", "weight.drag_coefficient=0"])
+    plain = end_wraps(["--set", "tether.drag_coefficient=0", "--set", "weight.drag_coefficient=0"])  # at 1.5x
     assert plain.keys() == drag.keys() and len(drag) == 6
     assert any(abs(plain[k] - drag[k]) > 0.1 for k in drag), (plain, drag)  # the --set took effect
     with pytest.raises(SystemExit, match="SECTION.KEY=VALUE"):

@@ -29,8 +29,10 @@ def test_replay_of_a_real_flight_tracks_it():
     from sim_px4_bridge.training.env import PerchingEnv
     from sim_px4_bridge.training.sim_vs_real import compare_flight
 
+    from sim_px4_bridge.training.sim_vs_real import LEGACY_WAYPOINT_REPLAY
+
     rec = next(r for r in demos.load_all() if "17_20_43" in r.name)
-    env = PerchingEnv()
+    env = PerchingEnv(training_overrides=LEGACY_WAYPOINT_REPLAY)
     try:
         row = compare_flight(rec, env)
     finally:

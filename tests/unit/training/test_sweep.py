@@ -89,7 +89,9 @@ def test_pool_and_serial_in_reverse_order_give_identical_results(tmp_path):
     # randomised tether length and weight mass per episode: each episode's world comes from its seed
     # (the env's np_random), so a worker that seeded from its process, its order or a shared RNG
     # would fly other worlds than the serial run (the baseline's fixed start alone would not show it)
-    over = {"max_steps": 8, "randomise_tether": True, "randomise_mass": True}
+    # box actions: in 8 steps from rest an offset path barely leaves the start, and the random
+    # agent's episodes would not differ enough to show whose seed flew which
+    over = {"max_steps": 8, "randomise_tether": True, "randomise_mass": True, "action_mode": "box"}
     kw = dict(episodes=2, overrides=over, log=QUIET)
     pool = run_sweep(agents, cells, tmp_path / "pool", workers=2, **kw)
     run_sweep(agents, cells[::-1], tmp_path / "serial", workers=1, **kw)
@@ -199,7 +201,8 @@ def _diverging_env(mass_pct: float = -75.0):
         base = base.replace(sim={"tether_model": "multibody", "substeps": 8}, tether={"segments": 10, "drag_coefficient": 0.0},
                           weight={"drag_coefficient": 0.0}, vehicle={"body_drag_coefficient": 0.0})
     cfg = cell_config(base, 1.0, round(0.010 * (1.0 + mass_pct / 100.0), 9))
-    env = PerchingEnv(cfg, training_overrides={"randomise_start": True})
+    # the baseline's own trajectory as places (box): the measured divergence is of that flight
+    env = PerchingEnv(cfg, training_overrides={"randomise_start": True, "action_mode": "box"})
     return env, *runner.agent_policy("baseline", env)
 
 
@@ -278,7 +281,7 @@ def test_sweep_applies_recorded_sim_sets_and_explicit_set_wins(tmp_path, random_
     # a [sim] value that plainly changes the flight, so the episodes show which world was flown
     (model_dir / "run.json").write_text(json.dumps({"sets": {"sim": {"gravity_mps2": 7.0}}}))
     common = ["--agent", f"pol={model}", "--episodes", "1", "--tether-pct=0", "--mass-pct=0", "--max-steps", "6",
-              "--workers", "1", "--no-plot", "--no-trajectories"]
+              "--workers", "1", "--no-plot", "--no-trajectories", "--set", 'training.action_mode="box"']
 
     def sweep_once(name, *extra):
         assert cli.main(common + ["--out", str(tmp_path / name), *extra]) == 0
@@ -287,11 +290,12 @@ def test_sweep_applies_recorded_sim_sets_and_explicit_set_wins(tmp_path, random_
 
     rec, out = sweep_once("recorded")
     assert "recorded overrides from" in out and "sim.gravity_mps2=7.0" in out
-    assert rec["sets"] == {"sim": {"gravity_mps2": 7.0}}
+    box = {"training": {"action_mode": "box"}}
+    assert rec["sets"] == {"sim": {"gravity_mps2": 7.0}, **box}
     off, out = sweep_once("off", "--no-recorded-sets")
-    assert "recorded overrides" not in out and off["sets"] == {}
+    assert "recorded overrides" not in out and off["sets"] == box
     won, out = sweep_once("won", "--set", "sim.gravity_mps2=9.81")
-    assert "(--set wins: 9.81)" in out and won["sets"] == {"sim": {"gravity_mps2": 9.81}}
+    assert "(--set wins: 9.81)" in out and won["sets"] == {"sim": {"gravity_mps2": 9.81}, **box}
     assert rec["per_episode"] != off["per_episode"]  # the recorded value really changed the world
     # --set 9.81 is the nominal value: the same world as no overrides, bit for bit, and the same signature
     assert won["per_episode"] == off["per_episode"] and won["signature"] == off["signature"] != rec["signature"]

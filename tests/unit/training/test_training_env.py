@@ -50,7 +50,7 @@ def test_same_seed_same_episode_and_two_envs_in_one_process():
 
 
 def test_observation_and_action_scaling():
-    env = PerchingEnv()
+    env = PerchingEnv(training_overrides={"action_mode": "box"})
     obs, info = env.reset(seed=0)
     assert np.allclose(obs[:3], env.config.start.position_m, atol=1e-5)
     assert obs[3] == 0.0 and obs[4] == 0.0
@@ -178,7 +178,7 @@ def test_a_diverged_world_ends_the_episode_as_a_failure_without_shaped_reward():
     """The world's own divergence flag (unclamped multibody tether, random flight: it diverges) ends it."""
     from flightstack.core.overrides import mission_config
 
-    env = PerchingEnv(mission_config(None, MULTIBODY), training_overrides={"randomise_start": True})
+    env = PerchingEnv(mission_config(None, MULTIBODY), training_overrides={"randomise_start": True, "action_mode": "box"})
     assert env.config.sim.tether_max_joint_rate_radps >= 1e4  # the world's default: no clamp
     seen = 0
     tc = env.config.training
@@ -260,7 +260,7 @@ def test_the_action_box_is_absolute_world_coordinates(monkeypatch):
     lo, hi = np.asarray(nominal.training.action_min_m), np.asarray(nominal.training.action_max_m)
     targets = {}
     for name, cfg in (("nominal", nominal), ("moved", moved)):
-        env = PerchingEnv(cfg)
+        env = PerchingEnv(cfg, training_overrides={"action_mode": "box"})
         sent = []
         real = env.world.set_target
         monkeypatch.setattr(env.world, "set_target", lambda t, sent=sent, real=real: (sent.append(t), real(t))[1])
@@ -288,7 +288,7 @@ def test_each_waypoint_flies_with_the_flight_stacks_feed_forward(monkeypatch, mo
     (difference), clipped to the config's limit."""
     from flightstack.core.waypoint_ff import waypoint_feedforward
 
-    env = PerchingEnv(training_overrides={"waypoint_ff_mode": mode, "waypoint_velocity_ff_max_mps": 2.5})
+    env = PerchingEnv(training_overrides={"waypoint_ff_mode": mode, "waypoint_velocity_ff_max_mps": 2.5, "action_mode": "box"})
     env.reset(seed=0)
     sent = []
     real = env.world.set_target
