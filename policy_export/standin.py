@@ -26,7 +26,8 @@ class StandInPerchingEnv(gym.Env):
 
     def __init__(self, config: MissionConfig | None = None) -> None:
         super().__init__()
-        self.config = cfg = config if config is not None else MissionConfig()
+        cfg = config if config is not None else MissionConfig()
+        self.config = cfg = cfg.replace(training={"action_mode": "box"})  # its actions name places
         tc = cfg.training
         self.branch = np.asarray(cfg.branch.position_m, dtype=np.float64)
         self.act_lo = np.asarray(tc.action_min_m, dtype=np.float64)

@@ -387,8 +387,7 @@ CHECKED_KEYS: tuple[tuple[str, str], ...] = (
     ("training", "action_max_m"),
     ("training", "waypoint_interval_s"),
     ("training", "max_steps"),
-    ("training", "action_mode"),
-)
+)  # not action_mode (nor the feed-forward keys): what the policy's output means is the policy's, read from its contract
 
 _REL_TOL = 1e-6
 _ABS_TOL = 1e-9

@@ -76,6 +76,11 @@ def _shorten(v: Vec3, max_norm: float) -> Vec3:
     return (v[0] * k, v[1] * k, v[2] * k)
 
 
+def _clip1(a: float) -> float:
+    """``a`` clipped to [-1, 1]; NaN stays NaN (``min``/``max`` would turn it into a bound)."""
+    return a if a != a else min(1.0, max(-1.0, a))
+
+
 def next_step(action: Sequence[float], previous_step: Sequence[float], limits: StepLimits) -> Vec3:
     """The step (world ENU, m) from the previous waypoint to the next, for ``action`` in [-1, 1]^3.
 
@@ -83,7 +88,7 @@ def next_step(action: Sequence[float], previous_step: Sequence[float], limits: S
     change from ``previous_step`` is shortened to ``limits.change_max_m`` (module doc). A
     non-finite action gives a non-finite step, which the waypoint check refuses."""
     b = limits.step_max_m
-    want = _shorten(tuple(min(1.0, max(-1.0, float(a))) * b for a in action), b)  # type: ignore[arg-type]
+    want = _shorten(tuple(_clip1(float(a)) * b for a in action), b)  # type: ignore[arg-type]
     p0, p1, p2 = (float(x) for x in previous_step)
     d = _shorten((want[0] - p0, want[1] - p1, want[2] - p2), limits.change_max_m)
     return (p0 + d[0], p1 + d[1], p2 + d[2])

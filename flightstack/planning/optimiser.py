@@ -179,6 +179,53 @@ def _forward_backward(ds: np.ndarray, vlim: np.ndarray, kappa: np.ndarray, amax:
     return np.array(v)
 
 
+def _crossing(pos: np.ndarray, v: np.ndarray, t: np.ndarray, branch_point: Sequence[float] | None,
+              branch_axis: Sequence[float] | None) -> tuple[tuple[float, float, float] | None, float | None, float | None]:
+    """Where, how fast and when the path first crosses the branch's vertical plane (or Nones)."""
+    if branch_point is None or branch_axis is None:
+        return None, None, None
+    n = np.cross(np.asarray(branch_axis, float), [0.0, 0.0, 1.0])
+    if np.linalg.norm(n) <= 1e-9:
+        return None, None, None
+    n = n / np.linalg.norm(n)
+    side = (pos - np.asarray(branch_point, float)) @ n
+    idx = np.where(np.sign(side[:-1]) * np.sign(side[1:]) < 0)[0]
+    if not len(idx):
+        return None, None, None
+    i = int(idx[0])
+    w = side[i] / (side[i] - side[i + 1])
+    return (tuple(float(c) for c in pos[i] * (1 - w) + pos[i + 1] * w), float(v[i] * (1 - w) + v[i + 1] * w),
+            float(t[i] * (1 - w) + t[i + 1] * w))
+
+
+def timed_path(waypoints: Sequence[Sequence[float]], interval_s: float,
+               flight_volume: tuple[Sequence[float], Sequence[float]] | None = None,
+               branch_point: Sequence[float] | None = None, branch_axis: Sequence[float] | None = None) -> Trajectory:
+    """A path that comes with its timing, one waypoint per ``interval_s`` (an ``"offset"`` policy's:
+    its steps are bounded in length and change, ``flightstack.core.waypoint_step``), as a
+    ``Trajectory``: the waypoints are the grid, velocity and acceleration the path's own (the
+    feed-forward the env flew). Nothing is re-timed; the flight volume is checked."""
+    P = np.asarray(waypoints, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3 or len(P) < 2 or not np.all(np.isfinite(P)):
+        raise OptimiserError(f"a timed path needs two or more finite (x, y, z) waypoints, got shape {P.shape}")
+    if flight_volume is not None:
+        lo, hi = np.asarray(flight_volume[0], float), np.asarray(flight_volume[1], float)
+        out = np.where(np.any((P < lo) | (P > hi), axis=1))[0]
+        if len(out):
+            raise OptimiserError(f"the path leaves the flight volume at {np.round(P[out[0]], 3).tolist()} "
+                                 f"(volume {lo.tolist()} .. {hi.tolist()})")
+    dt = float(interval_s)
+    t = dt * np.arange(len(P))
+    steps = np.diff(P, axis=0)
+    vel = np.vstack([steps / dt, np.zeros((1, 3))])  # the step toward waypoint k+1 is flown from k; at rest at the end
+    vel[1:-1] = (steps[:-1] + steps[1:]) / (2.0 * dt)  # central at the inner waypoints
+    vel[0] = 0.0  # it starts at rest
+    acc = np.gradient(vel, dt, axis=0)
+    length = float(np.sum(np.linalg.norm(steps, axis=1)))
+    cross_pt, cross_v, cross_t = _crossing(P, np.linalg.norm(vel, axis=1), t, branch_point, branch_axis)
+    return Trajectory(P, vel, t, P, vel, acc, t, length, cross_pt, cross_v, cross_t)
+
+
 def optimise(waypoints: Sequence[Sequence[float]], limits: Limits, flight_volume: tuple[Sequence[float], Sequence[float]] | None = None,
              branch_point: Sequence[float] | None = None, branch_axis: Sequence[float] | None = None) -> Trajectory:
     """Time the path through ``waypoints`` (world ENU) under ``limits``; see the module docstring."""
@@ -253,20 +300,7 @@ def optimise(waypoints: Sequence[Sequence[float]], limits: Limits, flight_volume
     acc[0] = (vel[1] - vel[0]) / dt[0]
     acc[-1] = (vel[-1] - vel[-2]) / dt[-1]
 
-    cross_pt = cross_v = cross_t = None
-    if branch_point is not None and branch_axis is not None:
-        ax = np.asarray(branch_axis, float)
-        n = np.cross(ax, [0.0, 0.0, 1.0])
-        if np.linalg.norm(n) > 1e-9:
-            n = n / np.linalg.norm(n)
-            side = (pos - np.asarray(branch_point, float)) @ n
-            idx = np.where(np.sign(side[:-1]) * np.sign(side[1:]) < 0)[0]
-            if len(idx):
-                i = int(idx[0])
-                w = side[i] / (side[i] - side[i + 1])
-                cross_pt = tuple(float(c) for c in pos[i] * (1 - w) + pos[i + 1] * w)
-                cross_v = float(v[i] * (1 - w) + v[i + 1] * w)
-                cross_t = float(t[i] * (1 - w) + t[i + 1] * w)
+    cross_pt, cross_v, cross_t = _crossing(pos, v, t, branch_point, branch_axis)
     if limits.crossing_speed_min > 0:
         if cross_v is None:
             raise OptimiserError("the path never passes over the branch (no crossing of its vertical plane)")

@@ -20,7 +20,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from flightstack.core.waypoint_step import StepLimits, next_step
-from flightstack.planning.optimiser import Limits, OptimiserError, Trajectory, optimise
+from flightstack.planning.optimiser import Limits, OptimiserError, Trajectory, optimise, timed_path
 
 __all__ = ["Plan", "PlanError", "check_waypoint", "make_plan", "rollout", "scripted_policy"]
 
@@ -96,10 +96,16 @@ def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_s
     contract = getattr(policy, "contract", None)  # an OnnxPolicy knows its own horizon
     horizon = max_steps or (contract.max_steps if contract is not None else cfg.training.max_steps)
     if contract is not None and contract.action_mode == "offset":
-        wps = rollout(policy.action, start, n, horizon, volume, contract.step_limits,
+        # a path policy: its rollout over the whole horizon comes timed (one waypoint per
+        # interval, the env's), so it is flown as it is, not re-timed to the optimiser's window
+        wps = rollout(policy.action, start, horizon + 1, horizon, volume, contract.step_limits,
                       (contract.box_min_m, contract.box_max_m))
-    else:
-        wps = rollout(policy, start, n, horizon, volume)
+        try:
+            tr = timed_path(wps, contract.waypoint_interval_s, volume, cfg.branch.position_m, cfg.branch.axis)
+        except OptimiserError as exc:
+            raise PlanError(f"policy path: {exc}") from None
+        return Plan(wps, tr)
+    wps = rollout(policy, start, n, horizon, volume)
     try:
         tr = optimise(wps, Limits.from_config(cfg, px4_params), volume, cfg.branch.position_m, cfg.branch.axis)
     except OptimiserError as exc:

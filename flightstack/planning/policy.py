@@ -157,7 +157,10 @@ class OnnxPolicy:
 
     # ---- the 100 Hz path ----
     def waypoint(self, observation: Sequence[float] | np.ndarray) -> np.ndarray:
-        """The next waypoint (3,) float64, absolute, world ENU, m, for one observation (5,).
+        """The graph's ``waypoint_m`` (3,) float64 for one observation (5,): for a ``"box"`` policy
+        the next waypoint (absolute, world ENU, m); for an ``"offset"`` one the requested step (m),
+        which only the step rule turns into a waypoint (``flightstack.core.waypoint_step``: the
+        closed loop and the rollout ask ``action`` and apply it).
 
         The observation is (drone_x, drone_y, drone_z, wraps, progress) as in the contract. The
         graph clips it to the trained bounds (as the env does); a NaN in it gives NaN waypoints,
@@ -239,6 +242,11 @@ class OnnxPolicy:
         if not c.probes:
             raise PolicyError(f"{self.path}: metadata holds no reference probes: cannot verify the graph")
         worst = 0.0
+        if c.action_mode == "offset":  # the graph gives the requested step, at most the step bound per axis
+            b = c.step_limits.step_max_m
+            lo, hi, what = np.full(N_ACT, -b), np.full(N_ACT, b), "step"
+        else:
+            lo, hi, what = self.box_min_m, self.box_max_m, "waypoint"
         for i, p in enumerate(c.probes):
             got = self.waypoint(p.observation)
             err = float(np.max(np.abs(got - np.asarray(p.waypoint_m))))
@@ -249,9 +257,9 @@ class OnnxPolicy:
                     f"{list(p.observation)}, the exporter recorded {list(p.waypoint_m)} "
                     f"(error {err:.3g} > {PARITY_TOLERANCE:g}): graph and metadata disagree"
                 )
-            if np.any(got < self.box_min_m - PARITY_TOLERANCE) or np.any(got > self.box_max_m + PARITY_TOLERANCE):
-                raise PolicyError(f"{self.path}: probe {i}: waypoint {got.tolist()} is outside the box "
-                                  f"{self.box_min_m.tolist()} .. {self.box_max_m.tolist()} of the metadata")
+            if np.any(got < lo - PARITY_TOLERANCE) or np.any(got > hi + PARITY_TOLERANCE):
+                raise PolicyError(f"{self.path}: probe {i}: {what} {got.tolist()} is outside "
+                                  f"{lo.tolist()} .. {hi.tolist()} of the metadata")
         return worst
 
     def describe(self) -> str:

@@ -41,7 +41,8 @@ TRACKED_PACKAGES = ("sim_px4_bridge", "flightstack", "policy_export")
 #: the files whose hashes a run records (``sha256:<path>`` in its versions): the physics and the
 #: task it trained on, the code that changes and would make a model's numbers another world's
 TRAINED_CODE = ("sim_px4_bridge/world/perching_world.py", "sim_px4_bridge/px4/control.py", "flightstack/core/wraps.py",
-                "flightstack/core/config.py", "sim_px4_bridge/training/env.py", "sim_px4_bridge/training/rewards.py")
+                "flightstack/core/config.py", "sim_px4_bridge/training/env.py", "sim_px4_bridge/training/rewards.py",
+                "flightstack/core/waypoint_step.py")
 RUN_RECORD = "run.json"  # the name perch-train writes
 RUN_RECORD_NAMES = (RUN_RECORD, "run_info.json", "metadata.json", "provenance.json")
 RUN_CONFIG_NAMES = ("config.toml", "mission.toml")

@@ -150,3 +150,36 @@ def test_config_dict_round_trip_is_what_the_exporter_stores():
     cfg = load_config(CONFIG_DIR / "nominal.toml")
     d = to_dict(cfg)
     assert config_from_dict(d).tether.length_m == cfg.tether.length_m
+
+
+# ---- the action mode (flightstack.core.waypoint_step) ----
+def test_action_mode_round_trips_and_a_file_without_one_holds_a_box_policy():
+    c = _contract(action_mode="offset")
+    back = contract_from_metadata(contract_to_metadata(c), "p.onnx")
+    assert back.action_mode == "offset"
+    assert back.step_limits.step_max_m == c.trained["training"]["waypoint_step_max_m"]
+    assert back.step_limits.interval_s == c.waypoint_interval_s
+    legacy = contract_to_metadata(_contract())
+    d = json.loads(legacy[META_CONTRACT_KEY])
+    del d["action_mode"]
+    legacy[META_CONTRACT_KEY] = json.dumps(d)
+    old = contract_from_metadata(legacy, "old.onnx")
+    assert old.action_mode == "box" and old.step_limits is None
+
+
+def test_an_unknown_mode_or_an_offset_policy_without_its_limits_is_refused():
+    with pytest.raises(PolicyError, match="action_mode = 'teleport'"):
+        _contract(action_mode="teleport").validate("p.onnx")
+    c = _contract(action_mode="offset")
+    del c.trained["training"]["waypoint_step_max_m"]
+    with pytest.raises(PolicyError, match="no valid waypoint_step_max_m"):
+        c.validate("p.onnx")
+
+
+def test_the_mission_check_leaves_the_action_mode_to_the_policy():
+    """What the output means is the policy's (its contract), not the mission's: a mission config
+    whose [training] says box flies an offset policy as an offset policy."""
+    c = _contract(action_mode="offset")
+    cfg = load_config(CONFIG_DIR / "nominal.toml")
+    box = cfg.replace(training={"action_mode": "box"})
+    assert mission_mismatches(c, cfg) == [] and mission_mismatches(c, box) == []

@@ -261,3 +261,67 @@ def test_braking_point_is_the_stop_at_the_given_deceleration():
     p = braking_point((0.0, 0.0, 3.0), (0.0, 1.2, -1.6), 4.0)
     assert p == pytest.approx((0.0, 0.3, 3.0 - 0.4))
     assert braking_point((0.2, 0.1, 2.0), (0.0, 0.0, 0.0), 4.0) == pytest.approx((0.2, 0.1, 2.0))
+
+
+# ---- the offset action: the policy's output is a step of a path (flightstack.core.waypoint_step) ----
+def test_an_offset_policy_flies_the_step_rule_with_the_paths_velocity_and_acceleration():
+    from flightstack.core.waypoint_step import StepLimits, next_step
+
+    lim = StepLimits(0.2, 38.0, 0.05)
+    start = (2.0, 0.0, 3.15)
+    pol = Recorder(lambda o: np.array([-1.0, 0.0, -0.2]))
+    cl = ClosedLoopApproach(pol, settings(action_mode="offset", step_limits=lim, box_min=(-2.5, -0.5, 1.5),
+                                          box_max=(2.5, 0.5, 4.0)), start=start)
+    sps = [sp for _t, sp, new in fly(cl, 30) if new]
+    assert len(sps) >= 10
+    # the same waypoints the env's rule makes of the same actions, from the approach's start, at rest
+    p, step = np.asarray(start), (0.0, 0.0, 0.0)
+    for sp in sps:
+        prev_step = np.asarray(step)
+        step = next_step((-1.0, 0.0, -0.2), step, lim)
+        p = p + step
+        assert np.allclose(sp.position, p, atol=1e-12)
+        assert np.allclose(sp.velocity, np.asarray(step) / 0.05, atol=1e-9)  # the path's own velocity, not "reach"
+        assert np.allclose(sp.acceleration, (np.asarray(step) - prev_step) / 0.0025, atol=1e-6)
+        assert "acceleration" in sp.as_dict()
+    # the policy saw the live estimate, not its own waypoint
+    assert pol.seen[1][0] == pytest.approx(2.0 - 0.06)
+
+
+def test_an_offset_path_stops_at_the_box_and_a_nan_action_is_refused():
+    from flightstack.core.waypoint_step import StepLimits
+
+    lim = StepLimits(0.2, 38.0, 0.05)
+    cl = ClosedLoopApproach(Recorder(lambda o: np.array([0.0, 1.0, 0.0])),
+                            settings(action_mode="offset", step_limits=lim, box_min=(-2.5, -0.5, 1.5), box_max=(2.5, 0.5, 4.0)),
+                            start=(2.0, 0.0, 3.15))
+    ys = [sp.position[1] for _t, sp, new in fly(cl, 60) if new]
+    assert max(ys) == pytest.approx(0.5) and ys[-1] == pytest.approx(0.5)  # held at the box's side
+    cl = ClosedLoopApproach(Recorder(lambda o: np.array([math.nan, 0.0, 0.0])),
+                            settings(action_mode="offset", step_limits=lim), start=(2.0, 0.0, 3.15))
+    with pytest.raises(PlanError, match="not three finite numbers"):
+        fly(cl, 2)
+    with pytest.raises(ValueError, match="step limits"):
+        settings(action_mode="offset")
+
+
+def test_an_offset_contract_sets_the_mode_limits_and_box():
+    class Offset:
+        class contract:
+            waypoint_interval_s = 0.05
+            max_steps = 60
+            action_mode = "offset"
+            box_min_m = (-2.5, -0.5, 1.5)
+            box_max_m = (2.5, 0.5, 4.0)
+            trained = {"training": {}}
+
+            from flightstack.core.waypoint_step import StepLimits as _L
+            step_limits = _L(0.2, 38.0, 0.05)
+
+    s = ClosedLoopSettings.from_config(CFG, Offset())
+    assert s.action_mode == "offset" and s.step_limits.step_max_m == 0.2 and s.box_max == (2.5, 0.5, 4.0)
+    # the scripted stand-in names places: a box policy whatever the config's default mode
+    from flightstack.planning.planner import scripted_policy
+
+    assert CFG.training.action_mode == "offset"
+    assert ClosedLoopSettings.from_config(CFG, scripted_policy(CFG)).action_mode == "box"

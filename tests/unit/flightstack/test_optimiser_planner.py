@@ -44,3 +44,31 @@ def test_scripted_plan_is_feasible_and_infeasible_timing_is_a_plan_error():
     slow = CFG.replace(approach={"max_speed_mps": 1.0})
     with pytest.raises(PlanError, match="velocity optimiser: mean speed window"):
         make_plan(scripted_policy(slow), slow)
+
+
+def test_an_offset_rollout_steps_the_previous_waypoint_and_comes_timed():
+    """An offset policy's rollout is its own path (the step rule from rest, the previous waypoint as
+    the position) and ``timed_path`` flies it at one waypoint per interval, not re-timed."""
+    from flightstack.core.waypoint_step import StepLimits, path_extremes
+    from flightstack.planning.optimiser import timed_path
+
+    lim = StepLimits(0.2, 38.0, 0.05)
+    seen = []
+
+    def pol(obs):
+        seen.append(np.array(obs))
+        return np.array([-1.0, 0.0, -0.1])
+
+    box = (CFG.training.action_min_m, CFG.training.action_max_m)
+    path = rollout(pol, (2.0, 0.0, 3.15), 21, 60, VOL, lim, box)
+    assert path.shape == (21, 3)
+    assert np.allclose(seen[3][:3], path[3])  # the previous waypoint is the position
+    step_m, accel = path_extremes(path, 0.05)
+    assert step_m == pytest.approx(0.2) and accel <= 38.0 + 1e-9
+    tr = timed_path(path, 0.05, VOL, CFG.branch.position_m, CFG.branch.axis)
+    assert tr.duration == pytest.approx(1.0) and np.allclose(tr.grid_pos, path)
+    assert np.allclose(tr.velocities[0], 0.0)  # from rest
+    assert np.linalg.norm(tr.velocities[10]) == pytest.approx(4.0, rel=1e-6)  # 0.2 m per 0.05 s
+    assert tr.crossing_point is not None and tr.crossing_point[0] == pytest.approx(CFG.branch.position_m[0])
+    with pytest.raises(PlanError, match="not three finite numbers"):
+        rollout(lambda o: np.array([np.nan, 0.0, 0.0]), (2.0, 0.0, 3.15), 5, 60, VOL, lim, box)

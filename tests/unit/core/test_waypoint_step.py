@@ -1,0 +1,66 @@
+"""The step rule of the offset action (``flightstack.core.waypoint_step``), pure."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flightstack.core.waypoint_step import StepLimits, next_step, path_extremes, path_limits_exceeded
+
+LIM = StepLimits(step_max_m=0.2, accel_max_mps2=38.0, interval_s=0.05)
+
+
+def _path(actions, start=(2.0, 0.0, 3.15)) -> np.ndarray:
+    p, step, out = np.asarray(start, float), (0.0, 0.0, 0.0), [np.asarray(start, float)]
+    for a in actions:
+        step = next_step(a, step, LIM)
+        p = p + step
+        out.append(p)
+    return np.array(out)
+
+
+def test_any_actions_make_a_path_within_both_bounds():
+    """Random, saturated and non-clipped actions alike: every step is at most 0.2 m and changes by
+    at most 38 m/s^2 x 0.05^2 from the one before (from rest)."""
+    rng = np.random.default_rng(0)
+    for actions in (rng.uniform(-1, 1, (200, 3)), np.sign(rng.normal(size=(200, 3))), rng.normal(0, 5, (200, 3))):
+        path = _path(actions)
+        assert path_limits_exceeded(path, LIM) == []
+        step_m, accel = path_extremes(path, LIM.interval_s)
+        assert step_m <= 0.2 + 1e-12 and accel <= 38.0 + 1e-9
+
+
+def test_a_step_within_the_bounds_is_the_action_times_the_bound_exactly():
+    prev = (0.05, 0.0, 0.01)
+    want = np.array([0.1, 0.02, -0.01])  # 0.0707 m change from prev: < 0.095
+    got = next_step(want / LIM.step_max_m, prev, LIM)
+    assert np.allclose(got, want, atol=1e-15)
+
+
+def test_from_rest_a_full_action_ramps_at_the_acceleration_bound_to_the_step_bound():
+    path = _path([(-1.0, 0.0, 0.0)] * 5)
+    steps = -np.diff(path[:, 0])
+    assert steps == pytest.approx([0.095, 0.19, 0.2, 0.2, 0.2])
+    # the ball, not the cube: a diagonal action is the bound in norm
+    s = _path([(1.0, 1.0, 1.0)] * 6)[-1] - _path([(1.0, 1.0, 1.0)] * 5)[-1]
+    assert np.linalg.norm(s) == pytest.approx(0.2)
+
+
+def test_limits_name_what_a_path_breaks():
+    jump = np.array([[0, 0, 0], [0.05, 0, 0], [0.35, 0, 0]], float)
+    msgs = path_limits_exceeded(jump, LIM)
+    assert any("step 2 is 0.3000 m > 0.2 m" in m for m in msgs)
+    assert any("step 2 changes by 0.2500 m" in m for m in msgs)
+    assert path_extremes(jump, 0.05) == pytest.approx((0.3, 0.25 / 0.0025))
+    with pytest.raises(ValueError, match="all must be positive"):
+        StepLimits(0.0, 38.0, 0.05)
+
+
+def test_from_a_recorded_training_section():
+    lim = StepLimits.from_training({"waypoint_step_max_m": 0.2, "waypoint_accel_max_mps2": 38.0,
+                                    "waypoint_interval_s": 0.05})
+    assert lim == LIM and lim.change_max_m == pytest.approx(0.095)
+    # a NaN action stays not finite (the callers refuse it), never a silent finite step
+    assert not all(math.isfinite(v) for v in next_step((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0), LIM))

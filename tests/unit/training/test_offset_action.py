@@ -1,0 +1,86 @@
+"""The env's offset action: each action a bounded step of a path, the same rule as in flight."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flightstack.core.waypoint_step import path_extremes
+from flightstack.mission.closed_loop import ClosedLoopApproach, ClosedLoopSettings
+from sim_px4_bridge.training.env import PerchingEnv
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = PerchingEnv()
+    yield e
+    e.close()
+
+
+def test_the_default_action_is_a_step_and_its_feed_forward_is_the_paths(env, monkeypatch):
+    assert env.config.training.action_mode == "offset" and env.offset_action
+    sent = []
+    real = env.world.set_target
+    monkeypatch.setattr(env.world, "set_target", lambda t: (sent.append(t), real(t))[1])
+    obs, info = env.reset(seed=0)
+    start = np.asarray(info["start"])
+    wps = [start]
+    for a in ([-0.3, 0.0, 0.1], [-0.6, 0.05, 0.0], [-0.6, 0.05, 0.0]):
+        want = env.action_to_waypoint(np.array(a))  # pure: asking does not move the path
+        assert np.allclose(env.action_to_waypoint(np.array(a)), want)
+        obs, _r, _te, _tr, info = env.step(np.array(a, dtype=np.float32))
+        wps.append(np.asarray(info["waypoint"]))
+        assert np.allclose(wps[-1], want)
+    steps = np.diff(np.array(wps), axis=0)
+    assert np.allclose(steps[0], np.array([-0.3, 0.0, 0.1]) * 0.2, atol=1e-7)  # 0.063 m from rest: within the bound
+    for k, t in enumerate(sent):
+        assert np.allclose(t.velocity, steps[k] / env.interval)
+        prev = steps[k - 1] if k else np.zeros(3)
+        assert np.allclose(t.acceleration, (steps[k] - prev) / env.interval ** 2)
+
+
+def test_the_demonstration_inverse_is_exact(env):
+    env.reset(seed=0)
+    target = np.asarray(env._prev_wp) + np.array([-0.05, 0.01, -0.02])
+    a = env.waypoint_to_action(target)
+    assert np.allclose(env.action_to_waypoint(a), target, atol=1e-7)
+
+
+def test_random_actions_fly_paths_within_the_step_and_acceleration_bounds(env):
+    """Inside the box every path is within both bounds (the box is the one place a path stops
+    harder: it is a geofence, and this path stays clear of it)."""
+    rng = np.random.default_rng(3)
+    obs, info = env.reset(seed=3)
+    path = [info["start"]]
+    for _ in range(40):
+        # toward the branch and round it: the box is 0.5 m behind the start and +-0.5 m in y
+        a = rng.uniform([-1.0, -0.3, -0.6], [0.2, 0.3, 0.6])
+        obs, _r, te, tr, info = env.step(a.astype(np.float32))
+        path.append(info["waypoint"])
+        if te or tr:
+            break
+    p = np.array(path)
+    assert np.all(p > env.act_lo) and np.all(p < env.act_hi)  # never at the box
+    step_m, accel = path_extremes(p, env.interval)
+    assert step_m <= 0.2 + 1e-9 and accel <= 38.0 + 1e-6
+    assert step_m > 0.1  # and it is not a path that hardly moved
+
+
+def test_the_closed_loop_makes_the_envs_waypoints_from_the_same_actions(env):
+    """One rule: the flight stack's closed loop, given the actions the env was given (and any
+    estimate), commands the waypoints the env flew."""
+    rng = np.random.default_rng(5)
+    actions = rng.uniform(-1, 1, (12, 3))
+    obs, info = env.reset(seed=0)
+    flown = []
+    for a in actions:
+        obs, _r, _te, _tr, st = env.step(a.astype(np.float32))
+        flown.append(st["waypoint"])
+    it = iter(actions.astype(np.float32))
+    cl = ClosedLoopApproach(lambda o: next(it), ClosedLoopSettings.from_config(env.config), start=tuple(info["start"]))
+    got = []
+    for k in range(len(actions)):
+        sp, new = cl.update(k * env.interval, (1.0, 0.0, 3.0), 0.0)
+        assert new
+        got.append(sp.position)
+    assert np.allclose(got, flown, atol=1e-6)
