@@ -362,6 +362,9 @@ class TrainingConfig:
                                     "wrap only flown about 1.5x as fast: docs/training.md)")
     waypoint_accel_max_mps2: float = _f(38.0, 0.1, 1000.0, "m/s^2", "offset action: the largest change of the step "
                                         "per interval, over interval^2 (below the paper's real flights' 40 m/s^2 peak)")
+    hand_over_at_target_wraps: bool = _f(True, doc="as the flight stack does: from the step the wrap count reaches "
+                                         "[wrapping] target_wraps the policy's actions are no longer flown and the env "
+                                         "flies the stack's wrapping hold (brake, then to the descent entry); rewards as ever")
     terminal_penalty_per_remaining_step: float = _f(-2.5, -100.0, 0.0, "", "charged per step an early termination cuts off (chosen: below phase I's worst step)")
 
 

@@ -16,6 +16,14 @@ Why this shape (paper Sec. III):
   feed-forward PX4's 0.95/s position gain lags a 2 m/s path by 2 m and no agile path can be
   flown; replaying the real flights, "reach" perched with both A flights and "difference" with
   none.
+* Hand-over (``[training] hand_over_at_target_wraps``, on by default): the flight stack ends its
+  approach when the wrap count reaches ``[wrapping] target_wraps`` and holds (it brakes to a
+  stop, then moves to the descent entry at ``entry_speed_mps``: ``flightstack.mission.phases.
+  wrapping``). The env does the same: from the step after the count first reaches the target the
+  actions are ignored and the position target is that hold, the rewards are paid as ever on the
+  state flown, and ``info["policy_flying"]`` is False. So what an episode ends in is what a
+  mission would hand to its descent, and the policy is not trained for a flight after the
+  target that no mission flies.
 * Reward: ``rewards.total_reward`` (pure, tested), phases by w.
 * Episode: at most ``max_steps`` waypoints (60, i.e. 3 s; truncation); terminated early on a
   collision of the drone's body, when the drone is ``early_stop_distance_m`` from the branch,
@@ -63,6 +71,9 @@ from flightstack.core.config import MissionConfig
 from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
 from flightstack.core.waypoint_ff import waypoint_feedforward
 from flightstack.core.waypoint_step import StepLimits, next_step
+from flightstack.mission.closed_loop import braking_point
+from flightstack.mission.descent import descent_entry_point
+from flightstack.mission.phases.motion import move_toward
 from sim_px4_bridge.perch import TWO_WRAPS, PerchTracker
 from sim_px4_bridge.px4.control import PositionTarget
 from sim_px4_bridge.training.registration import ENV_ID, register_envs
@@ -114,6 +125,8 @@ class PerchingEnv(gym.Env):
         self._streak = 0
         self._prev_wp = self._nominal_start.copy()
         self._prev_step = np.zeros(3)
+        self._start = self._nominal_start.copy()
+        self._hold: tuple[np.ndarray, np.ndarray, float] | None = None  # the hand-over's hold: from, to, when
         self._pos_hist: deque[np.ndarray] = deque(maxlen=1)
         self._latency_steps = 0
         self._state = None
@@ -220,6 +233,8 @@ class PerchingEnv(gym.Env):
         self._streak = 0
         self._prev_wp = start.copy()
         self._prev_step = np.zeros(3)
+        self._start = start.copy()
+        self._hold = None
         lat = 0.0
         if self.tcfg.mocap_noise:
             lat = self.config.mocap.latency_s + float(self.np_random.uniform(*self.tcfg.mocap_latency_range_s))
@@ -232,21 +247,13 @@ class PerchingEnv(gym.Env):
 
     def step(self, action):
         tc = self.tcfg
-        wp = self.action_to_waypoint(action)
-        if self.offset_action:
-            # the path's own velocity and acceleration (what the optimiser would command), the
-            # same in flight (flightstack.mission.closed_loop)
-            step = wp - self._prev_wp
-            vff = step / self.interval
-            aff = (step - self._prev_step) / (self.interval * self.interval)
-            self._prev_step = step
-        else:
-            # the flight stack's closed loop sends the same feed-forward with the same waypoint (one rule)
-            vff = waypoint_feedforward(wp, self._state.drone_pos, self._prev_wp, self.interval, tc.waypoint_ff_mode,
-                                       tc.waypoint_velocity_ff_max_mps)
-        self._prev_wp = wp
-        self.world.set_target(PositionTarget(position=tuple(wp), velocity=tuple(vff),
-                                             acceleration=tuple(aff) if self.offset_action else None, yaw=self.yaw))
+        policy_flying = self._hold is None
+        if policy_flying:
+            wp = self._fly_action(action)
+        else:  # handed over: the stack's hold, whatever the action
+            start, end, t0 = self._hold
+            wp = move_toward(start, end, self.config.wrapping.entry_speed_mps, self._state.t - t0)
+            self.world.set_target(PositionTarget(position=tuple(wp), yaw=self.yaw))
         contact = collision = fault = diverged = False
         s = self._state
         wraps_before = float(s.wraps)
@@ -269,6 +276,9 @@ class PerchingEnv(gym.Env):
                 break
         self._state = s
         self._steps += 1
+        if self._hold is None and tc.hand_over_at_target_wraps and not diverged and \
+                s.wraps >= self.config.wrapping.target_wraps:
+            self._hand_over(s)
         self._streak = self._streak + 1 if contact else 0
         rel = np.asarray(s.drone_pos) - self.branch
         if diverged:
@@ -295,10 +305,41 @@ class PerchingEnv(gym.Env):
         wraps = wraps_before if diverged else float(s.wraps)
         info: dict[str, Any] = {"wraps": wraps, "peak_wraps": self._peak, "tether_contact": contact,
                                 "collision": collision, "physics_fault": fault, "diverged": diverged,
-                                "waypoint": wp.tolist(), **terms}
+                                "waypoint": np.asarray(wp).tolist(), "policy_flying": policy_flying, **terms}
         if terminated or truncated:
             info.update(self._verdict(wraps, collision, fault, diverged))
         return self._obs(), float(reward), terminated, truncated, info
+
+    def _fly_action(self, action: np.ndarray) -> np.ndarray:
+        """Set the world's target for ``action``; returns the waypoint."""
+        tc = self.tcfg
+        wp = self.action_to_waypoint(action)
+        if self.offset_action:
+            # the path's own velocity and acceleration (what the optimiser would command), the
+            # same in flight (flightstack.mission.closed_loop)
+            step = wp - self._prev_wp
+            vff = step / self.interval
+            aff = (step - self._prev_step) / (self.interval * self.interval)
+            self._prev_step = step
+        else:
+            # the flight stack's closed loop sends the same feed-forward with the same waypoint (one rule)
+            vff = waypoint_feedforward(wp, self._state.drone_pos, self._prev_wp, self.interval, tc.waypoint_ff_mode,
+                                       tc.waypoint_velocity_ff_max_mps)
+        self._prev_wp = wp
+        self.world.set_target(PositionTarget(position=tuple(wp), velocity=tuple(vff),
+                                             acceleration=tuple(aff) if self.offset_action else None, yaw=self.yaw))
+        return wp
+
+    def _hand_over(self, s: Any) -> None:
+        """The flight stack's hold from here (``flightstack.mission.phases.wrapping``): where the
+        vehicle stops braking, then toward the descent entry, both inside the flight volume."""
+        cfg = self.config
+        fv_lo, fv_hi = cfg.flight_volume.min_m, cfg.flight_volume.max_m
+        start = np.clip(braking_point(s.drone_pos, s.drone_vel, cfg.wrapping.hold_brake_mps2), fv_lo, fv_hi)
+        end = np.clip(descent_entry_point(self.world.branch_axis, start,
+                                          cfg.wrapping.entry_distance_fraction * cfg.tether.length_m,
+                                          tuple(self._prev_wp - self._start)), fv_lo, fv_hi)
+        self._hold = (start, end, float(s.t))
 
     def _verdict(self, wraps: float, collision: bool, fault: bool, diverged: bool) -> dict[str, Any]:
         """The perch definition's sub-criteria at the episode's end (``sim_px4_bridge.perch``); with

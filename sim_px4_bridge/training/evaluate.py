@@ -42,7 +42,8 @@ def episode_row(ep: Episode, interval_s: float) -> dict[str, Any]:
     """perch-eval's record of one episode; ``interval_s``: the env's waypoint interval, for the
     path's largest step and implied acceleration (``waypoint_step.path_extremes``)."""
     info = ep.info
-    path = [ep.reset_info["start"]] + [s.info["waypoint"] for s in ep.steps]
+    # the policy's path: up to the hand-over (the stack's hold after it is not a policy waypoint)
+    path = [ep.reset_info["start"]] + [s.info["waypoint"] for s in ep.steps if s.info.get("policy_flying", True)]
     step_m, accel = path_extremes(np.asarray(path), interval_s)
     return {"seed": ep.seed, "start": [round(x, 3) for x in ep.reset_info["start"]], "return": ep.total_return,
             "steps": len(ep), "wraps": info["wraps"], "peak_wraps": info["peak_wraps"], "success": bool(info["success"]),
