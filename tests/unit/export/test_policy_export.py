@@ -85,6 +85,7 @@ def test_export_records_its_parity_and_provenance(exported, trained):
     assert c.provenance["model_file"] == trained.name
     assert c.trained["tether"]["length_m"] == 1.0 and c.trained["weight"]["mass_kg"] == 0.010
     assert c.max_steps == 60 and c.waypoint_interval_s == pytest.approx(0.05)
+    assert c.action_mode == "offset" and c.step_limits.step_max_m == pytest.approx(0.2)
     assert c.export["opset"] >= 18
 
 
@@ -103,7 +104,7 @@ def test_onnx_matches_torch_on_10000_random_and_rollout_observations(exported, t
     wp, act = policy.run(obs)
     with torch.no_grad():
         ref = model.policy(torch.as_tensor(obs), deterministic=True).numpy()
-    ref_wp = np.array([env.action_to_waypoint(a) for a in ref])
+    ref_wp = np.array([env.action_output(a) for a in ref])  # the graph's waypoint_m: the env's output map
     env.close()
     assert np.max(np.abs(act - ref)) <= 1e-5
     assert np.max(np.abs(wp - ref_wp)) <= 1e-5

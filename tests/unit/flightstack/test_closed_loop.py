@@ -19,6 +19,7 @@ from flightstack.core.waypoint_ff import FF_MODES, feedforward_settings, waypoin
 
 REPO = Path(__file__).resolve().parents[3]
 CFG = load_config(REPO / "mission_configs" / "nominal.toml")
+BUNDLED = REPO / "policies" / "sacfd_AA-_chain_nominal_s0.onnx"  # the main job's policy
 
 
 class Recorder:
@@ -236,19 +237,23 @@ def test_the_feed_forward_rule_is_the_envs():
 
 
 def test_with_the_bundled_onnx_policy_the_setpoint_is_its_output():
+    """The bundled (offset) policy: each setpoint is the step rule applied to the graph's action
+    at the live estimate, with the limits its own metadata records."""
+    from flightstack.core.waypoint_step import next_step
     from flightstack.planning.policy import load_policy
 
-    pol = load_policy(REPO / "policies" / "sacfd_AA-_chain_nominal_s0.onnx", CFG)
-    cl = ClosedLoopApproach(pol, ClosedLoopSettings.from_config(CFG, pol))
-    # its feed-forward clip is the one it was trained with, whatever this mission's [training] says
-    trained_clip = pol.contract.trained["training"]["waypoint_velocity_ff_max_mps"]
-    other = CFG.replace(training={"waypoint_velocity_ff_max_mps": trained_clip / 2})
-    assert ClosedLoopSettings.from_config(other, pol).ff_max_mps == trained_clip == cl.settings.ff_max_mps
+    pol = load_policy(BUNDLED, CFG)
+    assert pol.contract.action_mode == "offset"
+    cl = ClosedLoopApproach(pol, ClosedLoopSettings.from_config(CFG, pol), start=(2.0, 0.0, 3.15))
+    assert cl.settings.step_limits == pol.contract.step_limits
+    wp, step = np.array([2.0, 0.0, 3.15]), (0.0, 0.0, 0.0)
     for i in range(6):
         pos = (2.0 - 0.1 * i, 0.01 * i, 3.15 - 0.02 * i)
         sp, new = cl.update(i * 0.05, pos, 0.0)
         assert new
-        np.testing.assert_array_equal(np.asarray(sp.position), pol.waypoint(sp.observation))
+        step = next_step(pol.action(sp.observation), step, pol.contract.step_limits)
+        wp = wp + step
+        np.testing.assert_allclose(np.asarray(sp.position), wp, atol=1e-12)
         assert sp.observation[:3] == pos and sp.observation[4] == pytest.approx(i / pol.contract.max_steps)
 
 
