@@ -442,6 +442,30 @@ class PerchingWorld:
         pb.resetJointStateMultiDof(self._body, 0, quat_to_xyzw(qj), physicsClientId=self._cid)
         self._refresh()
 
+    def pose_tether(self, weight_pos: Sequence[float], weight_vel: Sequence[float] = (0.0, 0.0, 0.0),
+                    attach_vel: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+        """Chain model: the tether straight from the attach point towards ``weight_pos`` at its full
+        length, turning as one rigid pendulum so that the weight moves with ``weight_vel`` across
+        the line (its component along the line is dropped: the cord is inextensible), every node
+        also moving with ``attach_vel``. A recorded weight's swing as the initial state (the
+        kinematic replay's ``swing_start``); ``reset`` hangs it straight down at rest instead."""
+        if not self.chain:
+            raise RuntimeError("pose_tether() needs [sim] tether_model = \"chain\"")
+        a = self._x[0].copy()
+        d = np.asarray(weight_pos, dtype=np.float64) - a
+        dist = float(np.linalg.norm(d))
+        if dist <= 0.0:
+            raise ValueError("the weight's position is the attach point")
+        u = d / dist
+        n = len(self._x) - 1
+        s = self._seg_len * np.arange(n + 1)
+        self._x[:] = a + s[:, None] * u
+        rel = np.asarray(weight_vel, dtype=np.float64) - np.asarray(attach_vel, dtype=np.float64)
+        rel_perp = rel - np.dot(rel, u) * u
+        self._v[:] = np.asarray(attach_vel, dtype=np.float64) + (s / s[-1])[:, None] * rel_perp
+        self._stuck[:] = 0
+        self._sync_chain()
+
     def tether_tension(self) -> float:
         """Tension at the drone's attach point (N): the chain model's solve gives it every step
         (mean over the last step); the multibody's is the first joint's reaction force and needs
