@@ -79,6 +79,8 @@ PREROLL_S = 1.0  # the tether settles from hanging at rest for this long before 
 BEFORE_S = 1.0  # window start before the crossing (demos.demo_waypoints' default)
 AFTER_S = 3.0  # window end after the crossing
 PAYLOAD_MATCH_S = 0.02  # a recorded payload sample this close to a step's time is compared
+HOVER_SPEED_MPS = 0.2  # ``hover_attach_offset``: a drone slower than this is hovering
+SWING_FIT_S = 0.05  # ``recorded_swing``: the payload samples this close to the start give its swing
 #: the tracks' time base: the recordings' timestamps are arrival times, the samples come in
 #: bursts of about three within 0.1 ms every ~10 ms (300 Hz on average); a moving linear fit of
 #: the time against the sample index over this many samples (0.2 s) gives each sample its time
@@ -223,6 +225,26 @@ def hang_length_m(rec: demos.Recording, before_s: float = BEFORE_S + 0.5) -> flo
     return float(np.median(np.linalg.norm(pp[keep] - dr, axis=1)))
 
 
+def hover_attach_offset(rec: demos.Recording, before_s: float = BEFORE_S + 0.2,
+                        attach_z_m: float = 0.0) -> np.ndarray:
+    """Where the tether's attach point lies from the drone's tracked point (lab frame, m), by the
+    recording's own hang: a pendulum's mean position over its swings is below its pivot, so the
+    mean horizontal offset of the weight from the drone over the hover before the pass (the
+    payload samples up to ``before_s`` before the crossing with the drone slower than
+    ``HOVER_SPEED_MPS``) is the attach point's; its height (not separable from the cord's length
+    by a hang) is ``attach_z_m``. Over the six flights it reads 0.0 to 3.9 cm behind the tracked
+    point along the flight (lab -x) and 0.8 to 5.5 cm to its +y side."""
+    tp, pp = demos._clean_payload(rec)
+    keep = tp < demos.crossing_time(rec) - before_s
+    tp, pp = tp[keep], pp[keep]
+    dr = _interp(tp, rec.t_drone, rec.drone)
+    slow = np.linalg.norm(np.gradient(dr, tp, axis=0), axis=1) < HOVER_SPEED_MPS
+    if slow.sum() < 100:
+        raise ValueError(f"{rec.name}: fewer than 100 hover samples before the pass")
+    off = (pp[slow] - dr[slow]).mean(axis=0)
+    return np.array([off[0], off[1], attach_z_m])
+
+
 def flight_config(rec: demos.Recording, cfg: MissionConfig, measured_length: bool = True) -> MissionConfig:
     """``cfg`` with the tether as long as this recording's hang shows (``hang_length_m`` less the
     attach offset below the drone's centre), when ``measured_length``."""
@@ -230,6 +252,17 @@ def flight_config(rec: demos.Recording, cfg: MissionConfig, measured_length: boo
         return cfg
     length = hang_length_m(rec) - abs(cfg.vehicle.tether_attach_m[2])
     return cfg.replace(tether=tether_of_length(cfg, length))
+
+
+def recorded_swing(rec: demos.Recording, t: float, half_window_s: float = SWING_FIT_S) -> tuple[np.ndarray, np.ndarray]:
+    """The recorded weight's position and velocity at ``t`` (lab frame): a straight-line fit of
+    the clean payload samples within ``half_window_s`` of it."""
+    tp, pp = demos._clean_payload(rec)
+    m = np.abs(tp - t) <= half_window_s
+    if m.sum() < 3:
+        raise ValueError(f"{rec.name}: fewer than 3 payload samples within {half_window_s} s of {t:.3f} s")
+    c = np.polyfit(tp[m] - t, pp[m], 1)
+    return c[1], c[0]
 
 
 def _replay_window(rec: demos.Recording, cfg: MissionConfig, bar_offset_m: Sequence[float], before_s: float,
@@ -251,8 +284,19 @@ def _replay_window(rec: demos.Recording, cfg: MissionConfig, bar_offset_m: Seque
 def kinematic_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: float = BEFORE_S,
                      after_s: float = AFTER_S, world: PerchingWorld | None = None,
                      bar_offset_m: Sequence[float] = (0.0, 0.0, 0.0), attitude: bool = False,
-                     clean: bool = True) -> dict[str, Any]:
+                     clean: bool = True, swing_start: bool = False, trace: bool = False,
+                     attach_offset_m: Sequence[float] | None = None) -> dict[str, Any]:
     """One recording's kinematic replay in ``cfg``'s world (see the module docstring).
+
+    ``attach_offset_m`` (level replay only): the attach point's offset from the drone's tracked
+    point in the lab frame (``hover_attach_offset``: where the recording's own hang puts it)
+    instead of the config's body-frame offset (on the thrust axis below the centre).
+
+    ``swing_start``: the tether starts along the recorded drone-to-weight line, swinging with the
+    recorded weight (``recorded_swing``, ``PerchingWorld.pose_tether``), instead of hanging
+    straight down at rest. ``trace``: the result also holds ``t`` (s from the crossing),
+    ``sim_weight``, ``rec_weight`` (the recorded payload interpolated at those times) and
+    ``attach`` (n, 3 each, world frame) and ``sim_wraps_t``, for ``diagnose``.
 
     ``bar_offset_m``: where the bar's axis lies from the recording's bar markers (lab frame; the
     markers' centroid need not be on the axis), a calibration parameter. ``attitude``: the attach
@@ -270,12 +314,20 @@ def kinematic_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: floa
         start = _interp(t0, t_att, att)[0] + shift
         if attitude:
             start -= np.asarray(cfg.vehicle.tether_attach_m, dtype=np.float64)
+        elif attach_offset_m is not None:
+            # the attach point where the recording's hang puts it; the drone's body placed so that
+            # the world's own attach point (the config's, below the centre) starts there
+            ab = np.asarray(attach_offset_m, dtype=np.float64)
+            start = start + ab - np.asarray(cfg.vehicle.tether_attach_m, dtype=np.float64)
         w.reset(drone_pos=tuple(start), yaw=math.radians(cfg.start.yaw_deg), armed=False, hold=False)
         n = int(round((t_end - t0) / w.dt))
         times = t0 + w.dt * np.arange(n + 1)
         attach = _interp(times, t_att, att) + shift + ab
+        if swing_start:
+            wp, wv = recorded_swing(rec, t0)
+            w.pose_tether(wp + shift, wv, (attach[1] - attach[0]) / w.dt)
         counter = WrapCounter(w.branch_axis)
-        ts, ws = [], []
+        ts, ws, wr, every = [], [], [], []
         diverged = False
         for k in range(n):
             s = w.step_kinematic(attach[k], attach[k + 1])
@@ -283,15 +335,25 @@ def kinematic_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: floa
                 diverged = True
                 break
             counter.update(s.weight_pos, s.tether_contact)
+            if trace:
+                every.append(s.weight_pos)
+                wr.append(counter.wraps)
             if times[k + 1] >= t_win:
                 ts.append(times[k + 1])
                 ws.append(s.weight_pos)
         rmse, m = _weight_rmse(rec, np.asarray(ts), np.asarray(ws).reshape(-1, 3), shift)
         rec_w = recorded_wraps(rec, t_end, cfg.branch.radius_m, bar_offset_m=bar_offset_m)
         sim_w = float(counter.wraps)
-        return {"flight": rec.name, "rec_wraps": rec_w, "sim_wraps": sim_w, "wrap_error": abs(sim_w - rec_w),
-                "outcome_ok": _wrapped(sim_w) == _wrapped(rec_w) and not diverged, "weight_rmse_m": rmse,
-                "weight_samples": m, "diverged": diverged, "window_s": [round(t_win, 3), round(t_end, 3)]}
+        out = {"flight": rec.name, "rec_wraps": rec_w, "sim_wraps": sim_w, "wrap_error": abs(sim_w - rec_w),
+               "outcome_ok": _wrapped(sim_w) == _wrapped(rec_w) and not diverged, "weight_rmse_m": rmse,
+               "weight_samples": m, "diverged": diverged, "window_s": [round(t_win, 3), round(t_end, 3)]}
+        if trace:
+            tt = times[1:len(every) + 1]
+            tp, pp = demos._clean_payload(rec)
+            out.update(t=tt - t_cross, t_window=t_win - t_cross, sim_weight=np.asarray(every).reshape(-1, 3),
+                       rec_weight=_interp(tt, tp, pp) + shift, attach=attach[1:len(every) + 1],
+                       sim_wraps_t=np.asarray(wr))
+        return out
     finally:
         if own:
             w.close()
@@ -450,6 +512,156 @@ def flown_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: float = 
             w.close()
 
 
+#: ``diagnose``: the simulated weight has left the recorded one when they are this far apart (m)
+PART_M = 0.05
+#: a weight whose position spans less than ``HELD_RANGE_M`` over ``HELD_WINDOW_S`` while the
+#: attach point moves more than ``HELD_DRONE_M`` is held (by the bar, or by something else)
+HELD_RANGE_M = 0.01
+HELD_WINDOW_S = 0.3
+HELD_DRONE_M = 0.03
+#: a held weight further than this from the bar's surface (beyond the weight's own radius) is
+#: held off the bar: by something the world lacks, or the bar is not where the replay has it
+HELD_OFF_M = 0.02
+#: a flight is off the kinematic target when its outcome differs or its wrap error exceeds this
+WRAP_TARGET_TURNS = 0.3
+#: the flown target: the paper's sim-to-real drone RMSE (m)
+DRONE_TARGET_M = 0.167
+#: ``diagnose``'s measurement variants: (attach point, start) beside the replay's own (the
+#: config's attach point below the tracked point, the tether hanging at rest): the attach point
+#: where the hover's hang puts it (``hover_attach_offset``) and the weight swinging as recorded
+#: (``recorded_swing``), each within what the recordings measure
+VARIANTS = (("config", True), ("hang", False), ("hang", True))
+
+
+def _axis_dist(p: np.ndarray, axis: BranchAxis) -> np.ndarray:
+    r = np.asarray(p, dtype=np.float64) - np.asarray(axis.point)
+    u = np.asarray(axis.axis)
+    return np.linalg.norm(r - np.outer(r @ u, u), axis=1)
+
+
+def held_distance(t: np.ndarray, weight: np.ndarray, attach: np.ndarray, axis: BranchAxis,
+                  after_s: float = HELD_WINDOW_S) -> float:
+    """The median distance (m) from the bar axis of a weight held still (``HELD_RANGE_M`` over
+    ``HELD_WINDOW_S`` windows, every 0.1 s from ``after_s`` after the crossing) while the attach
+    point moves (more than ``HELD_DRONE_M``); NaN if it never is."""
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    n = max(2, int(round(HELD_WINDOW_S / dt)))
+    hop = max(1, int(round(0.1 / dt)))
+    d = _axis_dist(weight, axis)
+    held = []
+    for k in range(int(np.searchsorted(t, after_s)), len(t) - n, hop):
+        wr = np.ptp(weight[k:k + n], axis=0).max()
+        ar = np.ptp(attach[k:k + n], axis=0).max()
+        if wr < HELD_RANGE_M and ar > HELD_DRONE_M:
+            held.append(float(np.median(d[k:k + n])))
+    return float(np.median(held)) if held else math.nan
+
+
+def diagnose(row: dict[str, Any], cfg: MissionConfig, variant_wraps: Sequence[float] = ()) -> dict[str, Any]:
+    """What a kinematic replay row (``kinematic_replay(..., trace=True)``) measures about its
+    flight, and, off the target, which measurement or physics its miss points to.
+
+    Measured, recorded and simulated alike: ``pre_rmse_m`` (the weight's RMSE from the window's
+    start to the crossing: the swing before any contact), ``part_s`` (when, after the crossing,
+    the simulated weight first lies more than ``PART_M`` from the recorded one), ``closest_m`` (the weight's
+    closest approach to the bar axis after the crossing; the world's weight cannot come closer
+    than the bar's radius plus its own), ``held_m`` (``held_distance``). ``missing``, for a flight
+    off the target (outcome wrong or wrap error over ``WRAP_TARGET_TURNS``), in this order:
+
+    * ``hold_off_bar``: the recorded weight is held still more than ``HELD_OFF_M`` beyond the
+      bar's surface while the drone moves: the world holds a weight only on the bar, so either
+      the bar is not where the replay has it or something holds the real weight that the world
+      lacks (the cord caught on itself);
+    * ``attach_point_and_swing``: the simulated end wraps over ``variant_wraps`` (the replay under
+      ``VARIANTS``: the attach point and the start within what the recordings measure) come
+      within ``WRAP_TARGET_TURNS`` of the recorded or span it: the single replay's outcome is
+      not decided by what was measured;
+    * ``unexplained``: neither (the variants all miss it the same way)."""
+    t, sim, rec, att = row["t"], row["sim_weight"], row["rec_weight"], row["attach"]
+    axis = BranchAxis.from_point_axis(cfg.branch.position_m, cfg.branch.axis)
+    err = np.linalg.norm(sim - rec, axis=1)
+    before = (t >= row["t_window"]) & (t <= 0.0)
+    after = t > 0.0
+    far = np.flatnonzero(after & (err > PART_M))
+    out: dict[str, Any] = {
+        "pre_rmse_m": float(np.sqrt(np.mean(err[before] ** 2))) if before.any() else math.nan,
+        "part_s": float(t[far[0]]) if len(far) else math.nan,
+        "rec_closest_m": float(_axis_dist(rec[after], axis).min()) if after.any() else math.nan,
+        "sim_closest_m": float(_axis_dist(sim[after], axis).min()) if after.any() else math.nan,
+        "contact_m": cfg.branch.radius_m + cfg.weight.radius_m,
+        "rec_held_m": held_distance(t, rec, att, axis), "sim_held_m": held_distance(t, sim, att, axis),
+        "variant_wraps": [float(v) for v in variant_wraps], "missing": ""}
+    off = not row["outcome_ok"] or row["wrap_error"] > WRAP_TARGET_TURNS
+    if not off:
+        return out
+    rw = row["rec_wraps"]
+    vs = [row["sim_wraps"], *out["variant_wraps"]]
+    if math.isfinite(out["rec_held_m"]) and out["rec_held_m"] > out["contact_m"] + HELD_OFF_M:
+        out["missing"] = "hold_off_bar"
+    elif len(vs) > 1 and (min(abs(v - rw) for v in vs) <= WRAP_TARGET_TURNS or min(vs) <= rw <= max(vs)):
+        out["missing"] = "attach_point_and_swing"
+    else:
+        out["missing"] = "unexplained"
+    return out
+
+
+def _variant_wraps(rec: demos.Recording, cfg: MissionConfig, world: PerchingWorld, **kw: Any) -> list[float]:
+    """``diagnose``'s variants' simulated end wraps for one flight (``cfg``: its own, with the
+    flight's cord)."""
+    off = hover_attach_offset(cleaned_recording(rec) if kw.get("clean", True) else rec,
+                              attach_z_m=cfg.vehicle.tether_attach_m[2])
+    out = []
+    for attach, swing in VARIANTS:
+        r = kinematic_replay(rec, cfg, world=world, swing_start=swing,
+                             attach_offset_m=off if attach == "hang" else None, **kw)
+        out.append(float(r["sim_wraps"]))
+    return out
+
+
+def _flown_missing(r: dict[str, Any], diags: dict[str, dict[str, Any]]) -> str:
+    """A flown row's ``missing`` label, off its targets (outcome, or drone RMSE over
+    ``DRONE_TARGET_M``): ``as_kinematic:<label>`` where the kinematic replay of the flight misses
+    too (the tether, not the drone), ``drone_path`` where it does not (the flown drone's path
+    differs from the recorded one), ``drone_path_unchecked`` without the kinematic replay."""
+    off = not r["outcome_ok"] or not (r["drone_rmse_m"] <= DRONE_TARGET_M)
+    if not off:
+        return ""
+    d = diags.get(r["flight"])
+    if d is None:
+        return "drone_path_unchecked"
+    return f"as_kinematic:{d['missing']}" if d["missing"] else "drone_path"
+
+
+def _flown_why(r: dict[str, Any], m: str, diags: dict[str, dict[str, Any]]) -> str:
+    mbe = r["drone"]["x"]["MBE"] if r.get("drone") else math.nan
+    head = (f"why flown flight={r['flight']} missing={m} rec_wraps={r['rec_wraps']:+.2f} sim_wraps={r['sim_wraps']:+.2f} "
+            f"drone_rmse_m={r['drone_rmse_m']:.3f} drone_mbe_x_m={mbe:+.3f}")
+    if m == "drone_path":
+        return (head + ": the kinematic replay of this flight meets the target, the flown one does not: the world's "
+                "drone runs behind the recorded path (PX4's trajectory tracking lag); the real flight's setpoints "
+                "(its flight log) would let the replay fly what PX4 was given")
+    if m.startswith("as_kinematic"):
+        return head + ": the kinematic replay of this flight misses too (its why line): the tether, not the drone"
+    return head + ": run with --kinematic to tell the tether from the drone"
+
+
+def _why(kind: str, r: dict[str, Any], d: dict[str, Any]) -> str:
+    """One line of evidence behind a flight's ``missing`` label (the numbers ``diagnose`` measured)."""
+    vs = ",".join(f"{v:+.2f}" for v in d["variant_wraps"])
+    geo = (f"pre_rmse_m={d['pre_rmse_m']:.3f} part_s={d['part_s']:+.2f} rec_closest_m={d['rec_closest_m']:.3f} sim_closest_m={d['sim_closest_m']:.3f} "
+           f"contact_m={d['contact_m']:.3f} rec_held_m={d['rec_held_m']:.3f} sim_held_m={d['sim_held_m']:.3f}")
+    what = {
+        "hold_off_bar": "the recorded weight is held still off the bar, the simulated one only on it: the bar's "
+                        "position (untracked in the first two flights) or a hold by the cord on itself the world lacks",
+        "attach_point_and_swing": "the attach point and the start swing, within what the recordings measure, move the "
+                                  "simulated end wraps across the recorded: the attach point and the weight's state "
+                                  "need measuring to a few millimetres for one replay to decide",
+        "unexplained": "no measured variant reaches the recorded wraps",
+    }[d["missing"]]
+    return (f"why {kind} flight={r['flight']} missing={d['missing']} rec_wraps={r['rec_wraps']:+.2f} "
+            f"sim_wraps={r['sim_wraps']:+.2f} variant_wraps={vs or '-'} {geo}: {what}")
+
+
 def flown_waypoints_replay(rec: demos.Recording, env: PerchingEnv) -> dict[str, Any]:
     """The former flown replay, ``sim_vs_real.compare_flight``'s (the recorded path reduced with
     RDP and flown as the env's waypoint actions), in the same table's terms."""
@@ -514,6 +726,12 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ensemble", action="store_true",
                     help="kinematic: also each flight with the bar shifted by up to 2 mm (ENSEMBLE_SHIFTS_M), "
                          "the outcome's rate over the shifts")
+    ap.add_argument("--swing-start", action="store_true",
+                    help="kinematic: the tether starts swinging as the recorded weight does at the pre-roll's start "
+                         "(default: hanging straight down at rest)")
+    ap.add_argument("--no-diagnose", action="store_true",
+                    help="skip the diagnosis of the flights off the targets (the missing= fields and why lines: "
+                         "three more kinematic replays of each such flight)")
     ap.add_argument("--raw-track", action="store_true",
                     help="kinematic: the recorded tracks as they are (default: retimed, the drone's outliers dropped)")
     a = ap.parse_args(argv)
@@ -525,20 +743,37 @@ def _main(argv: list[str] | None = None) -> int:
         recs = [r for r in recs if any(f in r.name for f in a.flight)]
         if not recs:
             ap.error(f"no recording matches {a.flight}")
-    parts = []
+    parts: list[str] = []
+    whys: list[str] = []
+    diags: dict[str, dict[str, Any]] = {}
     if a.kinematic:
         world = PerchingWorld(cfg, seed=0)
         try:
             rows = [kinematic_replay(r, flight_config(r, cfg, not a.config_length), before_s=a.before,
                                      after_s=a.after, world=world, attitude=a.attitude,
-                                     clean=not a.raw_track) for r in recs]
+                                     clean=not a.raw_track, swing_start=a.swing_start,
+                                     trace=not a.no_diagnose) for r in recs]
             erows = [kinematic_ensemble(r, flight_config(r, cfg, not a.config_length), before_s=a.before,
-                                        after_s=a.after, world=world, attitude=a.attitude, clean=not a.raw_track)
+                                        after_s=a.after, world=world, attitude=a.attitude, clean=not a.raw_track,
+                                        swing_start=a.swing_start)
                      for r in recs] if a.ensemble else []
         finally:
             world.close()
+        diags = {}
+        if not a.no_diagnose:
+            world = PerchingWorld(cfg, seed=0)
+            try:
+                for rec, r in zip(recs, rows):
+                    fc = flight_config(rec, cfg, not a.config_length)
+                    off = not r["outcome_ok"] or r["wrap_error"] > WRAP_TARGET_TURNS
+                    vw = _variant_wraps(rec, fc, world, before_s=a.before, after_s=a.after,
+                                        clean=not a.raw_track) if off and not a.attitude else []
+                    diags[r["flight"]] = diagnose(r, fc, vw)
+            finally:
+                world.close()
         for r in rows:
-            print(_row("kinematic", r), flush=True)
+            d = diags.get(r["flight"])
+            print(_row("kinematic", r) + (f" missing={d['missing']}" if d and d["missing"] else ""), flush=True)
         for r in erows:
             print(f"ensemble flight={r['flight']} rec_wraps={r['rec_wraps']:+.2f} sim_wraps_median={r['sim_wraps']:+.2f} "
                   f"sim_wraps_range={r['sim_wraps_min']:+.2f}..{r['sim_wraps_max']:+.2f} "
@@ -546,6 +781,8 @@ def _main(argv: list[str] | None = None) -> int:
                   f"weight_rmse_m_median={r['weight_rmse_m']:.3f}", flush=True)
         if erows:
             print(ensemble_line(erows), flush=True)
+        whys += [_why("kinematic", r, diags[r["flight"]]) for r in rows
+                 if r["flight"] in diags and diags[r["flight"]]["missing"]]
         parts.append(summary_line("kinematic", rows, "weight_rmse_m"))
     if a.flown:
         world = PerchingWorld(cfg, seed=0)
@@ -556,7 +793,10 @@ def _main(argv: list[str] | None = None) -> int:
         finally:
             world.close()
         for r in frows:
-            print(_row("flown", r), flush=True)
+            m = _flown_missing(r, diags) if not a.no_diagnose else ""
+            print(_row("flown", r) + (f" missing={m}" if m else ""), flush=True)
+            if m:
+                whys.append(_flown_why(r, m, diags))
         parts.append(summary_line("flown", frows, "drone_rmse_m"))
     if a.flown_waypoints:
         env = PerchingEnv(cfg)
@@ -567,6 +807,8 @@ def _main(argv: list[str] | None = None) -> int:
         for r in wrows:
             print(_row("flown_waypoints", r), flush=True)
         parts.append(summary_line("flown_waypoints", wrows, "drone_rmse_m"))
+    for line in whys:
+        print(line, flush=True)
     print(" ".join(parts))
     return 0
 
