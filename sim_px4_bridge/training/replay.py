@@ -245,6 +245,19 @@ def hover_attach_offset(rec: demos.Recording, before_s: float = BEFORE_S + 0.2,
     return np.array([off[0], off[1], attach_z_m])
 
 
+def hover_attach_spread(rec: demos.Recording, before_s: float = BEFORE_S + 0.2) -> float:
+    """How well the hover pins ``hover_attach_offset`` down (m): the larger horizontal difference,
+    x or y, between the offsets of the hover's first and second halves."""
+    tp, pp = demos._clean_payload(rec)
+    keep = tp < demos.crossing_time(rec) - before_s
+    tp, pp = tp[keep], pp[keep]
+    dr = _interp(tp, rec.t_drone, rec.drone)
+    slow = np.linalg.norm(np.gradient(dr, tp, axis=0), axis=1) < HOVER_SPEED_MPS
+    rel = (pp - dr)[slow]
+    h = len(rel) // 2
+    return float(np.abs(rel[:h, :2].mean(axis=0) - rel[h:, :2].mean(axis=0)).max())
+
+
 def flight_config(rec: demos.Recording, cfg: MissionConfig, measured_length: bool = True) -> MissionConfig:
     """``cfg`` with the tether as long as this recording's hang shows (``hang_length_m`` less the
     attach offset below the drone's centre), when ``measured_length``."""
@@ -605,6 +618,53 @@ def diagnose(row: dict[str, Any], cfg: MissionConfig, variant_wraps: Sequence[fl
     return out
 
 
+def measure_recording(rec: demos.Recording, cfg: MissionConfig, *, before_s: float = BEFORE_S,
+                      after_s: float = AFTER_S, clean: bool = True) -> dict[str, Any]:
+    """What one recording says about the geometry the replays assume, with no simulation
+    (``perch-replay --measure``): ``hang_m`` (the drone-to-weight hang before the pass,
+    ``hang_length_m``: the cord in use), ``attach_offset_m`` (``hover_attach_offset``: where the
+    hang puts the attach point, lab x and y) and ``attach_spread_m`` (``hover_attach_spread``:
+    its two halves' disagreement), ``start_swing_deg`` and ``start_swing_mps`` (the
+    weight's angle from below the drone and its speed relative to it at the pre-roll's start,
+    where the replay hangs it at rest), ``rec_closest_m`` (the weight's closest approach to the
+    bar axis in the window after the crossing), ``rec_held_m`` (``held_distance``), ``rec_wraps``
+    and ``rec_wraps_1cm`` (the recorded wraps' range with the bar moved up to 1 cm in x and z)."""
+    hang = hang_length_m(rec)
+    if clean:
+        rec = cleaned_recording(rec)
+    assert rec.bar is not None
+    t_cross = demos.crossing_time(rec)
+    t0 = max(float(rec.t_drone[0]), t_cross - before_s - PREROLL_S)
+    t_end = min(float(rec.t_drone[-1]), t_cross + after_s)
+    wp, wv = recorded_swing(rec, t0)
+    dp = _interp(t0, rec.t_drone, rec.drone)[0]
+    dv = (_interp(t0 + SWING_FIT_S, rec.t_drone, rec.drone)[0] - _interp(t0 - SWING_FIT_S, rec.t_drone, rec.drone)[0]) / (
+        2.0 * SWING_FIT_S)
+    rel = wp - dp
+    tp, pp = demos._clean_payload(rec)
+    grid = np.arange(t_cross, t_end, 1.0 / 240.0)
+    axis = BranchAxis.from_point_axis(rec.bar, (0.0, 1.0, 0.0))
+    weight, drone = _interp(grid, tp, pp), _interp(grid, rec.t_drone, rec.drone)
+    shifts = [(dx, 0.0, dz) for dx in (-0.01, 0.0, 0.01) for dz in (-0.01, 0.0, 0.01)]
+    ws = [recorded_wraps(rec, t_end, cfg.branch.radius_m, bar_offset_m=sh) for sh in shifts]
+    off = hover_attach_offset(rec)
+    return {"flight": rec.name, "hang_m": hang, "attach_offset_m": [float(off[0]), float(off[1])],
+            "attach_spread_m": hover_attach_spread(rec),
+            "start_swing_deg": math.degrees(math.atan2(math.hypot(rel[0], rel[1]), -rel[2])),
+            "start_swing_mps": float(np.linalg.norm(wv - dv)),
+            "rec_closest_m": float(_axis_dist(weight, axis).min()) if len(grid) else math.nan,
+            "rec_held_m": held_distance(grid - t_cross, weight, drone, axis),
+            "rec_wraps": ws[4], "rec_wraps_1cm": [float(min(ws)), float(max(ws))]}
+
+
+def _measure_row(m: dict[str, Any]) -> str:
+    return (f"measure flight={m['flight']} hang_m={m['hang_m']:.3f} attach_offset_m=({m['attach_offset_m'][0]:+.3f},"
+            f"{m['attach_offset_m'][1]:+.3f}) attach_spread_m={m['attach_spread_m']:.3f} start_swing_deg={m['start_swing_deg']:.1f} "
+            f"start_swing_mps={m['start_swing_mps']:.2f} rec_closest_m={m['rec_closest_m']:.3f} "
+            f"rec_held_m={m['rec_held_m']:.3f} rec_wraps={m['rec_wraps']:+.2f} "
+            f"rec_wraps_1cm={m['rec_wraps_1cm'][0]:+.2f}..{m['rec_wraps_1cm'][1]:+.2f}")
+
+
 def _variant_wraps(rec: demos.Recording, cfg: MissionConfig, world: PerchingWorld, **kw: Any) -> list[float]:
     """``diagnose``'s variants' simulated end wraps for one flight (``cfg``: its own, with the
     flight's cord)."""
@@ -653,9 +713,12 @@ def _why(kind: str, r: dict[str, Any], d: dict[str, Any]) -> str:
     what = {
         "hold_off_bar": "the recorded weight is held still off the bar, the simulated one only on it: the bar's "
                         "position (untracked in the first two flights) or a hold by the cord on itself the world lacks",
-        "attach_point_and_swing": "the attach point and the start swing, within what the recordings measure, move the "
-                                  "simulated end wraps across the recorded: the attach point and the weight's state "
-                                  "need measuring to a few millimetres for one replay to decide",
+        "attach_point_and_swing": "the attach point (where the hover's hang puts it, known to 1 to 5 cm: --measure) "
+                                  "and the weight's swing at the start, within what the recordings measure, move the "
+                                  "simulated end wraps across the recorded: one replay's outcome is not decided by the "
+                                  "measurements; it would take the attach point measured on the airframe and the "
+                                  "weight's state at the start, to millimetres, or comparing outcome rates "
+                                  "(--ensemble) instead of single passes",
         "unexplained": "no measured variant reaches the recorded wraps",
     }[d["missing"]]
     return (f"why {kind} flight={r['flight']} missing={d['missing']} rec_wraps={r['rec_wraps']:+.2f} "
@@ -691,6 +754,13 @@ def _row(kind: str, r: dict[str, Any]) -> str:
     return (f"{kind} flight={r['flight']} rec_wraps={r['rec_wraps']:+.2f} sim_wraps={r['sim_wraps']:+.2f} "
             f"outcome={'ok' if r['outcome_ok'] else 'MISS'} weight_rmse_m={r['weight_rmse_m']:.3f}{extra}"
             f"{' diverged' if r['diverged'] else ''}")
+
+
+def _hang_attach(rec: demos.Recording, cfg: MissionConfig, a: argparse.Namespace) -> np.ndarray | None:
+    """``--hang-attach``'s attach point for ``rec`` (None without it: the config's)."""
+    if not a.hang_attach:
+        return None
+    return hover_attach_offset(rec if a.raw_track else cleaned_recording(rec), attach_z_m=cfg.vehicle.tether_attach_m[2])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -729,13 +799,18 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--swing-start", action="store_true",
                     help="kinematic: the tether starts swinging as the recorded weight does at the pre-roll's start "
                          "(default: hanging straight down at rest)")
+    ap.add_argument("--measure", action="store_true",
+                    help="print what each recording measures of the geometry the replays assume (no simulation)")
+    ap.add_argument("--hang-attach", action="store_true",
+                    help="kinematic: the attach point where the hover's hang puts it (hover_attach_offset; "
+                         "default: the config's, below the tracked point)")
     ap.add_argument("--no-diagnose", action="store_true",
                     help="skip the diagnosis of the flights off the targets (the missing= fields and why lines: "
                          "three more kinematic replays of each such flight)")
     ap.add_argument("--raw-track", action="store_true",
                     help="kinematic: the recorded tracks as they are (default: retimed, the drone's outliers dropped)")
     a = ap.parse_args(argv)
-    if not (a.kinematic or a.flown or a.flown_waypoints):
+    if not (a.kinematic or a.flown or a.flown_waypoints or a.measure):
         a.kinematic = True
     cfg = mission_config(a.config, parse_sets(a.set))
     recs = demos.load_all()
@@ -746,16 +821,21 @@ def _main(argv: list[str] | None = None) -> int:
     parts: list[str] = []
     whys: list[str] = []
     diags: dict[str, dict[str, Any]] = {}
+    if a.measure:
+        for r in recs:
+            print(_measure_row(measure_recording(r, cfg, before_s=a.before, after_s=a.after, clean=not a.raw_track)),
+                  flush=True)
     if a.kinematic:
         world = PerchingWorld(cfg, seed=0)
         try:
             rows = [kinematic_replay(r, flight_config(r, cfg, not a.config_length), before_s=a.before,
                                      after_s=a.after, world=world, attitude=a.attitude,
                                      clean=not a.raw_track, swing_start=a.swing_start,
-                                     trace=not a.no_diagnose) for r in recs]
+                                     trace=not a.no_diagnose, attach_offset_m=_hang_attach(r, cfg, a))
+                    for r in recs]
             erows = [kinematic_ensemble(r, flight_config(r, cfg, not a.config_length), before_s=a.before,
                                         after_s=a.after, world=world, attitude=a.attitude, clean=not a.raw_track,
-                                        swing_start=a.swing_start)
+                                        swing_start=a.swing_start, attach_offset_m=_hang_attach(r, cfg, a))
                      for r in recs] if a.ensemble else []
         finally:
             world.close()
@@ -809,7 +889,8 @@ def _main(argv: list[str] | None = None) -> int:
         parts.append(summary_line("flown_waypoints", wrows, "drone_rmse_m"))
     for line in whys:
         print(line, flush=True)
-    print(" ".join(parts))
+    if parts:
+        print(" ".join(parts))
     return 0
 
 
