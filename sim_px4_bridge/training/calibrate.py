@@ -52,7 +52,7 @@ import numpy as np
 
 from flightstack.core.overrides import mission_config, parse_sets
 from sim_px4_bridge.training import demos
-from sim_px4_bridge.training.replay import AFTER_S, flight_config, kinematic_ensemble, kinematic_replay
+from sim_px4_bridge.training.replay import AFTER_S, cleaned_recording, flight_config, kinematic_ensemble, kinematic_replay
 from sim_px4_bridge.world.perching_world import PerchingWorld
 
 __all__ = ["CORD_CD", "WEIGHT_CD", "grid_rows", "loss", "leave_two_out", "main"]
@@ -85,13 +85,15 @@ def grid_rows(recs: list[demos.Recording], base: Any, frictions: list[float], dr
     ``ensemble``, ``replay.kinematic_ensemble``'s rows (``outcome_ok`` a rate over the bar shifts)."""
     replay = kinematic_ensemble if ensemble else kinematic_replay
     out: dict[Point, list[dict[str, Any]]] = {}
+    # the tracks cleaned once, not per grid point (the cord's length is each raw recording's hang, as the replay's)
+    tracks = [cleaned_recording(r) for r in recs] if clean else recs
     world = PerchingWorld(base, seed=0)
     try:
         for f, d, dz, kr, dm, sc in itertools.product(frictions, drags, dzs, kinetics, dampings, self_contacts):
             cfg = base.replace(**_sets(f, d, kr, dm, sc))
-            out[(f, d, dz, kr, dm, sc)] = [replay(r, flight_config(r, cfg), after_s=after_s, world=world,
-                                                        bar_offset_m=(0.0, 0.0, dz), attitude=attitude, clean=clean)
-                                       for r in recs]
+            out[(f, d, dz, kr, dm, sc)] = [replay(tr, flight_config(r, cfg), after_s=after_s, world=world,
+                                                  bar_offset_m=(0.0, 0.0, dz), attitude=attitude, clean=False)
+                                           for r, tr in zip(recs, tracks)]
     finally:
         world.close()
     return out
