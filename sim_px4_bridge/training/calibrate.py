@@ -2,7 +2,8 @@
 
     python -m sim_px4_bridge.training.calibrate [--friction 0.3 0.5] [--drag 1] [--bar-dz 0]
                                                 [--kinetic-ratio 1 0.7 0.5 0.3] [--damping 0 5e-4]
-                                                [--self-contact 0 1] [--attitude] [--raw-track] [--after 3.0]
+                                                [--self-contact 0 1] [--hang-attach 0 1] [--swing-start 0 1]
+                                                [--attitude] [--raw-track] [--after 3.0]
 
 The default grid (16 points, 96 replays) runs in about 6 minutes on one busy core.
 
@@ -26,6 +27,10 @@ flight's own hang, ``replay.flight_config``):
 * ``self_contact``: ``[sim] tether_self_contact`` (0 or 1), the cord's contact with itself and
   the weight's with the cord; not a parameter with a value but a piece of physics the fit may
   take or leave (default grid: 0 only, the world's default).
+* ``hang_attach`` and ``swing_start`` (0 or 1 each; default grid 0 only): not the world's physics
+  but the replays' two unmeasured inputs, the attach point (the config's below the tracked point,
+  or where the hover's hang puts it: ``replay.hover_attach_offset``) and the start (the tether
+  hanging at rest, or swinging as recorded: ``replay.recorded_swing``), as choices the fit may make.
 
 The replays take the drone level unless ``--attitude`` (``replay.attach_track``), on the cleaned
 tracks (``replay.cleaned_recording``) unless ``--raw-track`` (``--raw-track --kinetic-ratio 1
@@ -52,7 +57,8 @@ import numpy as np
 
 from flightstack.core.overrides import mission_config, parse_sets
 from sim_px4_bridge.training import demos
-from sim_px4_bridge.training.replay import AFTER_S, cleaned_recording, flight_config, kinematic_ensemble, kinematic_replay
+from sim_px4_bridge.training.replay import (AFTER_S, cleaned_recording, flight_config, hover_attach_offset,
+                                            kinematic_ensemble, kinematic_replay)
 from sim_px4_bridge.world.perching_world import PerchingWorld
 
 __all__ = ["CORD_CD", "WEIGHT_CD", "grid_rows", "loss", "leave_two_out", "main"]
@@ -72,28 +78,37 @@ def _sets(friction: float, drag: float, kinetic: float = 1.0, damping: float = 0
     return sets
 
 
-#: friction, drag scale, bar_dz, kinetic ratio, damping, self-contact (0/1; None: the base config's)
-Point = tuple[float, float, float, float, float, Any]
+#: friction, drag scale, bar_dz, kinetic ratio, damping, self-contact (0/1; None: the base config's),
+#: the hang's attach point (0/1), the recorded start swing (0/1)
+Point = tuple[float, float, float, float, float, Any, int, int]
 
 
 def grid_rows(recs: list[demos.Recording], base: Any, frictions: list[float], drags: list[float],
               dzs: list[float], after_s: float = AFTER_S, kinetics: Sequence[float] = (1.0,),
               dampings: Sequence[float] = (0.0,), attitude: bool = False,
               clean: bool = True, ensemble: bool = False,
-              self_contacts: Sequence[Any] = (None,)) -> dict[Point, list[dict[str, Any]]]:
+              self_contacts: Sequence[Any] = (None,), hang_attaches: Sequence[int] = (0,),
+              swing_starts: Sequence[int] = (0,)) -> dict[Point, list[dict[str, Any]]]:
     """Every grid point's kinematic replay rows, one per recording (in ``recs``' order); with
-    ``ensemble``, ``replay.kinematic_ensemble``'s rows (``outcome_ok`` a rate over the bar shifts)."""
+    ``ensemble``, ``replay.kinematic_ensemble``'s rows (``outcome_ok`` a rate over the bar shifts).
+    ``hang_attaches`` and ``swing_starts`` (0, 1): the replays' measurement choices as grid
+    dimensions (``replay.hover_attach_offset``'s attach point, ``replay.recorded_swing``'s start)."""
     replay = kinematic_ensemble if ensemble else kinematic_replay
     out: dict[Point, list[dict[str, Any]]] = {}
     # the tracks cleaned once, not per grid point (the cord's length is each raw recording's hang, as the replay's)
     tracks = [cleaned_recording(r) for r in recs] if clean else recs
+    offsets = [hover_attach_offset(tr, attach_z_m=base.vehicle.tether_attach_m[2]) for tr in tracks] \
+        if any(hang_attaches) else [None] * len(recs)
     world = PerchingWorld(base, seed=0)
     try:
-        for f, d, dz, kr, dm, sc in itertools.product(frictions, drags, dzs, kinetics, dampings, self_contacts):
+        for f, d, dz, kr, dm, sc, ha, ss in itertools.product(frictions, drags, dzs, kinetics, dampings, self_contacts,
+                                                              hang_attaches, swing_starts):
             cfg = base.replace(**_sets(f, d, kr, dm, sc))
-            out[(f, d, dz, kr, dm, sc)] = [replay(tr, flight_config(r, cfg), after_s=after_s, world=world,
-                                                  bar_offset_m=(0.0, 0.0, dz), attitude=attitude, clean=False)
-                                           for r, tr in zip(recs, tracks)]
+            kw: dict[str, Any] = {"swing_start": True} if ss else {}
+            out[(f, d, dz, kr, dm, sc, ha, ss)] = [
+                replay(tr, flight_config(r, cfg), after_s=after_s, world=world, bar_offset_m=(0.0, 0.0, dz),
+                       attitude=attitude, clean=False, **kw, **({"attach_offset_m": off} if ha else {}))
+                for r, tr, off in zip(recs, tracks, offsets)]
     finally:
         world.close()
     return out
@@ -139,6 +154,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="[tether] axial_damping_s grid (s)")
     ap.add_argument("--self-contact", type=int, nargs="+", choices=(0, 1), default=None,
                     help="[sim] tether_self_contact grid (0 1: the fit may take it; default: the config's)")
+    ap.add_argument("--hang-attach", type=int, nargs="+", choices=(0, 1), default=[0],
+                    help="the replays' attach point: 0 the config's, 1 where the hover's hang puts it "
+                         "(replay.hover_attach_offset); 0 1: the fit may choose")
+    ap.add_argument("--swing-start", type=int, nargs="+", choices=(0, 1), default=[0],
+                    help="the replays' start: 0 hanging at rest, 1 swinging as recorded (replay.recorded_swing)")
     ap.add_argument("--attitude", action="store_true",
                     help="the replays with the attach point tilted with the thrust axis (default: level)")
     ap.add_argument("--raw-track", action="store_true",
@@ -151,21 +171,28 @@ def main(argv: list[str] | None = None) -> int:
     base = mission_config(None, parse_sets(a.set))
     recs = demos.load_all()
     grid = grid_rows(recs, base, a.friction, a.drag, a.bar_dz, a.after, a.kinetic_ratio, a.damping, a.attitude,
-                     not a.raw_track, a.ensemble, a.self_contact or (None,))
+                     not a.raw_track, a.ensemble, a.self_contact or (None,), a.hang_attach, a.swing_start)
+    extra = a.hang_attach != [0] or a.swing_start != [0]
+
+    def _more(p: Point) -> str:
+        return f" hang_attach={p[6]} swing_start={p[7]}" if extra else ""
+
+    def _more_all(p: Point) -> str:
+        return f",hang_attach:{p[6]},swing_start:{p[7]}" if extra else ""
     splits = leave_two_out(grid, len(recs))
     short = [r.name.split("-", 1)[1] for r in recs]
     held_rows = []
     for sp in splits:
-        f, d, dz, kr, dm, sc = sp["point"]
+        f, d, dz, kr, dm, sc = sp["point"][:6]
         held_rows += sp["rows"]
         cells = " ".join(f"{short[i]}:err={r['wrap_error']:.2f},{_ok(r['outcome_ok'])},"
                          f"rmse={r['weight_rmse_m']:.3f}" for i, r in zip(sp["held"], sp["rows"]))
         print(f"held_out={short[sp['held'][0]]},{short[sp['held'][1]]} friction={f} drag={d} bar_dz={dz:+.3f} "
-              f"kinetic_ratio={kr} damping_s={dm:g} self_contact={_sc(sc, base)} "
+              f"kinetic_ratio={kr} damping_s={dm:g} self_contact={_sc(sc, base)}{_more(sp['point'])} "
               f"train_loss={sp['train_loss']:.3f} {cells}", flush=True)
     best = min(grid, key=lambda k: (loss(grid[k]), k))
     print(f"all_six: friction={best[0]} drag={best[1]} bar_dz={best[2]:+.3f} kinetic_ratio={best[3]} "
-          f"damping_s={best[4]:g} self_contact={_sc(best[5], base)} loss={loss(grid[best]):.3f}")
+          f"damping_s={best[4]:g} self_contact={_sc(best[5], base)}{_more(best)} loss={loss(grid[best]):.3f}")
     for r in grid[best]:
         print(f"  {r['flight']} rec_wraps={r['rec_wraps']:+.2f} sim_wraps={r['sim_wraps']:+.2f} "
               f"outcome={_ok(r['outcome_ok'])} weight_rmse_m={r['weight_rmse_m']:.3f}")
@@ -174,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     med = float(np.nanmedian([r["weight_rmse_m"] for r in held_rows]))
     print(f"splits={len(splits)} heldout_wrap_mae={mae:.3f} heldout_outcomes={ok:g}/{len(held_rows)} "
           f"heldout_weight_rmse_m={med:.3f} all_six=friction:{best[0]},drag:{best[1]},bar_dz:{best[2]:+.3f},"
-          f"kinetic_ratio:{best[3]},damping_s:{best[4]:g},self_contact:{_sc(best[5], base)}")
+          f"kinetic_ratio:{best[3]},damping_s:{best[4]:g},self_contact:{_sc(best[5], base)}{_more_all(best)}")
     return 0
 
 
