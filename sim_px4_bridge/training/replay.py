@@ -535,6 +535,14 @@ HELD_DRONE_M = 0.03
 #: a held weight further than this from the bar's surface (beyond the weight's own radius) is
 #: held off the bar: by something the world lacks, or the bar is not where the replay has it
 HELD_OFF_M = 0.02
+#: ``measure_recording``'s search for a bar that would hold a weight held off the bar against it:
+#: positions up to ``HELD_BAR_REACH_M`` from the replay's bar in lab x and z, every
+#: ``HELD_BAR_STEP_M``, where the held weight lies within ``HELD_BAR_M`` of contact and the
+#: weight never comes closer than ``HELD_BAR_CLOSEST_M`` (the tracked flights' closest, 1.2 cm)
+HELD_BAR_REACH_M = 0.08
+HELD_BAR_STEP_M = 0.005
+HELD_BAR_M = 0.01
+HELD_BAR_CLOSEST_M = 0.012
 #: a flight is off the kinematic target when its outcome differs or its wrap error exceeds this
 WRAP_TARGET_TURNS = 0.3
 #: the flown target: the paper's sim-to-real drone RMSE (m)
@@ -628,7 +636,10 @@ def measure_recording(rec: demos.Recording, cfg: MissionConfig, *, before_s: flo
     weight's angle from below the drone and its speed relative to it at the pre-roll's start,
     where the replay hangs it at rest), ``rec_closest_m`` (the weight's closest approach to the
     bar axis in the window after the crossing), ``rec_held_m`` (``held_distance``), ``rec_wraps``
-    and ``rec_wraps_1cm`` (the recorded wraps' range with the bar moved up to 1 cm in x and z)."""
+    and ``rec_wraps_1cm`` (the recorded wraps' range with the bar moved up to 1 cm in x and z);
+    for a weight held off the bar, ``held_bars`` and ``rec_wraps_held_bar``: how many bar positions
+    within ``HELD_BAR_REACH_M`` would hold it against the bar instead, and the recorded wraps' range
+    over them (does the recorded outcome depend on where an untracked bar was?)."""
     hang = hang_length_m(rec)
     if clean:
         rec = cleaned_recording(rec)
@@ -648,13 +659,30 @@ def measure_recording(rec: demos.Recording, cfg: MissionConfig, *, before_s: flo
     shifts = [(dx, 0.0, dz) for dx in (-0.01, 0.0, 0.01) for dz in (-0.01, 0.0, 0.01)]
     ws = [recorded_wraps(rec, t_end, cfg.branch.radius_m, bar_offset_m=sh) for sh in shifts]
     off = hover_attach_offset(rec)
+    held = held_distance(grid - t_cross, weight, drone, axis)
+    contact = cfg.branch.radius_m + cfg.weight.radius_m
+    wb: list[float] = []
+    if math.isfinite(held) and held > contact + HELD_OFF_M:
+        # held off the bar: every bar position (lab x, z) that would hold the weight against it
+        # instead (held within HELD_BAR_M of contact, the weight never closer than the recordings'
+        # closest approach on a tracked bar), and the recorded wraps about each
+        ax_pts = BranchAxis.from_point_axis
+        after = grid - t_cross
+        for dx in np.arange(-HELD_BAR_REACH_M, HELD_BAR_REACH_M + 1e-9, HELD_BAR_STEP_M):
+            for dz in np.arange(-HELD_BAR_REACH_M, HELD_BAR_REACH_M + 1e-9, HELD_BAR_STEP_M):
+                ax2 = ax_pts(rec.bar + (dx, 0.0, dz), (0.0, 1.0, 0.0))
+                if _axis_dist(weight, ax2).min() < HELD_BAR_CLOSEST_M:
+                    continue
+                h2 = held_distance(after, weight, drone, ax2)
+                if math.isfinite(h2) and abs(h2 - contact) <= HELD_BAR_M:
+                    wb.append(recorded_wraps(rec, t_end, cfg.branch.radius_m, bar_offset_m=(dx, 0.0, dz)))
     return {"flight": rec.name, "hang_m": hang, "attach_offset_m": [float(off[0]), float(off[1])],
             "attach_spread_m": hover_attach_spread(rec),
             "start_swing_deg": math.degrees(math.atan2(math.hypot(rel[0], rel[1]), -rel[2])),
             "start_swing_mps": float(np.linalg.norm(wv - dv)),
             "rec_closest_m": float(_axis_dist(weight, axis).min()) if len(grid) else math.nan,
-            "rec_held_m": held_distance(grid - t_cross, weight, drone, axis),
-            "rec_wraps": ws[4], "rec_wraps_1cm": [float(min(ws)), float(max(ws))]}
+            "rec_held_m": held, "rec_wraps": ws[4], "rec_wraps_1cm": [float(min(ws)), float(max(ws))],
+            "held_bars": len(wb), "rec_wraps_held_bar": [float(min(wb)), float(max(wb))] if wb else None}
 
 
 def _measure_row(m: dict[str, Any]) -> str:
@@ -662,7 +690,9 @@ def _measure_row(m: dict[str, Any]) -> str:
             f"{m['attach_offset_m'][1]:+.3f}) attach_spread_m={m['attach_spread_m']:.3f} start_swing_deg={m['start_swing_deg']:.1f} "
             f"start_swing_mps={m['start_swing_mps']:.2f} rec_closest_m={m['rec_closest_m']:.3f} "
             f"rec_held_m={m['rec_held_m']:.3f} rec_wraps={m['rec_wraps']:+.2f} "
-            f"rec_wraps_1cm={m['rec_wraps_1cm'][0]:+.2f}..{m['rec_wraps_1cm'][1]:+.2f}")
+            f"rec_wraps_1cm={m['rec_wraps_1cm'][0]:+.2f}..{m['rec_wraps_1cm'][1]:+.2f}"
+            + (f" held_bars={m['held_bars']} rec_wraps_held_bar={m['rec_wraps_held_bar'][0]:+.2f}.."
+               f"{m['rec_wraps_held_bar'][1]:+.2f}" if m["rec_wraps_held_bar"] else ""))
 
 
 def _variant_wraps(rec: demos.Recording, cfg: MissionConfig, world: PerchingWorld, **kw: Any) -> list[float]:
