@@ -78,7 +78,7 @@ __all__ = ["PREROLL_S", "BEFORE_S", "AFTER_S", "recorded_wraps", "kinematic_repl
 PREROLL_S = 1.0  # the tether settles from hanging at rest for this long before the window
 BEFORE_S = 1.0  # window start before the crossing (demos.demo_waypoints' default)
 AFTER_S = 3.0  # window end after the crossing
-PAYLOAD_MATCH_S = 0.02  # a recorded payload sample this close to a step's time is compared
+PAYLOAD_MATCH_S = sim_vs_real.PAYLOAD_MATCH_S  # a recorded payload sample this close to a step's time is compared
 HOVER_SPEED_MPS = 0.2  # ``hover_attach_offset``: a drone slower than this is hovering
 SWING_FIT_S = 0.05  # ``recorded_swing``: the payload samples this close to the start give its swing
 #: the tracks' time base: the recordings' timestamps are arrival times, the samples come in
@@ -206,9 +206,7 @@ def _weight_rmse(rec: demos.Recording, ts: np.ndarray, sim_w: np.ndarray, shift:
     tp, pp = demos._clean_payload(rec)
     if len(tp) < 2 or len(ts) == 0:
         return math.nan, 0
-    idx = np.clip(np.searchsorted(tp, ts), 1, len(tp) - 1)
-    near = np.where(np.abs(tp[idx] - ts) < np.abs(tp[idx - 1] - ts), idx, idx - 1)
-    ok = np.abs(tp[near] - ts) <= PAYLOAD_MATCH_S
+    near, ok = sim_vs_real.payload_matches(tp, ts)
     if not ok.any():
         return math.nan, 0
     e = sim_w[ok] - (pp[near[ok]] + shift)
@@ -507,9 +505,7 @@ def flown_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: float = 
         tp, pp = demos._clean_payload(rec)
         weight_m = None
         if len(ta) and len(tp) >= 2:
-            idx = np.clip(np.searchsorted(tp, ta), 1, len(tp) - 1)
-            near = np.where(np.abs(tp[idx] - ta) < np.abs(tp[idx - 1] - ta), idx, idx - 1)
-            ok = np.abs(tp[near] - ta) <= PAYLOAD_MATCH_S
+            near, ok = sim_vs_real.payload_matches(tp, ta)
             if ok.any():
                 weight_m = sim_vs_real.error_metrics(sim_w[ok], pp[near[ok]] + shift)
         drone_m = sim_vs_real.error_metrics(sim_d, real_d) if len(ta) else None

@@ -53,6 +53,19 @@ AXES = ("x", "y", "z")
 WINDOW_BEFORE_S = 1.0  # replay from this long before the crossing (demos.demo_waypoints' default)
 
 
+#: a recorded payload sample this close (s) to a simulated instant is compared with it
+PAYLOAD_MATCH_S = 0.02
+
+
+def payload_matches(tp: np.ndarray, ts: np.ndarray, max_dt: float = PAYLOAD_MATCH_S) -> tuple[np.ndarray, np.ndarray]:
+    """For each time of ``ts`` the index of the nearest recorded payload sample (times ``tp``, at
+    least two, sorted) and whether it lies within ``max_dt`` of it."""
+    ts = np.asarray(ts, dtype=np.float64)
+    idx = np.clip(np.searchsorted(tp, ts), 1, len(tp) - 1)
+    near = np.where(np.abs(tp[idx] - ts) < np.abs(tp[idx - 1] - ts), idx, idx - 1)
+    return near, np.abs(tp[near] - ts) <= max_dt
+
+
 def error_metrics(sim: np.ndarray, real: np.ndarray) -> dict[str, dict[str, float]]:
     """MBE, MAE, RMSE, MSE per axis and pooled ("total"); sim and real are (N, 3) in metres."""
     sim = np.asarray(sim, dtype=np.float64)
@@ -119,9 +132,7 @@ def compare_flight(rec: Any, env: Any) -> dict[str, Any]:
                            "diverged": sim["diverged"], "sim_final_wraps": sim["final_wraps"],
                            "collision": sim["collision"], "drone": error_metrics(sim["drone"], real) if len(ts) else None}
     tp, pp = demos._clean_payload(rec)  # the converter's own ghost-marker filter
-    idx = np.clip(np.searchsorted(tp, ts), 1, len(tp) - 1)
-    near = np.where(np.abs(tp[idx] - ts) < np.abs(tp[idx - 1] - ts), idx, idx - 1)
-    ok = np.abs(tp[near] - ts) <= 0.02
+    near, ok = payload_matches(tp, ts)
     out["weight_samples"] = int(ok.sum())
     out["weight"] = error_metrics(sim["weight"][ok], pp[near[ok]] - rec.bar + branch) if ok.sum() else None
     return out
