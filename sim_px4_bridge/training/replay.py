@@ -161,10 +161,8 @@ def attach_track(rec: demos.Recording, attach_b: Sequence[float], yaw: float,
     t = np.asarray(rec.t_drone, dtype=np.float64)
     if not attitude:
         return t, rec.drone, np.tile([0.0, 0.0, 1.0], (len(t), 1))
-    tu = np.arange(t[0], t[-1], 1.0 / TRACK_HZ)
-    p = _interp(tu, t, rec.drone)
-    win = int(round(ATTITUDE_WINDOW_S * TRACK_HZ)) | 1
-    acc = savgol_filter(p, win, ATTITUDE_ORDER, deriv=2, delta=1.0 / TRACK_HZ, axis=0)
+    tu, _, _, acc = reference_track(rec, ATTITUDE_WINDOW_S, ATTITUDE_ORDER)
+    p = _interp(tu, t, rec.drone)  # the attach point rides on the track itself, not its smoothed copy
     f = acc + np.array([0.0, 0.0, G_LAB])
     z = f / np.linalg.norm(f, axis=1, keepdims=True)
     # clip the tilt: keep the horizontal direction, at most TILT_MAX_DEG from vertical
