@@ -377,12 +377,15 @@ ENSEMBLE_SHIFTS_M = tuple((0.0, 0.0, dz) for dz in (-0.002, -0.001, 0.0, 0.001, 
 
 def kinematic_ensemble(rec: demos.Recording, cfg: MissionConfig, *, world: PerchingWorld | None = None,
                        shifts: Sequence[Sequence[float]] = ENSEMBLE_SHIFTS_M,
-                       bar_offset_m: Sequence[float] = (0.0, 0.0, 0.0), **kw: Any) -> dict[str, Any]:
+                       bar_offset_m: Sequence[float] = (0.0, 0.0, 0.0), base_row: dict[str, Any] | None = None,
+                       **kw: Any) -> dict[str, Any]:
     """``kinematic_replay`` with the bar at each of ``shifts`` (lab frame, m) from ``bar_offset_m``: per flight the median end wraps and their range, ``outcome_ok`` as the fraction of
     the shifted replays whose outcome matches the recording's, the median wrap error and the
-    median weight RMSE."""
+    median weight RMSE. ``base_row``: the replay with no shift, already run with the same
+    arguments (it is used for the zero shift instead of running it again)."""
     base = np.asarray(bar_offset_m, dtype=np.float64)
-    rows = [kinematic_replay(rec, cfg, world=world, bar_offset_m=tuple(base + np.asarray(sh)), **kw) for sh in shifts]
+    rows = [base_row if base_row is not None and not np.any(sh) else
+            kinematic_replay(rec, cfg, world=world, bar_offset_m=tuple(base + np.asarray(sh)), **kw) for sh in shifts]
     sims = np.array([r["sim_wraps"] for r in rows])
     return {"flight": rec.name, "rec_wraps": rows[0]["rec_wraps"], "sim_wraps": float(np.median(sims)),
             "sim_wraps_min": float(sims.min()), "sim_wraps_max": float(sims.max()),
@@ -859,8 +862,9 @@ def _main(argv: list[str] | None = None) -> int:
                     for r in recs]
             erows = [kinematic_ensemble(r, flight_config(r, cfg, not a.config_length), before_s=a.before,
                                         after_s=a.after, world=world, attitude=a.attitude, clean=not a.raw_track,
-                                        swing_start=a.swing_start, attach_offset_m=_hang_attach(r, cfg, a))
-                     for r in recs] if a.ensemble else []
+                                        swing_start=a.swing_start, attach_offset_m=_hang_attach(r, cfg, a),
+                                        base_row=row)
+                     for r, row in zip(recs, rows)] if a.ensemble else []
         finally:
             world.close()
         diags = {}
