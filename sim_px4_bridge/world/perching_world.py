@@ -52,6 +52,11 @@ from sim_px4_bridge.world.tether_chain import GROUND_FRICTION, PARAMS, chain_ste
 
 __all__ = ["PerchingWorld", "WorldState", "tether_of_length", "warm_up_step"]
 
+#: where step_kinematic's parameters sit in the chain's parameter array
+_I_BOX = tuple(PARAMS.index(k) for k in ("box_x", "box_y", "box_z"))
+_I_BOX_SKIP, _I_KINETIC, _I_DAMPING, _I_SELF, _I_SELF_SKIP, _I_SELF_RADIUS = (
+    PARAMS.index(k) for k in ("box_skip", "kinetic_ratio", "axial_damping", "self_contact", "self_skip", "self_radius"))
+
 
 @dataclass(frozen=True)
 class WorldState:
@@ -284,15 +289,14 @@ class PerchingWorld:
         a0 = np.asarray(attach_from, dtype=np.float64)
         a1 = np.asarray(attach_to, dtype=np.float64)
         prev = self._weight_pos
-        box = np.array([p[PARAMS.index(k)] for k in ("box_x", "box_y", "box_z")])
+        box, zero33, eye3, attach_b = self._kinematic_arrays
         self._tension = chain_step(self._x, self._v, self._inv_m, self._rad, self._drag, self._stuck,
                                    self._seg_tension, p[0], p[1], int(p[2]), int(p[3]), p[4], p[5], a0, a1,
-                                   1e12, np.zeros((3, 3)), np.asarray(self._attach_b, dtype=np.float64),
+                                   1e12, zero33, attach_b,
                                    self._bar_c, self._bar_u, p[19], p[20], p[21], p[22], int(p[23]), self._chain_out,
-                                   np.eye(3), box, int(p[PARAMS.index("box_skip")]),
-                                   p[21] * p[PARAMS.index("kinetic_ratio")], p[PARAMS.index("axial_damping")],
-                                   int(p[PARAMS.index("self_contact")]), int(p[PARAMS.index("self_skip")]),
-                                   p[PARAMS.index("self_radius")])
+                                   eye3, box, int(p[_I_BOX_SKIP]),
+                                   p[21] * p[_I_KINETIC], p[_I_DAMPING],
+                                   int(p[_I_SELF]), int(p[_I_SELF_SKIP]), p[_I_SELF_RADIUS])
         self.steps += 1
         self.t = self.steps * self.dt
         ab = self._attach_b
@@ -594,6 +598,10 @@ class PerchingWorld:
             "self_skip": max(2, math.ceil(max(2.0 * tt.radius_m, tt.radius_m + w.radius_m) / self._seg_len + 1.0 - 1e-9)),
             "self_radius": tt.self_contact_radius_m}
         self._chain_params = np.array([float(values[k]) for k in PARAMS])
+        # step_kinematic's constant arguments, built once (the box's half extents and the attach
+        # offset do not change after the build; the bar's friction may, and is read every step)
+        self._kinematic_arrays = (np.array([self._chain_params[i] for i in _I_BOX]), np.zeros((3, 3)), np.eye(3),
+                                  np.asarray(self._attach_b, dtype=np.float64))
         self._tension = (tt.mass_kg + w.mass_kg) * cfg.sim.gravity_mps2
 
     def _build_vehicle(self, pos: Vec3, q: Quat) -> int:
