@@ -1,8 +1,8 @@
 """``perch-replay``: the world against the six real flights, kinematic and flown.
 
     perch-replay --kinematic [--flown [--flown-window 0.1] [--flown-iterations N]] [--flown-waypoints]
-                 [--ensemble] [--attitude] [--raw-track] [--flight 17_20_43] [--after 3.0]
-                 [--set SECTION.KEY=VALUE ...]
+                 [--ensemble] [--attitude] [--raw-track] [--hang-attach] [--swing-start] [--no-diagnose]
+                 [--measure] [--flight 17_20_43] [--after 3.0] [--set SECTION.KEY=VALUE ...]
 
 Why two replays: the **kinematic** one moves the tether's attach point exactly along the recorded
 drone track (linearly interpolated from the ~300 Hz Vicon samples; the drone taken level, the
@@ -44,6 +44,16 @@ before the drone crosses over the bar to ``--after`` after it. Per flight:
   of the simulated drone against the cleaned recorded track at every control step of the window
   (``weight_rmse_m`` is the 3-D distance RMSE, as the kinematic one's; ``--flown-waypoints``
   prints the old replay's pooled weight RMSE at its 20 Hz steps).
+
+Why a flight is off its target (the kinematic: outcome wrong or wrap error over 0.3 turns; the
+flown: outcome wrong or drone RMSE over 0.167 m), unless ``--no-diagnose``: its row ends
+``missing=<label>`` and a ``why ...`` line before the last gives the measurements behind it
+(``diagnose``: the kinematic replay run again under ``VARIANTS``, the attach point where the
+hover's hang puts it and the tether swinging as recorded at the start; ``hold_off_bar``,
+``attach_point_and_swing``, ``unexplained``; a flown miss ``as_kinematic:<label>`` or
+``drone_path``). ``--measure`` prints what each recording says of the geometry the replays
+assume (``measure_recording``), without simulating. ``--hang-attach`` and ``--swing-start`` make
+those variants the replay's own.
 
 Last line: ``kinematic_wrap_mae=<turns> kinematic_outcomes=<k>/<n> kinematic_weight_rmse_m=<median>``
 and, with ``--flown``, ``flown_wrap_mae=... flown_outcomes=k/n flown_drone_rmse_m=<median>``
@@ -370,7 +380,7 @@ def kinematic_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: floa
 
 #: the ensemble's bar shifts (m, lab x and z) from the markers' axis: the bar is not known to a
 #: few millimetres (the markers' centroid need not be on the axis), and a single pass's outcome
-#: turns on them (a shift of 1 mm changes 17_20_43's end wraps from 0.1 to 1.0)
+#: turns on them (over these shifts 17_26_15 ends at 0.13 to 1.94 turns, 18_10_51 at -1.11 to +2.03)
 ENSEMBLE_SHIFTS_M = tuple((0.0, 0.0, dz) for dz in (-0.002, -0.001, 0.0, 0.001, 0.002)) + tuple(
     (dx, 0.0, 0.0) for dx in (-0.002, -0.001, 0.001, 0.002))
 
