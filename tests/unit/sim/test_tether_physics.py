@@ -8,48 +8,19 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
 from sim_px4_bridge.world.tether_chain import chain_step
-
-G = 9.81
-DT = 1.0 / 240.0
-SEG = 0.02
-EA = 5000.0  # N, the config's axial stiffness
-BAR_R = 0.01
-CORD_R = 0.004
-AXIS = np.array([0.0, 1.0, 0.0])
-
-
-def _path_points(curve, n: int, seg: float) -> np.ndarray:
-    """n + 1 points along ``curve(s)`` (s the arc length) with consecutive chords exactly ``seg``."""
-    pts = [curve(0.0)]
-    s = 0.0
-    for _ in range(n):
-        lo, hi = s, s + 2.0 * seg
-        for _ in range(80):
-            mid = 0.5 * (lo + hi)
-            if np.linalg.norm(curve(mid) - pts[-1]) < seg:
-                lo = mid
-            else:
-                hi = mid
-        s = 0.5 * (lo + hi)
-        pts.append(curve(s))
-    return np.array(pts)
+from tether_chain_testkit import BAR_R, CORD_R, DT, G, SEG, chord_points, cord_energy, step_args
 
 
 def _energy(x, v, inv_m, m0, v0, z0) -> float:
-    m = 1.0 / inv_m[1:]
-    e = float(np.sum(0.5 * m * np.sum(v[1:] ** 2, axis=1) + m * G * x[1:, 2]))
-    return e + 0.5 * m0 * float(v0 @ v0) + m0 * G * z0
+    """The cord's and the weight's energy and a free attach point's of mass m0 (J)."""
+    return cord_energy(x, v, inv_m) + 0.5 * m0 * float(v0 @ v0) + m0 * G * z0
 
 
 def _step(x, v, inv_m, stuck, tension, out, a0, a1, m_drone, bar_c, mu, mu_kin, damp, static=1):
-    rad = np.full(len(x), CORD_R)
-    rad[-1] = 0.01
-    return chain_step(x, v, inv_m, rad, np.zeros(len(x)), stuck, tension, SEG, SEG / EA, 10, 2, DT, G,
-                      a0, a1, m_drone, np.zeros((3, 3)), np.zeros(3), bar_c, AXIS, BAR_R, 1.0, mu, 0.5,
-                      static, out, np.eye(3), np.zeros(3), 0, mu_kin, damp)
+    return chain_step(*step_args(x, v, inv_m, stuck, tension, out, a0, a1, m_drone=m_drone, bar_c=bar_c, mu=mu,
+                                 mu_kin=mu_kin, damp=damp, static=static))
 
 
 def _slide(mu_kin: float, t_s: float = 0.2):
@@ -73,7 +44,7 @@ def _slide(mu_kin: float, t_s: float = 0.2):
         return np.array([rc, 0.0, -s])
 
     bar_c = np.array([0.0, 0.0, 3.0])  # well above the floor
-    x = _path_points(curve, n, SEG) + bar_c
+    x = chord_points(curve, SEG, n=n) + bar_c
     v = np.zeros_like(x)
     inv_m = np.full(n + 1, n / 0.003)
     inv_m[n] = 1.0 / 0.010

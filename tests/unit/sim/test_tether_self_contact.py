@@ -9,55 +9,13 @@ import numpy as np
 import pytest
 
 from sim_px4_bridge.world.tether_chain import PARAMS, chain_step
+from tether_chain_testkit import CORD_R, DT, SEG, WEIGHT_R, cord_energy, polyline_points, step_args
 
-G = 9.81
-DT = 1.0 / 240.0
-SEG = 0.02
-EA = 5000.0
-CORD_R = 0.004
-WEIGHT_R = 0.01
 SKIP = 2  # what _build_chain packs for these radii and segments
 
 
-def _polyline_points(way: list[tuple[float, float, float]], seg: float) -> np.ndarray:
-    """Points along the polyline ``way`` with consecutive chords exactly ``seg`` (bisection on the
-    arc length), as many as fit."""
-    w = np.array(way, dtype=float)
-    lens = np.linalg.norm(np.diff(w, axis=0), axis=1)
-    cum = np.concatenate(([0.0], np.cumsum(lens)))
-
-    def at(s: float) -> np.ndarray:
-        i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(lens) - 1)
-        return w[i] + (w[i + 1] - w[i]) * (s - cum[i]) / lens[i]
-
-    pts = [w[0]]
-    s = 0.0
-    while True:
-        lo, hi = s, s + 2.0 * seg
-        if hi > cum[-1]:
-            break
-        for _ in range(80):
-            mid = 0.5 * (lo + hi)
-            if np.linalg.norm(at(mid) - pts[-1]) < seg:
-                lo = mid
-            else:
-                hi = mid
-        s = 0.5 * (lo + hi)
-        pts.append(at(s))
-    return np.array(pts)
-
-
-def _energy(x, v, inv_m) -> float:
-    m = 1.0 / inv_m[1:]
-    return float(np.sum(0.5 * m * np.sum(v[1:] ** 2, axis=1) + m * G * x[1:, 2]))
-
-
 def _step(x, v, inv_m, stuck, tension, out, a, self_contact=None):
-    rad = np.full(len(x), CORD_R)
-    rad[-1] = WEIGHT_R
-    args = (x, v, inv_m, rad, np.zeros(len(x)), stuck, tension, SEG, SEG / EA, 10, 2, DT, G, a, a, 1e12,
-            np.zeros((3, 3)), np.zeros(3), np.array([0.0, 0.0, 2.7]), np.array([0.0, 1.0, 0.0]), 0.01, 1.0, 0.3,
-            0.5, 1, out, np.eye(3), np.zeros(3), 0, 0.3, 0.0)
+    args = step_args(x, v, inv_m, stuck, tension, out, a, a)
     if self_contact is None:  # the solver's signature before the self-contact
         return chain_step(*args)
     return chain_step(*args, self_contact, SKIP)
@@ -74,7 +32,7 @@ def _folded() -> np.ndarray:
     """A cord on the floor along +x from the attach point, rising 6 cm at its end and coming back
     over itself: the upper stretch and the weight at its end 6 cm above the lower stretch."""
     h = 0.06
-    x = _polyline_points([(0.0, 0.0, CORD_R), (0.3, 0.0, CORD_R), (0.3, 0.0, CORD_R + h), (0.02, 0.0, CORD_R + h)], SEG)
+    x = polyline_points([(0.0, 0.0, CORD_R), (0.3, 0.0, CORD_R), (0.3, 0.0, CORD_R + h), (0.02, 0.0, CORD_R + h)], SEG)
     x[:, 1] += 5.0  # far from the bar (its end at y = 1)
     return x
 
@@ -83,11 +41,11 @@ def _drop(self_contact):
     x = _folded()
     v, inv_m, stuck, tension, out = _chain(x)
     a = x[0].copy()
-    e0 = _energy(x, v, inv_m)
+    e0 = cord_energy(x, v, inv_m)
     rise = 0.0
     for _ in range(240):
         _step(x, v, inv_m, stuck, tension, out, a, self_contact)
-        rise = max(rise, _energy(x, v, inv_m) - e0)
+        rise = max(rise, cord_energy(x, v, inv_m) - e0)
     return x, v, rise
 
 
@@ -129,7 +87,7 @@ def _crossing(self_contact, t_s=0.1):
     """A stretch along x and, 3 cm above it, a stretch of the same cord along y crossing it between
     two nodes, flung at each other at 1.5 m/s each. Returns the upper stretch's height over the
     lower one where they cross, at each step, and the energy's largest rise (J)."""
-    x = _polyline_points([(0.0, 0.0, 3.0), (0.2, 0.0, 3.0), (0.2, 0.0, 3.03), (0.2, 0.1, 3.03), (0.105, 0.1, 3.03),
+    x = polyline_points([(0.0, 0.0, 3.0), (0.2, 0.0, 3.0), (0.2, 0.0, 3.03), (0.2, 0.1, 3.03), (0.105, 0.1, 3.03),
                           (0.105, -0.12, 3.03)], SEG)
     x[:, 1] += 5.0
     v, inv_m, stuck, tension, out = _chain(x)
@@ -138,11 +96,11 @@ def _crossing(self_contact, t_s=0.1):
     v[lower[1:], 2] = 1.5
     v[upper, 2] = -1.5
     a = x[0].copy()
-    e0 = _energy(x, v, inv_m)
+    e0 = cord_energy(x, v, inv_m)
     rise, dz = 0.0, []
     for _ in range(int(round(t_s / DT))):
         _step(x, v, inv_m, stuck, tension, out, a, self_contact)
-        rise = max(rise, _energy(x, v, inv_m) - e0)
+        rise = max(rise, cord_energy(x, v, inv_m) - e0)
         dz.append(_crossing_dz(x, lower, upper))
     return dz, rise
 
