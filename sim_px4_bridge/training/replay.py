@@ -656,8 +656,8 @@ def measure_recording(rec: demos.Recording, cfg: MissionConfig, *, before_s: flo
     t_end = min(float(rec.t_drone[-1]), t_cross + after_s)
     wp, wv = recorded_swing(rec, t0)
     dp = _interp(t0, rec.t_drone, rec.drone)[0]
-    dv = (_interp(t0 + SWING_FIT_S, rec.t_drone, rec.drone)[0] - _interp(t0 - SWING_FIT_S, rec.t_drone, rec.drone)[0]) / (
-        2.0 * SWING_FIT_S)
+    ends = _interp(np.array([t0 - SWING_FIT_S, t0 + SWING_FIT_S]), rec.t_drone, rec.drone)
+    dv = (ends[1] - ends[0]) / (2.0 * SWING_FIT_S)
     rel = wp - dp
     tp, pp = demos._clean_payload(rec)
     grid = np.arange(t_cross, t_end, 1.0 / 240.0)
@@ -694,7 +694,8 @@ def measure_recording(rec: demos.Recording, cfg: MissionConfig, *, before_s: flo
 
 def _measure_row(m: dict[str, Any]) -> str:
     return (f"measure flight={m['flight']} hang_m={m['hang_m']:.3f} attach_offset_m=({m['attach_offset_m'][0]:+.3f},"
-            f"{m['attach_offset_m'][1]:+.3f}) attach_spread_m={m['attach_spread_m']:.3f} start_swing_deg={m['start_swing_deg']:.1f} "
+            f"{m['attach_offset_m'][1]:+.3f}) attach_spread_m={m['attach_spread_m']:.3f} "
+            f"start_swing_deg={m['start_swing_deg']:.1f} "
             f"start_swing_mps={m['start_swing_mps']:.2f} rec_closest_m={m['rec_closest_m']:.3f} "
             f"rec_held_m={m['rec_held_m']:.3f} rec_wraps={m['rec_wraps']:+.2f} "
             f"rec_wraps_1cm={m['rec_wraps_1cm'][0]:+.2f}..{m['rec_wraps_1cm'][1]:+.2f}"
@@ -731,7 +732,8 @@ def _flown_missing(r: dict[str, Any], diags: dict[str, dict[str, Any]]) -> str:
 
 def _flown_why(r: dict[str, Any], m: str, diags: dict[str, dict[str, Any]]) -> str:
     mbe = r["drone"]["x"]["MBE"] if r.get("drone") else math.nan
-    head = (f"why flown flight={r['flight']} missing={m} rec_wraps={r['rec_wraps']:+.2f} sim_wraps={r['sim_wraps']:+.2f} "
+    head = (f"why flown flight={r['flight']} missing={m} rec_wraps={r['rec_wraps']:+.2f} "
+            f"sim_wraps={r['sim_wraps']:+.2f} "
             f"drone_rmse_m={r['drone_rmse_m']:.3f} drone_mbe_x_m={mbe:+.3f}")
     if m == "drone_path":
         return (head + ": the kinematic replay of this flight meets the target, the flown one does not: the world's "
@@ -745,7 +747,8 @@ def _flown_why(r: dict[str, Any], m: str, diags: dict[str, dict[str, Any]]) -> s
 def _why(kind: str, r: dict[str, Any], d: dict[str, Any]) -> str:
     """One line of evidence behind a flight's ``missing`` label (the numbers ``diagnose`` measured)."""
     vs = ",".join(f"{v:+.2f}" for v in d["variant_wraps"])
-    geo = (f"pre_rmse_m={d['pre_rmse_m']:.3f} part_s={d['part_s']:+.2f} rec_closest_m={d['rec_closest_m']:.3f} sim_closest_m={d['sim_closest_m']:.3f} "
+    geo = (f"pre_rmse_m={d['pre_rmse_m']:.3f} part_s={d['part_s']:+.2f} rec_closest_m={d['rec_closest_m']:.3f} "
+           f"sim_closest_m={d['sim_closest_m']:.3f} "
            f"contact_m={d['contact_m']:.3f} rec_held_m={d['rec_held_m']:.3f} sim_held_m={d['sim_held_m']:.3f}")
     what = {
         "hold_off_bar": "the recorded weight is held still off the bar, the simulated one only on it: the bar's "
@@ -797,7 +800,8 @@ def _hang_attach(rec: demos.Recording, cfg: MissionConfig, a: argparse.Namespace
     """``--hang-attach``'s attach point for ``rec`` (None without it: the config's)."""
     if not a.hang_attach:
         return None
-    return hover_attach_offset(rec if a.raw_track else cleaned_recording(rec), attach_z_m=cfg.vehicle.tether_attach_m[2])
+    track = rec if a.raw_track else cleaned_recording(rec)
+    return hover_attach_offset(track, attach_z_m=cfg.vehicle.tether_attach_m[2])
 
 
 def main(argv: list[str] | None = None) -> int:
