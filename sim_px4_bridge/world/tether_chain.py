@@ -462,7 +462,9 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
         reach = 2.0 * mv
         if reach < seg_len:
             reach = seg_len
-        pairs = np.empty((n * n, 2), np.int64)
+        # room for every pair _self_pairs can list: a < b < n with b - a > self_skip
+        m = n - self_skip - 1
+        pairs = np.empty((m * (m + 1) // 2 if m > 0 else 0, 2), np.int64)
         wsegs = np.empty(n, np.int64)
         n_pairs, n_w = _self_pairs(x, rad, self_r, seg_len, self_skip, reach, pairs, wsegs)
     else:
