@@ -604,7 +604,9 @@ def diagnose(row: dict[str, Any], cfg: MissionConfig, variant_wraps: Sequence[fl
       ``VARIANTS``: the attach point and the start within what the recordings measure) come
       within ``WRAP_TARGET_TURNS`` of the recorded or span it: the single replay's outcome is
       not decided by what was measured;
-    * ``unexplained``: neither (the variants all miss it the same way)."""
+    * ``unexplained``: neither (the variants all miss it the same way);
+    * ``unchecked``: no variants were run (``variant_wraps`` empty: the ``--attitude`` replay,
+      whose attach point is the tilted drone's)."""
     t, sim, rec, att = row["t"], row["sim_weight"], row["rec_weight"], row["attach"]
     axis = BranchAxis.from_point_axis(cfg.branch.position_m, cfg.branch.axis)
     err = np.linalg.norm(sim - rec, axis=1)
@@ -626,7 +628,9 @@ def diagnose(row: dict[str, Any], cfg: MissionConfig, variant_wraps: Sequence[fl
     vs = [row["sim_wraps"], *out["variant_wraps"]]
     if math.isfinite(out["rec_held_m"]) and out["rec_held_m"] > out["contact_m"] + HELD_OFF_M:
         out["missing"] = "hold_off_bar"
-    elif len(vs) > 1 and (min(abs(v - rw) for v in vs) <= WRAP_TARGET_TURNS or min(vs) <= rw <= max(vs)):
+    elif len(vs) == 1:
+        out["missing"] = "unchecked"
+    elif min(abs(v - rw) for v in vs) <= WRAP_TARGET_TURNS or min(vs) <= rw <= max(vs):
         out["missing"] = "attach_point_and_swing"
     else:
         out["missing"] = "unexplained"
@@ -760,6 +764,7 @@ def _why(kind: str, r: dict[str, Any], d: dict[str, Any]) -> str:
                                   "weight's state at the start, to millimetres, or comparing outcome rates "
                                   "(--ensemble) instead of single passes",
         "unexplained": "no measured variant reaches the recorded wraps",
+        "unchecked": "the measured variants were not run (--attitude)",
     }[d["missing"]]
     return (f"why {kind} flight={r['flight']} missing={d['missing']} rec_wraps={r['rec_wraps']:+.2f} "
             f"sim_wraps={r['sim_wraps']:+.2f} variant_wraps={vs or '-'} {geo}: {what}")

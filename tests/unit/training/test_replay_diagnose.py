@@ -102,6 +102,8 @@ def test_diagnose_labels_a_miss_by_what_was_measured():
     # every variant misses the same way
     d = diagnose(_row(_held(contact), _held(contact), att, 1.1, 0.1), CFG, [0.0, 0.2, 0.3])
     assert d["missing"] == "unexplained"
+    # no variants run: not checked
+    assert diagnose(_row(_held(contact), _held(contact), att, 1.1, 0.1), CFG)["missing"] == "unchecked"
     # on the target: no label, the measurements still there
     d = diagnose(_row(_held(contact), _held(contact), att, 1.1, 1.1 + WRAP_TARGET_TURNS / 2), CFG)
     assert d["missing"] == "" and d["part_s"] != d["part_s"]  # NaN: the weights never part
