@@ -195,6 +195,20 @@ def recorded_wraps(rec: demos.Recording, t_end: float, bar_radius_m: float, teth
     """The recording's signed net wraps (sense +1 about +y) up to ``t_end``, by mocap's contact
     rule (``demos.measure_flight``'s: the straight line on the bar, or drone-bar-payload no longer
     than the tether)."""
+    return _recorded_count(rec, t_end, bar_radius_m, tether_m, bar_offset_m)[0]
+
+
+def recorded_count_start(rec: demos.Recording, t_end: float, bar_radius_m: float,
+                         bar_offset_m: Sequence[float] = (0.0, 0.0, 0.0)) -> tuple[float, float]:
+    """When (s, the recording's clock) ``recorded_wraps``' count starts (mocap's first contact)
+    and the weight's angle about the bar axis then (rad, ``BranchAxis.angle_of``); NaN, NaN if
+    it never does."""
+    _, t, ang = _recorded_count(rec, t_end, bar_radius_m, demos.TETHER_LENGTH_M, bar_offset_m)
+    return t, ang
+
+
+def _recorded_count(rec: demos.Recording, t_end: float, bar_radius_m: float, tether_m: float,
+                    bar_offset_m: Sequence[float]) -> tuple[float, float, float]:
     assert rec.bar is not None
     axis = BranchAxis.from_point_axis(rec.bar + np.asarray(bar_offset_m, dtype=np.float64), (0.0, 1.0, 0.0))
     wc = WrapCounter(axis)
@@ -202,11 +216,14 @@ def recorded_wraps(rec: demos.Recording, t_end: float, bar_radius_m: float, teth
     keep = tp <= t_end
     tp, pp = tp[keep], pp[keep]
     dr = _interp(tp, rec.t_drone, rec.drone)
+    t0 = a0 = math.nan
     for i in range(len(tp)):
         via = axis.distance_to(dr[i]) + axis.distance_to(pp[i])
         c = tether_line_contact(axis, dr[i], pp[i], bar_radius_m, demos.CONTACT_MARGIN_M) or via <= tether_m
+        if c and not wc.started:
+            t0, a0 = float(tp[i]), axis.angle_of(pp[i])
         wc.update(pp[i], c)
-    return float(wc.wraps)
+    return float(wc.wraps), t0, a0
 
 
 def _weight_rmse(rec: demos.Recording, ts: np.ndarray, sim_w: np.ndarray, shift: np.ndarray) -> tuple[float, int]:
@@ -347,12 +364,15 @@ def kinematic_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: floa
             w.pose_tether(wp + shift, wv, (attach[1] - attach[0]) / w.dt)
         counter = WrapCounter(w.branch_axis)
         ts, ws, wr, every = [], [], [], []
+        sim_start = (math.nan, math.nan)
         diverged = False
         for k in range(n):
             s = w.step_kinematic(attach[k], attach[k + 1])
             if s.diverged:
                 diverged = True
                 break
+            if trace and not counter.started and s.tether_contact:
+                sim_start = (times[k + 1] - t_cross, counter.branch.angle_of(s.weight_pos))
             counter.update(s.weight_pos, s.tether_contact)
             if trace:
                 every.append(s.weight_pos)
@@ -369,9 +389,10 @@ def kinematic_replay(rec: demos.Recording, cfg: MissionConfig, *, before_s: floa
         if trace:
             tt = times[1:len(every) + 1]
             tp, pp = demos._clean_payload(rec)
+            rt, ra = recorded_count_start(rec, t_end, cfg.branch.radius_m, bar_offset_m)
             out.update(t=tt - t_cross, t_window=t_win - t_cross, sim_weight=np.asarray(every).reshape(-1, 3),
                        rec_weight=_interp(tt, tp, pp) + shift, attach=attach[1:len(every) + 1],
-                       sim_wraps_t=np.asarray(wr))
+                       sim_wraps_t=np.asarray(wr), sim_count_start=sim_start, rec_count_start=(rt - t_cross, ra))
         return out
     finally:
         if own:
@@ -593,7 +614,10 @@ def diagnose(row: dict[str, Any], cfg: MissionConfig, variant_wraps: Sequence[fl
     start to the crossing: the swing before any contact), ``part_s`` (when, after the crossing,
     the simulated weight first lies more than ``PART_M`` from the recorded one), ``closest_m`` (the weight's
     closest approach to the bar axis after the crossing; the world's weight cannot come closer
-    than the bar's radius plus its own), ``held_m`` (``held_distance``). ``missing``, for a flight
+    than the bar's radius plus its own), ``held_m`` (``held_distance``), ``count_start_turns``
+    (the weight's angle at the simulated count's start, its first contact, less the angle at the
+    recorded count's, mocap's first contact, in turns: the simulated count ends that much lower
+    for starting later). ``missing``, for a flight
     off the target (outcome wrong or wrap error over ``WRAP_TARGET_TURNS``), in this order:
 
     * ``hold_off_bar``: the recorded weight is held still more than ``HELD_OFF_M`` beyond the
@@ -621,6 +645,10 @@ def diagnose(row: dict[str, Any], cfg: MissionConfig, variant_wraps: Sequence[fl
         "contact_m": cfg.branch.radius_m + cfg.weight.radius_m,
         "rec_held_m": held_distance(t, rec, att, axis), "sim_held_m": held_distance(t, sim, att, axis),
         "variant_wraps": [float(v) for v in variant_wraps], "missing": ""}
+    # the two counts start at their own first contacts: the turns between the weight's angles then
+    # (positive: the simulated count starts further round, so it ends lower by as much)
+    sa, ra = row.get("sim_count_start", (math.nan, math.nan))[1], row.get("rec_count_start", (math.nan, math.nan))[1]
+    out["count_start_turns"] = (((sa - ra + math.pi) % (2.0 * math.pi)) - math.pi) / (2.0 * math.pi)
     off = not row["outcome_ok"] or row["wrap_error"] > WRAP_TARGET_TURNS
     if not off:
         return out
@@ -751,7 +779,7 @@ def _flown_why(r: dict[str, Any], m: str, diags: dict[str, dict[str, Any]]) -> s
 def _why(kind: str, r: dict[str, Any], d: dict[str, Any]) -> str:
     """One line of evidence behind a flight's ``missing`` label (the numbers ``diagnose`` measured)."""
     vs = ",".join(f"{v:+.2f}" for v in d["variant_wraps"])
-    geo = (f"pre_rmse_m={d['pre_rmse_m']:.3f} part_s={d['part_s']:+.2f} rec_closest_m={d['rec_closest_m']:.3f} "
+    geo = (f"count_start_turns={d['count_start_turns']:+.3f} pre_rmse_m={d['pre_rmse_m']:.3f} part_s={d['part_s']:+.2f} rec_closest_m={d['rec_closest_m']:.3f} "
            f"sim_closest_m={d['sim_closest_m']:.3f} "
            f"contact_m={d['contact_m']:.3f} rec_held_m={d['rec_held_m']:.3f} sim_held_m={d['sim_held_m']:.3f}")
     what = {

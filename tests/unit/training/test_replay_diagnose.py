@@ -116,6 +116,9 @@ def test_the_command_says_why_a_flight_misses_before_the_summary_line(capsys):
     assert out[0].startswith("kinematic flight=2024_05_22-17_00_56 ") and " missing=" in out[0]
     why = [ln for ln in out if ln.startswith("why kinematic flight=2024_05_22-17_00_56 missing=")]
     assert len(why) == 1 and "variant_wraps=" in why[0] and "rec_closest_m=" in why[0]
+    # both counts start under the bar; the simulated one, at its first contact, a little further round
+    start = float(why[0].split("count_start_turns=")[1].split()[0])
+    assert 0.0 < start < 0.1
     assert out[-1].startswith("kinematic_wrap_mae=")
     assert main(["--kinematic", "--flight", "17_00_56", "--after", "0.5", "--no-diagnose"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
