@@ -50,7 +50,7 @@ flown: outcome wrong or drone RMSE over 0.167 m), unless ``--no-diagnose``: its 
 ``missing=<label>`` and a ``why ...`` line before the last gives the measurements behind it
 (``diagnose``: the kinematic replay run again under ``VARIANTS``, the attach point where the
 hover's hang puts it and the tether swinging as recorded at the start; ``hold_off_bar``,
-``attach_point_and_swing``, ``unexplained``; a flown miss ``as_kinematic:<label>`` or
+``attach_point_and_swing``, ``unexplained``, ``unchecked``; a flown miss ``as_kinematic:<label>`` or
 ``drone_path``). ``--measure`` prints what each recording says of the geometry the replays
 assume (``measure_recording``), without simulating. ``--hang-attach`` and ``--swing-start`` make
 those variants the replay's own.
