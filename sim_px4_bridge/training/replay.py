@@ -701,6 +701,7 @@ def measure_recording(rec: demos.Recording, cfg: MissionConfig, *, before_s: flo
     held = held_distance(grid - t_cross, weight, drone, axis)
     contact = cfg.branch.radius_m + cfg.weight.radius_m
     wb: list[float] = []
+    held_at: list[tuple[float, float]] = []
     if math.isfinite(held) and held > contact + HELD_OFF_M:
         # held off the bar: every bar position (lab x, z) that would hold the weight against it
         # instead (held within HELD_BAR_M of contact, the weight never closer than the recordings'
@@ -715,13 +716,15 @@ def measure_recording(rec: demos.Recording, cfg: MissionConfig, *, before_s: flo
                 h2 = held_distance(after, weight, drone, ax2)
                 if math.isfinite(h2) and abs(h2 - contact) <= HELD_BAR_M:
                     wb.append(recorded_wraps(rec, t_end, cfg.branch.radius_m, bar_offset_m=(dx, 0.0, dz)))
+                    held_at.append((float(dx), float(dz)))
     return {"flight": rec.name, "hang_m": hang, "attach_offset_m": [float(off[0]), float(off[1])],
             "attach_spread_m": hover_attach_spread(rec),
             "start_swing_deg": math.degrees(math.atan2(math.hypot(rel[0], rel[1]), -rel[2])),
             "start_swing_mps": float(np.linalg.norm(wv - dv)),
             "rec_closest_m": float(_axis_dist(weight, axis).min()) if len(grid) else math.nan,
             "rec_held_m": held, "rec_wraps": ws[4], "rec_wraps_1cm": [float(min(ws)), float(max(ws))],
-            "held_bars": len(wb), "rec_wraps_held_bar": [float(min(wb)), float(max(wb))] if wb else None}
+            "held_bars": len(wb), "rec_wraps_held_bar": [float(min(wb)), float(max(wb))] if wb else None,
+            "held_bar_offsets_m": held_at}
 
 
 def _measure_row(m: dict[str, Any]) -> str:
@@ -732,7 +735,10 @@ def _measure_row(m: dict[str, Any]) -> str:
             f"rec_held_m={m['rec_held_m']:.3f} rec_wraps={m['rec_wraps']:+.2f} "
             f"rec_wraps_1cm={m['rec_wraps_1cm'][0]:+.2f}..{m['rec_wraps_1cm'][1]:+.2f}"
             + (f" held_bars={m['held_bars']} rec_wraps_held_bar={m['rec_wraps_held_bar'][0]:+.2f}.."
-               f"{m['rec_wraps_held_bar'][1]:+.2f}" if m["rec_wraps_held_bar"] else ""))
+               f"{m['rec_wraps_held_bar'][1]:+.2f} held_bar_dx_m={min(o[0] for o in m['held_bar_offsets_m']):+.3f}.."
+               f"{max(o[0] for o in m['held_bar_offsets_m']):+.3f} held_bar_dz_m="
+               f"{min(o[1] for o in m['held_bar_offsets_m']):+.3f}..{max(o[1] for o in m['held_bar_offsets_m']):+.3f}"
+               if m["rec_wraps_held_bar"] else ""))
 
 
 def _variant_wraps(rec: demos.Recording, cfg: MissionConfig, world: PerchingWorld, **kw: Any) -> list[float]:
@@ -875,6 +881,9 @@ def _main(argv: list[str] | None = None) -> int:
                          "(default: hanging straight down at rest)")
     ap.add_argument("--measure", action="store_true",
                     help="print what each recording measures of the geometry the replays assume (no simulation)")
+    ap.add_argument("--bar-offset", type=float, nargs=3, default=None, metavar=("DX", "DY", "DZ"),
+                    help="kinematic and flown: the bar's axis this far (m, lab frame) from the recording's bar "
+                         "(the recorded wraps recounted about it; default: the markers' centroid)")
     ap.add_argument("--hang-attach", action="store_true",
                     help="kinematic: the attach point where the hover's hang puts it (hover_attach_offset; "
                          "default: the config's, below the tracked point)")
@@ -892,6 +901,7 @@ def _main(argv: list[str] | None = None) -> int:
         recs = [r for r in recs if any(f in r.name for f in a.flight)]
         if not recs:
             ap.error(f"no recording matches {a.flight}")
+    bar = tuple(a.bar_offset) if a.bar_offset else (0.0, 0.0, 0.0)
     parts: list[str] = []
     whys: list[str] = []
     diags: dict[str, dict[str, Any]] = {}
@@ -905,12 +915,13 @@ def _main(argv: list[str] | None = None) -> int:
             rows = [kinematic_replay(r, flight_config(r, cfg, not a.config_length), before_s=a.before,
                                      after_s=a.after, world=world, attitude=a.attitude,
                                      clean=not a.raw_track, swing_start=a.swing_start,
-                                     trace=not a.no_diagnose, attach_offset_m=_hang_attach(r, cfg, a))
+                                     trace=not a.no_diagnose, attach_offset_m=_hang_attach(r, cfg, a),
+                                     bar_offset_m=bar)
                     for r in recs]
             erows = [kinematic_ensemble(r, flight_config(r, cfg, not a.config_length), before_s=a.before,
                                         after_s=a.after, world=world, attitude=a.attitude, clean=not a.raw_track,
                                         swing_start=a.swing_start, attach_offset_m=_hang_attach(r, cfg, a),
-                                        base_row=row)
+                                        bar_offset_m=bar, base_row=row)
                      for r, row in zip(recs, rows)] if a.ensemble else []
         finally:
             world.close()
@@ -922,7 +933,7 @@ def _main(argv: list[str] | None = None) -> int:
                     fc = flight_config(rec, cfg, not a.config_length)
                     off = not r["outcome_ok"] or r["wrap_error"] > WRAP_TARGET_TURNS
                     vw = _variant_wraps(rec, fc, world, before_s=a.before, after_s=a.after,
-                                        clean=not a.raw_track) if off and not a.attitude else []
+                                        clean=not a.raw_track, bar_offset_m=bar) if off and not a.attitude else []
                     diags[r["flight"]] = diagnose(r, fc, vw)
             finally:
                 world.close()
@@ -944,7 +955,8 @@ def _main(argv: list[str] | None = None) -> int:
         try:
             frows = [flown_replay(r, flight_config(r, cfg, not a.config_length), before_s=a.before,
                                   after_s=a.after, world=world, window_s=a.flown_window,
-                                  iterations=a.flown_iterations, clean=not a.raw_track) for r in recs]
+                                  iterations=a.flown_iterations, clean=not a.raw_track, bar_offset_m=bar)
+                     for r in recs]
         finally:
             world.close()
         for r in frows:

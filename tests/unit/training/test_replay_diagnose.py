@@ -13,7 +13,7 @@ from flightstack.core.config import CONFIG_DIR, load_config
 from flightstack.core.wraps import BranchAxis
 from sim_px4_bridge.training import demos
 from sim_px4_bridge.training.replay import (WRAP_TARGET_TURNS, diagnose, held_distance, hover_attach_offset, main,
-                                            recorded_swing)
+                                            measure_recording, recorded_swing)
 from sim_px4_bridge.world.perching_world import PerchingWorld
 
 CFG = load_config(CONFIG_DIR / "nominal.toml")
@@ -49,7 +49,7 @@ def _hover_rec(offset: tuple[float, float]) -> demos.Recording:
     drone = np.stack([x, 0.0 * t, 0.0 * t + 2.6], 1)
     swing = 0.05 * np.sin(2.0 * math.pi * t / 2.0)
     weight = drone + np.stack([offset[0] + swing, offset[1] + 0.0 * t, 0.0 * t - 0.98], 1)
-    return demos.Recording("constructed", t, drone, t.copy(), weight, np.array([0.0, 0.0, 2.0]))
+    return demos.Recording("constructed", t, drone, t.copy(), weight, np.array([0.0, 0.0, 1.0]))
 
 
 def test_hover_attach_offset_is_the_hangs_mean_offset():
@@ -57,6 +57,16 @@ def test_hover_attach_offset_is_the_hangs_mean_offset():
     assert demos.crossing_time(rec) == pytest.approx(6.75, abs=0.01)
     off = hover_attach_offset(rec, before_s=0.75, attach_z_m=-0.025)  # the hover up to 6.0 s: 3 periods
     assert off == pytest.approx([-0.03, 0.02, -0.025], abs=1e-3)
+
+
+def test_measure_reads_the_hang_the_attach_point_and_the_start_swing_off_a_recording():
+    rec = _hover_rec((-0.03, 0.02))
+    m = measure_recording(rec, CFG, before_s=0.75, after_s=0.5)
+    assert m["hang_m"] == pytest.approx(math.hypot(0.98, 0.036), abs=0.01)  # the median over the swing
+    assert m["attach_offset_m"] == pytest.approx([-0.03, 0.02], abs=0.005)
+    # at the pre-roll's start (4 s) the weight is at the swing's centre, moving at 0.05 pi m/s
+    assert m["start_swing_mps"] == pytest.approx(0.05 * math.pi, abs=0.005)
+    assert m["rec_wraps"] == 0.0 and math.isnan(m["rec_held_m"]) and m["rec_wraps_held_bar"] is None
 
 
 def test_recorded_swing_is_the_weights_position_and_velocity_at_an_instant():
