@@ -2,7 +2,7 @@
 
     perch-replay --kinematic [--flown [--flown-window 0.1] [--flown-iterations N]] [--flown-waypoints]
                  [--ensemble] [--attitude] [--raw-track] [--hang-attach] [--swing-start] [--no-diagnose]
-                 [--measure] [--flight 17_20_43] [--after 3.0] [--set SECTION.KEY=VALUE ...]
+                 [--measure] [--series 0.05] [--flight 17_20_43] [--after 3.0] [--set SECTION.KEY=VALUE ...]
 
 Why two replays: the **kinematic** one moves the tether's attach point exactly along the recorded
 drone track (linearly interpolated from the ~300 Hz Vicon samples; the drone taken level, the
@@ -782,6 +782,26 @@ def _flown_why(r: dict[str, Any], m: str, diags: dict[str, dict[str, Any]]) -> s
     return head + ": run with --kinematic to tell the tether from the drone"
 
 
+def series_lines(row: dict[str, Any], cfg: MissionConfig, every_s: float) -> list[str]:
+    """A traced kinematic row (``kinematic_replay(..., trace=True)``) every ``every_s`` from the
+    window's start: the recorded and simulated weight's distance from the bar axis and angle about
+    it (degrees, 0 straight above, positive towards +x), their distance apart and the simulated
+    count (``perch-replay --series``)."""
+    axis = BranchAxis.from_point_axis(cfg.branch.position_m, cfg.branch.axis)
+    t = row["t"]
+    out, nxt = [], row["t_window"]
+    for k in range(len(t)):
+        if t[k] + 1e-9 < nxt:
+            continue
+        nxt += every_s
+        rec, sim = row["rec_weight"][k], row["sim_weight"][k]
+        out.append(f"series flight={row['flight']} t={t[k]:+.3f} rec_r_m={axis.distance_to(rec):.3f} "
+                   f"rec_deg={math.degrees(axis.angle_of(rec)):+.0f} sim_r_m={axis.distance_to(sim):.3f} "
+                   f"sim_deg={math.degrees(axis.angle_of(sim)):+.0f} apart_m={np.linalg.norm(sim - rec):.3f} "
+                   f"sim_wraps={row['sim_wraps_t'][k]:+.2f}")
+    return out
+
+
 def _why(kind: str, r: dict[str, Any], d: dict[str, Any]) -> str:
     """One line of evidence behind a flight's ``missing`` label (the numbers ``diagnose`` measured)."""
     vs = ",".join(f"{v:+.2f}" for v in d["variant_wraps"])
@@ -887,6 +907,9 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hang-attach", action="store_true",
                     help="kinematic: the attach point where the hover's hang puts it (hover_attach_offset; "
                          "default: the config's, below the tracked point)")
+    ap.add_argument("--series", type=float, default=None, metavar="S",
+                    help="kinematic: also print each flight's recorded and simulated weight about the bar every S "
+                         "seconds (distance from the axis, angle, distance apart, simulated wraps)")
     ap.add_argument("--no-diagnose", action="store_true",
                     help="skip the diagnosis of the flights off the targets (the missing= fields and why lines: "
                          "three more kinematic replays of each such flight)")
@@ -915,7 +938,8 @@ def _main(argv: list[str] | None = None) -> int:
             rows = [kinematic_replay(r, flight_config(r, cfg, not a.config_length), before_s=a.before,
                                      after_s=a.after, world=world, attitude=a.attitude,
                                      clean=not a.raw_track, swing_start=a.swing_start,
-                                     trace=not a.no_diagnose, attach_offset_m=_hang_attach(r, cfg, a),
+                                     trace=not a.no_diagnose or a.series is not None,
+                                     attach_offset_m=_hang_attach(r, cfg, a),
                                      bar_offset_m=bar)
                     for r in recs]
             erows = [kinematic_ensemble(r, flight_config(r, cfg, not a.config_length), before_s=a.before,
@@ -940,6 +964,10 @@ def _main(argv: list[str] | None = None) -> int:
         for r in rows:
             d = diags.get(r["flight"])
             print(_row("kinematic", r) + (f" missing={d['missing']}" if d and d["missing"] else ""), flush=True)
+        if a.series is not None:
+            for rec, r in zip(recs, rows):
+                for line in series_lines(r, flight_config(rec, cfg, not a.config_length), a.series):
+                    print(line, flush=True)
         for r in erows:
             print(f"ensemble flight={r['flight']} rec_wraps={r['rec_wraps']:+.2f} sim_wraps_median={r['sim_wraps']:+.2f} "
                   f"sim_wraps_range={r['sim_wraps_min']:+.2f}..{r['sim_wraps_max']:+.2f} "
