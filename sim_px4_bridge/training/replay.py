@@ -255,8 +255,8 @@ def hover_attach_offset(rec: demos.Recording, before_s: float = BEFORE_S + 0.2,
     mean horizontal offset of the weight from the drone over the hover before the pass (the
     payload samples up to ``before_s`` before the crossing with the drone slower than
     ``HOVER_SPEED_MPS``) is the attach point's; its height (not separable from the cord's length
-    by a hang) is ``attach_z_m``. Over the six flights it reads 0.0 to 3.9 cm behind the tracked
-    point along the flight (lab -x) and 0.8 to 5.5 cm to its +y side."""
+    by a hang) is ``attach_z_m``. Over the six flights it reads 0.0 to 3.9 cm towards lab -x of
+    the tracked point (ahead of it: the flights go -x) and 0.8 to 5.5 cm to its +y side."""
     tp, pp = demos._clean_payload(rec)
     keep = tp < demos.crossing_time(rec) - before_s
     tp, pp = tp[keep], pp[keep]
