@@ -132,7 +132,7 @@ def test_an_episode_with_the_onnx_policy_flies_the_same_waypoints(exported, trai
     b = fly_episode(env, lambda o: policy.predict(o)[0], 21)
     env.close()
     wp, _ = policy.run(a["observations"])
-    assert np.max(np.abs(wp - a["waypoints"])) <= 1e-5  # teacher-forced: every waypoint of the episode
+    assert np.max(np.abs(wp - a["outputs"])) <= 1e-5  # teacher-forced: every graph output of the episode
     n = min(a["steps"], b["steps"])
     d_obs = np.max(np.abs(a["observations"][:n] - b["observations"][:n]), axis=1)
     d_wp = np.max(np.abs(a["waypoints"][:n] - b["waypoints"][:n]), axis=1)
@@ -178,12 +178,15 @@ def test_cli_export_in_a_non_chaotic_env_flies_identical_full_episodes(tmp_path,
     assert "vehicle.name" in capsys.readouterr().err
 
 
-def test_waypoints_stay_in_the_box_and_observations_are_clipped(exported):
+def test_outputs_stay_in_their_bounds_and_observations_are_clipped(exported):
+    """An offset policy's graph output (the requested step) stays within the step bound, whatever
+    the observation; the observation is clipped to the trained bounds inside the graph."""
     policy = load_policy(exported.output)
     rng = np.random.default_rng(1)
     wild = rng.uniform(-100, 100, (2000, 5)).astype(np.float32)
     wp, _ = policy.run(wild)
-    assert np.all(wp >= policy.box_min_m - 1e-5) and np.all(wp <= policy.box_max_m + 1e-5)
+    b = policy.contract.step_limits.step_max_m
+    assert np.all(np.abs(wp) <= b + 1e-5)
     clipped = np.clip(wild, policy.obs_low, policy.obs_high).astype(np.float32)
     assert np.array_equal(policy.run(clipped)[0], wp)
 

@@ -19,7 +19,7 @@ from flightstack.core.waypoint_ff import FF_MODES, feedforward_settings, waypoin
 
 REPO = Path(__file__).resolve().parents[3]
 CFG = load_config(REPO / "mission_configs" / "nominal.toml")
-BUNDLED = REPO / "policies" / "sacfd_AA-_chain_nominal_s0.onnx"  # the main job's policy
+PATH_POLICY = REPO / "policies" / "sacfd_AA-_path_s1.onnx"  # the offset (path) SACfD [A, A-] policy
 
 
 class Recorder:
@@ -236,13 +236,13 @@ def test_the_feed_forward_rule_is_the_envs():
         waypoint_feedforward(wp, pos, prev, 0.05, "teleport", 4.0)
 
 
-def test_with_the_bundled_onnx_policy_the_setpoint_is_its_output():
-    """The bundled (offset) policy: each setpoint is the step rule applied to the graph's action
+def test_with_the_path_onnx_policy_the_setpoint_is_its_output():
+    """The committed offset policy: each setpoint is the step rule applied to the graph's action
     at the live estimate, with the limits its own metadata records."""
     from flightstack.core.waypoint_step import next_step
     from flightstack.planning.policy import load_policy
 
-    pol = load_policy(BUNDLED, CFG)
+    pol = load_policy(PATH_POLICY, CFG)
     assert pol.contract.action_mode == "offset"
     cl = ClosedLoopApproach(pol, ClosedLoopSettings.from_config(CFG, pol), start=(2.0, 0.0, 3.15))
     assert cl.settings.step_limits == pol.contract.step_limits

@@ -218,7 +218,8 @@ def test_open_loop_off_the_path_fails_health():
 
 
 def _closed_loop(policy=None, **kw) -> ClosedLoopPhase:
-    settings = ClosedLoopSettings.from_config(CFG)
+    # the fake policy names places (a box policy): the phase's logic is the point, not the step rule
+    settings = ClosedLoopSettings(**{**ClosedLoopSettings.from_config(CFG).__dict__, "action_mode": "box", "step_limits": None})
     if kw:
         settings = ClosedLoopSettings(**{**settings.__dict__, **kw})
     return ClosedLoopPhase(CFG, ClosedLoopApproach(policy or (lambda o: np.array([o[0] - 0.2, o[1], o[2]])), settings),
