@@ -21,6 +21,7 @@ from pathlib import Path
 from flightstack.core.overrides import mission_config
 from sim_px4_bridge.training.evaluate import evaluate
 from sim_px4_bridge.training.policies import load_policy
+from sim_px4_bridge.training.provenance import trained_action_mode
 from sim_px4_bridge.training.train import untrained_sac
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -40,7 +41,11 @@ def main() -> int:
     for z in (a.models if a.models is not None else sorted(str(p) for p in MODELS.glob("*.zip"))):
         card = Path(z).with_suffix(".json")
         sets = json.loads(card.read_text()).get("sets") or {} if card.exists() else {}
-        agents.append((Path(z).stem, mission_config(None, sets), lambda cfg, z=z: load_policy(z, cfg)))
+        cfg = mission_config(None, sets)
+        mode = trained_action_mode(z)  # a box model is flown with box actions
+        if mode is not None:
+            cfg = cfg.replace(training={"action_mode": mode})
+        agents.append((Path(z).stem, cfg, lambda cfg, z=z: load_policy(z, cfg)))
     results = []
     for name, cfg, make in agents:
         res = evaluate(make(cfg), a.episodes, a.seed, cfg, True)

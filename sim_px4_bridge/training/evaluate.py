@@ -33,6 +33,7 @@ from flightstack.core.waypoint_step import path_extremes
 from sim_px4_bridge.perch import CRITERIA, perch_rates
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import RANDOM, Predict, load_policy
+from sim_px4_bridge.training.provenance import trained_action_mode
 from sim_px4_bridge.training.rollout import Episode, rollout
 
 __all__ = ["evaluate", "episode_row", "load_policy", "main"]  # load_policy: the loader perch-eval flies
@@ -102,6 +103,10 @@ def _main(argv: list[str] | None = None) -> int:
     if str(a.policy) != RANDOM and not Path(a.policy).is_file():
         print(f"perch-eval: --policy {a.policy}: no such file", file=sys.stderr)
         return 2
+    mode = trained_action_mode(a.policy)
+    if mode is not None and mode != cfg.training.action_mode:
+        print(f"perch-eval: {a.policy} was trained with action_mode {mode!r}: evaluated with it", file=sys.stderr)
+        cfg = cfg.replace(training={"action_mode": mode})
     try:
         predict = load_policy(a.policy, cfg)
     except Exception as exc:  # whatever a file that is not a fitting policy makes the loaders raise

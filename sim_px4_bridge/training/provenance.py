@@ -33,7 +33,7 @@ from sim_px4_bridge.training.agents import REFERENCE_AGENTS
 __all__ = ["REPO_ROOT", "TRACKED_PACKAGES", "TRAINED_CODE", "RUN_RECORD", "RUN_RECORD_NAMES", "RUN_CONFIG_NAMES",
            "RunRecordError", "git_state", "code_hash", "changed_code", "versions", "command_line", "utc_now",
            "run_record_candidates", "find_run_record", "read_run_record", "write_run_record",
-           "run_config_candidates", "recorded_sets"]
+           "run_config_candidates", "recorded_sets", "trained_action_mode"]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 #: what ``git_dirty`` looks at: the packages whose code a run executes
@@ -195,3 +195,24 @@ def recorded_sets(path: str | Path, sections: tuple[str, ...] = ("sim",)) -> tup
         return {}, where
     sets = rec.get("sets") or {}
     return {k: dict(v) for k, v in sets.items() if k in sections and isinstance(v, dict) and v}, where
+
+
+def trained_action_mode(path: str | Path) -> str | None:
+    """What the policy's actions mean (``[training] action_mode``), as its training recorded it:
+    an ONNX file's contract, else the run record's config; a record from before the action modes
+    (no ``action_mode`` in it) holds a box policy. None for a reference agent or a model without a
+    record (the caller's config then decides).
+
+    Why: an SB3 zip does not say whether its actions are places or steps, and flown with the
+    other meaning a policy is measured on a task it never saw."""
+    p = Path(path)
+    if str(path) in REFERENCE_AGENTS or not p.is_file():
+        return None
+    if p.suffix == ".onnx":
+        return read_contract(p).action_mode
+    found = find_run_record(p)
+    rec = read_run_record(found) if found is not None else None
+    if not isinstance(rec, dict) or not isinstance(rec.get("config"), dict):
+        return None
+    return str((rec["config"].get("training") or {}).get("action_mode", "box"))
+
