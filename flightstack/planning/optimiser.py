@@ -179,6 +179,17 @@ def _forward_backward(ds: np.ndarray, vlim: np.ndarray, kappa: np.ndarray, amax:
     return np.array(v)
 
 
+def _check_volume(pos: np.ndarray, flight_volume: tuple[Sequence[float], Sequence[float]] | None) -> None:
+    """``OptimiserError`` at the first point of ``pos`` outside the flight volume (None: no check)."""
+    if flight_volume is None:
+        return
+    lo, hi = np.asarray(flight_volume[0], float), np.asarray(flight_volume[1], float)
+    out = np.where(np.any((pos < lo) | (pos > hi), axis=1))[0]
+    if len(out):
+        raise OptimiserError(f"the path leaves the flight volume at {np.round(pos[out[0]], 3).tolist()} "
+                             f"(volume {lo.tolist()} .. {hi.tolist()})")
+
+
 def _crossing(pos: np.ndarray, v: np.ndarray, t: np.ndarray, branch_point: Sequence[float] | None,
               branch_axis: Sequence[float] | None) -> tuple[tuple[float, float, float] | None, float | None, float | None]:
     """Where, how fast and when the path first crosses the branch's vertical plane (or Nones)."""
@@ -208,12 +219,7 @@ def timed_path(waypoints: Sequence[Sequence[float]], interval_s: float,
     P = np.asarray(waypoints, dtype=float)
     if P.ndim != 2 or P.shape[1] != 3 or len(P) < 2 or not np.all(np.isfinite(P)):
         raise OptimiserError(f"a timed path needs two or more finite (x, y, z) waypoints, got shape {P.shape}")
-    if flight_volume is not None:
-        lo, hi = np.asarray(flight_volume[0], float), np.asarray(flight_volume[1], float)
-        out = np.where(np.any((P < lo) | (P > hi), axis=1))[0]
-        if len(out):
-            raise OptimiserError(f"the path leaves the flight volume at {np.round(P[out[0]], 3).tolist()} "
-                                 f"(volume {lo.tolist()} .. {hi.tolist()})")
+    _check_volume(P, flight_volume)
     dt = float(interval_s)
     t = dt * np.arange(len(P))
     steps = np.diff(P, axis=0)
@@ -267,12 +273,7 @@ def optimise(waypoints: Sequence[Sequence[float]], limits: Limits, flight_volume
     length = float(s[-1])
     tangent = d1 / speed_u[:, None]
 
-    if flight_volume is not None:
-        lo, hi = np.asarray(flight_volume[0], float), np.asarray(flight_volume[1], float)
-        out = np.where(np.any((pos < lo) | (pos > hi), axis=1))[0]
-        if len(out):
-            raise OptimiserError(f"the path leaves the flight volume at {np.round(pos[out[0]], 3).tolist()} "
-                                 f"(volume {lo.tolist()} .. {hi.tolist()})")
+    _check_volume(pos, flight_volume)
 
     a = limits.max_accel
     vlim = np.minimum(limits.max_speed, np.sqrt(a / np.maximum(kappa, 1e-12)))
