@@ -35,6 +35,7 @@ from sim_px4_bridge.training.agents import BASELINE, RANDOM
 from sim_px4_bridge.training.baseline import BaselineAgent
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import load_policy, uniform_actions
+from sim_px4_bridge.training.provenance import trained_action_mode
 from sim_px4_bridge.training.rollout import EpisodeObserver, Step, rollout
 from sim_px4_bridge.training.sweep.grid import cell_config, episode_seed
 from sim_px4_bridge.training.sweep.store import cell_criteria, merge_trajectories
@@ -152,11 +153,18 @@ def run_cell(task: dict[str, Any]) -> dict[str, Any]:
                 "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
 
 
+def _action_mode_of(spec: str) -> dict[str, str]:
+    """The env override that flies a model with the action it was trained for (none for a
+    reference agent or a model without a record)."""
+    mode = trained_action_mode(spec)
+    return {"action_mode": mode} if mode is not None else {}
+
+
 def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
     t0 = time.perf_counter()
     cfg = cell_config(mission_config(task.get("config"), task.get("sets")), task["tether_m"], task["mass_kg"])
     over = {"randomise_start": True, "randomise_tether": False, "randomise_mass": False, "check_descent": True,
-            **task.get("overrides", {})}
+            **_action_mode_of(task["spec"]), **task.get("overrides", {})}
     episodes = []
     for k in range(int(task["episodes"])):
         env = PerchingEnv(cfg, training_overrides=over)  # fresh per episode: nothing carries over
@@ -184,7 +192,7 @@ def nominal_trajectories(agents: dict[str, str], out_dir: str | Path, config: st
     for name, spec in agents.items():
         sets = (agent_sets or {}).get(name) or {}
         env = PerchingEnv(mission_config(config, sets),
-                          training_overrides={"randomise_start": False, **(overrides or {})})
+                          training_overrides={"randomise_start": False, **_action_mode_of(spec), **(overrides or {})})
         try:
             seed = episode_seed(name, -1.0, -1.0, 0)
             predict, start = agent_policy(spec, env, seed)
