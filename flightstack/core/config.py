@@ -365,6 +365,9 @@ class TrainingConfig:
     hand_over_at_target_wraps: bool = _f(True, doc="as the flight stack does: from the step the wrap count reaches "
                                          "[wrapping] target_wraps the policy's actions are no longer flown and the env "
                                          "flies the stack's wrapping hold (brake, then to the descent entry); rewards as ever")
+    hand_over_ends_episode: bool = _f(False, doc="with hand_over_at_target_wraps: the episode ends at the hand-over "
+                                      "(the verdict's descent check then flies the mission's settle and descent from "
+                                      "there) and the steps it cuts off are paid at the hand-over step's reward")
     terminal_penalty_per_remaining_step: float = _f(-2.5, -100.0, 0.0, "", "charged per step an early termination cuts off (chosen: below phase I's worst step)")
 
 

@@ -24,6 +24,9 @@ Why this shape (paper Sec. III):
   state flown, and ``info["policy_flying"]`` is False. So what an episode ends in is what a
   mission would hand to its descent, and the policy is not trained for a flight after the
   target that no mission flies.
+  With ``hand_over_ends_episode`` the episode ends at the hand-over instead (the verdict's descent
+  check then flies the mission's settle and descent from that state), the steps it cuts off paid
+  at the hand-over step's reward.
 * Reward: ``rewards.total_reward`` (pure, tested), phases by w.
 * Episode: at most ``max_steps`` waypoints (60, i.e. 3 s; truncation); terminated early on a
   collision of the drone's body, when the drone is ``early_stop_distance_m`` from the branch,
@@ -293,7 +296,14 @@ class PerchingEnv(gym.Env):
             reward, terms = total_reward(inp, tc)
             far = math.hypot(rel[0], rel[2]) > tc.early_stop_distance_m
         terminated = bool(collision or fault or far or diverged)
-        if terminated:
+        if not terminated and policy_flying and self._hold is not None and tc.hand_over_ends_episode:
+            # handed over this step and the episode ends here, as the mission's approach does: the
+            # steps cut off are paid at this step's rate (the stack holds what the policy reached),
+            # so wrapping early never pays less than dawdling
+            terms["r_hand_over"] = reward * (self.max_steps - self._steps)
+            reward += terms["r_hand_over"]
+            terminated = True
+        elif terminated:
             # Ending early must never pay: every step the episode loses is charged at the worst
             # phase-I rate, so a crash or a fly-away is worse than any flight that stays.
             pen = tc.terminal_penalty_per_remaining_step * (self.max_steps - self._steps)

@@ -84,3 +84,48 @@ def test_the_closed_loop_makes_the_envs_waypoints_from_the_same_actions(env):
         assert new
         got.append(sp.position)
     assert np.allclose(got, flown, atol=1e-6)
+
+
+def _wrapped_from(env, monkeypatch, from_step: int):
+    """Make the world report 1.5 turns from env step ``from_step`` on (the count is all the
+    hand-over reads)."""
+    import dataclasses
+
+    real = env.world.step
+    calls = {"n": 0}
+
+    def step(n=1):
+        calls["n"] += 1
+        s = real(n)
+        return dataclasses.replace(s, wraps=1.5) if calls["n"] > from_step * env.n_sub else s
+
+    monkeypatch.setattr(env.world, "step", step)
+
+
+def test_at_the_wrap_target_the_env_hands_over_to_the_stacks_hold(monkeypatch):
+    env = PerchingEnv()
+    try:
+        env.reset(seed=0)
+        _wrapped_from(env, monkeypatch, 3)
+        infos = [env.step(np.array([-0.5, 0.0, 0.0], dtype=np.float32))[4] for _ in range(8)]
+        assert [i["policy_flying"] for i in infos] == [True] * 4 + [False] * 4  # from the step after the count
+        held = [np.asarray(i["waypoint"]) for i in infos[4:]]
+        # the hold moves at the wrapping phase's entry speed, whatever the action asks
+        speeds = [np.linalg.norm(b - a) / env.interval for a, b in zip(held[:-1], held[1:])]
+        assert max(speeds) <= env.config.wrapping.entry_speed_mps + 1e-9
+    finally:
+        env.close()
+
+
+def test_with_hand_over_ends_episode_the_episode_ends_there_and_the_rest_is_paid_at_that_rate(monkeypatch):
+    env = PerchingEnv(training_overrides={"hand_over_ends_episode": True})
+    try:
+        env.reset(seed=0)
+        _wrapped_from(env, monkeypatch, 3)
+        for k in range(4):
+            _o, r, te, tr, info = env.step(np.array([-0.5, 0.0, 0.0], dtype=np.float32))
+        assert te and not tr and "p_terminal" not in info
+        assert info["r_hand_over"] == pytest.approx((r - info["r_hand_over"]) * (env.max_steps - 4))
+        assert "success" in info  # the verdict was taken at the hand-over
+    finally:
+        env.close()
