@@ -34,6 +34,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from flightstack.core.cli_errors import run_cli
+from flightstack.core.errors import ConfigError
+from flightstack.core.overrides import mission_config, parse_sets
 from sim_px4_bridge.training.agents import AGENTS
 from sim_px4_bridge.training.provenance import command_line, utc_now
 
@@ -63,6 +65,20 @@ def finished(run_dir: Path) -> bool:
 def _merged(extra: Sequence[str]) -> list[str]:
     """The defaults with the user's options after them (a later option wins in argparse)."""
     return list(TRAIN_DEFAULTS) + list(extra)
+
+
+def _bad_train_args(extra: Sequence[str]) -> str | None:
+    """What is wrong with the perch-train options after ``--`` that every run would fail on (its
+    ``--config`` and ``--set``s, read as perch-train reads them), or None."""
+    ap = argparse.ArgumentParser(add_help=False)
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--set", action="append", default=[])
+    known, _rest = ap.parse_known_args(list(extra))
+    try:
+        mission_config(known.config, parse_sets(known.set))
+    except (ConfigError, OSError, ValueError) as exc:
+        return f"{'--config ' + str(known.config) if known.config else '--set'}: {exc}".replace("\n", " ")
+    return None
 
 
 def run_one(task: dict[str, Any]) -> dict[str, Any]:
@@ -154,6 +170,13 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="runs/campaign")
     ap.add_argument("--plot-only", action="store_true", help="redraw the figure and summary from finished runs")
     a = ap.parse_args(own)
+    if a.timesteps < 1:
+        print(f"perch-campaign: --timesteps {a.timesteps}: at least 1", file=sys.stderr)
+        return 2
+    problem = _bad_train_args(extra)
+    if problem:  # refused before any run starts, not by every run's log
+        print(f"perch-campaign: {problem}", file=sys.stderr)
+        return 2
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     workers = a.workers or os.cpu_count() or 1

@@ -103,7 +103,10 @@ def _main(argv: list[str] | None = None) -> int:
     if str(a.policy) != RANDOM and not Path(a.policy).is_file():
         print(f"perch-eval: --policy {a.policy}: no such file", file=sys.stderr)
         return 2
-    mode = trained_action_mode(a.policy)
+    try:
+        mode = trained_action_mode(a.policy)
+    except Exception:  # noqa: BLE001 - an unreadable file is the loader's to name, just below
+        mode = None
     if mode is not None and mode != cfg.training.action_mode:
         print(f"perch-eval: {a.policy} was trained with action_mode {mode!r}: evaluated with it", file=sys.stderr)
         cfg = cfg.replace(training={"action_mode": mode})
