@@ -45,8 +45,9 @@ def test_short_sacfd_run_writes_its_record(short_run):
                    "(python experiments/perch_rates.py --episodes 30 --seed 1000 --untrained-seeds 0 1 2 --models), "
                    "but 3000 timesteps of SACfD [A, A-] perch none of these 10 either: the stack's descent refuses "
                    "most wrapped end states (the cord pays out under load; of the six demonstrations flown 1.5x, "
-                   "five end on the bar and two descend to a hang), and the campaign's SACfD [A, A-] runs reach "
-                   "their first validation perches after 10k-15k timesteps (docs/training.md)")
+                   "five end on the bar and two descend to a hang), and the campaign's SACfD [A, A-] seeds reach "
+                   "their first validation perch at 10k and 17.5k timesteps, seed 0 never in 30k "
+                   "(results/training_campaign)")
 def test_short_sacfd_run_beats_random_and_the_untrained_actor(short_run):
     from flightstack.core.overrides import mission_config, parse_sets
     from sim_px4_bridge.training.evaluate import evaluate, load_policy
