@@ -18,6 +18,7 @@ and the stack's. MAVLink 2 drops trailing zero bytes of the payload (as pymavlin
 
 from __future__ import annotations
 
+import binascii
 import struct
 
 __all__ = ["Mav2Frames", "STACK_COMPONENT", "SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET",
@@ -47,27 +48,28 @@ _ATT_IGNORE_RATES = 0x07
 MAV_FRAME_LOCAL_NED = 1
 _NAN = float("nan")
 _EXTRA_BYTE = tuple(bytes([b]) for b in range(256))
+_HEADER = struct.Struct("<BBBBBBBHB")
+#: VISION_POSITION_ESTIMATE's varying head (usec, x y z, roll pitch yaw) and its constant rest as
+#: sent: the covariance's leading NaN (unknown), the trimmed zeros after it left out
+_VISION_HEAD = struct.Struct("<Q6f")
+_VISION_TAIL = struct.pack("<f", _NAN)
 
 
-def _crc_table() -> tuple[int, ...]:
-    """CRC-16/MCRF4XX of each byte value from a zero register: the per-byte step as a lookup."""
-    out = []
-    for b in range(256):
-        tmp = (b ^ (b << 4)) & 0xFF
-        out.append(((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF)
-    return tuple(out)
-
-
-_CRC_TABLE = _crc_table()
+#: each byte value with its bits in reverse order (``bytes.translate`` table)
+_REV8 = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
 
 
 def crc_x25(data: bytes, crc: int = 0xFFFF) -> int:
-    """MAVLink's CRC-16/MCRF4XX over ``data`` (a table step per byte: the frame's largest cost
-    in Python, twice a control step)."""
-    table = _CRC_TABLE
-    for b in data:
-        crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
-    return crc
+    """MAVLink's CRC-16/MCRF4XX over ``data``.
+
+    Why not a table step per byte in Python (what it was, about 5 us a frame): MCRF4XX is the
+    bit-reflected form of the CRC-CCITT that ``binascii.crc_hqx`` computes in C, so the CRC of
+    ``data`` is the reflected ``crc_hqx`` of ``data`` with each byte's bits reversed (and the
+    register reversed going in and out). The same value for every input (tested against the
+    table form and pymavlink)."""
+    rev = _REV8
+    r = binascii.crc_hqx(data.translate(rev), (rev[crc & 0xFF] << 8) | rev[crc >> 8])
+    return (rev[r & 0xFF] << 8) | rev[r >> 8]
 
 
 class Mav2Frames:
@@ -79,12 +81,13 @@ class Mav2Frames:
         self.seq = 0
 
     def frame(self, msgid: int, *fields) -> bytes:
-        extra, fmt = _DEFS[msgid]
-        payload = fmt.pack(*fields).rstrip(b"\0") or b"\0"
-        header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, self.seq, self.sysid, self.compid,
-                             msgid & 0xFFFF, msgid >> 16)
+        return self._framed(msgid, _DEFS[msgid][1].pack(*fields).rstrip(b"\0") or b"\0")
+
+    def _framed(self, msgid: int, payload: bytes) -> bytes:
+        """A MAVLink 2 frame around ``payload`` (its trailing zeros already trimmed)."""
+        header = _HEADER.pack(0xFD, len(payload), 0, 0, self.seq, self.sysid, self.compid, msgid & 0xFFFF, msgid >> 16)
         self.seq = (self.seq + 1) & 0xFF
-        crc = crc_x25(header[1:] + payload + _EXTRA_BYTE[extra])
+        crc = crc_x25(header[1:] + payload + _EXTRA_BYTE[_DEFS[msgid][0]])
         return header + payload + crc.to_bytes(2, "little")
 
     def position_target(self, time_boot_ms: int, target: tuple[int, int], pos_ned, vel_ned, yaw_rad: float,
@@ -103,4 +106,7 @@ class Mav2Frames:
     def vision_position(self, usec: int, pos_ned, roll: float, pitch: float, yaw: float) -> bytes:
         """VISION_POSITION_ESTIMATE with an unknown covariance (NaN first: PX4 then takes its
         EKF2_EV noise parameters), as MAVSDK sends it."""
-        return self.frame(VISION_POSITION_ESTIMATE, usec, *pos_ned, roll, pitch, yaw, _NAN, *([0.0] * 20), 0)
+        # the payload always ends with the covariance's NaN (the 20 zeros after it and the reset
+        # counter are MAVLink 2's trimmed zeros): packed once, only the head per estimate
+        payload = _VISION_HEAD.pack(usec, *pos_ned, roll, pitch, yaw) + _VISION_TAIL
+        return self._framed(VISION_POSITION_ESTIMATE, payload)
