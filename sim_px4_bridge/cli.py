@@ -78,7 +78,7 @@ from typing import Any, Sequence
 from flightstack.core.config import MissionConfig, load_config
 from flightstack.core.errors import ConfigError
 from flightstack.core.frames import quat_to_euler
-from flightstack.core.sim_clock import truth_key
+from flightstack.core.sim_clock import encode_truth, truth_key
 from flightstack.core.zenoh_config import listen_config, open_session
 from sim_px4_bridge.faults import FaultError, FaultSchedule, load_faults
 from sim_px4_bridge.lockstep import LockstepServer, Pacer, subscribe_acks
@@ -95,18 +95,6 @@ __all__ = ["Bridge", "main", "build_parser"]
 MOCAP_CLOCKS = ("sim", "monotonic")
 MONOTONIC_NEEDS = ("--mocap-clock monotonic needs --no-lockstep and --speed 1 "
                    "(simulated time must be wall time for its stamps to be)")
-#: ``flightstack.core.sim_clock.encode_truth``'s JSON encoder, built once (``json.dumps`` with
-#: separators builds one per call: most of a truth record's cost)
-_TRUTH_JSON = json.JSONEncoder(separators=(",", ":")).encode
-
-
-def encode_truth(rec: dict[str, Any]) -> bytes:
-    """The bytes ``flightstack.core.sim_clock.encode_truth`` gives for ``rec`` (sequences as
-    lists of floats), with one encoder for every record."""
-    return _TRUTH_JSON({k: [float(x) for x in v] if isinstance(v, (list, tuple)) else v
-                        for k, v in rec.items()}).encode()
-
-
 @contextlib.contextmanager
 def _without_scipy_linalg():
     """``scipy.linalg`` cannot be imported inside (when no one has imported it yet). numba's first

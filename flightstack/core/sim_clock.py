@@ -55,6 +55,8 @@ import struct
 import threading
 from dataclasses import dataclass
 
+import orjson
+
 __all__ = ["CLOCK_VERSION", "ClockTick", "ClockAck", "encode_tick", "decode_tick", "encode_ack",
            "decode_ack", "ack_key", "SimClock", "FLAG_TICK_LOCKSTEP", "FLAG_TICK_FINAL",
            "FLAG_ACK_LEAVING", "ClockDecodeError", "truth_key", "encode_truth", "decode_truth"]
@@ -166,20 +168,36 @@ def truth_key(clock_key: str) -> str:
     return clock_key.rstrip("/").rsplit("/", 1)[0] + "/truth"
 
 
-def encode_truth(rec: dict) -> bytes:
-    def f(v):
-        if isinstance(v, (list, tuple)):
-            return [float(x) for x in v]
-        return v
+def _listed(rec: dict) -> dict:
+    """The record as it is encoded: every sequence a list of floats."""
+    return {k: [float(x) for x in v] if isinstance(v, (list, tuple)) else v for k, v in rec.items()}
 
-    return json.dumps({k: f(v) for k, v in rec.items()}, separators=(",", ":")).encode()
+
+#: the slow path's encoder (NaN and infinity as ``json`` writes them), built once
+_JSON = json.JSONEncoder(separators=(",", ":")).encode
+
+
+def encode_truth(rec: dict) -> bytes:
+    """Compact JSON of ``rec``. orjson (a few times ``json``'s speed: one record every frame) unless
+    it would write ``null``, which it writes for NaN and infinity: then ``json``, which writes
+    them as ``NaN`` / ``Infinity`` and reads them back as such (as a None value, too)."""
+    r = _listed(rec)
+    try:
+        out = orjson.dumps(r, option=orjson.OPT_SERIALIZE_NUMPY)
+    except TypeError:  # a value orjson does not take
+        return _JSON(r).encode()
+    return _JSON(r).encode() if b"null" in out else out
 
 
 def decode_truth(data: bytes | bytearray | memoryview) -> dict:
+    b = bytes(data)
     try:
-        rec = json.loads(bytes(data))
-    except ValueError as exc:
-        raise ClockDecodeError(f"truth record is not JSON: {exc}") from None
+        rec = orjson.loads(b)
+    except orjson.JSONDecodeError:  # NaN / Infinity (``encode_truth``'s slow path), or not JSON
+        try:
+            rec = json.loads(b)
+        except ValueError as exc:
+            raise ClockDecodeError(f"truth record is not JSON: {exc}") from None
     if not isinstance(rec, dict) or "t" not in rec:
         raise ClockDecodeError("truth record without t")
     return rec
