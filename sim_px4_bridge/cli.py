@@ -78,7 +78,7 @@ from typing import Any, Sequence
 from flightstack.core.config import MissionConfig, load_config
 from flightstack.core.errors import ConfigError
 from flightstack.core.frames import quat_to_euler
-from flightstack.core.sim_clock import encode_truth, truth_key
+from flightstack.core.sim_clock import encode_frame, encode_truth, frame_key, truth_key
 from flightstack.core.zenoh_config import listen_config, open_session
 from sim_px4_bridge.faults import FaultError, FaultSchedule, load_faults
 from sim_px4_bridge.lockstep import LockstepServer, Pacer, subscribe_acks
@@ -170,10 +170,16 @@ class Bridge:
         #: frame 0 is announced again at once, not at the next 0.25 s re-announcement
         self._clock_matched = False
         # ground truth for the flight log (sim only: flightstack logs it on /truth when present)
-        self.truth_pub = self.session.declare_publisher(truth_key(m.clock_key))
+        self._truth_key = truth_key(m.clock_key)
+        self.truth_pub = self.session.declare_publisher(self._truth_key)
+        #: the frame's messages, each also on its own key, as one message (``sim_clock.encode_frame``):
+        #: what a lockstep flight stack subscribes to (one callback a frame instead of four)
+        self.frame_pub = self.session.declare_publisher(frame_key(m.clock_key))
+        self._frame_items: list[tuple[str, bytes]] = []
         self.lockstep = LockstepServer(timeout_s=lockstep_timeout, enabled=lockstep, log=_log)
         self.ack_sub = subscribe_acks(self.session, m.clock_key, self.lockstep)
         self.clock_match = self.clock_pub.declare_matching_listener(self._on_clock_match)
+        self.frame_match = self.frame_pub.declare_matching_listener(self._on_clock_match)
         self.pacer = Pacer(speed)
         #: the perch definition's per-step parts (closest hull approach, fouling) over the armed
         #: flight to the descent, judged at the exit (``sim_px4_bridge.perch``: the env's and perch-eval's rule)
@@ -184,6 +190,8 @@ class Bridge:
         #: hull by design; the descent is judged by where it ends)
         self._descending = False
         self._fouled_at: float | None = None  # when the weight or the cord first touched the drone
+        #: steps the perch definition has not looked at yet (``_observe_steps``)
+        self._unobserved: list[tuple[Any, Any, Any, float]] = []
         #: mocap stamps on the monotonic clock (``--mocap-clock monotonic``)
         self.mocap_monotonic = mocap_clock == "monotonic"
         self.step_n = 0
@@ -200,7 +208,7 @@ class Bridge:
         # frame 0: the mocap at t = 0 and tick 0, so a flight stack can ack before anything moves
         payloads, _ = self.mocap.step(BodyPoses(0.0, self.ws.drone_pos, self.ws.drone_quat, self.ws.weight_pos))
         self._frame0 = payloads
-        self.publisher.put(payloads)
+        self._publish_mocap(payloads)
         self._publish_tick()
 
     def _reset_world(self, armed: bool):
@@ -213,9 +221,21 @@ class Bridge:
             self._clock_matched = True
             self.lockstep.wake()
 
-    def _publish_tick(self) -> None:
-        self.clock_pub.put(self.lockstep.tick_payload(self.step_n, self.t, self.speed))
-        self.pending_tick = self.step_n
+    def _publish_mocap(self, payloads: list[tuple[str, bytes]]) -> None:
+        """Mocap samples on their keys now, and into the next frame message."""
+        self.publisher.put(payloads)
+        self._frame_items.extend(payloads)
+
+    def _publish_tick(self, final: bool = False) -> None:
+        """The tick on the clock key, then the frame message: the samples and the truth since the
+        last one, and this tick."""
+        tick = self.lockstep.tick_payload(self.step_n, self.t, self.speed, final=final)
+        self.clock_pub.put(tick)
+        self._frame_items.append((self.cfg.mocap.clock_key, tick))
+        self.frame_pub.put(encode_frame(self._frame_items))
+        self._frame_items.clear()
+        if not final:
+            self.pending_tick = self.step_n
 
     # ---- setpoint latency instrumentation (benchmark) ------------------------------------------
     @staticmethod
@@ -267,9 +287,12 @@ class Bridge:
             if isinstance(self._target, AttitudeTarget):
                 self._descending = True
             if emu.armed and not ws.diverged and not self._descending:
-                self.perch.observe(ws.drone_pos, ws.weight_pos, world.tether_positions())
-                if self.perch.fouled and self._fouled_at is None:
-                    self._fouled_at = self.t + self.dt  # this step's end
+                # the perch definition's look at this step, taken while the bridge next waits
+                # (``_observe_steps``): the same steps in the same order, off the lockstep's
+                # critical path (the cord nodes are the solver's own array: copied)
+                self._unobserved.append((ws.drone_pos, ws.weight_pos, world.tether_positions().copy(), self.t + self.dt))
+                if len(self._unobserved) >= 64:
+                    self._observe_steps()
                 self._drone_hit = self._drone_hit or bool(ws.drone_contact)
             if getattr(ws, "diverged", False) and self._diverged_at is None:
                 self._diverged_at = self.t
@@ -283,10 +306,19 @@ class Bridge:
             self.mocap.stamp_offset_s = self.pacer.wall_offset_s()
         payloads, frame = self.mocap.step(BodyPoses(self.t, ws.drone_pos, ws.drone_quat, ws.weight_pos))
         if payloads:
-            self.publisher.put(payloads)
+            self._publish_mocap(payloads)
         if frame:
             self._publish_truth()
             self._publish_tick()
+
+    def _observe_steps(self) -> None:
+        """The perch definition's per-step parts (closest hull approach, fouling) for the steps
+        stepped since the last call, in order; each fouling dated at its step's end."""
+        for drone_pos, weight_pos, nodes, t_end in self._unobserved:
+            self.perch.observe(drone_pos, weight_pos, nodes)
+            if self.perch.fouled and self._fouled_at is None:
+                self._fouled_at = t_end
+        self._unobserved.clear()
 
     def _publish_truth(self) -> None:
         """The world's state at this frame, before its tick (so a logger has it for that tick)."""
@@ -297,7 +329,9 @@ class Bridge:
                "armed": bool(self.emu.armed), "mode": self.emu.mode.value, "thrust": float(ws.thrust),
                "on_stand": bool(self.emu.on_stand), "diverged": self._diverged_at is not None}
         try:
-            self.truth_pub.put(encode_truth(rec))
+            data = encode_truth(rec)
+            self.truth_pub.put(data)
+            self._frame_items.append((self._truth_key, data))
         except Exception:
             pass
 
@@ -323,6 +357,8 @@ class Bridge:
                 "faults": self.faults.describe()}
 
     def _wait(self, timeout: float) -> None:
+        if self._unobserved:  # work that waits for nothing, done while the flight stack works
+            self._observe_steps()
         try:
             r, _, _ = select.select([self.link.fileno(), self.lockstep.wake_fd], [], [], max(0.0, timeout))
         except (InterruptedError, ValueError):
@@ -360,7 +396,7 @@ class Bridge:
                 if now >= next_announce or self._clock_matched:
                     self._clock_matched = False
                     next_announce = now + 0.25
-                    self.publisher.put(self._frame0)
+                    self._publish_mocap(self._frame0)
                     self._publish_tick()
                 self.server.poll(self.t)
                 self.server.wall_tick(now)
@@ -413,6 +449,7 @@ class Bridge:
     def perch_verdict(self) -> dict[str, Any]:
         """The perch definition's sub-criteria of the run so far (``PerchVerdict`` without the
         descent, which the run itself flew: its hang is judged from ``pos`` after the disarm)."""
+        self._observe_steps()
         ws = self.ws
         v = self.perch.verdict(float(ws.wraps), self.world.tether_positions(), ws.weight_pos,
                                collision=self._drone_hit, physics_fault=False, diverged=self._diverged_at is not None)
@@ -447,7 +484,7 @@ class Bridge:
         }
 
     def close(self) -> None:
-        for obj in (self.clock_match, self.ack_sub, self.clock_pub, self.truth_pub):
+        for obj in (self.clock_match, self.frame_match, self.ack_sub, self.clock_pub, self.frame_pub, self.truth_pub):
             try:
                 obj.undeclare()
             except Exception:
@@ -541,7 +578,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         wait_for_ack_s=args.wait_for_ack)
     finally:
         try:
-            bridge.clock_pub.put(bridge.lockstep.tick_payload(bridge.step_n, bridge.t, bridge.speed, final=True))
+            bridge._publish_tick(final=True)
         except Exception:
             pass
         if args.stats_out:

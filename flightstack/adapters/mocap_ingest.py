@@ -38,7 +38,8 @@ from flightstack.adapters.clock import Clock
 from flightstack.adapters.estimator import BodyEstimator, EstimatorSettings
 from flightstack.adapters.loop_inbox import LoopInbox
 from flightstack.core.mocap_codec import MocapDecodeError, decode
-from flightstack.core.sim_clock import ClockTick, SimClock, ack_key, decode_tick, decode_truth, encode_ack, truth_key
+from flightstack.core.sim_clock import (ClockTick, SimClock, ack_key, decode_frame, decode_tick, decode_truth, encode_ack,
+                                        frame_key, truth_key)
 from flightstack.core.zenoh_config import connect_config, in_order, open_session
 
 __all__ = ["MocapIngest", "VisionForwarder", "BODIES"]
@@ -53,7 +54,7 @@ class MocapIngest:
     ``[mocap] format = "ros2"`` each body's ROS 2 topic (``ros2_mocap.routes``)."""
 
     def __init__(self, cfg, clock: Clock, bodies: tuple[str, ...] = BODIES, sim_clock: SimClock | None = None,
-                 connect_timeout_ms: int = 3000) -> None:
+                 connect_timeout_ms: int = 3000, frames: bool = False) -> None:
         self.cfg = cfg
         self.clock = clock
         self.keys = {"drone": cfg.mocap.drone_key, "weight": cfg.mocap.weight_key, "branch": cfg.mocap.branch_key}
@@ -92,6 +93,13 @@ class MocapIngest:
         #: ticks seen (the first one resets the estimators: see ``_on_tick``) and its time
         self.ticks_in = 0
         self.first_tick_t: float | None = None
+        #: simulation only: take the bridge's frame messages (``sim_clock.frame_key``: a frame's
+        #: samples, truth and tick in one message, in their order) instead of a subscription per
+        #: key; the same samples and ticks, handled the same way, with one callback a frame
+        self.frames = bool(frames) and sim_clock is not None and cfg.mocap.format != "ros2"
+        self._truth_callback: Callable[[bytes], None] | None = None
+        self._frame_bodies = {self.keys[b]: b for b in bodies}
+        self._truth_key = truth_key(cfg.mocap.clock_key)
 
     # ---------------------------------------------------------------- lifecycle
     def _connect_problem(self, exc: BaseException) -> str:
@@ -116,6 +124,11 @@ class MocapIngest:
             self._session = await self._loop.run_in_executor(None, open_session, conf)
         except Exception as exc:
             raise ConnectionError(self._connect_problem(exc)) from None
+        if self.frames:
+            self._subs.append(self._session.declare_subscriber(frame_key(self.cfg.mocap.clock_key),
+                                                               in_order(self._frame_handler)))
+            self._ack_pub = self._session.declare_publisher(ack_key(self.cfg.mocap.clock_key))
+            return
         if self.routes:
             ros2_mocap.prepare()  # before the first sample: its decode would otherwise build the type store
             for r in self.routes:
@@ -157,11 +170,35 @@ class MocapIngest:
         def on_truth(sample) -> None:  # Zenoh thread
             self.inbox.post(deliver, sample.payload.to_bytes())
 
+        if self.frames:  # the frames carry it: delivered from them, in their order
+            self._truth_callback = deliver
+            return
         if self._session is not None:
             self._subs.append(self._session.declare_subscriber(truth_key(self.cfg.mocap.clock_key), in_order(on_truth)))
 
     def _tick_handler(self, sample) -> None:
         self.inbox.post(self._on_tick, sample.payload.to_bytes())
+
+    def _frame_handler(self, sample) -> None:
+        self.inbox.post(self._on_frame, sample.payload.to_bytes(), time.perf_counter())
+
+    def _on_frame(self, raw: bytes, perf: float) -> None:
+        """One frame message: its items in order, each as its own subscription would have it
+        (a body's sample, the ground truth, the tick); keys this ingest does not take are skipped."""
+        try:
+            items = decode_frame(raw)
+        except ValueError:
+            return
+        bodies = self._frame_bodies
+        clock_key = self.cfg.mocap.clock_key
+        for key, payload in items:
+            body = bodies.get(key)
+            if body is not None:
+                self._on_raw(body, payload, perf)
+            elif key == clock_key:
+                self._on_tick(payload)
+            elif key == self._truth_key and self._truth_callback is not None:
+                self._truth_callback(payload)
 
     def _on_tick(self, raw: bytes) -> None:
         try:

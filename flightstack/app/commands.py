@@ -65,7 +65,9 @@ async def _open_ingest(cfg, which: str, auto_ack: bool = False):
     # lockstep: ticks pause while the bridge waits for this stack, so wall time fills in only
     # after a long gap (the bridge died), see BridgeClock
     bridge = (BridgeClock(grace_s=LOCKSTEP_GRACE_S) if auto_ack else BridgeClock()) if which in ("auto", "sim") else None
-    ingest = MocapIngest(cfg, bridge or MonotonicClock(), sim_clock=bridge)
+    # on the bridge's clock for sure (``--clock sim``): its frame messages, one a frame
+    # (``MocapIngest.frames``); ``auto`` may fall back to a mocap source that has no frames
+    ingest = MocapIngest(cfg, bridge or MonotonicClock(), sim_clock=bridge, frames=which == "sim")
     lockstep = auto_ack and bridge is not None
 
     def hold_first(tick) -> None:

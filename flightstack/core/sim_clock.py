@@ -59,7 +59,8 @@ import orjson
 
 __all__ = ["CLOCK_VERSION", "ClockTick", "ClockAck", "encode_tick", "decode_tick", "encode_ack",
            "decode_ack", "ack_key", "SimClock", "FLAG_TICK_LOCKSTEP", "FLAG_TICK_FINAL",
-           "FLAG_ACK_LEAVING", "ClockDecodeError", "truth_key", "encode_truth", "decode_truth"]
+           "FLAG_ACK_LEAVING", "ClockDecodeError", "truth_key", "encode_truth", "decode_truth", "frame_key",
+           "encode_frame", "decode_frame", "FRAME_VERSION"]
 
 CLOCK_VERSION = 1
 FLAG_TICK_LOCKSTEP = 0x01
@@ -153,6 +154,61 @@ class SimClock:
     def last_tick(self) -> ClockTick | None:
         with self._lock:
             return self._tick
+
+
+# ---- frames (simulation only) -------------------------------------------------------------------
+# Everything the bridge publishes at one mocap frame, in its order (the frame's mocap samples, its
+# ground truth, its tick), also goes out as one message on ``<clock_key>/frame`` (``sim/clock/frame``):
+# a flight stack in lockstep subscribes to that key alone and gets a frame in one Zenoh message,
+# one callback and one hand-over to its loop instead of four. Each item keeps the key it has on
+# its own and its bytes as they are there. Payload (little-endian): ``b"FR"``, version 1, the
+# item count (u16), then per item the key's length (u8), the key (UTF-8), the payload's length
+# (u32) and the payload.
+
+FRAME_VERSION = 1
+_FRAME_HEAD = struct.Struct("<2sBH")
+_ITEM_LEN = struct.Struct("<I")
+
+
+def frame_key(clock_key: str) -> str:
+    """Where frames go: ``<clock_key>/frame``."""
+    return clock_key.rstrip("/") + "/frame"
+
+
+def encode_frame(items) -> bytes:
+    """One frame's ``(key, payload)`` items, in order, as one payload."""
+    parts = [_FRAME_HEAD.pack(b"FR", FRAME_VERSION, len(items))]
+    for key, payload in items:
+        k = key.encode()
+        parts += (bytes((len(k),)), k, _ITEM_LEN.pack(len(payload)), payload)
+    return b"".join(parts)
+
+
+def decode_frame(data: bytes | bytearray | memoryview) -> list[tuple[str, bytes]]:
+    """The ``(key, payload)`` items of a frame, in order; ``ClockDecodeError`` if it is not one."""
+    b = bytes(data)
+    if len(b) < _FRAME_HEAD.size:
+        raise ClockDecodeError(f"frame of {len(b)} bytes")
+    magic, ver, n = _FRAME_HEAD.unpack_from(b)
+    if magic != b"FR" or ver != FRAME_VERSION:
+        raise ClockDecodeError(f"frame magic {magic!r} version {ver}, expected b'FR' {FRAME_VERSION}")
+    out, i = [], _FRAME_HEAD.size
+    try:
+        for _ in range(n):
+            kl = b[i]
+            key = b[i + 1:i + 1 + kl].decode()
+            i += 1 + kl
+            (ln,) = _ITEM_LEN.unpack_from(b, i)
+            i += _ITEM_LEN.size
+            if i + ln > len(b):
+                raise ClockDecodeError("frame cut short")
+            out.append((key, b[i:i + ln]))
+            i += ln
+    except (IndexError, struct.error, UnicodeDecodeError):
+        raise ClockDecodeError("frame cut short") from None
+    if i != len(b):
+        raise ClockDecodeError(f"frame with {len(b) - i} bytes after its {n} items")
+    return out
 
 
 # ---- ground truth (simulation only) ------------------------------------------------------------

@@ -85,3 +85,40 @@ def test_a_clock_subscriber_is_noticed_for_the_frame_0_announcement():
     finally:
         client.close()
         br.close()
+
+
+def test_a_frame_subscriber_gets_frame_0_in_one_message_and_is_noticed():
+    """The frame key (``sim/clock/frame``) carries frame 0 as its keys do, in one message: the
+    samples, then the tick; a subscriber on it is noticed as a clock subscriber is."""
+    import time
+
+    from flightstack.core.config import load_config
+    from flightstack.core.sim_clock import decode_frame, decode_tick, frame_key
+    from flightstack.core.zenoh_config import connect_config, open_session
+    from sim_px4_bridge.cli import Bridge
+    from sim_px4_bridge.sitl.ports import free_ports
+
+    a, b, z = free_ports(3)
+    br = Bridge(load_config("mission_configs/nominal.toml"), speed=0.0, listen_port=a, send_port=b,
+                zenoh_endpoint=f"tcp/127.0.0.1:{z}", quiet=True)
+    client = open_session(connect_config(f"tcp/127.0.0.1:{z}"))
+    got: list = []
+    try:
+        m = br.cfg.mocap
+        sub = client.declare_subscriber(frame_key(m.clock_key), lambda s: got.append(s.payload.to_bytes()))
+        end = time.monotonic() + 10.0
+        while not br._clock_matched and time.monotonic() < end:
+            time.sleep(0.01)
+        assert br._clock_matched
+        br._publish_mocap(br._frame0)  # the --wait-for-ack loop's announcement
+        br._publish_tick()
+        while not got and time.monotonic() < end:
+            time.sleep(0.01)
+        items = decode_frame(got[0])
+        assert [k for k, _ in items] == [k for k, _ in br._frame0] + [m.clock_key]
+        assert [p for _, p in items[:-1]] == [p for _, p in br._frame0]
+        assert decode_tick(items[-1][1]).step == 0
+        sub.undeclare()
+    finally:
+        client.close()
+        br.close()
