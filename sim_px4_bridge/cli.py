@@ -174,7 +174,8 @@ class Bridge:
         self.truth_pub = self.session.declare_publisher(self._truth_key)
         #: the frame's messages, each also on its own key, as one message (``sim_clock.encode_frame``):
         #: what a lockstep flight stack subscribes to (one callback a frame instead of four)
-        self.frame_pub = self.session.declare_publisher(frame_key(m.clock_key))
+        #: ``express``: out at once, not held for Zenoh's batching (the stack waits for nothing else)
+        self.frame_pub = self.session.declare_publisher(frame_key(m.clock_key), express=True)
         self._frame_items: list[tuple[str, bytes]] = []
         self.lockstep = LockstepServer(timeout_s=lockstep_timeout, enabled=lockstep, log=_log)
         self.ack_sub = subscribe_acks(self.session, m.clock_key, self.lockstep)
@@ -404,9 +405,12 @@ class Bridge:
             if not self.lockstep.engaged:
                 _log(f"no flight stack acked within {wait_for_ack_s:g} s; running free")
             self.pacer.anchor(self.t)
+        stepped = False
         while not self.stop:
             now = time.monotonic()
-            self.server.poll(self.t)
+            if not stepped:  # right after a step the read before the next step (below) is enough:
+                self.server.poll(self.t)  # the same simulated time, nothing handled in between
+            stepped = False
             self.server.wall_tick(now)
             if now >= self._next_summary:
                 self._next_summary = now + 1.0
@@ -430,6 +434,7 @@ class Bridge:
             # read it would take effect one physics step late, depending on thread timing
             self.server.poll(self.t)
             self.physics_step()
+            stepped = True
         return 0
 
     def exit_report(self) -> dict[str, Any]:

@@ -127,7 +127,7 @@ class MocapIngest:
         if self.frames:
             self._subs.append(self._session.declare_subscriber(frame_key(self.cfg.mocap.clock_key),
                                                                in_order(self._frame_handler)))
-            self._ack_pub = self._session.declare_publisher(ack_key(self.cfg.mocap.clock_key))
+            self._ack_pub = self._session.declare_publisher(ack_key(self.cfg.mocap.clock_key), express=True)
             return
         if self.routes:
             ros2_mocap.prepare()  # before the first sample: its decode would otherwise build the type store
@@ -139,7 +139,7 @@ class MocapIngest:
         if self.sim_clock is not None:
             ck = self.cfg.mocap.clock_key
             self._subs.append(self._session.declare_subscriber(ck, in_order(self._tick_handler)))
-            self._ack_pub = self._session.declare_publisher(ack_key(ck))
+            self._ack_pub = self._session.declare_publisher(ack_key(ck), express=True)
 
     def _handler(self, body: str):
         return self._hand_over(self._on_raw, body)

@@ -7,6 +7,7 @@ leak into a test. The bridge (and on the rig, the mocap relay) *listens* on
 stack) *connects* to it. Both sides are peers with multicast and gossip scouting off, so the
 only link is the explicit one. ``connect/timeout_ms`` makes a consumer fail instead of hanging
 when nobody listens (measured: with ``exit_on_failure`` and no timeout, ``zenoh.open`` hung).
+Both sides use Zenoh's low-latency transport (``_base``).
 
 ``listen_config``/``connect_config`` return plain dicts (pure, testable); ``to_zenoh`` builds a
 ``zenoh.Config`` from one and ``in_order`` wraps a subscriber callback (zenoh is imported only in
@@ -36,6 +37,13 @@ def _base() -> dict[str, Any]:
         "mode": "peer",
         "scouting/multicast/enabled": False,
         "scouting/gossip/enabled": False,
+        # Zenoh's low-latency unicast transport (no QoS priorities, which nothing here uses; no
+        # fragmentation, which messages of a few hundred bytes never need): in a lockstep mission
+        # every frame waits for one message each way, and the default transport's batching and
+        # priority queues were measured to add to each (``benchmarks/mission_speed.py``). A peer
+        # without it still connects: measured both ways with Zenoh 1.10
+        "transport/unicast/lowlatency": True,
+        "transport/unicast/qos/enabled": False,
     }
 
 

@@ -76,3 +76,37 @@ def test_zenoh_configs_are_loopback_only():
         check_loopback("tcp/0.0.0.0:7447")
     with pytest.raises(ValueError, match="loopback"):
         check_loopback("tcp/192.168.1.2:7447")
+
+
+def test_a_low_latency_peer_and_a_default_one_still_exchange_samples():
+    """Both sides here use Zenoh's low-latency transport (``zenoh_config._base``); a mocap relay or
+    a tool with Zenoh's default transport must still connect either way round."""
+    import time
+
+    from flightstack.core.zenoh_config import open_session
+    from sim_px4_bridge.sitl.ports import free_ports
+
+    for ll_listener in (True, False):
+        (port,) = free_ports(1)
+        lc, cc = listen_config(f"tcp/127.0.0.1:{port}"), connect_config(f"tcp/127.0.0.1:{port}", 3000)
+        plain = cc if ll_listener else lc
+        for k in ("transport/unicast/lowlatency", "transport/unicast/qos/enabled"):
+            plain.pop(k)
+        listener = open_session(lc)
+        got: list = []
+        try:
+            sub = listener.declare_subscriber("k", lambda s: got.append(s.payload.to_bytes()))
+            client = open_session(cc)
+            try:
+                pub = client.declare_publisher("k")
+                end = time.monotonic() + 10.0
+                while len(got) < 3 and time.monotonic() < end:
+                    pub.put(b"x")
+                    time.sleep(0.05)
+                assert got[:1] == [b"x"]
+                pub.undeclare()
+            finally:
+                client.close()
+            sub.undeclare()
+        finally:
+            listener.close()
