@@ -119,7 +119,7 @@ class MocapIngest:
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
         self.inbox = LoopInbox(self._loop)
-        conf = connect_config(self.cfg.mocap.zenoh_endpoint, self.connect_timeout_ms)
+        conf = connect_config(self.cfg.mocap.zenoh_endpoint, self.connect_timeout_ms, low_latency=self.frames)
         try:
             self._session = await self._loop.run_in_executor(None, open_session, conf)
         except Exception as exc:

@@ -7,7 +7,7 @@ leak into a test. The bridge (and on the rig, the mocap relay) *listens* on
 stack) *connects* to it. Both sides are peers with multicast and gossip scouting off, so the
 only link is the explicit one. ``connect/timeout_ms`` makes a consumer fail instead of hanging
 when nobody listens (measured: with ``exit_on_failure`` and no timeout, ``zenoh.open`` hung).
-Both sides use Zenoh's low-latency transport (``_base``).
+A lockstep flight stack and the bridge use Zenoh's low-latency transport (``_low_latency``).
 
 ``listen_config``/``connect_config`` return plain dicts (pure, testable); ``to_zenoh`` builds a
 ``zenoh.Config`` from one and ``in_order`` wraps a subscriber callback (zenoh is imported only in
@@ -37,27 +37,35 @@ def _base() -> dict[str, Any]:
         "mode": "peer",
         "scouting/multicast/enabled": False,
         "scouting/gossip/enabled": False,
-        # Zenoh's low-latency unicast transport (no QoS priorities, which nothing here uses; no
-        # fragmentation, which messages of a few hundred bytes never need): in a lockstep mission
-        # every frame waits for one message each way, and the default transport's batching and
-        # priority queues were measured to add to each (``benchmarks/mission_speed.py``). A peer
-        # without it still connects: measured both ways with Zenoh 1.10
-        "transport/unicast/lowlatency": True,
-        "transport/unicast/qos/enabled": False,
     }
 
 
+def _low_latency(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Zenoh's low-latency unicast transport (no QoS priorities, which nothing here uses; no
+    fragmentation, which messages of a few hundred bytes never need). Why: in a lockstep mission
+    every frame waits for one message each way, and the default transport's batching and priority
+    queues add to each (``benchmarks/mission_speed.py``). Only where the connecting side asks for
+    it (the stack on the bridge's frames): onboard, at 100 Hz, it cost the receiving thread more
+    CPU than it saved (``benchmarks/flightstack_latency.py``). A peer without it still connects,
+    either way round (tested with Zenoh 1.10)."""
+    cfg["transport/unicast/lowlatency"] = True
+    cfg["transport/unicast/qos/enabled"] = False
+    return cfg
+
+
 def listen_config(endpoint: str) -> dict[str, Any]:
-    """The publisher side (the bridge): listen on the one loopback endpoint, connect nowhere."""
-    cfg = _base()
+    """The publisher side (the bridge): listen on the one loopback endpoint, connect nowhere
+    (the low-latency transport offered to whoever asks for it)."""
+    cfg = _low_latency(_base())
     cfg["listen/endpoints"] = [check_loopback(endpoint)]
     cfg["connect/endpoints"] = []
     return cfg
 
 
-def connect_config(endpoint: str, timeout_ms: int = 5000) -> dict[str, Any]:
-    """The consumer side (the flight stack): connect to the endpoint, listen nowhere."""
-    cfg = _base()
+def connect_config(endpoint: str, timeout_ms: int = 5000, low_latency: bool = False) -> dict[str, Any]:
+    """The consumer side (the flight stack): connect to the endpoint, listen nowhere;
+    ``low_latency``: Zenoh's low-latency transport (``_low_latency``)."""
+    cfg = _low_latency(_base()) if low_latency else _base()
     cfg["listen/endpoints"] = []
     cfg["connect/endpoints"] = [check_loopback(endpoint)]
     cfg["connect/timeout_ms"] = int(timeout_ms)

@@ -79,8 +79,9 @@ def test_zenoh_configs_are_loopback_only():
 
 
 def test_a_low_latency_peer_and_a_default_one_still_exchange_samples():
-    """Both sides here use Zenoh's low-latency transport (``zenoh_config._base``); a mocap relay or
-    a tool with Zenoh's default transport must still connect either way round."""
+    """The bridge offers Zenoh's low-latency transport and a lockstep stack asks for it
+    (``zenoh_config._low_latency``); a mocap relay or a tool with Zenoh's default transport must
+    still connect either way round."""
     import time
 
     from flightstack.core.zenoh_config import open_session
@@ -88,7 +89,7 @@ def test_a_low_latency_peer_and_a_default_one_still_exchange_samples():
 
     for ll_listener in (True, False):
         (port,) = free_ports(1)
-        lc, cc = listen_config(f"tcp/127.0.0.1:{port}"), connect_config(f"tcp/127.0.0.1:{port}", 3000)
+        lc, cc = listen_config(f"tcp/127.0.0.1:{port}"), connect_config(f"tcp/127.0.0.1:{port}", 3000, low_latency=True)
         plain = cc if ll_listener else lc
         for k in ("transport/unicast/lowlatency", "transport/unicast/qos/enabled"):
             plain.pop(k)
