@@ -41,7 +41,11 @@ Where things are (defaults from the mission config, overridable on the command l
   (1 Hz), payload ``flightstack.core.mocap_codec``; ``sim/clock`` ticks and ``sim/clock/ack`` acks
   (``flightstack.core.sim_clock``; protocol in ``sim_px4_bridge.lockstep``); ``sim/truth``: the world's
   ground truth (JSON, ``flightstack.core.sim_clock.decode_truth``) at every mocap frame, before its tick,
-  for the flight log.
+  for the flight log; ``sim/clock/frame``: each frame's messages (its samples, truth and tick, in
+  that order, each with its key and bytes) again as one message (``flightstack.core.sim_clock.encode_frame``),
+  which a lockstep flight stack takes instead of the keys one by one. The frame and ack messages
+  are ``express``, and the bridge offers Zenoh's low-latency transport to a consumer that asks for
+  it (``flightstack.core.zenoh_config``).
 * Time: ``--speed 1`` (default) paces to the wall clock, ``--speed 4`` runs 4x, ``--speed 0``
   as fast as possible; a flight stack that acks ticks holds the bridge in lockstep. With
   ``--wait-for-ack S`` simulated time stays at 0 (tick 0 re-announced every 0.25 s, and at once

@@ -4,7 +4,10 @@ The bridge owns time. Physics, the PX4 emulation, MAVLink telemetry and mocap ad
 in fixed steps of ``1 / physics_hz`` simulated seconds. Each mocap frame (every capture time of
 ``[mocap] rate_hz``, 100 Hz nominal, plus ``[mocap] latency_s``: the step its samples are
 released, ``sim_px4_bridge.mocap_publisher.MocapStream.step``) the bridge publishes a *tick* on
-``[mocap] clock_key`` (``sim/clock``), after that frame's mocap samples, on the same Zenoh session.
+``[mocap] clock_key`` (``sim/clock``), after that frame's mocap samples, on the same Zenoh session,
+and then the whole frame (samples, ground truth, tick) once more as one message on
+``<clock_key>/frame``: a flight stack in lockstep subscribes to that one key, so a frame costs it
+one Zenoh callback and one hand-over to its loop (``flightstack.adapters.mocap_ingest``, ``frames``).
 
 Protocol (the client side, payload formats and a helper are in ``flightstack/core/sim_clock.py``):
 

@@ -9,6 +9,12 @@ and its tick, published together, cost the loop one wake-up instead of one each.
 loopback-only (the bridge's
 ``flightstack.core.zenoh_config``): peer mode, no scouting, connect to the one endpoint.
 
+In simulation on the bridge's clock (``--clock sim``: ``frames``) the ingest subscribes to one key,
+the bridge's frame messages (``flightstack.core.sim_clock.frame_key``: a frame's samples, ground
+truth and tick in one message, in their order), and hands each item to the same code its own
+subscription would: one Zenoh callback and one wake-up of the loop a frame instead of four, on
+Zenoh's low-latency transport (``flightstack.core.zenoh_config``). Onboard it is the keys one by one.
+
 The payload format and the lockstep clock protocol belong to the bridge
 (``flightstack.core.mocap_codec``, ``flightstack.core.sim_clock``); this module imports them.
 With ``[mocap] format = "ros2"`` the same ingest reads a lab's ROS 2 mocap driver instead: one

@@ -28,6 +28,9 @@ The protocol (bridge side in ``sim_px4_bridge/lockstep.py``):
    not ack a tick while a MAVLink command decided at that tick is still unsent (await the
    MAVSDK call, e.g. ``action.arm()``, then ack: the bridge answers commands while waiting).
 
+A lockstep stack takes the ticks (and the frame's samples and ground truth) from the frame
+messages on ``<clock_key>/frame`` (below): the same payloads, one message a frame.
+
 Payloads (little-endian):
 
 * tick (``sim/clock``), 28 bytes ``<2sBBQdd``: ``b"CK"``, version 1, flags (bit 0
