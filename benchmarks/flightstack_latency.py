@@ -36,8 +36,9 @@ What is measured, per control step, all on ``time.perf_counter`` (CLOCK_MONOTONI
 Clock: by default (``--clock onboard``) the stack runs on its onboard time base, the monotonic
 clock, and subscribes to no simulation clock; the bridge stamps its mocap on that clock
 (``sim-px4-bridge --mocap-clock monotonic``), as a lab's mocap on the companion computer is
-stamped. ``--clock sim`` runs it as a simulated mission does instead: on the bridge's clock ticks
-(100 more Zenoh messages a second, each handed to the loop).
+stamped. ``--clock sim`` runs it as a simulated mission does instead: on the bridge's clock ticks,
+taking the bridge's frame messages (a frame's samples, ground truth and tick in one Zenoh message,
+``flightstack.core.sim_clock.frame_key``) instead of the keys one by one.
 
 Load: by default the machine as it is (other work shares its 2 cores: the load average is
 printed); ``--hogs N`` starts N busy-looping processes for the run (one = a training job on one
@@ -162,7 +163,7 @@ async def measure(cfg, br: BridgeProcess, seconds: float, log_kind: str = "fligh
         ingest = MocapIngest(cfg, MonotonicClock(), sim_clock=None)
     else:  # the bridge's clock ticks, as a simulated mission runs
         bridge_clock = BridgeClock()
-        ingest = MocapIngest(cfg, bridge_clock, sim_clock=bridge_clock)
+        ingest = MocapIngest(cfg, bridge_clock, sim_clock=bridge_clock, frames=True)
     await ingest.start()
     clock = ingest.clock
     path = Path(tempfile.mkdtemp()) / "bench.mcap"
