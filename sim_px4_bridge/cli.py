@@ -41,7 +41,11 @@ Where things are (defaults from the mission config, overridable on the command l
   (1 Hz), payload ``flightstack.core.mocap_codec``; ``sim/clock`` ticks and ``sim/clock/ack`` acks
   (``flightstack.core.sim_clock``; protocol in ``sim_px4_bridge.lockstep``); ``sim/truth``: the world's
   ground truth (JSON, ``flightstack.core.sim_clock.decode_truth``) at every mocap frame, before its tick,
-  for the flight log.
+  for the flight log; ``sim/clock/frame``: each frame's messages (its samples, truth and tick, in
+  that order, each with its key and bytes) again as one message (``flightstack.core.sim_clock.encode_frame``),
+  which a lockstep flight stack takes instead of the keys one by one. The frame and ack messages
+  are ``express``, and the bridge offers Zenoh's low-latency transport to a consumer that asks for
+  it (``flightstack.core.zenoh_config``).
 * Time: ``--speed 1`` (default) paces to the wall clock, ``--speed 4`` runs 4x, ``--speed 0``
   as fast as possible; a flight stack that acks ticks holds the bridge in lockstep. With
   ``--wait-for-ack S`` simulated time stays at 0 (tick 0 re-announced every 0.25 s, and at once
@@ -78,7 +82,7 @@ from typing import Any, Sequence
 from flightstack.core.config import MissionConfig, load_config
 from flightstack.core.errors import ConfigError
 from flightstack.core.frames import quat_to_euler
-from flightstack.core.sim_clock import truth_key
+from flightstack.core.sim_clock import encode_frame, encode_truth, frame_key, truth_key
 from flightstack.core.zenoh_config import listen_config, open_session
 from sim_px4_bridge.faults import FaultError, FaultSchedule, load_faults
 from sim_px4_bridge.lockstep import LockstepServer, Pacer, subscribe_acks
@@ -95,18 +99,6 @@ __all__ = ["Bridge", "main", "build_parser"]
 MOCAP_CLOCKS = ("sim", "monotonic")
 MONOTONIC_NEEDS = ("--mocap-clock monotonic needs --no-lockstep and --speed 1 "
                    "(simulated time must be wall time for its stamps to be)")
-#: ``flightstack.core.sim_clock.encode_truth``'s JSON encoder, built once (``json.dumps`` with
-#: separators builds one per call: most of a truth record's cost)
-_TRUTH_JSON = json.JSONEncoder(separators=(",", ":")).encode
-
-
-def encode_truth(rec: dict[str, Any]) -> bytes:
-    """The bytes ``flightstack.core.sim_clock.encode_truth`` gives for ``rec`` (sequences as
-    lists of floats), with one encoder for every record."""
-    return _TRUTH_JSON({k: [float(x) for x in v] if isinstance(v, (list, tuple)) else v
-                        for k, v in rec.items()}).encode()
-
-
 @contextlib.contextmanager
 def _without_scipy_linalg():
     """``scipy.linalg`` cannot be imported inside (when no one has imported it yet). numba's first
@@ -182,10 +174,17 @@ class Bridge:
         #: frame 0 is announced again at once, not at the next 0.25 s re-announcement
         self._clock_matched = False
         # ground truth for the flight log (sim only: flightstack logs it on /truth when present)
-        self.truth_pub = self.session.declare_publisher(truth_key(m.clock_key))
+        self._truth_key = truth_key(m.clock_key)
+        self.truth_pub = self.session.declare_publisher(self._truth_key)
+        #: the frame's messages, each also on its own key, as one message (``sim_clock.encode_frame``):
+        #: what a lockstep flight stack subscribes to (one callback a frame instead of four)
+        #: ``express``: out at once, not held for Zenoh's batching (the stack waits for nothing else)
+        self.frame_pub = self.session.declare_publisher(frame_key(m.clock_key), express=True)
+        self._frame_items: list[tuple[str, bytes]] = []
         self.lockstep = LockstepServer(timeout_s=lockstep_timeout, enabled=lockstep, log=_log)
         self.ack_sub = subscribe_acks(self.session, m.clock_key, self.lockstep)
         self.clock_match = self.clock_pub.declare_matching_listener(self._on_clock_match)
+        self.frame_match = self.frame_pub.declare_matching_listener(self._on_clock_match)
         self.pacer = Pacer(speed)
         #: the perch definition's per-step parts (closest hull approach, fouling) over the armed
         #: flight to the descent, judged at the exit (``sim_px4_bridge.perch``: the env's and perch-eval's rule)
@@ -196,6 +195,8 @@ class Bridge:
         #: hull by design; the descent is judged by where it ends)
         self._descending = False
         self._fouled_at: float | None = None  # when the weight or the cord first touched the drone
+        #: steps the perch definition has not looked at yet (``_observe_steps``)
+        self._unobserved: list[tuple[Any, Any, Any, float]] = []
         #: mocap stamps on the monotonic clock (``--mocap-clock monotonic``)
         self.mocap_monotonic = mocap_clock == "monotonic"
         self.step_n = 0
@@ -212,7 +213,7 @@ class Bridge:
         # frame 0: the mocap at t = 0 and tick 0, so a flight stack can ack before anything moves
         payloads, _ = self.mocap.step(BodyPoses(0.0, self.ws.drone_pos, self.ws.drone_quat, self.ws.weight_pos))
         self._frame0 = payloads
-        self.publisher.put(payloads)
+        self._publish_mocap(payloads)
         self._publish_tick()
 
     def _reset_world(self, armed: bool):
@@ -225,9 +226,21 @@ class Bridge:
             self._clock_matched = True
             self.lockstep.wake()
 
-    def _publish_tick(self) -> None:
-        self.clock_pub.put(self.lockstep.tick_payload(self.step_n, self.t, self.speed))
-        self.pending_tick = self.step_n
+    def _publish_mocap(self, payloads: list[tuple[str, bytes]]) -> None:
+        """Mocap samples on their keys now, and into the next frame message."""
+        self.publisher.put(payloads)
+        self._frame_items.extend(payloads)
+
+    def _publish_tick(self, final: bool = False) -> None:
+        """The tick on the clock key, then the frame message: the samples and the truth since the
+        last one, and this tick."""
+        tick = self.lockstep.tick_payload(self.step_n, self.t, self.speed, final=final)
+        self.clock_pub.put(tick)
+        self._frame_items.append((self.cfg.mocap.clock_key, tick))
+        self.frame_pub.put(encode_frame(self._frame_items))
+        self._frame_items.clear()
+        if not final:
+            self.pending_tick = self.step_n
 
     # ---- setpoint latency instrumentation (benchmark) ------------------------------------------
     @staticmethod
@@ -279,9 +292,12 @@ class Bridge:
             if isinstance(self._target, AttitudeTarget):
                 self._descending = True
             if emu.armed and not ws.diverged and not self._descending:
-                self.perch.observe(ws.drone_pos, ws.weight_pos, world.tether_positions())
-                if self.perch.fouled and self._fouled_at is None:
-                    self._fouled_at = self.t + self.dt  # this step's end
+                # the perch definition's look at this step, taken while the bridge next waits
+                # (``_observe_steps``): the same steps in the same order, off the lockstep's
+                # critical path (the cord nodes are the solver's own array: copied)
+                self._unobserved.append((ws.drone_pos, ws.weight_pos, world.tether_positions().copy(), self.t + self.dt))
+                if len(self._unobserved) >= 64:
+                    self._observe_steps()
                 self._drone_hit = self._drone_hit or bool(ws.drone_contact)
             if getattr(ws, "diverged", False) and self._diverged_at is None:
                 self._diverged_at = self.t
@@ -295,10 +311,19 @@ class Bridge:
             self.mocap.stamp_offset_s = self.pacer.wall_offset_s()
         payloads, frame = self.mocap.step(BodyPoses(self.t, ws.drone_pos, ws.drone_quat, ws.weight_pos))
         if payloads:
-            self.publisher.put(payloads)
+            self._publish_mocap(payloads)
         if frame:
             self._publish_truth()
             self._publish_tick()
+
+    def _observe_steps(self) -> None:
+        """The perch definition's per-step parts (closest hull approach, fouling) for the steps
+        stepped since the last call, in order; each fouling dated at its step's end."""
+        for drone_pos, weight_pos, nodes, t_end in self._unobserved:
+            self.perch.observe(drone_pos, weight_pos, nodes)
+            if self.perch.fouled and self._fouled_at is None:
+                self._fouled_at = t_end
+        self._unobserved.clear()
 
     def _publish_truth(self) -> None:
         """The world's state at this frame, before its tick (so a logger has it for that tick)."""
@@ -309,7 +334,9 @@ class Bridge:
                "armed": bool(self.emu.armed), "mode": self.emu.mode.value, "thrust": float(ws.thrust),
                "on_stand": bool(self.emu.on_stand), "diverged": self._diverged_at is not None}
         try:
-            self.truth_pub.put(encode_truth(rec))
+            data = encode_truth(rec)
+            self.truth_pub.put(data)
+            self._frame_items.append((self._truth_key, data))
         except Exception:
             pass
 
@@ -335,6 +362,8 @@ class Bridge:
                 "faults": self.faults.describe()}
 
     def _wait(self, timeout: float) -> None:
+        if self._unobserved:  # work that waits for nothing, done while the flight stack works
+            self._observe_steps()
         try:
             r, _, _ = select.select([self.link.fileno(), self.lockstep.wake_fd], [], [], max(0.0, timeout))
         except (InterruptedError, ValueError):
@@ -372,7 +401,7 @@ class Bridge:
                 if now >= next_announce or self._clock_matched:
                     self._clock_matched = False
                     next_announce = now + 0.25
-                    self.publisher.put(self._frame0)
+                    self._publish_mocap(self._frame0)
                     self._publish_tick()
                 self.server.poll(self.t)
                 self.server.wall_tick(now)
@@ -380,9 +409,12 @@ class Bridge:
             if not self.lockstep.engaged:
                 _log(f"no flight stack acked within {wait_for_ack_s:g} s; running free")
             self.pacer.anchor(self.t)
+        stepped = False
         while not self.stop:
             now = time.monotonic()
-            self.server.poll(self.t)
+            if not stepped:  # right after a step the read before the next step (below) is enough:
+                self.server.poll(self.t)  # the same simulated time, nothing handled in between
+            stepped = False
             self.server.wall_tick(now)
             if now >= self._next_summary:
                 self._next_summary = now + 1.0
@@ -406,6 +438,7 @@ class Bridge:
             # read it would take effect one physics step late, depending on thread timing
             self.server.poll(self.t)
             self.physics_step()
+            stepped = True
         return 0
 
     def exit_report(self) -> dict[str, Any]:
@@ -425,6 +458,7 @@ class Bridge:
     def perch_verdict(self) -> dict[str, Any]:
         """The perch definition's sub-criteria of the run so far (``PerchVerdict`` without the
         descent, which the run itself flew: its hang is judged from ``pos`` after the disarm)."""
+        self._observe_steps()
         ws = self.ws
         v = self.perch.verdict(float(ws.wraps), self.world.tether_positions(), ws.weight_pos,
                                collision=self._drone_hit, physics_fault=False, diverged=self._diverged_at is not None)
@@ -459,7 +493,7 @@ class Bridge:
         }
 
     def close(self) -> None:
-        for obj in (self.clock_match, self.ack_sub, self.clock_pub, self.truth_pub):
+        for obj in (self.clock_match, self.frame_match, self.ack_sub, self.clock_pub, self.frame_pub, self.truth_pub):
             try:
                 obj.undeclare()
             except Exception:
@@ -553,7 +587,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         wait_for_ack_s=args.wait_for_ack)
     finally:
         try:
-            bridge.clock_pub.put(bridge.lockstep.tick_payload(bridge.step_n, bridge.t, bridge.speed, final=True))
+            bridge._publish_tick(final=True)
         except Exception:
             pass
         if args.stats_out:
