@@ -24,7 +24,11 @@ def test_bundled_policy_loads_fits_nominal_and_says_where_it_came_from(path):
     assert c.training_command and c.training_seed is not None
     assert c.parity["n_observations"] >= 10_000 and c.parity["max_abs_waypoint_error_m"] <= 1e-5
     wp = policy.waypoint([2.0, 0.0, 3.15, 0.0, 0.0])
-    assert wp.shape == (3,) and np.all(wp >= policy.box_min_m) and np.all(wp <= policy.box_max_m)
+    assert wp.shape == (3,)
+    if c.action_mode == "offset":  # the graph gives the requested step, within the step bound
+        assert np.all(np.abs(wp) <= c.step_limits.step_max_m)
+    else:  # the graph gives the waypoint, inside the box
+        assert np.all(wp >= policy.box_min_m) and np.all(wp <= policy.box_max_m)
 
 
 @pytest.mark.parametrize("path", BUNDLED, ids=[p.name for p in BUNDLED])
@@ -52,6 +56,10 @@ def test_bundled_policy_matches_its_committed_model(path):
 def test_bundled_policy_flies_perch_eval(path):
     """perch-eval's own loader flies the ONNX file in PerchingEnv (the rates it reaches are perch-eval's to report)."""
     ev = pytest.importorskip("sim_px4_bridge.training.evaluate")
-    res = ev.evaluate(ev.load_policy(path, load_config(CONFIG_DIR / "nominal.toml")), episodes=2, seed=0)
+    from sim_px4_bridge.training.provenance import trained_action_mode
+
+    cfg = load_config(CONFIG_DIR / "nominal.toml")
+    cfg = cfg.replace(training={"action_mode": trained_action_mode(path)})  # flown with its own actions
+    res = ev.evaluate(ev.load_policy(path, cfg), episodes=2, seed=0, config=cfg)
     assert res["episodes"] == 2
     assert all(r["steps"] > 0 for r in res["per_episode"])
