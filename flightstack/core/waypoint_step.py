@@ -31,7 +31,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-__all__ = ["ACTION_MODES", "StepLimits", "next_step", "path_limits_exceeded", "path_extremes"]
+__all__ = ["ACTION_MODES", "StepLimits", "next_step", "next_waypoint", "path_feedforward", "path_limits_exceeded",
+           "path_extremes"]
 
 ACTION_MODES = ("box", "offset")
 
@@ -92,6 +93,26 @@ def next_step(action: Sequence[float], previous_step: Sequence[float], limits: S
     p0, p1, p2 = (float(x) for x in previous_step)
     d = _shorten((want[0] - p0, want[1] - p1, want[2] - p2), limits.change_max_m)
     return (p0 + d[0], p1 + d[1], p2 + d[2])
+
+
+def next_waypoint(action: Sequence[float], previous_waypoint: Sequence[float], previous_step: Sequence[float],
+                  limits: StepLimits, box_min: Sequence[float], box_max: Sequence[float]) -> tuple[Vec3, Vec3]:
+    """(the next waypoint, the step flown to it): the previous waypoint plus ``next_step``, held
+    inside the box (a geofence: a path that meets it stops there, the one place where it can step
+    harder than the acceleration bound). The step returned is the one flown, after the box."""
+    s = next_step(action, previous_step, limits)
+    p = [float(x) for x in previous_waypoint]
+    wp = tuple(min(max(p[i] + s[i], float(box_min[i])), float(box_max[i])) for i in range(3))
+    return wp, (wp[0] - p[0], wp[1] - p[1], wp[2] - p[2])  # type: ignore[return-value]
+
+
+def path_feedforward(step: Sequence[float], previous_step: Sequence[float], interval_s: float) -> tuple[Vec3, Vec3]:
+    """(velocity, acceleration) feed-forward of a waypoint reached by ``step``: the path's own,
+    step / interval and (step - previous step) / interval^2, what an optimiser timing the path
+    would command."""
+    dt2 = interval_s * interval_s
+    return (tuple(step[i] / interval_s for i in range(3)),  # type: ignore[return-value]
+            tuple((step[i] - previous_step[i]) / dt2 for i in range(3)))
 
 
 def _steps(waypoints: Sequence[Sequence[float]]) -> list[Vec3]:

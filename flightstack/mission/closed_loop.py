@@ -55,9 +55,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from flightstack.planning.planner import PlanError, check_waypoint
+from flightstack.planning.planner import PlanError, check_action, check_waypoint
 from flightstack.core.waypoint_ff import FF_MODES, feedforward_settings, waypoint_feedforward
-from flightstack.core.waypoint_step import ACTION_MODES, StepLimits, next_step
+from flightstack.core.waypoint_step import ACTION_MODES, StepLimits, next_waypoint, path_feedforward
 
 __all__ = ["ClosedLoopSettings", "ClosedLoopApproach", "ClosedLoopSetpoint", "braking_point", "distance_to_polyline"]
 
@@ -198,17 +198,11 @@ class ClosedLoopApproach:
         acc = None
         if s.action_mode == "offset":
             # the env's rule (PerchingEnv.action_to_waypoint and its feed-forward), on the live estimate
-            raw = np.asarray(self._query(obs), dtype=float).reshape(-1)
-            if raw.shape != (3,) or not np.all(np.isfinite(raw)):
-                raise PlanError(f"policy action {k + 1} is not three finite numbers: {raw.tolist()}")
-            step = next_step(raw, self.step, s.step_limits)
-            wp = np.clip(np.asarray(prev, float) + step, s.box_min, s.box_max)
+            wp, step = next_waypoint(check_action(self._query(obs), k + 1), prev, self.step, s.step_limits,
+                                     s.box_min, s.box_max)
             wp = check_waypoint(wp, k + 1, s.volume_min, s.volume_max)
-            step_now = wp - np.asarray(prev, float)
-            dt = s.interval_s
-            vff = step_now / dt
-            acc = tuple(float(v) for v in (step_now - np.asarray(self.step)) / (dt * dt))
-            self.step = (float(step_now[0]), float(step_now[1]), float(step_now[2]))
+            vff, acc = path_feedforward(step, self.step, s.interval_s)
+            self.step = step
         else:
             wp = check_waypoint(self.policy(obs), k + 1, s.volume_min, s.volume_max)
             vff = waypoint_feedforward(wp, pos, prev, s.interval_s, s.ff_mode, s.ff_max_mps)

@@ -19,10 +19,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from flightstack.core.waypoint_step import StepLimits, next_step
+from flightstack.core.waypoint_step import StepLimits, next_waypoint
 from flightstack.planning.optimiser import Limits, OptimiserError, Trajectory, optimise, timed_path
 
-__all__ = ["Plan", "PlanError", "check_waypoint", "make_plan", "rollout", "scripted_policy"]
+__all__ = ["Plan", "PlanError", "check_action", "check_waypoint", "make_plan", "rollout", "scripted_policy"]
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -58,6 +58,15 @@ def check_waypoint(wp, index: int, lo: Sequence[float], hi: Sequence[float]) -> 
     return wp
 
 
+def check_action(a, index: int) -> np.ndarray:
+    """An offset policy's output as a (3,) float array, or ``PlanError`` naming action ``index``:
+    three finite numbers (the step rule would carry a NaN into every later waypoint)."""
+    raw = np.asarray(a, dtype=float).reshape(-1)
+    if raw.shape != (3,) or not np.all(np.isfinite(raw)):
+        raise PlanError(f"policy action {index} is not three finite numbers: {raw.tolist()}")
+    return raw
+
+
 def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
             volume: tuple[Sequence[float], Sequence[float]], step_limits: StepLimits | None = None,
             box: tuple[Sequence[float], Sequence[float]] | None = None) -> np.ndarray:
@@ -75,14 +84,9 @@ def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
         if step_limits is None:
             wp = check_waypoint(policy(obs), k + 1, volume[0], volume[1])
         else:
-            raw = np.asarray(policy(obs), dtype=float).reshape(-1)
-            if raw.shape != (3,) or not np.all(np.isfinite(raw)):
-                raise PlanError(f"policy action {k + 1} is not three finite numbers: {raw.tolist()}")
-            wp = p + next_step(raw, step, step_limits)
-            if box is not None:
-                wp = np.clip(wp, box[0], box[1])
+            lo, hi = box if box is not None else ((-np.inf,) * 3, (np.inf,) * 3)
+            wp, step = next_waypoint(check_action(policy(obs), k + 1), p, step, step_limits, lo, hi)
             wp = check_waypoint(wp, k + 1, volume[0], volume[1])
-            step = tuple(float(v) for v in wp - p)
         path.append(wp)
         p = wp
     return np.array(path)

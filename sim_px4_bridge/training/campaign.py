@@ -90,7 +90,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     argv = [sys.executable, "-m", "sim_px4_bridge.training.train", "--agent", task["agent"], "--seed", str(task["seed"]),
             "--timesteps", str(task["timesteps"]), "--out", str(d), *task["train_args"]]
     with open(out / f"{task['agent']}_s{task['seed']}.log", "w") as log:
-        rc = subprocess.run(argv, stdout=log, stderr=subprocess.STDOUT, env={**task["env"], "OMP_NUM_THREADS": "1"}).returncode
+        rc = subprocess.run(argv, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"}).returncode
     return {"agent": task["agent"], "seed": task["seed"], "rc": rc, "wall_s": time.time() - t0, "dir": str(d)}
 
 
@@ -181,8 +181,8 @@ def _main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     workers = a.workers or os.cpu_count() or 1
     train_args = _merged(extra)
-    tasks = [{"agent": ag, "seed": s, "timesteps": a.timesteps, "out": str(out), "train_args": train_args,
-              "env": dict(os.environ)} for s in a.seeds for ag in a.agents]
+    tasks = [{"agent": ag, "seed": s, "timesteps": a.timesteps, "out": str(out), "train_args": train_args}
+             for s in a.seeds for ag in a.agents]  # a worker's own environment runs it (a Ray node's, not ours)
     tasks.sort(key=lambda t: (a.agents.index(t["agent"]), t["seed"]))
     todo = [t for t in tasks if not finished(_run_dir(out, t["agent"], t["seed"]))]
     results: list[dict[str, Any]] = []

@@ -355,6 +355,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-replay", action="store_true")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="change a mission-config value for the replay (repeatable), as perch-train's --set")
+    ap.add_argument("--descent", action="store_true",
+                    help="fly the stack's descent from each replay's end state (the whole perch definition, as perch-eval)")
     ap.add_argument("--time-scale", type=float, default=DEMO_TIME_SCALE,
                     help=f"fly the recorded paths this much faster (default {DEMO_TIME_SCALE}, as perch-train)")
     a = ap.parse_args(argv)
@@ -366,7 +368,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{m.name:<22}{m.label:<6}{m.net_wraps:7.2f}{m.peak_wraps:8.2f}{m.contact_s:10.2f}{m.jumps:7d}"
               f"{m.peak_speed_mps:7.2f}")
     if not a.no_replay:
-        env = PerchingEnv(mission_config(a.config, parse_sets(a.set)))
+        env = PerchingEnv(mission_config(a.config, parse_sets(a.set)), training_overrides={"check_descent": a.descent})
         for r, m in zip(recs, ms):
             wps = demo_waypoints(r, env.config.branch.position_m, env.interval, env.max_steps, time_scale=a.time_scale)
             _, s = replay_waypoints(env, wps)

@@ -73,7 +73,7 @@ from gymnasium import spaces
 from flightstack.core.config import MissionConfig
 from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
 from flightstack.core.waypoint_ff import waypoint_feedforward
-from flightstack.core.waypoint_step import StepLimits, next_step
+from flightstack.core.waypoint_step import StepLimits, next_waypoint, path_feedforward
 from flightstack.mission.closed_loop import braking_point
 from flightstack.mission.descent import descent_entry_point
 from flightstack.mission.phases.motion import move_toward
@@ -145,8 +145,8 @@ class PerchingEnv(gym.Env):
         the acceleration bound); with ``"box"`` the
         [-1, 1]^3 action scaled to the config's box. Pure: the env's state is not changed."""
         if self.offset_action:
-            step = np.asarray(next_step(action, self._prev_step, self.step_limits))
-            return np.clip(self._prev_wp + step, self.act_lo, self.act_hi)
+            return np.asarray(next_waypoint(action, self._prev_wp, self._prev_step, self.step_limits,
+                                            self.act_lo, self.act_hi)[0])
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         return self.act_lo + (a + 1.0) * 0.5 * (self.act_hi - self.act_lo)
 
@@ -328,8 +328,7 @@ class PerchingEnv(gym.Env):
             # the path's own velocity and acceleration (what the optimiser would command), the
             # same in flight (flightstack.mission.closed_loop)
             step = wp - self._prev_wp
-            vff = step / self.interval
-            aff = (step - self._prev_step) / (self.interval * self.interval)
+            vff, aff = path_feedforward(step, self._prev_step, self.interval)
             self._prev_step = step
         else:
             # the flight stack's closed loop sends the same feed-forward with the same waypoint (one rule)

@@ -64,3 +64,12 @@ def test_from_a_recorded_training_section():
     assert lim == LIM and lim.change_max_m == pytest.approx(0.095)
     # a NaN action stays not finite (the callers refuse it), never a silent finite step
     assert not all(math.isfinite(v) for v in next_step((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0), LIM))
+
+
+def test_the_next_waypoint_stops_at_the_box_and_its_feed_forward_is_the_paths():
+    from flightstack.core.waypoint_step import next_waypoint, path_feedforward
+
+    wp, step = next_waypoint((0.0, 1.0, 0.0), (2.0, 0.45, 3.0), (0.0, 0.09, 0.0), LIM, (-2.5, -0.5, 1.5), (2.5, 0.5, 4.0))
+    assert wp == pytest.approx((2.0, 0.5, 3.0)) and step == pytest.approx((0.0, 0.05, 0.0))  # the step flown, after the box
+    vel, acc = path_feedforward(step, (0.0, 0.09, 0.0), 0.05)
+    assert vel == pytest.approx((0.0, 1.0, 0.0)) and acc == pytest.approx((0.0, -16.0, 0.0))
