@@ -358,7 +358,7 @@ class TrainingConfig:
                           "action_min_m .. action_max_m; offset = a bounded step from the previous waypoint, so the "
                           "waypoints are a path", choices=("box", "offset"))
     waypoint_step_max_m: float = _f(0.2, 0.001, 10.0, "m", "offset action: the longest step between waypoints, in norm "
-                                    "(4 m/s at 0.05 s; the real flights' longest step is 0.12 m, and in this world they "
+                                    "(4 m/s at 0.05 s; the real flights' longest step is 0.125 m, and in this world they "
                                     "wrap only flown about 1.5x as fast: docs/training.md)")
     waypoint_accel_max_mps2: float = _f(38.0, 0.1, 1000.0, "m/s^2", "offset action: the largest change of the step "
                                         "per interval, over interval^2 (below the paper's real flights' 40 m/s^2 peak)")

@@ -8,11 +8,12 @@ previous waypoint by a bounded step, so consecutive waypoints are a path:
 
 * ``step = waypoint_step_max_m * a`` for the action ``a`` in ``[-1, 1]^3``, shortened to
   ``waypoint_step_max_m`` in norm (a ball, so the bound is the path's speed in any direction:
-  0.15 m per 0.05 s = 3 m/s; the six real flights' largest step at that interval is 0.12 m);
+  0.2 m per 0.05 s = 4 m/s; the six recorded paths' largest step at that interval is 0.125 m, and
+  0.19 m flown 1.5x as the demonstrations are: ``python -m sim_px4_bridge.training.demos``);
 * the change from the previous step is limited to ``waypoint_accel_max_mps2 * interval^2`` in
   norm (the path's acceleration: 38 m/s^2 keeps it under the 40 m/s^2 the paper's real flights
-  peaked at; the real flights' own is about 17 m/s^2), so a reversal is flown as a turn, not as a
-  jump the vehicle cannot follow;
+  peaked at; the recorded paths ask up to 30 m/s^2 at their own speed), so a reversal is flown as
+  a turn, not as a jump the vehicle cannot follow;
 * the waypoint is the previous waypoint plus that step, and its velocity feed-forward is the
   step over the interval: the path's own velocity, what the optimiser would command.
 

@@ -53,6 +53,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from flightstack.core.overrides import mission_config, parse_sets
+from flightstack.core.waypoint_step import path_extremes
 from flightstack.core.wraps import BranchAxis, WrapCounter, tether_line_contact
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.rollout import Act, rollout
@@ -316,6 +317,8 @@ def replay_waypoints(env: Any, waypoints: np.ndarray) -> tuple[list[tuple], dict
     rec = np.asarray(waypoints)[1:len(flown) + 1]
     summary = {"transitions": len(out), "return": float(sum(t[2] for t in out)),
                "max_path_deviation_m": float(np.max(np.linalg.norm(flown[:len(rec)] - rec, axis=1))) if len(rec) else 0.0,
+               # what the recorded path asks of a vehicle at this interval (the offset action's bounds)
+               **dict(zip(("max_step_m", "max_implied_accel_mps2"), path_extremes(waypoints, env.interval))),
                "sim_wraps_end": info.get("wraps", 0.0), "sim_peak_wraps": info.get("peak_wraps", 0.0),
                "sim_success": bool(info.get("success", False)), "collision": bool(info.get("collision", False)),
                "diverged": bool(info.get("diverged", False))}
