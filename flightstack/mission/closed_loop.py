@@ -44,7 +44,9 @@ through the waypoints was 2.9 m from a drone that was flying exactly as commande
 query's commanded course is the leg from where the drone was (its observation) to the waypoint,
 and the error is the distance to the nearest of the legs commanded over the last ``lag_s``
 (PX4 lags a few tenths of a second, as on the open-loop path): it catches a vehicle off its
-commanded course, not one that has not arrived yet.
+commanded course, not one that has not arrived yet. An offset policy's waypoints are a path,
+so there the error is the distance to that path's last ``lag_s`` (``commanded_path_error``): a
+vehicle that falls further behind its path than PX4's lag is not flying it.
 """
 
 from __future__ import annotations
@@ -59,7 +61,8 @@ from flightstack.planning.planner import PlanError, check_action, check_waypoint
 from flightstack.core.waypoint_ff import FF_MODES, feedforward_settings, waypoint_feedforward
 from flightstack.core.waypoint_step import ACTION_MODES, StepLimits, next_waypoint, path_feedforward
 
-__all__ = ["ClosedLoopSettings", "ClosedLoopApproach", "ClosedLoopSetpoint", "braking_point", "distance_to_polyline"]
+__all__ = ["ClosedLoopSettings", "ClosedLoopApproach", "ClosedLoopSetpoint", "braking_point", "commanded_path_error",
+           "distance_to_polyline", "lag_steps"]
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -226,14 +229,38 @@ class ClosedLoopApproach:
         return None if self.start is None else tuple(self.start)
 
     def tracking_error(self, position: Sequence[float]) -> float:
-        """Distance from ``position`` to the nearest leg (observed position -> waypoint) commanded
-        over the last ``lag_s`` (see the module doc); 0 before the first query."""
+        """A box policy: distance from ``position`` to the nearest leg (observed position ->
+        waypoint) commanded over the last ``lag_s``; an offset policy: to its path over the last
+        ``lag_s`` (``commanded_path_error``). See the module doc; 0 before the first query."""
         if self.current is None:
             return 0.0
         p = np.asarray(position, float)
-        n_back = int(math.ceil(self.settings.lag_s / self.settings.interval_s)) + 1
+        n_back = lag_steps(self.settings.lag_s, self.settings.interval_s)
+        if self.settings.action_mode == "offset":
+            path = [self.start] + [sp.position for sp in self.history[-(n_back + 1):]]
+            return commanded_path_error(p, path, n_back)
         return min(distance_to_polyline(p, [np.asarray(sp.observation[:3], float), np.asarray(sp.position, float)])
                    for sp in self.history[-n_back:])
+
+
+def lag_steps(lag_s: float, interval_s: float) -> int:
+    """Waypoints commanded over the last ``lag_s`` (the current one included)."""
+    return int(math.ceil(lag_s / interval_s)) + 1
+
+
+def commanded_path_error(position: Sequence[float], path: Sequence[Sequence[float]], n_back: int) -> float:
+    """Distance from ``position`` to the path's last ``n_back`` legs (``path``: the start, then
+    every waypoint commanded so far, the current one last).
+
+    Why the path, for an offset policy: its waypoints *are* a path, flown as PX4 flies a trajectory
+    setpoint; a vehicle that cannot keep up (a path faster or sharper than it can fly) falls
+    behind it, and the leg from where the vehicle was to the waypoint would hide that (the vehicle
+    is always on it). The last ``lag_s`` of the path are allowed, as on the open-loop path.
+    The env's evaluation measures its episodes with this same function (``perch-eval``'s
+    ``max_tracking_error_m``)."""
+    p = np.asarray(position, float)
+    pts = [np.asarray(q, float) for q in path[-(n_back + 1):]]
+    return distance_to_polyline(p, pts)
 
 
 def distance_to_polyline(p: np.ndarray, pts: Sequence[np.ndarray]) -> float:

@@ -56,7 +56,7 @@ from flightstack.core.overrides import mission_config, parse_sets
 from flightstack.core.waypoint_step import path_extremes
 from flightstack.core.wraps import BranchAxis, WrapCounter, tether_line_contact
 from sim_px4_bridge.training.env import PerchingEnv
-from sim_px4_bridge.training.rollout import Act, rollout
+from sim_px4_bridge.training.rollout import Act, rollout, tracking
 
 __all__ = [
     "RECORDINGS_DIR", "Recording", "FlightMeasures", "load_recording", "load_all", "measure_flight",
@@ -313,12 +313,16 @@ def replay_waypoints(env: Any, waypoints: np.ndarray) -> tuple[list[tuple], dict
     info = ep.info
     # with the offset action a recorded corner sharper than the step rule allows is flown as the
     # rule's nearest path (every step a valid action); how far that is from the recording:
-    flown = np.array([st.info["waypoint"] for st in ep.steps])
+    # (up to the hand-over: the stack's hold after it is not the recording's to follow)
+    flown = np.array([st.info["waypoint"] for st in ep.steps if st.info.get("policy_flying", True)]).reshape(-1, 3)
     rec = np.asarray(waypoints)[1:len(flown) + 1]
+    err, lag = tracking(ep, env.config.approach.tracking_lag_s, env.interval)
     summary = {"transitions": len(out), "return": float(sum(t[2] for t in out)),
                "max_path_deviation_m": float(np.max(np.linalg.norm(flown[:len(rec)] - rec, axis=1))) if len(rec) else 0.0,
                # what the recorded path asks of a vehicle at this interval (the offset action's bounds)
                **dict(zip(("max_step_m", "max_implied_accel_mps2"), path_extremes(waypoints, env.interval))),
+               # how far behind the path the vehicle flew (perch-eval's, the stack's closed-loop check)
+               "max_tracking_error_m": err, "max_waypoint_lag_m": lag,
                "sim_wraps_end": info.get("wraps", 0.0), "sim_peak_wraps": info.get("peak_wraps", 0.0),
                "sim_success": bool(info.get("success", False)), "collision": bool(info.get("collision", False)),
                "diverged": bool(info.get("diverged", False))}

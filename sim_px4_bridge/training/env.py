@@ -315,7 +315,8 @@ class PerchingEnv(gym.Env):
         wraps = wraps_before if diverged else float(s.wraps)
         info: dict[str, Any] = {"wraps": wraps, "peak_wraps": self._peak, "tether_contact": contact,
                                 "collision": collision, "physics_fault": fault, "diverged": diverged,
-                                "waypoint": np.asarray(wp).tolist(), "policy_flying": policy_flying, **terms}
+                                "waypoint": np.asarray(wp).tolist(), "drone_pos": list(s.drone_pos),
+                                "policy_flying": policy_flying, **terms}
         if terminated or truncated:
             info.update(self._verdict(wraps, collision, fault, diverged))
         return self._obs(), float(reward), terminated, truncated, info
@@ -362,7 +363,11 @@ class PerchingEnv(gym.Env):
         if self.tcfg.check_descent:
             # a cord off the bar cannot hold the vehicle: it falls (measured apart from clearance
             # and fouling, so each sub-criterion's rate stands on its own)
-            descends, descent_end = descent_outcome(world, self.yaw) if v.on_bar else (False, "the cord is off the bar")
+            # an episode that ends at the hand-over goes on as the mission does: the stack's wrapping
+            # hold from the braking point, the settle timed from the hand-over, then the descent
+            hold = self._hold if self.tcfg.hand_over_ends_episode else None
+            descends, descent_end = (descent_outcome(world, self.yaw, hold) if v.on_bar
+                                     else (False, "the cord is off the bar"))
         d = v.to_dict()
         d["descends"] = descends
         d["descent_end"] = descent_end

@@ -12,6 +12,12 @@ sub-criterion's rate apart (``on_bar_rate``, ``clearance_rate``, ``no_fouling_ra
 ``descends_rate``) and ``success_rate`` for all together. ``two_wrap_rate``: success with final w >= 2. Episode k is reset with seed ``seed + k``
 and actions are deterministic, so the same seed gives the same episodes.
 
+The policy's path, up to the hand-over: ``max_waypoint_step_m`` and ``max_implied_accel_mps2``
+(what the path asks), ``max_tracking_error_m`` (whether the vehicle flies it: the flight stack's
+own closed-loop check, the drone's distance to the path commanded over the last ``[approach]
+tracking_lag_s``, which aborts a mission above ``tracking_error_max_m``) and
+``max_waypoint_lag_m`` (the drone's distance to each interval's waypoint at its end).
+
 Policies: an SB3 zip (SAC/SACfD), an ONNX file (the flight stack's own loader) or ``random``
 (``policies.load_policy``).
 """
@@ -34,24 +40,26 @@ from sim_px4_bridge.perch import CRITERIA, perch_rates
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import RANDOM, Predict, load_policy
 from sim_px4_bridge.training.provenance import trained_action_mode
-from sim_px4_bridge.training.rollout import Episode, rollout
+from sim_px4_bridge.training.rollout import Episode, rollout, tracking
 
 __all__ = ["evaluate", "episode_row", "load_policy", "main"]  # load_policy: the loader perch-eval flies
 
 
-def episode_row(ep: Episode, interval_s: float) -> dict[str, Any]:
+def episode_row(ep: Episode, interval_s: float, lag_s: float = 0.3) -> dict[str, Any]:
     """perch-eval's record of one episode; ``interval_s``: the env's waypoint interval, for the
-    path's largest step and implied acceleration (``waypoint_step.path_extremes``)."""
+    path's largest step and implied acceleration (``waypoint_step.path_extremes``); ``lag_s``:
+    the tracking check's allowed lag (``[approach] tracking_lag_s``)."""
     info = ep.info
     # the policy's path: up to the hand-over (the stack's hold after it is not a policy waypoint)
     path = [ep.reset_info["start"]] + [s.info["waypoint"] for s in ep.steps if s.info.get("policy_flying", True)]
     step_m, accel = path_extremes(np.asarray(path), interval_s)
+    err, lag = tracking(ep, lag_s, interval_s)
     return {"seed": ep.seed, "start": [round(x, 3) for x in ep.reset_info["start"]], "return": ep.total_return,
             "steps": len(ep), "wraps": info["wraps"], "peak_wraps": info["peak_wraps"], "success": bool(info["success"]),
             "two_wraps": bool(info["two_wraps"]), "collision": bool(info["collision"]),
             "diverged": bool(info.get("diverged", False)), "min_hull_axis_m": info["min_hull_axis_m"],
             "descent_end": info.get("descent_end"), "max_waypoint_step_m": step_m, "max_implied_accel_mps2": accel,
-            **{k: info[k] for k in CRITERIA}}
+            "max_tracking_error_m": err, "max_waypoint_lag_m": lag, **{k: info[k] for k in CRITERIA}}
 
 
 def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: Any = None,
@@ -60,8 +68,9 @@ def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: Any = 
     own = env is None
     if own:
         env = PerchingEnv(config, training_overrides={"randomise_start": random_start, "check_descent": True})
-    interval = env.unwrapped.interval if hasattr(env, "unwrapped") else env.interval
-    rows = [episode_row(rollout(env, predict, seed=seed + k), interval) for k in range(episodes)]
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    interval, lag_s = base.interval, base.config.approach.tracking_lag_s
+    rows = [episode_row(rollout(env, predict, seed=seed + k), interval, lag_s) for k in range(episodes)]
     if own:
         env.close()
     n = len(rows)
@@ -69,7 +78,9 @@ def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: Any = 
             "mean_wraps": float(np.mean([r["wraps"] for r in rows])), "mean_reward": float(np.mean([r["return"] for r in rows])),
             "diverged_rate": sum(r["diverged"] for r in rows) / n,
             "max_waypoint_step_m": max(r["max_waypoint_step_m"] for r in rows),
-            "max_implied_accel_mps2": max(r["max_implied_accel_mps2"] for r in rows), "episodes": n, "seed": seed, "random_start": random_start, "per_episode": rows}
+            "max_implied_accel_mps2": max(r["max_implied_accel_mps2"] for r in rows),
+            "max_tracking_error_m": max(r["max_tracking_error_m"] for r in rows),
+            "max_waypoint_lag_m": max(r["max_waypoint_lag_m"] for r in rows), "episodes": n, "seed": seed, "random_start": random_start, "per_episode": rows}
 
 
 def _positive_int(text: str) -> int:

@@ -55,21 +55,31 @@ def _inputs(s: WorldState, t_phase: float) -> StepInputs:
                       drone_now=est)
 
 
-def descent_outcome(world: PerchingWorld, yaw: float) -> tuple[bool, str]:
+def descent_outcome(world: PerchingWorld, yaw: float,
+                    hold: tuple[np.ndarray, np.ndarray, float] | None = None) -> tuple[bool, str]:
     """Fly the mission's settle and descent from the world's current state, the kill if the
     descent phase decides it; (hangs, why): whether the drone then hangs below the branch, and
-    the phase's own words for how it ended (see the module docstring)."""
+    the phase's own words for how it ended (see the module docstring).
+
+    ``hold``: the wrapping hold already begun at the hand-over (``(start, end, t0)``: the braking
+    point, the descent entry, when), as the mission's wrapping phase holds it: the settle goes on
+    with it to ``t0 + max(settle_s, the move's time)``, as in flight. Without it (an end state with
+    no hand-over) the hold starts where the drone is, for at least ``MIN_SETTLE_S``."""
     cfg = world.config
     s = world.state()
     if s.diverged:
         return False, "the tether's integration diverged"
     fallback = _approach_dir(s.drone_vel)
-    start = np.asarray(s.drone_pos)
-    end = np.asarray(descent_entry_point(world.branch_axis, start,
-                                         cfg.wrapping.entry_distance_fraction * cfg.tether.length_m, fallback))
+    if hold is None:
+        start = np.asarray(s.drone_pos)
+        end = np.asarray(descent_entry_point(world.branch_axis, start,
+                                             cfg.wrapping.entry_distance_fraction * cfg.tether.length_m, fallback))
+        t0, least_s = s.t, MIN_SETTLE_S
+    else:
+        start, end, t0 = np.asarray(hold[0]), np.asarray(hold[1]), float(hold[2])
+        least_s = 0.0
     move_s = float(np.linalg.norm(end - start)) / cfg.wrapping.entry_speed_mps
-    t0 = s.t
-    while s.t - t0 < max(MIN_SETTLE_S, cfg.wrapping.settle_s, move_s):
+    while s.t - t0 < max(least_s, cfg.wrapping.settle_s, move_s):
         p = move_toward(start, end, cfg.wrapping.entry_speed_mps, s.t - t0)
         world.set_target(PositionTarget(position=tuple(p), yaw=yaw))
         s = world.step()

@@ -97,7 +97,9 @@ class ClosedLoopPhase:
                     tracking = cl.tracking_error(d.position)
                     lim = self.cfg.approach.tracking_error_max_m
                     if tracking > lim:
-                        why = f"tracking error {tracking:.3f} m > {lim} m (closed loop: to the commanded waypoints)"
+                        to = ("the commanded path's last " f"{cl.settings.lag_s:g} s" if cl.settings.action_mode == "offset"
+                              else "the commanded waypoints")
+                        why = f"tracking error {tracking:.3f} m > {lim} m (closed loop: to {to})"
         observed = Observed(v.observed.latency_s, v.observed.link_loss, tracking)
         if why:
             return PhaseOutput(Event.HEALTH_FAILED, why, log=log, observed=observed)

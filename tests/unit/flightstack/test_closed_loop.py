@@ -293,6 +293,37 @@ def test_an_offset_policy_flies_the_step_rule_with_the_paths_velocity_and_accele
     assert pol.seen[1][0] == pytest.approx(2.0 - 0.06)
 
 
+def test_an_offset_policys_tracking_error_is_to_its_path_so_a_vehicle_falling_behind_shows():
+    """An offset path is a path: a vehicle on it, or within the last lag_s of it, is on course;
+    one further behind is not (the leg from where it was would always hold it)."""
+    from flightstack.core.waypoint_step import StepLimits
+
+    lim = StepLimits(0.2, 38.0, 0.05)
+    start = (2.0, 0.0, 3.15)
+    cl = ClosedLoopApproach(Recorder(lambda o: np.array([-1.0, 0.0, 0.0])),
+                            settings(action_mode="offset", step_limits=lim, lag_s=0.1), start=start)
+    sps = [sp for _t, sp, new in fly(cl, 20) if new]
+    xs = [sp.position[0] for sp in sps]
+    assert cl.tracking_error((xs[-1], 0.0, 3.15)) == pytest.approx(0.0)  # at its waypoint
+    assert cl.tracking_error((xs[-1], 0.2, 3.15)) == pytest.approx(0.2)  # beside it
+    # lag 0.1 s: the last three waypoints and the one before them; further behind counts
+    assert cl.tracking_error((xs[-4], 0.0, 3.15)) == pytest.approx(0.0)
+    assert cl.tracking_error((xs[-5], 0.0, 3.15)) == pytest.approx(xs[-5] - xs[-4])
+    # the drone stuck at the start: with the box policy's legs it would be on course
+    assert cl.tracking_error(start) == pytest.approx(start[0] - xs[-4])
+
+
+def test_commanded_path_error_takes_the_last_legs():
+    from flightstack.mission.closed_loop import commanded_path_error, lag_steps
+
+    path = [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (2.0, 0.0, 0.0), (3.0, 0.0, 0.0)]
+    assert lag_steps(0.3, 0.05) == 7 and lag_steps(0.05, 0.05) == 2
+    assert commanded_path_error((0.5, 0.0, 0.0), path, 3) == pytest.approx(0.0)
+    assert commanded_path_error((0.5, 0.0, 0.0), path, 1) == pytest.approx(1.5)
+    assert commanded_path_error((2.5, 0.4, 0.0), path, 1) == pytest.approx(0.4)
+    assert commanded_path_error((5.0, 0.0, 0.0), path[:1], 3) == pytest.approx(5.0)
+
+
 def test_an_offset_path_stops_at_the_box_and_a_nan_action_is_refused():
     from flightstack.core.waypoint_step import StepLimits
 

@@ -129,3 +129,60 @@ def test_with_hand_over_ends_episode_the_episode_ends_there_and_the_rest_is_paid
         assert "success" in info  # the verdict was taken at the hand-over
     finally:
         env.close()
+
+
+def test_an_episode_ended_at_the_hand_over_descends_from_the_stacks_hold_as_the_mission_does(monkeypatch):
+    """The verdict's descent goes on with the wrapping hold begun at the hand-over (the braking
+    point, the entry, the hand-over's time), so its settle is timed from there as in flight; an
+    episode that ran on to its end starts a fresh hold where the drone is."""
+    import dataclasses
+
+    import sim_px4_bridge.training.env as env_mod
+
+    ran = 0
+    for ends, want_hold in ((True, True), (False, False)):
+        env = PerchingEnv(training_overrides={"hand_over_ends_episode": ends, "check_descent": True})
+        seen = []
+        monkeypatch.setattr(env_mod, "descent_outcome", lambda w, yaw, hold=None: (seen.append(hold), (True, "x"))[1])
+        try:
+            env.reset(seed=0)
+            real_verdict = env._perch.verdict  # the cord on the bar, whatever this short flight did
+            monkeypatch.setattr(env._perch, "verdict",
+                                lambda *a, **k: dataclasses.replace(real_verdict(*a, **k), on_bar=True))
+            _wrapped_from(env, monkeypatch, 3)
+            done = False
+            while not done:
+                _o, _r, te, tr, info = env.step(np.array([-0.5, 0.0, 0.0], dtype=np.float32))
+                done = te or tr
+            assert info["on_bar"] or not seen  # (no descent is flown for a cord off the bar)
+            ran += bool(seen)
+            if not seen:
+                continue
+            assert len(seen) == 1
+            if want_hold:
+                start, end, t0 = seen[0]
+                assert t0 < env._state.t + 1e-9 and np.allclose(start, env._hold[0]) and np.allclose(end, env._hold[1])
+            else:
+                assert seen[0] is None
+        finally:
+            env.close()
+    assert ran == 2
+
+
+def test_the_evaluations_tracking_error_sees_a_vehicle_that_cannot_keep_up(env):
+    """``perch-eval``'s ``max_tracking_error_m`` is the stack's own closed-loop check on the env's
+    episode: a gentle path is flown within PX4's lag; a path that asks for full speed from the
+    first steps (the largest step at once) leaves the vehicle behind it."""
+    from sim_px4_bridge.training.rollout import rollout, tracking
+
+    lag_s = env.config.approach.tracking_lag_s
+    slow = rollout(env, lambda o: np.array([-0.3, 0.0, 0.0], dtype=np.float32), seed=0)
+    fast = rollout(env, lambda o: np.array([-1.0, 0.0, 0.0], dtype=np.float32), seed=0)
+    for ep in (slow, fast):  # the first 0.75 s, before the tether can reach the branch
+        del ep.steps[15:]
+    (e_slow, lag_slow), (e_fast, lag_fast) = tracking(slow, lag_s, env.interval), tracking(fast, lag_s, env.interval)
+    assert e_slow < 0.15  # 1.2 m/s: within PX4's lag of its path (0.47 m behind its newest waypoint)
+    assert e_fast > 0.25 and lag_fast > 2 * lag_slow  # 4 m/s at once: behind its path
+    # measured against the drone the env reports at each step's end
+    info = fast.steps[3].info
+    assert len(info["drone_pos"]) == 3 and np.linalg.norm(np.subtract(info["drone_pos"], info["waypoint"])) > 0
