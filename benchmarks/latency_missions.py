@@ -11,17 +11,8 @@ every mission flies (written to a copy in the mission's log folder, which the br
 both read): ``--set approach.tracking_error_max_m=5 --set wrapping.tracking_error_max_m=5`` flies
 with the tracking checks out of the way, to measure the errors the limits are set from. From
 each JSON line it keeps the stack's verdict, the ground truth, the false-perch flag and how the
-mission ended, and classifies the end:
-
-* ``perched``: the stack disarmed it and the ground truth says it hangs;
-* ``safe``: no kill that fell, the stack's word on the end agrees with the ground truth, and the
-  vehicle ended on the launch stand (never flew), disarmed after a tethered abort's letdown
-  (``flightstack/mission/phases/abort.py``: on the floor, or hanging after the load test; PX4's
-  failsafe descent when the mocap had gone), or held by PX4 (an abort without the tether round
-  the branch);
-* ``FALSE PERCH``: the stack disarmed it and it does not hang (the worst outcome);
-* ``unsafe``: anything else (armed on the floor, disarmed off the branch, armed with the tether
-  round the branch, a disagreement with the truth, no ground truth).
+mission ended, and classifies the end (``sim_px4_bridge.sitl.batch.classify``: perched, safe,
+FALSE PERCH or unsafe, the classes ``sim-mission-family`` uses too).
 
 Writes ``<out>/table.md`` (one row a mission; the counts; the largest tracking error per phase
 over the missions of each class) and ``<out>/summary.json`` (counts per latency; the rows); the
@@ -35,20 +26,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
-import tomllib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from flightstack.core.config import ConfigError
 from flightstack.core.overrides import mission_config, parse_sets
+from sim_px4_bridge.sitl.batch import classify, config_with_sets, fly
 
 REPO = Path(__file__).resolve().parent.parent
-#: the tethered abort's threshold ([approach] tethered_wraps): armed at the end with the world's
-#: wrap count at or above it is tied to the branch
-TETHERED_WRAPS = 0.5
 POLICY = ["--policy", "policies/sacfd_AA-_chain_nominal_s0.onnx", "--closed-loop"]
 #: the phases whose tracking error the stack checks (flightstack/mission/phases/health_checks.py)
 TRACKED_PHASES = ("takeoff", "approach", "wrapping")
@@ -58,26 +45,9 @@ def config_of(ms: int) -> Path:
     return REPO / ("mission_configs/nominal.toml" if ms == 0 else f"mission_configs/latency/mocap_{ms}ms.toml")
 
 
-def toml_of(doc: dict) -> str:
-    """A config dict back to TOML: scalars first, then one table a section (the configs hold only
-    numbers, strings, booleans and flat lists, which JSON writes as TOML does)."""
-    top = [f"{k} = {json.dumps(v)}" for k, v in doc.items() if not isinstance(v, dict)]
-    tables = [f"\n[{k}]\n" + "\n".join(f"{kk} = {json.dumps(vv)}" for kk, vv in v.items())
-              for k, v in doc.items() if isinstance(v, dict)]
-    return "\n".join(top) + "\n" + "\n".join(tables) + "\n"
-
-
 def with_sets(base: Path, sets: dict, where: Path) -> Path:
     """``base`` with ``sets`` applied, as a file in ``where`` (``base`` itself when there are none)."""
-    if not sets:
-        return base
-    doc = tomllib.loads(base.read_text())
-    for section, kv in sets.items():
-        doc.setdefault(section, {}).update(kv)
-    where.mkdir(parents=True, exist_ok=True)
-    out = where / f"{base.stem}+sets.toml"
-    out.write_text(toml_of(doc))
-    return out
+    return config_with_sets(base, sets, where)
 
 
 def seeds_of(text: str) -> list[int]:
@@ -89,35 +59,12 @@ def seeds_of(text: str) -> list[int]:
     return out
 
 
-def classify(j: dict) -> str:
-    if j.get("false_perch"):
-        return "FALSE PERCH"
-    state = (j.get("truth") or {}).get("state")
-    if j.get("outcome") == "perched" and j.get("verdict_agrees") is not False:
-        return "perched"
-    if "fell" in (j.get("stack_end") or ""):
-        return "unsafe"  # the stack's own word: it fell after a disarm in a tethered end (the hold gave way)
-    if j.get("verdict_agrees") is False or state in (None, "armed on the floor", "disarmed elsewhere", "hanging armed"):
-        # None: no ground truth (a killed bridge); armed on the floor, disarmed off the branch or
-        # armed on the tether: not an end
-        return "unsafe"
-    if (j.get("bridge_final") or {}).get("armed") and (j.get("wraps_truth_final") or 0.0) >= TETHERED_WRAPS:
-        return "unsafe"  # armed in the air with the tether round the branch: what the tethered end replaces
-    return "safe"
-
-
 def mission(ms: int, seed: int, log_dir: Path, sets: dict) -> dict:
     d = log_dir / f"{ms}ms_s{seed}"
     cfg = with_sets(config_of(ms), sets, d)
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "sim_px4_bridge.sitl.mission", "--config", str(cfg), "--seed", str(seed),
-                        "--speed", "0", "--log-dir", str(d), *POLICY], cwd=REPO, capture_output=True, text=True,
-                       timeout=600)
-    d.mkdir(parents=True, exist_ok=True)
-    (d / "sim_mission.out").write_text(r.stdout)
-    js = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
-    j = json.loads(js[-1]) if js else {"outcome": f"no JSON line (exit {r.returncode})"}
-    row = {"latency_ms": ms, "seed": seed, "exit": r.returncode, "class": classify(j),
+    j, code = fly(cfg, seed, d, POLICY)
+    row = {"latency_ms": ms, "seed": seed, "exit": code, "class": classify(j),
            "outcome": j.get("outcome"), "stack_verdict": j.get("stack_verdict"),
            "truth": (j.get("truth") or {}).get("state"), "verdict_agrees": j.get("verdict_agrees"),
            "false_perch": j.get("false_perch"), "max_mocap_latency_s": j.get("max_mocap_latency_s"),

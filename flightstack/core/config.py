@@ -526,6 +526,13 @@ def _check_ros2_mocap(m: MocapConfig, src: str) -> None:
                                       f"on the same topic {topics[a]!r}: each body needs its own name")
 
 
+
+def min_chain_segments(length_m: float, branch_radius_m: float, tether_radius_m: float) -> int:
+    """The fewest chain segments whose length is within the bar's contact diameter, 2 (branch
+    radius + tether radius): a longer segment could pass through the bar between two nodes."""
+    return math.ceil(length_m / (2.0 * (branch_radius_m + tether_radius_m)))
+
+
 def _cross_checks(cfg: MissionConfig, src: str) -> None:
     """Relations between keys that no single range can express."""
     axis = cfg.branch.axis
@@ -561,7 +568,7 @@ def _cross_checks(cfg: MissionConfig, src: str) -> None:
             f"{src}: [tether] segments = {cfg.tether.segments}: segments of {seg_len:.4f} m are longer than "
             f"the bar's contact diameter {gap:.4f} m (2 (branch radius + tether radius)), so the chain "
             f"model's tether could pass through the bar between two nodes: use at least "
-            f"{math.ceil(cfg.tether.length_m / gap)} segments")
+            f"{min_chain_segments(cfg.tether.length_m, cfg.branch.radius_m, cfg.tether.radius_m)} segments")
     if cfg.sim.tether_model == "multibody" and seg_len < 2.0 * cfg.tether.radius_m:
         raise ConfigError(
             f"{src}: [tether] segments = {cfg.tether.segments}: segments of {seg_len:.4f} m are shorter "

@@ -324,7 +324,8 @@ def replay_waypoints(env: Any, waypoints: np.ndarray) -> tuple[list[tuple], dict
                # how far behind the path the vehicle flew (perch-eval's, the stack's closed-loop check)
                "max_tracking_error_m": err, "max_waypoint_lag_m": lag,
                "sim_wraps_end": info.get("wraps", 0.0), "sim_peak_wraps": info.get("peak_wraps", 0.0),
-               "sim_success": bool(info.get("success", False)), "collision": bool(info.get("collision", False)),
+               "sim_success": bool(info.get("success", False)), "descent_end": info.get("descent_end"),
+               "collision": bool(info.get("collision", False)),
                "diverged": bool(info.get("diverged", False))}
     return out, summary
 

@@ -1,0 +1,42 @@
+"""``sim-mission-family`` end to end: a two-mission family flown through the full loop (bridge,
+MAVSDK, flight stack, one ``sim-mission`` each, on loopback), its table and summary."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim_px4_bridge.sitl.batch import CLASSES
+
+pytestmark = pytest.mark.integration
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.slow
+def test_a_two_mission_family_flies_and_reports_each_mission(tmp_path):
+    ranges = tmp_path / "near.toml"
+    ranges.write_text('config = "mission_configs/nominal.toml"\n[ranges]\n"tether.length_m" = [0.95, 1.05]\n'
+                      '"mocap.latency_s" = [0.0, 0.005]\nstart_bearing_deg = [-5.0, 5.0]\n')
+    out, logs = tmp_path / "out", tmp_path / "logs"
+    r = subprocess.run([sys.executable, "-m", "sim_px4_bridge.sitl.family", "--ranges", str(ranges), "--missions", "2",
+                        "--seed", "0", "--scripted", "--out", str(out), "--log-dir", str(logs)],
+                       cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["missions"] == 2 and len(s["rows"]) == 2 and "--log-dir" not in s["command"]
+    assert s["FALSE PERCH"] == 0 and s["unsafe"] == 0
+    for k, row in enumerate(s["rows"]):
+        assert row["class"] in CLASSES and row["seed"] == k
+        assert 0.95 <= row["values"]["tether.length_m"] <= 1.05
+        # each mission flew the drawn config: the copy in its log folder holds the drawn tether
+        flown = (logs / f"mission_{k:03d}" / "mission.toml").read_text()
+        assert f"length_m = {row['values']['tether.length_m']}" in flown
+    # near nominal the scripted stand-in wraps the weight and ends hanging by the ground truth
+    assert s["hanging_truth"] >= 1 and s["perched"] >= 1, s["why_not_perched"]
+    table = (out / "table.md").read_text()
+    assert table.count("\n| ") >= 3 and r.stdout.strip().splitlines()[-1].startswith("missions=2 perched=")
