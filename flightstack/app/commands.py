@@ -147,7 +147,7 @@ async def _preflight(args, cfg, log=None, hooks=None):
             await check_arming(cfg, vehicle, ingest, res, wait_s=2.5)
         else:
             res.add("arming state", False, "skipped: mocap not healthy")
-    check_plan(cfg, res)
+    check_plan(cfg, res, closed_loop=bool(getattr(args, "closed_loop", False)))
     return res, ingest, vehicle, fwd_task
 
 

@@ -32,7 +32,7 @@ from flightstack.adapters.clock import sample_age
 from flightstack.adapters.vehicle import UNREAD_STREAMS, VehicleError
 from flightstack.core.errors import PolicyError
 from flightstack.mission.health import LatencyMonitor, link_problem
-from flightstack.planning.planner import Plan, PlanError, make_plan, scripted_policy
+from flightstack.planning.planner import Plan, PlanError, make_closed_loop_plan, make_plan, scripted_policy
 from flightstack.planning.policy import load_policy
 
 __all__ = ["CheckItem", "PreflightResult", "check_policy", "untrained_refusal", "check_mocap", "check_vehicle", "check_arming",
@@ -107,16 +107,25 @@ def check_policy(cfg, policy_path: str | None, scripted: bool, res: PreflightRes
     res.add("policy", True, f"{policy_path}: {pol.contract.algorithm}, contract matches {cfg.source}")
 
 
-def check_plan(cfg, res: PreflightResult, max_steps: int | None = None) -> None:
+def check_plan(cfg, res: PreflightResult, max_steps: int | None = None, closed_loop: bool = False) -> None:
+    """The plan item: what will be flown. Open loop: the rollout timed by the optimiser
+    (``make_plan``); closed loop: the policy's action box inside the flight volume and the
+    reference rollout timed one waypoint per interval (``make_closed_loop_plan``): the open-loop
+    plan is not what a closed loop flies, so its optimiser window does not refuse one."""
     if res.policy is None:
         res.add("plan", False, "skipped: no policy")
         return
     try:
-        res.plan = make_plan(res.policy, cfg, max_steps=max_steps, px4_params=res.px4_params or None)
+        res.plan = (make_closed_loop_plan(res.policy, cfg) if closed_loop else
+                    make_plan(res.policy, cfg, max_steps=max_steps, px4_params=res.px4_params or None))
     except PlanError as exc:
         res.add("plan", False, str(exc))
         return
     s = res.plan.summary()
+    if closed_loop:
+        res.add("plan", True, f"closed loop: the policy's waypoints inside its action box, inside the flight volume; "
+                              f"reference rollout {len(s['waypoints'])} waypoints, {s['duration_s']} s")
+        return
     res.add("plan", True, f"{len(s['waypoints'])} waypoints, {s['duration_s']} s, mean {s['mean_speed']} m/s, "
                           f"peak {s['peak_speed']} m/s, {s['peak_accel']} m/s^2, over the branch at {s['crossing_speed']} m/s")
 

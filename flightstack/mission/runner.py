@@ -763,7 +763,8 @@ class Mission:
             outcome=outcome, phase=self.sm.phase.value, disarmed=self.vehicle.state.armed is False,
             exit_code=0 if perched else 1, wraps_end_of_wrapping=self.wrapping.wraps_at_end,
             wraps_final=self.tether.wraps, phase_times=self.phase_times,
-            approach_mean_speed=self.plan.trajectory.mean_speed,
+            # the open-loop plan's timed mean; a closed loop has no planned timing (its waypoints come live)
+            approach_mean_speed=self.plan.trajectory.mean_speed if self.closed_loop is None else None,
             hang_position=list(d.position) if d is not None else None,
             detail={"max_tracking_error_m": self.max_tracking_error,
                     "max_tracking_error_by_phase_m": {k: round(v, 4) for k, v in

@@ -22,7 +22,8 @@ import numpy as np
 from flightstack.core.waypoint_step import StepLimits, next_waypoint
 from flightstack.planning.optimiser import Limits, OptimiserError, Trajectory, optimise, timed_path
 
-__all__ = ["Plan", "PlanError", "check_action", "check_waypoint", "make_plan", "rollout", "scripted_policy"]
+__all__ = ["Plan", "PlanError", "check_action", "check_waypoint", "make_closed_loop_plan", "make_plan", "rollout",
+           "scripted_policy"]
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -114,6 +115,41 @@ def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_s
         tr = optimise(wps, Limits.from_config(cfg, px4_params), volume, cfg.branch.position_m, cfg.branch.axis)
     except OptimiserError as exc:
         raise PlanError(f"velocity optimiser: {exc}") from None
+    return Plan(wps, tr)
+
+
+def make_closed_loop_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None) -> Plan:
+    """What the closed loop will fly, checked before take-off (``flightstack run --closed-loop``).
+
+    The closed loop does not fly the open-loop plan: it queries the policy on the live estimate,
+    one waypoint per interval, each checked in flight (``check_waypoint``). What can be known
+    before take-off is where those waypoints can be: inside the policy's action box (a box policy
+    names a point of it, an offset policy's path stops at it), which must lie inside the flight
+    volume, else a waypoint the policy may command would be refused in the air. The rollout
+    (the policy on its own waypoints, as ``make_plan``) is kept as the reference path the
+    mission reads its start, end and approach direction from, timed one waypoint per interval
+    as the closed loop commands them (``timed_path``), not by the optimiser's speed window."""
+    start = cfg.start.position_m if start is None else start
+    volume = (cfg.flight_volume.min_m, cfg.flight_volume.max_m)
+    contract = getattr(policy, "contract", None)
+    tc = cfg.training
+    box = ((contract.box_min_m, contract.box_max_m) if contract is not None else (tc.action_min_m, tc.action_max_m))
+    lo, hi = np.asarray(volume[0], float), np.asarray(volume[1], float)
+    blo, bhi = np.asarray(box[0], float), np.asarray(box[1], float)
+    if np.any(blo < lo) or np.any(bhi > hi):
+        raise PlanError(f"closed loop: the policy's action box {blo.tolist()} .. {bhi.tolist()} reaches outside the "
+                        f"flight volume {lo.tolist()} .. {hi.tolist()}: a waypoint it may command there would be "
+                        f"refused in flight")
+    horizon = contract.max_steps if contract is not None else tc.max_steps
+    interval = contract.waypoint_interval_s if contract is not None else tc.waypoint_interval_s
+    if contract is not None and contract.action_mode == "offset":
+        wps = rollout(policy.action, start, horizon + 1, horizon, volume, contract.step_limits, box)
+    else:
+        wps = rollout(policy, start, horizon + 1, horizon, volume)
+    try:
+        tr = timed_path(wps, interval, volume, cfg.branch.position_m, cfg.branch.axis)
+    except OptimiserError as exc:
+        raise PlanError(f"closed loop: reference rollout: {exc}") from None
     return Plan(wps, tr)
 
 

@@ -470,7 +470,9 @@ def _print_summary(s: dict[str, Any]) -> None:
     print("phases: " + ", ".join(f"{k} {v:.2f} s" for k, v in s["phase_durations_s"].items()))
     print(f"wraps: {s['wraps_end_of_wrapping']} at the end of wrapping, {s['wraps_final']} at the end "
           f"(ground truth {s['wraps_truth_final']})")
-    print(f"approach: planned mean {s['approach_mean_speed']} m/s; measured mean {s['approach_measured_mean_speed']} m/s, "
+    planned = ("closed loop (no planned timing)" if s['approach_mean_speed'] is None
+               else f"planned mean {s['approach_mean_speed']} m/s")
+    print(f"approach: {planned}; measured mean {s['approach_measured_mean_speed']} m/s, "
           f"peak {s['approach_peak_speed']} m/s; max tracking error {s['max_tracking_error_m']}")
     print(f"descent: thrust {s['descent_thrust_fraction_range']} x T_hover, tilt max {s['descent_tilt_deg_max']} deg "
           f"(mean {s['descent_tilt_deg_mean']}), tension estimate mean {s['descent_tension_n_mean']} N "
