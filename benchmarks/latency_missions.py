@@ -33,7 +33,7 @@ from pathlib import Path
 
 from flightstack.core.config import ConfigError
 from flightstack.core.overrides import mission_config, parse_sets
-from sim_px4_bridge.sitl.batch import classify, config_with_sets, fly
+from sim_px4_bridge.sitl.batch import classify, command_line, config_with_sets, fly
 
 REPO = Path(__file__).resolve().parent.parent
 POLICY = ["--policy", "policies/sacfd_AA-_chain_nominal_s0.onnx", "--closed-loop"]
@@ -131,13 +131,8 @@ def main(argv: list[str] | None = None) -> int:
                              "perched_by_definition": sum(r["class"] == "perched" and r["by_definition"] is True
                                                           for r in rs),
                              "max_mocap_latency_s": max((r["max_mocap_latency_s"] or 0.0) for r in rs)}
-    args = list(argv if argv is not None else sys.argv[1:])
-    for i, x in enumerate(args):  # where the logs went is this machine's business, not the result's
-        if x == "--log-dir" and i + 1 < len(args):
-            del args[i:i + 2]
-            break
-    cmd = "python benchmarks/latency_missions.py " + " ".join(a for a in args if not a.startswith("--log-dir="))
-    summary = {"command": cmd.strip(), "seeds": seeds, "counts": counts, "rows": rows}
+    cmd = command_line("python benchmarks/latency_missions.py", list(argv if argv is not None else sys.argv[1:]))
+    summary = {"command": cmd, "seeds": seeds, "counts": counts, "rows": rows}
     lines = ["| latency | seed | class | stack's end | ground truth | PX4 mode at the end | armed | perch definition | outcome |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

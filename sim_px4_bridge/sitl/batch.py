@@ -28,7 +28,7 @@ from typing import Any
 
 from flightstack.core.overrides import Sets
 
-__all__ = ["CLASSES", "TETHERED_WRAPS", "classify", "config_with_sets", "fly", "toml_of"]
+__all__ = ["CLASSES", "TETHERED_WRAPS", "classify", "command_line", "config_with_sets", "fly", "toml_of"]
 
 REPO = Path(__file__).resolve().parents[2]
 CLASSES = ("perched", "safe", "FALSE PERCH", "unsafe")
@@ -87,3 +87,14 @@ def fly(config: Path, seed: int, log_dir: Path, extra: list[str], timeout_s: flo
     (log_dir / "sim_mission.out").write_text(r.stdout + (("\n" + r.stderr) if r.stderr else ""))
     js = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
     return (json.loads(js[-1]) if js else {"outcome": f"no JSON line (exit {r.returncode})"}), r.returncode
+
+
+def command_line(prog: str, argv: list[str]) -> str:
+    """The command a result was made by, as ``prog`` and its arguments, without ``--log-dir``:
+    where the logs went is the machine's business, not the result's."""
+    args = list(argv)
+    for i, x in enumerate(args):
+        if x == "--log-dir" and i + 1 < len(args):
+            del args[i:i + 2]
+            break
+    return (prog + " " + " ".join(x for x in args if not x.startswith("--log-dir="))).strip()

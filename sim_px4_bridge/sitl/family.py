@@ -49,7 +49,7 @@ import numpy as np
 
 from flightstack.core.config import ConfigError, MissionConfig, min_chain_segments
 from flightstack.core.overrides import Sets, mission_config
-from sim_px4_bridge.sitl.batch import CLASSES, REPO, classify, config_with_sets, fly
+from sim_px4_bridge.sitl.batch import CLASSES, REPO, classify, command_line, config_with_sets, fly
 
 __all__ = ["DERIVED", "FamilyRanges", "draw", "mission_sets", "main"]
 
@@ -231,13 +231,9 @@ def main(argv: list[str] | None = None) -> int:
     counts = {c: sum(r["class"] == c for r in rows) for c in CLASSES}
     hanging = sum(r["hanging_truth"] is True for r in rows)
     failures = {f"mission {r['mission']}": r["outcome"] for r in rows if r["class"] != "perched"}
-    args = list(argv if argv is not None else sys.argv[1:])
-    for i, x in enumerate(args):  # where the logs went is this machine's business, not the result's
-        if x == "--log-dir" and i + 1 < len(args):
-            del args[i:i + 2]
-            break
-    cmd = "sim-mission-family " + " ".join(x for x in args if not x.startswith("--log-dir="))
-    summary = {"command": cmd.strip(), "ranges": {k: [lo, hi] for k, lo, hi in fam.ranges}, "base": str(fam.config.relative_to(REPO)) if fam.config.is_relative_to(REPO) else str(fam.config),
+    cmd = command_line("sim-mission-family", list(argv if argv is not None else sys.argv[1:]))
+    base_name = str(fam.config.relative_to(REPO)) if fam.config.is_relative_to(REPO) else str(fam.config)
+    summary = {"command": cmd, "ranges": {k: [lo, hi] for k, lo, hi in fam.ranges}, "base": base_name,
                "missions": len(rows), **counts, "hanging_truth": hanging,
                "perched_rate": counts["perched"] / len(rows), "why_not_perched": failures, "rows": rows}
     out = Path(a.out)
