@@ -298,16 +298,19 @@ class SimHooks:
             self.descent.append((o.thrust_fraction, o.tilt, o.tension_n, o.clearance_m))
 
 
-def truth_state(final, armed: bool | None, cfg, on_stand: bool = False) -> str | None:
+def truth_state(final, armed: bool | None, cfg, on_stand: bool = False, wraps: float | None = None) -> str | None:
     """Where the ground truth left the vehicle, in words: ``on the launch stand`` (it never left
     it), ``hanging`` (disarmed, hanging from the branch), ``hanging armed`` (on the tether under
     power), ``on the floor``, ``disarmed elsewhere``, ``armed in the air``; None without a ground
-    truth (a killed bridge, a diverged world)."""
+    truth (a killed bridge, a diverged world). ``wraps``: the world's wrap count at the end; with
+    fewer than ``[approach] tethered_wraps`` turns the tether is not round the branch, so a
+    vehicle where a hanging one would be is in the air, not hanging (PX4 holding or landing it
+    after an abort that never wrapped)."""
     if final is None or armed is None:
         return None
     if on_stand:
         return "on the launch stand" + (", armed" if armed else "")
-    hangs = hangs_from_the_branch(final, cfg)
+    hangs = hangs_from_the_branch(final, cfg) and (wraps is None or abs(wraps) >= cfg.approach.tethered_wraps)
     if final[2] <= FLOOR_CLEARANCE_M:
         return "armed on the floor" if armed else "on the floor"
     if hangs:
@@ -316,7 +319,7 @@ def truth_state(final, armed: bool | None, cfg, on_stand: bool = False) -> str |
 
 
 def verdict_against_truth(stack_perched: bool, final, armed: bool | None, cfg, on_stand: bool = False,
-                          stack_end: str | None = None) -> dict[str, Any]:
+                          stack_end: str | None = None, wraps: float | None = None) -> dict[str, Any]:
     """The stack's own verdict beside the ground truth. ``stack_perched``: it disarmed the vehicle
     hanging (its kill); ``stack_end``: its words for where the vehicle ended (``MissionResult``'s;
     ``hanging, disarmed by the stack`` after a tethered letdown's kill, ``hanging, disarmed by
@@ -329,7 +332,7 @@ def verdict_against_truth(stack_perched: bool, final, armed: bool | None, cfg, o
     stack's mocap had stopped and it says it does not know where the vehicle ended)."""
     from flightstack.mission.phases.abort import UNKNOWN_NO_MOCAP  # deferred: the stack loads after the bridge is spawned
 
-    state = truth_state(final, armed, cfg, on_stand)
+    state = truth_state(final, armed, cfg, on_stand, wraps)
     truth_perched = None if state is None else state == "hanging"
     said = stack_end or ""
     stack_hangs = stack_perched or said in ("hanging, disarmed by PX4", "hanging, disarmed by the stack")
@@ -404,7 +407,7 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
             exit_code = 1
     verdict = verdict_against_truth(out.get("outcome") == "perched", final if final_src == "ground truth at the bridge's exit" else None,
                                     (bridge_exit or {}).get("armed"), cfg, bool((hooks.last_truth or {}).get("on_stand")),
-                                    out.get("stack_end"))
+                                    out.get("stack_end"), (bridge_exit or {}).get("wraps"))
     if verdict["verdict_agrees"] is False:
         exit_code = 1
         if outcome == "perched":  # cannot be (a false perch is "fell after the disarm" above): kept for safety

@@ -23,6 +23,17 @@ def test_truth_state(pos, armed, state):
     assert truth_state(pos, armed, CFG) == state
 
 
+def test_without_the_tether_round_the_branch_a_vehicle_below_it_is_not_hanging():
+    """Where a hanging vehicle would be, but the world's wraps under [approach] tethered_wraps:
+    PX4 holding or landing it after an abort that never wrapped, not a hang."""
+    assert truth_state(HANG, True, CFG, wraps=0.18) == "armed in the air"
+    assert truth_state(HANG, False, CFG, wraps=-0.1) == "disarmed elsewhere"
+    assert truth_state(HANG, True, CFG, wraps=1.2) == "hanging armed"
+    assert truth_state(HANG, False, CFG, wraps=-2.0) == "hanging"  # a wrap the other way holds too
+    v = verdict_against_truth(False, HANG, True, CFG, wraps=0.1)
+    assert v["truth"] == {"state": "armed in the air", "perched": False} and v["verdict_agrees"] is True
+
+
 def test_a_vehicle_that_never_left_the_stand_is_on_it():
     stand = CFG.start.position_m  # the stand holds it up there
     assert truth_state(stand, False, CFG, on_stand=True) == "on the launch stand"
