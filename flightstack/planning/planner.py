@@ -142,10 +142,12 @@ def make_closed_loop_plan(policy: PolicyFn, cfg, start: Sequence[float] | None =
                         f"refused in flight")
     horizon = contract.max_steps if contract is not None else tc.max_steps
     interval = contract.waypoint_interval_s if contract is not None else tc.waypoint_interval_s
+    # the same rollout as the open-loop plan (its waypoints, so the same start, end and approach
+    # direction the descent falls back on directly above or below the branch), timed as flown
     if contract is not None and contract.action_mode == "offset":
         wps = rollout(policy.action, start, horizon + 1, horizon, volume, contract.step_limits, box)
     else:
-        wps = rollout(policy, start, horizon + 1, horizon, volume)
+        wps = rollout(policy, start, cfg.approach.waypoints, horizon, volume)
     try:
         tr = timed_path(wps, interval, volume, cfg.branch.position_m, cfg.branch.axis)
     except OptimiserError as exc:

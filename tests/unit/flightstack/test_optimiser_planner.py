@@ -84,8 +84,9 @@ def test_the_closed_loop_plan_checks_the_action_box_not_the_optimisers_window():
     with pytest.raises(PlanError, match="mean speed window"):
         make_plan(scripted_policy(near), near)
     plan = make_closed_loop_plan(scripted_policy(near), near)
-    assert np.allclose(plan.waypoints[0], [1.5, 0.0, 3.15]) and len(plan.waypoints) == near.training.max_steps + 1
-    assert plan.trajectory.duration == pytest.approx(near.training.max_steps * near.training.waypoint_interval_s)
+    n = near.approach.waypoints  # the open-loop plan's rollout, timed one waypoint per interval
+    assert np.allclose(plan.waypoints[0], [1.5, 0.0, 3.15]) and len(plan.waypoints) == n
+    assert plan.trajectory.duration == pytest.approx((n - 1) * near.training.waypoint_interval_s)
     small = near.replace(flight_volume={"min_m": [-2.0, -2.5, 0.2], "max_m": [3.5, 2.5, 5.0]})
     with pytest.raises(PlanError, match=r"action box \[-2.5, -0.5, 1.5\].*outside the flight volume \[-2.0"):
         make_closed_loop_plan(scripted_policy(small), small)
