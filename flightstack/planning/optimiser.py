@@ -4,8 +4,9 @@ Why this shape (and not toppra): the path is 20 or so waypoints and the constrai
 speed limit and a total-acceleration limit, which the classic phase-plane forward/backward pass
 solves exactly on a grid in well under a millisecond with numpy; toppra's LP machinery costs
 more than the 5 ms budget to import and set up for each plan and gives the same profile here.
-scipy provides the geometric path (a chord-length cubic spline through the waypoints, C2, so the
-curvature and the centripetal acceleration are defined everywhere).
+The geometric path is a chord-length cubic spline through the waypoints (C2, so the curvature and
+the centripetal acceleration are defined everywhere): scipy's ``CubicSpline``, computed by
+``flightstack.planning.cubic_spline`` to the same bits without importing scipy.
 
 Steps:
 
@@ -30,9 +31,8 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-
 from flightstack.core.px4_params import params_for
+from flightstack.planning.cubic_spline import CubicSpline
 
 
 class OptimiserError(ValueError):
