@@ -171,10 +171,11 @@ async def measure(cfg, br: BridgeProcess, seconds: float, log_kind: str = "fligh
     vehicle = Vehicle(br.ports.mavsdk_url, clock, on_telemetry=lambda k, v: log.log("/telemetry", clock.now(), v),
 )
     await vehicle.connect(10.0)
-    # what the preflight does once connected: the link's attitude stream at its rate, and the
-    # streams the stack does not read off
+    # what the preflight does once connected: the link's attitude stream at its rate, the
+    # streams the stack does not read off, and (after its checks) those only the preflight reads
     await vehicle.request_link_stream(cfg.approach.link_stream_hz, cfg.approach.link_loss_window_s)
     refused = await vehicle.stop_unread_streams()
+    refused += await vehicle.stop_preflight_streams()
     if refused:
         print(f"streams left on: {refused}")
     raw = vehicle._raw  # the adapter owns the socket on the bridge's udpin:// link: stamp the datagram

@@ -31,10 +31,12 @@ What it does and why (see docs/mavlink-zenoh-notes.md for the measured facts):
   datagram is on the wire (measured: 150 of 500 calls had not sent it yet when they returned), so
   in lockstep an ack right after the call could overtake the setpoint.
 * Telemetry the stack does not read is turned off (``stop_unread_streams``:
-  MAV_CMD_SET_MESSAGE_INTERVAL -1 through MAVSDK's ``set_rate_*(-1)``; a rate of 0 leaves PX4's
-  default on): PX4's onboard link sends ATTITUDE at 100 Hz, HIGHRES_IMU and GLOBAL_POSITION_INT at
-  50, ODOMETRY at 30 and VFR_HUD at 10, two thirds of its messages, and MAVSDK parses every one on
-  the companion computer's CPU.
+  MAV_CMD_SET_MESSAGE_INTERVAL -1 through MAVSDK's ``set_rate_*(-1)``, or by message id where
+  MAVSDK has no call; a rate of 0 leaves PX4's default on): PX4's onboard link sends ATTITUDE at
+  100 Hz, HIGHRES_IMU and GLOBAL_POSITION_INT at 50, ODOMETRY at 30, VFR_HUD and TIMESYNC at 10,
+  two thirds of its messages, and MAVSDK parses every one on the companion computer's CPU. The
+  preflight reads LOCAL_POSITION_NED (30 Hz) once, to compare PX4's position with the mocap's,
+  then turns it off too (``stop_preflight_streams``).
 * Link quality: the stack requests ATTITUDE_QUATERNION at a known rate
   (``request_link_stream``) and counts it by the autopilot's own timestamps
   (``flightstack.mission.health.StreamLossMonitor``): ``link_loss()`` is the fraction lost.
@@ -75,7 +77,8 @@ from flightstack.core.frames import (
     yaw_enu_to_ned,
 )
 
-__all__ = ["Vehicle", "VehicleError", "VehicleState", "DaemonExecutor", "COMMAND_TIMEOUT_S", "UNREAD_STREAMS"]
+__all__ = ["Vehicle", "VehicleError", "VehicleState", "DaemonExecutor", "COMMAND_TIMEOUT_S", "UNREAD_STREAMS",
+           "UNREAD_MESSAGES", "PREFLIGHT_STREAMS"]
 
 #: wall seconds a MAVSDK command may take (MAVSDK's own ack timeout and retries are shorter);
 #: past it the call is abandoned (its daemon thread cannot keep the process alive)
@@ -93,6 +96,13 @@ UNREAD_STREAMS: dict[str, tuple[str, ...]] = {
     "ODOMETRY": ("set_rate_odometry",),
     "VFR_HUD": ("set_rate_fixedwing_metrics",),
 }
+#: PX4 streams nobody here reads that no MAVSDK telemetry call sets: turned off with
+#: MAV_CMD_SET_MESSAGE_INTERVAL (their message ids) through MAVSDK's MAVLink-direct plugin.
+#: TIMESYNC: PX4 sends it at 10 Hz on the onboard link; MAVSDK's time sync is off, so it only parses it
+UNREAD_MESSAGES: dict[str, int] = {"TIMESYNC": 111}
+#: streams only the preflight reads: turned off once it has (``stop_preflight_streams``).
+#: LOCAL_POSITION_NED (30 Hz): PX4's local position, compared with the mocap's before arming
+PREFLIGHT_STREAMS: dict[str, tuple[str, ...]] = {"LOCAL_POSITION_NED": ("set_rate_position_velocity_ned",)}
 
 
 class _RawUdpLink:
@@ -526,11 +536,10 @@ class Vehicle:
         self.link = StreamLossMonitor(hz, window_s)
         self.link_stream_hz = float(hz)
 
-    async def request_heartbeat(self) -> bool:
-        """Ask the autopilot for a HEARTBEAT now (MAV_CMD_REQUEST_MESSAGE 0, through MAVSDK's
-        MAVLink-direct plugin): armed state and flight mode come only with heartbeats, 1 Hz on
-        PX4, and the preflight need not wait up to a second for the first one after its
-        subscriptions. True if the autopilot accepted; best effort (the 1 Hz one comes anyway)."""
+    async def _command_long(self, what: str, command: int, *params: float, timeout_s: float = COMMAND_TIMEOUT_S) -> int:
+        """A COMMAND_LONG to the autopilot through MAVSDK's MAVLink-direct plugin, for commands
+        MAVSDK has no call for; the ack's result (0: accepted, -1: no result in the ack).
+        Raises ``VehicleError`` when no ack comes."""
         import json
 
         from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
@@ -539,21 +548,29 @@ class Vehicle:
             self._plugins["mavlink_direct"] = MavlinkDirect(self._system)
         md = self._plugins["mavlink_direct"]
         sysid, compid = self._target
-        fields = {"target_system": sysid, "target_component": compid, "command": 512, "confirmation": 0,
-                  "param1": 0.0, "param2": 0.0, "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        fields = {"target_system": sysid, "target_component": compid, "command": int(command), "confirmation": 0,
+                  **{f"param{i + 1}": v for i, v in enumerate(p)}}
+        ack = await self._command(what, lambda: md.send_command(
+            MavlinkMessage("COMMAND_LONG", 0, 0, sysid, compid, json.dumps(fields))), timeout_s=timeout_s)
         try:
-            ack = await self._command("requesting a heartbeat", lambda: md.send_command(
-                MavlinkMessage("COMMAND_LONG", 0, 0, sysid, compid, json.dumps(fields))), timeout_s=2.0)
+            return int(json.loads(ack.fields_json).get("result", -1))
+        except (ValueError, TypeError, AttributeError):
+            return -1
+
+    async def request_heartbeat(self) -> bool:
+        """Ask the autopilot for a HEARTBEAT now (MAV_CMD_REQUEST_MESSAGE 0, through MAVSDK's
+        MAVLink-direct plugin): armed state and flight mode come only with heartbeats, 1 Hz on
+        PX4, and the preflight need not wait up to a second for the first one after its
+        subscriptions. True if the autopilot accepted; best effort (the 1 Hz one comes anyway)."""
+        try:
+            return await self._command_long("requesting a heartbeat", 512, 0.0, timeout_s=2.0) == 0
         except VehicleError:
             return False
-        try:
-            return int(json.loads(ack.fields_json).get("result", -1)) == 0
-        except (ValueError, TypeError, AttributeError):
-            return False
 
-    async def stop_unread_streams(self) -> list[str]:
-        """Turn off every stream of ``UNREAD_STREAMS``; returns the ones the autopilot refused
-        (each with PX4's answer). Not a safety matter: a refusal only costs CPU and bandwidth."""
+    async def _stop_streams(self, streams: dict[str, tuple[str, ...]], messages: dict[str, int]) -> list[str]:
+        """Turn off ``streams`` (MAVSDK telemetry rate calls, each given -1) and ``messages``
+        (MAV_CMD_SET_MESSAGE_INTERVAL -1 by message id); returns the refusals, each with PX4's answer."""
         tel = self._plugins["telemetry"]
 
         async def stop(name: str, calls: tuple[str, ...]) -> str | None:
@@ -564,8 +581,26 @@ class Vehicle:
                 return f"{name}: {str(exc).removeprefix('vehicle: ')}"
             return None
 
-        refused = await asyncio.gather(*(stop(n, c) for n, c in UNREAD_STREAMS.items()))
+        async def stop_message(name: str, msg_id: int) -> str | None:
+            try:
+                result = await self._command_long(f"turning off {name}", 511, float(msg_id), -1.0)
+            except VehicleError as exc:
+                return f"{name}: {str(exc).removeprefix('vehicle: ')}"
+            return None if result == 0 else f"{name}: refused (MAV_RESULT {result})"
+
+        refused = await asyncio.gather(*(stop(n, c) for n, c in streams.items()),
+                                       *(stop_message(n, i) for n, i in messages.items()))
         return [r for r in refused if r is not None]
+
+    async def stop_unread_streams(self) -> list[str]:
+        """Turn off every stream of ``UNREAD_STREAMS`` and ``UNREAD_MESSAGES``; returns the ones
+        the autopilot refused (each with PX4's answer). Not a safety matter: a refusal only costs
+        CPU and bandwidth."""
+        return await self._stop_streams(UNREAD_STREAMS, UNREAD_MESSAGES)
+
+    async def stop_preflight_streams(self) -> list[str]:
+        """Turn off ``PREFLIGHT_STREAMS`` once the preflight has read them; returns the refusals."""
+        return await self._stop_streams(PREFLIGHT_STREAMS, {})
 
     def link_loss(self) -> float | None:
         """Fraction of the requested attitude stream lost over the last window (None: too early)."""

@@ -35,6 +35,7 @@ from flightstack.mission.preflight import (
     check_plan,
     check_policy,
     check_vehicle,
+    stop_preflight_streams,
     untrained_refusal,
 )
 from flightstack.mission.runner import Mission
@@ -147,6 +148,7 @@ async def _preflight(args, cfg, log=None, hooks=None):
             await check_arming(cfg, vehicle, ingest, res, wait_s=2.5)
         else:
             res.add("arming state", False, "skipped: mocap not healthy")
+        await stop_preflight_streams(vehicle, res)
     check_plan(cfg, res)
     return res, ingest, vehicle, fwd_task
 

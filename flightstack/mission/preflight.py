@@ -29,14 +29,14 @@ from typing import Any, Callable
 import numpy as np
 
 from flightstack.adapters.clock import sample_age
-from flightstack.adapters.vehicle import UNREAD_STREAMS, VehicleError
+from flightstack.adapters.vehicle import PREFLIGHT_STREAMS, UNREAD_MESSAGES, UNREAD_STREAMS, VehicleError
 from flightstack.core.errors import PolicyError
 from flightstack.mission.health import LatencyMonitor, link_problem
 from flightstack.planning.planner import Plan, PlanError, make_plan, scripted_policy
 from flightstack.planning.policy import load_policy
 
 __all__ = ["CheckItem", "PreflightResult", "check_policy", "untrained_refusal", "check_mocap", "check_vehicle", "check_arming",
-           "check_plan", "link_verdict", "LockstepPreflight"]
+           "check_plan", "link_verdict", "LockstepPreflight", "stop_preflight_streams"]
 
 
 @dataclass(frozen=True)
@@ -257,9 +257,21 @@ async def check_vehicle(cfg, vehicle, res: PreflightResult, timeout_s: float) ->
         await vehicle.request_heartbeat()
     if hasattr(vehicle, "stop_unread_streams"):
         refused = await vehicle.stop_unread_streams()
-        res.add("telemetry", True, ("unread streams off: " + ", ".join(UNREAD_STREAMS)) if not refused else
+        res.add("telemetry", True, ("unread streams off: " + ", ".join([*UNREAD_STREAMS, *UNREAD_MESSAGES])) if not refused else
                 f"left on (costs CPU, not safety): {'; '.join(refused)}", warning=bool(refused))
     return True
+
+
+async def stop_preflight_streams(vehicle, res: PreflightResult) -> None:
+    """The streams only the preflight reads (``PREFLIGHT_STREAMS``: PX4's local position, for the
+    position check) off once it has read them; a refusal is a warning (it costs CPU, not safety).
+    In lockstep the bridge is held at the preflight's last tick meanwhile: the streams stop at
+    the same simulated time in every run."""
+    if not hasattr(vehicle, "stop_preflight_streams") or getattr(vehicle, "connected", True) is False:
+        return
+    refused = await vehicle.stop_preflight_streams()
+    if refused:
+        res.add("telemetry after the checks", True, f"left on (costs CPU, not safety): {'; '.join(refused)}", warning=True)
 
 
 def link_verdict(cfg, vehicle) -> tuple[bool | None, str]:

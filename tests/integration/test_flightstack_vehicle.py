@@ -243,7 +243,8 @@ def test_the_streams_nobody_reads_are_turned_off_on_a_real_bridge():
     """PX4's onboard link sends ATTITUDE at 100 Hz, HIGHRES_IMU and GLOBAL_POSITION_INT at 50,
     ODOMETRY at 30, VFR_HUD at 10 (the bridge as PX4): counted through MAVSDK's own subscriptions
     before and after ``stop_unread_streams``, with vision on so the position streams flow; the
-    streams the stack reads keep coming."""
+    streams the stack reads keep coming, and LOCAL_POSITION_NED stops after
+    ``stop_preflight_streams``."""
     from pathlib import Path
 
     from flightstack.adapters.clock import MonotonicClock
@@ -277,7 +278,12 @@ def test_the_streams_nobody_reads_are_turned_off_on_a_real_bridge():
             await asyncio.sleep(0.3)  # what was already on its way
             n.update(dict.fromkeys(n, 0))
             await asyncio.sleep(1.0)
-            return before, dict(n), refused
+            after = dict(n)
+            refused += await v.stop_preflight_streams()  # what the preflight does after its checks
+            await asyncio.sleep(0.3)
+            n.update(dict.fromkeys(n, 0))
+            await asyncio.sleep(1.0)
+            return before, after, dict(n), refused
         finally:
             for key, h in handles:
                 getattr(tel, f"unsubscribe_{names[key]}")(h)
@@ -286,11 +292,13 @@ def test_the_streams_nobody_reads_are_turned_off_on_a_real_bridge():
             await ingest.close()
 
     with BridgeProcess(config=Path("mission_configs/nominal.toml").resolve(), quiet=True, extra=["--no-lockstep"]) as br:
-        before, after, refused = asyncio.run(go(br))
-    assert refused == []
+        before, after, flying, refused = asyncio.run(go(br))
+    assert refused == []  # TIMESYNC's MAV_CMD_SET_MESSAGE_INTERVAL (no MAVSDK stream to count) accepted too
     assert all(before[k] > 5 for k in names), before
     assert all(after[k] == 0 for k in UNREAD_STREAMS), after
     assert after["read: ATTITUDE_QUATERNION"] >= 40 and after["read: LOCAL_POSITION_NED"] >= 20, after
+    # after the preflight's checks: PX4's local position off too, the link's attitude stream on
+    assert flying["read: LOCAL_POSITION_NED"] == 0 and flying["read: ATTITUDE_QUATERNION"] >= 40, flying
 
 
 def test_a_heartbeat_is_there_when_asked_for():
