@@ -398,8 +398,9 @@ def accepted_ranges_for(trained: Mapping[str, Mapping[str, Any]]) -> dict[str, A
 
     A value the training randomised is accepted over the randomised range (tether length over
     ``tether_scale_range`` x the nominal length, weight mass over ``mass_scale_range``, branch
-    radius over ``branch_radius_range_m``); everything else must equal the trained value (to a
-    relative 1e-6). Strings must be identical. The exporter stores the result, so the flight
+    radius over ``branch_radius_range_m``, and with ``mocap_noise`` the mocap latency over the
+    trained latency plus ``mocap_latency_range_s`` and the noise up to the trained one);
+    everything else must equal the trained value (to a relative 1e-6). Strings must be identical. The exporter stores the result, so the flight
     stack applies exactly these ranges and decides nothing itself.
     """
     tr = trained.get("training", {})
@@ -427,6 +428,16 @@ def accepted_ranges_for(trained: Mapping[str, Mapping[str, Any]]) -> dict[str, A
     if tr.get("randomise_branch_radius") and "branch.radius_m" in out:
         lo, hi = tr["branch_radius_range_m"]
         out["branch.radius_m"] = [float(lo), float(hi)]
+    mocap = trained.get("mocap", {})
+    if tr.get("mocap_noise") and "latency_s" in mocap and "noise_std_m" in mocap:
+        # trained on noisy, late observations (PerchingEnv: the [mocap] noise on every position,
+        # the [mocap] latency plus one drawn from mocap_latency_range_s per episode): a mission's
+        # latency inside that span and noise up to the trained one. A policy trained without them
+        # has no mocap entry (it was never tested against either)
+        base = float(mocap["latency_s"])
+        lo, hi = tr.get("mocap_latency_range_s", [0.0, 0.0])
+        out["mocap.latency_s"] = [base + float(lo), base + float(hi)]
+        out["mocap.noise_std_m"] = [0.0, float(mocap["noise_std_m"])]
     return out
 
 

@@ -130,6 +130,19 @@ def test_randomised_training_accepts_its_range():
     assert "accepts [0.8, 1.2]" in p
 
 
+def test_a_policy_trained_on_late_noisy_mocap_accepts_that_span_and_names_the_rest():
+    cfg = MissionConfig().replace(training={"mocap_noise": True, "mocap_latency_range_s": [0.0, 0.025]},
+                                  mocap={"latency_s": 0.0, "noise_std_m": 0.003})
+    c = _contract(cfg)
+    assert c.accepted["mocap.latency_s"] == pytest.approx([0.0, 0.025])
+    assert c.accepted["mocap.noise_std_m"] == pytest.approx([0.0, 0.003])
+    assert mission_mismatches(c, cfg.replace(mocap={"latency_s": 0.02, "noise_std_m": 0.001})) == []
+    (p,) = mission_mismatches(c, cfg.replace(mocap={"latency_s": 0.04}))
+    assert p.startswith("mocap.latency_s = 0.04") and "accepts [0, 0.025]" in p
+    # trained without them: no mocap entry, as before
+    assert not any(k.startswith("mocap.") for k in _contract().accepted)
+
+
 def test_start_outside_observation_bounds_is_named():
     cfg = MissionConfig()
     c = _contract(cfg)
