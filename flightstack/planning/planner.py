@@ -93,24 +93,39 @@ def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
     return np.array(path)
 
 
-def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_steps: int | None = None,
-              px4_params: dict[str, float] | None = None) -> Plan:
+def _policy_rollout(policy: PolicyFn, cfg, start: Sequence[float] | None, max_steps: int | None) -> tuple[np.ndarray, bool]:
+    """The policy on its own waypoints from ``start`` (default the config's): (waypoints, whether
+    they come timed). A path (offset) policy: its whole horizon, one waypoint per interval, each
+    step the env's rule inside its box; a box policy: ``[approach] waypoints`` targets. The one
+    rollout both plans take (``make_plan``, ``make_closed_loop_plan``)."""
     start = cfg.start.position_m if start is None else start
     volume = (cfg.flight_volume.min_m, cfg.flight_volume.max_m)
-    n = cfg.approach.waypoints
     contract = getattr(policy, "contract", None)  # an OnnxPolicy knows its own horizon
     horizon = max_steps or (contract.max_steps if contract is not None else cfg.training.max_steps)
     if contract is not None and contract.action_mode == "offset":
-        # a path policy: its rollout over the whole horizon comes timed (one waypoint per
-        # interval, the env's), so it is flown as it is, not re-timed to the optimiser's window
-        wps = rollout(policy.action, start, horizon + 1, horizon, volume, contract.step_limits,
-                      (contract.box_min_m, contract.box_max_m))
+        return rollout(policy.action, start, horizon + 1, horizon, volume, contract.step_limits,
+                       (contract.box_min_m, contract.box_max_m)), True
+    return rollout(policy, start, cfg.approach.waypoints, horizon, volume), False
+
+
+def _interval(policy: PolicyFn, cfg) -> float:
+    """The policy's waypoint interval (its contract's; the config's for a plain callable)."""
+    contract = getattr(policy, "contract", None)
+    return contract.waypoint_interval_s if contract is not None else cfg.training.waypoint_interval_s
+
+
+def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_steps: int | None = None,
+              px4_params: dict[str, float] | None = None) -> Plan:
+    volume = (cfg.flight_volume.min_m, cfg.flight_volume.max_m)
+    wps, timed = _policy_rollout(policy, cfg, start, max_steps)
+    if timed:
+        # a path policy: its rollout comes timed (one waypoint per interval, the env's), so it is
+        # flown as it is, not re-timed to the optimiser's window
         try:
-            tr = timed_path(wps, contract.waypoint_interval_s, volume, cfg.branch.position_m, cfg.branch.axis)
+            tr = timed_path(wps, _interval(policy, cfg), volume, cfg.branch.position_m, cfg.branch.axis)
         except OptimiserError as exc:
             raise PlanError(f"policy path: {exc}") from None
         return Plan(wps, tr)
-    wps = rollout(policy, start, n, horizon, volume)
     try:
         tr = optimise(wps, Limits.from_config(cfg, px4_params), volume, cfg.branch.position_m, cfg.branch.axis)
     except OptimiserError as exc:
@@ -125,11 +140,11 @@ def make_closed_loop_plan(policy: PolicyFn, cfg, start: Sequence[float] | None =
     one waypoint per interval, each checked in flight (``check_waypoint``). What can be known
     before take-off is where those waypoints can be: inside the policy's action box (a box policy
     names a point of it, an offset policy's path stops at it), which must lie inside the flight
-    volume, else a waypoint the policy may command would be refused in the air. The rollout
-    (the policy on its own waypoints, as ``make_plan``) is kept as the reference path the
-    mission reads its start, end and approach direction from, timed one waypoint per interval
-    as the closed loop commands them (``timed_path``), not by the optimiser's speed window."""
-    start = cfg.start.position_m if start is None else start
+    volume, else a waypoint the policy may command would be refused in the air. The open-loop
+    plan's own rollout (``_policy_rollout``: the same start, end and approach direction the
+    descent falls back on directly below the branch) is kept as the reference path the mission
+    reads those from, timed one waypoint per interval as the closed loop commands them
+    (``timed_path``), not by the optimiser's speed window."""
     volume = (cfg.flight_volume.min_m, cfg.flight_volume.max_m)
     contract = getattr(policy, "contract", None)
     tc = cfg.training
@@ -140,16 +155,9 @@ def make_closed_loop_plan(policy: PolicyFn, cfg, start: Sequence[float] | None =
         raise PlanError(f"closed loop: the policy's action box {blo.tolist()} .. {bhi.tolist()} reaches outside the "
                         f"flight volume {lo.tolist()} .. {hi.tolist()}: a waypoint it may command there would be "
                         f"refused in flight")
-    horizon = contract.max_steps if contract is not None else tc.max_steps
-    interval = contract.waypoint_interval_s if contract is not None else tc.waypoint_interval_s
-    # the same rollout as the open-loop plan (its waypoints, so the same start, end and approach
-    # direction the descent falls back on directly above or below the branch), timed as flown
-    if contract is not None and contract.action_mode == "offset":
-        wps = rollout(policy.action, start, horizon + 1, horizon, volume, contract.step_limits, box)
-    else:
-        wps = rollout(policy, start, cfg.approach.waypoints, horizon, volume)
+    wps, _timed = _policy_rollout(policy, cfg, start, None)
     try:
-        tr = timed_path(wps, interval, volume, cfg.branch.position_m, cfg.branch.axis)
+        tr = timed_path(wps, _interval(policy, cfg), volume, cfg.branch.position_m, cfg.branch.axis)
     except OptimiserError as exc:
         raise PlanError(f"closed loop: reference rollout: {exc}") from None
     return Plan(wps, tr)

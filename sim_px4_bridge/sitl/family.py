@@ -67,10 +67,10 @@ class FamilyError(ValueError):
 
 @dataclass(frozen=True)
 class FamilyRanges:
-    """The base config and the ranges, in file order."""
+    """The base config (its file and the config it loads to) and the ranges, in file order."""
 
-    source: str
     config: Path
+    base: MissionConfig
     ranges: tuple[tuple[str, float, float], ...]
 
     @staticmethod
@@ -109,7 +109,7 @@ class FamilyRanges:
                     raise FamilyError(f"{where}: not a numeric key of the mission config "
                                       f"(SECTION.KEY, e.g. tether.length_m, or one of {', '.join(DERIVED)})")
             out.append((key, lo, hi))
-        return FamilyRanges(str(p), base, tuple(out))
+        return FamilyRanges(base, cfg, tuple(out))
 
 
 def draw(ranges: FamilyRanges, missions: int, seed: int) -> list[dict[str, float]]:
@@ -141,7 +141,7 @@ def mission_sets(base: MissionConfig, values: dict[str, float]) -> Sets:
     height = values.get("branch_height_m", bz)
     dist = values.get("start_distance_m", math.hypot(dx, dy))
     bearing = math.atan2(dy, dx) + math.radians(values.get("start_bearing_deg", 0.0))
-    moved = {"branch_height_m", "start_distance_m", "start_bearing_deg"} & set(values)
+    moved = set(DERIVED) & set(values)
     if "branch_height_m" in values:
         sets.setdefault("branch", {})["position_m"] = [bx, by, height]
     if moved:
@@ -202,12 +202,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         fam = FamilyRanges.load(a.ranges)
-        base = mission_config(fam.config)
         draws = draw(fam, a.missions, a.seed)
-        sets = [mission_sets(base, d) for d in draws]
+        sets = [mission_sets(fam.base, d) for d in draws]
         for k, s in enumerate(sets):  # every drawn mission must be a valid config before any flies
             try:
-                mission_config(fam.config, s)
+                fam.base.replace(**s)
             except ConfigError as exc:
                 raise FamilyError(f"{a.ranges}: mission {k} ({draws[k]}): {exc}") from None
     except (FamilyError, ConfigError) as exc:

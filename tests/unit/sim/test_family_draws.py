@@ -28,9 +28,8 @@ def test_the_lab_family_draws_inside_its_ranges_and_the_same_seed_draws_the_same
         for key, lo, hi in fam.ranges:
             assert lo <= values[key] <= hi
     # every drawn mission is a config the stack accepts (segments raised where the tether needs it)
-    base = mission_config(fam.config)
     for values in a:
-        cfg = mission_config(fam.config, mission_sets(base, values))
+        cfg = fam.base.replace(**mission_sets(fam.base, values))
         assert cfg.tether.length_m == pytest.approx(values["tether.length_m"])
 
 
@@ -61,7 +60,7 @@ def test_a_long_tether_on_a_thin_bar_gets_the_segments_it_needs():
     ("\"tether.length_m\" = [0.7, 1.5]\n", "no [ranges] table"),
 ])
 def test_a_bad_ranges_file_names_what_is_wrong(tmp_path, body, says):
-    with pytest.raises(FamilyError, match=None) as exc:
+    with pytest.raises(FamilyError) as exc:
         FamilyRanges.load(_ranges(tmp_path, body))
     assert says in str(exc.value) and str(tmp_path) in str(exc.value)
 

@@ -138,6 +138,7 @@ def test_an_episode_ended_at_the_hand_over_descends_from_the_stacks_hold_as_the_
     import dataclasses
 
     import sim_px4_bridge.training.env as env_mod
+    from flightstack.mission.closed_loop import braking_point
 
     ran = 0
     for ends, want_hold in ((True, True), (False, False)):
@@ -160,8 +161,14 @@ def test_an_episode_ended_at_the_hand_over_descends_from_the_stacks_hold_as_the_
                 continue
             assert len(seen) == 1
             if want_hold:
+                # handed over at this very step: the hold starts now, where the vehicle stops braking
                 start, end, t0 = seen[0]
-                assert t0 < env._state.t + 1e-9 and np.allclose(start, env._hold[0]) and np.allclose(end, env._hold[1])
+                s, cfg = env._state, env.config
+                brake = np.clip(braking_point(s.drone_pos, s.drone_vel, cfg.wrapping.hold_brake_mps2),
+                                cfg.flight_volume.min_m, cfg.flight_volume.max_m)
+                assert t0 == pytest.approx(s.t) and np.allclose(start, brake)
+                assert abs(np.hypot(end[0] - env.branch[0], end[2] - env.branch[2])) == pytest.approx(
+                    cfg.wrapping.entry_distance_fraction * cfg.tether.length_m) and end[2] == pytest.approx(env.branch[2])
             else:
                 assert seen[0] is None
         finally:
