@@ -6,7 +6,8 @@ Usage::
                    [--faults FILE] [--exit-on-disarm] [--duration S]
                    [--mavlink-listen-port 14580] [--mavlink-send-port 14540]
                    [--zenoh-endpoint tcp/127.0.0.1:7447] [--lockstep-timeout 5] [--no-lockstep]
-                   [--wait-for-ack S] [--mocap-clock sim|monotonic] [--stats-out FILE] [--quiet]
+                   [--wait-for-ack S] [--no-udp-acks] [--mocap-clock sim|monotonic] [--stats-out FILE]
+                   [--quiet]
 
 It starts the PyBullet world (``sim_px4_bridge.world.perching_world``), the PX4 emulation
 (``px4_emulation``), the MAVLink endpoint (``mavlink_endpoint``), the mocap publisher
@@ -26,7 +27,9 @@ stdout are one JSON object each, marked by the key ``"bridge"`` (``REPORT_KEY``,
 * ``{"bridge": "exit", ...}``, always the last line: ``t``, ``pos`` (x, y, z), ``wraps``,
   ``armed``, ``mode``, ``diverged`` and ``diverged_at`` (the world's tether integration blew up
   during the run, ``PerchingWorld.diverged``, and the outcome is not physical), ``disarmed_at``,
-  ``steps``, ``rtf`` and ``lockstep_timeouts``. The human-readable
+  ``steps``, ``rtf`` and ``lockstep_timeouts``. The ready report's ``ack_udp_port`` is the
+  loopback UDP port lockstep acks may also come to (``sim_px4_bridge.lockstep``, rule 6; None with
+  ``--no-udp-acks``). The human-readable
   ``sim-px4-bridge: exit t=<s> pos=(x, y, z) wraps=<w> ... diverged=<0|1>`` comes just before it.
 
 Where things are (defaults from the mission config, overridable on the command line):
@@ -43,9 +46,10 @@ Where things are (defaults from the mission config, overridable on the command l
   ground truth (JSON, ``flightstack.core.sim_clock.decode_truth``) at every mocap frame, before its tick,
   for the flight log; ``sim/clock/frame``: each frame's messages (its samples, truth and tick, in
   that order, each with its key and bytes) again as one message (``flightstack.core.sim_clock.encode_frame``),
-  which a lockstep flight stack takes instead of the keys one by one. The frame and ack messages
-  are ``express``, and the bridge offers Zenoh's low-latency transport to a consumer that asks for
-  it (``flightstack.core.zenoh_config``).
+  which a lockstep flight stack takes instead of the keys one by one; each frame also names the
+  UDP port acks may come to instead (its ``sim/clock/ack/udp`` item, before the tick). The frame
+  and ack messages are ``express``, and the bridge offers Zenoh's low-latency transport to a
+  consumer that asks for it (``flightstack.core.zenoh_config``).
 * Time: ``--speed 1`` (default) paces to the wall clock, ``--speed 4`` runs 4x, ``--speed 0``
   as fast as possible; a flight stack that acks ticks holds the bridge in lockstep. With
   ``--wait-for-ack S`` simulated time stays at 0 (tick 0 re-announced every 0.25 s, and at once
@@ -82,7 +86,7 @@ from typing import Any, Sequence
 from flightstack.core.config import MissionConfig, load_config
 from flightstack.core.errors import ConfigError
 from flightstack.core.frames import quat_to_euler
-from flightstack.core.sim_clock import encode_frame, encode_truth, frame_key, truth_key
+from flightstack.core.sim_clock import ack_udp_key, encode_ack_address, encode_frame, encode_truth, frame_key, truth_key
 from flightstack.core.zenoh_config import listen_config, open_session
 from sim_px4_bridge.faults import FaultError, FaultSchedule, load_faults
 from sim_px4_bridge.lockstep import LockstepServer, Pacer, subscribe_acks
@@ -132,7 +136,8 @@ class Bridge:
     def __init__(self, cfg: MissionConfig, speed: float = 1.0, seed: int | None = None, gui: bool = False,
                  faults: FaultSchedule | None = None, listen_port: int | None = None, send_port: int | None = None,
                  zenoh_endpoint: str | None = None, lockstep_timeout: float = 5.0, lockstep: bool = True,
-                 quiet: bool = False, record_setpoints: bool = False, mocap_clock: str = "sim") -> None:
+                 quiet: bool = False, record_setpoints: bool = False, mocap_clock: str = "sim",
+                 udp_acks: bool = True) -> None:
         from sim_px4_bridge.world.perching_world import PerchingWorld  # pybullet (optional sim extra) only here
 
         if mocap_clock not in MOCAP_CLOCKS:  # before anything is built or bound
@@ -181,8 +186,17 @@ class Bridge:
         #: ``express``: out at once, not held for Zenoh's batching (the stack waits for nothing else)
         self.frame_pub = self.session.declare_publisher(frame_key(m.clock_key), express=True)
         self._frame_items: list[tuple[str, bytes]] = []
-        self.lockstep = LockstepServer(timeout_s=lockstep_timeout, enabled=lockstep, log=_log)
+        #: this frame's samples and truth for their own keys, put after the frame message
+        self._key_items: list[tuple[str, bytes]] = []
+        #: acks by UDP too (``lockstep``, rule 6): a free loopback port, named in every frame
+        self.lockstep = LockstepServer(timeout_s=lockstep_timeout, enabled=lockstep, log=_log,
+                                       udp_port=0 if udp_acks else None)
         self.ack_sub = subscribe_acks(self.session, m.clock_key, self.lockstep)
+        port = self.lockstep.ack_port
+        self._ack_item = None if port is None else (ack_udp_key(m.clock_key), encode_ack_address("127.0.0.1", port))
+        #: what the bridge's ``select`` waits on: its MAVLink socket, the Zenoh acks' wake pipe, the UDP acks
+        self._wake_fd, self._ack_fd = self.lockstep.wake_fd, self.lockstep.ack_fd
+        self._wait_fds = [self.link.fileno(), self._wake_fd] + ([] if port is None else [self._ack_fd])
         self.clock_match = self.clock_pub.declare_matching_listener(self._on_clock_match)
         self.frame_match = self.frame_pub.declare_matching_listener(self._on_clock_match)
         self.pacer = Pacer(speed)
@@ -226,19 +240,35 @@ class Bridge:
             self._clock_matched = True
             self.lockstep.wake()
 
-    def _publish_mocap(self, payloads: list[tuple[str, bytes]]) -> None:
-        """Mocap samples on their keys now, and into the next frame message."""
-        self.publisher.put(payloads)
+    def _publish_mocap(self, payloads: list[tuple[str, bytes]], now: bool = False) -> None:
+        """Mocap samples into the next frame message, and on their keys: ``now``, or (samples
+        of a frame's own step) right after that frame (``_publish_tick``)."""
         self._frame_items.extend(payloads)
+        if now:
+            self.publisher.put(payloads)
+        else:
+            self._key_items.extend(payloads)
 
     def _publish_tick(self, final: bool = False) -> None:
-        """The tick on the clock key, then the frame message: the samples and the truth since the
-        last one, and this tick."""
+        """The frame message (the samples and the truth since the last one, the UDP ack address,
+        and this tick), then the same samples, truth and tick on their own keys, in that order.
+        The frame first: it is what a lockstep flight stack waits for, and the puts on the keys
+        (which only other clients take) go out while it works."""
         tick = self.lockstep.tick_payload(self.step_n, self.t, self.speed, final=final)
-        self.clock_pub.put(tick)
+        if self._ack_item is not None:
+            self._frame_items.append(self._ack_item)
         self._frame_items.append((self.cfg.mocap.clock_key, tick))
         self.frame_pub.put(encode_frame(self._frame_items))
         self._frame_items.clear()
+        if self._key_items:
+            truth_key = self._truth_key
+            for key, data in self._key_items:
+                if key == truth_key:
+                    self.truth_pub.put(data)
+                else:
+                    self.publisher.put(((key, data),))
+            self._key_items.clear()
+        self.clock_pub.put(tick)
         if not final:
             self.pending_tick = self.step_n
 
@@ -259,13 +289,14 @@ class Bridge:
 
     def physics_step(self) -> None:
         ws, emu, world = self.ws, self.emu, self.world
-        self.link.drop_rate = self.faults.mavlink_drop_rate(self.t)
-        emu.arming_block = self.faults.arming_denied(self.t)
-        emu.offboard_block = self.faults.offboard_denied(self.t)
-        mu = self.faults.bar_friction(self.t)
-        if mu != self._bar_friction:
-            world.set_bar_friction(mu)
-            self._bar_friction = mu
+        if self.faults.faults:  # a scenario's bridge-side faults now (none: what the calls would give)
+            self.link.drop_rate = self.faults.mavlink_drop_rate(self.t)
+            emu.arming_block = self.faults.arming_denied(self.t)
+            emu.offboard_block = self.faults.offboard_denied(self.t)
+            mu = self.faults.bar_friction(self.t)
+            if mu != self._bar_friction:
+                world.set_bar_friction(mu)
+                self._bar_friction = mu
         thrust = world.controller.last_thrust if (world.armed and self._target is not None) else 0.0
         vs = VehicleState(ws.drone_pos, ws.drone_vel, quat_to_euler(ws.drone_quat)[2], thrust)
         on_stand = emu.on_stand
@@ -311,7 +342,7 @@ class Bridge:
             self.mocap.stamp_offset_s = self.pacer.wall_offset_s()
         payloads, frame = self.mocap.step(BodyPoses(self.t, ws.drone_pos, ws.drone_quat, ws.weight_pos))
         if payloads:
-            self._publish_mocap(payloads)
+            self._publish_mocap(payloads, now=not frame)
         if frame:
             self._publish_truth()
             self._publish_tick()
@@ -335,18 +366,20 @@ class Bridge:
                "on_stand": bool(self.emu.on_stand), "diverged": self._diverged_at is not None}
         try:
             data = encode_truth(rec)
-            self.truth_pub.put(data)
-            self._frame_items.append((self._truth_key, data))
         except Exception:
-            pass
+            return
+        self._frame_items.append((self._truth_key, data))
+        self._key_items.append((self._truth_key, data))  # on its key after the frame (``_publish_tick``)
 
     # ---- the loop ------------------------------------------------------------------------------
     def banner(self) -> None:
         m = self.cfg.mocap
         _log(f"MAVLink udp listen 127.0.0.1:{self.listen_port}, send 127.0.0.1:{self.send_port} "
              f"(MAVSDK: udpin://127.0.0.1:{self.send_port}), sysid 1 compid 1")
+        udp = self.lockstep.ack_port
         _log(f"Zenoh listen {self.zenoh_endpoint} (peer, no scouting); mocap {m.drone_key} {m.weight_key} "
-             f"@ {m.rate_hz:g} Hz, {m.branch_key} @ 1 Hz; clock {m.clock_key}, acks {m.clock_key}/ack")
+             f"@ {m.rate_hz:g} Hz, {m.branch_key} @ 1 Hz; clock {m.clock_key}, acks {m.clock_key}/ack"
+             + ("" if udp is None else f" or UDP 127.0.0.1:{udp}"))
         _log(f"config {self.cfg.source}, seed {self.seed}, speed {self.speed:g}"
              f"{' (as fast as possible)' if self.speed <= 0 else ''}, physics {1 / self.dt:g} Hz, "
              f"faults: {self.faults.describe()}")
@@ -359,17 +392,20 @@ class Bridge:
                 "mavsdk_url": f"udpin://127.0.0.1:{self.send_port}", "zenoh_endpoint": self.zenoh_endpoint,
                 "clock_key": m.clock_key, "config": str(self.cfg.source), "seed": self.seed, "speed": self.speed,
                 "physics_hz": 1 / self.dt, "stand_m": [float(v) for v in self.stand],
-                "faults": self.faults.describe()}
+                "faults": self.faults.describe(), "ack_udp_port": self.lockstep.ack_port}
 
     def _wait(self, timeout: float) -> None:
         if self._unobserved:  # work that waits for nothing, done while the flight stack works
             self._observe_steps()
         try:
-            r, _, _ = select.select([self.link.fileno(), self.lockstep.wake_fd], [], [], max(0.0, timeout))
+            r, _, _ = select.select(self._wait_fds, [], [], max(0.0, timeout))
         except (InterruptedError, ValueError):
             return
-        if self.lockstep.wake_fd in r:
-            self.lockstep.drain_wake()
+        for fd in r:
+            if fd == self._wake_fd:
+                self.lockstep.drain_wake()
+            elif fd == self._ack_fd:
+                self.lockstep.read_udp_acks()
 
     def summary_line(self, now: float) -> str:
         w0, t0 = self._summary_t
@@ -483,7 +519,8 @@ class Bridge:
             "t_sim": self.t, "wall_s": wall, "rtf": self.t / wall if wall > 0 else 0.0, "steps": self.step_n,
             "final_pos": list(p), "wraps": self.ws.wraps, "diverged_at": self._diverged_at, "armed": self.emu.armed, "mode": self.emu.mode.value,
             "events": self.emu.events,
-            "lockstep": {"acks": ls.acks, "timeouts": ls.timeouts, "waits": ls.waits, "wait_wall_s": ls.wait_wall_s},
+            "lockstep": {"acks": ls.acks, "udp_acks": ls.udp_acks, "timeouts": ls.timeouts, "waits": ls.waits,
+                         "wait_wall_s": ls.wait_wall_s},
             "mavlink": {"rx_packets": link.rx_packets, "rx_messages": link.rx_messages, "rx_bad": link.rx_bad,
                         "tx_messages": link.tx_messages, "dropped": link.dropped,
                         "unhandled": self.server.unhandled, "setpoints": self.server.setpoints_received,
@@ -540,6 +577,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--wait-for-ack", type=float, default=0.0, metavar="S",
                     help="hold simulated time at 0 until a flight stack acks tick 0 (at most S wall s); "
                          "use it for reproducible missions")
+    ap.add_argument("--no-udp-acks", action="store_true",
+                    help="take lockstep acks on Zenoh only (no UDP ack port is bound or announced)")
     ap.add_argument("--mocap-clock", choices=MOCAP_CLOCKS, default="sim",
                     help="the mocap samples' time stamps: simulated time, or this machine's monotonic clock "
                          "as onboard (with --no-lockstep --speed 1 only)")
@@ -568,7 +607,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                             listen_port=args.mavlink_listen_port, send_port=args.mavlink_send_port,
                             zenoh_endpoint=args.zenoh_endpoint, lockstep_timeout=args.lockstep_timeout,
                             lockstep=not args.no_lockstep, quiet=args.quiet, record_setpoints=bool(args.stats_out),
-                            mocap_clock=args.mocap_clock)
+                            mocap_clock=args.mocap_clock, udp_acks=not args.no_udp_acks)
     except (OSError, ValueError) as exc:
         print(f"sim-px4-bridge: cannot start: {exc}", file=sys.stderr)
         return 2

@@ -29,6 +29,14 @@ Protocol (the client side, payload formats and a helper are in ``flightstack/cor
    ``lockstep: no ack for tick N within T s; running free``, counts it (``timeouts`` in the
    1 Hz summary and the stats) and disengages until the next ack re-engages it.
 5. *Leaving.* An ack with ``FLAG_ACK_LEAVING`` disengages at once.
+6. *Acks by UDP.* Acks also come as UDP datagrams (the same 20 bytes) to a loopback port the
+   bridge binds for them (``LockstepServer(udp_port=0)``: a free one; ``sim-px4-bridge
+   --no-udp-acks``: none). Each frame message names it (the ``<clock_key>/ack/udp`` item before
+   the tick, ``flightstack.core.sim_clock.encode_ack_address``), and so does the ready report
+   (``ack_udp_port``). The bridge's ``select`` waits on that socket directly, so a UDP ack wakes
+   it with no Zenoh hop and no hand-over from a callback thread; a Zenoh ack wakes it through
+   ``wake_fd``. Both are the same ack, handled the same way; a lockstep flight is the same
+   with either (``tests/integration/test_bridge_lockstep.py``).
 
 For a reproducible mission the flight stack must make everything it sends a function of the
 ticks it has seen, and must not ack a tick while a MAVLink command it decided on at that tick
@@ -45,6 +53,7 @@ can. Lockstep only ever slows the bridge down: it never runs faster than ``--spe
 from __future__ import annotations
 
 import os
+import socket
 import threading
 import time
 from typing import Any, Callable
@@ -95,12 +104,14 @@ class Pacer:
 class LockstepServer:
     """The bridge side of the handshake. ``on_ack`` may be called from a Zenoh thread.
 
-    ``wake_fd`` becomes readable when an ack arrives, so the bridge's ``select`` on its
-    MAVLink socket wakes at once.
+    ``wake_fd`` becomes readable when a Zenoh ack arrives, so the bridge's ``select`` on its
+    MAVLink socket wakes at once. With ``udp_port`` (0: any free one) acks also come as UDP
+    datagrams to ``127.0.0.1:ack_port``: the bridge selects on ``ack_fd`` too and reads them with
+    ``read_udp_acks`` on its own thread.
     """
 
     def __init__(self, timeout_s: float = 5.0, enabled: bool = True,
-                 log: Callable[[str], None] = print) -> None:
+                 log: Callable[[str], None] = print, udp_port: int | None = None) -> None:
         self.timeout_s = timeout_s
         self.enabled = enabled
         self.log = log
@@ -117,12 +128,55 @@ class LockstepServer:
         os.set_blocking(self._w, False)
         self._waiting_since: float | None = None
         self._waiting_step = -1
+        #: the UDP ack socket (None: Zenoh acks only), and the acks that came by it
+        self._udp: socket.socket | None = None
+        self.udp_acks = 0
+        if udp_port is not None:
+            self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                self._udp.bind(("127.0.0.1", udp_port))
+            except OSError:
+                self._udp.close()
+                raise
+            self._udp.setblocking(False)
 
     @property
     def wake_fd(self) -> int:
         return self._r
 
+    @property
+    def ack_port(self) -> int | None:
+        """The loopback UDP port acks may come to (None: Zenoh acks only)."""
+        return None if self._udp is None else self._udp.getsockname()[1]
+
+    @property
+    def ack_fd(self) -> int | None:
+        """The UDP ack socket's descriptor, for the bridge's ``select`` (None: no UDP acks)."""
+        return None if self._udp is None else self._udp.fileno()
+
+    def read_udp_acks(self) -> int:
+        """Handle every ack datagram waiting on the UDP socket (the bridge's thread); how many."""
+        n = 0
+        sock = self._udp
+        if sock is None:
+            return 0
+        while True:
+            try:
+                data = sock.recv(64)
+            except (BlockingIOError, InterruptedError):
+                return n
+            except OSError:  # e.g. a refused datagram reported on the socket: nothing to read
+                return n
+            self.udp_acks += 1
+            self._handle(data, "by UDP")
+            n += 1
+
     def on_ack(self, data: bytes) -> None:
+        """A Zenoh ack (on Zenoh's thread): handled, and the bridge's ``select`` woken."""
+        self._handle(data, "on Zenoh")
+        self.wake()
+
+    def _handle(self, data: bytes, via: str) -> None:
         try:
             ack = decode_ack(data)
         except ValueError:
@@ -137,9 +191,8 @@ class LockstepServer:
             else:
                 if not self.engaged and self.enabled:
                     self.engaged = True
-                    self.log(f"lockstep: engaged (first ack for step {ack.step}, t={ack.t:.3f} s)")
+                    self.log(f"lockstep: engaged (first ack for step {ack.step}, t={ack.t:.3f} s, {via})")
                 self.acked_step = max(self.acked_step, ack.step)
-        self.wake()
 
     def wake(self) -> None:
         """Make ``wake_fd`` readable (from any thread): the bridge's ``select`` returns at once."""
@@ -191,6 +244,8 @@ class LockstepServer:
                 os.close(fd)
             except OSError:
                 pass
+        if self._udp is not None:
+            self._udp.close()
 
 
 def subscribe_acks(session: Any, clock_key: str, server: LockstepServer) -> Any:

@@ -86,19 +86,27 @@ class MocapStream:
         self.stamp_offset_s = 0.0
         #: per body, the pose a ``mocap_freeze`` fault repeats (None: not frozen)
         self._frozen: dict[str, tuple[tuple[float, ...], tuple[float, ...]] | None] = {}
+        c = cfg
+        self._key_of = {"drone": c.drone_key, "weight": c.weight_key, "branch": c.branch_key}
 
     def _keys(self) -> dict[str, str]:
-        c = self.cfg
-        return {"drone": c.drone_key, "weight": c.weight_key, "branch": c.branch_key}
+        return self._key_of
 
     def _capture(self, body: str, t_cap: float, pos: Sequence[float], quat: Sequence[float], index: int) -> None:
         seq = self._seq[body]
         self._seq[body] = seq + 1
-        if self.faults.mocap_suppressed(body, t_cap, index) or (
+        faults = self.faults if self.faults.faults else None  # no scenario: none of its checks can hold
+        if (faults is not None and faults.mocap_suppressed(body, t_cap, index)) or (
                 self.cfg.dropout_prob > 0.0 and self.rng.random() < self.cfg.dropout_prob):
             self.suppressed += 1
             return
         sd = self.cfg.noise_std_m
+        if faults is None:
+            p = tuple(v + self.rng.gauss(0.0, sd) for v in pos) if sd > 0.0 else tuple(float(v) for v in pos)
+            s = MocapSample(t_capture=t_cap, position=p, quat=tuple(quat), seq=seq)  # type: ignore[arg-type]
+            self._n += 1
+            heapq.heappush(self._queue, (t_cap + self.cfg.latency_s, self._n, body, s))
+            return
         if self.faults.mocap_frozen(body, t_cap):  # the window's first pose, repeated without noise
             frozen = self._frozen.get(body)
             if frozen is None:

@@ -28,7 +28,7 @@ from typing import Any, Iterator
 
 import orjson
 
-__all__ = ["FlightLog", "read_log", "read_log_salvage", "NullLog", "LogUnreadable"]
+__all__ = ["FlightLog", "read_log", "read_log_salvage", "NullLog", "LogUnreadable", "preload"]
 
 #: the writer drains the queue this often (seconds) ...
 WAKE_EVERY_S = 0.02
@@ -57,6 +57,12 @@ def _clean(v: Any) -> Any:
     if hasattr(v, "value") and hasattr(v, "name"):  # enums
         return v.value
     return v
+
+
+def preload() -> None:
+    """Import the MCAP writer now (about 40 ms with its compressors), not in the first
+    ``FlightLog``: ``sim-mission`` does it while the bridge boots."""
+    import mcap.writer  # noqa: F401  (the import is the point)
 
 
 class FlightLog:

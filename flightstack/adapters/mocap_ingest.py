@@ -14,6 +14,9 @@ the bridge's frame messages (``flightstack.core.sim_clock.frame_key``: a frame's
 truth and tick in one message, in their order), and hands each item to the same code its own
 subscription would: one Zenoh callback and one wake-up of the loop a frame instead of four, on
 Zenoh's low-latency transport (``flightstack.core.zenoh_config``). Onboard it is the keys one by one.
+Where the frames name the bridge's UDP ack port (``sim_clock``, rule 6) the acks go there, one
+``sendto`` on the loop thread each, instead of a Zenoh put: the tick's round trip has no Zenoh
+hop and no callback thread on the way back (``benchmarks/mission_speed.py``).
 
 The payload format and the lockstep clock protocol belong to the bridge
 (``flightstack.core.mocap_codec``, ``flightstack.core.sim_clock``); this module imports them.
@@ -36,6 +39,7 @@ from __future__ import annotations
 
 import asyncio
 import re
+import socket
 import time
 from typing import Callable
 
@@ -44,8 +48,8 @@ from flightstack.adapters.clock import Clock
 from flightstack.adapters.estimator import BodyEstimator, EstimatorSettings
 from flightstack.adapters.loop_inbox import LoopInbox
 from flightstack.core.mocap_codec import MocapDecodeError, decode
-from flightstack.core.sim_clock import (ClockTick, SimClock, ack_key, decode_frame, decode_tick, decode_truth, encode_ack,
-                                        frame_key, truth_key)
+from flightstack.core.sim_clock import (ClockTick, SimClock, ack_key, ack_udp_key, decode_ack_address, decode_frame,
+                                        decode_tick, decode_truth, encode_ack, frame_key, truth_key)
 from flightstack.core.zenoh_config import connect_config, in_order, open_session
 
 __all__ = ["MocapIngest", "VisionForwarder", "BODIES"]
@@ -96,6 +100,7 @@ class MocapIngest:
         #: sends still in flight that acks wait for (``gate_acks``), and the acks held back by them
         self._ack_gates: set[asyncio.Future] = set()
         self._deferred_acks: list[tuple[ClockTick, bool]] = []
+        self._acks_sent = 0
         #: ticks seen (the first one resets the estimators: see ``_on_tick``) and its time
         self.ticks_in = 0
         self.first_tick_t: float | None = None
@@ -106,6 +111,12 @@ class MocapIngest:
         self._truth_callback: Callable[[bytes], None] | None = None
         self._frame_bodies = {self.keys[b]: b for b in bodies}
         self._truth_key = truth_key(cfg.mocap.clock_key)
+        #: acks by UDP (``sim_clock`` rule 6): the frames' ``<clock_key>/ack/udp`` item, the address
+        #: it names (None: acks on Zenoh) and the socket they leave by
+        self._ack_udp_key = ack_udp_key(cfg.mocap.clock_key)
+        self._ack_udp_item: bytes | None = None
+        self.ack_udp_addr: tuple[str, int] | None = None
+        self._ack_sock: socket.socket | None = None
 
     # ---------------------------------------------------------------- lifecycle
     def _connect_problem(self, exc: BaseException) -> str:
@@ -205,6 +216,23 @@ class MocapIngest:
                 self._on_tick(payload)
             elif key == self._truth_key and self._truth_callback is not None:
                 self._truth_callback(payload)
+            elif key == self._ack_udp_key and payload != self._ack_udp_item:
+                self._on_ack_address(payload)
+
+    def _on_ack_address(self, payload: bytes) -> None:
+        """The bridge's UDP ack port, named in its frames: acks go there from now on, if it came
+        before the first ack (one path for every ack: ``sim_clock`` rule 6). An address that is not
+        a loopback one, or a socket that cannot be made, leaves the acks on Zenoh."""
+        self._ack_udp_item = payload
+        if self._acks_sent and self.ack_udp_addr is None:
+            return  # acks already went by Zenoh: they stay there
+        try:
+            addr = decode_ack_address(payload)
+            if self._ack_sock is None:
+                self._ack_sock = socket.socket(socket.AF_INET6 if ":" in addr[0] else socket.AF_INET, socket.SOCK_DGRAM)
+        except (ValueError, OSError):
+            return
+        self.ack_udp_addr = addr
 
     def _on_tick(self, raw: bytes) -> None:
         try:
@@ -232,7 +260,19 @@ class MocapIngest:
             self._deferred_acks.append((tick, leaving))
             return
         self._flush_acks()
-        self._ack_pub.put(encode_ack(tick, leaving=leaving))
+        self._send_ack(encode_ack(tick, leaving=leaving))
+
+    def _send_ack(self, data: bytes) -> None:
+        """One ack out: to the bridge's UDP ack port when it named one, else on ``<clock_key>/ack``."""
+        self._acks_sent += 1
+        addr = self.ack_udp_addr
+        if addr is not None:
+            try:
+                self._ack_sock.sendto(data, addr)
+                return
+            except OSError:  # a bridge that went away; Zenoh says the same if it is still there
+                pass
+        self._ack_pub.put(data)
 
     def gate_acks(self, fut: asyncio.Future) -> None:
         """No ack leaves before ``fut`` is done: a MAVLink message decided before a tick's ack
@@ -254,7 +294,7 @@ class MocapIngest:
         if self._ack_pub is None:
             return
         for tick, leaving in pending:
-            self._ack_pub.put(encode_ack(tick, leaving=leaving))
+            self._send_ack(encode_ack(tick, leaving=leaving))
 
     def _on_raw(self, body: str, raw: bytes, perf: float) -> None:
         picked = time.perf_counter()
@@ -327,6 +367,10 @@ class MocapIngest:
             except Exception:
                 pass
             self._ack_pub = None
+        if self._ack_sock is not None:
+            self._ack_sock.close()
+            self._ack_sock = None
+            self.ack_udp_addr = None
         if self._session is not None:
             sess, self._session = self._session, None
             await asyncio.get_running_loop().run_in_executor(None, sess.close)

@@ -20,12 +20,13 @@ What it does and why (see docs/mavlink-zenoh-notes.md for the measured facts):
   (``flightstack.core.mavlink_wire``: the bytes MAVSDK would send, from the stack's component),
   sent on the loop thread with one ``sendto``: a setpoint has left when its call returns, with
   no executor hop, native call or MAVSDK send thread in between (50 setpoints and 40 vision
-  estimates a second). MAVSDK's own re-sends of its last offboard setpoint (20 Hz) are dropped
-  at the socket while the stack streams position, so PX4's offboard-loss failsafe sees the
-  stack's stream; MAVSDK still gets the current setpoint before its offboard start, which it
-  requires. Attitude setpoints (the descent) still go through MAVSDK, confirmed sent as below:
-  MAVSDK derives their quaternion from Euler angles, and the simulated descents and their
-  fault scenarios were measured with exactly those bytes.
+  estimates a second). The attitude setpoints (the descent, the letdown's load test) are the
+  stack's frames too, with the quaternion MAVSDK derives from the Euler angles it is given
+  (``mavlink_wire.mavsdk_attitude_quaternion``: MAVSDK's bytes, bit for bit): the simulated
+  descents and their fault scenarios were measured with that quaternion. MAVSDK's own re-sends
+  of its last offboard setpoint (20 Hz) are dropped at the socket while the stack streams, so
+  PX4's offboard-loss failsafe sees the stack's stream; MAVSDK still gets the current setpoint
+  before its offboard start, which it requires.
 * Where MAVSDK owns the socket (other URLs) setpoints go through MAVSDK on their executor and are
   confirmed *sent* when the adapter can see them: MAVSDK 4.1's setpoint call returns before the
   datagram is on the wire (measured: 150 of 500 calls had not sent it yet when they returned), so
@@ -66,7 +67,8 @@ from typing import Any, Callable, Sequence
 
 from flightstack.adapters.clock import Clock
 from flightstack.adapters.loop_inbox import LoopInbox
-from flightstack.core.mavlink_wire import SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED, Mav2Frames
+from flightstack.core.mavlink_wire import (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED, Mav2Frames,
+                                          mavsdk_attitude_quaternion)
 from flightstack.mission.health import StreamLossMonitor
 from flightstack.core.frames import (
     enu_to_ned,
@@ -78,7 +80,7 @@ from flightstack.core.frames import (
 )
 
 __all__ = ["Vehicle", "VehicleError", "VehicleState", "DaemonExecutor", "COMMAND_TIMEOUT_S", "UNREAD_STREAMS",
-           "UNREAD_MESSAGES", "PREFLIGHT_STREAMS"]
+           "UNREAD_MESSAGES", "PREFLIGHT_STREAMS", "preload", "MAVSDK_MODULES"]
 
 #: wall seconds a MAVSDK command may take (MAVSDK's own ack timeout and retries are shorter);
 #: past it the call is abandoned (its daemon thread cannot keep the process alive)
@@ -133,6 +135,12 @@ class _RawUdpLink:
         return True
 
     def start(self, deliver: Callable[[bytes], None]) -> None:
+        """Deliver what arrives from now on to MAVSDK, on the receiver thread. What came in since
+        the socket was bound (``Vehicle.open``) is dropped, as if the socket had been bound now;
+        its sender is kept as the peer, and MAVSDK's held datagram (its heartbeat) goes there at
+        once."""
+        self._drop_backlog()
+
         def rx() -> None:
             while not self.closed:
                 try:
@@ -160,6 +168,27 @@ class _RawUdpLink:
 
         self._thread = threading.Thread(target=rx, name="fs-mavlink-rx", daemon=True)
         self._thread.start()
+
+    def _drop_backlog(self) -> None:
+        self.sock.setblocking(False)
+        try:
+            while True:
+                _, addr = self.sock.recvfrom(65535)
+                self.peer = addr
+        except (BlockingIOError, InterruptedError):
+            pass
+        except OSError:
+            return
+        finally:
+            self.sock.setblocking(True)
+        if self.peer is not None:
+            with self._lock:
+                held, self._held = self._held, None
+            if held is not None:
+                try:
+                    self.sock.sendto(held, self.peer)
+                except OSError:
+                    pass
 
     def send(self, data: bytes) -> None:
         """MAVSDK's thread: put the bytes on the wire (not its setpoints while the stack streams
@@ -283,6 +312,23 @@ _LOG_ROUTED = False
 _RAW_SUBSCRIBED_FIRST = "No raw connection available. Subscription will only receive bytes after"
 
 
+#: the MAVSDK modules ``Vehicle`` imports when it first needs them (``connect``, the streams'
+#: commands, the setpoints MAVSDK sends)
+MAVSDK_MODULES = ("mavsdk.asyncio", "mavsdk.logging", "mavsdk.plugins.action", "mavsdk.plugins.mocap",
+                  "mavsdk.plugins.offboard", "mavsdk.plugins.param", "mavsdk.plugins.telemetry",
+                  "mavsdk.plugins.mavlink_direct")
+
+
+def preload() -> None:
+    """Import MAVSDK now (about 40 ms, its native library's bindings and plugins), not in
+    ``connect``: a caller with time to spare before it connects (``sim-mission`` while the
+    bridge boots) takes them off the wait that follows."""
+    import importlib
+
+    for name in MAVSDK_MODULES:
+        importlib.import_module(name)
+
+
 def _route_mavsdk_log() -> None:
     """MAVSDK's own log goes to stdout by default, which would break the CLI's last JSON line:
     warnings and errors go to stderr, debug and info are dropped."""
@@ -368,37 +414,62 @@ class Vehicle:
         self._boot = time.monotonic()
         #: the last setpoint as a MAVSDK call: given to MAVSDK before its offboard start
         self._last_setpoint_call: Callable[[], Any] | None = None
+        #: MAVSDK and the socket being made (``open``)
+        self._opening: asyncio.Future | None = None
+        #: resolved by the next telemetry update (``state_changed``)
+        self._changed: asyncio.Future | None = None
 
     # ---------------------------------------------------------------- connection
-    async def connect(self, timeout_s: float = 5.0) -> None:
-        """Discover the autopilot on ``url``; raise ``VehicleError`` naming the URL on timeout."""
+    def open(self) -> asyncio.Future:
+        """Make MAVSDK and, for a ``udpin://`` URL, bind the adapter's socket, without a byte to
+        or from the autopilot yet: what ``connect`` needs before it can discover, done ahead of
+        it (``flightstack run``'s preflight starts it before its mocap window). The native
+        MAVSDK is built on a worker thread (tens of ms). Nothing is read from the socket until
+        ``connect``, which drops what came in meanwhile (``_RawUdpLink.start``), so MAVSDK sees
+        what it would have seen had the socket been bound there; only the sender is kept, so
+        MAVSDK's first heartbeat reaches it at once (the autopilot greets a new peer: discovery
+        in milliseconds, not at its next periodic message). Other URLs are connected in
+        ``connect``: MAVSDK talks on them from the moment they are added. Returns the one
+        opening's future (a failure is kept, and raised by ``connect``)."""
+        if self._opening is None:
+            self._opening = asyncio.ensure_future(self._open())
+        return self._opening
+
+    async def _open(self) -> None:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
         self._loop = asyncio.get_running_loop()
         _route_mavsdk_log()
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
-        self._mavsdk = Mavsdk(cfg)
+        self._mavsdk = await self._loop.run_in_executor(self._command_pool, Mavsdk, cfg)
         udpin = _parse_udpin(self.url)
         native = getattr(self._mavsdk, "_mavsdk", None)
+        if udpin is None or not hasattr(native, "subscribe_raw_bytes_to_be_sent"):
+            return
         try:
-            if udpin is not None and hasattr(native, "subscribe_raw_bytes_to_be_sent"):
-                try:
-                    self._raw = _RawUdpLink(*udpin)
-                except OSError as exc:
-                    raise VehicleError(f"vehicle: cannot open {self.url}: {exc}") from None
-                # the outgoing bytes' subscriber first, then the connection: MAVSDK sends its
-                # first heartbeat as the raw connection is added, and with no subscriber yet that
-                # send fails ("mavsdk error: Sending message failed" on stderr, every run). MAVSDK
-                # notes the order with a warning, which ``_route_mavsdk_log`` leaves out
-                native.subscribe_raw_bytes_to_be_sent(self._raw.send)
-                await self._mavsdk.add_any_connection("raw://")
-                self._raw.start(native.pass_received_raw_bytes)
-            else:
-                await self._mavsdk.add_any_connection(self.url)
-        except VehicleError:
-            raise
+            self._raw = _RawUdpLink(*udpin)
+        except OSError as exc:
+            raise VehicleError(f"vehicle: cannot open {self.url}: {exc}") from None
+        # the outgoing bytes' subscriber first, then the connection: MAVSDK sends its first
+        # heartbeat as the raw connection is added, and with no subscriber yet that send fails
+        # ("mavsdk error: Sending message failed" on stderr, every run). MAVSDK notes the order
+        # with a warning, which ``_route_mavsdk_log`` leaves out
+        native.subscribe_raw_bytes_to_be_sent(self._raw.send)
+        try:
+            await self._mavsdk.add_any_connection("raw://")
         except Exception as exc:  # MavsdkConnectionError
             raise VehicleError(f"vehicle: cannot open {self.url}: {exc}") from None
+
+    async def connect(self, timeout_s: float = 5.0) -> None:
+        """Discover the autopilot on ``url``; raise ``VehicleError`` naming the URL on timeout."""
+        await self.open()
+        if self._raw is not None:
+            self._raw.start(self._mavsdk._mavsdk.pass_received_raw_bytes)
+        else:
+            try:
+                await self._mavsdk.add_any_connection(self.url)
+            except Exception as exc:  # MavsdkConnectionError
+                raise VehicleError(f"vehicle: cannot open {self.url}: {exc}") from None
         system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
         if system is None:
             raise VehicleError(f"vehicle: no vehicle answered on {self.url} within {timeout_s:g} s "
@@ -465,6 +536,17 @@ class Vehicle:
         self.state.updated[key] = self.clock.now()
         if self.on_telemetry is not None:
             self.on_telemetry(key, values)
+        changed = self._changed
+        if changed is not None and not changed.done():
+            changed.set_result(None)
+
+    async def state_changed(self, timeout_s: float) -> None:
+        """Return at the next telemetry update of ``state`` (on the loop), or after ``timeout_s``:
+        a wait for a state by telemetry (armed, the flight mode) ends when it comes, not at the
+        next poll."""
+        if self._changed is None or self._changed.done():
+            self._changed = asyncio.get_running_loop().create_future()
+        await asyncio.wait({self._changed}, timeout=max(0.0, timeout_s))
 
     @property
     def connected(self) -> bool | None:
@@ -483,6 +565,10 @@ class Vehicle:
 
     async def close(self) -> None:
         """Unsubscribe, wait (at most ``CLOSE_WAIT_S``) for commands still in flight, destroy MAVSDK."""
+        if self._opening is not None:  # an opening still under way ends first (its failure is connect's)
+            await asyncio.wait({self._opening})
+            if not self._opening.cancelled():
+                self._opening.exception()  # retrieved: connect reported it, or nobody connected
         if self._in_flight:
             await asyncio.wait(set(self._in_flight), timeout=CLOSE_WAIT_S)
         for plugin, name, handle in self._subs:
@@ -682,11 +768,11 @@ class Vehicle:
         a = Attitude(math.degrees(roll), math.degrees(pitch), math.degrees(yaw), float(min(1.0, max(0.0, thrust))))
         off = self._plugins["offboard"]
         if self._frames is not None:
-            # attitude setpoints go through MAVSDK (its Euler round trip is what the missions were
-            # flown with); its re-sends of them pass while they are what the stack flies, its
-            # stale position setpoint does not
-            self._raw.drop_mavsdk = frozenset({SET_POSITION_TARGET_LOCAL_NED})
-            self._last_setpoint_call = lambda: off.set_attitude(a)
+            # the stack's own frame, with the quaternion MAVSDK would derive from these angles
+            q_mavsdk = mavsdk_attitude_quaternion(a.roll_deg, a.pitch_deg, a.yaw_deg)
+            self._own_setpoint(self._frames.attitude_target(self._boot_ms(), self._target, q_mavsdk, a.thrust_value),
+                               lambda: off.set_attitude(a))
+            return
         want_thrust = struct.pack("<f", a.thrust_value)
 
         def match(payload: bytes) -> bool:  # q[4] then three rates, then thrust

@@ -87,11 +87,19 @@ async def _open_ingest(cfg, which: str, auto_ack: bool = False):
 
     if lockstep:
         ingest.tick_listeners.append(hold_first)
+    first = asyncio.get_running_loop().create_future()  # the first tick: waited for without polling
+
+    def on_first(tick) -> None:
+        if not first.done():
+            first.set_result(None)
+
+    if bridge is not None:
+        ingest.tick_listeners.append(on_first)
     await ingest.start()
     if bridge is not None:
-        t0 = time.monotonic()
-        while not bridge.ticking and time.monotonic() - t0 < 1.0:
-            await asyncio.sleep(0.02)
+        if not bridge.ticking:
+            await asyncio.wait({first}, timeout=1.0)
+        ingest.tick_listeners.remove(on_first)
         if lockstep:
             ingest.tick_listeners.remove(hold_first)
         if not bridge.ticking:
@@ -119,6 +127,15 @@ async def _preflight(args, cfg, log=None, hooks=None):
         ingest = await _open_ingest(cfg, args.clock, auto_ack=bool(getattr(args, "lockstep", False)))
     except ConnectionError as exc:
         res.add("mocap", False, str(exc))  # and on to the vehicle: every missing part is named
+    url = args.connect or cfg.mavlink.connect_url
+    clock = ingest.clock if ingest is not None else MonotonicClock()
+
+    def on_tel(key, values):
+        if log is not None:
+            log.log("/telemetry", clock.now(), {"key": key, **values})
+
+    vehicle = Vehicle(url, clock, on_telemetry=on_tel, inline_setpoints=cfg.approach.setpoint_inline)
+    vehicle.open()  # MAVSDK made and its socket bound during the mocap check; the vehicle is heard in check_vehicle
     mocap_ok = False
     if ingest is not None:
         if log is not None:  # raw samples to the log from the start; the mission logs its own from its start
@@ -132,14 +149,6 @@ async def _preflight(args, cfg, log=None, hooks=None):
         if hooks is not None:
             hooks.attach_ingest(ingest, log)
         mocap_ok = await check_mocap(cfg, ingest, res, wait_s=1.2)
-    url = args.connect or cfg.mavlink.connect_url
-    clock = ingest.clock if ingest is not None else MonotonicClock()
-
-    def on_tel(key, values):
-        if log is not None:
-            log.log("/telemetry", clock.now(), {"key": key, **values})
-
-    vehicle = Vehicle(url, clock, on_telemetry=on_tel, inline_setpoints=cfg.approach.setpoint_inline)
     if await check_vehicle(cfg, vehicle, res, args.vehicle_timeout):
         if ingest is not None:
             fwd = VisionForwarder(ingest, vehicle, cfg.approach.vision_hz)

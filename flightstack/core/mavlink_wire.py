@@ -14,15 +14,27 @@ streaming is a loss PX4 acts on, not a stale setpoint repeated for it.
 The frames carry their own component id (``STACK_COMPONENT``, MAV_COMP_ID_ONBOARD_COMPUTER) with
 its own sequence numbers, so a receiver's per-component loss count sees two clean streams, MAVSDK's
 and the stack's. MAVLink 2 drops trailing zero bytes of the payload (as pymavlink does).
+
+The attitude setpoint's quaternion is MAVSDK's, not the stack's own: MAVSDK's ``set_attitude``
+takes Euler angles in degrees (``float``) and derives the quaternion it sends from them
+(``OffboardImpl::send_attitude``: degrees to radians in ``float``, the half-angle cosines and
+sines and their products in ``double``, each component rounded to ``float``).
+``mavsdk_attitude_quaternion`` does the same arithmetic, so the frame carries MAVSDK's bytes for
+the same angles (tested against MAVSDK 4.1 itself: ``tests/integration/test_mavsdk_attitude_frames.py``).
+Why it matters: the descents and their fault scenarios were measured with that quaternion; the
+stack's exact one (before the Euler round trip) turned one partial branch slip's perch into a
+fall after the kill.
 """
 
 from __future__ import annotations
 
 import binascii
+import math
 import struct
 
 __all__ = ["Mav2Frames", "STACK_COMPONENT", "SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET",
-           "VISION_POSITION_ESTIMATE", "TYPE_MASK_POS_VEL_YAW", "TYPE_MASK_POS_VEL_ACC_YAW", "crc_x25"]
+           "VISION_POSITION_ESTIMATE", "TYPE_MASK_POS_VEL_YAW", "TYPE_MASK_POS_VEL_ACC_YAW", "crc_x25",
+           "mavsdk_attitude_quaternion"]
 
 #: MAV_COMP_ID_ONBOARD_COMPUTER: the stack's stream, beside MAVSDK's own component
 STACK_COMPONENT = 191
@@ -53,6 +65,35 @@ _HEADER = struct.Struct("<BBBBBBBHB")
 #: sent: the covariance's leading NaN (unknown), the trimmed zeros after it left out
 _VISION_HEAD = struct.Struct("<Q6f")
 _VISION_TAIL = struct.pack("<f", _NAN)
+
+
+_F32 = struct.Struct("<f")
+
+
+def _f32(x: float) -> float:
+    """``x`` rounded to the nearest ``float`` (C's ``(float)x``)."""
+    return _F32.unpack(_F32.pack(x))[0]
+
+
+#: MAVSDK's degrees-to-radians factor: ``M_PI / 180`` as a ``float``
+_DEG_TO_RAD_F32 = _f32(math.pi / 180.0)
+
+
+def mavsdk_attitude_quaternion(roll_deg: float, pitch_deg: float, yaw_deg: float) -> tuple[float, float, float, float]:
+    """The (w, x, y, z) quaternion MAVSDK 4.1 sends in SET_ATTITUDE_TARGET for these Euler
+    angles (degrees, as ``Offboard.Attitude`` takes them), each component a ``float`` value.
+
+    The angles become ``float`` (MAVSDK's ``Attitude`` holds floats), then radians in ``float``
+    (the exact product of two floats is a double, so rounding it once is the float product), then
+    half-angle cosines and sines in ``double`` (the same C library functions as MAVSDK's) and the
+    products in MAVSDK's order, rounded to ``float`` last."""
+    k = _DEG_TO_RAD_F32
+    r, p, y = _f32(_f32(roll_deg) * k), _f32(_f32(pitch_deg) * k), _f32(_f32(yaw_deg) * k)
+    cr, sr = math.cos(r / 2.0), math.sin(r / 2.0)
+    cp, sp = math.cos(p / 2.0), math.sin(p / 2.0)
+    cy, sy = math.cos(y / 2.0), math.sin(y / 2.0)
+    return (_f32(cr * cp * cy + sr * sp * sy), _f32(sr * cp * cy - cr * sp * sy),
+            _f32(cr * sp * cy + sr * cp * sy), _f32(cr * cp * sy - sr * sp * cy))
 
 
 #: each byte value with its bits in reverse order (``bytes.translate`` table)

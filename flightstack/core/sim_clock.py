@@ -27,6 +27,16 @@ The protocol (bridge side in ``sim_px4_bridge/lockstep.py``):
 5. Acks may be batched (an ack of step N covers all ticks up to N). For reproducibility, do
    not ack a tick while a MAVLink command decided at that tick is still unsent (await the
    MAVSDK call, e.g. ``action.arm()``, then ack: the bridge answers commands while waiting).
+6. *Acks by UDP.* The bridge also takes acks as UDP datagrams (the same 20 bytes, one ack a
+   datagram) on a loopback port of its own, which every frame message names (the item on
+   ``<clock_key>/ack/udp``, ``ack_udp_key``, before the tick: ``b"udp/127.0.0.1:PORT"``,
+   ``decode_ack_address``) and its ready report gives (``ack_udp_port``). A frame client that
+   reads it may send its acks there instead of on ``<clock_key>/ack``: the bridge waits on that
+   socket itself, so an ack is one datagram from the stack's loop to the bridge's ``select``
+   (no Zenoh hop, no callback thread), and a setpoint sent before it (UDP on loopback, delivered
+   within ``sendto``) is in the bridge's MAVLink socket before the ack is in its ack socket. Use
+   one path from the first ack on (a leaving ack by UDP must not overtake a Zenoh ack still on
+   its way). Acks on ``<clock_key>/ack`` are accepted too, from any client.
 
 A lockstep stack takes the ticks (and the frame's samples and ground truth) from the frame
 messages on ``<clock_key>/frame`` (below): the same payloads, one message a frame.
@@ -37,8 +47,11 @@ Payloads (little-endian):
   ``FLAG_TICK_LOCKSTEP``: the bridge is waiting for acks; bit 1 ``FLAG_TICK_FINAL``: the bridge
   is shutting down), step (u64, physics steps since start), t (f64, sim seconds), speed (f64,
   the ``--speed`` target, 0 = as fast as possible).
-* ack (``sim/clock/ack``), 20 bytes ``<2sBBQd``: ``b"CA"``, version 1, flags (bit 0
-  ``FLAG_ACK_LEAVING``), step (u64, the tick's step), t (f64, the tick's time).
+* ack (``sim/clock/ack``, or a UDP datagram to the announced port), 20 bytes ``<2sBBQd``:
+  ``b"CA"``, version 1, flags (bit 0 ``FLAG_ACK_LEAVING``), step (u64, the tick's step), t (f64,
+  the tick's time).
+* the UDP ack address (an item of the frame messages only, key ``<clock_key>/ack/udp``): ASCII
+  ``udp/<host>:<port>``, the host a loopback address.
 
 Use in the flight stack (a Zenoh callback runs on a Zenoh thread: hand ticks to the loop)::
 
@@ -63,7 +76,8 @@ import orjson
 __all__ = ["CLOCK_VERSION", "ClockTick", "ClockAck", "encode_tick", "decode_tick", "encode_ack",
            "decode_ack", "ack_key", "SimClock", "FLAG_TICK_LOCKSTEP", "FLAG_TICK_FINAL",
            "FLAG_ACK_LEAVING", "ClockDecodeError", "truth_key", "encode_truth", "decode_truth", "frame_key",
-           "encode_frame", "decode_frame", "FRAME_VERSION"]
+           "encode_frame", "decode_frame", "FRAME_VERSION", "ack_udp_key", "encode_ack_address",
+           "decode_ack_address"]
 
 CLOCK_VERSION = 1
 FLAG_TICK_LOCKSTEP = 0x01
@@ -96,6 +110,35 @@ class ClockAck:
 def ack_key(clock_key: str) -> str:
     """Where acks go: ``<clock_key>/ack``."""
     return clock_key.rstrip("/") + "/ack"
+
+
+def ack_udp_key(clock_key: str) -> str:
+    """The frame item naming the bridge's UDP ack port: ``<clock_key>/ack/udp`` (rule 6)."""
+    return ack_key(clock_key) + "/udp"
+
+
+#: the hosts a UDP ack address may name: the bridge's acks never leave the machine
+_LOOPBACK_HOSTS = ("127.0.0.1", "::1", "localhost")
+
+
+def encode_ack_address(host: str, port: int) -> bytes:
+    """The ``<clock_key>/ack/udp`` item's payload: ``b"udp/<host>:<port>"``."""
+    return f"udp/{host}:{int(port)}".encode()
+
+
+def decode_ack_address(data: bytes | bytearray | memoryview) -> tuple[str, int]:
+    """``(host, port)`` of a ``<clock_key>/ack/udp`` item; ``ClockDecodeError`` unless it is
+    ``udp/<loopback host>:<port>`` with a port in 1..65535."""
+    try:
+        text = bytes(data).decode("ascii")
+    except UnicodeDecodeError:
+        raise ClockDecodeError("UDP ack address is not ASCII") from None
+    proto, _, addr = text.partition("/")
+    host, _, port = addr.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if proto != "udp" or host not in _LOOPBACK_HOSTS or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ClockDecodeError(f"UDP ack address {text!r}: expected udp/<loopback host>:<port>")
+    return host, int(port)
 
 
 def encode_tick(tick: ClockTick) -> bytes:

@@ -308,13 +308,19 @@ class Mission:
             return
         self.takeoff.climb_from(now, self.hold_pos)
 
-    @staticmethod
-    async def _wait_wall(pred: Callable[[], bool], timeout_s: float) -> bool:
+    async def _wait_wall(self, pred: Callable[[], bool], timeout_s: float) -> bool:
+        """Until ``pred()`` (a vehicle state by telemetry) holds, at most ``timeout_s`` of wall time:
+        looked at on every telemetry update (``Vehicle.state_changed``) and at least every 10 ms."""
         w0 = time.monotonic()
+        changed = getattr(self.vehicle, "state_changed", None)
         while not pred():
-            if time.monotonic() - w0 > timeout_s:
+            left = timeout_s - (time.monotonic() - w0)
+            if left < 0.0:
                 return False
-            await asyncio.sleep(0.01)
+            if changed is not None:
+                await changed(min(left, 0.01))
+            else:
+                await asyncio.sleep(0.01)
         return True
 
     # ---------------------------------------------------------------- the control step
@@ -749,9 +755,7 @@ class Mission:
             await self._try(now, "disarm", lambda: self.vehicle.disarm())
         if self._offboard_started:
             await self._try(now, "offboard_stop", lambda: self.vehicle.offboard_stop())
-            w0 = time.monotonic()
-            while self.vehicle.state.flight_mode == "OFFBOARD" and time.monotonic() - w0 < 3.0:
-                await asyncio.sleep(0.05)
+            await self._wait_wall(lambda: self.vehicle.state.flight_mode != "OFFBOARD", 3.0)
         self.log.log("/event", self.clock.now(), {"event": "handed_to_px4", "flight_mode": self.vehicle.state.flight_mode,
                                                   "armed": self.vehicle.state.armed})
 

@@ -512,16 +512,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-dir", default="logs")
     p.add_argument("--timeout", type=float, default=300.0, help="wall seconds for the whole mission")
     p.add_argument("--closed-loop", action="store_true", help="fly the approach closed loop (flightstack run --closed-loop)")
+    p.add_argument("--zenoh-acks", action="store_true",
+                   help="the stack acks the bridge's ticks on Zenoh (sim/clock/ack), not by UDP (the bridge names no "
+                        "UDP ack port): the same mission, the slower path a third-party lockstep client takes")
     p.add_argument("--allow-untrained-mission", action="store_true",
                    help="fly the policy on mission values it was not trained for (flightstack run --allow-untrained-mission)")
     return p
 
 
 def _prepare_stack() -> None:
-    """Import the flight stack (``flightstack run`` and everything it loads: about a second),
-    while the bridge boots in its own process."""
+    """Import the flight stack (``flightstack run`` and everything it loads), while the bridge
+    boots in its own process: also what the stack imports only when it first needs it (the MCAP
+    writer, Zenoh, MAVSDK and its plugins: about 0.1 s), which would otherwise come after the
+    bridge is ready, the flight log's and MAVSDK's while simulated time is held."""
     import flightstack.app.cli  # noqa: F401  (deferred: this is where the stack loads)
     import flightstack.app.commands  # noqa: F401  (deferred: as above)
+    import zenoh  # noqa: F401  (the ingest's session: flightstack.core.zenoh_config imports it when it opens one)
+    from flightstack.adapters import flightlog, vehicle  # deferred: as above, while the bridge boots
+
+    flightlog.preload()
+    vehicle.preload()
 
 
 async def _fly(args, hooks: SimHooks) -> int:
@@ -559,7 +569,8 @@ def run(args) -> int:
     bridge = BridgeProcess(
         config=Path(args.config).resolve(), speed=args.speed, seed=args.seed,
         faults=Path(args.faults).resolve() if args.faults else None, gui=args.gui, exit_on_disarm=True,
-        wait_for_ack_s=60.0, quiet=True, extra=["--exit-delay", f"{EXIT_DELAY_S:g}"],
+        wait_for_ack_s=60.0, quiet=True,
+        extra=["--exit-delay", f"{EXIT_DELAY_S:g}"] + (["--no-udp-acks"] if args.zenoh_acks else []),
         # the stack holds the bridge while it awaits wall-time things (MAVSDK discovery,
         # commands, the first heartbeats): a loaded machine must not make the bridge give up
         # on it and run free (that would make the outcome depend on the load)

@@ -283,6 +283,36 @@ def test_same_seed_same_outcome_with_a_cpu_hog(tmp_path):
           f"\ndistance {math.dist(pa, pb) * 1e3:.3f} mm")
 
 
+def _mission(log_dir, *extra: str) -> dict:
+    """The main job (the bundled policy, closed loop, seed 0) as ``sim-mission`` runs it."""
+    r = subprocess.run([sys.executable, "-u", "-m", "sim_px4_bridge.sitl.mission", "--config",
+                        "mission_configs/nominal.toml", "--policy", "policies/sacfd_AA-_chain_nominal_s0.onnx",
+                        "--closed-loop", "--seed", "0", "--speed", "0", "--log-dir", str(log_dir), *extra],
+                       cwd=Path(__file__).resolve().parents[2], capture_output=True, text=True, timeout=240)
+    js = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+    assert js, r.stdout[-2000:] + r.stderr[-2000:]
+    return json.loads(js[-1])
+
+
+def test_a_flight_acked_by_udp_is_the_flight_acked_on_zenoh(tmp_path):
+    """Acks by UDP to the port the bridge's frames name (``sim_clock`` rule 6, the default) and
+    acks on ``sim/clock/ack`` (``sim-mission --zenoh-acks``: the bridge names no port) are the
+    same handshake: the same mission, bit for bit (its summary, and the flight log's ground truth,
+    setpoints, estimates and phases, record for record)."""
+    udp = _mission(tmp_path / "udp")
+    zen = _mission(tmp_path / "zenoh", "--zenoh-acks")
+    assert "(first ack for step 0, t=0.000 s, by UDP)" in Path(udp["bridge_log"]).read_text()
+    zenoh_log = Path(zen["bridge_log"]).read_text()
+    assert "(first ack for step 0, t=0.000 s, on Zenoh)" in zenoh_log and "by UDP" not in zenoh_log
+    wall = {"wall_time_s", "wall_marks_s", "log", "bridge_log"}
+    assert {k: v for k, v in udp.items() if k not in wall} == {k: v for k, v in zen.items() if k not in wall}
+    assert udp["outcome"] == "perched"
+    topics = ("/truth", "/setpoint", "/phase", "/descent", "/estimate/drone", "/estimate/weight", "/mocap/drone")
+    a = [(t, rec) for t, rec in read_log(udp["log"]) if t in topics]
+    b = [(t, rec) for t, rec in read_log(zen["log"]) if t in topics]
+    assert len(a) > 1000 and a == b
+
+
 def test_exit_on_disarm_after_a_landed_disarm():
     with BridgeProcess(speed=1, extra=["--exit-on-disarm", "--exit-delay", "0.5", "--duration", "30"]) as bridge:
         c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{bridge.ports.listen}", source_system=255,

@@ -193,6 +193,39 @@ def test_a_setpoint_call_returns_once_its_datagram_left_and_the_match_reads_the_
         peer.close()
 
 
+def test_what_came_before_the_link_started_is_dropped_but_its_sender_hears_mavsdk_at_once():
+    """A socket bound early (``Vehicle.open``) keeps what the autopilot sent before ``connect``:
+    the link drops it (MAVSDK sees what it would have seen with the socket bound at ``connect``),
+    keeps its sender as the peer and sends MAVSDK's held heartbeat there as it starts, so an
+    autopilot that greets a new peer is discovered at once."""
+    import socket
+    import threading
+
+    from flightstack.adapters.vehicle import _RawUdpLink
+    from sim_px4_bridge.sitl.ports import free_ports
+
+    port, ap_port = free_ports(2)
+    autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    autopilot.bind(("127.0.0.1", ap_port))
+    autopilot.settimeout(1.0)
+    link = _RawUdpLink("127.0.0.1", port)
+    delivered: list[bytes] = []
+    got_new = threading.Event()
+    try:
+        link.send(b"mavsdk heartbeat")  # no peer yet: held
+        for k in range(3):
+            autopilot.sendto(b"early %d" % k, ("127.0.0.1", port))
+        link.start(lambda data: (delivered.append(data), got_new.set()))
+        assert link.peer == ("127.0.0.1", ap_port)
+        assert autopilot.recv(1024) == b"mavsdk heartbeat"
+        autopilot.sendto(b"after the start", ("127.0.0.1", port))
+        assert got_new.wait(1.0)
+        assert delivered == [b"after the start"]
+    finally:
+        link.close()
+        autopilot.close()
+
+
 def test_close_waits_for_a_command_in_flight_and_a_stuck_one_cannot_keep_the_process_alive(tmp_path):
     """The offboard_denied hang: a MAVSDK call in flight when MAVSDK is destroyed never returns,
     and a ThreadPoolExecutor worker blocked in it was joined at exit, for ever."""

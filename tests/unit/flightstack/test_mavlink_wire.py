@@ -12,7 +12,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav2  # noqa: E402
 
 from flightstack.core.mavlink_wire import (  # noqa: E402
-    TYPE_MASK_POS_VEL_ACC_YAW, TYPE_MASK_POS_VEL_YAW, Mav2Frames, crc_x25,
+    TYPE_MASK_POS_VEL_ACC_YAW, TYPE_MASK_POS_VEL_YAW, Mav2Frames, crc_x25, mavsdk_attitude_quaternion,
 )
 
 
@@ -54,3 +54,20 @@ def test_frames_are_pymavlinks_bytes_through_the_sequence_wrap(seed):
 def test_crc_is_mavlinks():
     # the check value of CRC-16/MCRF4XX
     assert crc_x25(b"123456789") == 0x6F91
+
+
+def test_mavsdks_attitude_quaternion_is_the_euler_angles_in_float():
+    """``mavsdk_attitude_quaternion``: the attitude of the angles (to float precision), each
+    component a float value; MAVSDK's own bytes are compared in
+    ``tests/integration/test_mavsdk_attitude_frames.py``."""
+    from flightstack.core.frames import euler_to_quat, quat_to_euler
+
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        r, p, y = rng.uniform(-30, 30), rng.uniform(-30, 30), rng.uniform(-180, 180)
+        q = mavsdk_attitude_quaternion(r, p, y)
+        assert all(f32(c) == c for c in q)
+        exact = euler_to_quat(*(math.radians(a) for a in (r, p, y)))
+        assert max(abs(a - b) for a, b in zip(q, exact)) < 1e-6
+        assert quat_to_euler(q) == pytest.approx(tuple(math.radians(a) for a in (r, p, y)), abs=1e-5)
+    assert mavsdk_attitude_quaternion(0.0, 0.0, 0.0) == (1.0, 0.0, 0.0, 0.0)
