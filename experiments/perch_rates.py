@@ -21,7 +21,7 @@ from pathlib import Path
 from flightstack.core.overrides import mission_config
 from sim_px4_bridge.training.evaluate import evaluate
 from sim_px4_bridge.training.policies import load_policy
-from sim_px4_bridge.training.provenance import trained_action_mode
+from sim_px4_bridge.training.provenance import trained_task
 from sim_px4_bridge.training.train import untrained_sac
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -42,9 +42,9 @@ def main() -> int:
         card = Path(z).with_suffix(".json")
         sets = json.loads(card.read_text()).get("sets") or {} if card.exists() else {}
         cfg = mission_config(None, sets)
-        mode = trained_action_mode(z)  # a box model is flown with box actions
-        if mode is not None:
-            cfg = cfg.replace(training={"action_mode": mode})
+        task = trained_task(z)  # a box model is flown with box actions, each with its own observation
+        if task:
+            cfg = cfg.replace(training=task)
         agents.append((Path(z).stem, cfg, lambda cfg, z=z: load_policy(z, cfg)))
     results = []
     for name, cfg, make in agents:

@@ -2,7 +2,8 @@
 
 The graph (SB3's documented export: wrap the policy, call it with ``deterministic=True``, export
 with ``torch.onnx.export`` at the exporter's current opset) computes, for observations
-``[batch, 5]``::
+``[batch, n]`` (the env's ``[training] observation_mode``: ``n`` = 5 for ``"paper"``, 8 for
+``"path"``, ``flightstack.core.policy_contract.observation_layout``, recorded in the contract)::
 
     obs      = clip(observation, obs_low, obs_high)    # the env clips its observations the same way
     action   = policy(obs, deterministic=True)         # tanh-squashed, in [-1, 1]^3 (SB3's actor)
@@ -44,7 +45,7 @@ from flightstack.core.config import MissionConfig, to_dict
 from flightstack.core.policy_contract import (
     ACTION_LAYOUT,
     INPUT_NAME,
-    OBSERVATION_LAYOUT,
+    OBSERVATION_MODES,
     OFFSET_FORMULA,
     RESCALING_FORMULA,
     OUTPUT_ACTION,
@@ -55,6 +56,7 @@ from flightstack.core.policy_contract import (
     Probe,
     accepted_ranges_for,
     contract_to_metadata,
+    observation_layout,
 )
 from flightstack.planning.policy import load_policy
 from policy_export.errors import ExportError
@@ -66,7 +68,6 @@ from sim_px4_bridge.training.rollout import rollout
 __all__ = ["export_policy", "ExportResult", "default_env_factory", "build_actor_module", "fly_episode"]
 
 EXPORTER = "policy_export 1"
-N_OBS = len(OBSERVATION_LAYOUT)
 N_ACT = len(ACTION_LAYOUT)
 
 
@@ -142,10 +143,10 @@ def _quiet_torch_export():
             lg.setLevel(lv)
 
 
-def _to_onnx(module: Any, opset: int | None, where: str) -> Any:
+def _to_onnx(module: Any, opset: int | None, where: str, n_obs: int) -> Any:
     import torch as th
 
-    dummy = th.zeros(2, N_OBS, dtype=th.float32)
+    dummy = th.zeros(2, n_obs, dtype=th.float32)
     with _quiet_torch_export() as buf:
         try:
             prog = th.onnx.export(
@@ -190,6 +191,17 @@ def _action_mode(env: Any) -> str:
     return str(getattr(tc, "action_mode", "box"))
 
 
+def _observation_mode(env: Any, where: str) -> str:
+    """The env's observation mode (``[training] observation_mode``; an env without one makes the
+    paper's observation), refused if this flight stack cannot make it."""
+    tc = getattr(getattr(env, "config", None), "training", None)
+    mode = str(getattr(tc, "observation_mode", "paper"))
+    if mode not in OBSERVATION_MODES:
+        raise ExportError(f"{where}: the env's observation_mode {mode!r}: the flight stack makes "
+                          f"{', '.join(OBSERVATION_MODES)}")
+    return mode
+
+
 def _graph_output(env: Any, action: np.ndarray) -> np.ndarray:
     """What the graph's ``waypoint_m`` must give for ``action``: the env's ``action_output``
     (the waypoint for a box env, the requested step for an offset one)."""
@@ -209,12 +221,14 @@ def _output_map_of(env: Any, where: str) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _check_spaces(model: Any, env: Any, where: str) -> tuple[np.ndarray, np.ndarray]:
+def _check_spaces(model: Any, env: Any, where: str, obs_mode: str) -> tuple[np.ndarray, np.ndarray]:
     os_, as_ = model.observation_space, model.action_space
-    if getattr(os_, "shape", None) != (N_OBS,):
+    layout = observation_layout(obs_mode)
+    if getattr(os_, "shape", None) != (len(layout),):
         raise ExportError(
-            f"{where}: the model's observation shape is {getattr(os_, 'shape', None)}: the flight stack feeds "
-            f"({N_OBS},) = ({', '.join(f.name for f in OBSERVATION_LAYOUT)})")
+            f"{where}: the model's observation shape is {getattr(os_, 'shape', None)}: with observation_mode "
+            f"{obs_mode!r} (the env's [training]) the flight stack feeds ({len(layout)},) = "
+            f"({', '.join(f.name for f in layout)}): wrong config?")
     if getattr(as_, "shape", None) != (N_ACT,):
         raise ExportError(f"{where}: the model's action shape is {getattr(as_, 'shape', None)}: the flight stack "
                           f"reads ({N_ACT},) = a waypoint (x, y, z)")
@@ -304,7 +318,10 @@ def export_policy(
     where = str(info.path)
     env = (env_factory or default_env_factory)(cfg)
     try:
-        obs_lo, obs_hi = _check_spaces(model, env, where)
+        obs_mode = _observation_mode(env, where)
+        layout = observation_layout(obs_mode)
+        n_obs = len(layout)
+        obs_lo, obs_hi = _check_spaces(model, env, where, obs_mode)
         out_min, out_max = _output_map_of(env, where)
         mode = _action_mode(env)
         if mode == "offset":  # the waypoints stay in the env's box; the graph gives the step
@@ -315,7 +332,8 @@ def export_policy(
         interval = float(getattr(env, "interval", cfg.training.waypoint_interval_s))
         max_steps = int(getattr(env, "max_steps", cfg.training.max_steps))
         say(f"model {info.path.name}: {name}, {info.num_timesteps} timesteps, seed {prov['seed']}; "
-            f"box {box_min.tolist()} .. {box_max.tolist()} m; {max_steps} waypoints x {interval:g} s")
+            f"box {box_min.tolist()} .. {box_max.tolist()} m; {max_steps} waypoints x {interval:g} s; "
+            f"observation {obs_mode} ({n_obs} numbers)")
         if prov["code_changed_since_training"]:
             say(f"note: changed since the model was trained (the parity episodes fly today's code): "
                 f"{', '.join(prov['code_changed_since_training'])}")
@@ -336,7 +354,7 @@ def export_policy(
             e["_act"] = sb3_act
         real_obs = np.concatenate([e["observations"] for e in sb3_eps]).astype(np.float32)
         rng = np.random.default_rng(prov["seed"] + 12345)
-        rand_obs = rng.uniform(obs_lo, obs_hi, size=(int(n_random), N_OBS)).astype(np.float32)
+        rand_obs = rng.uniform(obs_lo, obs_hi, size=(int(n_random), n_obs)).astype(np.float32)
         say(f"parity set: {len(rand_obs)} random observations inside the bounds + {len(real_obs)} from "
             f"{len(sb3_eps)} SB3 episodes (seeds {episode_seed}..{episode_seed + len(sb3_eps) - 1})")
 
@@ -346,7 +364,7 @@ def export_policy(
         probes = tuple(Probe(tuple(float(v) for v in o), tuple(float(v) for v in w)) for o, w in zip(pick, pick_wp))
 
         obs_fields = tuple(FieldSpec(f.name, f.unit, float(lo), float(hi), f.doc)
-                           for f, lo, hi in zip(OBSERVATION_LAYOUT, obs_lo, obs_hi))
+                           for f, lo, hi in zip(layout, obs_lo, obs_hi))
         act_fields = tuple(FieldSpec(f.name, f.unit, float(lo), float(hi), f.doc)
                            for f, lo, hi in zip(ACTION_LAYOUT, box_min, box_max))
         trained = to_dict(cfg)
@@ -354,7 +372,7 @@ def export_policy(
         trained["env"] = {"class": f"{type(env).__module__}.{type(env).__name__}",
                           "waypoint_interval_s_effective": interval, "max_steps": max_steps,
                           "observation_clipped_to_bounds": True}
-        graph_proto = _to_onnx(module, opset, where)
+        graph_proto = _to_onnx(module, opset, where, n_obs)
         opset_used = max((o.version for o in graph_proto.opset_import if o.domain in ("", "ai.onnx")), default=None)
         contract = PolicyContract(
             algorithm=name,
@@ -367,6 +385,7 @@ def export_policy(
             waypoint_interval_s=interval,
             max_steps=max_steps,
             action_mode=mode,
+            observation_mode=obs_mode,
             rescaling_formula=OFFSET_FORMULA if mode == "offset" else RESCALING_FORMULA,
             trained=trained,
             accepted=accepted_ranges_for(trained),
@@ -385,7 +404,8 @@ def export_policy(
             for k, v in contract_to_metadata(c).items():
                 entry = proto.metadata_props.add()
                 entry.key, entry.value = k, v
-            proto.doc_string = (f"Tethered-perching policy ({c.algorithm}): observation [batch,5] -> "
+            proto.doc_string = (f"Tethered-perching policy ({c.algorithm}): observation [batch,{len(c.observation)}] "
+                                f"({c.observation_mode}) -> "
                                 f"waypoint_m [batch,3] world ENU m, action [batch,3]. Contract in metadata "
                                 f"'tethered_perching.policy'.")
             try:

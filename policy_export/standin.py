@@ -27,7 +27,8 @@ class StandInPerchingEnv(gym.Env):
     def __init__(self, config: MissionConfig | None = None) -> None:
         super().__init__()
         cfg = config if config is not None else MissionConfig()
-        self.config = cfg = cfg.replace(training={"action_mode": "box"})  # its actions name places
+        # its actions name places, and it makes the paper's observation
+        self.config = cfg = cfg.replace(training={"action_mode": "box", "observation_mode": "paper"})
         tc = cfg.training
         self.branch = np.asarray(cfg.branch.position_m, dtype=np.float64)
         self.act_lo = np.asarray(tc.action_min_m, dtype=np.float64)

@@ -368,6 +368,18 @@ class TrainingConfig:
     hand_over_ends_episode: bool = _f(False, doc="with hand_over_at_target_wraps: the episode ends at the hand-over "
                                       "(the verdict's descent check then flies the mission's settle and descent from "
                                       "there) and the steps it cuts off are paid at the hand-over step's reward")
+    observation_mode: str = _f("paper", doc="what the policy sees (flightstack.core.policy_contract.observation_layout, "
+                               "recorded in the exported contract): paper = drone position, wraps, progress; path = "
+                               "those and the path's own velocity (the step flown to the current waypoint over the "
+                               "interval, m/s, bounds +-waypoint_step_max_m / interval): with the offset action the "
+                               "step flown depends on the previous one (waypoint_accel_max_mps2), which the paper's "
+                               "observation does not hold; needs action_mode = offset", choices=("paper", "path"))
+    abort_on_tracking_error: bool = _f(False, doc="end the episode where the flight stack's closed loop would abort "
+                                       "its approach: the drone farther than [approach] tracking_error_max_m from the "
+                                       "path commanded over the last [approach] tracking_lag_s "
+                                       "(flightstack.mission.closed_loop.commanded_path_error), checked while the "
+                                       "policy flies; a failure (info tracking_abort, success false), charged "
+                                       "terminal_penalty_per_remaining_step as any early end")
     terminal_penalty_per_remaining_step: float = _f(-2.5, -100.0, 0.0, "", "charged per step an early termination cuts off (chosen: below phase I's worst step)")
 
 
@@ -552,6 +564,9 @@ def _cross_checks(cfg: MissionConfig, src: str) -> None:
         if tr.scale_sampling == "log_uniform" and lo <= 0.0:
             raise ConfigError(f"{src}: [training] {name} = {[lo, hi]}: scale_sampling = \"log_uniform\" needs "
                               "both bounds > 0")
+    if tr.observation_mode == "path" and tr.action_mode != "offset":
+        raise ConfigError(f"{src}: [training] observation_mode = \"path\" needs action_mode = \"offset\" (the path "
+                          f"observation is the velocity of the path an offset action makes; a box action has none)")
     _check_ros2_mocap(cfg.mocap, src)
     if cfg.approach.mean_speed_min_mps > cfg.approach.mean_speed_max_mps:
         raise ConfigError(f"{src}: [approach] mean_speed_min_mps must not exceed mean_speed_max_mps")

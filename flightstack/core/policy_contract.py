@@ -15,12 +15,22 @@ Storage: two ``metadata_props`` entries.
   with a clear message instead of a confusing key error);
 * ``tethered_perching.policy`` = the JSON document of ``PolicyContract.to_dict()``.
 
-The graph itself: one float32 input ``observation`` of shape ``[batch, 5]`` and two float32
+The graph itself: one float32 input ``observation`` of shape ``[batch, n]`` (``n`` the length of
+``observation_layout(observation_mode)``: 5 for ``"paper"``, 8 for ``"path"``) and two float32
 outputs of shape ``[batch, 3]``: ``waypoint_m`` (the next waypoint, absolute, world ENU, metres:
 the rescaling from the actor's [-1, 1] to the action box is done *inside the graph*) and
 ``action`` (the env's action, in the env's action space [-1, 1]^3, which is what ``env.step``
 takes and what SB3's ``predict`` returns). The box and the formula are in the metadata too, so a
 reader can check the graph against them (the flight stack does, on the stored probe vectors).
+
+The observation is defined here once (``observation_layout`` and its builder ``policy_observation``):
+the training env, the flight stack's closed loop and the open-loop rollout all make it with
+``policy_observation``, so what a policy was trained on and what it is fed in flight cannot drift
+apart. ``"paper"`` is the paper's ``[x, y, z, wraps, progress]``; ``"path"`` appends the path's own
+velocity (the previous step of the path over the waypoint interval): with an ``"offset"`` action
+each step flown is the previous step moved toward the requested one by at most the acceleration
+bound, so what an action does depends on the previous step, which the paper's observation does
+not contain.
 """
 
 from __future__ import annotations
@@ -42,10 +52,15 @@ __all__ = [
     "OUTPUT_WAYPOINT",
     "OUTPUT_ACTION",
     "OBSERVATION_LAYOUT",
+    "OBSERVATION_MODES",
+    "PATH_VELOCITY_LAYOUT",
     "ACTION_LAYOUT",
     "PARITY_TOLERANCE",
     "FieldSpec",
     "Probe",
+    "observation_layout",
+    "policy_observation",
+    "task_progress",
     "PolicyContract",
     "contract_from_metadata",
     "contract_to_metadata",
@@ -88,6 +103,58 @@ OBSERVATION_LAYOUT: tuple[FieldSpec, ...] = (
     FieldSpec("wraps", "turns", doc="wrap count w(t) of the weight about the branch (flightstack.core.wraps)"),
     FieldSpec("progress", "1", doc="task progress eta = waypoints flown so far / max_steps, in [0, 1]"),
 )
+
+#: What ``observation_mode = "path"`` appends to the paper's observation, in this order: the
+#: path's own velocity, the step flown to the current waypoint over the waypoint interval (zero at
+#: the start: every path starts at rest). The flight stack knows it exactly (it commands the path).
+PATH_VELOCITY_LAYOUT: tuple[FieldSpec, ...] = (
+    FieldSpec("path_vx", "m/s", doc="path velocity x: the previous step of the path / waypoint interval, world ENU"),
+    FieldSpec("path_vy", "m/s", doc="path velocity y: the previous step of the path / waypoint interval, world ENU"),
+    FieldSpec("path_vz", "m/s", doc="path velocity z: the previous step of the path / waypoint interval, world ENU"),
+)
+
+#: The observations this flight stack can make (``[training] observation_mode``, the contract's
+#: ``observation_mode``; a contract without one is ``"paper"``).
+OBSERVATION_MODES: tuple[str, ...] = ("paper", "path")
+LEGACY_OBSERVATION_MODE = "paper"
+
+
+def observation_layout(mode: str) -> tuple[FieldSpec, ...]:
+    """The observation's fields for ``mode`` (``OBSERVATION_MODES``), in the order the network sees them."""
+    if mode == "paper":
+        return OBSERVATION_LAYOUT
+    if mode == "path":
+        return OBSERVATION_LAYOUT + PATH_VELOCITY_LAYOUT
+    raise ValueError(f"observation mode {mode!r}: one of {', '.join(OBSERVATION_MODES)}")
+
+
+def task_progress(k: int, max_steps: int) -> float:
+    """The observation's progress for waypoint index ``k`` of a ``max_steps`` horizon: k / max_steps,
+    at most 1 (a closed loop can run past the trained horizon)."""
+    return min(1.0, k / max(1, max_steps))
+
+
+def policy_observation(mode: str, position: Sequence[float], wraps: float, progress: float,
+                       previous_step: Sequence[float] | None = None,
+                       interval_s: float | None = None) -> tuple[float, ...]:
+    """The policy's observation, the one definition (env, closed loop, open-loop rollout).
+
+    ``position``: the drone's position (world ENU, m; as the caller measures it: mocap in the env
+    and in flight, the previous waypoint in the open-loop rollout); ``wraps``: the wrap count;
+    ``progress``: ``task_progress(k, max_steps)``; ``previous_step``: the step flown to the current
+    waypoint (m, zero at the start) and ``interval_s`` the waypoint interval, used by ``"path"``
+    only. Plain floats, unclipped (the env clips to its bounds, the exported graph does the same).
+    """
+    obs = (float(position[0]), float(position[1]), float(position[2]), float(wraps), float(progress))
+    if mode == "paper":
+        return obs
+    if mode == "path":
+        if previous_step is None or interval_s is None or not interval_s > 0:
+            raise ValueError(f"the path observation needs the previous step and a positive interval "
+                             f"(got {previous_step!r}, {interval_s!r})")
+        return obs + tuple(float(previous_step[i]) / float(interval_s) for i in range(3))
+    raise ValueError(f"observation mode {mode!r}: one of {', '.join(OBSERVATION_MODES)}")
+
 
 #: What ``waypoint_m`` holds, in this order.
 ACTION_LAYOUT: tuple[FieldSpec, ...] = (
@@ -147,6 +214,7 @@ class PolicyContract:
     schema: str = SCHEMA_NAME
     schema_version: int = SCHEMA_VERSION
     action_mode: str = LEGACY_ACTION_MODE  # "box" or "offset" (flightstack.core.waypoint_step)
+    observation_mode: str = LEGACY_OBSERVATION_MODE  # OBSERVATION_MODES: what ``observation`` lays out
 
     @property
     def horizon_s(self) -> float:
@@ -180,7 +248,11 @@ class PolicyContract:
 
     def validate(self, where: str = "<contract>") -> "PolicyContract":
         """Internal consistency: layouts as the flight stack expects, bounds ordered, finite."""
-        _check_layout(self.observation, OBSERVATION_LAYOUT, "observation", where)
+        if self.observation_mode not in OBSERVATION_MODES:
+            raise PolicyError(f"{where}: metadata observation_mode = {self.observation_mode!r}: this flight stack "
+                              f"knows {', '.join(OBSERVATION_MODES)}")
+        layout = observation_layout(self.observation_mode)
+        _check_layout(self.observation, layout, "observation", where, f" for observation_mode {self.observation_mode!r}")
         _check_layout(self.action, ACTION_LAYOUT, "action", where)
         for name, vec, n in (
             ("action_normalized_low", self.action_normalized_low, 3),
@@ -205,6 +277,9 @@ class PolicyContract:
         if self.action_mode not in ACTION_MODES:
             raise PolicyError(f"{where}: metadata action_mode = {self.action_mode!r}: this flight stack knows "
                               f"{', '.join(ACTION_MODES)}")
+        if self.observation_mode == "path" and self.action_mode != "offset":
+            raise PolicyError(f"{where}: metadata observation_mode = 'path' with action_mode = {self.action_mode!r}: "
+                              f"the path observation is the velocity of an offset policy's path")
         if self.action_mode == "offset":
             tr = self.trained.get("training")
             try:
@@ -226,9 +301,11 @@ class PolicyContract:
         for section in ("vehicle", "tether", "weight", "branch"):
             if not isinstance(self.trained.get(section), dict):
                 raise PolicyError(f"{where}: metadata trained.{section} is missing")
-        for p in self.probes:
-            if len(p.observation) != len(OBSERVATION_LAYOUT) or len(p.waypoint_m) != len(ACTION_LAYOUT):
-                raise PolicyError(f"{where}: metadata probe has the wrong length")
+        for i, p in enumerate(self.probes):
+            if len(p.observation) != len(layout) or len(p.waypoint_m) != len(ACTION_LAYOUT):
+                raise PolicyError(f"{where}: metadata probes[{i}] has {len(p.observation)} observation and "
+                                  f"{len(p.waypoint_m)} waypoint numbers: expected {len(layout)} "
+                                  f"(observation_mode {self.observation_mode!r}) and {len(ACTION_LAYOUT)}")
         return self
 
 
@@ -236,12 +313,12 @@ def _finite(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _check_layout(got: Sequence[FieldSpec], want: Sequence[FieldSpec], what: str, where: str) -> None:
+def _check_layout(got: Sequence[FieldSpec], want: Sequence[FieldSpec], what: str, where: str, note: str = "") -> None:
     got_names = [(f.name, f.unit) for f in got]
     want_names = [(f.name, f.unit) for f in want]
     if got_names != want_names:
         raise PolicyError(
-            f"{where}: {what} layout {got_names} does not match what the flight stack feeds/reads "
+            f"{where}: {what} layout {got_names} does not match what the flight stack feeds/reads{note} "
             f"{want_names} (names, order and units must be identical)"
         )
 
@@ -364,6 +441,7 @@ def contract_from_metadata(meta: Mapping[str, str], where: str) -> PolicyContrac
         schema=d["schema"],
         schema_version=d["schema_version"],
         action_mode=str(d.get("action_mode", LEGACY_ACTION_MODE)),
+        observation_mode=str(d.get("observation_mode", LEGACY_OBSERVATION_MODE)),
     )
     return c.validate(where)
 
@@ -590,7 +668,7 @@ def format_contract(c: PolicyContract, where: str = "") -> str:
         f"  graph: input {c.input_name!r} float32 [batch, {len(c.observation)}] -> "
         f"{c.output_waypoint!r} float32 [batch, {len(c.action)}] (world ENU m), "
         f"{c.output_action!r} float32 [batch, {len(c.action)}] (env action)",
-        f"  observation ({c.observation_frame}):",
+        f"  observation ({c.observation_mode}; {c.observation_frame}):",
     ]
     for i, f in enumerate(c.observation):
         lines.append(f"    [{i}] {f.name:<10} {f.unit:<6} [{_b(f.low)}, {_b(f.high)}]  {f.doc}")

@@ -10,9 +10,12 @@ the way it was trained: this module decides, on each control step, which waypoin
 What it does, per control step (``ClosedLoopApproach.update``):
 
 * the waypoint index is ``k = floor(t / interval)``, ``t`` the time since the approach began on
-  the injected clock. When ``k`` moves on, the policy is queried once with
-  ``[x, y, z, wraps, min(1, k / max_steps)]``: the drone's estimated position, the live wrap
-  count, the progress. With a 50 Hz step and a 0.05 s interval a query falls on every second
+  the injected clock. When ``k`` moves on, the policy is queried once with the observation of
+  its contract's ``observation_mode``, made by the env's own builder
+  (``flightstack.core.policy_contract.policy_observation``): ``[x, y, z, wraps, min(1, k / max_steps)]``,
+  the drone's estimated position, the live wrap count, the progress, and for ``"path"`` the
+  path's own velocity after them (the step flown to the current waypoint over the interval, zero
+  before the first). With a 50 Hz step and a 0.05 s interval a query falls on every second
   or third step (the steps at 0, 0.06, 0.10, 0.16, 0.20 s ...): ``eta`` stays exact, the
   waypoint starts up to one step late. When steps were missed (a stall), the skipped indices
   are counted, not queried late.
@@ -57,6 +60,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from flightstack.core.policy_contract import OBSERVATION_MODES, policy_observation, task_progress
 from flightstack.planning.planner import PlanError, check_action, check_waypoint
 from flightstack.core.waypoint_ff import FF_MODES, feedforward_settings, waypoint_feedforward
 from flightstack.core.waypoint_step import ACTION_MODES, StepLimits, next_waypoint, path_feedforward
@@ -95,6 +99,7 @@ class ClosedLoopSettings:
     step_limits: StepLimits | None = None  # the step rule's bounds (offset)
     box_min: tuple[float, float, float] = (-math.inf,) * 3  # offset: the waypoints stay in the policy's box
     box_max: tuple[float, float, float] = (math.inf,) * 3
+    observation_mode: str = "paper"  # what the policy is fed (policy_contract.observation_layout)
 
     def __post_init__(self) -> None:
         if not (self.interval_s > 0 and self.max_steps >= 1 and self.n_waypoints >= 1):
@@ -104,6 +109,11 @@ class ClosedLoopSettings:
             raise ValueError(f"closed loop: feed-forward mode {self.ff_mode!r}: one of {', '.join(FF_MODES)}")
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"closed loop: action mode {self.action_mode!r}: one of {', '.join(ACTION_MODES)}")
+        if self.observation_mode not in OBSERVATION_MODES:
+            raise ValueError(f"closed loop: observation mode {self.observation_mode!r}: one of "
+                             f"{', '.join(OBSERVATION_MODES)}")
+        if self.observation_mode == "path" and self.action_mode != "offset":
+            raise ValueError("closed loop: the path observation needs an offset policy (its path's velocity)")
         if self.action_mode == "offset" and self.step_limits is None:
             raise ValueError("closed loop: an offset policy needs its step limits (waypoint_step_max_m, "
                              "waypoint_accel_max_mps2)")
@@ -112,19 +122,22 @@ class ClosedLoopSettings:
     def from_config(cfg, policy=None, n_waypoints: int | None = None) -> "ClosedLoopSettings":
         """Timing and feed-forward (mode, clip) from the policy's own contract when it has one (an
         ``OnnxPolicy``), else the config's ``[training]``; the mission's flight volume, wrap target
-        and tracking lag."""
+        and tracking lag; the observation mode from the contract (a plain callable: its own
+        ``observation_mode`` attribute, else the config's ``[training]``)."""
         contract = getattr(policy, "contract", None)
         interval = contract.waypoint_interval_s if contract is not None else cfg.training.waypoint_interval_s
         horizon = contract.max_steps if contract is not None else cfg.training.max_steps
         ff_mode, ff_max, _src = feedforward_settings(cfg, contract)
         if contract is not None:  # a contract of before the action modes holds a box policy
             mode = getattr(contract, "action_mode", "box")
+            obs_mode = getattr(contract, "observation_mode", "paper")
             limits = contract.step_limits if mode == "offset" else None
             box = ((tuple(contract.box_min_m), tuple(contract.box_max_m)) if mode == "offset"
                    else ((-math.inf,) * 3, (math.inf,) * 3))
         else:  # a policy without a contract says what it names (scripted_policy: places), else the config
             tc = cfg.training
             mode = str(getattr(policy, "action_mode", tc.action_mode))
+            obs_mode = str(getattr(policy, "observation_mode", tc.observation_mode if mode == "offset" else "paper"))
             limits = StepLimits.from_training(tc, float(interval)) if mode == "offset" else None
             box = (tuple(tc.action_min_m), tuple(tc.action_max_m))
         return ClosedLoopSettings(
@@ -132,7 +145,7 @@ class ClosedLoopSettings:
             ff_mode=ff_mode, ff_max_mps=ff_max,
             volume_min=tuple(cfg.flight_volume.min_m), volume_max=tuple(cfg.flight_volume.max_m),
             target_wraps=float(cfg.wrapping.target_wraps), lag_s=float(cfg.approach.tracking_lag_s),
-            action_mode=mode, step_limits=limits, box_min=box[0], box_max=box[1])
+            action_mode=mode, step_limits=limits, box_min=box[0], box_max=box[1], observation_mode=obs_mode)
 
 
 @dataclass(frozen=True)
@@ -141,7 +154,7 @@ class ClosedLoopSetpoint:
 
     k: int  # waypoint index: the policy's k-th step
     t: float  # time since the approach began when it was queried
-    observation: tuple[float, ...]  # what the policy was fed (x, y, z, wraps, eta)
+    observation: tuple[float, ...]  # what the policy was fed (x, y, z, wraps, eta[, path_vx, path_vy, path_vz])
     position: tuple[float, float, float]  # the policy's waypoint
     velocity: tuple[float, float, float]  # the feed-forward sent with it
     skipped: int = 0  # indices passed over since the previous query (late steps)
@@ -196,7 +209,9 @@ class ClosedLoopApproach:
             raise PlanError(f"closed loop: drone estimate {pos.tolist()} is not finite at waypoint {k + 1}")
         if self.start is None:
             self.start = tuple(float(v) for v in pos)
-        obs = np.array([pos[0], pos[1], pos[2], float(wraps), min(1.0, k / s.max_steps)])
+        # the env's observation (one builder); the previous step is the one flown to the current waypoint
+        obs = np.array(policy_observation(s.observation_mode, pos, float(wraps), task_progress(k, s.max_steps),
+                                          self.step, s.interval_s))
         prev = self.current.position if self.current is not None else self.start
         acc = None
         if s.action_mode == "offset":

@@ -4,9 +4,12 @@ Why open loop: the paper's policy plans the position path and the velocity optim
 the 20 waypoints of the approach are flown in about a second, faster than a closed loop on live
 mocap could replan without fighting the tracking controller (the closed loop is the option
 ``flightstack run --closed-loop``, ``flightstack.mission.closed_loop``). The rollout feeds the policy the
-observation of its contract, ``[x, y, z, wraps, progress]``: the previous waypoint as the
-position (the optimiser's path passes through it), ``wraps = 0`` (nothing is wrapped before the
-tether meets the branch) and ``progress = k / max_steps`` (the contract's horizon).
+observation of its contract (``observation_mode``), made by the env's own builder
+(``flightstack.core.policy_contract.policy_observation``): ``[x, y, z, wraps, progress]`` with the
+previous waypoint as the position (the optimiser's path passes through it), ``wraps = 0``
+(nothing is wrapped before the tether meets the branch) and ``progress = k / max_steps`` (the
+contract's horizon), and for ``"path"`` the path's velocity after them: the rollout's own previous
+step over the interval (zero before the first), the step its own path made to that waypoint.
 
 The policy is any ``Callable[[obs], waypoint]`` (``flightstack.planning.policy.OnnxPolicy`` is one), so
 tests and ``plan`` work without an ONNX file.
@@ -19,6 +22,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from flightstack.core.policy_contract import policy_observation, task_progress
 from flightstack.core.waypoint_step import StepLimits, next_waypoint
 from flightstack.planning.optimiser import Limits, OptimiserError, Trajectory, optimise, timed_path
 
@@ -70,18 +74,24 @@ def check_action(a, index: int) -> np.ndarray:
 
 def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
             volume: tuple[Sequence[float], Sequence[float]], step_limits: StepLimits | None = None,
-            box: tuple[Sequence[float], Sequence[float]] | None = None) -> np.ndarray:
+            box: tuple[Sequence[float], Sequence[float]] | None = None, observation_mode: str = "paper") -> np.ndarray:
     """Start point plus ``n - 1`` policy waypoints; refuses non-finite or out-of-volume outputs.
 
     With ``step_limits`` (an ``"offset"`` policy) ``policy`` returns the action and each waypoint
     is the previous one plus the step the env's rule makes of it (``flightstack.core.waypoint_step``),
     inside ``box``: the rollout is then the env's own path for a vehicle that is where its
-    waypoint is."""
+    waypoint is. Each observation is ``policy_observation(observation_mode, ...)`` with the
+    previous waypoint as the position and no wraps; with ``"path"`` (an offset policy) its path
+    velocity is the rollout's own previous step (the one it flew to that waypoint, zero at the
+    start) over ``step_limits.interval_s``."""
+    if observation_mode != "paper" and step_limits is None:
+        raise PlanError(f"rollout: observation mode {observation_mode!r} needs an offset policy's step limits")
+    interval = step_limits.interval_s if step_limits is not None else None
     p = np.asarray(start, dtype=float)
     path = [p.copy()]
     step = (0.0, 0.0, 0.0)
     for k in range(n - 1):
-        obs = np.array([p[0], p[1], p[2], 0.0, min(1.0, k / max(1, max_steps))])
+        obs = np.array(policy_observation(observation_mode, p, 0.0, task_progress(k, max_steps), step, interval))
         if step_limits is None:
             wp = check_waypoint(policy(obs), k + 1, volume[0], volume[1])
         else:
@@ -104,7 +114,7 @@ def _policy_rollout(policy: PolicyFn, cfg, start: Sequence[float] | None, max_st
     horizon = max_steps or (contract.max_steps if contract is not None else cfg.training.max_steps)
     if contract is not None and contract.action_mode == "offset":
         return rollout(policy.action, start, horizon + 1, horizon, volume, contract.step_limits,
-                       (contract.box_min_m, contract.box_max_m)), True
+                       (contract.box_min_m, contract.box_max_m), contract.observation_mode), True
     return rollout(policy, start, cfg.approach.waypoints, horizon, volume), False
 
 

@@ -8,8 +8,9 @@ the file is refused, with its name and the reason, when
 
 * it cannot be read or is not an ONNX model,
 * it has no policy metadata, or metadata of another schema version,
-* its graph's inputs or outputs are not the ``[batch, 5] -> [batch, 3]`` float32 the contract
-  describes (names included),
+* its graph's inputs or outputs are not the ``[batch, n] -> [batch, 3]`` float32 the contract
+  describes (names included; ``n`` the length of the contract's observation, 5 for
+  ``observation_mode = "paper"``, 8 for ``"path"``),
 * onnxruntime here does not reproduce the exporter's reference outputs (the stored probes),
 * or (``load_policy(path, config)``) the mission differs from what the policy accepts.
 
@@ -27,7 +28,7 @@ Use::
 
     cfg = load_config("mission_configs/nominal.toml")
     policy = load_policy("policies/sacfd_A_Aminus.onnx", cfg)   # raises PolicyError on any doubt
-    wp = policy.waypoint([x, y, z, w, eta])                      # (3,) float64, world ENU m
+    wp = policy.waypoint([x, y, z, w, eta])                      # (3,) float64 ("paper"; see contract.observation)
     action, _ = policy.predict(obs_batch, deterministic=True)    # env action, SB3-style
 """
 
@@ -43,7 +44,6 @@ import onnxruntime as ort
 from flightstack.core.errors import PolicyError
 from flightstack.core.policy_contract import (
     ACTION_LAYOUT,
-    OBSERVATION_LAYOUT,
     PARITY_TOLERANCE,
     PolicyContract,
     contract_from_metadata,
@@ -53,8 +53,12 @@ from flightstack.core.policy_contract import (
 
 __all__ = ["OnnxPolicy", "load_policy", "read_contract", "PolicyError"]
 
-N_OBS = len(OBSERVATION_LAYOUT)
 N_ACT = len(ACTION_LAYOUT)
+
+
+def _fields(c: PolicyContract) -> str:
+    """The contract's observation fields by name, for error messages."""
+    return ", ".join(f.name for f in c.observation)
 
 
 def _short(exc: BaseException) -> str:
@@ -100,13 +104,14 @@ def _check_graph(sess: ort.InferenceSession, c: PolicyContract, where: str) -> N
     if len(ins) != 1 or ins[0].name != c.input_name:
         raise PolicyError(f"{where}: graph inputs {[i.name for i in ins]}: expected one input {c.input_name!r}")
     shape = ins[0].shape
-    if ins[0].type != "tensor(float)" or len(shape) != 2 or shape[1] != N_OBS or (
+    n_obs = len(c.observation)
+    if ins[0].type != "tensor(float)" or len(shape) != 2 or shape[1] != n_obs or (
         isinstance(shape[0], int) and shape[0] != 1
     ):
         raise PolicyError(
             f"{where}: graph input {c.input_name!r} is {ins[0].type} {_dims(shape)}: the flight stack "
-            f"feeds float32 [batch, {N_OBS}] ({', '.join(f.name for f in OBSERVATION_LAYOUT)}); "
-            f"expected tensor(float) of 2 dimensions: the batch (symbolic or 1) and {N_OBS}"
+            f"feeds float32 [batch, {n_obs}] ({_fields(c)}; observation_mode {c.observation_mode!r}); "
+            f"expected tensor(float) of 2 dimensions: the batch (symbolic or 1) and {n_obs}"
         )
     outs = {o.name: o for o in sess.get_outputs()}
     for name in (c.output_waypoint, c.output_action):
@@ -142,8 +147,9 @@ class OnnxPolicy:
         self.obs_high = np.array([np.inf if f.high is None else f.high for f in contract.observation])
         self.box_min_m = np.array(contract.box_min_m, dtype=np.float64)
         self.box_max_m = np.array(contract.box_max_m, dtype=np.float64)
+        self.n_obs = len(contract.observation)  # the contract's observation (observation_mode), validated at load
         # The fast path: fixed buffers bound once; onnxruntime reads _obs and writes _wp in place.
-        self._obs = np.zeros((1, N_OBS), dtype=np.float32)
+        self._obs = np.zeros((1, self.n_obs), dtype=np.float32)
         self._wp = np.zeros((1, N_ACT), dtype=np.float32)
         self._act = np.zeros((1, N_ACT), dtype=np.float32)
         self._bind_wp = self._bind(self._wp_name, self._wp)
@@ -157,12 +163,13 @@ class OnnxPolicy:
 
     # ---- the 100 Hz path ----
     def waypoint(self, observation: Sequence[float] | np.ndarray) -> np.ndarray:
-        """The graph's ``waypoint_m`` (3,) float64 for one observation (5,): for a ``"box"`` policy
+        """The graph's ``waypoint_m`` (3,) float64 for one observation (``n_obs``,): for a ``"box"`` policy
         the next waypoint (absolute, world ENU, m); for an ``"offset"`` one the requested step (m),
         which only the step rule turns into a waypoint (``flightstack.core.waypoint_step``: the
         closed loop and the rollout ask ``action`` and apply it).
 
-        The observation is (drone_x, drone_y, drone_z, wraps, progress) as in the contract. The
+        The observation is the contract's (drone_x, drone_y, drone_z, wraps, progress, and for
+        ``observation_mode = "path"`` path_vx, path_vy, path_vz: ``policy_contract.policy_observation``). The
         graph clips it to the trained bounds (as the env does); a NaN in it gives NaN waypoints,
         which the caller must refuse (``flightstack.planning.planner.rollout`` does), since no finite
         answer would be honest.
@@ -186,18 +193,19 @@ class OnnxPolicy:
         return self._act[0].astype(np.float64)
 
     def _bad_obs(self, observation: Any) -> PolicyError:
-        return PolicyError(f"{self.path}: observation of shape {np.shape(observation)}: expected {N_OBS} numbers "
-                           f"({', '.join(f.name for f in OBSERVATION_LAYOUT)})")
+        return PolicyError(f"{self.path}: observation of shape {np.shape(observation)}: expected {self.n_obs} numbers "
+                           f"({_fields(self.contract)}; observation_mode {self.contract.observation_mode!r})")
 
     # ---- batches and SB3 compatibility (evaluation in the training env) ----
     def run(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(waypoints [n, 3], actions [n, 3]) for observations [n, 5] (float32 results)."""
+        """(waypoints [n, 3], actions [n, 3]) for observations [n, n_obs] (float32 results)."""
         x = np.asarray(observations, dtype=np.float32)
         if x.ndim == 1:
             x = x[None, :]
-        if x.ndim != 2 or x.shape[1] != N_OBS:
+        if x.ndim != 2 or x.shape[1] != self.n_obs:
             raise PolicyError(f"{self.path}: observation shape {tuple(np.shape(observations))}: expected "
-                              f"({N_OBS},) or (n, {N_OBS})")
+                              f"({self.n_obs},) or (n, {self.n_obs}) ({_fields(self.contract)}; observation_mode "
+                              f"{self.contract.observation_mode!r})")
         wp, act = self._sess.run([self._wp_name, self._act_name], {self._in_name: x})
         return wp, act
 

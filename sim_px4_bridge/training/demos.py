@@ -316,7 +316,7 @@ def replay_waypoints(env: Any, waypoints: np.ndarray) -> tuple[list[tuple], dict
     # (up to the hand-over: the stack's hold after it is not the recording's to follow)
     flown = np.array([st.info["waypoint"] for st in ep.steps if st.info.get("policy_flying", True)]).reshape(-1, 3)
     rec = np.asarray(waypoints)[1:len(flown) + 1]
-    err, lag = tracking(ep, env.config.approach.tracking_lag_s, env.interval)
+    err, lag = tracking(ep)
     summary = {"transitions": len(out), "return": float(sum(t[2] for t in out)),
                "max_path_deviation_m": float(np.max(np.linalg.norm(flown[:len(rec)] - rec, axis=1))) if len(rec) else 0.0,
                # what the recorded path asks of a vehicle at this interval (the offset action's bounds)

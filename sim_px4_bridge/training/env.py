@@ -3,7 +3,12 @@
 Why this shape (paper Sec. III):
 
 * Observation ``[x, y, z, w, eta]``: the drone's world position (from mocap: optionally noisy and
-  late), the wrap count w(t) and the task progress eta = step / max_steps in [0, 1].
+  late), the wrap count w(t) and the task progress eta = step / max_steps in [0, 1]; with
+  ``[training] observation_mode = "path"`` also the path's own velocity (the step flown to the
+  current waypoint over the interval, 3 numbers in m/s): with the offset action the step flown
+  depends on the previous one, which the paper's observation does not hold. Made by
+  ``flightstack.core.policy_contract.policy_observation``, the builder the flight stack's closed
+  loop and open-loop rollout use, and clipped to the observation space's bounds.
 * Action: the next waypoint, ``[-1, 1]^3`` scaled to the config's box (``action_min_m`` ..
   ``action_max_m``: absolute world ENU coordinates, not offsets from the branch; the nominal box
   x -2.5..2.5, y -0.5..0.5, z 1.5..4.0 m surrounds the branch at (0, 0, 2.7)). The waypoint is tracked for
@@ -37,6 +42,12 @@ Why this shape (paper Sec. III):
   terms, which would be computed from a state that is not physical. An early termination is
   charged ``terminal_penalty_per_remaining_step`` for every step it cuts off: phase I rewards
   are negative far from the branch, and without the charge a crash paid better than flying on.
+  With ``[training] abort_on_tracking_error`` an episode also ends where the flight stack's closed
+  loop would abort its approach (while the policy flies: the drone farther than ``[approach]
+  tracking_error_max_m`` from the path of the last ``tracking_lag_s``,
+  ``flightstack.mission.closed_loop.commanded_path_error``): ``info["tracking_abort"]``, never a
+  success, charged as any early end. That error is in every step's ``info["tracking_error_m"]``
+  while the policy flies (None after the hand-over): perch-eval's ``max_tracking_error_m``.
 * Success (``info["success"]``, at the episode's end): the physical perch of ``sim_px4_bridge.perch``
   (``PerchTracker``), the one definition evaluation, sweeps and missions use too, with each
   sub-criterion in the info: ``on_bar`` (final w >= 1 and the cord still on the bar),
@@ -72,9 +83,10 @@ from gymnasium import spaces
 
 from flightstack.core.config import MissionConfig
 from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
+from flightstack.core.policy_contract import observation_layout, policy_observation, task_progress
 from flightstack.core.waypoint_ff import waypoint_feedforward
 from flightstack.core.waypoint_step import StepLimits, next_waypoint, path_feedforward
-from flightstack.mission.closed_loop import braking_point
+from flightstack.mission.closed_loop import braking_point, commanded_path_error, lag_steps
 from flightstack.mission.descent import descent_entry_point
 from flightstack.mission.phases.motion import move_toward
 from sim_px4_bridge.perch import TWO_WRAPS, PerchTracker
@@ -115,12 +127,19 @@ class PerchingEnv(gym.Env):
         self.interval = self.n_sub * self.world.dt
         self.offset_action = tc.action_mode == "offset"
         self.step_limits = StepLimits.from_training(tc, self.interval)
+        self._track_back = lag_steps(cfg.approach.tracking_lag_s, self.interval)
         self.max_steps = int(tc.max_steps)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         fv_lo = np.minimum(np.asarray(cfg.flight_volume.min_m), self.branch - tc.early_stop_distance_m) - 1.0
         fv_hi = np.maximum(np.asarray(cfg.flight_volume.max_m), self.branch + tc.early_stop_distance_m) + 1.0
         self.obs_lo = np.concatenate([fv_lo, [-10.0, 0.0]]).astype(np.float32)
         self.obs_hi = np.concatenate([fv_hi, [10.0, 1.0]]).astype(np.float32)
+        self.observation_mode = tc.observation_mode
+        if self.observation_mode == "path":  # the path's velocity: a step is at most step_max_m long
+            vmax = self.step_limits.step_max_m / self.interval
+            self.obs_lo = np.concatenate([self.obs_lo, [-vmax] * 3]).astype(np.float32)
+            self.obs_hi = np.concatenate([self.obs_hi, [vmax] * 3]).astype(np.float32)
+        assert len(self.obs_lo) == len(observation_layout(self.observation_mode))
         self.observation_space = spaces.Box(self.obs_lo, self.obs_hi, dtype=np.float32)
         self.yaw = math.radians(cfg.start.yaw_deg)
         self._nominal_start = np.asarray(cfg.start.position_m, dtype=np.float64)
@@ -212,8 +231,10 @@ class PerchingEnv(gym.Env):
         pos = self._pos_hist[0] if self._latency_steps > 0 else self._pos_hist[-1]
         if self.tcfg.mocap_noise and self.config.mocap.noise_std_m > 0.0:
             pos = pos + self.np_random.normal(0.0, self.config.mocap.noise_std_m, 3)
-        s = self._state
-        obs = np.array([pos[0], pos[1], pos[2], s.wraps, self._steps / self.max_steps], dtype=np.float32)
+        # the one definition (flightstack.core.policy_contract), as the flight stack makes it
+        obs = np.array(policy_observation(self.observation_mode, pos, self._state.wraps,
+                                          task_progress(self._steps, self.max_steps), self._prev_step,
+                                          self.interval), dtype=np.float32)
         return np.clip(obs, self.obs_lo, self.obs_hi)
 
     def _contact_fraction(self) -> float | None:
@@ -237,6 +258,7 @@ class PerchingEnv(gym.Env):
         self._prev_wp = start.copy()
         self._prev_step = np.zeros(3)
         self._start = start.copy()
+        self._path = [start.copy()]
         self._hold = None
         lat = 0.0
         if self.tcfg.mocap_noise:
@@ -295,7 +317,12 @@ class PerchingEnv(gym.Env):
                                contact_streak=self._streak, contact_fraction=frac, collision=collision or fault)
             reward, terms = total_reward(inp, tc)
             far = math.hypot(rel[0], rel[2]) > tc.early_stop_distance_m
-        terminated = bool(collision or fault or far or diverged)
+        # the flight stack's closed-loop check on the path the policy commanded (perch-eval reports it;
+        # with abort_on_tracking_error the episode ends where the stack would abort)
+        track_err = commanded_path_error(s.drone_pos, self._path, self._track_back) if policy_flying else None
+        tracking_abort = bool(tc.abort_on_tracking_error and track_err is not None and not diverged
+                              and track_err > self.config.approach.tracking_error_max_m)
+        terminated = bool(collision or fault or far or diverged or tracking_abort)
         if not terminated and policy_flying and self._hold is not None and tc.hand_over_ends_episode:
             # handed over this step and the episode ends here, as the mission's approach does: the
             # steps cut off are paid at this step's rate (the stack holds what the policy reached),
@@ -316,9 +343,10 @@ class PerchingEnv(gym.Env):
         info: dict[str, Any] = {"wraps": wraps, "peak_wraps": self._peak, "tether_contact": contact,
                                 "collision": collision, "physics_fault": fault, "diverged": diverged,
                                 "waypoint": np.asarray(wp).tolist(), "drone_pos": list(s.drone_pos),
-                                "policy_flying": policy_flying, **terms}
+                                "policy_flying": policy_flying, "tracking_error_m": track_err,
+                                "tracking_abort": tracking_abort, **terms}
         if terminated or truncated:
-            info.update(self._verdict(wraps, collision, fault, diverged))
+            info.update(self._verdict(wraps, collision, fault, diverged, tracking_abort))
         return self._obs(), float(reward), terminated, truncated, info
 
     def _fly_action(self, action: np.ndarray) -> np.ndarray:
@@ -336,6 +364,7 @@ class PerchingEnv(gym.Env):
             vff = waypoint_feedforward(wp, self._state.drone_pos, self._prev_wp, self.interval, tc.waypoint_ff_mode,
                                        tc.waypoint_velocity_ff_max_mps)
         self._prev_wp = wp
+        self._path.append(np.asarray(wp, dtype=np.float64))
         self.world.set_target(PositionTarget(position=tuple(wp), velocity=tuple(vff),
                                              acceleration=tuple(aff) if self.offset_action else None, yaw=self.yaw))
         return wp
@@ -351,9 +380,11 @@ class PerchingEnv(gym.Env):
                                           tuple(self._prev_wp - self._start)), fv_lo, fv_hi)
         self._hold = (start, end, float(s.t))
 
-    def _verdict(self, wraps: float, collision: bool, fault: bool, diverged: bool) -> dict[str, Any]:
+    def _verdict(self, wraps: float, collision: bool, fault: bool, diverged: bool,
+                 tracking_abort: bool = False) -> dict[str, Any]:
         """The perch definition's sub-criteria at the episode's end (``sim_px4_bridge.perch``); with
-        ``check_descent`` the descent is flown from here (the world is changed: the episode is over)."""
+        ``check_descent`` the descent is flown from here (the world is changed: the episode is over).
+        An approach the stack aborted on its tracking error is no perch, and has no descent to fly."""
         world = self.world
         kw = {"collision": collision, "physics_fault": fault, "diverged": diverged}
         pts, wpos = world.tether_points(), world.state().weight_pos
@@ -366,12 +397,16 @@ class PerchingEnv(gym.Env):
             # an episode that ends at the hand-over goes on as the mission does: the stack's wrapping
             # hold from the braking point, the settle timed from the hand-over, then the descent
             hold = self._hold if self.tcfg.hand_over_ends_episode else None
-            descends, descent_end = (descent_outcome(world, self.yaw, hold) if v.on_bar
-                                     else (False, "the cord is off the bar"))
+            if tracking_abort:
+                descends, descent_end = False, "the approach aborted on its tracking error: no descent"
+            elif v.on_bar:
+                descends, descent_end = descent_outcome(world, self.yaw, hold)
+            else:
+                descends, descent_end = False, "the cord is off the bar"
         d = v.to_dict()
         d["descends"] = descends
         d["descent_end"] = descent_end
-        d["success"] = v.on_bar and v.clearance and v.no_fouling and descends is not False
+        d["success"] = not tracking_abort and v.on_bar and v.clearance and v.no_fouling and descends is not False
         d["two_wraps"] = bool(d["success"] and two.on_bar)
         return d
 

@@ -39,21 +39,21 @@ from flightstack.core.waypoint_step import path_extremes
 from sim_px4_bridge.perch import CRITERIA, perch_rates
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import RANDOM, Predict, load_policy
-from sim_px4_bridge.training.provenance import trained_action_mode
+from sim_px4_bridge.training.provenance import trained_task
 from sim_px4_bridge.training.rollout import Episode, rollout, tracking
 
 __all__ = ["evaluate", "episode_row", "load_policy", "main"]  # load_policy: the loader perch-eval flies
 
 
-def episode_row(ep: Episode, interval_s: float, lag_s: float = 0.3) -> dict[str, Any]:
+def episode_row(ep: Episode, interval_s: float) -> dict[str, Any]:
     """perch-eval's record of one episode; ``interval_s``: the env's waypoint interval, for the
-    path's largest step and implied acceleration (``waypoint_step.path_extremes``); ``lag_s``:
-    the tracking check's allowed lag (``[approach] tracking_lag_s``)."""
+    path's largest step and implied acceleration (``waypoint_step.path_extremes``); the tracking
+    error is the env's own per step (``rollout.tracking``)."""
     info = ep.info
     # the policy's path: up to the hand-over (the stack's hold after it is not a policy waypoint)
     path = [ep.reset_info["start"]] + [s.info["waypoint"] for s in ep.steps if s.info.get("policy_flying", True)]
     step_m, accel = path_extremes(np.asarray(path), interval_s)
-    err, lag = tracking(ep, lag_s, interval_s)
+    err, lag = tracking(ep)
     return {"seed": ep.seed, "start": [round(x, 3) for x in ep.reset_info["start"]], "return": ep.total_return,
             "steps": len(ep), "wraps": info["wraps"], "peak_wraps": info["peak_wraps"], "success": bool(info["success"]),
             "two_wraps": bool(info["two_wraps"]), "collision": bool(info["collision"]),
@@ -69,8 +69,7 @@ def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: Any = 
     if own:
         env = PerchingEnv(config, training_overrides={"randomise_start": random_start, "check_descent": True})
     base = env.unwrapped if hasattr(env, "unwrapped") else env
-    interval, lag_s = base.interval, base.config.approach.tracking_lag_s
-    rows = [episode_row(rollout(env, predict, seed=seed + k), interval, lag_s) for k in range(episodes)]
+    rows = [episode_row(rollout(env, predict, seed=seed + k), base.interval) for k in range(episodes)]
     if own:
         env.close()
     n = len(rows)
@@ -115,12 +114,14 @@ def _main(argv: list[str] | None = None) -> int:
         print(f"perch-eval: --policy {a.policy}: no such file", file=sys.stderr)
         return 2
     try:
-        mode = trained_action_mode(a.policy)
+        task = trained_task(a.policy)
     except Exception:  # noqa: BLE001 - an unreadable file is the loader's to name, just below
-        mode = None
-    if mode is not None and mode != cfg.training.action_mode:
-        print(f"perch-eval: {a.policy} was trained with action_mode {mode!r}: evaluated with it", file=sys.stderr)
-        cfg = cfg.replace(training={"action_mode": mode})
+        task = {}
+    task = {k: v for k, v in task.items() if v != getattr(cfg.training, k)}
+    if task:
+        for k, v in task.items():
+            print(f"perch-eval: {a.policy} was trained with {k} {v!r}: evaluated with it", file=sys.stderr)
+        cfg = cfg.replace(training=task)
     try:
         predict = load_policy(a.policy, cfg)
     except Exception as exc:  # whatever a file that is not a fitting policy makes the loaders raise

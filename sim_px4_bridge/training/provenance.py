@@ -33,7 +33,8 @@ from sim_px4_bridge.training.agents import REFERENCE_AGENTS
 __all__ = ["REPO_ROOT", "TRACKED_PACKAGES", "TRAINED_CODE", "RUN_RECORD", "RUN_RECORD_NAMES", "RUN_CONFIG_NAMES",
            "RunRecordError", "git_state", "code_hash", "changed_code", "versions", "command_line", "utc_now",
            "run_record_candidates", "find_run_record", "read_run_record", "write_run_record",
-           "run_config_candidates", "recorded_sets", "trained_action_mode"]
+           "run_config_candidates", "recorded_sets", "trained_action_mode", "trained_observation_mode",
+           "trained_task"]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 #: what ``git_dirty`` looks at: the packages whose code a run executes
@@ -197,6 +198,22 @@ def recorded_sets(path: str | Path, sections: tuple[str, ...] = ("sim",)) -> tup
     return {k: dict(v) for k, v in sets.items() if k in sections and isinstance(v, dict) and v}, where
 
 
+def _trained_training_value(path: str | Path, key: str, legacy: str) -> str | None:
+    """``[training] key`` as the policy's training recorded it: the ONNX contract's field of that
+    name, else the run record's config (``legacy`` where the record predates the key); None for a
+    reference agent or a model without a record."""
+    p = Path(path)
+    if str(path) in REFERENCE_AGENTS or not p.is_file():
+        return None
+    if p.suffix == ".onnx":
+        return str(getattr(read_contract(p), key))
+    found = find_run_record(p)
+    rec = read_run_record(found) if found is not None else None
+    if not isinstance(rec, dict) or not isinstance(rec.get("config"), dict):
+        return None
+    return str((rec["config"].get("training") or {}).get(key, legacy))
+
+
 def trained_action_mode(path: str | Path) -> str | None:
     """What the policy's actions mean (``[training] action_mode``), as its training recorded it:
     an ONNX file's contract, else the run record's config; a record from before the action modes
@@ -205,14 +222,23 @@ def trained_action_mode(path: str | Path) -> str | None:
 
     Why: an SB3 zip does not say whether its actions are places or steps, and flown with the
     other meaning a policy is measured on a task it never saw."""
-    p = Path(path)
-    if str(path) in REFERENCE_AGENTS or not p.is_file():
-        return None
-    if p.suffix == ".onnx":
-        return read_contract(p).action_mode
-    found = find_run_record(p)
-    rec = read_run_record(found) if found is not None else None
-    if not isinstance(rec, dict) or not isinstance(rec.get("config"), dict):
-        return None
-    return str((rec["config"].get("training") or {}).get("action_mode", "box"))
+    return _trained_training_value(path, "action_mode", "box")
 
+
+def trained_observation_mode(path: str | Path) -> str | None:
+    """What the policy sees (``[training] observation_mode``), as its training recorded it: an ONNX
+    file's contract, else the run record's config; a record without one saw the paper's
+    observation. None for a reference agent or a model without a record (the caller's config then
+    decides). Why: flown in an env of the other mode a policy gets observations of another size."""
+    return _trained_training_value(path, "observation_mode", "paper")
+
+
+def trained_task(path: str | Path) -> dict[str, str]:
+    """The ``[training]`` overrides that fly a policy with the action and the observation it was
+    trained for (``trained_action_mode``, ``trained_observation_mode``); empty where neither is
+    recorded."""
+    out = {}
+    for key, mode in (("action_mode", trained_action_mode(path)), ("observation_mode", trained_observation_mode(path))):
+        if mode is not None:
+            out[key] = mode
+    return out

@@ -21,7 +21,6 @@ from typing import Any, Callable
 
 import numpy as np
 
-from flightstack.mission.closed_loop import commanded_path_error, lag_steps
 
 __all__ = ["Act", "Step", "Episode", "EpisodeObserver", "rollout", "tracking"]
 
@@ -128,17 +127,17 @@ def rollout(env: Any, act: Act, *, seed: int | None, observer: EpisodeObserver |
     return ep
 
 
-def tracking(ep: Episode, lag_s: float, interval_s: float) -> tuple[float, float]:
-    """(largest tracking error, largest lag) of the episode's policy path: the drone at the end
-    of each interval against the path commanded up to then, by the flight stack's own closed-loop
-    check for a path (``closed_loop.commanded_path_error``, the last ``lag_s`` allowed), and its
-    distance to the interval's waypoint (where it should be by then)."""
-    flown = [s.info for s in ep.steps if s.info.get("policy_flying", True) and "drone_pos" in s.info]
-    path = [ep.reset_info["start"]]
-    n_back = lag_steps(lag_s, interval_s)
+def tracking(ep: Episode) -> tuple[float, float]:
+    """(largest tracking error, largest lag) of the episode's policy path: the env's
+    ``info["tracking_error_m"]`` at each step the policy flew (the drone at the end of the interval
+    against the path commanded up to then, by the flight stack's own closed-loop check,
+    ``closed_loop.commanded_path_error``, the last ``[approach] tracking_lag_s`` allowed), and the
+    drone's distance to the interval's waypoint (where it should be by then)."""
     err = lag = 0.0
-    for info in flown:
-        path.append(info["waypoint"])
-        err = max(err, commanded_path_error(info["drone_pos"], path, n_back))
+    for s in ep.steps:
+        info = s.info
+        if info.get("tracking_error_m") is None:  # the stack's hold after the hand-over
+            continue
+        err = max(err, float(info["tracking_error_m"]))
         lag = max(lag, float(np.linalg.norm(np.subtract(info["drone_pos"], info["waypoint"]))))
     return err, lag

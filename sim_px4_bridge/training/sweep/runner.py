@@ -35,7 +35,7 @@ from sim_px4_bridge.training.agents import BASELINE, RANDOM
 from sim_px4_bridge.training.baseline import BaselineAgent
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import load_policy, uniform_actions
-from sim_px4_bridge.training.provenance import trained_action_mode
+from sim_px4_bridge.training.provenance import trained_task
 from sim_px4_bridge.training.rollout import EpisodeObserver, Step, rollout
 from sim_px4_bridge.training.sweep.grid import cell_config, episode_seed
 from sim_px4_bridge.training.sweep.store import cell_criteria, merge_trajectories
@@ -154,10 +154,9 @@ def run_cell(task: dict[str, Any]) -> dict[str, Any]:
 
 
 def _action_mode_of(spec: str) -> dict[str, str]:
-    """The env override that flies a model with the action it was trained for (none for a
-    reference agent or a model without a record)."""
-    mode = trained_action_mode(spec)
-    return {"action_mode": mode} if mode is not None else {}
+    """The env overrides that fly a model with the action and the observation it was trained for
+    (none for a reference agent or a model without a record)."""
+    return trained_task(spec)
 
 
 def _run_cell(task: dict[str, Any]) -> dict[str, Any]:

@@ -13,6 +13,8 @@ from flightstack.core.policy_contract import (
     META_CONTRACT_KEY,
     META_SCHEMA_VERSION_KEY,
     OBSERVATION_LAYOUT,
+    OBSERVATION_MODES,
+    PATH_VELOCITY_LAYOUT,
     FieldSpec,
     PolicyContract,
     Probe,
@@ -21,6 +23,9 @@ from flightstack.core.policy_contract import (
     contract_to_metadata,
     format_contract,
     mission_mismatches,
+    observation_layout,
+    policy_observation,
+    task_progress,
 )
 
 
@@ -196,3 +201,93 @@ def test_the_mission_check_leaves_the_action_mode_to_the_policy():
     cfg = load_config(CONFIG_DIR / "nominal.toml")
     box = cfg.replace(training={"action_mode": "box"})
     assert mission_mismatches(c, cfg) == [] and mission_mismatches(c, box) == []
+
+
+# ---- the observation mode (policy_contract.observation_layout, policy_observation) ----
+def _path_contract(**over) -> PolicyContract:
+    base = _contract(action_mode="offset")
+    vmax = base.trained["training"]["waypoint_step_max_m"] / base.waypoint_interval_s
+    obs = base.observation + tuple(FieldSpec(f.name, f.unit, -vmax, vmax, f.doc) for f in PATH_VELOCITY_LAYOUT)
+    kw = dict(observation=obs, observation_mode="path", action_mode="offset",
+              probes=(Probe((2.0, 0.0, 3.15, 0.0, 0.0, -1.5, 0.0, 0.2), (-0.1, 0.0, 0.01)),))
+    kw.update(over)
+    return _contract(**kw)
+
+
+def test_the_layouts_of_the_two_modes():
+    assert OBSERVATION_MODES == ("paper", "path")
+    paper, path = observation_layout("paper"), observation_layout("path")
+    assert [(f.name, f.unit) for f in paper] == [("drone_x", "m"), ("drone_y", "m"), ("drone_z", "m"),
+                                                 ("wraps", "turns"), ("progress", "1")]
+    assert path[:5] == paper and [(f.name, f.unit) for f in path[5:]] == [("path_vx", "m/s"), ("path_vy", "m/s"),
+                                                                         ("path_vz", "m/s")]
+    with pytest.raises(ValueError, match="observation mode 'vision': one of paper, path"):
+        observation_layout("vision")
+
+
+def test_the_builder_makes_each_modes_observation():
+    assert policy_observation("paper", (1.0, -0.5, 3.0), 0.75, 0.25) == (1.0, -0.5, 3.0, 0.75, 0.25)
+    # the previous step and interval are the path mode's only: ignored by the paper's
+    assert policy_observation("paper", (1.0, -0.5, 3.0), 0.75, 0.25, (9.0, 9.0, 9.0), 0.05) == (1.0, -0.5, 3.0, 0.75, 0.25)
+    got = policy_observation("path", (1.0, -0.5, 3.0), 0.75, 0.25, (-0.1, 0.025, 0.005), 0.05)
+    assert len(got) == len(observation_layout("path")) == 8
+    assert got[:5] == (1.0, -0.5, 3.0, 0.75, 0.25)
+    assert got[5:] == pytest.approx((-2.0, 0.5, 0.1), abs=1e-12)  # m/s: the step over the interval
+    assert policy_observation("path", (0, 0, 0), 0, 0, (0.0, 0.0, 0.0), 0.05)[5:] == (0.0, 0.0, 0.0)  # at rest
+    assert all(type(v) is float for v in got)
+    with pytest.raises(ValueError, match="needs the previous step"):
+        policy_observation("path", (1.0, -0.5, 3.0), 0.0, 0.0)
+    with pytest.raises(ValueError, match="observation mode 'vision'"):
+        policy_observation("vision", (1.0, -0.5, 3.0), 0.0, 0.0)
+    assert task_progress(30, 60) == 0.5 and task_progress(90, 60) == 1.0 and task_progress(0, 60) == 0.0
+
+
+def test_a_path_contract_round_trips_and_is_shown():
+    c = _path_contract()
+    back = contract_from_metadata(contract_to_metadata(c), "p.onnx")
+    assert back == c and back.observation_mode == "path" and len(back.observation) == 8
+    assert [f.name for f in back.observation[5:]] == ["path_vx", "path_vy", "path_vz"]
+    assert back.observation[5].high == pytest.approx(4.0)  # 0.2 m per 0.05 s
+    text = format_contract(back, "p.onnx")
+    assert "observation (path;" in text and "path_vz" in text and "[batch, 8]" in text
+    assert "observation (paper;" in format_contract(_contract(), "p.onnx")
+
+
+def test_a_file_without_an_observation_mode_is_the_papers():
+    legacy = contract_to_metadata(_contract())
+    d = json.loads(legacy[META_CONTRACT_KEY])
+    assert d["observation_mode"] == "paper"
+    del d["observation_mode"]
+    legacy[META_CONTRACT_KEY] = json.dumps(d)
+    old = contract_from_metadata(legacy, "old.onnx")
+    assert old.observation_mode == "paper" and len(old.observation) == 5
+
+
+def test_an_unknown_observation_mode_is_refused_naming_the_file_the_key_and_the_modes():
+    meta = contract_to_metadata(_path_contract())
+    d = json.loads(meta[META_CONTRACT_KEY])
+    d["observation_mode"] = "vision"
+    with pytest.raises(PolicyError) as ei:
+        contract_from_metadata({**meta, META_CONTRACT_KEY: json.dumps(d)}, "policies/x.onnx")
+    msg = str(ei.value)
+    assert msg == "policies/x.onnx: metadata observation_mode = 'vision': this flight stack knows paper, path"
+
+
+def test_a_layout_or_probe_of_the_other_mode_is_refused():
+    with pytest.raises(PolicyError, match=r"observation layout .* feeds/reads for observation_mode 'path'"):
+        _path_contract(observation=_contract().observation).validate("p.onnx")  # the paper's five fields
+    with pytest.raises(PolicyError, match=r"observation layout .* for observation_mode 'paper'"):
+        _path_contract(observation_mode="paper").validate("p.onnx")  # eight fields claimed as the paper's
+    with pytest.raises(PolicyError, match=r"probes\[0\] has 5 observation and 3 waypoint numbers: expected 8"):
+        _path_contract(probes=(Probe((2.0, 0.0, 3.15, 0.0, 0.0), (1.0, 0.0, 3.0)),)).validate("p.onnx")
+    with pytest.raises(PolicyError, match=r"observation_mode = 'path' with action_mode = 'box'"):
+        _path_contract(action_mode="box").validate("p.onnx")
+
+
+def test_the_config_refuses_a_path_observation_with_a_box_action():
+    from flightstack.core.errors import ConfigError
+
+    cfg = MissionConfig().replace(training={"observation_mode": "path"})
+    assert cfg.training.observation_mode == "path" and cfg.training.action_mode == "offset"
+    with pytest.raises(ConfigError, match=r'observation_mode = "path" needs action_mode = "offset"'):
+        cfg.replace(training={"action_mode": "box"})

@@ -34,22 +34,25 @@ NOMINAL = CONFIG_DIR / "nominal.toml"
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """A SAC model trained 200 steps on the real env, with a run record beside it."""
-    from stable_baselines3 import SAC
-
     from sim_px4_bridge.training.env import PerchingEnv
 
-    torch.set_num_threads(1)
-    d = tmp_path_factory.mktemp("run")
     env = PerchingEnv(load_config(NOMINAL))
-    model = SAC("MlpPolicy", env, learning_starts=100, batch_size=64, buffer_size=5000, seed=7, device="cpu",
+    return _tiny_sac(tmp_path_factory.mktemp("run") / "sac_tiny.zip", env, 7, {
+        "command": "pytest tests/test_policy_export.py (SAC, 200 steps)", "config": str(NOMINAL)})
+
+
+def _tiny_sac(path, env, seed: int, record: dict):
+    """SAC trained 200 steps on ``env`` (closed after), saved at ``path`` with a run record beside it."""
+    from stable_baselines3 import SAC
+
+    torch.set_num_threads(1)
+    model = SAC("MlpPolicy", env, learning_starts=100, batch_size=64, buffer_size=5000, seed=seed, device="cpu",
                 policy_kwargs={"net_arch": [64, 64]})
     model.learn(200)
-    path = d / "sac_tiny.zip"
     model.save(path)
     env.close()
-    (d / "run.json").write_text(json.dumps({
-        "command": "pytest tests/test_policy_export.py (SAC, 200 steps)", "seed": 7, "agent": "SAC",
-        "config": str(NOMINAL), "versions": {"stable_baselines3": "2.9.2"}}))
+    (path.parent / "run.json").write_text(json.dumps({"seed": seed, "agent": "SAC",
+                                                      "versions": {"stable_baselines3": "2.9.2"}, **record}))
     return path
 
 
@@ -377,3 +380,133 @@ def test_the_exporter_finds_the_run_record_where_every_tool_does(tmp_path):
         read_run_info(run / "checkpoints" / "model_500_steps.zip")
     with pytest.raises(ExportError, match="nope.json: run record not found"):
         read_run_info(run / "best_model.zip", tmp_path / "nope.json")
+
+
+# ------------------------------------------------------------------------------------------
+# The path observation (observation_mode = "path": the path's own velocity appended)
+# ------------------------------------------------------------------------------------------
+
+PATH_SETS = {"training": {"observation_mode": "path"}}
+
+
+@pytest.fixture(scope="module")
+def trained_path(tmp_path_factory):
+    """A SAC model trained 200 steps on the real env in the path observation mode, its run record
+    holding the config it was trained with."""
+    from flightstack.core.config import to_dict
+    from sim_px4_bridge.training.env import PerchingEnv
+
+    cfg = load_config(NOMINAL).replace(**PATH_SETS)
+    env = PerchingEnv(cfg)
+    assert env.observation_space.shape == (8,)
+    return _tiny_sac(tmp_path_factory.mktemp("run_path") / "sac_path.zip", env, 8, {
+        "command": "pytest tests/unit/export (SAC, 200 steps, path observation)", "config": to_dict(cfg),
+        "sets": PATH_SETS})
+
+
+@pytest.fixture(scope="module")
+def exported_path(trained_path, tmp_path_factory):
+    return export_policy(trained_path, tmp_path_factory.mktemp("pol_path") / "path.onnx", rollout_episodes=2)
+
+
+def test_a_path_observation_model_exports_with_its_mode_and_size(exported_path, capsys):
+    c = exported_path.contract
+    assert c.observation_mode == "path" and c.action_mode == "offset"
+    assert [f.name for f in c.observation] == ["drone_x", "drone_y", "drone_z", "wraps", "progress",
+                                               "path_vx", "path_vy", "path_vz"]
+    assert c.observation[5].unit == "m/s" and c.observation[5].high == pytest.approx(0.2 / c.waypoint_interval_s)
+    assert all(len(p.observation) == 8 for p in c.probes) and len(c.probes) == 10
+    assert c.parity["n_random"] == 10_000 and c.parity["n_rollout"] > 0
+    assert c.parity["max_abs_action_error"] <= PARITY_TOLERANCE
+    assert c.parity["max_abs_waypoint_error_m"] <= PARITY_TOLERANCE
+    assert c.parity["episodes_teacher_forced_max_waypoint_error_m"] <= PARITY_TOLERANCE
+    assert any("observation path (8 numbers)" in line for line in exported_path.log)
+    policy = load_policy(exported_path.output, load_config(NOMINAL))  # graph [batch, 8], probes, mission
+    assert policy.n_obs == 8 and policy.contract == c
+    assert cli_main(["inspect", str(exported_path.output)]) == 0
+    text = capsys.readouterr().out
+    assert "[batch, 8]" in text and "observation (path;" in text and "path_vz" in text
+    from sim_px4_bridge.training.provenance import trained_task
+
+    assert trained_task(exported_path.output) == {"action_mode": "offset", "observation_mode": "path"}
+
+
+def test_the_path_onnx_matches_torch_on_path_observations(exported_path, trained_path):
+    """Independent of the export's own check: the shipped file vs the torch actor, 8 numbers each,
+    random in the bounds and from an episode flown in the path-mode env."""
+    from sim_px4_bridge.training.env import PerchingEnv
+
+    policy = load_policy(exported_path.output)
+    model = _torch_actor(trained_path)
+    env = PerchingEnv(load_config(NOMINAL).replace(**PATH_SETS))
+    ep = fly_episode(env, lambda o: model.predict(o, deterministic=True)[0], 13)
+    lo, hi = env.observation_space.low, env.observation_space.high
+    env.close()
+    assert ep["observations"].shape[1] == 8 and np.any(ep["observations"][1:, 5:] != 0.0)
+    obs = np.concatenate([np.random.default_rng(2).uniform(lo, hi, (3000, 8)).astype(np.float32), ep["observations"]])
+    _wp, act = policy.run(obs)
+    with torch.no_grad():
+        ref = model.policy(torch.as_tensor(obs), deterministic=True).numpy()
+    assert np.max(np.abs(act - ref)) <= 1e-5
+    # the path velocity matters to the network: the same state at another path velocity acts otherwise
+    moved = obs[:200].copy()
+    moved[:, 5:] = -moved[:, 5:]
+    assert np.max(np.abs(policy.run(moved)[1] - act[:200])) > 1e-4
+
+
+def test_a_path_policy_is_fed_eight_numbers_and_refuses_five(exported_path, tmp_path):
+    policy = load_policy(exported_path.output)
+    with pytest.raises(PolicyError, match=r"observation of shape \(5,\): expected 8 numbers \(drone_x, drone_y, "
+                                          r"drone_z, wraps, progress, path_vx, path_vy, path_vz; "
+                                          r"observation_mode 'path'\)"):
+        policy.action([2.0, 0.0, 3.15, 0.0, 0.0])
+    with pytest.raises(PolicyError, match=r"expected \(8,\) or \(n, 8\)"):
+        policy.run(np.zeros((3, 5), np.float32))
+    p = tmp_path / "five_in.onnx"
+    onnx.save(_graph_with(exported_path.output, 5, 3), p)  # a paper-sized graph with a path contract
+    with pytest.raises(PolicyError, match=r"five_in\.onnx: graph input 'observation' is tensor\(float\) "
+                                          r"\['batch', 5\]: the flight stack feeds float32 \[batch, 8\] \(drone_x, .*"
+                                          r"path_vz; observation_mode 'path'\)"):
+        load_policy(p)
+
+
+def test_the_flight_stack_flies_a_path_policy_on_its_own_observation(exported_path):
+    """The closed loop and both plans take the mode from the contract and feed the policy the
+    eight numbers (a five-number observation would be refused by the policy itself)."""
+    from flightstack.mission.closed_loop import ClosedLoopApproach, ClosedLoopSettings
+    from flightstack.planning.planner import make_closed_loop_plan, make_plan
+
+    cfg = load_config(NOMINAL)  # a mission config of the paper's mode: the policy's contract decides
+    assert cfg.training.observation_mode == "paper"
+    policy = load_policy(exported_path.output, cfg)
+    s = ClosedLoopSettings.from_config(cfg, policy)
+    assert s.observation_mode == "path" and s.action_mode == "offset"
+    cl = ClosedLoopApproach(policy, s)
+    for k in range(6):
+        sp, new = cl.update(k * s.interval_s, (2.0 - 0.05 * k, 0.0, 3.15), 0.0)
+        assert new and len(sp.observation) == 8
+    steps = np.diff(np.array([cl.start] + [sp.position for sp in cl.history]), axis=0)
+    for k, sp in enumerate(cl.history):  # the path velocity fed is the step flown to the current waypoint
+        want = steps[k - 1] / s.interval_s if k else np.zeros(3)
+        assert np.allclose(sp.observation[5:], want, atol=1e-12)
+    plan = make_plan(policy, cfg)
+    assert plan.waypoints.shape == (policy.contract.max_steps + 1, 3)
+    assert make_closed_loop_plan(policy, cfg).waypoints.shape == plan.waypoints.shape
+
+
+def test_a_path_model_exported_with_the_papers_config_is_refused(trained_path, tmp_path):
+    with pytest.raises(ExportError, match=r"observation shape is \(8,\): with observation_mode 'paper' .* feeds "
+                                          r"\(5,\) = \(drone_x, drone_y, drone_z, wraps, progress\)"):
+        export_policy(trained_path, tmp_path / "x.onnx", config=load_config(NOMINAL), command="c", seed=1)
+    assert not (tmp_path / "x.onnx").exists()
+
+
+def test_perch_eval_flies_a_path_policy_with_its_own_observation(exported_path, capsys):
+    """perch-eval's env takes the policy's observation mode from its contract (as its action
+    mode), so an ONNX path policy is evaluated on eight numbers without a --set."""
+    from sim_px4_bridge.training.evaluate import main as eval_main
+
+    assert eval_main(["--policy", str(exported_path.output), "--episodes", "1", "--nominal-start"]) == 0
+    out = capsys.readouterr()
+    assert "was trained with observation_mode 'path': evaluated with it" in out.err
+    assert json.loads(out.out.strip().splitlines()[-1])["episodes"] == 1

@@ -182,12 +182,11 @@ def test_the_evaluations_tracking_error_sees_a_vehicle_that_cannot_keep_up(env):
     first steps (the largest step at once) leaves the vehicle behind it."""
     from sim_px4_bridge.training.rollout import rollout, tracking
 
-    lag_s = env.config.approach.tracking_lag_s
     slow = rollout(env, lambda o: np.array([-0.3, 0.0, 0.0], dtype=np.float32), seed=0)
     fast = rollout(env, lambda o: np.array([-1.0, 0.0, 0.0], dtype=np.float32), seed=0)
     for ep in (slow, fast):  # the first 0.75 s, before the tether can reach the branch
         del ep.steps[15:]
-    (e_slow, lag_slow), (e_fast, lag_fast) = tracking(slow, lag_s, env.interval), tracking(fast, lag_s, env.interval)
+    (e_slow, lag_slow), (e_fast, lag_fast) = tracking(slow), tracking(fast)
     assert e_slow < 0.15  # 1.2 m/s: within PX4's lag of its path (0.47 m behind its newest waypoint)
     assert e_fast > 0.25 and lag_fast > 2 * lag_slow  # 4 m/s at once: behind its path
     # measured against the drone the env reports at each step's end

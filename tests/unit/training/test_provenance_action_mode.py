@@ -13,3 +13,27 @@ def test_a_path_model_an_old_box_model_an_onnx_file_and_a_reference_agent():
     assert trained_action_mode(REPO / "policies" / "sacfd_AA-_path_s1.onnx") == "offset"
     assert trained_action_mode(REPO / "policies" / "sacfd_AA-_chain_nominal_s0.onnx") == "box"
     assert trained_action_mode("random") is None
+
+
+def test_what_a_model_sees_from_its_record():
+    from sim_px4_bridge.training.provenance import trained_observation_mode, trained_task
+
+    for p in ("models/sacfd_AA-_path_s1.zip", "models/sacfd_AA-_chain_nominal_s0.zip",
+              "policies/sacfd_AA-_path_s1.onnx", "policies/sacfd_AA-_chain_nominal_s0.onnx"):
+        assert trained_observation_mode(REPO / p) == "paper", p  # recorded before the modes: the paper's
+    assert trained_task(REPO / "models" / "sacfd_AA-_chain_nominal_s0.zip") == {"action_mode": "box",
+                                                                                "observation_mode": "paper"}
+    assert trained_observation_mode("random") is None and trained_task("random") == {}
+
+
+def test_a_run_record_of_the_path_observation_says_so(tmp_path):
+    import json
+
+    from sim_px4_bridge.training.provenance import trained_observation_mode, trained_task
+
+    model = tmp_path / "best_model.zip"
+    model.write_bytes(b"PK\x05\x06" + b"\x00" * 18)  # only its record is read
+    (tmp_path / "run.json").write_text(json.dumps({"command": "perch-train", "seed": 0, "config": {
+        "training": {"action_mode": "offset", "observation_mode": "path"}}}))
+    assert trained_observation_mode(model) == "path"
+    assert trained_task(model) == {"action_mode": "offset", "observation_mode": "path"}
