@@ -418,10 +418,12 @@ class MissionConfig:
         return self.total_mass_kg * self.sim.gravity_mps2 / self.vehicle.max_thrust_n
 
     def replace(self, **sections: Any) -> "MissionConfig":
-        """A validated copy with whole sections or ``section={"key": value}`` dicts replaced."""
+        """A validated copy with whole sections replaced, or some keys of one (``section={"key":
+        value}``; ``px4={"NAME": value}`` sets those PX4 parameters and keeps the file's others, so
+        ``--set px4.NAME=VALUE`` changes one parameter of the vehicle's tune, not the whole tune)."""
         data = to_dict(self)
         for name, value in sections.items():
-            if isinstance(value, dict) and isinstance(data.get(name), dict) and name != "px4":
+            if isinstance(value, dict) and isinstance(data.get(name), dict):
                 data[name].update(value)
             elif dataclasses.is_dataclass(value):
                 data[name] = to_dict(value)

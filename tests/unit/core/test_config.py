@@ -61,6 +61,19 @@ def test_replace_revalidates():
         nominal.replace(tether={"length_m": 100.0})
 
 
+
+def test_setting_one_px4_parameter_keeps_the_files_tune():
+    """``--set px4.NAME=VALUE`` (``mission_config``) changes that parameter and keeps the others
+    the file sets: the vehicle's tune is not dropped for PX4's defaults."""
+    from flightstack.core.overrides import mission_config, parse_sets
+
+    nominal = load_config(CONFIG_DIR / "nominal.toml")
+    assert nominal.px4, "nominal.toml sets part of the vehicle's tune"
+    cfg = mission_config(None, parse_sets(["px4.MPC_TILTMAX_AIR=60"]))
+    assert cfg.px4 == {**nominal.px4, "MPC_TILTMAX_AIR": 60}
+    with pytest.raises(ConfigError, match="MPC_TILTMAX_AIR"):
+        nominal.replace(px4={"MPC_TILTMAX_AIR": 200.0})
+
 def test_retired_keys_are_refused_with_their_reason_and_dropped_from_recorded_configs(tmp_path):
     from flightstack.core.config import config_from_dict, to_dict
 
