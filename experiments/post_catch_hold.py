@@ -54,6 +54,9 @@ def _catch_and_after(t: np.ndarray, r: np.ndarray, t_cross: float) -> dict[str, 
     recoil = float(max(0.0, -np.min(dr[after]))) if after.any() else math.nan
     hold = (t >= t_cross + 1.0) & (t <= t_cross + 3.0)
     rh = r[hold]
+    if not rh.size:  # the flight ended (or its log did) before the window: nothing to say of the hold
+        return {"t_catch": t_catch, "r_catch": r_catch, "recoil_mps": recoil,
+                "r_hold_med": math.nan, "r_hold_min": math.nan, "r_hold_max": math.nan}
     return {"t_catch": t_catch, "r_catch": r_catch, "recoil_mps": recoil,
             "r_hold_med": float(np.median(rh)), "r_hold_min": float(np.min(rh)), "r_hold_max": float(np.max(rh))}
 
