@@ -554,14 +554,22 @@ def run(args) -> int:
         print("sim-mission: give --policy FILE.onnx or --scripted", file=sys.stderr)
         return 2
     cfg = load_config(args.config)
+    contract = None
     if args.policy:  # before the bridge starts: a policy file that is not one is bad input (exit 2)
         if not Path(args.policy).is_file():
             raise ConfigError(f"--policy {args.policy}: no such file")
         try:
-            read_contract(args.policy)
+            contract = read_contract(args.policy)
         except PolicyError as exc:
             raise ConfigError(f"--policy {args.policy}: {exc}") from None
     scenario = load_faults(args.faults) if args.faults else None
+    if scenario and contract is not None and contract.action_mode == "offset" \
+            and any(f.kind == "policy_out_of_volume" for f in scenario.faults):
+        # the fault moves the waypoints a box policy names; a path policy names steps, and the
+        # stack's step rule holds its waypoints inside the policy's box: there is nothing to move
+        raise ConfigError(f"--faults {args.faults}: policy_out_of_volume moves a box policy's waypoints; "
+                          f"--policy {args.policy} is a path (offset) policy, whose waypoints the step rule "
+                          f"keeps inside its box: fly the scenario with a box policy or --scripted")
     faults = [StackFault(f) for f in scenario.stack_side()] if scenario else []
     fault_names = [f.kind for f in scenario.faults] if scenario else []
     log_dir = Path(args.log_dir)

@@ -115,6 +115,20 @@ def test_the_stack_is_run_with_what_a_user_would_type(tmp_path):
     assert ns["log_dir"] == "logs"
 
 
+def test_a_fault_a_path_policy_cannot_have_is_refused_before_the_bridge(tmp_path, capsys):
+    """``policy_out_of_volume`` moves a box policy's waypoints; a path (offset) policy's waypoints
+    are made by the stack's step rule inside its box, so the scenario with one is bad input (exit
+    2, the fault and the policy named), before a bridge is started or a log written."""
+    from sim_px4_bridge.sitl.mission import main as sim_mission
+
+    rc = sim_mission(["--config", "mission_configs/nominal.toml", "--policy", "policies/sacfd_AA-_path_s1.onnx",
+                      "--faults", "mission_configs/faults/policy_out_of_volume.toml", "--log-dir", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "policy_out_of_volume" in err and "sacfd_AA-_path_s1.onnx" in err and "offset" in err
+    assert not any(tmp_path.iterdir())
+
+
 def test_bridge_final_keeps_the_exit_reports_simulated_facts():
     report = {"bridge": "exit", "t": 12.345, "pos": [2.1, 0.0, 1.9], "wraps": 2.25, "armed": False, "mode": "HOLD",
               "diverged": False, "diverged_at": None, "disarmed_at": 10.3, "steps": 2963, "rtf": 4.1,
