@@ -233,12 +233,34 @@ def trained_observation_mode(path: str | Path) -> str | None:
     return _trained_training_value(path, "observation_mode", "paper")
 
 
-def trained_task(path: str | Path) -> dict[str, str]:
+def _trained_step_limits(path: str | Path) -> dict[str, float]:
+    """A path (offset) policy's step bounds as its training recorded them (``[training]``
+    ``waypoint_step_max_m`` and ``waypoint_accel_max_mps2``): the ONNX contract's step limits, else
+    the run record's config; empty where neither holds them."""
+    p = Path(path)
+    if str(path) in REFERENCE_AGENTS or not p.is_file():
+        return {}
+    if p.suffix == ".onnx":
+        lim = read_contract(p).step_limits
+        return {} if lim is None else {"waypoint_step_max_m": float(lim.step_max_m),
+                                       "waypoint_accel_max_mps2": float(lim.accel_max_mps2)}
+    found = find_run_record(p)
+    rec = read_run_record(found) if found is not None else None
+    tc = (rec.get("config") or {}).get("training") if isinstance(rec, dict) else None
+    if not isinstance(tc, dict):
+        return {}
+    return {k: float(tc[k]) for k in ("waypoint_step_max_m", "waypoint_accel_max_mps2") if k in tc}
+
+
+def trained_task(path: str | Path) -> dict[str, Any]:
     """The ``[training]`` overrides that fly a policy with the action and the observation it was
-    trained for (``trained_action_mode``, ``trained_observation_mode``); empty where neither is
-    recorded."""
-    out = {}
+    trained for (``trained_action_mode``, ``trained_observation_mode``) and, for a path (offset)
+    policy, the step bounds it was trained with: a path trained at 9.8 m/s^2 and flown at the
+    default 38 is another task. Empty where none is recorded."""
+    out: dict[str, Any] = {}
     for key, mode in (("action_mode", trained_action_mode(path)), ("observation_mode", trained_observation_mode(path))):
         if mode is not None:
             out[key] = mode
+    if out.get("action_mode") == "offset":
+        out.update(_trained_step_limits(path))
     return out

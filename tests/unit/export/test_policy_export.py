@@ -428,7 +428,9 @@ def test_a_path_observation_model_exports_with_its_mode_and_size(exported_path, 
     assert "[batch, 8]" in text and "observation (path;" in text and "path_vz" in text
     from sim_px4_bridge.training.provenance import trained_task
 
-    assert trained_task(exported_path.output) == {"action_mode": "offset", "observation_mode": "path"}
+    assert trained_task(exported_path.output) == {  # flown in perch-eval and the sweep with its own step bounds
+        "action_mode": "offset", "observation_mode": "path", "waypoint_step_max_m": c.step_limits.step_max_m,
+        "waypoint_accel_max_mps2": c.step_limits.accel_max_mps2}
 
 
 def test_the_path_onnx_matches_torch_on_path_observations(exported_path, trained_path):

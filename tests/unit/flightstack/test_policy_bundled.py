@@ -23,7 +23,8 @@ def test_bundled_policy_loads_fits_nominal_and_says_where_it_came_from(path):
     c = policy.contract
     assert c.training_command and c.training_seed is not None
     assert c.parity["n_observations"] >= 10_000 and c.parity["max_abs_waypoint_error_m"] <= 1e-5
-    wp = policy.waypoint([2.0, 0.0, 3.15, 0.0, 0.0])
+    obs = [2.0, 0.0, 3.15, 0.0, 0.0] + [0.0] * (policy.n_obs - 5)  # the path's velocity at rest, if it takes it
+    wp = policy.waypoint(obs)
     assert wp.shape == (3,)
     if c.action_mode == "offset":  # the graph gives the requested step, within the step bound
         assert np.all(np.abs(wp) <= c.step_limits.step_max_m)
@@ -45,7 +46,7 @@ def test_bundled_policy_matches_its_committed_model(path):
 
     model = SAC.load(src, device="cpu", custom_objects={"buffer_size": 1, "replay_buffer_class": None,
                                                         "replay_buffer_kwargs": {}})
-    obs = np.random.default_rng(3).uniform(policy.obs_low, policy.obs_high, (10_000, 5)).astype(np.float32)
+    obs = np.random.default_rng(3).uniform(policy.obs_low, policy.obs_high, (10_000, policy.n_obs)).astype(np.float32)
     _, act = policy.run(obs)
     with torch.no_grad():
         ref = model.policy(torch.as_tensor(obs), deterministic=True).numpy()
@@ -56,10 +57,10 @@ def test_bundled_policy_matches_its_committed_model(path):
 def test_bundled_policy_flies_perch_eval(path):
     """perch-eval's own loader flies the ONNX file in PerchingEnv (the rates it reaches are perch-eval's to report)."""
     ev = pytest.importorskip("sim_px4_bridge.training.evaluate")
-    from sim_px4_bridge.training.provenance import trained_action_mode
+    from sim_px4_bridge.training.provenance import trained_task
 
     cfg = load_config(CONFIG_DIR / "nominal.toml")
-    cfg = cfg.replace(training={"action_mode": trained_action_mode(path)})  # flown with its own actions
+    cfg = cfg.replace(training=trained_task(path))  # flown with its own actions and observation
     res = ev.evaluate(ev.load_policy(path, cfg), episodes=2, seed=0, config=cfg)
     assert res["episodes"] == 2
     assert all(r["steps"] > 0 for r in res["per_episode"])
