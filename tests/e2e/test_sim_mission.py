@@ -20,6 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from flightstack.app.logplot import load as load_log
@@ -236,6 +237,28 @@ def test_nominal_five_seeds(tmp_path):
     for r in rows:
         print(" | ".join(str(v) for v in r))
     print(f"wraps >= 2 at the end of wrapping: {sum(r[2] >= 2.0 for r in rows)}/5")
+
+
+PATH_POLICY = ("--policy", "policies/sacfd_AA-_path_stiff_s0.onnx", "--closed-loop")
+STIFF_CONFIG = "mission_configs/stiff_position_loop.toml"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2])
+def test_the_path_policy_perches_and_its_approach_is_a_path(tmp_path, seed):
+    """The path (offset) SACfD [A, A-] policy, trained with the stiffer position loop, flown by
+    the whole stack closed loop in that world: it perches and hangs by the ground truth, its
+    approach within the stack's tracking limit, and the approach's consecutive setpoints (what
+    the stack sent PX4) at most 0.2 m apart: the path the policy made, flown as it is."""
+    rc, out, lines, blog = sim_mission(tmp_path, *PATH_POLICY, config=STIFF_CONFIG, seed=seed)
+    check_invariants(rc, out, blog)
+    assert rc == 0 and out["outcome"] == "perched" and out["hanging_truth"] is True, out["outcome"]
+    assert out["max_tracking_error_by_phase_m"]["approach"] <= 0.6
+    log = topics(out["log"])
+    sps = [s for s in log["/setpoint"] if s.get("phase") == "approach" and s["kind"] == "position_velocity"]
+    assert len(sps) > 20
+    steps = np.linalg.norm(np.diff(np.array([s["position"] for s in sps]), axis=0), axis=1)
+    assert steps.max() <= 0.2 + 1e-9, steps.max()
 
 
 @pytest.mark.slow
