@@ -40,8 +40,9 @@ def main() -> int:
     agents += [(f"untrained_s{s}", base, lambda cfg, s=s: untrained_sac(cfg, s)) for s in a.untrained_seeds]
     for z in (a.models if a.models is not None else sorted(str(p) for p in MODELS.glob("*.zip"))):
         card = Path(z).with_suffix(".json")
-        sets = json.loads(card.read_text()).get("sets") or {} if card.exists() else {}
-        cfg = mission_config(None, sets)
+        rec = json.loads(card.read_text()) if card.exists() else {}
+        # the world the model was trained in: its card's mission file (the vehicle's PX4 tune is in it) and sets
+        cfg = mission_config(rec.get("config_path"), rec.get("sets") or {})
         task = trained_task(z)  # a box model is flown with box actions, each with its own observation
         if task:
             cfg = cfg.replace(training=task)

@@ -56,7 +56,8 @@ def step_response(cfg) -> tuple[float, float, float]:
     finally:
         world.close()
     peak = int(np.argmax(xs))
-    t90 = float(np.argmax(xs > 1.9) + 1) * world.dt
+    past = np.flatnonzero(xs > 1.9)
+    t90 = float(past[0] + 1) * world.dt if past.size else float("nan")
     return float(xs.max() - 2.0), t90, float(max(0.0, 2.0 - xs[peak:].min()))
 
 

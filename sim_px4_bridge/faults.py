@@ -53,7 +53,9 @@ wrapping, descent) with ``delay_s`` simulated seconds after the flight stack ent
 * ``bridge_kill``: the bridge process is killed (SIGKILL): vehicle, mocap and clock vanish.
 * ``sigterm``: SIGTERM to the flight stack.
 * ``policy_out_of_volume``: the policy's waypoints from ``start_s``-th on (an index, default 10)
-  are moved by ``offset_m`` (default 5 m up): the output leaves the flight volume.
+  are moved by ``offset_m`` (default 5 m up): the output leaves the flight volume. A box policy's
+  only: ``sim-mission`` refuses it with a path (offset) policy, whose waypoints the step rule keeps
+  inside its box.
 
 This module is the one reader of a scenario file: the bridge and ``sim-mission`` both parse it
 with ``load_faults`` (``sim-mission`` takes ``FaultSchedule.stack_side()``).

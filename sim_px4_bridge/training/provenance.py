@@ -34,7 +34,7 @@ __all__ = ["REPO_ROOT", "TRACKED_PACKAGES", "TRAINED_CODE", "RUN_RECORD", "RUN_R
            "RunRecordError", "git_state", "code_hash", "changed_code", "versions", "command_line", "utc_now",
            "run_record_candidates", "find_run_record", "read_run_record", "write_run_record",
            "run_config_candidates", "recorded_sets", "trained_action_mode", "trained_observation_mode",
-           "trained_task"]
+           "trained_task", "trained_px4", "STEP_BOUND_KEYS"]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 #: what ``git_dirty`` looks at: the packages whose code a run executes
@@ -233,6 +233,32 @@ def trained_observation_mode(path: str | Path) -> str | None:
     return _trained_training_value(path, "observation_mode", "paper")
 
 
+def trained_px4(path: str | Path) -> tuple[dict[str, float] | None, str | None]:
+    """(the PX4 parameters the policy's world ran with, the mission file it was trained on): an
+    ONNX contract's ``trained.px4``, else the run record's ``config.px4`` and ``config_path``;
+    (None, None) where neither records them. Why: the vehicle's tune is part of the world, and
+    a policy evaluated under another tune is measured in a world it never saw (the evaluation
+    may mean it: it is told, not changed)."""
+    p = Path(path)
+    if str(path) in REFERENCE_AGENTS or not p.is_file():
+        return None, None
+    if p.suffix == ".onnx":
+        c = read_contract(p)
+        px4 = c.trained.get("px4")
+        run = c.provenance.get("run") or {}
+        return (dict(px4) if isinstance(px4, dict) else None), (run.get("config_path") if isinstance(run, dict) else None)
+    found = find_run_record(p)
+    rec = read_run_record(found) if found is not None else None
+    if not isinstance(rec, dict) or not isinstance(rec.get("config"), dict):
+        return None, None
+    px4 = rec["config"].get("px4")
+    return (dict(px4) if isinstance(px4, dict) else None), rec.get("config_path")
+
+
+#: the ``[training]`` keys of a path policy's step bounds (``trained_task`` gives them)
+STEP_BOUND_KEYS = ("waypoint_step_max_m", "waypoint_accel_max_mps2")
+
+
 def _trained_step_limits(path: str | Path) -> dict[str, float]:
     """A path (offset) policy's step bounds as its training recorded them (``[training]``
     ``waypoint_step_max_m`` and ``waypoint_accel_max_mps2``): the ONNX contract's step limits, else
@@ -249,7 +275,8 @@ def _trained_step_limits(path: str | Path) -> dict[str, float]:
     tc = (rec.get("config") or {}).get("training") if isinstance(rec, dict) else None
     if not isinstance(tc, dict):
         return {}
-    return {k: float(tc[k]) for k in ("waypoint_step_max_m", "waypoint_accel_max_mps2") if k in tc}
+    return {k: float(tc[k]) for k in STEP_BOUND_KEYS
+            if isinstance(tc.get(k), (int, float)) and not isinstance(tc.get(k), bool)}
 
 
 def trained_task(path: str | Path) -> dict[str, Any]:

@@ -122,8 +122,9 @@ def test_a_fault_a_path_policy_cannot_have_is_refused_before_the_bridge(tmp_path
     2, the fault and the policy named), before a bridge is started or a log written."""
     from sim_px4_bridge.sitl.mission import main as sim_mission
 
-    rc = sim_mission(["--config", "mission_configs/nominal.toml", "--policy", "policies/sacfd_AA-_path_s1.onnx",
-                      "--faults", "mission_configs/faults/policy_out_of_volume.toml", "--log-dir", str(tmp_path)])
+    rc = sim_mission(["--config", str(REPO / "mission_configs/nominal.toml"),
+                      "--policy", str(REPO / "policies/sacfd_AA-_path_s1.onnx"),
+                      "--faults", str(REPO / "mission_configs/faults/policy_out_of_volume.toml"), "--log-dir", str(tmp_path)])
     err = capsys.readouterr().err
     assert rc == 2
     assert "policy_out_of_volume" in err and "sacfd_AA-_path_s1.onnx" in err and "offset" in err

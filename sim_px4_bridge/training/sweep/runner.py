@@ -153,9 +153,10 @@ def run_cell(task: dict[str, Any]) -> dict[str, Any]:
                 "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
 
 
-def _action_mode_of(spec: str) -> dict[str, str]:
-    """The env overrides that fly a model with the action and the observation it was trained for
-    (none for a reference agent or a model without a record)."""
+def _action_mode_of(spec: str) -> dict[str, Any]:
+    """The env overrides that fly a model with the action and the observation it was trained for,
+    and a path policy's step bounds (``provenance.trained_task``; none for a reference agent or a
+    model without a record)."""
     return trained_task(spec)
 
 

@@ -39,8 +39,9 @@ SIM_SECTIONS = ("vehicle", "tether", "weight", "branch", "sim", "start", "traini
 # What an episode record means; bump it when a recorded value changes meaning, so a resumed sweep
 # re-runs the cells recorded the old way. 2: a diverged episode's final_wraps / tether_contact are
 # the last physical values (before: the wrap counter after the blow-up); episode_tether_m,
-# episode_mass_kg and diverged_t per episode.
-RECORD_VERSION = 2
+# episode_mass_kg and diverged_t per episode. 3: a path (offset) policy is flown at the step bounds it
+# was trained with (``provenance.trained_task``), not the config's default.
+RECORD_VERSION = 3
 
 
 def signature(config: str | None, overrides: dict[str, Any], sets: Sets | None = None) -> str:

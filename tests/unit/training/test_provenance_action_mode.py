@@ -43,3 +43,33 @@ def test_a_run_record_of_the_path_observation_says_so(tmp_path):
                      "waypoint_accel_max_mps2": 9.8}}}))
     assert trained_task(model) == {"action_mode": "offset", "observation_mode": "path", "waypoint_step_max_m": 0.2,
                                    "waypoint_accel_max_mps2": 9.8}
+
+
+def test_the_px4_tune_a_policy_was_trained_with_is_recorded_and_told():
+    """The path policy trained with the stiffer position loop records that tune (its contract and
+    its card); perch-eval evaluating it in nominal says so, and a step bound given with --set is
+    the one flown (the trained bound is taken only where the user gave none)."""
+    import contextlib
+    import io
+
+    from sim_px4_bridge.training.evaluate import _main as perch_eval
+    from sim_px4_bridge.training.provenance import trained_px4
+
+    for p in ("policies/sacfd_AA-_path_stiff_s0.onnx", "models/sacfd_AA-_path_stiff_s0.zip"):
+        px4, where = trained_px4(REPO / p)
+        assert px4 == {"MPC_XY_VEL_I_ACC": 0.2, "MPC_XY_P": 1.8, "MPC_XY_VEL_P_ACC": 4.0}, p
+        assert where == "mission_configs/stiff_position_loop.toml", p
+    assert trained_px4("random") == (None, None)
+
+    def told(*extra: str) -> str:
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            assert perch_eval(["--policy", str(REPO / "policies/sacfd_AA-_path_stiff_s0.onnx"), "--episodes", "1",
+                               "--nominal-start", *extra]) == 0
+        return err.getvalue()
+
+    nominal = told("--set", "training.waypoint_accel_max_mps2=15")
+    assert "was trained with the PX4 parameters" in nominal and "--config mission_configs/stiff_position_loop.toml" in nominal
+    assert "waypoint_accel_max_mps2" not in nominal  # the user's 15 is flown, not the trained 9.8
+    own = told("--config", str(REPO / "mission_configs/stiff_position_loop.toml"))
+    assert "PX4 parameters" not in own and "waypoint_accel_max_mps2 9.8: evaluated with it" in own
