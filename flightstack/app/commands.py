@@ -25,7 +25,7 @@ from flightstack.adapters.mocap_ingest import MocapIngest, VisionForwarder
 from flightstack.adapters.vehicle import Vehicle
 from flightstack.core.config import load_config
 from flightstack.core.errors import ConfigError, PolicyError
-from flightstack.core.policy_contract import sim_mismatches
+from flightstack.core.policy_contract import px4_mismatches, sim_mismatches
 from flightstack.mission.closed_loop import ClosedLoopApproach, ClosedLoopSettings
 from flightstack.mission.preflight import (
     CheckItem,
@@ -163,19 +163,20 @@ async def _preflight(args, cfg, log=None, hooks=None):
 
 
 def check_policy_world(cfg, res) -> None:
-    """The policy's recorded ``[sim]`` world against the mission's: a ``[WARN]`` item naming each
-    difference (``policy_contract.sim_mismatches`` says why a warning and not a refusal). Nothing
+    """The policy's recorded ``[sim]`` world and PX4 tune against the mission's: a ``[WARN]`` item
+    naming each difference (``policy_contract.sim_mismatches`` and ``px4_mismatches`` say why a
+    warning and not a refusal). Nothing
     for the scripted stand-in or a policy that did not load (no contract)."""
     contract = getattr(res.policy, "contract", None)
     if contract is None:
         return
-    found = sim_mismatches(contract, cfg)
+    found = sim_mismatches(contract, cfg) + px4_mismatches(contract, cfg)
     if found:
         res.items.append(CheckItem("policy world", True, "the policy was trained in another simulated world "
                                    "(flies anyway; results may not be the policy's): " + "; ".join(found),
                                    warning=True))
     else:
-        res.add("policy world", True, "the mission's [sim] settings are the ones the policy was trained with")
+        res.add("policy world", True, "the mission's [sim] settings and PX4 tune are the ones the policy was trained with")
 
 
 async def _stop_task(task) -> None:

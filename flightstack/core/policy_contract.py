@@ -67,6 +67,7 @@ __all__ = [
     "accepted_ranges_for",
     "mission_mismatches",
     "sim_mismatches",
+    "px4_mismatches",
     "SIM_KEYS_NOT_COMPARED",
     "format_contract",
 ]
@@ -606,6 +607,26 @@ def sim_mismatches(contract: PolicyContract, cfg: Any) -> list[str]:
             if key not in rec and key not in SIM_KEYS_NOT_COMPARED:
                 out.append(f"sim.{key} = {getattr(mission, key)!r} in the mission: not recorded by the policy "
                            f"(a setting newer than its training)")
+    return out
+
+
+def px4_mismatches(contract: PolicyContract, cfg: Any) -> list[str]:
+    """Each PX4 parameter the mission's ``[px4]`` sets otherwise than the policy's training did
+    (``trained.px4``: the vehicle's tune the policy's world ran, PX4's defaults for every other
+    parameter), named with both values. Warnings, as ``sim_mismatches``: the position loop's gains
+    decide how the vehicle follows the policy's path (``docs/world.md``, "The vehicle's
+    position-loop tune"), and a mission flown under another tune is a legitimate experiment, but
+    not a silent one. Nothing for a policy whose metadata records no ``[px4]``."""
+    rec = contract.trained.get("px4")
+    if not isinstance(rec, Mapping):
+        return []
+    mission = dict(getattr(cfg, "px4", {}) or {})
+    out: list[str] = []
+    for name in sorted(set(rec) | set(mission)):
+        want, got = rec.get(name), mission.get(name)
+        if want is None or got is None or not _same_setting(got, want):
+            out.append(f"px4.{name} = {'PX4 default' if got is None else repr(got)} in the mission, the policy was "
+                       f"trained with {'PX4 default' if want is None else repr(want)}")
     return out
 
 

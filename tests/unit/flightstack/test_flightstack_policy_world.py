@@ -153,3 +153,25 @@ def test_a_mission_the_policy_was_not_trained_for_is_refused_naming_the_option_t
     assert r.returncode == 2 and "tether.length_m = 1.3" in r.stderr and "--allow-untrained-mission" in r.stderr, r.stderr
     r = subprocess.run(cli + ["--allow-untrained-mission"], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "[WARN] policy: planned OUTSIDE what it was trained for" in r.stderr, r.stderr
+
+
+def test_another_px4_tune_is_named_with_both_values(cfg):
+    """The vehicle's tune is part of the world the policy was trained in: a mission whose [px4]
+    sets a parameter otherwise, sets one the training left at PX4's default, or leaves one at the
+    default that the training set, is a [WARN] naming each; the same tune says nothing."""
+    from flightstack.core.policy_contract import px4_mismatches
+
+    stiff = load_config(CONFIG_DIR / "stiff_position_loop.toml")
+    assert px4_mismatches(contract_for(stiff), stiff) == []
+    found = px4_mismatches(contract_for(stiff), cfg)  # trained stiff, flown in nominal
+    assert found == ["px4.MPC_XY_P = PX4 default in the mission, the policy was trained with 1.8",
+                     "px4.MPC_XY_VEL_P_ACC = PX4 default in the mission, the policy was trained with 4.0"]
+    other = cfg.replace(px4={"MPC_XY_VEL_I_ACC": 0.3, "MPC_TILTMAX_AIR": 60.0})
+    assert px4_mismatches(contract_for(cfg), other) == [
+        "px4.MPC_TILTMAX_AIR = 60.0 in the mission, the policy was trained with PX4 default",
+        "px4.MPC_XY_VEL_I_ACC = 0.3 in the mission, the policy was trained with 0.2"]
+    res = PreflightResult()
+    res.policy = SimpleNamespace(contract=contract_for(stiff))
+    check_policy_world(cfg, res)
+    item = res.items[-1]
+    assert item.name == "policy world" and item.warning and "px4.MPC_XY_P" in item.detail
