@@ -41,6 +41,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping, Sequence
 
 from flightstack.core.errors import PolicyError
+from flightstack.core.px4_params import default_params
 from flightstack.core.waypoint_step import ACTION_MODES, StepLimits
 
 __all__ = [
@@ -68,6 +69,7 @@ __all__ = [
     "mission_mismatches",
     "sim_mismatches",
     "px4_mismatches",
+    "tune_mismatches",
     "SIM_KEYS_NOT_COMPARED",
     "format_contract",
 ]
@@ -616,17 +618,27 @@ def px4_mismatches(contract: PolicyContract, cfg: Any) -> list[str]:
     parameter), named with both values. Warnings, as ``sim_mismatches``: the position loop's gains
     decide how the vehicle follows the policy's path (``docs/world.md``, "The vehicle's
     position-loop tune"), and a mission flown under another tune is a legitimate experiment, but
-    not a silent one. Nothing for a policy whose metadata records no ``[px4]``."""
-    rec = contract.trained.get("px4")
+    not a silent one. A parameter one side leaves unset is PX4's default there
+    (``px4_params.default_params``): set to the default on the other side it is the same tune.
+    Nothing for a policy whose metadata records no ``[px4]``."""
+    return tune_mismatches(contract.trained.get("px4"), getattr(cfg, "px4", None))
+
+
+def tune_mismatches(trained: Mapping[str, Any] | None, mission_px4: Mapping[str, Any] | None) -> list[str]:
+    """``px4_mismatches`` on the two ``[px4]`` tables themselves (a policy's recorded one, a
+    mission's): what perch-eval compares for a model whose record is not an ONNX contract."""
+    rec = trained
     if not isinstance(rec, Mapping):
         return []
-    mission = dict(getattr(cfg, "px4", {}) or {})
+    mission = dict(mission_px4 or {})
+    defaults = default_params()
     out: list[str] = []
     for name in sorted(set(rec) | set(mission)):
         want, got = rec.get(name), mission.get(name)
-        if want is None or got is None or not _same_setting(got, want):
-            out.append(f"px4.{name} = {'PX4 default' if got is None else repr(got)} in the mission, the policy was "
-                       f"trained with {'PX4 default' if want is None else repr(want)}")
+        if _same_setting(defaults.get(name) if got is None else got, defaults.get(name) if want is None else want):
+            continue
+        out.append(f"px4.{name} = {'PX4 default' if got is None else repr(got)} in the mission, the policy was "
+                   f"trained with {'PX4 default' if want is None else repr(want)}")
     return out
 
 

@@ -35,11 +35,12 @@ import numpy as np
 from flightstack.core.cli_errors import run_cli
 from flightstack.core.errors import ConfigError
 from flightstack.core.overrides import mission_config, parse_sets
+from flightstack.core.policy_contract import tune_mismatches
 from flightstack.core.waypoint_step import path_extremes
 from sim_px4_bridge.perch import CRITERIA, perch_rates
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import RANDOM, Predict, load_policy
-from sim_px4_bridge.training.provenance import STEP_BOUND_KEYS, trained_px4, trained_task
+from sim_px4_bridge.training.provenance import STEP_BOUND_KEYS, recorded_training, task_of
 from sim_px4_bridge.training.rollout import Episode, rollout, tracking
 
 __all__ = ["evaluate", "episode_row", "load_policy", "main"]  # load_policy: the loader perch-eval flies
@@ -106,7 +107,8 @@ def _main(argv: list[str] | None = None) -> int:
                     help="change a mission-config value (repeatable), as perch-train --set")
     a = ap.parse_args(argv)
     try:
-        cfg = mission_config(a.config, parse_sets(a.set))
+        sets = parse_sets(a.set)
+        cfg = mission_config(a.config, sets)
     except (ConfigError, OSError, ValueError) as exc:
         print(f"perch-eval: {'--config ' + str(a.config) if a.config else '--set'}: {exc}", file=sys.stderr)
         return 2
@@ -114,21 +116,23 @@ def _main(argv: list[str] | None = None) -> int:
         print(f"perch-eval: --policy {a.policy}: no such file", file=sys.stderr)
         return 2
     try:
-        task = trained_task(a.policy)
-        px4, trained_on = trained_px4(a.policy)
+        record = recorded_training(a.policy)  # its task and world, one read
     except Exception:  # noqa: BLE001 - an unreadable file is the loader's to name, just below
-        task, px4, trained_on = {}, None, None
+        record = None
+    task = task_of(record)
+    px4, trained_on = (record["px4"], record["config_path"]) if record is not None else (None, None)
     # the modes always follow the policy; a step bound the user --set is the user's to choose
-    asked = parse_sets(a.set).get("training", {})
+    asked = sets.get("training", {})
     task = {k: v for k, v in task.items() if v != getattr(cfg.training, k) and not (k in STEP_BOUND_KEYS and k in asked)}
     if task:
         for k, v in task.items():
             print(f"perch-eval: {a.policy} was trained with {k} {v!r}: evaluated with it", file=sys.stderr)
         cfg = cfg.replace(training=task)
-    if px4 is not None and px4 != cfg.px4:
+    tune = tune_mismatches(px4, cfg.px4)
+    if tune:
         print(f"perch-eval: {a.policy} was trained with the PX4 parameters {px4}"
-              + (f" ({trained_on})" if trained_on else "") + f"; this world has {cfg.px4}: evaluated in this one"
-              + (f" (--config {trained_on} for its own)" if trained_on else ""), file=sys.stderr)
+              + (f" ({trained_on})" if trained_on else "") + f"; this world has {cfg.px4} ({'; '.join(tune)}): "
+              "evaluated in this one" + (f" (--config {trained_on} for its own)" if trained_on else ""), file=sys.stderr)
     try:
         predict = load_policy(a.policy, cfg)
     except Exception as exc:  # whatever a file that is not a fitting policy makes the loaders raise

@@ -34,7 +34,7 @@ __all__ = ["REPO_ROOT", "TRACKED_PACKAGES", "TRAINED_CODE", "RUN_RECORD", "RUN_R
            "RunRecordError", "git_state", "code_hash", "changed_code", "versions", "command_line", "utc_now",
            "run_record_candidates", "find_run_record", "read_run_record", "write_run_record",
            "run_config_candidates", "recorded_sets", "trained_action_mode", "trained_observation_mode",
-           "trained_task", "trained_px4", "STEP_BOUND_KEYS"]
+           "trained_task", "trained_px4", "recorded_training", "task_of", "STEP_BOUND_KEYS"]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 #: what ``git_dirty`` looks at: the packages whose code a run executes
@@ -198,20 +198,39 @@ def recorded_sets(path: str | Path, sections: tuple[str, ...] = ("sim",)) -> tup
     return {k: dict(v) for k, v in sets.items() if k in sections and isinstance(v, dict) and v}, where
 
 
-def _trained_training_value(path: str | Path, key: str, legacy: str) -> str | None:
-    """``[training] key`` as the policy's training recorded it: the ONNX contract's field of that
-    name, else the run record's config (``legacy`` where the record predates the key); None for a
-    reference agent or a model without a record."""
+#: the ``[training]`` keys of a path policy's step bounds (``trained_task`` gives them)
+STEP_BOUND_KEYS = ("waypoint_step_max_m", "waypoint_accel_max_mps2")
+
+
+def recorded_training(path: str | Path) -> dict[str, Any] | None:
+    """What a policy's training recorded of its task and world, read once: ``action_mode``,
+    ``observation_mode``, ``step_bounds`` (``STEP_BOUND_KEYS`` that are recorded), ``px4`` and
+    ``config_path`` (None where not recorded). From an ONNX file's contract, else the run
+    record's config; a record that predates a mode holds the box action and the paper's
+    observation. None for a reference agent or a model without a record."""
     p = Path(path)
     if str(path) in REFERENCE_AGENTS or not p.is_file():
         return None
     if p.suffix == ".onnx":
-        return str(getattr(read_contract(p), key))
+        c = read_contract(p)
+        lim = c.step_limits
+        run = c.provenance.get("run")
+        px4 = c.trained.get("px4")
+        return {"action_mode": str(c.action_mode), "observation_mode": str(c.observation_mode),
+                "step_bounds": {} if lim is None else {"waypoint_step_max_m": float(lim.step_max_m),
+                                                       "waypoint_accel_max_mps2": float(lim.accel_max_mps2)},
+                "px4": dict(px4) if isinstance(px4, dict) else None,
+                "config_path": run.get("config_path") if isinstance(run, dict) else None}
     found = find_run_record(p)
     rec = read_run_record(found) if found is not None else None
     if not isinstance(rec, dict) or not isinstance(rec.get("config"), dict):
         return None
-    return str((rec["config"].get("training") or {}).get(key, legacy))
+    tc = rec["config"].get("training") or {}
+    px4 = rec["config"].get("px4")
+    return {"action_mode": str(tc.get("action_mode", "box")), "observation_mode": str(tc.get("observation_mode", "paper")),
+            "step_bounds": {k: float(tc[k]) for k in STEP_BOUND_KEYS
+                            if isinstance(tc.get(k), (int, float)) and not isinstance(tc.get(k), bool)},
+            "px4": dict(px4) if isinstance(px4, dict) else None, "config_path": rec.get("config_path")}
 
 
 def trained_action_mode(path: str | Path) -> str | None:
@@ -222,7 +241,8 @@ def trained_action_mode(path: str | Path) -> str | None:
 
     Why: an SB3 zip does not say whether its actions are places or steps, and flown with the
     other meaning a policy is measured on a task it never saw."""
-    return _trained_training_value(path, "action_mode", "box")
+    r = recorded_training(path)
+    return None if r is None else r["action_mode"]
 
 
 def trained_observation_mode(path: str | Path) -> str | None:
@@ -230,7 +250,8 @@ def trained_observation_mode(path: str | Path) -> str | None:
     file's contract, else the run record's config; a record without one saw the paper's
     observation. None for a reference agent or a model without a record (the caller's config then
     decides). Why: flown in an env of the other mode a policy gets observations of another size."""
-    return _trained_training_value(path, "observation_mode", "paper")
+    r = recorded_training(path)
+    return None if r is None else r["observation_mode"]
 
 
 def trained_px4(path: str | Path) -> tuple[dict[str, float] | None, str | None]:
@@ -239,44 +260,8 @@ def trained_px4(path: str | Path) -> tuple[dict[str, float] | None, str | None]:
     (None, None) where neither records them. Why: the vehicle's tune is part of the world, and
     a policy evaluated under another tune is measured in a world it never saw (the evaluation
     may mean it: it is told, not changed)."""
-    p = Path(path)
-    if str(path) in REFERENCE_AGENTS or not p.is_file():
-        return None, None
-    if p.suffix == ".onnx":
-        c = read_contract(p)
-        px4 = c.trained.get("px4")
-        run = c.provenance.get("run") or {}
-        return (dict(px4) if isinstance(px4, dict) else None), (run.get("config_path") if isinstance(run, dict) else None)
-    found = find_run_record(p)
-    rec = read_run_record(found) if found is not None else None
-    if not isinstance(rec, dict) or not isinstance(rec.get("config"), dict):
-        return None, None
-    px4 = rec["config"].get("px4")
-    return (dict(px4) if isinstance(px4, dict) else None), rec.get("config_path")
-
-
-#: the ``[training]`` keys of a path policy's step bounds (``trained_task`` gives them)
-STEP_BOUND_KEYS = ("waypoint_step_max_m", "waypoint_accel_max_mps2")
-
-
-def _trained_step_limits(path: str | Path) -> dict[str, float]:
-    """A path (offset) policy's step bounds as its training recorded them (``[training]``
-    ``waypoint_step_max_m`` and ``waypoint_accel_max_mps2``): the ONNX contract's step limits, else
-    the run record's config; empty where neither holds them."""
-    p = Path(path)
-    if str(path) in REFERENCE_AGENTS or not p.is_file():
-        return {}
-    if p.suffix == ".onnx":
-        lim = read_contract(p).step_limits
-        return {} if lim is None else {"waypoint_step_max_m": float(lim.step_max_m),
-                                       "waypoint_accel_max_mps2": float(lim.accel_max_mps2)}
-    found = find_run_record(p)
-    rec = read_run_record(found) if found is not None else None
-    tc = (rec.get("config") or {}).get("training") if isinstance(rec, dict) else None
-    if not isinstance(tc, dict):
-        return {}
-    return {k: float(tc[k]) for k in STEP_BOUND_KEYS
-            if isinstance(tc.get(k), (int, float)) and not isinstance(tc.get(k), bool)}
+    r = recorded_training(path)
+    return (None, None) if r is None else (r["px4"], r["config_path"])
 
 
 def trained_task(path: str | Path) -> dict[str, Any]:
@@ -284,10 +269,15 @@ def trained_task(path: str | Path) -> dict[str, Any]:
     trained for (``trained_action_mode``, ``trained_observation_mode``) and, for a path (offset)
     policy, the step bounds it was trained with: a path trained at 9.8 m/s^2 and flown at the
     default 38 is another task. Empty where none is recorded."""
-    out: dict[str, Any] = {}
-    for key, mode in (("action_mode", trained_action_mode(path)), ("observation_mode", trained_observation_mode(path))):
-        if mode is not None:
-            out[key] = mode
-    if out.get("action_mode") == "offset":
-        out.update(_trained_step_limits(path))
+    return task_of(recorded_training(path))
+
+
+def task_of(record: dict[str, Any] | None) -> dict[str, Any]:
+    """``trained_task`` of a ``recorded_training`` result (one read of the file for a caller that
+    also wants the record's ``px4``)."""
+    if record is None:
+        return {}
+    out: dict[str, Any] = {"action_mode": record["action_mode"], "observation_mode": record["observation_mode"]}
+    if record["action_mode"] == "offset":
+        out.update(record["step_bounds"])
     return out

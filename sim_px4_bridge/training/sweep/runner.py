@@ -153,18 +153,11 @@ def run_cell(task: dict[str, Any]) -> dict[str, Any]:
                 "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
 
 
-def _action_mode_of(spec: str) -> dict[str, Any]:
-    """The env overrides that fly a model with the action and the observation it was trained for,
-    and a path policy's step bounds (``provenance.trained_task``; none for a reference agent or a
-    model without a record)."""
-    return trained_task(spec)
-
-
 def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
     t0 = time.perf_counter()
     cfg = cell_config(mission_config(task.get("config"), task.get("sets")), task["tether_m"], task["mass_kg"])
     over = {"randomise_start": True, "randomise_tether": False, "randomise_mass": False, "check_descent": True,
-            **_action_mode_of(task["spec"]), **task.get("overrides", {})}
+            **trained_task(task["spec"]), **task.get("overrides", {})}
     episodes = []
     for k in range(int(task["episodes"])):
         env = PerchingEnv(cfg, training_overrides=over)  # fresh per episode: nothing carries over
@@ -192,7 +185,7 @@ def nominal_trajectories(agents: dict[str, str], out_dir: str | Path, config: st
     for name, spec in agents.items():
         sets = (agent_sets or {}).get(name) or {}
         env = PerchingEnv(mission_config(config, sets),
-                          training_overrides={"randomise_start": False, **_action_mode_of(spec), **(overrides or {})})
+                          training_overrides={"randomise_start": False, **trained_task(spec), **(overrides or {})})
         try:
             seed = episode_seed(name, -1.0, -1.0, 0)
             predict, start = agent_policy(spec, env, seed)
