@@ -16,7 +16,10 @@ kill. So the thrust goes from the law's end down to ``load_test_fraction`` (0) T
 ``load_test_ramp_s`` and stays there ``load_test_hold_s``, the law's attitude kept, the check
 agreeing every step (a wrap that slides shows as the cord paying out, a fall as not falling);
 any signal saying no is a health failure (the position hold at hover thrust catches the
-vehicle), not a kill. Through the
+vehicle), not a kill. One exception: the cord paying out while every other signal agrees (taut,
+not falling, wraps steady and not unwound) is its turns tightening round the bar under the whole
+load, and the hold at the test's thrust starts again when it stops, for up to
+``load_test_settle_s``; a cord still paying out then is sliding, a health failure. Through the
 test the tether has carried the whole vehicle for a second, armed, and the kill changes nothing
 but the motors' idle. The check's verdict is also what the
 runner gives the table's guard (``Descent.confirmed``). When the law has ended and the check
@@ -89,6 +92,8 @@ class Descent:
         self.law_reason: str | None = None
         self.test_t0: float | None = None  # the load test under way since
         self._test_from = 0.0  # its ramp's start thrust (normalised)
+        self._test_agree_since: float | None = None  # the check has agreed throughout the test since
+        self._test_distance0 = 0.0  # the distance from the axis when the test began
 
     @property
     def confirmed(self) -> bool:
@@ -113,6 +118,39 @@ class Descent:
         if self.last is None and self.controller is not None:
             self.last = self.controller.update(now, position)
         return self.last
+
+    def _load_test_step(self, now: float, out: DescentOutput, sig: PerchSignals, log, observed) -> PhaseOutput:
+        """One step of the load test: the kill once the check has agreed for ``load_test_hold_s``
+        at the test's thrust. A disagreement is a health failure (a fall is falling, a wrap that
+        gives back turns unwinds), except the cord paying out while every other signal agrees: the
+        turns tighten round the bar as the cord takes the whole vehicle (measured: 0.3 to 0.6 turns,
+        3 to 6 cm, in 0.5 to 1 s, then it holds), so the hold starts again, for up to
+        ``load_test_settle_s`` past the ramp and hold; a cord still paying out then is sliding."""
+        dc = self.cfg.descent
+        elapsed = now - self.test_t0
+        settle_end = dc.load_test_ramp_s + dc.load_test_hold_s + dc.load_test_settle_s
+        if not sig.agree:
+            self._test_agree_since = None
+            if not sig.only_paying_out or elapsed >= settle_end - 1e-9:
+                why = (sig.disagreement() if not sig.only_paying_out else
+                       f"{sig.disagreement()}, still {dc.load_test_settle_s:g} s after the test's hold")
+                return PhaseOutput(Event.HEALTH_FAILED,
+                                   f"load test failed at {out.thrust_fraction:.2f} T_hover ({why}): "
+                                   "the tether does not carry the vehicle, no kill", log=log, observed=observed)
+            return PhaseOutput(log=log, observed=observed)
+        if self._test_agree_since is None:
+            self._test_agree_since = now
+        held = now - max(self._test_agree_since, self.test_t0 + dc.load_test_ramp_s)
+        if elapsed >= dc.load_test_ramp_s - 1e-9 and held >= dc.load_test_hold_s - 1e-9:
+            paid = sig.distance_m - self._test_distance0
+            return PhaseOutput(Event.DESCENT_DONE,
+                               f"{self.law_reason}; load test: the tether carried it at "
+                               f"{dc.load_test_fraction:g} T_hover for {dc.load_test_hold_s:g} s "
+                               f"({paid * 100:+.1f} cm from the branch since the test began); perch check: "
+                               f"all signals agree for {sig.agree_for_s:.2f} s (tether pull {sig.tension_n:.2f} N, "
+                               f"vertical speed {sig.vz_mps:+.2f} m/s, {-sig.height_m:.2f} m below the branch, "
+                               f"{sig.wraps:.2f} turns)", log=log, observed=observed)
+        return PhaseOutput(log=log, observed=observed)
 
     def update(self, inp: StepInputs) -> PhaseOutput:
         now, wraps, d = inp.now, inp.wraps, inp.drone
@@ -154,24 +192,14 @@ class Descent:
             if self.law_done_at is None:
                 self.law_done_at, self.law_reason = now, out.done_reason
             if self.test_t0 is not None:
-                if not sig.agree:  # the check sees a slide as the cord paying out, a fall as one
-                    return PhaseOutput(Event.HEALTH_FAILED,
-                                       f"load test failed at {out.thrust_fraction:.2f} T_hover ({sig.disagreement()}): "
-                                       "the tether does not carry the vehicle, no kill", log=log, observed=v.observed)
-                if now - self.test_t0 >= dc.load_test_ramp_s + dc.load_test_hold_s - 1e-9:
-                    return PhaseOutput(Event.DESCENT_DONE,
-                                       f"{self.law_reason}; load test: the tether carried it at "
-                                       f"{dc.load_test_fraction:g} T_hover for {dc.load_test_hold_s:g} s; perch check: "
-                                       f"all signals agree for {sig.agree_for_s:.2f} s (tether pull {sig.tension_n:.2f} N, "
-                                       f"vertical speed {sig.vz_mps:+.2f} m/s, {-sig.height_m:.2f} m below the branch, "
-                                       f"{sig.wraps:.2f} turns)", log=log, observed=v.observed)
-                return PhaseOutput(log=log, observed=v.observed)
+                return self._load_test_step(now, out, sig, log, v.observed)
             if sig.confirmed and dc.load_test_ramp_s + dc.load_test_hold_s <= 0.0:  # configured without one
                 return PhaseOutput(Event.DESCENT_DONE,
                                    f"{self.law_reason}; no load test (configured off); perch check: all signals "
                                    f"agree for {sig.agree_for_s:.2f} s", log=log, observed=v.observed)
             if sig.confirmed:
                 self.test_t0, self._test_from = now, out.thrust
+                self._test_agree_since, self._test_distance0 = now, sig.distance_m
                 return PhaseOutput(log=log, observed=v.observed,
                                    notice=(f"descent law ended ({self.law_reason}) and the perch check agrees: load test, "
                                            f"thrust from {out.thrust_fraction:.2f} down to {dc.load_test_fraction:g} "

@@ -117,6 +117,13 @@ class PerchSignals:
         return (self.taut and self.not_falling and self.below_branch and self.holding_length and self.wraps_steady
                 and self.fresh)
 
+    @property
+    def only_paying_out(self) -> bool:
+        """Every signal agrees but the payout: a cord letting out length while it holds the
+        vehicle, taut, steady and not unwound (the load test's bedding in, or a slide)."""
+        return (not self.holding_length and self.taut and self.not_falling and self.below_branch
+                and self.wraps_steady and self.fresh)
+
     def disagreement(self) -> str:
         """The signals that say no, with their values (empty if none)."""
         no = []

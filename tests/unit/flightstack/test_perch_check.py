@@ -4,6 +4,7 @@ on constructed inputs."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -177,6 +178,44 @@ def test_a_wrap_that_slides_in_the_load_test_is_a_health_failure_not_a_kill():
     t, out = events[-1]
     assert out.event is Event.HEALTH_FAILED and out.reason.startswith("load test failed")
     assert "paying out" in out.reason and "no kill" in out.reason
+    # a slide that does not stop is given the settle time, no more
+    assert t - ds.test_t0 == pytest.approx(D.load_test_ramp_s + D.load_test_hold_s + D.load_test_settle_s, abs=DT)
+    assert f"still {D.load_test_settle_s:g} s after the test's hold" in out.reason
+
+
+def _load_test_with_a_slide(speed_mps: float, for_s: float, wraps_lost: float = 0.0):
+    """A descent whose cord pays out at ``speed_mps`` for ``for_s`` from half way down the load
+    test's ramp (and gives back ``wraps_lost`` turns meanwhile), then holds: its events."""
+    ds = descent()
+    events = []
+    for t in np.arange(0.0, 16.0, DT):
+        u = 0.0 if ds.test_t0 is None else min(for_s, max(0.0, t - ds.test_t0 - D.load_test_ramp_s / 2))
+        o = step(ds, t, HANG + np.array([0.0, 0.0, -speed_mps * u]), wraps=2.0 - wraps_lost * u / for_s)
+        events.append((t, o))
+        if o.event is not None:
+            break
+    return ds, events
+
+
+def test_a_cord_that_beds_in_under_the_load_and_then_holds_is_killed_after_a_full_hold():
+    # 4 cm paid out in 0.8 s (the turns tightening round the bar, 0.4 turns), then it holds
+    ds, events = _load_test_with_a_slide(0.05, 0.8, wraps_lost=0.4)
+    t, out = events[-1]
+    assert out.event is Event.DESCENT_DONE and "load test: the tether carried it" in out.reason
+    paid_cm = float(re.search(r"\(([+-][0-9.]+) cm from the branch since the test began\)", out.reason).group(1))
+    assert 2.0 < paid_cm <= 4.0  # 4 cm down, the hang point beside the axis: 3.2 cm farther from it
+    # the hold at the test's thrust counts from when the payout stopped showing, not from the ramp's end
+    paying = [tt for tt, o in events if o.log and o.log[0][1]["perch"]["holding_length"] is False
+              and ds.test_t0 is not None and tt > ds.test_t0]
+    assert paying and t >= paying[-1] + D.load_test_hold_s - DT
+    assert t > ds.test_t0 + D.load_test_ramp_s + D.load_test_hold_s
+
+
+def test_a_cord_that_gives_back_turns_in_the_load_test_is_no_bedding_in():
+    # the same payout, but the wrap count falls 1.5 turns: unwound, a health failure at once
+    ds, events = _load_test_with_a_slide(0.05, 0.8, wraps_lost=1.5)
+    t, out = events[-1]
+    assert out.event is Event.HEALTH_FAILED and "below their peak" in out.reason and "still" not in out.reason
 
 
 def test_no_kill_when_the_law_ends_on_a_fall_then_a_hold():
