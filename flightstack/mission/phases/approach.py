@@ -6,7 +6,9 @@ after which the wrapping phase holds position:
 
 * ``OpenLoopApproach``: the optimiser-timed path (``flightstack.planning.planner``), sampled at the
   step's time with its acceleration as feed-forward; the tracking error allows PX4's lag along
-  the path. Done when the path's duration has passed; the hold is the path's end.
+  the path. Done when the wraps reach the target, as in closed loop (the rest of the path would
+  only wind the cord on: the hold is where the drone stops braking), or when the path's duration
+  has passed (the hold: the path's end).
 * ``ClosedLoopPhase`` (``flightstack run --closed-loop``): ``flightstack.mission.closed_loop`` decides
   the waypoint on the live estimate each interval; the tracking error is taken to the commanded
   legs. Done when the policy's horizon is flown or the wraps reach the target; the hold is where
@@ -26,9 +28,20 @@ from flightstack.mission.state_machine import Event
 from flightstack.planning.optimiser import Trajectory
 from flightstack.planning.planner import PlanError
 
-__all__ = ["OpenLoopApproach", "ClosedLoopPhase"]
+__all__ = ["OpenLoopApproach", "ClosedLoopPhase", "hold_after_the_wrap"]
 
 _BOTH = ("drone", "weight")
+
+
+def hold_after_the_wrap(cfg, drone, fallback) -> np.ndarray:
+    """Where the wrapping phase holds when an approach ends before its path does: where the drone
+    stops braking at ``[wrapping] hold_brake_mps2`` (inside the flight volume), not the path's
+    end, which can be metres ahead (a hold there would be a flight with the tracking check on
+    it); ``fallback`` without an estimate."""
+    if drone is None:
+        return np.asarray(fallback, dtype=float).copy()
+    fv = cfg.flight_volume
+    return np.clip(braking_point(drone.position, drone.velocity, cfg.wrapping.hold_brake_mps2), fv.min_m, fv.max_m)
 
 
 class OpenLoopApproach:
@@ -53,6 +66,11 @@ class OpenLoopApproach:
         v = assess(inp, a, _BOTH, True, p, PathWindow(tr, t, a.tracking_lag_s))
         if v.problem:
             return PhaseOutput(Event.HEALTH_FAILED, v.problem, observed=v.observed)
+        target = self.cfg.wrapping.target_wraps
+        if inp.wraps >= target:  # the wrap is made: the rest of the path would only wind it on
+            return PhaseOutput(Event.PATH_DONE, f"{inp.wraps:.2f} turns reached (target {target:g}) at {t:.2f} s "
+                               f"of the {tr.duration:.2f} s path", observed=v.observed,
+                               then_hold_at=hold_after_the_wrap(self.cfg, inp.drone, tr.grid_pos[-1]))
         if t >= tr.duration:
             return PhaseOutput(Event.PATH_DONE, f"{tr.duration:.3f} s", then_hold_at=tr.grid_pos[-1].copy(),
                                observed=v.observed)
@@ -104,9 +122,7 @@ class ClosedLoopPhase:
         if why:
             return PhaseOutput(Event.HEALTH_FAILED, why, log=log, observed=observed)
         if cl.done:
-            fv = self.cfg.flight_volume
-            hold = (np.clip(braking_point(d.position, d.velocity, self.cfg.wrapping.hold_brake_mps2), fv.min_m, fv.max_m)
-                    if d is not None else cl.hold_point)
+            fallback = cl.hold_point if cl.hold_point is not None else self.path_end
             return PhaseOutput(Event.PATH_DONE, f"closed loop: {cl.done_reason}", log=log, observed=observed,
-                               then_hold_at=np.asarray(hold, dtype=float) if hold is not None else self.path_end.copy())
+                               then_hold_at=hold_after_the_wrap(self.cfg, d, fallback))
         return PhaseOutput(log=log, observed=observed)
