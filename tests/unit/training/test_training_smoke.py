@@ -5,7 +5,7 @@ stack's descent hangs), on the same held-out episodes.
 
 The run is the bundled path policy's recipe (``docs/training.md``, "The path action with the
 stiffer position loop": the path observation, the 9.8 m/s^2 bound, the demonstrations at their
-recorded speed, ``mission_configs/stiff_position_loop.toml``) cut to its first 5k timesteps, seed
+recorded speed, ``mission_configs/nominal.toml``) cut to its first 5k timesteps, seed
 1: that campaign run's validation reached 0.4 there. The run is made once for both tests.
 """
 
@@ -17,7 +17,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 SET = "sim.tether_substeps=10"  # a --set the run must record (the default value: the world is unchanged)
-CONFIG = "mission_configs/stiff_position_loop.toml"
+CONFIG = "mission_configs/nominal.toml"
 TASK = ("training.observation_mode=path", "training.waypoint_accel_max_mps2=9.8")
 EPISODES, SEED = 10, 100
 
