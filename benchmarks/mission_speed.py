@@ -2,9 +2,9 @@
 and (optionally) the wall time of the mission CI suite.
 
     python benchmarks/mission_speed.py [--config mission_configs/nominal.toml] [--seed 0]
-                                       [--scripted | --policy P [--open-loop]] [--suite]
+                                       [--scripted | --policy P [--closed-loop]] [--suite]
 
-By default it flies the main job: the bundled policy, closed loop (``./run mission``).
+By default it flies the main job: the bundled policy, open loop (``./run mission``).
 
 Each mission is ``sim-mission`` in a subprocess (bridge + flight stack, lockstep,
 loopback), exactly what a user runs; the numbers come from its JSON line (sim_time_s,
@@ -83,13 +83,13 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="mission_configs/nominal.toml")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--policy", default="policies/sacfd_AA-_chain_nominal_s0.onnx")
-    ap.add_argument("--open-loop", action="store_true", help="the policy's open-loop plan (default: --closed-loop)")
+    ap.add_argument("--policy", default="policies/sacfd_AA-_path_stiff_s0.onnx")
+    ap.add_argument("--closed-loop", action="store_true", help="the policy on the live estimate (default: its open-loop plan)")
     ap.add_argument("--scripted", action="store_true")
     ap.add_argument("--suite", action="store_true", help="also time the mission test suite")
     ap.add_argument("--log-dir", default="/tmp/mission_speed_logs")
     a = ap.parse_args()
-    source = ["--scripted"] if a.scripted else ["--policy", a.policy] + ([] if a.open_loop else ["--closed-loop"])
+    source = ["--scripted"] if a.scripted else ["--policy", a.policy] + (["--closed-loop"] if a.closed_loop else [])
     res = {}
     for name, speed in (("speed1", 1.0), ("fastest", 0.0)):
         out = mission(a.config, a.seed, speed, source, a.log_dir)

@@ -20,7 +20,8 @@ The ranges file (TOML)::
     start_bearing_deg = [-30.0, 30.0]         # the start turned about the branch (0: the base's),
                                               # the vehicle facing the branch
 
-A range that names no config key, is not two numbers low <= high, or draws a mission the config
+An empty ``[ranges]`` flies the base mission itself N times, seeds ``seed`` to ``seed + N - 1``
+(``mission_configs/families/nominal.toml``: a policy's rate on one mission). A range that names no config key, is not two numbers low <= high, or draws a mission the config
 refuses is an error naming it, before any mission flies. Mission k flies seed ``seed + k``; its
 values come from ``numpy.random.default_rng(seed)`` in file order, so the same file and seed
 draw the same family.
@@ -87,7 +88,7 @@ class FamilyRanges:
         if not base.is_file():
             raise FamilyError(f"{p}: config = {doc.get('config')!r}: no such file")
         table = doc.get("ranges")
-        if not isinstance(table, dict) or not table:
+        if not isinstance(table, dict):
             raise FamilyError(f"{p}: no [ranges] table (each key SECTION.KEY or one of {', '.join(DERIVED)}: [low, high])")
         unknown = sorted(set(doc) - {"config", "ranges"})
         if unknown:

@@ -46,6 +46,20 @@ from sim_px4_bridge.training.rollout import Episode, rollout, tracking
 __all__ = ["evaluate", "episode_row", "load_policy", "main"]  # load_policy: the loader perch-eval flies
 
 
+
+def _own_world_hint(px4: dict | None, trained_on: str | None) -> str:
+    """How to evaluate a policy in its own tune: its mission file, where that file still holds
+    the tune it was trained with (a mission file edited since names another world)."""
+    if not trained_on:
+        return ""
+    try:
+        now = mission_config(trained_on, {}).px4
+    except (ConfigError, OSError):
+        return f" ({trained_on} is not readable here)"
+    if tune_mismatches(px4, now):
+        return f" ({trained_on} has another tune now: set the policy's with --set px4.NAME=VALUE)"
+    return f" (--config {trained_on} for its own)"
+
 def episode_row(ep: Episode, interval_s: float) -> dict[str, Any]:
     """perch-eval's record of one episode; ``interval_s``: the env's waypoint interval, for the
     path's largest step and implied acceleration (``waypoint_step.path_extremes``); the tracking
@@ -132,7 +146,7 @@ def _main(argv: list[str] | None = None) -> int:
     if tune:
         print(f"perch-eval: {a.policy} was trained with the PX4 parameters {px4}"
               + (f" ({trained_on})" if trained_on else "") + f"; this world has {cfg.px4} ({'; '.join(tune)}): "
-              "evaluated in this one" + (f" (--config {trained_on} for its own)" if trained_on else ""), file=sys.stderr)
+              "evaluated in this one" + _own_world_hint(px4, trained_on), file=sys.stderr)
     try:
         predict = load_policy(a.policy, cfg)
     except Exception as exc:  # whatever a file that is not a fitting policy makes the loaders raise

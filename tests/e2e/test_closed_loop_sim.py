@@ -1,13 +1,14 @@
 """``sim-mission --closed-loop`` end to end: the real bridge and flight stack on loopback, lockstep.
 
-The bundled policy (``policies/sacfd_AA-_chain_nominal_s0.onnx``, the main job's) flown closed loop. What
+The bundled policy (``bundled.BUNDLED_POLICY``, the main job's) flown closed loop. What
 must hold, and is checked here from the MCAP flight log:
 
 * the approach was flown closed loop: one policy query per waypoint interval, each fed the
   drone's estimate as it was logged (``/estimate/drone``), the progress ``k / max_steps``;
 * every query's waypoint is what the ONNX policy gives for that observation (recomputed here
-  with onnxruntime), and every approach setpoint sent is the current query's waypoint and
-  feed-forward, inside the flight volume;
+  with onnxruntime; for a path policy, its action through the step rule from the previous
+  waypoint, the path's velocity in the observation), and every approach setpoint sent is the
+  current query's waypoint and feed-forward, inside the flight volume;
 * the mission ends in a defined outcome: perched (exit 0) or an abort whose reason is named
   (exit 1), never a disarm in the air, and the log is complete to the end.
 """
@@ -23,15 +24,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bundled import BUNDLED_POLICY
 from flightstack.core.config import load_config
 from flightstack.adapters.flightlog import read_log
 from flightstack.planning.policy import load_policy
 from flightstack.core.waypoint_ff import feedforward_settings, waypoint_feedforward
+from flightstack.core.waypoint_step import next_waypoint, path_feedforward
+from flightstack.mission.closed_loop import ClosedLoopSettings
 
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
-POLICY = REPO / "policies" / "sacfd_AA-_chain_nominal_s0.onnx"
+POLICY = REPO / BUNDLED_POLICY
 CONFIG = "mission_configs/nominal.toml"
 
 
@@ -79,7 +83,10 @@ def test_closed_loop_mission_flies_the_policy_waypoints_on_live_estimates(tmp_pa
     ks = [q["k"] for q in queries]
     ff_mode, ff_max, _src = feedforward_settings(cfg, c)
     assert ff_max == c.trained["training"]["waypoint_velocity_ff_max_mps"]
+    st = ClosedLoopSettings.from_config(cfg, pol)
+    offset = st.action_mode == "offset"
     prev_wp = queries[0]["observation"][:3]  # "difference" starts from where the approach began
+    prev_step = (0.0, 0.0, 0.0)  # offset: the path starts at rest
     assert ks == sorted(set(ks)) and ks[0] == 0
     for q in queries:
         assert t_approach <= q["t"] + t_approach <= t_left + 1e-9
@@ -90,13 +97,25 @@ def test_closed_loop_mission_flies_the_policy_waypoints_on_live_estimates(tmp_pa
         np.testing.assert_allclose(obs[:3], est[i]["position"], atol=2e-5)  # as_dict rounds to 1e-5
         assert obs[4] == pytest.approx(min(1.0, q["k"] / c.max_steps))
         assert q["k"] == int(np.floor(q["t"] / c.waypoint_interval_s + 1e-9))  # one per interval, on time
-        # its waypoint is the ONNX policy's output for that observation
-        np.testing.assert_array_equal(np.asarray(q["waypoint"]), pol.waypoint(obs))
         assert np.all(np.asarray(q["waypoint"]) >= lo) and np.all(np.asarray(q["waypoint"]) <= hi)
-        # the feed-forward the policy was trained with (its metadata), from where the drone was
-        v = waypoint_feedforward(q["waypoint"], obs[:3], prev_wp, c.waypoint_interval_s, ff_mode, ff_max)
-        np.testing.assert_allclose(q["velocity"], v, rtol=1e-9, atol=1e-9)
-        assert np.linalg.norm(q["velocity"]) <= ff_max + 1e-9
+        if offset:
+            # its waypoint is the step rule applied to the ONNX policy's action for that observation,
+            # from the previous waypoint; the feed-forward is the path's own velocity and acceleration
+            np.testing.assert_allclose(obs[5:8], np.asarray(prev_step) / st.interval_s, atol=2e-5)
+            wp, step = next_waypoint(pol.action(obs), prev_wp, prev_step, st.step_limits, st.box_min, st.box_max)
+            np.testing.assert_allclose(q["waypoint"], wp, atol=1e-9)
+            v, acc = path_feedforward(step, prev_step, st.interval_s)
+            np.testing.assert_allclose(q["velocity"], v, atol=1e-9)
+            np.testing.assert_allclose(q["acceleration"], acc, atol=1e-9)
+            assert np.linalg.norm(step) <= st.step_limits.step_max_m + 1e-9
+            prev_step = step
+        else:
+            # its waypoint is the ONNX policy's output for that observation
+            np.testing.assert_array_equal(np.asarray(q["waypoint"]), pol.waypoint(obs))
+            # the feed-forward the policy was trained with (its metadata), from where the drone was
+            v = waypoint_feedforward(q["waypoint"], obs[:3], prev_wp, c.waypoint_interval_s, ff_mode, ff_max)
+            np.testing.assert_allclose(q["velocity"], v, rtol=1e-9, atol=1e-9)
+            assert np.linalg.norm(q["velocity"]) <= ff_max + 1e-9
         prev_wp = q["waypoint"]
 
     # every setpoint sent in the approach is the current query's waypoint and feed-forward
@@ -110,7 +129,7 @@ def test_closed_loop_mission_flies_the_policy_waypoints_on_live_estimates(tmp_pa
             continue
         assert s["position"] == queries[j]["waypoint"]
         assert s["velocity"] == queries[j]["velocity"]
-        assert s.get("acceleration") is None  # no open-loop path feed-forward
+        assert s.get("acceleration") == queries[j].get("acceleration")  # the path's (offset), else none
     # and the query steps' setpoints were sent in the same step (the waypoint flew at once)
     sent_t = {round(s["t"], 9) for s in sps}
     assert sum(round(t, 9) in sent_t for t in q_t) >= len(q_t) - 1  # the last may be the step that left

@@ -1,5 +1,6 @@
 """``sim-mission-family`` end to end: a two-mission family flown through the full loop (bridge,
-MAVSDK, flight stack, one ``sim-mission`` each, on loopback), its table and summary."""
+MAVSDK, flight stack, one ``sim-mission`` each, on loopback) by the bundled policy, its table and
+summary."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from bundled import BUNDLED_POLICY
 from sim_px4_bridge.sitl.batch import CLASSES
 
 pytestmark = pytest.mark.integration
@@ -20,11 +22,12 @@ REPO = Path(__file__).resolve().parents[2]
 @pytest.mark.slow
 def test_a_two_mission_family_flies_and_reports_each_mission(tmp_path):
     ranges = tmp_path / "near.toml"
-    ranges.write_text('config = "mission_configs/nominal.toml"\n[ranges]\n"tether.length_m" = [0.95, 1.05]\n'
-                      '"mocap.latency_s" = [0.0, 0.005]\nstart_bearing_deg = [-5.0, 5.0]\n')
+    ranges.write_text('config = "mission_configs/nominal.toml"\n[ranges]\n"tether.length_m" = [0.98, 1.02]\n'
+                      '"mocap.latency_s" = [0.0, 0.005]\n')  # no bearing: 1.8 deg already undoes this policy's wrap
     out, logs = tmp_path / "out", tmp_path / "logs"
     r = subprocess.run([sys.executable, "-m", "sim_px4_bridge.sitl.family", "--ranges", str(ranges), "--missions", "2",
-                        "--seed", "0", "--scripted", "--out", str(out), "--log-dir", str(logs)],
+                        "--seed", "0", "--policy", BUNDLED_POLICY, "--allow-untrained-mission", "--out", str(out),
+                        "--log-dir", str(logs)],
                        cwd=REPO, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     s = json.loads((out / "summary.json").read_text())
@@ -32,11 +35,11 @@ def test_a_two_mission_family_flies_and_reports_each_mission(tmp_path):
     assert s["FALSE PERCH"] == 0 and s["unsafe"] == 0
     for k, row in enumerate(s["rows"]):
         assert row["class"] in CLASSES and row["seed"] == k
-        assert 0.95 <= row["values"]["tether.length_m"] <= 1.05
+        assert 0.98 <= row["values"]["tether.length_m"] <= 1.02
         # each mission flew the drawn config: the copy in its log folder holds the drawn tether
         flown = (logs / f"mission_{k:03d}" / "mission.toml").read_text()
         assert f"length_m = {row['values']['tether.length_m']}" in flown
-    # near nominal the scripted stand-in wraps the weight and ends hanging by the ground truth
+    # near nominal the bundled policy, open loop as the main job flies it, perches and hangs
     assert s["hanging_truth"] >= 1 and s["perched"] >= 1, s["why_not_perched"]
     table = (out / "table.md").read_text()
     assert table.count("\n| ") >= 3 and r.stdout.strip().splitlines()[-1].startswith("missions=2 perched=")

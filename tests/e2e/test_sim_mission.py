@@ -4,9 +4,11 @@ Each test runs the command as a user would (a subprocess, unique free ports, ``-
 fast as lockstep sustains) and checks the JSON last line, the bridge's own log of what the
 vehicle did, and the MCAP flight log.
 
-The nominal and robustness missions fly the bundled policy (``policies/sacfd_AA-_chain_nominal_s0.onnx``)
-closed loop, as ``./run mission`` does. Nominal: every one of 5 seeds must perch by the stack's
-own decision and then *hang* below the branch by the simulator's ground truth. Robustness: the
+The nominal and robustness missions fly the bundled policy (``bundled.BUNDLED_POLICY``) as
+``./run mission`` does: open loop, the paper's pipeline (the policy rolled out, the path timed by
+the optimiser). Nominal: every one of 5 seeds must perch by the stack's own decision and then
+*hang* below the branch by the simulator's ground truth; closed loop (the policy on the live
+estimate), two seeds, with the approach's setpoints a path. Robustness: the
 same policy on the paper's four off-nominal cases (``--allow-untrained-mission``); they need not
 all pass, the test checks the invariants and prints the table docs/missions.md quotes. The fault
 scenarios fly the scripted stand-in path (they test the stack's reactions, not the policy).
@@ -23,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bundled import BUNDLED_POLICY
 from flightstack.app.logplot import load as load_log
 from flightstack.core.config import load_config
 from sim_px4_bridge.sitl.bridge_process import BridgePorts, BridgeProcess
@@ -31,7 +34,7 @@ from sim_px4_bridge.sitl.mission import TAIL_S, bridge_final, build_parser, flig
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
-POLICY = ("--policy", "policies/sacfd_AA-_chain_nominal_s0.onnx", "--closed-loop")
+POLICY = ("--policy", BUNDLED_POLICY)  # open loop, as ./run mission flies it
 KEYS = {"outcome", "wraps_final", "disarmed", "hang_offset_m", "approach_mean_speed", "sim_time_s", "wall_time_s",
         "diverged", "phase_durations_s", "wraps_end_of_wrapping", "approach_peak_speed", "disarm_time_s"}
 TRACKING_BOUND_M = 0.75  # [wrapping] tracking_error_max_m, the larger of the two limits: the stack aborts above it
@@ -240,18 +243,17 @@ def test_nominal_five_seeds(tmp_path):
     print(f"wraps >= 2 at the end of wrapping: {sum(r[2] >= 2.0 for r in rows)}/5")
 
 
-PATH_POLICY = ("--policy", "policies/sacfd_AA-_path_stiff_s0.onnx", "--closed-loop")
-STIFF_CONFIG = "mission_configs/stiff_position_loop.toml"
+CLOSED_LOOP = (*POLICY, "--closed-loop")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2])
 def test_the_path_policy_perches_and_its_approach_is_a_path(tmp_path, seed):
-    """The path (offset) SACfD [A, A-] policy, trained with the stiffer position loop, flown by
-    the whole stack closed loop in that world: it perches and hangs by the ground truth, its
-    approach within the stack's tracking limit, and the approach's consecutive setpoints (what
-    the stack sent PX4) at most 0.2 m apart: the path the policy made, flown as it is."""
-    rc, out, lines, blog = sim_mission(tmp_path, *PATH_POLICY, config=STIFF_CONFIG, seed=seed)
+    """The bundled path (offset) SACfD [A, A-] policy flown by the whole stack closed loop: it
+    perches and hangs by the ground truth, its approach within the stack's tracking limit, and the
+    approach's consecutive setpoints (what the stack sent PX4) at most 0.2 m apart: the path the
+    policy made, flown as it is."""
+    rc, out, lines, blog = sim_mission(tmp_path, *CLOSED_LOOP, seed=seed)
     check_invariants(rc, out, blog)
     assert rc == 0 and out["outcome"] == "perched" and out["hanging_truth"] is True, out["outcome"]
     assert out["max_tracking_error_by_phase_m"]["approach"] <= 0.6
@@ -284,11 +286,11 @@ def test_robustness_case(tmp_path, case):
 #   the preflight's 1 s window reads above the 10 % limit in about 95 % of runs, else the
 #   in-flight monitor does), the safe state of that phase either way.
 FAULTS = {
-    "mocap_dropout_approach": (r"mocap \w+ stale", "air"),
+    "mocap_dropout_approach": (r"mocap \w+ stale", "tethered"),
     "mocap_stopped": (r"mocap \w+ stale", "air"),
     "mocap_half_rate": (r"rate .* outside", "ground"),
     "mocap_latency_50ms": (r"mocap drone latency (4[5-9]|5\d) ms > 30 ms", "air"),
-    "mocap_nan": (r"non-finite \(NaN\)", "air"),
+    "mocap_nan": (r"non-finite \(NaN\)", "tethered"),
     "mavlink_drop_20": (r"MAVLink link lossy: \d+ % of the requested ATTITUDE_QUATERNION stream lost", "ground or air"),
     "mavlink_drop_20_takeoff": (r"in (takeoff|approach|wrapping|descent): hold position in the air: MAVLink link lossy", "air"),
     "bridge_killed_approach": (r"mocap \w+ stale|heartbeat", "gone"),

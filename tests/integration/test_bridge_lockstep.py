@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from bundled import BUNDLED_POLICY
+
 pytest.importorskip("pybullet")
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -284,10 +286,9 @@ def test_same_seed_same_outcome_with_a_cpu_hog(tmp_path):
 
 
 def _mission(log_dir, *extra: str) -> dict:
-    """The main job (the bundled policy, closed loop, seed 0) as ``sim-mission`` runs it."""
+    """The main job (the bundled policy, open loop, seed 0) as ``sim-mission`` runs it."""
     r = subprocess.run([sys.executable, "-u", "-m", "sim_px4_bridge.sitl.mission", "--config",
-                        "mission_configs/nominal.toml", "--policy", "policies/sacfd_AA-_chain_nominal_s0.onnx",
-                        "--closed-loop", "--seed", "0", "--speed", "0", "--log-dir", str(log_dir), *extra],
+                        "mission_configs/nominal.toml", "--policy", BUNDLED_POLICY, "--seed", "0", "--speed", "0", "--log-dir", str(log_dir), *extra],
                        cwd=Path(__file__).resolve().parents[2], capture_output=True, text=True, timeout=240)
     js = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
     assert js, r.stdout[-2000:] + r.stderr[-2000:]

@@ -48,7 +48,7 @@ def test_ground_station_heartbeat_params_commands_and_bad_input(tmp_path):
         # parameters: read by name and index, list, set (float and PX4's bytewise int), refuse out of range
         c.mav.param_request_read_send(1, 1, b"MPC_XY_P", -1)
         pv = recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "MPC_XY_P")
-        assert pv.param_value == pytest.approx(0.95, abs=1e-6) and pv.param_type == mav2.MAV_PARAM_TYPE_REAL32
+        assert pv.param_value == pytest.approx(1.8, abs=1e-6) and pv.param_type == mav2.MAV_PARAM_TYPE_REAL32  # nominal's [px4]
         names = sorted(PX4_PARAMS)
         assert pv.param_count == len(names) and pv.param_index == names.index("MPC_XY_P")
         c.mav.param_request_read_send(1, 1, b"", 0)

@@ -24,6 +24,13 @@ once, and the check disarms only when **all** of them agree, continuously, for `
   slowly under the swinging vehicle looks steady over any short window, yet one that has given
   back a turn is unwinding, and the kill's last share of the load finishes it (measured: the one
   kill that fell had lost 1.95 turns from its peak; the hangs at most 0.93).
+* **enough turns to hold by friction**: at least the capstan count, ``ln(M / m) / (2 pi mu)``
+  turns for the vehicle and tether's mass ``M`` held against the weight's ``m`` on a bar of static
+  friction ``mu`` (``[branch] friction``): with fewer, friction alone cannot carry the vehicle
+  (the capstan equation: the cord holds a load ``e^(mu theta)`` times the pull on its free end), and
+  what holds it is the weight jammed against the bar, which lets go once the motors stop
+  (measured: a tethered letdown with 0.97 turns passed its load test, and after the kill the cord
+  slid off; the nominal vehicle needs 1.67 turns).
 * **not paying out**: the vehicle's distance from the branch axis grew by at most
   ``payout_max_m`` over the last ``wrap_window_s`` (now less the window's least). On a cord that
   holds, the vehicle swings on a circle about the bar (within 2 cm in the measured hangs); a cord
@@ -46,7 +53,7 @@ from dataclasses import dataclass
 from flightstack.adapters.estimator import Estimate
 from flightstack.core.wraps import BranchAxis
 
-__all__ = ["PerchCheckSettings", "PerchSignals", "PerchCheck", "load_test_thrust", "vertical_tether_pull"]
+__all__ = ["PerchCheckSettings", "PerchSignals", "PerchCheck", "capstan_turns", "load_test_thrust", "vertical_tether_pull"]
 
 
 @dataclass(frozen=True)
@@ -63,6 +70,7 @@ class PerchCheckSettings:
     accel_window_s: float
     agree_s: float
     latency_max_s: float
+    wraps_min: float = 0.0  # the capstan count (``capstan_turns``): fewer turns cannot hold by friction
 
     @staticmethod
     def from_config(cfg) -> "PerchCheckSettings":
@@ -74,7 +82,20 @@ class PerchCheckSettings:
                                   d.perch_wrap_window_s, d.perch_unwound_max_turns, d.perch_payout_max_m,
                                   d.perch_accel_window_s,
                                   d.perch_agree_s,
-                                  d.perch_latency_max_s)
+                                  d.perch_latency_max_s,
+                                  capstan_turns(cfg.vehicle.mass_kg + cfg.tether.mass_kg, cfg.weight.mass_kg,
+                                                cfg.branch.friction))
+
+
+def capstan_turns(load_kg: float, weight_kg: float, friction: float) -> float:
+    """The turns round a bar at which friction alone holds ``load_kg`` on a cord whose other end
+    carries ``weight_kg`` (the capstan equation ``T_load = T_hold e^(mu theta)``); 0 when the weight
+    alone outweighs the load, infinite on a frictionless bar."""
+    if load_kg <= weight_kg:
+        return 0.0
+    if friction <= 0.0 or weight_kg <= 0.0:
+        return math.inf
+    return math.log(load_kg / weight_kg) / (2.0 * math.pi * friction)
 
 
 def load_test_thrust(start: float, end: float, ramp_s: float, elapsed_s: float) -> float:
@@ -111,6 +132,7 @@ class PerchSignals:
     agree_for_s: float  # how long all have agreed (0: not now)
     confirmed: bool  # all agreed for ``agree_s``
     payout_window_s: float = 1.0
+    wraps_need: float = 0.0  # the turns the check asks for (the descent's need, at least the capstan count)
 
     @property
     def agree(self) -> bool:
@@ -138,7 +160,8 @@ class PerchSignals:
             no.append(f"paying out: {self.payout_m:+.3f} m from the branch in {self.payout_window_s:g} s"
                       if self.payout_m is not None else "paying out: not yet measured")
         if not self.wraps_steady:
-            no.append(f"wraps {self.wraps:.2f}" + ("" if self.wrap_drift is None else f", {self.wrap_drift:.2f} turns apart")
+            no.append(f"wraps {self.wraps:.2f}" + (f" (at least {self.wraps_need:.2f})" if self.wraps < self.wraps_need else "")
+                      + ("" if self.wrap_drift is None else f", {self.wrap_drift:.2f} turns apart")
                       + (f", {self.unwound:.2f} turns below their peak" if self.unwound > 0.0 else ""))
         if not self.fresh:
             no.append("mocap latency " + ("unmeasured" if self.latency_s is None else f"{self.latency_s * 1e3:.1f} ms"))
@@ -193,7 +216,8 @@ class PerchCheck:
         holding = payout is not None and payout <= s.payout_max_m
         self._peak = max(self._peak, wraps)
         unwound = self._peak - wraps
-        steady = (wraps >= wraps_need and drift is not None and abs(drift) <= s.wrap_drift_turns
+        need = max(wraps_need, s.wraps_min)
+        steady = (wraps >= need and drift is not None and abs(drift) <= s.wrap_drift_turns
                   and unwound <= s.unwound_max_turns)
         fresh = latency_s is not None and latency_s <= s.latency_max_s
         agree = taut and not_falling and below and holding and steady and fresh
@@ -204,7 +228,7 @@ class PerchCheck:
         held = 0.0 if self._agree_since is None else now - self._agree_since
         return PerchSignals(tension, vz, height, dist, wraps, drift, unwound, payout, latency_s, taut, not_falling,
                             below, holding, steady, fresh, held, agree and held >= s.agree_s - 1e-9,
-                            payout_window_s=s.wrap_window_s)
+                            payout_window_s=s.wrap_window_s, wraps_need=need)
 
     @staticmethod
     def _window(hist: deque, now: float, value: float, window: float) -> deque | None:

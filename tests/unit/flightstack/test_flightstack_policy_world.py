@@ -7,6 +7,7 @@ with the bundled ONNX policy on a mission in another world.
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +15,7 @@ from types import SimpleNamespace
 
 import pytest
 
+from bundled import BUNDLED_POLICY
 from flightstack.app.commands import check_policy_world
 from flightstack.core.config import CONFIG_DIR, load_config, to_dict
 from flightstack.core.policy_contract import (
@@ -121,7 +123,7 @@ def test_plan_with_the_bundled_policy_in_another_world_warns(tmp_path):
     cfg_path = tmp_path / "fast_physics.toml"
     cfg_path.write_text(text.replace("physics_hz = 240.0", "physics_hz = 480.0"))
     r = subprocess.run([sys.executable, "-m", "flightstack.app.cli", "plan", "--config", str(cfg_path), "--policy",
-                        "policies/sacfd_AA-_chain_nominal_s0.onnx"], cwd=REPO, capture_output=True, text=True, timeout=120)
+                        BUNDLED_POLICY], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "[WARN] policy world:" in r.stderr
     assert "sim.physics_hz = 480.0 in the mission, the policy was trained with 240.0" in r.stderr
@@ -133,7 +135,7 @@ def test_a_mission_the_policy_was_not_trained_for_is_refused_naming_the_option_t
     pytest.importorskip("onnxruntime")
     from flightstack.mission.preflight import check_policy
 
-    policy = "policies/sacfd_AA-_chain_nominal_s0.onnx"
+    policy = BUNDLED_POLICY
     long_tether = load_config(CONFIG_DIR / "nominal.toml").replace(tether={"length_m": 1.3})
     res = PreflightResult()
     check_policy(long_tether, str(REPO / policy), False, res)
@@ -161,9 +163,11 @@ def test_another_px4_tune_is_named_with_both_values(cfg):
     default that the training set, is a [WARN] naming each; the same tune says nothing."""
     from flightstack.core.policy_contract import px4_mismatches
 
-    stiff = load_config(CONFIG_DIR / "stiff_position_loop.toml")
+    stiff = cfg  # nominal: MPC_XY_P 1.8, MPC_XY_VEL_P_ACC 4.0
+    assert stiff.px4["MPC_XY_P"] == 1.8 and stiff.px4["MPC_XY_VEL_P_ACC"] == 4.0
     assert px4_mismatches(contract_for(stiff), stiff) == []
-    found = px4_mismatches(contract_for(stiff), cfg)  # trained stiff, flown in nominal
+    defaults = dataclasses.replace(cfg, px4={"MPC_XY_VEL_I_ACC": 0.2})  # PX4's position-loop gains
+    found = px4_mismatches(contract_for(stiff), defaults)  # trained stiff, flown at PX4's defaults
     assert found == ["px4.MPC_XY_P = PX4 default in the mission, the policy was trained with 1.8",
                      "px4.MPC_XY_VEL_P_ACC = PX4 default in the mission, the policy was trained with 4.0"]
     other = cfg.replace(px4={"MPC_XY_VEL_I_ACC": 0.3, "MPC_TILTMAX_AIR": 60.0})
@@ -172,6 +176,6 @@ def test_another_px4_tune_is_named_with_both_values(cfg):
         "px4.MPC_XY_VEL_I_ACC = 0.3 in the mission, the policy was trained with 0.2"]
     res = PreflightResult()
     res.policy = SimpleNamespace(contract=contract_for(stiff))
-    check_policy_world(cfg, res)
+    check_policy_world(defaults, res)
     item = res.items[-1]
     assert item.name == "policy world" and item.warning and "px4.MPC_XY_P" in item.detail

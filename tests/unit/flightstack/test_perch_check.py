@@ -15,7 +15,7 @@ from flightstack.core.wraps import BranchAxis
 from flightstack.mission.health import LatencyMonitor
 from flightstack.mission.inputs import MocapHealth, StepInputs, guard_context
 from flightstack.mission.phases.descent import Descent, approach_direction
-from flightstack.mission.phases.perch_check import PerchCheck, PerchCheckSettings, vertical_tether_pull
+from flightstack.mission.phases.perch_check import PerchCheck, PerchCheckSettings, capstan_turns, vertical_tether_pull
 from flightstack.mission.state_machine import Event, Phase, StateMachine
 from flightstack.planning.planner import make_plan, scripted_policy
 
@@ -190,7 +190,7 @@ def _load_test_with_a_slide(speed_mps: float, for_s: float, wraps_lost: float = 
     events = []
     for t in np.arange(0.0, 16.0, DT):
         u = 0.0 if ds.test_t0 is None else min(for_s, max(0.0, t - ds.test_t0 - D.load_test_ramp_s / 2))
-        o = step(ds, t, HANG + np.array([0.0, 0.0, -speed_mps * u]), wraps=2.0 - wraps_lost * u / for_s)
+        o = step(ds, t, HANG + np.array([0.0, 0.0, -speed_mps * u]), wraps=2.5 - wraps_lost * u / for_s)
         events.append((t, o))
         if o.event is not None:
             break
@@ -272,3 +272,16 @@ def test_a_load_test_configured_off_kills_at_the_law_s_end():
     law_end = D.hold_s + (D.thrust_hold_fraction - D.still_thrust_fraction) / 0.1 + D.still_s
     assert out.event is Event.DESCENT_DONE and "no load test" in out.reason
     assert t == pytest.approx(law_end, abs=0.03)
+
+
+def test_fewer_turns_than_friction_can_hold_are_no_perch():
+    """The capstan count: the nominal vehicle and tether (0.233 kg) against the 10 g weight on a
+    bar of friction 0.3 hold by friction from ln(23.3) / (2 pi 0.3) = 1.67 turns; a hang that
+    agrees on every other signal with 1.5 turns is not confirmed, and says why."""
+    assert PerchCheckSettings.from_config(CFG).wraps_min == pytest.approx(1.6703, abs=1e-4)
+    assert capstan_turns(0.233, 0.01, 0.3) == pytest.approx(math.log(23.3) / (2 * math.pi * 0.3))
+    assert capstan_turns(0.01, 0.02, 0.3) == 0.0 and capstan_turns(0.233, 0.01, 0.0) == math.inf
+    t = D.perch_wrap_window_s + D.perch_agree_s + DT
+    few = fly(check(), 0.0, t, wraps=lambda _t: 1.5)
+    assert not few.confirmed and not few.wraps_steady and "wraps 1.50 (at least 1.67)" in few.disagreement()
+    assert fly(check(), 0.0, t, wraps=lambda _t: 1.7).confirmed

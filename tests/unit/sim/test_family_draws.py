@@ -74,3 +74,10 @@ def test_a_family_the_config_refuses_fails_before_any_mission_flies(tmp_path, ca
     err = capsys.readouterr().err
     assert "mission 0" in err and "weight" in err
     assert not out.exists() and not (tmp_path / "logs").exists()
+
+
+def test_an_empty_ranges_table_flies_the_base_mission_on_successive_seeds():
+    fam = FamilyRanges.load(REPO / "mission_configs" / "families" / "nominal.toml")
+    assert fam.ranges == () and fam.config.name == "nominal.toml"
+    assert draw(fam, 3, 0) == [{}, {}, {}]
+    assert mission_sets(fam.base, {}) == {}

@@ -46,9 +46,11 @@ def test_a_run_record_of_the_path_observation_says_so(tmp_path):
 
 
 def test_the_px4_tune_a_policy_was_trained_with_is_recorded_and_told():
-    """The path policy trained with the stiffer position loop records that tune (its contract and
-    its card); perch-eval evaluating it in nominal says so, and a step bound given with --set is
-    the one flown (the trained bound is taken only where the user gave none)."""
+    """A policy records the PX4 tune of its world (the contract and the card): the path policy
+    nominal's stiffer position loop, the box policy the tune nominal had before (PX4's default
+    position gains). perch-eval evaluating the box policy in nominal says so, and that its mission
+    file holds another tune now; the path policy in nominal says nothing of PX4, and a step bound
+    given with --set is the one flown (the trained bound is taken only where the user gave none)."""
     import contextlib
     import io
 
@@ -58,18 +60,21 @@ def test_the_px4_tune_a_policy_was_trained_with_is_recorded_and_told():
     for p in ("policies/sacfd_AA-_path_stiff_s0.onnx", "models/sacfd_AA-_path_stiff_s0.zip"):
         px4, where = trained_px4(REPO / p)
         assert px4 == {"MPC_XY_VEL_I_ACC": 0.2, "MPC_XY_P": 1.8, "MPC_XY_VEL_P_ACC": 4.0}, p
-        assert where == "mission_configs/stiff_position_loop.toml", p
+    assert trained_px4(REPO / "models/sacfd_AA-_chain_nominal_s0.zip") == ({"MPC_XY_VEL_I_ACC": 0.2},
+                                                                          "mission_configs/nominal.toml")
     assert trained_px4("random") == (None, None)
 
-    def told(*extra: str) -> str:
+    def told(policy: str, *extra: str) -> str:
         err = io.StringIO()
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            assert perch_eval(["--policy", str(REPO / "policies/sacfd_AA-_path_stiff_s0.onnx"), "--episodes", "1",
-                               "--nominal-start", *extra]) == 0
+            assert perch_eval(["--policy", str(REPO / policy), "--episodes", "1", "--nominal-start", *extra]) == 0
         return err.getvalue()
 
-    nominal = told("--set", "training.waypoint_accel_max_mps2=15")
-    assert "was trained with the PX4 parameters" in nominal and "--config mission_configs/stiff_position_loop.toml" in nominal
-    assert "waypoint_accel_max_mps2" not in nominal  # the user's 15 is flown, not the trained 9.8
-    own = told("--config", str(REPO / "mission_configs/stiff_position_loop.toml"))
-    assert "PX4 parameters" not in own and "waypoint_accel_max_mps2 9.8: evaluated with it" in own
+    box = told("models/sacfd_AA-_chain_nominal_s0.zip")
+    assert "was trained with the PX4 parameters {'MPC_XY_VEL_I_ACC': 0.2}" in box and "MPC_XY_P" in box
+    assert "mission_configs/nominal.toml has another tune now" in box and "--config" not in box
+    own = told("policies/sacfd_AA-_path_stiff_s0.onnx", "--set", "training.waypoint_accel_max_mps2=15")
+    assert "PX4 parameters" not in own
+    assert "waypoint_accel_max_mps2" not in own  # the user's 15 is flown, not the trained 9.8
+    trained = told("policies/sacfd_AA-_path_stiff_s0.onnx")
+    assert "waypoint_accel_max_mps2 9.8: evaluated with it" in trained
