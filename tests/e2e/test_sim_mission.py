@@ -190,15 +190,14 @@ load_test_hold_s = 0.0
 
 @pytest.mark.slow
 def test_a_kill_that_falls_is_a_false_perch_recorded_in_the_log(tmp_path):
-    """The perch check and its load test opened as far as the config goes (seed 17 at 15 ms then kills a perch that
-    does not hold: the drone ends on the floor): sim-mission counts a false perch and fails; the
-    flight log records on after the kill, and ``flightstack log`` says the drone fell. (Seed 2 was
-    the one while the bridge ticked at the capture, which made 15 ms look like 20 to 22.5 ms; at
-    the configured latency its kill swings on the unwinding tether and falls only after the 2.5 s
-    the log records on.)"""
+    """The perch check and its load test opened as far as the config goes, the scripted stand-in
+    path at 15 ms, seed 3: the kill comes on a perch that does not hold and the drone ends on the
+    floor (the bundled policy's missions 0-11 hang even so, open and closed loop): sim-mission
+    counts a false perch and fails; the flight log records on after the kill, and
+    ``flightstack log`` says the drone fell."""
     cfg = tmp_path / "perch_check_off.toml"
     cfg.write_text((REPO / "mission_configs/latency/mocap_15ms.toml").read_text() + PERCH_CHECK_OFF)
-    rc, out, lines, blog = sim_mission(tmp_path, *POLICY, config=str(cfg), seed=17)
+    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", config=str(cfg), seed=3)
     assert rc == 1 and out["false_perch"] is True and out["verdict_agrees"] is False
     assert out["stack_verdict"] == "perched" and out["truth"]["state"] == "on the floor"
     log = topics(out["log"])
