@@ -1,11 +1,11 @@
-"""Closed-loop missions with 15 ms and 25 ms of mocap latency: no false perch, every other end safe.
+"""Missions with 15 ms and 25 ms of mocap latency: no false perch, every other end safe.
 
-    python benchmarks/latency_missions.py [--seeds 1-17,21-23] [--latencies 15,25] [--jobs 1]
+    python benchmarks/latency_missions.py [--seeds 1-17,21-23] [--latencies 15,25] [--jobs 1] [--closed-loop]
                                           [--set SECTION.KEY=VALUE ...]
                                           [--out results/latency_missions] [--log-dir logs/latency_missions]
 
 Each mission is ``sim-mission`` in a subprocess (bridge + flight stack, lockstep, loopback), the
-bundled policy flown closed loop, on ``mission_configs/latency/mocap_<ms>ms.toml`` (nominal with
+bundled policy flown as the main job flies it (open loop; ``--closed-loop``: on the live estimate), on ``mission_configs/latency/mocap_<ms>ms.toml`` (nominal with
 ``[mocap] latency_s``; 0 ms is ``mission_configs/nominal.toml``). ``--set`` changes the config
 every mission flies (written to a copy in the mission's log folder, which the bridge and the stack
 both read): ``--set approach.tracking_error_max_m=5 --set wrapping.tracking_error_max_m=5`` flies
@@ -36,7 +36,7 @@ from flightstack.core.overrides import mission_config, parse_sets
 from sim_px4_bridge.sitl.batch import classify, command_line, config_with_sets, fly
 
 REPO = Path(__file__).resolve().parent.parent
-POLICY = ["--policy", "policies/sacfd_AA-_chain_nominal_s0.onnx", "--closed-loop"]
+POLICY = ["--policy", "policies/sacfd_AA-_path_nominal_s0.onnx"]  # the bundled policy (./run mission)
 #: the phases whose tracking error the stack checks (flightstack/mission/phases/health_checks.py)
 TRACKED_PHASES = ("takeoff", "approach", "wrapping")
 
@@ -59,11 +59,11 @@ def seeds_of(text: str) -> list[int]:
     return out
 
 
-def mission(ms: int, seed: int, log_dir: Path, sets: dict) -> dict:
+def mission(ms: int, seed: int, log_dir: Path, sets: dict, closed_loop: bool = False) -> dict:
     d = log_dir / f"{ms}ms_s{seed}"
     cfg = with_sets(config_of(ms), sets, d)
     t0 = time.monotonic()
-    j, code = fly(cfg, seed, d, POLICY)
+    j, code = fly(cfg, seed, d, POLICY + (["--closed-loop"] if closed_loop else []))
     row = {"latency_ms": ms, "seed": seed, "exit": code, "class": classify(j),
            "outcome": j.get("outcome"), "stack_verdict": j.get("stack_verdict"),
            "truth": (j.get("truth") or {}).get("state"), "verdict_agrees": j.get("verdict_agrees"),
@@ -100,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="1-17,21-23")
     ap.add_argument("--latencies", default="15,25", help="ms, each with mission_configs/latency/mocap_<ms>ms.toml (0: nominal.toml)")
     ap.add_argument("--jobs", type=int, default=1, help="missions at once (lockstep keeps each deterministic)")
+    ap.add_argument("--closed-loop", action="store_true", help="the policy on the live estimate (default: open loop)")
     ap.add_argument("--out", default="results/latency_missions")
     ap.add_argument("--log-dir", default="logs/latency_missions")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -119,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     jobs = [(ms, s) for ms in lats for s in seeds]
     with ThreadPoolExecutor(max(1, a.jobs)) as ex:
-        rows = list(ex.map(lambda p: mission(p[0], p[1], Path(a.log_dir), sets), jobs))
+        rows = list(ex.map(lambda p: mission(p[0], p[1], Path(a.log_dir), sets, a.closed_loop), jobs))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     counts = {}

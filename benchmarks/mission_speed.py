@@ -83,7 +83,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="mission_configs/nominal.toml")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--policy", default="policies/sacfd_AA-_path_stiff_s0.onnx")
+    ap.add_argument("--policy", default="policies/sacfd_AA-_path_nominal_s0.onnx")
     ap.add_argument("--closed-loop", action="store_true", help="the policy on the live estimate (default: its open-loop plan)")
     ap.add_argument("--scripted", action="store_true")
     ap.add_argument("--suite", action="store_true", help="also time the mission test suite")

@@ -9,4 +9,4 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 #: relative to the repository root, as a user types it
-BUNDLED_POLICY = "policies/sacfd_AA-_path_stiff_s0.onnx"
+BUNDLED_POLICY = "policies/sacfd_AA-_path_nominal_s0.onnx"

@@ -57,7 +57,7 @@ def test_the_px4_tune_a_policy_was_trained_with_is_recorded_and_told():
     from sim_px4_bridge.training.evaluate import _main as perch_eval
     from sim_px4_bridge.training.provenance import trained_px4
 
-    for p in ("policies/sacfd_AA-_path_stiff_s0.onnx", "models/sacfd_AA-_path_stiff_s0.zip"):
+    for p in ("policies/sacfd_AA-_path_nominal_s0.onnx", "models/sacfd_AA-_path_nominal_s0.zip"):
         px4, where = trained_px4(REPO / p)
         assert px4 == {"MPC_XY_VEL_I_ACC": 0.2, "MPC_XY_P": 1.8, "MPC_XY_VEL_P_ACC": 4.0}, p
     assert trained_px4(REPO / "models/sacfd_AA-_chain_nominal_s0.zip") == ({"MPC_XY_VEL_I_ACC": 0.2},
@@ -73,8 +73,8 @@ def test_the_px4_tune_a_policy_was_trained_with_is_recorded_and_told():
     box = told("models/sacfd_AA-_chain_nominal_s0.zip")
     assert "was trained with the PX4 parameters {'MPC_XY_VEL_I_ACC': 0.2}" in box and "MPC_XY_P" in box
     assert "mission_configs/nominal.toml has another tune now" in box and "--config" not in box
-    own = told("policies/sacfd_AA-_path_stiff_s0.onnx", "--set", "training.waypoint_accel_max_mps2=15")
+    own = told("policies/sacfd_AA-_path_nominal_s0.onnx", "--set", "training.waypoint_accel_max_mps2=15")
     assert "PX4 parameters" not in own
     assert "waypoint_accel_max_mps2" not in own  # the user's 15 is flown, not the trained 9.8
-    trained = told("policies/sacfd_AA-_path_stiff_s0.onnx")
+    trained = told("policies/sacfd_AA-_path_nominal_s0.onnx")
     assert "waypoint_accel_max_mps2 9.8: evaluated with it" in trained
