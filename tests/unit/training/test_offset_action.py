@@ -187,8 +187,10 @@ def test_the_evaluations_tracking_error_sees_a_vehicle_that_cannot_keep_up(env):
     for ep in (slow, fast):  # the first 0.75 s, before the tether can reach the branch
         del ep.steps[15:]
     (e_slow, lag_slow), (e_fast, lag_fast) = tracking(slow), tracking(fast)
-    assert e_slow < 0.15  # 1.2 m/s: within PX4's lag of its path (0.47 m behind its newest waypoint)
-    assert e_fast > 0.25 and lag_fast > 2 * lag_slow  # 4 m/s at once: behind its path
+    assert e_slow < 0.15  # 1.2 m/s: within PX4's lag of its path (0.29 m behind its newest waypoint)
+    # 4 m/s at once: behind its path (nominal's stiff position loop: 0.12 m off it, 1.38 m behind
+    # its newest waypoint; 0.05 m and 0.29 m for the gentle path)
+    assert e_fast > 2 * e_slow and lag_fast > 4 * lag_slow
     # measured against the drone the env reports at each step's end
     info = fast.steps[3].info
     assert len(info["drone_pos"]) == 3 and np.linalg.norm(np.subtract(info["drone_pos"], info["waypoint"])) > 0

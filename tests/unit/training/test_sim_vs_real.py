@@ -31,8 +31,15 @@ def test_replay_of_a_real_flight_tracks_it():
 
     from sim_px4_bridge.training.sim_vs_real import LEGACY_WAYPOINT_REPLAY
 
+    import dataclasses
+
+    from sim_px4_bridge.training.env import default_config
+
     rec = next(r for r in demos.load_all() if "17_20_43" in r.name)
-    env = PerchingEnv(training_overrides=LEGACY_WAYPOINT_REPLAY)
+    # the legacy waypoint replay (a box waypoint, the drone told to reach it at up to 4 m/s) with
+    # the PX4 position gains it was made for: nominal's stiffer loop overshoots those jumps (0.60 m)
+    legacy_world = dataclasses.replace(default_config(), px4={"MPC_XY_VEL_I_ACC": 0.2})
+    env = PerchingEnv(legacy_world, training_overrides=LEGACY_WAYPOINT_REPLAY)
     try:
         row = compare_flight(rec, env)
     finally:
@@ -120,7 +127,7 @@ def test_flown_replay_iterations_take_the_tracking_lag_out():
     plain = flown_replay(rec, cfg, before_s=3.5, after_s=1.0)
     ilc = flown_replay(rec, cfg, before_s=3.5, after_s=1.0, iterations=3)
     assert plain["passes"] == 1 and ilc["passes"] == 4
-    # measured: x MBE 0.174 m plain (the drag and the attitude loop's lag at 2 m/s), 0.021 m after 3
-    # corrections (total RMSE 0.104 -> 0.013 m)
-    assert plain["drone"]["x"]["MBE"] > 0.1
+    # measured with nominal's stiff position loop: x MBE 0.049 m plain (the drag and the attitude
+    # loop's lag at 2 m/s), 0.005 m after 3 corrections (total RMSE 0.032 -> 0.004 m)
+    assert plain["drone"]["x"]["MBE"] > 0.03
     assert ilc["drone"]["total"]["RMSE"] < 0.5 * plain["drone"]["total"]["RMSE"]

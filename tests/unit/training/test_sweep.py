@@ -191,11 +191,14 @@ def test_torn_last_line_is_ignored(tmp_path):
 # ---- a diverged episode's record ------------------------------------------------------------------
 def _diverging_env(mass_pct: float = -75.0):
     """The baseline's env in a cell whose world really diverges (measured: mass -75 %, flag at world
-    step 571 of the multibody tether; the world model is pinned where the config offers a choice)."""
+    step 571 of the multibody tether, with PX4's default position gains; the world model is pinned
+    where the config offers a choice)."""
     from flightstack.core.config import SimConfig
     from sim_px4_bridge.training.env import PerchingEnv, default_config
 
-    base = default_config()
+    import dataclasses
+
+    base = dataclasses.replace(default_config(), px4={"MPC_XY_VEL_I_ACC": 0.2})  # PX4's default position gains
     if "tether_model" in SimConfig.__dataclass_fields__:
         # the multibody tether at its own settings (the chain tether does not diverge)
         base = base.replace(sim={"tether_model": "multibody", "substeps": 8}, tether={"segments": 10, "drag_coefficient": 0.0},
