@@ -33,10 +33,10 @@ from pathlib import Path
 
 from flightstack.core.config import ConfigError
 from flightstack.core.overrides import mission_config, parse_sets
-from sim_px4_bridge.sitl.batch import classify, command_line, config_with_sets, fly
+from sim_px4_bridge.sitl.batch import BUNDLED_POLICY, classify, command_line, config_with_sets, fly
 
 REPO = Path(__file__).resolve().parent.parent
-POLICY = ["--policy", "policies/sacfd_AA-_path_nominal_s0.onnx"]  # the bundled policy (./run mission)
+POLICY = ["--policy", BUNDLED_POLICY]  # as ./run mission flies it
 #: the phases whose tracking error the stack checks (flightstack/mission/phases/health_checks.py)
 TRACKED_PHASES = ("takeoff", "approach", "wrapping")
 

@@ -35,6 +35,8 @@ import sys
 import time
 from pathlib import Path
 
+from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
+
 REPO = Path(__file__).resolve().parent.parent
 #: the summary's fields that are facts of wall time, not of the simulated mission
 WALL_FIELDS = frozenset({"wall_time_s", "wall_marks_s", "log", "bridge_log", "process_wall_s"})
@@ -83,7 +85,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="mission_configs/nominal.toml")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--policy", default="policies/sacfd_AA-_path_nominal_s0.onnx")
+    ap.add_argument("--policy", default=BUNDLED_POLICY)
     ap.add_argument("--closed-loop", action="store_true", help="the policy on the live estimate (default: its open-loop plan)")
     ap.add_argument("--scripted", action="store_true")
     ap.add_argument("--suite", action="store_true", help="also time the mission test suite")

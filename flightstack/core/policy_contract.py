@@ -627,9 +627,9 @@ def px4_mismatches(contract: PolicyContract, cfg: Any) -> list[str]:
 def tune_mismatches(trained: Mapping[str, Any] | None, mission_px4: Mapping[str, Any] | None) -> list[str]:
     """``px4_mismatches`` on the two ``[px4]`` tables themselves (a policy's recorded one, a
     mission's): what perch-eval compares for a model whose record is not an ONNX contract."""
-    rec = trained
-    if not isinstance(rec, Mapping):
+    if not isinstance(trained, Mapping):
         return []
+    rec = dict(trained)
     mission = dict(mission_px4 or {})
     defaults = default_params()
     out: list[str] = []

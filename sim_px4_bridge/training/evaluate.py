@@ -46,7 +46,6 @@ from sim_px4_bridge.training.rollout import Episode, rollout, tracking
 __all__ = ["evaluate", "episode_row", "load_policy", "main"]  # load_policy: the loader perch-eval flies
 
 
-
 def _own_world_hint(px4: dict | None, trained_on: str | None) -> str:
     """How to evaluate a policy in its own tune: its mission file, where that file still holds
     the tune it was trained with (a mission file edited since names another world)."""
@@ -59,6 +58,7 @@ def _own_world_hint(px4: dict | None, trained_on: str | None) -> str:
     if tune_mismatches(px4, now):
         return f" ({trained_on} has another tune now: set the policy's with --set px4.NAME=VALUE)"
     return f" (--config {trained_on} for its own)"
+
 
 def episode_row(ep: Episode, interval_s: float) -> dict[str, Any]:
     """perch-eval's record of one episode; ``interval_s``: the env's waypoint interval, for the

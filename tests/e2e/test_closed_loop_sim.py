@@ -1,6 +1,6 @@
 """``sim-mission --closed-loop`` end to end: the real bridge and flight stack on loopback, lockstep.
 
-The bundled policy (``bundled.BUNDLED_POLICY``, the main job's) flown closed loop. What
+The bundled policy (``sim_px4_bridge.sitl.batch.BUNDLED_POLICY``, the main job's) flown closed loop. What
 must hold, and is checked here from the MCAP flight log:
 
 * the approach was flown closed loop: one policy query per waypoint interval, each fed the
@@ -24,13 +24,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bundled import BUNDLED_POLICY
 from flightstack.core.config import load_config
 from flightstack.adapters.flightlog import read_log
 from flightstack.planning.policy import load_policy
 from flightstack.core.waypoint_ff import feedforward_settings, waypoint_feedforward
 from flightstack.core.waypoint_step import next_waypoint, path_feedforward
 from flightstack.mission.closed_loop import ClosedLoopSettings
+from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
 
 pytestmark = pytest.mark.integration
 

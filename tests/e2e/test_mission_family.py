@@ -11,8 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from bundled import BUNDLED_POLICY
-from sim_px4_bridge.sitl.batch import CLASSES
+from sim_px4_bridge.sitl.batch import BUNDLED_POLICY, CLASSES
 
 pytestmark = pytest.mark.integration
 

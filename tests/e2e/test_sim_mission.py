@@ -4,7 +4,7 @@ Each test runs the command as a user would (a subprocess, unique free ports, ``-
 fast as lockstep sustains) and checks the JSON last line, the bridge's own log of what the
 vehicle did, and the MCAP flight log.
 
-The nominal and robustness missions fly the bundled policy (``bundled.BUNDLED_POLICY``) as
+The nominal and robustness missions fly the bundled policy (``sim_px4_bridge.sitl.batch.BUNDLED_POLICY``) as
 ``./run mission`` does: open loop, the paper's pipeline (the policy rolled out, the path timed by
 the optimiser). Nominal: every one of 5 seeds must perch by the stack's own decision and then
 *hang* below the branch by the simulator's ground truth; closed loop (the policy on the live
@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bundled import BUNDLED_POLICY
 from flightstack.app.logplot import load as load_log
 from flightstack.core.config import load_config
+from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
 from sim_px4_bridge.sitl.bridge_process import BridgePorts, BridgeProcess
 from sim_px4_bridge.sitl.mission import TAIL_S, bridge_final, build_parser, flightstack_run_args, truth_perch
 

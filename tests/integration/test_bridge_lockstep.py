@@ -12,8 +12,6 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from bundled import BUNDLED_POLICY
-
 pytest.importorskip("pybullet")
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -25,6 +23,7 @@ from flightstack.core.frames import enu_to_ned, yaw_enu_to_ned  # noqa: E402
 from flightstack.core.mocap_codec import branch_axis_of, decode  # noqa: E402
 from flightstack.core.sim_clock import ack_key, decode_tick, encode_ack  # noqa: E402
 from flightstack.core.zenoh_config import connect_config, open_session  # noqa: E402
+from sim_px4_bridge.sitl.batch import BUNDLED_POLICY  # noqa: E402
 from sim_px4_bridge.sitl.bridge_process import BridgeProcess  # noqa: E402
 
 pytestmark = pytest.mark.integration
@@ -288,7 +287,8 @@ def test_same_seed_same_outcome_with_a_cpu_hog(tmp_path):
 def _mission(log_dir, *extra: str) -> dict:
     """The main job (the bundled policy, open loop, seed 0) as ``sim-mission`` runs it."""
     r = subprocess.run([sys.executable, "-u", "-m", "sim_px4_bridge.sitl.mission", "--config",
-                        "mission_configs/nominal.toml", "--policy", BUNDLED_POLICY, "--seed", "0", "--speed", "0", "--log-dir", str(log_dir), *extra],
+                        "mission_configs/nominal.toml", "--policy", BUNDLED_POLICY, "--seed", "0", "--speed", "0",
+                        "--log-dir", str(log_dir), *extra],
                        cwd=Path(__file__).resolve().parents[2], capture_output=True, text=True, timeout=240)
     js = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
     assert js, r.stdout[-2000:] + r.stderr[-2000:]

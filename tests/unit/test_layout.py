@@ -184,3 +184,13 @@ def test_the_architecture_page_matches_the_tree() -> None:
                            r"mission_configs|models|policies|results|docs)/[\w./-]*)`", page))
     gone = sorted(n for n in named if "*" not in n and not (REPO / n.rstrip("/")).exists())
     assert not gone, "docs/architecture.md names paths that do not exist: " + ", ".join(gone)
+
+
+def test_the_main_job_flies_the_policy_the_benchmarks_and_tests_name() -> None:
+    """``./run mission``'s default and ``sim_px4_bridge.sitl.batch.BUNDLED_POLICY`` (what the
+    benchmarks and the mission tests fly) are one policy, and it is in the tree."""
+    from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
+
+    run = (REPO / "run").read_text()
+    assert re.search(rf"--policy {re.escape(BUNDLED_POLICY)}(\s|$)", run), "run's default policy is another file"
+    assert (REPO / BUNDLED_POLICY).is_file()

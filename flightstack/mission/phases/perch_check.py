@@ -135,16 +135,18 @@ class PerchSignals:
     wraps_need: float = 0.0  # the turns the check asks for (the descent's need, at least the capstan count)
 
     @property
+    def _all_but_payout(self) -> bool:
+        return self.taut and self.not_falling and self.below_branch and self.wraps_steady and self.fresh
+
+    @property
     def agree(self) -> bool:
-        return (self.taut and self.not_falling and self.below_branch and self.holding_length and self.wraps_steady
-                and self.fresh)
+        return self._all_but_payout and self.holding_length
 
     @property
     def only_paying_out(self) -> bool:
         """Every signal agrees but the payout: a cord letting out length while it holds the
         vehicle, taut, steady and not unwound (the load test's bedding in, or a slide)."""
-        return (not self.holding_length and self.taut and self.not_falling and self.below_branch
-                and self.wraps_steady and self.fresh)
+        return self._all_but_payout and not self.holding_length
 
     def disagreement(self) -> str:
         """The signals that say no, with their values (empty if none)."""

@@ -15,7 +15,6 @@ from types import SimpleNamespace
 
 import pytest
 
-from bundled import BUNDLED_POLICY
 from flightstack.app.commands import check_policy_world
 from flightstack.core.config import CONFIG_DIR, load_config, to_dict
 from flightstack.core.policy_contract import (
@@ -29,6 +28,7 @@ from flightstack.core.policy_contract import (
     sim_mismatches,
 )
 from flightstack.mission.preflight import PreflightResult
+from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
 
 REPO = Path(__file__).resolve().parents[3]
 
