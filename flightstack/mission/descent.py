@@ -177,10 +177,20 @@ def speed_from_branch(branch: BranchAxis, drone_pos: Vec, drone_vel: Vec) -> flo
 
 
 def descent_entry_point(branch: BranchAxis, drone_pos: Vec, distance_m: float,
-                        fallback: Vec) -> tuple[float, float, float]:
-    """Level with the branch axis, on the vehicle's side of it, ``distance_m`` from it horizontally."""
+                        fallback: Vec, wrap_pos: Vec | None = None) -> tuple[float, float, float]:
+    """Level with the branch axis, on the vehicle's side of it, ``distance_m`` from it horizontally,
+    and across the bar from the wrap: at ``wrap_pos``'s place along the axis where it is given.
+
+    Why the wrap's place: the cord leaves the bar where it is wound, so a vehicle that holds at
+    its own place along the axis, off the wrap's, hangs on a cord slanted along the bar and
+    swings along it, undamped by the descent law, which leans only across the bar (the
+    closed-loop approach ends 0.15 to 0.2 m along the bar from its wrap; three of the nominal
+    closed-loop missions' wraps slid under such a swing in the load test)."""
     r = branch.radial(drone_pos)
     foot = [drone_pos[i] - r[i] for i in range(3)]
+    if wrap_pos is not None:
+        rw = branch.radial(wrap_pos)
+        foot = [wrap_pos[i] - rw[i] for i in range(3)]
     d = pull_direction(branch, drone_pos, fallback)
     return (foot[0] + distance_m * d[0], foot[1] + distance_m * d[1], foot[2])
 

@@ -48,6 +48,8 @@ class StepInputs:
     link: StreamLossMonitor | None = None
     #: the drone's estimate predicted to ``now`` over its sample's age (latency included); None: ``drone``
     drone_now: Estimate | None = None
+    #: the weight's estimate (None: no sample yet)
+    weight: Estimate | None = None
 
 
 def guard_context(*, armed: bool, in_air: bool, flight_mode: str, wraps: float, target_wraps: float,

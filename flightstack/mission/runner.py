@@ -229,7 +229,8 @@ class Mission:
         link = self.vehicle.link if getattr(self.vehicle, "link_stream_hz", None) is not None else None
         return StepInputs(now=now, t_phase=self.t_phase, drone=self.drone_estimate(), wraps=self.tether.wraps,
                           hold=self.hold_pos, mocap=mocap, flight_mode=self.vehicle.state.flight_mode, link=link,
-                          drone_now=self.ingest.est["drone"].estimate(now, predict_to_now=True))
+                          drone_now=self.ingest.est["drone"].estimate(now, predict_to_now=True),
+                          weight=self.ingest.est["weight"].estimate(now))
 
     # ---------------------------------------------------------------- events and commands
     async def fire(self, event: Event, detail: str = "", hold: np.ndarray | None = None) -> None:

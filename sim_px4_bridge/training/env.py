@@ -382,13 +382,14 @@ class PerchingEnv(gym.Env):
 
     def _hand_over(self, s: Any) -> None:
         """The flight stack's hold from here (``flightstack.mission.phases.wrapping``): where the
-        vehicle stops braking, then toward the descent entry, both inside the flight volume."""
+        vehicle stops braking, then toward the descent entry (across the bar from the weight),
+        both inside the flight volume."""
         cfg = self.config
         fv_lo, fv_hi = cfg.flight_volume.min_m, cfg.flight_volume.max_m
         start = np.clip(braking_point(s.drone_pos, s.drone_vel, cfg.wrapping.hold_brake_mps2), fv_lo, fv_hi)
         end = np.clip(descent_entry_point(self.world.branch_axis, start,
                                           cfg.wrapping.entry_distance_fraction * cfg.tether.length_m,
-                                          tuple(self._prev_wp - self._start)), fv_lo, fv_hi)
+                                          tuple(self._prev_wp - self._start), tuple(s.weight_pos)), fv_lo, fv_hi)
         self._hold = (start, end, float(s.t))
 
     def _verdict(self, wraps: float, collision: bool, fault: bool, diverged: bool,

@@ -73,7 +73,8 @@ def descent_outcome(world: PerchingWorld, yaw: float,
     if hold is None:
         start = np.asarray(s.drone_pos)
         end = np.asarray(descent_entry_point(world.branch_axis, start,
-                                             cfg.wrapping.entry_distance_fraction * cfg.tether.length_m, fallback))
+                                             cfg.wrapping.entry_distance_fraction * cfg.tether.length_m, fallback,
+                                             tuple(s.weight_pos)))
         t0, least_s = s.t, MIN_SETTLE_S
     else:
         start, end, t0 = np.asarray(hold[0]), np.asarray(hold[1]), float(hold[2])

@@ -54,7 +54,7 @@ class Wrapping:
             fv = self.cfg.flight_volume
             self.entry_to = np.clip(descent_entry_point(
                 self.branch, self.entry_from, w.entry_distance_fraction * self.cfg.tether.length_m,
-                self.approach_dir), fv.min_m, fv.max_m)
+                self.approach_dir, None if inp.weight is None else inp.weight.position), fv.min_m, fv.max_m)
             self.entry_s = float(np.linalg.norm(self.entry_to - self.entry_from)) / w.entry_speed_mps
             return PhaseOutput(
                 log=(("/event", {"event": "wrap_target_reached", "wraps": wraps, "entry": self.entry_to.tolist()}),),

@@ -113,6 +113,15 @@ def test_descent_entry_is_level_with_the_branch_on_the_vehicle_side():
     assert descent_entry_point(BRANCH, (0.0, 0.0, 3.2), 0.5, (-1.0, 0.0, 0.0)) == pytest.approx((-0.5, 0.0, 2.7))
 
 
+def test_descent_entry_is_across_the_bar_from_the_wrap():
+    # the vehicle 0.3 m along the bar (+y) from where the weight winds: the entry is at the wrap's
+    # place along the axis, still on the vehicle's side, level with the axis
+    wrap = (0.015, -0.1, 2.685)
+    assert descent_entry_point(BRANCH, (-0.4, 0.2, 3.2), 0.45, (-1.0, 0.0, 0.0), wrap) == pytest.approx((-0.45, -0.1, 2.7))
+    # the wrap's place decides only along the axis: its side of the bar does not move the entry
+    assert descent_entry_point(BRANCH, (0.2, 0.0, 3.0), 0.45, (-1.0, 0.0, 0.0), (-0.02, 0.4, 2.7)) == pytest.approx((0.45, 0.4, 2.7))
+
+
 def test_controller_ends_on_low_thrust_with_paper_profile():
     dc = DescentController(CFG, hover_thrust=0.26, yaw=math.pi)
     dc.start(10.0)

@@ -51,13 +51,13 @@ def est(pos, vel=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0)) -> Estimate:
 
 
 def inputs(now: float = 0.0, drone=None, wraps: float = 0.0, hold=START, t_phase: float = 0.0,
-           flight_mode: str = "OFFBOARD", link=None, **mocap) -> StepInputs:
+           flight_mode: str = "OFFBOARD", link=None, weight=None, **mocap) -> StepInputs:
     """Healthy mocap on both bodies unless a body is given (``drone=MocapHealth(...)`` is the
     drone's *stream*; the drone's estimate is ``drone``)."""
     streams = {"drone": mocap.pop("drone_stream", FRESH), "weight": mocap.pop("weight_stream", FRESH)}
     assert not mocap
     return StepInputs(now=now, t_phase=t_phase, drone=drone, wraps=wraps, hold=np.asarray(hold, float),
-                      mocap=streams, flight_mode=flight_mode, link=link)
+                      mocap=streams, flight_mode=flight_mode, link=link, weight=weight)
 
 
 # ------------------------------------------------------------------------------ health checks
@@ -288,6 +288,20 @@ def test_wrapping_settles_moving_to_the_descent_entry_then_fires_wraps_reached()
     assert out.event is Event.WRAPS_REACHED and wr.wraps_at_end == 2.5
     assert out.reason == (f"2.50 turns after settling {t_end - 1.0:.2f} s; the hold is at the descent entry, "
                           "the drone 0.50 m from it") and np.allclose(out.move_hold_to, entry)
+
+
+def test_the_descent_entry_is_across_the_bar_from_the_weight():
+    # the hold 0.4 m along the bar from the weight winding on it: the entry moves to the weight's
+    # place along the axis (the drone's own place without a weight estimate)
+    along = np.asarray(CFG.branch.axis, float)
+    hold = END + 0.4 * along
+    weight = est(BP + np.array([0.0, 0.0, -0.03]) - 0.1 * along)
+    wr = Wrapping(CFG, BRANCH, TR)
+    wr.update(inputs(1.0, drone=est(hold), hold=hold, wraps=1.2, weight=weight))
+    assert float(np.dot(wr.entry_to - BP, along)) == pytest.approx(-0.1)
+    wr = Wrapping(CFG, BRANCH, TR)
+    wr.update(inputs(1.0, drone=est(hold), hold=hold, wraps=1.2))
+    assert float(np.dot(wr.entry_to - BP, along)) == pytest.approx(float(np.dot(hold - BP, along)))
 
 
 def test_a_wrap_that_slips_while_settling_is_a_wrap_timeout():
