@@ -171,44 +171,21 @@ def test_no_kill_in_the_air_with_15_ms_of_latency(tmp_path, seed):
         assert out["truth"]["state"] == ("hanging" if se["end"] == "hangs" else "on the floor"), out["truth"]
 
 
-PERCH_CHECK_OFF = """
-[descent]
-perch_taut_min_n = 0.0
-perch_fall_vz_mps = 10.0
-perch_rise_vz_mps = 10.0
-perch_level_margin_m = 2.0
-perch_wrap_window_s = 0.05
-perch_wrap_drift_turns = 10.0
-perch_unwound_max_turns = 10.0
-perch_payout_max_m = 5.0
-perch_agree_s = 0.0
-perch_still_speed_max_mps = 10.0
-swing_damping_per_s = 0.0
-load_test_fraction = 1.0
-load_test_ramp_s = 0.0
-load_test_hold_s = 0.0
-"""
-
-
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="no mission found that kills on a perch that then falls in the world with the "
-                   "bar's segment rule: this scripted one now hangs (seeds 0-8 hang or end otherwise, perch check off); "
-                   "the false-perch accounting needs another scenario")
 def test_a_kill_that_falls_is_a_false_perch_recorded_in_the_log(tmp_path):
-    """The perch check and its load test opened as far as the config goes, the scripted stand-in
-    path at 15 ms, seed 3: the kill comes on a perch that does not hold and the drone ends on the
-    floor (the bundled policy's missions 0-11 hang even so, open and closed loop): sim-mission
-    counts a false perch and fails; the flight log records on after the kill, and
-    ``flightstack log`` says the drone fell."""
-    cfg = tmp_path / "perch_check_off.toml"
-    cfg.write_text((REPO / "mission_configs/latency/mocap_15ms.toml").read_text() + PERCH_CHECK_OFF)
-    rc, out, lines, blog = sim_mission(tmp_path, "--scripted", config=str(cfg), seed=3)
+    """The main job's perch, then the bar turning frictionless 0.8 s after the kill
+    (``branch_slip_after_kill``): the stack judged a perch that held, and the drone falls to the
+    floor after it. sim-mission counts a false perch and fails; the flight log records on after
+    the kill, and ``flightstack log`` says the drone fell."""
+    rc, out, lines, blog = sim_mission(tmp_path, *POLICY, "--faults",
+                                       "mission_configs/faults/branch_slip_after_kill.toml", seed=0)
     assert rc == 1 and out["false_perch"] is True and out["verdict_agrees"] is False
     assert out["stack_verdict"] == "perched" and out["truth"]["state"] == "on the floor"
     log = topics(out["log"])
-    rec = [e for e in log["/event"] if e.get("event") == "recorded_after_disarm"]
-    assert rec and rec[0]["after_s"] >= 2.0  # recorded on for the fall (it does not come to rest above the floor)
     t_kill = next(r["t"] for r in log["/phase"] if r["to"] == "hanging")
+    assert t_kill < 16.0  # the kill came before the bar turned slippery: on a perch that held
+    rec = [e for e in log["/event"] if e.get("event") == "recorded_after_disarm"]
+    assert rec and rec[0]["after_s"] >= 1.5  # recorded on for the fall (it does not come to rest above the floor)
     assert min(r["position"][2] for r in log["/estimate/drone"] if r["t"] > t_kill) < 0.15  # the fall is in it
     r = subprocess.run([sys.executable, "-m", "flightstack.app.cli", "log", out["log"]], cwd=REPO,
                        capture_output=True, text=True, timeout=120)
