@@ -208,8 +208,11 @@ class ApproachConfig:
     """Phase I: the policy's path and its timing."""
 
     waypoints: int = _f(20, 2, 200, "", "planned waypoints")
-    mean_speed_min_mps: float = _f(1.90, 0.1, 10.0, "m/s")
-    mean_speed_max_mps: float = _f(2.07, 0.1, 10.0, "m/s")
+    mean_speed_min_mps: float = _f(1.15, 0.1, 10.0, "m/s", "the optimiser's mean-speed window: the widest run of "
+                                   "mean speeds at each of which at least four of the six demonstrations' approaches, "
+                                   "timed under this vehicle's limits, perch in this world (python "
+                                   "experiments/speed_window.py; the paper's lab quad's window was 1.90 to 2.07)")
+    mean_speed_max_mps: float = _f(1.25, 0.1, 10.0, "m/s")
     max_speed_mps: float = _f(3.5, 0.1, 20.0, "m/s")
     max_accel_mps2: float = _f(20.0, 0.1, 100.0, "m/s^2")
     setpoint_hz: float = _f(50.0, 5.0, 500.0, "Hz")
@@ -217,8 +220,10 @@ class ApproachConfig:
     tracking_lag_s: float = _f(0.3, 0.0, 2.0, "s", "tracking error: distance to the path's last this-many seconds")
     settle_tolerance_m: float = _f(0.10, 0.005, 2.0, "m", "at the start point")
     settle_time_s: float = _f(1.0, 0.0, 30.0, "s")
-    mean_speed_target_mps: float = _f(1.985, 0.1, 10.0, "m/s", "optimiser's mean speed, clipped to the window")
-    crossing_speed_min_mps: float = _f(1.5, 0.0, 20.0, "m/s", "speed where the path passes over the branch")
+    mean_speed_target_mps: float = _f(1.20, 0.1, 10.0, "m/s", "optimiser's mean speed, clipped to the window (its middle)")
+    crossing_speed_min_mps: float = _f(1.25, 0.0, 20.0, "m/s", "speed where the path passes over the branch: below the "
+                                       "slowest crossing of the demonstrations' perching timings in the window (1.30 m/s, "
+                                       "experiments/speed_window.py)")
     path_samples: int = _f(160, 20, 5000, "", "optimiser grid points along the path")
     takeoff_timeout_s: float = _f(20.0, 1.0, 300.0, "s", "to reach and settle at the start point")
     prestream_s: float = _f(1.2, 0.5, 10.0, "s", "setpoints streamed before the switch to offboard")

@@ -14,12 +14,19 @@ Steps:
 2. Time-optimal speed profile under ``|v| <= v_max`` and ``|a_t|^2 + (kappa v^2)^2 <= a_max^2``,
    at rest at both ends (the approach starts from the start-point hold and ends in the
    wrapping-phase hold).
-3. The perching requirement: the real flights perched only when the mean speed stayed within
-   [1.90, 2.07] m/s. The time-optimal profile is slowed by one uniform time scaling
-   (v -> k v, so every acceleration scales by k^2 and stays feasible) to the target mean speed,
-   clipped into the window. The speed where the path passes over the branch (where it crosses
-   the vertical plane through the branch axis: where the tether meets the branch) must be at
-   least ``crossing_speed_min_mps`` for the weight to wrap.
+3. The perching requirement (the paper's kinetic-energy one: too slow and the weight does not
+   swing over the bar; too fast and it flies past it): a mean-speed window, ``[approach]
+   mean_speed_*``, measured in this world for this vehicle (``python
+   experiments/speed_window.py``: the six demonstrations' approaches timed under these limits
+   and flown; at 1.15 to 1.25 m/s at least four of the six perch at every speed, and each of
+   them can be timed that fast; the paper's lab quad's window, 1.90 to 2.07 m/s at about 40 m/s^2,
+   is out of this vehicle's reach for four of them). The time-optimal profile is slowed by
+   one uniform time scaling (v -> k v, so every acceleration scales by k^2 and stays feasible) to
+   the target mean speed, clipped into the window. The speed where the path passes over the
+   branch (where it crosses the vertical plane through the branch axis: where the tether meets
+   the branch) must be at least ``crossing_speed_min_mps`` for the weight to wrap. A path whose
+   wrap needs another speed carries its own window (``Limits.for_policy``: the scripted
+   stand-in's swoop perches at 1.75 to 2.0 m/s, not in the demonstrations' window).
 4. Any requirement that cannot be met raises ``OptimiserError`` naming it and the best value
    achievable.
 """
@@ -69,6 +76,15 @@ class Limits:
             amax = min(amax, a.tilt_accel_margin * cfg.sim.gravity_mps2 * math.tan(tilt))
         return Limits(vmax, amax, a.mean_speed_min_mps, a.mean_speed_max_mps,
                       a.mean_speed_target_mps, a.crossing_speed_min_mps, a.path_samples)
+
+    def for_policy(self, policy: object) -> "Limits":
+        """These limits with the window a policy's path carries (``speed_window_mps``: min, max,
+        target), where it carries one: the speed a wrap needs is the path's, not only the world's."""
+        own = getattr(policy, "speed_window_mps", None)
+        if own is None:
+            return self
+        lo, hi, target = (float(x) for x in own)
+        return Limits(self.max_speed, self.max_accel, lo, hi, target, self.crossing_speed_min, self.samples)
 
 
 @dataclass(frozen=True)

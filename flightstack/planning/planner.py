@@ -156,7 +156,8 @@ def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_s
             raise PlanError(f"policy path: {exc}") from None
         return Plan(wps, tr, _yaw(policy, cfg))
     try:
-        tr = optimise(wps, Limits.from_config(cfg, px4_params), volume, cfg.branch.position_m, cfg.branch.axis)
+        tr = optimise(wps, Limits.from_config(cfg, px4_params).for_policy(policy), volume, cfg.branch.position_m,
+                      cfg.branch.axis)
     except OptimiserError as exc:
         raise PlanError(f"velocity optimiser: {exc}") from None
     return Plan(wps, tr)
@@ -193,6 +194,13 @@ def make_closed_loop_plan(policy: PolicyFn, cfg, start: Sequence[float] | None =
     return Plan(wps, tr, _yaw(policy, cfg))
 
 
+#: the scripted swoop's own mean-speed window and target (m/s): flown at 1.0 to 2.0 m/s by ``python
+#: experiments/speed_window.py`` it perches at 1.75, 1.8, 1.85, 1.95 and 2.0 (not at 1.9, nor at
+#: any speed of the demonstrations' window, ``[approach] mean_speed_*``): it crosses the bar 0.22 m
+#: above it, the demonstrations 0.57 to 0.63 m, which leaves it a longer free tail past the bar
+SCRIPTED_SPEED_WINDOW_MPS = (1.75, 2.0, 1.985)
+
+
 def scripted_policy(cfg) -> PolicyFn:
     """A stand-in for an ONNX policy: a swoop from the start over the branch (tests, ``plan --scripted``).
 
@@ -212,4 +220,5 @@ def scripted_policy(cfg) -> PolicyFn:
         return p
 
     f.action_mode = "box"  # type: ignore[attr-defined]  # it names places: the closed loop must not step them
+    f.speed_window_mps = SCRIPTED_SPEED_WINDOW_MPS  # type: ignore[attr-defined]
     return f

@@ -277,6 +277,18 @@ def demo_waypoints(rec: Recording, branch_m: Sequence[float], interval_s: float,
     return path[k0:k0 + n_waypoints + 1]
 
 
+def demo_approach(rec: Recording, branch_m: Sequence[float], interval_s: float, n_points: int = 20,
+                  past_bar_m: float = 0.4) -> np.ndarray:
+    """The recorded approach as a path to be timed (the velocity optimiser's input, world frame):
+    from where the drone leaves its hover (``demo_waypoints``) to ``past_bar_m`` past the bar,
+    ``n_points`` points equally spaced in recorded time."""
+    branch = np.asarray(branch_m, dtype=np.float64)
+    path = demo_waypoints(rec, branch, interval_s, 80)
+    past = np.flatnonzero(path[:, 0] < branch[0] - past_bar_m)
+    end = int(past[0]) if len(past) else len(path) - 1
+    return path[np.linspace(0, end, n_points).round().astype(int)]
+
+
 @dataclass
 class DemoSet:
     """Flat transition arrays (SB3 replay-buffer order) and per-flight summaries."""

@@ -40,11 +40,11 @@ def check_tau(tr, lim: Limits, tol: float = 0.02) -> None:
     assert err < tol, f"integrated velocity drifts {err:.3f} m from the path"
 
 
-def test_paper_numbers_20_waypoints_mean_speed_in_window():
+def test_20_waypoints_timed_to_the_target_inside_the_window():
     tr = optimise(swoop(), LIM, VOL, **BR)
     assert len(tr.times) == 20
-    assert 0.8 <= tr.duration <= 1.2
-    assert 1.90 <= tr.mean_speed <= 2.07
+    assert tr.duration == pytest.approx(tr.length / CFG.approach.mean_speed_target_mps, rel=1e-6)
+    assert LIM.mean_speed_min <= tr.mean_speed <= LIM.mean_speed_max
     assert tr.mean_speed == pytest.approx(CFG.approach.mean_speed_target_mps, rel=1e-6)
     assert tr.crossing_point is not None and abs(tr.crossing_point[0]) < 1e-6
     assert tr.crossing_speed >= CFG.approach.crossing_speed_min_mps
@@ -53,19 +53,24 @@ def test_paper_numbers_20_waypoints_mean_speed_in_window():
     assert {"waypoints", "duration_s", "mean_speed", "peak_speed", "peak_accel"} <= set(s)
 
 
-@pytest.mark.parametrize("i", [1, 2, 4, 6])
-def test_real_demo_path_is_timed_into_the_window(i):
-    """The approach part of a real demonstration (authors' frame: branch at (0, 0, 2.7))."""
-    d = json.loads((DEMOS / f"rl_demo_new_{i}.json").read_text())
-    P = np.array([t["action"] for t in d])
-    first = int(np.argmax(P[:, 0] < P[0, 0] - 0.2))  # the drone starts moving
-    end = int(np.argmax(P[:, 0] < -0.4))  # 0.4 m past the bar
-    idx = np.linspace(first, end, 20).astype(int)
-    # the lab's racing quad (40 m/s^2 in the recordings), not the PX4 tilt-limited default
-    lim = dataclasses.replace(LIM, max_accel=CFG.approach.max_accel_mps2)
-    tr = optimise(P[idx], lim, VOL, **BR)
-    assert 1.90 <= tr.mean_speed <= 2.07 and tr.crossing_speed > 1.5
-    check_tau(tr, lim, tol=0.08)  # real paths double back by centimetres: a cusp on the grid
+def test_every_demonstration_approach_is_timed_into_the_window_under_the_vehicle_limits():
+    """The six recorded approaches, timed under this vehicle's own limits (a_max = 0.7 g tan 45 deg),
+    land inside the default window with the crossing speed it asks for: the window
+    (experiments/speed_window.py) is one the vehicle can fly them at (the paper's 1.90 m/s floor
+    is out of its reach for four of them)."""
+    from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
+    from sim_px4_bridge.training import demos
+
+    cfg = mission_config(str(NOMINAL_CONFIG), {})
+    assert LIM.max_accel == pytest.approx(0.7 * CFG.sim.gravity_mps2 * np.tan(np.radians(45.0)))
+    recs = demos.load_all()
+    assert len(recs) == 6
+    for rec in recs:
+        path = demos.demo_approach(rec, cfg.branch.position_m, cfg.training.waypoint_interval_s)
+        tr = optimise(path, LIM, VOL, **BR)
+        assert LIM.mean_speed_min <= tr.mean_speed <= LIM.mean_speed_max, rec.name
+        assert tr.crossing_speed >= LIM.crossing_speed_min, rec.name
+        check_tau(tr, LIM, tol=0.08)  # real paths double back by centimetres: a cusp on the grid
 
 
 def test_sample_interpolates_and_clamps():
@@ -79,11 +84,11 @@ def test_sample_interpolates_and_clamps():
 
 
 def test_infeasible_mean_speed_names_the_best_achievable():
-    lim = dataclasses.replace(LIM, max_accel=3.0)
-    with pytest.raises(OptimiserError, match=r"mean speed window \[1.9, 2.07\] m/s not reachable.*mean speed of"):
+    lim = dataclasses.replace(LIM, max_accel=1.5)
+    with pytest.raises(OptimiserError, match=r"mean speed window \[1.15, 1.25\] m/s not reachable.*mean speed of"):
         optimise(swoop(), lim, VOL, **BR)
     with pytest.raises(OptimiserError, match="not reachable"):
-        optimise(swoop(), dataclasses.replace(LIM, max_speed=1.5), VOL, **BR)
+        optimise(swoop(), dataclasses.replace(LIM, max_speed=1.0), VOL, **BR)
 
 
 def test_crossing_speed_requirement():

@@ -75,17 +75,17 @@ def test_an_offset_rollout_steps_the_previous_waypoint_and_comes_timed():
 
 
 def test_the_closed_loop_plan_checks_the_action_box_not_the_optimisers_window():
-    """A start 1.5 m from the branch: the open-loop plan's speed window cannot be met, but a
+    """A start 1.2 m from the branch: the open-loop plan's speed window cannot be met, but a
     closed loop flies the policy's waypoints one per interval, so its preflight accepts it; a
     policy box reaching outside the flight volume is refused, naming both."""
     from flightstack.planning.planner import make_closed_loop_plan
 
-    near = CFG.replace(start={"position_m": [1.5, 0.0, 3.15]})
+    near = CFG.replace(start={"position_m": [1.2, 0.0, 3.15]})
     with pytest.raises(PlanError, match="mean speed window"):
         make_plan(scripted_policy(near), near)
     plan = make_closed_loop_plan(scripted_policy(near), near)
     n = near.approach.waypoints  # the open-loop plan's rollout, timed one waypoint per interval
-    assert np.allclose(plan.waypoints[0], [1.5, 0.0, 3.15]) and len(plan.waypoints) == n
+    assert np.allclose(plan.waypoints[0], [1.2, 0.0, 3.15]) and len(plan.waypoints) == n
     assert plan.trajectory.duration == pytest.approx((n - 1) * near.training.waypoint_interval_s)
     small = near.replace(flight_volume={"min_m": [-2.0, -2.5, 0.2], "max_m": [3.5, 2.5, 5.0]})
     with pytest.raises(PlanError, match=r"action box \[-2.5, -0.5, 1.5\].*outside the flight volume \[-2.0"):
