@@ -345,14 +345,16 @@ def plan(args) -> int:
     print(f"crosses over the branch at {s['crossing_point']} at {s['crossing_speed']} m/s, t = {s['crossing_time_s']} s")
     print(f"rollout + optimiser: {ms:.2f} ms")
     if args.plot:
-        _plot(plan, cfg, args.plot)
+        _plot(plan, cfg, args.plot, getattr(policy, "speed_window_mps", None))
         print(f"plot written to {args.plot}")
     s["solve_ms"] = round(ms, 3)
     print(json.dumps(s))
     return EXIT_OK
 
 
-def _plot(plan, cfg, path: str) -> None:
+def _plot(plan, cfg, path: str, own_window: tuple[float, float, float] | None = None) -> None:
+    """``own_window``: the path's own mean-speed window where it carries one (the scripted
+    stand-in's, ``optimiser.Limits.for_policy``), else the config's is drawn."""
     import matplotlib  # optional dependency (the [sim] extra): only ``plan --plot`` needs it
 
     matplotlib.use("Agg")
@@ -370,7 +372,8 @@ def _plot(plan, cfg, path: str) -> None:
     fig.colorbar(sc, ax=ax1, label="speed [m/s]")
     ax2.plot(tr.grid_t, sp, label="|v|")
     ax2.plot(tr.grid_t, np.linalg.norm(tr.grid_acc, axis=1) / 10, label="|a| / 10")
-    ax2.axhspan(cfg.approach.mean_speed_min_mps, cfg.approach.mean_speed_max_mps, alpha=0.2, label="mean-speed window")
+    lo, hi = own_window[:2] if own_window is not None else (cfg.approach.mean_speed_min_mps, cfg.approach.mean_speed_max_mps)
+    ax2.axhspan(lo, hi, alpha=0.2, label="mean-speed window")
     ax2.set_xlabel("t [s]"); ax2.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
