@@ -138,7 +138,13 @@ def test_mavsdk_discovers_reads_telemetry_arms_and_flies_offboard():
 
                     await act.kill()
                     await until(lambda: _not(tel.armed), 2.0, "disarmed by kill")
-                    assert "Disarmed forced (kill)" in "\n".join(bridge.lines)
+                    # the bridge's own word for it: its stdout is read on a thread, and on a loaded
+                    # machine the line can arrive after MAVSDK's telemetry has the disarm
+
+                    async def killed_in_bridge_log():
+                        return "Disarmed forced (kill)" in "\n".join(bridge.lines)
+
+                    await until(killed_in_bridge_log, 2.0, "the bridge's kill line")
                 finally:
                     await vision.close()
 
