@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
 from sim_px4_bridge.sitl.bridge_process import REPO_ROOT, BridgeProcess
 
 pytestmark = pytest.mark.integration
@@ -54,14 +55,17 @@ def test_sigterm_during_takeoff_holds_and_exits_nonzero(tmp_path):
 
 
 def test_scripted_mission_perches_through_mavsdk_in_lockstep(tmp_path):
-    """The whole stack on the bridge, lockstep: approach, wraps, descent, forced disarm, exit 0.
+    """The whole stack on the bridge, lockstep: approach, wraps, descent, forced disarm, exit 0;
+    the point here is the real MAVSDK/Zenoh path through every phase.
 
-    The scripted stand-in path (no ONNX) ends 0.5 m past the branch, so the descent ends at once
-    on the branch clearance; the point here is the real MAVSDK/Zenoh path through every phase.
-    """
+    The bundled policy (the main job), not the scripted stand-in: a loaded machine lengthens the
+    preflight's link window in simulated time (``preflight.LINK_WINDOW_EXTRA_S``), so the flight
+    is not the same realisation as on an idle one, and the scripted swoop's descent is chaotic in
+    it (nominal seeds 0-9: 9 perch; seed 4 and a CI run under load ended in the tethered letdown,
+    hanging), while the policy's perches on every nominal seed (docs/missions.md, "Nominal")."""
     with BridgeProcess(config="mission_configs/nominal.toml", extra=["--quiet"]) as br:
         r = subprocess.run([sys.executable, "-u", "-m", "flightstack.app.cli", "run", "--config",
-                            "mission_configs/nominal.toml", "--scripted", "--lockstep", "--connect",
+                            "mission_configs/nominal.toml", "--policy", str(BUNDLED_POLICY), "--lockstep", "--connect",
                             br.ports.mavsdk_url, "--zenoh", br.ports.zenoh_endpoint, "--log-dir", str(tmp_path)],
                            cwd=REPO_ROOT, capture_output=True, text=True, timeout=180)
         time.sleep(0.5)
