@@ -185,13 +185,12 @@ def descent_entry_point(branch: BranchAxis, drone_pos: Vec, distance_m: float,
     Why the wrap's place: the cord leaves the bar where it is wound, so a vehicle that holds at
     its own place along the axis, off the wrap's, hangs on a cord slanted along the bar and
     swings along it, undamped by the descent law, which leans only across the bar (the
-    closed-loop approach ends 0.15 to 0.2 m along the bar from its wrap; three of the nominal
-    closed-loop missions' wraps slid under such a swing in the load test)."""
-    r = branch.radial(drone_pos)
-    foot = [drone_pos[i] - r[i] for i in range(3)]
-    if wrap_pos is not None:
-        rw = branch.radial(wrap_pos)
-        foot = [wrap_pos[i] - rw[i] for i in range(3)]
+    closed-loop approach ends 0.15 to 0.2 m along the bar from its wrap; with the entry at the
+    vehicle's own place, 3 of the 20 nominal closed-loop missions' wraps slid under that swing
+    in the load test: docs/missions.md, "Nominal")."""
+    at = drone_pos if wrap_pos is None else wrap_pos  # whose place along the axis
+    r = branch.radial(at)
+    foot = [at[i] - r[i] for i in range(3)]
     d = pull_direction(branch, drone_pos, fallback)
     return (foot[0] + distance_m * d[0], foot[1] + distance_m * d[1], foot[2])
 
