@@ -44,7 +44,7 @@ import numpy as np
 from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
 from flightstack.core.wraps import WrapCounter
 from flightstack.mission.closed_loop import braking_point
-from flightstack.mission.descent import descent_entry_point
+from flightstack.mission.phases.wrapping import descent_entry
 from flightstack.planning.optimiser import Limits, OptimiserError, optimise
 from flightstack.planning import planner
 from sim_px4_bridge.perch import PerchTracker
@@ -71,9 +71,9 @@ def approach_path(rec: demos.Recording, cfg) -> np.ndarray:
 
 
 def scripted_path(cfg) -> np.ndarray:
-    """The scripted stand-in's path (``planner.scripted_policy``) as the planner rolls it out."""
-    wps, _ = planner._policy_rollout(planner.scripted_policy(cfg), cfg, None, None)
-    return np.asarray(wps, float)
+    """The scripted stand-in's path (``planner.scripted_policy``) as the planner rolls it out (the
+    closed-loop plan's reference: the rollout, not re-timed)."""
+    return np.asarray(planner.make_closed_loop_plan(planner.scripted_policy(cfg), cfg).waypoints, float)
 
 
 def limits_at(base: Limits, mean_mps: float) -> Limits:
@@ -122,11 +122,9 @@ def fly(world: PerchingWorld, cfg, tr) -> dict:
     if wraps < target or s.diverged:
         v = perch.verdict(wraps, world.tether_points(), s.weight_pos, descends=False, **kw)
         return {"wraps": wraps, "perched": False, "why": "no wrap" if not s.diverged else "diverged", **v.to_dict()}
-    fv_lo, fv_hi = cfg.flight_volume.min_m, cfg.flight_volume.max_m
-    hold_from = np.clip(braking_point(s.drone_pos, s.drone_vel, cfg.wrapping.hold_brake_mps2), fv_lo, fv_hi)
-    entry = np.clip(descent_entry_point(world.branch_axis, hold_from,
-                                        cfg.wrapping.entry_distance_fraction * cfg.tether.length_m,
-                                        tuple(tr.grid_pos[-1] - tr.grid_pos[0]), tuple(s.weight_pos)), fv_lo, fv_hi)
+    fv = cfg.flight_volume
+    hold_from = np.clip(braking_point(s.drone_pos, s.drone_vel, cfg.wrapping.hold_brake_mps2), fv.min_m, fv.max_m)
+    entry = descent_entry(cfg, world.branch_axis, hold_from, tuple(tr.grid_pos[-1] - tr.grid_pos[0]), tuple(s.weight_pos))
     hangs, why = descent_outcome(world, yaw, (hold_from, entry, float(s.t)))
     s = world.state()
     v = perch.verdict(wraps, world.tether_points(), s.weight_pos, descends=hangs, **kw)

@@ -34,7 +34,7 @@ Steps:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -84,7 +84,7 @@ class Limits:
         if own is None:
             return self
         lo, hi, target = (float(x) for x in own)
-        return Limits(self.max_speed, self.max_accel, lo, hi, target, self.crossing_speed_min, self.samples)
+        return replace(self, mean_speed_min=lo, mean_speed_max=hi, mean_speed_target=target)
 
 
 @dataclass(frozen=True)

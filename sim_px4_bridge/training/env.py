@@ -87,7 +87,7 @@ from flightstack.core.policy_contract import observation_layout, policy_observat
 from flightstack.core.waypoint_ff import waypoint_feedforward
 from flightstack.core.waypoint_step import StepLimits, next_waypoint, path_feedforward
 from flightstack.mission.closed_loop import braking_point, commanded_path_error, lag_steps
-from flightstack.mission.descent import descent_entry_point
+from flightstack.mission.phases.wrapping import descent_entry
 from flightstack.mission.phases.motion import move_toward
 from sim_px4_bridge.perch import TWO_WRAPS, PerchTracker
 from sim_px4_bridge.px4.control import PositionTarget
@@ -387,9 +387,7 @@ class PerchingEnv(gym.Env):
         cfg = self.config
         fv_lo, fv_hi = cfg.flight_volume.min_m, cfg.flight_volume.max_m
         start = np.clip(braking_point(s.drone_pos, s.drone_vel, cfg.wrapping.hold_brake_mps2), fv_lo, fv_hi)
-        end = np.clip(descent_entry_point(self.world.branch_axis, start,
-                                          cfg.wrapping.entry_distance_fraction * cfg.tether.length_m,
-                                          tuple(self._prev_wp - self._start), tuple(s.weight_pos)), fv_lo, fv_hi)
+        end = descent_entry(cfg, self.world.branch_axis, start, tuple(self._prev_wp - self._start), tuple(s.weight_pos))
         self._hold = (start, end, float(s.t))
 
     def _verdict(self, wraps: float, collision: bool, fault: bool, diverged: bool,

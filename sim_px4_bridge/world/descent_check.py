@@ -24,10 +24,10 @@ import numpy as np
 
 from flightstack.adapters.estimator import Estimate
 from flightstack.core.wraps import BranchAxis
-from flightstack.mission.descent import descent_entry_point
 from flightstack.mission.inputs import MocapHealth, StepInputs
 from flightstack.mission.phases.descent import Descent
 from flightstack.mission.phases.motion import move_toward
+from flightstack.mission.phases.wrapping import descent_entry
 from flightstack.mission.state_machine import Event
 from sim_px4_bridge.perch import hangs_from_the_branch
 from sim_px4_bridge.px4.control import AttitudeTarget, PositionTarget
@@ -72,9 +72,7 @@ def descent_outcome(world: PerchingWorld, yaw: float,
     fallback = _approach_dir(s.drone_vel)
     if hold is None:
         start = np.asarray(s.drone_pos)
-        end = np.asarray(descent_entry_point(world.branch_axis, start,
-                                             cfg.wrapping.entry_distance_fraction * cfg.tether.length_m, fallback,
-                                             tuple(s.weight_pos)))
+        end = descent_entry(cfg, world.branch_axis, start, fallback, tuple(s.weight_pos))
         t0, least_s = s.t, MIN_SETTLE_S
     else:
         start, end, t0 = np.asarray(hold[0]), np.asarray(hold[1]), float(hold[2])

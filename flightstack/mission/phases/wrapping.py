@@ -2,7 +2,7 @@
 
 ``Wrapping``: when the wrap count reaches ``[wrapping] target_wraps`` the hold is kept
 ``settle_s`` while the weight winds on, moving at ``entry_speed_mps`` to the descent entry (level
-with the branch, ``flightstack.mission.descent.descent_entry_point``); only then does
+with the branch, across it from the weight: ``descent_entry``); only then does
 WRAPS_REACHED fire: a timed settle, with the hold at the entry and the drone still following it
 (the event's detail says how far from the entry the drone is). A wrap that slips under the target
 meanwhile is a wrap timeout (hold), as is a target not reached within ``timeout_s``. The hold is
@@ -27,7 +27,17 @@ from flightstack.mission.phases.output import PhaseOutput
 from flightstack.mission.state_machine import Event
 from flightstack.planning.optimiser import Trajectory
 
-__all__ = ["Wrapping", "WrapTracker"]
+__all__ = ["Wrapping", "WrapTracker", "descent_entry"]
+
+
+def descent_entry(cfg, branch: BranchAxis, hold, approach_dir, wrap_pos=None) -> np.ndarray:
+    """Where the wrapping hold moves to from ``hold``: the descent entry
+    (``descent.descent_entry_point``, ``[wrapping] entry_distance_fraction`` of the tether from the
+    axis, across the bar from ``wrap_pos`` where given), inside the flight volume. The one rule
+    the wrapping phase, the env's hand-over and the world's descent check share."""
+    fv = cfg.flight_volume
+    return np.clip(descent_entry_point(branch, hold, cfg.wrapping.entry_distance_fraction * cfg.tether.length_m,
+                                       approach_dir, wrap_pos), fv.min_m, fv.max_m)
 
 
 class Wrapping:
@@ -51,10 +61,8 @@ class Wrapping:
         if self.wrapped_at is None and wraps >= w.target_wraps:
             self.wrapped_at = now
             self.entry_from = np.asarray(inp.hold, float).copy()  # the side of the branch it holds (stops) on
-            fv = self.cfg.flight_volume
-            self.entry_to = np.clip(descent_entry_point(
-                self.branch, self.entry_from, w.entry_distance_fraction * self.cfg.tether.length_m,
-                self.approach_dir, None if inp.weight is None else inp.weight.position), fv.min_m, fv.max_m)
+            self.entry_to = descent_entry(self.cfg, self.branch, self.entry_from, self.approach_dir,
+                                          None if inp.weight is None else inp.weight.position)
             self.entry_s = float(np.linalg.norm(self.entry_to - self.entry_from)) / w.entry_speed_mps
             return PhaseOutput(
                 log=(("/event", {"event": "wrap_target_reached", "wraps": wraps, "entry": self.entry_to.tolist()}),),
