@@ -288,6 +288,7 @@ class DescentConfig:
     hull_radius_m: float = _f(0.09, 0.0, 2.0, "m", "vehicle radius (arm + prop), taken off the branch clearance")
     sink_rate_max_mps: float = _f(0.6, 0.01, 10.0, "m/s", "moving away from the branch axis faster than this: the tether is not holding")
     sink_time_s: float = _f(0.25, 0.0, 5.0, "s", "for this long (a transient as the tether takes the load is allowed)")
+    slack_tolerance_m: float = _f(0.05, 0.0, 5.0, "m", "moving away counts only within this of the cord's reach (descent.cord_reach): nearer, the cord is slack and the vehicle takes it up")
     timeout_s: float = _f(15.0, 0.5, 120.0, "s", "no end criterion by then: abort to hold")
     # the perch check (flightstack.mission.phases.perch_check): the kill needs all of these to agree;
     # the values and the missions they were measured on: docs/missions.md, "The perch check"

@@ -68,7 +68,10 @@ descent begun above the bar run, but started at the entry point that height is <
 margin in the descent) and the vehicle does not move away from the branch axis faster than
 ``sink_rate_max_mps``: a vehicle on a holding tether swings on a circle about the branch (its
 speed away from the axis ~0), one on a slipping or unwrapped tether falls away from it. (The
-vertical speed, used before, reads -0.9 m/s in the first quarter-swing of a holding tether.)
+vertical speed, used before, reads -0.9 m/s in the first quarter-swing of a holding tether.) The
+speed away counts only where the cord can be taut (``cord_reach``: the tether less its turns and
+the weight's tail, within ``slack_tolerance_m``): nearer the axis the vehicle falls on slack,
+which the descent entry leaves on a long tether, until the cord takes it.
 """
 
 from __future__ import annotations
@@ -166,6 +169,23 @@ def tension_estimate(mass_kg: float, g: float, thrust_n: float, tilt: float) -> 
 def branch_clearance(branch: BranchAxis, drone_pos: Vec, branch_radius: float, hull_radius: float) -> float:
     """Gap between the hull and the branch surface (see the module docstring); negative if they overlap."""
     return branch.distance_to(drone_pos) - branch_radius - hull_radius
+
+
+def cord_reach(branch: BranchAxis, tether_length_m: float, attach_offset_m: float, wraps: float,
+               branch_radius_m: float, cord_radius_m: float, weight_pos: Vec | None = None,
+               weight_radius_m: float = 0.0) -> float:
+    """How far from the branch axis the tether lets the vehicle be: its length and attach offset,
+    less the turns on the bar (each ``2 pi (r_bar + r_cord)``) and the weight's tail (the weight's
+    distance from the bar's surface, where the weight is seen; else none, the upper bound).
+
+    Why: a vehicle nearer the axis than this hangs on a slack cord and falls until the cord is
+    taut, which is the tether taking up its slack, not one letting go; the descent entry leaves
+    the cord slack by about its free length less the entry's distance (0.55 m on a 1.4 m tether
+    with three turns on the bar), and a fall through that much slack moves away from the axis at
+    1.6 m/s."""
+    wound = abs(float(wraps)) * 2.0 * math.pi * (branch_radius_m + cord_radius_m)
+    tail = 0.0 if weight_pos is None else max(0.0, branch.distance_to(weight_pos) - branch_radius_m - weight_radius_m)
+    return float(tether_length_m) + abs(float(attach_offset_m)) - wound - tail
 
 
 def speed_from_branch(branch: BranchAxis, drone_pos: Vec, drone_vel: Vec) -> float:

@@ -42,7 +42,7 @@ from typing import Sequence
 
 from flightstack.core.frames import rotate
 from flightstack.core.wraps import BranchAxis
-from flightstack.mission.descent import DescentController, DescentOutput, speed_from_branch
+from flightstack.mission.descent import DescentController, DescentOutput, cord_reach, speed_from_branch
 from flightstack.mission.inputs import StepInputs
 from flightstack.mission.phases.health_checks import assess
 from flightstack.mission.phases.output import PhaseOutput
@@ -153,7 +153,12 @@ class Descent:
         why = v.problem
         if not why and d is not None:
             away = speed_from_branch(self.branch, d.position, d.velocity)
-            falling = away > dc.sink_rate_max_mps
+            c = self.cfg
+            reach = cord_reach(self.branch, c.tether.length_m, c.vehicle.tether_attach_m[2], wraps, c.branch.radius_m,
+                               c.tether.radius_m, None if inp.weight is None else inp.weight.position,
+                               c.weight.radius_m)
+            taut = self.branch.distance_to(d.position) >= reach - dc.slack_tolerance_m
+            falling = taut and away > dc.sink_rate_max_mps  # on a slack cord: taking up the slack
             self._sink_since = (self._sink_since if self._sink_since is not None else now) if falling else None
             need = wraps_needed(self.cfg.wrapping, Phase.DESCENT)
             if wraps < need or (falling and now - self._sink_since >= dc.sink_time_s):

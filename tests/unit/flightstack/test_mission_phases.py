@@ -14,6 +14,7 @@ from flightstack.adapters.estimator import Estimate
 from flightstack.core.config import CONFIG_DIR, load_config
 from flightstack.core.wraps import BranchAxis
 from flightstack.mission.closed_loop import ClosedLoopApproach, ClosedLoopSettings, braking_point
+from flightstack.mission.descent import cord_reach
 from flightstack.mission.health import StreamLossMonitor
 from flightstack.mission.inputs import MocapHealth, StepInputs, guard_context
 from flightstack.mission.phases.abort import (
@@ -387,6 +388,8 @@ def test_descent_refuses_a_slipped_wrap_and_a_sustained_sink():
     ds = _descent()
     out = ds.update(inputs(0.5, drone=est(hang), wraps=wraps_needed(W, Phase.DESCENT) - 0.01))
     assert out.event is Event.HEALTH_FAILED and out.reason.startswith("tether not holding: 0.74 turns (at least 0.75)")
+    hang = BP + np.array([0.45, 0.0, -0.70])  # 0.83 m from the axis: the cord's reach with two turns on (taut)
+    assert BRANCH.distance_to(hang) >= _reach(2.0) - D.slack_tolerance_m
     ds = _descent()
     away = tuple(-(D.sink_rate_max_mps + 0.4) * np.array([0.0, 0.0, 1.0]))  # straight down, away from the axis
     assert ds.update(inputs(1.0, drone=est(hang, away), wraps=2.0)).event is None
@@ -397,6 +400,40 @@ def test_descent_refuses_a_slipped_wrap_and_a_sustained_sink():
     ds.update(inputs(1.0, drone=est(hang, away), wraps=2.0))
     ds.update(inputs(1.1, drone=est(hang), wraps=2.0))
     assert ds.update(inputs(1.0 + D.sink_time_s, drone=est(hang, away), wraps=2.0)).event is None
+
+
+def _reach(wraps: float, weight=None) -> float:
+    c = CFG
+    return cord_reach(BRANCH, c.tether.length_m, c.vehicle.tether_attach_m[2], wraps, c.branch.radius_m,
+                      c.tether.radius_m, weight, c.weight.radius_m)
+
+
+def test_cord_reach_is_the_tether_less_its_turns_and_the_weights_tail():
+    per_turn = 2.0 * math.pi * (CFG.branch.radius_m + CFG.tether.radius_m)
+    full = CFG.tether.length_m + abs(CFG.vehicle.tether_attach_m[2])
+    assert _reach(0.0) == pytest.approx(full)
+    assert _reach(2.0) == pytest.approx(full - 2.0 * per_turn) == _reach(-2.0)  # either sense winds it on
+    tail = 0.2  # the weight hangs 0.2 m below the bar's surface
+    weight = BP + np.array([0.0, 0.0, -(CFG.branch.radius_m + CFG.weight.radius_m + tail)])
+    assert _reach(2.0, weight) == pytest.approx(full - 2.0 * per_turn - tail)
+    assert _reach(2.0, BP + np.array([0.0, 0.0, CFG.branch.radius_m])) == pytest.approx(full - 2.0 * per_turn)
+
+
+def test_descent_lets_a_vehicle_take_up_a_slack_cord():
+    """Nearer the axis than the cord reaches, a vehicle moving away falls on slack: no abort; at
+    the reach the same speed is a cord letting go (and the weight's tail shortens the reach)."""
+    slack = BP + np.array([0.45, 0.0, -0.3])  # 0.54 m from the axis, the cord reaches 0.85 m
+    away = tuple((D.sink_rate_max_mps + 0.4) * (slack - BP) / np.linalg.norm(slack - BP))  # straight away from it
+    ds = _descent()
+    for t in (1.0, 1.0 + D.sink_time_s, 1.0 + 2.0 * D.sink_time_s):
+        assert ds.update(inputs(t, drone=est(slack, away), wraps=2.0)).event is None
+    tail = _reach(2.0) - BRANCH.distance_to(slack)  # a weight hanging this far below the bar: taut now
+    weight = Estimate("weight", 0.0, tuple(BP + np.array([0.0, 0.0, -(CFG.branch.radius_m + CFG.weight.radius_m
+                                                                        + tail)])), (0.0, 0.0, 0.0), None, 100.0, 0.01)
+    ds = _descent()
+    ds.update(inputs(1.0, drone=est(slack, away), wraps=2.0, weight=weight))
+    out = ds.update(inputs(1.0 + D.sink_time_s, drone=est(slack, away), wraps=2.0, weight=weight))
+    assert out.event is Event.HEALTH_FAILED and "moving away from the branch" in out.reason
 
 
 def test_descent_without_an_end_criterion_times_out():
