@@ -3,7 +3,8 @@
 The graph (SB3's documented export: wrap the policy, call it with ``deterministic=True``, export
 with ``torch.onnx.export`` at the exporter's current opset) computes, for observations
 ``[batch, n]`` (the env's ``[training] observation_mode``: ``n`` = 5 for ``"paper"``, 8 for
-``"path"``, ``flightstack.core.policy_contract.observation_layout``, recorded in the contract)::
+``"path"``, 9 for ``"path_tether"``, ``flightstack.core.policy_contract.observation_layout``,
+recorded in the contract)::
 
     obs      = clip(observation, obs_low, obs_high)    # the env clips its observations the same way
     action   = policy(obs, deterministic=True)         # tanh-squashed, in [-1, 1]^3 (SB3's actor)

@@ -388,7 +388,9 @@ class TrainingConfig:
                                "those and the path's own velocity (the step flown to the current waypoint over the "
                                "interval, m/s, bounds +-waypoint_step_max_m / interval): with the offset action the "
                                "step flown depends on the previous one (waypoint_accel_max_mps2), which the paper's "
-                               "observation does not hold; needs action_mode = offset", choices=("paper", "path"))
+                               "observation does not hold; needs action_mode = offset; path_tether = path and the tether's "
+                               "length ([tether] length_m: one policy for the tethers a lab meets, trained with "
+                               "randomise_tether)", choices=("paper", "path", "path_tether"))
     abort_on_tracking_error: bool = _f(False, doc="end the episode where the flight stack's closed loop would abort "
                                        "its approach: the drone farther than [approach] tracking_error_max_m from the "
                                        "path commanded over the last [approach] tracking_lag_s "
@@ -601,8 +603,8 @@ def _cross_checks(cfg: MissionConfig, src: str) -> None:
         if tr.scale_sampling == "log_uniform" and lo <= 0.0:
             raise ConfigError(f"{src}: [training] {name} = {[lo, hi]}: scale_sampling = \"log_uniform\" needs "
                               "both bounds > 0")
-    if tr.observation_mode == "path" and tr.action_mode != "offset":
-        raise ConfigError(f"{src}: [training] observation_mode = \"path\" needs action_mode = \"offset\" (the path "
+    if tr.observation_mode in ("path", "path_tether") and tr.action_mode != "offset":
+        raise ConfigError(f"{src}: [training] observation_mode = \"{tr.observation_mode}\" needs action_mode = \"offset\" (the path "
                           f"observation is the velocity of the path an offset action makes; a box action has none)")
     _check_ros2_mocap(cfg.mocap, src)
     if cfg.approach.mean_speed_min_mps > cfg.approach.mean_speed_max_mps:

@@ -16,7 +16,8 @@ Storage: two ``metadata_props`` entries.
 * ``tethered_perching.policy`` = the JSON document of ``PolicyContract.to_dict()``.
 
 The graph itself: one float32 input ``observation`` of shape ``[batch, n]`` (``n`` the length of
-``observation_layout(observation_mode)``: 5 for ``"paper"``, 8 for ``"path"``) and two float32
+``observation_layout(observation_mode)``: 5 for ``"paper"``, 8 for ``"path"``, 9 for
+``"path_tether"``) and two float32
 outputs of shape ``[batch, 3]``: ``waypoint_m`` (the next waypoint, absolute, world ENU, metres:
 the rescaling from the actor's [-1, 1] to the action box is done *inside the graph*) and
 ``action`` (the env's action, in the env's action space [-1, 1]^3, which is what ``env.step``
@@ -30,7 +31,8 @@ apart. ``"paper"`` is the paper's ``[x, y, z, wraps, progress]``; ``"path"`` app
 velocity (the previous step of the path over the waypoint interval): with an ``"offset"`` action
 each step flown is the previous step moved toward the requested one by at most the acceleration
 bound, so what an action does depends on the previous step, which the paper's observation does
-not contain.
+not contain. ``"path_tether"`` appends the mission's tether length to ``"path"`` (``TETHER_LAYOUT``:
+one policy for a range of tethers, which the flight stack knows from its config).
 """
 
 from __future__ import annotations
@@ -56,6 +58,8 @@ __all__ = [
     "OBSERVATION_LAYOUT",
     "OBSERVATION_MODES",
     "PATH_VELOCITY_LAYOUT",
+    "PATH_OBSERVATION_MODES",
+    "TETHER_LAYOUT",
     "ACTION_LAYOUT",
     "PARITY_TOLERANCE",
     "FieldSpec",
@@ -117,9 +121,20 @@ PATH_VELOCITY_LAYOUT: tuple[FieldSpec, ...] = (
     FieldSpec("path_vz", "m/s", doc="path velocity z: the previous step of the path / waypoint interval, world ENU"),
 )
 
+#: What ``observation_mode = "path_tether"`` appends to the path observation: the mission's tether
+#: length, which the flight stack knows from its config (``[tether] length_m``). Why: the policy of
+#: the path observation is one path for every tether it meets, and the wrap is a swing of the cord:
+#: flown closed loop over the lab's missions (tether 0.7 to 1.5 m) the nominal policy perches with
+#: tethers of 0.92 to 1.35 m and fails at both ends (docs/missions.md, "A mission family").
+TETHER_LAYOUT: tuple[FieldSpec, ...] = (
+    FieldSpec("tether_length_m", "m", doc="the tether's length ([tether] length_m), as the mission config gives it"),
+)
+
 #: The observations this flight stack can make (``[training] observation_mode``, the contract's
 #: ``observation_mode``; a contract without one is ``"paper"``).
-OBSERVATION_MODES: tuple[str, ...] = ("paper", "path")
+OBSERVATION_MODES: tuple[str, ...] = ("paper", "path", "path_tether")
+#: the modes that carry the path's velocity (and so need an offset policy)
+PATH_OBSERVATION_MODES: tuple[str, ...] = ("path", "path_tether")
 LEGACY_OBSERVATION_MODE = "paper"
 
 
@@ -129,6 +144,8 @@ def observation_layout(mode: str) -> tuple[FieldSpec, ...]:
         return OBSERVATION_LAYOUT
     if mode == "path":
         return OBSERVATION_LAYOUT + PATH_VELOCITY_LAYOUT
+    if mode == "path_tether":
+        return OBSERVATION_LAYOUT + PATH_VELOCITY_LAYOUT + TETHER_LAYOUT
     raise ValueError(f"observation mode {mode!r}: one of {', '.join(OBSERVATION_MODES)}")
 
 
@@ -140,23 +157,29 @@ def task_progress(k: int, max_steps: int) -> float:
 
 def policy_observation(mode: str, position: Sequence[float], wraps: float, progress: float,
                        previous_step: Sequence[float] | None = None,
-                       interval_s: float | None = None) -> tuple[float, ...]:
+                       interval_s: float | None = None, tether_length_m: float | None = None) -> tuple[float, ...]:
     """The policy's observation, the one definition (env, closed loop, open-loop rollout).
 
     ``position``: the drone's position (world ENU, m; as the caller measures it: mocap in the env
     and in flight, the previous waypoint in the open-loop rollout); ``wraps``: the wrap count;
     ``progress``: ``task_progress(k, max_steps)``; ``previous_step``: the step flown to the current
-    waypoint (m, zero at the start) and ``interval_s`` the waypoint interval, used by ``"path"``
-    only. Plain floats, unclipped (the env clips to its bounds, the exported graph does the same).
+    waypoint (m, zero at the start) and ``interval_s`` the waypoint interval, used by the path
+    modes only; ``tether_length_m``: the mission's tether, used by ``"path_tether"`` only. Plain
+    floats, unclipped (the env clips to its bounds, the exported graph does the same).
     """
     obs = (float(position[0]), float(position[1]), float(position[2]), float(wraps), float(progress))
     if mode == "paper":
         return obs
-    if mode == "path":
+    if mode in PATH_OBSERVATION_MODES:
         if previous_step is None or interval_s is None or not interval_s > 0:
             raise ValueError(f"the path observation needs the previous step and a positive interval "
                              f"(got {previous_step!r}, {interval_s!r})")
-        return obs + tuple(float(previous_step[i]) / float(interval_s) for i in range(3))
+        obs = obs + tuple(float(previous_step[i]) / float(interval_s) for i in range(3))
+        if mode == "path":
+            return obs
+        if tether_length_m is None or not float(tether_length_m) > 0:
+            raise ValueError(f"the path_tether observation needs the tether's length (got {tether_length_m!r})")
+        return obs + (float(tether_length_m),)
     raise ValueError(f"observation mode {mode!r}: one of {', '.join(OBSERVATION_MODES)}")
 
 
@@ -284,8 +307,8 @@ class PolicyContract:
         if self.action_mode not in ACTION_MODES:
             raise PolicyError(f"{where}: metadata action_mode = {self.action_mode!r}: this flight stack knows "
                               f"{', '.join(ACTION_MODES)}")
-        if self.observation_mode == "path" and self.action_mode != "offset":
-            raise PolicyError(f"{where}: metadata observation_mode = 'path' with action_mode = {self.action_mode!r}: "
+        if self.observation_mode in PATH_OBSERVATION_MODES and self.action_mode != "offset":
+            raise PolicyError(f"{where}: metadata observation_mode = {self.observation_mode!r} with action_mode = {self.action_mode!r}: "
                               f"the path observation is the velocity of an offset policy's path")
         if self.action_mode == "offset":
             tr = self.trained.get("training")

@@ -61,7 +61,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from flightstack.core.policy_contract import OBSERVATION_MODES, policy_observation, task_progress
+from flightstack.core.policy_contract import OBSERVATION_MODES, PATH_OBSERVATION_MODES, policy_observation, task_progress
 from flightstack.core.policy_frame import PolicyFrame
 from flightstack.planning.planner import PlanError, check_action, check_waypoint
 from flightstack.core.waypoint_ff import FF_MODES, feedforward_settings, waypoint_feedforward
@@ -103,6 +103,7 @@ class ClosedLoopSettings:
     box_max: tuple[float, float, float] = (math.inf,) * 3
     observation_mode: str = "paper"  # what the policy is fed (policy_contract.observation_layout)
     frame: PolicyFrame = PolicyFrame()  # the policy's frame in this mission (flightstack.core.policy_frame)
+    tether_length_m: float | None = None  # the mission's tether (what "path_tether" feeds)
 
     def __post_init__(self) -> None:
         if not (self.interval_s > 0 and self.max_steps >= 1 and self.n_waypoints >= 1):
@@ -115,7 +116,7 @@ class ClosedLoopSettings:
         if self.observation_mode not in OBSERVATION_MODES:
             raise ValueError(f"closed loop: observation mode {self.observation_mode!r}: one of "
                              f"{', '.join(OBSERVATION_MODES)}")
-        if self.observation_mode == "path" and self.action_mode != "offset":
+        if self.observation_mode in PATH_OBSERVATION_MODES and self.action_mode != "offset":
             raise ValueError("closed loop: the path observation needs an offset policy (its path's velocity)")
         if self.action_mode == "offset" and self.step_limits is None:
             raise ValueError("closed loop: an offset policy needs its step limits (waypoint_step_max_m, "
@@ -151,7 +152,7 @@ class ClosedLoopSettings:
             volume_min=tuple(cfg.flight_volume.min_m), volume_max=tuple(cfg.flight_volume.max_m),
             target_wraps=float(cfg.wrapping.target_wraps), lag_s=float(cfg.approach.tracking_lag_s),
             action_mode=mode, step_limits=limits, box_min=box[0], box_max=box[1], observation_mode=obs_mode,
-            frame=frame)
+            frame=frame, tether_length_m=float(cfg.tether.length_m))
 
 
 @dataclass(frozen=True)
@@ -217,7 +218,8 @@ class ClosedLoopApproach:
             self.start = tuple(float(v) for v in pos)
         # the env's observation (one builder); the previous step is the one flown to the current waypoint
         obs = np.array(policy_observation(s.observation_mode, s.frame.to_policy(pos), float(wraps),
-                                          task_progress(k, s.max_steps), self.step, s.interval_s))
+                                          task_progress(k, s.max_steps), self.step, s.interval_s,
+                                          s.tether_length_m))
         prev = self.current.position if self.current is not None else self.start
         acc = None
         if s.action_mode == "offset":

@@ -76,7 +76,8 @@ def check_action(a, index: int) -> np.ndarray:
 
 def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
             volume: tuple[Sequence[float], Sequence[float]], step_limits: StepLimits | None = None,
-            box: tuple[Sequence[float], Sequence[float]] | None = None, observation_mode: str = "paper") -> np.ndarray:
+            box: tuple[Sequence[float], Sequence[float]] | None = None, observation_mode: str = "paper",
+            tether_length_m: float | None = None) -> np.ndarray:
     """Start point plus ``n - 1`` policy waypoints; refuses non-finite or out-of-volume outputs.
 
     With ``step_limits`` (an ``"offset"`` policy) ``policy`` returns the action and each waypoint
@@ -85,7 +86,7 @@ def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
     waypoint is. Each observation is ``policy_observation(observation_mode, ...)`` with the
     previous waypoint as the position and no wraps; with ``"path"`` (an offset policy) its path
     velocity is the rollout's own previous step (the one it flew to that waypoint, zero at the
-    start) over ``step_limits.interval_s``."""
+    start) over ``step_limits.interval_s``; with ``"path_tether"`` also ``tether_length_m``."""
     if observation_mode != "paper" and step_limits is None:
         raise PlanError(f"rollout: observation mode {observation_mode!r} needs an offset policy's step limits")
     interval = step_limits.interval_s if step_limits is not None else None
@@ -93,7 +94,8 @@ def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
     path = [p.copy()]
     step = (0.0, 0.0, 0.0)
     for k in range(n - 1):
-        obs = np.array(policy_observation(observation_mode, p, 0.0, task_progress(k, max_steps), step, interval))
+        obs = np.array(policy_observation(observation_mode, p, 0.0, task_progress(k, max_steps), step, interval,
+                                          tether_length_m))
         if step_limits is None:
             wp = check_waypoint(policy(obs), k + 1, volume[0], volume[1])
         else:
@@ -125,7 +127,7 @@ def _policy_rollout(policy: PolicyFn, cfg, start: Sequence[float] | None, max_st
                 raise PlanError(why)
         return rollout(lambda obs: policy.action(frame.observation(obs)), start, horizon + 1, horizon, volume,
                        contract.step_limits, frame.box(contract.box_min_m, contract.box_max_m),
-                       contract.observation_mode), True
+                       contract.observation_mode, float(cfg.tether.length_m)), True
     start = cfg.start.position_m if start is None else start
     return rollout(policy, start, cfg.approach.waypoints, horizon, volume), False
 

@@ -10,7 +10,7 @@ the file is refused, with its name and the reason, when
 * it has no policy metadata, or metadata of another schema version,
 * its graph's inputs or outputs are not the ``[batch, n] -> [batch, 3]`` float32 the contract
   describes (names included; ``n`` the length of the contract's observation, 5 for
-  ``observation_mode = "paper"``, 8 for ``"path"``),
+  ``observation_mode = "paper"``, 8 for ``"path"``, 9 for ``"path_tether"``),
 * onnxruntime here does not reproduce the exporter's reference outputs (the stored probes),
 * or (``load_policy(path, config)``) the mission differs from what the policy accepts.
 
@@ -169,7 +169,8 @@ class OnnxPolicy:
         closed loop and the rollout ask ``action`` and apply it).
 
         The observation is the contract's (drone_x, drone_y, drone_z, wraps, progress, and for
-        ``observation_mode = "path"`` path_vx, path_vy, path_vz: ``policy_contract.policy_observation``). The
+        the path modes path_vx, path_vy, path_vz, and for ``"path_tether"`` tether_length_m:
+        ``policy_contract.policy_observation``). The
         graph clips it to the trained bounds (as the env does); a NaN in it gives NaN waypoints,
         which the caller must refuse (``flightstack.planning.planner.rollout`` does), since no finite
         answer would be honest.

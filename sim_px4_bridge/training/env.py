@@ -83,7 +83,7 @@ from gymnasium import spaces
 
 from flightstack.core.config import MissionConfig
 from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
-from flightstack.core.policy_contract import observation_layout, policy_observation, task_progress
+from flightstack.core.policy_contract import PATH_OBSERVATION_MODES, observation_layout, policy_observation, task_progress
 from flightstack.core.waypoint_ff import waypoint_feedforward
 from flightstack.core.waypoint_step import StepLimits, next_waypoint, path_feedforward
 from flightstack.mission.closed_loop import braking_point, commanded_path_error, lag_steps
@@ -104,6 +104,15 @@ DEFAULT_CONFIG = NOMINAL_CONFIG
 def default_config(path: str | Path | None = None) -> MissionConfig:
     """The mission config the env uses (nominal unless a path is given)."""
     return mission_config(path)
+
+
+def tether_length_range(cfg: MissionConfig) -> tuple[float, float]:
+    """The tether lengths an env of ``cfg`` draws (m): ``[tether] length_m`` times
+    ``tether_scale_range`` with ``randomise_tether``, else the one length."""
+    tc, length = cfg.training, float(cfg.tether.length_m)
+    if not tc.randomise_tether:
+        return length, length
+    return length * float(tc.tether_scale_range[0]), length * float(tc.tether_scale_range[1])
 
 
 class PerchingEnv(gym.Env):
@@ -135,10 +144,14 @@ class PerchingEnv(gym.Env):
         self.obs_lo = np.concatenate([fv_lo, [-10.0, 0.0]]).astype(np.float32)
         self.obs_hi = np.concatenate([fv_hi, [10.0, 1.0]]).astype(np.float32)
         self.observation_mode = tc.observation_mode
-        if self.observation_mode == "path":  # the path's velocity: a step is at most step_max_m long
+        if self.observation_mode in PATH_OBSERVATION_MODES:  # the path's velocity: a step is at most step_max_m long
             vmax = self.step_limits.step_max_m / self.interval
             self.obs_lo = np.concatenate([self.obs_lo, [-vmax] * 3]).astype(np.float32)
             self.obs_hi = np.concatenate([self.obs_hi, [vmax] * 3]).astype(np.float32)
+        if self.observation_mode == "path_tether":  # the tethers this env draws (randomise_tether), no more
+            lo, hi = tether_length_range(cfg)
+            self.obs_lo = np.concatenate([self.obs_lo, [lo]]).astype(np.float32)
+            self.obs_hi = np.concatenate([self.obs_hi, [hi]]).astype(np.float32)
         assert len(self.obs_lo) == len(observation_layout(self.observation_mode))
         self.observation_space = spaces.Box(self.obs_lo, self.obs_hi, dtype=np.float32)
         self.yaw = math.radians(cfg.start.yaw_deg)
@@ -245,7 +258,7 @@ class PerchingEnv(gym.Env):
         # the one definition (flightstack.core.policy_contract), as the flight stack makes it
         obs = np.array(policy_observation(self.observation_mode, pos, self._state.wraps,
                                           task_progress(self._steps, self.max_steps), self._prev_step,
-                                          self.interval), dtype=np.float32)
+                                          self.interval, self.world.config.tether.length_m), dtype=np.float32)
         return np.clip(obs, self.obs_lo, self.obs_hi)
 
     def _contact_fraction(self) -> float | None:

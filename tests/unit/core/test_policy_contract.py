@@ -214,14 +214,16 @@ def _path_contract(**over) -> PolicyContract:
     return _contract(**kw)
 
 
-def test_the_layouts_of_the_two_modes():
-    assert OBSERVATION_MODES == ("paper", "path")
+def test_the_layouts_of_the_modes():
+    assert OBSERVATION_MODES == ("paper", "path", "path_tether")
     paper, path = observation_layout("paper"), observation_layout("path")
     assert [(f.name, f.unit) for f in paper] == [("drone_x", "m"), ("drone_y", "m"), ("drone_z", "m"),
                                                  ("wraps", "turns"), ("progress", "1")]
     assert path[:5] == paper and [(f.name, f.unit) for f in path[5:]] == [("path_vx", "m/s"), ("path_vy", "m/s"),
                                                                          ("path_vz", "m/s")]
-    with pytest.raises(ValueError, match="observation mode 'vision': one of paper, path"):
+    tether = observation_layout("path_tether")
+    assert tether[:8] == path and [(f.name, f.unit) for f in tether[8:]] == [("tether_length_m", "m")]
+    with pytest.raises(ValueError, match="observation mode 'vision': one of paper, path, path_tether"):
         observation_layout("vision")
 
 
@@ -239,6 +241,13 @@ def test_the_builder_makes_each_modes_observation():
         policy_observation("path", (1.0, -0.5, 3.0), 0.0, 0.0)
     with pytest.raises(ValueError, match="observation mode 'vision'"):
         policy_observation("vision", (1.0, -0.5, 3.0), 0.0, 0.0)
+    # path_tether: the path's observation and the tether's length, which it must be given
+    tethered = policy_observation("path_tether", (1.0, -0.5, 3.0), 0.75, 0.25, (-0.1, 0.025, 0.005), 0.05, 1.3)
+    assert tethered[:8] == got and tethered[8] == 1.3 and len(tethered) == len(observation_layout("path_tether"))
+    assert policy_observation("path", (1.0, -0.5, 3.0), 0.75, 0.25, (-0.1, 0.025, 0.005), 0.05, 1.3) == got
+    for bad in (None, 0.0, -1.0):
+        with pytest.raises(ValueError, match="needs the tether's length"):
+            policy_observation("path_tether", (1.0, -0.5, 3.0), 0.0, 0.0, (0.0, 0.0, 0.0), 0.05, bad)
     assert task_progress(30, 60) == 0.5 and task_progress(90, 60) == 1.0 and task_progress(0, 60) == 0.0
 
 
@@ -270,7 +279,7 @@ def test_an_unknown_observation_mode_is_refused_naming_the_file_the_key_and_the_
     with pytest.raises(PolicyError) as ei:
         contract_from_metadata({**meta, META_CONTRACT_KEY: json.dumps(d)}, "policies/x.onnx")
     msg = str(ei.value)
-    assert msg == "policies/x.onnx: metadata observation_mode = 'vision': this flight stack knows paper, path"
+    assert msg == "policies/x.onnx: metadata observation_mode = 'vision': this flight stack knows paper, path, path_tether"
 
 
 def test_a_layout_or_probe_of_the_other_mode_is_refused():

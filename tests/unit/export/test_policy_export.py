@@ -456,6 +456,48 @@ def test_the_path_onnx_matches_torch_on_path_observations(exported_path, trained
     assert np.max(np.abs(policy.run(moved)[1] - act[:200])) > 1e-4
 
 
+TETHER_SETS = {"training": {"observation_mode": "path_tether", "randomise_tether": True,
+                             "tether_scale_range": [0.7, 1.5]}}
+
+
+def test_a_path_tether_model_exports_its_tether_input_and_range_and_the_stack_feeds_the_missions(tmp_path):
+    """``"path_tether"``: the ninth input is the tether's length, bounded by the trained range;
+    the preflight accepts a mission's tether inside that range and refuses one outside, and the
+    closed loop feeds the mission's tether."""
+    from flightstack.core.config import to_dict
+    from flightstack.core.policy_contract import mission_mismatches
+    from flightstack.mission.closed_loop import ClosedLoopApproach, ClosedLoopSettings
+    from sim_px4_bridge.training.env import PerchingEnv
+
+    cfg = load_config(NOMINAL).replace(**TETHER_SETS)
+    (tmp_path / "run").mkdir()
+    model = _tiny_sac(tmp_path / "run" / "sac_tether.zip", PerchingEnv(cfg), 9, {
+        "command": "pytest tests/unit/export (SAC, 200 steps, path_tether observation)", "config": to_dict(cfg),
+        "sets": TETHER_SETS})
+    res = export_policy(model, tmp_path / "tether.onnx", rollout_episodes=1)
+    c = res.contract
+    assert c.observation_mode == "path_tether" and [f.name for f in c.observation][8:] == ["tether_length_m"]
+    assert (c.observation[8].low, c.observation[8].high) == pytest.approx((0.7, 1.5))
+    assert c.accepted["tether.length_m"] == pytest.approx([0.7, 1.5])
+    assert c.parity["max_abs_action_error"] <= PARITY_TOLERANCE
+    inside = load_config(NOMINAL).replace(tether={"length_m": 1.3})
+    policy = load_policy(res.output, inside)  # graph [batch, 9], probes, the mission inside the range
+    assert policy.n_obs == 9
+    assert not [m for m in mission_mismatches(c, inside) if m.startswith("tether.length_m")]
+    outside = load_config(NOMINAL).replace(tether={"length_m": 1.6})
+    assert [m for m in mission_mismatches(c, outside) if m.startswith("tether.length_m = 1.6: the policy accepts [0.7, 1.5]")]
+    fed = []
+    s = ClosedLoopSettings.from_config(inside, policy)
+    cl = ClosedLoopApproach(lambda o: (fed.append(np.array(o)), policy.action(o))[1], s)
+    cl.update(0.0, tuple(inside.start.position_m), 0.0)
+    assert fed[0].shape == (9,) and fed[0][8] == 1.3
+    # the tether matters to the network: the same observation with another tether acts otherwise
+    obs = np.repeat(np.asarray(fed[0], np.float32)[None], 2, axis=0)
+    obs[1, 8] = 0.8
+    act = policy.run(obs)[1]
+    assert np.max(np.abs(act[0] - act[1])) > 1e-6
+
+
 def test_a_path_policy_is_fed_eight_numbers_and_refuses_five(exported_path, tmp_path):
     policy = load_policy(exported_path.output)
     with pytest.raises(PolicyError, match=r"observation of shape \(5,\): expected 8 numbers \(drone_x, drone_y, "

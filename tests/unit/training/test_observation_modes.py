@@ -181,3 +181,44 @@ def test_a_path_the_drone_tracks_does_not_abort():
         assert not any(s[1] for s in steps) and not any(s[3]["tracking_abort"] for s in steps)
     finally:
         env.close()
+
+
+def test_the_path_tether_mode_feeds_each_episodes_tether_everywhere():
+    """``"path_tether"``: the path observation and the tether's length, drawn per episode by the
+    env (``randomise_tether``) inside bounds that are the drawn range; the closed loop and the
+    rollout feed the mission config's tether."""
+    from gymnasium.utils.env_checker import check_env
+
+    from sim_px4_bridge.training.env import tether_length_range
+
+    env = PerchingEnv(training_overrides={"observation_mode": "path_tether", "randomise_tether": True,
+                                          "tether_scale_range": [0.7, 1.5]})
+    try:
+        check_env(env, skip_render_check=True)
+        assert env.observation_space.shape == (len(observation_layout("path_tether")),) == (9,)
+        assert tether_length_range(env.config) == pytest.approx((0.7, 1.5))
+        assert env.observation_space.low[8] == pytest.approx(0.7) and env.observation_space.high[8] == pytest.approx(1.5)
+        seen = set()
+        for seed in range(4):
+            obs, _ = env.reset(seed=seed)
+            assert obs[8] == pytest.approx(env.world.config.tether.length_m, abs=1e-6)  # the episode's own
+            assert np.allclose(obs[:8], policy_observation("path", env._state.drone_pos, env._state.wraps, 0.0,
+                                                           (0.0, 0.0, 0.0), env.interval), atol=1e-6)
+            obs2, *_ = env.step(np.zeros(3, np.float32))
+            assert obs2[8] == obs[8]  # the same tether all the episode
+            seen.add(round(float(obs[8]), 4))
+        assert len(seen) == 4 and all(0.7 <= v <= 1.5 for v in seen)
+        cfg = env.config.replace(tether={"length_m": 1.25})
+        s = ClosedLoopSettings.from_config(cfg)
+        assert s.observation_mode == "path_tether" and s.tether_length_m == 1.25
+        fed = []
+        cl = ClosedLoopApproach(lambda o: (fed.append(np.array(o)), np.zeros(3))[1], s)
+        cl.update(0.0, tuple(env.config.start.position_m), 0.0)
+        assert fed[0].shape == (9,) and fed[0][8] == 1.25
+        ro = []
+        rollout(lambda o: (ro.append(np.array(o)), np.zeros(3))[1], env.config.start.position_m, 3, env.max_steps,
+                (cfg.flight_volume.min_m, cfg.flight_volume.max_m), env.step_limits, (env.act_lo, env.act_hi),
+                "path_tether", 1.25)
+        assert [o[8] for o in ro] == [1.25, 1.25]
+    finally:
+        env.close()
