@@ -22,6 +22,7 @@ import numpy as np
 from flightstack.core.config import CONFIG_DIR, load_config
 from flightstack.mission.descent import DescentController, descent_entry_point
 from flightstack.mission.phases.motion import move_toward
+from flightstack.mission.phases.wrapping import entry_distance_m
 from sim_px4_bridge.px4.control import AttitudeTarget, PositionTarget
 from sim_px4_bridge.world.scripted import fly_pass, fly_past
 from sim_px4_bridge.world.perching_world import PerchingWorld
@@ -36,8 +37,7 @@ def one_pass(world: PerchingWorld, offset: float, speed: float, settle_s: float,
     start = np.asarray(s.drone_pos)
     end = start
     if entry:
-        end = np.asarray(descent_entry_point(world.branch_axis, start,
-                                             cfg.wrapping.entry_distance_fraction * cfg.tether.length_m, (-1, 0, 0)))
+        end = np.asarray(descent_entry_point(world.branch_axis, start, entry_distance_m(cfg), (-1, 0, 0)))
     move_s = float(np.linalg.norm(end - start)) / cfg.wrapping.entry_speed_mps
     t0, peak = s.t, 0.0
     while s.t - t0 < max(settle_s, move_s):

@@ -261,6 +261,7 @@ class WrappingConfig:
     slip_margin_turns: float = _f(0.25, 0.0, 5.0, "turns", "in the descent, wraps may settle back this far below the target")
     settle_s: float = _f(1.0, 0.0, 30.0, "s", "after the target is reached, hold this long (moving to the descent entry) while the weight winds on: one turn does not hold the vehicle")
     entry_distance_fraction: float = _f(0.45, 0.05, 1.0, "x tether length", "the descent entry: level with the branch, this far from its axis (flightstack/mission/descent.py)")
+    entry_clearance_margin_m: float = _f(0.04, 0.0, 1.0, "m", "and at least this far outside the descent's clearance end (branch radius + [descent] hull_radius_m + clearance_min_m from the axis): nearer, the descent law ends at its first step (phases.wrapping.entry_distance_m)")
     entry_speed_mps: float = _f(0.6, 0.05, 5.0, "m/s", "speed of the move to the descent entry")
     hold_brake_mps2: float = _f(4.0, 0.5, 50.0, "m/s^2", "a closed-loop approach ends at speed: the hold is where the vehicle stops braking this hard (as PX4's own hold)")
     tracking_error_max_m: float = _f(0.75, 0.01, 5.0, "m", "distance to the wrapping hold's setpoint that aborts (the approach's speed is still being braked off; 1.3 x the largest of 80 latency missions, docs/missions.md)")

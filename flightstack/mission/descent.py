@@ -43,8 +43,9 @@ The law (every number from ``[descent]`` in the mission config):
 **Where the descent starts** (the paper does not say; ``[wrapping]`` sets it): once the wraps
 reach the target the vehicle keeps its position hold for ``settle_s`` while the weight winds on,
 and moves the hold, at ``entry_speed_mps``, to the **descent entry**: level with the branch axis,
-on the vehicle's side of it, ``entry_distance_fraction`` of the tether length from the axis, and
-across the bar from the wrap (at the weight's place along the axis, where the cord is wound).
+on the vehicle's side of it, ``entry_distance_fraction`` of the tether length from the axis (but
+never inside the clearance end below: ``phases.wrapping.entry_distance_m``), and across the bar
+from the wrap (at the weight's place along the axis, where the cord is wound).
 Measured in the simulated world (docs/missions.md): a wrap of one turn does not hold the vehicle
 (the capstan law gives e^(0.3 * 2 pi) = 6.6 times the 10 g weight's pull; the 230 g vehicle needs
 23), while 1 s after the first turn the weight has wound on to 2.6 to 5.8 turns (the nominal

@@ -61,7 +61,7 @@ from flightstack.mission.phases.motion import move_toward, pendulum_period
 from flightstack.mission.phases.output import PhaseDecider, PhaseOutput
 from flightstack.mission.phases.perch_check import PerchCheck
 from flightstack.mission.phases.takeoff import LaunchWatch, Takeoff
-from flightstack.mission.phases.wrapping import WrapTracker, Wrapping
+from flightstack.mission.phases.wrapping import WrapTracker, Wrapping, entry_distance_m
 from flightstack.mission.preflight import CheckItem
 from flightstack.mission.state_machine import Command, Context, Event, Phase, StateMachine, Stream
 from flightstack.mission.tickers import MocapTicker
@@ -350,10 +350,8 @@ class Mission:
         """A tethered abort's hold moves, at the descent entry speed, to ``letdown_point``: where
         PX4's LAND can let it down without landing on the branch."""
         if self._clear_move is None:
-            w = self.cfg.wrapping
             start = np.asarray(self.hold_pos, float).copy()
-            end = letdown_point(self.branch, start, w.entry_distance_fraction * self.cfg.tether.length_m,
-                                self.descent.approach_dir)
+            end = letdown_point(self.branch, start, entry_distance_m(self.cfg), self.descent.approach_dir)
             self._clear_move = (now, start, end)
             self.log.log("/event", now, {"event": "tethered_abort_move", "from": start, "to": end,
                                          "wraps": self.tether.wraps})

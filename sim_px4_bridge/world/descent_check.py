@@ -3,8 +3,8 @@
 Why it is run in the world and not judged from the state: whether a wrap holds the vehicle
 depends on how many turns lie on the bar, how taut the cord is and where the vehicle is; the
 only honest test is the flight stack's own descent flown from that state in the same world. The
-sequence is the mission's: the position hold moves to the descent entry (``[wrapping]
-entry_distance_fraction`` of the tether length from the axis, level with it) at
+sequence is the mission's: the position hold moves to the descent entry
+(``phases.wrapping.entry_distance_m`` from the axis, level with it) at
 ``entry_speed_mps`` for ``settle_s`` (at least ``MIN_SETTLE_S``), then the stack's descent phase
 (``flightstack.mission.phases.descent.Descent``: the attitude-tension law, the perch check, the
 load test down to ``load_test_fraction`` T_hover) at the setpoint rate on the world's truth (a

@@ -246,13 +246,7 @@ def test_the_path_policy_perches_and_its_approach_is_a_path(tmp_path, seed):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case", [
-    pytest.param("tether_0.8m", marks=pytest.mark.xfail(strict=True, reason=(
-        "a known false perch: the descent's check refuses (clearance 0.292 m < 0.3 m), the tethered letdown's load "
-        "test passes at 0 T_hover (2.08 turns, every signal agreeing for 1 s) and kills; unpowered, the vehicle, "
-        "hung from an attach point below its centre, flips over in 0.3 s and the jerk unwinds the wrap (2.08 -> 0.2 "
-        "turns in 3 s): no signal the stack has before the kill tells it (docs/missions.md, 'Robustness')"))),
-    "tether_1.2m", "weight_5g", "weight_20g"])
+@pytest.mark.parametrize("case", ["tether_0.8m", "tether_1.2m", "weight_5g", "weight_20g"])
 def test_robustness_case(tmp_path, case):
     rc, out, lines, blog = sim_mission(tmp_path, *POLICY, "--allow-untrained-mission",
                                        config=f"mission_configs/robustness/{case}.toml")

@@ -27,17 +27,32 @@ from flightstack.mission.phases.output import PhaseOutput
 from flightstack.mission.state_machine import Event
 from flightstack.planning.optimiser import Trajectory
 
-__all__ = ["Wrapping", "WrapTracker", "descent_entry"]
+__all__ = ["Wrapping", "WrapTracker", "descent_entry", "entry_distance_m"]
+
+
+def entry_distance_m(cfg) -> float:
+    """The descent entry's distance from the branch axis: ``[wrapping] entry_distance_fraction`` of
+    the tether, but never inside the descent law's own clearance end (the hull within
+    ``[descent] clearance_min_m`` of the bar) plus ``entry_clearance_margin_m``.
+
+    Why the floor: 0.45 of a tether under about 0.98 m puts the entry inside that end (0.36 m out
+    on a 0.8 m tether: 0.26 m of clearance against 0.3), so the law ends at its first step, level
+    with the bar, where the perch check cannot agree: every short tether's descent then aborted to
+    the tethered letdown (docs/missions.md, "A mission family"). The nominal tether's entry (0.45 m,
+    0.35 m of clearance) is the fraction's."""
+    w, d = cfg.wrapping, cfg.descent
+    least = cfg.branch.radius_m + d.hull_radius_m + d.clearance_min_m + w.entry_clearance_margin_m
+    return max(w.entry_distance_fraction * cfg.tether.length_m, least)
 
 
 def descent_entry(cfg, branch: BranchAxis, hold, approach_dir, wrap_pos=None) -> np.ndarray:
     """Where the wrapping hold moves to from ``hold``: the descent entry
-    (``descent.descent_entry_point``, ``[wrapping] entry_distance_fraction`` of the tether from the
-    axis, across the bar from ``wrap_pos`` where given), inside the flight volume. The one rule
-    the wrapping phase, the env's hand-over and the world's descent check share."""
+    (``descent.descent_entry_point``, ``entry_distance_m`` from the axis, across the bar from
+    ``wrap_pos`` where given), inside the flight volume. The one rule the wrapping phase, the
+    env's hand-over and the world's descent check share."""
     fv = cfg.flight_volume
-    return np.clip(descent_entry_point(branch, hold, cfg.wrapping.entry_distance_fraction * cfg.tether.length_m,
-                                       approach_dir, wrap_pos), fv.min_m, fv.max_m)
+    return np.clip(descent_entry_point(branch, hold, entry_distance_m(cfg), approach_dir, wrap_pos),
+                   fv.min_m, fv.max_m)
 
 
 class Wrapping:

@@ -32,7 +32,7 @@ from flightstack.mission.phases.descent import Descent, approach_direction, tilt
 from flightstack.mission.phases.health_checks import PathWindow, assess, path_tracking_error
 from flightstack.mission.phases.motion import move_toward
 from flightstack.mission.phases.takeoff import LaunchWatch, Takeoff, TakeoffStage
-from flightstack.mission.phases.wrapping import WrapTracker, Wrapping
+from flightstack.mission.phases.wrapping import WrapTracker, Wrapping, descent_entry, entry_distance_m
 from flightstack.mission.state_machine import Event, Phase, Stream
 from flightstack.planning.planner import make_plan, scripted_policy
 
@@ -303,6 +303,25 @@ def test_the_descent_entry_is_across_the_bar_from_the_weight():
     wr = Wrapping(CFG, BRANCH, TR)
     wr.update(inputs(1.0, drone=est(hold), hold=hold, wraps=1.2))
     assert float(np.dot(wr.entry_to - BP, along)) == pytest.approx(float(np.dot(hold - BP, along)))
+
+
+def test_the_descent_entry_stays_outside_the_descent_laws_clearance_end():
+    """The entry is the tether's fraction out, but never where the descent law would end at its
+    first step (the hull within clearance_min_m of the bar): a 0.8 m tether's 0.36 m would be."""
+    assert entry_distance_m(CFG) == W.entry_distance_fraction * CFG.tether.length_m == 0.45  # nominal: the fraction's
+    for length, radius in ((0.8, 0.01), (0.7, 0.025), (1.0, 0.025)):
+        cfg = CFG.replace(tether={"length_m": length}, branch={"radius_m": radius})
+        least = radius + D.hull_radius_m + D.clearance_min_m + W.entry_clearance_margin_m
+        assert entry_distance_m(cfg) == pytest.approx(least) and least > W.entry_distance_fraction * length
+        branch = BranchAxis.from_point_axis(cfg.branch.position_m, cfg.branch.axis)
+        entry = descent_entry(cfg, branch, END, approach_direction(TR))
+        assert branch.distance_to(entry) == pytest.approx(entry_distance_m(cfg))
+        ds = Descent(cfg, branch, approach_direction(TR), cfg.hover_thrust_fraction, 0.0)
+        ds.start(0.0)
+        out = ds.update(inputs(0.05, drone=est(entry), wraps=2.0))
+        assert out.event is None and out.notice is None and not ds.last.done  # the law goes on
+    short = CFG.replace(tether={"length_m": 0.8}, wrapping={"entry_clearance_margin_m": 0.0, "entry_distance_fraction": 0.45})
+    assert entry_distance_m(short) == pytest.approx(CFG.branch.radius_m + D.hull_radius_m + D.clearance_min_m)
 
 
 def test_a_wrap_that_slips_while_settling_is_a_wrap_timeout():
