@@ -74,6 +74,15 @@ def _time(fn, observations: np.ndarray, warmup: int) -> np.ndarray:
     return out / 1000.0
 
 
+def graph_output_range(contract) -> tuple[np.ndarray, np.ndarray]:
+    """What the graph's ``waypoint_m`` spans for actions -1 .. +1: the action box (a box policy) or
+    the requested step, +-``waypoint_step_max_m`` (an offset policy: ``policy_contract.OFFSET_FORMULA``)."""
+    limits = contract.step_limits
+    if limits is None:
+        return np.asarray(contract.box_min_m, float), np.asarray(contract.box_max_m, float)
+    return np.full(3, -limits.step_max_m), np.full(3, limits.step_max_m)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", help="SB3 model .zip (with --policy)")
@@ -89,10 +98,11 @@ def main(argv: list[str] | None = None) -> int:
         policy = load_policy(policy_path, threads=1)
         model = load_sac(read_model_info(model_path))
         c = policy.contract
-        actor = build_actor_module(model.policy, policy.obs_low, policy.obs_high, policy.box_min_m, policy.box_max_m)
+        out_min, out_max = graph_output_range(c)
+        actor = build_actor_module(model.policy, policy.obs_low, policy.obs_high, out_min, out_max)
 
     rng = np.random.default_rng(0)
-    obs = rng.uniform(policy.obs_low, policy.obs_high, (args.calls, 5)).astype(np.float32)
+    obs = rng.uniform(policy.obs_low, policy.obs_high, (args.calls, policy.n_obs)).astype(np.float32)
 
     def torch_call(o: np.ndarray) -> np.ndarray:
         with th.inference_mode():
@@ -102,8 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     # the lean torch path (no SB3 distribution object): clip, latent_pi, mu, tanh, rescale
     pa = model.policy.actor
     lo_t, hi_t = th.as_tensor(policy.obs_low, dtype=th.float32), th.as_tensor(policy.obs_high, dtype=th.float32)
-    scale_t = th.as_tensor((policy.box_max_m - policy.box_min_m) / 2, dtype=th.float32)
-    off_t = th.as_tensor(policy.box_min_m, dtype=th.float32) + scale_t
+    scale_t = th.as_tensor((out_max - out_min) / 2, dtype=th.float32)
+    off_t = th.as_tensor(out_min, dtype=th.float32) + scale_t
 
     def lean_torch_call(o: np.ndarray) -> np.ndarray:
         with th.inference_mode():

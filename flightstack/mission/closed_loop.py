@@ -118,6 +118,9 @@ class ClosedLoopSettings:
                              f"{', '.join(OBSERVATION_MODES)}")
         if self.observation_mode in PATH_OBSERVATION_MODES and self.action_mode != "offset":
             raise ValueError("closed loop: the path observation needs an offset policy (its path's velocity)")
+        if self.observation_mode == "path_tether" and not (self.tether_length_m is not None and self.tether_length_m > 0):
+            raise ValueError(f"closed loop: the path_tether observation needs the mission's tether length "
+                             f"(got {self.tether_length_m!r})")
         if self.action_mode == "offset" and self.step_limits is None:
             raise ValueError("closed loop: an offset policy needs its step limits (waypoint_step_max_m, "
                              "waypoint_accel_max_mps2)")

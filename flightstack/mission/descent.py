@@ -175,18 +175,23 @@ def branch_clearance(branch: BranchAxis, drone_pos: Vec, branch_radius: float, h
 def cord_reach(branch: BranchAxis, tether_length_m: float, attach_offset_m: float, wraps: float,
                branch_radius_m: float, cord_radius_m: float, weight_pos: Vec | None = None,
                weight_radius_m: float = 0.0) -> float:
-    """How far from the branch axis the tether lets the vehicle be: its length and attach offset,
-    less the turns on the bar (each ``2 pi (r_bar + r_cord)``) and the weight's tail (the weight's
-    distance from the bar's surface, where the weight is seen; else none, the upper bound).
+    """The least distance from the branch axis at which the vehicle's centre can hang on a taut
+    cord: the cord's free length (its length less the turns on the bar, each ``2 pi (r_bar +
+    r_cord)``, and the weight's tail, the weight's distance from the bar's surface where the weight
+    is seen) less the attach point's offset from the centre (the centre of an upright vehicle
+    hangs that much above its attach point, nearer the bar).
 
     Why: a vehicle nearer the axis than this hangs on a slack cord and falls until the cord is
     taut, which is the tether taking up its slack, not one letting go; the descent entry leaves
     the cord slack by about its free length less the entry's distance (0.55 m on a 1.4 m tether
     with three turns on the bar), and a fall through that much slack moves away from the axis at
-    1.6 m/s."""
+    1.6 m/s. The least distance, so that a taut cord is not read as slack; the wrap count's error
+    (0.1 turn is 9 mm of cord on the nominal bar) is within ``[descent] slack_tolerance_m``.
+    Without a weight estimate no tail is taken off (the whole cord's reach): a taut cord with a
+    long tail then reads as slack, and only the wrap need watches it."""
     wound = abs(float(wraps)) * 2.0 * math.pi * (branch_radius_m + cord_radius_m)
     tail = 0.0 if weight_pos is None else max(0.0, branch.distance_to(weight_pos) - branch_radius_m - weight_radius_m)
-    return float(tether_length_m) + abs(float(attach_offset_m)) - wound - tail
+    return float(tether_length_m) - wound - tail - abs(float(attach_offset_m))
 
 
 def speed_from_branch(branch: BranchAxis, drone_pos: Vec, drone_vel: Vec) -> float:

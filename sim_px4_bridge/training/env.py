@@ -396,8 +396,9 @@ class PerchingEnv(gym.Env):
     def _hand_over(self, s: Any) -> None:
         """The flight stack's hold from here (``flightstack.mission.phases.wrapping``): where the
         vehicle stops braking, then toward the descent entry (across the bar from the weight),
-        both inside the flight volume."""
-        cfg = self.config
+        both inside the flight volume. The episode's own world (its drawn tether and bar), as the
+        world's descent check reads it."""
+        cfg = self.world.config
         fv_lo, fv_hi = cfg.flight_volume.min_m, cfg.flight_volume.max_m
         start = np.clip(braking_point(s.drone_pos, s.drone_vel, cfg.wrapping.hold_brake_mps2), fv_lo, fv_hi)
         end = descent_entry(cfg, self.world.branch_axis, start, tuple(self._prev_wp - self._start), tuple(s.weight_pos))

@@ -50,9 +50,10 @@ def _approach_dir(vel: tuple[float, float, float]) -> tuple[float, float, float]
 def _inputs(s: WorldState, t_phase: float) -> StepInputs:
     """The descent phase's step inputs from the world's truth."""
     est = Estimate("drone", s.t, tuple(s.drone_pos), tuple(s.drone_vel), tuple(s.drone_quat), 0.0, 0.0)
+    weight = Estimate("weight", s.t, tuple(s.weight_pos), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), 0.0, 0.0)
     return StepInputs(now=s.t, t_phase=t_phase, drone=est, wraps=float(s.wraps), hold=np.asarray(s.drone_pos),
                       mocap={"drone": _PERFECT_MOCAP, "weight": _PERFECT_MOCAP}, flight_mode="OFFBOARD",
-                      drone_now=est)
+                      drone_now=est, weight=weight)
 
 
 def descent_outcome(world: PerchingWorld, yaw: float,

@@ -6,6 +6,8 @@ model of the right spaces, so export, parity and the flight-stack load are exerc
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import subprocess
 import sys
@@ -491,6 +493,21 @@ def test_a_path_tether_model_exports_its_tether_input_and_range_and_the_stack_fe
     cl = ClosedLoopApproach(lambda o: (fed.append(np.array(o)), policy.action(o))[1], s)
     cl.update(0.0, tuple(inside.start.position_m), 0.0)
     assert fed[0].shape == (9,) and fed[0][8] == 1.3
+    with pytest.raises(ValueError, match="path_tether observation needs the mission's tether length"):
+        dataclasses.replace(s, tether_length_m=None)
+    # the open-loop and closed-loop plans' rollout feeds it the mission's tether too
+    from flightstack.planning.planner import make_closed_loop_plan
+
+    class Recording:
+        contract = policy.contract
+
+        def action(self, o):
+            fed.append(np.array(o))
+            return policy.action(o)
+
+    fed.clear()
+    make_closed_loop_plan(Recording(), inside)
+    assert len(fed) == c.max_steps and all(o.shape == (9,) and o[8] == 1.3 for o in fed)
     # the tether matters to the network: the same observation with another tether acts otherwise
     obs = np.repeat(np.asarray(fed[0], np.float32)[None], 2, axis=0)
     obs[1, 8] = 0.8

@@ -407,7 +407,7 @@ def test_descent_refuses_a_slipped_wrap_and_a_sustained_sink():
     ds = _descent()
     out = ds.update(inputs(0.5, drone=est(hang), wraps=wraps_needed(W, Phase.DESCENT) - 0.01))
     assert out.event is Event.HEALTH_FAILED and out.reason.startswith("tether not holding: 0.74 turns (at least 0.75)")
-    hang = BP + np.array([0.45, 0.0, -0.70])  # 0.83 m from the axis: the cord's reach with two turns on (taut)
+    hang = BP + np.array([0.45, 0.0, -0.70])  # 0.83 m from the axis: beyond the cord's least taut reach, 0.80 m
     assert BRANCH.distance_to(hang) >= _reach(2.0) - D.slack_tolerance_m
     ds = _descent()
     away = tuple(-(D.sink_rate_max_mps + 0.4) * np.array([0.0, 0.0, 1.0]))  # straight down, away from the axis
@@ -429,7 +429,7 @@ def _reach(wraps: float, weight=None) -> float:
 
 def test_cord_reach_is_the_tether_less_its_turns_and_the_weights_tail():
     per_turn = 2.0 * math.pi * (CFG.branch.radius_m + CFG.tether.radius_m)
-    full = CFG.tether.length_m + abs(CFG.vehicle.tether_attach_m[2])
+    full = CFG.tether.length_m - abs(CFG.vehicle.tether_attach_m[2])  # the centre hangs above its attach point
     assert _reach(0.0) == pytest.approx(full)
     assert _reach(2.0) == pytest.approx(full - 2.0 * per_turn) == _reach(-2.0)  # either sense winds it on
     tail = 0.2  # the weight hangs 0.2 m below the bar's surface
@@ -441,7 +441,7 @@ def test_cord_reach_is_the_tether_less_its_turns_and_the_weights_tail():
 def test_descent_lets_a_vehicle_take_up_a_slack_cord():
     """Nearer the axis than the cord reaches, a vehicle moving away falls on slack: no abort; at
     the reach the same speed is a cord letting go (and the weight's tail shortens the reach)."""
-    slack = BP + np.array([0.45, 0.0, -0.3])  # 0.54 m from the axis, the cord reaches 0.85 m
+    slack = BP + np.array([0.45, 0.0, -0.3])  # 0.54 m from the axis, a taut cord holds it at 0.80 m or more
     away = tuple((D.sink_rate_max_mps + 0.4) * (slack - BP) / np.linalg.norm(slack - BP))  # straight away from it
     ds = _descent()
     for t in (1.0, 1.0 + D.sink_time_s, 1.0 + 2.0 * D.sink_time_s):
