@@ -74,15 +74,6 @@ def _time(fn, observations: np.ndarray, warmup: int) -> np.ndarray:
     return out / 1000.0
 
 
-def graph_output_range(contract) -> tuple[np.ndarray, np.ndarray]:
-    """What the graph's ``waypoint_m`` spans for actions -1 .. +1: the action box (a box policy) or
-    the requested step, +-``waypoint_step_max_m`` (an offset policy: ``policy_contract.OFFSET_FORMULA``)."""
-    limits = contract.step_limits
-    if limits is None:
-        return np.asarray(contract.box_min_m, float), np.asarray(contract.box_max_m, float)
-    return np.full(3, -limits.step_max_m), np.full(3, limits.step_max_m)
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", help="SB3 model .zip (with --policy)")
@@ -98,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         policy = load_policy(policy_path, threads=1)
         model = load_sac(read_model_info(model_path))
         c = policy.contract
-        out_min, out_max = graph_output_range(c)
+        out_min, out_max = (np.asarray(v, float) for v in c.output_range[:2])
         actor = build_actor_module(model.policy, policy.obs_low, policy.obs_high, out_min, out_max)
 
     rng = np.random.default_rng(0)

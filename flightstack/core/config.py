@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
 from flightstack.core.errors import ConfigError
+from flightstack.core.policy_contract import OBSERVATION_MODES, PATH_OBSERVATION_MODES
 from flightstack.core.px4_params import validate_overrides
 
 __all__ = [
@@ -391,7 +392,7 @@ class TrainingConfig:
                                "step flown depends on the previous one (waypoint_accel_max_mps2), which the paper's "
                                "observation does not hold; needs action_mode = offset; path_tether = path and the tether's "
                                "length ([tether] length_m: one policy for the tethers a lab meets, trained with "
-                               "randomise_tether)", choices=("paper", "path", "path_tether"))
+                               "randomise_tether)", choices=OBSERVATION_MODES)
     abort_on_tracking_error: bool = _f(False, doc="end the episode where the flight stack's closed loop would abort "
                                        "its approach: the drone farther than [approach] tracking_error_max_m from the "
                                        "path commanded over the last [approach] tracking_lag_s "
@@ -604,7 +605,7 @@ def _cross_checks(cfg: MissionConfig, src: str) -> None:
         if tr.scale_sampling == "log_uniform" and lo <= 0.0:
             raise ConfigError(f"{src}: [training] {name} = {[lo, hi]}: scale_sampling = \"log_uniform\" needs "
                               "both bounds > 0")
-    if tr.observation_mode in ("path", "path_tether") and tr.action_mode != "offset":
+    if tr.observation_mode in PATH_OBSERVATION_MODES and tr.action_mode != "offset":
         raise ConfigError(f"{src}: [training] observation_mode = \"{tr.observation_mode}\" needs action_mode = \"offset\" (the path "
                           f"observation is the velocity of the path an offset action makes; a box action has none)")
     _check_ros2_mocap(cfg.mocap, src)

@@ -71,6 +71,7 @@ __all__ = [
     "contract_from_metadata",
     "contract_to_metadata",
     "accepted_ranges_for",
+    "drawn_tether_range",
     "mission_mismatches",
     "sim_mismatches",
     "px4_mismatches",
@@ -258,6 +259,17 @@ class PolicyContract:
         if self.action_mode != "offset":
             return None
         return StepLimits.from_training(self.trained["training"], self.waypoint_interval_s)
+
+    @property
+    def output_range(self) -> tuple[tuple[float, ...], tuple[float, ...], str]:
+        """(low, high, what) the graph's ``waypoint_m`` spans for actions -1 .. +1: an offset
+        policy's requested step, +-``waypoint_step_max_m`` per axis (``OFFSET_FORMULA``), else the
+        action box's waypoint (``RESCALING_FORMULA``)."""
+        limits = self.step_limits
+        if limits is not None:
+            b = limits.step_max_m
+            return (-b, -b, -b), (b, b, b), "step"
+        return tuple(self.box_min_m), tuple(self.box_max_m), "waypoint"
 
     @property
     def training_command(self) -> str:
@@ -501,6 +513,16 @@ _REL_TOL = 1e-6
 _ABS_TOL = 1e-9
 
 
+def drawn_tether_range(length_m: float, randomise: bool, scale_range: Sequence[float]) -> tuple[float, float]:
+    """The tether lengths a training draws (m): ``length_m`` times ``scale_range`` with
+    ``randomise_tether``, else the one length. The env's observation bounds and the accepted
+    range (``accepted_ranges_for``) both read it."""
+    L = float(length_m)
+    if not randomise:
+        return L, L
+    return L * float(scale_range[0]), L * float(scale_range[1])
+
+
 def accepted_ranges_for(trained: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     """What mission values a policy accepts, from the config it was trained with.
 
@@ -526,9 +548,7 @@ def accepted_ranges_for(trained: Mapping[str, Mapping[str, Any]]) -> dict[str, A
         else:
             out[name] = _tol_range(float(v))
     if tr.get("randomise_tether") and "tether.length_m" in out:
-        lo, hi = tr["tether_scale_range"]
-        L = float(trained["tether"]["length_m"])
-        out["tether.length_m"] = [L * float(lo), L * float(hi)]
+        out["tether.length_m"] = list(drawn_tether_range(trained["tether"]["length_m"], True, tr["tether_scale_range"]))
     if tr.get("randomise_mass") and "weight.mass_kg" in out:
         lo, hi = tr["mass_scale_range"]
         m = float(trained["weight"]["mass_kg"])

@@ -251,11 +251,8 @@ class OnnxPolicy:
         if not c.probes:
             raise PolicyError(f"{self.path}: metadata holds no reference probes: cannot verify the graph")
         worst = 0.0
-        if c.action_mode == "offset":  # the graph gives the requested step, at most the step bound per axis
-            b = c.step_limits.step_max_m
-            lo, hi, what = np.full(N_ACT, -b), np.full(N_ACT, b), "step"
-        else:
-            lo, hi, what = self.box_min_m, self.box_max_m, "waypoint"
+        lo, hi, what = c.output_range  # an offset graph gives the requested step, a box one the waypoint
+        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         for i, p in enumerate(c.probes):
             got = self.waypoint(p.observation)
             err = float(np.max(np.abs(got - np.asarray(p.waypoint_m))))

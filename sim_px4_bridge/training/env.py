@@ -83,7 +83,8 @@ from gymnasium import spaces
 
 from flightstack.core.config import MissionConfig
 from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
-from flightstack.core.policy_contract import PATH_OBSERVATION_MODES, observation_layout, policy_observation, task_progress
+from flightstack.core.policy_contract import (PATH_OBSERVATION_MODES, drawn_tether_range, observation_layout,
+                                              policy_observation, task_progress)
 from flightstack.core.waypoint_ff import waypoint_feedforward
 from flightstack.core.waypoint_step import StepLimits, next_waypoint, path_feedforward
 from flightstack.mission.closed_loop import braking_point, commanded_path_error, lag_steps
@@ -107,12 +108,9 @@ def default_config(path: str | Path | None = None) -> MissionConfig:
 
 
 def tether_length_range(cfg: MissionConfig) -> tuple[float, float]:
-    """The tether lengths an env of ``cfg`` draws (m): ``[tether] length_m`` times
-    ``tether_scale_range`` with ``randomise_tether``, else the one length."""
-    tc, length = cfg.training, float(cfg.tether.length_m)
-    if not tc.randomise_tether:
-        return length, length
-    return length * float(tc.tether_scale_range[0]), length * float(tc.tether_scale_range[1])
+    """The tether lengths an env of ``cfg`` draws (m): ``policy_contract.drawn_tether_range``."""
+    tc = cfg.training
+    return drawn_tether_range(cfg.tether.length_m, tc.randomise_tether, tc.tether_scale_range)
 
 
 class PerchingEnv(gym.Env):

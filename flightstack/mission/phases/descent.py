@@ -158,7 +158,9 @@ class Descent:
                                c.tether.radius_m, None if inp.weight is None else inp.weight.position,
                                c.weight.radius_m)
             taut = self.branch.distance_to(d.position) >= reach - dc.slack_tolerance_m
-            falling = taut and away > dc.sink_rate_max_mps  # on a slack cord: taking up the slack
+            # on a slack cord: taking up the slack. Only the abort is spared: the kill's guard
+            # (inputs.guard_context, descent.tether_holds) still refuses any vehicle moving away
+            falling = taut and away > dc.sink_rate_max_mps
             self._sink_since = (self._sink_since if self._sink_since is not None else now) if falling else None
             need = wraps_needed(self.cfg.wrapping, Phase.DESCENT)
             if wraps < need or (falling and now - self._sink_since >= dc.sink_time_s):

@@ -300,3 +300,11 @@ def test_the_config_refuses_a_path_observation_with_a_box_action():
     assert cfg.training.observation_mode == "path" and cfg.training.action_mode == "offset"
     with pytest.raises(ConfigError, match=r'observation_mode = "path" needs action_mode = "offset"'):
         cfg.replace(training={"action_mode": "box"})
+
+
+def test_the_graph_output_range_is_the_box_or_the_step_bound():
+    box = _contract()
+    assert box.output_range == (tuple(box.box_min_m), tuple(box.box_max_m), "waypoint")
+    path = _path_contract()
+    b = path.step_limits.step_max_m
+    assert b == pytest.approx(0.2) and path.output_range == ((-b, -b, -b), (b, b, b), "step")
