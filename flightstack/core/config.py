@@ -399,6 +399,10 @@ class TrainingConfig:
                                        "(flightstack.mission.closed_loop.commanded_path_error), checked while the "
                                        "policy flies; a failure (info tracking_abort, success false), charged "
                                        "terminal_penalty_per_remaining_step as any early end")
+    fouling_ends_episode: bool = _f(False, doc="the weight or the cord touching the drone (the perch definition's "
+                                    "fouling, sim_px4_bridge.perch.PerchTracker) ends the episode as a body collision "
+                                    "does (collision_penalty and the terminal charge): on a vehicle the cord in the "
+                                    "propellers is a crash, and a reward blind to it pays the wrap a fouled pass makes")
     terminal_penalty_per_remaining_step: float = _f(-2.5, -100.0, 0.0, "", "charged per step an early termination cuts off (chosen: below phase I's worst step)")
 
 

@@ -34,7 +34,8 @@ Why this shape (paper Sec. III):
   at the hand-over step's reward.
 * Reward: ``rewards.total_reward`` (pure, tested), phases by w.
 * Episode: at most ``max_steps`` waypoints (60, i.e. 3 s; truncation); terminated early on a
-  collision of the drone's body, when the drone is ``early_stop_distance_m`` from the branch,
+  collision of the drone's body (with ``[training] fouling_ends_episode``, also of the weight or
+  the cord with the drone: the perch definition's fouling, a crash on a vehicle), when the drone is ``early_stop_distance_m`` from the branch,
   on a physics fault (non-finite or > ``blowup_speed_mps`` drone state), or when the world
   flags its tether integration as diverged (``WorldState.diverged``: the weight moved faster
   than 30 m/s, docs/world.md). A diverged step is a failure (``info["diverged"]``, never a
@@ -315,6 +316,7 @@ class PerchingEnv(gym.Env):
             contact |= s.tether_contact
             collision |= s.drone_contact
             self._perch.observe(s.drone_pos, s.weight_pos, self.world.tether_positions())
+            collision |= tc.fouling_ends_episode and self._perch.fouled
             self._pos_hist.append(np.asarray(s.drone_pos))
             v = s.drone_vel
             if not (math.isfinite(v[0]) and math.isfinite(s.drone_pos[0])) or \

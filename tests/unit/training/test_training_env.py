@@ -342,3 +342,16 @@ def test_the_random_policy_is_seeded_uniform_actions_and_reproducible():
     env.close()
     assert a["per_episode"] == b["per_episode"] == c["per_episode"]
     assert len({r["return"] for r in a["per_episode"]}) == 2  # two different episodes, not one replayed
+
+
+@pytest.mark.parametrize("ends", [False, True])
+def test_fouling_ends_the_episode_as_a_collision_only_when_asked(ends):
+    """With ``fouling_ends_episode`` a fouled step (the tracker's own flag: weight or cord on the
+    drone) terminates with the collision penalty; without it the episode flies on."""
+    env = PerchingEnv(training_overrides={"fouling_ends_episode": ends})
+    env.reset(seed=0)
+    env._perch.fouled = True  # the tracker keeps a fouling for the rest of the episode
+    _obs, reward, terminated, _trunc, info = env.step(np.zeros(env.action_space.shape, np.float32))
+    assert terminated is ends and info["collision"] is ends
+    assert (info["p_collision"] == env.tcfg.collision_penalty) is ends
+    env.close()
