@@ -147,6 +147,10 @@ class Mission:
         self.max_tracking_error = 0.0
         #: the largest tracking error each phase saw (the per-phase limits are set from these)
         self.max_tracking_error_by_phase: dict[str, float] = {}
+        #: the approach's largest step between consecutive position setpoints sent to PX4: the
+        #: path flown as it is (a learned path steps at most [training] waypoint_step_max_m)
+        self.max_approach_setpoint_step_m: float | None = None
+        self._last_approach_setpoint: np.ndarray | None = None
         self.max_latency_s = 0.0  # mocap latency (health.LatencyMonitor), worst body, in flight
         self.max_link_loss = 0.0  # MAVLink attitude stream lost (health.StreamLossMonitor), in flight
         self.disarmed = False
@@ -410,6 +414,12 @@ class Mission:
             self.log.log("/event", now, {"event": "setpoint_failed", "error": str(exc)})
             return
         self._record_latency()
+        if self.sm.phase is Phase.APPROACH:
+            q = np.asarray(p, float)
+            if self._last_approach_setpoint is not None:
+                step = float(np.linalg.norm(q - self._last_approach_setpoint))
+                self.max_approach_setpoint_step_m = max(self.max_approach_setpoint_step_m or 0.0, step)
+            self._last_approach_setpoint = q
         self.log.log("/setpoint", now, {"kind": "position_velocity", "position": p, "velocity": v, "acceleration": acc, "yaw": self.yaw,
                                         "phase": self.sm.phase.value})
 
@@ -778,6 +788,8 @@ class Mission:
             detail={"max_tracking_error_m": self.max_tracking_error,
                     "max_tracking_error_by_phase_m": {k: round(v, 4) for k, v in
                                                       self.max_tracking_error_by_phase.items()},
+                    "max_approach_setpoint_step_m": None if self.max_approach_setpoint_step_m is None
+                    else round(self.max_approach_setpoint_step_m, 4),
                     "setpoints_sent": self.vehicle.setpoints_sent,
                     "setpoints_unconfirmed": getattr(self.vehicle, "setpoints_unconfirmed", 0),
                     "max_mocap_latency_s": round(self.max_latency_s, 4),

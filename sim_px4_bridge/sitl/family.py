@@ -163,6 +163,7 @@ def _row(k: int, seed: int, values: dict[str, float], j: dict[str, Any], code: i
             "wraps_end_of_wrapping": j.get("wraps_end_of_wrapping"), "wraps_truth_final": j.get("wraps_truth_final"),
             "max_tracking_error_m": j.get("max_tracking_error_m"),
             "max_tracking_error_by_phase_m": j.get("max_tracking_error_by_phase_m") or {},
+            "max_approach_setpoint_step_m": j.get("max_approach_setpoint_step_m"),
             "run_output": f"{log}/sim_mission.out", "wall_s": round(wall, 1)}
 
 
@@ -231,18 +232,23 @@ def main(argv: list[str] | None = None) -> int:
     counts = {c: sum(r["class"] == c for r in rows) for c in CLASSES}
     hanging = sum(r["hanging_truth"] is True for r in rows)
     failures = {f"mission {r['mission']}": r["outcome"] for r in rows if r["class"] != "perched"}
+    steps = [r["max_approach_setpoint_step_m"] for r in rows if r["max_approach_setpoint_step_m"] is not None]
     cmd = command_line("sim-mission-family", list(argv if argv is not None else sys.argv[1:]))
     base_name = str(fam.config.relative_to(REPO)) if fam.config.is_relative_to(REPO) else str(fam.config)
     summary = {"command": cmd, "ranges": {k: [lo, hi] for k, lo, hi in fam.ranges}, "base": base_name,
                "missions": len(rows), **counts, "hanging_truth": hanging,
-               "perched_rate": counts["perched"] / len(rows), "why_not_perched": failures, "rows": rows}
+               "perched_rate": counts["perched"] / len(rows),
+               # the approach's setpoints over every mission: a learned path is flown as it is
+               "max_approach_setpoint_step_m": max(steps) if steps else None,
+               "why_not_perched": failures, "rows": rows}
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
     keys = [k for k, _lo, _hi in fam.ranges]
     lines = _table(rows, keys)
     tail = (f"missions={len(rows)} perched={counts['perched']} hanging_truth={hanging} safe={counts['safe']} "
-            f"false_perches={counts['FALSE PERCH']} unsafe={counts['unsafe']}")
+            f"false_perches={counts['FALSE PERCH']} unsafe={counts['unsafe']} "
+            f"max_approach_setpoint_step_m={_fmt(summary['max_approach_setpoint_step_m'], 4)}")
     (out / "table.md").write_text(f"Made by `{summary['command']}`.\n\n" + "\n".join(lines) + f"\n\n{tail}\n")
     print(tail)
     return 1 if counts["FALSE PERCH"] + counts["unsafe"] else 0

@@ -448,6 +448,7 @@ def _summary(cfg, out: dict[str, Any], hooks: SimHooks, bridge_exit: dict[str, A
         "descent_tension_n_max": round(float(de[:, 2].max()), 3) if de is not None else None,
         "max_tracking_error_m": out.get("max_tracking_error_m"),
         "max_tracking_error_by_phase_m": out.get("max_tracking_error_by_phase_m"),
+        "max_approach_setpoint_step_m": out.get("max_approach_setpoint_step_m"),
         "max_mocap_latency_s": out.get("max_mocap_latency_s"),
         "max_link_loss": out.get("max_link_loss"),
         "setpoints_unconfirmed": out.get("setpoints_unconfirmed"),

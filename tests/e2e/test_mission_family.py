@@ -44,5 +44,8 @@ def test_a_two_mission_family_flies_and_reports_each_mission(tmp_path):
         assert f"latency_s = {row['values']['mocap.latency_s']}" in flown
     # near nominal the bundled policy, open loop as the main job flies it, perches and hangs
     assert s["hanging_truth"] >= 1 and s["perched"] >= 1, s["why_not_perched"]
+    # the approach's setpoints, as each mission's flight log has them: a path, at most 0.2 m a step
+    steps = [row["max_approach_setpoint_step_m"] for row in s["rows"]]
+    assert all(x is not None and 0.0 < x <= 0.2 for x in steps) and s["max_approach_setpoint_step_m"] == max(steps)
     table = (out / "table.md").read_text()
     assert table.count("\n| ") >= 3 and r.stdout.strip().splitlines()[-1].startswith("missions=2 perched=")

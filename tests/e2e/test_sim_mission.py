@@ -243,6 +243,7 @@ def test_the_path_policy_perches_and_its_approach_is_a_path(tmp_path, seed):
     assert len(sps) > 20
     steps = np.linalg.norm(np.diff(np.array([s["position"] for s in sps]), axis=0), axis=1)
     assert steps.max() <= 0.2 + 1e-9, steps.max()
+    assert out["max_approach_setpoint_step_m"] == pytest.approx(steps.max(), abs=1e-4)  # the result says the same
 
 
 @pytest.mark.slow
