@@ -48,6 +48,7 @@ from flightstack.core.config import to_dict
 from flightstack.core.overrides import mission_config, parse_sets
 from sim_px4_bridge.training.agents import AGENTS, DEFAULT_AGENT
 from sim_px4_bridge.training.anchor import PolicyAnchor
+from sim_px4_bridge.training.demo_bc import DemoCloning
 from sim_px4_bridge.training.callbacks import SuccessEnv, SuccessEvalCallback, WallClockStop
 from sim_px4_bridge.training.demos import DEMO_TIME_SCALE, build_demos
 from sim_px4_bridge.training.env import PerchingEnv
@@ -79,6 +80,7 @@ class Hyper:
     pretrain_steps: int = 3000  # SACfD: gradient steps on the demonstrations before interacting
     demo_copies: int = 1  # demonstrations replayed this many times (identical: 1 is enough)
     anchor_weight: float = 0.0  # > 0: pull the actor back towards the policy learning starts from (anchor.py)
+    demo_bc_weight: float = 0.0  # > 0, SACfD: the Q-filtered cloning term on the demonstrations (demo_bc.py)
     demo_time_scale: float = DEMO_TIME_SCALE  # SACfD: the recorded paths flown this much faster (demos)
 
 
@@ -114,6 +116,9 @@ def hyper_from_args(a: argparse.Namespace) -> Hyper:
         raise SystemExit(f"perch-train: --n-steps {hyper.n_steps}: n-step returns need n >= 1 (1: one-step TD)")
     if not (math.isfinite(hyper.anchor_weight) and hyper.anchor_weight >= 0.0):
         raise SystemExit(f"perch-train: --anchor-weight {hyper.anchor_weight}: must be a finite number >= 0 (0: no anchor)")
+    if not (math.isfinite(hyper.demo_bc_weight) and hyper.demo_bc_weight >= 0.0):
+        raise SystemExit(f"perch-train: --demo-bc-weight {hyper.demo_bc_weight}: must be a finite number >= 0 "
+                         "(0: no cloning term)")
     return hyper
 
 
@@ -240,6 +245,8 @@ def _main(argv: list[str] | None = None) -> int:
     add_hyper_arguments(ap)
     a = ap.parse_args(argv)
     hyper = hyper_from_args(a)
+    if hyper.demo_bc_weight > 0.0 and not AGENTS[a.agent].demo_sets:
+        raise SystemExit(f"perch-train: --demo-bc-weight {hyper.demo_bc_weight}: agent {a.agent} has no demonstrations")
 
     out = Path(a.out or f"runs/{a.agent}_s{a.seed}")
     out.mkdir(parents=True, exist_ok=True)
@@ -273,6 +280,7 @@ def _main(argv: list[str] | None = None) -> int:
     if anchor is not None:
         parts = (["init_from"] if a.init_from else []) + (["pretrained"] if pretrains else [])
         run["anchor_reference"] = "+".join(parts) or "initial"  # e.g. init_from+pretrained: M, then pre-trained
+    cloning = DemoCloning(model, hyper.demo_bc_weight) if hyper.demo_bc_weight > 0.0 else None  # after the pre-training
     eval_cb = SuccessEvalCallback(eval_env, eval_seed=10_000 + a.seed, best_model_save_path=str(out),
                                   log_path=str(out), eval_freq=max(1, a.eval_freq // a.n_envs),
                                   n_eval_episodes=a.eval_episodes, deterministic=True, verbose=1)
@@ -291,6 +299,9 @@ def _main(argv: list[str] | None = None) -> int:
     run["best_mean_reward"] = float(eval_cb.best_mean_reward)
     run["best_success_rate"] = float(eval_cb.best_success[0])
     run["best_success_timestep"] = int(eval_cb.best_success_timestep)
+    if cloning is not None:
+        run["demo_bc_steps"] = cloning.steps
+        run["demo_bc_last_kept"] = cloning.last_kept
     if anchor is not None:
         run["anchor_steps"] = anchor.steps
         run["anchor_last_deviation"] = anchor.last_deviation
