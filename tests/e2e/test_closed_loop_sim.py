@@ -40,7 +40,13 @@ CONFIG = "mission_configs/nominal.toml"
 
 
 def test_closed_loop_mission_flies_the_policy_waypoints_on_live_estimates(tmp_path):
-    r = subprocess.run([sys.executable, "-u", "-m", "sim_px4_bridge.sitl.mission", "--config", CONFIG,
+    # the launch stand 0.6 m along the bar from the policy's start: the take-off brings the vehicle
+    # there (flightstack.core.policy_frame) and the approach must begin where it holds it
+    mission = tmp_path / "stand_along_the_bar.toml"
+    text = (REPO / CONFIG).read_text()
+    assert "position_m = [2.0, 0.0, 3.15]" in text
+    mission.write_text(text.replace("position_m = [2.0, 0.0, 3.15]", "position_m = [2.0, 0.6, 3.15]"))
+    r = subprocess.run([sys.executable, "-u", "-m", "sim_px4_bridge.sitl.mission", "--config", str(mission),
                         "--policy", str(POLICY), "--closed-loop", "--seed", "0", "--speed", "0",
                         "--log-dir", str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=300)
     js = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
@@ -122,14 +128,21 @@ def test_closed_loop_mission_flies_the_policy_waypoints_on_live_estimates(tmp_pa
     sps = [s for s in recs["/setpoint"] if s.get("phase") == "approach" and s["kind"] == "position_velocity"]
     assert len(sps) >= len(queries)
     q_t = [q["t"] + t_approach for q in queries]
+    takeoff_sps = [s for s in recs["/setpoint"] if s.get("phase") == "takeoff" and s["kind"] == "position_velocity"]
+    assert np.linalg.norm(np.asarray(takeoff_sps[-1]["position"]) - np.asarray(cfg.start.position_m)) < 0.01
     for s in sps:
         j = bisect.bisect_right(q_t, s["t"] + 1e-9) - 1
-        if j < 0:  # the step that entered the approach (before the first query): the hold, still
+        if j < 0:  # the step that entered the approach (before the first query): the hold, still,
+            # where the take-off left the vehicle (not the launch stand)
             assert s["t"] == pytest.approx(t_approach) and s["velocity"] == [0.0, 0.0, 0.0], s
+            assert s["position"] == takeoff_sps[-1]["position"], (s, takeoff_sps[-1])
             continue
         assert s["position"] == queries[j]["waypoint"]
         assert s["velocity"] == queries[j]["velocity"]
         assert s.get("acceleration") == queries[j].get("acceleration")  # the path's (offset), else none
+    steps = np.linalg.norm(np.diff(np.array([s["position"] for s in sps]), axis=0), axis=1)
+    assert steps.max() <= st.step_limits.step_max_m + 1e-9 and out["max_approach_setpoint_step_m"] == pytest.approx(
+        steps.max(), abs=1e-4)  # a path from where the take-off left it, as the result says
     # and the query steps' setpoints were sent in the same step (the waypoint flew at once)
     sent_t = {round(s["t"], 9) for s in sps}
     assert sum(round(t, 9) in sent_t for t in q_t) >= len(q_t) - 1  # the last may be the step that left
