@@ -377,6 +377,10 @@ class TrainingConfig:
     waypoint_step_max_m: float = _f(0.2, 0.001, 10.0, "m", "offset action: the longest step between waypoints, in norm "
                                     "(4 m/s at 0.05 s; the real flights' longest step is 0.125 m, and in this world they "
                                     "wrap only flown about 1.5x as fast: docs/training.md)")
+    offset_action: str = _f("step", doc="offset action: what an action names (flightstack.core.waypoint_step): step = "
+                            "the step wanted (the acceleration bound lets through only its change's direction at "
+                            "the vehicle's 9.8 m/s^2), change = the change of the step, the action box spanning the "
+                            "acceleration bound linearly", choices=("step", "change"))
     waypoint_accel_max_mps2: float = _f(38.0, 0.1, 1000.0, "m/s^2", "offset action: the largest change of the step "
                                         "per interval, over interval^2 (below the paper's real flights' 40 m/s^2 peak)")
     hand_over_at_target_wraps: bool = _f(True, doc="as the flight stack does: from the step the wrap count reaches "

@@ -199,7 +199,8 @@ RESCALING = "in_graph"
 RESCALING_FORMULA = "waypoint_m = box_min_m + (action + 1) / 2 * (box_max_m - box_min_m)"
 #: ``action_mode = "offset"``: the graph's ``waypoint_m`` is the requested step, and the flight
 #: stack makes the waypoint of it with the step rule (``flightstack.core.waypoint_step``)
-OFFSET_FORMULA = ("waypoint_m = action * step_max_m: the requested step; waypoint = previous waypoint + "
+OFFSET_FORMULA = ("waypoint_m = action * scale (step_max_m, or the step's largest change for offset_action "
+                  "'change'): the requested step or change; waypoint = previous waypoint + "
                   "flightstack.core.waypoint_step.next_step(action, previous step), inside box_min_m .. box_max_m")
 #: a file written before the action modes existed holds a box policy
 LEGACY_ACTION_MODE = "box"
@@ -263,12 +264,13 @@ class PolicyContract:
     @property
     def output_range(self) -> tuple[tuple[float, ...], tuple[float, ...], str]:
         """(low, high, what) the graph's ``waypoint_m`` spans for actions -1 .. +1: an offset
-        policy's requested step, +-``waypoint_step_max_m`` per axis (``OFFSET_FORMULA``), else the
+        policy's requested step (+-``waypoint_step_max_m`` per axis) or change (+- its largest, for
+        ``offset_action`` ``"change"``: ``OFFSET_FORMULA``), else the
         action box's waypoint (``RESCALING_FORMULA``)."""
         limits = self.step_limits
         if limits is not None:
-            b = limits.step_max_m
-            return (-b, -b, -b), (b, b, b), "step"
+            b = limits.action_scale_m
+            return (-b, -b, -b), (b, b, b), limits.action
         return tuple(self.box_min_m), tuple(self.box_max_m), "waypoint"
 
     @property

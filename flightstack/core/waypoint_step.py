@@ -17,6 +17,15 @@ previous waypoint by a bounded step, so consecutive waypoints are a path:
 * the waypoint is the previous waypoint plus that step, and its velocity feed-forward is the
   step over the interval: the path's own velocity, what the optimiser would command.
 
+What an action names (``[training] offset_action``): ``"step"`` (above) the step wanted, of
+which the acceleration bound lets through only a change of ``change_max_m``; ``"change"`` the
+change of the step itself, ``change_max_m * a`` (shortened to it in norm), the new step then
+shortened to the step bound. Why ``"change"``: at the vehicle's 9.8 m/s^2 the change allowed per
+0.05 s is 0.0245 m against a 0.2 m step range, so with ``"step"`` nearly every action saturates
+the bound and only its direction matters: a policy's action acts through a ball 0.12 wide in
+action units, and SAC's exploration noise is mostly full-acceleration jerks. With ``"change"``
+the whole action box is the acceleration range, linearly.
+
 The first step of an episode or an approach starts from a zero step (the vehicle at rest). The
 env (``sim_px4_bridge.training.env``) imports this module; the flight stack's closed loop and the
 open-loop rollout apply it to the ONNX actor's raw action with the values in the policy's
@@ -32,10 +41,11 @@ import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-__all__ = ["ACTION_MODES", "StepLimits", "next_step", "next_waypoint", "path_feedforward", "path_limits_exceeded",
+__all__ = ["ACTION_MODES", "OFFSET_ACTIONS", "StepLimits", "next_step", "next_waypoint", "path_feedforward", "path_limits_exceeded",
            "path_extremes"]
 
 ACTION_MODES = ("box", "offset")
+OFFSET_ACTIONS = ("step", "change")  # what an offset action names (module doc)
 
 Vec3 = tuple[float, float, float]
 
@@ -47,11 +57,19 @@ class StepLimits:
     step_max_m: float
     accel_max_mps2: float
     interval_s: float
+    action: str = "step"  # what an action names: the step wanted, or its change (OFFSET_ACTIONS)
 
     def __post_init__(self) -> None:
         if not (self.step_max_m > 0.0 and self.accel_max_mps2 > 0.0 and self.interval_s > 0.0):
             raise ValueError(f"waypoint step limits: step {self.step_max_m} m, acceleration {self.accel_max_mps2} "
                              f"m/s^2, interval {self.interval_s} s: all must be positive")
+        if self.action not in OFFSET_ACTIONS:
+            raise ValueError(f"waypoint step limits: offset action {self.action!r}: one of {OFFSET_ACTIONS}")
+
+    @property
+    def action_scale_m(self) -> float:
+        """What one action unit moves: the step's (``"step"``) or its change's (``"change"``) metres."""
+        return self.change_max_m if self.action == "change" else self.step_max_m
 
     @property
     def change_max_m(self) -> float:
@@ -60,10 +78,12 @@ class StepLimits:
 
     @staticmethod
     def from_training(tc: Any, interval_s: float | None = None) -> "StepLimits":
-        """From a ``[training]`` section (a ``TrainingConfig`` or a recorded dict)."""
+        """From a ``[training]`` section (a ``TrainingConfig`` or a recorded dict; one recorded
+        before ``offset_action`` existed named the step)."""
         get = (lambda k: tc[k]) if isinstance(tc, dict) else (lambda k: getattr(tc, k))
+        action = tc.get("offset_action", "step") if isinstance(tc, dict) else getattr(tc, "offset_action", "step")
         return StepLimits(float(get("waypoint_step_max_m")), float(get("waypoint_accel_max_mps2")),
-                          float(interval_s if interval_s is not None else get("waypoint_interval_s")))
+                          float(interval_s if interval_s is not None else get("waypoint_interval_s")), str(action))
 
 
 def _norm(v: Sequence[float]) -> float:
@@ -86,12 +106,18 @@ def _clip1(a: float) -> float:
 def next_step(action: Sequence[float], previous_step: Sequence[float], limits: StepLimits) -> Vec3:
     """The step (world ENU, m) from the previous waypoint to the next, for ``action`` in [-1, 1]^3.
 
-    The action is clipped to [-1, 1] per axis, scaled and shortened to the step bound, and the
-    change from ``previous_step`` is shortened to ``limits.change_max_m`` (module doc). A
-    non-finite action gives a non-finite step, which the waypoint check refuses."""
+    ``"step"``: the action is clipped to [-1, 1] per axis, scaled and shortened to the step bound,
+    and the change from ``previous_step`` is shortened to ``limits.change_max_m``; ``"change"``:
+    the clipped action times ``change_max_m``, shortened to it, is added to ``previous_step`` and
+    the sum shortened to the step bound (module doc). A non-finite action gives a non-finite
+    step, which the waypoint check refuses."""
     b = limits.step_max_m
-    want = _shorten(tuple(_clip1(float(a)) * b for a in action), b)  # type: ignore[arg-type]
     p0, p1, p2 = (float(x) for x in previous_step)
+    if limits.action == "change":
+        c = limits.change_max_m
+        d = _shorten(tuple(_clip1(float(a)) * c for a in action), c)  # type: ignore[arg-type]
+        return _shorten((p0 + d[0], p1 + d[1], p2 + d[2]), b)
+    want = _shorten(tuple(_clip1(float(a)) * b for a in action), b)  # type: ignore[arg-type]
     d = _shorten((want[0] - p0, want[1] - p1, want[2] - p2), limits.change_max_m)
     return (p0 + d[0], p1 + d[1], p2 + d[2])
 

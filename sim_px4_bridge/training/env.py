@@ -187,7 +187,7 @@ class PerchingEnv(gym.Env):
         requested step ``action * waypoint_step_max_m``, which the flight stack turns into the
         waypoint with the same rule as ``action_to_waypoint`` (``policy_contract.OFFSET_FORMULA``)."""
         if self.offset_action:
-            return np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) * self.step_limits.step_max_m
+            return np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) * self.step_limits.action_scale_m
         return self.action_to_waypoint(action)
 
     def waypoint_to_action(self, wp: np.ndarray) -> np.ndarray:
@@ -196,7 +196,9 @@ class PerchingEnv(gym.Env):
         within the limits, ``waypoint_step.path_limits_exceeded``), with ``"box"`` the waypoint's
         place in the box; clipped to [-1, 1]."""
         wp = np.asarray(wp, dtype=np.float64)
-        if self.offset_action:
+        if self.offset_action and self.step_limits.action == "change":
+            a = (wp - self._prev_wp - self._prev_step) / self.step_limits.change_max_m
+        elif self.offset_action:
             a = (wp - self._prev_wp) / self.step_limits.step_max_m
         else:
             a = 2.0 * (wp - self.act_lo) / (self.act_hi - self.act_lo) - 1.0

@@ -73,3 +73,35 @@ def test_the_next_waypoint_stops_at_the_box_and_its_feed_forward_is_the_paths():
     assert wp == pytest.approx((2.0, 0.5, 3.0)) and step == pytest.approx((0.0, 0.05, 0.0))  # the step flown, after the box
     vel, acc = path_feedforward(step, (0.0, 0.09, 0.0), 0.05)
     assert vel == pytest.approx((0.0, 1.0, 0.0)) and acc == pytest.approx((0.0, -16.0, 0.0))
+
+
+CHANGE = StepLimits(step_max_m=0.2, accel_max_mps2=9.8, interval_s=0.05, action="change")
+
+
+def test_a_change_action_is_the_acceleration_linearly_and_the_step_stays_bounded():
+    """``"change"``: the action times the largest change is added to the step (no saturation
+    inside the box), the sum shortened to the step bound; every action is within both bounds."""
+    c = CHANGE.change_max_m
+    assert c == pytest.approx(9.8 * 0.05 ** 2) and CHANGE.action_scale_m == c and LIM.action_scale_m == 0.2
+    prev = (0.1, -0.05, 0.02)
+    s = next_step((0.5, -0.2, 0.1), prev, CHANGE)
+    assert s == pytest.approx((0.1 + 0.5 * c, -0.05 - 0.2 * c, 0.02 + 0.1 * c))
+    # a full action along an axis and along a diagonal: the change is c in norm at most
+    assert next_step((1.0, 1.0, 1.0), (0.0, 0.0, 0.0), CHANGE) == pytest.approx((c / math.sqrt(3),) * 3)
+    # at the step bound it cannot grow further
+    s = next_step((1.0, 0.0, 0.0), (0.2, 0.0, 0.0), CHANGE)
+    assert s == pytest.approx((0.2, 0.0, 0.0))
+    rng = np.random.default_rng(0)
+    pts, step = [np.zeros(3)], (0.0, 0.0, 0.0)
+    for _ in range(200):
+        step = next_step(rng.uniform(-1, 1, 3), step, CHANGE)
+        pts.append(pts[-1] + np.asarray(step))
+    assert path_limits_exceeded(np.array(pts), CHANGE) == []
+    with pytest.raises(ValueError, match="offset action 'jerk'"):
+        StepLimits(0.2, 9.8, 0.05, action="jerk")
+
+
+def test_a_recorded_training_section_without_offset_action_names_the_step():
+    rec = {"waypoint_step_max_m": 0.2, "waypoint_accel_max_mps2": 9.8, "waypoint_interval_s": 0.05}
+    assert StepLimits.from_training(rec).action == "step"
+    assert StepLimits.from_training({**rec, "offset_action": "change"}).action == "change"

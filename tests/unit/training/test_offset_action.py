@@ -194,3 +194,19 @@ def test_the_evaluations_tracking_error_sees_a_vehicle_that_cannot_keep_up(env):
     # measured against the drone the env reports at each step's end
     info = fast.steps[3].info
     assert len(info["drone_pos"]) == 3 and np.linalg.norm(np.subtract(info["drone_pos"], info["waypoint"])) > 0
+
+
+def test_a_change_action_env_inverts_its_demonstrations_exactly():
+    """With ``offset_action = "change"`` the demonstration inverse is the change of the step over
+    its bound, and the env flies what the closed loop's rule makes of it."""
+    e = PerchingEnv(training_overrides={"offset_action": "change", "waypoint_accel_max_mps2": 9.8})
+    e.reset(seed=0)
+    assert e.step_limits.action == "change"
+    for d in ([-0.01, 0.0, 0.004], [-0.02, 0.003, 0.0]):  # each within the 0.0245 m change bound
+        target = np.asarray(e._prev_wp) + np.asarray(e._prev_step) + np.asarray(d)
+        a = e.waypoint_to_action(target)
+        assert np.allclose(e.action_to_waypoint(a), target, atol=1e-7)
+        _o, _r, _te, _tr, info = e.step(a)
+        assert np.allclose(info["waypoint"], target, atol=1e-6)
+    assert np.allclose(e.action_output(np.ones(3)), np.full(3, e.step_limits.change_max_m))
+    e.close()
