@@ -55,6 +55,8 @@ class DualReplayBuffer(NStepReplayBuffer):
     ``lam``: the paper's lambda. ``n_steps`` > 1: both halves of a batch carry n-step returns
     (SB3's ``NStepReplayBuffer``, stopping at each episode's end, demonstrations included);
     ``n_steps`` = 1 samples exactly as SB3's plain ``ReplayBuffer`` does, bit for bit.
+    ``handle_timeout_termination``: as SB3's, for both buffers (False: an episode's time limit
+    ends its return, the demonstrations' too; ``train.Hyper.finite_horizon``).
     """
 
     def __init__(self, buffer_size: int, observation_space: spaces.Space, action_space: spaces.Space,
@@ -72,7 +74,8 @@ class DualReplayBuffer(NStepReplayBuffer):
             n = len(offline["rewards"])
             nstep = {"n_steps": self.n_steps, "gamma": gamma} if self.n_steps > 1 else {}
             self.offline = (NStepReplayBuffer if nstep else ReplayBuffer)(
-                n, observation_space, action_space, device, n_envs=1, handle_timeout_termination=True, **nstep)
+                n, observation_space, action_space, device, n_envs=1,
+                handle_timeout_termination=handle_timeout_termination, **nstep)
             for i in range(n):
                 self.offline.add(offline["obs"][i:i + 1], offline["next_obs"][i:i + 1], offline["actions"][i:i + 1],
                                  np.asarray([offline["rewards"][i]]), np.asarray([bool(offline["dones"][i] or offline["timeouts"][i])]),

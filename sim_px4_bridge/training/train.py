@@ -81,6 +81,9 @@ class Hyper:
     demo_copies: int = 1  # demonstrations replayed this many times (identical: 1 is enough)
     anchor_weight: float = 0.0  # > 0: pull the actor back towards the policy learning starts from (anchor.py)
     demo_bc_weight: float = 0.0  # > 0, SACfD: the Q-filtered cloning term on the demonstrations (demo_bc.py)
+    # the 3 s episode is the task (its progress is in the observation): its time limit ends the
+    # return, no bootstrap from a state with progress 1, which no transition ever starts from
+    finite_horizon: bool = False
     demo_time_scale: float = DEMO_TIME_SCALE  # SACfD: the recorded paths flown this much faster (demos)
 
 
@@ -100,7 +103,9 @@ def add_hyper_arguments(ap: argparse.ArgumentParser) -> None:
     """One option per ``Hyper`` field (``--learning-rate``, ``--net-arch 128 128``, ...): perch-train's,
     and any benchmark's that trains with other hyper-parameters."""
     for f, v in asdict(Hyper()).items():
-        if isinstance(v, tuple):
+        if isinstance(v, bool):
+            ap.add_argument("--" + f.replace("_", "-"), action=argparse.BooleanOptionalAction, default=v)
+        elif isinstance(v, tuple):
             ap.add_argument("--" + f.replace("_", "-"), type=int, nargs="+", default=list(v))
         else:
             ap.add_argument("--" + f.replace("_", "-"), type=type(v), default=v)
@@ -164,6 +169,7 @@ def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | Non
               policy_kwargs={"net_arch": list(hyper.net_arch), "n_critics": hyper.n_critics},
               tensorboard_log=tb_dir, seed=seed, verbose=verbose, device="cpu")
     sets = AGENTS[agent].demo_sets
+    timeouts = not hyper.finite_horizon  # SB3's: bootstrap past the time limit
     info: dict[str, Any] = {"demo_sets": list(sets)}
     if sets:
         denv = PerchingEnv(config, training_overrides=demo_overrides(overrides))
@@ -176,9 +182,10 @@ def build_model(agent: str, env: Any, hyper: Hyper, seed: int, tb_dir: str | Non
         info["demo_transitions"] = len(demo)
         model = SACfD("MlpPolicy", env, replay_buffer_class=DualReplayBuffer,
                       replay_buffer_kwargs={"offline": off, "lam": hyper.lam, "n_steps": hyper.n_steps,
-                                            "gamma": hyper.gamma}, **kw)
-    else:
-        model = SACfD("MlpPolicy", env, n_steps=hyper.n_steps, **kw)  # SACfD without demonstrations is SB3's SAC
+                                            "gamma": hyper.gamma, "handle_timeout_termination": timeouts}, **kw)
+    else:  # SACfD without demonstrations is SB3's SAC
+        model = SACfD("MlpPolicy", env, n_steps=hyper.n_steps,
+                      replay_buffer_kwargs={"handle_timeout_termination": timeouts}, **kw)
     return model, info
 
 

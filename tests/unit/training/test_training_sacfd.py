@@ -260,3 +260,31 @@ def test_n_steps_reaches_sac_and_sacfd():
     rb = sacfd.replay_buffer
     assert rb.n_steps == 4 and rb.gamma == 0.9 and isinstance(rb.offline, NStepReplayBuffer) and rb.offline.n_steps == 4
     env.close()
+
+
+def test_finite_horizon_ends_the_return_at_the_time_limit_in_both_buffers():
+    """``Hyper.finite_horizon``: a truncated transition (the 3 s limit) is a done one, online and
+    in the demonstrations; by default both bootstrap past it as SB3 does."""
+    obs_s, act_s = _spaces()
+    off = _offline(4)
+    off["timeouts"][:] = 1.0
+    buf = DualReplayBuffer(10, obs_s, act_s, device="cpu", offline=off, lam=2.0, handle_timeout_termination=False)
+    assert np.all(buf.sample(8).dones.numpy() == 1.0)  # the demonstrations' time limit ends their return
+    o = np.zeros((1, 5), np.float32)
+    buf.add(o, o, np.zeros((1, 3), np.float32), np.array([1.0]), np.array([True]), [{"TimeLimit.truncated": True}])
+    on = buf.sample(8)
+    assert buf.last_split == (4, 4) and np.all(on.dones.numpy() == 1.0)
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sim_px4_bridge.training.env import PerchingEnv
+    from sim_px4_bridge.training.train import Hyper, build_model
+
+    env = DummyVecEnv([lambda: PerchingEnv()])
+    for agent in ("sac", "sacfd_A"):
+        m, _ = build_model(agent, env, Hyper(buffer_size=1000, finite_horizon=True), 0, None, None, {})
+        assert m.replay_buffer.handle_timeout_termination is False
+        d, _ = build_model(agent, env, Hyper(buffer_size=1000), 0, None, None, {})
+        assert d.replay_buffer.handle_timeout_termination is True
+    assert m.replay_buffer.offline.handle_timeout_termination is False
+    env.close()
