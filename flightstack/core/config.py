@@ -24,6 +24,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 from flightstack.core.errors import ConfigError
 from flightstack.core.policy_contract import OBSERVATION_MODES, PATH_OBSERVATION_MODES
 from flightstack.core.px4_params import validate_overrides
+from flightstack.core.waypoint_step import OFFSET_ACTIONS
 
 __all__ = [
     "ConfigError",
@@ -380,7 +381,7 @@ class TrainingConfig:
     offset_action: str = _f("step", doc="offset action: what an action names (flightstack.core.waypoint_step): step = "
                             "the step wanted (the acceleration bound lets through only its change's direction at "
                             "the vehicle's 9.8 m/s^2), change = the change of the step, the action box spanning the "
-                            "acceleration bound linearly", choices=("step", "change"))
+                            "acceleration bound linearly", choices=OFFSET_ACTIONS)
     waypoint_accel_max_mps2: float = _f(38.0, 0.1, 1000.0, "m/s^2", "offset action: the largest change of the step "
                                         "per interval, over interval^2 (below the paper's real flights' 40 m/s^2 peak)")
     hand_over_at_target_wraps: bool = _f(True, doc="as the flight stack does: from the step the wrap count reaches "

@@ -41,7 +41,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-__all__ = ["ACTION_MODES", "OFFSET_ACTIONS", "StepLimits", "next_step", "next_waypoint", "path_feedforward", "path_limits_exceeded",
+__all__ = ["ACTION_MODES", "OFFSET_ACTIONS", "StepLimits", "action_for_step", "next_step", "next_waypoint", "path_feedforward", "path_limits_exceeded",
            "path_extremes"]
 
 ACTION_MODES = ("box", "offset")
@@ -120,6 +120,16 @@ def next_step(action: Sequence[float], previous_step: Sequence[float], limits: S
     want = _shorten(tuple(_clip1(float(a)) * b for a in action), b)  # type: ignore[arg-type]
     d = _shorten((want[0] - p0, want[1] - p1, want[2] - p2), limits.change_max_m)
     return (p0 + d[0], p1 + d[1], p2 + d[2])
+
+
+def action_for_step(step: Sequence[float], previous_step: Sequence[float], limits: StepLimits) -> Vec3:
+    """The action (not clipped) whose ``next_step`` from ``previous_step`` is ``step``, exact
+    for a step within both bounds: the step over the step bound (``"step"``) or its change over
+    the change bound (``"change"``). How a demonstration's path becomes actions."""
+    if limits.action == "change":
+        c = limits.change_max_m
+        return tuple((float(step[i]) - float(previous_step[i])) / c for i in range(3))  # type: ignore[return-value]
+    return tuple(float(step[i]) / limits.step_max_m for i in range(3))  # type: ignore[return-value]
 
 
 def next_waypoint(action: Sequence[float], previous_waypoint: Sequence[float], previous_step: Sequence[float],

@@ -267,8 +267,8 @@ class Mission:
             self.takeoff.begin(now)
         elif cmd is Command.FOLLOW_PATH:
             # where the take-off holds it now (the approach's start, not the launch stand): the
-            # closed loop's first step has no waypoint yet and holds this (a stand off the policy's
-            # start sent a setpoint 1.0 to 1.2 m away for one step: lab family missions 11, 13, 19)
+            # closed loop's first step has no waypoint yet and holds this; the stand may be a metre
+            # or more from the policy's start (from_policy_start)
             self.hold_pos = np.asarray(self.takeoff.setpoint(now, self.hold_pos), float).copy()
             self.approach.begin(now)
             self.tether.start()

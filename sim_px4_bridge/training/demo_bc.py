@@ -18,6 +18,9 @@ anything the agent has learned to do better are left to SAC.
 How: a step pre-hook on the actor's optimiser, as ``anchor.PolicyAnchor``: SB3's ``SAC.train``
 has back-propagated its own actor loss when Adam is about to step, the hook adds this term's
 gradient. SAC's code stays SB3's; weight 0 registers nothing.
+
+Measured (docs/training.md, "The time limit as the task's end"): at weight 50 it does not keep
+the early perches either.
 """
 
 from __future__ import annotations

@@ -35,7 +35,8 @@ Why this shape (paper Sec. III):
 * Reward: ``rewards.total_reward`` (pure, tested), phases by w.
 * Episode: at most ``max_steps`` waypoints (60, i.e. 3 s; truncation); terminated early on a
   collision of the drone's body (with ``[training] fouling_ends_episode``, also of the weight or
-  the cord with the drone: the perch definition's fouling, a crash on a vehicle), when the drone is ``early_stop_distance_m`` from the branch,
+  the cord with the drone: the perch definition's fouling, a crash on a vehicle), when the drone
+  is ``early_stop_distance_m`` from the branch,
   on a physics fault (non-finite or > ``blowup_speed_mps`` drone state), or when the world
   flags its tether integration as diverged (``WorldState.diverged``: the weight moved faster
   than 30 m/s, docs/world.md). A diverged step is a failure (``info["diverged"]``, never a
@@ -87,7 +88,7 @@ from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
 from flightstack.core.policy_contract import (PATH_OBSERVATION_MODES, drawn_tether_range, observation_layout,
                                               policy_observation, task_progress)
 from flightstack.core.waypoint_ff import waypoint_feedforward
-from flightstack.core.waypoint_step import StepLimits, next_waypoint, path_feedforward
+from flightstack.core.waypoint_step import StepLimits, action_for_step, next_waypoint, path_feedforward
 from flightstack.mission.closed_loop import braking_point, commanded_path_error, lag_steps
 from flightstack.mission.phases.wrapping import descent_entry
 from flightstack.mission.phases.motion import move_toward
@@ -184,22 +185,22 @@ class PerchingEnv(gym.Env):
     def action_output(self, action: np.ndarray) -> np.ndarray:
         """What the exported graph's ``waypoint_m`` gives for ``action`` (an affine map of it, so
         the exporter can put it in the graph): with ``"box"`` the waypoint, with ``"offset"`` the
-        requested step ``action * waypoint_step_max_m``, which the flight stack turns into the
-        waypoint with the same rule as ``action_to_waypoint`` (``policy_contract.OFFSET_FORMULA``)."""
+        requested step or change, ``action`` times ``StepLimits.action_scale_m``, which the flight
+        stack turns into the waypoint with the same rule as ``action_to_waypoint``
+        (``policy_contract.OFFSET_FORMULA``)."""
         if self.offset_action:
             return np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) * self.step_limits.action_scale_m
         return self.action_to_waypoint(action)
 
     def waypoint_to_action(self, wp: np.ndarray) -> np.ndarray:
         """The action that flies to ``wp`` from the current state, for demonstrations: with
-        ``"offset"`` the step from the previous waypoint over the step bound (exact for a path
-        within the limits, ``waypoint_step.path_limits_exceeded``), with ``"box"`` the waypoint's
-        place in the box; clipped to [-1, 1]."""
+        ``"offset"`` the step rule's inverse for the step from the previous waypoint
+        (``waypoint_step.action_for_step``: exact for a path within the limits,
+        ``waypoint_step.path_limits_exceeded``), with ``"box"`` the waypoint's place in the box;
+        clipped to [-1, 1]."""
         wp = np.asarray(wp, dtype=np.float64)
-        if self.offset_action and self.step_limits.action == "change":
-            a = (wp - self._prev_wp - self._prev_step) / self.step_limits.change_max_m
-        elif self.offset_action:
-            a = (wp - self._prev_wp) / self.step_limits.step_max_m
+        if self.offset_action:
+            a = np.asarray(action_for_step(wp - self._prev_wp, self._prev_step, self.step_limits))
         else:
             a = 2.0 * (wp - self.act_lo) / (self.act_hi - self.act_lo) - 1.0
         return np.clip(a, -1.0, 1.0).astype(np.float32)

@@ -105,3 +105,14 @@ def test_a_recorded_training_section_without_offset_action_names_the_step():
     rec = {"waypoint_step_max_m": 0.2, "waypoint_accel_max_mps2": 9.8, "waypoint_interval_s": 0.05}
     assert StepLimits.from_training(rec).action == "step"
     assert StepLimits.from_training({**rec, "offset_action": "change"}).action == "change"
+
+
+@pytest.mark.parametrize("limits", [StepLimits(0.2, 9.8, 0.05), CHANGE], ids=["step", "change"])
+def test_action_for_step_inverts_next_step_within_the_bounds(limits):
+    from flightstack.core.waypoint_step import action_for_step
+
+    prev = (0.1, -0.05, 0.02)
+    want = (0.1 + 0.01, -0.05 - 0.008, 0.02 + 0.005)  # a change within 0.0245 m, a step within 0.2 m
+    a = action_for_step(want, prev, limits)
+    assert all(-1.0 <= x <= 1.0 for x in a)
+    assert next_step(a, prev, limits) == pytest.approx(want, abs=1e-12)
