@@ -75,7 +75,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["GROUND_FRICTION", "chain_step"]
+__all__ = ["GROUND_FRICTION", "chain_step", "tail_hold"]
 
 #: Coulomb coefficient of the cord and weight on the floor: only touched when the tether drags on
 #: the ground before take-off or after a crash, which no test or reward looks at.
@@ -89,6 +89,17 @@ CAPSTAN_SLACK_N = 1e-3
 #: relative length error above which the chain solve takes extra Newton steps, and how many at most
 LENGTH_TOLERANCE = 1e-3
 MAX_EXTRA_ITERATIONS = 20
+
+
+@njit(cache=True, fastmath=False)
+def tail_hold(t_tail, anchor_n):
+    """The pull the wrap's tail side holds with when the weight rests on the bar: what the tail
+    pulls, counted from zero, plus the weight's own friction ``anchor_n`` (N). Why from zero: a
+    cord cannot push, and the short tail's constraint tension dips below zero for a substep as
+    the weight settles on the bar; added to that dip, the anchor was cancelled and the capstan
+    hold let go (measured: a 4.8-turn wrap with the weight on the bar slid under a 2 N load in a
+    descent's load test, ``perch-eval`` episode seed 1003 of the finite-horizon policy)."""
+    return max(t_tail, 0.0) + anchor_n
 
 
 @njit(cache=True, fastmath=False)
@@ -669,7 +680,7 @@ def chain_step(x, v, inv_m, rad, drag, stuck, tension, seg_len, compliance, n_su
             if surf[n] == BAR and cn[n, 2] > 0.0:
                 # the weight resting on the bar anchors the tail by its own friction, mu m g n_z: a
                 # weight wound onto the bar pulls on the cord with ~0 N
-                t_out += mu_bar * gravity * cn[n, 2] / inv_m[n]
+                t_out = tail_hold(t_out, mu_bar * gravity * cn[n, 2] / inv_m[n])
             lo = min(t_in, t_out)
             hi = max(t_in, t_out)
             if lo < 0.0:

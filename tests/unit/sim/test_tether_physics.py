@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from sim_px4_bridge.world.tether_chain import chain_step
+from sim_px4_bridge.world.tether_chain import chain_step, tail_hold
 from tether_chain_testkit import BAR_R, CORD_R, DT, G, SEG, chord_points, cord_energy, step_args
 
 
@@ -133,3 +133,15 @@ def test_the_new_keys_default_to_neutral():
     cfg = load_config(CONFIG_DIR / "nominal.toml")
     assert cfg.branch.kinetic_friction_ratio == 1.0
     assert cfg.tether.axial_damping_s == 0.0
+
+
+def test_the_weight_resting_on_the_bar_anchors_the_tail_whatever_the_tail_pushes():
+    """The holding side of a wrap whose weight rests on the bar: the tail's pull counted from
+    zero plus the weight's friction. A substep's compression of the short tail must not cancel
+    the anchor (it released a 4.8-turn wrap under a 2 N load, docs/world.md "Friction")."""
+    anchor = 0.3 * G * 0.01
+    assert tail_hold(-0.75, anchor) == anchor
+    assert tail_hold(0.0, anchor) == anchor
+    assert tail_hold(0.126, anchor) == 0.126 + anchor
+    # the capstan then holds the load that a cancelled anchor let go: 4.8 turns, mu 0.3
+    assert 2.0 <= math.exp(0.3 * 2.0 * math.pi * 4.8) * tail_hold(-0.75, anchor)
