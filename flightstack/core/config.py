@@ -220,6 +220,9 @@ class ApproachConfig:
     setpoint_hz: float = _f(50.0, 5.0, 500.0, "Hz")
     tracking_error_max_m: float = _f(0.6, 0.01, 5.0, "m", "distance to the setpoint (take-off hold) or the path (approach) that aborts")
     tracking_lag_s: float = _f(0.3, 0.0, 2.0, "s", "tracking error: distance to the path's last this-many seconds")
+    tracking_caught_wraps: float = _f(0.5, 0.0, 10.0, "turns", "from this many turns the cord lies over the bar and "
+                                      "pulls the vehicle off its path: the approach's tracking limit is then the "
+                                      "wrapping hold's ([wrapping] tracking_error_max_m; health_checks.approach_tracking_limit)")
     settle_tolerance_m: float = _f(0.10, 0.005, 2.0, "m", "at the start point")
     settle_time_s: float = _f(1.0, 0.0, 30.0, "s")
     mean_speed_target_mps: float = _f(1.20, 0.1, 10.0, "m/s", "optimiser's mean speed, clipped to the window (its middle)")

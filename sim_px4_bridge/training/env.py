@@ -45,8 +45,9 @@ Why this shape (paper Sec. III):
   charged ``terminal_penalty_per_remaining_step`` for every step it cuts off: phase I rewards
   are negative far from the branch, and without the charge a crash paid better than flying on.
   With ``[training] abort_on_tracking_error`` an episode also ends where the flight stack's closed
-  loop would abort its approach (while the policy flies: the drone farther than ``[approach]
-  tracking_error_max_m`` from the path of the last ``tracking_lag_s``,
+  loop would abort its approach (while the policy flies: the drone farther than the approach's
+  limit (``health_checks.approach_tracking_limit``: ``[approach] tracking_error_max_m``, the
+  wrapping hold's once the cord is over the bar) from the path of the last ``tracking_lag_s``,
   ``flightstack.mission.closed_loop.commanded_path_error``): ``info["tracking_abort"]``, never a
   success, charged as any early end. That error is in every step's ``info["tracking_error_m"]``
   while the policy flies (None after the hand-over): perch-eval's ``max_tracking_error_m``.
@@ -90,6 +91,7 @@ from flightstack.core.policy_contract import (PATH_OBSERVATION_MODES, drawn_teth
 from flightstack.core.waypoint_ff import waypoint_feedforward
 from flightstack.core.waypoint_step import StepLimits, action_for_step, next_waypoint, path_feedforward
 from flightstack.mission.closed_loop import braking_point, commanded_path_error, lag_steps
+from flightstack.mission.phases.health_checks import approach_tracking_limit
 from flightstack.mission.phases.wrapping import descent_entry
 from flightstack.mission.phases.motion import move_toward
 from sim_px4_bridge.perch import TWO_WRAPS, PerchTracker
@@ -348,7 +350,7 @@ class PerchingEnv(gym.Env):
         # with abort_on_tracking_error the episode ends where the stack would abort)
         track_err = commanded_path_error(s.drone_pos, self._path, self._track_back) if policy_flying else None
         tracking_abort = bool(tc.abort_on_tracking_error and track_err is not None and not diverged
-                              and track_err > self.config.approach.tracking_error_max_m)
+                              and track_err > approach_tracking_limit(self.config, float(s.wraps)))
         terminated = bool(collision or fault or far or diverged or tracking_abort)
         if not terminated and policy_flying and self._hold is not None and tc.hand_over_ends_episode:
             # handed over this step and the episode ends here, as the mission's approach does: the

@@ -6,7 +6,8 @@ after which the wrapping phase holds position:
 
 * ``OpenLoopApproach``: the optimiser-timed path (``flightstack.planning.planner``), sampled at the
   step's time with its acceleration as feed-forward; the tracking error allows PX4's lag along
-  the path. Done when the wraps reach the target, as in closed loop (the rest of the path would
+  the path, and its limit allows the cord's pull once the cord is over the bar
+  (``health_checks.approach_tracking_limit``, in both modes). Done when the wraps reach the target, as in closed loop (the rest of the path would
   only wind the cord on: the hold is where the drone stops braking), or when the path's duration
   has passed (the hold: the path's end).
 * ``ClosedLoopPhase`` (``flightstack run --closed-loop``): ``flightstack.mission.closed_loop`` decides
@@ -22,7 +23,7 @@ import numpy as np
 
 from flightstack.mission.closed_loop import ClosedLoopApproach, braking_point
 from flightstack.mission.inputs import StepInputs
-from flightstack.mission.phases.health_checks import PathWindow, assess
+from flightstack.mission.phases.health_checks import PathWindow, approach_tracking_limit, assess
 from flightstack.mission.phases.output import Observed, PhaseOutput
 from flightstack.mission.state_machine import Event
 from flightstack.planning.optimiser import Trajectory
@@ -63,7 +64,8 @@ class OpenLoopApproach:
         t = inp.now - self.t0
         p, _ = tr.sample(t)
         a = self.cfg.approach
-        v = assess(inp, a, _BOTH, True, p, PathWindow(tr, t, a.tracking_lag_s))
+        v = assess(inp, a, _BOTH, True, p, PathWindow(tr, t, a.tracking_lag_s),
+                   tracking_limit_m=approach_tracking_limit(self.cfg, inp.wraps))
         if v.problem:
             return PhaseOutput(Event.HEALTH_FAILED, v.problem, observed=v.observed)
         target = self.cfg.wrapping.target_wraps
@@ -113,7 +115,7 @@ class ClosedLoopPhase:
                     log = (("/closed_loop", sp.as_dict()),)
                 if d is not None and not cl.done:
                     tracking = cl.tracking_error(d.position)
-                    lim = self.cfg.approach.tracking_error_max_m
+                    lim = approach_tracking_limit(self.cfg, inp.wraps)
                     if tracking > lim:
                         to = ("the commanded path's last " f"{cl.settings.lag_s:g} s" if cl.settings.action_mode == "offset"
                               else "the commanded waypoints")

@@ -26,7 +26,7 @@ from flightstack.mission.inputs import MocapHealth, StepInputs
 from flightstack.mission.phases.output import Observed
 from flightstack.planning.optimiser import Trajectory
 
-__all__ = ["HealthVerdict", "PathWindow", "assess", "latency_problem", "path_tracking_error", "stream_problem"]
+__all__ = ["HealthVerdict", "PathWindow", "approach_tracking_limit", "assess", "latency_problem", "path_tracking_error", "stream_problem"]
 
 
 @dataclass(frozen=True)
@@ -84,6 +84,17 @@ def path_tracking_error(pos: np.ndarray, sp: np.ndarray, path: PathWindow | None
         # each row's squared length summed in order, as ``np.linalg.norm`` takes it (the same bits)
         err = min(err, float(np.sqrt((d * d).sum(axis=1).min())))
     return err
+
+
+def approach_tracking_limit(cfg, wraps: float) -> float:
+    """The approach's tracking limit at ``wraps`` turns: ``[approach] tracking_error_max_m`` until
+    the cord lies over the bar (``tracking_caught_wraps``), then the wrapping hold's
+    ``[wrapping] tracking_error_max_m``. Why: once the weight has passed the bar's far side, the
+    cord on the bar pulls the vehicle back from a path that runs on past the catch, by design;
+    the wrapping hold that follows allows that pull, and the approach's last tenths of a second
+    are the same flight (measured: a policy whose open-loop paths perch 20 of 20 closed loop
+    aborted every one at 0.61 to 0.64 m, each with 0.7 to 0.8 turns on the bar, docs/missions.md)."""
+    return cfg.wrapping.tracking_error_max_m if wraps >= cfg.approach.tracking_caught_wraps else cfg.approach.tracking_error_max_m
 
 
 def assess(inp: StepInputs, approach, bodies: tuple[str, ...], offboard: bool,

@@ -29,7 +29,7 @@ from flightstack.mission.phases.abort import (
 )
 from flightstack.mission.phases.approach import ClosedLoopPhase, OpenLoopApproach
 from flightstack.mission.phases.descent import Descent, approach_direction, tilt_of, wraps_needed
-from flightstack.mission.phases.health_checks import PathWindow, assess, path_tracking_error
+from flightstack.mission.phases.health_checks import PathWindow, approach_tracking_limit, assess, path_tracking_error
 from flightstack.mission.phases.motion import move_toward
 from flightstack.mission.phases.takeoff import LaunchWatch, Takeoff, TakeoffStage
 from flightstack.mission.phases.wrapping import WrapTracker, Wrapping, descent_entry, entry_distance_m
@@ -216,6 +216,29 @@ def test_open_loop_off_the_path_fails_health():
     sp, _ = TR.sample(0.5)
     out = ap.update(inputs(0.5, drone=est(sp + np.array([0.0, 1.0, 0.0]))))
     assert out.event is Event.HEALTH_FAILED and out.reason.startswith("tracking error")
+
+
+def test_the_tracking_limit_allows_the_cords_pull_once_the_cord_is_over_the_bar():
+    """0.65 m off the path aborts the approach with the weight short of the bar's far side, not
+    with the cord over it (the wrapping hold's 0.75 m limit from ``tracking_caught_wraps``)."""
+    caught = A.tracking_caught_wraps
+    assert approach_tracking_limit(CFG, 0.0) == A.tracking_error_max_m
+    assert approach_tracking_limit(CFG, caught - 1e-6) == A.tracking_error_max_m
+    assert approach_tracking_limit(CFG, caught) == W.tracking_error_max_m > A.tracking_error_max_m
+    off = np.array([0.0, 0.65, 0.0])
+    sp, _ = TR.sample(0.5)
+    ap = OpenLoopApproach(CFG, TR)
+    ap.begin(0.0)
+    assert ap.update(inputs(0.5, drone=est(sp + off), wraps=caught - 0.1)).event is Event.HEALTH_FAILED
+    out = ap.update(inputs(0.5, drone=est(sp + off), wraps=caught + 0.1))
+    assert out.event is None and out.observed.tracking_error_m == pytest.approx(0.65)
+    assert ap.update(inputs(0.5, drone=est(sp + np.array([0.0, 0.8, 0.0])), wraps=0.9)).event is Event.HEALTH_FAILED
+    for wraps, failed in ((caught - 0.1, True), (caught + 0.1, False)):
+        cl = _closed_loop()
+        cl.begin(0.0)
+        cl.update(inputs(0.0, drone=est(START)))
+        out = cl.update(inputs(0.01, drone=est(START + off), wraps=wraps))
+        assert (out.event is Event.HEALTH_FAILED) is failed, (wraps, out.reason)
 
 
 def _closed_loop(policy=None, **kw) -> ClosedLoopPhase:
