@@ -36,7 +36,6 @@ from flightstack.core.overrides import mission_config, parse_sets
 from sim_px4_bridge.sitl.batch import BUNDLED_POLICY, classify, command_line, config_with_sets, fly
 
 REPO = Path(__file__).resolve().parent.parent
-POLICY = ["--policy", BUNDLED_POLICY]  # as ./run mission flies it
 #: the phases whose tracking error the stack checks (flightstack/mission/phases/health_checks.py)
 TRACKED_PHASES = ("takeoff", "approach", "wrapping")
 
@@ -59,11 +58,12 @@ def seeds_of(text: str) -> list[int]:
     return out
 
 
-def mission(ms: int, seed: int, log_dir: Path, sets: dict, closed_loop: bool = False) -> dict:
+def mission(ms: int, seed: int, log_dir: Path, sets: dict, closed_loop: bool = False,
+            policy: str = BUNDLED_POLICY) -> dict:
     d = log_dir / f"{ms}ms_s{seed}"
     cfg = with_sets(config_of(ms), sets, d)
     t0 = time.monotonic()
-    j, code = fly(cfg, seed, d, POLICY + (["--closed-loop"] if closed_loop else []))
+    j, code = fly(cfg, seed, d, ["--policy", policy] + (["--closed-loop"] if closed_loop else []))
     row = {"latency_ms": ms, "seed": seed, "exit": code, "class": classify(j),
            "outcome": j.get("outcome"), "stack_verdict": j.get("stack_verdict"),
            "truth": (j.get("truth") or {}).get("state"), "verdict_agrees": j.get("verdict_agrees"),
@@ -101,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--latencies", default="15,25", help="ms, each with mission_configs/latency/mocap_<ms>ms.toml (0: nominal.toml)")
     ap.add_argument("--jobs", type=int, default=1, help="missions at once (lockstep keeps each deterministic)")
     ap.add_argument("--closed-loop", action="store_true", help="the policy on the live estimate (default: open loop)")
+    ap.add_argument("--policy", default=BUNDLED_POLICY, help="exported ONNX policy (default: the main job's)")
     ap.add_argument("--out", default="results/latency_missions")
     ap.add_argument("--log-dir", default="logs/latency_missions")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -120,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     jobs = [(ms, s) for ms in lats for s in seeds]
     with ThreadPoolExecutor(max(1, a.jobs)) as ex:
-        rows = list(ex.map(lambda p: mission(p[0], p[1], Path(a.log_dir), sets, a.closed_loop), jobs))
+        rows = list(ex.map(lambda p: mission(p[0], p[1], Path(a.log_dir), sets, a.closed_loop, a.policy), jobs))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     counts = {}

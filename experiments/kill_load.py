@@ -9,7 +9,7 @@ afterwards (docs/missions.md, "Robustness": the tether_0.8m case), so this measu
 what the turns at the kill did under it:
 
 * the six recorded approaches (``speed_window.approach_path``) timed by the optimiser at the
-  mean speeds of ``--speeds`` and the bundled policy's rollout (``--policy``), each flown in the
+  mean speeds of ``--speeds`` and a policy's rollout (``--policy``), each flown in the
   world as the stack flies an open-loop plan and its descent flown by the stack's own descent
   phase (``speed_window.fly``: the wrapping hold, ``descent_check.descent_outcome``);
 * for each flight whose descent ends in the kill: the turns at the kill and 3 s after, the peak

@@ -34,7 +34,7 @@ __all__ = ["BUNDLED_POLICY", "CLASSES", "TETHERED_WRAPS", "classify", "command_l
 REPO = Path(__file__).resolve().parents[2]
 #: the bundled policy the main job flies (``./run mission``'s default), relative to the repository
 #: as a user types it: the benchmarks and the tests fly it by this name
-BUNDLED_POLICY = "policies/sacfd_AA-_path_nominal_s0.onnx"
+BUNDLED_POLICY = "policies/sacfd_AA-_path_finite-horizon_s1.onnx"
 CLASSES = ("perched", "safe", "FALSE PERCH", "unsafe")
 #: the tethered abort's threshold ([approach] tethered_wraps): armed at the end with the world's
 #: wrap count at or above it is tied to the branch
