@@ -92,8 +92,8 @@ def approach_tracking_limit(cfg, wraps: float) -> float:
     ``[wrapping] tracking_error_max_m``. Why: once the weight has passed the bar's far side, the
     cord on the bar pulls the vehicle back from a path that runs on past the catch, by design;
     the wrapping hold that follows allows that pull, and the approach's last tenths of a second
-    are the same flight (measured: a policy whose open-loop paths perch 20 of 20 closed loop
-    aborted every one at 0.61 to 0.64 m, each with 0.7 to 0.8 turns on the bar, docs/missions.md)."""
+    are the same flight (the lab family's approaches it let perch: docs/missions.md, "Tracking
+    limits")."""
     return cfg.wrapping.tracking_error_max_m if wraps >= cfg.approach.tracking_caught_wraps else cfg.approach.tracking_error_max_m
 
 

@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from sim_px4_bridge.world.tether_chain import chain_step, tail_hold
-from tether_chain_testkit import BAR_R, CORD_R, DT, G, SEG, chord_points, cord_energy, step_args
+from tether_chain_testkit import BAR_R, CORD_R, DT, G, SEG, WEIGHT_R, chord_points, cord_energy, step_args
 
 
 def _energy(x, v, inv_m, m0, v0, z0) -> float:
@@ -145,3 +145,52 @@ def test_the_weight_resting_on_the_bar_anchors_the_tail_whatever_the_tail_pushes
     assert tail_hold(0.126, anchor) == 0.126 + anchor
     # the capstan then holds the load that a cancelled anchor let go: 4.8 turns, mu 0.3
     assert 2.0 <= math.exp(0.3 * 2.0 * math.pi * 4.8) * tail_hold(-0.75, anchor)
+
+
+def _wound_on_the_bar(turns: float):
+    """A cord wound ``turns`` round the bar (a helix at the cord's radius, 12 mm a turn along the
+    axis) from a leg hanging on the -x side, its last node on the bar's top and the 10 g weight
+    resting on the bar a segment further on: (x, inv_m, bar_c)."""
+    rc = BAR_R + CORD_R
+    leg, pitch = 0.3, 0.012
+    a_end = 2.0 * math.pi * turns
+    ds = math.hypot(rc, pitch / (2.0 * math.pi))
+
+    def curve(s):
+        if s < leg:
+            return np.array([-rc, 0.0, -leg + s])
+        a = min((s - leg) / ds, a_end)
+        return np.array([-rc * math.cos(a), pitch * a / (2.0 * math.pi), rc * math.sin(a)])
+
+    pts = chord_points(curve, SEG, s_max=leg + a_end * ds)
+    last = pts[-1]
+    ang = math.atan2(last[2], -last[0])
+    rw = BAR_R + WEIGHT_R
+    weight = next(w for w in (np.array([-rw * math.cos(ang + 0.01 * k), last[1], rw * math.sin(ang + 0.01 * k)])
+                              for k in range(1, 300)) if np.linalg.norm(w - last) >= SEG)
+    bar_c = np.array([0.0, 0.0, 3.0])
+    x = np.vstack([pts, weight]) + bar_c
+    n = len(x) - 1
+    inv_m = np.full(n + 1, n / 0.003)
+    inv_m[n] = 1.0 / 0.010
+    return x, inv_m, bar_c
+
+
+def test_a_compressed_tail_does_not_release_a_wrap_whose_weight_rests_on_the_bar():
+    """The solver's own hold decision (one substep, so the decision reads the tensions given):
+    2.25 turns with the weight resting on the bar's top, 1 N on the drone's side and the tail's
+    last tension a push (-0.75 N, as a settling two-node tail gives for a substep). The capstan
+    holds 1 N on the weight's friction alone (e^(0.3 x 14.1) x 0.029 N = 2 N), so the wound nodes
+    stick; with the push added to the anchor the hold let go and none did."""
+    x, inv_m, bar_c = _wound_on_the_bar(2.25)
+    n = len(x) - 1
+    v = np.zeros_like(x)
+    stuck, out = np.zeros(n + 1, np.int64), np.zeros((6, 3))
+    tension = np.full(n, 1.0)
+    tension[-1] = -0.75
+    args = list(step_args(x, v, inv_m, stuck, tension, out, x[0].copy(), x[0] + np.array([0.0, 0.0, -1e-4]),
+                          m_drone=0.23, bar_c=bar_c))
+    args[9] = 1  # one substep
+    chain_step(*args)
+    assert out[4, 1] == 1.0  # the weight is on the bar
+    assert stuck[1:n].sum() >= 3, stuck
