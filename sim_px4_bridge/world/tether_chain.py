@@ -98,7 +98,7 @@ def tail_hold(t_tail, anchor_n):
     cord cannot push, and the short tail's constraint tension dips below zero for a substep as
     the weight settles on the bar; added to that dip, the anchor was cancelled and the capstan
     hold let go (measured: a 4.8-turn wrap with the weight on the bar slid under a 2 N load in a
-    descent's load test, ``perch-eval`` episode seed 1003 of the finite-horizon policy)."""
+    descent's load test: ``perch-eval`` episode seed 1003 of ``runs/fh/s1``, docs/training.md)."""
     return max(t_tail, 0.0) + anchor_n
 
 
