@@ -25,7 +25,8 @@ but the motors' idle. The check's verdict is also what the
 runner gives the table's guard (``Descent.confirmed``). When the law has ended and the check
 disagrees there is no kill: the law's output is held where it ended (thrust and tilt; the pull
 direction follows the vehicle) for ``perch_confirm_timeout_s``, in which a vehicle still taking the
-load settles and the check agrees. Then a health failure, whose table row is a position hold in
+load settles and the check agrees (``perch_confirm_hover_timeout_s`` where the held thrust is above
+the land detector's, ``confirm_window``). Then a health failure, whose table row is a position hold in
 offboard: the vehicle climbs back to a hover where it is, with the tether still round the branch.
 Why a held thrust and then a hold rather than PX4's own answer: PX4 has no notion of a tether; a
 descent that does not end would, with the thrust this low, be taken by its land detector for a
@@ -50,7 +51,7 @@ from flightstack.mission.phases.perch_check import PerchCheck, PerchSignals, loa
 from flightstack.mission.state_machine import Event, Phase
 from flightstack.planning.optimiser import Trajectory
 
-__all__ = ["Descent", "wraps_needed", "tilt_of", "approach_direction"]
+__all__ = ["Descent", "wraps_needed", "tilt_of", "approach_direction", "confirm_window"]
 
 
 def wraps_needed(wrapping, phase: Phase) -> float:
@@ -64,6 +65,18 @@ def approach_direction(trajectory: Trajectory) -> tuple[float, float, float]:
     """The path's start to its end: the way the approach flew past the branch."""
     d = trajectory.grid_pos[-1] - trajectory.grid_pos[0]
     return (float(d[0]), float(d[1]), float(d[2]))
+
+
+def confirm_window(descent, held_fraction: float) -> float:
+    """How long the law's held output waits for the perch check (s). At or below
+    ``still_thrust_fraction`` of hover a slow vehicle is, to PX4's land detector, a landed one, and
+    PX4 would disarm it by itself: the window stays under that (``perch_confirm_timeout_s``). Above
+    it the detector cannot fire, and a law that ended early in its hold (the gap under the clearance
+    end as a short tether's descent begins) leaves a swinging vehicle that its damping stills in
+    seconds, not in 1.5 (``perch_confirm_hover_timeout_s``). ``descent``: the config's ``[descent]``."""
+    if held_fraction > descent.still_thrust_fraction:
+        return max(descent.perch_confirm_timeout_s, descent.perch_confirm_hover_timeout_s)
+    return descent.perch_confirm_timeout_s
 
 
 def tilt_of(quat) -> float | None:
@@ -206,16 +219,17 @@ class Descent:
                                            f"thrust from {out.thrust_fraction:.2f} down to {dc.load_test_fraction:g} "
                                            f"T_hover over {dc.load_test_ramp_s:g} s, then {dc.load_test_hold_s:g} s"))
             waited = now - self.law_done_at
-            if waited >= dc.perch_confirm_timeout_s:
+            window = confirm_window(dc, out.thrust_fraction)
+            if waited >= window:
                 return PhaseOutput(Event.HEALTH_FAILED,
-                                   f"perch not confirmed {dc.perch_confirm_timeout_s} s after the descent law's end "
+                                   f"perch not confirmed {window:g} s after the descent law's end "
                                    f"({self.law_reason}): {sig.disagreement() or 'signals agree too briefly'}",
                                    log=log, observed=v.observed)
             notice = None
             if waited == 0.0:
                 notice = (f"descent law ended ({self.law_reason}) but the perch check does not agree "
                           f"({sig.disagreement() or 'not yet for ' + str(dc.perch_agree_s) + ' s'}): no kill, "
-                          f"holding the thrust up to {dc.perch_confirm_timeout_s} s")
+                          f"holding the thrust up to {window:g} s")
             return PhaseOutput(log=log, notice=notice, observed=v.observed)
         if out.timed_out:
             return PhaseOutput(Event.HEALTH_FAILED, f"descent: no end criterion after {dc.timeout_s} s", log=log,

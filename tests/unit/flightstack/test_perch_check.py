@@ -14,7 +14,7 @@ from flightstack.core.config import CONFIG_DIR, load_config
 from flightstack.core.wraps import BranchAxis
 from flightstack.mission.health import LatencyMonitor
 from flightstack.mission.inputs import MocapHealth, StepInputs, guard_context
-from flightstack.mission.phases.descent import Descent, approach_direction
+from flightstack.mission.phases.descent import Descent, approach_direction, confirm_window
 from flightstack.mission.phases.perch_check import PerchCheck, PerchCheckSettings, capstan_turns, vertical_tether_pull
 from flightstack.mission.state_machine import Event, Phase, StateMachine
 from flightstack.planning.planner import make_plan, scripted_policy
@@ -258,19 +258,38 @@ def test_no_kill_when_the_law_ends_on_a_fall_then_a_hold():
     assert ds.law_done_at == pytest.approx(0.0) and "no kill" in notices[0] and "above the branch" in notices[0]
     assert set(thrusts) == {D.thrust_hold_fraction}  # the law's output held where it ended
     ds2 = descent()
-    # the same, run on to the confirm timeout: a health failure (the table's position hold)
+    # the same, run on to the confirm timeout: a health failure (the table's position hold); held
+    # at the law's 0.70 T_hover, above the land detector's thrust, the window is the longer one
     last = None
-    for t in np.arange(0.0, D.perch_confirm_timeout_s + 2 * DT, DT):
+    window = D.perch_confirm_hover_timeout_s
+    for t in np.arange(0.0, window + 2 * DT, DT):
         last = step(ds2, t, fall, (0.0, 0.0, -0.1))  # slow, but above the bar: never a perch
         if last.event is not None:
             break
-    assert last.event is Event.HEALTH_FAILED and last.reason.startswith("perch not confirmed 1.5 s after")
-    assert t == pytest.approx(D.perch_confirm_timeout_s, abs=DT)
+    assert last.event is Event.HEALTH_FAILED and last.reason.startswith(f"perch not confirmed {window:g} s after")
+    assert t == pytest.approx(window, abs=DT) and window > D.perch_confirm_timeout_s
     sm = StateMachine(phase=Phase.DESCENT)
     ctx = guard_context(armed=True, in_air=True, flight_mode="OFFBOARD", wraps=2.0, target_wraps=0.75,
                         drone=est(fall), branch=BRANCH, sink_rate_max_mps=D.sink_rate_max_mps, perch_confirmed=False)
     st = sm.handle(Event.HEALTH_FAILED, ctx, last.reason)
     assert st.next is Phase.ABORT and st.commands[0].value == "hold_position"
+
+
+def test_the_confirm_window_is_short_only_where_px4_s_land_detector_could_disarm():
+    assert D.thrust_hold_fraction > D.still_thrust_fraction  # the law's hold is above the detector's thrust
+    assert confirm_window(D, D.thrust_hold_fraction) == D.perch_confirm_hover_timeout_s
+    assert confirm_window(D, D.still_thrust_fraction) == D.perch_confirm_timeout_s
+    assert confirm_window(D, 0.3) == D.perch_confirm_timeout_s
+    # a law held at low thrust (its hold configured at 0.5 T_hover) gives up after the short window
+    cfg = CFG.replace(descent={"thrust_hold_fraction": 0.5})
+    ds = Descent(cfg, BRANCH, approach_direction(TR), cfg.hover_thrust_fraction, math.radians(cfg.start.yaw_deg))
+    ds.start(0.0)
+    fall = BP + np.array([0.2, 0.0, 0.15])
+    fired = [(t, o) for t, o in ((t, step(ds, t, fall, (0.0, 0.0, -0.1))) for t in np.arange(0.0, 3.0, DT))
+             if o.event is not None]
+    t, out = fired[0]
+    assert out.event is Event.HEALTH_FAILED and out.reason.startswith("perch not confirmed 1.5 s after")
+    assert t == pytest.approx(D.perch_confirm_timeout_s, abs=DT)
 
 
 def test_the_guard_refuses_the_kill_without_the_check():
