@@ -30,7 +30,10 @@ once, and the check disarms only when **all** of them agree, continuously, for `
   (the capstan equation: the cord holds a load ``e^(mu theta)`` times the pull on its free end), and
   what holds it is the weight jammed against the bar, which lets go once the motors stop
   (measured: a tethered letdown with 0.97 turns passed its load test, and after the kill the cord
-  slid off; the nominal vehicle needs 1.67 turns).
+  slid off; the nominal vehicle needs 1.67 turns). The count asked is for
+  ``perch_capstan_load_factor`` (1.25) times that load, 1.79 turns for the nominal vehicle: a kill
+  at 1.03 times the static count (1.69 turns, a 10.6 g weight) passed its load test and unwound
+  2 s later.
 * **not paying out**: the vehicle's distance from the branch axis grew by at most
   ``payout_max_m`` over the last ``wrap_window_s`` (now less the window's least). On a cord that
   holds, the vehicle swings on a circle about the bar (within 2 cm in the measured hangs); a cord
@@ -93,8 +96,8 @@ class PerchCheckSettings:
                                   d.perch_accel_window_s,
                                   d.perch_agree_s,
                                   d.perch_latency_max_s,
-                                  capstan_turns(cfg.vehicle.mass_kg + cfg.tether.mass_kg, cfg.weight.mass_kg,
-                                                cfg.branch.friction),
+                                  capstan_turns(d.perch_capstan_load_factor * (cfg.vehicle.mass_kg + cfg.tether.mass_kg),
+                                                cfg.weight.mass_kg, cfg.branch.friction),
                                   d.perch_still_speed_max_mps)
 
 

@@ -323,15 +323,25 @@ def test_a_load_test_configured_off_kills_at_the_law_s_end():
 
 def test_fewer_turns_than_friction_can_hold_are_no_perch():
     """The capstan count: the nominal vehicle and tether (0.233 kg) against the 10 g weight on a
-    bar of friction 0.3 hold by friction from ln(23.3) / (2 pi 0.3) = 1.67 turns; a hang that
-    agrees on every other signal with 1.5 turns is not confirmed, and says why."""
-    assert PerchCheckSettings.from_config(CFG).wraps_min == pytest.approx(1.6703, abs=1e-4)
+    bar of friction 0.3 hold by friction from ln(23.3) / (2 pi 0.3) = 1.67 turns, and the check asks
+    that for 1.25 times their weight (1.79 turns); a hang that agrees on every other signal with 1.5
+    turns is not confirmed, and says why."""
+    # the count for 1.25 times the vehicle and tether's weight: 1.67 turns static, 1.79 asked
+    static = capstan_turns(0.233, 0.01, 0.3)
+    assert static == pytest.approx(1.6703, abs=1e-4)
+    assert PerchCheckSettings.from_config(CFG).wraps_min == pytest.approx(capstan_turns(1.25 * 0.233, 0.01, 0.3))
+    assert PerchCheckSettings.from_config(CFG).wraps_min == pytest.approx(static + math.log(1.25) / (2 * math.pi * 0.3))
+    # a lab-family kill at 1.69 turns of a 10.6 g weight (1.03 x its static count) unwound after the
+    # kill: the margin refuses it
+    lab = CFG.replace(weight={"mass_kg": 0.0106})
+    assert capstan_turns(0.233, 0.0106, 0.3) < 1.69 < PerchCheckSettings.from_config(lab).wraps_min
     assert capstan_turns(0.233, 0.01, 0.3) == pytest.approx(math.log(23.3) / (2 * math.pi * 0.3))
     assert capstan_turns(0.01, 0.02, 0.3) == 0.0 and capstan_turns(0.233, 0.01, 0.0) == math.inf
     t = D.perch_wrap_window_s + D.perch_agree_s + DT
     few = fly(check(), 0.0, t, wraps=lambda _t: 1.5)
-    assert not few.confirmed and not few.wraps_steady and "wraps 1.50 (at least 1.67)" in few.disagreement()
-    assert fly(check(), 0.0, t, wraps=lambda _t: 1.7).confirmed
+    assert not few.confirmed and not few.wraps_steady and "wraps 1.50 (at least 1.79)" in few.disagreement()
+    assert not fly(check(), 0.0, t, wraps=lambda _t: 1.75).confirmed  # above the static count, in the margin
+    assert fly(check(), 0.0, t, wraps=lambda _t: 1.8).confirmed
 
 
 def _load_test_with_a_swing(peak_mps: float, for_s: float):
