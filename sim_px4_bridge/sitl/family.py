@@ -29,7 +29,10 @@ draw the same family.
 Writes ``<out>/table.md`` (a row a mission: the drawn values, the class of its end as
 ``sim_px4_bridge.sitl.batch.classify``, the stack's verdict, hanging by the ground truth, wraps,
 the largest tracking error, the outcome in the stack's words) and ``<out>/summary.json``; the last
-line is ``missions=<n> perched=<p> hanging_truth=<h> safe=<s> false_perches=<f> unsafe=<u>``.
+line is ``missions=<n> perched=<p> hanging_truth=<h> safe=<s> false_perches=<f> unsafe=<u>
+max_approach_setpoint_step_m=<m> perched_by_definition=<k>`` (``k``: the perched missions whose
+ground truth also passes the perch definition, ``sim_px4_bridge.perch``: nothing fouled, the hull
+clear; the others and why are ``summary.json``'s ``perched_off_definition``).
 Exit 1 if any mission was a false perch or unsafe.
 """
 
@@ -232,15 +235,20 @@ def main(argv: list[str] | None = None) -> int:
     counts = {c: sum(r["class"] == c for r in rows) for c in CLASSES}
     hanging = sum(r["hanging_truth"] is True for r in rows)
     failures = {f"mission {r['mission']}": r["outcome"] for r in rows if r["class"] != "perched"}
+    # a perch the stack and the ground truth agree on can still fail the perch definition (a
+    # weight that hit the drone on its way round the bar): counted apart, never hidden in perched
+    off_definition = {f"mission {r['mission']}": r["definition_failed"] for r in rows
+                      if r["class"] == "perched" and r["by_definition"] is not True}
+    by_definition = sum(r["class"] == "perched" and r["by_definition"] is True for r in rows)
     steps = [r["max_approach_setpoint_step_m"] for r in rows if r["max_approach_setpoint_step_m"] is not None]
     cmd = command_line("sim-mission-family", list(argv if argv is not None else sys.argv[1:]))
     base_name = str(fam.config.relative_to(REPO)) if fam.config.is_relative_to(REPO) else str(fam.config)
     summary = {"command": cmd, "ranges": {k: [lo, hi] for k, lo, hi in fam.ranges}, "base": base_name,
-               "missions": len(rows), **counts, "hanging_truth": hanging,
+               "missions": len(rows), **counts, "hanging_truth": hanging, "perched_by_definition": by_definition,
                "perched_rate": counts["perched"] / len(rows),
                # the approach's setpoints over every mission: a learned path is flown as it is
                "max_approach_setpoint_step_m": max(steps) if steps else None,
-               "why_not_perched": failures, "rows": rows}
+               "why_not_perched": failures, "perched_off_definition": off_definition, "rows": rows}
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
@@ -248,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
     lines = _table(rows, keys)
     tail = (f"missions={len(rows)} perched={counts['perched']} hanging_truth={hanging} safe={counts['safe']} "
             f"false_perches={counts['FALSE PERCH']} unsafe={counts['unsafe']} "
-            f"max_approach_setpoint_step_m={_fmt(summary['max_approach_setpoint_step_m'], 4)}")
+            f"max_approach_setpoint_step_m={_fmt(summary['max_approach_setpoint_step_m'], 4)} "
+            f"perched_by_definition={by_definition}")
     (out / "table.md").write_text(f"Made by `{summary['command']}`.\n\n" + "\n".join(lines) + f"\n\n{tail}\n")
     print(tail)
     return 1 if counts["FALSE PERCH"] + counts["unsafe"] else 0

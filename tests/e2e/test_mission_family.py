@@ -47,5 +47,10 @@ def test_a_two_mission_family_flies_and_reports_each_mission(tmp_path):
     # the approach's setpoints, as each mission's flight log has them: a path, at most 0.2 m a step
     steps = [row["max_approach_setpoint_step_m"] for row in s["rows"]]
     assert all(x is not None and 0.0 < x <= 0.2 for x in steps) and s["max_approach_setpoint_step_m"] == max(steps)
+    # the perch definition counted apart from the stack's perch: every perched row that fails it is named
+    assert s["perched_by_definition"] == sum(row["class"] == "perched" and row["by_definition"] is True for row in s["rows"])
+    assert len(s["perched_off_definition"]) == s["perched"] - s["perched_by_definition"]
     table = (out / "table.md").read_text()
-    assert table.count("\n| ") >= 3 and r.stdout.strip().splitlines()[-1].startswith("missions=2 perched=")
+    last = r.stdout.strip().splitlines()[-1]
+    assert table.count("\n| ") >= 3 and last.startswith("missions=2 perched=")
+    assert last.endswith(f"perched_by_definition={s['perched_by_definition']}")
