@@ -239,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     # weight that hit the drone on its way round the bar): counted apart, never hidden in perched
     off_definition = {f"mission {r['mission']}": r["definition_failed"] for r in rows
                       if r["class"] == "perched" and r["by_definition"] is not True}
-    by_definition = sum(r["class"] == "perched" and r["by_definition"] is True for r in rows)
+    by_definition = counts["perched"] - len(off_definition)
     steps = [r["max_approach_setpoint_step_m"] for r in rows if r["max_approach_setpoint_step_m"] is not None]
     cmd = command_line("sim-mission-family", list(argv if argv is not None else sys.argv[1:]))
     base_name = str(fam.config.relative_to(REPO)) if fam.config.is_relative_to(REPO) else str(fam.config)

@@ -91,8 +91,8 @@ def descent_outcome(world: PerchingWorld, yaw: float,
     ds.start(t_phase)
     dc = cfg.descent
     period = 1.0 / cfg.approach.setpoint_hz
-    budget = (dc.timeout_s + max(dc.perch_confirm_timeout_s, dc.perch_confirm_hover_timeout_s) + dc.load_test_ramp_s + dc.load_test_hold_s
-              + dc.load_test_settle_s + 1.0)
+    confirm_s = max(dc.perch_confirm_timeout_s, dc.perch_confirm_hover_timeout_s)  # either window of confirm_window
+    budget = dc.timeout_s + confirm_s + dc.load_test_ramp_s + dc.load_test_hold_s + dc.load_test_settle_s + 1.0
     next_t = s.t
     why = f"no kill within {budget:.1f} s"
     while s.t - t_phase < budget:

@@ -75,7 +75,7 @@ def confirm_window(descent, held_fraction: float) -> float:
     end as a short tether's descent begins) leaves a swinging vehicle that its damping stills in
     seconds, not in 1.5 (``perch_confirm_hover_timeout_s``). ``descent``: the config's ``[descent]``."""
     if held_fraction > descent.still_thrust_fraction:
-        return max(descent.perch_confirm_timeout_s, descent.perch_confirm_hover_timeout_s)
+        return descent.perch_confirm_hover_timeout_s
     return descent.perch_confirm_timeout_s
 
 

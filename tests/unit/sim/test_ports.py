@@ -31,12 +31,19 @@ def test_a_taken_port_is_not_handed_out(monkeypatch):
     taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     taken.bind(("127.0.0.1", 0))
     port = taken.getsockname()[1]
-    draws = iter([port, port, port + 1 if port + 1 < 65536 else port - 1])
+    import random
+
     import sim_px4_bridge.sitl.ports as ports_mod
+    real, calls = random.Random(0), []
+
+    def draw(lo, hi):  # the taken port twice, then ordinary draws
+        calls.append(lo)
+        return port if len(calls) <= 2 else real.randrange(lo, hi)
+
     monkeypatch.setattr(ports_mod, "unassigned_port_range", lambda: (1024, 65536))
-    monkeypatch.setattr(ports_mod._RNG, "randrange", lambda lo, hi: next(draws))
+    monkeypatch.setattr(ports_mod._RNG, "randrange", draw)
     try:
-        assert free_ports(1) != [port]
+        assert free_ports(1) != [port] and len(calls) >= 3
     finally:
         taken.close()
 
