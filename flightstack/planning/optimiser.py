@@ -39,6 +39,7 @@ from typing import Sequence
 
 import numpy as np
 from flightstack.core.px4_params import params_for
+from flightstack.core.waypoint_step import path_feedforward
 from flightstack.planning.cubic_spline import CubicSpline
 
 
@@ -102,6 +103,9 @@ class Trajectory:
     crossing_point: tuple[float, float, float] | None
     crossing_speed: float | None
     crossing_time: float | None
+    #: a path that came timed (``timed_path``): its interval, and ``setpoint`` commands it as the
+    #: env does, each waypoint through the interval before it; None: an optimised spline
+    held_interval_s: float | None = None
 
     @property
     def duration(self) -> float:
@@ -150,6 +154,44 @@ class Trajectory:
         i = int(np.searchsorted(g, t)) - 1
         w = (t - g[i]) / (g[i + 1] - g[i])
         return self.grid_acc[i] * (1 - w) + self.grid_acc[i + 1] * w
+
+    def setpoint(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, velocity, acceleration) to command at time ``t``: what PX4 is sent.
+
+        An optimised spline: the path's own point at ``t`` (``sample``, ``acceleration``). A timed
+        path (``held_interval_s``): through interval k, ``[k dt, (k+1) dt)``, waypoint k+1 with
+        the velocity and acceleration of the step to it (``waypoint_step.path_feedforward``),
+        exactly what ``PerchingEnv`` and the closed loop command. Why not the interpolated path:
+        the policy learnt its path for a vehicle chasing each next waypoint; sampled at ``t``
+        instead, the setpoint is up to one interval behind and smoothed, PX4 flies another
+        vehicle, and the bundled policy's cord fouled the drone in every nominal mission flown
+        that way (docs/missions.md, "How the open loop flies the path"). After the path: its end,
+        at rest."""
+        if self.held_interval_s is None:
+            p, v = self.sample(t)
+            return p, v, self.acceleration(t)
+        k = self._held_index(t)
+        if k == 0 or k >= len(self.waypoints):
+            return self.grid_pos[min(k, len(self.waypoints) - 1)].copy(), np.zeros(3), np.zeros(3)
+        return self.grid_pos[k].copy(), self.grid_vel[k].copy(), self.grid_acc[k].copy()
+
+    def _held_index(self, t: float) -> int:
+        """The waypoint a timed path commands at ``t``: k + 1 through ``[k dt, (k+1) dt)``, 0
+        before the start. A time within a microsecond of a boundary counts as past it, so a
+        control step that falls on one (50 Hz steps meet 20 Hz waypoints every 0.1 s) commands
+        the next waypoint, as the env does at that instant, whatever the float rounding of ``t``."""
+        if t < 0.0:
+            return 0
+        return int(math.floor(t / self.held_interval_s + 1e-6)) + 1
+
+    def commanded_time(self, t: float) -> float:
+        """The path time of what ``setpoint`` commands at ``t``: ``t`` on a spline; on a timed
+        path the time of the waypoint commanded (one interval ahead at most), at most the end.
+        The tracking check measures the vehicle against the path up to there, as the env's and
+        the closed loop's check measure it against the commanded path up to the waypoint flown to."""
+        if self.held_interval_s is None:
+            return t
+        return min(self._held_index(t) * self.held_interval_s, self.duration)
 
     def summary(self) -> dict:
         return {
@@ -230,8 +272,11 @@ def timed_path(waypoints: Sequence[Sequence[float]], interval_s: float,
                branch_point: Sequence[float] | None = None, branch_axis: Sequence[float] | None = None) -> Trajectory:
     """A path that comes with its timing, one waypoint per ``interval_s`` (an ``"offset"`` policy's:
     its steps are bounded in length and change, ``flightstack.core.waypoint_step``), as a
-    ``Trajectory``: the waypoints are the grid, velocity and acceleration the path's own (the
-    feed-forward the env flew). Nothing is re-timed; the flight volume is checked."""
+    ``Trajectory``: the waypoints are the grid, and each waypoint's velocity and acceleration are
+    the feed-forward the env sends with it (``waypoint_step.path_feedforward``: the step to it over
+    the interval, the step's change over the interval squared; the start at rest), which
+    ``Trajectory.setpoint`` commands through the interval before it. Nothing is re-timed; the
+    flight volume is checked."""
     P = np.asarray(waypoints, dtype=float)
     if P.ndim != 2 or P.shape[1] != 3 or len(P) < 2 or not np.all(np.isfinite(P)):
         raise OptimiserError(f"a timed path needs two or more finite (x, y, z) waypoints, got shape {P.shape}")
@@ -239,13 +284,16 @@ def timed_path(waypoints: Sequence[Sequence[float]], interval_s: float,
     dt = float(interval_s)
     t = dt * np.arange(len(P))
     steps = np.diff(P, axis=0)
-    vel = np.vstack([steps / dt, np.zeros((1, 3))])  # the step toward waypoint k+1 is flown from k; at rest at the end
-    vel[1:-1] = (steps[:-1] + steps[1:]) / (2.0 * dt)  # central at the inner waypoints
-    vel[0] = 0.0  # it starts at rest
-    acc = np.gradient(vel, dt, axis=0)
+    # row k: the feed-forward commanded with waypoint k, the step to it and its change (the start at rest)
+    vel, acc = np.zeros_like(P), np.zeros_like(P)
+    prev = np.zeros(3)
+    for k, step in enumerate(steps, start=1):
+        v, a = path_feedforward(step, prev, dt)
+        vel[k], acc[k] = v, a
+        prev = step
     length = float(np.sum(np.linalg.norm(steps, axis=1)))
     cross_pt, cross_v, cross_t = _crossing(P, np.linalg.norm(vel, axis=1), t, branch_point, branch_axis)
-    return Trajectory(P, vel, t, P, vel, acc, t, length, cross_pt, cross_v, cross_t)
+    return Trajectory(P, vel, t, P, vel, acc, t, length, cross_pt, cross_v, cross_t, held_interval_s=dt)
 
 
 def optimise(waypoints: Sequence[Sequence[float]], limits: Limits, flight_volume: tuple[Sequence[float], Sequence[float]] | None = None,

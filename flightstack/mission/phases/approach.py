@@ -4,8 +4,10 @@ Both stream PATH setpoints from FOLLOW_PATH on, under the full health check of
 ``health_checks.assess`` on both mocap bodies with offboard required, and end with PATH_DONE,
 after which the wrapping phase holds position:
 
-* ``OpenLoopApproach``: the optimiser-timed path (``flightstack.planning.planner``), sampled at the
-  step's time with its acceleration as feed-forward; the tracking error allows PX4's lag along
+* ``OpenLoopApproach``: the planned path (``flightstack.planning.planner``) commanded as
+  ``Trajectory.setpoint`` says (an optimised spline sampled at the step's time with its
+  acceleration as feed-forward; a policy's timed path as the env flies it, each waypoint through
+  the interval before it with its step's feed-forward); the tracking error allows PX4's lag along
   the path, and its limit allows the cord's pull once the cord is over the bar
   (``health_checks.approach_tracking_limit``, in both modes). Done when the wraps reach the target, as in closed loop (the rest of the path would
   only wind the cord on: the hold is where the drone stops braking), or when the path's duration
@@ -55,16 +57,17 @@ class OpenLoopApproach:
         self.t0 = now
 
     def setpoint(self, now: float, hold: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """(position, velocity, acceleration feed-forward) on the path at ``now``."""
-        p, v = self.trajectory.sample(now - self.t0)
-        return p, v, self.trajectory.acceleration(now - self.t0)
+        """(position, velocity, acceleration feed-forward) to command at ``now``
+        (``Trajectory.setpoint``: a policy's timed path as the env flies it)."""
+        return self.trajectory.setpoint(now - self.t0)
 
     def update(self, inp: StepInputs) -> PhaseOutput:
         tr = self.trajectory
         t = inp.now - self.t0
-        p, _ = tr.sample(t)
+        t_cmd = tr.commanded_time(t)  # the path up to what is commanded now (a timed path's next waypoint)
+        p, _ = tr.sample(t_cmd)
         a = self.cfg.approach
-        v = assess(inp, a, _BOTH, True, p, PathWindow(tr, t, a.tracking_lag_s),
+        v = assess(inp, a, _BOTH, True, p, PathWindow(tr, t_cmd, a.tracking_lag_s),
                    tracking_limit_m=approach_tracking_limit(self.cfg, inp.wraps))
         if v.problem:
             return PhaseOutput(Event.HEALTH_FAILED, v.problem, observed=v.observed)

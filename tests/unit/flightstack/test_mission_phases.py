@@ -210,6 +210,26 @@ def test_open_loop_flies_the_path_then_holds_at_its_end():
     assert np.array_equal(out.then_hold_at, END)
 
 
+def test_open_loop_commands_a_timed_path_one_waypoint_ahead_and_tracks_against_it():
+    """A policy's timed path: the setpoint is ``Trajectory.setpoint`` (the next waypoint with its
+    step's feed-forward), and the tracking check measures the drone against the path up to that
+    waypoint: a drone at the commanded waypoint is on the path, one 0.25 s behind it within PX4's
+    lag allowance, one 0.7 m off it fails."""
+    from flightstack.planning.optimiser import timed_path
+
+    wps = np.array([[2.0 - 0.1 * k, 0.0, 3.15] for k in range(21)])
+    tr = timed_path(wps, 0.05)
+    ap = OpenLoopApproach(CFG, tr)
+    ap.begin(10.0)
+    p, v, acc = ap.setpoint(10.0 + 0.51, START)
+    assert np.array_equal(p, wps[11]) and np.allclose(v, (-2.0, 0.0, 0.0)) and np.allclose(acc, 0.0)
+    assert ap.update(inputs(10.51, drone=est(wps[11]))).observed.tracking_error_m == pytest.approx(0.0, abs=1e-9)
+    behind = ap.update(inputs(10.51, drone=est(wps[6])))  # 0.25 s behind what is commanded
+    assert behind.event is None and behind.observed.tracking_error_m <= 0.03  # the window's 16 samples
+    off = ap.update(inputs(10.51, drone=est(wps[11] + (0.0, 0.7, 0.0))))
+    assert off.event is Event.HEALTH_FAILED and "tracking error 0.700 m" in off.reason
+
+
 def test_open_loop_off_the_path_fails_health():
     ap = OpenLoopApproach(CFG, TR)
     ap.begin(0.0)

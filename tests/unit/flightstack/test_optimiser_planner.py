@@ -74,6 +74,39 @@ def test_an_offset_rollout_steps_the_previous_waypoint_and_comes_timed():
         rollout(lambda o: np.array([np.nan, 0.0, 0.0]), (2.0, 0.0, 3.15), 5, 60, VOL, lim, box)
 
 
+def test_a_timed_path_is_commanded_as_the_env_flies_it():
+    """Through interval k the setpoint is waypoint k+1 with the feed-forward of the step to it
+    (``path_feedforward``: the env's ``_fly_action``), also on a control step that falls on a
+    boundary with the float rounding of summed 20 ms steps; at rest before the start and after
+    the end. The tracking check's path time is the commanded waypoint's."""
+    from flightstack.core.waypoint_step import StepLimits, next_waypoint, path_feedforward
+    from flightstack.planning.optimiser import timed_path
+
+    lim = StepLimits(0.2, 9.8, 0.05)
+    box = (CFG.training.action_min_m, CFG.training.action_max_m)
+    wps, steps, ffs = [np.array([2.0, 0.0, 3.15])], [np.zeros(3)], [None]
+    for k in range(20):  # the env's own rule, step by step
+        wp, step = next_waypoint((-1.0, 0.3 * np.sin(k), -0.2), wps[-1], steps[-1], lim, *box)
+        ffs.append(path_feedforward(step, steps[-1], lim.interval_s))
+        wps.append(np.array(wp))
+        steps.append(np.array(step))
+    tr = timed_path(np.array(wps), lim.interval_s, VOL)
+    t = 0.0
+    for tick in range(50):  # 1 s of 50 Hz control steps, t summed as the mission's clock sums it
+        k = int(round(tick * 0.02 * 1e6)) // 50_000  # the interval the tick is in, in exact integers
+        p, v, a = tr.setpoint(t)
+        if k + 1 < len(wps):
+            assert np.array_equal(p, wps[k + 1]), (tick, t, k)
+            assert np.allclose(v, ffs[k + 1][0]) and np.allclose(a, ffs[k + 1][1]), (tick, k)
+            assert tr.commanded_time(t) == pytest.approx((k + 1) * lim.interval_s)
+        else:
+            assert np.array_equal(p, wps[-1]) and not v.any() and not a.any()
+        t += 0.02
+    p, v, a = tr.setpoint(-0.01)
+    assert np.array_equal(p, wps[0]) and not v.any() and not a.any()
+    assert tr.commanded_time(5.0) == tr.duration
+
+
 def test_the_closed_loop_plan_checks_the_action_box_not_the_optimisers_window():
     """A start 1.2 m from the branch: the open-loop plan's speed window cannot be met, but a
     closed loop flies the policy's waypoints one per interval, so its preflight accepts it; a
