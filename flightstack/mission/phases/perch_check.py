@@ -19,7 +19,9 @@ once, and the check disarms only when **all** of them agree, continuously, for `
   the tether reaches (``reach_m``).
 * **wraps steady**: at least the descent's wrap need, and within ``wrap_drift_turns`` (highest
   less lowest) over the last ``wrap_window_s``: the live count swings with the vehicle (+-0.2 turn
-  in the measured hangs); a slipping or still winding wrap moves by a turn. And not unwound: at
+  in the measured hangs); a slipping or still winding wrap moves by a turn (in a load test a
+  count that only rose, a turn more round the bar, is settling, not a failure: ``winding_on``
+  below). And not unwound: at
   most ``unwound_max_turns`` below the highest count since the descent began. A wrap that slides
   slowly under the swinging vehicle looks steady over any short window, yet one that has given
   back a turn is unwinding, and the kill's last share of the load finishes it (measured: the one
@@ -175,6 +177,9 @@ class PerchSignals:
     wraps_need: float = 0.0  # the turns the check asks for (the descent's need, at least the capstan count)
     speed_mps: float = 0.0  # the swing's (``descent.swing_velocity``)
     still: bool = True  # not swinging
+    #: the count unsteady only because it rose: at least the need, at most half the drift limit
+    #: below the window's highest, not unwound (``only_settling``)
+    winding_on: bool = False
 
     @property
     def _holds(self) -> bool:
@@ -188,10 +193,20 @@ class PerchSignals:
 
     @property
     def only_settling(self) -> bool:
-        """The cord carries the vehicle, taut, steady and not unwound, but it is letting out length
-        (the load test's bedding in, or a slide) or the vehicle still swings (the test's falling
-        thrust started it): no kill yet, and no failure while it lasts no longer than the settle."""
-        return self._holds and not (self.holding_length and self.still)
+        """The cord carries the vehicle, taut and not unwound, but it is letting out length (the
+        load test's bedding in, or a slide), the vehicle still swings (the test's falling thrust
+        started it), or the count is winding on: no kill yet, and no failure while it lasts no
+        longer than the settle.
+
+        Why winding on settles: a weight resting on the bar as the thrust comes down flips over
+        it once the cord takes the vehicle, and the count rises by a turn at once (the nominal
+        mission's seed 2: 3.0 to 3.9 turns at 0 T_hover, the vehicle then hanging on the tighter
+        wrap). The rise keeps the count's window a turn wide for the window's length, which, read
+        as unsteady, would refuse the kill of a cord holding tighter than before; a count that falls
+        back from the window's highest (a slide, or a weight swinging round and back) is no rise
+        and still fails."""
+        held = self.taut and self.not_falling and self.below_branch and self.fresh
+        return held and (self.wraps_steady or self.winding_on) and not self.agree
 
     def disagreement(self) -> str:
         """The signals that say no, with their values (empty if none)."""
@@ -221,7 +236,7 @@ class PerchSignals:
                 "distance_m": self.distance_m, "wrap_drift": self.wrap_drift, "unwound": self.unwound, "payout_m": self.payout_m,
                 "latency_s": self.latency_s,
                 "taut": self.taut, "not_falling": self.not_falling, "below_branch": self.below_branch, "holding_length": self.holding_length,
-                "wraps_steady": self.wraps_steady, "fresh": self.fresh, "speed_mps": self.speed_mps, "still": self.still, "agree_for_s": self.agree_for_s,
+                "wraps_steady": self.wraps_steady, "winding_on": self.winding_on, "fresh": self.fresh, "speed_mps": self.speed_mps, "still": self.still, "agree_for_s": self.agree_for_s,
                 "confirmed": self.confirmed}
 
 
@@ -253,7 +268,9 @@ class PerchCheck:
         s = self.s
         vz = float(drone.velocity[2])
         az = self._slope(self._vz, now, vz, s.accel_window_s)
-        drift = self._range(self._wraps, now, wraps, s.wrap_window_s)
+        h = self._window(self._wraps, now, wraps, s.wrap_window_s)
+        drift = None if h is None else max(v for _, v in h) - min(v for _, v in h)
+        fall = None if h is None else max(v for _, v in h) - wraps
         tension = None if az is None else vertical_tether_pull(self.mass_kg, self.g, az, thrust_n, tilt)
         height = float(self.branch.radial(drone.position)[2])  # above the axis (the radial's vertical part)
         dist = self.branch.distance_to(drone.position)
@@ -268,6 +285,8 @@ class PerchCheck:
         need = max(wraps_need, s.wraps_min)
         steady = (wraps >= need and drift is not None and abs(drift) <= s.wrap_drift_turns
                   and unwound <= s.unwound_max_turns)
+        winding_on = (not steady and wraps >= need and drift is not None and fall is not None
+                      and fall <= 0.5 * s.wrap_drift_turns and unwound <= s.unwound_max_turns)
         fresh = latency_s is not None and latency_s <= s.latency_max_s
         speed = math.sqrt(sum(c * c for c in swing_velocity(self.branch, drone.position, drone.velocity)))
         still = speed <= s.still_speed_max_mps
@@ -279,7 +298,8 @@ class PerchCheck:
         held = 0.0 if self._agree_since is None else now - self._agree_since
         return PerchSignals(tension, vz, height, dist, wraps, drift, unwound, payout, latency_s, taut, not_falling,
                             below, holding, steady, fresh, held, agree and held >= s.agree_s - 1e-9,
-                            payout_window_s=s.wrap_window_s, wraps_need=need, speed_mps=speed, still=still)
+                            payout_window_s=s.wrap_window_s, wraps_need=need, speed_mps=speed, still=still,
+                            winding_on=winding_on)
 
     @staticmethod
     def _window(hist: deque, now: float, value: float, window: float) -> deque | None:
@@ -304,9 +324,3 @@ class PerchCheck:
         """The lowest value over the last ``window`` s (None until the window is covered)."""
         h = cls._window(hist, now, value, window)
         return None if h is None else min(v for _, v in h)
-
-    @classmethod
-    def _range(cls, hist: deque, now: float, value: float, window: float) -> float | None:
-        """Highest less lowest value over the last ``window`` s (None until the window is covered)."""
-        h = cls._window(hist, now, value, window)
-        return None if h is None else max(v for _, v in h) - min(v for _, v in h)

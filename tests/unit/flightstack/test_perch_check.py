@@ -246,6 +246,43 @@ def test_a_cord_that_gives_back_turns_in_the_load_test_is_no_bedding_in():
     assert out.event is Event.HEALTH_FAILED and "below their peak" in out.reason and "still" not in out.reason
 
 
+def _load_test_with_a_count(jump_at: float, wraps) -> list:
+    """A descent held still below the bar whose wrap count is ``wraps(u)``, ``u`` the time since
+    ``jump_at`` s into the load test (0 before): its events."""
+    ds = descent()
+    events = []
+    for t in np.arange(0.0, 16.0, DT):
+        u = None if ds.test_t0 is None else t - ds.test_t0 - jump_at
+        o = step(ds, t, HANG, wraps=2.0 if u is None or u < 0.0 else wraps(u))
+        events.append((t, o, ds.test_t0))
+        if o.event is not None:
+            break
+    return events
+
+
+def test_a_count_that_winds_on_a_turn_in_the_load_test_settles_and_is_killed_after_a_full_hold():
+    """The weight resting on the bar flips over it as the thrust comes down: the count rises a
+    turn at once and stays there. Settling, not a failure: the kill comes once the count's window
+    is steady again and the hold has run in full."""
+    jump = D.load_test_ramp_s - 0.2
+    events = _load_test_with_a_count(jump, lambda u: 3.0)
+    t, out, t0 = events[-1]
+    assert out.event is Event.DESCENT_DONE and "load test: the tether carried it" in out.reason
+    assert t >= t0 + jump + D.perch_wrap_window_s + D.load_test_hold_s - 2 * DT
+    winding = [o.log[0][1]["perch"]["winding_on"] for tt, o, _ in events if o.log and tt > t0 + jump]
+    assert winding[0] is True and winding[-1] is False
+
+
+def test_a_count_that_rises_and_falls_back_in_the_load_test_is_a_failure():
+    """A turn up and back down within the window (a weight swinging round the bar and back): the
+    count fell from the window's highest, no rise: the load test fails at once."""
+    jump = D.load_test_ramp_s - 0.2
+    events = _load_test_with_a_count(jump, lambda u: 3.0 if u < 0.3 else 2.0)
+    t, out, t0 = events[-1]
+    assert out.event is Event.HEALTH_FAILED and out.reason.startswith("load test failed")
+    assert "turns apart" in out.reason and t < t0 + jump + 0.3 + 2 * DT + 0.05
+
+
 def test_no_kill_when_the_law_ends_on_a_fall_then_a_hold():
     ds = descent()
     fall = BP + np.array([0.2, 0.0, 0.15])  # inside the clearance, above the bar
