@@ -20,7 +20,7 @@ Prints a row per flight, then the line ``peak_load_mg=<lo>..<hi> median=<m> rigi
 pivot formula's> kill_turns=<lo>..<hi> held=<k>/<n> weight_axis_m=<lo>..<hi> (the weight's distance
 from the axis at the kill) capstan_turns_static=<t> capstan_turns_at_median_peak=<t>``.
 
-    python experiments/kill_load.py [--speeds 1.15 1.2 1.25] [--policy policies/sacfd_AA-_path_nominal_s0.onnx]
+    python experiments/kill_load.py [--speeds 1.15 1.2 1.25] [--policy POLICY.onnx (default: the bundled policy)]
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from flightstack.mission.phases.perch_check import capstan_turns
 from flightstack.planning import planner
 from flightstack.planning.optimiser import Limits, optimise, timed_path
 from flightstack.planning.policy import load_policy
+from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
 from sim_px4_bridge.training import demos
 from sim_px4_bridge.world.perching_world import PerchingWorld, WorldState
 
@@ -63,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default=str(NOMINAL_CONFIG))
     ap.add_argument("--speeds", type=float, nargs="+", default=[1.15, 1.2, 1.25])
-    ap.add_argument("--policy", default="policies/sacfd_AA-_path_nominal_s0.onnx")
+    ap.add_argument("--policy", default=BUNDLED_POLICY)
     a = ap.parse_args(argv)
     cfg = mission_config(a.config, {})
     vol = (cfg.flight_volume.min_m, cfg.flight_volume.max_m)

@@ -108,8 +108,7 @@ def fly(world: PerchingWorld, cfg, tr) -> dict:
         t = s.t - t0
         if t > tr.duration + END_HOLD_S or s.diverged:
             break
-        p, v = tr.sample(t)
-        a = tr.acceleration(t) if t < tr.duration else np.zeros(3)
+        p, v, a = tr.setpoint(t)  # the stack's own command (a timed path as the env flies it)
         world.set_target(PositionTarget(position=tuple(p), velocity=tuple(v), acceleration=tuple(a), yaw=yaw))
         s = world.step()
         collided = collided or s.drone_contact

@@ -172,6 +172,11 @@ class PerchingEnv(gym.Env):
             self.reset(seed=seed)
 
     # ---- helpers --------------------------------------------------------------------------
+    @property
+    def episode_start(self) -> np.ndarray:
+        """Where this episode's drone started (the path's first point)."""
+        return self._start.copy()
+
     def action_to_waypoint(self, action: np.ndarray) -> np.ndarray:
         """The waypoint ``action`` makes now: with ``"offset"`` the previous waypoint plus the
         bounded step (``flightstack.core.waypoint_step``), held inside the box (a geofence: a

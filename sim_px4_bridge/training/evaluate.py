@@ -20,6 +20,13 @@ tracking_lag_s``, which aborts a mission above ``tracking_error_max_m``) and
 
 Policies: an SB3 zip (SAC/SACfD), an ONNX file (the flight stack's own loader) or ``random``
 (``policies.load_policy``).
+
+``--open-loop``: each episode flown as the flight stack's open loop flies it (``open_loop``): the
+policy rolled out from the episode's start on its own path before the first step (the flight
+stack's rollout, ``flightstack.planning.planner.rollout``: the previous waypoint as the position,
+no wraps), and the env handed those actions in turn, whatever it observes. The env commands each
+waypoint as the open-loop mission does (``Trajectory.setpoint``), so this is the main job's
+approach from random starts, for a path (offset) policy.
 """
 
 from __future__ import annotations
@@ -77,13 +84,51 @@ def episode_row(ep: Episode, interval_s: float) -> dict[str, Any]:
             "max_tracking_error_m": err, "max_waypoint_lag_m": lag, **{k: info[k] for k in CRITERIA}}
 
 
+def open_loop(predict: Predict, env: Any) -> Predict:
+    """``predict`` flown open loop in ``env`` (a ``PerchingEnv`` with the offset action): at an
+    episode's first step (progress 0) the policy is rolled out from the episode's start by the
+    flight stack's own rollout, its actions recorded; each step then gets the next of them, the
+    observation ignored. Why the stack's rollout and not a copy: it is what the main job flies
+    (``planner.make_plan``), so an env episode and an open-loop mission from the same start fly
+    one path. A rollout the stack would refuse (a waypoint outside the flight volume) raises its
+    ``PlanError``."""
+    from flightstack.planning.planner import rollout as plan_rollout
+
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    if not base.offset_action:
+        raise ValueError("open loop: the policy's action is a place in the box, not a path step: "
+                         "the open loop times such a path with the velocity optimiser, which the env does not fly")
+    actions: list[np.ndarray] = []
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        k = int(round(float(obs[4]) * base.max_steps))  # the progress term: the step's index
+        if k == 0:
+            actions.clear()
+
+            def record(o: np.ndarray) -> np.ndarray:
+                a = np.asarray(predict(np.asarray(o, dtype=np.float32)), dtype=np.float64).reshape(-1)
+                actions.append(a)
+                return a
+
+            fv = base.config.flight_volume
+            plan_rollout(record, base.episode_start, base.max_steps + 1, base.max_steps, (fv.min_m, fv.max_m),
+                         base.step_limits, (base.act_lo, base.act_hi), base.observation_mode,
+                         float(base.world.config.tether.length_m))
+        return np.asarray(actions[k] if k < len(actions) else np.zeros(3), dtype=np.float32)
+
+    return act
+
+
 def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: Any = None,
-             random_start: bool = True, env: Any = None) -> dict[str, Any]:
-    """Run ``episodes`` deterministic episodes; per-episode results and the rates."""
+             random_start: bool = True, env: Any = None, open_loop_flight: bool = False) -> dict[str, Any]:
+    """Run ``episodes`` deterministic episodes; per-episode results and the rates. With
+    ``open_loop_flight`` each is flown as the stack's open loop (``open_loop``)."""
     own = env is None
     if own:
         env = PerchingEnv(config, training_overrides={"randomise_start": random_start, "check_descent": True})
     base = env.unwrapped if hasattr(env, "unwrapped") else env
+    if open_loop_flight:
+        predict = open_loop(predict, env)
     rows = [episode_row(rollout(env, predict, seed=seed + k), base.interval) for k in range(episodes)]
     if own:
         env.close()
@@ -94,7 +139,8 @@ def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: Any = 
             "max_waypoint_step_m": max(r["max_waypoint_step_m"] for r in rows),
             "max_implied_accel_mps2": max(r["max_implied_accel_mps2"] for r in rows),
             "max_tracking_error_m": max(r["max_tracking_error_m"] for r in rows),
-            "max_waypoint_lag_m": max(r["max_waypoint_lag_m"] for r in rows), "episodes": n, "seed": seed, "random_start": random_start, "per_episode": rows}
+            "max_waypoint_lag_m": max(r["max_waypoint_lag_m"] for r in rows), "episodes": n, "seed": seed, "random_start": random_start,
+            "open_loop": open_loop_flight, "per_episode": rows}
 
 
 def _positive_int(text: str) -> int:
@@ -117,6 +163,9 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--config", default=None)
     ap.add_argument("--nominal-start", action="store_true", help="every episode from the nominal start")
+    ap.add_argument("--open-loop", action="store_true",
+                    help="fly each episode as the flight stack's open loop: the policy rolled out from the start, "
+                         "its actions played whatever the env observes (a path policy)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="change a mission-config value (repeatable), as perch-train --set")
     a = ap.parse_args(argv)
@@ -153,7 +202,11 @@ def _main(argv: list[str] | None = None) -> int:
         print(f"perch-eval: --policy {a.policy}: not a policy for this mission ({type(exc).__name__}: {exc})".replace("\n", " "),
               file=sys.stderr)
         return 2
-    res = evaluate(predict, a.episodes, a.seed, cfg, not a.nominal_start)
+    try:
+        res = evaluate(predict, a.episodes, a.seed, cfg, not a.nominal_start, open_loop_flight=a.open_loop)
+    except ValueError as exc:  # an open loop the policy cannot fly (a box action), or a rollout the stack refuses
+        print(f"perch-eval: --policy {a.policy}: {exc}", file=sys.stderr)
+        return 2
     for r in res["per_episode"]:
         print(f"episode seed={r['seed']} start={r['start']} return={r['return']:.1f} wraps={r['wraps']:.2f} "
               f"peak={r['peak_wraps']:.2f} success={r['success']} on_bar={r['on_bar']} clearance={r['clearance']} "

@@ -2,7 +2,7 @@
 
 The bundled path policy rolled out (``flightstack.planning.planner.make_plan``) and flown by the
 whole stack open loop (``sim-mission``, no flag) must move the vehicle as ``PerchingEnv`` moves it
-when the env is handed the same path as actions: the env is where the policy learnt which paths
+when the env flies the same rollout (``evaluate.open_loop``): the env is where the policy learnt which paths
 wrap without touching the vehicle, so a mission that flies the path as another vehicle would
 (the path sampled at its own time, smoothed and up to an interval behind) fouls the cord on the
 hull where the env's flight does not. Checked from the MCAP's ground truth: the drone's track over
@@ -21,7 +21,6 @@ import pytest
 
 from flightstack.app.logplot import load as load_log
 from flightstack.core.config import load_config
-from flightstack.core.waypoint_step import action_for_step
 from flightstack.planning.planner import make_plan
 from flightstack.planning.policy import load_policy
 from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
@@ -31,34 +30,35 @@ pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "mission_configs/nominal.toml"
 #: the drone's track, mission against env, over 0.2 .. 1.3 s of the approach (until the cord
-#: meets the bar): 0.013 m as the env flies it; the path sampled at its own time was 0.28 m off
-PARITY_RMSE_M = 0.05
+#: meets the bar): 0.0005 m as the env flies it; the path sampled at its own time was 0.28 m off
+PARITY_RMSE_M = 0.01
 
 
-def _env_track(waypoints: np.ndarray, policy) -> tuple[np.ndarray, np.ndarray]:
-    """(times from the approach's start, drone positions) of ``PerchingEnv`` flying ``waypoints``
-    as the actions that make them, from the nominal start, every world step."""
+def _env_track() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(times from the approach's start, drone positions, the path flown) of ``PerchingEnv``
+    flying the bundled policy open loop from the nominal start (``evaluate.open_loop``: the
+    stack's rollout, its actions played in turn), every world step, to the hand-over."""
     from sim_px4_bridge.training.env import PerchingEnv
+    from sim_px4_bridge.training.evaluate import open_loop
+    from sim_px4_bridge.training.policies import load_policy as load_predict
     from sim_px4_bridge.training.provenance import recorded_training, task_of
 
     cfg = load_config(CONFIG)
     cfg = cfg.replace(training=task_of(recorded_training(str(REPO / BUNDLED_POLICY))))
     env = PerchingEnv(cfg, training_overrides={"randomise_start": False, "check_descent": False})
-    lim = policy.contract.step_limits
-    actions, prev = [], np.zeros(3)
-    for a, b in zip(waypoints[:-1], waypoints[1:]):
-        actions.append(np.array(action_for_step(b - a, prev, lim)))
-        prev = b - a
+    act = open_loop(load_predict(str(REPO / BUNDLED_POLICY), cfg), env)
     track: list[tuple[float, np.ndarray]] = []
-    env.reset(seed=0, options={"start": waypoints[0]})
+    obs, _ = env.reset(seed=0)
+    path = [env.episode_start]
     env.world_step_hook = lambda s: track.append((s.t, np.array(s.drone_pos)))
-    for a in actions:
-        _, _, terminated, truncated, _ = env.step(a)
-        if terminated or truncated:
+    while True:
+        obs, _, terminated, truncated, info = env.step(act(obs))
+        if not info["policy_flying"] or terminated or truncated:
             break
+        path.append(np.array(info["waypoint"]))
     t0 = track[0][0] - env.world.dt
     env.close()
-    return np.array([t - t0 for t, _ in track]), np.array([p for _, p in track])
+    return np.array([t - t0 for t, _ in track]), np.array([p for _, p in track]), np.array(path)
 
 
 def test_the_open_loop_mission_moves_the_vehicle_as_the_env_does(tmp_path):
@@ -80,8 +80,9 @@ def test_the_open_loop_mission_moves_the_vehicle_as_the_env_does(tmp_path):
     gaps = [float(np.min(np.linalg.norm(plan.waypoints - p, axis=1))) for p in sps]
     assert max(gaps) < 1e-6, max(gaps)
 
-    # the drone's track against the env's, before the cord meets the bar
-    et, ep = _env_track(plan.waypoints, policy)
+    # the env flies the plan's own path, and the drone's track against the env's before the cord meets the bar
+    et, ep, env_path = _env_track()
+    assert np.array_equal(env_path, plan.waypoints[:len(env_path)]) and len(env_path) > 20
     truth = log["/truth"]
     mt = np.array([x["t"] for x in truth]) - t_approach
     mp = np.array([x["drone_pos"] for x in truth])

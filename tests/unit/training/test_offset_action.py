@@ -210,3 +210,36 @@ def test_a_change_action_env_inverts_its_demonstrations_exactly():
         assert np.allclose(info["waypoint"], target, atol=1e-6)
     assert np.allclose(e.action_output(np.ones(3)), np.full(3, e.step_limits.change_max_m))
     e.close()
+
+
+def test_perch_eval_s_open_loop_flies_the_stacks_rollout_whatever_the_env_observes(env):
+    """``evaluate.open_loop``: the actions are the flight stack's rollout's (the previous waypoint
+    as the position, no wraps), so a policy that steers by the observed position flies the
+    rollout's path, not the path it would fly on the env's observations; a box policy is refused."""
+    from flightstack.planning.planner import rollout as plan_rollout
+    from sim_px4_bridge.training.evaluate import open_loop
+
+    def steer(obs):  # toward x = 0 at the height it observes, slower as it nears: the position matters
+        return np.array([-np.clip(obs[0], 0.2, 1.0), 0.0, 0.4 * (2.9 - obs[2])])
+
+    obs, _ = env.reset(seed=0)
+    start = env.episode_start
+    fv = env.config.flight_volume
+    want = plan_rollout(steer, start, 21, env.max_steps, (fv.min_m, fv.max_m), env.step_limits,
+                        (env.act_lo, env.act_hi), env.observation_mode, float(env.config.tether.length_m))
+    act = open_loop(steer, env)
+    flown, closed = [start], [start]
+    for _ in range(20):
+        obs, _, term, trunc, info = env.step(act(obs))
+        flown.append(np.array(info["waypoint"]))
+        assert not (term or trunc)
+    assert np.allclose(np.array(flown), want)
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):
+        obs, _, _, _, info = env.step(steer(obs))
+        closed.append(np.array(info["waypoint"]))
+    assert np.abs(np.array(closed) - want).max() > 0.01  # closed loop the same policy flies another path
+    box_env = PerchingEnv(training_overrides={"action_mode": "box"})
+    with pytest.raises(ValueError, match="not a path step"):
+        open_loop(steer, box_env)
+    box_env.close()
