@@ -163,10 +163,9 @@ class Trajectory:
         the velocity and acceleration of the step to it (``waypoint_step.path_feedforward``),
         exactly what ``PerchingEnv`` and the closed loop command. Why not the interpolated path:
         the policy learnt its path for a vehicle chasing each next waypoint; sampled at ``t``
-        instead, the setpoint is up to one interval behind and smoothed, PX4 flies another
-        vehicle, and the bundled policy's cord fouled the drone in every nominal mission flown
-        that way (docs/missions.md, "How the open loop flies the path"). After the path: its end,
-        at rest."""
+        instead, the setpoint is up to one interval behind and smoothed, and PX4 flies another
+        vehicle than the one the policy's wraps were learnt on (docs/missions.md, "How the open
+        loop flies the path"). After the path: its end, at rest."""
         if self.held_interval_s is None:
             p, v = self.sample(t)
             return p, v, self.acceleration(t)

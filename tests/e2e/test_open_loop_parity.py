@@ -30,7 +30,8 @@ pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "mission_configs/nominal.toml"
 #: the drone's track, mission against env, over 0.2 .. 1.3 s of the approach (until the cord
-#: meets the bar): 0.0005 m as the env flies it; the path sampled at its own time was 0.28 m off
+#: meets the bar): 0.0005 m as the env flies it; sampled at its own time, the path is flown
+#: tenths of a metre off it
 PARITY_RMSE_M = 0.01
 
 
