@@ -44,6 +44,7 @@ from flightstack.core.errors import ConfigError
 from flightstack.core.overrides import mission_config, parse_sets
 from flightstack.core.policy_contract import tune_mismatches
 from flightstack.core.waypoint_step import path_extremes
+from flightstack.planning.planner import rollout as plan_rollout
 from sim_px4_bridge.perch import CRITERIA, perch_rates
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import RANDOM, Predict, load_policy
@@ -92,8 +93,6 @@ def open_loop(predict: Predict, env: Any) -> Predict:
     (``planner.make_plan``), so an env episode and an open-loop mission from the same start fly
     one path. A rollout the stack would refuse (a waypoint outside the flight volume) raises its
     ``PlanError``."""
-    from flightstack.planning.planner import rollout as plan_rollout
-
     base = env.unwrapped if hasattr(env, "unwrapped") else env
     if not base.offset_action:
         raise ValueError("open loop: the policy's action is a place in the box, not a path step: "
