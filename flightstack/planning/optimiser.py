@@ -170,8 +170,8 @@ class Trajectory:
             p, v = self.sample(t)
             return p, v, self.acceleration(t)
         k = self._held_index(t)
-        if k == 0 or k >= len(self.waypoints):
-            return self.grid_pos[min(k, len(self.waypoints) - 1)].copy(), np.zeros(3), np.zeros(3)
+        if k >= len(self.waypoints):  # past the end: hold it (row 0, the start, is at rest already)
+            return self.grid_pos[-1].copy(), np.zeros(3), np.zeros(3)
         return self.grid_pos[k].copy(), self.grid_vel[k].copy(), self.grid_acc[k].copy()
 
     def _held_index(self, t: float) -> int:

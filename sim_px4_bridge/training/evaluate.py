@@ -42,9 +42,9 @@ import numpy as np
 from flightstack.core.cli_errors import run_cli
 from flightstack.core.errors import ConfigError
 from flightstack.core.overrides import mission_config, parse_sets
-from flightstack.core.policy_contract import tune_mismatches
+from flightstack.core.policy_contract import observation_layout, tune_mismatches
 from flightstack.core.waypoint_step import path_extremes
-from flightstack.planning.planner import rollout as plan_rollout
+from flightstack.planning.planner import PlanError, rollout as plan_rollout
 from sim_px4_bridge.perch import CRITERIA, perch_rates
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import RANDOM, Predict, load_policy
@@ -97,18 +97,18 @@ def open_loop(predict: Predict, env: Any) -> Predict:
     if not base.offset_action:
         raise ValueError("open loop: the policy's action is a place in the box, not a path step: "
                          "the open loop times such a path with the velocity optimiser, which the env does not fly")
+    progress = [f.name for f in observation_layout(base.observation_mode)].index("progress")
     actions: list[np.ndarray] = []
 
+    def record(obs: np.ndarray) -> np.ndarray:
+        a = np.asarray(predict(np.asarray(obs, dtype=np.float32)), dtype=np.float64).reshape(-1)
+        actions.append(a)
+        return a
+
     def act(obs: np.ndarray) -> np.ndarray:
-        k = int(round(float(obs[4]) * base.max_steps))  # the progress term: the step's index
-        if k == 0:
+        k = int(round(float(obs[progress]) * base.max_steps))  # the step's index
+        if k == 0:  # a new episode: roll the policy out from its start
             actions.clear()
-
-            def record(o: np.ndarray) -> np.ndarray:
-                a = np.asarray(predict(np.asarray(o, dtype=np.float32)), dtype=np.float64).reshape(-1)
-                actions.append(a)
-                return a
-
             fv = base.config.flight_volume
             plan_rollout(record, base.episode_start, base.max_steps + 1, base.max_steps, (fv.min_m, fv.max_m),
                          base.step_limits, (base.act_lo, base.act_hi), base.observation_mode,
@@ -201,10 +201,14 @@ def _main(argv: list[str] | None = None) -> int:
         print(f"perch-eval: --policy {a.policy}: not a policy for this mission ({type(exc).__name__}: {exc})".replace("\n", " "),
               file=sys.stderr)
         return 2
+    if a.open_loop and cfg.training.action_mode != "offset":
+        print(f"perch-eval: --open-loop: --policy {a.policy} names a place in the box, not a path step: the stack "
+              "times such a path with the velocity optimiser, which the env does not fly", file=sys.stderr)
+        return 2
     try:
         res = evaluate(predict, a.episodes, a.seed, cfg, not a.nominal_start, open_loop_flight=a.open_loop)
-    except ValueError as exc:  # an open loop the policy cannot fly (a box action), or a rollout the stack refuses
-        print(f"perch-eval: --policy {a.policy}: {exc}", file=sys.stderr)
+    except PlanError as exc:  # a rollout the stack would refuse before take-off
+        print(f"perch-eval: --open-loop: --policy {a.policy}: {exc}", file=sys.stderr)
         return 2
     for r in res["per_episode"]:
         print(f"episode seed={r['seed']} start={r['start']} return={r['return']:.1f} wraps={r['wraps']:.2f} "

@@ -269,8 +269,8 @@ class PerchCheck:
         vz = float(drone.velocity[2])
         az = self._slope(self._vz, now, vz, s.accel_window_s)
         h = self._window(self._wraps, now, wraps, s.wrap_window_s)
-        drift = None if h is None else max(v for _, v in h) - min(v for _, v in h)
-        fall = None if h is None else max(v for _, v in h) - wraps
+        top = None if h is None else max(v for _, v in h)
+        drift = None if h is None else top - min(v for _, v in h)
         tension = None if az is None else vertical_tether_pull(self.mass_kg, self.g, az, thrust_n, tilt)
         height = float(self.branch.radial(drone.position)[2])  # above the axis (the radial's vertical part)
         dist = self.branch.distance_to(drone.position)
@@ -285,8 +285,8 @@ class PerchCheck:
         need = max(wraps_need, s.wraps_min)
         steady = (wraps >= need and drift is not None and abs(drift) <= s.wrap_drift_turns
                   and unwound <= s.unwound_max_turns)
-        winding_on = (not steady and wraps >= need and drift is not None and fall is not None
-                      and fall <= 0.5 * s.wrap_drift_turns and unwound <= s.unwound_max_turns)
+        winding_on = (not steady and wraps >= need and top is not None
+                      and top - wraps <= 0.5 * s.wrap_drift_turns and unwound <= s.unwound_max_turns)
         fresh = latency_s is not None and latency_s <= s.latency_max_s
         speed = math.sqrt(sum(c * c for c in swing_velocity(self.branch, drone.position, drone.velocity)))
         still = speed <= s.still_speed_max_mps
