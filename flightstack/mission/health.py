@@ -64,6 +64,11 @@ class StreamLossMonitor:
         while self._stamps and self._stamps[0] <= lo:
             self._stamps.popleft()
 
+    @property
+    def newest(self) -> float | None:
+        """The newest sender timestamp received (None: none yet)."""
+        return self._stamps[-1] if self._stamps else None
+
     def loss(self) -> float | None:
         """Fraction of the expected messages missing over the last window (0..1), or None."""
         if not self._stamps or self._first is None:

@@ -36,7 +36,7 @@ from flightstack.planning.planner import Plan, PlanError, make_closed_loop_plan,
 from flightstack.planning.policy import load_policy
 
 __all__ = ["CheckItem", "PreflightResult", "check_policy", "untrained_refusal", "check_mocap", "check_vehicle", "check_arming",
-           "check_plan", "link_verdict", "LockstepPreflight", "stop_preflight_streams"]
+           "check_plan", "link_verdict", "link_caught_up", "LockstepPreflight", "stop_preflight_streams"]
 
 
 @dataclass(frozen=True)
@@ -134,6 +134,23 @@ def check_plan(cfg, res: PreflightResult, max_steps: int | None = None, closed_l
 #: the attitude stream, and in what steps (simulated seconds)
 LINK_WINDOW_EXTRA_S = 2.0
 LINK_WINDOW_STEP_S = 0.05
+#: lockstep: how long (wall seconds) the link check waits, the bridge held, for the attitude
+#: messages stamped up to the held tick to come through
+LINK_ARRIVAL_WAIT_S = 5.0
+
+
+async def link_caught_up(vehicle, t_held: float, wall_limit_s: float) -> bool:
+    """Wait (wall time) until the requested attitude stream's newest timestamp is within one and
+    a half periods of ``t_held``, the simulated time the bridge is held at: every message it
+    sent before holding has arrived. False when the wall limit ran out (or nothing came)."""
+    period = 1.0 / float(vehicle.link_stream_hz)
+    w0 = time.monotonic()
+    while time.monotonic() - w0 < wall_limit_s:
+        newest = vehicle.link.newest
+        if newest is not None and newest >= t_held - 1.5 * period:
+            return True
+        await asyncio.sleep(0.005)
+    return False
 
 
 class LockstepPreflight:
@@ -320,15 +337,20 @@ async def check_arming(cfg, vehicle, ingest, res: PreflightResult, wait_s: float
         try:
             t_end = ingest.clock.now() + window
             await lock.run_to(t_end, 10.0 * window + 5.0)
-            # the attitude stream starts when the autopilot has taken the rate request, in
-            # simulated time as late as the host was slow to carry it (seen: 0.2 s late on a host
-            # running a training beside the missions, one window short of full): the window
-            # runs on, tick by tick, until it is full, at most LINK_WINDOW_EXTRA_S more
+            # held at the window's end, the messages the bridge stamped up to it are still on
+            # their way through mavsdk_server (a loaded host: tenths of a second of simulated time
+            # behind); they are awaited in wall time, so the window's verdict and the tick the
+            # mission starts at do not depend on the load. Only a stream that really started late
+            # in simulated time leaves the window short: it runs on, tick by tick, until it is
+            # full, at most LINK_WINDOW_EXTRA_S more
             t_last = t_end + LINK_WINDOW_EXTRA_S
-            while (getattr(vehicle, "link_stream_hz", None) is not None and vehicle.link_loss() is None
-                   and ingest.clock.now() < t_last - 1e-9):
+            streaming = getattr(vehicle, "link_stream_hz", None) is not None
+            if streaming:
+                await link_caught_up(vehicle, ingest.clock.now(), LINK_ARRIVAL_WAIT_S)
+            while streaming and vehicle.link_loss() is None and ingest.clock.now() < t_last - 1e-9:
                 if not await lock.run_to(ingest.clock.now() + LINK_WINDOW_STEP_S, 10.0):
                     break
+                await link_caught_up(vehicle, ingest.clock.now(), LINK_ARRIVAL_WAIT_S)
             await heartbeat
         finally:
             heartbeat.cancel()

@@ -58,12 +58,15 @@ def test_scripted_mission_perches_through_mavsdk_in_lockstep(tmp_path):
     """The whole stack on the bridge, lockstep: approach, wraps, descent, forced disarm, exit 0;
     the point here is the real MAVSDK/Zenoh path through every phase.
 
-    The bundled policy (the main job), not the scripted stand-in: a loaded machine lengthens the
-    preflight's link window in simulated time (``preflight.LINK_WINDOW_EXTRA_S``), so the flight
-    is not the same realisation as on an idle one, and the scripted swoop's descent is chaotic in
-    it (nominal seeds 0-9: 9 perch; seed 4 and a CI run under load ended in the tethered letdown,
-    hanging), while the policy's perches on every nominal seed (docs/missions.md, "Nominal")."""
-    with BridgeProcess(config="mission_configs/nominal.toml", extra=["--quiet"]) as br:
+    The bundled policy (the main job), not the scripted stand-in, on a bridge started as the
+    simulated mission starts it: simulated time held at 0 until the stack's first ack, and 30 s
+    for a stack that holds the bridge while it awaits wall-time things. That makes this flight
+    the main job's seed-0 realisation (``./run mission``) whatever the machine's load; a bridge
+    that runs free until the stack joins is joined at a wall-time-dependent tick (seen: 0.36 s
+    idle, 0.45 s in a loaded CI run, which wound 3.0 turns instead of 4.0 and slid in the load
+    test), a different flight each time."""
+    with BridgeProcess(config="mission_configs/nominal.toml", extra=["--quiet"], wait_for_ack_s=60.0,
+                       lockstep_timeout_s=30.0) as br:
         r = subprocess.run([sys.executable, "-u", "-m", "flightstack.app.cli", "run", "--config",
                             "mission_configs/nominal.toml", "--policy", str(BUNDLED_POLICY), "--lockstep", "--connect",
                             br.ports.mavsdk_url, "--zenoh", br.ports.zenoh_endpoint, "--log-dir", str(tmp_path)],
@@ -75,5 +78,6 @@ def test_scripted_mission_perches_through_mavsdk_in_lockstep(tmp_path):
     assert r.returncode == 0 and out["outcome"] == "perched", "\n".join(lines[-20:])
     assert out["disarmed"] and out["wraps_end_of_wrapping"] >= 1.0
     assert [k for k in out["phase_times"]] == ["preflight", "takeoff", "approach", "wrapping", "descent", "hanging"]
-    assert any("lockstep: engaged" in ln for ln in bridge_out)
+    assert any("lockstep: engaged (first ack for step 0," in ln for ln in bridge_out), "\n".join(bridge_out[-20:])
+    assert not any("running free until" in ln for ln in bridge_out)  # held throughout: one realisation
     assert any("Disarmed forced (kill)" in ln for ln in bridge_out)

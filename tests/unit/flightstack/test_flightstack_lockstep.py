@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 
+from flightstack.mission.health import StreamLossMonitor
+from flightstack.mission.preflight import link_caught_up
 from flightstack.mission.tickers import LockstepTicker
 from flightstack.core.sim_clock import ClockTick
 
@@ -56,3 +58,34 @@ def test_no_ticks_returns_so_health_sees_the_stop():
 
     waited = asyncio.run(main())
     assert 1.5 <= waited <= 3.0 and tk.trigger_perf is None
+
+
+class StreamingVehicle:
+    """The attitude stream's loss monitor, fed by the test as mavsdk_server would deliver it."""
+
+    def __init__(self, hz: float = 50.0):
+        self.link_stream_hz = hz
+        self.link = StreamLossMonitor(hz, 1.0)
+
+
+def test_the_link_check_waits_for_messages_stamped_before_the_held_tick():
+    """Held at t = 2.4 s, the messages stamped up to it come late (a loaded host): the check waits
+    for them in wall time rather than running simulated time on, and gives up only at its limit."""
+    v = StreamingVehicle()
+
+    async def deliver_late():
+        for k in range(61):  # 1.2 s of the stream, from 1.2 s to the held tick 2.4 s
+            if k % 20 == 0:
+                await asyncio.sleep(0.02)
+            v.link.on_message(1.2 + k * 0.02)
+
+    async def main():
+        feeder = asyncio.create_task(deliver_late())
+        ok = await link_caught_up(v, 2.4, 2.0)
+        await feeder
+        return ok
+
+    assert asyncio.run(main()) and v.link.newest >= 2.4 - 1.5 / 50 and v.link.loss() == 0.0
+    stalled = StreamingVehicle()
+    stalled.link.on_message(1.2)  # one message, then nothing: the wall limit ends the wait
+    assert asyncio.run(link_caught_up(stalled, 2.4, 0.05)) is False
