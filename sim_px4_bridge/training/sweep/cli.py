@@ -75,6 +75,9 @@ def _main(argv: list[str] | None = None) -> int:
                          "wins over a model's recorded [sim] overrides")
     ap.add_argument("--no-recorded-sets", action="store_true",
                     help="do not apply the [sim] --set values recorded in each model's training run record")
+    ap.add_argument("--fresh", action="store_true",
+                    help="run every cell again, the folder's earlier records set aside as *.jsonl.old "
+                         "(a resume skips cells by config signature only, blind to code changes)")
     ap.add_argument("--no-trajectories", action="store_true")
     ap.add_argument("--no-plot", action="store_true")
     ap.add_argument("--plot-only", action="store_true")
@@ -106,7 +109,8 @@ def _main(argv: list[str] | None = None) -> int:
     mp = a.mass_pct if a.mass_pct is not None else paper_percents(a.mass_beyond_pct)
     cells = build_cells(L0, m0, tp, mp, full=a.full_grid)
     t0 = time.perf_counter()
-    table = run_sweep(agents, cells, out, a.episodes, a.config, overrides, a.workers, a.ray, agent_sets=agent_sets)
+    table = run_sweep(agents, cells, out, a.episodes, a.config, overrides, a.workers, a.ray, agent_sets=agent_sets,
+                      fresh=a.fresh)
     wall = time.perf_counter() - t0
     if not a.no_trajectories:
         nominal_trajectories(agents, out, a.config, overrides, agent_sets=agent_sets)

@@ -35,7 +35,10 @@ from sim_px4_bridge.training.sweep.store import EPISODES, ERRORS, append_jsonl, 
 
 __all__ = ["SIM_SECTIONS", "RECORD_VERSION", "signature", "agent_tag", "resolve_sets", "run_sweep"]
 
-SIM_SECTIONS = ("vehicle", "tether", "weight", "branch", "sim", "start", "training", "mocap", "flight_volume", "px4")
+#: the config sections an episode reads: the world, and the flight stack's own approach, hold and
+#: descent, which the env flies (its tracking lag, the wrapping hold, the descent check)
+SIM_SECTIONS = ("vehicle", "tether", "weight", "branch", "sim", "start", "training", "mocap", "flight_volume", "px4",
+                "approach", "wrapping", "descent")
 # What an episode record means; bump it when a recorded value changes meaning, so a resumed sweep
 # re-runs the cells recorded the old way. 2: a diverged episode's final_wraps / tether_contact are
 # the last physical values (before: the wrap counter after the blow-up); episode_tether_m,
@@ -47,9 +50,9 @@ RECORD_VERSION = 3
 def signature(config: str | None, overrides: dict[str, Any], sets: Sets | None = None) -> str:
     """12 hex digits of what an episode's world is: a resumed sweep redoes a cell when it changes."""
     cfg = mission_config(config, sets)
-    # only the sections the simulated episode reads: a field added to the flight stack's own
-    # sections (approach, wrapping, descent, ...) must not make a resumed sweep redo its cells,
-    # and a --set that leaves the world as it was does not either (the effective config is hashed)
+    # only the sections the simulated episode reads (a field of another, the mavlink link's say,
+    # must not make a resumed sweep redo its cells), and a --set that leaves the world as it was
+    # does not either (the effective config is hashed). A code change is not in it: ``fresh``
     used = {k: repr(getattr(cfg, k, None)) for k in SIM_SECTIONS}
     blob = json.dumps({"config": used, "overrides": overrides, "record": RECORD_VERSION}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
@@ -98,10 +101,12 @@ def resolve_sets(agents: dict[str, str], sets: Sets | None = None, config: str |
 def run_sweep(agents: dict[str, str], cells: list[Cell], out_dir: str | Path, episodes: int = 5,
               config: str | None = None, overrides: dict[str, Any] | None = None, workers: int | None = None,
               ray_address: str | None = None, log: Callable[[str], None] | None = None,
-              agent_sets: dict[str, Sets] | None = None) -> list[dict]:
+              agent_sets: dict[str, Sets] | None = None, fresh: bool = False) -> list[dict]:
     """Run every (agent, cell) not already in ``out_dir/episodes.jsonl``; returns the summary table.
 
     ``agent_sets``: each agent's mission-config changes (``resolve_sets``; none: the config as is).
+    ``fresh``: the folder's earlier records are set aside (renamed ``*.jsonl.old``) and every cell
+    runs: what a re-run after a code change needs, since the signature sees the config only.
     """
     log = log or (lambda m: print(m, flush=True))
     out = Path(out_dir)
@@ -109,6 +114,10 @@ def run_sweep(agents: dict[str, str], cells: list[Cell], out_dir: str | Path, ep
     overrides = dict(overrides or {})
     agent_sets = agent_sets or {}
     jl = out / EPISODES
+    if fresh:
+        for name in (EPISODES, ERRORS):
+            if (out / name).exists():
+                (out / name).replace(out / f"{name}.old")
     done = {r["key"] for r in read_jsonl(jl)}
     tasks = []
     sigs = {}

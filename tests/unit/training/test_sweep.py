@@ -13,7 +13,7 @@ import pytest
 
 from sim_px4_bridge.training.sweep import cli, runner, store
 from sim_px4_bridge.training.sweep.grid import build_cells, cell_config, episode_seed, paper_percents
-from sim_px4_bridge.training.sweep.schedule import run_sweep
+from sim_px4_bridge.training.sweep.schedule import run_sweep, signature
 
 SMALL = dict(tether_pct=[-50.0, 0.0], mass_pct=[0.0, 100.0])  # the tests' 2 x 2 grid
 QUIET = lambda m: None  # noqa: E731
@@ -185,6 +185,33 @@ def test_resume_after_kill_does_not_redo_finished_cells(tmp_path):
     run_sweep({"baseline": "baseline"}, cells, tmp_path / "fresh", episodes=1, overrides={"max_steps": 25}, workers=1,
               log=QUIET)
     assert _episodes(tmp_path / "fresh") == after
+
+
+def test_a_fresh_sweep_runs_every_cell_again_and_keeps_the_old_records_aside(tmp_path):
+    """A resume skips cells by the config's signature only, so a re-run after a code change must
+    say so (``--fresh``); the records it replaces are kept, not lost."""
+    cells = build_cells(1.0, 0.010, [0.0], [0.0, 100.0], full=True)
+    kw = dict(episodes=1, overrides={"max_steps": 25}, workers=1)
+    run_sweep({"baseline": "baseline"}, cells, tmp_path, log=QUIET, **kw)
+    old = (tmp_path / "episodes.jsonl").read_text()
+    logs: list[str] = []
+    run_sweep({"baseline": "baseline"}, cells, tmp_path, log=logs.append, **kw)
+    assert "2 already done, 0 to run" in logs[0]
+    logs.clear()
+    run_sweep({"baseline": "baseline"}, cells, tmp_path, log=logs.append, fresh=True, **kw)
+    assert "0 already done, 2 to run" in logs[0]
+    assert (tmp_path / "episodes.jsonl.old").read_text() == old
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 2
+
+
+def test_the_signature_sees_the_flight_stack_sections_an_episode_flies():
+    """The env flies the stack's approach lag, wrapping hold and descent check: a change to any of
+    them is another episode, so a resumed sweep must redo the cell."""
+    base = signature(None, {})
+    for section, key, value in (("descent", "load_test_hold_s", 2.0), ("wrapping", "target_wraps", 2.0),
+                                ("approach", "tracking_lag_s", 0.2)):
+        assert signature(None, {}, {section: {key: value}}) != base, key
+    assert signature(None, {}, {"mavlink": {"connect_url": "udpin://127.0.0.1:14541"}}) == base
 
 
 def test_torn_last_line_is_ignored(tmp_path):
