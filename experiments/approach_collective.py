@@ -14,7 +14,12 @@ too, over the approach the lag averages out), then the line
 ``max_above_path_m=<m> at_t=<s> largest_raise=<motor mean - command> at_t=<s>
 largest_cut=<command - motor mean> at_t=<s> mean_command=<c> mean_motor=<m> hover=<h>``.
 
-    python experiments/approach_collective.py [--policy POLICY.onnx]
+    python experiments/approach_collective.py [--policy POLICY.onnx] [--set SECTION.KEY=VALUE ...]
+
+``--set`` changes the world after the policy's task is applied, the same path flown either way:
+``sim.px4_thrust_floor=collective`` (PX4's floor on the collective only) and
+``training.path_accel_feedforward=false`` (no acceleration feed-forward) are the two causes of
+the climb (``docs/world.md``, "Known limits").
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import argparse
 
 import numpy as np
 
-from flightstack.core.overrides import NOMINAL_CONFIG, mission_config
+from flightstack.core.overrides import NOMINAL_CONFIG, mission_config, parse_sets
 from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.evaluate import open_loop
@@ -34,9 +39,13 @@ from sim_px4_bridge.training.provenance import recorded_training, task_of
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--policy", default=BUNDLED_POLICY)
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     a = ap.parse_args(argv)
     cfg = mission_config(NOMINAL_CONFIG, {})
     cfg = cfg.replace(training=task_of(recorded_training(a.policy)))
+    sets = parse_sets(a.set)
+    if sets:
+        cfg = cfg.replace(**sets)
     env = PerchingEnv(cfg, training_overrides={"randomise_start": False, "check_descent": False})
     act = open_loop(load_policy(a.policy, cfg), env)
     obs, _ = env.reset(seed=0)

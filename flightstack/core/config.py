@@ -132,6 +132,11 @@ class SimConfig:
     tether_model: str = _f("chain", doc="chain: point masses solved by sim_px4_bridge.world.tether_chain (exact length, "
                            "exact bar contact and friction); multibody: Bullet links on spherical joints (docs/world.md)",
                            choices=("chain", "multibody"))
+    px4_thrust_floor: str = _f("vertical", doc="the PX4-like position controller's MPC_THR_MIN floor: vertical = on the "
+                               "collective and again on its vertical part (what the world's policies were trained "
+                               "with), collective = on the collective only, as PX4's PositionControl "
+                               "(_accelerationControl; _velocityControl caps the vertical part from above only): "
+                               "docs/world.md, 'Known limits'", choices=("vertical", "collective"))
     tether_substeps: int = _f(10, 1, 200, "", "chain model: tether substeps per step")
     tether_iterations: int = _f(2, 1, 50, "", "chain model: Newton steps of the chain solve per substep")
     tether_drone_contact: bool = _f(False, doc="chain model: the cord and the weight collide with the drone's "
@@ -387,6 +392,10 @@ class TrainingConfig:
                             "the step wanted (the acceleration bound lets through only its change's direction at "
                             "the vehicle's 9.8 m/s^2), change = the change of the step, the action box spanning the "
                             "acceleration bound linearly", choices=OFFSET_ACTIONS)
+    path_accel_feedforward: bool = _f(True, doc="offset action: each waypoint's acceleration feed-forward is its step's "
+                                      "change over interval^2 (false: zero; the velocity feed-forward already steps to "
+                                      "each interval's velocity at its start, so the change is commanded twice: "
+                                      "docs/world.md, 'Known limits'). A policy's own value is in its contract")
     waypoint_accel_max_mps2: float = _f(38.0, 0.1, 1000.0, "m/s^2", "offset action: the largest change of the step "
                                         "per interval, over interval^2 (below the paper's real flights' 40 m/s^2 peak)")
     hand_over_at_target_wraps: bool = _f(True, doc="as the flight stack does: from the step the wrap count reaches "

@@ -639,6 +639,10 @@ def mission_mismatches(contract: PolicyContract, cfg: Any) -> list[str]:
 #: was trained in (evaluating on other seeds is the point of an evaluation)
 SIM_KEYS_NOT_COMPARED: tuple[str, ...] = ("seed",)
 
+#: ``[sim]`` settings added after policies were trained, each with the value that is the world
+#: as it was before the setting existed: a policy recording nothing for one was trained there
+SIM_BEFORE_THE_SETTING: dict[str, Any] = {"px4_thrust_floor": "vertical"}
+
 
 def sim_mismatches(contract: PolicyContract, cfg: Any) -> list[str]:
     """Each ``[sim]`` setting the policy's training recorded (``trained.sim``) that the mission's
@@ -671,6 +675,11 @@ def sim_mismatches(contract: PolicyContract, cfg: Any) -> list[str]:
             out.append(f"sim.{key} = {got!r} in the mission, the policy was trained with {want!r}")
     if mission is not None and hasattr(mission, "__dataclass_fields__"):
         for key in mission.__dataclass_fields__:
+            if key in SIM_BEFORE_THE_SETTING and key not in rec:
+                if not _same_setting(getattr(mission, key), SIM_BEFORE_THE_SETTING[key]):
+                    out.append(f"sim.{key} = {getattr(mission, key)!r} in the mission, the policy was trained with "
+                               f"{SIM_BEFORE_THE_SETTING[key]!r} (before the setting existed)")
+                continue
             if key not in rec and key not in SIM_KEYS_NOT_COMPARED:
                 out.append(f"sim.{key} = {getattr(mission, key)!r} in the mission: not recorded by the policy "
                            f"(a setting newer than its training)")

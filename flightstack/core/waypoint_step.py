@@ -58,6 +58,7 @@ class StepLimits:
     accel_max_mps2: float
     interval_s: float
     action: str = "step"  # what an action names: the step wanted, or its change (OFFSET_ACTIONS)
+    accel_feedforward: bool = True  # the path's acceleration feed-forward (path_feedforward) or zero
 
     def __post_init__(self) -> None:
         if not (self.step_max_m > 0.0 and self.accel_max_mps2 > 0.0 and self.interval_s > 0.0):
@@ -81,9 +82,10 @@ class StepLimits:
         """From a ``[training]`` section (a ``TrainingConfig`` or a recorded dict; one recorded
         before ``offset_action`` existed named the step)."""
         get = (lambda k: tc[k]) if isinstance(tc, dict) else (lambda k: getattr(tc, k))
-        action = tc.get("offset_action", "step") if isinstance(tc, dict) else getattr(tc, "offset_action", "step")
+        opt = (lambda k, d: tc.get(k, d)) if isinstance(tc, dict) else (lambda k, d: getattr(tc, k, d))
         return StepLimits(float(get("waypoint_step_max_m")), float(get("waypoint_accel_max_mps2")),
-                          float(interval_s if interval_s is not None else get("waypoint_interval_s")), str(action))
+                          float(interval_s if interval_s is not None else get("waypoint_interval_s")),
+                          str(opt("offset_action", "step")), bool(opt("path_accel_feedforward", True)))
 
 
 def _norm(v: Sequence[float]) -> float:
@@ -143,13 +145,18 @@ def next_waypoint(action: Sequence[float], previous_waypoint: Sequence[float], p
     return wp, (wp[0] - p[0], wp[1] - p[1], wp[2] - p[2])  # type: ignore[return-value]
 
 
-def path_feedforward(step: Sequence[float], previous_step: Sequence[float], interval_s: float) -> tuple[Vec3, Vec3]:
+def path_feedforward(step: Sequence[float], previous_step: Sequence[float], interval_s: float,
+                     accel: bool = True) -> tuple[Vec3, Vec3]:
     """(velocity, acceleration) feed-forward of a waypoint reached by ``step``: the path's own,
     step / interval and (step - previous step) / interval^2, what an optimiser timing the path
-    would command."""
+    would command; with ``accel`` False the acceleration is zero (``StepLimits.accel_feedforward``:
+    the velocity feed-forward already steps to the interval's velocity at its start, and on a
+    learnt path the change swings sign from one interval to the next)."""
+    vel = tuple(step[i] / interval_s for i in range(3))
+    if not accel:
+        return vel, (0.0, 0.0, 0.0)  # type: ignore[return-value]
     dt2 = interval_s * interval_s
-    return (tuple(step[i] / interval_s for i in range(3)),  # type: ignore[return-value]
-            tuple((step[i] - previous_step[i]) / dt2 for i in range(3)))
+    return vel, tuple((step[i] - previous_step[i]) / dt2 for i in range(3))  # type: ignore[return-value]
 
 
 def _steps(waypoints: Sequence[Sequence[float]]) -> list[Vec3]:

@@ -230,7 +230,7 @@ class ClosedLoopApproach:
             wp, step = next_waypoint(check_action(self._query(obs), k + 1), prev, self.step, s.step_limits,
                                      s.box_min, s.box_max)
             wp = check_waypoint(wp, k + 1, s.volume_min, s.volume_max)
-            vff, acc = path_feedforward(step, self.step, s.interval_s)
+            vff, acc = path_feedforward(step, self.step, s.interval_s, s.step_limits.accel_feedforward)
             self.step = step
         else:
             wp = check_waypoint(self.policy(obs), k + 1, s.volume_min, s.volume_max)

@@ -268,12 +268,14 @@ def _crossing(pos: np.ndarray, v: np.ndarray, t: np.ndarray, branch_point: Seque
 
 def timed_path(waypoints: Sequence[Sequence[float]], interval_s: float,
                flight_volume: tuple[Sequence[float], Sequence[float]] | None = None,
-               branch_point: Sequence[float] | None = None, branch_axis: Sequence[float] | None = None) -> Trajectory:
+               branch_point: Sequence[float] | None = None, branch_axis: Sequence[float] | None = None,
+               accel_feedforward: bool = True) -> Trajectory:
     """A path that comes with its timing, one waypoint per ``interval_s`` (an ``"offset"`` policy's:
     its steps are bounded in length and change, ``flightstack.core.waypoint_step``), as a
     ``Trajectory``: the waypoints are the grid, and each waypoint's velocity and acceleration are
     the feed-forward the env sends with it (``waypoint_step.path_feedforward``: the step to it over
-    the interval, the step's change over the interval squared; the start at rest), which
+    the interval, the step's change over the interval squared or zero, as the policy's
+    ``StepLimits.accel_feedforward``; the start at rest), which
     ``Trajectory.setpoint`` commands through the interval before it. Nothing is re-timed; the
     flight volume is checked."""
     P = np.asarray(waypoints, dtype=float)
@@ -287,7 +289,7 @@ def timed_path(waypoints: Sequence[Sequence[float]], interval_s: float,
     vel, acc = np.zeros_like(P), np.zeros_like(P)
     prev = np.zeros(3)
     for k, step in enumerate(steps, start=1):
-        v, a = path_feedforward(step, prev, dt)
+        v, a = path_feedforward(step, prev, dt, accel_feedforward)
         vel[k], acc[k] = v, a
         prev = step
     length = float(np.sum(np.linalg.norm(steps, axis=1)))

@@ -145,6 +145,14 @@ def _interval(policy: PolicyFn, cfg) -> float:
     return contract.waypoint_interval_s if contract is not None else cfg.training.waypoint_interval_s
 
 
+def _accel_feedforward(policy: PolicyFn, cfg) -> bool:
+    """Whether the policy's path is flown with its acceleration feed-forward (its contract's step
+    limits; the config's for a plain callable)."""
+    contract = getattr(policy, "contract", None)
+    limits = contract.step_limits if contract is not None else None
+    return limits.accel_feedforward if limits is not None else bool(cfg.training.path_accel_feedforward)
+
+
 def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_steps: int | None = None,
               px4_params: dict[str, float] | None = None) -> Plan:
     volume = (cfg.flight_volume.min_m, cfg.flight_volume.max_m)
@@ -153,7 +161,8 @@ def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_s
         # a path policy: its rollout comes timed (one waypoint per interval, the env's), so it is
         # flown as it is, not re-timed to the optimiser's window
         try:
-            tr = timed_path(wps, _interval(policy, cfg), volume, cfg.branch.position_m, cfg.branch.axis)
+            tr = timed_path(wps, _interval(policy, cfg), volume, cfg.branch.position_m, cfg.branch.axis,
+                            _accel_feedforward(policy, cfg))
         except OptimiserError as exc:
             raise PlanError(f"policy path: {exc}") from None
         return Plan(wps, tr, _yaw(policy, cfg))
@@ -190,7 +199,8 @@ def make_closed_loop_plan(policy: PolicyFn, cfg, start: Sequence[float] | None =
                         f"refused in flight")
     wps, _timed = _policy_rollout(policy, cfg, start, None)
     try:
-        tr = timed_path(wps, _interval(policy, cfg), volume, cfg.branch.position_m, cfg.branch.axis)
+        tr = timed_path(wps, _interval(policy, cfg), volume, cfg.branch.position_m, cfg.branch.axis,
+                            _accel_feedforward(policy, cfg))
     except OptimiserError as exc:
         raise PlanError(f"closed loop: reference rollout: {exc}") from None
     return Plan(wps, tr, _yaw(policy, cfg))

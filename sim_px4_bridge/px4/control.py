@@ -161,12 +161,17 @@ class Px4Controller:
     k_rate_i = _Vec(_k.P_K_RATE_I, 3)
     k_rate_d = _Vec(_k.P_K_RATE_D, 3)
     rate_int_lim = _Vec(_k.P_RATE_INT_LIM, 3)
+    thr_floor_vertical = _Num(_k.P_THR_FLOOR_Z)  # 1.0: MPC_THR_MIN floors the vertical part too
 
-    def __init__(self, params: Mapping[str, float], gravity: float = 9.81) -> None:
+    def __init__(self, params: Mapping[str, float], gravity: float = 9.81, thrust_floor: str = "vertical") -> None:
+        """``thrust_floor``: ``[sim] px4_thrust_floor`` ("vertical" or "collective", PX4's own)."""
         _k.warm_up()  # the kernels' first call loads or compiles them: here, not in a running step
+        if thrust_floor not in ("vertical", "collective"):
+            raise ValueError(f"thrust_floor {thrust_floor!r}: 'vertical' or 'collective'")
         self._mem = np.zeros(_k.CTRL_SIZE)
         self._target: PositionTarget | AttitudeTarget | None = None
         self.g = gravity
+        self.thr_floor_vertical = 1.0 if thrust_floor == "vertical" else 0.0
         self.set_params(params)
         self.reset()
 

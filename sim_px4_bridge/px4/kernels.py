@@ -91,7 +91,8 @@ P_K_RATE_P = 71      # 3
 P_K_RATE_I = 74      # 3
 P_K_RATE_D = 77      # 3
 P_RATE_INT_LIM = 80  # 3
-CTRL_SIZE = 83
+P_THR_FLOOR_Z = 83   # 1: MPC_THR_MIN floors the vertical part too; 0: the collective only (PX4)
+CTRL_SIZE = 84
 
 # ---- motor array layout -----------------------------------------------------------------------
 M_U = 0              # 4: motor states in [0, 1]
@@ -230,8 +231,10 @@ def _position_control(m, p0, p1, p2, v0, v1, v2, qw, qx, qy, qz, dt):
     collective = _pmax(collective, thr_min)
     tx, ty, tz = zx * collective, zy * collective, zz * collective
 
-    # saturation: vertical first, then what is left horizontally (PX4's priority)
-    tz_sat = _pmin(_pmax(tz, thr_min), thr_max)
+    # saturation: vertical first, then what is left horizontally (PX4's priority). PX4 floors the
+    # collective only (above); P_THR_FLOOR_Z floors the vertical part again, which on a tilted
+    # vehicle raises it (the world's policies were trained so: [sim] px4_thrust_floor)
+    tz_sat = _pmin(_pmax(tz, thr_min) if m[P_THR_FLOOR_Z] > 0.5 else tz, thr_max)
     thr_max_xy = math.sqrt(_pmax(0.0, thr_max ** 2 - tz_sat ** 2))
     thr_max_xy = _pmax(thr_max_xy, _pmin(m[P_THR_XY_MARG], thr_max * math.sin(tilt_max)))
     hxy = math.hypot(tx, ty)

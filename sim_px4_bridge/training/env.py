@@ -391,7 +391,7 @@ class PerchingEnv(gym.Env):
             # the path's own velocity and acceleration (what the optimiser would command), the
             # same in flight (flightstack.mission.closed_loop)
             step = wp - self._prev_wp
-            vff, aff = path_feedforward(step, self._prev_step, self.interval)
+            vff, aff = path_feedforward(step, self._prev_step, self.interval, self.step_limits.accel_feedforward)
             self._prev_step = step
         else:
             # the flight stack's closed loop sends the same feed-forward with the same waypoint (one rule)

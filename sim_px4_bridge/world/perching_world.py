@@ -90,7 +90,7 @@ class PerchingWorld:
         self._cid = pb.connect(pb.GUI if gui else pb.DIRECT)
         self.dt = 1.0 / config.sim.physics_hz  # control step; Bullet integrates at dt / substeps
         self.params = params_for(config.hover_thrust_fraction, config.px4)
-        self.controller = Px4Controller(self.params, config.sim.gravity_mps2)
+        self.controller = Px4Controller(self.params, config.sim.gravity_mps2, config.sim.px4_thrust_floor)
         v = config.vehicle
         # The airframe's forces, computed with the controller and motors in one compiled call
         # (kernels.fly_wrench), from this array: rotor momentum drag (in-plane specific force

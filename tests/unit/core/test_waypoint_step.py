@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from flightstack.core.config import TrainingConfig
 from flightstack.core.waypoint_step import StepLimits, next_step, path_extremes, path_limits_exceeded
 
 LIM = StepLimits(step_max_m=0.2, accel_max_mps2=38.0, interval_s=0.05)
@@ -73,6 +74,18 @@ def test_the_next_waypoint_stops_at_the_box_and_its_feed_forward_is_the_paths():
     assert wp == pytest.approx((2.0, 0.5, 3.0)) and step == pytest.approx((0.0, 0.05, 0.0))  # the step flown, after the box
     vel, acc = path_feedforward(step, (0.0, 0.09, 0.0), 0.05)
     assert vel == pytest.approx((0.0, 1.0, 0.0)) and acc == pytest.approx((0.0, -16.0, 0.0))
+    # without the acceleration feed-forward ([training] path_accel_feedforward): the velocity alone
+    vel, acc = path_feedforward(step, (0.0, 0.09, 0.0), 0.05, accel=False)
+    assert vel == pytest.approx((0.0, 1.0, 0.0)) and acc == (0.0, 0.0, 0.0)
+
+
+def test_the_step_limits_carry_the_policy_s_feed_forward_rule_and_an_old_record_means_with():
+    """A policy's recorded [training] says whether its path was flown with the acceleration
+    feed-forward; one recorded before the key existed was."""
+    rec = {"waypoint_step_max_m": 0.2, "waypoint_accel_max_mps2": 9.8, "waypoint_interval_s": 0.05}
+    assert StepLimits.from_training(rec).accel_feedforward is True
+    assert StepLimits.from_training({**rec, "path_accel_feedforward": False}).accel_feedforward is False
+    assert StepLimits.from_training(TrainingConfig(path_accel_feedforward=False)).accel_feedforward is False
 
 
 CHANGE = StepLimits(step_max_m=0.2, accel_max_mps2=9.8, interval_s=0.05, action="change")

@@ -100,6 +100,17 @@ def test_settings_missing_on_either_side_are_named(cfg):
         "sim: the policy's metadata records no [sim] settings (trained.sim): its world is unknown"]
 
 
+def test_a_setting_newer_than_the_policy_is_compared_with_the_world_before_it(cfg):
+    """``px4_thrust_floor`` did not exist when the bundled policies were trained: recording nothing
+    for it means the world before it ("vertical"), so only the other value is named."""
+    rec = {k: v for k, v in contract_for(cfg).trained["sim"].items() if k != "px4_thrust_floor"}
+    assert sim_mismatches(contract_for(cfg, rec), cfg) == []
+    pxf = cfg.replace(sim={"px4_thrust_floor": "collective"})
+    assert sim_mismatches(contract_for(cfg, rec), pxf) == [
+        "sim.px4_thrust_floor = 'collective' in the mission, the policy was trained with 'vertical' "
+        "(before the setting existed)"]
+
+
 def test_the_check_warns_and_does_not_fail(cfg):
     c = contract_for(cfg)
     other = cfg.replace(sim={"physics_hz": c.trained["sim"]["physics_hz"] * 2})

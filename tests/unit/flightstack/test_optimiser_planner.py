@@ -105,6 +105,10 @@ def test_a_timed_path_is_commanded_as_the_env_flies_it():
     p, v, a = tr.setpoint(-0.01)
     assert np.array_equal(p, wps[0]) and not v.any() and not a.any()
     assert tr.commanded_time(5.0) == tr.duration
+    # a policy trained without the acceleration feed-forward: the same path and velocities, no acceleration
+    flat = timed_path(np.array(wps), lim.interval_s, VOL, accel_feedforward=False)
+    assert np.array_equal(flat.grid_pos, tr.grid_pos) and np.allclose(flat.setpoint(0.33)[1], tr.setpoint(0.33)[1])
+    assert not any(flat.setpoint(0.02 * i)[2].any() for i in range(50))
 
 
 def test_the_closed_loop_plan_checks_the_action_box_not_the_optimisers_window():

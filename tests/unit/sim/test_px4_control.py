@@ -67,8 +67,9 @@ class RefController:
     depends on the one before (the paper's simulator never reset its PID).
     """
 
-    def __init__(self, params: Mapping[str, float], gravity: float = 9.81) -> None:
+    def __init__(self, params: Mapping[str, float], gravity: float = 9.81, thrust_floor: str = "vertical") -> None:
         self.g = gravity
+        self.floor_vertical = thrust_floor == "vertical"
         self.set_params(params)
         self.reset()
 
@@ -166,7 +167,7 @@ class RefController:
         tx, ty, tz = zx * collective, zy * collective, zz * collective
 
         # saturation: vertical first, then what is left horizontally (PX4's priority)
-        tz_sat = min(max(tz, self.thr_min), self.thr_max)
+        tz_sat = min(max(tz, self.thr_min) if self.floor_vertical else tz, self.thr_max)
         thr_max_xy = math.sqrt(max(0.0, self.thr_max ** 2 - tz_sat ** 2))
         thr_max_xy = max(thr_max_xy, min(self.thr_xy_marg, self.thr_max * math.sin(self.tilt_max)))
         hxy = math.hypot(tx, ty)
@@ -358,9 +359,10 @@ def test_controller_matches_the_reference_on_random_states():
     limit, anti-windup, i_factor, upside-down included) and setpoints changed every 5 steps."""
     rng = random.Random(20240611)
     steps = 0
-    for _ in range(300):
+    for i in range(300):
         params, g = _random_params(rng), rng.choice([9.81, 9.80665])
-        ref, new = RefController(params, g), Px4Controller(params, g)
+        floor = ("vertical", "collective")[i % 2]  # [sim] px4_thrust_floor, both ways
+        ref, new = RefController(params, g, floor), Px4Controller(params, g, floor)
         big = rng.random() < 0.5
         for k in range(25):
             if k % 5 == 0:
@@ -377,6 +379,26 @@ def test_controller_matches_the_reference_on_random_states():
             assert (ref.prev_rate is None) == (new.prev_rate is None)
             steps += 1
     assert steps == 7500
+
+
+def test_the_collective_floor_leaves_a_tilted_vehicle_s_vertical_thrust_alone():
+    """PX4 floors the collective at MPC_THR_MIN, not its vertical part: asked to sink hard while
+    tilted at the limit, the vertical thrust is the floored collective's cosine share (PX4), or
+    raised back to the floor ("vertical", the world's trained default), which lifts the vehicle."""
+    p = default_params()
+    vertical = {}
+    for floor in ("vertical", "collective"):
+        c = Px4Controller(p, 9.81, floor)
+        # 20 m/s^2 forward (tilt-limited at 45 deg) and 9 m/s^2 down: a collective under MPC_THR_MIN
+        c.target = PositionTarget(position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), acceleration=(20.0, 0.0, -9.0))
+        c.update((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.01)
+        q = c.last_attitude_sp
+        vertical[floor] = c.last_thrust * math.cos(2.0 * math.asin(math.hypot(q[1], q[2])))
+    thr_min = p["MPC_THR_MIN"]
+    assert vertical["collective"] == pytest.approx(thr_min * math.cos(math.radians(p["MPC_TILTMAX_AIR"])))
+    assert vertical["vertical"] == pytest.approx(thr_min)
+    with pytest.raises(ValueError, match="thrust_floor"):
+        Px4Controller(p, 9.81, "both")
 
 
 def test_controller_matches_the_reference_in_closed_loop():
