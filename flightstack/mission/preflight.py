@@ -135,20 +135,26 @@ def check_plan(cfg, res: PreflightResult, max_steps: int | None = None, closed_l
 LINK_WINDOW_EXTRA_S = 2.0
 LINK_WINDOW_STEP_S = 0.05
 #: lockstep: how long (wall seconds) the link check waits, the bridge held, for the attitude
-#: messages stamped up to the held tick to come through
-LINK_ARRIVAL_WAIT_S = 5.0
+#: messages stamped up to the held tick to come through (under the bridge's default lockstep
+#: timeout, 5 s), and for a first message when none has come yet (the stream may not have
+#: started in simulated time: simulated time runs on then)
+LINK_ARRIVAL_WAIT_S = 2.0
+LINK_FIRST_MESSAGE_WAIT_S = 0.3
 
 
 async def link_caught_up(vehicle, t_held: float, wall_limit_s: float) -> bool:
     """Wait (wall time) until the requested attitude stream's newest timestamp is within one and
     a half periods of ``t_held``, the simulated time the bridge is held at: every message it
-    sent before holding has arrived. False when the wall limit ran out (or nothing came)."""
+    sent before holding has arrived. False when the wall limit ran out, or at once after
+    ``LINK_FIRST_MESSAGE_WAIT_S`` when no message of the stream has come at all."""
     period = 1.0 / float(vehicle.link_stream_hz)
     w0 = time.monotonic()
     while time.monotonic() - w0 < wall_limit_s:
         newest = vehicle.link.newest
         if newest is not None and newest >= t_held - 1.5 * period:
             return True
+        if newest is None and time.monotonic() - w0 >= LINK_FIRST_MESSAGE_WAIT_S:
+            return False  # nothing of the stream yet: it has not started, simulated time must run
         await asyncio.sleep(0.005)
     return False
 

@@ -204,7 +204,9 @@ STEP_BOUND_KEYS = ("waypoint_step_max_m", "waypoint_accel_max_mps2")
 
 def recorded_training(path: str | Path) -> dict[str, Any] | None:
     """What a policy's training recorded of its task and world, read once: ``action_mode``,
-    ``observation_mode``, ``step_bounds`` (``STEP_BOUND_KEYS`` that are recorded), ``px4`` and
+    ``observation_mode``, ``step_bounds`` (``STEP_BOUND_KEYS`` that are recorded), ``path_rule``
+    (an offset policy's ``offset_action`` and ``path_accel_feedforward``: what its actions name
+    and the feed-forward its path was flown with; a record without them: "step" and true), ``px4`` and
     ``config_path`` (None where not recorded). From an ONNX file's contract, else the run
     record's config; a record that predates a mode holds the box action and the paper's
     observation. None for a reference agent or a model without a record."""
@@ -219,6 +221,8 @@ def recorded_training(path: str | Path) -> dict[str, Any] | None:
         return {"action_mode": str(c.action_mode), "observation_mode": str(c.observation_mode),
                 "step_bounds": {} if lim is None else {"waypoint_step_max_m": float(lim.step_max_m),
                                                        "waypoint_accel_max_mps2": float(lim.accel_max_mps2)},
+                "path_rule": {} if lim is None else {"offset_action": str(lim.action),
+                                                     "path_accel_feedforward": bool(lim.accel_feedforward)},
                 "px4": dict(px4) if isinstance(px4, dict) else None,
                 "config_path": run.get("config_path") if isinstance(run, dict) else None}
     found = find_run_record(p)
@@ -230,6 +234,8 @@ def recorded_training(path: str | Path) -> dict[str, Any] | None:
     return {"action_mode": str(tc.get("action_mode", "box")), "observation_mode": str(tc.get("observation_mode", "paper")),
             "step_bounds": {k: float(tc[k]) for k in STEP_BOUND_KEYS
                             if isinstance(tc.get(k), (int, float)) and not isinstance(tc.get(k), bool)},
+            "path_rule": {"offset_action": str(tc.get("offset_action", "step")),
+                          "path_accel_feedforward": bool(tc.get("path_accel_feedforward", True))},
             "px4": dict(px4) if isinstance(px4, dict) else None, "config_path": rec.get("config_path")}
 
 
@@ -267,8 +273,9 @@ def trained_px4(path: str | Path) -> tuple[dict[str, float] | None, str | None]:
 def trained_task(path: str | Path) -> dict[str, Any]:
     """The ``[training]`` overrides that fly a policy with the action and the observation it was
     trained for (``trained_action_mode``, ``trained_observation_mode``) and, for a path (offset)
-    policy, the step bounds it was trained with: a path trained at 9.8 m/s^2 and flown at the
-    default 38 is another task. Empty where none is recorded."""
+    policy, the step bounds and the path rule it was trained with: a path trained at 9.8 m/s^2
+    and flown at the default 38, or without the acceleration feed-forward it was flown with, is
+    another task. Empty where none is recorded."""
     return task_of(recorded_training(path))
 
 
@@ -280,4 +287,5 @@ def task_of(record: dict[str, Any] | None) -> dict[str, Any]:
     out: dict[str, Any] = {"action_mode": record["action_mode"], "observation_mode": record["observation_mode"]}
     if record["action_mode"] == "offset":
         out.update(record["step_bounds"])
+        out.update(record.get("path_rule") or {})
     return out

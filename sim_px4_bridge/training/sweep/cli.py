@@ -76,7 +76,7 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-recorded-sets", action="store_true",
                     help="do not apply the [sim] --set values recorded in each model's training run record")
     ap.add_argument("--fresh", action="store_true",
-                    help="run every cell again, the folder's earlier records set aside as *.jsonl.old "
+                    help="run every cell again, the folder's earlier records set aside as *.<UTC time>.old "
                          "(a resume skips cells by config signature only, blind to code changes)")
     ap.add_argument("--no-trajectories", action="store_true")
     ap.add_argument("--no-plot", action="store_true")

@@ -31,7 +31,7 @@ from sim_px4_bridge.training.agents import REFERENCE_AGENTS
 from sim_px4_bridge.training.provenance import recorded_sets
 from sim_px4_bridge.training.sweep.executors import run_pool, run_ray
 from sim_px4_bridge.training.sweep.grid import Cell
-from sim_px4_bridge.training.sweep.store import EPISODES, ERRORS, append_jsonl, read_jsonl, summarise
+from sim_px4_bridge.training.sweep.store import EPISODES, ERRORS, TRAJECTORIES, append_jsonl, read_jsonl, summarise
 
 __all__ = ["SIM_SECTIONS", "RECORD_VERSION", "signature", "agent_tag", "resolve_sets", "run_sweep"]
 
@@ -105,8 +105,10 @@ def run_sweep(agents: dict[str, str], cells: list[Cell], out_dir: str | Path, ep
     """Run every (agent, cell) not already in ``out_dir/episodes.jsonl``; returns the summary table.
 
     ``agent_sets``: each agent's mission-config changes (``resolve_sets``; none: the config as is).
-    ``fresh``: the folder's earlier records are set aside (renamed ``*.jsonl.old``) and every cell
-    runs: what a re-run after a code change needs, since the signature sees the config only.
+    ``fresh``: the folder's earlier records (episodes, errors, trajectories) are set aside, renamed
+    with the time (``episodes.jsonl.<UTC time>.old``: a second fresh run keeps the first's), and
+    every cell runs: what a re-run after a code change needs, since the signature sees the config
+    only.
     """
     log = log or (lambda m: print(m, flush=True))
     out = Path(out_dir)
@@ -115,9 +117,13 @@ def run_sweep(agents: dict[str, str], cells: list[Cell], out_dir: str | Path, ep
     agent_sets = agent_sets or {}
     jl = out / EPISODES
     if fresh:
-        for name in (EPISODES, ERRORS):
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        for name in (EPISODES, ERRORS, TRAJECTORIES):
             if (out / name).exists():
-                (out / name).replace(out / f"{name}.old")
+                aside = out / f"{name}.{stamp}.old"
+                if aside.exists():
+                    raise FileExistsError(f"perch-sweep --fresh: {aside} exists already; nothing set aside")
+                (out / name).rename(aside)
     done = {r["key"] for r in read_jsonl(jl)}
     tasks = []
     sigs = {}

@@ -432,7 +432,8 @@ def test_a_path_observation_model_exports_with_its_mode_and_size(exported_path, 
 
     assert trained_task(exported_path.output) == {  # flown in perch-eval and the sweep with its own step bounds
         "action_mode": "offset", "observation_mode": "path", "waypoint_step_max_m": c.step_limits.step_max_m,
-        "waypoint_accel_max_mps2": c.step_limits.accel_max_mps2}
+        "waypoint_accel_max_mps2": c.step_limits.accel_max_mps2, "offset_action": c.step_limits.action,
+        "path_accel_feedforward": c.step_limits.accel_feedforward}
 
 
 def test_the_path_onnx_matches_torch_on_path_observations(exported_path, trained_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
 from flightstack.mission.health import StreamLossMonitor
 from flightstack.mission.preflight import link_caught_up
@@ -89,3 +90,6 @@ def test_the_link_check_waits_for_messages_stamped_before_the_held_tick():
     stalled = StreamingVehicle()
     stalled.link.on_message(1.2)  # one message, then nothing: the wall limit ends the wait
     assert asyncio.run(link_caught_up(stalled, 2.4, 0.05)) is False
+    silent = StreamingVehicle()  # nothing of the stream at all: it has not started, no long wait
+    w0 = time.monotonic()
+    assert asyncio.run(link_caught_up(silent, 2.4, 30.0)) is False and time.monotonic() - w0 < 5.0

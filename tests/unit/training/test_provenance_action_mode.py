@@ -36,13 +36,15 @@ def test_a_run_record_of_the_path_observation_says_so(tmp_path):
     (tmp_path / "run.json").write_text(json.dumps({"command": "perch-train", "seed": 0, "config": {
         "training": {"action_mode": "offset", "observation_mode": "path"}}}))
     assert trained_observation_mode(model) == "path"
-    assert trained_task(model) == {"action_mode": "offset", "observation_mode": "path"}
+    rule = {"offset_action": "step", "path_accel_feedforward": True}  # a record without them: the rule before them
+    assert trained_task(model) == {"action_mode": "offset", "observation_mode": "path", **rule}
     # a path policy trained at another step bound is flown at it (perch-eval, the sweep)
     (tmp_path / "run.json").write_text(json.dumps({"command": "perch-train", "seed": 0, "config": {
         "training": {"action_mode": "offset", "observation_mode": "path", "waypoint_step_max_m": 0.2,
-                     "waypoint_accel_max_mps2": 9.8}}}))
+                     "waypoint_accel_max_mps2": 9.8, "path_accel_feedforward": False}}}))
     assert trained_task(model) == {"action_mode": "offset", "observation_mode": "path", "waypoint_step_max_m": 0.2,
-                                   "waypoint_accel_max_mps2": 9.8}
+                                   "waypoint_accel_max_mps2": 9.8, "offset_action": "step",
+                                   "path_accel_feedforward": False}
 
 
 def test_the_px4_tune_a_policy_was_trained_with_is_recorded_and_told():

@@ -200,7 +200,8 @@ def test_a_fresh_sweep_runs_every_cell_again_and_keeps_the_old_records_aside(tmp
     logs.clear()
     run_sweep({"baseline": "baseline"}, cells, tmp_path, log=logs.append, fresh=True, **kw)
     assert "0 already done, 2 to run" in logs[0]
-    assert (tmp_path / "episodes.jsonl.old").read_text() == old
+    aside = list(tmp_path.glob("episodes.jsonl.*.old"))
+    assert len(aside) == 1 and aside[0].read_text() == old
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 2
 
 
