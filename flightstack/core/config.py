@@ -32,6 +32,7 @@ __all__ = [
     "load_config",
     "config_from_dict",
     "CONFIG_DIR",
+    "PX4_THRUST_FLOORS",
 ]
 
 #: The repository's bundled mission configs (``mission_configs/`` beside the packages).
@@ -124,6 +125,10 @@ class StartConfig:
     yaw_deg: float = _f(180.0, -180.0, 180.0, "deg", "heading, ENU (0 = +x)")
 
 
+#: ``[sim] px4_thrust_floor``: where MPC_THR_MIN floors the thrust (the world's rule; PX4's)
+PX4_THRUST_FLOORS: tuple[str, ...] = ("vertical", "collective")
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """Physics settings of the simulated world (chosen by the convergence test)."""
@@ -136,7 +141,7 @@ class SimConfig:
                                "collective and again on its vertical part (what the world's policies were trained "
                                "with), collective = on the collective only, as PX4's PositionControl "
                                "(_accelerationControl; _velocityControl caps the vertical part from above only): "
-                               "docs/world.md, 'Known limits'", choices=("vertical", "collective"))
+                               "docs/world.md, 'Known limits'", choices=PX4_THRUST_FLOORS)
     tether_substeps: int = _f(10, 1, 200, "", "chain model: tether substeps per step")
     tether_iterations: int = _f(2, 1, 50, "", "chain model: Newton steps of the chain solve per substep")
     tether_drone_contact: bool = _f(False, doc="chain model: the cord and the weight collide with the drone's "

@@ -658,9 +658,10 @@ def sim_mismatches(contract: PolicyContract, cfg: Any) -> list[str]:
     silently: the result may not be the policy's. Numbers are compared to a relative 1e-9
     (JSON round trip), anything else exactly.
     """
-    rec = contract.trained.get("sim")
-    if not isinstance(rec, Mapping):
+    recorded = contract.trained.get("sim")
+    if not isinstance(recorded, Mapping):
         return ["sim: the policy's metadata records no [sim] settings (trained.sim): its world is unknown"]
+    rec = {**SIM_BEFORE_THE_SETTING, **recorded}  # a setting newer than the policy: the world before it
     mission = getattr(cfg, "sim", None)
     out: list[str] = []
     for key in sorted(rec):
@@ -672,14 +673,10 @@ def sim_mismatches(contract: PolicyContract, cfg: Any) -> list[str]:
             continue
         got = getattr(mission, key)
         if not _same_setting(got, want):
-            out.append(f"sim.{key} = {got!r} in the mission, the policy was trained with {want!r}")
+            out.append(f"sim.{key} = {got!r} in the mission, the policy was trained with {want!r}"
+                       + ("" if key in recorded else " (before the setting existed)"))
     if mission is not None and hasattr(mission, "__dataclass_fields__"):
         for key in mission.__dataclass_fields__:
-            if key in SIM_BEFORE_THE_SETTING and key not in rec:
-                if not _same_setting(getattr(mission, key), SIM_BEFORE_THE_SETTING[key]):
-                    out.append(f"sim.{key} = {getattr(mission, key)!r} in the mission, the policy was trained with "
-                               f"{SIM_BEFORE_THE_SETTING[key]!r} (before the setting existed)")
-                continue
             if key not in rec and key not in SIM_KEYS_NOT_COMPARED:
                 out.append(f"sim.{key} = {getattr(mission, key)!r} in the mission: not recorded by the policy "
                            f"(a setting newer than its training)")

@@ -145,12 +145,13 @@ def _interval(policy: PolicyFn, cfg) -> float:
     return contract.waypoint_interval_s if contract is not None else cfg.training.waypoint_interval_s
 
 
-def _accel_feedforward(policy: PolicyFn, cfg) -> bool:
-    """Whether the policy's path is flown with its acceleration feed-forward (its contract's step
-    limits; the config's for a plain callable)."""
+def _timed_path(policy: PolicyFn, cfg, waypoints, volume) -> Trajectory:
+    """``timed_path`` of the policy's rollout at its interval, with its path's feed-forward rule
+    (its contract's step limits; the config's for a box policy or a plain callable)."""
     contract = getattr(policy, "contract", None)
     limits = contract.step_limits if contract is not None else None
-    return limits.accel_feedforward if limits is not None else bool(cfg.training.path_accel_feedforward)
+    accel = limits.accel_feedforward if limits is not None else bool(cfg.training.path_accel_feedforward)
+    return timed_path(waypoints, _interval(policy, cfg), volume, cfg.branch.position_m, cfg.branch.axis, accel)
 
 
 def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_steps: int | None = None,
@@ -161,8 +162,7 @@ def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_s
         # a path policy: its rollout comes timed (one waypoint per interval, the env's), so it is
         # flown as it is, not re-timed to the optimiser's window
         try:
-            tr = timed_path(wps, _interval(policy, cfg), volume, cfg.branch.position_m, cfg.branch.axis,
-                            _accel_feedforward(policy, cfg))
+            tr = _timed_path(policy, cfg, wps, volume)
         except OptimiserError as exc:
             raise PlanError(f"policy path: {exc}") from None
         return Plan(wps, tr, _yaw(policy, cfg))
@@ -199,8 +199,7 @@ def make_closed_loop_plan(policy: PolicyFn, cfg, start: Sequence[float] | None =
                         f"refused in flight")
     wps, _timed = _policy_rollout(policy, cfg, start, None)
     try:
-        tr = timed_path(wps, _interval(policy, cfg), volume, cfg.branch.position_m, cfg.branch.axis,
-                            _accel_feedforward(policy, cfg))
+        tr = _timed_path(policy, cfg, wps, volume)
     except OptimiserError as exc:
         raise PlanError(f"closed loop: reference rollout: {exc}") from None
     return Plan(wps, tr, _yaw(policy, cfg))

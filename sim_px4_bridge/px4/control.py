@@ -26,6 +26,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from flightstack.core.config import PX4_THRUST_FLOORS
 from flightstack.core.frames import Quat, Vec3
 from sim_px4_bridge.px4 import kernels as _k
 
@@ -166,8 +167,8 @@ class Px4Controller:
     def __init__(self, params: Mapping[str, float], gravity: float = 9.81, thrust_floor: str = "vertical") -> None:
         """``thrust_floor``: ``[sim] px4_thrust_floor`` ("vertical" or "collective", PX4's own)."""
         _k.warm_up()  # the kernels' first call loads or compiles them: here, not in a running step
-        if thrust_floor not in ("vertical", "collective"):
-            raise ValueError(f"thrust_floor {thrust_floor!r}: 'vertical' or 'collective'")
+        if thrust_floor not in PX4_THRUST_FLOORS:
+            raise ValueError(f"thrust_floor {thrust_floor!r}: one of {PX4_THRUST_FLOORS}")
         self._mem = np.zeros(_k.CTRL_SIZE)
         self._target: PositionTarget | AttitudeTarget | None = None
         self.g = gravity

@@ -48,7 +48,7 @@ from flightstack.planning.planner import PlanError, rollout as plan_rollout
 from sim_px4_bridge.perch import CRITERIA, perch_rates
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import RANDOM, Predict, load_policy
-from sim_px4_bridge.training.provenance import STEP_BOUND_KEYS, recorded_training, task_of
+from sim_px4_bridge.training.provenance import EVALUATION_CHOSEN_KEYS, recorded_training, task_of
 from sim_px4_bridge.training.rollout import Episode, rollout, tracking
 
 __all__ = ["evaluate", "episode_row", "load_policy", "main"]  # load_policy: the loader perch-eval flies
@@ -183,9 +183,10 @@ def _main(argv: list[str] | None = None) -> int:
         record = None
     task = task_of(record)
     px4, trained_on = (record["px4"], record["config_path"]) if record is not None else (None, None)
-    # the modes always follow the policy; a step bound the user --set is the user's to choose
+    # the modes always follow the policy; a step bound or feed-forward rule the user --set is the user's to choose
     asked = sets.get("training", {})
-    task = {k: v for k, v in task.items() if v != getattr(cfg.training, k) and not (k in STEP_BOUND_KEYS and k in asked)}
+    task = {k: v for k, v in task.items()
+            if v != getattr(cfg.training, k) and not (k in EVALUATION_CHOSEN_KEYS and k in asked)}
     if task:
         for k, v in task.items():
             print(f"perch-eval: {a.policy} was trained with {k} {v!r}: evaluated with it", file=sys.stderr)

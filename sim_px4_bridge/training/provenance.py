@@ -200,6 +200,9 @@ def recorded_sets(path: str | Path, sections: tuple[str, ...] = ("sim",)) -> tup
 
 #: the ``[training]`` keys of a path policy's step bounds (``trained_task`` gives them)
 STEP_BOUND_KEYS = ("waypoint_step_max_m", "waypoint_accel_max_mps2")
+#: the task keys an evaluation may set otherwise than the policy was trained with: how its path is
+#: bounded and flown, not what its actions and observations mean (the modes, ``offset_action``)
+EVALUATION_CHOSEN_KEYS = STEP_BOUND_KEYS + ("path_accel_feedforward",)
 
 
 def recorded_training(path: str | Path) -> dict[str, Any] | None:

@@ -62,9 +62,9 @@ def test_scripted_mission_perches_through_mavsdk_in_lockstep(tmp_path):
     simulated mission starts it: simulated time held at 0 until the stack's first ack, and 30 s
     for a stack that holds the bridge while it awaits wall-time things. That makes this flight
     the main job's seed-0 realisation (``./run mission``) whatever the machine's load; a bridge
-    that runs free until the stack joins is joined at a wall-time-dependent tick (seen: 0.36 s
-    idle, 0.45 s in a loaded CI run, which wound 3.0 turns instead of 4.0 and slid in the load
-    test), a different flight each time."""
+    that runs free until the stack joins is joined at a wall-time-dependent tick (the bridge's
+    "lockstep: engaged (first ack for step N" line names it; a loaded CI run's flight joined that
+    way wound a turn less and slid in the load test), a different flight each time."""
     with BridgeProcess(config="mission_configs/nominal.toml", extra=["--quiet"], wait_for_ack_s=60.0,
                        lockstep_timeout_s=30.0) as br:
         r = subprocess.run([sys.executable, "-u", "-m", "flightstack.app.cli", "run", "--config",

@@ -78,5 +78,9 @@ def test_the_px4_tune_a_policy_was_trained_with_is_recorded_and_told():
     own = told("policies/sacfd_AA-_path_nominal_s0.onnx", "--set", "training.waypoint_accel_max_mps2=15")
     assert "PX4 parameters" not in own
     assert "waypoint_accel_max_mps2" not in own  # the user's 15 is flown, not the trained 9.8
+    faithful = told("models/sacfd_AA-_path_faithful_s6.zip")  # trained without the acceleration feed-forward
+    assert "path_accel_feedforward False: evaluated with it" in faithful
+    asked = told("models/sacfd_AA-_path_faithful_s6.zip", "--set", "training.path_accel_feedforward=true")
+    assert "path_accel_feedforward" not in asked  # the user's rule is flown, as a step bound is
     trained = told("policies/sacfd_AA-_path_nominal_s0.onnx")
     assert "waypoint_accel_max_mps2 9.8: evaluated with it" in trained
