@@ -33,6 +33,7 @@ __all__ = [
     "config_from_dict",
     "CONFIG_DIR",
     "PX4_THRUST_FLOORS",
+    "ROLLOUT_VEHICLES",
 ]
 
 #: The repository's bundled mission configs (``mission_configs/`` beside the packages).
@@ -127,6 +128,9 @@ class StartConfig:
 
 #: ``[sim] px4_thrust_floor``: where MPC_THR_MIN floors the thrust (the world's rule; PX4's)
 PX4_THRUST_FLOORS: tuple[str, ...] = ("vertical", "collective")
+
+#: ``[approach] rollout_vehicle``: where the open-loop rollout has the vehicle (the model's; the waypoint's)
+ROLLOUT_VEHICLES: tuple[str, ...] = ("tracked", "waypoint")
 
 
 @dataclass(frozen=True)
@@ -233,6 +237,14 @@ class ApproachConfig:
     tracking_caught_wraps: float = _f(0.5, 0.0, 10.0, "turns", "from this many turns the cord lies over the bar and "
                                       "pulls the vehicle off its path: the approach's tracking limit is then the "
                                       "wrapping hold's ([wrapping] tracking_error_max_m; health_checks.approach_tracking_limit)")
+    rollout_vehicle: str = _f("waypoint", doc="where the open-loop rollout has the vehicle when it feeds a path "
+                              "policy its position: tracked = where PX4's position loop would have it, flying the "
+                              "path so far (flightstack.planning.tracking_model: the policy was trained on the "
+                              "measured position, which lags its waypoints); waypoint = at its previous waypoint",
+                              choices=ROLLOUT_VEHICLES)
+    rollout_tilt_time_constant_s: float = _f(0.10, 0.005, 1.0, "s", "the tracking model's lag of the thrust "
+                                             "direction behind the position loop's demand, fitted to the vehicle's "
+                                             "tracking (python experiments/tracking_model_fit.py)")
     settle_tolerance_m: float = _f(0.10, 0.005, 2.0, "m", "at the start point")
     settle_time_s: float = _f(1.0, 0.0, 30.0, "s")
     mean_speed_target_mps: float = _f(1.20, 0.1, 10.0, "m/s", "optimiser's mean speed, clipped to the window (its middle)")

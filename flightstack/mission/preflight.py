@@ -3,7 +3,7 @@
 Checks, in order (later ones are skipped with a reason when an earlier one they need failed):
 config, policy contract against the config, the plan (rollout + optimiser), mocap per body
 (samples, age, rate, rejections), the branch where the config says, vehicle connected,
-parameters read (MPC_THR_HOVER, MPC_XY_VEL_MAX), the MAVLink link (the attitude stream requested
+parameters read (MPC_THR_HOVER, and the plan's: ``PLANNING_PARAMS``), the MAVLink link (the attitude stream requested
 at ``approach.link_stream_hz`` and its loss by the autopilot's timestamps), the telemetry
 streams the stack does not read turned off (a refusal is a warning), arming state
 (disarmed, landed, flight mode known) and PX4's position estimate agreeing with mocap (vision
@@ -33,6 +33,7 @@ from flightstack.adapters.vehicle import UNREAD_MESSAGES, UNREAD_STREAMS, Vehicl
 from flightstack.core.errors import PolicyError
 from flightstack.mission.health import LatencyMonitor, link_problem
 from flightstack.planning.planner import Plan, PlanError, make_closed_loop_plan, make_plan, scripted_policy
+from flightstack.planning.tracking_model import TRACKING_PARAMS
 from flightstack.planning.policy import load_policy
 
 __all__ = ["CheckItem", "PreflightResult", "check_policy", "untrained_refusal", "check_mocap", "check_vehicle", "check_arming",
@@ -116,7 +117,7 @@ def check_plan(cfg, res: PreflightResult, max_steps: int | None = None, closed_l
         res.add("plan", False, "skipped: no policy")
         return
     try:
-        res.plan = (make_closed_loop_plan(res.policy, cfg) if closed_loop else
+        res.plan = (make_closed_loop_plan(res.policy, cfg, px4_params=res.px4_params or None) if closed_loop else
                     make_plan(res.policy, cfg, max_steps=max_steps, px4_params=res.px4_params or None))
     except PlanError as exc:
         res.add("plan", False, str(exc))
@@ -129,6 +130,11 @@ def check_plan(cfg, res: PreflightResult, max_steps: int | None = None, closed_l
     res.add("plan", True, f"{len(s['waypoints'])} waypoints, {s['duration_s']} s, mean {s['mean_speed']} m/s, "
                           f"peak {s['peak_speed']} m/s, {s['peak_accel']} m/s^2, over the branch at {s['crossing_speed']} m/s")
 
+
+#: what the plan reads from the vehicle, where PX4 has it: the optimiser's limits (MPC_XY_VEL_MAX,
+#: MPC_TILTMAX_AIR) and the position-loop gains and limits of the rollout's tracking model
+#: (``flightstack.planning.tracking_model``); the mission's PX4 table stands in for any it lacks
+PLANNING_PARAMS: tuple[str, ...] = TRACKING_PARAMS
 
 #: lockstep: how much longer than its nominal window the link check waits for a full window of
 #: the attitude stream, and in what steps (simulated seconds)
@@ -272,7 +278,7 @@ async def check_vehicle(cfg, vehicle, res: PreflightResult, timeout_s: float) ->
     try:
         hover = await vehicle.get_param_float("MPC_THR_HOVER")
         res.px4_params["MPC_THR_HOVER"] = hover
-        for name in ("MPC_XY_VEL_MAX", "MPC_TILTMAX_AIR"):  # the optimiser's limits, when PX4 has them
+        for name in PLANNING_PARAMS:  # the optimiser's limits and the rollout's tracking model, when PX4 has them
             try:
                 res.px4_params[name] = await vehicle.get_param_float(name)
             except VehicleError:

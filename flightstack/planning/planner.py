@@ -10,6 +10,13 @@ previous waypoint as the position (the optimiser's path passes through it), ``wr
 (nothing is wrapped before the tether meets the branch) and ``progress = k / max_steps`` (the
 contract's horizon), and for ``"path"`` the path's velocity after them: the rollout's own previous
 step over the interval (zero before the first), the step its own path made to that waypoint.
+For a path policy the position is, by default, the tracked vehicle's, not the waypoint (below).
+
+Where the rollout has the vehicle (``[approach] rollout_vehicle``): a path policy was trained on
+the drone's measured position, which lags its own waypoints by up to half a metre on an agile
+path, so by default ("tracked") the position fed is where PX4's position loop would have the
+vehicle after flying the path so far (``flightstack.planning.tracking_model``), from the
+vehicle's PX4 parameters; "waypoint" feeds the previous waypoint itself.
 
 The policy is any ``Callable[[obs], waypoint]`` (``flightstack.planning.policy.OnnxPolicy`` is one), so
 tests and ``plan`` work without an ONNX file.
@@ -24,11 +31,13 @@ import numpy as np
 
 from flightstack.core.policy_contract import policy_observation, task_progress
 from flightstack.core.policy_frame import PolicyFrame, approach_start, approach_yaw_deg, takeoff_leg_problem
-from flightstack.core.waypoint_step import StepLimits, next_waypoint
+from flightstack.core.px4_params import params_for
+from flightstack.core.waypoint_step import StepLimits, next_waypoint, path_feedforward
 from flightstack.planning.optimiser import Limits, OptimiserError, Trajectory, optimise, timed_path
+from flightstack.planning.tracking_model import Tracker, TrackingModel
 
 __all__ = ["Plan", "PlanError", "check_action", "check_waypoint", "make_closed_loop_plan", "make_plan", "rollout",
-           "scripted_policy"]
+           "rollout_tracker", "scripted_policy"]
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -77,37 +86,64 @@ def check_action(a, index: int) -> np.ndarray:
 def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
             volume: tuple[Sequence[float], Sequence[float]], step_limits: StepLimits | None = None,
             box: tuple[Sequence[float], Sequence[float]] | None = None, observation_mode: str = "paper",
-            tether_length_m: float | None = None) -> np.ndarray:
+            tether_length_m: float | None = None, tracker: Tracker | None = None) -> np.ndarray:
     """Start point plus ``n - 1`` policy waypoints; refuses non-finite or out-of-volume outputs.
 
     With ``step_limits`` (an ``"offset"`` policy) ``policy`` returns the action and each waypoint
     is the previous one plus the step the env's rule makes of it (``flightstack.core.waypoint_step``),
-    inside ``box``: the rollout is then the env's own path for a vehicle that is where its
-    waypoint is. Each observation is ``policy_observation(observation_mode, ...)`` with the
-    previous waypoint as the position and no wraps; with ``"path"`` (an offset policy) its path
-    velocity is the rollout's own previous step (the one it flew to that waypoint, zero at the
-    start) over ``step_limits.interval_s``; with ``"path_tether"`` also ``tether_length_m``."""
+    inside ``box``: the rollout is then the env's own path. Each observation is
+    ``policy_observation(observation_mode, ...)`` with no wraps and, as the position, the previous
+    waypoint, or with ``tracker`` (a path policy only) where that tracked vehicle is after flying
+    each waypoint for its interval with the path's own feed-forward (``path_feedforward``, as the
+    env and the mission command it); with ``"path"`` its path velocity is the rollout's own
+    previous step (the one it flew to that waypoint, zero at the start) over
+    ``step_limits.interval_s``; with ``"path_tether"`` also ``tether_length_m``."""
     if observation_mode != "paper" and step_limits is None:
         raise PlanError(f"rollout: observation mode {observation_mode!r} needs an offset policy's step limits")
+    if tracker is not None and step_limits is None:
+        raise PlanError("rollout: a tracked vehicle needs an offset policy's step limits (its path's interval)")
     interval = step_limits.interval_s if step_limits is not None else None
     p = np.asarray(start, dtype=float)
     path = [p.copy()]
     step = (0.0, 0.0, 0.0)
+    here = p if tracker is None else tracker.position.copy()
     for k in range(n - 1):
-        obs = np.array(policy_observation(observation_mode, p, 0.0, task_progress(k, max_steps), step, interval,
+        obs = np.array(policy_observation(observation_mode, here, 0.0, task_progress(k, max_steps), step, interval,
                                           tether_length_m))
         if step_limits is None:
             wp = check_waypoint(policy(obs), k + 1, volume[0], volume[1])
         else:
             lo, hi = box if box is not None else ((-np.inf,) * 3, (np.inf,) * 3)
-            wp, step = next_waypoint(check_action(policy(obs), k + 1), p, step, step_limits, lo, hi)
+            wp, flown = next_waypoint(check_action(policy(obs), k + 1), p, step, step_limits, lo, hi)
             wp = check_waypoint(wp, k + 1, volume[0], volume[1])
+            if tracker is not None:
+                vff, aff = path_feedforward(flown, step, step_limits.interval_s, step_limits.accel_feedforward)
+                tracker.fly(wp, vff, aff, step_limits.interval_s)
+            step = flown
         path.append(wp)
         p = wp
+        here = p if tracker is None else tracker.position.copy()
     return np.array(path)
 
 
-def _policy_rollout(policy: PolicyFn, cfg, start: Sequence[float] | None, max_steps: int | None) -> tuple[np.ndarray, bool]:
+def rollout_tracker(cfg, start: Sequence[float], px4_params: dict[str, float] | None = None) -> Tracker | None:
+    """The vehicle the rollout tracks from ``start`` (``[approach] rollout_vehicle``), None for
+    "waypoint": ``TrackingModel`` of the mission's PX4 table (``params_for``) with what was read
+    from the vehicle winning, the thrust direction's lag ``[approach] rollout_tilt_time_constant_s``
+    and the vertical one the motors' (``[vehicle] motor_time_constant_s``)."""
+    if cfg.approach.rollout_vehicle == "waypoint":
+        return None
+    params = params_for(cfg.hover_thrust_fraction, cfg.px4)
+    params.update(px4_params or {})
+    dt = 1.0 / float(cfg.sim.physics_hz)
+    model = TrackingModel.from_params(params, cfg.approach.rollout_tilt_time_constant_s,
+                                      max(float(cfg.vehicle.motor_time_constant_s), dt),
+                                      float(cfg.vehicle.rotor_drag_per_s), cfg.sim.gravity_mps2, dt)
+    return model.tracker(start)
+
+
+def _policy_rollout(policy: PolicyFn, cfg, start: Sequence[float] | None, max_steps: int | None,
+                    px4_params: dict[str, float] | None = None) -> tuple[np.ndarray, bool]:
     """The policy on its own waypoints from ``start`` (default: a path policy's approach start,
     ``policy_frame.approach_start``, refused where the take-off cannot reach it safely; else the
     config's ``[start]``): (waypoints, whether they come timed). A path (offset) policy: its whole horizon, one waypoint per interval, each
@@ -127,7 +163,8 @@ def _policy_rollout(policy: PolicyFn, cfg, start: Sequence[float] | None, max_st
                 raise PlanError(why)
         return rollout(lambda obs: policy.action(frame.observation(obs)), start, horizon + 1, horizon, volume,
                        contract.step_limits, frame.box(contract.box_min_m, contract.box_max_m),
-                       contract.observation_mode, float(cfg.tether.length_m)), True
+                       contract.observation_mode, float(cfg.tether.length_m),
+                       rollout_tracker(cfg, start, px4_params)), True
     start = cfg.start.position_m if start is None else start
     return rollout(policy, start, cfg.approach.waypoints, horizon, volume), False
 
@@ -157,7 +194,7 @@ def _timed_path(policy: PolicyFn, cfg, waypoints, volume) -> Trajectory:
 def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_steps: int | None = None,
               px4_params: dict[str, float] | None = None) -> Plan:
     volume = (cfg.flight_volume.min_m, cfg.flight_volume.max_m)
-    wps, timed = _policy_rollout(policy, cfg, start, max_steps)
+    wps, timed = _policy_rollout(policy, cfg, start, max_steps, px4_params)
     if timed:
         # a path policy: its rollout comes timed (one waypoint per interval, the env's), so it is
         # flown as it is, not re-timed to the optimiser's window
@@ -174,7 +211,8 @@ def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_s
     return Plan(wps, tr)
 
 
-def make_closed_loop_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None) -> Plan:
+def make_closed_loop_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None,
+                          px4_params: dict[str, float] | None = None) -> Plan:
     """What the closed loop will fly, checked before take-off (``flightstack run --closed-loop``).
 
     The closed loop does not fly the open-loop plan: it queries the policy on the live estimate,
@@ -197,7 +235,7 @@ def make_closed_loop_plan(policy: PolicyFn, cfg, start: Sequence[float] | None =
         raise PlanError(f"closed loop: the policy's action box {blo.tolist()} .. {bhi.tolist()} reaches outside the "
                         f"flight volume {lo.tolist()} .. {hi.tolist()}: a waypoint it may command there would be "
                         f"refused in flight")
-    wps, _timed = _policy_rollout(policy, cfg, start, None)
+    wps, _timed = _policy_rollout(policy, cfg, start, None, px4_params)
     try:
         tr = _timed_path(policy, cfg, wps, volume)
     except OptimiserError as exc:

@@ -23,8 +23,8 @@ Policies: an SB3 zip (SAC/SACfD), an ONNX file (the flight stack's own loader) o
 
 ``--open-loop``: each episode flown as the flight stack's open loop flies it (``open_loop``): the
 policy rolled out from the episode's start on its own path before the first step (the flight
-stack's rollout, ``flightstack.planning.planner.rollout``: the previous waypoint as the position,
-no wraps), and the env handed those actions in turn, whatever it observes. The env commands each
+stack's rollout, ``flightstack.planning.planner.rollout``: the tracked vehicle's position, or the
+previous waypoint with ``--set approach.rollout_vehicle=waypoint``; no wraps), and the env handed those actions in turn, whatever it observes. The env commands each
 waypoint as the open-loop mission does (``Trajectory.setpoint``), so this is the main job's
 approach from random starts, for a path (offset) policy.
 """
@@ -44,7 +44,7 @@ from flightstack.core.errors import ConfigError
 from flightstack.core.overrides import mission_config, parse_sets
 from flightstack.core.policy_contract import observation_layout, tune_mismatches
 from flightstack.core.waypoint_step import path_extremes
-from flightstack.planning.planner import PlanError, rollout as plan_rollout
+from flightstack.planning.planner import PlanError, rollout as plan_rollout, rollout_tracker
 from sim_px4_bridge.perch import CRITERIA, perch_rates
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import RANDOM, Predict, load_policy
@@ -110,9 +110,10 @@ def open_loop(predict: Predict, env: Any) -> Predict:
         if k == 0:  # a new episode: roll the policy out from its start
             actions.clear()
             fv = base.config.flight_volume
+            wcfg = base.world.config  # the episode's own world (its drawn tether), the vehicle the stack reads
             plan_rollout(record, base.episode_start, base.max_steps + 1, base.max_steps, (fv.min_m, fv.max_m),
                          base.step_limits, (base.act_lo, base.act_hi), base.observation_mode,
-                         float(base.world.config.tether.length_m))
+                         float(wcfg.tether.length_m), rollout_tracker(wcfg, base.episode_start))
         return np.asarray(actions[k] if k < len(actions) else np.zeros(3), dtype=np.float32)
 
     return act

@@ -5,9 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from flightstack.core.config import CONFIG_DIR, load_config
 from flightstack.core.waypoint_step import path_extremes
 from flightstack.mission.closed_loop import ClosedLoopApproach, ClosedLoopSettings
+from flightstack.planning.planner import rollout as plan_rollout, rollout_tracker
 from sim_px4_bridge.training.env import PerchingEnv
+from sim_px4_bridge.training.evaluate import open_loop
 
 
 @pytest.fixture(scope="module")
@@ -213,11 +216,10 @@ def test_a_change_action_env_inverts_its_demonstrations_exactly():
 
 
 def test_perch_eval_s_open_loop_flies_the_stacks_rollout_whatever_the_env_observes(env):
-    """``evaluate.open_loop``: the actions are the flight stack's rollout's (the previous waypoint
-    as the position, no wraps), so a policy that steers by the observed position flies the
-    rollout's path, not the path it would fly on the env's observations; a box policy is refused."""
-    from flightstack.planning.planner import rollout as plan_rollout
-    from sim_px4_bridge.training.evaluate import open_loop
+    """``evaluate.open_loop``: the actions are the flight stack's rollout's (the tracked vehicle's
+    position of the episode's world, no wraps), so a policy that steers by the observed position
+    flies the rollout's path, not the path it would fly on the env's observations; a box policy
+    is refused."""
 
     def steer(obs):  # toward x = 0 at the height it observes, slower as it nears: the position matters
         return np.array([-np.clip(obs[0], 0.2, 1.0), 0.0, 0.4 * (2.9 - obs[2])])
@@ -226,7 +228,8 @@ def test_perch_eval_s_open_loop_flies_the_stacks_rollout_whatever_the_env_observ
     start = env.episode_start
     fv = env.config.flight_volume
     want = plan_rollout(steer, start, 21, env.max_steps, (fv.min_m, fv.max_m), env.step_limits,
-                        (env.act_lo, env.act_hi), env.observation_mode, float(env.config.tether.length_m))
+                        (env.act_lo, env.act_hi), env.observation_mode, float(env.config.tether.length_m),
+                        rollout_tracker(env.world.config, start))
     act = open_loop(steer, env)
     flown, closed = [start], [start]
     for _ in range(20):
@@ -243,3 +246,26 @@ def test_perch_eval_s_open_loop_flies_the_stacks_rollout_whatever_the_env_observ
     with pytest.raises(ValueError, match="not a path step"):
         open_loop(steer, box_env)
     box_env.close()
+
+
+def test_the_rollouts_tracking_model_flies_where_the_vehicle_of_the_world_a_px4_vehicle_tracks_does():
+    """``flightstack.planning.tracking_model`` against the simulated vehicle (PX4's thrust floor, no
+    acceleration feed-forward: ``mission_configs/nominal_px4_floor.toml``) on a path that speeds
+    up from the start: the vehicle falls tenths of a metre behind its waypoints, the model follows
+    it to centimetres (``experiments/tracking_model_fit.py`` fits its time constant)."""
+    cfg = load_config(CONFIG_DIR / "nominal_px4_floor.toml").replace(training={"path_accel_feedforward": False})
+    e = PerchingEnv(cfg, training_overrides={"randomise_start": False})
+    e.reset(seed=0)
+    tracker = rollout_tracker(e.world.config, e.episode_start)
+    assert tracker is not None  # that world's rollout is tracked
+    prev, lag, err = np.asarray(e.episode_start), [], []
+    for _ in range(14):
+        _o, _r, _te, _tr, info = e.step(np.array([-0.5, 0.0, -0.1]))
+        wp, here = np.asarray(info["waypoint"]), np.asarray(info["drone_pos"])
+        model = tracker.fly(wp, (wp - prev) / e.interval, (0, 0, 0), e.interval)
+        prev = wp
+        lag.append(float(np.linalg.norm(here - wp)))
+        err.append(float(np.linalg.norm(here - model)))
+        assert info["wraps"] == 0.0  # the cord still free of the bar (its pull is not modelled)
+    e.close()
+    assert max(lag) > 0.4 and max(err) < 0.1

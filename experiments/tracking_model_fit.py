@@ -1,0 +1,84 @@
+"""How well the rollout's tracking model puts the vehicle where the simulated vehicle flies.
+
+Why: the open-loop rollout feeds a path policy the position of ``flightstack.planning.tracking_model``
+(``[approach] rollout_vehicle = "tracked"``), whose one free constant is the thrust direction's lag
+(``[approach] rollout_tilt_time_constant_s``). This flies ``--episodes`` closed-loop env episodes
+of the policy from random starts (``perch-eval``'s seeds), replays each episode's waypoints up to
+the hand-over through the model for each ``--tau``, and prints a line a value:
+``tau_s=<s> free_max_error_m=<m> free_mean_error_m=<m> free_max_lag_m=<m> caught_max_error_m=<m>``:
+the model's distance to the vehicle at each interval's end (largest, mean) while the cord is
+free of the bar, beside the vehicle's own distance to its waypoint there (what the "waypoint"
+rollout assumes is zero), and the largest once the cord is on the bar (its pull, which the model
+leaves out, drags the vehicle off: the wrap is then under way).
+
+    python experiments/tracking_model_fit.py [--policy P] [--episodes N] [--seed S] [--tau T ...] [--set K=V ...]
+
+``--set`` as perch-eval's, after the policy's task: the world a PX4 vehicle tracks is
+``--set sim.px4_thrust_floor=collective`` with a policy trained there (its contract turns the
+acceleration feed-forward off).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from flightstack.core.overrides import mission_config, parse_sets
+from flightstack.planning.planner import rollout_tracker
+from flightstack.core.waypoint_step import path_feedforward
+from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
+from sim_px4_bridge.training.env import PerchingEnv
+from sim_px4_bridge.training.policies import load_policy
+from sim_px4_bridge.training.provenance import recorded_training, task_of
+from sim_px4_bridge.training.rollout import rollout
+
+
+def model_error(cfg, start, waypoints: np.ndarray, flown: np.ndarray, interval_s: float, accel_ff: bool) -> np.ndarray:
+    """The model's distance to the flown vehicle at each interval's end (``flown[k]``: after ``waypoints[k]``)."""
+    tracker = rollout_tracker(cfg, start)
+    prev, prev_step, out = np.asarray(start, float), np.zeros(3), []
+    for wp, here in zip(waypoints, flown):
+        step = wp - prev
+        vff, aff = path_feedforward(step, prev_step, interval_s, accel_ff)
+        out.append(float(np.linalg.norm(tracker.fly(wp, vff, aff, interval_s) - here)))
+        prev, prev_step = wp, step
+    return np.asarray(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--policy", default=BUNDLED_POLICY)
+    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--tau", type=float, action="append", default=[])
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    a = ap.parse_args(argv)
+    cfg = mission_config(None, {})
+    cfg = cfg.replace(training=task_of(recorded_training(a.policy)))
+    sets = parse_sets(a.set)
+    if sets:
+        cfg = cfg.replace(**sets)
+    predict = load_policy(a.policy, cfg)
+    env = PerchingEnv(cfg, training_overrides={"randomise_start": True, "check_descent": False})
+    episodes = []
+    for k in range(a.episodes):
+        ep = rollout(env, lambda o: np.asarray(predict(np.asarray(o, np.float32))), seed=a.seed + k)
+        flying = [s for s in ep.steps if s.info.get("policy_flying", True)]
+        episodes.append((ep.reset_info["start"], np.array([s.info["waypoint"] for s in flying]),
+                         np.array([s.next_obs[:3] for s in flying]), np.array([s.info["wraps"] == 0.0 for s in flying])))
+    env.close()
+    accel = env.step_limits.accel_feedforward
+    lag = max(float(np.max(np.linalg.norm(f - w, axis=1)[free])) for _, w, f, free in episodes)
+    for tau in a.tau or [0.05, 0.075, 0.10, 0.125, 0.15]:
+        c = cfg.replace(approach={"rollout_vehicle": "tracked", "rollout_tilt_time_constant_s": tau})
+        errs = [(model_error(c, s, w, f, env.interval, accel), free) for s, w, f, free in episodes]
+        free_err = np.concatenate([e[m] for e, m in errs])
+        caught = np.concatenate([e[~m] for e, m in errs])
+        print(f"tau_s={tau:g} free_max_error_m={free_err.max():.3f} free_mean_error_m={free_err.mean():.3f} "
+              f"free_max_lag_m={lag:.3f} caught_max_error_m={caught.max() if caught.size else 0.0:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,93 @@
+"""The rollout's tracking model: PX4's position loop on a point mass, and the rollout that feeds it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flightstack.core.config import CONFIG_DIR, load_config
+from flightstack.core.px4_params import params_for
+from flightstack.core.waypoint_step import StepLimits
+from flightstack.planning.planner import PlanError, rollout, rollout_tracker
+from flightstack.planning.tracking_model import TRACKING_PARAMS, TrackingModel
+
+CFG = load_config(CONFIG_DIR / "nominal.toml")
+TRACKED = CFG.replace(approach={"rollout_vehicle": "tracked"})
+VOL = (CFG.flight_volume.min_m, CFG.flight_volume.max_m)
+PARAMS = params_for(CFG.hover_thrust_fraction, CFG.px4)
+
+
+def _model(**params: float) -> TrackingModel:
+    return TrackingModel.from_params({**PARAMS, **params}, 0.1, 0.02)
+
+
+def test_a_held_setpoint_is_reached_and_held_with_the_tunes_small_overshoot():
+    tr = _model().tracker((0.0, 0.0, 2.0))
+    xs = [tr.fly((1.0, 0.0, 2.0), (0, 0, 0), (0, 0, 0), 0.05)[0] for _ in range(100)]  # 5 s
+    assert abs(xs[-1] - 1.0) < 0.01 and np.linalg.norm(tr.velocity) < 0.02
+    assert 1.0 < max(xs) < 1.15  # the tune overshoots a 1 m step a little, as the simulated vehicle does
+
+
+def test_a_far_setpoint_is_flown_at_the_velocity_limit_and_the_tilt_limit():
+    tr = _model(MPC_XY_VEL_MAX=2.0).tracker((0.0, 0.0, 2.0))
+    v_prev, peak_speed, peak_acc = np.zeros(3), 0.0, 0.0
+    for _ in range(200):
+        tr.fly((50.0, 0.0, 2.0), (0, 0, 0), (0, 0, 0), 0.01)
+        peak_speed = max(peak_speed, float(np.hypot(*tr.velocity[:2])))
+        peak_acc = max(peak_acc, float(np.linalg.norm(tr.velocity[:2] - v_prev[:2])) / 0.01)
+        v_prev = tr.velocity.copy()
+    assert 1.95 < peak_speed < 2.05  # MPC_XY_VEL_MAX, with the velocity loop's small overshoot
+    assert peak_acc <= 9.81 * math.tan(math.radians(PARAMS["MPC_TILTMAX_AIR"])) * 1.01
+
+
+def test_without_the_feed_forward_a_moving_path_is_followed_speed_over_gain_behind():
+    def lag(feed_forward: bool) -> float:
+        tr = _model().tracker((0.0, 0.0, 2.0))
+        for k in range(1, 41):  # 2 m/s for 2 s, a waypoint each 0.05 s
+            wp = (0.1 * k, 0.0, 2.0)
+            p = tr.fly(wp, (2.0 if feed_forward else 0.0, 0.0, 0.0), (0, 0, 0), 0.05)
+        return float(wp[0] - p[0])
+
+    # without: a position loop alone needs an error of v / MPC_XY_P to fly v; with the feed-forward
+    # the vehicle is at its held waypoint within that waypoint's own step
+    assert abs(lag(False) - 2.0 / PARAMS["MPC_XY_P"]) < 0.15
+    assert abs(lag(True)) < 0.15
+
+
+def test_the_models_gains_are_the_vehicles():
+    assert set(TRACKING_PARAMS) <= set(PARAMS)
+    stiff, soft = _model(MPC_XY_P=1.8).tracker((0, 0, 2)), _model(MPC_XY_P=0.5).tracker((0, 0, 2))
+    assert stiff.fly((1, 0, 2), (0, 0, 0), (0, 0, 0), 1.0)[0] > soft.fly((1, 0, 2), (0, 0, 0), (0, 0, 0), 1.0)[0]
+    assert rollout_tracker(CFG, (0, 0, 2)) is None  # "waypoint": the rollout's vehicle is at its waypoint
+    read = rollout_tracker(TRACKED, (0, 0, 2), {"MPC_XY_P": 0.5})  # what the vehicle answered wins
+    assert read is not None and read.model.k_pos[0] == 0.5 and read.model.k_pos[2] == PARAMS["MPC_Z_P"]
+
+
+def test_the_tracked_rollout_feeds_the_policy_where_the_tracked_vehicle_is():
+    limits = StepLimits(0.19, 9.8, 0.05, accel_feedforward=False)
+    seen: list[np.ndarray] = []
+
+    def pol(obs):
+        seen.append(np.array(obs))
+        return np.array([-1.0, 0.0, 0.0])
+
+    start = (2.0, 0.0, 3.15)
+    box = ((-3.0, -3.0, 1.0), (3.0, 3.0, 4.0))
+    tracker = rollout_tracker(TRACKED, start)
+    path = rollout(pol, start, 11, 60, VOL, limits, box, "path", None, tracker)
+    replay = rollout_tracker(TRACKED, start)
+    prev, where = np.asarray(start), [np.asarray(start)]
+    for wp in path[1:]:  # each waypoint held for its interval with the path's velocity feed-forward
+        where.append(replay.fly(wp, (wp - prev) / 0.05, (0, 0, 0), 0.05))
+        prev = wp
+    assert np.allclose([o[:3] for o in seen], where[:-1])
+    assert np.allclose(seen[0][:3], start)  # from rest at the start
+    assert all(o[0] > w[0] + 0.01 for o, w in zip(seen[3:], path[3:]))  # behind its waypoints on the way
+    untracked: list[np.ndarray] = []
+    rollout(lambda o: untracked.append(np.array(o)) or np.array([-1.0, 0.0, 0.0]), start, 11, 60, VOL, limits, box,
+            "path")
+    assert np.allclose([o[:3] for o in untracked], path[:-1])  # without: the previous waypoint is the position
+    with pytest.raises(PlanError, match="tracked vehicle needs an offset policy"):
+        rollout(lambda o: o[:3], start, 3, 60, VOL, tracker=rollout_tracker(TRACKED, start))
