@@ -28,12 +28,12 @@ import argparse
 
 import numpy as np
 
-from flightstack.core.overrides import NOMINAL_CONFIG, mission_config, parse_sets
+from flightstack.core.overrides import parse_sets
 from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.evaluate import open_loop
 from sim_px4_bridge.training.policies import load_policy
-from sim_px4_bridge.training.provenance import recorded_training, task_of
+from sim_px4_bridge.training.provenance import policy_world
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,11 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policy", default=BUNDLED_POLICY)
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     a = ap.parse_args(argv)
-    cfg = mission_config(NOMINAL_CONFIG, {})
-    cfg = cfg.replace(training=task_of(recorded_training(a.policy)))
-    sets = parse_sets(a.set)
-    if sets:
-        cfg = cfg.replace(**sets)
+    cfg = policy_world(a.policy, parse_sets(a.set))
     env = PerchingEnv(cfg, training_overrides={"randomise_start": False, "check_descent": False})
     act = open_loop(load_policy(a.policy, cfg), env)
     obs, _ = env.reset(seed=0)

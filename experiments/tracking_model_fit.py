@@ -24,13 +24,13 @@ import argparse
 
 import numpy as np
 
-from flightstack.core.overrides import mission_config, parse_sets
+from flightstack.core.overrides import parse_sets
 from flightstack.planning.planner import rollout_tracker
 from flightstack.core.waypoint_step import path_feedforward
 from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import load_policy
-from sim_px4_bridge.training.provenance import recorded_training, task_of
+from sim_px4_bridge.training.provenance import policy_world
 from sim_px4_bridge.training.rollout import rollout
 
 
@@ -54,11 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tau", type=float, action="append", default=[])
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     a = ap.parse_args(argv)
-    cfg = mission_config(None, {})
-    cfg = cfg.replace(training=task_of(recorded_training(a.policy)))
-    sets = parse_sets(a.set)
-    if sets:
-        cfg = cfg.replace(**sets)
+    cfg = policy_world(a.policy, parse_sets(a.set))
     predict = load_policy(a.policy, cfg)
     env = PerchingEnv(cfg, training_overrides={"randomise_start": True, "check_descent": False})
     episodes = []

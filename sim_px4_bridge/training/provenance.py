@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from flightstack.core.overrides import Sets
+from flightstack.core.overrides import Sets, mission_config
 from flightstack.planning.policy import read_contract
 from sim_px4_bridge.training.agents import REFERENCE_AGENTS
 
@@ -34,7 +34,7 @@ __all__ = ["REPO_ROOT", "TRACKED_PACKAGES", "TRAINED_CODE", "RUN_RECORD", "RUN_R
            "RunRecordError", "git_state", "code_hash", "changed_code", "versions", "command_line", "utc_now",
            "run_record_candidates", "find_run_record", "read_run_record", "write_run_record",
            "run_config_candidates", "recorded_sets", "trained_action_mode", "trained_observation_mode",
-           "trained_task", "trained_px4", "recorded_training", "task_of", "STEP_BOUND_KEYS"]
+           "trained_task", "trained_px4", "recorded_training", "task_of", "policy_world", "STEP_BOUND_KEYS"]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 #: what ``git_dirty`` looks at: the packages whose code a run executes
@@ -280,6 +280,14 @@ def trained_task(path: str | Path) -> dict[str, Any]:
     and flown at the default 38, or without the acceleration feed-forward it was flown with, is
     another task. Empty where none is recorded."""
     return task_of(recorded_training(path))
+
+
+def policy_world(path: str | Path, sets: Sets | None = None, config: str | Path | None = None) -> Any:
+    """The mission config (``config``, default the nominal one) with the policy's own task
+    (``trained_task``) and then ``sets`` (``parse_sets`` of ``--set`` lines) over it: the world
+    an experiment flies a policy in, the user's changes winning."""
+    cfg = mission_config(config, {}).replace(training=trained_task(path))
+    return cfg.replace(**sets) if sets else cfg
 
 
 def task_of(record: dict[str, Any] | None) -> dict[str, Any]:
