@@ -27,6 +27,8 @@ import pytest
 
 from flightstack.app.logplot import load as load_log
 from flightstack.core.config import load_config
+from flightstack.planning.planner import make_plan
+from flightstack.planning.policy import load_policy
 from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
 from sim_px4_bridge.sitl.bridge_process import BridgePorts, BridgeProcess
 from sim_px4_bridge.sitl.mission import TAIL_S, bridge_final, build_parser, flightstack_run_args, truth_perch
@@ -35,6 +37,7 @@ pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
 POLICY = ("--policy", BUNDLED_POLICY)  # open loop, as ./run mission flies it
+FAITHFUL_POLICY = "policies/sacfd_AA-_path_faithful_s6.onnx"  # trained where the vehicle tracks its path
 KEYS = {"outcome", "wraps_final", "disarmed", "hang_offset_m", "approach_mean_speed", "sim_time_s", "wall_time_s",
         "diverged", "phase_durations_s", "wraps_end_of_wrapping", "approach_peak_speed", "disarm_time_s"}
 TRACKING_BOUND_M = 0.75  # [wrapping] tracking_error_max_m, the larger of the two limits: the stack aborts above it
@@ -244,6 +247,30 @@ def test_the_path_policy_perches_and_its_approach_is_a_path(tmp_path, seed):
     steps = np.linalg.norm(np.diff(np.array([s["position"] for s in sps]), axis=0), axis=1)
     assert steps.max() <= 0.2 + 1e-9, steps.max()
     assert out["max_approach_setpoint_step_m"] == pytest.approx(steps.max(), abs=1e-4)  # the result says the same
+
+
+@pytest.mark.slow
+def test_where_the_vehicle_tracks_its_path_the_open_loop_flies_the_tracked_rollout_and_perches(tmp_path):
+    """``mission_configs/nominal_px4_floor.toml`` (PX4's thrust floor; its open-loop rollout feeds
+    the policy where PX4's position loop would have the vehicle, ``[approach] rollout_vehicle``)
+    with the policy trained there, open loop through the whole stack: the approach's setpoints are
+    that tracked rollout's waypoints (the plan made here from the same file and config), not the
+    waypoint rollout's, the vehicle follows them within 0.4 m, and it perches and hangs."""
+    cfg = load_config(REPO / "mission_configs/nominal_px4_floor.toml")
+    policy = load_policy(REPO / FAITHFUL_POLICY, cfg)
+    tracked = make_plan(policy, cfg).waypoints
+    untracked = make_plan(policy, cfg.replace(approach={"rollout_vehicle": "waypoint"})).waypoints
+    rc, out, lines, blog = sim_mission(tmp_path, "--policy", FAITHFUL_POLICY,
+                                       config="mission_configs/nominal_px4_floor.toml")
+    check_invariants(rc, out, blog)
+    assert rc == 0 and out["outcome"] == "perched" and out["hanging_truth"] is True, out["outcome"]
+    assert out["max_tracking_error_by_phase_m"]["approach"] <= 0.4
+    sps = [np.array(s["position"]) for s in topics(out["log"])["/setpoint"]
+           if s.get("phase") == "approach" and s["kind"] == "position_velocity"]
+    flown = [p for k, p in enumerate(sps) if k == 0 or not np.allclose(p, sps[k - 1])]  # each waypoint once
+    n = min(len(flown), 20)
+    assert n >= 15 and np.abs(np.array(flown[:n]) - tracked[1:n + 1]).max() < 1e-6
+    assert np.abs(untracked[1:n + 1] - tracked[1:n + 1]).max() > 0.05  # the rollouts differ: this one flew
 
 
 @pytest.mark.slow
