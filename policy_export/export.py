@@ -3,7 +3,7 @@
 The graph (SB3's documented export: wrap the policy, call it with ``deterministic=True``, export
 with ``torch.onnx.export`` at the exporter's current opset) computes, for observations
 ``[batch, n]`` (the env's ``[training] observation_mode``: ``n`` = 5 for ``"paper"``, 8 for
-``"path"``, 9 for ``"path_tether"``, ``flightstack.core.policy_contract.observation_layout``,
+``"path"``, 9 for ``"path_tether"``, 11 for ``"path_lag"``, ``flightstack.core.policy_contract.observation_layout``,
 recorded in the contract)::
 
     obs      = clip(observation, obs_low, obs_high)    # the env clips its observations the same way

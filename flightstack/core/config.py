@@ -428,7 +428,9 @@ class TrainingConfig:
                                "step flown depends on the previous one (waypoint_accel_max_mps2), which the paper's "
                                "observation does not hold; needs action_mode = offset; path_tether = path and the tether's "
                                "length ([tether] length_m: one policy for the tethers a lab meets, trained with "
-                               "randomise_tether)", choices=OBSERVATION_MODES)
+                               "randomise_tether); path_lag = path and the waypoint being flown minus the position "
+                               "(where the path is: the action steps from that waypoint, up to 0.55 m from the "
+                               "vehicle)", choices=OBSERVATION_MODES)
     abort_on_tracking_error: bool = _f(False, doc="end the episode where the flight stack's closed loop would abort "
                                        "its approach: the drone farther than [approach] tracking_error_max_m from the "
                                        "path commanded over the last [approach] tracking_lag_s "

@@ -17,7 +17,7 @@ Storage: two ``metadata_props`` entries.
 
 The graph itself: one float32 input ``observation`` of shape ``[batch, n]`` (``n`` the length of
 ``observation_layout(observation_mode)``: 5 for ``"paper"``, 8 for ``"path"``, 9 for
-``"path_tether"``) and two float32
+``"path_tether"``, 11 for ``"path_lag"``) and two float32
 outputs of shape ``[batch, 3]``: ``waypoint_m`` (the next waypoint, absolute, world ENU, metres:
 the rescaling from the actor's [-1, 1] to the action box is done *inside the graph*) and
 ``action`` (the env's action, in the env's action space [-1, 1]^3, which is what ``env.step``
@@ -32,7 +32,10 @@ velocity (the previous step of the path over the waypoint interval): with an ``"
 each step flown is the previous step moved toward the requested one by at most the acceleration
 bound, so what an action does depends on the previous step, which the paper's observation does
 not contain. ``"path_tether"`` appends the mission's tether length to ``"path"`` (``TETHER_LAYOUT``:
-one policy for a range of tethers, which the flight stack knows from its config).
+one policy for a range of tethers, which the flight stack knows from its config). ``"path_lag"``
+appends to ``"path"`` where the path is (``LAG_LAYOUT``: the current waypoint minus the position):
+the action steps from that waypoint, which on an agile path is up to half a metre from the
+vehicle, so without it the policy does not see where its own path stands.
 """
 
 from __future__ import annotations
@@ -60,6 +63,7 @@ __all__ = [
     "PATH_VELOCITY_LAYOUT",
     "PATH_OBSERVATION_MODES",
     "TETHER_LAYOUT",
+    "LAG_LAYOUT",
     "ACTION_LAYOUT",
     "PARITY_TOLERANCE",
     "FieldSpec",
@@ -131,11 +135,23 @@ TETHER_LAYOUT: tuple[FieldSpec, ...] = (
     FieldSpec("tether_length_m", "m", doc="the tether's length ([tether] length_m), as the mission config gives it"),
 )
 
+#: What ``observation_mode = "path_lag"`` appends to the path observation: the current waypoint
+#: (the one being flown, the start before the first) minus the position. Why: the offset action
+#: steps from that waypoint, and the position loop's lag puts the vehicle up to 0.55 m from it on
+#: the policy's approach where the vehicle tracks its path (``experiments/tracking_model_fit.py``,
+#: ``free_max_lag_m``); the flight stack knows it exactly (it commands the path). Positions differ
+#: by it in every frame the policy is flown in (``policy_frame`` translates).
+LAG_LAYOUT: tuple[FieldSpec, ...] = (
+    FieldSpec("lag_x", "m", doc="current waypoint minus the position, x, world ENU"),
+    FieldSpec("lag_y", "m", doc="current waypoint minus the position, y, world ENU"),
+    FieldSpec("lag_z", "m", doc="current waypoint minus the position, z, world ENU"),
+)
+
 #: The observations this flight stack can make (``[training] observation_mode``, the contract's
 #: ``observation_mode``; a contract without one is ``"paper"``).
-OBSERVATION_MODES: tuple[str, ...] = ("paper", "path", "path_tether")
+OBSERVATION_MODES: tuple[str, ...] = ("paper", "path", "path_tether", "path_lag")
 #: the modes that carry the path's velocity (and so need an offset policy)
-PATH_OBSERVATION_MODES: tuple[str, ...] = ("path", "path_tether")
+PATH_OBSERVATION_MODES: tuple[str, ...] = ("path", "path_tether", "path_lag")
 LEGACY_OBSERVATION_MODE = "paper"
 
 
@@ -147,6 +163,8 @@ def observation_layout(mode: str) -> tuple[FieldSpec, ...]:
         return OBSERVATION_LAYOUT + PATH_VELOCITY_LAYOUT
     if mode == "path_tether":
         return OBSERVATION_LAYOUT + PATH_VELOCITY_LAYOUT + TETHER_LAYOUT
+    if mode == "path_lag":
+        return OBSERVATION_LAYOUT + PATH_VELOCITY_LAYOUT + LAG_LAYOUT
     raise ValueError(f"observation mode {mode!r}: one of {', '.join(OBSERVATION_MODES)}")
 
 
@@ -158,15 +176,18 @@ def task_progress(k: int, max_steps: int) -> float:
 
 def policy_observation(mode: str, position: Sequence[float], wraps: float, progress: float,
                        previous_step: Sequence[float] | None = None,
-                       interval_s: float | None = None, tether_length_m: float | None = None) -> tuple[float, ...]:
+                       interval_s: float | None = None, tether_length_m: float | None = None,
+                       waypoint: Sequence[float] | None = None) -> tuple[float, ...]:
     """The policy's observation, the one definition (env, closed loop, open-loop rollout).
 
     ``position``: the drone's position (world ENU, m; as the caller measures it: mocap in the env
     and in flight, the previous waypoint in the open-loop rollout); ``wraps``: the wrap count;
     ``progress``: ``task_progress(k, max_steps)``; ``previous_step``: the step flown to the current
     waypoint (m, zero at the start) and ``interval_s`` the waypoint interval, used by the path
-    modes only; ``tether_length_m``: the mission's tether, used by ``"path_tether"`` only. Plain
-    floats, unclipped (the env clips to its bounds, the exported graph does the same).
+    modes only; ``tether_length_m``: the mission's tether, used by ``"path_tether"`` only;
+    ``waypoint``: the waypoint being flown (the start before the first, in the frame of
+    ``position``), used by ``"path_lag"`` only. Plain floats, unclipped (the env clips to its
+    bounds, the exported graph does the same).
     """
     obs = (float(position[0]), float(position[1]), float(position[2]), float(wraps), float(progress))
     if mode == "paper":
@@ -178,6 +199,10 @@ def policy_observation(mode: str, position: Sequence[float], wraps: float, progr
         obs = obs + tuple(float(previous_step[i]) / float(interval_s) for i in range(3))
         if mode == "path":
             return obs
+        if mode == "path_lag":
+            if waypoint is None:
+                raise ValueError("the path_lag observation needs the waypoint being flown")
+            return obs + tuple(float(waypoint[i]) - float(position[i]) for i in range(3))
         if tether_length_m is None or not float(tether_length_m) > 0:
             raise ValueError(f"the path_tether observation needs the tether's length (got {tether_length_m!r})")
         return obs + (float(tether_length_m),)

@@ -220,10 +220,10 @@ class ClosedLoopApproach:
         if self.start is None:
             self.start = tuple(float(v) for v in pos)
         # the env's observation (one builder); the previous step is the one flown to the current waypoint
+        prev = self.current.position if self.current is not None else self.start
         obs = np.array(policy_observation(s.observation_mode, s.frame.to_policy(pos), float(wraps),
                                           task_progress(k, s.max_steps), self.step, s.interval_s,
-                                          s.tether_length_m))
-        prev = self.current.position if self.current is not None else self.start
+                                          s.tether_length_m, s.frame.to_policy(prev)))
         acc = None
         if s.action_mode == "offset":
             # the env's rule (PerchingEnv.action_to_waypoint and its feed-forward), on the live estimate

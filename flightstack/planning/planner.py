@@ -97,7 +97,8 @@ def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
     each waypoint for its interval with the path's own feed-forward (``path_feedforward``, as the
     env and the mission command it); with ``"path"`` its path velocity is the rollout's own
     previous step (the one it flew to that waypoint, zero at the start) over
-    ``step_limits.interval_s``; with ``"path_tether"`` also ``tether_length_m``."""
+    ``step_limits.interval_s``; with ``"path_tether"`` also ``tether_length_m``; with
+    ``"path_lag"`` the previous waypoint minus that position (zero without ``tracker``)."""
     if observation_mode != "paper" and step_limits is None:
         raise PlanError(f"rollout: observation mode {observation_mode!r} needs an offset policy's step limits")
     if tracker is not None and step_limits is None:
@@ -109,7 +110,7 @@ def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
     here = p if tracker is None else tracker.position.copy()
     for k in range(n - 1):
         obs = np.array(policy_observation(observation_mode, here, 0.0, task_progress(k, max_steps), step, interval,
-                                          tether_length_m))
+                                          tether_length_m, p))
         if step_limits is None:
             wp = check_waypoint(policy(obs), k + 1, volume[0], volume[1])
         else:

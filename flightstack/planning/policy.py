@@ -10,7 +10,7 @@ the file is refused, with its name and the reason, when
 * it has no policy metadata, or metadata of another schema version,
 * its graph's inputs or outputs are not the ``[batch, n] -> [batch, 3]`` float32 the contract
   describes (names included; ``n`` the length of the contract's observation, 5 for
-  ``observation_mode = "paper"``, 8 for ``"path"``, 9 for ``"path_tether"``),
+  ``observation_mode = "paper"``, 8 for ``"path"``, 9 for ``"path_tether"``, 11 for ``"path_lag"``),
 * onnxruntime here does not reproduce the exporter's reference outputs (the stored probes),
 * or (``load_policy(path, config)``) the mission differs from what the policy accepts.
 

@@ -150,6 +150,10 @@ class PerchingEnv(gym.Env):
             vmax = self.step_limits.step_max_m / self.interval
             self.obs_lo = np.concatenate([self.obs_lo, [-vmax] * 3]).astype(np.float32)
             self.obs_hi = np.concatenate([self.obs_hi, [vmax] * 3]).astype(np.float32)
+        if self.observation_mode == "path_lag":  # the waypoint's offset: the env stops a vehicle that far off
+            lag = float(tc.early_stop_distance_m)
+            self.obs_lo = np.concatenate([self.obs_lo, [-lag] * 3]).astype(np.float32)
+            self.obs_hi = np.concatenate([self.obs_hi, [lag] * 3]).astype(np.float32)
         if self.observation_mode == "path_tether":  # the tethers this env draws (randomise_tether), no more
             lo, hi = tether_length_range(cfg)
             self.obs_lo = np.concatenate([self.obs_lo, [lo]]).astype(np.float32)
@@ -267,7 +271,8 @@ class PerchingEnv(gym.Env):
         # the one definition (flightstack.core.policy_contract), as the flight stack makes it
         obs = np.array(policy_observation(self.observation_mode, pos, self._state.wraps,
                                           task_progress(self._steps, self.max_steps), self._prev_step,
-                                          self.interval, self.world.config.tether.length_m), dtype=np.float32)
+                                          self.interval, self.world.config.tether.length_m, self._prev_wp),
+                   dtype=np.float32)
         return np.clip(obs, self.obs_lo, self.obs_hi)
 
     def _contact_fraction(self) -> float | None:

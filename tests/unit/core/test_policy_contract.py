@@ -215,7 +215,7 @@ def _path_contract(**over) -> PolicyContract:
 
 
 def test_the_layouts_of_the_modes():
-    assert OBSERVATION_MODES == ("paper", "path", "path_tether")
+    assert OBSERVATION_MODES == ("paper", "path", "path_tether", "path_lag")
     paper, path = observation_layout("paper"), observation_layout("path")
     assert [(f.name, f.unit) for f in paper] == [("drone_x", "m"), ("drone_y", "m"), ("drone_z", "m"),
                                                  ("wraps", "turns"), ("progress", "1")]
@@ -223,7 +223,9 @@ def test_the_layouts_of_the_modes():
                                                                          ("path_vz", "m/s")]
     tether = observation_layout("path_tether")
     assert tether[:8] == path and [(f.name, f.unit) for f in tether[8:]] == [("tether_length_m", "m")]
-    with pytest.raises(ValueError, match="observation mode 'vision': one of paper, path, path_tether"):
+    lag = observation_layout("path_lag")
+    assert lag[:8] == path and [(f.name, f.unit) for f in lag[8:]] == [("lag_x", "m"), ("lag_y", "m"), ("lag_z", "m")]
+    with pytest.raises(ValueError, match="observation mode 'vision': one of paper, path, path_tether, path_lag"):
         observation_layout("vision")
 
 
@@ -248,6 +250,13 @@ def test_the_builder_makes_each_modes_observation():
     for bad in (None, 0.0, -1.0):
         with pytest.raises(ValueError, match="needs the tether's length"):
             policy_observation("path_tether", (1.0, -0.5, 3.0), 0.0, 0.0, (0.0, 0.0, 0.0), 0.05, bad)
+    # path_lag: the path's observation and where the path is: the waypoint flown minus the position
+    lagged = policy_observation("path_lag", (1.0, -0.5, 3.0), 0.75, 0.25, (-0.1, 0.025, 0.005), 0.05, None,
+                                (0.5, -0.25, 3.125))
+    assert lagged[:8] == got and lagged[8:] == pytest.approx((-0.5, 0.25, 0.125), abs=1e-12)
+    assert len(lagged) == len(observation_layout("path_lag"))
+    with pytest.raises(ValueError, match="needs the waypoint being flown"):
+        policy_observation("path_lag", (1.0, -0.5, 3.0), 0.0, 0.0, (0.0, 0.0, 0.0), 0.05)
     assert task_progress(30, 60) == 0.5 and task_progress(90, 60) == 1.0 and task_progress(0, 60) == 0.0
 
 
@@ -279,7 +288,8 @@ def test_an_unknown_observation_mode_is_refused_naming_the_file_the_key_and_the_
     with pytest.raises(PolicyError) as ei:
         contract_from_metadata({**meta, META_CONTRACT_KEY: json.dumps(d)}, "policies/x.onnx")
     msg = str(ei.value)
-    assert msg == "policies/x.onnx: metadata observation_mode = 'vision': this flight stack knows paper, path, path_tether"
+    assert msg == ("policies/x.onnx: metadata observation_mode = 'vision': this flight stack knows paper, path, "
+                   "path_tether, path_lag")
 
 
 def test_a_layout_or_probe_of_the_other_mode_is_refused():

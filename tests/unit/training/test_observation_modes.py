@@ -13,7 +13,7 @@ pytest.importorskip("gymnasium")
 
 from flightstack.core.policy_contract import observation_layout, policy_observation  # noqa: E402
 from flightstack.mission.closed_loop import ClosedLoopApproach, ClosedLoopSettings  # noqa: E402
-from flightstack.planning.planner import rollout  # noqa: E402
+from flightstack.planning.planner import rollout, rollout_tracker  # noqa: E402
 from sim_px4_bridge.px4.control import PositionTarget  # noqa: E402
 from sim_px4_bridge.training.env import PerchingEnv  # noqa: E402
 
@@ -220,5 +220,43 @@ def test_the_path_tether_mode_feeds_each_episodes_tether_everywhere():
                 (cfg.flight_volume.min_m, cfg.flight_volume.max_m), env.step_limits, (env.act_lo, env.act_hi),
                 "path_tether", 1.25)
         assert [o[8] for o in ro] == [1.25, 1.25]
+    finally:
+        env.close()
+
+
+def test_the_path_lag_mode_feeds_where_the_path_is_everywhere():
+    """``"path_lag"``: the path observation and the waypoint being flown minus the position: in the
+    env the waypoint the vehicle chases, in the closed loop the one it commanded last, in the
+    rollout its previous waypoint minus the tracked vehicle (zero where the rollout's vehicle is at
+    its waypoint)."""
+    env = PerchingEnv(training_overrides={"observation_mode": "path_lag"})
+    try:
+        assert env.observation_space.shape == (len(observation_layout("path_lag")),) == (11,)
+        actions = _actions()
+        obs, infos, reset_info = _env_episode(env, actions)
+        assert np.all(obs[0, 8:] == 0.0)  # at rest at its start
+        lag = np.array([i["waypoint"] for i in infos]) - np.array([i["drone_pos"] for i in infos])
+        assert np.allclose(obs[1:, 8:], lag[:-1], atol=1e-5) and np.abs(lag).max() > 0.2  # the vehicle behind
+        start = tuple(reset_info["start"])
+        s = dataclasses.replace(ClosedLoopSettings.from_config(env.config), interval_s=env.interval,
+                                step_limits=env.step_limits)
+        fed: list[np.ndarray] = []
+        it = iter(actions)
+        cl = ClosedLoopApproach(lambda o: (fed.append(np.array(o)), next(it))[1], s, start=start)
+        states = [(reset_info["drone_pos"], reset_info["wraps"])] + [(tuple(i["drone_pos"]), i["wraps"])
+                                                                     for i in infos[:-1]]
+        for k, (pos, wraps) in enumerate(states):
+            cl.update(k * env.interval, pos, wraps)
+        assert np.allclose(np.array(fed)[1:, 8:], lag[:-1], atol=1e-6)  # the env's observation of the same state
+        vol = (env.config.flight_volume.min_m, env.config.flight_volume.max_m)
+        for tracked in (False, True):
+            seen: list[np.ndarray] = []
+            it = iter(actions)
+            tracker = rollout_tracker(env.config.replace(approach={"rollout_vehicle": "tracked"}), start) if tracked else None
+            path = rollout(lambda o: (seen.append(np.array(o)), next(it))[1], start, len(actions) + 1, env.max_steps,
+                           vol, env.step_limits, (env.act_lo, env.act_hi), "path_lag", None, tracker)
+            ro = np.array(seen)
+            assert np.allclose(ro[:, 8:], path[:-1] - ro[:, :3], atol=1e-12)
+            assert bool(np.abs(ro[1:, 8:]).max() > 0.1) is tracked
     finally:
         env.close()
