@@ -8,9 +8,11 @@ closed loop flies from the same start (``docs/missions.md``, "The open-loop roll
 is the cheapest thing that puts the rolled-out vehicle where the vehicle flies: PX4's
 ``PositionControl`` (position P with the velocity feed-forward, velocity PID with the acceleration
 feed-forward, its velocity limits and the tilt limit on the horizontal demand) driving a point
-mass whose horizontal acceleration follows the demand with the thrust direction's first-order lag
-(the attitude loop's) and whose vertical acceleration follows it with the motors'. What it leaves
-out: the tether's pull, the thrust limits and the attitude dynamics beyond one time constant.
+mass whose thrust direction turns towards the demand's with a first-order lag, at most at the
+roll and pitch rate limit (the attitude loop's), whose vertical acceleration follows the demand
+with the motors' lag, and which the rotors' momentum drag slows. What it leaves out: the
+tether's pull (once the cord is on the bar it drags the vehicle off by tenths of a metre), the
+thrust limits and the attitude dynamics beyond that lag.
 
 Its gains are the vehicle's PX4 parameters (``flightstack.core.px4_params.params_for`` and what
 the preflight read from the vehicle), the two time constants from the mission config: the
