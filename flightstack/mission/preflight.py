@@ -127,8 +127,11 @@ def check_plan(cfg, res: PreflightResult, max_steps: int | None = None, closed_l
         res.add("plan", True, f"closed loop: the policy's waypoints inside its action box, inside the flight volume; "
                               f"reference rollout {len(s['waypoints'])} waypoints, {s['duration_s']} s")
         return
+    tracked = ("" if res.plan.rollout_lag_m is None else
+               f"; rolled out for the tracked vehicle, at most {res.plan.rollout_lag_m:.2f} m behind its waypoints")
     res.add("plan", True, f"{len(s['waypoints'])} waypoints, {s['duration_s']} s, mean {s['mean_speed']} m/s, "
-                          f"peak {s['peak_speed']} m/s, {s['peak_accel']} m/s^2, over the branch at {s['crossing_speed']} m/s")
+                          f"peak {s['peak_speed']} m/s, {s['peak_accel']} m/s^2, over the branch at {s['crossing_speed']} m/s"
+                          + tracked)
 
 
 #: what the plan reads from the vehicle, where PX4 has it: the optimiser's limits (MPC_XY_VEL_MAX,

@@ -51,6 +51,7 @@ class Plan:
     waypoints: np.ndarray  # (N, 3), the first is the start
     trajectory: Trajectory
     yaw_deg: float | None = None  # the heading to fly it at (None: the mission's [start] yaw_deg)
+    rollout_lag_m: float | None = None  # the tracked rollout's vehicle at most this far from its waypoints (None: untracked)
 
     def summary(self) -> dict:
         return self.trajectory.summary()
@@ -144,10 +145,11 @@ def rollout_tracker(cfg, start: Sequence[float], px4_params: dict[str, float] | 
 
 
 def _policy_rollout(policy: PolicyFn, cfg, start: Sequence[float] | None, max_steps: int | None,
-                    px4_params: dict[str, float] | None = None) -> tuple[np.ndarray, bool]:
+                    px4_params: dict[str, float] | None = None) -> tuple[np.ndarray, bool, float | None]:
     """The policy on its own waypoints from ``start`` (default: a path policy's approach start,
     ``policy_frame.approach_start``, refused where the take-off cannot reach it safely; else the
-    config's ``[start]``): (waypoints, whether they come timed). A path (offset) policy: its whole horizon, one waypoint per interval, each
+    config's ``[start]``): (waypoints, whether they come timed, how far the tracked rollout's
+    vehicle fell behind them: None untracked). A path (offset) policy: its whole horizon, one waypoint per interval, each
     step the env's rule inside its box; a box policy: ``[approach] waypoints`` targets. The one
     rollout both plans take (``make_plan``, ``make_closed_loop_plan``)."""
     volume = (cfg.flight_volume.min_m, cfg.flight_volume.max_m)
@@ -162,12 +164,14 @@ def _policy_rollout(policy: PolicyFn, cfg, start: Sequence[float] | None, max_st
             why = takeoff_leg_problem(cfg, start)
             if why:
                 raise PlanError(why)
-        return rollout(lambda obs: policy.action(frame.observation(obs)), start, horizon + 1, horizon, volume,
-                       contract.step_limits, frame.box(contract.box_min_m, contract.box_max_m),
-                       contract.observation_mode, float(cfg.tether.length_m),
-                       rollout_tracker(cfg, start, px4_params)), True
+        tracker = rollout_tracker(cfg, start, px4_params)
+        wps = rollout(lambda obs: policy.action(frame.observation(obs)), start, horizon + 1, horizon, volume,
+                      contract.step_limits, frame.box(contract.box_min_m, contract.box_max_m),
+                      contract.observation_mode, float(cfg.tether.length_m), tracker)
+        lag = None if tracker is None else float(np.max(np.linalg.norm(wps[1:] - np.array(tracker.flown), axis=1)))
+        return wps, True, lag
     start = cfg.start.position_m if start is None else start
-    return rollout(policy, start, cfg.approach.waypoints, horizon, volume), False
+    return rollout(policy, start, cfg.approach.waypoints, horizon, volume), False, None
 
 
 def _yaw(policy: PolicyFn, cfg) -> float | None:
@@ -195,7 +199,7 @@ def _timed_path(policy: PolicyFn, cfg, waypoints, volume) -> Trajectory:
 def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_steps: int | None = None,
               px4_params: dict[str, float] | None = None) -> Plan:
     volume = (cfg.flight_volume.min_m, cfg.flight_volume.max_m)
-    wps, timed = _policy_rollout(policy, cfg, start, max_steps, px4_params)
+    wps, timed, lag = _policy_rollout(policy, cfg, start, max_steps, px4_params)
     if timed:
         # a path policy: its rollout comes timed (one waypoint per interval, the env's), so it is
         # flown as it is, not re-timed to the optimiser's window
@@ -203,7 +207,7 @@ def make_plan(policy: PolicyFn, cfg, start: Sequence[float] | None = None, max_s
             tr = _timed_path(policy, cfg, wps, volume)
         except OptimiserError as exc:
             raise PlanError(f"policy path: {exc}") from None
-        return Plan(wps, tr, _yaw(policy, cfg))
+        return Plan(wps, tr, _yaw(policy, cfg), lag)
     try:
         tr = optimise(wps, Limits.from_config(cfg, px4_params).for_policy(policy), volume, cfg.branch.position_m,
                       cfg.branch.axis)
@@ -236,12 +240,12 @@ def make_closed_loop_plan(policy: PolicyFn, cfg, start: Sequence[float] | None =
         raise PlanError(f"closed loop: the policy's action box {blo.tolist()} .. {bhi.tolist()} reaches outside the "
                         f"flight volume {lo.tolist()} .. {hi.tolist()}: a waypoint it may command there would be "
                         f"refused in flight")
-    wps, _timed = _policy_rollout(policy, cfg, start, None, px4_params)
+    wps, _timed, lag = _policy_rollout(policy, cfg, start, None, px4_params)
     try:
         tr = _timed_path(policy, cfg, wps, volume)
     except OptimiserError as exc:
         raise PlanError(f"closed loop: reference rollout: {exc}") from None
-    return Plan(wps, tr, _yaw(policy, cfg))
+    return Plan(wps, tr, _yaw(policy, cfg), lag)
 
 
 #: the scripted swoop's own mean-speed window and target (m/s): flown at 1.0 to 2.0 m/s by ``python

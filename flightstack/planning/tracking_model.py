@@ -91,6 +91,7 @@ class Tracker:
         self._accel = np.zeros(3)  # the acceleration the thrust produces now (lagging the demand)
         self._tilt = np.zeros(2)  # the thrust direction's tilt towards x and y (rad)
         self._integral = np.zeros(3)
+        self.flown: list[np.ndarray] = []  # the position at the end of each ``fly``
 
     def fly(self, position_sp: Sequence[float], velocity_ff: Sequence[float], accel_ff: Sequence[float],
             duration_s: float) -> np.ndarray:
@@ -131,4 +132,5 @@ class Tracker:
             v[:2] += (acc[:2] - m.rotor_drag_per_s * v[:2]) * dt
             v[2] += acc[2] * dt
             p += v * dt
+        self.flown.append(p.copy())
         return p.copy()

@@ -10,7 +10,8 @@ import pytest
 from flightstack.core.config import CONFIG_DIR, load_config
 from flightstack.core.px4_params import params_for
 from flightstack.core.waypoint_step import StepLimits
-from flightstack.planning.planner import PlanError, rollout, rollout_tracker
+from flightstack.planning.planner import PlanError, make_plan, rollout, rollout_tracker
+from flightstack.planning.policy import load_policy
 from flightstack.planning.tracking_model import TRACKING_PARAMS, TrackingModel
 
 CFG = load_config(CONFIG_DIR / "nominal.toml")
@@ -91,3 +92,13 @@ def test_the_tracked_rollout_feeds_the_policy_where_the_tracked_vehicle_is():
     assert np.allclose([o[:3] for o in untracked], path[:-1])  # without: the previous waypoint is the position
     with pytest.raises(PlanError, match="tracked vehicle needs an offset policy"):
         rollout(lambda o: o[:3], start, 3, 60, VOL, tracker=rollout_tracker(TRACKED, start))
+
+
+def test_the_plan_says_how_far_its_tracked_vehicle_fell_behind():
+    """The preflight's plan line reports it: where the rollout tracks the vehicle, the policy trained
+    where the vehicle tracks its path falls tenths of a metre behind its waypoints; untracked, None."""
+    cfg = load_config(CONFIG_DIR / "nominal_px4_floor.toml")
+    policy = load_policy(CONFIG_DIR.parent / "policies" / "sacfd_AA-_path_faithful_s6.onnx", cfg)
+    plan = make_plan(policy, cfg)
+    assert plan.rollout_lag_m is not None and 0.3 < plan.rollout_lag_m < 0.8
+    assert make_plan(policy, cfg.replace(approach={"rollout_vehicle": "waypoint"})).rollout_lag_m is None
