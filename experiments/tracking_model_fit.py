@@ -1,11 +1,12 @@
 """How well the rollout's tracking model puts the vehicle where the simulated vehicle flies.
 
 Why: the open-loop rollout feeds a path policy the position of ``flightstack.planning.tracking_model``
-(``[approach] rollout_vehicle = "tracked"``), whose one free constant is the thrust direction's lag
-(``[approach] rollout_tilt_time_constant_s``). This flies ``--episodes`` closed-loop env episodes
-of the policy from random starts (``perch-eval``'s seeds), replays each episode's waypoints up to
-the hand-over through the model for each ``--tau``, and prints a line a value:
-``tau_s=<s> free_max_error_m=<m> free_mean_error_m=<m> free_max_lag_m=<m> caught_max_error_m=<m>``:
+(``[approach] rollout_vehicle = "tracked"``), whose thrust direction lags the position loop's
+demand by the attitude loop's time constant, 1 / MC_ROLL_P. This flies ``--episodes`` closed-loop
+env episodes of the policy from random starts (``perch-eval``'s seeds), replays each episode's
+waypoints up to the hand-over through the model, with that time constant (``tau_s=derived``)
+and with each ``--tau`` in its place, and prints a line each:
+``tau_s=<derived|s> free_max_error_m=<m> free_mean_error_m=<m> free_max_lag_m=<m> caught_max_error_m=<m>``:
 the model's distance to the vehicle at each interval's end (largest, mean) while the cord is
 free of the bar, beside the vehicle's own distance to its waypoint there (what the "waypoint"
 rollout assumes is zero), and the largest once the cord is on the bar (its pull, which the model
@@ -21,9 +22,11 @@ acceleration feed-forward off).
 from __future__ import annotations
 
 import argparse
+from typing import Sequence
 
 import numpy as np
 
+from flightstack.core.config import MissionConfig
 from flightstack.core.overrides import parse_sets
 from flightstack.planning.planner import rollout_tracker
 from flightstack.core.waypoint_step import path_feedforward
@@ -34,9 +37,12 @@ from sim_px4_bridge.training.provenance import policy_world
 from sim_px4_bridge.training.rollout import rollout
 
 
-def model_error(cfg, start, waypoints: np.ndarray, flown: np.ndarray, interval_s: float, accel_ff: bool) -> np.ndarray:
-    """The model's distance to the flown vehicle at each interval's end (``flown[k]``: after ``waypoints[k]``)."""
-    tracker = rollout_tracker(cfg, start)
+def model_error(cfg: MissionConfig, start: Sequence[float], waypoints: np.ndarray, flown: np.ndarray,
+                interval_s: float, accel_ff: bool, tau: float | None) -> np.ndarray:
+    """The model's distance to the flown vehicle at each interval's end (``flown[k]``: after
+    ``waypoints[k]``); ``tau``: the thrust direction's time constant (None: the derived one)."""
+    tracker = rollout_tracker(cfg.replace(approach={"rollout_vehicle": "tracked"}), start, tilt_time_constant_s=tau)
+    assert tracker is not None
     prev, prev_step, out = np.asarray(start, float), np.zeros(3), []
     for wp, here in zip(waypoints, flown):
         step = wp - prev
@@ -66,12 +72,11 @@ def main(argv: list[str] | None = None) -> int:
     env.close()
     accel = env.step_limits.accel_feedforward
     lag = max(float(np.max(np.linalg.norm(f - w, axis=1)[free])) for _, w, f, free in episodes)
-    for tau in a.tau or [0.05, 0.075, 0.10, 0.125, 0.15]:
-        c = cfg.replace(approach={"rollout_vehicle": "tracked", "rollout_tilt_time_constant_s": tau})
-        errs = [(model_error(c, s, w, f, env.interval, accel), free) for s, w, f, free in episodes]
+    for tau in [None, *a.tau]:
+        errs = [(model_error(cfg, s, w, f, env.interval, accel, tau), free) for s, w, f, free in episodes]
         free_err = np.concatenate([e[m] for e, m in errs])
         caught = np.concatenate([e[~m] for e, m in errs])
-        print(f"tau_s={tau:g} free_max_error_m={free_err.max():.3f} free_mean_error_m={free_err.mean():.3f} "
+        print(f"tau_s={'derived' if tau is None else f'{tau:g}'} free_max_error_m={free_err.max():.3f} free_mean_error_m={free_err.mean():.3f} "
               f"free_max_lag_m={lag:.3f} caught_max_error_m={caught.max() if caught.size else 0.0:.3f}")
     return 0
 

@@ -242,9 +242,6 @@ class ApproachConfig:
                               "path so far (flightstack.planning.tracking_model: the policy was trained on the "
                               "measured position, which lags its waypoints); waypoint = at its previous waypoint",
                               choices=ROLLOUT_VEHICLES)
-    rollout_tilt_time_constant_s: float = _f(0.10, 0.005, 1.0, "s", "the tracking model's lag of the thrust "
-                                             "direction behind the position loop's demand, fitted to the vehicle's "
-                                             "tracking (python experiments/tracking_model_fit.py)")
     settle_tolerance_m: float = _f(0.10, 0.005, 2.0, "m", "at the start point")
     settle_time_s: float = _f(1.0, 0.0, 30.0, "s")
     mean_speed_target_mps: float = _f(1.20, 0.1, 10.0, "m/s", "optimiser's mean speed, clipped to the window (its middle)")
@@ -429,8 +426,8 @@ class TrainingConfig:
                                "observation does not hold; needs action_mode = offset; path_tether = path and the tether's "
                                "length ([tether] length_m: one policy for the tethers a lab meets, trained with "
                                "randomise_tether); path_lag = path and the waypoint being flown minus the position "
-                               "(where the path is: the action steps from that waypoint, up to 0.55 m from the "
-                               "vehicle)", choices=OBSERVATION_MODES)
+                               "(where the path is: the action steps from that waypoint, which the vehicle lags: "
+                               "docs/training.md)", choices=OBSERVATION_MODES)
     abort_on_tracking_error: bool = _f(False, doc="end the episode where the flight stack's closed loop would abort "
                                        "its approach: the drone farther than [approach] tracking_error_max_m from the "
                                        "path commanded over the last [approach] tracking_lag_s "

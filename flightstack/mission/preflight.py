@@ -33,6 +33,7 @@ from flightstack.adapters.vehicle import UNREAD_MESSAGES, UNREAD_STREAMS, Vehicl
 from flightstack.core.errors import PolicyError
 from flightstack.mission.health import LatencyMonitor, link_problem
 from flightstack.planning.planner import Plan, PlanError, make_closed_loop_plan, make_plan, scripted_policy
+from flightstack.planning.optimiser import LIMIT_PARAMS
 from flightstack.planning.tracking_model import TRACKING_PARAMS
 from flightstack.planning.policy import load_policy
 
@@ -134,10 +135,10 @@ def check_plan(cfg, res: PreflightResult, max_steps: int | None = None, closed_l
                           + tracked)
 
 
-#: what the plan reads from the vehicle, where PX4 has it: the optimiser's limits (MPC_XY_VEL_MAX,
-#: MPC_TILTMAX_AIR) and the position-loop gains and limits of the rollout's tracking model
-#: (``flightstack.planning.tracking_model``); the mission's PX4 table stands in for any it lacks
-PLANNING_PARAMS: tuple[str, ...] = TRACKING_PARAMS
+#: what the plan reads from the vehicle, where PX4 has it: the optimiser's limits
+#: (``optimiser.LIMIT_PARAMS``) and the gains and limits of the rollout's tracking model
+#: (``tracking_model.TRACKING_PARAMS``); the mission's PX4 table stands in for any it lacks
+PLANNING_PARAMS: tuple[str, ...] = tuple(dict.fromkeys(LIMIT_PARAMS + TRACKING_PARAMS))
 
 #: lockstep: how much longer than its nominal window the link check waits for a full window of
 #: the attitude stream, and in what steps (simulated seconds)

@@ -47,6 +47,10 @@ class OptimiserError(ValueError):
     """An infeasible or invalid timing request; the message names the violated requirement."""
 
 
+#: the PX4 parameters ``Limits.from_config`` tightens the path's limits with, where PX4 has them
+LIMIT_PARAMS: tuple[str, ...] = ("MPC_XY_VEL_MAX", "MPC_TILTMAX_AIR")
+
+
 @dataclass(frozen=True)
 class Limits:
     max_speed: float

@@ -10,13 +10,13 @@ previous waypoint as the position (the optimiser's path passes through it), ``wr
 (nothing is wrapped before the tether meets the branch) and ``progress = k / max_steps`` (the
 contract's horizon), and for ``"path"`` the path's velocity after them: the rollout's own previous
 step over the interval (zero before the first), the step its own path made to that waypoint.
-For a path policy the position is, by default, the tracked vehicle's, not the waypoint (below).
 
 Where the rollout has the vehicle (``[approach] rollout_vehicle``): a path policy was trained on
 the drone's measured position, which lags its own waypoints by up to half a metre on an agile
-path, so by default ("tracked") the position fed is where PX4's position loop would have the
-vehicle after flying the path so far (``flightstack.planning.tracking_model``), from the
-vehicle's PX4 parameters; "waypoint" feeds the previous waypoint itself.
+path. "waypoint" (the default) feeds the previous waypoint itself; "tracked" feeds where PX4's
+position loop would have the vehicle after flying the path so far
+(``flightstack.planning.tracking_model``, from the vehicle's PX4 parameters), for a world whose
+vehicle tracks its path as PX4's does (``mission_configs/nominal_px4_floor.toml``).
 
 The policy is any ``Callable[[obs], waypoint]`` (``flightstack.planning.policy.OnnxPolicy`` is one), so
 tests and ``plan`` work without an ONNX file.
@@ -31,6 +31,7 @@ import numpy as np
 
 from flightstack.core.policy_contract import policy_observation, task_progress
 from flightstack.core.policy_frame import PolicyFrame, approach_start, approach_yaw_deg, takeoff_leg_problem
+from flightstack.core.config import MissionConfig
 from flightstack.core.px4_params import params_for
 from flightstack.core.waypoint_step import StepLimits, next_waypoint, path_feedforward
 from flightstack.planning.optimiser import Limits, OptimiserError, Trajectory, optimise, timed_path
@@ -128,19 +129,21 @@ def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
     return np.array(path)
 
 
-def rollout_tracker(cfg, start: Sequence[float], px4_params: dict[str, float] | None = None) -> Tracker | None:
+def rollout_tracker(cfg: MissionConfig, start: Sequence[float], px4_params: dict[str, float] | None = None,
+                    tilt_time_constant_s: float | None = None) -> Tracker | None:
     """The vehicle the rollout tracks from ``start`` (``[approach] rollout_vehicle``), None for
     "waypoint": ``TrackingModel`` of the mission's PX4 table (``params_for``) with what was read
-    from the vehicle winning, the thrust direction's lag ``[approach] rollout_tilt_time_constant_s``
-    and the vertical one the motors' (``[vehicle] motor_time_constant_s``)."""
+    from the vehicle winning, the vertical lag the motors' (``[vehicle] motor_time_constant_s``),
+    the drag the rotors' (``[vehicle] rotor_drag_per_s``); ``tilt_time_constant_s`` replaces the
+    attitude loop's (experiments that fit it)."""
     if cfg.approach.rollout_vehicle == "waypoint":
         return None
     params = params_for(cfg.hover_thrust_fraction, cfg.px4)
     params.update(px4_params or {})
     dt = 1.0 / float(cfg.sim.physics_hz)
-    model = TrackingModel.from_params(params, cfg.approach.rollout_tilt_time_constant_s,
-                                      max(float(cfg.vehicle.motor_time_constant_s), dt),
-                                      float(cfg.vehicle.rotor_drag_per_s), cfg.sim.gravity_mps2, dt)
+    model = TrackingModel.from_params(params, max(float(cfg.vehicle.motor_time_constant_s), dt),
+                                      float(cfg.vehicle.rotor_drag_per_s), cfg.sim.gravity_mps2, dt,
+                                      tilt_time_constant_s)
     return model.tracker(start)
 
 
@@ -168,7 +171,8 @@ def _policy_rollout(policy: PolicyFn, cfg, start: Sequence[float] | None, max_st
         wps = rollout(lambda obs: policy.action(frame.observation(obs)), start, horizon + 1, horizon, volume,
                       contract.step_limits, frame.box(contract.box_min_m, contract.box_max_m),
                       contract.observation_mode, float(cfg.tether.length_m), tracker)
-        lag = None if tracker is None else float(np.max(np.linalg.norm(wps[1:] - np.array(tracker.flown), axis=1)))
+        lag = (float(np.max(np.linalg.norm(wps[1:] - np.array(tracker.flown), axis=1)))
+               if tracker is not None and tracker.flown else None)
         return wps, True, lag
     start = cfg.start.position_m if start is None else start
     return rollout(policy, start, cfg.approach.waypoints, horizon, volume), False, None

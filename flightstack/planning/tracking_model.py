@@ -12,12 +12,12 @@ mass whose thrust direction turns towards the demand's with a first-order lag, a
 roll and pitch rate limit (the attitude loop's), whose vertical acceleration follows the demand
 with the motors' lag, and which the rotors' momentum drag slows. What it leaves out: the
 tether's pull (once the cord is on the bar it drags the vehicle off by tenths of a metre), the
-thrust limits and the attitude dynamics beyond that lag.
+hull's quadratic drag, the thrust limits and the attitude dynamics beyond that lag.
 
 Its gains are the vehicle's PX4 parameters (``flightstack.core.px4_params.params_for`` and what
-the preflight read from the vehicle), the two time constants from the mission config: the
-thrust direction's is fitted to the vehicle's flown tracking (``python
-experiments/tracking_model_fit.py`` prints the fit against the simulated vehicle).
+the preflight read from the vehicle), the thrust direction's time constant the attitude loop's
+(1 / MC_ROLL_P), the motors' and the rotor drag the mission config's ``[vehicle]``. How well it
+puts the vehicle where the simulated one flies: ``python experiments/tracking_model_fit.py``.
 
 Pure logic, no IO; the same for the flight stack's rollout and ``perch-eval --open-loop``.
 """
@@ -38,7 +38,7 @@ Vec3 = tuple[float, float, float]
 TRACKING_PARAMS: tuple[str, ...] = (
     "MPC_XY_P", "MPC_Z_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC", "MPC_XY_VEL_D_ACC", "MPC_Z_VEL_P_ACC",
     "MPC_Z_VEL_I_ACC", "MPC_Z_VEL_D_ACC", "MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_TILTMAX_AIR",
-    "MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX")
+    "MC_ROLL_P", "MC_PITCH_P", "MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX")
 
 
 @dataclass(frozen=True)
@@ -61,11 +61,17 @@ class TrackingModel:
     dt_s: float = 1.0 / 240.0
 
     @staticmethod
-    def from_params(params: Mapping[str, float], tilt_time_constant_s: float, vertical_time_constant_s: float,
-                    rotor_drag_per_s: float = 0.0, gravity_mps2: float = 9.81,
-                    dt_s: float = 1.0 / 240.0) -> "TrackingModel":
-        """The model of a vehicle with these PX4 parameters (PX4's names and units: the tilt in deg)."""
+    def from_params(params: Mapping[str, float], vertical_time_constant_s: float, rotor_drag_per_s: float = 0.0,
+                    gravity_mps2: float = 9.81, dt_s: float = 1.0 / 240.0,
+                    tilt_time_constant_s: float | None = None) -> "TrackingModel":
+        """The model of a vehicle with these PX4 parameters (PX4's names and units: the tilt in deg).
+
+        The thrust direction's time constant is the attitude loop's, 1 / MC_ROLL_P (the softer of
+        roll and pitch): a P loop on the attitude error turns the vehicle at that gain, the rate
+        loop under it faster (``tilt_time_constant_s`` replaces it, for fitting)."""
         p = params
+        if tilt_time_constant_s is None:
+            tilt_time_constant_s = 1.0 / min(float(p["MC_ROLL_P"]), float(p["MC_PITCH_P"]))
         return TrackingModel((p["MPC_XY_P"], p["MPC_XY_P"], p["MPC_Z_P"]),
                              (p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_P_ACC"], p["MPC_Z_VEL_P_ACC"]),
                              (p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_Z_VEL_I_ACC"]),
@@ -116,19 +122,23 @@ class Tracker:
                 vsp[:2] *= m.vel_max_xy_mps / h
             vsp[2] = min(max(vsp[2], -m.vel_max_dn_mps), m.vel_max_up_mps)
             err = vsp - v
-            demand = kvp * err + integ - kvd * acc + aff  # D on the measured velocity's derivative
-            room = (m.gravity_mps2 + demand[2]) * tan_tilt  # the tilt limit: horizontal <= (g + a_z) tan
+            accel = acc.copy()  # what the vehicle accelerates at: the thrust's, less the rotor drag
+            accel[:2] -= m.rotor_drag_per_s * v[:2]
+            demand = kvp * err + integ - kvd * accel + aff  # D on the measured velocity's derivative
+            # PositionControl's thrust direction: (a_x, a_y, g) normalised, tilt limited, the
+            # collective then scaled by 1 / cos(tilt) for the vertical demand: the horizontal
+            # acceleration produced is (g + a_z) tan(tilt), tan(tilt) = |a_xy| / g at most tan(max)
+            room = m.gravity_mps2 * tan_tilt
             h = math.hypot(demand[0], demand[1])
-            if h > max(room, 0.0):
-                demand[:2] *= max(room, 0.0) / h
+            if h > room:
+                demand[:2] *= room / h
             integ += kvi * err * dt
             integ[2] = min(max(integ[2], -m.gravity_mps2), m.gravity_mps2)
             acc[2] += (demand[2] - acc[2]) * a_z
             # the thrust direction turns towards the demand's: first order, at most the rate limit
-            g_eff = max(m.gravity_mps2 + acc[2], 1e-3)
-            want = np.arctan2(demand[:2], g_eff)
+            want = np.arctan2(demand[:2], m.gravity_mps2)
             tilt += np.clip((want - tilt) * (dt / m.tilt_time_constant_s), -tilt_step, tilt_step)
-            acc[:2] = g_eff * np.tan(tilt)
+            acc[:2] = max(m.gravity_mps2 + acc[2], 0.0) * np.tan(tilt)
             v[:2] += (acc[:2] - m.rotor_drag_per_s * v[:2]) * dt
             v[2] += acc[2] * dt
             p += v * dt

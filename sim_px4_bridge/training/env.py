@@ -150,7 +150,7 @@ class PerchingEnv(gym.Env):
             vmax = self.step_limits.step_max_m / self.interval
             self.obs_lo = np.concatenate([self.obs_lo, [-vmax] * 3]).astype(np.float32)
             self.obs_hi = np.concatenate([self.obs_hi, [vmax] * 3]).astype(np.float32)
-        if self.observation_mode == "path_lag":  # the waypoint's offset: the env stops a vehicle that far off
+        if self.observation_mode == "path_lag":  # the waypoint's offset: a bound no flown path reaches
             lag = float(tc.early_stop_distance_m)
             self.obs_lo = np.concatenate([self.obs_lo, [-lag] * 3]).astype(np.float32)
             self.obs_hi = np.concatenate([self.obs_hi, [lag] * 3]).astype(np.float32)

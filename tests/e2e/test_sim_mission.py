@@ -254,7 +254,8 @@ def test_where_the_vehicle_tracks_its_path_the_open_loop_flies_the_tracked_rollo
     """``mission_configs/nominal_px4_floor.toml`` (PX4's thrust floor; its open-loop rollout feeds
     the policy where PX4's position loop would have the vehicle, ``[approach] rollout_vehicle``)
     with the policy trained there, open loop through the whole stack: the approach's setpoints are
-    that tracked rollout's waypoints (the plan made here from the same file and config), not the
+    that tracked rollout's waypoints (the plan made here from the same file and config; each
+    waypoint is held for its interval, so consecutive equal setpoints are one), not the
     waypoint rollout's, the vehicle follows them within 0.4 m, and it perches and hangs."""
     cfg = load_config(REPO / "mission_configs/nominal_px4_floor.toml")
     policy = load_policy(REPO / FAITHFUL_POLICY, cfg)
@@ -269,7 +270,8 @@ def test_where_the_vehicle_tracks_its_path_the_open_loop_flies_the_tracked_rollo
            if s.get("phase") == "approach" and s["kind"] == "position_velocity"]
     flown = [p for k, p in enumerate(sps) if k == 0 or not np.allclose(p, sps[k - 1])]  # each waypoint once
     n = min(len(flown), 20)
-    assert n >= 15 and np.abs(np.array(flown[:n]) - tracked[1:n + 1]).max() < 1e-6
+    # to 0.1 mm: the vehicle's gains come back over MAVLink as float32
+    assert n >= 15 and np.abs(np.array(flown[:n]) - tracked[1:n + 1]).max() < 1e-4
     assert np.abs(untracked[1:n + 1] - tracked[1:n + 1]).max() > 0.05  # the rollouts differ: this one flew
 
 

@@ -11,6 +11,7 @@ from flightstack.core.config import CONFIG_DIR, load_config
 from flightstack.core.px4_params import params_for
 from flightstack.core.waypoint_step import StepLimits
 from flightstack.planning.planner import PlanError, make_plan, rollout, rollout_tracker
+from flightstack.mission.preflight import PLANNING_PARAMS, PreflightResult, check_plan
 from flightstack.planning.policy import load_policy
 from flightstack.planning.tracking_model import TRACKING_PARAMS, TrackingModel
 
@@ -21,7 +22,7 @@ PARAMS = params_for(CFG.hover_thrust_fraction, CFG.px4)
 
 
 def _model(**params: float) -> TrackingModel:
-    return TrackingModel.from_params({**PARAMS, **params}, 0.1, 0.02)
+    return TrackingModel.from_params({**PARAMS, **params}, 0.02)
 
 
 def test_a_held_setpoint_is_reached_and_held_with_the_tunes_small_overshoot():
@@ -31,16 +32,35 @@ def test_a_held_setpoint_is_reached_and_held_with_the_tunes_small_overshoot():
     assert 1.0 < max(xs) < 1.15  # the tune overshoots a 1 m step a little, as the simulated vehicle does
 
 
-def test_a_far_setpoint_is_flown_at_the_velocity_limit_and_the_tilt_limit():
-    tr = _model(MPC_XY_VEL_MAX=2.0).tracker((0.0, 0.0, 2.0))
+def _peaks(model: TrackingModel, seconds: float) -> tuple[float, float]:
+    """(peak horizontal speed, peak horizontal acceleration) flying at a setpoint 50 m away."""
+    tr = model.tracker((0.0, 0.0, 2.0))
     v_prev, peak_speed, peak_acc = np.zeros(3), 0.0, 0.0
-    for _ in range(200):
-        tr.fly((50.0, 0.0, 2.0), (0, 0, 0), (0, 0, 0), 0.01)
+    for _ in range(int(seconds / 0.05)):
+        tr.fly((50.0, 0.0, 2.0), (0, 0, 0), (0, 0, 0), 0.05)  # 12 ticks of 1/240 s
         peak_speed = max(peak_speed, float(np.hypot(*tr.velocity[:2])))
-        peak_acc = max(peak_acc, float(np.linalg.norm(tr.velocity[:2] - v_prev[:2])) / 0.01)
+        peak_acc = max(peak_acc, float(np.linalg.norm(tr.velocity[:2] - v_prev[:2])) / 0.05)
         v_prev = tr.velocity.copy()
-    assert 1.95 < peak_speed < 2.05  # MPC_XY_VEL_MAX, with the velocity loop's small overshoot
-    assert peak_acc <= 9.81 * math.tan(math.radians(PARAMS["MPC_TILTMAX_AIR"])) * 1.01
+    return peak_speed, peak_acc
+
+
+def test_a_far_setpoint_is_flown_at_the_velocity_limit():
+    speed, _ = _peaks(_model(MPC_XY_VEL_MAX=2.0), 2.0)
+    assert 1.95 < speed < 2.1  # MPC_XY_VEL_MAX, with the velocity loop's small overshoot
+
+
+def test_the_tilt_limit_caps_the_horizontal_acceleration_at_g_tan_tilt():
+    for tilt in (15.0, 30.0):
+        _, acc = _peaks(_model(MPC_TILTMAX_AIR=tilt), 1.5)  # the speed limit far off: the tilt binds
+        assert 0.97 < acc / (9.81 * math.tan(math.radians(tilt))) <= 1.01, (tilt, acc)
+
+
+def test_the_thrust_direction_turns_at_the_attitude_loops_gain():
+    """The time constant is 1 / MC_ROLL_P: a softer attitude loop reaches the tilt limit later."""
+    assert _model().tilt_time_constant_s == pytest.approx(1.0 / PARAMS["MC_ROLL_P"])
+    assert _model(MC_PITCH_P=3.0).tilt_time_constant_s == pytest.approx(1.0 / 3.0)
+    stiff, soft = _model().tracker((0, 0, 2)), _model(MC_ROLL_P=2.0, MC_PITCH_P=2.0).tracker((0, 0, 2))
+    assert stiff.fly((5, 0, 2), (0, 0, 0), (0, 0, 0), 0.3)[0] > soft.fly((5, 0, 2), (0, 0, 0), (0, 0, 0), 0.3)[0]
 
 
 def test_without_the_feed_forward_a_moving_path_is_followed_speed_over_gain_behind():
@@ -102,3 +122,20 @@ def test_the_plan_says_how_far_its_tracked_vehicle_fell_behind():
     plan = make_plan(policy, cfg)
     assert plan.rollout_lag_m is not None and 0.3 < plan.rollout_lag_m < 0.8
     assert make_plan(policy, cfg.replace(approach={"rollout_vehicle": "waypoint"})).rollout_lag_m is None
+
+
+def test_the_preflight_plans_with_the_gains_it_read_and_says_the_rollout_tracked():
+    """``check_plan`` makes the plan with the parameters ``check_vehicle`` read (``PLANNING_PARAMS``:
+    the optimiser's and the tracking model's), and its line says how far the tracked vehicle fell
+    behind; a softer position loop read from the vehicle is another plan."""
+    assert set(TRACKING_PARAMS) <= set(PLANNING_PARAMS) and {"MPC_XY_VEL_MAX", "MPC_TILTMAX_AIR"} <= set(PLANNING_PARAMS)
+    cfg = load_config(CONFIG_DIR / "nominal_px4_floor.toml")
+    policy = load_policy(CONFIG_DIR.parent / "policies" / "sacfd_AA-_path_faithful_s6.onnx", cfg)
+    plans = []
+    for read in ({}, {"MPC_XY_P": 1.0}):
+        res = PreflightResult(policy=policy, px4_params=dict(read))
+        check_plan(cfg, res)
+        (item,) = [i for i in res.items if i.name == "plan"]
+        assert item.ok and "rolled out for the tracked vehicle, at most" in item.detail, item.detail
+        plans.append(res.plan.waypoints)
+    assert np.abs(plans[0] - plans[1]).max() > 0.01

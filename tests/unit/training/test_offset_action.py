@@ -215,11 +215,14 @@ def test_a_change_action_env_inverts_its_demonstrations_exactly():
     e.close()
 
 
-def test_perch_eval_s_open_loop_flies_the_stacks_rollout_whatever_the_env_observes(env):
-    """``evaluate.open_loop``: the actions are the flight stack's rollout's (the tracked vehicle's
-    position of the episode's world, no wraps), so a policy that steers by the observed position
-    flies the rollout's path, not the path it would fly on the env's observations; a box policy
-    is refused."""
+@pytest.mark.parametrize("vehicle", ["waypoint", "tracked"])
+def test_perch_eval_s_open_loop_flies_the_stacks_rollout_whatever_the_env_observes(vehicle):
+    """``evaluate.open_loop``: the actions are the flight stack's rollout's (no wraps; as the
+    position the previous waypoint, or the tracked vehicle of the episode's world), so a policy
+    that steers by the observed position flies the rollout's path, not the path it would fly on
+    the env's observations; a box policy is refused."""
+    env = PerchingEnv(load_config(CONFIG_DIR / "nominal.toml").replace(approach={"rollout_vehicle": vehicle}))
+    assert (rollout_tracker(env.world.config, env.config.start.position_m) is None) is (vehicle == "waypoint")
 
     def steer(obs):  # toward x = 0 at the height it observes, slower as it nears: the position matters
         return np.array([-np.clip(obs[0], 0.2, 1.0), 0.0, 0.4 * (2.9 - obs[2])])
@@ -242,6 +245,7 @@ def test_perch_eval_s_open_loop_flies_the_stacks_rollout_whatever_the_env_observ
         obs, _, _, _, info = env.step(steer(obs))
         closed.append(np.array(info["waypoint"]))
     assert np.abs(np.array(closed) - want).max() > 0.01  # closed loop the same policy flies another path
+    env.close()
     box_env = PerchingEnv(training_overrides={"action_mode": "box"})
     with pytest.raises(ValueError, match="not a path step"):
         open_loop(steer, box_env)
