@@ -140,7 +140,10 @@ def evaluate(predict: Predict, episodes: int = 10, seed: int = 0, config: Any = 
             "max_implied_accel_mps2": max(r["max_implied_accel_mps2"] for r in rows),
             "max_tracking_error_m": max(r["max_tracking_error_m"] for r in rows),
             "max_waypoint_lag_m": max(r["max_waypoint_lag_m"] for r in rows), "episodes": n, "seed": seed, "random_start": random_start,
-            "open_loop": open_loop_flight, "per_episode": rows}
+            "open_loop": open_loop_flight,
+            # where the open loop's rollout had the vehicle ([approach] rollout_vehicle), None closed loop
+            "rollout_vehicle": base.config.approach.rollout_vehicle if open_loop_flight else None,
+            "per_episode": rows}
 
 
 def _positive_int(text: str) -> int:
