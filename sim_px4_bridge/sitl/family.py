@@ -2,6 +2,7 @@
 
     sim-mission-family --ranges mission_configs/families/lab.toml --missions 30 --seed 0
                        (--policy FILE.onnx [--closed-loop] [--allow-untrained-mission] | --scripted)
+                       [--set SECTION.KEY=VALUE ...]
                        [--out results/mission_family] [--log-dir logs/mission_family]
 
 Why: one mission says little about a policy; the missions a lab meets differ in the tether, the
@@ -25,6 +26,10 @@ An empty ``[ranges]`` flies the base mission itself N times, seeds ``seed`` to `
 refuses is an error naming it, before any mission flies. Mission k flies seed ``seed + k``; its
 values come from ``numpy.random.default_rng(seed)`` in file order, so the same file and seed
 draw the same family.
+
+``--set`` changes the base config for every mission, as perch-eval's does (e.g. ``--set
+approach.rollout_vehicle=waypoint``), before the draws: a key the ranges file draws (or moves,
+``DERIVED``) is refused, and so is a value the config refuses, before any mission flies.
 
 Writes ``<out>/table.md`` (a row a mission: the drawn values, the class of its end as
 ``sim_px4_bridge.sitl.batch.classify``, the stack's verdict, hanging by the ground truth, wraps,
@@ -52,10 +57,10 @@ from typing import Any
 import numpy as np
 
 from flightstack.core.config import ConfigError, MissionConfig, min_chain_segments
-from flightstack.core.overrides import Sets, mission_config
+from flightstack.core.overrides import Sets, mission_config, parse_sets
 from sim_px4_bridge.sitl.batch import CLASSES, REPO, classify, command_line, config_with_sets, fly
 
-__all__ = ["DERIVED", "FamilyRanges", "draw", "mission_sets", "main"]
+__all__ = ["DERIVED", "FamilyRanges", "draw", "mission_sets", "user_sets", "main"]
 
 #: ranges that are not one config key: what each moves
 DERIVED = {
@@ -157,6 +162,33 @@ def mission_sets(base: MissionConfig, values: dict[str, float]) -> Sets:
     return sets
 
 
+def user_sets(fam: FamilyRanges, user: Sets) -> Sets:
+    """``--set``'s changes (``parse_sets``) checked against the family, or ``FamilyError`` naming
+    the key: one the ranges file draws or moves (its draw would overwrite the user's value
+    unseen), or a value the config refuses."""
+    keys = {k for k, _lo, _hi in fam.ranges}
+    drawn = keys - set(DERIVED)
+    if keys & set(DERIVED):  # a derived range moves the start (mission_sets), the branch's height the branch
+        drawn |= {"start.position_m", "start.yaw_deg"} | ({"branch.position_m"} if "branch_height_m" in keys else set())
+    for section, kv in user.items():
+        for name in kv:
+            if f"{section}.{name}" in drawn:
+                raise FamilyError(f"--set {section}.{name}: the ranges file draws it ([ranges]); change its range instead")
+    try:
+        fam.base.replace(**user)
+    except ConfigError as exc:
+        raise FamilyError(f"--set: {exc}") from None
+    return user
+
+
+def _merged(user: Sets, drawn: Sets) -> Sets:
+    """The user's changes with one mission's drawn ones (no key is in both: ``user_sets``)."""
+    out: Sets = {k: dict(v) for k, v in user.items()}
+    for section, kv in drawn.items():
+        out.setdefault(section, {}).update(kv)
+    return out
+
+
 def _row(k: int, seed: int, values: dict[str, float], j: dict[str, Any], code: int, wall: float, log: str) -> dict:
     return {"mission": k, "seed": seed, "values": values, "exit": code, "class": classify(j),
             "outcome": j.get("outcome"), "stack_verdict": j.get("stack_verdict"),
@@ -198,6 +230,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=1, help="missions at once (lockstep keeps each deterministic)")
     ap.add_argument("--out", default="results/mission_family")
     ap.add_argument("--log-dir", default="logs/mission_family")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="change a value of the base config for every mission (repeatable), as perch-eval --set")
     a = ap.parse_args(argv)
     if a.missions < 1:
         print(f"sim-mission-family: --missions {a.missions}: at least 1", file=sys.stderr)
@@ -208,7 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         fam = FamilyRanges.load(a.ranges)
         draws = draw(fam, a.missions, a.seed)
-        sets = [mission_sets(fam.base, d) for d in draws]
+        user = user_sets(fam, parse_sets(a.set))  # a malformed line exits as argparse does
+        base = fam.base.replace(**user) if user else fam.base
+        sets = [_merged(user, mission_sets(base, d)) for d in draws]
         for k, s in enumerate(sets):  # every drawn mission must be a valid config before any flies
             try:
                 fam.base.replace(**s)
@@ -243,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     steps = [r["max_approach_setpoint_step_m"] for r in rows if r["max_approach_setpoint_step_m"] is not None]
     cmd = command_line("sim-mission-family", list(argv if argv is not None else sys.argv[1:]))
     base_name = str(fam.config.relative_to(REPO)) if fam.config.is_relative_to(REPO) else str(fam.config)
-    summary = {"command": cmd, "ranges": {k: [lo, hi] for k, lo, hi in fam.ranges}, "base": base_name,
+    summary = {"command": cmd, "ranges": {k: [lo, hi] for k, lo, hi in fam.ranges}, "base": base_name, "sets": user,
                "missions": len(rows), **counts, "hanging_truth": hanging, "perched_by_definition": by_definition,
                "perched_rate": counts["perched"] / len(rows),
                # the approach's setpoints over every mission: a learned path is flown as it is

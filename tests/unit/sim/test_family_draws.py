@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from flightstack.core.overrides import mission_config
-from sim_px4_bridge.sitl.family import FamilyError, FamilyRanges, draw, main, mission_sets
+from flightstack.core.overrides import mission_config, parse_sets
+from sim_px4_bridge.sitl.family import FamilyError, FamilyRanges, draw, main, mission_sets, user_sets
 
 REPO = Path(__file__).resolve().parents[3]
 LAB = REPO / "mission_configs" / "families" / "lab.toml"
@@ -85,3 +85,23 @@ def test_an_empty_ranges_table_flies_the_base_mission_on_successive_seeds():
     assert fam.ranges == () and fam.config.name == "nominal.toml"
     assert draw(fam, 3, 0) == [{}, {}, {}]
     assert mission_sets(fam.base, {}) == {}
+
+
+def test_a_set_changes_every_missions_base_and_may_not_touch_what_is_drawn(tmp_path, capsys):
+    """``--set``: the user's change on every drawn mission, the draws on top; a key the ranges file
+    draws or moves, a bad line and a value the config refuses are refused before anything flies."""
+    fam = FamilyRanges.load(LAB)
+    user = user_sets(fam, parse_sets(["approach.rollout_vehicle=tracked", "wrapping.settle_s=1.5"]))
+    assert user == {"approach": {"rollout_vehicle": "tracked"}, "wrapping": {"settle_s": 1.5}}
+    with pytest.raises(SystemExit, match="expected SECTION.KEY=VALUE"):
+        main(["--ranges", str(LAB), "--missions", "2", "--scripted", "--set", "wrapping.settle_s"])
+    for line, says in (("tether.length_m=1.0", "draws it"), ("start.yaw_deg=0", "draws it"),
+                       ("branch.position_m=[0,0,3]", "draws it"), ("approach.rollout_vehicle=sideways", "rollout_vehicle")):
+        with pytest.raises(FamilyError, match=says):
+            user_sets(fam, parse_sets([line]))
+        out = tmp_path / "out"
+        assert main(["--ranges", str(LAB), "--missions", "2", "--scripted", "--set", line, "--out", str(out),
+                     "--log-dir", str(tmp_path / "logs")]) == 2
+        assert says in capsys.readouterr().err and not out.exists() and not (tmp_path / "logs").exists()
+    nominal = FamilyRanges.load(REPO / "mission_configs" / "families" / "nominal.toml")
+    assert user_sets(nominal, parse_sets(["start.yaw_deg=170"])) == {"start": {"yaw_deg": 170.0}}  # nothing drawn
