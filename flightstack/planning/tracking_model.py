@@ -144,3 +144,18 @@ class Tracker:
             p += v * dt
         self.flown.append(p.copy())
         return p.copy()
+
+    def follow(self, times: Sequence[float], positions: Sequence[Sequence[float]],
+               velocities: Sequence[Sequence[float]], accelerations: Sequence[Sequence[float]]) -> np.ndarray:
+        """Setpoint k flown from ``times[k]`` to ``times[k + 1]`` (held, as PX4 holds the last one
+        it was sent): a flight log's setpoints replayed. Whole ticks, the clock kept so that the
+        rounding does not add up; the position at each ``times[k + 1]``, shape (len - 1, 3)."""
+        dt = self.model.dt_s
+        t, out = float(times[0]), []
+        for k in range(len(times) - 1):
+            n = int(round((float(times[k + 1]) - t) / dt))
+            if n > 0:
+                self.fly(positions[k], velocities[k], accelerations[k], n * dt)
+                t += n * dt
+            out.append(self.position.copy())
+        return np.array(out).reshape(-1, 3)

@@ -139,3 +139,24 @@ def test_the_preflight_plans_with_the_gains_it_read_and_says_the_rollout_tracked
         assert item.ok and "rolled out for the tracked vehicle, at most" in item.detail, item.detail
         plans.append(res.plan.waypoints)
     assert np.abs(plans[0] - plans[1]).max() > 0.01
+
+
+def test_a_logged_setpoint_stream_is_followed_as_the_path_it_held():
+    """``Tracker.follow``: setpoints at uneven times (a log's 50 Hz with jitter) fly the vehicle
+    where the same setpoints held for their intervals do, whatever the ticks' rounding."""
+    times = np.cumsum([0.0] + [0.02 + (0.003 if k % 3 else -0.002) for k in range(60)])
+    pos = [(2.0 - 0.5 * t * t, 0.0, 3.0) for t in times]
+    vel = [(-1.0 * t, 0.0, 0.0) for t in times]
+    acc = [(0.0, 0.0, 0.0)] * len(times)
+    got = _model().tracker((2.0, 0.0, 3.0)).follow(times, pos, vel, acc)
+    assert got.shape == (60, 3)
+    ref = _model().tracker((2.0, 0.0, 3.0))
+    dt = ref.model.dt_s
+    t, want = 0.0, []
+    for k in range(60):  # the same held setpoints, tick by tick
+        while t < times[k + 1] - dt / 2:
+            ref.fly(pos[k], vel[k], acc[k], dt)
+            t += dt
+        want.append(ref.position.copy())
+    assert np.allclose(got, want, atol=1e-9)
+    assert got[-1][0] < 1.6 and abs(got[-1][0] - pos[-1][0]) < 0.3  # it follows the path, behind it
