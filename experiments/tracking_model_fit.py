@@ -13,13 +13,9 @@ rollout assumes is zero), and the largest once the cord is on the bar (its pull,
 leaves out, drags the vehicle off: the wrap is then under way).
 
     python experiments/tracking_model_fit.py [--policy P] [--episodes N] [--seed S] [--tau T ...] [--set K=V ...]
-    python experiments/tracking_model_fit.py --log FLIGHT.mcap --config MISSION.toml [--tau T ...]
 
-``--log``: a flight log's own approach instead (the flight stack's MCAP log of any flight, a
-real one included): the setpoints it sent in the approach, each held until the next, replayed
-through the model of ``--config``'s vehicle from where mocap had the drone when the approach
-began, against where mocap had it at each setpoint; the cord's first contact with the bar (the
-log's ``tether_contact`` event) splits free from caught. Its line starts ``log=<file>``.
+A flight's own log (a real one included) is checked with ``flightstack log FLIGHT.mcap --config
+MISSION.toml --tracking`` (``flightstack.app.tracking_check``).
 
 ``--set`` as perch-eval's, after the policy's task: the world a PX4 vehicle tracks is
 ``--set sim.px4_thrust_floor=collective`` with a policy trained there (its contract turns the
@@ -34,8 +30,7 @@ from typing import Sequence
 import numpy as np
 
 from flightstack.core.config import MissionConfig
-from flightstack.app.logplot import load as load_log
-from flightstack.core.overrides import mission_config, parse_sets
+from flightstack.core.overrides import parse_sets
 from flightstack.planning.planner import rollout_tracker
 from flightstack.core.waypoint_step import path_feedforward
 from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
@@ -60,28 +55,6 @@ def model_error(cfg: MissionConfig, start: Sequence[float], waypoints: np.ndarra
     return np.asarray(out)
 
 
-def log_error(log: str, cfg: MissionConfig, tau: float | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(the model's distance to the logged drone at each approach setpoint after the first, the
-    drone's distance to its setpoint there, whether the cord was still free of the bar)."""
-    topics = load_log(log)
-    sps = [s for s in topics.get("/setpoint", []) if s.get("phase") == "approach" and s["kind"] == "position_velocity"]
-    if len(sps) < 2:
-        raise SystemExit(f"--log {log}: no approach setpoints (was the approach flown?)")
-    times = np.array([s["t"] for s in sps])
-    pos = np.array([s["position"] for s in sps])
-    vel = np.array([s["velocity"] for s in sps])
-    acc = np.array([s["acceleration"] or (0.0, 0.0, 0.0) for s in sps])
-    drone = [m for m in topics.get("/mocap/drone", []) if m.get("accepted", True)]
-    dt_, dp = np.array([m["t"] for m in drone]), np.array([m["position"] for m in drone])
-    at = np.column_stack([np.interp(times, dt_, dp[:, i]) for i in range(3)])
-    contact = [e["t"] for e in topics.get("/event", []) if e.get("event") == "tether_contact"]
-    tracker = rollout_tracker(cfg.replace(approach={"rollout_vehicle": "tracked"}), at[0], tilt_time_constant_s=tau)
-    assert tracker is not None
-    model = tracker.follow(times, pos, vel, acc)
-    free = times[1:] < (contact[0] if contact else np.inf)
-    return np.linalg.norm(model - at[1:], axis=1), np.linalg.norm(pos[:-1] - at[1:], axis=1), free
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--policy", default=BUNDLED_POLICY)
@@ -89,18 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--tau", type=float, action="append", default=[])
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
-    ap.add_argument("--log", help="a flight log (MCAP): its approach instead of env episodes")
-    ap.add_argument("--config", help="with --log: the mission config of that flight's vehicle")
     a = ap.parse_args(argv)
-    if a.log:
-        cfg = mission_config(a.config, parse_sets(a.set))
-        for tau in [None, *a.tau]:
-            err, lag, free = log_error(a.log, cfg, tau)
-            caught = err[~free]
-            print(f"log={a.log} tau_s={'derived' if tau is None else f'{tau:g}'} free_max_error_m={err[free].max():.3f} "
-                  f"free_mean_error_m={err[free].mean():.3f} free_max_lag_m={lag[free].max():.3f} "
-                  f"caught_max_error_m={caught.max() if caught.size else 0.0:.3f}")
-        return 0
     cfg = policy_world(a.policy, parse_sets(a.set))
     predict = load_policy(a.policy, cfg)
     env = PerchingEnv(cfg, training_overrides={"randomise_start": True, "check_descent": False})

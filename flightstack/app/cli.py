@@ -68,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", action="store_true", help="write the path, speed heatmap and descent PNGs")
     p.add_argument("--config", default=None, help="mission TOML for the branch (default: the log's)")
     p.add_argument("--out-dir", default=None, help="where the PNGs go (default: beside the log)")
+    p.add_argument("--tracking", action="store_true",
+                   help="with --config: how well the rollout's tracking model predicted the approach")
     p = sub.add_parser("monitor", help="print each body's estimated state as JSON lines")
     _add_common(p, policy=False, vehicle=False)
     p.add_argument("--hz", type=float, default=10.0)

@@ -1,4 +1,4 @@
-"""``flightstack log LOG [--plot]``: what a flight log holds, and the paper's figures from it.
+"""``flightstack log LOG [--plot] [--config C [--tracking]]``: what a flight log holds, and the paper's figures from it.
 
 Prints the topics with their message counts, the phase transitions with their reasons, and the
 mission's end: after a disarm in the air, whether the mocap that the log kept recording after it
@@ -9,6 +9,9 @@ mission's end: after a disarm in the air, whether the mocap that the log kept re
 * ``<log>_speed.png``: the drone's path coloured by its speed, as in the paper's figures;
 * ``<log>_descent.png``: thrust (x T_hover), commanded and measured tilt, and the estimated
   tension through the descent.
+
+``--tracking`` (with ``--config``): how well the rollout's tracking model predicted the approach
+(``flightstack.app.tracking_check``).
 
 Why from the log alone: the log is what comes back from a real flight; the figures must need
 nothing else (the branch comes from ``--config`` or, by default, the mocap branch samples).
@@ -25,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from flightstack.adapters.flightlog import LogUnreadable, read_log, read_log_salvage
+from flightstack.app.tracking_check import approach_tracking
 from flightstack.core.config import load_config
 
 __all__ = ["load", "plot", "main", "after_disarm"]
@@ -211,10 +215,20 @@ def main(args) -> int:
     end = after_disarm(data, bp, reach)
     if end is not None:
         print(end["detail"])
+    tracking = None
+    if getattr(args, "tracking", False):
+        if not args.config:
+            print("flightstack log: --tracking needs --config (the flight's vehicle)")
+            print(json.dumps({"ok": False, "error": "--tracking needs --config"}))
+            return 2
+        tracking = approach_tracking(data, cfg)
+        print("tracking model: " + (" ".join(f"{k}={v}" for k, v in tracking.items()) if tracking else
+                                    "no approach on position setpoints with mocap of the drone in this log"))
     pngs: list[str] = []
     if args.plot:
         pngs = [str(p) for p in plot(path, args.out_dir, bp, br, data=data)]
         for p in pngs:
             print(f"wrote {p}")
-    print(json.dumps({"ok": True, "topics": dict(counts), "plots": pngs, "after_disarm": end, "damaged": damage}))
+    print(json.dumps({"ok": True, "topics": dict(counts), "plots": pngs, "after_disarm": end, "damaged": damage,
+                      "tracking_model": tracking}))
     return 0

@@ -256,7 +256,8 @@ def test_where_the_vehicle_tracks_its_path_the_open_loop_flies_the_tracked_rollo
     with the policy trained there, open loop through the whole stack: the approach's setpoints are
     that tracked rollout's waypoints (the plan made here from the same file and config; each
     waypoint is held for its interval, so consecutive equal setpoints are one), not the
-    waypoint rollout's, the vehicle follows them within 0.4 m, and it perches and hangs."""
+    waypoint rollout's, the vehicle follows them within 0.4 m, it perches and hangs, and the
+    flight's own log says the model predicted the vehicle (``flightstack log --tracking``)."""
     cfg = load_config(REPO / "mission_configs/nominal_px4_floor.toml")
     policy = load_policy(REPO / FAITHFUL_POLICY, cfg)
     tracked = make_plan(policy, cfg).waypoints
@@ -273,6 +274,14 @@ def test_where_the_vehicle_tracks_its_path_the_open_loop_flies_the_tracked_rollo
     # to 0.1 mm: the vehicle's gains come back over MAVLink as float32
     assert n >= 15 and np.abs(np.array(flown[:n]) - tracked[1:n + 1]).max() < 1e-4
     assert np.abs(untracked[1:n + 1] - tracked[1:n + 1]).max() > 0.05  # the rollouts differ: this one flew
+    # the model against this flight's own log (flightstack log --tracking): centimetres where the
+    # vehicle ran tenths of a metre behind its setpoints
+    r = subprocess.run([sys.executable, "-m", "flightstack.app.cli", "log", out["log"], "--config",
+                        "mission_configs/nominal_px4_floor.toml", "--tracking"], cwd=REPO, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    fit = json.loads(r.stdout.splitlines()[-1])["tracking_model"]
+    assert fit["free_max_lag_m"] > 0.4 and fit["free_max_error_m"] < 0.12 and fit["free_samples"] >= 20, fit
 
 
 @pytest.mark.slow

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from flightstack.app.tracking_check import approach_tracking
 from flightstack.core.config import CONFIG_DIR, load_config
 from flightstack.core.px4_params import params_for
 from flightstack.core.waypoint_step import StepLimits
@@ -160,3 +161,24 @@ def test_a_logged_setpoint_stream_is_followed_as_the_path_it_held():
         want.append(ref.position.copy())
     assert np.allclose(got, want, atol=1e-9)
     assert got[-1][0] < 1.6 and abs(got[-1][0] - pos[-1][0]) < 0.3  # it follows the path, behind it
+
+
+def test_a_log_whose_drone_is_the_model_itself_is_predicted_exactly():
+    """``approach_tracking`` on a log made by the model (the mocap is where the model flew the
+    logged setpoints): zero error while free, the lag the model's own; the contact event splits
+    free from caught; no approach, no verdict."""
+    cfg = TRACKED
+    vehicle = rollout_tracker(cfg, (2.0, 0.0, 3.0))
+    sps, mocap, t = [], [{"t": 0.0, "position": [2.0, 0.0, 3.0], "accepted": True}], 0.0
+    for k in range(40):
+        p, v = (2.0 - 0.1 * k, 0.0, 3.0), (-2.0 if k else 0.0, 0.0, 0.0)
+        sps.append({"t": t, "kind": "position_velocity", "phase": "approach", "position": p, "velocity": v,
+                    "acceleration": None})
+        here = vehicle.fly(p, v, (0, 0, 0), 0.05)
+        t += 0.05
+        mocap.append({"t": t, "position": here.tolist(), "accepted": True})
+    data = {"/setpoint": sps, "/mocap/drone": mocap, "/event": [{"t": 1.5, "event": "tether_contact"}]}
+    fit = approach_tracking(data, cfg)
+    assert fit is not None and fit["free_max_error_m"] < 1e-6 and fit["free_max_lag_m"] > 0.1
+    assert fit["free_samples"] == 29 and fit["caught_samples"] == 10
+    assert approach_tracking({"/mocap/drone": mocap}, cfg) is None
