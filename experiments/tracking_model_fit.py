@@ -31,8 +31,8 @@ import numpy as np
 
 from flightstack.core.config import MissionConfig
 from flightstack.core.overrides import parse_sets
-from flightstack.planning.planner import rollout_tracker
 from flightstack.core.waypoint_step import path_feedforward
+from flightstack.planning.planner import vehicle_model
 from sim_px4_bridge.sitl.batch import BUNDLED_POLICY
 from sim_px4_bridge.training.env import PerchingEnv
 from sim_px4_bridge.training.policies import load_policy
@@ -44,8 +44,7 @@ def model_error(cfg: MissionConfig, start: Sequence[float], waypoints: np.ndarra
                 interval_s: float, accel_ff: bool, tau: float | None) -> np.ndarray:
     """The model's distance to the flown vehicle at each interval's end (``flown[k]``: after
     ``waypoints[k]``); ``tau``: the thrust direction's time constant (None: the derived one)."""
-    tracker = rollout_tracker(cfg.replace(approach={"rollout_vehicle": "tracked"}), start, tilt_time_constant_s=tau)
-    assert tracker is not None
+    tracker = vehicle_model(cfg, tilt_time_constant_s=tau).tracker(start)
     prev, prev_step, out = np.asarray(start, float), np.zeros(3), []
     for wp, here in zip(waypoints, flown):
         step = wp - prev

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from flightstack.core.config import MissionConfig
-from flightstack.planning.planner import rollout_tracker
+from flightstack.planning.planner import vehicle_model
 
 __all__ = ["approach_tracking"]
 
@@ -36,18 +36,16 @@ def approach_tracking(data: dict[str, list[dict[str, Any]]], cfg: MissionConfig)
     pos = np.array([s["position"] for s in sps], dtype=float)
     vel = np.array([s.get("velocity") or (0.0, 0.0, 0.0) for s in sps], dtype=float)
     acc = np.array([s.get("acceleration") or (0.0, 0.0, 0.0) for s in sps], dtype=float)
+    contact = [float(e["t"]) for e in data.get("/event", []) if e.get("event") == "tether_contact"]
+    free = times[1:] < (contact[0] if contact else np.inf)
+    if not free.any():
+        return None
     mt = np.array([float(m["t"]) for m in drone])
     mp = np.array([m["position"] for m in drone], dtype=float)
     at = np.column_stack([np.interp(times, mt, mp[:, i]) for i in range(3)])
-    tracker = rollout_tracker(cfg.replace(approach={"rollout_vehicle": "tracked"}), at[0])
-    assert tracker is not None  # "tracked" always has one
-    model = tracker.follow(times, pos, vel, acc)
-    contact = [float(e["t"]) for e in data.get("/event", []) if e.get("event") == "tether_contact"]
-    free = times[1:] < (contact[0] if contact else np.inf)
+    model = vehicle_model(cfg).tracker(at[0]).follow(times, pos, vel, acc)
     err = np.linalg.norm(model - at[1:], axis=1)
     lag = np.linalg.norm(pos[:-1] - at[1:], axis=1)
-    if not free.any():
-        return None
     caught = err[~free]
     return {"free_max_error_m": round(float(err[free].max()), 4), "free_mean_error_m": round(float(err[free].mean()), 4),
             "free_max_lag_m": round(float(lag[free].max()), 4),

@@ -9,11 +9,11 @@ units (degrees, deg/s) because these are PX4's own names; code converts them onc
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Any, Mapping
 
 from flightstack.core.errors import ConfigError
 
-__all__ = ["Px4Param", "PX4_PARAMS", "default_params", "validate_overrides", "params_for"]
+__all__ = ["Px4Param", "PX4_PARAMS", "default_params", "validate_overrides", "params_for", "vehicle_params"]
 
 
 @dataclass(frozen=True)
@@ -142,4 +142,11 @@ def params_for(hover_thrust: float, overrides: Mapping[str, float]) -> dict[str,
     params["MPC_THR_HOVER"] = float(hover_thrust)
     params.update({k: float(v) for k, v in overrides.items()})
     return params
+
+
+def vehicle_params(cfg: Any, read: Mapping[str, float] | None = None) -> dict[str, float]:
+    """A mission's vehicle as the plan sees it: its config's PX4 table (``params_for`` of the
+    config's hover thrust and ``[px4]``), with what the vehicle itself answered (``read``, the
+    preflight's) winning."""
+    return params_for(cfg.hover_thrust_fraction, {**cfg.px4, **(read or {})})
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
-from flightstack.core.px4_params import params_for
+from flightstack.core.px4_params import vehicle_params
 from flightstack.core.waypoint_step import path_feedforward
 from flightstack.planning.cubic_spline import CubicSpline
 
@@ -71,8 +71,7 @@ class Limits:
         (measured in the PX4-like controller: a path at the full 20 m/s^2 of the config lagged
         0.6 m within 0.4 s). Parameters read from the vehicle win over the config's PX4 table.
         """
-        params = params_for(cfg.hover_thrust_fraction, cfg.px4)
-        params.update(px4_params or {})
+        params = vehicle_params(cfg, px4_params)
         a = cfg.approach
         vmax = min(a.max_speed_mps, float(params.get("MPC_XY_VEL_MAX", math.inf)))
         amax = a.max_accel_mps2

@@ -32,13 +32,13 @@ import numpy as np
 from flightstack.core.policy_contract import policy_observation, task_progress
 from flightstack.core.policy_frame import PolicyFrame, approach_start, approach_yaw_deg, takeoff_leg_problem
 from flightstack.core.config import MissionConfig
-from flightstack.core.px4_params import params_for
+from flightstack.core.px4_params import vehicle_params
 from flightstack.core.waypoint_step import StepLimits, next_waypoint, path_feedforward
 from flightstack.planning.optimiser import Limits, OptimiserError, Trajectory, optimise, timed_path
 from flightstack.planning.tracking_model import Tracker, TrackingModel
 
 __all__ = ["Plan", "PlanError", "check_action", "check_waypoint", "make_closed_loop_plan", "make_plan", "rollout",
-           "rollout_tracker", "scripted_policy"]
+           "rollout_tracker", "scripted_policy", "vehicle_model"]
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -109,8 +109,8 @@ def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
     p = np.asarray(start, dtype=float)
     path = [p.copy()]
     step = (0.0, 0.0, 0.0)
-    here = p if tracker is None else tracker.position.copy()
     for k in range(n - 1):
+        here = p if tracker is None else tracker.position
         obs = np.array(policy_observation(observation_mode, here, 0.0, task_progress(k, max_steps), step, interval,
                                           tether_length_m, p))
         if step_limits is None:
@@ -125,26 +125,27 @@ def rollout(policy: PolicyFn, start: Sequence[float], n: int, max_steps: int,
             step = flown
         path.append(wp)
         p = wp
-        here = p if tracker is None else tracker.position.copy()
     return np.array(path)
 
 
-def rollout_tracker(cfg: MissionConfig, start: Sequence[float], px4_params: dict[str, float] | None = None,
-                    tilt_time_constant_s: float | None = None) -> Tracker | None:
-    """The vehicle the rollout tracks from ``start`` (``[approach] rollout_vehicle``), None for
-    "waypoint": ``TrackingModel`` of the mission's PX4 table (``params_for``) with what was read
-    from the vehicle winning, the vertical lag the motors' (``[vehicle] motor_time_constant_s``),
-    the drag the rotors' (``[vehicle] rotor_drag_per_s``); ``tilt_time_constant_s`` replaces the
-    attitude loop's (experiments that fit it)."""
+def vehicle_model(cfg: MissionConfig, px4_params: dict[str, float] | None = None,
+                  tilt_time_constant_s: float | None = None) -> TrackingModel:
+    """The ``TrackingModel`` of a mission's vehicle: its PX4 parameters (``vehicle_params``: what
+    was read from the vehicle winning), the vertical lag the motors' (``[vehicle]
+    motor_time_constant_s``), the drag the rotors' (``[vehicle] rotor_drag_per_s``);
+    ``tilt_time_constant_s`` replaces the attitude loop's (experiments that fit it)."""
+    dt = 1.0 / float(cfg.sim.physics_hz)
+    return TrackingModel.from_params(vehicle_params(cfg, px4_params), max(float(cfg.vehicle.motor_time_constant_s), dt),
+                                     float(cfg.vehicle.rotor_drag_per_s), cfg.sim.gravity_mps2, dt, tilt_time_constant_s)
+
+
+def rollout_tracker(cfg: MissionConfig, start: Sequence[float],
+                    px4_params: dict[str, float] | None = None) -> Tracker | None:
+    """The vehicle the rollout tracks from ``start`` (``[approach] rollout_vehicle``): the
+    mission's ``vehicle_model``, None for "waypoint"."""
     if cfg.approach.rollout_vehicle == "waypoint":
         return None
-    params = params_for(cfg.hover_thrust_fraction, cfg.px4)
-    params.update(px4_params or {})
-    dt = 1.0 / float(cfg.sim.physics_hz)
-    model = TrackingModel.from_params(params, max(float(cfg.vehicle.motor_time_constant_s), dt),
-                                      float(cfg.vehicle.rotor_drag_per_s), cfg.sim.gravity_mps2, dt,
-                                      tilt_time_constant_s)
-    return model.tracker(start)
+    return vehicle_model(cfg, px4_params).tracker(start)
 
 
 def _policy_rollout(policy: PolicyFn, cfg, start: Sequence[float] | None, max_steps: int | None,

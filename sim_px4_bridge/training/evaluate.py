@@ -24,7 +24,8 @@ Policies: an SB3 zip (SAC/SACfD), an ONNX file (the flight stack's own loader) o
 ``--open-loop``: each episode flown as the flight stack's open loop flies it (``open_loop``): the
 policy rolled out from the episode's start on its own path before the first step (the flight
 stack's rollout, ``flightstack.planning.planner.rollout``: as the position the previous
-waypoint, or with ``[approach] rollout_vehicle = "tracked"`` the tracked vehicle's; no wraps), and the env handed those actions in turn, whatever it observes. The env commands each
+waypoint, or with ``[approach] rollout_vehicle = "tracked"`` the tracked vehicle's; no wraps),
+and the env handed those actions in turn, whatever it observes. The env commands each
 waypoint as the open-loop mission does (``Trajectory.setpoint``), so this is the main job's
 approach from random starts, for a path (offset) policy.
 """
